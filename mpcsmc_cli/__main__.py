@@ -1,0 +1,3 @@
+from mpcsmc_cli.cli import main
+
+main()

@@ -1,0 +1,1 @@
+"""``mpcsmc analyze``: not built yet (see the issue tracker)."""

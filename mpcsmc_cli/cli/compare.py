@@ -1,0 +1,1 @@
+"""``mpcsmc compare``: not built yet (see the issue tracker)."""

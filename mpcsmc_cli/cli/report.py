@@ -1,0 +1,1 @@
+"""``mpcsmc report``: not built yet (see the issue tracker)."""

@@ -1,0 +1,43 @@
+"""The paper's hybrid law: u = sat(α u_MPC + (1 − α) u_SMC).
+
+At each sample: the MPC is solved at the measured state, the sliding variable
+is computed and the SMC part uses the current gain k_n, which is then advanced
+(paper section 3.3). When the MPC fails and no previous plan is left, the SMC
+part is applied alone: u = sat(u_SMC).
+"""
+
+from __future__ import annotations
+
+from mpcsmc_cli.controllers.base import StepOutput, saturate
+from mpcsmc_cli.controllers.mpc import MPCCore
+from mpcsmc_cli.controllers.smc import AdaptiveSMC
+from mpcsmc_cli.reference import ReferenceSamples
+from mpcsmc_cli.scenario import Scenario
+
+
+class Hybrid:
+    name = "hybrid"
+
+    def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
+        self.core = MPCCore(scenario, reference)
+        self.smc = AdaptiveSMC()
+        self.smc.reset(scenario, reference)
+        self.alpha = scenario.hybrid.alpha
+        self.u_max = scenario.actuator.u_max
+
+    def step(self, k: int, t: float, x) -> StepOutput:
+        u_mpc, fallback, elapsed = self.core.step(k, x)
+        u_smc, s, gain = self.smc.control(k, x)
+        if u_mpc is None:
+            u = u_smc
+        else:
+            u = self.alpha * u_mpc + (1.0 - self.alpha) * u_smc
+        return StepOutput(
+            u=saturate(u, self.u_max),
+            u_mpc=float("nan") if u_mpc is None else u_mpc,
+            u_smc=u_smc,
+            s=s,
+            k=gain,
+            fallback=fallback,
+            solve_s=elapsed,
+        )

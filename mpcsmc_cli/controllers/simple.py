@@ -1,0 +1,60 @@
+"""The baselines: the unpowered motor (``open-loop``) and the paper's PID."""
+
+from __future__ import annotations
+
+from mpcsmc_cli.controllers.base import StepOutput, saturate
+from mpcsmc_cli.reference import ReferenceSamples
+from mpcsmc_cli.scenario import Scenario
+
+
+class OpenLoop:
+    """u = 0: the unpowered motor, the floor every comparison needs."""
+
+    name = "open-loop"
+
+    def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
+        pass
+
+    def step(self, k: int, t: float, x) -> StepOutput:
+        return StepOutput(u=0.0)
+
+
+class PID:
+    """Discrete PID on e = r − θ (paper-notes item 7).
+
+    u_k = Kp e_k + Ki Σ_{j≤k} e_j Ts + D_k, clipped to ±u_max, with
+    D_k = (Tf D_{k−1} + Kd (e_k − e_{k−1})) / (Tf + Ts) (backward-Euler
+    filtered derivative; Tf = 0 gives Kd (e_k − e_{k−1})/Ts) and e_{−1} = e_0.
+
+    ``anti_windup = "clamp"``: conditional integration; the sample's error is
+    not added to the integral when the unclamped output would saturate and the
+    error drives it further into the limit.
+    """
+
+    name = "pid"
+
+    def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
+        p = scenario.pid
+        self.kp, self.ki, self.kd = p.kp, p.ki, p.kd
+        self.tf = p.derivative_filter
+        self.clamp = p.anti_windup == "clamp"
+        self.Ts = scenario.simulation.Ts
+        self.u_max = scenario.actuator.u_max
+        self.r = reference.r
+        self.integral = 0.0
+        self.e_prev: float | None = None
+        self.d_prev = 0.0
+
+    def step(self, k: int, t: float, x) -> StepOutput:
+        e = self.r[k] - x[0]
+        e_prev = e if self.e_prev is None else self.e_prev
+        d_term = (self.tf * self.d_prev + self.kd * (e - e_prev)) / (self.tf + self.Ts)
+        integral = self.integral + e * self.Ts
+        u_raw = self.kp * e + self.ki * integral + d_term
+        if self.clamp and abs(u_raw) > self.u_max and e * u_raw > 0:
+            integral = self.integral
+            u_raw = self.kp * e + self.ki * integral + d_term
+        self.integral = integral
+        self.e_prev = e
+        self.d_prev = d_term
+        return StepOutput(u=saturate(u_raw, self.u_max))

@@ -1,0 +1,143 @@
+"""Adaptive sliding-mode control, its sliding variable and the Lyapunov traces.
+
+Surfaces (``smc.surface``, paper-notes item 1), with e = r − θ:
+
+``error-derivatives`` (default)
+    s = λ1 e + λ2 ė + λ3 ë, ė = ṙ − ω, ë = r̈ − (K i − b ω − f_nl(ω))/J
+    (ë from the model at the measured state, without the unknown d).
+    ∂ṡ/∂u = −λ3 K/(J L) < 0. Sliding dynamics λ3 p² + λ2 p + λ1 = 0.
+``paper-literal``
+    s = λ1 e + λ2 ė + λ3 i, as the paper's formula is printed. ∂ṡ/∂u = λ3/L > 0.
+
+The reaching law takes its sign from ∂ṡ/∂u so that s ṡ < 0 outside the
+boundary layer: u_SMC = −sign(∂ṡ/∂u) k sat(s/η). For the literal surface that
+is the paper's −k sat(s/η); for the error-derivative surface it is +k sat(s/η).
+
+Gain laws (``smc.adaptation``, paper-notes item 2), the control using k_n:
+
+``integral``  k_{n+1} = min(k_max, k_n + γ |s_n| Ts)  (can only grow)
+``sigma``     k_{n+1} = clip(k_n + Ts (γ |s_n| − σ (k_n − k0)), k0, k_max)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mpcsmc_cli.controllers.base import StepOutput, sat, saturate
+from mpcsmc_cli.plant import friction, friction_slope_at
+from mpcsmc_cli.reference import ReferenceSamples
+from mpcsmc_cli.scenario import PlantParams, Scenario, SMCParams
+
+
+def du_sensitivity(smc: SMCParams, p: PlantParams) -> float:
+    """∂ṡ/∂u of the chosen surface (a constant)."""
+    lam3 = smc.lam[2]
+    if smc.surface == "error-derivatives":
+        return -lam3 * p.K / (p.J * p.L)
+    return lam3 / p.L
+
+
+def sliding_variable(x, r, rd, rdd, smc: SMCParams, p: PlantParams):
+    """s at states x = (θ, ω, i) (arrays of shape (3, n) or a 3-sequence) and reference samples."""
+    theta, omega, current = x[0], x[1], x[2]
+    l1, l2, l3 = smc.lam
+    e = r - theta
+    ed = rd - omega
+    if smc.surface == "error-derivatives":
+        edd = rdd - (p.K * current - p.b * omega - friction(omega, p)) / p.J
+        return l1 * e + l2 * ed + l3 * edd
+    return l1 * e + l2 * ed + l3 * current
+
+
+def sliding_derivative(x, u, d, r, rd, rdd, rddd, smc: SMCParams, p: PlantParams):
+    """ṡ along the true dynamics: the time derivative of :func:`sliding_variable`.
+
+    Uses the applied u and the actual disturbance d of each sample, so it is the
+    derivative of the recorded s signal along the continuous-time trajectory.
+    """
+    theta, omega, current = x[0], x[1], x[2]
+    l1, l2, l3 = smc.lam
+    omega_dot = (p.K * current - p.b * omega - friction(omega, p) + d) / p.J
+    current_dot = (u - p.R * current - p.K * omega) / p.L
+    ed = rd - omega
+    edd = rdd - omega_dot
+    if smc.surface == "error-derivatives":
+        g_dot = (p.K * current_dot - (p.b + friction_slope_at(omega, p)) * omega_dot) / p.J
+        return l1 * ed + l2 * edd + l3 * (rddd - g_dot)
+    return l1 * ed + l2 * edd + l3 * current_dot
+
+
+def gain_rate(s, k, smc: SMCParams):
+    """k̇ of the gain law (zero where k is pinned at k_max and would grow)."""
+    s = np.asarray(s, dtype=float)
+    k = np.asarray(k, dtype=float)
+    rate = smc.gamma * np.abs(s)
+    if smc.adaptation == "sigma":
+        rate = rate - smc.sigma * (k - smc.k0)
+    pinned_hi = (k >= smc.k_max) & (rate > 0)
+    pinned_lo = (k <= smc.k0) & (rate < 0)
+    return np.where(pinned_hi | pinned_lo, 0.0, rate)
+
+
+def lyapunov(s, k, s_dot, smc: SMCParams):
+    """V = ½ s² + (k − k*)²/(2γ) and V̇ = s ṡ + (k − k*) k̇/γ.
+
+    With the integral law and k below k_max, k̇/γ = |s| and V̇ is the paper's
+    s ṡ + (k − k*)|s|; where k is pinned at k_max the gain does not move and
+    the second term is zero.
+    """
+    s = np.asarray(s, dtype=float)
+    k = np.asarray(k, dtype=float)
+    V = 0.5 * s * s + (k - smc.k_star) ** 2 / (2.0 * smc.gamma)
+    V_dot = s * np.asarray(s_dot, dtype=float) + (k - smc.k_star) * gain_rate(s, k, smc) / smc.gamma
+    return V, V_dot
+
+
+class AdaptiveSMC:
+    """Adaptive SMC alone: u = sat(u_SMC)."""
+
+    name = "smc"
+
+    def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
+        self.smc = scenario.smc
+        self.p = scenario.plant
+        self.Ts = scenario.simulation.Ts
+        self.u_max = scenario.actuator.u_max
+        self.ref = reference
+        self.sign = -math.copysign(1.0, du_sensitivity(self.smc, self.p))
+        self.k = self.smc.k0
+        l1, l2, l3 = self.smc.lam
+        self._lam = (l1, l2, l3)
+        self._literal = self.smc.surface == "paper-literal"
+        self._sigma = self.smc.adaptation == "sigma"
+
+    def surface(self, k: int, x) -> float:
+        """s at sample k (scalar fast path of :func:`sliding_variable`)."""
+        p = self.p
+        theta, omega, current = x
+        l1, l2, l3 = self._lam
+        e = self.ref.r[k] - theta
+        ed = self.ref.rd[k] - omega
+        if self._literal:
+            return l1 * e + l2 * ed + l3 * current
+        g = (p.K * current - p.b * omega - p.friction_coulomb * math.tanh(p.friction_slope * omega)) / p.J
+        return l1 * e + l2 * ed + l3 * (self.ref.rdd[k] - g)
+
+    def control(self, k: int, x) -> tuple[float, float, float]:
+        """(u_SMC, s, k_n) at sample k; advances the gain to k_{n+1}."""
+        s = self.surface(k, x)
+        gain = self.k
+        u = self.sign * gain * sat(s / self.smc.eta)
+        c = self.smc
+        if self._sigma:
+            nxt = gain + self.Ts * (c.gamma * abs(s) - c.sigma * (gain - c.k0))
+            self.k = min(c.k_max, max(c.k0, nxt))
+        else:
+            self.k = min(c.k_max, gain + c.gamma * abs(s) * self.Ts)
+        return u, s, gain
+
+    def step(self, k: int, t: float, x) -> StepOutput:
+        u, s, gain = self.control(k, x)
+        return StepOutput(u=saturate(u, self.u_max), u_smc=u, s=s, k=gain)

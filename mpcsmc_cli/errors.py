@@ -1,0 +1,37 @@
+"""Errors a user can cause and fix: reported as one line, exit code 2."""
+
+from __future__ import annotations
+
+
+class InputError(Exception):
+    """Bad user input: a scenario file, an override, a CLI option or a results folder.
+
+    Parameters
+    ----------
+    source : str
+        Where the value came from: a file path, ``--set``, or an option name.
+    key : str or None
+        The dotted key (``plant.J``) or option the value belongs to.
+    value : object
+        The offending value (shown with ``repr``); ``None`` when there is none.
+    reason : str
+        What is wrong, and where possible what would be right.
+    """
+
+    def __init__(self, source: str, key: str | None, value: object, reason: str):
+        self.source = source
+        self.key = key
+        self.value = value
+        self.reason = reason
+        super().__init__(self.one_line())
+
+    def one_line(self) -> str:
+        parts = [str(self.source)]
+        if self.key is not None:
+            parts.append(f"{self.key} = {self.value!r}" if self.value is not None else str(self.key))
+        parts.append(self.reason)
+        return ": ".join(parts).replace("\n", " ")
+
+
+class SimulationDiverged(Exception):
+    """The closed loop left the documented state bound or produced NaN/inf."""

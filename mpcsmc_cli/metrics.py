@@ -1,0 +1,87 @@
+"""Performance metrics of one run (paper-notes item 6).
+
+Samples k = 0..N−1 at t_k = k Ts, each measured at the start of its step,
+e_k = r(t_k) − θ_k::
+
+    ISE  = Σ e_k² Ts        IAE = Σ |e_k| Ts        ITAE = Σ t_k |e_k| Ts
+    ITSE = Σ t_k e_k² Ts    RMS_e = sqrt(mean e_k²)  peak_abs_e = max |e_k|
+    int_u2 = Σ u_k² Ts      peak_abs_u = max |u_k|   TV_u = Σ_{k≥1} |u_k − u_{k−1}|
+    time_in_saturation = Ts · #{k : |u_k| ≥ u_max}
+    k_final, k_peak: the adaptive gain (NaN without SMC); mpc_fallbacks: count.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+METRIC_NAMES = (
+    "ISE",
+    "IAE",
+    "ITAE",
+    "ITSE",
+    "RMS_e",
+    "peak_abs_e",
+    "int_u2",
+    "peak_abs_u",
+    "time_in_saturation",
+    "TV_u",
+    "k_final",
+    "k_peak",
+    "mpc_fallbacks",
+)
+
+METRIC_LABELS = {
+    "ISE": "ISE [rad² s]",
+    "IAE": "IAE [rad s]",
+    "ITAE": "ITAE [rad s²]",
+    "ITSE": "ITSE [rad² s²]",
+    "RMS_e": "RMS e [rad]",
+    "peak_abs_e": "peak |e| [rad]",
+    "int_u2": "∫u² dt [V² s]",
+    "peak_abs_u": "peak |u| [V]",
+    "time_in_saturation": "time at ±u_max [s]",
+    "TV_u": "total variation of u [V]",
+    "k_final": "final k",
+    "k_peak": "peak k",
+    "mpc_fallbacks": "MPC fallbacks",
+}
+
+
+def tracking_metrics(t: np.ndarray, e: np.ndarray, u: np.ndarray, Ts: float, u_max: float,
+                     k: np.ndarray | None = None, fallback: np.ndarray | None = None) -> dict[str, float]:
+    """All metrics of one run as plain floats (see the module docstring)."""
+    t = np.asarray(t, dtype=float)
+    e = np.asarray(e, dtype=float)
+    u = np.asarray(u, dtype=float)
+    ae = np.abs(e)
+    out = {
+        "ISE": float(np.sum(e * e) * Ts),
+        "IAE": float(np.sum(ae) * Ts),
+        "ITAE": float(np.sum(t * ae) * Ts),
+        "ITSE": float(np.sum(t * e * e) * Ts),
+        "RMS_e": float(math.sqrt(np.mean(e * e))) if len(e) else math.nan,
+        "peak_abs_e": float(ae.max()) if len(e) else math.nan,
+        "int_u2": float(np.sum(u * u) * Ts),
+        "peak_abs_u": float(np.abs(u).max()) if len(u) else math.nan,
+        "time_in_saturation": float(np.count_nonzero(np.abs(u) >= u_max * (1 - 1e-12)) * Ts),
+        "TV_u": float(np.sum(np.abs(np.diff(u)))),
+    }
+    if k is not None and len(k) and np.isfinite(k).any():
+        out["k_final"] = float(k[np.isfinite(k)][-1])
+        out["k_peak"] = float(np.nanmax(k))
+    else:
+        out["k_final"] = out["k_peak"] = math.nan
+    out["mpc_fallbacks"] = float(np.count_nonzero(fallback)) if fallback is not None else 0.0
+    return out
+
+
+def solve_time_summary(solve_s: np.ndarray) -> dict[str, float] | None:
+    """Median, 99th percentile and maximum MPC solve time in microseconds (None without MPC)."""
+    s = np.asarray(solve_s, dtype=float)
+    s = s[np.isfinite(s)]
+    if not len(s):
+        return None
+    us = s * 1e6
+    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "max": float(us.max())}

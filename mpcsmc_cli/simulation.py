@@ -1,0 +1,187 @@
+"""The one closed-loop function: it alone advances time.
+
+:func:`simulate` samples the reference (with Np samples of preview past the
+end) and the seeded disturbance, then for k = 0..N−1: measures x_k, asks the
+controller for u_k (``step(k, t_k, x_k)``), records both, and advances the
+plant over [t_k, t_k + Ts) with u_k and d_k held:
+
+``euler``  x_{k+1} = x_k + Ts f(x_k, u_k, d_k)   (the paper)
+``rk4``    ``substeps`` classical Runge-Kutta steps of Ts/substeps; the
+           sinusoidal part of d is evaluated continuously, its noise held.
+
+If the state becomes NaN/inf or leaves ``simulation.divergence_bound``, the
+run stops there: what was computed is kept and the result is flagged
+``status = "diverged"`` with a diagnostic.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+import numpy as np
+
+from mpcsmc_cli.controllers import USES_MPC, USES_SMC, make_controller
+from mpcsmc_cli.controllers.smc import lyapunov, sliding_derivative
+from mpcsmc_cli.disturbance import deterministic_part, noise_samples
+from mpcsmc_cli.metrics import solve_time_summary, tracking_metrics
+from mpcsmc_cli.reference import sample_reference
+from mpcsmc_cli.results import SimResult
+from mpcsmc_cli.scenario import Scenario, dump_scenario, readings
+
+
+def simulate(
+    scenario: Scenario,
+    controller: str = "hybrid",
+    seed: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    overrides: list[str] | None = None,
+) -> SimResult:
+    """Run one closed loop and return its :class:`SimResult`.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controller : str
+        ``hybrid``, ``mpc``, ``smc``, ``pid`` or ``open-loop``.
+    seed : int, optional
+        Seed of the disturbance noise; default ``scenario.disturbance.seed``.
+    progress : callable, optional
+        Called as ``progress(k, N)`` about a hundred times during the run.
+    overrides : list of str, optional
+        The ``--set`` strings that made the scenario (recorded only).
+    """
+    ctrl = make_controller(controller)
+    sim = scenario.simulation
+    Ts, N = sim.Ts, scenario.n_steps
+    seed = scenario.disturbance.seed if seed is None else int(seed)
+    p = scenario.plant
+    u_max = scenario.actuator.u_max
+
+    reference = sample_reference(scenario.reference, Ts, N + scenario.mpc.Np + 1,
+                                 base_dir=scenario.base_dir, source=scenario.source)
+    t = reference.t[:N]
+    noise = noise_samples(scenario.disturbance, N, seed)
+    d = deterministic_part(scenario.disturbance, t) + noise
+
+    X = np.empty((N, 3))
+    cols = {name: np.full(N, np.nan) for name in ("u", "u_mpc", "u_smc", "s", "k", "solve_s")}
+    fallback = np.zeros(N, dtype=bool)
+    ctrl.reset(scenario, reference)
+
+    theta, omega, current = (float(v) for v in sim.x0)
+    bound = sim.divergence_bound
+    J, b, K, R, L = p.J, p.b, p.K, p.R, p.L
+    fc, fs = p.friction_coulomb, p.friction_slope
+    tanh = math.tanh
+    use_rk4 = sim.integrator == "rk4"
+    dist = scenario.disturbance
+    every = max(1, N // 100)
+    status, message, n = "ok", "", N
+    u_col, um_col, us_col, s_col, k_col, st_col = (cols[c] for c in ("u", "u_mpc", "u_smc", "s", "k", "solve_s"))
+
+    t_start = time.perf_counter()
+    for k in range(N):
+        X[k, 0] = theta
+        X[k, 1] = omega
+        X[k, 2] = current
+        out = ctrl.step(k, t[k], (theta, omega, current))
+        u = out.u
+        u_col[k] = u
+        um_col[k] = out.u_mpc
+        us_col[k] = out.u_smc
+        s_col[k] = out.s
+        k_col[k] = out.k
+        st_col[k] = out.solve_s
+        fallback[k] = out.fallback
+        dk = d[k]
+        if use_rk4:
+            theta, omega, current = _rk4(theta, omega, current, u, t[k], noise[k], dist, p, Ts, sim.substeps)
+        else:
+            domega = (K * current - b * omega - fc * tanh(fs * omega) + dk) / J
+            dcurrent = (u - R * current - K * omega) / L
+            theta, omega, current = theta + Ts * omega, omega + Ts * domega, current + Ts * dcurrent
+        if not (abs(theta) <= bound and abs(omega) <= bound and abs(current) <= bound):
+            # not (… <= bound) is also true for NaN
+            status = "diverged"
+            message = (
+                f"state left the bound {bound:g} (or became NaN/inf) after t = {t[k]:.4g} s: "
+                f"theta={theta:.4g}, omega={omega:.4g}, i={current:.4g}; the run stops, "
+                f"{k + 1} of {N} samples kept"
+            )
+            n = k + 1
+            break
+        if progress is not None and k % every == 0:
+            progress(k, N)
+    loop_s = time.perf_counter() - t_start
+    if progress is not None:
+        progress(N if status == "ok" else n, N)
+
+    sl = slice(0, n)
+    X = X[sl]
+    traj = {
+        "t": t[sl].copy(),
+        "r": reference.r[sl].copy(),
+        "theta": X[:, 0].copy(),
+        "omega": X[:, 1].copy(),
+        "current": X[:, 2].copy(),
+    }
+    traj["e"] = traj["r"] - traj["theta"]
+    for c in ("u", "u_mpc", "u_smc", "s", "k"):
+        traj[c] = cols[c][sl]
+    traj["d"] = d[sl].copy()
+    if controller in USES_SMC:
+        s_dot = sliding_derivative(X.T, traj["u"], traj["d"], reference.r[sl], reference.rd[sl],
+                                   reference.rdd[sl], reference.rddd[sl], scenario.smc, p)
+        traj["V"], traj["V_dot"] = lyapunov(traj["s"], traj["k"], s_dot, scenario.smc)
+    else:
+        traj["V"] = np.full(n, np.nan)
+        traj["V_dot"] = np.full(n, np.nan)
+    traj["fallback"] = fallback[sl]
+    traj["solve_s"] = cols["solve_s"][sl]
+
+    metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, u_max,
+                               k=traj["k"], fallback=traj["fallback"])
+    timing = {"loop_s": loop_s, "mpc_solve_us": solve_time_summary(traj["solve_s"]) if controller in USES_MPC else None}
+    if controller in USES_MPC:
+        timing["active_set_fallbacks"] = ctrl.core.active_set_fallbacks
+    return SimResult(
+        scenario_name=scenario.name,
+        controller=controller,
+        seed=seed,
+        readings=readings(scenario),
+        trajectory=traj,
+        metrics=metrics,
+        timing=timing,
+        status=status,
+        message=message,
+        scenario_toml=dump_scenario(scenario),
+        overrides=list(overrides or []),
+    )
+
+
+def _rk4(theta, omega, current, u, t0, noise_k, dist, p, Ts, substeps):
+    """Advance the plant over one sample with ``substeps`` RK4 steps (u and noise held)."""
+    h = Ts / substeps
+    J, b, K, R, L = p.J, p.b, p.K, p.R, p.L
+    fc, fs = p.friction_coulomb, p.friction_slope
+    amp, freq = dist.amplitude, dist.frequency
+    tanh, sin = math.tanh, math.sin
+
+    def f(t, w, i):
+        d = amp * sin(freq * t) + noise_k
+        return w, (K * i - b * w - fc * tanh(fs * w) + d) / J, (u - R * i - K * w) / L
+
+    x1, x2, x3 = theta, omega, current
+    tt = t0
+    for _ in range(substeps):
+        a1, a2, a3 = f(tt, x2, x3)
+        b1, b2, b3 = f(tt + h / 2, x2 + h / 2 * a2, x3 + h / 2 * a3)
+        c1, c2, c3 = f(tt + h / 2, x2 + h / 2 * b2, x3 + h / 2 * b3)
+        d1, d2, d3 = f(tt + h, x2 + h * c2, x3 + h * c3)
+        x1 += h / 6 * (a1 + 2 * b1 + 2 * c1 + d1)
+        x2 += h / 6 * (a2 + 2 * b2 + 2 * c2 + d2)
+        x3 += h / 6 * (a3 + 2 * b3 + 2 * c3 + d3)
+        tt += h
+    return x1, x2, x3
