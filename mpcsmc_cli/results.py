@@ -119,17 +119,50 @@ def provenance(seed: int, argv: list[str] | None = None) -> dict[str, Any]:
     }
 
 
+#: Files by which an existing folder is recognised as an earlier mpcsmc output
+#: (a run, a comparison or a report) that ``atomic_folder`` may replace.
+OUTPUT_MARKERS = ("metrics.json", "provenance.json", "comparison.json", "report.html", "index.html")
+
+
+def check_output_destination(dest: Path) -> None:
+    """Raise :class:`InputError` unless ``dest`` may be (re)written as an output folder.
+
+    Allowed: a path that does not exist, an empty folder, or a folder holding
+    one of :data:`OUTPUT_MARKERS` (an earlier output). Refused: an existing
+    file, or a non-empty folder mpcsmc did not write (``--out ~`` must not
+    delete a home folder).
+    """
+    dest = Path(dest)
+    if not dest.exists() and not dest.is_symlink():
+        return
+    if not dest.is_dir():
+        raise InputError(str(dest), None, None, "exists and is not a folder; refusing to replace it")
+    try:
+        empty = not any(dest.iterdir())
+    except OSError as exc:
+        raise InputError(str(dest), None, None, f"cannot read the existing output folder: {exc}") from None
+    if not empty and not any((dest / m).is_file() for m in OUTPUT_MARKERS):
+        raise InputError(str(dest), None, None,
+                         "is a non-empty folder that is not an mpcsmc output; refusing to replace it")
+
+
 @contextlib.contextmanager
 def atomic_folder(dest: Path) -> Iterator[Path]:
     """Yield a temporary folder next to ``dest``; on success rename it to ``dest``.
 
     On any exception (including KeyboardInterrupt) the temporary folder is
-    removed and ``dest`` is left as it was. An existing ``dest`` is replaced.
+    removed and ``dest`` is left as it was. An existing ``dest`` is replaced
+    only if :func:`check_output_destination` allows it (else InputError, before
+    anything is written); a parent that cannot be created is an InputError too.
     """
     dest = Path(dest)
+    check_output_destination(dest)
     parent = dest.parent if str(dest.parent) else Path(".")
-    parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.tmp-", dir=parent))
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.tmp-", dir=parent))
+    except OSError as exc:
+        raise InputError(str(dest), None, None, f"cannot create the output folder: {exc}") from None
     try:
         yield tmp
         if dest.exists():
