@@ -1,0 +1,273 @@
+"""An independent re-implementation of the paper's equations: the tests' reference.
+
+Written from issue 2 and /work/shared/paper-notes.md (and the paper, Kien 2025,
+section numbers below), WITHOUT importing ``mpcsmc_cli``: it mirrors the
+outside check that main must pass. Only numpy, scipy and (for the second
+independent QP solve) cvxpy are used. Everything is plain and deliberately
+unoptimised so that it is easy to read against the paper.
+
+Conventions (paper-notes):
+
+* state x = [θ, ω, i]; θ̇ = ω; ω̇ = (K i − b ω − f_nl(ω) + d)/J;
+  i̇ = (u − R i − K ω)/L; f_nl(v) = c tanh(a v)               (paper §2.1)
+* r(t) = Σ A_j sin(w_j t); e = r − θ                            (paper §2.2)
+* forward Euler, samples k = 0..N−1 at t_k = k Ts, N = T/Ts; u_k and d_k held
+  over [t_k, t_k + Ts); metrics over those samples               (notes item 6)
+* PID: u_k = Kp e_k + Ki Σ_{j≤k} e_j Ts + Kd (e_k − e_{k−1})/Ts, e_{−1} = e_0,
+  clipped to ±u_max                                               (notes item 7)
+* MPC (notes items 3-5, output tracking): minimise
+  Q0 Σ_{i=1..Np} (θ̂_{k+i} − r(t_k + i Ts))² + R Σ_{j<Nc} u_j²  s.t. |u_j| ≤ u_max,
+  x̂_{j+1} = A_d x̂_j + B_d v_j + c, v_j = u_{min(j, Nc−1)}, x̂_0 = x_k,
+  A_d = I + A(x_k) Ts, B_d = B Ts, c = Ts (f(x_k, 0, 0) − A(x_k) x_k); d unknown.
+* SMC (notes items 1-2, "error-derivatives" + "integral"):
+  s = λ1 e + λ2 ė + λ3 ë with ė = ṙ − ω and ë = r̈ − (K i − b ω − f_nl(ω))/J;
+  ∂ṡ/∂u = −λ3 K/(J L) < 0, so u_SMC = +k_n sat(s/η);
+  k_{n+1} = min(k_max, k_n + γ |s_n| Ts).
+* hybrid: u = sat(α u_MPC + (1 − α) u_SMC)                      (paper §3.3)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+# The paper's numbers (paper §2.1, §2.2, §3.1-3.3, §4.1), as plain floats.
+PAPER = {
+    "J": 0.01, "b": 0.1, "K": 0.01, "R": 1.0, "L": 0.5, "fc": 0.2, "fa": 5.0,
+    "u_max": 24.0,
+    "ref_amp": (10.0, 5.0), "ref_freq": (0.5, 1.2),
+    "d_amp": 0.5, "d_freq": 3.0,
+    "Ts": 0.01, "T": 10.0,
+    "Np": 20, "Nc": 10, "Q0": 100.0, "Rw": 0.1,
+    "lam": (5.0, 3.0, 1.0), "eta": 0.5, "gamma": 2.5, "k0": 15.0, "k_max": 50.0,
+    "alpha": 0.7,
+    "kp": 50.0, "ki": 20.0, "kd": 5.0,
+}
+
+
+def params(**changes) -> dict:
+    """The paper's parameters with some replaced (``params(K=0.5)``)."""
+    P = dict(PAPER)
+    for key, value in changes.items():
+        if key not in P:
+            raise KeyError(key)
+        P[key] = value
+    return P
+
+
+# --- plant -----------------------------------------------------------------
+
+
+def f_nl(v, P):
+    return P["fc"] * np.tanh(P["fa"] * v)
+
+
+def f(x, u, d, P) -> np.ndarray:
+    """ẋ of the nonlinear motor (paper §2.1)."""
+    th, w, i = x
+    return np.array([
+        w,
+        (P["K"] * i - P["b"] * w - P["fc"] * math.tanh(P["fa"] * w) + d) / P["J"],
+        (u - P["R"] * i - P["K"] * w) / P["L"],
+    ])
+
+
+def A_of(x, P) -> np.ndarray:
+    """Jacobian ∂f/∂x, derived by hand: d/dω of c tanh(a ω) = c a / cosh²(a ω)."""
+    w = x[1]
+    slope = P["fc"] * P["fa"] / math.cosh(P["fa"] * w) ** 2
+    return np.array([
+        [0.0, 1.0, 0.0],
+        [0.0, -(P["b"] + slope) / P["J"], P["K"] / P["J"]],
+        [0.0, -P["K"] / P["L"], -P["R"] / P["L"]],
+    ])
+
+
+def B_of(P) -> np.ndarray:
+    return np.array([0.0, 0.0, 1.0 / P["L"]])
+
+
+# --- signals ---------------------------------------------------------------
+
+
+def ref(t, P):
+    """r, ṙ, r̈ at time(s) t."""
+    t = np.asarray(t, dtype=float)
+    r = sum(a * np.sin(w * t) for a, w in zip(P["ref_amp"], P["ref_freq"]))
+    rd = sum(a * w * np.cos(w * t) for a, w in zip(P["ref_amp"], P["ref_freq"]))
+    rdd = sum(-a * w * w * np.sin(w * t) for a, w in zip(P["ref_amp"], P["ref_freq"]))
+    return r, rd, rdd
+
+
+def dist(t, P):
+    """The deterministic disturbance 0.5 sin(3t) (noise off)."""
+    return P["d_amp"] * math.sin(P["d_freq"] * t)
+
+
+def n_samples(P) -> int:
+    return int(round(P["T"] / P["Ts"]))
+
+
+# --- metrics ---------------------------------------------------------------
+
+
+def metrics(t, e, Ts) -> dict:
+    """ISE, IAE, ITAE as the paper's sums (paper §4.1)."""
+    t = np.asarray(t)
+    e = np.asarray(e)
+    return {
+        "ISE": float(sum(ek * ek * Ts for ek in e)),
+        "IAE": float(sum(abs(ek) * Ts for ek in e)),
+        "ITAE": float(sum(tk * abs(ek) * Ts for tk, ek in zip(t, e))),
+    }
+
+
+# --- MPC QP ----------------------------------------------------------------
+
+
+def mpc_problem(x, tk, P):
+    """The affine predictions θ̂ = F + G U (rows i = 1..Np) and the targets.
+
+    Built by simulating the affine prediction model itself: once with U = 0
+    (F) and once per unit move (columns of G). No closed-form Markov algebra.
+    """
+    Ts, Np, Nc = P["Ts"], P["Np"], P["Nc"]
+    x = np.asarray(x, dtype=float)
+    A = A_of(x, P)
+    Ad = np.eye(3) + A * Ts
+    Bd = B_of(P) * Ts
+    c = Ts * (f(x, 0.0, 0.0, P) - A @ x)
+
+    def predict(U):
+        xs, out = x.copy(), []
+        for j in range(Np):
+            v = U[min(j, Nc - 1)]
+            xs = Ad @ xs + Bd * v + c
+            out.append(xs[0])
+        return np.array(out)
+
+    F = predict(np.zeros(Nc))
+    G = np.column_stack([predict(np.eye(Nc)[j]) - F for j in range(Nc)])
+    r_future, _, _ = ref(tk + Ts * np.arange(1, Np + 1), P)
+    return F, G, r_future
+
+
+def mpc_solve(x, tk, P) -> np.ndarray:
+    """The optimal moves by bounded-variable least squares (exact active set).
+
+    Q0 ||F + G U − r||² + R ||U||² = || [√Q0 G; √R I] U − [√Q0 (r − F); 0] ||².
+    """
+    F, G, r_future = mpc_problem(x, tk, P)
+    Nc = P["Nc"]
+    A_ls = np.vstack([math.sqrt(P["Q0"]) * G, math.sqrt(P["Rw"]) * np.eye(Nc)])
+    b_ls = np.concatenate([math.sqrt(P["Q0"]) * (r_future - F), np.zeros(Nc)])
+    U, *_ = np.linalg.lstsq(A_ls, b_ls, rcond=None)
+    if np.all(np.abs(U) <= P["u_max"]):
+        return U
+    res = lsq_linear(A_ls, b_ls, bounds=(-P["u_max"], P["u_max"]), method="bvls", tol=1e-13)
+    return res.x
+
+
+def mpc_cost(U, x, tk, P) -> float:
+    F, G, r_future = mpc_problem(x, tk, P)
+    err = F + G @ U - r_future
+    return float(P["Q0"] * err @ err + P["Rw"] * U @ U)
+
+
+def mpc_solve_cvxpy(x, tk, P) -> np.ndarray:
+    """The same QP written with explicit state variables in CVXPY (Clarabel)."""
+    import cvxpy as cp
+
+    Ts, Np, Nc = P["Ts"], P["Np"], P["Nc"]
+    x = np.asarray(x, dtype=float)
+    A = A_of(x, P)
+    Ad = np.eye(3) + A * Ts
+    Bd = B_of(P) * Ts
+    c = Ts * (f(x, 0.0, 0.0, P) - A @ x)
+    r_future, _, _ = ref(tk + Ts * np.arange(1, Np + 1), P)
+    U = cp.Variable(Nc)
+    X = cp.Variable((3, Np + 1))
+    cons = [X[:, 0] == x, cp.abs(U) <= P["u_max"]]
+    cons += [X[:, j + 1] == Ad @ X[:, j] + Bd * U[min(j, Nc - 1)] + c for j in range(Np)]
+    cost = P["Q0"] * cp.sum_squares(X[0, 1:] - r_future) + P["Rw"] * cp.sum_squares(U)
+    prob = cp.Problem(cp.Minimize(cost), cons)
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+    assert prob.status == cp.OPTIMAL, prob.status
+    return np.array(U.value)
+
+
+# --- SMC -------------------------------------------------------------------
+
+
+def surface(x, tk, P) -> float:
+    """s = λ1 e + λ2 ė + λ3 ë, ë from the model without d (notes item 1)."""
+    th, w, i = x
+    r, rd, rdd = ref(tk, P)
+    l1, l2, l3 = P["lam"]
+    e = r - th
+    ed = rd - w
+    edd = rdd - (P["K"] * i - P["b"] * w - P["fc"] * math.tanh(P["fa"] * w)) / P["J"]
+    return float(l1 * e + l2 * ed + l3 * edd)
+
+
+def clip(u, u_max):
+    return max(-u_max, min(u_max, u))
+
+
+# --- closed loops ----------------------------------------------------------
+
+
+def run(controller: str, P: dict) -> dict:
+    """Euler closed loop with the deterministic disturbance; returns arrays and metrics.
+
+    controller: ``open-loop``, ``pid``, ``mpc`` or ``hybrid``.
+    """
+    Ts, N = P["Ts"], n_samples(P)
+    x = np.zeros(3)
+    t_log, e_log, u_log, um_log, k_log, X_log = [], [], [], [], [], []
+    integral, e_prev = 0.0, None
+    gain = P["k0"]
+    for k in range(N):
+        tk = k * Ts
+        r, _, _ = ref(tk, P)
+        e = float(r - x[0])
+        um, kk = math.nan, math.nan
+        if controller == "open-loop":
+            u = 0.0
+        elif controller == "pid":
+            integral += e * Ts
+            de = 0.0 if e_prev is None else (e - e_prev) / Ts
+            e_prev = e
+            u = clip(P["kp"] * e + P["ki"] * integral + P["kd"] * de, P["u_max"])
+        elif controller == "mpc":
+            um = float(mpc_solve(x, tk, P)[0])
+            u = clip(um, P["u_max"])
+        elif controller == "hybrid":
+            um = float(mpc_solve(x, tk, P)[0])
+            s = surface(x, tk, P)
+            z = s / P["eta"]
+            us = gain * max(-1.0, min(1.0, z))
+            kk = gain
+            gain = min(P["k_max"], gain + P["gamma"] * abs(s) * Ts)
+            u = clip(P["alpha"] * um + (1 - P["alpha"]) * us, P["u_max"])
+        else:
+            raise ValueError(controller)
+        t_log.append(tk)
+        e_log.append(e)
+        u_log.append(u)
+        um_log.append(um)
+        k_log.append(kk)
+        X_log.append(x.copy())
+        x = x + Ts * f(x, u, dist(tk, P), P)
+    out = {"t": np.array(t_log), "e": np.array(e_log), "u": np.array(u_log),
+           "u_mpc": np.array(um_log), "k": np.array(k_log), "x": np.array(X_log)}
+    out["metrics"] = metrics(out["t"], out["e"], Ts)
+    return out
+
+
+def steady_speed_residual(w, u, P, d=0.0):
+    """Torque balance at ω̇ = i̇ = 0: i = (u − K ω)/R and K i − b ω − f_nl(ω) + d = 0."""
+    i = (u - P["K"] * w) / P["R"]
+    return P["K"] * i - P["b"] * w - P["fc"] * math.tanh(P["fa"] * w) + d
