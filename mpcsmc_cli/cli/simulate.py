@@ -31,7 +31,10 @@ def simulate(
 
         raise InputError("--seed", "seed", seed, "must be >= 0")
     sc = load(scenario, set_)
-    from mpcsmc_cli.results import dumps_json, save_result
+    from mpcsmc_cli.results import check_output_destination, dumps_json, save_result
+
+    if out is not None:
+        check_output_destination(out)  # refuse a bad --out before the run, not after it
     from mpcsmc_cli.simulation import simulate as run
 
     with progress_bar(f"{sc.name} / {controller}", enabled=sc.n_steps >= 20000) as bar:
