@@ -23,14 +23,14 @@ def simulate(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Run a scenario with one controller and print its metrics."""
-    from mpcsmc_cli.controllers import make_controller
-
-    make_controller(controller)  # validates the name before any work
     if seed is not None and seed < 0:
         from mpcsmc_cli.errors import InputError
 
         raise InputError("--seed", "seed", seed, "must be >= 0")
-    sc = load(scenario, set_)
+    sc = load(scenario, set_)  # pure Python: a bad scenario is reported before numpy/scipy load
+    from mpcsmc_cli.controllers import make_controller
+
+    make_controller(controller)  # validates the name before any work
     from mpcsmc_cli.results import check_output_destination, dumps_json, save_result
 
     if out is not None:
