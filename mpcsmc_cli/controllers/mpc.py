@@ -32,10 +32,11 @@ and the hybrid applies its SMC part alone. Every fallback is counted.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
-from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dposv as _dposv
 
 from mpcsmc_cli.controllers.base import StepOutput, saturate
 from mpcsmc_cli.plant import euler_discretize, friction, input_matrix, linearize
@@ -137,59 +138,211 @@ class CondensedQP:
         return H, g, Gw, err
 
 
-def solve_box_qp(H: np.ndarray, g: np.ndarray, lb: float, ub: float, max_iter: int = 50, tol: float = 1e-9):
-    """Exact minimiser of ½ xᵀ H x + gᵀ x subject to lb ≤ x ≤ ub (H positive definite).
+class FastCondensedQP:
+    """The same ½ Uᵀ H U + gᵀ U as :class:`CondensedQP`, built from scalars for this plant.
 
-    The unconstrained minimiser when it is inside the box; otherwise the
-    primal-dual active-set method (Hintermüller, Ito & Kunisch 2002), whose
-    result is accepted only if it satisfies the KKT conditions.
+    It uses the motor's structure: θ_{m+1} = θ_m + Ts ω_m, and (ω, i) evolve by
+    the 2×2 block M of A_d, whose powers follow from Cayley-Hamilton as
+    M^m = a_m M + b_m I with a_{m+1} = tr(M) a_m + b_m, b_{m+1} = −det(M) a_m
+    (a_0 = 0, b_0 = 1). Every prediction quantity (free response, Markov
+    parameters A_d^m B_d and their partial sums) is then a fixed linear
+    combination of the sequences 1, a, b and their first and second partial
+    sums, so one small matrix product and two gathers give G and the free
+    response. Only M[0,0] (the damping, through the friction slope) and the
+    affine term c = (0, c1, 0) change between samples. Tests check it against
+    the generic :class:`CondensedQP` at many states.
+    """
+
+    # basis rows: 0: 1, 1: a, 2: b, 3: A1, 4: B1, 5: A2, 6: B2 (A1_i = Σ_{m<i} a_m, A2_i = Σ_{m<i} A1_m)
+    def __init__(self, scenario: Scenario):
+        p, m, Ts = scenario.plant, scenario.mpc, scenario.simulation.Ts
+        Np, Nc = m.Np, m.Nc
+        self.Np, self.Nc, self.Ts = Np, Nc, Ts
+        self.p = p
+        self.online = m.linearization == "online"
+        self.m01 = Ts * p.K / p.J
+        self.m10 = -Ts * p.K / p.L
+        self.m11 = 1.0 - Ts * p.R / p.L
+        self.beta = Ts / p.L
+        w = state_weights(m)
+        rows = np.flatnonzero(w > 0)
+        self.wcol = np.repeat(w[rows], Np)[:, None]
+        self.R2 = 2.0 * m.R * np.eye(Nc)
+        self.ncol = Np + 3  # columns i = 0..Np+1 and a final zero column
+        self._basis = np.zeros((7, self.ncol))
+        self._basis[0, : Np + 2] = 1.0
+        # Z = coef @ basis has rows 0-2: free θ, ω, i at i; 3-5: h_θ, h_ω, h_i at m; 6-8: S_θ, S_ω, S_i
+        # where S_q = Σ_{m≤q} h_m sits at column q+1.
+        self._coef = np.zeros((9, 7))
+        zero = self.ncol - 1
+        idx = _move_index(Np, Nc)  # into [h_0..h_{Np-1}, 0, S_0..S_{Np-1}]
+        flat_G, flat_F = [], []
+        for c in rows:
+            col = np.where(idx < Np, idx, np.where(idx == Np, zero, idx - Np))  # S_q at column q+1
+            row = np.where(idx < Np, 3 + c, np.where(idx == Np, 0, 6 + c))
+            flat_G.append(row * self.ncol + col)
+            flat_F.append(c * self.ncol + np.arange(1, Np + 1))
+        self.flat_G = np.concatenate(flat_G)
+        self.flat_F = np.concatenate(flat_F)
+        self.rows = rows
+
+    def build(self, x0, xref) -> tuple[np.ndarray, np.ndarray]:
+        """(H, g) at the measured state x0 = (θ, ω, i) for targets xref (Np, 3)."""
+        p, Ts, Np = self.p, self.Ts, self.Np
+        theta0, omega0, i0 = x0
+        if self.online:
+            th = math.tanh(p.friction_slope * omega0)
+            slope = p.friction_coulomb * p.friction_slope * (1.0 - th * th)
+            m00 = 1.0 - Ts * (p.b + slope) / p.J
+            c1 = Ts * (slope * omega0 - p.friction_coulomb * th) / p.J
+        else:
+            m00 = 1.0 - Ts * p.b / p.J
+            c1 = 0.0
+        m01, m10, m11, beta = self.m01, self.m10, self.m11, self.beta
+        tr = m00 + m11
+        det = m00 * m11 - m01 * m10
+        a = [0.0] * (Np + 2)
+        b = [0.0] * (Np + 2)
+        b[0] = 1.0
+        am, bm = 0.0, 1.0
+        for j in range(1, Np + 2):
+            am, bm = tr * am + bm, -det * am
+            a[j] = am
+            b[j] = bm
+        B = self._basis
+        B[1:3, : Np + 2] = (a, b)
+        np.add.accumulate(B[1:3, : Np + 1], axis=1, out=B[3:5, 1 : Np + 2])
+        np.add.accumulate(B[3:5, : Np + 1], axis=1, out=B[5:7, 1 : Np + 2])
+        C = self._coef
+        mv0 = m00 * omega0 + m01 * i0
+        mv1 = m10 * omega0 + m11 * i0
+        mc0 = m00 * c1
+        mc1 = m10 * c1
+        # free response
+        C[0] = (theta0, 0.0, 0.0, Ts * mv0, Ts * omega0, Ts * mc0, Ts * c1)
+        C[1] = (0.0, mv0, omega0, mc0, c1, 0.0, 0.0)
+        C[2] = (0.0, mv1, i0, mc1, 0.0, 0.0, 0.0)
+        # Markov parameters h_m = A_d^m B_d and partial sums S_q (at column q+1)
+        bm01, bm11 = beta * m01, beta * m11
+        C[3] = (0.0, 0.0, 0.0, Ts * bm01, 0.0, 0.0, 0.0)
+        C[4] = (0.0, bm01, 0.0, 0.0, 0.0, 0.0, 0.0)
+        C[5] = (0.0, bm11, beta, 0.0, 0.0, 0.0, 0.0)
+        C[6] = (0.0, 0.0, 0.0, 0.0, 0.0, Ts * bm01, 0.0)
+        C[7] = (0.0, 0.0, 0.0, bm01, 0.0, 0.0, 0.0)
+        C[8] = (0.0, 0.0, 0.0, bm11, beta, 0.0, 0.0)
+        Z = (C @ B).ravel()
+        G = Z[self.flat_G].reshape(-1, self.Nc)
+        err = Z[self.flat_F] - xref.T[self.rows].ravel()
+        WG = G * self.wcol
+        H = 2.0 * (G.T @ WG) + self.R2
+        g = 2.0 * (WG.T @ err)
+        return H, g
+
+
+def solve_box_qp(H: np.ndarray, g: np.ndarray, bound: float, max_iter: int = 8,
+                 warm: np.ndarray | None = None) -> tuple[np.ndarray | None, int, np.ndarray | None]:
+    """Exact minimiser of ½ xᵀ H x + gᵀ x subject to |x_j| ≤ bound (H positive definite).
+
+    1. Without a warm start: the unconstrained minimiser, returned when it lies
+       in the box (it then satisfies the KKT conditions exactly).
+    2. The primal-dual active-set method (Hintermüller, Ito & Kunisch, SIAM J.
+       Optim. 13(3):865-888, 2002) from the warm start (e.g. the previous
+       sample's active bounds, shifted) or from the bounds the unconstrained
+       minimiser violates. It stops when the predicted active set repeats,
+       which is exactly the KKT conditions: the free variables solve
+       H_FF x_F = −g_F − H_FA x_A and lie in the box, and the multipliers
+       λ = −(H x + g) of the active bounds have the right sign (λ ≥ 0 at +bound,
+       ≤ 0 at −bound).
+    3. If it does not repeat within ``max_iter`` (it can cycle when H is not an
+       M-matrix), the primal active-set method (:func:`_primal_active_set`)
+       from the last iterate clipped to the box, which terminates for strictly
+       convex QPs.
 
     Returns
     -------
     x : ndarray or None
-        None when the method did not reach a KKT point within ``max_iter``.
+        None only if every method failed (a singular H).
     iterations : int
+        Active-set iterations (0: the unconstrained minimiser was optimal).
+    state : ndarray or None
+        +1 / −1 where x is at ±bound, 0 where it is free (a warm start for the next solve).
     """
-    L = np.linalg.cholesky(H)
-    x = _chol_solve(L, -g)
-    if x.min() >= lb and x.max() <= ub:
-        return x, 0
-    n = len(g)
-    lam = np.zeros(n)  # H x + g + lam = 0: lam > 0 at the upper bound, < 0 at the lower
-    upper_prev = lower_prev = None
-    scale = float(np.max(np.diag(H)))
+    if warm is None:
+        _, x, info = _dposv(H, -g)
+        if info != 0:
+            return None, 0, None
+        state = (x > bound).astype(float) - (x < -bound)
+        if not state.any():
+            return x, 0, state
+    else:
+        state = warm
     for it in range(1, max_iter + 1):
-        upper = lam + scale * (x - ub) > 0
-        lower = lam + scale * (x - lb) < 0
-        if upper_prev is not None and np.array_equal(upper, upper_prev) and np.array_equal(lower, lower_prev):
-            break
-        upper_prev, lower_prev = upper, lower
-        free = ~(upper | lower)
-        x = np.where(upper, ub, np.where(lower, lb, 0.0))
-        if free.any():
-            Hf = H[np.ix_(free, free)]
-            rhs = -g[free] - H[np.ix_(free, ~free)] @ x[~free]
-            x[free] = np.linalg.solve(Hf, rhs)
+        free = state == 0.0
+        x = state * bound
+        if free.all():
+            _, x, info = _dposv(H, -g)
+            if info != 0:
+                return None, it, None
+        elif free.any():
+            Hf = H[free]
+            _, xf, info = _dposv(Hf[:, free], -g[free] - Hf @ x)
+            if info != 0:
+                return None, it, None
+            x[free] = xf
         lam = -(H @ x + g)
         lam[free] = 0.0
-    grad = H @ x + g
-    gtol = tol * max(1.0, float(np.abs(g).max()))
-    feasible = x.min() >= lb - 1e-12 and x.max() <= ub + 1e-12
-    at_ub = x >= ub - 1e-12
-    at_lb = x <= lb + 1e-12
-    inside = ~(at_ub | at_lb)
-    kkt = (
-        feasible
-        and np.all(np.abs(grad[inside]) <= gtol)
-        and np.all(grad[at_ub] <= gtol)
-        and np.all(grad[at_lb] >= -gtol)
-    )
-    return (np.clip(x, lb, ub) if kkt else None), it
+        new_state = (lam + x > bound).astype(float) - (lam + x < -bound)
+        if (new_state == state).all():
+            return x, it, state
+        state = new_state
+    return _primal_active_set(H, g, bound, np.clip(x, -bound, bound))
 
 
-def _chol_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
-    y = solve_triangular(L, b, lower=True, check_finite=False)
-    return solve_triangular(L.T, y, lower=False, check_finite=False)
+def _primal_active_set(H: np.ndarray, g: np.ndarray, bound: float, x: np.ndarray, max_iter: int = 200):
+    """Primal active-set method for the box QP from a feasible x (Nocedal & Wright, Alg. 16.3).
+
+    Finite for a strictly convex QP: every step either reaches the minimiser on
+    the current working set or adds a blocking bound; a bound whose multiplier
+    has the wrong sign is dropped only at such a minimiser.
+    """
+    n = len(g)
+    state = np.where(x >= bound, 1.0, np.where(x <= -bound, -1.0, 0.0))
+    for it in range(1, max_iter + 1):
+        free = state == 0.0
+        target = x.copy()
+        if free.any():
+            Hf = H[free]
+            fixed = ~free
+            _, xf, info = _dposv(Hf[:, free], -g[free] - Hf[:, fixed] @ x[fixed])
+            if info != 0:
+                return None, it, None
+            target[free] = xf
+        p = target - x
+        if np.abs(p).max() <= 1e-13 * max(1.0, bound):
+            lam = -(H @ x + g) * state  # ≥ 0 where the bound is rightly active
+            lam[free] = np.inf
+            j = int(np.argmin(lam))
+            if lam[j] >= -1e-12 * max(1.0, float(np.abs(g).max())):
+                return x, it, state
+            state[j] = 0.0
+            continue
+        alpha, block = 1.0, -1
+        for i in np.flatnonzero(free & (p != 0)):
+            lim = (bound - x[i]) / p[i] if p[i] > 0 else (-bound - x[i]) / p[i]
+            if lim < alpha:
+                alpha, block = lim, i
+        x = x + alpha * p
+        if block >= 0:
+            x[block] = bound if p[block] > 0 else -bound
+            state[block] = 1.0 if p[block] > 0 else -1.0
+    return None, max_iter, None
+
+
+CLARABEL_TIGHT = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10}
+"""Clarabel tolerances of the CVXPY solve. With Clarabel's defaults (1e-8) the
+moves differ from the exact optimum by up to several mV here (late moves barely
+change the cost, so the Hessian is ill-conditioned), and the closed loop
+amplifies that; at 1e-12 they agree with the exact solve to about 1e-7 V."""
 
 
 class CvxpyMPC:
@@ -228,7 +381,7 @@ class CvxpyMPC:
         self.x0.value = np.asarray(x0, dtype=float)
         self.ref.value = np.asarray(xref)[:, self.rows].T
         try:
-            self.problem.solve(solver=cp.CLARABEL)
+            self.problem.solve(solver=cp.CLARABEL, **CLARABEL_TIGHT)
         except cp.error.SolverError:
             return None, "solver_error"
         status = self.problem.status
@@ -249,7 +402,8 @@ class MPCCore:
         self.targets = reference_targets(reference, self.p)
         self.weights = state_weights(m)
         self.Bd = input_matrix(self.p) * self.Ts
-        self.qp = CondensedQP(m.Np, m.Nc, self.weights, m.R)
+        self.qp = FastCondensedQP(scenario)
+        self._warm: np.ndarray | None = None
         self._cvx: CvxpyMPC | None = None
         if m.solver == "cvxpy":
             self._cvx = self.cvxpy_problem()
@@ -274,17 +428,23 @@ class MPCCore:
 
     def solve_moves(self, k: int, x) -> np.ndarray | None:
         """The optimal moves U at sample k (None if the solve failed)."""
-        x0 = np.array(x, dtype=float)
-        Ad, Bd, c = self.model(x0)
         xref = self.targets[k + 1 : k + 1 + self.m.Np]
         if self.m.solver == "cvxpy":
+            x0 = np.array(x, dtype=float)
+            Ad, Bd, c = self.model(x0)
             U, _status = self._cvx.solve(Ad, c, x0, xref)
             return U
-        H, g, _, _ = self.qp.build(Ad, Bd, c, x0, xref)
-        U, _ = solve_box_qp(H, g, -self.u_max, self.u_max)
+        H, g = self.qp.build(x, xref)
+        # warm start: the previous sample's active bounds, shifted by one move
+        U, _, state = solve_box_qp(H, g, self.u_max, warm=self._warm)
         if U is None:
             self.active_set_fallbacks += 1
+            self._warm = None
+            x0 = np.array(x, dtype=float)
+            Ad, Bd, c = self.model(x0)
             U, _status = self.cvxpy_problem().solve(Ad, c, x0, xref)
+            return U
+        self._warm = np.concatenate((state[1:], state[-1:])) if state.any() else None
         return U
 
     def step(self, k: int, x) -> tuple[float | None, bool, float]:
