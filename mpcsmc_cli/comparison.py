@@ -203,9 +203,11 @@ def check_jobs(jobs: int | None) -> int:
 
 
 def _t975(dof: int) -> float:
-    from scipy.stats import t as student_t
+    """The 97.5 % quantile of Student's t with ``dof`` degrees of freedom."""
+    # scipy.special, not scipy.stats: the latter costs ~1.4 s to import.
+    from scipy.special import stdtrit
 
-    return float(student_t.ppf(0.975, dof))
+    return float(stdtrit(dof, 0.975))
 
 
 def mean_ci95(values: Sequence[float | None]) -> dict[str, Any]:
@@ -288,6 +290,15 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _preload(controllers: Sequence[str]) -> None:
+    """Import the simulation and controller modules once in the parent, so forked workers inherit them."""
+    import mpcsmc_cli.simulation  # noqa: F401
+    from mpcsmc_cli.controllers import make_controller
+
+    for name in controllers:
+        make_controller(name)
+
+
 def _run_one(scenario: Scenario, controller: str, seed: int, overrides: list[str]) -> SimResult:
     from mpcsmc_cli.simulation import simulate
 
@@ -355,6 +366,7 @@ def run_all(
     else:
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
+        _preload(controllers)
         executor = ProcessPoolExecutor(max_workers=min(jobs, total), initializer=_worker_init)
         try:
             futures = {}

@@ -1,1 +1,194 @@
-"""``mpcsmc compare``: not built yet (see the issue tracker)."""
+"""``mpcsmc compare``: controllers side by side over seeds, against a baseline and the paper.
+
+The numerics live in :mod:`mpcsmc_cli.comparison`; this module parses, calls
+it and prints (a rich table, or ``--json``).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
+
+DEFAULT_SEEDS = 10
+TABLE_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u", "peak_abs_u", "mpc_fallbacks")
+
+
+@app.command()
+@handle_errors
+def compare(
+    scenario: str = typer.Argument("paper", help=SCENARIO_HELP),
+    baseline: str = typer.Option("pid", "--baseline", "-b", help="Controller the relative changes are against."),
+    controllers: str = typer.Option(
+        "hybrid,mpc,smc,pid,open-loop", "--controllers",
+        help="Comma-separated controllers; the baseline and open-loop are always added.",
+    ),
+    seeds: Optional[int] = typer.Option(
+        None, "--seeds", help=f"Number of seeds N: runs seeds 0..N-1 (default {DEFAULT_SEEDS}). "
+        "Seed s gives every controller the same disturbance noise.",
+    ),
+    seed_list: Optional[str] = typer.Option(None, "--seed-list", help="Explicit seeds, e.g. 1,2,3 (instead of --seeds)."),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
+    jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="Worker processes (default: the number of cores)."),
+    no_bound: bool = typer.Option(False, "--no-bound", help="Skip the preview-optimal bound (no bound ratios)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Save the comparison and every run to this folder."),
+) -> None:
+    """Compare controllers over seeds: mean, 95 % CI, change vs baseline, winners, the paper's table."""
+    from mpcsmc_cli.comparison import (
+        check_jobs, parse_name_list, resolve_controllers, run_comparison, save_comparison, seeds_from_options,
+    )
+    from mpcsmc_cli.errors import InputError
+
+    names = resolve_controllers(parse_name_list(controllers), baseline)  # validate before any work
+    seed_values = seeds_from_options(seeds, seed_list, default=DEFAULT_SEEDS)
+    n_jobs = check_jobs(jobs)
+    if out is not None and out.exists() and not out.is_dir():
+        raise InputError("--out", None, str(out), "exists and is not a folder")
+    sc = load(scenario, set_)
+
+    label = f"{sc.name}: {len(names)} controllers x {len(seed_values)} seeds"
+    with progress_bar(label) as bar:
+        task = bar.add_task(label, total=None)
+        payload = run_comparison(
+            sc, names, baseline, seed_values, jobs=n_jobs, overrides=list(set_ or []),
+            progress=lambda done, total: bar.update(task, completed=done, total=total),
+            with_bound=not no_bound,
+        )
+    if out is not None:
+        save_comparison(payload, payload.results, out, argv=sys.argv)
+    if as_json:
+        from mpcsmc_cli.results import dumps_json
+
+        sys.stdout.write(dumps_json(dict(payload)))
+    else:
+        print_comparison(payload, out)
+    for flag in payload["flags"]:
+        if flag["kind"] == "diverged":
+            print(f"mpcsmc: warning: {flag['controller']} seed {flag['seed']} diverged: {flag['detail']}",
+                  file=sys.stderr)
+
+
+SHORT_LABELS = {
+    "ISE": "ISE", "IAE": "IAE", "ITAE": "ITAE", "peak_abs_e": "peak |e|", "int_u2": "∫u² dt",
+    "TV_u": "TV(u)", "peak_abs_u": "peak |u|", "mpc_fallbacks": "fallbacks",
+}
+
+
+def _num(v) -> str:
+    return "-" if v is None else f"{v:.4g}"
+
+
+def _mean_ci(m: dict) -> str:
+    if m["mean"] is None:
+        return "-"
+    if m["ci95"] is None:
+        return _num(m["mean"])
+    return f"{m['mean']:.4g} ± {_half(m['ci95'])}"
+
+
+def _half(ci) -> str:
+    """Half-width of an interval to two significant digits, without an exponent."""
+    return f"{float(f'{0.5 * (ci[1] - ci[0]):.2g}'):g}"
+
+
+def _pct(v, ci=None) -> str:
+    if v is None:
+        return "-"
+    if ci is None:
+        return f"{v:+.1f} %"
+    return f"{v:+.1f} ± {_half(ci)} %"
+
+
+def print_comparison(payload: dict, out: Path | None) -> None:
+    """The comparison as rich tables on stdout."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    seeds = payload["seeds"]
+    seed_text = f"seeds {seeds[0]}..{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else \
+        "seeds " + ",".join(map(str, seeds))
+    rows = {r["controller"]: r for r in payload["rows"]}
+    winners = payload["winners"]
+    console.print(f"[bold]{payload['scenario']}[/bold]: {len(rows)} controllers, {len(seeds)} {seed_text} "
+                  f"(same disturbance per seed); mean ± 95 % CI half-width; * best (lower is better)",
+                  highlight=False)
+    for title, names in (("tracking", TABLE_METRICS[:4]), ("control effort", TABLE_METRICS[4:])):
+        table = Table(title=title)
+        table.add_column("controller")
+        for name in names:
+            table.add_column(SHORT_LABELS[name], justify="right")
+        for c, row in rows.items():
+            cells = []
+            for name in names:
+                cell = _mean_ci(row["metrics"][name])
+                cells.append(f"[bold]{cell} *[/bold]" if c in winners.get(name, []) else cell)
+            table.add_row(c + (" (baseline)" if c == payload["baseline"] else ""), *cells)
+        console.print(table)
+
+    rel_names = ("ISE", "IAE", "ITAE", "int_u2")
+    rel = Table(title=f"change against {payload['baseline']}: 100 (c - b)/b of the means ± paired 95 % CI")
+    rel.add_column("controller")
+    for name in rel_names:
+        rel.add_column(SHORT_LABELS[name], justify="right")
+    for c in rows:
+        if c == payload["baseline"]:
+            continue
+        rel.add_row(c, *(_pct(payload["relative"][c][n], payload["relative_ci95"][c][n]) for n in rel_names))
+    console.print(rel)
+
+    if payload["bound_ratio"] is not None:
+        b = payload["bound"]
+        bt = Table(title=f"ratio to the preview-optimal bound (ISE {_num(b.get('ISE'))}, IAE {_num(b.get('IAE'))}, "
+                         f"ITAE {_num(b.get('ITAE'))})")
+        bt.add_column("controller")
+        for name in ("ISE", "IAE", "ITAE"):
+            bt.add_column(name, justify="right")
+        for c, ratios in payload["bound_ratio"].items():
+            bt.add_row(c, *(_num(ratios[n]) for n in ("ISE", "IAE", "ITAE")))
+        console.print(bt)
+    else:
+        console.print(f"bound ratio: not available ({payload['bound_note']})")
+
+    paper = payload.get("paper")
+    if paper:
+        pt = Table(title=f"the paper's table against this run ({paper['tolerance']})")
+        pt.add_column("quantity")
+        pt.add_column("paper", justify="right")
+        pt.add_column("reproduced ± 95 % CI", justify="right")
+        pt.add_column("deviation", justify="right")
+        pt.add_column("reproduced?")
+        for e in paper["entries"]:
+            paper_v = ("≈ " if e.get("paper_approximate") else "") + f"{e['paper']:g}"
+            if e["ours"] is None:
+                ours = "-"
+            else:
+                ours = f"{e['ours']:.4g}" + (f" ± {_half(e['ci95'])}" if e["ci95"] else "")
+            if e["kind"] == "value":
+                dev = "-" if e["deviation_percent"] is None else f"{e['deviation_percent']:+.1f} %"
+            else:
+                dev = "-" if e["deviation_pp"] is None else f"{e['deviation_pp']:+.1f} pp"
+            verdict = {True: "[green]yes[/green]", False: "[red]no[/red]", None: "-"}[e["reproduced"]]
+            pt.add_row(e["quantity"], paper_v, ours, dev, verdict)
+        console.print(pt)
+        reasons = []
+        for e in paper["entries"]:
+            if e["reason"] and e["reason"] not in reasons:
+                reasons.append(e["reason"])
+        for text in reasons:
+            console.print(f"- not reproduced because: {text}", highlight=False)
+        for note in paper["notes"]:
+            console.print(f"- {note}", highlight=False)
+
+    worse = [f for f in payload["flags"] if f["kind"] == "worse_than_open_loop"]
+    if worse:
+        console.print("[bold]worse than the unpowered motor (open-loop, u = 0):[/bold]")
+        for f in worse:
+            console.print(f"  ! {f['detail']}", highlight=False)
+    if out is not None:
+        console.print(f"saved to {out}")
