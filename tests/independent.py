@@ -15,7 +15,7 @@ Conventions (paper-notes):
   over [t_k, t_k + Ts); metrics over those samples               (notes item 6)
 * PID: u_k = Kp e_k + Ki Σ_{j≤k} e_j Ts + Kd (e_k − e_{k−1})/Ts, e_{−1} = e_0,
   clipped to ±u_max                                               (notes item 7)
-* MPC (notes items 3-5, output tracking): minimise
+* MPC (notes items 3-5, output tracking; state tracking in :func:`targets`): minimise
   Q0 Σ_{i=1..Np} (θ̂_{k+i} − r(t_k + i Ts))² + R Σ_{j<Nc} u_j²  s.t. |u_j| ≤ u_max,
   x̂_{j+1} = A_d x̂_j + B_d v_j + c, v_j = u_{min(j, Nc−1)}, x̂_0 = x_k,
   A_d = I + A(x_k) Ts, B_d = B Ts, c = Ts (f(x_k, 0, 0) − A(x_k) x_k); d unknown.
@@ -40,7 +40,7 @@ PAPER = {
     "ref_amp": (10.0, 5.0), "ref_freq": (0.5, 1.2),
     "d_amp": 0.5, "d_freq": 3.0,
     "Ts": 0.01, "T": 10.0,
-    "Np": 20, "Nc": 10, "Q0": 100.0, "Rw": 0.1,
+    "Np": 20, "Nc": 10, "Q0": 100.0, "Q": (100.0, 10.0, 1.0), "Rw": 0.1,
     "lam": (5.0, 3.0, 1.0), "eta": 0.5, "gamma": 2.5, "k0": 15.0, "k_max": 50.0,
     "alpha": 0.7,
     "kp": 50.0, "ki": 20.0, "kd": 5.0,
@@ -127,11 +127,12 @@ def metrics(t, e, Ts) -> dict:
 # --- MPC QP ----------------------------------------------------------------
 
 
-def mpc_problem(x, tk, P):
-    """The affine predictions θ̂ = F + G U (rows i = 1..Np) and the targets.
+def predictions(x, P):
+    """The affine predictions x̂_{k+i} = F_i + G_i U, i = 1..Np: F (Np, 3), G (Np, 3, Nc).
 
     Built by simulating the affine prediction model itself: once with U = 0
-    (F) and once per unit move (columns of G). No closed-form Markov algebra.
+    (F) and once per unit move (columns of G), all columns at once. No
+    closed-form Markov-parameter algebra.
     """
     Ts, Np, Nc = P["Ts"], P["Np"], P["Nc"]
     x = np.asarray(x, dtype=float)
@@ -139,45 +140,61 @@ def mpc_problem(x, tk, P):
     Ad = np.eye(3) + A * Ts
     Bd = B_of(P) * Ts
     c = Ts * (f(x, 0.0, 0.0, P) - A @ x)
-
-    def predict(U):
-        xs, out = x.copy(), []
-        for j in range(Np):
-            v = U[min(j, Nc - 1)]
-            xs = Ad @ xs + Bd * v + c
-            out.append(xs[0])
-        return np.array(out)
-
-    F = predict(np.zeros(Nc))
-    G = np.column_stack([predict(np.eye(Nc)[j]) - F for j in range(Nc)])
-    r_future, _, _ = ref(tk + Ts * np.arange(1, Np + 1), P)
-    return F, G, r_future
+    moves = np.hstack([np.zeros((Nc, 1)), np.eye(Nc)])  # column 0: U = 0; column j+1: U = e_j
+    xs = np.repeat(x[:, None], Nc + 1, axis=1)
+    Y = np.empty((Np, 3, Nc + 1))
+    for j in range(Np):
+        xs = Ad @ xs + np.outer(Bd, moves[min(j, Nc - 1)]) + c[:, None]
+        Y[j] = xs
+    F = Y[:, :, 0]
+    G = Y[:, :, 1:] - F[:, :, None]
+    return F, G
 
 
-def mpc_solve(x, tk, P) -> np.ndarray:
-    """The optimal moves by bounded-variable least squares (exact active set).
+def targets(tk, P, tracking="output"):
+    """Weights (3,) and targets (Np, 3) at t_k + i Ts, i = 1..Np.
 
-    Q0 ||F + G U − r||² + R ||U||² = || [√Q0 G; √R I] U − [√Q0 (r − F); 0] ||².
+    output: Q0 on θ against r. state: Q = (100, 10, 1) on [θ, ω, i] against
+    [r, ṙ, i_ref] with i_ref the current that gives ω̇ = r̈ at ω = ṙ, d = 0:
+    K i_ref − b ṙ − f_nl(ṙ) = J r̈  =>  i_ref = (J r̈ + b ṙ + f_nl(ṙ))/K.
     """
-    F, G, r_future = mpc_problem(x, tk, P)
-    Nc = P["Nc"]
-    A_ls = np.vstack([math.sqrt(P["Q0"]) * G, math.sqrt(P["Rw"]) * np.eye(Nc)])
-    b_ls = np.concatenate([math.sqrt(P["Q0"]) * (r_future - F), np.zeros(Nc)])
-    U, *_ = np.linalg.lstsq(A_ls, b_ls, rcond=None)
+    tf = tk + P["Ts"] * np.arange(1, P["Np"] + 1)
+    r, rd, rdd = ref(tf, P)
+    if tracking == "output":
+        return np.array([P["Q0"], 0.0, 0.0]), np.column_stack([r, np.zeros_like(r), np.zeros_like(r)])
+    i_ref = (P["J"] * rdd + P["b"] * rd + f_nl(rd, P)) / P["K"]
+    return np.array(P["Q"]), np.column_stack([r, rd, i_ref])
+
+
+def least_squares_form(x, tk, P, tracking="output"):
+    """Σ_i Σ_rows w (F + G U − x_ref)² + R ||U||² = ||M U − y||² (weighted rows stacked)."""
+    F, G = predictions(x, P)
+    w, xr = targets(tk, P, tracking)
+    rows = [j for j in range(3) if w[j] > 0]
+    M = np.vstack([math.sqrt(w[j]) * G[:, j, :] for j in rows] + [math.sqrt(P["Rw"]) * np.eye(P["Nc"])])
+    y = np.concatenate([math.sqrt(w[j]) * (xr[:, j] - F[:, j]) for j in rows] + [np.zeros(P["Nc"])])
+    return M, y
+
+
+def mpc_solve(x, tk, P, tracking="output") -> np.ndarray:
+    """The optimal moves: unconstrained least squares if inside the box, else
+    bounded-variable least squares (an exact active-set method, scipy)."""
+    M, y = least_squares_form(x, tk, P, tracking)
+    U, *_ = np.linalg.lstsq(M, y, rcond=None)
     if np.all(np.abs(U) <= P["u_max"]):
         return U
-    res = lsq_linear(A_ls, b_ls, bounds=(-P["u_max"], P["u_max"]), method="bvls", tol=1e-13)
+    res = lsq_linear(M, y, bounds=(-P["u_max"], P["u_max"]), method="bvls", tol=1e-13)
     return res.x
 
 
-def mpc_cost(U, x, tk, P) -> float:
-    F, G, r_future = mpc_problem(x, tk, P)
-    err = F + G @ U - r_future
-    return float(P["Q0"] * err @ err + P["Rw"] * U @ U)
+def mpc_cost(U, x, tk, P, tracking="output") -> float:
+    M, y = least_squares_form(x, tk, P, tracking)
+    res = M @ np.asarray(U) - y
+    return float(res @ res)
 
 
-def mpc_solve_cvxpy(x, tk, P) -> np.ndarray:
-    """The same QP written with explicit state variables in CVXPY (Clarabel)."""
+def mpc_solve_cvxpy(x, tk, P, tracking="output") -> np.ndarray:
+    """The same QP written with explicit state variables in CVXPY (Clarabel, tight tolerances)."""
     import cvxpy as cp
 
     Ts, Np, Nc = P["Ts"], P["Np"], P["Nc"]
@@ -186,12 +203,15 @@ def mpc_solve_cvxpy(x, tk, P) -> np.ndarray:
     Ad = np.eye(3) + A * Ts
     Bd = B_of(P) * Ts
     c = Ts * (f(x, 0.0, 0.0, P) - A @ x)
-    r_future, _, _ = ref(tk + Ts * np.arange(1, Np + 1), P)
+    w, xr = targets(tk, P, tracking)
     U = cp.Variable(Nc)
     X = cp.Variable((3, Np + 1))
     cons = [X[:, 0] == x, cp.abs(U) <= P["u_max"]]
     cons += [X[:, j + 1] == Ad @ X[:, j] + Bd * U[min(j, Nc - 1)] + c for j in range(Np)]
-    cost = P["Q0"] * cp.sum_squares(X[0, 1:] - r_future) + P["Rw"] * cp.sum_squares(U)
+    cost = P["Rw"] * cp.sum_squares(U)
+    for j in range(3):
+        if w[j] > 0:
+            cost = cost + w[j] * cp.sum_squares(X[j, 1:] - xr[:, j])
     prob = cp.Problem(cp.Minimize(cost), cons)
     prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
     assert prob.status == cp.OPTIMAL, prob.status
@@ -219,10 +239,10 @@ def clip(u, u_max):
 # --- closed loops ----------------------------------------------------------
 
 
-def run(controller: str, P: dict) -> dict:
+def run(controller: str, P: dict, tracking: str = "output") -> dict:
     """Euler closed loop with the deterministic disturbance; returns arrays and metrics.
 
-    controller: ``open-loop``, ``pid``, ``mpc`` or ``hybrid``.
+    controller: ``open-loop``, ``pid``, ``mpc`` or ``hybrid``; ``tracking`` is the MPC cost.
     """
     Ts, N = P["Ts"], n_samples(P)
     x = np.zeros(3)
@@ -242,10 +262,10 @@ def run(controller: str, P: dict) -> dict:
             e_prev = e
             u = clip(P["kp"] * e + P["ki"] * integral + P["kd"] * de, P["u_max"])
         elif controller == "mpc":
-            um = float(mpc_solve(x, tk, P)[0])
+            um = float(mpc_solve(x, tk, P, tracking)[0])
             u = clip(um, P["u_max"])
         elif controller == "hybrid":
-            um = float(mpc_solve(x, tk, P)[0])
+            um = float(mpc_solve(x, tk, P, tracking)[0])
             s = surface(x, tk, P)
             z = s / P["eta"]
             us = gain * max(-1.0, min(1.0, z))
