@@ -9,8 +9,9 @@ plant over [t_k, t_k + Ts) with u_k and d_k held:
 ``rk4``    ``substeps`` classical Runge-Kutta steps of Ts/substeps; the
            sinusoidal part of d is evaluated continuously, its noise held.
 
-If the state becomes NaN/inf or leaves ``simulation.divergence_bound``, the
-run stops there: what was computed is kept and the result is flagged
+If the state becomes NaN/inf or leaves ``simulation.divergence_bound``, or a
+controller returns a non-finite u, the run stops there: what was computed is
+kept (the samples whose u was applied) and the result is flagged
 ``status = "diverged"`` with a diagnostic.
 """
 
@@ -88,6 +89,17 @@ def simulate(
         X[k, 2] = current
         out = ctrl.step(k, t[k], (theta, omega, current))
         u = out.u
+        if not math.isfinite(u):
+            # a state within the bound can still overflow a controller's arithmetic (NaN u);
+            # applying it would poison the plant and the metrics: stop, keep samples 0..k-1
+            status = "diverged"
+            message = (
+                f"the {controller} controller returned u = {float(u)!r} at t = {t[k]:.4g} s "
+                f"(theta={theta:.4g}, omega={omega:.4g}, i={current:.4g}); the run stops, "
+                f"{k} of {N} samples kept"
+            )
+            n = k
+            break
         u_col[k] = u
         um_col[k] = out.u_mpc
         us_col[k] = out.u_smc
