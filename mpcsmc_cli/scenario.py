@@ -284,6 +284,9 @@ def _cross_checks(src: str, sc: Scenario) -> None:
     n = sim.T / sim.Ts
     if abs(n - round(n)) > 1e-9 * max(1.0, n):
         raise InputError(src, "simulation.T", sim.T, f"T/Ts = {n:.6g} must be an integer (Ts = {sim.Ts:g})")
+    if any(abs(v) > sim.divergence_bound for v in sim.x0):
+        raise InputError(src, "simulation.x0", list(sim.x0),
+                         f"must lie within simulation.divergence_bound = {sim.divergence_bound:g}")
     if mpc.Nc > mpc.Np:
         raise InputError(src, "mpc.Nc", mpc.Nc, f"must be <= mpc.Np = {mpc.Np}")
     if smc.k0 > smc.k_max:
