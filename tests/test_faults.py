@@ -1,0 +1,256 @@
+"""Faults (issue 7): injected MPC failures, diverging states, Ctrl-C.
+
+* ``mpc.fail_every = n`` declares every n-th MPC solve failed. The run must
+  complete; the failed sample applies the previous plan shifted by one sample
+  (its move 1) or, with no plan left, the SMC law alone; every fallback is
+  counted in ``mpc_fallbacks``. The expected count and the expected fallback
+  moves are derived here independently (the plan from ``tests/independent.py``,
+  a bounded least-squares solve written without mpcsmc).
+* A state that leaves ``simulation.divergence_bound`` (or becomes NaN/inf)
+  stops the run with status "diverged": the samples computed so far are kept
+  (identical to the first samples of an unbounded run), the metrics are
+  finite, ``simulate`` exits 0 with one warning line (a diverged closed loop
+  is a result to show, not bad input).
+* SIGINT during a long ``simulate --out DIR`` (and ``compare --out`` /
+  ``report`` when those commands exist) leaves neither DIR nor a temporary
+  sibling.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+import independent as ind  # noqa: E402
+
+from mpcsmc_cli.results import atomic_folder, load_result, save_result  # noqa: E402
+from mpcsmc_cli.scenario import load_scenario  # noqa: E402
+from mpcsmc_cli.simulation import simulate  # noqa: E402
+
+U_MAX = 24.0  # paper §2.2
+QP_TOL = 1e-7 * U_MAX  # two exact QP solvers; see tests/test_mpc.py
+
+
+def expected_failed_samples(N: int, n: int) -> list[int]:
+    """Solve j (1-based, one per sample) is declared failed when j % n == 0: samples j - 1."""
+    return [j - 1 for j in range(1, N + 1) if n > 0 and j % n == 0]
+
+
+def state_at(traj, k):
+    return np.array([traj["theta"][k], traj["omega"][k], traj["current"][k]])
+
+
+# ---------------------------------------------------------------------------
+# Injected MPC failures
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("controller,n", [("mpc", 4), ("hybrid", 3)])
+def test_injected_failures_complete_count_and_apply_the_shifted_plan(controller, n):
+    T, Ts = 0.5, 0.01
+    sc = load_scenario("paper", [f"mpc.fail_every={n}", f"simulation.T={T}"])
+    res = simulate(sc, controller)
+    N = round(T / Ts)
+    assert res.status == "ok" and len(res.trajectory["t"]) == N  # the run completes
+    failed = expected_failed_samples(N, n)
+    assert np.flatnonzero(res.trajectory["fallback"]).tolist() == failed
+    assert res.metrics["mpc_fallbacks"] == len(failed) == N // n
+
+    traj = res.trajectory
+    P = ind.params()  # the paper's numbers; default reading mpc.tracking = "state"
+    for k in failed:
+        # the previous sample solved normally (n >= 2): its plan U, shifted by one sample, is applied
+        assert not traj["fallback"][k - 1]
+        U_prev = ind.mpc_solve(state_at(traj, k - 1), traj["t"][k - 1], P, "state")
+        assert traj["u_mpc"][k - 1] == pytest.approx(U_prev[0], abs=QP_TOL)
+        assert traj["u_mpc"][k] == pytest.approx(U_prev[1], abs=QP_TOL)
+        if controller == "mpc":
+            expected_u = U_prev[1]
+        else:  # u = sat(alpha u_MPC + (1 - alpha) u_SMC), alpha = 0.7 (paper §3.3)
+            expected_u = float(np.clip(0.7 * U_prev[1] + 0.3 * traj["u_smc"][k], -U_MAX, U_MAX))
+        assert traj["u"][k] == pytest.approx(expected_u, abs=QP_TOL)
+        # and the shifted move is not simply what a fresh solve at x_k would give
+        U_here = ind.mpc_solve(state_at(traj, k), traj["t"][k], P, "state")
+        assert abs(U_here[0] - U_prev[1]) > 10 * QP_TOL or abs(U_here[0]) >= U_MAX - 1e-9
+
+
+@pytest.mark.parametrize("controller", ["mpc", "hybrid"])
+def test_every_solve_failed_falls_back_to_smc_alone(controller):
+    """fail_every = 1: no plan ever exists, so both apply sat(u_SMC): the ``smc`` run exactly."""
+    sc = load_scenario("paper", ["mpc.fail_every=1", "simulation.T=0.3"])
+    res = simulate(sc, controller)
+    ref = simulate(sc, "smc")
+    N = 30
+    assert res.status == "ok" and res.metrics["mpc_fallbacks"] == N
+    assert np.all(res.trajectory["fallback"])
+    np.testing.assert_array_equal(res.trajectory["u"], ref.trajectory["u"])
+    np.testing.assert_array_equal(res.trajectory["theta"], ref.trajectory["theta"])
+    np.testing.assert_array_equal(res.trajectory["k"], ref.trajectory["k"])
+
+
+def test_no_injection_no_fallbacks():
+    sc = load_scenario("paper", ["simulation.T=0.3"])
+    assert simulate(sc, "hybrid").metrics["mpc_fallbacks"] == 0
+
+
+def test_fallback_count_reaches_the_cli_and_the_saved_run(tmp_path):
+    n, T = 5, 0.5
+    proc = subprocess.run(
+        [sys.executable, "-m", "mpcsmc_cli", "simulate", "paper", "-c", "hybrid", "--json",
+         "--set", f"mpc.fail_every={n}", "--set", f"simulation.T={T}", "--out", str(tmp_path / "run")],
+        capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    payload = json.loads(proc.stdout)
+    assert payload["metrics"]["mpc_fallbacks"] == len(expected_failed_samples(50, n)) == 10
+    saved = load_result(tmp_path / "run")
+    assert saved.metrics["mpc_fallbacks"] == 10
+    assert int(np.count_nonzero(saved.trajectory["u_mpc"] == saved.trajectory["u_mpc"])) == 50
+
+
+# ---------------------------------------------------------------------------
+# Divergence
+# ---------------------------------------------------------------------------
+
+
+def _check_metrics_of_kept_rows(res, Ts):
+    traj = res.trajectory
+    e = traj["r"] - traj["theta"]
+    m = ind.metrics(traj["t"], e, Ts)  # the paper's sums over the kept samples
+    for name in ("ISE", "IAE", "ITAE"):
+        assert res.metrics[name] == pytest.approx(m[name], rel=1e-12, abs=1e-15)
+    for name in ("ISE", "IAE", "ITAE", "ITSE", "int_u2", "peak_abs_u", "TV_u", "mpc_fallbacks"):
+        assert math.isfinite(res.metrics[name]) and res.metrics[name] >= 0, name
+
+
+@pytest.mark.parametrize("controller", ["pid", "hybrid", "smc", "open-loop"])
+def test_leaving_the_bound_stops_and_keeps_what_was_computed(controller):
+    bound, T, Ts = 1.0, 2.0, 0.01
+    sc = load_scenario("paper", [f"simulation.divergence_bound={bound}", f"simulation.T={T}"])
+    res = simulate(sc, controller)
+    full = simulate(load_scenario("paper", [f"simulation.T={T}"]), controller)
+    n = len(res.trajectory["t"])
+    assert res.status == "diverged" and 0 < n < round(T / Ts)
+    assert f"bound {bound:g}" in res.message and f"{n} of {round(T / Ts)} samples kept" in res.message
+    # the kept rows are exactly the first n rows of the run without a bound
+    for col in ("t", "theta", "omega", "current", "u", "e"):
+        np.testing.assert_array_equal(res.trajectory[col], full.trajectory[col][:n])
+    # every kept state is inside the bound; the next one (from full) is not
+    X = np.column_stack([res.trajectory[c] for c in ("theta", "omega", "current")])
+    assert np.all(np.abs(X) <= bound)
+    nxt = [full.trajectory[c][n] for c in ("theta", "omega", "current")]
+    assert max(abs(v) for v in nxt) > bound
+    _check_metrics_of_kept_rows(res, Ts)
+    if controller in ("hybrid", "smc"):
+        assert math.isfinite(res.metrics["k_final"]) and res.metrics["k_final"] >= 15.0
+
+
+@pytest.mark.parametrize("controller", ["pid", "smc", "hybrid", "mpc"])
+def test_overflowing_state_is_flagged_not_propagated(controller):
+    """A state near the float limit: the plant update overflows to inf (pid) or the controller's
+    arithmetic to NaN (SMC surface, QP data); the run stops before a non-finite u is applied."""
+    sc = load_scenario("paper", ["simulation.x0=[0, 1.7e308, 0]", "simulation.divergence_bound=1.79e308",
+                                 "simulation.T=0.1"])
+    with np.errstate(all="ignore"):
+        res = simulate(sc, controller)
+    assert res.status == "diverged"
+    assert "NaN/inf" in res.message or "returned u = nan" in res.message
+    u = res.trajectory["u"]
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= U_MAX)
+    for name in ("ISE", "IAE", "ITAE", "int_u2", "TV_u", "mpc_fallbacks"):
+        assert math.isfinite(res.metrics[name]), name
+
+
+def test_divergence_from_the_cli_exits_0_with_one_warning_and_saves_flagged_rows(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "mpcsmc_cli", "simulate", "paper", "-c", "pid",
+         "--set", "simulation.divergence_bound=1", "--set", "simulation.T=2", "--out", "run"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mpcsmc: warning: state left the bound 1"), lines
+    assert "Traceback" not in proc.stderr + proc.stdout
+    saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert saved["status"] == "diverged" and "samples kept" in saved["message"]
+    rows = (tmp_path / "run" / "trajectory.csv").read_text().strip().splitlines()
+    n_kept = int(saved["message"].split(" of ")[0].rsplit(" ", 1)[1])
+    assert len(rows) == 1 + n_kept
+    for name in ("ISE", "IAE", "ITAE", "int_u2", "peak_abs_u"):
+        assert saved["metrics"][name] is not None and math.isfinite(saved["metrics"][name])
+
+
+# ---------------------------------------------------------------------------
+# Interrupted writes
+# ---------------------------------------------------------------------------
+
+
+def test_atomic_folder_removes_its_temporary_on_keyboard_interrupt(tmp_path):
+    dest = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_folder(dest) as tmp:
+            (tmp / "half.csv").write_text("t,r\n0,")
+            raise KeyboardInterrupt
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_interrupted_replacement_keeps_the_earlier_output(tmp_path):
+    sc = load_scenario("paper", ["simulation.T=0.05"])
+    res = simulate(sc, "open-loop")
+    save_result(res, tmp_path / "run")
+    before = (tmp_path / "run" / "trajectory.csv").read_bytes()
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_folder(tmp_path / "run") as tmp:
+            (tmp / "trajectory.csv").write_text("partial")
+            raise KeyboardInterrupt
+    assert (tmp_path / "run" / "trajectory.csv").read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def _numpy_loaded(pid: int) -> bool:
+    try:
+        return "_multiarray_umath" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+def interrupt_while_running(args, cwd: Path, settle_s: float = 0.5, timeout: float = 60):
+    """Start ``python -m mpcsmc_cli ARGS`` in its own process group, wait until it is inside the
+    command (numpy mapped: the scenario is loaded and the work begins), then send SIGINT to the
+    group as a terminal's Ctrl-C does. Returns (returncode, stderr, seconds until SIGINT)."""
+    proc = subprocess.Popen([sys.executable, "-m", "mpcsmc_cli", *args], cwd=cwd, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    try:
+        while not _numpy_loaded(proc.pid):
+            assert proc.poll() is None, "finished before it could be interrupted"
+            assert time.monotonic() - t0 < timeout
+            time.sleep(0.02)
+        time.sleep(settle_s)
+        assert proc.poll() is None, "finished before it could be interrupted"
+        os.killpg(proc.pid, signal.SIGINT)
+        sent = time.monotonic() - t0
+        _, err = proc.communicate(timeout=timeout)
+        return proc.returncode, err, sent
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs /proc to see the child start")
+def test_ctrl_c_during_simulate_out_leaves_nothing(tmp_path):
+    # pid at ~7 us/sample: T = 3600 s is 360 000 samples, several seconds of loop
+    rc, err, _ = interrupt_while_running(
+        ["simulate", "paper", "-c", "pid", "--set", "simulation.T=3600", "--out", "DIR"], tmp_path)
+    assert rc == 130, err
+    assert "Traceback" not in err and "interrupted" in err
+    assert list(tmp_path.iterdir()) == [], sorted(p.name for p in tmp_path.iterdir())
