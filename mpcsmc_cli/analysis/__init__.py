@@ -1,0 +1,221 @@
+"""``mpcsmc analyze``: linear analysis, actuator authority, the best achievable tracking, review checks.
+
+:func:`analyze` answers, before any long simulation, the questions of a design
+review: is the design stable, can the actuator do what the reference asks, and
+how good could any controller possibly be? It returns one JSON-able dict
+(non-finite floats become ``None``; complex numbers ``[re, im]`` pairs):
+
+``model``            the plant linearised at rest and at the reference's peak speed:
+                     A, B, C, poles of the continuous model and of its forward-Euler
+                     (the paper) and ZOH (``control.c2d``) discretisations, DC gains.
+``sliding_surface``  the dynamics s = 0 imposes, eigenvalues, verdict (:mod:`.linear`).
+``feasibility``      voltage and current the reference needs by flatness (:mod:`.feasibility`).
+``bound``            the preview-optimal bound (:mod:`.bound`), or None.
+``margins``          PID loop gain/phase margins: ``pid`` is the discrete loop
+                     C(z)·P(z) exactly as simulated (forward-Euler plant at rest),
+                     ``pid_continuous`` its continuous equivalent C(s)·P(s).
+``mpc``              the unconstrained MPC as u = −K x + feedforward, closed-loop
+                     eigenvalues at rest and at peak speed, Hessian health, and the
+                     linear part of the hybrid and of the SMC (inside the boundary layer).
+``bode``             frequency responses of the plant θ/u and of the PID loop.
+``poles``            the poles above, in one place.
+``checks``           the review checklist (:mod:`.checks`).
+``short_sim``        summary of the short hybrid simulation the last checks use, or None.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mpcsmc_cli.analysis.bound import euler_rollout, preview_optimal_bound
+from mpcsmc_cli.analysis.feasibility import feasibility, flatness_inputs
+from mpcsmc_cli.scenario import Scenario
+
+SHORT_SIM_T = 2.0
+"""Duration [s] of the short hybrid simulation behind the simulation checks."""
+
+
+def pairs(z) -> list[list[float]]:
+    """Complex values as ``[[re, im], ...]``."""
+    return [[float(np.real(v)), float(np.imag(v))] for v in np.asarray(z, dtype=complex).ravel()]
+
+
+def json_safe(obj):
+    """Arrays to lists, numpy scalars to floats, non-finite floats to None (recursively)."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    return obj
+
+
+def _model_summary(m: dict, omega: float) -> dict:
+    return {
+        "operating_point": [0.0, omega, 0.0],
+        "A": m["A"].tolist(),
+        "B": m["B"].tolist(),
+        "C": m["C"].tolist(),
+        "Ad_euler": m["Ad_euler"].tolist(),
+        "Ad_zoh": m["Ad_zoh"].tolist(),
+        "Bd_zoh": m["Bd_zoh"].tolist(),
+        "poles": pairs(m["poles"]),
+        "poles_euler": pairs(m["poles_euler"]),
+        "poles_zoh": pairs(m["poles_zoh"]),
+        "dc_gain_theta": m["dc_gain_theta"],
+        "dc_gain_speed": m["dc_gain_speed"],
+    }
+
+
+def _feedback_summary(Ad, Bd, K) -> dict:
+    from mpcsmc_cli.analysis.linear import closed_loop_eigenvalues
+
+    ev = closed_loop_eigenvalues(Ad, Bd, K)
+    rho = float(np.max(np.abs(ev)))
+    return {"K": np.asarray(K, dtype=float).ravel().tolist(), "closed_loop_eigenvalues": pairs(ev),
+            "spectral_radius": rho, "stable": bool(rho < 1)}
+
+
+def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> dict:
+    """Linear analysis, actuator authority, preview-optimal bound and review checks of a scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    bound : bool
+        Compute the preview-optimal bound (a few CVXPY + Clarabel solves of
+        ≈ 4N variables); ``False`` gives ``"bound": None``.
+    short_sim : bool
+        Run a short hybrid simulation (``SHORT_SIM_T`` s) for the checks on the
+        adaptive gain, the MPC solve time and fallbacks.
+
+    Returns
+    -------
+    dict
+        JSON-able; see the module docstring for the keys.
+    """
+    from mpcsmc_cli.analysis import checks as chk
+    from mpcsmc_cli.analysis import linear as lin
+
+    p = scenario.plant
+    Ts = scenario.simulation.Ts
+    feas = feasibility(scenario)
+    omega_peak = feas["peak_speed"]
+    x_rest = lin.operating_point(0.0)
+    x_peak = lin.operating_point(omega_peak)
+    m_rest = lin.model_at(x_rest, p, Ts)
+    m_peak = lin.model_at(x_peak, p, Ts)
+
+    ss = lin.sliding_dynamics(scenario.smc, p, x_rest)
+    sliding = {
+        "surface": ss["surface"],
+        "eigenvalues": pairs(ss["eigenvalues"]),
+        "stable": ss["stable"],
+        "dynamics": ss["dynamics"],
+        "polynomial": ss["polynomial"].tolist(),
+        "eigenvalues_equivalent_control": pairs(ss["eigenvalues_equivalent_control"]),
+        "ds_du": ss["ds_du"],
+        "surface_row_rest": ss["surface_row"].tolist(),
+    }
+
+    # --- MPC as a linear state feedback, closed on the true plant's Euler linearisation
+    mpc = {"note": ("unconstrained MPC (box inactive) at the linearisation point: u0 = −K x + K_ff x_ref; "
+                    "closed loop A_d − B_d K with the plant's forward-Euler linearisation (with friction)")}
+    for where, x_lin, m in (("rest", x_rest, m_rest), ("peak", x_peak, m_peak)):
+        g = lin.mpc_gain(scenario, x_lin)
+        entry = _feedback_summary(m["Ad_euler"], m["Bd_euler"], g["K"])
+        entry.update(
+            operating_point=x_lin.tolist(),
+            feedforward_gain=g["K_ff"].tolist(),
+            hessian_pd=g["hessian_pd"],
+            hessian_condition=g["hessian_condition"],
+            hessian_eigenvalue_range=[float(g["hessian_eigenvalues"].min()), float(g["hessian_eigenvalues"].max())],
+        )
+        mpc[where] = entry
+    mpc["constraints"] = "input box |u| ≤ u_max only (no state constraints): never infeasible"
+    K_mpc = np.array(mpc["rest"]["K"])
+    smc = scenario.smc
+    alpha = scenario.hybrid.alpha
+    hybrid, smc_lin = {}, {}
+    for label, k in (("k0", smc.k0), ("k_max", smc.k_max)):
+        K_smc = lin.smc_linear_gain(scenario, x_rest, k)
+        smc_lin[label] = {"k": k, **_feedback_summary(m_rest["Ad_euler"], m_rest["Bd_euler"], K_smc)}
+        hybrid[label] = {"k": k, **_feedback_summary(m_rest["Ad_euler"], m_rest["Bd_euler"],
+                                                       alpha * K_mpc + (1 - alpha) * K_smc)}
+    note = ("inside the boundary layer |s| < η: u_SMC = sign·k·s/η with s = c x + reference terms linear in the "
+            "state at rest; hybrid u = α(−K_mpc x) + (1 − α) u_SMC, before saturation, at k = k0 and k = k_max")
+    mpc["hybrid_linear"] = {"alpha": alpha, "note": note, **hybrid}
+    mpc["smc_linear"] = {"note": note.split("; hybrid")[0], **smc_lin}
+
+    # --- PID
+    pid = lin.pid_analysis(scenario, m_rest)
+    margins = {
+        "pid": {**pid["discrete"]["margins"], "closed_loop_stable": pid["discrete"]["stable"],
+                "loop": "discrete: C(z) of the simulated PID times the forward-Euler plant at rest, "
+                        "frequencies in rad/s on z = exp(jωTs); wcg = phase crossover (GM), wcp = gain crossover (PM)"},
+        "pid_continuous": {**pid["continuous"]["margins"], "closed_loop_stable": pid["continuous"]["stable"],
+                           "loop": "continuous equivalent: (Kp + Ki/s + Kd s/(Tf s + 1)) times the plant at rest"},
+    }
+
+    # --- Bode
+    w_nyq = math.pi / Ts
+    omega = np.logspace(-2, math.log10(0.99 * w_nyq), 300)
+    bode = {
+        "plant": lin.bode_data(m_rest["sys"], omega),
+        "pid_loop": lin.bode_data(pid["discrete"]["loop"], omega),
+        "note": "plant: continuous θ/u at rest; pid_loop: the discrete loop C(z)P(z) at rest",
+    }
+
+    result = {
+        "scenario": scenario.name,
+        "model": {
+            "Ts": Ts,
+            "rest": _model_summary(m_rest, 0.0),
+            "peak": _model_summary(m_peak, omega_peak),
+            "note": "x = [θ, ω, i], input u, output θ; linearised with the friction tangent; "
+                    "θ/u has an integrator (infinite DC gain), dc_gain_speed is ω/u",
+        },
+        "sliding_surface": sliding,
+        "feasibility": feas,
+        "bound": preview_optimal_bound(scenario) if bound else None,
+        "margins": margins,
+        "mpc": mpc,
+        "bode": bode,
+        "poles": {
+            "plant_rest": pairs(m_rest["poles"]),
+            "plant_peak": pairs(m_peak["poles"]),
+            "plant_rest_euler": pairs(m_rest["poles_euler"]),
+            "plant_rest_zoh": pairs(m_rest["poles_zoh"]),
+            "mpc_closed_loop": mpc["rest"]["closed_loop_eigenvalues"],
+            "mpc_closed_loop_peak": mpc["peak"]["closed_loop_eigenvalues"],
+            "hybrid_linear_k0": hybrid["k0"]["closed_loop_eigenvalues"],
+            "pid_closed_loop": pairs(pid["discrete"]["closed_loop_poles"]),
+            "sliding_surface": sliding["eigenvalues"],
+        },
+        "short_sim": None,
+    }
+    checks = chk.model_checks(result)
+    if short_sim:
+        from mpcsmc_cli.simulation import simulate
+
+        n = max(1, int(round(min(SHORT_SIM_T, scenario.simulation.T) / Ts)))
+        sim = simulate(scenario.with_updates(simulation={"T": n * Ts}), "hybrid")
+        checks += chk.simulation_checks(sim, scenario)
+        result["short_sim"] = {"controller": "hybrid", "T": n * Ts, "status": sim.status,
+                               "metrics": sim.metrics, "mpc_solve_us": sim.timing.get("mpc_solve_us")}
+    result["checks"] = checks
+    return json_safe(result)
+
+
+__all__ = ["SHORT_SIM_T", "analyze", "euler_rollout", "feasibility", "flatness_inputs", "json_safe",
+           "pairs", "preview_optimal_bound"]

@@ -1,0 +1,162 @@
+"""The preview-optimal bound: the best tracking any controller could reach.
+
+With perfect knowledge of the reference and of the deterministic part of the
+disturbance, over the scenario's own horizon and discretisation, the bound is
+the whole-horizon optimal-control problem
+
+    minimise    Σ_{k=0..N−1} (r(t_k) − θ_k)² Ts
+    subject to  x_{k+1} = x_k + Ts f(x_k, u_k, d_k),   k = 0..N−1
+                x_0 = simulation.x0,   |u_k| ≤ u_max
+
+with N = T/Ts, f the nonlinear motor (:func:`mpcsmc_cli.plant.dynamics`) and
+d_k = amplitude sin(frequency t_k) (the noise is left out: no controller can
+know it in advance). This is exactly the metric window of
+:func:`mpcsmc_cli.metrics.tracking_metrics` (paper-notes item 6).
+
+The only nonlinearity is the friction f_nl(ω) = c tanh(a ω). It is handled by
+sequential convexification: f_nl is replaced by its tangent about the last
+trajectory ω̄, f_nl(ω̄_k) + f_nl'(ω̄_k)(ω_k − ω̄_k); the resulting convex QP
+(≈ 4N variables) is solved by CVXPY + Clarabel; ω̄ is updated and the QP
+re-solved until the largest change of the speed trajectory, max_k |ω_k − ω̄_k|,
+is below ``tol``. At that fixed point the tangent model coincides with the
+nonlinear one along the trajectory, so the solution satisfies the first-order
+optimality conditions of the nonlinear problem. The QP is DPP-parametrised
+(slopes and offsets of the tangents are parameters), compiled once and
+re-solved.
+
+Reported metrics (``ISE``, ``IAE``, ``ITAE``) are those of the optimal input
+sequence u* applied to the NONLINEAR forward-Euler model (re-simulated, not the
+QP's own state prediction), so they are achievable by construction; the QP's
+objective at the last iteration is reported beside them as ``ISE_qp`` (the two
+agree to within the final change).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from mpcsmc_cli.disturbance import deterministic_part
+from mpcsmc_cli.plant import friction, friction_slope_at
+from mpcsmc_cli.reference import sample_reference
+from mpcsmc_cli.scenario import Scenario
+
+
+def euler_rollout(x0, u, d, p, Ts) -> np.ndarray:
+    """States x_0..x_N of the nonlinear forward-Euler motor under inputs u_0..u_{N−1}, shape (N+1, 3)."""
+    n = len(u)
+    X = np.empty((n + 1, 3))
+    theta, omega, current = (float(v) for v in x0)
+    J, b, K, R, L = p.J, p.b, p.K, p.R, p.L
+    fc, fs = p.friction_coulomb, p.friction_slope
+    tanh = np.tanh
+    X[0] = theta, omega, current
+    for k in range(n):
+        domega = (K * current - b * omega - fc * float(tanh(fs * omega)) + d[k]) / J
+        dcurrent = (u[k] - R * current - K * omega) / L
+        theta, omega, current = theta + Ts * omega, omega + Ts * domega, current + Ts * dcurrent
+        X[k + 1] = theta, omega, current
+    return X
+
+
+def _metrics(t, e, Ts) -> dict[str, float]:
+    ae = np.abs(e)
+    return {"ISE": float(np.sum(e * e) * Ts), "IAE": float(np.sum(ae) * Ts), "ITAE": float(np.sum(t * ae) * Ts)}
+
+
+def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int = 30) -> dict:
+    """The preview-optimal tracking bound of a scenario (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    tol : float
+        Stop when max_k |ω_k − ω̄_k| (rad/s), the change of the linearisation
+        trajectory between two iterations, is below ``tol``.
+    max_iter : int
+        Most QP solves.
+
+    Returns
+    -------
+    dict
+        ``ISE``, ``IAE``, ``ITAE`` of u* on the nonlinear Euler model;
+        ``ISE_qp`` (the last QP's objective); ``iterations`` (QP solves);
+        ``final_change`` (rad/s); ``converged``; ``status`` (Clarabel's, last
+        solve); ``solve_s`` (wall time of each solve); ``N``, ``Ts``; the
+        traces ``t``, ``r``, ``theta``, ``omega``, ``current``, ``u``
+        (length N: samples k = 0..N−1; u_{N−1} does not enter the cost).
+    """
+    import cvxpy as cp
+
+    p = scenario.plant
+    Ts, N = scenario.simulation.Ts, scenario.n_steps
+    u_max = scenario.actuator.u_max
+    ref = sample_reference(scenario.reference, Ts, N, base_dir=scenario.base_dir, source=scenario.source)
+    t, r = ref.t, ref.r
+    d = deterministic_part(scenario.disturbance, t)
+    x0 = np.asarray(scenario.simulation.x0, dtype=float)
+
+    th = cp.Variable(N + 1, name="theta")
+    om = cp.Variable(N + 1, name="omega")
+    cu = cp.Variable(N + 1, name="current")
+    u = cp.Variable(N, name="u")
+    slope = cp.Parameter(N, name="friction_slope", nonneg=True)
+    offset = cp.Parameter(N, name="friction_offset")
+    cons = [
+        th[0] == x0[0], om[0] == x0[1], cu[0] == x0[2],
+        th[1:] == th[:-1] + Ts * om[:-1],
+        om[1:] == om[:-1] + (Ts / p.J) * (p.K * cu[:-1] - p.b * om[:-1]
+                                          - cp.multiply(slope, om[:-1]) - offset + d),
+        cu[1:] == cu[:-1] + (Ts / p.L) * (u - p.R * cu[:-1] - p.K * om[:-1]),
+        cp.abs(u) <= u_max,
+    ]
+    problem = cp.Problem(cp.Minimize(Ts * cp.sum_squares(r - th[:-1])), cons)
+
+    # first linearisation trajectory: the motor without input
+    omega_bar = euler_rollout(x0, np.zeros(N), d, p, Ts)[:-1, 1]
+    change = np.inf
+    solve_s: list[float] = []
+    status = "not solved"
+    it = 0
+    for it in range(1, max_iter + 1):
+        s_k = friction_slope_at(omega_bar, p)
+        slope.value = s_k
+        offset.value = friction(omega_bar, p) - s_k * omega_bar
+        t0 = time.perf_counter()
+        problem.solve(solver=cp.CLARABEL)
+        solve_s.append(time.perf_counter() - t0)
+        status = str(problem.status)
+        if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or om.value is None:
+            break
+        new = np.asarray(om.value)[:-1]
+        change = float(np.max(np.abs(new - omega_bar)))
+        omega_bar = new
+        if change < tol:
+            break
+
+    if u.value is None:
+        nan = float("nan")
+        return {"ISE": nan, "IAE": nan, "ITAE": nan, "ISE_qp": nan, "iterations": it, "final_change": change,
+                "converged": False, "status": status, "solve_s": solve_s, "N": N, "Ts": Ts,
+                "t": [], "r": [], "theta": [], "omega": [], "current": [], "u": []}
+    u_opt = np.clip(np.asarray(u.value), -u_max, u_max)
+    X = euler_rollout(x0, u_opt, d, p, Ts)[:-1]
+    out = _metrics(t, r - X[:, 0], Ts)
+    out.update(
+        ISE_qp=float(problem.value),
+        iterations=it,
+        final_change=change,
+        converged=bool(change < tol),
+        status=status,
+        solve_s=solve_s,
+        N=N,
+        Ts=Ts,
+        t=t.tolist(),
+        r=r.tolist(),
+        theta=X[:, 0].tolist(),
+        omega=X[:, 1].tolist(),
+        current=X[:, 2].tolist(),
+        u=u_opt.tolist(),
+    )
+    return out

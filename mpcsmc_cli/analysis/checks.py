@@ -1,0 +1,146 @@
+"""The review checklist: each check pass / warn / fail with one line of why.
+
+Modelled on MATLAB's MPC ``review``. Thresholds are named constants here so a
+report can quote them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+HESSIAN_COND_WARN = 1e8
+"""A condition number above this loses more than half of double precision in the QP solve."""
+PID_GM_MIN = 2.0
+"""Gain margin below which the PID check warns (2 = 6 dB, the textbook minimum)."""
+PID_PM_MIN = 30.0
+"""Phase margin [deg] below which the PID check warns."""
+SOLVE_BUDGET_PASS = 0.5
+"""An MPC solve time (p99) below this fraction of Ts passes; below Ts warns; above fails."""
+
+
+def check(name: str, status: str, detail: str) -> dict:
+    assert status in ("pass", "warn", "fail"), status
+    return {"name": name, "status": status, "detail": detail}
+
+
+def _fmt_eig(z) -> str:
+    z = [complex(v[0], v[1]) if isinstance(v, (list, tuple)) else complex(v) for v in z]
+    return ", ".join(f"{v.real:.4g}{v.imag:+.4g}j" if abs(v.imag) > 1e-12 else f"{v.real:.4g}" for v in z)
+
+
+def model_checks(result: dict) -> list[dict]:
+    """Checks that need no simulation: surface, MPC and hybrid loops, QP, feasibility, PID, bound."""
+    out = []
+    ss = result["sliding_surface"]
+    if ss["stable"]:
+        out.append(check("sliding surface stable", "pass",
+                         f"{ss['surface']}: eigenvalues {_fmt_eig(ss['eigenvalues'])} in the left half plane"))
+    else:
+        out.append(check("sliding surface stable", "fail",
+                         f"{ss['surface']}: eigenvalues {_fmt_eig(ss['eigenvalues'])}; s = 0 does not make e → 0"))
+
+    mpc = result["mpc"]
+    for where in ("rest", "peak"):
+        rho = mpc[where]["spectral_radius"]
+        name = f"MPC nominal closed loop stable ({where})"
+        if rho < 1:
+            out.append(check(name, "pass", f"unconstrained MPC u = −K x: spectral radius of A_d − B_d K = {rho:.6f} < 1"))
+        else:
+            out.append(check(name, "fail", f"unconstrained MPC u = −K x: spectral radius of A_d − B_d K = {rho:.6f} ≥ 1"))
+
+    hyb = mpc.get("hybrid_linear")
+    if hyb is not None:
+        r0, r1 = hyb["k0"]["spectral_radius"], hyb["k_max"]["spectral_radius"]
+        name = "hybrid linear part stable"
+        detail = (f"inside the boundary layer, α(−K_mpc x) + (1−α) u_SMC: spectral radius {r0:.6f} at k = k0, "
+                  f"{r1:.6f} at k = k_max")
+        status = "pass" if r0 < 1 and r1 < 1 else ("warn" if r0 < 1 or r1 < 1 else "fail")
+        out.append(check(name, status, detail))
+
+    hpd, cond = mpc["rest"]["hessian_pd"], max(mpc["rest"]["hessian_condition"], mpc["peak"]["hessian_condition"])
+    if not hpd or not mpc["peak"]["hessian_pd"]:
+        out.append(check("MPC Hessian positive definite, well conditioned", "fail", "H is not positive definite"))
+    elif cond > HESSIAN_COND_WARN:
+        out.append(check("MPC Hessian positive definite, well conditioned", "warn",
+                         f"H positive definite but condition number {cond:.3g} > {HESSIAN_COND_WARN:.0e}"))
+    else:
+        out.append(check("MPC Hessian positive definite, well conditioned", "pass",
+                         f"H positive definite, condition number {cond:.3g} (≤ {HESSIAN_COND_WARN:.0e})"))
+    out.append(check("MPC constraints consistent", "pass",
+                     "only the input box |u| ≤ u_max (u_max > 0), no state constraints: always feasible"))
+
+    f = result["feasibility"]
+    if f["feasible"]:
+        out.append(check("reference feasible within actuator limits", "pass",
+                         f"the reference needs at most {f['peak_voltage']:.4g} V ({100 * f['ratio']:.0f} % of "
+                         f"u_max = {f['u_max']:g} V) and {f['peak_current']:.4g} A"))
+    else:
+        out.append(check("reference feasible within actuator limits", "fail",
+                         f"the reference needs up to {f['peak_voltage']:.4g} V ({f['ratio']:.3g}× u_max = "
+                         f"{f['u_max']:g} V), more than u_max {100 * f['fraction_over']:.1f} % of the time: "
+                         "no controller can track it"))
+
+    m = result["margins"]["pid"]
+    name = "PID margins"
+    gm_txt = "∞" if not math.isfinite(m["gm"]) else f"{m['gm']:.3g} ({m['gm_db']:.1f} dB)"
+    detail = f"discrete loop C(z)P(z) at rest: GM {gm_txt}, PM {m['pm']:.1f}° at {m['wcp']:.3g} rad/s"
+    if not m["closed_loop_stable"]:
+        out.append(check(name, "fail", detail + "; the linear closed loop is unstable"))
+    elif m["gm"] < PID_GM_MIN or m["pm"] < PID_PM_MIN:
+        out.append(check(name, "warn", detail + f" (below GM {PID_GM_MIN:g} / PM {PID_PM_MIN:g}°)"))
+    else:
+        out.append(check(name, "pass", detail))
+
+    b = result.get("bound")
+    if b is not None:
+        if b["converged"]:
+            out.append(check("preview-optimal bound converged", "pass",
+                             f"{b['iterations']} convex solves, final change {b['final_change']:.2g} rad/s"))
+        else:
+            out.append(check("preview-optimal bound converged", "warn",
+                             f"stopped after {b['iterations']} solves with change {b['final_change']:.2g} rad/s "
+                             f"(status {b['status']})"))
+    return out
+
+
+def simulation_checks(sim, scenario) -> list[dict]:
+    """Checks from a short simulation of the hybrid (a :class:`~mpcsmc_cli.results.SimResult`)."""
+    out = []
+    T = sim.trajectory["t"]
+    dur = (len(T)) * scenario.simulation.Ts
+    if sim.status != "ok":
+        out.append(check("short simulation", "fail", sim.message))
+    else:
+        out.append(check("short simulation", "pass", f"hybrid, {dur:g} s, no divergence"))
+    k = np.asarray(sim.trajectory["k"], dtype=float)
+    k_max = scenario.smc.k_max
+    pinned = np.flatnonzero(k >= k_max * (1 - 1e-12))
+    name = "adaptive gain not pinned at k_max"
+    if len(pinned):
+        frac = len(pinned) / len(k)
+        out.append(check(name, "warn", f"k reaches k_max = {k_max:g} at t = {T[pinned[0]]:.3g} s and stays there "
+                                       f"{100 * frac:.0f} % of the {dur:g} s: the adaptation asks for more gain than allowed"))
+    else:
+        out.append(check(name, "pass", f"k rises from {k[0]:.4g} to {np.nanmax(k):.4g} < k_max = {k_max:g} in {dur:g} s"))
+    solve = sim.timing.get("mpc_solve_us")
+    Ts_us = scenario.simulation.Ts * 1e6
+    name = "MPC solve time within Ts"
+    if solve:
+        detail = (f"median {solve['median']:.0f} µs, p99 {solve['p99']:.0f} µs, max {solve['max']:.0f} µs "
+                  f"against Ts = {Ts_us:.0f} µs")
+        if solve["p99"] < SOLVE_BUDGET_PASS * Ts_us:
+            out.append(check(name, "pass", detail))
+        elif solve["p99"] < Ts_us:
+            out.append(check(name, "warn", detail + f" (p99 above {SOLVE_BUDGET_PASS:g} Ts)"))
+        else:
+            out.append(check(name, "fail", detail))
+    n_fb = int(sim.metrics.get("mpc_fallbacks", 0))
+    asf = int(sim.timing.get("active_set_fallbacks", 0) or 0)
+    name = "no MPC fallbacks"
+    if n_fb == 0:
+        out.append(check(name, "pass", f"every MPC solve succeeded ({asf} active-set → CVXPY re-solves)"))
+    else:
+        out.append(check(name, "warn", f"{n_fb} of {len(k)} samples used a fallback plan"))
+    return out

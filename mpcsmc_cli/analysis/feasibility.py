@@ -1,0 +1,70 @@
+"""Actuator authority by flatness (paper-notes item 8).
+
+The motor is differentially flat in θ: along θ = r(t), with the deterministic
+part of the disturbance d(t) = a sin(w t) (the noise has zero mean and no
+controller can know it in advance), the current and voltage the reference needs are
+
+    i(t)  = (J r̈ + b ṙ + f_nl(ṙ) − d) / K
+    di/dt = (J r⃛ + b r̈ + f_nl'(ṙ) r̈ − ḋ) / K,      ḋ = a w cos(w t)
+    u(t)  = L di/dt + R i + K ṙ
+
+(di/dt analytic, from the reference's own derivatives). They are evaluated on
+the metric window t_k = k Ts, k = 0..N−1. The state is assumed to be on the
+reference trajectory (ω = ṙ, i = i(t)) from t = 0: a start from rest that does
+not match ṙ(0) needs more, never less.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mpcsmc_cli.disturbance import deterministic_part
+from mpcsmc_cli.plant import friction, friction_slope_at
+from mpcsmc_cli.reference import sample_reference
+from mpcsmc_cli.scenario import Scenario
+
+
+def flatness_inputs(scenario: Scenario) -> dict:
+    """t, the required current i(t), its derivative and the required voltage u(t) (arrays of length N)."""
+    p = scenario.plant
+    Ts, N = scenario.simulation.Ts, scenario.n_steps
+    ref = sample_reference(scenario.reference, Ts, N, base_dir=scenario.base_dir, source=scenario.source)
+    dist = scenario.disturbance
+    d = deterministic_part(dist, ref.t)
+    d_dot = dist.amplitude * dist.frequency * np.cos(dist.frequency * ref.t)
+    i_req = (p.J * ref.rdd + p.b * ref.rd + friction(ref.rd, p) - d) / p.K
+    di_req = (p.J * ref.rddd + p.b * ref.rdd + friction_slope_at(ref.rd, p) * ref.rdd - d_dot) / p.K
+    u_req = p.L * di_req + p.R * i_req + p.K * ref.rd
+    return {"t": ref.t, "i_required": i_req, "di_required": di_req, "u_required": u_req, "speed": ref.rd}
+
+
+def feasibility(scenario: Scenario) -> dict:
+    """Peak voltage and current the reference needs, against u_max, and a verdict.
+
+    Returns
+    -------
+    dict
+        ``peak_voltage`` [V], ``peak_current`` [A], ``peak_speed`` [rad/s],
+        ``u_max``, ``ratio`` (peak_voltage / u_max), ``feasible``
+        (peak_voltage ≤ u_max), ``fraction_over`` (fraction of the samples
+        where |u(t_k)| > u_max), ``t_peak_voltage`` and the traces ``t``,
+        ``u_required``, ``i_required`` (lists, for the report).
+    """
+    f = flatness_inputs(scenario)
+    u_max = scenario.actuator.u_max
+    au = np.abs(f["u_required"])
+    k = int(np.argmax(au))
+    peak_v = float(au[k])
+    return {
+        "peak_voltage": peak_v,
+        "peak_current": float(np.max(np.abs(f["i_required"]))),
+        "peak_speed": float(np.max(np.abs(f["speed"]))),
+        "u_max": u_max,
+        "ratio": peak_v / u_max,
+        "feasible": bool(peak_v <= u_max),
+        "fraction_over": float(np.mean(au > u_max)),
+        "t_peak_voltage": float(f["t"][k]),
+        "t": f["t"].tolist(),
+        "u_required": f["u_required"].tolist(),
+        "i_required": f["i_required"].tolist(),
+    }

@@ -1,0 +1,330 @@
+"""Classical linear analysis of a scenario: model, sliding surface, MPC gain, PID loop.
+
+Everything here is pure: plain arrays in, plain arrays (or python-control
+systems) out. Complex numbers are returned as numpy arrays; :mod:`.` turns
+them into ``[re, im]`` pairs for the JSON-able result.
+
+Linearisation points
+--------------------
+``rest``  x = 0 (θ = ω = i = 0): the friction slope is f_nl'(0) = c a, the
+          stiffest the tangent of the tanh friction gets.
+``peak``  x = (0, ω_peak, 0), ω_peak = max_k |ṙ(t_k)| over the metric window:
+          the speed the reference asks for at its fastest (the friction slope
+          there is nearly zero). Only ω enters the Jacobian.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mpcsmc_cli.controllers.mpc import CondensedQP, prediction_model, state_weights
+from mpcsmc_cli.controllers.smc import du_sensitivity
+from mpcsmc_cli.plant import euler_discretize, friction_slope_at, input_matrix, linearize
+from mpcsmc_cli.scenario import PlantParams, Scenario, SMCParams
+
+# ---------------------------------------------------------------------------
+# Model
+# ---------------------------------------------------------------------------
+
+
+def operating_point(omega: float) -> np.ndarray:
+    """The state (0, ω, 0) at which the plant is linearised (only ω matters)."""
+    return np.array([0.0, float(omega), 0.0])
+
+
+def model_at(x0, p: PlantParams, Ts: float) -> dict:
+    """The linearised plant at x0: continuous, forward-Euler and ZOH discretisations.
+
+    Returns
+    -------
+    dict
+        ``A``, ``B``, ``C`` (arrays); ``sys`` (python-control ``StateSpace``,
+        input u, output θ); ``sys_euler`` and ``sys_zoh`` (discrete, ``dt = Ts``);
+        ``poles``, ``poles_euler``, ``poles_zoh`` (complex arrays, sorted);
+        ``dc_gain_theta`` (θ/u at s = 0: infinite, θ integrates ω) and
+        ``dc_gain_speed`` (ω/u at s = 0, rad/s per V).
+    """
+    import control
+
+    A, B, C, _ = linearize(np.asarray(x0, dtype=float), p, with_friction=True)
+    D = np.zeros((1, 1))
+    sys = control.ss(A, B, C, D)
+    Ad, Bd = euler_discretize(A, B, Ts)
+    sys_euler = control.ss(Ad, Bd, C, D, Ts)
+    sys_zoh = control.c2d(sys, Ts, method="zoh")
+    speed = control.ss(A, B, np.array([[0.0, 1.0, 0.0]]), D)
+    damping = p.b + float(friction_slope_at(float(x0[1]), p))
+    return {
+        "A": A,
+        "B": B,
+        "C": C,
+        "Ad_euler": Ad,
+        "Bd_euler": Bd,
+        "Ad_zoh": np.asarray(sys_zoh.A),
+        "Bd_zoh": np.asarray(sys_zoh.B),
+        "sys": sys,
+        "sys_euler": sys_euler,
+        "sys_zoh": sys_zoh,
+        "poles": sort_complex(np.linalg.eigvals(A)),
+        "poles_euler": sort_complex(np.linalg.eigvals(Ad)),
+        "poles_zoh": sort_complex(np.linalg.eigvals(np.asarray(sys_zoh.A))),
+        "dc_gain_theta": math.inf,
+        "dc_gain_speed": float(np.real(control.dcgain(speed))),
+        "dc_gain_speed_analytic": p.K / (p.R * damping + p.K**2),
+    }
+
+
+def sort_complex(z) -> np.ndarray:
+    """Eigenvalues in a stable order: by real part, then imaginary part (descending)."""
+    z = np.asarray(z, dtype=complex).ravel()
+    return z[np.lexsort((-z.imag, z.real))]
+
+
+# ---------------------------------------------------------------------------
+# Sliding surface
+# ---------------------------------------------------------------------------
+
+
+def surface_row(x0, smc: SMCParams, p: PlantParams) -> np.ndarray:
+    """c with s ≈ c x + (reference terms) for the linearised plant at x0 (e = r − θ).
+
+    ``error-derivatives``: s = λ1 e + λ2 ė + λ3 ë, ë = r̈ − (K i − b ω − f_nl(ω))/J,
+    so c = [−λ1, −λ2 + λ3 (b + f_nl'(ω0))/J, −λ3 K/J].
+    ``paper-literal``: s = λ1 e + λ2 ė + λ3 i, c = [−λ1, −λ2, λ3].
+    """
+    l1, l2, l3 = smc.lam
+    if smc.surface == "error-derivatives":
+        damping = p.b + float(friction_slope_at(float(x0[1]), p))
+        return np.array([-l1, -l2 + l3 * damping / p.J, -l3 * p.K / p.J])
+    return np.array([-l1, -l2, l3])
+
+
+def sliding_dynamics(smc: SMCParams, p: PlantParams, x0=(0.0, 0.0, 0.0)) -> dict:
+    """The dynamics that s = 0 imposes, their eigenvalues and a verdict.
+
+    ``error-derivatives``: on s = 0, λ3 ë + λ2 ė + λ1 e = 0, so the eigenvalues
+    are the roots of λ3 p² + λ2 p + λ1 (independent of the plant).
+
+    ``paper-literal``: on s = 0 the current is i = −(λ1 e + λ2 ė)/λ3; with
+    r = 0 (e = −θ) and the plant linearised at x0 (damping b' = b + f_nl'(ω0)),
+    J θ̈ = K i − b' θ̇ gives the characteristic polynomial
+    p² + (b'/J − K λ2/(J λ3)) p − K λ1/(J λ3): its constant term is negative,
+    so one root is real and positive (positive feedback of the angle).
+
+    In both cases ``eigenvalues_equivalent_control`` cross-checks the result:
+    the eigenvalues of (I − B (cB)⁻¹ c) A, the linearised plant under the
+    equivalent control that keeps ṡ = 0, without the one zero eigenvalue that
+    belongs to the s direction.
+    """
+    l1, l2, l3 = smc.lam
+    x0 = np.asarray(x0, dtype=float)
+    if smc.surface == "error-derivatives":
+        poly = np.array([l3, l2, l1])
+        text = f"{l3:g} p² + {l2:g} p + {l1:g} = 0 (e on s = 0)"
+    else:
+        damping = p.b + float(friction_slope_at(float(x0[1]), p))
+        poly = np.array([1.0, damping / p.J - p.K * l2 / (p.J * l3), -p.K * l1 / (p.J * l3)])
+        text = (f"p² + {poly[1]:.6g} p + {poly[2]:.6g} = 0 (θ on s = 0, plant linearised at ω = {x0[1]:g}, r = 0)")
+    eig = sort_complex(np.roots(poly))
+    A = linearize(x0, p, with_friction=True)[0]
+    B = input_matrix(p)
+    c = surface_row(x0, smc, p)
+    cB = float(c @ B[:, 0])
+    A_eq = (np.eye(3) - np.outer(B[:, 0], c) / cB) @ A
+    eq = np.linalg.eigvals(A_eq)
+    eq = sort_complex(np.delete(eq, int(np.argmin(np.abs(eq)))))
+    return {
+        "surface": smc.surface,
+        "polynomial": poly,
+        "dynamics": text,
+        "eigenvalues": eig,
+        "eigenvalues_equivalent_control": eq,
+        "stable": bool(np.all(eig.real < 0)),
+        "ds_du": du_sensitivity(smc, p),
+        "surface_row": c,
+    }
+
+
+# ---------------------------------------------------------------------------
+# MPC as a linear state feedback
+# ---------------------------------------------------------------------------
+
+
+def mpc_gain(scenario: Scenario, x_lin) -> dict:
+    """The unconstrained MPC at the linearisation point x_lin as u = −K x + feedforward.
+
+    The condensed QP (:class:`~mpcsmc_cli.controllers.mpc.CondensedQP`) has
+    cost ½ Uᵀ H U + gᵀ U with g = 2 (WG)ᵀ (Φ x0 + Γ c − x_ref): affine in x0
+    and in the targets. Without the box the minimiser is U* = −H⁻¹ g, and its
+    first move is u0 = −K x0 + K_ff vec(x_ref) − (affine term of c). K is read
+    off column by column (x0 = unit vectors, c = 0, x_ref = 0) — for the model
+    at rest c = 0 exactly.
+
+    Returns
+    -------
+    dict
+        ``K`` (3,), ``K_ff`` (Np, 3) the gain of each target x_ref,k+i (zero
+        for unweighted states), ``H`` (Nc×Nc), ``hessian_eigenvalues``,
+        ``hessian_condition``, ``hessian_pd`` and the prediction model ``Ad``,
+        ``Bd``.
+    """
+    m = scenario.mpc
+    Ts = scenario.simulation.Ts
+    Ad, Bd, _c = prediction_model(np.asarray(x_lin, dtype=float), scenario.plant, m, Ts)
+    w = state_weights(m)
+    qp = CondensedQP(m.Np, m.Nc, w, m.R)
+    zero_ref = np.zeros((m.Np, 3))
+    cols = []
+    H = None
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = 1.0
+        H, g, Gw, _ = qp.build(Ad, Bd, np.zeros(3), e, zero_ref)
+        cols.append(np.linalg.solve(H, g)[0])
+    K = np.array(cols)
+    # feedforward: ∂u0/∂x_ref = (H⁻¹ 2 (WG)ᵀ)[0] on the weighted rows
+    _, _, Gw, _ = qp.build(Ad, Bd, np.zeros(3), np.zeros(3), zero_ref)
+    M = np.linalg.solve(H, 2.0 * (Gw * qp.wflat[:, None]).T)[0]
+    K_ff = np.zeros((m.Np, 3))
+    K_ff[:, qp.rows] = M.reshape(m.Np, len(qp.rows))
+    ev = np.linalg.eigvalsh(0.5 * (H + H.T))
+    return {
+        "K": K,
+        "K_ff": K_ff,
+        "H": H,
+        "hessian_eigenvalues": ev,
+        "hessian_pd": bool(ev.min() > 0),
+        "hessian_condition": float(ev.max() / ev.min()) if ev.min() > 0 else math.inf,
+        "Ad": Ad,
+        "Bd": Bd,
+    }
+
+
+def closed_loop_eigenvalues(Ad: np.ndarray, Bd: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Eigenvalues of A_d − B_d K (u = −K x)."""
+    return sort_complex(np.linalg.eigvals(Ad - Bd @ np.atleast_2d(K)))
+
+
+def smc_linear_gain(scenario: Scenario, x_lin, k: float) -> np.ndarray:
+    """K_smc with u_SMC = −K_smc x inside the boundary layer, at gain k.
+
+    Inside |s| < η, u_SMC = sign · k · s/η with sign = −sign(∂ṡ/∂u), and
+    s = c x + (reference terms) is linear in the state at the linearisation
+    point (:func:`surface_row`); so K_smc = −sign · k · c/η.
+    """
+    smc, p = scenario.smc, scenario.plant
+    sign = -math.copysign(1.0, du_sensitivity(smc, p))
+    return -sign * k * surface_row(x_lin, smc, p) / smc.eta
+
+
+# ---------------------------------------------------------------------------
+# PID loop
+# ---------------------------------------------------------------------------
+
+
+def pid_discrete_tf(scenario: Scenario):
+    """C(z) of :class:`~mpcsmc_cli.controllers.simple.PID` exactly as simulated.
+
+    u_k = Kp e_k + Ki Ts Σ_{j≤k} e_j + D_k, D_k = (Tf D_{k−1} + Kd (e_k − e_{k−1}))/(Tf + Ts):
+    C(z) = Kp + Ki Ts z/(z − 1) + Kd (z − 1)/((Tf + Ts) z − Tf)
+    (no clipping, no anti-windup: the linear part).
+    """
+    import control
+
+    q = scenario.pid
+    Ts = scenario.simulation.Ts
+    z = control.tf([1.0, 0.0], [1.0], Ts)
+    return q.kp + q.ki * Ts * z / (z - 1) + q.kd * (z - 1) / ((q.derivative_filter + Ts) * z - q.derivative_filter)
+
+
+def pid_continuous_tf(scenario: Scenario):
+    """The continuous equivalent C(s) = Kp + Ki/s + Kd s/(Tf s + 1)."""
+    import control
+
+    q = scenario.pid
+    s = control.tf([1.0, 0.0], [1.0])
+    return q.kp + q.ki / s + q.kd * s / (q.derivative_filter * s + 1)
+
+
+def loop_margins(loop) -> dict:
+    """Gain/phase margins of a SISO loop L by ``control.stability_margins``.
+
+    Returns ``gm`` (absolute), ``gm_db``, ``pm`` (degrees), ``sm`` (least
+    distance of the Nyquist plot to −1), ``wcg`` (phase-crossover frequency,
+    where the gain margin is read; python-control's ``margin`` name) and ``wcp``
+    (gain-crossover frequency, where the phase margin is read), in rad/s.
+    A gain margin above 1e12 (a numerical artefact of a phase that only
+    approaches −180° asymptotically) is reported as infinite.
+    """
+    import warnings
+
+    import control
+
+    with warnings.catch_warnings():
+        # 'best' falls back from the polynomial method to the frequency-response one (and says so)
+        # when the polynomial roots would be inaccurate, as for the stiff paper plant
+        warnings.simplefilter("ignore", UserWarning)
+        gm, pm, sm, wpc, wgc, _wms = (float(v) for v in control.stability_margins(loop, method="best"))
+    if not math.isfinite(gm) or gm > 1e12:
+        gm, wpc = math.inf, math.nan
+    return {
+        "gm": gm,
+        "gm_db": 20 * math.log10(gm) if math.isfinite(gm) and gm > 0 else (math.inf if gm == math.inf else math.nan),
+        "pm": pm,
+        "sm": sm,
+        "wcg": wpc,
+        "wcp": wgc,
+    }
+
+
+def pid_analysis(scenario: Scenario, model_rest: dict) -> dict:
+    """PID loop C·P at rest: the discrete loop as simulated and its continuous equivalent.
+
+    ``discrete``: C(z) (:func:`pid_discrete_tf`) times the forward-Euler plant
+    (the simulation's own discretisation), evaluated on the unit circle.
+    ``continuous``: C(s) (:func:`pid_continuous_tf`) times the continuous plant.
+    Each with margins and closed-loop poles of 1/(1 + L) (unity feedback on θ).
+    """
+    import control
+
+    out = {}
+    for name, C, P in (
+        ("discrete", pid_discrete_tf(scenario), model_rest["sys_euler"]),
+        ("continuous", pid_continuous_tf(scenario), model_rest["sys"]),
+    ):
+        L = control.tf(C) * control.tf(P)
+        L = control.minreal(L, verbose=False) if name == "continuous" else L
+        cl = control.feedback(L, 1)
+        poles = sort_complex(cl.poles())
+        stable = bool(np.all(np.abs(poles) < 1)) if name == "discrete" else bool(np.all(poles.real < 0))
+        out[name] = {"loop": L, "margins": loop_margins(L), "closed_loop_poles": poles, "stable": stable}
+    return out
+
+
+def bode_data(sys, omega) -> dict:
+    """|G(jω)| in dB and the unwrapped phase in degrees (discrete systems on e^{jωTs})."""
+    import control
+
+    resp = control.frequency_response(sys, np.asarray(omega, dtype=float))
+    mag = np.asarray(resp.magnitude).ravel()
+    phase = np.unwrap(np.asarray(resp.phase).ravel())
+    return {"omega": np.asarray(resp.omega).ravel(), "mag_db": 20 * np.log10(mag), "phase_deg": np.degrees(phase)}
+
+
+__all__ = [
+    "bode_data",
+    "closed_loop_eigenvalues",
+    "loop_margins",
+    "model_at",
+    "mpc_gain",
+    "operating_point",
+    "pid_analysis",
+    "pid_continuous_tf",
+    "pid_discrete_tf",
+    "sliding_dynamics",
+    "smc_linear_gain",
+    "sort_complex",
+    "surface_row",
+]
