@@ -239,10 +239,12 @@ def clip(u, u_max):
 # --- closed loops ----------------------------------------------------------
 
 
-def run(controller: str, P: dict, tracking: str = "output") -> dict:
-    """Euler closed loop with the deterministic disturbance; returns arrays and metrics.
+def run(controller: str, P: dict, tracking: str = "output", d_samples=None) -> dict:
+    """Euler closed loop; returns arrays and metrics.
 
-    controller: ``open-loop``, ``pid``, ``mpc`` or ``hybrid``; ``tracking`` is the MPC cost.
+    controller: ``open-loop``, ``pid``, ``mpc`` or ``hybrid``; ``tracking`` is the
+    MPC cost. The disturbance is 0.5 sin(3 t_k) held over each sample, or the
+    given per-sample values ``d_samples`` (to replay a recorded noisy run).
     """
     Ts, N = P["Ts"], n_samples(P)
     x = np.zeros(3)
@@ -280,7 +282,8 @@ def run(controller: str, P: dict, tracking: str = "output") -> dict:
         um_log.append(um)
         k_log.append(kk)
         X_log.append(x.copy())
-        x = x + Ts * f(x, u, dist(tk, P), P)
+        dk = dist(tk, P) if d_samples is None else float(d_samples[k])
+        x = x + Ts * f(x, u, dk, P)
     out = {"t": np.array(t_log), "e": np.array(e_log), "u": np.array(u_log),
            "u_mpc": np.array(um_log), "k": np.array(k_log), "x": np.array(X_log)}
     out["metrics"] = metrics(out["t"], out["e"], Ts)
