@@ -577,6 +577,15 @@ def authority_summary(scenario: Scenario) -> dict[str, Any]:
     }
 
 
+def differences_from_paper(scenario: Scenario) -> list[str]:
+    """The ``section.key`` values where the scenario differs from the bundled ``paper`` scenario."""
+    from mpcsmc_cli.scenario import SECTIONS, load_scenario, scenario_to_dict
+
+    ours, paper = scenario_to_dict(scenario), scenario_to_dict(load_scenario("paper"))
+    return [f"{sec}.{key} = {value!r}" for sec in SECTIONS for key, value in ours[sec].items()
+            if paper[sec].get(key) != value]
+
+
 def paper_table(scenario: Scenario, payload: Mapping[str, Any]) -> dict[str, Any]:
     """The paper's reported figures beside the reproduced ones.
 
@@ -590,10 +599,17 @@ def paper_table(scenario: Scenario, payload: Mapping[str, Any]) -> dict[str, Any
     values, and ``paper_consistent`` (within 0.1 pp, rounding). ``reason``
     names why a figure does not reproduce where that can be named: actuator
     authority (an unpowered motor scores about as well as the paper's hybrid),
-    and the readings of the paper the run used.
+    and the readings of the paper the run used. When the scenario differs from
+    the bundled ``paper`` one (``--set``), ``comparable`` is false, the
+    differences are listed and ``reproduced`` is None throughout.
     """
     stats = {row["controller"]: row["metrics"] for row in payload["rows"]}
     auth = authority_summary(scenario)
+    differs = differences_from_paper(scenario)
+    not_comparable = (
+        "this scenario is not the paper's setup (differs in " + ", ".join(differs)
+        + "), so the paper's figures do not apply to it" if differs else ""
+    )
     rd = payload["readings"]
 
     open_loop = None
@@ -657,6 +673,9 @@ def paper_table(scenario: Scenario, payload: Mapping[str, Any]) -> dict[str, Any
         entry["ours"] = m["mean"]
         entry["ci95"] = m["ci95"]
         entry["deviation_percent"] = 100.0 * (m["mean"] - paper) / paper
+        if not_comparable:
+            entry["reason"] = not_comparable
+            return entry
         entry["reproduced"] = bool(abs(m["mean"] - paper) <= VALUE_TOLERANCE * abs(paper))
         if not entry["reproduced"]:
             reasons = [r for r in (authority_reason, hybrid_reading if controller == "hybrid" else pid_reading) if r]
@@ -695,8 +714,11 @@ def paper_table(scenario: Scenario, payload: Mapping[str, Any]) -> dict[str, Any
             entry["ours"] = ours
             entry["ci95"] = None if ci is None else [-ci[1], -ci[0]]
             entry["deviation_pp"] = ours - PAPER_REDUCTIONS[name]
-            entry["reproduced"] = bool(abs(ours - PAPER_REDUCTIONS[name]) <= REDUCTION_TOLERANCE_PP)
-            if not entry["reproduced"]:
+            entry["reproduced"] = None if not_comparable else \
+                bool(abs(ours - PAPER_REDUCTIONS[name]) <= REDUCTION_TOLERANCE_PP)
+            if not_comparable:
+                entry["reason"] = not_comparable
+            elif not entry["reproduced"]:
                 entry["reason"] = (
                     f"follows from the reproduced values, hybrid {h['mean']:.4g} vs PID {p['mean']:.4g}"
                     + (f"; {authority_reason}" if authority_reason else "")
@@ -711,6 +733,8 @@ def paper_table(scenario: Scenario, payload: Mapping[str, Any]) -> dict[str, Any
         + " with its own values within rounding: " + "; ".join(consistency)
         + ". The PID values are given only as 'approximately', so this consistency says little about them.",
     ]
+    if not_comparable:
+        notes.insert(0, not_comparable[0].upper() + not_comparable[1:] + ": no figure is marked reproduced or not.")
     if authority_note:
         notes.append(authority_note)
     n_rep = sum(1 for e in entries if e["reproduced"])
@@ -726,6 +750,8 @@ def paper_table(scenario: Scenario, payload: Mapping[str, Any]) -> dict[str, Any
         "entries": entries,
         "reproduced_count": n_rep,
         "checked_count": n_known,
+        "comparable": not differs,
+        "differences": differs,
         "paper_consistent": all_consistent,
         "consistency": consistency,
         "open_loop": open_loop,

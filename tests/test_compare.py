@@ -1,0 +1,435 @@
+"""Tests of ``mpcsmc compare`` and :mod:`mpcsmc_cli.comparison`.
+
+Short runs (``simulation.T`` = 1 or 2 s, 2-3 seeds) unless the paper's full
+10 s setup is the point of the test. Expected numbers come from the paper, a
+table of Student's t, or an independent computation inside the test.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpcsmc_cli import comparison as cmp
+from mpcsmc_cli.errors import InputError
+from mpcsmc_cli.scenario import load_scenario
+from mpcsmc_cli.simulation import simulate
+
+SHORT = ["simulation.T=1"]
+
+
+def short_paper(T: float = 1.0):
+    return load_scenario("paper", [f"simulation.T={T:g}"])
+
+
+@pytest.fixture(scope="module")
+def small():
+    """hybrid, pid, open-loop on the paper, T = 1 s, seeds 0..2, serial; no bound."""
+    sc = short_paper(1.0)
+    payload = cmp.run_comparison(sc, ["hybrid", "pid"], "pid", 3, jobs=1, overrides=SHORT, with_bound=False)
+    return sc, payload
+
+
+# ---------------------------------------------------------------------------
+# statistics
+# ---------------------------------------------------------------------------
+
+
+def test_mean_ci95_matches_student_t_table():
+    # t_{0.975, 3} = 3.182446 (standard table of Student's t); sd of 1,2,3,4 = sqrt(5/3)
+    out = cmp.mean_ci95([1.0, 2.0, 3.0, 4.0])
+    half = 3.182446 * math.sqrt(5.0 / 3.0) / 2.0
+    assert out["mean"] == pytest.approx(2.5, abs=1e-15)
+    assert out["ci95"] == pytest.approx([2.5 - half, 2.5 + half], rel=1e-6)
+    assert out["values"] == [1.0, 2.0, 3.0, 4.0]
+
+
+def test_mean_ci95_one_seed_undefined_and_missing_value():
+    assert cmp.mean_ci95([3.0]) == {"mean": 3.0, "ci95": None, "values": [3.0]}
+    out = cmp.mean_ci95([1.0, None, float("nan")])
+    assert out["mean"] is None and out["ci95"] is None and out["values"] == [1.0, None, None]
+
+
+def test_paired_relative_ci_is_the_t_interval_of_the_differences_over_the_baseline_mean():
+    x, b = [9.0, 11.0, 13.0], [10.0, 10.0, 12.0]
+    d = np.array(x) - np.array(b)  # -1, 1, 1
+    half = 4.302653 * np.std(d, ddof=1) / math.sqrt(3)  # t_{0.975, 2} = 4.302653 (table)
+    scale = 100.0 / np.mean(b)
+    ci = cmp.paired_relative_ci95(x, b)
+    assert ci == pytest.approx([scale * (d.mean() - half), scale * (d.mean() + half)], rel=1e-6)
+    # centred on the relative change of the means
+    rel = cmp.relative_change(np.mean(x), np.mean(b))
+    assert 0.5 * (ci[0] + ci[1]) == pytest.approx(rel, rel=1e-12)
+    assert cmp.paired_relative_ci95([1.0], [2.0]) is None
+    assert cmp.paired_relative_ci95([1.0, 2.0], [0.0, 0.0]) is None
+
+
+def test_relative_change_definition():
+    assert cmp.relative_change(50.0, 200.0) == pytest.approx(-75.0)  # 100 (50 - 200)/200
+    assert cmp.relative_change(1.0, 0.0) is None
+    assert cmp.relative_change(None, 1.0) is None
+
+
+# ---------------------------------------------------------------------------
+# inputs
+# ---------------------------------------------------------------------------
+
+
+def test_controllers_baseline_and_open_loop_added_in_order():
+    assert cmp.resolve_controllers(["hybrid", "hybrid"], "pid") == ["hybrid", "pid", "open-loop"]
+    assert cmp.resolve_controllers(["open-loop", "smc"], "smc") == ["open-loop", "smc"]
+    with pytest.raises(InputError, match="--controllers.*hybird.*did you mean 'hybrid'"):
+        cmp.resolve_controllers(["hybird"], "pid")
+    with pytest.raises(InputError, match="--baseline"):
+        cmp.resolve_controllers(["hybrid"], "lqr")
+
+
+def test_seed_options():
+    assert cmp.seeds_from_options(3, None) == [0, 1, 2]
+    assert cmp.seeds_from_options(None, " 7, 2,5") == [7, 2, 5]
+    assert cmp.seeds_from_options(None, None, default=4) == [0, 1, 2, 3]
+    for bad in ("1,1", "1,-2", "1,x", "1,,2"):
+        with pytest.raises(InputError):
+            cmp.seeds_from_options(None, bad)
+    with pytest.raises(InputError, match="not both"):
+        cmp.seeds_from_options(2, "1,2")
+    with pytest.raises(InputError, match=">= 1"):
+        cmp.seeds_from_options(0, None)
+    with pytest.raises(InputError):
+        cmp.check_jobs(0)
+
+
+# ---------------------------------------------------------------------------
+# the comparison
+# ---------------------------------------------------------------------------
+
+
+def test_rows_are_the_independent_runs_per_seed(small):
+    sc, payload = small
+    assert [r["controller"] for r in payload["rows"]] == ["hybrid", "pid", "open-loop"]
+    assert payload["seeds"] == [0, 1, 2]
+    for row in payload["rows"]:
+        for name in ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u", "peak_abs_u", "mpc_fallbacks"):
+            # independent: a fresh simulate() per seed, and the mean / t-interval from numpy
+            vals = [simulate(sc, row["controller"], seed=s).metrics[name] for s in (0, 1, 2)]
+            m = row["metrics"][name]
+            assert m["values"] == vals
+            assert m["mean"] == pytest.approx(np.mean(vals), rel=1e-12, abs=1e-12)
+            half = 4.302653 * np.std(vals, ddof=1) / math.sqrt(3)  # t_{0.975, 2} (table)
+            assert m["ci95"] == pytest.approx([np.mean(vals) - half, np.mean(vals) + half], rel=1e-6, abs=1e-9)
+
+
+def test_same_disturbance_for_every_controller_per_seed(small):
+    _, payload = small
+    res = payload.results
+    for i in range(3):
+        d_h, d_p, d_o = (res[c][i].trajectory["d"] for c in ("hybrid", "pid", "open-loop"))
+        assert np.array_equal(d_h, d_p) and np.array_equal(d_h, d_o)
+    assert not np.array_equal(res["pid"][0].trajectory["d"], res["pid"][1].trajectory["d"])
+
+
+def test_relative_agrees_with_the_means_and_paired_ci_contains_it(small):
+    _, payload = small
+    means = {r["controller"]: {k: v["mean"] for k, v in r["metrics"].items()} for r in payload["rows"]}
+    for c, rel in payload["relative"].items():
+        for name in ("ISE", "IAE", "ITAE", "int_u2"):
+            expected = 100.0 * (means[c][name] - means["pid"][name]) / means["pid"][name]
+            assert rel[name] == pytest.approx(expected, rel=1e-12, abs=1e-12)
+            ci = payload["relative_ci95"][c][name]
+            assert ci[0] <= rel[name] + 1e-9 and rel[name] <= ci[1] + 1e-9
+    assert payload["relative"]["pid"]["ISE"] == 0.0
+    # open-loop spends no voltage: exactly -100 % of the baseline's effort
+    assert payload["relative"]["open-loop"]["int_u2"] == -100.0
+
+
+def test_winners_and_open_loop_flags_follow_the_means(small):
+    _, payload = small
+    means = {r["controller"]: {k: v["mean"] for k, v in r["metrics"].items()} for r in payload["rows"]}
+    for name in cmp.LOWER_IS_BETTER:
+        pool = list(means) if name in cmp.TRACKING_METRICS else ["hybrid", "pid"]
+        best = min(means[c][name] for c in pool)
+        assert payload["winners"][name] == [c for c in pool if means[c][name] == best]
+    assert "k_final" not in payload["winners"]
+    flagged = {(f["controller"], f["metric"]) for f in payload["flags"] if f["kind"] == "worse_than_open_loop"}
+    expected = {(c, n) for c in ("hybrid", "pid") for n in cmp.TRACKING_METRICS
+                if means[c][n] > means["open-loop"][n]}
+    assert flagged == expected
+
+
+def test_parallel_equals_serial(small):
+    sc, serial = small
+    parallel = cmp.run_comparison(sc, ["hybrid", "pid"], "pid", 3, jobs=2, overrides=SHORT, with_bound=False)
+    assert dict(parallel) == dict(serial)
+    for c in serial.results:
+        for a, b in zip(serial.results[c], parallel.results[c]):
+            # every column but solve_s (wall time of each MPC solve)
+            for k in a.trajectory:
+                if k != "solve_s":
+                    assert np.array_equal(a.trajectory[k], b.trajectory[k], equal_nan=True), (c, k)
+
+
+def test_progress_reports_every_run():
+    seen = []
+    cmp.run_comparison(short_paper(0.5), ["pid"], "pid", [4, 9], jobs=2, with_bound=False,
+                       progress=lambda done, total: seen.append((done, total)))
+    assert seen[0] == (0, 4) and seen[-1] == (4, 4)  # pid and open-loop x 2 seeds
+    assert [d for d, _ in seen] == sorted(d for d, _ in seen)
+
+
+def test_diverged_run_gives_null_mean_and_a_flag():
+    sc = load_scenario("paper", ["simulation.T=1", "simulation.divergence_bound=2"])
+    # PID drives the current past 2 A (u = 24 V over R = 1 ohm) within 1 s; open-loop stays put
+    payload = cmp.run_comparison(sc, ["pid"], "pid", 2, jobs=1, with_bound=False)
+    pid = payload["rows"][0]
+    assert pid["diverged_seeds"] == [0, 1] and pid["metrics"]["ISE"]["mean"] is None
+    assert {f["seed"] for f in payload["flags"] if f["kind"] == "diverged"} == {0, 1}
+
+
+# ---------------------------------------------------------------------------
+# the bound
+# ---------------------------------------------------------------------------
+
+
+def test_bound_ratio_with_a_stand_in_analysis_module(monkeypatch):
+    fake = types.ModuleType("mpcsmc_cli.analysis")
+    fake.preview_optimal_bound = lambda scenario: {"ISE": 2.0, "IAE": 4.0, "ITAE": 8.0, "iterations": 3,
+                                                   "final_change": 0.0, "t": [0.0], "theta": [0.0], "u": [0.0]}
+    monkeypatch.setitem(sys.modules, "mpcsmc_cli.analysis", fake)
+    payload = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 2, jobs=1)
+    for row in payload["rows"]:
+        c = row["controller"]
+        for name, b in (("ISE", 2.0), ("IAE", 4.0), ("ITAE", 8.0)):
+            assert payload["bound_ratio"][c][name] == pytest.approx(row["metrics"][name]["mean"] / b, rel=1e-12)
+    assert payload["bound"] == {"ISE": 2.0, "IAE": 4.0, "ITAE": 8.0, "iterations": 3, "final_change": 0.0}
+    assert payload["bound_note"] == ""
+
+
+def test_missing_analysis_module_leaves_bound_null(monkeypatch):
+    monkeypatch.setitem(sys.modules, "mpcsmc_cli.analysis", None)  # import raises ImportError
+    payload = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 1, jobs=1)
+    assert payload["bound_ratio"] is None and payload["bound"] is None
+    assert "not available" in payload["bound_note"]
+    skipped = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 1, jobs=1, with_bound=False)
+    assert skipped["bound_ratio"] is None and "skipped" in skipped["bound_note"]
+
+
+def test_real_bound_when_the_analysis_package_exists():
+    try:
+        from mpcsmc_cli.analysis import preview_optimal_bound  # noqa: F401
+    except ImportError:
+        pytest.skip("mpcsmc_cli.analysis.preview_optimal_bound not available yet")
+    payload = cmp.run_comparison(short_paper(1.0), ["pid"], "pid", 2, jobs=2)
+    assert payload["bound"] is not None, payload["bound_note"]
+    for row in payload["rows"]:
+        ratio = payload["bound_ratio"][row["controller"]]["ISE"]
+        assert ratio == pytest.approx(row["metrics"]["ISE"]["mean"] / payload["bound"]["ISE"], rel=1e-12)
+        # the bound is the best any controller can do: no run beats it by more than numerical noise
+        assert ratio >= 1.0 - 1e-3
+
+
+# ---------------------------------------------------------------------------
+# the paper's table
+# ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def paper_full():
+    """The paper's exact setup (10 s), hybrid and PID, 2 seeds."""
+    return cmp.run_comparison(load_scenario("paper"), ["hybrid", "pid"], "pid", 2, jobs=2, with_bound=False)
+
+
+def test_paper_figures_and_their_internal_consistency(paper_full):
+    paper = paper_full["paper"]
+    assert paper["comparable"] is True and paper["differences"] == []
+    by = {e["quantity"]: e for e in paper["entries"]}
+    # the paper's figures (results section)
+    assert [by[f"hybrid {n}"]["paper"] for n in ("ISE", "IAE", "ITAE")] == [806.68, 82.61, 390.40]
+    assert [by[f"pid {n}"]["paper"] for n in ("ISE", "IAE", "ITAE")] == [1450.0, 125.0, 680.0]
+    implied = {"ISE": 1 - 806.68 / 1450, "IAE": 1 - 82.61 / 125, "ITAE": 1 - 390.40 / 680}  # from the paper's values
+    for name, reported in (("ISE", 44.4), ("IAE", 33.9), ("ITAE", 42.6)):
+        e = by[f"{name} reduction hybrid vs PID [%]"]
+        assert e["paper"] == reported
+        assert e["implied_by_paper"] == pytest.approx(100 * implied[name], rel=1e-12)
+        assert e["paper_consistent"] == (abs(100 * implied[name] - reported) <= 0.1)
+    assert paper["paper_consistent"] is True  # 44.37, 33.91, 42.59: consistent within rounding
+
+
+def test_paper_entries_follow_the_stated_tolerances(paper_full):
+    means = {r["controller"]: r["metrics"] for r in paper_full["rows"]}
+    for e in paper_full["paper"]["entries"]:
+        if e["kind"] == "value":
+            ours = means[e["controller"]][e["metric"]]["mean"]
+            assert e["ours"] == ours
+            assert e["reproduced"] == (abs(ours - e["paper"]) <= 0.10 * e["paper"])
+        else:
+            h, p = means["hybrid"][e["metric"]]["mean"], means["pid"][e["metric"]]["mean"]
+            assert e["ours"] == pytest.approx(100 * (1 - h / p), rel=1e-12)
+            assert e["reproduced"] == (abs(e["ours"] - e["paper"]) <= 5.0)
+        assert e["reproduced"] or "actuator authority" in e["reason"]
+
+
+def test_authority_and_open_loop_reason_on_the_paper_plant(paper_full):
+    auth = paper_full["paper"]["authority"]
+    assert auth["stall_torque"] == pytest.approx(0.01 * 24 / 1.0)  # K u_max / R of the paper
+    assert auth["reference_peak_speed"] == pytest.approx(10 * 0.5 + 5 * 1.2, rel=1e-3)  # max |r'| at t = 0
+    assert auth["sufficient"] is False
+    ol = paper_full["paper"]["open_loop"]
+    ol_mean = [r for r in paper_full["rows"] if r["controller"] == "open-loop"][0]["metrics"]["ISE"]["mean"]
+    assert ol["ISE"]["mean"] == ol_mean
+    assert ol["ISE"]["vs_paper_hybrid_percent"] == pytest.approx(100 * (ol_mean - 806.68) / 806.68)
+    assert any("Actuator authority" in n for n in paper_full["paper"]["notes"])
+
+
+def test_authority_scenario_is_sufficient_and_gets_no_paper_table():
+    sc = load_scenario("authority")
+    assert cmp.authority_summary(sc)["sufficient"] is True  # K = 0.5: stall torque 12 N m
+    payload = cmp.run_comparison(load_scenario("authority", SHORT), ["pid"], "pid", 1, jobs=1, with_bound=False)
+    assert payload["paper"] is None
+
+
+def test_modified_paper_scenario_is_not_marked(small):
+    paper = small[1]["paper"]
+    assert paper["comparable"] is False and paper["differences"] == ["simulation.T = 1.0"]
+    assert all(e["reproduced"] is None for e in paper["entries"])
+
+
+# ---------------------------------------------------------------------------
+# save / load
+# ---------------------------------------------------------------------------
+
+
+def test_save_and_load_round_trip(small, tmp_path):
+    _, payload = small
+    dest = tmp_path / "cmp"
+    cmp.save_comparison(payload, payload.results, dest, analysis={"checks": []})
+    assert (dest / "comparison.json").is_file() and (dest / "scenario.toml").is_file()
+    assert json.loads((dest / "analysis.json").read_text()) == {"checks": []}
+    for c in ("hybrid", "pid", "open-loop"):
+        for s in (0, 1, 2):
+            assert (dest / "runs" / c / f"seed-{s}" / "trajectory.csv").is_file()
+    loaded, results, analysis = cmp.load_comparison(dest)
+    assert loaded == dict(payload)
+    assert analysis == {"checks": []}
+    for c, runs in results.items():
+        for a, b in zip(runs, payload.results[c]):
+            assert a.seed == b.seed and a.metrics == pytest.approx(b.metrics, nan_ok=True)
+            assert np.array_equal(a.trajectory["theta"], b.trajectory["theta"])
+    # no analysis -> no analysis.json; results default to the payload's own
+    cmp.save_comparison(payload, None, dest)
+    assert not (dest / "analysis.json").exists()
+    assert cmp.load_comparison(dest)[2] is None
+
+
+def test_interrupted_save_leaves_no_folder(small, tmp_path, monkeypatch):
+    _, payload = small
+    dest = tmp_path / "cmp"
+    calls = []
+
+    def interrupt(result, folder, argv=None):
+        calls.append(folder)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(cmp, "write_result_files", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        cmp.save_comparison(payload, payload.results, dest)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_load_comparison_errors(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        cmp.load_comparison(tmp_path / "nope")
+    with pytest.raises(InputError, match="comparison.json missing"):
+        cmp.load_comparison(tmp_path)
+    (tmp_path / "comparison.json").write_text('{"rows": [{"controller": "pid"}], "seeds": [0]}')
+    with pytest.raises(InputError, match="run missing"):
+        cmp.load_comparison(tmp_path)
+    (tmp_path / "comparison.json").write_text("{not json")
+    with pytest.raises(InputError, match="cannot read"):
+        cmp.load_comparison(tmp_path)
+
+
+# ---------------------------------------------------------------------------
+# the command line
+# ---------------------------------------------------------------------------
+
+
+def run_cli(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_cli_json_from_outside_identical_twice():
+    args = ("compare", "paper", "--baseline", "pid", "--seeds", "3", "--json", "--set", "simulation.T=1")
+    first, second = run_cli(*args), run_cli(*args)
+    assert first.returncode == 0, first.stderr
+    a, b = json.loads(first.stdout), json.loads(second.stdout)
+    names = [r["controller"] for r in a["rows"]]
+    assert names == ["hybrid", "mpc", "smc", "pid", "open-loop"]
+    assert a["rows"] == b["rows"]
+    assert a["seeds"] == [0, 1, 2] and a["baseline"] == "pid"
+    base = {k: v["mean"] for k, v in a["rows"][names.index("pid")]["metrics"].items()}
+    for row in a["rows"]:
+        for name in ("ISE", "IAE", "ITAE"):
+            expected = 100 * (row["metrics"][name]["mean"] - base[name]) / base[name]
+            assert a["relative"][row["controller"]][name] == pytest.approx(expected, rel=1e-12, abs=1e-12)
+    assert set(a) >= {"scenario", "baseline", "seeds", "rows", "relative", "paper", "relative_ci95", "winners",
+                      "bound_ratio", "flags"}
+
+
+def test_cli_table_and_out(tmp_path):
+    out = tmp_path / "c"
+    r = run_cli("compare", "paper", "--controllers", "hybrid", "--seed-list", "3,5", "--set", "simulation.T=1",
+                "--jobs", "2", "--out", str(out), "--no-bound")
+    assert r.returncode == 0, r.stderr
+    assert "hybrid" in r.stdout and "open-loop" in r.stdout and "change against pid" in r.stdout
+    payload, results, _ = cmp.load_comparison(out)
+    assert payload["seeds"] == [3, 5] and list(results) == ["hybrid", "pid", "open-loop"]
+    assert json.loads((out / "runs" / "pid" / "seed-5" / "metrics.json").read_text())["seed"] == 5
+
+
+@pytest.mark.parametrize("args, needle", [
+    (("--controllers", "hybrid,lqr"), "lqr"),
+    (("--baseline", "pdi"), "--baseline"),
+    (("--seeds", "0"), "--seeds"),
+    (("--seeds", "2", "--seed-list", "1,2"), "not both"),
+    (("--seed-list", "1,a"), "--seed-list"),
+    (("--jobs", "0"), "--jobs"),
+    (("--set", "plant.J=-1"), "plant.J"),
+])
+def test_cli_bad_input_is_one_line_exit_2(args, needle):
+    r = run_cli("compare", "paper", *args, timeout=30)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in r.stderr
+
+
+def test_cli_out_onto_a_file_is_bad_input(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    r = run_cli("compare", "paper", "--seeds", "1", "--set", "simulation.T=0.5", "--out", str(f), timeout=30)
+    assert r.returncode == 2 and "not a folder" in r.stderr and f.read_text() == "x"
+
+
+@pytest.mark.skipif(os.name != "posix", reason="process groups and SIGINT")
+def test_ctrl_c_during_parallel_runs_leaves_nothing(tmp_path):
+    out = tmp_path / "c"
+    proc = subprocess.Popen([sys.executable, "-m", "mpcsmc_cli", "compare", "paper", "--seeds", "300",
+                             "--jobs", "2", "--no-bound", "--out", str(out)],
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(2.0)  # well inside the ~60 s the 1500 runs would take
+    os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
