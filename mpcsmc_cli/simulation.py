@@ -82,12 +82,13 @@ def simulate(
     status, message, n = "ok", "", N
     u_col, um_col, us_col, s_col, k_col, st_col = (cols[c] for c in ("u", "u_mpc", "u_smc", "s", "k", "solve_s"))
 
+    t_list, d_list = t.tolist(), d.tolist()  # floats, cheaper than numpy scalars per sample
     t_start = time.perf_counter()
     for k in range(N):
         X[k, 0] = theta
         X[k, 1] = omega
         X[k, 2] = current
-        out = ctrl.step(k, t[k], (theta, omega, current))
+        out = ctrl.step(k, t_list[k], (theta, omega, current))
         u = out.u
         if not math.isfinite(u):
             # a state within the bound can still overflow a controller's arithmetic (NaN u);
@@ -107,7 +108,7 @@ def simulate(
         k_col[k] = out.k
         st_col[k] = out.solve_s
         fallback[k] = out.fallback
-        dk = d[k]
+        dk = d_list[k]
         if use_rk4:
             theta, omega, current = _rk4(theta, omega, current, u, t[k], noise[k], dist, p, Ts, sim.substeps)
         else:

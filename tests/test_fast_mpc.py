@@ -54,13 +54,14 @@ def test_fast_condensed_qp_equals_generic(name, overrides):
     ref = sample_reference(sc.reference, sc.simulation.Ts, sc.n_steps + sc.mpc.Np + 1)
     targets = reference_targets(ref, sc.plant)
     fast = FastCondensedQP(sc)
+    scaled = fast.scaled_targets(targets)
     generic = CondensedQP(sc.mpc.Np, sc.mpc.Nc, state_weights(sc.mpc), sc.mpc.R)
     rng = np.random.default_rng(0)
     for x0, k in zip(*_states(sc, 50, rng)):
         xref = targets[k + 1 : k + 1 + sc.mpc.Np]
         Ad, Bd, c = prediction_model(x0, sc.plant, sc.mpc, sc.simulation.Ts)
         H1, g1, _, _ = generic.build(Ad, Bd, c, x0, xref)
-        H2, g2 = fast.build(tuple(x0), xref)
+        H2, g2 = fast.build(tuple(x0), scaled[:, k + 1 : k + 1 + sc.mpc.Np])
         np.testing.assert_allclose(H2, H1, rtol=1e-10, atol=1e-12 * np.abs(H1).max())
         np.testing.assert_allclose(g2, g1, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(g1).max()))
 
@@ -84,7 +85,7 @@ def test_fast_moves_equal_cvxpy_solve(name, overrides):
         assert abs(U_fast[0] - U_ref[0]) <= 1e-6, (x0, k, U_fast[0], U_ref[0])
         # later moves barely change the cost (an ill-conditioned direction), so they are
         # compared through the objective: the exact solve is never worse than Clarabel's
-        H, g = core.qp.build(tuple(x0), core.targets[k + 1 : k + 1 + sc.mpc.Np])
+        H, g = core.qp.build(tuple(x0), core.scaled_targets[:, k + 1 : k + 1 + sc.mpc.Np])
         J_fast = 0.5 * U_fast @ H @ U_fast + g @ U_fast
         J_ref = 0.5 * U_ref @ H @ U_ref + g @ U_ref
         assert J_fast <= J_ref + 1e-9 * max(1.0, abs(J_ref))

@@ -163,17 +163,30 @@ class FastCondensedQP:
         self.m01 = Ts * p.K / p.J
         self.m10 = -Ts * p.K / p.L
         self.m11 = 1.0 - Ts * p.R / p.L
-        self.beta = Ts / p.L
+        beta = Ts / p.L
         w = state_weights(m)
         rows = np.flatnonzero(w > 0)
-        self.wcol = np.repeat(w[rows], Np)[:, None]
+        self.rows = rows
+        # The cost is |√(2W) (F + G U − x_ref)|² / 2 + R |U|²: the rows of Z are scaled
+        # by √(2 w) so that G and F come out weighted and H = GᵀG + 2R I, g = Gᵀ(F − x_ref).
+        self.scale = np.sqrt(2.0 * w)
         self.R2 = 2.0 * m.R * np.eye(Nc)
         self.ncol = Np + 3  # columns i = 0..Np+1 and a final zero column
         self._basis = np.zeros((7, self.ncol))
         self._basis[0, : Np + 2] = 1.0
-        # Z = coef @ basis has rows 0-2: free θ, ω, i at i; 3-5: h_θ, h_ω, h_i at m; 6-8: S_θ, S_ω, S_i
-        # where S_q = Σ_{m≤q} h_m sits at column q+1.
-        self._coef = np.zeros((9, 7))
+        # Z = coef @ basis has rows 0-2: free θ, ω, i at column i; 3-5: h_θ, h_ω, h_i at
+        # column m (h_m = A_d^m B_d); 6-8: S_θ, S_ω, S_i with S_q = Σ_{m≤q} h_m at column q+1.
+        C = np.zeros((9, 7))
+        bm01, bm11 = beta * self.m01, beta * self.m11
+        C[3, 3] = Ts * bm01
+        C[4, 1] = bm01
+        C[5, 1], C[5, 2] = bm11, beta
+        C[6, 5] = Ts * bm01
+        C[7, 3] = bm01
+        C[8, 3], C[8, 4] = bm11, beta
+        C[3:6] *= self.scale[:, None]
+        C[6:9] *= self.scale[:, None]
+        self._coef = C
         zero = self.ncol - 1
         idx = _move_index(Np, Nc)  # into [h_0..h_{Np-1}, 0, S_0..S_{Np-1}]
         flat_G, flat_F = [], []
@@ -184,10 +197,16 @@ class FastCondensedQP:
             flat_F.append(c * self.ncol + np.arange(1, Np + 1))
         self.flat_G = np.concatenate(flat_G)
         self.flat_F = np.concatenate(flat_F)
-        self.rows = rows
 
-    def build(self, x0, xref) -> tuple[np.ndarray, np.ndarray]:
-        """(H, g) at the measured state x0 = (θ, ω, i) for targets xref (Np, 3)."""
+    def scaled_targets(self, targets: np.ndarray) -> np.ndarray:
+        """√(2w)-scaled targets of the weighted rows, shape (len(rows), n), for :meth:`build`."""
+        return np.ascontiguousarray((targets * self.scale)[:, self.rows].T)
+
+    def build(self, x0, scaled_xref) -> tuple[np.ndarray, np.ndarray]:
+        """(H, g) at the measured state x0 = (θ, ω, i).
+
+        scaled_xref : array (len(rows), Np), the columns k+1..k+Np of :meth:`scaled_targets`.
+        """
         p, Ts, Np = self.p, self.Ts, self.Np
         theta0, omega0, i0 = x0
         if self.online:
@@ -198,7 +217,7 @@ class FastCondensedQP:
         else:
             m00 = 1.0 - Ts * p.b / p.J
             c1 = 0.0
-        m01, m10, m11, beta = self.m01, self.m10, self.m11, self.beta
+        m01, m10, m11 = self.m01, self.m10, self.m11
         tr = m00 + m11
         det = m00 * m11 - m01 * m10
         a = [0.0] * (Np + 2)
@@ -213,30 +232,22 @@ class FastCondensedQP:
         B[1:3, : Np + 2] = (a, b)
         np.add.accumulate(B[1:3, : Np + 1], axis=1, out=B[3:5, 1 : Np + 2])
         np.add.accumulate(B[3:5, : Np + 1], axis=1, out=B[5:7, 1 : Np + 2])
-        C = self._coef
         mv0 = m00 * omega0 + m01 * i0
         mv1 = m10 * omega0 + m11 * i0
         mc0 = m00 * c1
-        mc1 = m10 * c1
-        # free response
-        C[0] = (theta0, 0.0, 0.0, Ts * mv0, Ts * omega0, Ts * mc0, Ts * c1)
-        C[1] = (0.0, mv0, omega0, mc0, c1, 0.0, 0.0)
-        C[2] = (0.0, mv1, i0, mc1, 0.0, 0.0, 0.0)
-        # Markov parameters h_m = A_d^m B_d and partial sums S_q (at column q+1)
-        bm01, bm11 = beta * m01, beta * m11
-        C[3] = (0.0, 0.0, 0.0, Ts * bm01, 0.0, 0.0, 0.0)
-        C[4] = (0.0, bm01, 0.0, 0.0, 0.0, 0.0, 0.0)
-        C[5] = (0.0, bm11, beta, 0.0, 0.0, 0.0, 0.0)
-        C[6] = (0.0, 0.0, 0.0, 0.0, 0.0, Ts * bm01, 0.0)
-        C[7] = (0.0, 0.0, 0.0, bm01, 0.0, 0.0, 0.0)
-        C[8] = (0.0, 0.0, 0.0, bm11, beta, 0.0, 0.0)
-        Z = (C @ B).ravel()
+        st, so, si = self.scale
+        # free response (the only coefficients that depend on the state)
+        self._coef[0:3] = (
+            (st * theta0, 0.0, 0.0, st * Ts * mv0, st * Ts * omega0, st * Ts * mc0, st * Ts * c1),
+            (0.0, so * mv0, so * omega0, so * mc0, so * c1, 0.0, 0.0),
+            (0.0, si * mv1, si * i0, si * m10 * c1, 0.0, 0.0, 0.0),
+        )
+        Z = (self._coef @ B).ravel()
         G = Z[self.flat_G].reshape(-1, self.Nc)
-        err = Z[self.flat_F] - xref.T[self.rows].ravel()
-        WG = G * self.wcol
-        H = 2.0 * (G.T @ WG) + self.R2
-        g = 2.0 * (WG.T @ err)
-        return H, g
+        err = Z[self.flat_F] - scaled_xref.ravel()
+        H = G.T @ G
+        H += self.R2
+        return H, G.T @ err
 
 
 def solve_box_qp(H: np.ndarray, g: np.ndarray, bound: float, max_iter: int = 8,
@@ -276,23 +287,25 @@ def solve_box_qp(H: np.ndarray, g: np.ndarray, bound: float, max_iter: int = 8,
             return x, 0, state
     else:
         state = warm
+    n = len(g)
     for it in range(1, max_iter + 1):
         free = state == 0.0
+        nfree = np.count_nonzero(free)  # (cheaper than .any()/.all() on tiny arrays)
         x = state * bound
-        if free.all():
+        if nfree == n:
             _, x, info = _dposv(H, -g)
             if info != 0:
                 return None, it, None
-        elif free.any():
+        elif nfree:
             Hf = H[free]
             _, xf, info = _dposv(Hf[:, free], -g[free] - Hf @ x)
             if info != 0:
                 return None, it, None
             x[free] = xf
-        lam = -(H @ x + g)
-        lam[free] = 0.0
-        new_state = (lam + x > bound).astype(float) - (lam + x < -bound)
-        if (new_state == state).all():
+        y = x - (H @ x + g)  # x + λ, with λ = −(H x + g) on the active bounds
+        y[free] = x[free]  # λ = 0 on the free variables
+        new_state = (y > bound) * 1.0 - (y < -bound)
+        if new_state.tobytes() == state.tobytes():
             return x, it, state
         state = new_state
     return _primal_active_set(H, g, bound, np.clip(x, -bound, bound))
@@ -403,6 +416,7 @@ class MPCCore:
         self.weights = state_weights(m)
         self.Bd = input_matrix(self.p) * self.Ts
         self.qp = FastCondensedQP(scenario)
+        self.scaled_targets = self.qp.scaled_targets(self.targets)
         self._warm: np.ndarray | None = None
         self._cvx: CvxpyMPC | None = None
         if m.solver == "cvxpy":
@@ -434,7 +448,7 @@ class MPCCore:
             Ad, Bd, c = self.model(x0)
             U, _status = self._cvx.solve(Ad, c, x0, xref)
             return U
-        H, g = self.qp.build(x, xref)
+        H, g = self.qp.build(x, self.scaled_targets[:, k + 1 : k + 1 + self.m.Np])
         # warm start: the previous sample's active bounds, shifted by one move
         U, _, state = solve_box_qp(H, g, self.u_max, warm=self._warm)
         if U is None:
@@ -444,7 +458,13 @@ class MPCCore:
             Ad, Bd, c = self.model(x0)
             U, _status = self.cvxpy_problem().solve(Ad, c, x0, xref)
             return U
-        self._warm = np.concatenate((state[1:], state[-1:])) if state.any() else None
+        if np.count_nonzero(state):
+            warm = np.empty_like(state)
+            warm[:-1] = state[1:]
+            warm[-1] = state[-1]
+            self._warm = warm
+        else:
+            self._warm = None
         return U
 
     def step(self, k: int, x) -> tuple[float | None, bool, float]:

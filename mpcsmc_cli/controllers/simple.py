@@ -40,7 +40,7 @@ class PID:
         self.clamp = p.anti_windup == "clamp"
         self.Ts = scenario.simulation.Ts
         self.u_max = scenario.actuator.u_max
-        self.r = reference.r
+        self.r = reference.r.tolist()  # floats: cheaper per sample than numpy scalars
         self.integral = 0.0
         self.e_prev: float | None = None
         self.d_prev = 0.0

@@ -105,7 +105,8 @@ class AdaptiveSMC:
         self.p = scenario.plant
         self.Ts = scenario.simulation.Ts
         self.u_max = scenario.actuator.u_max
-        self.ref = reference
+        # Python lists: indexing them gives floats, much cheaper in the per-sample path than numpy scalars
+        self._r, self._rd, self._rdd = reference.r.tolist(), reference.rd.tolist(), reference.rdd.tolist()
         self.sign = -math.copysign(1.0, du_sensitivity(self.smc, self.p))
         self.k = self.smc.k0
         l1, l2, l3 = self.smc.lam
@@ -118,12 +119,12 @@ class AdaptiveSMC:
         p = self.p
         theta, omega, current = x
         l1, l2, l3 = self._lam
-        e = self.ref.r[k] - theta
-        ed = self.ref.rd[k] - omega
+        e = self._r[k] - theta
+        ed = self._rd[k] - omega
         if self._literal:
             return l1 * e + l2 * ed + l3 * current
         g = (p.K * current - p.b * omega - p.friction_coulomb * math.tanh(p.friction_slope * omega)) / p.J
-        return l1 * e + l2 * ed + l3 * (self.ref.rdd[k] - g)
+        return l1 * e + l2 * ed + l3 * (self._rdd[k] - g)
 
     def control(self, k: int, x) -> tuple[float, float, float]:
         """(u_SMC, s, k_n) at sample k; advances the gain to k_{n+1}."""
