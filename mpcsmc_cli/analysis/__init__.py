@@ -74,6 +74,7 @@ def _model_summary(m: dict, omega: float) -> dict:
         "poles_zoh": pairs(m["poles_zoh"]),
         "dc_gain_theta": m["dc_gain_theta"],
         "dc_gain_speed": m["dc_gain_speed"],
+        "dc_gain_speed_analytic": m["dc_gain_speed_analytic"],
     }
 
 

@@ -54,8 +54,9 @@ def model_checks(result: dict) -> list[dict]:
     if hyb is not None:
         r0, r1 = hyb["k0"]["spectral_radius"], hyb["k_max"]["spectral_radius"]
         name = "hybrid linear part stable"
-        detail = (f"inside the boundary layer, α(−K_mpc x) + (1−α) u_SMC: spectral radius {r0:.6f} at k = k0, "
-                  f"{r1:.6f} at k = k_max")
+        detail = (f"inside the boundary layer, u = α(−K_mpc x) + (1−α) u_SMC on the Euler plant at rest: "
+                  f"spectral radius {r0:.6g} at k = k0, {r1:.6g} at k = k_max"
+                  + ("" if r0 < 1 and r1 < 1 else " (≥ 1: the loop chatters inside the boundary layer at this Ts)"))
         status = "pass" if r0 < 1 and r1 < 1 else ("warn" if r0 < 1 or r1 < 1 else "fail")
         out.append(check(name, status, detail))
 

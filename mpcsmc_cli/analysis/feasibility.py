@@ -24,10 +24,14 @@ from mpcsmc_cli.reference import sample_reference
 from mpcsmc_cli.scenario import Scenario
 
 
-def flatness_inputs(scenario: Scenario) -> dict:
-    """t, the required current i(t), its derivative and the required voltage u(t) (arrays of length N)."""
+def flatness_inputs(scenario: Scenario, refine: int = 1) -> dict:
+    """t, the required current i(t), its derivative and the required voltage u(t).
+
+    On the grid t = j Ts/refine, j = 0..refine·N − 1 (``refine = 1``: the metric
+    window's samples t_k = k Ts).
+    """
     p = scenario.plant
-    Ts, N = scenario.simulation.Ts, scenario.n_steps
+    Ts, N = scenario.simulation.Ts / refine, scenario.n_steps * refine
     ref = sample_reference(scenario.reference, Ts, N, base_dir=scenario.base_dir, source=scenario.source)
     dist = scenario.disturbance
     d = deterministic_part(dist, ref.t)
@@ -38,32 +42,43 @@ def flatness_inputs(scenario: Scenario) -> dict:
     return {"t": ref.t, "i_required": i_req, "di_required": di_req, "u_required": u_req, "speed": ref.rd}
 
 
+PEAK_REFINE = 10
+"""Peaks are taken on a grid this much finer than Ts (the friction term f_nl'(ṙ) r̈ is sharp
+where ṙ crosses zero, and the sampled peak can miss a fraction of a percent of it)."""
+
+
 def feasibility(scenario: Scenario) -> dict:
     """Peak voltage and current the reference needs, against u_max, and a verdict.
 
     Returns
     -------
     dict
-        ``peak_voltage`` [V], ``peak_current`` [A], ``peak_speed`` [rad/s],
+        ``peak_voltage`` [V], ``peak_current`` [A], ``peak_speed`` [rad/s]
+        (maxima over [0, T) on a grid ``PEAK_REFINE`` times finer than Ts;
+        ``peak_voltage_sampled`` is the maximum over the samples t_k alone),
         ``u_max``, ``ratio`` (peak_voltage / u_max), ``feasible``
         (peak_voltage ≤ u_max), ``fraction_over`` (fraction of the samples
-        where |u(t_k)| > u_max), ``t_peak_voltage`` and the traces ``t``,
-        ``u_required``, ``i_required`` (lists, for the report).
+        t_k, k = 0..N−1, where |u(t_k)| > u_max), ``t_peak_voltage`` and the
+        traces ``t``, ``u_required``, ``i_required`` on the samples t_k
+        (lists, for the report).
     """
     f = flatness_inputs(scenario)
+    fine = flatness_inputs(scenario, refine=PEAK_REFINE)
     u_max = scenario.actuator.u_max
     au = np.abs(f["u_required"])
-    k = int(np.argmax(au))
-    peak_v = float(au[k])
+    au_fine = np.abs(fine["u_required"])
+    k = int(np.argmax(au_fine))
+    peak_v = float(au_fine[k])
     return {
         "peak_voltage": peak_v,
-        "peak_current": float(np.max(np.abs(f["i_required"]))),
-        "peak_speed": float(np.max(np.abs(f["speed"]))),
+        "peak_voltage_sampled": float(au.max()),
+        "peak_current": float(np.max(np.abs(fine["i_required"]))),
+        "peak_speed": float(np.max(np.abs(fine["speed"]))),
         "u_max": u_max,
         "ratio": peak_v / u_max,
         "feasible": bool(peak_v <= u_max),
         "fraction_over": float(np.mean(au > u_max)),
-        "t_peak_voltage": float(f["t"][k]),
+        "t_peak_voltage": float(fine["t"][k]),
         "t": f["t"].tolist(),
         "u_required": f["u_required"].tolist(),
         "i_required": f["i_required"].tolist(),

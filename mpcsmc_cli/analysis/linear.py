@@ -44,7 +44,8 @@ def model_at(x0, p: PlantParams, Ts: float) -> dict:
         input u, output θ); ``sys_euler`` and ``sys_zoh`` (discrete, ``dt = Ts``);
         ``poles``, ``poles_euler``, ``poles_zoh`` (complex arrays, sorted);
         ``dc_gain_theta`` (θ/u at s = 0: infinite, θ integrates ω) and
-        ``dc_gain_speed`` (ω/u at s = 0, rad/s per V).
+        ``dc_gain_speed`` (ω/u at s = 0, rad/s per V, ``control.dcgain`` of the
+        (ω, i) subsystem; ``dc_gain_speed_analytic`` = K/(R (b + f_nl'(ω0)) + K²)).
     """
     import control
 
@@ -54,7 +55,8 @@ def model_at(x0, p: PlantParams, Ts: float) -> dict:
     Ad, Bd = euler_discretize(A, B, Ts)
     sys_euler = control.ss(Ad, Bd, C, D, Ts)
     sys_zoh = control.c2d(sys, Ts, method="zoh")
-    speed = control.ss(A, B, np.array([[0.0, 1.0, 0.0]]), D)
+    # ω/u: the (ω, i) subsystem (the θ integrator makes the full A singular)
+    speed = control.ss(A[1:, 1:], B[1:], np.array([[1.0, 0.0]]), D)
     damping = p.b + float(friction_slope_at(float(x0[1]), p))
     return {
         "A": A,

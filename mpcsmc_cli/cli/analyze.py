@@ -1,1 +1,152 @@
-"""``mpcsmc analyze``: not built yet (see the issue tracker)."""
+"""``mpcsmc analyze``: linear analysis, actuator authority, preview-optimal bound, review checks."""
+
+from __future__ import annotations
+
+import sys
+from typing import Optional
+
+import typer
+
+from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load
+
+TRACE_KEYS = {
+    "feasibility": ("t", "u_required", "i_required"),
+    "bound": ("t", "r", "theta", "omega", "current", "u", "solve_s"),
+}
+
+
+@app.command()
+@handle_errors
+def analyze(
+    scenario: str = typer.Argument("paper", help=SCENARIO_HELP),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    no_bound: bool = typer.Option(False, "--no-bound", help="Skip the preview-optimal bound (a few QP solves)."),
+    no_sim: bool = typer.Option(False, "--no-sim", help="Skip the short hybrid simulation behind the last checks."),
+    traces: bool = typer.Option(True, "--traces/--no-traces",
+                                help="With --json: include the time traces and Bode data (default) or leave them out."),
+) -> None:
+    """Stability, margins, actuator authority and the best achievable tracking of a scenario."""
+    sc = load(scenario, set_)
+    from mpcsmc_cli.analysis import analyze as run
+    from mpcsmc_cli.results import dumps_json
+
+    result = run(sc, bound=not no_bound, short_sim=not no_sim)
+    if as_json:
+        if not traces:
+            result = strip_traces(result)
+        sys.stdout.write(dumps_json(result))
+    else:
+        print_analysis(result)
+
+
+def strip_traces(result: dict) -> dict:
+    """The analysis without its long arrays (time traces, Bode data, MPC feedforward gains)."""
+    out = dict(result)
+    for section, keys in TRACE_KEYS.items():
+        if out.get(section) is not None:
+            out[section] = {k: v for k, v in out[section].items() if k not in keys}
+    out.pop("bode", None)
+    out["mpc"] = {k: ({kk: vv for kk, vv in v.items() if kk != "feedforward_gain"} if isinstance(v, dict) else v)
+                  for k, v in out["mpc"].items()}
+    return out
+
+
+def _c(z) -> str:
+    if z is None:
+        return "—"
+    re, im = z
+    return f"{re:.5g}" if abs(im) < 1e-12 else f"{re:.5g} {'+' if im >= 0 else '−'} {abs(im):.5g}j"
+
+
+def _g(v, fmt=".4g") -> str:
+    return "∞ / none" if v is None else format(v, fmt)
+
+
+def print_analysis(a: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    m = a["model"]
+    t = Table(title=f"{a['scenario']}: linearised plant θ/u (Ts = {m['Ts']:g} s)")
+    for col in ("point", "continuous pole", "forward Euler (paper)", "ZOH (c2d)"):
+        t.add_column(col, justify="right" if col != "point" else "left")
+    for where in ("rest", "peak"):
+        mm = m[where]
+        label = f"{where} (ω = {mm['operating_point'][1]:.4g} rad/s)"
+        for j, (pc, pe, pz) in enumerate(zip(mm["poles"], mm["poles_euler"], mm["poles_zoh"])):
+            t.add_row(label if j == 0 else "", _c(pc), _c(pe), _c(pz))
+        t.add_row("", f"DC gain ω/u = {mm['dc_gain_speed']:.4g} rad/s/V", "θ/u: integrator", "", end_section=True)
+    console.print(t)
+
+    s = a["sliding_surface"]
+    t = Table(title=f"sliding surface: {s['surface']}")
+    t.add_column("sliding dynamics")
+    t.add_column("eigenvalues", justify="right")
+    t.add_column("verdict")
+    t.add_row(s["dynamics"], ", ".join(_c(z) for z in s["eigenvalues"]), "stable" if s["stable"] else "UNSTABLE")
+    console.print(t)
+
+    f = a["feasibility"]
+    t = Table(title="actuator authority by flatness (deterministic disturbance)")
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    t.add_row("peak voltage the reference needs [V]", f"{f['peak_voltage']:.4g} (at t = {f['t_peak_voltage']:.3g} s)")
+    t.add_row("u_max [V]", f"{f['u_max']:g}")
+    t.add_row("peak / u_max", f"{f['ratio']:.3g}")
+    t.add_row("peak current [A]", f"{f['peak_current']:.4g}")
+    t.add_row("fraction of time over u_max", f"{100 * f['fraction_over']:.1f} %")
+    t.add_row("verdict", "feasible" if f["feasible"] else "INFEASIBLE: no controller can track the reference")
+    console.print(t)
+
+    b = a.get("bound")
+    if b is not None:
+        t = Table(title="preview-optimal bound (perfect preview, |u| ≤ u_max, nonlinear Euler model)")
+        t.add_column("ISE [rad² s]", justify="right")
+        t.add_column("IAE [rad s]", justify="right")
+        t.add_column("ITAE [rad s²]", justify="right")
+        t.add_column("iterations", justify="right")
+        t.add_column("final change [rad/s]", justify="right")
+        t.add_row(_g(b["ISE"], ".6g"), _g(b["IAE"], ".6g"), _g(b["ITAE"], ".6g"), str(b["iterations"]),
+                  f"{b['final_change']:.2g}" + ("" if b["converged"] else " (not converged)"))
+        console.print(t)
+
+    t = Table(title="PID loop margins at rest")
+    for col in ("loop", "GM", "GM [dB]", "phase crossover [rad/s]", "PM [deg]", "gain crossover [rad/s]", "closed loop"):
+        t.add_column(col, justify="left" if col == "loop" else "right")
+    for key, label in (("pid", "discrete C(z)P(z) (as simulated)"), ("pid_continuous", "continuous C(s)P(s)")):
+        mg = a["margins"][key]
+        t.add_row(label, _g(mg["gm"]), _g(mg["gm_db"], ".1f"), _g(mg["wcg"]), _g(mg["pm"], ".1f"), _g(mg["wcp"]),
+                  "stable" if mg["closed_loop_stable"] else "UNSTABLE")
+    console.print(t)
+
+    mp = a["mpc"]
+    t = Table(title="linear feedback laws (unconstrained, at rest unless noted): u = −K x + feedforward")
+    for col in ("law", "K = [k_θ, k_ω, k_i]", "closed-loop eigenvalues (z)", "|z|max", "verdict"):
+        t.add_column(col, justify="left" if col in ("law", "closed-loop eigenvalues (z)") else "right")
+
+    def row(label, e, extra=""):
+        t.add_row(label, ", ".join(f"{k:.4g}" for k in e["K"]),
+                  ", ".join(_c(z) for z in e["closed_loop_eigenvalues"]), f"{e['spectral_radius']:.6f}",
+                  ("stable" if e["stable"] else "UNSTABLE") + extra)
+
+    row("MPC (rest)", mp["rest"])
+    row(f"MPC (peak, ω = {mp['peak']['operating_point'][1]:.3g})", mp["peak"])
+    for lab in ("k0", "k_max"):
+        row(f"hybrid, k = {mp['hybrid_linear'][lab]['k']:g}", mp["hybrid_linear"][lab])
+    for lab in ("k0", "k_max"):
+        row(f"SMC alone, k = {mp['smc_linear'][lab]['k']:g}", mp["smc_linear"][lab])
+    console.print(t)
+    console.print(f"MPC Hessian: positive definite = {mp['rest']['hessian_pd']}, condition number "
+                  f"{mp['rest']['hessian_condition']:.4g} (rest), {mp['peak']['hessian_condition']:.4g} (peak); "
+                  f"constraints: {mp['constraints']}")
+
+    t = Table(title="review checklist")
+    t.add_column("check")
+    t.add_column("status")
+    t.add_column("why")
+    colour = {"pass": "green", "warn": "yellow", "fail": "red"}
+    for c in a["checks"]:
+        t.add_row(c["name"], f"[{colour[c['status']]}]{c['status']}[/]", c["detail"])
+    console.print(t)
