@@ -287,6 +287,11 @@ def _cross_checks(src: str, sc: Scenario) -> None:
     if any(abs(v) > sim.divergence_bound for v in sim.x0):
         raise InputError(src, "simulation.x0", list(sim.x0),
                          f"must lie within simulation.divergence_bound = {sim.divergence_bound:g}")
+    tracked = mpc.Q[:1] if mpc.tracking == "output" else mpc.Q
+    if not any(q > 0 for q in tracked):
+        raise InputError(src, "mpc.Q", list(mpc.Q),
+                         f"weights nothing that mpc.tracking = {mpc.tracking!r} tracks"
+                         + (" (output tracking uses Q[0] only)" if mpc.tracking == "output" else ""))
     if mpc.Nc > mpc.Np:
         raise InputError(src, "mpc.Nc", mpc.Nc, f"must be <= mpc.Np = {mpc.Np}")
     if smc.k0 > smc.k_max:
