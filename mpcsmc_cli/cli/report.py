@@ -1,1 +1,91 @@
-"""``mpcsmc report``: not built yet (see the issue tracker)."""
+"""``mpcsmc report``: the design-review report, HTML and PDF.
+
+The work lives in :mod:`mpcsmc_cli.report`; this module parses, calls it and
+prints where the report went.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
+
+DEFAULT_SEEDS = 10  # as `compare`
+STAGES = {
+    "analyze": "analysis and bound",
+    "simulate": "closed-loop runs",
+    "figures": "figures",
+    "html": "HTML",
+    "pdf": "PDF",
+}
+
+
+@app.command()
+@handle_errors
+def report(
+    scenario: Optional[str] = typer.Argument(None, help=SCENARIO_HELP + " Default: paper (unless --from)."),
+    from_: Optional[Path] = typer.Option(None, "--from", help="Render a saved `compare --out` or `simulate --out` "
+                                         "folder instead of simulating."),
+    baseline: str = typer.Option("pid", "--baseline", "-b", help="Controller the others are measured against."),
+    controllers: Optional[str] = typer.Option(None, "--controllers", help="Comma-separated controllers "
+                                              "(default hybrid,mpc,smc,pid,open-loop); the baseline and open-loop "
+                                              "are always added."),
+    seeds: Optional[int] = typer.Option(None, "--seeds", help=f"Number of seeds N: seeds 0..N-1 "
+                                        f"(default {DEFAULT_SEEDS})."),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
+    jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="Worker processes (default: the number of cores)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Report folder (default reports/<scenario>-<timestamp>/)."),
+    pdf: bool = typer.Option(True, "--pdf/--no-pdf", help="Also print the report to report.pdf."),
+) -> None:
+    """Write the design-review report (report.html, report.pdf, figures/, data/) from a scenario or saved results."""
+    from mpcsmc_cli.errors import InputError
+    from mpcsmc_cli.report.build import check_report_dest, default_report_dir, peek_scenario_name
+
+    if from_ is not None:
+        if scenario is not None:
+            raise InputError("--from", "SCENARIO", scenario, "give either a scenario or --from DIR, not both")
+        for name, value in (("--controllers", controllers), ("--seeds", seeds), ("--set", set_), ("--jobs", jobs)):
+            if value:
+                raise InputError(name, None, None, "only applies when simulating; --from renders saved results as they are")
+        name = peek_scenario_name(from_)
+    else:
+        from mpcsmc_cli.comparison import check_jobs, parse_name_list, resolve_controllers
+
+        names = resolve_controllers(parse_name_list(controllers or "hybrid,mpc,smc,pid,open-loop"), baseline)
+        n_seeds = DEFAULT_SEEDS if seeds is None else seeds
+        if n_seeds < 1:
+            raise InputError("--seeds", "seeds", n_seeds, "must be >= 1")
+        n_jobs = check_jobs(jobs)
+        sc = load(scenario or "paper", set_)
+        name = sc.name
+    dest = out if out is not None else default_report_dir(name)
+    check_report_dest(dest, from_)
+
+    with progress_bar(f"report {name}") as bar:
+        tasks: dict[str, int] = {}
+
+        def progress(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(STAGES.get(stage, stage), total=total or None)
+            bar.update(tasks[stage], completed=done, total=total or None)
+
+        if from_ is not None:
+            from mpcsmc_cli.report.build import report_from_folder
+
+            rendered = report_from_folder(from_, dest, pdf=pdf, progress=progress, command=sys.argv)
+        else:
+            from mpcsmc_cli.report.build import report_from_scenario
+
+            rendered = report_from_scenario(sc, controllers=names, baseline=baseline, seeds=n_seeds,
+                                            overrides=list(set_ or []), dest=dest, pdf=pdf, progress=progress,
+                                            command=sys.argv, jobs=n_jobs)
+    print(f"report: {rendered.html}")
+    if rendered.pdf is not None:
+        print(f"pdf:    {rendered.pdf}")
+    print(f"figures: {len(rendered.figures)} in {dest / 'figures'}; data in {dest / 'data'}")
+    for fig_id, reason in rendered.missing.items():
+        print(f"mpcsmc: note: figure {fig_id} not available: {reason}", file=sys.stderr)

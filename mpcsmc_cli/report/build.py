@@ -1,0 +1,200 @@
+"""Make a whole report folder atomically: the data, then the rendering from the saved data.
+
+``report_from_scenario`` runs the comparison (and the analysis) and saves them
+into ``DEST/data/`` in the ``compare --out`` layout; ``report_from_folder``
+copies an existing saved folder into ``DEST/data/``. Both then render only
+from ``DEST/data/``, inside :func:`mpcsmc_cli.results.atomic_folder`, so an
+error or Ctrl-C leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import shutil
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable, Sequence
+
+from mpcsmc_cli.errors import InputError
+from mpcsmc_cli.report.render import RenderedReport, render_report
+from mpcsmc_cli.results import atomic_folder
+
+Progress = Callable[[str, int, int], None]
+
+
+def default_report_dir(scenario_name: str, now: datetime | None = None, base: Path = Path("reports")) -> Path:
+    """``reports/<scenario>-<UTC timestamp>/`` relative to the current folder."""
+    now = now or datetime.now(timezone.utc)
+    safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in scenario_name) or "scenario"
+    return base / f"{safe}-{now.strftime('%Y%m%d-%H%M%S')}"
+
+
+def peek_scenario_name(folder: Path) -> str:
+    """The scenario name of a saved folder (for the default report folder name), without loading the runs."""
+    import json
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError("--from", "DIR", str(folder), "no such results folder")
+    for name in ("comparison.json", "metrics.json"):
+        p = folder / name
+        if p.is_file():
+            try:
+                return str(json.loads(p.read_text())["scenario"])
+            except (OSError, ValueError, KeyError, TypeError) as exc:
+                raise InputError(str(p), None, None, f"cannot read: {exc.__class__.__name__}: {exc}") from None
+    runs = sorted((folder / "runs").glob("*/seed-*/metrics.json")) if (folder / "runs").is_dir() else []
+    if runs:
+        return peek_scenario_name(runs[0].parent)
+    raise InputError("--from", "DIR", str(folder), "not a saved result: no comparison.json, metrics.json or runs/")
+
+
+def check_report_dest(dest: Path, source: Path | None = None) -> None:
+    """Refuse a destination that is a file, or a non-empty folder that is not an earlier report.
+
+    A report folder is replaced as a whole, so it must not be, say, the
+    current folder or a folder of other results.
+    """
+    dest = Path(dest)
+    if dest.exists() and not dest.is_dir():
+        raise InputError("--out", None, str(dest), "exists and is not a folder")
+    if dest.is_dir() and any(dest.iterdir()) and not (dest / "report.html").is_file():
+        raise InputError("--out", None, str(dest), "exists, is not empty and is not a report folder; "
+                         "it would be replaced as a whole; choose a new folder")
+    if source is not None:
+        s, d = Path(source).resolve(), dest.resolve()
+        if s == d or s in d.parents or d in s.parents:
+            raise InputError("--out", None, str(dest), "must not be the --from folder, inside it, or contain it")
+
+
+def _open_permissions(folder: Path) -> None:
+    """The temporary folder is private (mkdtemp); a finished report is readable like any folder."""
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(folder, 0o777 & ~mask)
+
+
+def _moved(rendered: RenderedReport, tmp: Path, dest: Path) -> RenderedReport:
+    def m(p):
+        return None if p is None else dest / Path(p).relative_to(tmp)
+
+    return RenderedReport(html=m(rendered.html), pdf=m(rendered.pdf), figures=[m(p) for p in rendered.figures],
+                          missing=rendered.missing)
+
+
+def report_from_folder(source: Path, dest: Path, *, pdf: bool = True, progress: Progress | None = None,
+                       command: list[str] | None = None) -> RenderedReport:
+    """Render a saved ``compare --out`` / ``simulate --out`` folder into the report folder ``dest``.
+
+    The saved data are copied to ``dest/data/`` so the report folder holds the
+    data behind its figures. Nothing is simulated.
+    """
+    source = Path(source)
+    if not source.is_dir():
+        raise InputError("--from", "DIR", str(source), "no such results folder")
+    dest = Path(dest)
+    check_report_dest(dest, source)
+    with atomic_folder(dest) as tmp:
+        _open_permissions(tmp)
+        shutil.copytree(source, tmp / "data", ignore=shutil.ignore_patterns(".*.tmp-*"))
+        rendered = render_report(tmp / "data", tmp, pdf=pdf, progress=progress, command=command,
+                                 source_label=f"data/ (a copy of {source})")
+    return _moved(rendered, tmp, dest)
+
+
+def _comparison_module():
+    try:
+        from mpcsmc_cli import comparison
+    except ImportError:
+        return None
+    return comparison if hasattr(comparison, "run_comparison") and hasattr(comparison, "save_comparison") else None
+
+
+def _analyze(scenario):
+    """``mpcsmc_cli.analysis.analyze(scenario, bound=True)``, or None when that package is not installed."""
+    try:
+        from mpcsmc_cli.analysis import analyze
+    except ImportError:
+        return None
+    return analyze(scenario, bound=True)
+
+
+def _save_runs_directly(scenario, controllers, seeds, overrides, dest: Path, argv, progress) -> None:
+    """Only when ``mpcsmc_cli.comparison`` is not installed: every run in the compare layout, serially."""
+    from mpcsmc_cli.results import write_result_files
+    from mpcsmc_cli.scenario import dump_scenario
+    from mpcsmc_cli.simulation import simulate
+
+    dest.mkdir(parents=True)
+    (dest / "scenario.toml").write_text(dump_scenario(scenario))
+    total = len(controllers) * seeds
+    done = 0
+    for ctrl in controllers:
+        for seed in range(seeds):  # seeds 0..N-1, as compare numbers them
+            res = simulate(scenario, ctrl, seed=seed, overrides=list(overrides))
+            run_dir = dest / "runs" / ctrl / f"seed-{seed}"
+            run_dir.mkdir(parents=True)
+            write_result_files(res, run_dir, argv)
+            done += 1
+            if progress is not None:
+                progress("simulate", done, total)
+
+
+def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str, seeds: int,
+                         overrides: Sequence[str] = (), dest: Path, pdf: bool = True,
+                         progress: Progress | None = None, command: list[str] | None = None,
+                         jobs: int | None = None) -> RenderedReport:
+    """Run the comparison and the analysis, save them to ``dest/data/``, render from there.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The resolved scenario (``load_scenario(name, overrides)``).
+    controllers : sequence of str
+        Controllers to compare; the baseline and ``open-loop`` are added if missing.
+    baseline : str
+        The controller the others are measured against.
+    seeds : int
+        Number of disturbance realisations.
+    overrides : sequence of str
+        The ``--set`` strings (recorded with the runs).
+    dest : Path
+        The report folder (written atomically).
+    """
+    from mpcsmc_cli.controllers import make_controller
+
+    ctrls = list(dict.fromkeys([*controllers, baseline, "open-loop"]))
+    for c in ctrls:
+        make_controller(c)
+    if seeds < 1:
+        raise InputError("--seeds", "seeds", seeds, "must be >= 1")
+    comparison = _comparison_module()
+    check_report_dest(Path(dest))
+    with atomic_folder(Path(dest)) as tmp:
+        _open_permissions(tmp)
+        data_dir = tmp / "data"
+        if progress is not None:
+            progress("analyze", 0, 1)
+        analysis = _analyze(scenario)
+        if progress is not None:
+            progress("analyze", 1, 1)
+        if comparison is not None:
+            def cmp_progress(done, total):
+                if progress is not None:
+                    progress("simulate", int(done), int(total))
+
+            bound = (analysis or {}).get("bound")
+            payload = comparison.run_comparison(scenario, ctrls, baseline, seeds, jobs=jobs, overrides=list(overrides),
+                                                progress=cmp_progress, with_bound=bound is None, bound=bound)
+            comparison.save_comparison(payload, getattr(payload, "results", None), data_dir, analysis=analysis,
+                                       argv=command)
+        else:
+            _save_runs_directly(scenario, ctrls, seeds, overrides, data_dir, command, progress)
+            if analysis is not None:
+                from mpcsmc_cli.results import dumps_json
+
+                (data_dir / "analysis.json").write_text(dumps_json(analysis))
+        rendered = render_report(data_dir, tmp, pdf=pdf, progress=progress, command=command,
+                                 source_label="data/ (simulated for this report)")
+    return _moved(rendered, tmp, Path(dest))

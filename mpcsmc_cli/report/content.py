@@ -1,0 +1,559 @@
+"""What the report says, built from loaded data: summary, tables, claims, checklist.
+
+Pure functions from :class:`~mpcsmc_cli.report.data.ReportData` to plain
+dicts and lists the templates render. Nothing here simulates: numbers come
+from the saved comparison, the saved runs and the saved analysis.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from mpcsmc_cli.report.data import ReportData, ci_halfwidth, row_metrics
+
+#: The paper's reported values (Kien 2025, section 4.2; PID values "approximately").
+PAPER_VALUES = {
+    "hybrid": {"ISE": 806.68, "IAE": 82.61, "ITAE": 390.40},
+    "pid": {"ISE": 1450.0, "IAE": 125.0, "ITAE": 680.0},
+    "reduction_percent": {"ISE": 44.4, "IAE": 33.9, "ITAE": 42.6},
+}
+#: Relative distance under which a reproduced mean counts as matching a paper value.
+REPRODUCED_TOLERANCE = 0.10
+
+SUMMARY_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u", "peak_abs_u")
+TRACKING_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e")
+TABLE_METRICS = ("ISE", "IAE", "ITAE", "ITSE", "RMS_e", "peak_abs_e", "int_u2", "peak_abs_u",
+                 "time_in_saturation", "TV_u", "k_final", "k_peak", "mpc_fallbacks")
+
+READING_NOTES = {
+    "smc.surface": "paper-notes 1: sliding surface (the printed s with the current is positive feedback)",
+    "smc.adaptation": "paper-notes 2: gain law (k̇ = γ|s| can only grow)",
+    "mpc.tracking": "paper-notes 3: what the MPC cost tracks (Q is a state weight)",
+    "mpc.linearization": "paper-notes 4: prediction model linearised online or the printed constant A",
+    "mpc.solver": "implementation of the same QP (not a reading of the paper)",
+    "simulation.integrator": "the paper integrates with forward Euler",
+    "pid.anti_windup": "paper-notes 7: PID discretisation not given",
+    "pid.derivative_filter": "paper-notes 7: derivative filter time constant [s]",
+}
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def fmt(x: Any, digits: int = 4) -> str:
+    """A number with ``digits`` significant digits; '–' for missing or NaN."""
+    if x is None:
+        return "–"
+    if isinstance(x, str):
+        return x
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return str(x)
+    if not math.isfinite(x):
+        return "–" if math.isnan(x) else ("∞" if x > 0 else "−∞")
+    if x == 0:
+        return "0"
+    if abs(x) >= 1e7 or abs(x) < 1e-3:
+        return f"{x:.{digits - 1}e}"
+    return f"{x:.{digits}g}" if abs(x) < 10 ** (digits - 1) else f"{x:.0f}"
+
+
+def fmt_mean_ci(mean: Any, ci: Any) -> str:
+    h = ci_halfwidth(ci, mean)
+    if _finite(h) and _finite(mean):
+        return f"{fmt(mean)} ± {fmt(h, 2 if abs(h) < 10 else 3)}"
+    return fmt(mean)
+
+
+def fmt_percent(p: Any, lo_hi: tuple[float, float] | None = None) -> str:
+    if not _finite(p):
+        return "–"
+    s = f"{p:+.1f} %"
+    if lo_hi is not None and all(_finite(v) for v in lo_hi):
+        s += f" [{lo_hi[0]:+.1f}, {lo_hi[1]:+.1f}]"
+    return s
+
+
+def _mean(data: ReportData, ctrl: str, metric: str) -> float:
+    m = row_metrics(data.comparison, ctrl).get(metric, {})
+    v = m.get("mean")
+    return float(v) if _finite(v) else math.nan
+
+
+def _ci(data: ReportData, ctrl: str, metric: str):
+    return row_metrics(data.comparison, ctrl).get(metric, {}).get("ci95")
+
+
+def relative_interval(data: ReportData, ctrl: str, metric: str) -> tuple[float, tuple[float, float] | None]:
+    """Percent change of ``ctrl`` against the baseline and its 95 % interval (lo, hi) if known."""
+    rel = (data.comparison.get("relative") or {}).get(ctrl, {}).get(metric)
+    if not _finite(rel):
+        b, c = _mean(data, data.baseline or "", metric), _mean(data, ctrl, metric)
+        rel = 100.0 * (c - b) / b if _finite(b) and b != 0 and _finite(c) else math.nan
+    ci = (data.comparison.get("relative_ci95") or {}).get(ctrl, {}).get(metric)
+    if isinstance(ci, (list, tuple)) and len(ci) == 2 and all(_finite(v) for v in ci):
+        return float(rel), (float(ci[0]), float(ci[1]))
+    if _finite(ci) and _finite(rel):
+        return float(rel), (rel - float(ci), rel + float(ci))
+    return float(rel) if _finite(rel) else math.nan, None
+
+
+# ---------------------------------------------------------------------------
+# Title block
+# ---------------------------------------------------------------------------
+
+
+def title_block(data: ReportData, created: str, command: list[str] | None,
+                source_label: str | None = None) -> dict[str, Any]:
+    sc = data.scenario
+    prov = data.provenance or {}
+    readings = [{"key": k, "value": v, "note": READING_NOTES.get(k, "")} for k, v in data.readings.items()]
+    overrides = next(iter(data.runs.values()))[0].overrides
+    return {
+        "scenario": data.scenario_name,
+        "description": sc.description if sc is not None else "",
+        "kind": data.kind,
+        "source": source_label or data.source,
+        "controllers": data.controllers,
+        "baseline": data.baseline,
+        "seeds": data.seeds,
+        "overrides": overrides,
+        "readings": readings,
+        "differences": scenario_differences(data),
+        "provenance": {
+            "created": prov.get("created"),
+            "command": " ".join(str(a) for a in prov.get("command", [])) if prov.get("command") else None,
+            "python": prov.get("python"),
+            "platform": prov.get("platform"),
+            "packages": prov.get("packages") or {},
+        },
+        "report_created": created,
+        "report_command": " ".join(command) if command else None,
+    }
+
+
+def scenario_differences(data: ReportData) -> list[str] | None:
+    """Keys where the runs' scenario differs from the bundled ``paper`` scenario (None if unknown)."""
+    if data.scenario is None:
+        return None
+    from mpcsmc_cli.scenario import load_scenario, scenario_to_dict
+
+    ours = scenario_to_dict(data.scenario)
+    paper = scenario_to_dict(load_scenario("paper"))
+    out = []
+    for section, values in paper.items():
+        if not isinstance(values, dict):
+            continue
+        for key, v in values.items():
+            w = ours.get(section, {}).get(key)
+            if w != v:
+                out.append(f"{section}.{key} = {w!r} (paper: {v!r})")
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Summary
+# ---------------------------------------------------------------------------
+
+
+def winners(data: ReportData) -> list[dict[str, Any]]:
+    """Per metric: the best powered controller, its margin over the baseline and the runner-up."""
+    from mpcsmc_cli.metrics import METRIC_LABELS
+
+    powered = [c for c in data.controllers if c != "open-loop"]
+    given = data.comparison.get("winners") or {}
+    rows = []
+    for name in SUMMARY_METRICS:
+        ranked = sorted((c for c in powered if _finite(_mean(data, c, name))), key=lambda c: _mean(data, c, name))
+        if not ranked:
+            continue
+        listed = [c for c in (given.get(name) or []) if c in data.runs]
+        if listed:  # the comparison's own ranking (open-loop competes on tracking metrics there)
+            ranked = listed + [c for c in ranked if c not in listed]
+        win = ranked[0]
+        runner = ranked[1] if len(ranked) > 1 else None
+        base = data.baseline
+        rel, rel_ci = relative_interval(data, win, name) if base and win != base else (math.nan, None)
+        row = {
+            "metric": name,
+            "label": METRIC_LABELS.get(name, name),
+            "winner": " = ".join(listed) if len(listed) > 1 else win,
+            "winner_value": fmt_mean_ci(_mean(data, win, name), _ci(data, win, name)),
+            "baseline": base,
+            "baseline_value": fmt_mean_ci(_mean(data, base, name), _ci(data, base, name)) if base in data.runs else "–",
+            "vs_baseline": "baseline itself" if win == base else fmt_percent(rel, rel_ci),
+            "runner_up": runner or "–",
+            "vs_runner_up": (fmt_percent(100.0 * (_mean(data, win, name) - _mean(data, runner, name))
+                                         / _mean(data, runner, name)) if runner and _mean(data, runner, name) else "–"),
+            "open_loop": fmt_mean_ci(_mean(data, "open-loop", name), _ci(data, "open-loop", name))
+            if "open-loop" in data.runs else "–",
+            "open_loop_better": (name in TRACKING_METRICS and "open-loop" in data.runs
+                                 and _mean(data, "open-loop", name) <= min(_mean(data, c, name) for c in ranked
+                                                                          if c != "open-loop")),
+        }
+        rows.append(row)
+    return rows
+
+
+def metric_table(data: ReportData) -> dict[str, Any]:
+    """Every controller × metric as mean ± 95 % half-width, plus the change against the baseline."""
+    from mpcsmc_cli.metrics import METRIC_LABELS
+
+    present = [m for m in TABLE_METRICS if any(m in row_metrics(data.comparison, c) for c in data.controllers)]
+    rows = []
+    for name in present:
+        cells = [fmt_mean_ci(_mean(data, c, name), _ci(data, c, name)) for c in data.controllers]
+        rel = [fmt_percent(relative_interval(data, c, name)[0]) if data.baseline and c != data.baseline else ""
+               for c in data.controllers]
+        rel = ["" if r == "–" else r for r in rel]
+        rows.append({"metric": name, "label": METRIC_LABELS.get(name, name), "cells": cells, "relative": rel})
+    return {"controllers": data.controllers, "rows": rows, "baseline": data.baseline}
+
+
+def authority_verdict(data: ReportData) -> dict[str, Any]:
+    """Can the actuator do what the reference asks? From the analysis and from the runs."""
+    feas = (data.analysis or {}).get("feasibility") or {}
+    lines = []
+    verdict = "unknown"
+    if _finite(feas.get("peak_voltage")):
+        peak, u_max = float(feas["peak_voltage"]), float(feas.get("u_max") or math.nan)
+        feasible = feas.get("feasible")
+        if feasible is None and _finite(u_max):
+            feasible = peak <= u_max
+        verdict = "sufficient" if feasible else "insufficient"
+        line = f"Following the reference exactly needs up to {fmt(peak)} V"
+        if _finite(u_max):
+            line += f" against the limit ±{fmt(u_max)} V ({fmt(peak / u_max, 3)}× the limit)"
+        if _finite(feas.get("peak_current")):
+            line += f" and up to {fmt(feas['peak_current'])} A"
+        if _finite(feas.get("fraction_over")):
+            line += f"; the reference asks for more than the limit {100 * float(feas['fraction_over']):.0f} % of the time"
+        lines.append(line + ".")
+    else:
+        lines.append("The flatness analysis of the required voltage is not available for these results; "
+                     "the verdict below rests on the comparison and the runs.")
+        auth = (data.comparison.get("paper") or {}).get("authority") or data.comparison.get("authority")
+        if isinstance(auth, dict) and "sufficient" in auth:
+            verdict = "sufficient" if auth["sufficient"] else "insufficient"
+            lines.append(f"Stall torque K·u_max/R = {fmt(auth.get('stall_torque'))} N·m against friction plus "
+                         f"disturbance amplitude {fmt(auth.get('friction_plus_disturbance'))} N·m; top speed at "
+                         f"u_max {fmt(auth.get('max_speed'))} rad/s against the reference's peak "
+                         f"{fmt(auth.get('reference_peak_speed'))} rad/s.")
+    T = _T(data)
+    if "open-loop" in data.runs:
+        ol = _mean(data, "open-loop", "ISE")
+        powered = [c for c in data.controllers if c != "open-loop" and _finite(_mean(data, c, "ISE"))]
+        if powered and _finite(ol) and ol > 0:
+            best = min(powered, key=lambda c: _mean(data, c, "ISE"))
+            ratio = _mean(data, best, "ISE") / ol
+            lines.append(f"The unpowered motor (open-loop, u = 0) scores ISE {fmt(ol)}; the best controller, "
+                         f"{best}, scores {fmt(_mean(data, best, 'ISE'))}, {100 * ratio:.0f} % of the unpowered value.")
+            if verdict == "unknown":
+                verdict = "insufficient (indicated)" if ratio > 0.5 else "sufficient (indicated)"
+    sat = []
+    for c in data.controllers:
+        v = _mean(data, c, "time_in_saturation")
+        if c != "open-loop" and _finite(v) and T > 0:
+            sat.append(f"{c} {100 * v / T:.0f} %")
+    if sat:
+        lines.append("Share of the run spent at ±u_max: " + ", ".join(sat) + ".")
+    if verdict.startswith("insufficient"):
+        headline = ("Actuator authority is insufficient: no controller can track this reference within the "
+                    "voltage limit, so differences between controllers measure how they fail, not how well they track.")
+    elif verdict.startswith("sufficient"):
+        headline = "Actuator authority is sufficient: the reference can be tracked within the voltage limit."
+    else:
+        headline = "Actuator authority: not available."
+    return {"verdict": verdict, "headline": headline, "lines": lines}
+
+
+def bound_ratios(data: ReportData) -> dict[str, Any]:
+    """Each controller's metric divided by the preview-optimal bound's (≥ 1 by construction)."""
+    bound = (data.analysis or {}).get("bound") or data.comparison.get("bound") or {}
+    names = [m for m in ("ISE", "IAE", "ITAE") if _finite(bound.get(m))]
+    given = data.comparison.get("bound_ratio") or {}
+    if not names and not given:
+        note = data.comparison.get("bound_note") or ""
+        return {"available": False, "reason": note or "the preview-optimal bound (analyze) was not saved with these results"}
+    if not names:
+        names = sorted({m for v in given.values() if isinstance(v, dict) for m in v} & {"ISE", "IAE", "ITAE"},
+                       key=["ISE", "IAE", "ITAE"].index)
+    rows = []
+    for c in data.controllers:
+        cells = []
+        for m in names:
+            g = given.get(c)
+            r = g.get(m) if isinstance(g, dict) else (g if m == "ISE" and _finite(g) else None)
+            if not _finite(r) and _finite(bound.get(m)) and bound[m] > 0:
+                r = _mean(data, c, m) / float(bound[m])
+            cells.append(fmt(r, 3) if _finite(r) else "–")
+        rows.append({"controller": c, "cells": cells})
+    return {"available": True, "metrics": names, "rows": rows,
+            "bound": {m: fmt(bound.get(m)) for m in names},
+            "iterations": bound.get("iterations"), "final_change": bound.get("final_change")}
+
+
+def flags(data: ReportData) -> list[str]:
+    """Warnings: runs that diverged, controllers doing worse than the unpowered motor, payload flags."""
+    out = []
+    for c, rs in data.runs.items():
+        bad = [r.seed for r in rs if r.status != "ok"]
+        if bad:
+            out.append(f"{c}: diverged for seed(s) {', '.join(map(str, bad))} ({rs[0].message or 'see the run'})")
+    given = data.comparison.get("flags")
+    if isinstance(given, list):
+        worse: dict[str, list[str]] = {}
+        for f in given:
+            if isinstance(f, dict) and f.get("kind") == "diverged":
+                continue  # listed above from the runs themselves
+            if isinstance(f, dict) and f.get("kind") == "worse_than_open_loop" and f.get("controller"):
+                m = f.get("metric", "?")
+                star = "" if f.get("significant") else " (within seed noise)"
+                worse.setdefault(f["controller"], []).append(
+                    f"{m} {fmt(f.get('mean'))} vs {fmt(f.get('open_loop_mean'))}{star}")
+            elif isinstance(f, dict):
+                out.append(f.get("detail") or ", ".join(f"{k}: {v}" for k, v in f.items()))
+            else:
+                out.append(str(f))
+        for c, items in worse.items():
+            out.append(f"{c} does worse than the unpowered motor (open-loop, u = 0) on " + "; ".join(items)
+                       + " (paired 95 % interval of the difference excludes 0 unless marked)")
+    elif isinstance(given, dict):
+        for k, v in given.items():
+            out.append(f"{k}: {v}")
+    elif "open-loop" in data.runs:
+        for c in data.controllers:
+            if c == "open-loop":
+                continue
+            worse = [m for m in TRACKING_METRICS if _mean(data, c, m) > _mean(data, "open-loop", m)]
+            if worse:
+                out.append(f"{c} does worse than the unpowered motor on {', '.join(worse)}")
+    return out
+
+
+# ---------------------------------------------------------------------------
+# The paper beside the reproduction
+# ---------------------------------------------------------------------------
+
+
+def _status(reproduced: Any) -> str:
+    return "not comparable" if reproduced is None else ("reproduced" if reproduced else "not reproduced")
+
+
+def _paper_table_from_payload(data: ReportData, paper: dict[str, Any]) -> dict[str, Any]:
+    """The comparison's own paper table (``comparison.json["paper"]``), laid out for the report."""
+    entries = paper.get("entries") or []
+    by = {(e.get("kind"), e.get("controller"), e.get("metric")): e for e in entries}
+    rows = []
+    for m in ("ISE", "IAE", "ITAE"):
+        h, p, r = by.get(("value", "hybrid", m), {}), by.get(("value", "pid", m), {}), by.get(("reduction", "hybrid", m), {})
+        rows.append({
+            "metric": m,
+            "paper_hybrid": fmt(h.get("paper")), "ours_hybrid": fmt_mean_ci(h.get("ours"), h.get("ci95")),
+            "hybrid_status": _status(h.get("reproduced")) if h.get("ours") is not None else "not run",
+            "paper_pid": "≈ " + fmt(p.get("paper")), "ours_pid": fmt_mean_ci(p.get("ours"), p.get("ci95")),
+            "pid_status": _status(p.get("reproduced")) if p.get("ours") is not None else "not run",
+            "paper_reduction": f"{r['paper']:.1f} %" if _finite(r.get("paper")) else "–",
+            "ours_reduction": (f"{r['ours']:.1f} %" + (f" [{r['ci95'][0]:.1f}, {r['ci95'][1]:.1f}]"
+                               if isinstance(r.get("ci95"), list) else "")) if _finite(r.get("ours")) else "–",
+            "reduction_status": _status(r.get("reproduced")) if r.get("ours") is not None else "not run",
+        })
+    reasons = list(dict.fromkeys(e.get("reason") for e in entries if e.get("reason") and e.get("reproduced") is False))
+    notes = list(paper.get("notes") or [])
+    return {"applies": bool(paper.get("comparable", True)), "note": "", "rows": rows,
+            "reason": " ".join(notes), "reasons": reasons,
+            "tolerance": f"{100 * float(paper.get('value_tolerance_rel', REPRODUCED_TOLERANCE)):.0f} %",
+            "reduction_tolerance": f"{float(paper.get('reduction_tolerance_pp', 5.0)):g} percentage points",
+            "source": paper.get("source", "")}
+
+
+def paper_table(data: ReportData) -> dict[str, Any]:
+    """The paper's ISE/IAE/ITAE and reductions beside ours, each marked reproduced or not.
+
+    Uses the comparison's own table (``comparison.json["paper"]``) when it was
+    saved, else marks values within 10 % (reductions within 5 percentage
+    points) as reproduced.
+    """
+    if isinstance(data.comparison.get("paper"), dict) and data.comparison["paper"].get("entries"):
+        return _paper_table_from_payload(data, data.comparison["paper"])
+    diffs = scenario_differences(data)
+    applies = data.scenario_name == "paper" or (diffs is not None and not diffs)
+    note = ""
+    if diffs:
+        note = ("These runs differ from the paper's setup in " + "; ".join(diffs)
+                + ", so the paper's numbers are shown for orientation only.")
+    elif diffs is None:
+        note = "The scenario of these runs could not be read; the comparison assumes the paper's setup."
+    rows = []
+    for m in ("ISE", "IAE", "ITAE"):
+        h, p = _mean(data, "hybrid", m), _mean(data, "pid", m)
+        red = 100.0 * (p - h) / p if _finite(h) and _finite(p) and p else math.nan
+        ph, pp, pr = PAPER_VALUES["hybrid"][m], PAPER_VALUES["pid"][m], PAPER_VALUES["reduction_percent"][m]
+
+        def status(ours, paper, tol=REPRODUCED_TOLERANCE):
+            if not _finite(ours):
+                return "not run"
+            return "reproduced" if abs(ours - paper) <= tol * abs(paper) else "not reproduced"
+
+        rows.append({
+            "metric": m,
+            "paper_hybrid": fmt(ph), "ours_hybrid": fmt_mean_ci(h, _ci(data, "hybrid", m)),
+            "hybrid_status": status(h, ph),
+            "paper_pid": "≈ " + fmt(pp), "ours_pid": fmt_mean_ci(p, _ci(data, "pid", m)),
+            "pid_status": status(p, pp),
+            "paper_reduction": f"{pr:.1f} %", "ours_reduction": f"{red:.1f} %" if _finite(red) else "–",
+            "reduction_status": ("not run" if not _finite(red) else
+                                 "reproduced" if abs(red - pr) <= 5.0 else "not reproduced"),
+        })
+    reason = ""
+    verdict = authority_verdict(data)["verdict"]
+    if any(r["hybrid_status"] == "not reproduced" or r["pid_status"] == "not reproduced" for r in rows):
+        reason = ("Where the values differ, the named reason is the actuator authority (paper-notes item 8): "
+                  "with K = 0.01 N·m/A the motor cannot follow the reference, so the metrics are dominated by "
+                  "the untracked part of r(t) and depend on details the paper does not give (disturbance seed, "
+                  "readings 1–7)." if verdict.startswith("insufficient") or data.scenario_name == "paper" else
+                  "The values differ; see the readings used and the scenario differences above.")
+    return {"applies": applies, "note": note, "rows": rows, "reason": reason, "reasons": [],
+            "tolerance": f"{100 * REPRODUCED_TOLERANCE:.0f} %", "reduction_tolerance": "5 percentage points",
+            "source": "Kien 2025, section 4.2"}
+
+
+def _all_traj(data: ReportData, ctrl: str, col: str) -> list[np.ndarray]:
+    return [np.asarray(r.trajectory[col], dtype=float) for r in data.runs.get(ctrl, [])]
+
+
+def _T(data: ReportData) -> float:
+    if data.scenario is not None:
+        return float(data.scenario.simulation.T)
+    r = next(iter(data.runs.values()))[0].trajectory["t"]
+    return float(r[-1] + (r[1] - r[0])) if len(r) > 1 else 0.0
+
+
+def claims(data: ReportData) -> list[dict[str, Any]]:
+    """The paper's qualitative claims (its figures) beside what the saved runs show."""
+    out = []
+
+    def add(claim, paper, ours, status):
+        out.append({"claim": claim, "paper": paper, "ours": ours, "status": status})
+
+    if "hybrid" in data.runs:
+        kp, kf = _mean(data, "hybrid", "k_peak"), _mean(data, "hybrid", "k_final")
+        if _finite(kp):
+            falls = _finite(kf) and kf < kp - 1e-6
+            add("Adaptive gain k(t)", "rises from 15 to ≈ 35 at peak disturbance, then falls again",
+                f"peak {fmt(kp)}, final {fmt(kf)} (mean over seeds); " + ("falls" if falls else "never falls"),
+                "pass" if (30 <= kp <= 40 and falls) else "fail")
+        us = _all_traj(data, "hybrid", "u")
+        if us:
+            u = np.concatenate(us)
+            frac15 = float(np.mean(np.abs(u) <= 15.0))
+            peak = float(np.max(np.abs(u)))
+            add("Control effort", "typically within ±15 V, spikes to ±20 V, within ±24 V throughout",
+                f"|u| ≤ 15 V {100 * frac15:.0f} % of the time; peak |u| {fmt(peak)} V",
+                "pass" if frac15 >= 0.8 and peak <= 20.5 else ("warn" if frac15 >= 0.5 else "fail"))
+        ts = _all_traj(data, "hybrid", "t")
+        es = _all_traj(data, "hybrid", "e")
+        if es:
+            after = [np.abs(e[t >= 1.0]) for t, e in zip(ts, es)]
+            ss = max((float(a.max()) for a in after if len(a)), default=math.nan)
+            add("Steady-state error", "maximum steady-state error below 0.5 rad (after the t < 1 s transient)",
+                f"max |e| for t ≥ 1 s: {fmt(ss)} rad (worst seed)",
+                "pass" if _finite(ss) and ss < 0.5 else "fail")
+            pe = _mean(data, "hybrid", "peak_abs_e")
+            pp = _mean(data, "pid", "peak_abs_e") if "pid" in data.runs else math.nan
+            add("Error spikes under disturbance", "hybrid below 0.7 rad, PID up to 1.2 rad",
+                f"peak |e|: hybrid {fmt(pe)} rad, PID {fmt(pp)} rad (means over seeds)",
+                "pass" if _finite(pe) and pe < 0.7 else "fail")
+        vd = _all_traj(data, "hybrid", "V_dot")
+        if vd and np.isfinite(np.concatenate(vd)).any():
+            v = np.concatenate(vd)
+            frac = float(np.mean(np.nan_to_num(v, nan=-1.0) > 0))
+            add("Lyapunov stability", "V is non-increasing (V̇ ≤ 0), so s and k − k* stay bounded",
+                f"V̇ > 0 at {100 * frac:.1f} % of the samples", "pass" if frac == 0 else "fail")
+        solve = [r.timing.get("mpc_solve_us") for r in data.runs["hybrid"] if r.timing.get("mpc_solve_us")]
+        if solve:
+            worst = max(s["max"] for s in solve)
+            med = float(np.median([s["median"] for s in solve]))
+            add("MPC solve time", "below 10 ms (the sample time) on an industrial PLC",
+                f"median {fmt(med)} µs, worst {fmt(worst)} µs on the machine that ran these results",
+                "pass" if worst < 10_000 else "fail")
+    if data.runs:
+        t, r, _ = _reference_rate(data)
+        ctrl = "hybrid" if "hybrid" in data.runs else data.controllers[0]
+        tr = data.first_run(ctrl).trajectory
+        half = tr["t"] >= 0.5 * _T(data)
+        if half.any():
+            n = min(len(tr["t"]), len(r))
+            e_th = (r[:n] - tr["theta"][:n])[half[:n]]
+            e_om = (_[:n] - tr["omega"][:n])[half[:n]]
+            add("Phase portrait", "converges to a stable limit cycle around the reference orbit",
+                f"{ctrl}, second half of the run: RMS distance to the orbit {fmt(float(np.sqrt(np.mean(e_th ** 2))))} rad "
+                f"in θ and {fmt(float(np.sqrt(np.mean(e_om ** 2))))} rad/s in ω",
+                "pass" if float(np.sqrt(np.mean(e_th ** 2))) < 0.5 else "fail")
+    return out
+
+
+def _reference_rate(data: ReportData):
+    from mpcsmc_cli.report.figures import reference_rate
+
+    return reference_rate(data)
+
+
+# ---------------------------------------------------------------------------
+# Review checklist
+# ---------------------------------------------------------------------------
+
+
+def checklist(data: ReportData) -> list[dict[str, str]]:
+    """The analysis' checks (when saved) followed by the checks this report can make from the runs."""
+    out = []
+    checks = (data.analysis or {}).get("checks")
+    if isinstance(checks, list) and checks:
+        for c in checks:
+            out.append({"name": str(c.get("name", "")), "status": str(c.get("status", "warn")),
+                        "detail": str(c.get("detail", "")), "source": "analyze"})
+    else:
+        out.append({"name": "linear analysis", "status": "warn", "source": "report",
+                    "detail": "not available: the analysis was not saved with these results, so the sliding-surface, "
+                              "closed-loop eigenvalue, Hessian, margin and feasibility checks are missing"})
+    diverged = [f"{c} seed {r.seed}" for c, rs in data.runs.items() for r in rs if r.status != "ok"]
+    out.append({"name": "every run completed", "status": "fail" if diverged else "pass", "source": "report",
+                "detail": ("diverged: " + ", ".join(diverged)) if diverged else
+                f"{sum(len(rs) for rs in data.runs.values())} runs, none diverged"})
+    fb = {c: _mean(data, c, "mpc_fallbacks") for c in data.controllers if c in ("hybrid", "mpc")}
+    if fb:
+        total = sum(v for v in fb.values() if _finite(v))
+        out.append({"name": "MPC fallbacks", "status": "pass" if total == 0 else "warn", "source": "report",
+                    "detail": ", ".join(f"{c}: {fmt(v)} per run" for c, v in fb.items())})
+    worse = [f for f in flags(data) if "worse than" in f or "open-loop" in f]
+    if "open-loop" in data.runs:
+        out.append({"name": "better than the unpowered motor", "status": "fail" if worse else "pass",
+                    "source": "report", "detail": "; ".join(worse) if worse else
+                    "every controller beats u = 0 on ISE, IAE, ITAE and peak |e|"})
+    n = len(data.seeds)
+    out.append({"name": "confidence intervals", "status": "pass" if n >= 3 else "warn", "source": "report",
+                "detail": f"{n} seed{'s' if n != 1 else ''}" + ("" if n >= 3 else "; use --seeds 3 or more for "
+                                                                 "meaningful intervals")})
+    pt = paper_table(data)
+    if "hybrid" in data.runs and "pid" in data.runs:
+        statuses = [r[k] for r in pt["rows"] for k in ("hybrid_status", "pid_status", "reduction_status")]
+        bad = [f"{r['metric']} ({who})" for r in pt["rows"] for who, k in
+               (("hybrid", "hybrid_status"), ("PID", "pid_status"), ("reduction", "reduction_status"))
+               if r[k] == "not reproduced"]
+        if all(st == "not comparable" for st in statuses):
+            out.append({"name": "paper's table reproduced", "status": "warn", "source": "report",
+                        "detail": "not comparable: these runs do not use the paper's setup"})
+        else:
+            out.append({"name": "paper's table reproduced", "status": "pass" if not bad else "fail",
+                        "source": "report",
+                        "detail": ("not reproduced: " + ", ".join(bad)) if bad else
+                        f"every figure within tolerance ({pt['tolerance']}; reductions {pt['reduction_tolerance']})"})
+    for c in claims(data):
+        out.append({"name": "paper's claim: " + c["claim"].lower(), "status": c["status"], "source": "report",
+                    "detail": c["ours"]})
+    return out

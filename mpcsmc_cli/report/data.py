@@ -1,0 +1,261 @@
+"""Load what a report shows: saved runs, the comparison and the analysis.
+
+The report reads results, it never recomputes them. Two kinds of folder are
+understood:
+
+``compare --out DIR``  ``DIR/comparison.json``, ``DIR/scenario.toml``,
+                       ``DIR/analysis.json`` (optional) and every run as
+                       ``DIR/runs/<controller>/seed-<seed>/``.
+``simulate --out DIR`` one run folder (``trajectory.csv``, ``metrics.json``, ...).
+
+Where ``comparison.json`` is missing (a single run, or a folder of runs
+only), the per-controller summary (mean, 95 % interval over seeds, relative
+change against the baseline) is aggregated here from the saved per-run
+metrics; no closed loop is run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpcsmc_cli.errors import InputError
+from mpcsmc_cli.results import SimResult, load_result
+
+#: Controllers in the order the report shows them.
+CONTROLLER_ORDER = ("hybrid", "mpc", "smc", "pid", "open-loop")
+
+
+@dataclass
+class ReportData:
+    """Everything one report shows, as loaded from a folder.
+
+    Attributes
+    ----------
+    source : str
+        The folder the data came from.
+    kind : str
+        ``"compare"`` or ``"simulate"``.
+    runs : dict
+        ``{controller: [SimResult, ...]}`` (one per seed, seeds ascending).
+    comparison : dict
+        The comparison payload (from ``comparison.json`` or aggregated here).
+    analysis : dict or None
+        The ``analyze`` output, when it was saved.
+    scenario_toml : str
+        The resolved scenario the runs used.
+    scenario : Scenario or None
+        ``scenario_toml`` parsed (None if it cannot be parsed).
+    provenance : dict
+        ``provenance.json`` of the folder or of its first run.
+    """
+
+    source: str
+    kind: str
+    runs: dict[str, list[SimResult]]
+    comparison: dict[str, Any]
+    analysis: dict[str, Any] | None
+    scenario_toml: str
+    scenario: Any
+    provenance: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def controllers(self) -> list[str]:
+        return list(self.runs)
+
+    @property
+    def baseline(self) -> str | None:
+        return self.comparison.get("baseline")
+
+    @property
+    def seeds(self) -> list[int]:
+        first = next(iter(self.runs.values()))
+        return [r.seed for r in first]
+
+    @property
+    def scenario_name(self) -> str:
+        return next(iter(self.runs.values()))[0].scenario_name
+
+    @property
+    def readings(self) -> dict[str, str]:
+        return next(iter(self.runs.values()))[0].readings
+
+    def first_run(self, controller: str) -> SimResult | None:
+        runs = self.runs.get(controller)
+        return runs[0] if runs else None
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(str(path), None, None, f"cannot read JSON: {exc}") from None
+
+
+def _order(names) -> list[str]:
+    names = list(names)
+    known = [c for c in CONTROLLER_ORDER if c in names]
+    return known + sorted(c for c in names if c not in CONTROLLER_ORDER)
+
+
+def _seed_of(folder: Path) -> int:
+    try:
+        return int(folder.name.split("-", 1)[1])
+    except (IndexError, ValueError):
+        raise InputError(str(folder), None, None, "run folders must be named seed-<integer>") from None
+
+
+def load_runs(runs_dir: Path) -> dict[str, list[SimResult]]:
+    """Every ``runs/<controller>/seed-<seed>/`` folder, controllers in report order."""
+    runs: dict[str, list[SimResult]] = {}
+    for ctrl_dir in sorted(p for p in Path(runs_dir).iterdir() if p.is_dir()):
+        seed_dirs = sorted((p for p in ctrl_dir.glob("seed-*") if p.is_dir()), key=_seed_of)
+        if seed_dirs:
+            runs[ctrl_dir.name] = [load_result(p) for p in seed_dirs]
+    return {c: runs[c] for c in _order(runs)}
+
+
+def _parse_scenario(text: str, source: str):
+    if not text.strip():
+        return None
+    try:
+        from mpcsmc_cli.scenario import scenario_from_dict
+
+        return scenario_from_dict(tomllib.loads(text), source=source, base_dir=str(Path(source).parent))
+    except (InputError, tomllib.TOMLDecodeError, ValueError, TypeError, KeyError):
+        return None
+
+
+def load_report_data(folder: Path) -> ReportData:
+    """Read a saved ``compare --out`` or ``simulate --out`` folder.
+
+    Raises
+    ------
+    InputError
+        When the folder does not exist or holds neither kind of result.
+    """
+    folder = Path(folder)
+    src = str(folder)
+    if not folder.is_dir():
+        raise InputError(src, None, None, "no such results folder")
+    analysis = None
+    provenance: dict[str, Any] = {}
+    if (folder / "runs").is_dir():
+        kind = "compare"
+        runs = load_runs(folder / "runs")
+        if not runs:
+            raise InputError(src, None, None, "runs/ holds no runs/<controller>/seed-<seed>/ folders")
+        comparison = _read_json(folder / "comparison.json") if (folder / "comparison.json").is_file() else None
+        if (folder / "analysis.json").is_file():
+            analysis = _read_json(folder / "analysis.json")
+        toml_path = folder / "scenario.toml"
+        scenario_toml = toml_path.read_text() if toml_path.is_file() else ""
+        for p in (folder / "provenance.json",):
+            if p.is_file():
+                provenance = _read_json(p)
+    elif (folder / "trajectory.csv").is_file() and (folder / "metrics.json").is_file():
+        kind = "simulate"
+        result = load_result(folder)
+        runs = {result.controller: [result]}
+        comparison = None
+        scenario_toml = ""
+    else:
+        raise InputError(src, None, None,
+                         "not a saved result: expected comparison.json + runs/ (compare --out) "
+                         "or trajectory.csv + metrics.json (simulate --out)")
+    first = next(iter(runs.values()))[0]
+    if not scenario_toml:
+        scenario_toml = first.scenario_toml
+    if not provenance:
+        run_dir = folder if kind == "simulate" else folder / "runs" / first.controller / f"seed-{first.seed}"
+        if (run_dir / "provenance.json").is_file():
+            provenance = _read_json(run_dir / "provenance.json")
+    if comparison is None:
+        baseline = "pid" if "pid" in runs else None
+        comparison = aggregate_runs(runs, baseline)
+    scenario = _parse_scenario(scenario_toml, str(folder / "scenario.toml"))
+    return ReportData(source=src, kind=kind, runs=runs, comparison=comparison, analysis=analysis,
+                      scenario_toml=scenario_toml, scenario=scenario, provenance=provenance)
+
+
+# ---------------------------------------------------------------------------
+# Aggregation of saved per-run metrics (used only when comparison.json is absent)
+# ---------------------------------------------------------------------------
+
+
+def mean_ci95(values) -> tuple[float, float]:
+    """Mean and half-width of the 95 % Student-t interval (NaN half-width for one value)."""
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    if not len(v):
+        return math.nan, math.nan
+    if len(v) < 2:
+        return float(v.mean()), math.nan
+    from scipy import stats
+
+    half = float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v)))
+    return float(v.mean()), half
+
+
+def aggregate_runs(runs: dict[str, list[SimResult]], baseline: str | None) -> dict[str, Any]:
+    """A comparison payload aggregated from saved runs (same shape as ``comparison.json``)."""
+    first = next(iter(runs.values()))
+    rows = []
+    for ctrl, results in runs.items():
+        metrics = {}
+        for name in results[0].metrics:
+            values = [r.metrics.get(name, math.nan) for r in results]
+            mean, ci = mean_ci95(values)
+            metrics[name] = {"mean": mean, "ci95": ci, "values": values}
+        rows.append({"controller": ctrl, "metrics": metrics})
+    relative: dict[str, dict[str, float]] = {}
+    relative_ci: dict[str, dict[str, float]] = {}
+    if baseline in runs:
+        base = next(r for r in rows if r["controller"] == baseline)["metrics"]
+        for row in rows:
+            rel, rel_ci = {}, {}
+            for name, m in row["metrics"].items():
+                b = base.get(name, {}).get("mean", math.nan)
+                rel[name] = 100.0 * (m["mean"] - b) / b if b and math.isfinite(b) else math.nan
+                # paired over seeds: percent change of each seed's difference against the baseline mean
+                diffs = [100.0 * (x - y) / b if b else math.nan
+                         for x, y in zip(m["values"], base[name]["values"])]
+                rel_ci[name] = mean_ci95(diffs)[1]
+            relative[row["controller"]] = rel
+            relative_ci[row["controller"]] = rel_ci
+    return {
+        "scenario": first[0].scenario_name,
+        "baseline": baseline,
+        "seeds": [r.seed for r in first],
+        "rows": rows,
+        "relative": relative,
+        "relative_ci95": relative_ci,
+        "aggregated_by_report": True,
+    }
+
+
+def row_metrics(comparison: dict[str, Any], controller: str) -> dict[str, dict[str, Any]]:
+    """``{metric: {"mean", "ci95", "values"}}`` of one controller ({} when absent)."""
+    for row in comparison.get("rows", []):
+        if row.get("controller") == controller:
+            return row.get("metrics", {})
+    return {}
+
+
+def ci_halfwidth(ci: Any, mean: float | None = None) -> float:
+    """A CI given as a half-width or as ``[lo, hi]`` turned into a half-width (NaN if unknown)."""
+    if ci is None:
+        return math.nan
+    if isinstance(ci, (list, tuple)):
+        if len(ci) == 2 and all(isinstance(x, (int, float)) for x in ci):
+            return (float(ci[1]) - float(ci[0])) / 2.0
+        return math.nan
+    try:
+        return float(ci)
+    except (TypeError, ValueError):
+        return math.nan

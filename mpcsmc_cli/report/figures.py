@@ -1,0 +1,607 @@
+"""The report's figures: matplotlib, one style, returned as inline SVG text.
+
+Every function takes loaded data (:class:`~mpcsmc_cli.report.data.ReportData`
+or the saved ``analysis`` dict) and returns a :class:`Figure` (an id, a
+title, a caption and the SVG markup), or ``None`` when the data it needs was
+not saved. Text stays text in the SVG (``svg.fonttype = 'none'``) so the
+HTML and the PDF made from it are searchable. Time plots all span the run's
+[0, T] so they line up.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import re
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+#: One colour per controller, used by every figure.
+CONTROLLER_COLORS = {
+    "hybrid": "#1f77b4",
+    "mpc": "#ff7f0e",
+    "smc": "#2ca02c",
+    "pid": "#d62728",
+    "open-loop": "#7f7f7f",
+}
+REFERENCE_COLOR = "#000000"
+LIMIT_COLOR = "#b2182b"
+
+STYLE = {
+    "svg.fonttype": "none",
+    "font.family": "DejaVu Sans",
+    "font.size": 9.0,
+    "axes.titlesize": 9.5,
+    "axes.labelsize": 9.0,
+    "legend.fontsize": 8.0,
+    "xtick.labelsize": 8.0,
+    "ytick.labelsize": 8.0,
+    "axes.grid": True,
+    "grid.alpha": 0.35,
+    "grid.linewidth": 0.6,
+    "lines.linewidth": 1.2,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "legend.frameon": False,
+    "figure.dpi": 100,
+    "svg.image_inline": True,
+}
+
+WIDTH = 7.0  # inches; every figure has the same width
+
+
+@dataclass
+class Figure:
+    """One figure of the report."""
+
+    id: str
+    title: str
+    caption: str
+    svg: str
+
+
+def color(controller: str) -> str:
+    return CONTROLLER_COLORS.get(controller, "#9467bd")
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def figure_svg(fig, fig_id: str) -> str:
+    """The figure as an ``<svg>`` element for inlining (no XML prolog, ids unique to ``fig_id``)."""
+    plt = _plt()
+    buf = io.StringIO()
+    with plt.rc_context({"svg.hashsalt": fig_id}):
+        fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None, "Creator": None})
+    plt.close(fig)
+    text = buf.getvalue()
+    text = text[text.index("<svg"):]
+    # Let CSS size the figure: keep the viewBox, drop the fixed width/height.
+    head_end = text.index(">")
+    head = text[:head_end]
+    head = re.sub(r'\s(width|height)="[^"]*"', "", head, count=2)
+    head = re.sub(r'\sxmlns(:\w+)?="[^"]*"', "", head)  # implied for <svg> inside HTML
+    head += f' class="figure-svg" id="svg-{fig_id}" role="img"'
+    text = head + text[head_end:]
+    text = re.sub(r"<metadata>.*?</metadata>\s*", "", text, flags=re.DOTALL)
+    # ids inside are prefixed, so figures with equal geometry never share a clip path
+    text = re.sub(r'id="([^"]+)"', lambda m: f'id="{fig_id}-{m.group(1)}"' if not m.group(1).startswith("svg-") else m.group(0), text)
+    text = re.sub(r'url\(#([^)]+)\)', lambda m: f"url(#{fig_id}-{m.group(1)})", text)
+    text = re.sub(r'xlink:href="#([^"]+)"', lambda m: f'xlink:href="#{fig_id}-{m.group(1)}"', text)
+    text = re.sub(r'(?<![:\w])href="#([^"]+)"', lambda m: f'href="#{fig_id}-{m.group(1)}"', text)
+    return text
+
+
+def _new(rows: int = 1, height: float = 2.8, sharex: bool = True, **kw):
+    plt = _plt()
+    plt.rcParams.update(STYLE)
+    fig, axes = plt.subplots(rows, 1, figsize=(WIDTH, height), sharex=sharex, squeeze=False, **kw)
+    return fig, list(axes[:, 0])
+
+
+def _legend(ax, ncol: int = 4) -> None:
+    """The legend above the axes, outside the data, so it never hides a curve."""
+    handles, labels = ax.get_legend_handles_labels()
+    if labels:
+        ax.legend(handles, labels, loc="lower left", bbox_to_anchor=(0.0, 1.02, 1.0, 0.1), mode="expand",
+                  ncol=ncol, borderaxespad=0.0, handlelength=2.2, columnspacing=1.2)
+
+
+def _time_axes(axes, T: float) -> None:
+    for ax in axes:
+        ax.set_xlim(0.0, T)
+    axes[-1].set_xlabel("time t [s]")
+
+
+def _T(data) -> float:
+    return max(float(r.trajectory["t"][-1]) + _Ts(data) for rs in data.runs.values() for r in rs[:1])
+
+
+def _Ts(data) -> float:
+    if data.scenario is not None:
+        return float(data.scenario.simulation.Ts)
+    t = next(iter(data.runs.values()))[0].trajectory["t"]
+    return float(t[1] - t[0]) if len(t) > 1 else 1.0
+
+
+def _seed_note(data) -> str:
+    seeds = data.seeds
+    if len(seeds) > 1:
+        return f" Time plots show the disturbance realisation of seed {seeds[0]} (of {len(seeds)} seeds)."
+    return f" Seed {seeds[0]}."
+
+
+def _u_max(data) -> float | None:
+    return float(data.scenario.actuator.u_max) if data.scenario is not None else None
+
+
+# ---------------------------------------------------------------------------
+# Time responses
+# ---------------------------------------------------------------------------
+
+
+def tracking_figure(data, analysis=None) -> Figure:
+    fig, (ax,) = _new(1, 3.0)
+    first = next(iter(data.runs.values()))[0].trajectory
+    ax.plot(first["t"], first["r"], color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference r")
+    for ctrl in data.controllers:
+        tr = data.first_run(ctrl).trajectory
+        ax.plot(tr["t"], tr["theta"], color=color(ctrl), label=f"θ, {ctrl}")
+    bound = (analysis or {}).get("bound") or {}
+    if bound.get("t") and bound.get("theta"):
+        ax.plot(bound["t"], bound["theta"], color="#444444", ls=":", lw=1.4, label="θ, preview-optimal bound")
+    ax.set_ylabel("angle [rad]")
+    _legend(ax, 3)
+    _time_axes([ax], _T(data))
+    return Figure("tracking", "Reference and angle θ(t) of every controller",
+                  "The reference r(t) (dashed) and the measured angle θ of each controller"
+                  + (", with the trajectory of the preview-optimal bound (dotted)" if bound.get("theta") else "")
+                  + "." + _seed_note(data), figure_svg(fig, "tracking"))
+
+
+def error_figure(data, analysis=None) -> Figure:
+    fig, (ax,) = _new(1, 2.8)
+    for ctrl in data.controllers:
+        tr = data.first_run(ctrl).trajectory
+        ax.plot(tr["t"], tr["e"], color=color(ctrl), label=ctrl)
+    ax.axhspan(-0.5, 0.5, color="#999999", alpha=0.15, lw=0, label="paper's |e| < 0.5 rad")
+    ax.set_ylabel("error e = r − θ [rad]")
+    _legend(ax, 3)
+    _time_axes([ax], _T(data))
+    return Figure("error", "Tracking error e(t)",
+                  "Tracking error e = r − θ of each controller; the grey band is the paper's claimed "
+                  "steady-state error below 0.5 rad." + _seed_note(data), figure_svg(fig, "error"))
+
+
+def control_figure(data, analysis=None) -> Figure:
+    fig, (ax,) = _new(1, 2.8)
+    for ctrl in data.controllers:
+        tr = data.first_run(ctrl).trajectory
+        ax.plot(tr["t"], tr["u"], color=color(ctrl), label=ctrl, lw=1.0)
+    u_max = _u_max(data)
+    if u_max is not None:
+        for sgn in (1, -1):
+            ax.axhline(sgn * u_max, color=LIMIT_COLOR, ls="--", lw=1.2,
+                       label="±u_max = ±%g V" % u_max if sgn > 0 else None)
+            ax.axhline(sgn * 15.0, color="#555555", ls=":", lw=1.0,
+                       label="paper's ±15 V" if sgn > 0 else None)
+        ax.set_ylim(-1.15 * u_max, 1.35 * u_max)
+    ax.set_ylabel("voltage u [V]")
+    _legend(ax, 4)
+    _time_axes([ax], _T(data))
+    return Figure("control", "Control voltage u(t) with the actuator limit",
+                  "Applied voltage of each controller, the limit ±u_max (dashed) and the paper's "
+                  "claim that |u| stays mostly within ±15 V (dotted)." + _seed_note(data),
+                  figure_svg(fig, "control"))
+
+
+def hybrid_split_figure(data, analysis=None) -> Figure | None:
+    run = data.first_run("hybrid")
+    if run is None:
+        return None
+    tr = run.trajectory
+    alpha = data.scenario.hybrid.alpha if data.scenario is not None else None
+    fig, (ax,) = _new(1, 2.8)
+    ax.plot(tr["t"], tr["u_mpc"], color="#ff7f0e", lw=1.0, label="u_MPC")
+    ax.plot(tr["t"], tr["u_smc"], color="#2ca02c", lw=1.0, label="u_SMC")
+    ax.plot(tr["t"], tr["u"], color=color("hybrid"), lw=1.4, label="u = sat(α u_MPC + (1 − α) u_SMC)")
+    u_max = _u_max(data)
+    if u_max is not None:
+        for sgn in (1, -1):
+            ax.axhline(sgn * u_max, color=LIMIT_COLOR, ls="--", lw=1.0, label="±u_max" if sgn > 0 else None)
+    ax.set_ylabel("voltage [V]")
+    _legend(ax, 2)
+    _time_axes([ax], _T(data))
+    a = f" (α = {alpha:g})" if alpha is not None else ""
+    return Figure("hybrid-split", "The hybrid's two parts: u_MPC and u_SMC",
+                  f"The MPC and sliding-mode parts of the hybrid law and the applied, saturated blend{a}."
+                  + _seed_note(data), figure_svg(fig, "hybrid-split"))
+
+
+def _smc_controllers(data) -> list[str]:
+    out = []
+    for ctrl in data.controllers:
+        tr = data.first_run(ctrl).trajectory
+        if np.isfinite(tr["k"]).any():
+            out.append(ctrl)
+    return out
+
+
+def gain_figure(data, analysis=None) -> Figure | None:
+    ctrls = _smc_controllers(data)
+    if not ctrls:
+        return None
+    fig, (ax,) = _new(1, 2.6)
+    for ctrl in ctrls:
+        tr = data.first_run(ctrl).trajectory
+        ax.plot(tr["t"], tr["k"], color=color(ctrl), label=f"k, {ctrl}")
+    if data.scenario is not None:
+        smc = data.scenario.smc
+        ax.axhline(smc.k_max, color=LIMIT_COLOR, ls="--", lw=1.0, label=f"k_max = {smc.k_max:g}")
+        ax.axhline(smc.k0, color="#555555", ls="-.", lw=1.0, label=f"k(0) = {smc.k0:g}")
+    ax.axhline(35.0, color="#555555", ls=":", lw=1.0, label="paper: peak ≈ 35, then falls")
+    ax.set_ylabel("adaptive gain k [V]")
+    _legend(ax, 3)
+    _time_axes([ax], _T(data))
+    return Figure("gain", "Adaptive gain k(t)",
+                  "The sliding-mode gain under the adaptation law; the paper says it rises from 15 to about 35 "
+                  "and falls again." + _seed_note(data), figure_svg(fig, "gain"))
+
+
+def sliding_figure(data, analysis=None) -> Figure | None:
+    ctrls = _smc_controllers(data)
+    if not ctrls:
+        return None
+    eta = data.scenario.smc.eta if data.scenario is not None else None
+    fig, axes = _new(2, 4.0, gridspec_kw={"height_ratios": [1.3, 1]})
+    for ax in axes:
+        for ctrl in ctrls:
+            tr = data.first_run(ctrl).trajectory
+            ax.plot(tr["t"], tr["s"], color=color(ctrl), lw=1.0, label=f"s, {ctrl}")
+        if eta is not None:
+            ax.axhspan(-eta, eta, color="#9467bd", alpha=0.25, lw=0, label=f"boundary layer ±η = ±{eta:g}")
+    axes[0].set_ylabel("s")
+    axes[1].set_ylabel("s (zoom)")
+    if eta is not None:
+        axes[1].set_ylim(-6 * eta, 6 * eta)
+    _legend(axes[0], 3)
+    _time_axes(axes, _T(data))
+    return Figure("sliding", "Sliding variable s(t) and the boundary layer",
+                  "The sliding variable of each sliding-mode controller (top: full range; bottom: zoom on the "
+                  "boundary layer |s| ≤ η, shaded)." + _seed_note(data), figure_svg(fig, "sliding"))
+
+
+def _intervals(t: np.ndarray, mask: np.ndarray, dt: float) -> list[tuple[float, float]]:
+    out = []
+    idx = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
+    for a, b in zip(idx[::2], idx[1::2]):
+        out.append((float(t[a]), float(t[b - 1] + dt)))
+    return out
+
+
+def _shade(ax, t: np.ndarray, mask: np.ndarray, dt: float, color: str, alpha: float, label: str | None) -> None:
+    """Shade the time intervals where ``mask`` holds (one path, however many intervals)."""
+    spans = _intervals(t, mask, dt)
+    if not spans:
+        return
+    xs, ys = [], []
+    for a, b in spans:
+        xs += [a, a, b, b]
+        ys += [0, 1, 1, 0]
+    ax.fill_between(xs, 0, ys, color=color, alpha=alpha, lw=0, transform=ax.get_xaxis_transform(), label=label)
+
+
+def lyapunov_figure(data, analysis=None) -> Figure | None:
+    ctrls = [c for c in _smc_controllers(data) if np.isfinite(data.first_run(c).trajectory["V"]).any()]
+    if not ctrls:
+        return None
+    fig, axes = _new(2, 4.2)
+    dt = _Ts(data)
+    main = ctrls[0]
+    tr = data.first_run(main).trajectory
+    vdot = tr["V_dot"]
+    mask = np.nan_to_num(vdot, nan=-1.0) > 0
+    for i, ax in enumerate(axes):
+        _shade(ax, tr["t"], mask, dt, "#fdae61", 0.45, f"V̇ > 0 ({main})" if i == 0 else None)
+    for ctrl in ctrls:
+        tc = data.first_run(ctrl).trajectory
+        axes[0].plot(tc["t"], tc["V"], color=color(ctrl), label=f"V, {ctrl}")
+    axes[1].plot(tr["t"], vdot, color=color(main), lw=0.7, label=f"V̇, {main}")
+    axes[1].axhline(0.0, color="#000000", lw=0.8)
+    axes[1].set_yscale("symlog", linthresh=10.0)
+    axes[0].set_ylabel("V = ½s² + (k − k*)²/(2γ)")
+    axes[1].set_ylabel("V̇ = dV/dt [per s] (symlog)")
+    _legend(axes[0], 3)
+    _time_axes(axes, _T(data))
+    frac = float(np.mean(mask)) if len(mask) else math.nan
+    return Figure("lyapunov", "Lyapunov function V(t) and its derivative V̇(t)",
+                  f"The Lyapunov candidate V and, for the {main} controller, its derivative V̇ along the run; shaded: "
+                  f"the intervals where V̇ > 0 ({100 * frac:.0f} % of the time), where the candidate does not "
+                  f"decrease and the paper's Lyapunov argument does not hold." + _seed_note(data),
+                  figure_svg(fig, "lyapunov"))
+
+
+def reference_rate(data) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """t, r and ṙ of the reference: exact from the saved scenario, else a central difference of the saved r."""
+    tr = next(iter(data.runs.values()))[0].trajectory
+    t, r = tr["t"], tr["r"]
+    if data.scenario is not None and data.scenario.reference.kind == "sines":
+        try:
+            from mpcsmc_cli.reference import sample_reference
+
+            ref = sample_reference(data.scenario.reference, data.scenario.simulation.Ts, len(t),
+                                   base_dir=data.scenario.base_dir, source=data.scenario.source)
+            return ref.t[: len(t)], ref.r[: len(t)], ref.rd[: len(t)]
+        except Exception:  # noqa: BLE001 - fall back to the saved samples
+            pass
+    rd = np.gradient(r, t) if len(t) > 2 else np.zeros_like(r)
+    return t, r, rd
+
+
+def phase_figure(data, analysis=None) -> Figure:
+    plt = _plt()
+    plt.rcParams.update(STYLE)
+    fig, ax = plt.subplots(figsize=(WIDTH, 4.0))
+    _, r, rd = reference_rate(data)
+    ax.plot(r, rd, color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference orbit (r, ṙ)")
+    for ctrl in data.controllers:
+        tr = data.first_run(ctrl).trajectory
+        ax.plot(tr["theta"], tr["omega"], color=color(ctrl), lw=1.0, label=ctrl)
+        ax.plot(tr["theta"][-1:], tr["omega"][-1:], "o", color=color(ctrl), ms=3.5)
+    ax.set_xlabel("angle θ [rad]")
+    ax.set_ylabel("speed ω [rad/s]")
+    _legend(ax, 3)
+    return Figure("phase", "Phase portrait θ–ω with the reference orbit",
+                  "Each controller's trajectory in the (θ, ω) plane (dot: final state) against the orbit "
+                  "(r, ṙ) the reference traces." + _seed_note(data), figure_svg(fig, "phase"))
+
+
+# ---------------------------------------------------------------------------
+# Metrics
+# ---------------------------------------------------------------------------
+
+BAR_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u")
+
+
+def metric_bars_figure(data, analysis=None, paper: dict | None = None) -> Figure:
+    from mpcsmc_cli.metrics import METRIC_LABELS
+    from mpcsmc_cli.report.data import ci_halfwidth, row_metrics
+
+    plt = _plt()
+    plt.rcParams.update(STYLE)
+    fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 4.4))
+    ctrls = data.controllers
+    x = np.arange(len(ctrls))
+    bound = (analysis or {}).get("bound") or {}
+    for ax, name in zip(axes.ravel(), BAR_METRICS):
+        means, errs = [], []
+        for ctrl in ctrls:
+            m = row_metrics(data.comparison, ctrl).get(name, {})
+            mean = m.get("mean")
+            means.append(math.nan if mean is None else float(mean))
+            e = ci_halfwidth(m.get("ci95"), mean)
+            errs.append(0.0 if not math.isfinite(e) else e)
+        ax.bar(x, means, color=[color(c) for c in ctrls], alpha=0.85, width=0.65)
+        ax.errorbar(x, means, yerr=errs, fmt="none", ecolor="#000000", capsize=3, lw=1.0)
+        if paper and name in (paper.get("hybrid") or {}):
+            for ctrl in ("hybrid", "pid"):
+                val = (paper.get(ctrl) or {}).get(name)
+                if ctrl in ctrls and val is not None:
+                    ax.plot([ctrls.index(ctrl)], [val], marker="D", mfc="white", mec="#000000", ms=5,
+                            ls="none", label="paper" if ctrl == "hybrid" else None)
+        if bound.get(name) is not None:
+            ax.axhline(float(bound[name]), color="#444444", ls=":", lw=1.2, label="preview-optimal bound")
+        ax.set_title(METRIC_LABELS.get(name, name))
+        ax.set_xticks(x)
+        ax.set_xticklabels(ctrls, rotation=30, ha="right")
+        ax.grid(axis="x", visible=False)
+        ax.set_ylim(bottom=0.0)  # every metric is >= 0; a t-interval reaching below 0 is clipped
+    handles, labels = {}, {}
+    for ax in axes.ravel():
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.tight_layout(rect=(0, 0.06 if handles else 0, 1, 1))
+    if handles:
+        fig.legend(list(handles.values()), list(handles.keys()), loc="lower center", ncol=len(handles),
+                   bbox_to_anchor=(0.5, 0.0))
+    n = len(data.seeds)
+    return Figure("metric-bars", "Metrics with 95 % confidence intervals",
+                  f"Mean over {n} seed{'s' if n > 1 else ''} with the 95 % confidence interval (error bars; "
+                  "none with one seed); white diamonds: the paper's reported values; dotted: the "
+                  "preview-optimal bound where it was computed.", figure_svg(fig, "metric-bars"))
+
+
+# ---------------------------------------------------------------------------
+# Analysis-based figures (None when the analysis was not saved)
+# ---------------------------------------------------------------------------
+
+
+def bode_figure(data, analysis=None) -> Figure | None:
+    bode = (analysis or {}).get("bode") or {}
+    curves = {k: v for k, v in bode.items() if isinstance(v, dict) and v.get("omega")}
+    if not curves:
+        return None
+    fig, axes = _new(2, 4.4)
+    styles = {"plant": ("#333333", "plant P(s) = θ/u"), "pid_loop": (color("pid"), "PID loop C(s)P(s)")}
+    for key, c in curves.items():
+        col, label = styles.get(key, (None, key))
+        w = np.asarray(c["omega"], dtype=float)
+        axes[0].semilogx(w, np.asarray(c["mag_db"], dtype=float), color=col, label=label)
+        axes[1].semilogx(w, np.asarray(c["phase_deg"], dtype=float), color=col, label=label)
+    axes[0].axhline(0.0, color="#000000", lw=0.8)
+    axes[1].axhline(-180.0, color="#000000", lw=0.8)
+    m = ((analysis or {}).get("margins") or {}).get("pid") or {}
+    notes = []
+    gm, pm, wcg, wcp = (m.get(k) for k in ("gm", "pm", "wcg", "wcp"))
+    if pm is not None and wcp is not None and math.isfinite(wcp) and wcp > 0:
+        axes[1].plot([wcp, wcp], [-180.0, -180.0 + pm], color=LIMIT_COLOR, lw=2.0)
+        axes[0].axvline(wcp, color=LIMIT_COLOR, ls=":", lw=1.0)
+        notes.append(f"phase margin {pm:.1f}° at ω = {wcp:.3g} rad/s")
+    if gm is not None and wcg is not None and math.isfinite(gm) and gm > 0 and math.isfinite(wcg) and wcg > 0:
+        gm_db = 20 * math.log10(gm)
+        axes[0].plot([wcg, wcg], [0.0, -gm_db], color="#1a9850", lw=2.0)
+        axes[1].axvline(wcg, color="#1a9850", ls=":", lw=1.0)
+        notes.append(f"gain margin {gm_db:.1f} dB at ω = {wcg:.3g} rad/s")
+    elif gm is None or (isinstance(gm, float) and not math.isfinite(gm)):
+        notes.append("gain margin infinite (the phase never crosses −180°)")
+    axes[0].set_ylabel("magnitude [dB]")
+    axes[1].set_ylabel("phase [deg]")
+    axes[1].set_xlabel("angular frequency ω [rad/s]")
+    axes[0].legend(loc="lower left")
+    if notes:
+        axes[0].set_title("PID loop: " + "; ".join(notes))
+    return Figure("bode", "Bode plots with the PID loop's margins",
+                  "Frequency response of the linearised plant θ/u at rest and of the PID loop gain C·P, "
+                  "with the gain and phase margins marked (bars) at their crossover frequencies.",
+                  figure_svg(fig, "bode"))
+
+
+_POLE_STYLE = {
+    "plant_rest": ("x", "#333333", "plant at rest"),
+    "plant_peak": ("+", "#8c564b", "plant at peak speed"),
+    "sliding_surface": ("o", color("smc"), "sliding dynamics (s = 0)"),
+    "plant_rest_euler": ("x", "#333333", "plant at rest, forward Euler"),
+    "plant_rest_zoh": ("+", "#8c564b", "plant at rest, ZOH"),
+    "mpc_closed_loop": ("s", color("mpc"), "MPC closed loop at rest"),
+    "mpc_closed_loop_peak": ("D", color("mpc"), "MPC closed loop at peak speed"),
+    "hybrid_linear_k0": ("v", color("hybrid"), "hybrid linear part, k = k0"),
+    "pid_closed_loop": ("^", color("pid"), "PID closed loop"),
+}
+#: Eigenvalue sets of continuous-time models (s-plane); every other set is discrete (z-plane).
+CONTINUOUS_POLES = ("plant_rest", "plant_peak", "sliding_surface")
+
+
+def _is_discrete(name: str, analysis: dict) -> bool:
+    if name in CONTINUOUS_POLES or "continuous" in name:
+        return False
+    return True
+
+
+def pole_figure(data, analysis=None) -> Figure | None:
+    poles = (analysis or {}).get("poles") or {}
+    sets = {k: v for k, v in poles.items() if isinstance(v, list) and v and isinstance(v[0], (list, tuple))}
+    if not sets:
+        return None
+    cont = {k: v for k, v in sets.items() if not _is_discrete(k, analysis)}
+    disc = {k: v for k, v in sets.items() if _is_discrete(k, analysis)}
+    plt = _plt()
+    plt.rcParams.update(STYLE)
+    ncols = (1 if cont else 0) + (1 if disc else 0)
+    fig, axes = plt.subplots(1, ncols, figsize=(WIDTH, 3.4), squeeze=False)
+    axes = list(axes[0])
+    col = 0
+    if cont:
+        ax = axes[col]
+        col += 1
+        for k, v in cont.items():
+            mk, c, label = _POLE_STYLE.get(k, ("d", None, k))
+            z = np.asarray(v, dtype=float)
+            ax.plot(z[:, 0], z[:, 1], mk, color=c, ms=7, mfc="none" if mk in "os^vD" else c, mew=1.5, label=label)
+        ax.axvline(0.0, color="#000000", lw=0.8)
+        ax.axhline(0.0, color="#000000", lw=0.5)
+        ax.set_xscale("symlog", linthresh=1.0)
+        ax.set_xlabel("Re s [1/s] (symlog)")
+        ax.set_ylabel("Im s [rad/s]")
+        ax.set_title("continuous time (s-plane)")
+        ax.legend(loc="upper left", fontsize=7)
+    if disc:
+        ax = axes[col]
+        th = np.linspace(0, 2 * np.pi, 361)
+        ax.plot(np.cos(th), np.sin(th), color="#000000", lw=0.8, label="unit circle")
+        for k, v in disc.items():
+            mk, c, label = _POLE_STYLE.get(k, ("d", None, k))
+            z = np.asarray(v, dtype=float)
+            ax.plot(z[:, 0], z[:, 1], mk, color=c, ms=6, mfc="none", mew=1.5, label=label)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("Re z")
+        ax.set_ylabel("Im z")
+        ax.set_title(f"discrete time (z-plane, Ts = {_Ts(data):g} s)")
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7)
+    fig.tight_layout()
+    return Figure("poles", "Pole and eigenvalue map",
+                  "Poles of the linearised plant, eigenvalues of the sliding dynamics and of the nominal "
+                  "closed loops, from the saved analysis; stable continuous-time eigenvalues lie left of the "
+                  "imaginary axis, stable discrete-time ones inside the unit circle.", figure_svg(fig, "poles"))
+
+
+def feasibility_figure(data, analysis=None) -> Figure | None:
+    feas = (analysis or {}).get("feasibility") or {}
+    if not (feas.get("t") and feas.get("u_required")):
+        return None
+    t = np.asarray(feas["t"], dtype=float)
+    u = np.asarray(feas["u_required"], dtype=float)
+    u_max = float(feas.get("u_max") or (_u_max(data) or math.nan))
+    fig, (ax,) = _new(1, 2.8)
+    ax.plot(t, u, color="#000000", label="voltage the reference needs (flatness)")
+    if math.isfinite(u_max):
+        ax.fill_between(t, -u_max, u_max, color="#4daf4a", alpha=0.15, lw=0, label="reachable |u| ≤ u_max")
+        for sgn in (1, -1):
+            ax.axhline(sgn * u_max, color=LIMIT_COLOR, ls="--", lw=1.2, label="±u_max" if sgn > 0 else None)
+        over = np.abs(u) > u_max
+        _shade(ax, t, over, float(t[1] - t[0]) if len(t) > 1 else 0.0, LIMIT_COLOR, 0.08,
+               "reference asks for more than u_max")
+    ax.set_ylabel("voltage [V]")
+    _legend(ax, 2)
+    _time_axes([ax], max(_T(data), float(t[-1])))
+    peak = feas.get("peak_voltage")
+    frac = feas.get("fraction_over")
+    extra = ""
+    if peak is not None:
+        extra += f" Peak {peak:.4g} V against ±{u_max:g} V"
+        if frac is not None:
+            extra += f"; over the limit {100 * frac:.0f} % of the time"
+        extra += "."
+    return Figure("feasibility", "Voltage the reference needs against the limit",
+                  "The input voltage an exact tracking of r(t) requires (the plant is differentially flat in θ; "
+                  "the deterministic part of the disturbance included), with the actuator limit." + extra,
+                  figure_svg(fig, "feasibility"))
+
+
+#: The figures in report order: (id, function).
+FIGURES: tuple[tuple[str, Callable[..., Any]], ...] = (
+    ("tracking", tracking_figure),
+    ("error", error_figure),
+    ("control", control_figure),
+    ("hybrid-split", hybrid_split_figure),
+    ("gain", gain_figure),
+    ("sliding", sliding_figure),
+    ("lyapunov", lyapunov_figure),
+    ("phase", phase_figure),
+    ("metric-bars", metric_bars_figure),
+    ("bode", bode_figure),
+    ("poles", pole_figure),
+    ("feasibility", feasibility_figure),
+)
+
+FIGURE_TITLES = {
+    "tracking": "Reference and angle θ(t) of every controller",
+    "error": "Tracking error e(t)",
+    "control": "Control voltage u(t) with the actuator limit",
+    "hybrid-split": "The hybrid's two parts: u_MPC and u_SMC",
+    "gain": "Adaptive gain k(t)",
+    "sliding": "Sliding variable s(t) and the boundary layer",
+    "lyapunov": "Lyapunov function V(t) and its derivative V̇(t)",
+    "phase": "Phase portrait θ–ω with the reference orbit",
+    "metric-bars": "Metrics with 95 % confidence intervals",
+    "bode": "Bode plots with the PID loop's margins",
+    "poles": "Pole and eigenvalue map",
+    "feasibility": "Voltage the reference needs against the limit",
+}
+
+MISSING_REASON = {
+    "hybrid-split": "no hybrid run in the data",
+    "gain": "no sliding-mode controller (hybrid, smc) in the data",
+    "sliding": "no sliding-mode controller (hybrid, smc) in the data",
+    "lyapunov": "no sliding-mode controller (hybrid, smc) in the data",
+    "bode": "the analysis (frequency response) was not saved with these results",
+    "poles": "the analysis (poles and eigenvalues) was not saved with these results",
+    "feasibility": "the analysis (required voltage) was not saved with these results",
+}

@@ -1,0 +1,172 @@
+"""Render a report folder from saved data: figures, HTML (Jinja2), PDF (WeasyPrint).
+
+:func:`render_report` reads ``data_dir`` (a saved ``compare --out`` or
+``simulate --out`` folder) and writes ``figures/*.svg``, ``report.html`` and
+``report.pdf`` into an existing folder. The HTML is self-contained: the CSS
+is inlined and every figure is an inline ``<svg>`` element whose text is
+text, so the page reads offline and the PDF is searchable.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Callable
+
+from mpcsmc_cli.report import content
+from mpcsmc_cli.report.data import ReportData, load_report_data
+
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass
+class RenderedReport:
+    """What :func:`render_report` wrote."""
+
+    html: Path
+    pdf: Path | None
+    figures: list[Path] = field(default_factory=list)
+    missing: dict[str, str] = field(default_factory=dict)
+
+
+def _environment():
+    import jinja2
+
+    from mpcsmc_cli.resources import templates_dir
+
+    env = jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(templates_dir())),
+        autoescape=jinja2.select_autoescape(["html", "j2"]),
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
+    env.filters["num"] = content.fmt
+    return env
+
+
+def make_figures(data: ReportData, progress: Progress | None = None) -> list[dict[str, Any]]:
+    """Every figure in report order: ``{"id","title","caption","svg"}``, ``svg`` None when not available."""
+    from mpcsmc_cli.report import figures as F
+
+    paper = content.PAPER_VALUES if data.scenario_name == "paper" else None
+    out = []
+    total = len(F.FIGURES)
+    for i, (fig_id, fn) in enumerate(F.FIGURES):
+        if fig_id == "metric-bars":
+            fig = fn(data, data.analysis, paper=paper)
+        else:
+            fig = fn(data, data.analysis)
+        if fig is None:
+            out.append({"id": fig_id, "title": F.FIGURE_TITLES[fig_id], "caption": "",
+                        "svg": None, "missing": F.MISSING_REASON.get(fig_id, "data not saved")})
+        else:
+            out.append({"id": fig.id, "title": fig.title, "caption": fig.caption, "svg": fig.svg, "missing": None})
+        if progress is not None:
+            progress("figures", i + 1, total)
+    return out
+
+
+def standalone_svg(inline_svg: str) -> str:
+    """An inline ``<svg>`` element as a standalone SVG file."""
+    head = '<svg xmlns="http://www.w3.org/2000/svg" xmlns:xlink="http://www.w3.org/1999/xlink"'
+    return '<?xml version="1.0" encoding="utf-8" standalone="no"?>\n' + inline_svg.replace("<svg", head, 1)
+
+
+def report_context(data: ReportData, figures: list[dict[str, Any]], command: list[str] | None = None,
+                   created: str | None = None, source_label: str | None = None) -> dict[str, Any]:
+    """The template context: every section of the report as plain data."""
+    created = created or datetime.now(timezone.utc).isoformat(timespec="seconds")
+    data_files = []
+    root = Path(data.source)
+    if root.is_dir():
+        data_files = sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
+    n_runs_files = sum(1 for f in data_files if f.startswith("runs/"))
+    listed = [f for f in data_files if not f.startswith("runs/")]
+    return {
+        "title": content.title_block(data, created, command, source_label),
+        "authority": content.authority_verdict(data),
+        "winners": content.winners(data),
+        "bound": content.bound_ratios(data),
+        "flags": content.flags(data),
+        "paper": content.paper_table(data),
+        "metrics": content.metric_table(data),
+        "claims": content.claims(data),
+        "figures": figures,
+        "checklist": content.checklist(data),
+        "scenario_toml": data.scenario_toml,
+        "analysis_available": data.analysis is not None,
+        "aggregated": bool(data.comparison.get("aggregated_by_report")),
+        "data_files": listed,
+        "n_run_files": n_runs_files,
+        "runs": {c: [r.seed for r in rs] for c, rs in data.runs.items()},
+    }
+
+
+def render_html(context: dict[str, Any]) -> str:
+    """The report page (templates/report.html.j2 with templates/report.css inlined)."""
+    return _environment().get_template("report.html.j2").render(**context)
+
+
+def html_to_pdf(html: str, dest: Path) -> Path:
+    """Print the report page to PDF with WeasyPrint (A4, the print rules of report.css)."""
+    import logging
+
+    import weasyprint
+
+    logging.getLogger("weasyprint").setLevel(logging.ERROR)
+    logging.getLogger("fontTools").setLevel(logging.ERROR)
+    weasyprint.HTML(string=html, base_url=None).write_pdf(str(dest))
+    return Path(dest)
+
+
+def render_report(data_dir: Path, out_dir: Path, *, pdf: bool = True, progress: Progress | None = None,
+                  command: list[str] | None = None, source_label: str | None = None) -> RenderedReport:
+    """Render ``out_dir/report.html`` (+ ``report.pdf``, ``figures/*.svg``) from the saved data in ``data_dir``.
+
+    Parameters
+    ----------
+    data_dir : Path
+        A saved ``compare --out`` or ``simulate --out`` folder; only read.
+    out_dir : Path
+        An existing folder to write into (make it atomic with
+        :func:`mpcsmc_cli.results.atomic_folder`).
+    pdf : bool
+        Also print the page to ``report.pdf``.
+    progress : callable, optional
+        ``progress(stage, done, total)`` with stage ``figures``, ``html``, ``pdf``.
+    command : list of str, optional
+        The command line that made the report (shown in the title block).
+    source_label : str, optional
+        How the title block names the data (default: ``data_dir``).
+    """
+    data = load_report_data(Path(data_dir))
+    out_dir = Path(out_dir)
+    figs = make_figures(data, progress)
+    fig_dir = out_dir / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for f in figs:
+        if f["svg"] is not None:
+            p = fig_dir / f"{f['id']}.svg"
+            p.write_text(standalone_svg(f["svg"]), encoding="utf-8")
+            written.append(p)
+    html = render_html(report_context(data, figs, command, source_label=source_label))
+    html_path = out_dir / "report.html"
+    html_path.write_text(html, encoding="utf-8")
+    if progress is not None:
+        progress("html", 1, 1)
+    pdf_path = None
+    if pdf:
+        pdf_path = html_to_pdf(html, out_dir / "report.pdf")
+        if progress is not None:
+            progress("pdf", 1, 1)
+    return RenderedReport(html=html_path, pdf=pdf_path, figures=written,
+                          missing={f["id"]: f["missing"] for f in figs if f["svg"] is None})
+
+
+def count_inline_figures(html: str) -> int:
+    """Number of inline ``<svg`` elements that are report figures."""
+    return len(re.findall(r'<svg\b[^>]*class="figure-svg"', html))
