@@ -1,0 +1,72 @@
+"""Determinism (issue 7): the same scenario and seed give byte-identical results.
+
+* two ``simulate --out`` runs of the same scenario and seed: identical
+  ``trajectory.csv`` and ``metrics.json`` bytes (only ``timing.json`` and
+  ``provenance.json`` may differ: wall times, the command line, the clock);
+* a different seed changes the trajectory (so the comparison can fail);
+* ``compare`` serially (``-j 1``) and in parallel (``-j 2``) writes identical
+  run files and an identical ``comparison.json``, and its run for controller c
+  and seed s is byte-for-byte the trajectory ``simulate -c c --seed s`` writes.
+
+All runs are real subprocesses of the console entry point.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+SHORT = ["--set", "simulation.T=0.5"]
+DETERMINISTIC_FILES = ("trajectory.csv", "metrics.json")
+
+
+def run_cli(args, cwd: Path) -> subprocess.CompletedProcess:
+    proc = subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+def run_all(jobs: list[list[str]], cwd: Path) -> None:
+    with ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 1)) as pool:
+        list(pool.map(lambda a: run_cli(a, cwd), jobs))
+
+
+@pytest.mark.parametrize("controller", ["hybrid", "smc", "pid"])
+def test_simulate_twice_gives_identical_files(tmp_path, controller):
+    base = ["simulate", "paper", "-c", controller, *SHORT, "--seed", "3"]
+    run_all([[*base, "--out", "a"], [*base, "--out", "b"],
+             ["simulate", "paper", "-c", controller, *SHORT, "--seed", "4", "--out", "other_seed"]], tmp_path)
+    for name in DETERMINISTIC_FILES:
+        a = (tmp_path / "a" / name).read_bytes()
+        assert a == (tmp_path / "b" / name).read_bytes(), name
+        assert len(a) > 200, name
+    # the noise seed reaches the trajectory: another seed, another file
+    assert (tmp_path / "a" / "trajectory.csv").read_bytes() != (tmp_path / "other_seed" / "trajectory.csv").read_bytes()
+
+
+def _run_files(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and p.name not in ("timing.json", "provenance.json")}
+
+
+def test_compare_serial_and_parallel_write_identical_runs(tmp_path):
+    args = ["compare", "paper", "--controllers", "hybrid,smc,pid", "--seed-list", "2,5", *SHORT, "--no-bound"]
+    run_all([[*args, "-j", "1", "--out", "serial"], [*args, "-j", "2", "--out", "parallel"],
+             ["simulate", "paper", "-c", "hybrid", *SHORT, "--seed", "5", "--out", "single"]], tmp_path)
+    serial, parallel = _run_files(tmp_path / "serial"), _run_files(tmp_path / "parallel")
+    assert serial.keys() == parallel.keys()
+    runs = [k for k in serial if k.startswith("runs/") and k.endswith("trajectory.csv")]
+    # every controller (plus the always-added open-loop) for both seeds
+    assert {Path(k).parent.parent.name for k in runs} >= {"hybrid", "smc", "pid", "open-loop"}
+    assert {Path(k).parent.name for k in runs} == {"seed-2", "seed-5"}
+    for name in serial:
+        assert serial[name] == parallel[name], name
+    # a compare run is the same closed loop as simulate with that seed
+    single = (tmp_path / "single" / "trajectory.csv").read_bytes()
+    assert serial["runs/hybrid/seed-5/trajectory.csv"] == single
