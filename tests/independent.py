@@ -40,7 +40,7 @@ PAPER = {
     "ref_amp": (10.0, 5.0), "ref_freq": (0.5, 1.2),
     "d_amp": 0.5, "d_freq": 3.0,
     "Ts": 0.01, "T": 10.0,
-    "Np": 20, "Nc": 10, "Q0": 100.0, "Q": (100.0, 10.0, 1.0), "Rw": 0.1,
+    "Np": 20, "Nc": 10, "Q0": 100.0, "Q": (100.0, 10.0, 1.0), "Rw": 0.1, "linearization": "online",
     "lam": (5.0, 3.0, 1.0), "eta": 0.5, "gamma": 2.5, "k0": 15.0, "k_max": 50.0,
     "alpha": 0.7,
     "kp": 50.0, "ki": 20.0, "kd": 5.0,
@@ -75,9 +75,10 @@ def f(x, u, d, P) -> np.ndarray:
 
 
 def A_of(x, P) -> np.ndarray:
-    """Jacobian ∂f/∂x, derived by hand: d/dω of c tanh(a ω) = c a / cosh²(a ω)."""
+    """Jacobian ∂f/∂x, derived by hand: d/dω of c tanh(a ω) = c a sech²(a ω)."""
     w = x[1]
-    slope = P["fc"] * P["fa"] / math.cosh(P["fa"] * w) ** 2
+    z = min(abs(P["fa"] * w), 350.0)  # sech² underflows to 0 long before cosh overflows
+    slope = P["fc"] * P["fa"] / math.cosh(z) ** 2
     return np.array([
         [0.0, 1.0, 0.0],
         [0.0, -(P["b"] + slope) / P["J"], P["K"] / P["J"]],
@@ -127,6 +128,24 @@ def metrics(t, e, Ts) -> dict:
 # --- MPC QP ----------------------------------------------------------------
 
 
+def model(x, P):
+    """A_d = I + A Ts, B_d = B Ts, c of the prediction model at the measured state x.
+
+    "online" (notes item 4): A = A(x) with the friction slope, c = Ts (f(x,0,0) − A x).
+    "constant": the paper's printed A (no friction, §3.1) and c = 0.
+    """
+    Ts = P["Ts"]
+    if P["linearization"] == "online":
+        A = A_of(x, P)
+        c = Ts * (f(x, 0.0, 0.0, P) - A @ x)
+    else:
+        A = np.array([[0.0, 1.0, 0.0],
+                      [0.0, -P["b"] / P["J"], P["K"] / P["J"]],
+                      [0.0, -P["K"] / P["L"], -P["R"] / P["L"]]])
+        c = np.zeros(3)
+    return np.eye(3) + A * Ts, B_of(P) * Ts, c
+
+
 def predictions(x, P):
     """The affine predictions x̂_{k+i} = F_i + G_i U, i = 1..Np: F (Np, 3), G (Np, 3, Nc).
 
@@ -136,10 +155,7 @@ def predictions(x, P):
     """
     Ts, Np, Nc = P["Ts"], P["Np"], P["Nc"]
     x = np.asarray(x, dtype=float)
-    A = A_of(x, P)
-    Ad = np.eye(3) + A * Ts
-    Bd = B_of(P) * Ts
-    c = Ts * (f(x, 0.0, 0.0, P) - A @ x)
+    Ad, Bd, c = model(x, P)
     moves = np.hstack([np.zeros((Nc, 1)), np.eye(Nc)])  # column 0: U = 0; column j+1: U = e_j
     xs = np.repeat(x[:, None], Nc + 1, axis=1)
     Y = np.empty((Np, 3, Nc + 1))
@@ -199,10 +215,7 @@ def mpc_solve_cvxpy(x, tk, P, tracking="output") -> np.ndarray:
 
     Ts, Np, Nc = P["Ts"], P["Np"], P["Nc"]
     x = np.asarray(x, dtype=float)
-    A = A_of(x, P)
-    Ad = np.eye(3) + A * Ts
-    Bd = B_of(P) * Ts
-    c = Ts * (f(x, 0.0, 0.0, P) - A @ x)
+    Ad, Bd, c = model(x, P)
     w, xr = targets(tk, P, tracking)
     U = cp.Variable(Nc)
     X = cp.Variable((3, Np + 1))

@@ -69,10 +69,12 @@ def test_prediction_model_is_one_euler_step_at_the_measured_state(x, K):
 
 @pytest.mark.parametrize("solver", ["fast", "cvxpy"])
 @pytest.mark.parametrize("tracking", ["output", "state"])
+@pytest.mark.parametrize("linearization", ["online", "constant"])
 @pytest.mark.parametrize("K", [0.01, 0.5])
-def test_qp_moves_equal_the_independent_solve(solver, tracking, K):
-    sc, core = core_for([f"plant.K={K}", f"mpc.tracking={tracking}", f"mpc.solver={solver}"])
-    P = ind.params(K=K)
+def test_qp_moves_equal_the_independent_solve(solver, tracking, linearization, K):
+    sc, core = core_for([f"plant.K={K}", f"mpc.tracking={tracking}", f"mpc.solver={solver}",
+                         f"mpc.linearization={linearization}"])
+    P = ind.params(K=K, linearization=linearization)
     active = 0
     for k, x in CASES:
         U = core.solve_moves(k, x)
@@ -82,10 +84,29 @@ def test_qp_moves_equal_the_independent_solve(solver, tracking, K):
         tol = 1e-7 if solver == "fast" else 1e-4
         np.testing.assert_allclose(U, U_ind, atol=tol * 24.0, rtol=0)
         assert np.all(np.abs(U) <= 24.0 + 1e-9)
-        # optimality: mpcsmc's moves cost no more than the independent optimum (relative 1e-9)
+        # optimality: mpcsmc's moves cost no more than the independent optimum (relative 1e-8)
         J_ind = ind.mpc_cost(U_ind, np.array(x), 0.01 * k, P, tracking)
         assert ind.mpc_cost(np.clip(U, -24, 24), np.array(x), 0.01 * k, P, tracking) <= J_ind * (1 + 1e-8) + 1e-10
     assert active >= 1  # the box is active in at least one case
+
+
+@pytest.mark.parametrize("tracking", ["output", "state"])
+@pytest.mark.parametrize("u_max", [24.0, 2.0])
+@pytest.mark.parametrize("K", [0.01, 0.5])
+def test_fast_solver_over_random_states(tracking, u_max, K):
+    # 60 seeded random states over four orders of magnitude, one core (so the warm starts of the
+    # active-set solver carry over between unrelated states): all equal the independent solve.
+    rng = np.random.default_rng(20261214)
+    sc, core = core_for([f"plant.K={K}", f"mpc.tracking={tracking}", f"actuator.u_max={u_max}"])
+    P = ind.params(K=K, u_max=u_max)
+    worst = 0.0
+    for _ in range(60):
+        k = int(rng.integers(0, 1000))
+        x = rng.normal(0.0, [10.0, 5.0, 10.0]) * rng.choice([0.01, 0.3, 1.0, 5.0])
+        U = core.solve_moves(k, x)
+        worst = max(worst, float(np.max(np.abs(U - ind.mpc_solve(x, 0.01 * k, P, tracking)))))
+    assert worst < 1e-6  # measured: < 3e-8 V
+    assert core.active_set_fallbacks == 0
 
 
 @pytest.mark.parametrize("tracking", ["output", "state"])
