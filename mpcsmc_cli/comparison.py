@@ -49,7 +49,9 @@ bound_ratio
     mean_c / bound for ISE, IAE, ITAE, where the bound is
     ``mpcsmc_cli.analysis.preview_optimal_bound(scenario)`` (the best any
     controller could do with perfect preview). ``null`` when the analysis
-    package is not available or the bound was skipped.
+    package is not available or the bound was skipped. The bound leaves the
+    disturbance noise out (no controller can know it in advance), so a mean
+    slightly below 1 can occur by chance, mostly on short runs.
 
 The paper's table (scenario ``paper`` only) is described in :func:`paper_table`.
 """
@@ -368,8 +370,8 @@ def run_all(
 
         _preload(controllers)
         executor = ProcessPoolExecutor(max_workers=min(jobs, total), initializer=_worker_init)
+        futures: dict = {}
         try:
-            futures = {}
             if with_bound:  # possibly the longest task: start it first
                 futures[executor.submit(compute_bound, scenario)] = None
             for c, s in tasks:
@@ -387,7 +389,14 @@ def run_all(
                     if progress is not None:
                         progress(done, total)
         except BaseException:
-            executor.shutdown(wait=False, cancel_futures=True)
+            # Ctrl-C (or a failed run): cancel what has not started ourselves -
+            # shutdown(cancel_futures=True) alone races with the executor being
+            # garbage-collected, and then the manager thread runs every queued
+            # task before the interpreter can exit - and wait for the few
+            # runs already handed to the workers (they ignore SIGINT).
+            for fut in futures:
+                fut.cancel()
+            executor.shutdown(wait=True, cancel_futures=True)
             raise
         executor.shutdown(wait=True)
 
@@ -496,7 +505,8 @@ def summarize(
     bound_summary = None
     bound_ratio = None
     if bound is not None:
-        bound_summary = {k: bound.get(k) for k in ("ISE", "IAE", "ITAE", "iterations", "final_change") if k in bound}
+        # the scalars (ISE, IAE, ITAE, iterations, final_change, ...); its trajectory stays in analysis.json
+        bound_summary = {k: v for k, v in bound.items() if not isinstance(v, (list, tuple, dict, np.ndarray))}
         bound_ratio = {}
         for c in controllers:
             bound_ratio[c] = {}
@@ -533,7 +543,7 @@ def summarize(
                              "times 100 / mean_baseline (baseline mean taken as fixed); null with one seed",
             "winners": "lowest mean; every ranked metric is lower-is-better; open-loop excluded "
                        "from effort metrics and mpc_fallbacks",
-            "bound_ratio": "mean / preview-optimal bound (ISE, IAE, ITAE)",
+            "bound_ratio": "mean / preview-optimal bound (ISE, IAE, ITAE); the bound leaves the noise out",
             "seeds": "seed s gives the same disturbance noise to every controller",
         },
     }

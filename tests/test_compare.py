@@ -225,16 +225,19 @@ def test_missing_analysis_module_leaves_bound_null(monkeypatch):
 
 def test_real_bound_when_the_analysis_package_exists():
     try:
-        from mpcsmc_cli.analysis import preview_optimal_bound  # noqa: F401
+        from mpcsmc_cli.analysis import preview_optimal_bound
     except ImportError:
         pytest.skip("mpcsmc_cli.analysis.preview_optimal_bound not available yet")
-    payload = cmp.run_comparison(short_paper(1.0), ["pid"], "pid", 2, jobs=2)
+    sc = short_paper(1.0)
+    payload = cmp.run_comparison(sc, ["pid"], "pid", 2, jobs=2)  # the bound runs in a worker
     assert payload["bound"] is not None, payload["bound_note"]
+    direct = preview_optimal_bound(sc)  # independent call in this process
+    for name in ("ISE", "IAE", "ITAE"):
+        assert payload["bound"][name] == pytest.approx(direct[name], rel=1e-9)
     for row in payload["rows"]:
         ratio = payload["bound_ratio"][row["controller"]]["ISE"]
-        assert ratio == pytest.approx(row["metrics"]["ISE"]["mean"] / payload["bound"]["ISE"], rel=1e-12)
-        # the bound is the best any controller can do: no run beats it by more than numerical noise
-        assert ratio >= 1.0 - 1e-3
+        assert ratio == pytest.approx(row["metrics"]["ISE"]["mean"] / direct["ISE"], rel=1e-9)
+    assert "t" not in payload["bound"]  # the trajectory is not part of the payload
 
 
 # ---------------------------------------------------------------------------
@@ -429,7 +432,9 @@ def test_ctrl_c_during_parallel_runs_leaves_nothing(tmp_path):
                             start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(2.0)  # well inside the ~60 s the 1500 runs would take
     os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
-    _, err = proc.communicate(timeout=60)
+    # prompt: the queued runs are cancelled, not worked off (that took 20-60 s before
+    # the futures were cancelled explicitly)
+    _, err = proc.communicate(timeout=20)
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
