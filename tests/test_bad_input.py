@@ -175,7 +175,67 @@ CASES: list[Case] = [
     Case("unknown-option", sim("paper", "--nosuch-option"), ("--nosuch-option",)),
     Case("unknown-command", ("simulat",), ("simulat",), out=False),
     Case("out-parent-is-a-file", sim("paper", "--out", "a_file/run"), ("a_file/run", "cannot create"), out=False),
+    # --- compare ----------------------------------------------------------------------------
+    Case("compare-syntax-error", ("compare", "syntax.toml"), ("syntax.toml", "TOML syntax error")),
+    Case("compare-negative-J", ("compare", "negative_J.toml"), ("negative_J.toml", "plant.J = -0.01")),
+    Case("compare-alpha-nan", ("compare", "paper", "--set", "hybrid.alpha=nan"), ("--set", "hybrid.alpha = nan", "finite")),
+    Case("compare-set-no-value", ("compare", "paper", "--set", "plant.K"), ("--set", "plant.K", "section.key=value")),
+    Case("compare-unknown-baseline", ("compare", "paper", "--baseline", "nosuch"),
+         ("--baseline", "'nosuch'", "unknown controller")),
+    Case("compare-baseline-typo", ("compare", "paper", "--baseline", "pdi"), ("--baseline", "'pdi'", "did you mean 'pid'?")),
+    Case("compare-unknown-controller", ("compare", "paper", "--controllers", "hybrid,nosuch"),
+         ("--controllers", "'nosuch'", "unknown controller")),
+    Case("compare-empty-controllers", ("compare", "paper", "--controllers", ""), ("--controllers", "''")),
+    Case("compare-seeds-zero", ("compare", "paper", "--seeds", "0"), ("--seeds", "0", ">= 1")),
+    Case("compare-seed-list-word", ("compare", "paper", "--seed-list", "1,x"), ("--seed-list", "'x'", "integers")),
+    Case("compare-seed-list-negative", ("compare", "paper", "--seed-list", "1,-1"), ("--seed-list", "-1", ">= 0")),
+    Case("compare-seeds-and-list", ("compare", "paper", "--seeds", "2", "--seed-list", "1"), ("--seeds", "not both")),
+    Case("compare-jobs-zero", ("compare", "paper", "--jobs", "0"), ("--jobs", "0", ">= 1")),
+    Case("compare-ref-csv-nonmonotonic", ("compare", "ref_nonmono.toml"), ("ref_nonmono.toml", "must increase")),
+    # --- analyze (prints only; no --out) ------------------------------------------------------
+    Case("analyze-umax-nan", ("analyze", "umax_nan.toml"), ("umax_nan.toml", "actuator.u_max = nan"), out=False),
+    Case("analyze-Nc-gt-Np", ("analyze", "Nc_gt_Np.toml", "--json"), ("Nc_gt_Np.toml", "mpc.Nc = 6"), out=False),
+    Case("analyze-missing-file", ("analyze", "no_such_scenario.toml"), ("no_such_scenario.toml", "not found"), out=False),
+    Case("analyze-ref-csv-gap", ("analyze", "ref_gap.toml"), ("ref_gap.toml", "gap"), out=False),
+    Case("analyze-set-unknown-section", ("analyze", "paper", "--set", "nosuch.key=1"),
+         ("--set", "nosuch.key = 1", "unknown section"), out=False),
+    Case("analyze-Q-tracks-nothing", ("analyze", "paper", "--set", "mpc.Q=[0,0,0]"),
+         ("mpc.Q = [0.0, 0.0, 0.0]", "weights nothing"), out=False),
+    # --- report ---------------------------------------------------------------------------------
+    Case("report-negative-J", ("report", "negative_J.toml", "--no-pdf"), ("negative_J.toml", "plant.J = -0.01")),
+    Case("report-set-not-a-number", ("report", "paper", "--set", "plant.K=abc", "--no-pdf"), ("plant.K = 'abc'",)),
+    Case("report-unknown-baseline", ("report", "paper", "--baseline", "nosuch", "--no-pdf"), ("--baseline", "'nosuch'")),
+    Case("report-unknown-controller", ("report", "paper", "--controllers", "mpc,nosuch"), ("--controllers", "'nosuch'")),
+    Case("report-seeds-zero", ("report", "paper", "--seeds", "0"), ("--seeds", "0")),
+    Case("report-from-missing-folder", ("report", "--from", "no_such_results"), ("--from", "'no_such_results'")),
+    Case("report-from-a-file", ("report", "--from", "a_file"), ("--from", "'a_file'")),
+    Case("report-from-folder-without-results", ("report", "--from", "not_results"),
+         ("--from", "'not_results'", "not a saved result")),
+    Case("report-from-corrupt-metrics", ("report", "--from", "corrupt_run"), ("corrupt_run/metrics.json", "cannot read")),
+    Case("report-from-corrupt-comparison", ("report", "--from", "corrupt_compare"),
+         ("corrupt_compare/comparison.json", "cannot read")),
+    Case("report-from-and-scenario", ("report", "paper", "--from", "corrupt_run"), ("--from", "not both")),
+    Case("report-from-and-set", ("report", "--from", "corrupt_run", "--set", "plant.K=1"), ("--set", "--from")),
 ]
+
+# --baseline is silently ignored with --from (exit 0, report written): reported to the report helper.
+XFAIL = {
+    "report-from-unknown-baseline": "cli/report.py ignores --baseline when rendering --from DIR (exit 0 instead of 2)",
+}
+CASES.append(Case("report-from-unknown-baseline", ("report", "--from", "saved_run", "--baseline", "nosuch", "--no-pdf"),
+                  ("--baseline", "'nosuch'")))
+
+
+# Folders (relative path -> file content) for the `report --from` cases.
+FOLDER_FILES: dict[str, str] = {
+    "a_folder/.keep": "",
+    "not_results/notes.txt": "no results here\n",
+    "corrupt_run/metrics.json": "not json\n",
+    "corrupt_run/trajectory.csv": "t,r\n0,0\n",
+    "corrupt_compare/comparison.json": "{\n",
+    "corrupt_compare/runs/.keep": "",
+}
+TOP_LEVEL_MADE = set(FILES) | {"a_file", "saved_run"} | {p.split("/")[0] for p in FOLDER_FILES}
 
 
 def _write_files(root: Path) -> None:
@@ -185,8 +245,20 @@ def _write_files(root: Path) -> None:
             p.write_bytes(content)
         else:
             p.write_text(content)
-    (root / "a_folder").mkdir()
+    for rel, content in FOLDER_FILES.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_text(content)
     (root / "a_file").write_text("not a folder\n")
+
+
+def _save_a_run(root: Path) -> None:
+    """A genuine (tiny) saved run for the cases that need valid results."""
+    from mpcsmc_cli.results import save_result
+    from mpcsmc_cli.scenario import load_scenario
+    from mpcsmc_cli.simulation import simulate
+
+    sc = load_scenario("paper", ["simulation.T=0.05"])
+    save_result(simulate(sc, "pid"), root / "saved_run")
 
 
 def run_cli(args, cwd: Path, timeout: float = TIMEOUT_S) -> subprocess.CompletedProcess:
@@ -205,6 +277,7 @@ def outcomes(tmp_path_factory):
     """Run every case once, in parallel; {id: (workdir, CompletedProcess)}."""
     root = tmp_path_factory.mktemp("bad_input")
     _write_files(root)
+    _save_a_run(root)
 
     def one(case: Case):
         args = list(case.args) + (["--out", out_name(case)] if case.out else [])
@@ -236,9 +309,16 @@ def test_table_is_large_enough():
     ids = [c.id for c in CASES]
     assert len(ids) == len(set(ids)), "case ids must be unique"
     assert len(CASES) >= 25
+    commands = {c.args[0] for c in CASES}
+    assert {"simulate", "compare", "analyze", "report"} <= commands
 
 
-@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def _param(case: Case):
+    marks = [pytest.mark.xfail(strict=True, reason=XFAIL[case.id])] if case.id in XFAIL else []
+    return pytest.param(case, id=case.id, marks=marks)
+
+
+@pytest.mark.parametrize("case", [_param(c) for c in CASES])
 def test_bad_input_case(case, outcomes):
     root, done = outcomes
     assert_clean_failure(done[case.id], case.expect, root, out_name(case) if case.out else None)
@@ -248,8 +328,15 @@ def test_no_temporary_folders_anywhere(outcomes):
     """After all cases: nothing but the inputs in the working folder."""
     root, _ = outcomes
     made = {p.name for p in root.iterdir()}
-    assert made == set(FILES) | {"a_folder", "a_file"}, sorted(made - set(FILES))
-    assert list((root / "a_folder").iterdir()) == []
+    left = made - TOP_LEVEL_MADE - {out_name(c) for c in CASES if c.id in XFAIL}
+    assert left == set(), sorted(left)
+    # the input folders hold exactly what was put there (nothing written beside or into them)
+    tops = {rel.split("/")[0] for rel in FOLDER_FILES}
+    found = {str(p.relative_to(root)) for top in tops for p in (root / top).rglob("*")}
+    expected = set(FOLDER_FILES) | {str(Path(r).parent) for r in FOLDER_FILES} - tops
+    assert found == expected, sorted(found ^ expected)
+    for rel, content in FOLDER_FILES.items():
+        assert (root / rel).read_text() == content, rel
 
 
 # ---------------------------------------------------------------------------
