@@ -30,7 +30,8 @@ def report(
     scenario: Optional[str] = typer.Argument(None, help=SCENARIO_HELP + " Default: paper (unless --from)."),
     from_: Optional[Path] = typer.Option(None, "--from", help="Render a saved `compare --out` or `simulate --out` "
                                          "folder instead of simulating."),
-    baseline: str = typer.Option("pid", "--baseline", "-b", help="Controller the others are measured against."),
+    baseline: Optional[str] = typer.Option(None, "--baseline", "-b", help="Controller the others are measured "
+                                           "against (default pid; with --from it must be the saved one)."),
     controllers: Optional[str] = typer.Option(None, "--controllers", help="Comma-separated controllers "
                                               "(default hybrid,mpc,smc,pid,open-loop); the baseline and open-loop "
                                               "are always added."),
@@ -43,7 +44,7 @@ def report(
 ) -> None:
     """Write the design-review report (report.html, report.pdf, figures/, data/) from a scenario or saved results."""
     from mpcsmc_cli.errors import InputError
-    from mpcsmc_cli.report.build import check_report_dest, default_report_dir, peek_scenario_name
+    from mpcsmc_cli.report.build import check_report_dest, check_saved_baseline, default_report_dir, peek_scenario_name
 
     if from_ is not None:
         if scenario is not None:
@@ -52,7 +53,10 @@ def report(
             if value:
                 raise InputError(name, None, None, "only applies when simulating; --from renders saved results as they are")
         name = peek_scenario_name(from_)
+        if baseline is not None:
+            check_saved_baseline(from_, baseline)
     else:
+        baseline = baseline or "pid"
         from mpcsmc_cli.comparison import check_jobs, parse_name_list, resolve_controllers
 
         names = resolve_controllers(parse_name_list(controllers or "hybrid,mpc,smc,pid,open-loop"), baseline)

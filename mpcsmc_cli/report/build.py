@@ -33,6 +33,8 @@ def peek_scenario_name(folder: Path) -> str:
     import json
 
     folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise InputError("--from", "DIR", str(folder), "is a file, not a results folder")
     if not folder.is_dir():
         raise InputError("--from", "DIR", str(folder), "no such results folder")
     for name in ("comparison.json", "metrics.json"):
@@ -46,6 +48,37 @@ def peek_scenario_name(folder: Path) -> str:
     if runs:
         return peek_scenario_name(runs[0].parent)
     raise InputError("--from", "DIR", str(folder), "not a saved result: no comparison.json, metrics.json or runs/")
+
+
+def check_saved_baseline(folder: Path, baseline: str) -> None:
+    """With ``--from``, ``--baseline`` can only name the baseline the saved results were compared against.
+
+    A saved ``compare`` folder has one baseline (its relative changes and
+    intervals are against it); a single ``simulate`` run has none, so only its
+    own controller is accepted.
+    """
+    import json
+
+    folder = Path(folder)
+    saved = None
+    where = "the saved comparison"
+    if (folder / "comparison.json").is_file():
+        try:
+            saved = json.loads((folder / "comparison.json").read_text()).get("baseline")
+        except (OSError, ValueError, AttributeError) as exc:
+            raise InputError(str(folder / "comparison.json"), None, None, f"cannot read: {exc}") from None
+    elif (folder / "metrics.json").is_file():
+        try:
+            saved = json.loads((folder / "metrics.json").read_text()).get("controller")
+        except (OSError, ValueError, AttributeError) as exc:
+            raise InputError(str(folder / "metrics.json"), None, None, f"cannot read: {exc}") from None
+        where = "the saved run"
+    elif (folder / "runs").is_dir() and (folder / "runs" / "pid").is_dir():
+        saved = "pid"  # a folder of runs only: the report aggregates against pid
+    if baseline != saved:
+        raise InputError("--baseline", "controller", baseline,
+                         f"{where} in {folder} is against {saved!r}; --baseline only chooses the baseline "
+                         "when simulating (drop it, or use the saved one)")
 
 
 def check_report_dest(dest: Path, source: Path | None = None) -> None:

@@ -80,7 +80,7 @@ def figure_svg(fig, fig_id: str) -> str:
     plt = _plt()
     buf = io.StringIO()
     with plt.rc_context({"svg.hashsalt": fig_id}):
-        fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None, "Creator": None})
+        fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": None})
     plt.close(fig)
     text = buf.getvalue()
     text = text[text.index("<svg"):]
@@ -103,7 +103,7 @@ def figure_svg(fig, fig_id: str) -> str:
 def _new(rows: int = 1, height: float = 2.8, sharex: bool = True, **kw):
     plt = _plt()
     plt.rcParams.update(STYLE)
-    fig, axes = plt.subplots(rows, 1, figsize=(WIDTH, height), sharex=sharex, squeeze=False, **kw)
+    fig, axes = plt.subplots(rows, 1, figsize=(WIDTH, height), sharex=sharex, squeeze=False, layout="constrained", **kw)
     return fig, list(axes[:, 0])
 
 
@@ -349,7 +349,7 @@ def reference_rate(data) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def phase_figure(data, analysis=None) -> Figure:
     plt = _plt()
     plt.rcParams.update(STYLE)
-    fig, ax = plt.subplots(figsize=(WIDTH, 4.0))
+    fig, ax = plt.subplots(figsize=(WIDTH, 4.0), layout="constrained")
     _, r, rd = reference_rate(data)
     ax.plot(r, rd, color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference orbit (r, ṙ)")
     for ctrl in data.controllers:
@@ -377,7 +377,7 @@ def metric_bars_figure(data, analysis=None, paper: dict | None = None) -> Figure
 
     plt = _plt()
     plt.rcParams.update(STYLE)
-    fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 4.4))
+    fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 4.4), layout="constrained")
     ctrls = data.controllers
     x = np.arange(len(ctrls))
     bound = (analysis or {}).get("bound") or {}
@@ -408,10 +408,8 @@ def metric_bars_figure(data, analysis=None, paper: dict | None = None) -> Figure
     for ax in axes.ravel():
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)
-    fig.tight_layout(rect=(0, 0.06 if handles else 0, 1, 1))
     if handles:
-        fig.legend(list(handles.values()), list(handles.keys()), loc="lower center", ncol=len(handles),
-                   bbox_to_anchor=(0.5, 0.0))
+        fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center", ncol=len(handles))
     n = len(data.seeds)
     return Figure("metric-bars", "Metrics with 95 % confidence intervals",
                   f"Mean over {n} seed{'s' if n > 1 else ''} with the 95 % confidence interval (error bars; "
@@ -430,7 +428,7 @@ def bode_figure(data, analysis=None) -> Figure | None:
     if not curves:
         return None
     fig, axes = _new(2, 4.4)
-    styles = {"plant": ("#333333", "plant P(s) = θ/u"), "pid_loop": (color("pid"), "PID loop C(s)P(s)")}
+    styles = {"plant": ("#333333", "plant θ/u"), "pid_loop": (color("pid"), "PID loop gain C·P")}
     for key, c in curves.items():
         col, label = styles.get(key, (None, key))
         w = np.asarray(c["omega"], dtype=float)
@@ -458,10 +456,11 @@ def bode_figure(data, analysis=None) -> Figure | None:
     axes[0].legend(loc="lower left")
     if notes:
         axes[0].set_title("PID loop: " + "; ".join(notes))
+    note = str(bode.get("note") or "").strip()
     return Figure("bode", "Bode plots with the PID loop's margins",
                   "Frequency response of the linearised plant θ/u at rest and of the PID loop gain C·P, "
-                  "with the gain and phase margins marked (bars) at their crossover frequencies.",
-                  figure_svg(fig, "bode"))
+                  "with the gain and phase margins marked (bars) at their crossover frequencies."
+                  + (f" From the analysis: {note}." if note else ""), figure_svg(fig, "bode"))
 
 
 _POLE_STYLE = {
@@ -495,7 +494,7 @@ def pole_figure(data, analysis=None) -> Figure | None:
     plt = _plt()
     plt.rcParams.update(STYLE)
     ncols = (1 if cont else 0) + (1 if disc else 0)
-    fig, axes = plt.subplots(1, ncols, figsize=(WIDTH, 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, ncols, figsize=(WIDTH, 3.4), squeeze=False, layout="constrained")
     axes = list(axes[0])
     col = 0
     if cont:
@@ -511,7 +510,7 @@ def pole_figure(data, analysis=None) -> Figure | None:
         ax.set_xlabel("Re s [1/s] (symlog)")
         ax.set_ylabel("Im s [rad/s]")
         ax.set_title("continuous time (s-plane)")
-        ax.legend(loc="upper left", fontsize=7)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7)
     if disc:
         ax = axes[col]
         th = np.linspace(0, 2 * np.pi, 361)
@@ -525,7 +524,6 @@ def pole_figure(data, analysis=None) -> Figure | None:
         ax.set_ylabel("Im z")
         ax.set_title(f"discrete time (z-plane, Ts = {_Ts(data):g} s)")
         ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7)
-    fig.tight_layout()
     return Figure("poles", "Pole and eigenvalue map",
                   "Poles of the linearised plant, eigenvalues of the sliding dynamics and of the nominal "
                   "closed loops, from the saved analysis; stable continuous-time eigenvalues lie left of the "
