@@ -30,7 +30,7 @@ class ReferenceSamples:
     rddd: np.ndarray
 
 
-def load_reference_csv(path: Path, source: str, t_end: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def load_reference_csv(path: Path, source: str) -> tuple[np.ndarray, np.ndarray]:
     """Read and validate a (t, r) CSV file; a header row is allowed.
 
     Raises

@@ -307,7 +307,7 @@ def _cross_checks(src: str, sc: Scenario) -> None:
             raise InputError(src, "reference.file", ref.file, "kind = 'csv' needs a file of t, r")
         from mpcsmc_cli.reference import load_reference_csv  # validates gaps, monotonic time
 
-        load_reference_csv(Path(sc.base_dir) / ref.file, source=src, t_end=sim.T)
+        load_reference_csv(Path(sc.base_dir) / ref.file, source=src)
 
 
 def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: str = ".") -> Scenario:
@@ -334,6 +334,10 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir
             what = "unknown section" if isinstance(value, Mapping) else "unknown key"
             raise InputError(source, key, None if isinstance(value, Mapping) else value,
                              what + _suggest(key, [*SECTIONS, *TOP_LEVEL]))
+    ref = sections.get("reference")
+    if ref is not None and ref.file:
+        # resolved now, so a dumped scenario (e.g. a run folder's scenario.toml) loads from anywhere
+        sections["reference"] = dataclasses.replace(ref, file=str((Path(base_dir) / ref.file).resolve()))
     sc = Scenario(**top, **sections, source=source, base_dir=base_dir)
     _cross_checks(source, sc)
     return sc

@@ -23,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-from mpcsmc_cli.controllers import USES_MPC, USES_SMC, make_controller
+from mpcsmc_cli.controllers import USES_MPC, make_controller
 from mpcsmc_cli.controllers.smc import lyapunov, sliding_derivative
 from mpcsmc_cli.disturbance import deterministic_part, noise_samples
 from mpcsmc_cli.metrics import solve_time_summary, tracking_metrics
@@ -144,7 +144,7 @@ def simulate(
     for c in ("u", "u_mpc", "u_smc", "s", "k"):
         traj[c] = cols[c][sl]
     traj["d"] = d[sl].copy()
-    if controller in USES_SMC:
+    if np.isfinite(traj["s"]).any():  # the SMC ran (alone, in the hybrid, or as the MPC's fallback)
         s_dot = sliding_derivative(X.T, traj["u"], traj["d"], reference.r[sl], reference.rd[sl],
                                    reference.rdd[sl], reference.rddd[sl], scenario.smc, p)
         traj["V"], traj["V_dot"] = lyapunov(traj["s"], traj["k"], s_dot, scenario.smc)

@@ -52,8 +52,6 @@ def test_no_arguments_runs_the_paper_with_the_hybrid_and_prints_a_table():
     assert f"{ise:.6g}" in out
 
 
-@pytest.mark.xfail(strict=True, reason="cli/simulate.py passes METRIC_LABELS to rich as markup, so units in "
-                   "brackets such as '[rad² s]' and '[s]' are eaten as style tags and vanish from the table")
 def test_table_shows_the_units_of_the_metrics():
     res = invoke(*SHORT, "-c", "pid")
     assert res.exit_code == 0

@@ -199,8 +199,6 @@ def test_scenario_from_dict_and_readings():
     assert r["simulation.integrator"] == "euler"
 
 
-@pytest.mark.xfail(strict=True, reason="dump_scenario writes reference.file as given (relative to the original "
-                   "scenario's folder), so the scenario.toml of a saved csv-reference run does not load again")
 def test_round_trip_of_a_csv_reference_scenario_from_another_folder(tmp_path):
     (tmp_path / "sc").mkdir()
     (tmp_path / "sc" / "r.csv").write_text("t,r\n0,0\n1,1\n20,2\n")

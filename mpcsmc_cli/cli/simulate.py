@@ -64,6 +64,7 @@ def simulate(
 
 def print_result_table(result, out: Path | None) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     from mpcsmc_cli.metrics import METRIC_LABELS
@@ -73,7 +74,7 @@ def print_result_table(result, out: Path | None) -> None:
     table.add_column("metric")
     table.add_column("value", justify="right")
     for name, value in result.metrics.items():
-        table.add_row(METRIC_LABELS.get(name, name), f"{value:.6g}")
+        table.add_row(escape(METRIC_LABELS.get(name, name)), f"{value:.6g}")
     console.print(table)
     readings = Table(title="readings of the paper used")
     readings.add_column("option")
