@@ -67,6 +67,8 @@ def compare(
         sys.stdout.write(dumps_json(dict(payload)))
     else:
         print_comparison(payload, out)
+    if payload["bound_note"].startswith("preview-optimal bound failed"):
+        print(f"mpcsmc: warning: {payload['bound_note']}", file=sys.stderr)
     for flag in payload["flags"]:
         if flag["kind"] == "diverged":
             print(f"mpcsmc: warning: {flag['controller']} seed {flag['seed']} diverged: {flag['detail']}",
@@ -111,11 +113,15 @@ def print_comparison(payload: dict, out: Path | None) -> None:
 
     console = Console()
     seeds = payload["seeds"]
-    seed_text = f"seeds {seeds[0]}..{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else \
-        "seeds " + ",".join(map(str, seeds))
+    if len(seeds) == 1:
+        seed_text = f"seed ({seeds[0]}; no CI with one seed)"
+    elif seeds == list(range(seeds[0], seeds[-1] + 1)):
+        seed_text = f"seeds ({seeds[0]}..{seeds[-1]})"
+    else:
+        seed_text = "seeds (" + ",".join(map(str, seeds)) + ")"
     rows = {r["controller"]: r for r in payload["rows"]}
     winners = payload["winners"]
-    console.print(f"[bold]{payload['scenario']}[/bold]: {len(rows)} controllers, {len(seeds)} {seed_text} "
+    console.print(f"[bold]{payload['scenario']}[/bold]: {len(rows)} controller(s), {len(seeds)} {seed_text} "
                   f"(same disturbance per seed); mean ± 95 % CI half-width; * best (lower is better)",
                   highlight=False)
     for title, names in (("tracking", TABLE_METRICS[:4]), ("control effort", TABLE_METRICS[4:])):
@@ -140,7 +146,8 @@ def print_comparison(payload: dict, out: Path | None) -> None:
         if c == payload["baseline"]:
             continue
         rel.add_row(c, *(_pct(payload["relative"][c][n], payload["relative_ci95"][c][n]) for n in rel_names))
-    console.print(rel)
+    if rel.row_count:
+        console.print(rel)
 
     if payload["bound_ratio"] is not None:
         b = payload["bound"]
