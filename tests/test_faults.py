@@ -215,42 +215,100 @@ def test_interrupted_replacement_keeps_the_earlier_output(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
-def _numpy_loaded(pid: int) -> bool:
+def _numpy_loaded(proc, cwd) -> bool:
     try:
-        return "_multiarray_umath" in Path(f"/proc/{pid}/maps").read_text()
+        return "_multiarray_umath" in Path(f"/proc/{proc.pid}/maps").read_text()
     except OSError:
         return False
 
 
-def interrupt_while_running(args, cwd: Path, settle_s: float = 0.5, timeout: float = 60):
-    """Start ``python -m mpcsmc_cli ARGS`` in its own process group, wait until it is inside the
-    command (numpy mapped: the scenario is loaded and the work begins), then send SIGINT to the
-    group as a terminal's Ctrl-C does. Returns (returncode, stderr, seconds until SIGINT)."""
+def _temporary_sibling_exists(proc, cwd) -> bool:
+    return any(p.name.startswith(".DIR.tmp-") for p in Path(cwd).iterdir())
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    # a zombie still counts for killpg; look for live members only
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            return True
+    return False
+
+
+def interrupt_while_running(args, cwd: Path, ready, settle_s: float = 0.0, timeout: float = 120):
+    """Start ``python -m mpcsmc_cli ARGS`` in its own process group, wait until ``ready(proc, cwd)``
+    (polled every 10 ms), then send SIGINT to the group as a terminal's Ctrl-C does (the workers
+    of a parallel compare get it too). Returns (returncode, stderr)."""
     proc = subprocess.Popen([sys.executable, "-m", "mpcsmc_cli", *args], cwd=cwd, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
     try:
-        while not _numpy_loaded(proc.pid):
+        while not ready(proc, cwd):
             assert proc.poll() is None, "finished before it could be interrupted"
             assert time.monotonic() - t0 < timeout
-            time.sleep(0.02)
+            time.sleep(0.01)
         time.sleep(settle_s)
         assert proc.poll() is None, "finished before it could be interrupted"
         os.killpg(proc.pid, signal.SIGINT)
-        sent = time.monotonic() - t0
         _, err = proc.communicate(timeout=timeout)
-        return proc.returncode, err, sent
+        # no worker of the group is left running (orphans would keep writing)
+        deadline = time.monotonic() + 10
+        while _group_alive(proc.pid):
+            assert time.monotonic() < deadline, "processes of the interrupted command are still running"
+            time.sleep(0.05)
+        return proc.returncode, err
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
 
 
-@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs /proc to see the child start")
+def assert_interrupted_cleanly(rc, err, cwd: Path):
+    assert rc == 130, (rc, err)
+    assert "Traceback" not in err and "interrupted" in err, err
+    assert list(cwd.iterdir()) == [], sorted(p.name for p in cwd.iterdir())
+
+
+needs_proc = pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs /proc to see the child start")
+
+
+@needs_proc
 def test_ctrl_c_during_simulate_out_leaves_nothing(tmp_path):
-    # pid at ~7 us/sample: T = 3600 s is 360 000 samples, several seconds of loop
-    rc, err, _ = interrupt_while_running(
-        ["simulate", "paper", "-c", "pid", "--set", "simulation.T=3600", "--out", "DIR"], tmp_path)
-    assert rc == 130, err
-    assert "Traceback" not in err and "interrupted" in err
-    assert list(tmp_path.iterdir()) == [], sorted(p.name for p in tmp_path.iterdir())
+    # pid at ~7 us/sample: T = 3600 s is 360 000 samples, seconds of loop; interrupted inside it
+    rc, err = interrupt_while_running(
+        ["simulate", "paper", "-c", "pid", "--set", "simulation.T=3600", "--out", "DIR"], tmp_path,
+        ready=_numpy_loaded, settle_s=0.5)
+    assert_interrupted_cleanly(rc, err, tmp_path)
+
+
+@needs_proc
+def test_ctrl_c_while_compare_writes_its_folder_leaves_nothing(tmp_path):
+    # 20 seeds x 5 controllers: writing the 100 run folders takes about a second;
+    # SIGINT arrives while the temporary sibling .DIR.tmp-* is being filled
+    rc, err = interrupt_while_running(["compare", "paper", "--seeds", "20", "--no-bound", "--out", "DIR"],
+                                      tmp_path, ready=_temporary_sibling_exists, settle_s=0.05)
+    assert_interrupted_cleanly(rc, err, tmp_path)
+
+
+@needs_proc
+def test_ctrl_c_during_compare_runs_leaves_nothing(tmp_path):
+    rc, err = interrupt_while_running(["compare", "paper", "--seeds", "20", "--out", "DIR"], tmp_path,
+                                      ready=_numpy_loaded, settle_s=0.5)
+    assert_interrupted_cleanly(rc, err, tmp_path)
+
+
+@needs_proc
+def test_ctrl_c_while_report_renders_leaves_nothing(tmp_path):
+    # the report folder is filled (data, figures, HTML, PDF) inside a temporary sibling for seconds
+    rc, err = interrupt_while_running(["report", "paper", "--seeds", "2", "--set", "simulation.T=2", "--out", "DIR"],
+                                      tmp_path, ready=_temporary_sibling_exists, settle_s=0.2)
+    assert_interrupted_cleanly(rc, err, tmp_path)
