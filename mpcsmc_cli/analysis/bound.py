@@ -20,20 +20,35 @@ trajectory ω̄, f_nl(ω̄_k) + f_nl'(ω̄_k)(ω_k − ω̄_k); the resulting co
 re-solved until the largest change of the speed trajectory, max_k |ω_k − ω̄_k|,
 is below ``tol``. At that fixed point the tangent model coincides with the
 nonlinear one along the trajectory, so the solution satisfies the first-order
-optimality conditions of the nonlinear problem. The QP is DPP-parametrised
+optimality conditions of the nonlinear problem. Where the plain iteration
+stalls after ``PLAIN_ITER`` iterations (the tangent of tanh flipping back and
+forth about ω = 0, e.g. for a step reference held against the disturbance), a
+proximal term μ Ts Σ (ω_k − ω̄_k)² damps the step; μ starts at ``PROX_START``,
+grows by ``PROX_GROWTH`` (at most to ``PROX_MAX``) while the iteration stalls
+and falls again while it progresses. The term vanishes at a fixed point
+(ω = ω̄), and convergence is only declared after an undamped solve (μ = 0)
+whose change is below ``tol``, so damping changes how the fixed point is
+reached, not which point counts as converged.
+
+The problem is not convex (the friction), so the result is a local optimum:
+its metrics are achievable (u* is a feasible input of the nonlinear model),
+and the tests check it against an independent single-shooting solve. The QP is DPP-parametrised
 (slopes and offsets of the tangents are parameters), compiled once and
 re-solved.
 
 Reported metrics (``ISE``, ``IAE``, ``ITAE``) are those of the optimal input
 sequence u* applied to the NONLINEAR forward-Euler model (re-simulated, not the
-QP's own state prediction), so they are achievable by construction; the QP's
-objective at the last iteration is reported beside them as ``ISE_qp`` (the two
-agree to within the final change).
+QP's own state prediction), so they are achievable by construction. u* is the
+last iterate when the iteration converged, else the iterate whose u gave the
+smallest nonlinear ISE (``best_iteration`` says which). The QP's own
+tracking objective for that iterate is reported beside them as ``ISE_qp``
+(the two agree to within the final change).
 """
 
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 
@@ -65,7 +80,17 @@ def _metrics(t, e, Ts) -> dict[str, float]:
     return {"ISE": float(np.sum(e * e) * Ts), "IAE": float(np.sum(ae) * Ts), "ITAE": float(np.sum(t * ae) * Ts)}
 
 
-def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int = 30) -> dict:
+PROX_START = 1e-2
+"""First proximal weight μ [s²/rad² · rad²] once the plain iteration stalls."""
+PROX_GROWTH = 10.0
+"""Factor by which μ grows while the iteration keeps stalling (and falls while it progresses)."""
+PROX_MAX = 1.0
+"""Largest μ: a larger one would make the steps, and so the change, small without convergence."""
+PLAIN_ITER = 10
+"""Undamped iterations before the proximal term may be switched on."""
+
+
+def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int = 50) -> dict:
     """The preview-optimal tracking bound of a scenario (see the module docstring).
 
     Parameters
@@ -81,8 +106,10 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
     -------
     dict
         ``ISE``, ``IAE``, ``ITAE`` of u* on the nonlinear Euler model;
-        ``ISE_qp`` (the last QP's objective); ``iterations`` (QP solves);
-        ``final_change`` (rad/s); ``converged``; ``status`` (Clarabel's, last
+        ``ISE_qp`` (the last QP's tracking objective); ``iterations`` (QP
+        solves); ``final_change`` (rad/s) and ``changes`` (every iteration's);
+        ``ISE_history`` (the nonlinear-model ISE of every iterate's u);
+        ``proximal_weight`` (μ at the end, 0 if never needed); ``converged``; ``status`` (Clarabel's, last
         solve); ``solve_s`` (wall time of each solve); ``N``, ``Ts``; the
         traces ``t``, ``r``, ``theta``, ``omega``, ``current``, ``u``
         (length N: samples k = 0..N−1; u_{N−1} does not enter the cost).
@@ -111,40 +138,72 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
         cu[1:] == cu[:-1] + (Ts / p.L) * (u - p.R * cu[:-1] - p.K * om[:-1]),
         cp.abs(u) <= u_max,
     ]
-    problem = cp.Problem(cp.Minimize(Ts * cp.sum_squares(r - th[:-1])), cons)
+    # proximal term μ Ts Σ (ω_k − ω̄_k)², switched on only if the iteration stalls (see below);
+    # DPP form: √μ ω − √μ ω̄ with both factors as parameters
+    sqrt_mu = cp.Parameter(nonneg=True, name="sqrt_mu", value=0.0)
+    prox_ref = cp.Parameter(N, name="sqrt_mu_omega_bar")
+    tracking = Ts * cp.sum_squares(r - th[:-1])
+    problem = cp.Problem(cp.Minimize(tracking + Ts * cp.sum_squares(sqrt_mu * om[:-1] - prox_ref)), cons)
 
     # first linearisation trajectory: the motor without input
     omega_bar = euler_rollout(x0, np.zeros(N), d, p, Ts)[:-1, 1]
     change = np.inf
+    changes: list[float] = []
+    ise_history: list[float] = []
+    best: tuple | None = None  # (nonlinear ISE, u, QP tracking objective, iteration)
     solve_s: list[float] = []
     status = "not solved"
+    mu = 0.0
     it = 0
     for it in range(1, max_iter + 1):
         s_k = friction_slope_at(omega_bar, p)
         slope.value = s_k
         offset.value = friction(omega_bar, p) - s_k * omega_bar
+        sqrt_mu.value = np.sqrt(mu)
+        prox_ref.value = np.sqrt(mu) * omega_bar
         t0 = time.perf_counter()
-        problem.solve(solver=cp.CLARABEL)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "may be inaccurate": the status says so
+            problem.solve(solver=cp.CLARABEL)
         solve_s.append(time.perf_counter() - t0)
         status = str(problem.status)
         if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or om.value is None:
             break
         new = np.asarray(om.value)[:-1]
         change = float(np.max(np.abs(new - omega_bar)))
+        changes.append(change)
+        u_it = np.clip(np.asarray(u.value), -u_max, u_max)
+        e_it = r - euler_rollout(x0, u_it, d, p, Ts)[:-1, 0]
+        ise_history.append(float(np.sum(e_it * e_it) * Ts))
+        if best is None or ise_history[-1] <= best[0] or change < tol:
+            best = (ise_history[-1], u_it, float(tracking.value), it)  # at convergence: the last iterate
         omega_bar = new
         if change < tol:
-            break
+            if mu == 0.0:
+                break
+            mu = 0.0  # confirm the fixed point with one undamped solve
+            continue
+        if len(changes) >= 3 and change >= 0.9 * changes[-3] and it > PLAIN_ITER:
+            # no progress over two iterations (the tangent of tanh flips back and forth):
+            # damp the next steps with a proximal weight
+            mu = min(PROX_MAX, PROX_START if mu == 0.0 else PROX_GROWTH * mu)
+        elif len(changes) >= 2 and change < 0.5 * changes[-2] and mu > 0.0:
+            mu = mu / PROX_GROWTH if mu > PROX_START else 0.0
 
-    if u.value is None:
+    if best is None:
         nan = float("nan")
         return {"ISE": nan, "IAE": nan, "ITAE": nan, "ISE_qp": nan, "iterations": it, "final_change": change,
-                "converged": False, "status": status, "solve_s": solve_s, "N": N, "Ts": Ts,
+                "changes": changes, "ISE_history": ise_history, "proximal_weight": mu, "converged": False, "status": status, "solve_s": solve_s, "N": N, "Ts": Ts,
                 "t": [], "r": [], "theta": [], "omega": [], "current": [], "u": []}
-    u_opt = np.clip(np.asarray(u.value), -u_max, u_max)
+    _, u_opt, ise_qp, best_it = best
     X = euler_rollout(x0, u_opt, d, p, Ts)[:-1]
     out = _metrics(t, r - X[:, 0], Ts)
     out.update(
-        ISE_qp=float(problem.value),
+        ISE_qp=ise_qp,
+        best_iteration=best_it,
+        changes=changes,
+        ISE_history=ise_history,
+        proximal_weight=mu,
         iterations=it,
         final_change=change,
         converged=bool(change < tol),

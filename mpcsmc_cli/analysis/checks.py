@@ -100,9 +100,13 @@ def model_checks(result: dict) -> list[dict]:
             out.append(check("preview-optimal bound converged", "pass",
                              f"{b['iterations']} convex solves, final change {b['final_change']:.2g} rad/s"))
         else:
+            hist = [v for v in b.get("ISE_history") or [] if v is not None]
+            settled = ""
+            if len(hist) >= 2 and hist[-1]:
+                settled = f"; the ISE changed by {abs(hist[-1] - hist[-2]) / abs(hist[-1]):.1e} (relative) in the last step"
             out.append(check("preview-optimal bound converged", "warn",
                              f"stopped after {b['iterations']} solves with change {b['final_change']:.2g} rad/s "
-                             f"(status {b['status']})"))
+                             f"(status {b['status']}){settled}: the bound is achievable but may not be optimal"))
     return out
 
 
