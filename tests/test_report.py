@@ -1,0 +1,403 @@
+"""Tests of ``mpcsmc report`` and :mod:`mpcsmc_cli.report`.
+
+One short report (``paper`` with ``simulation.T=2``, 2 seeds, through the real
+command line) is made once per module and inspected from outside: the folder,
+the self-contained HTML, the PDF (pypdf), and the page as headless Chromium
+draws it. Expected numbers come from the saved per-run files (recomputed
+here with numpy), from the paper, or from the scenario.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpcsmc_cli.errors import InputError
+
+CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if os.path.exists("/usr/bin/chromium") else None)
+SHORT = ["--set", "simulation.T=2", "--seeds", "2"]
+N_SHORT = 200  # T / Ts = 2 / 0.01 samples per run
+
+
+def run_cli(args, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``python -m mpcsmc_cli ARGS`` in ``cwd``."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="200")
+    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory):
+    """``mpcsmc report paper --baseline pid --set simulation.T=2 --seeds 2 --out DIR`` once."""
+    root = tmp_path_factory.mktemp("report")
+    proc = run_cli(["report", "paper", "--baseline", "pid", *SHORT, "--out", "rep"], root)
+    assert proc.returncode == 0, proc.stderr
+    out = root / "rep"
+    return {"root": root, "out": out, "html": (out / "report.html").read_text(encoding="utf-8"), "proc": proc}
+
+
+@pytest.fixture(scope="module")
+def pdf_text(made):
+    from pypdf import PdfReader
+
+    reader = PdfReader(str(made["out"] / "report.pdf"))
+    return len(reader.pages), "\n".join(page.extract_text() for page in reader.pages)
+
+
+# ---------------------------------------------------------------------------
+# The folder
+# ---------------------------------------------------------------------------
+
+
+def test_report_folder_holds_html_pdf_figures_and_the_data(made):
+    out = made["out"]
+    assert (out / "report.html").is_file() and (out / "report.pdf").is_file()
+    svgs = sorted((out / "figures").glob("*.svg"))
+    assert len(svgs) >= 8
+    for p in svgs:  # each a well-formed standalone SVG whose labels are <text>, not glyph paths
+        root = ET.fromstring(p.read_bytes())
+        assert root.tag == "{http://www.w3.org/2000/svg}svg", p
+        assert root.iter("{http://www.w3.org/2000/svg}text") is not None
+        assert any(True for _ in root.iter("{http://www.w3.org/2000/svg}text")), p
+    data = out / "data"
+    payload = json.loads((data / "comparison.json").read_text())
+    assert payload["baseline"] == "pid" and payload["seeds"] == [0, 1]
+    assert {r["controller"] for r in payload["rows"]} == {"hybrid", "mpc", "smc", "pid", "open-loop"}
+    for c in ("hybrid", "mpc", "smc", "pid", "open-loop"):
+        for s in (0, 1):
+            run = data / "runs" / c / f"seed-{s}"
+            assert (run / "trajectory.csv").is_file() and (run / "metrics.json").is_file()
+    assert "T = 2.0" in (data / "scenario.toml").read_text()
+    stray = [p.name for p in made["root"].iterdir() if p.name.startswith(".rep.")]
+    assert stray == []
+
+
+def test_html_is_self_contained_with_inline_figures(made):
+    html = made["html"]
+    from mpcsmc_cli.report.render import count_inline_figures
+
+    assert count_inline_figures(html) >= 8
+    assert len(re.findall(r"<svg\b", html)) >= 8
+    # nothing the browser would fetch: no <img>, <link>, <script src>, external url() or href/src
+    assert not re.search(r"<img\b|<link\b|<script\b|<iframe\b|<object\b|<embed\b", html, re.I)
+    assert not re.search(r"""(?:src|href)\s*=\s*["'](?!#)""", html, re.I)
+    assert not re.search(r"url\(\s*['\"]?(?!#)", html)
+    assert "http://" not in html and "https://" not in html
+
+
+def test_html_mentions_what_a_review_asks_for(made):
+    html = made["html"]
+    for word in ("ISE", "IAE", "ITAE", "PID", "Lyapunov", "eigenvalues", "Phase portrait", "phase portrait",
+                 "boundary layer", "±u_max", "preview-optimal bound", "Review checklist", "smc.surface"):
+        assert word.lower() in html.lower(), word
+
+
+def test_sections_come_in_the_order_of_the_issue(made):
+    html = made["html"]
+    marks = ['id="title"', 'id="summary"', 'id="tables"', 'id="figures"', 'id="checklist"', 'id="appendix"']
+    pos = [html.index(m) for m in marks]
+    assert pos == sorted(pos)
+    figs = ["tracking", "error", "control", "hybrid-split", "gain", "sliding", "lyapunov", "phase", "metric-bars",
+            "bode", "poles", "feasibility"]
+    fpos = [html.index(f'id="fig-{f}"') for f in figs]
+    assert fpos == sorted(fpos)
+
+
+def test_every_figure_was_drawn_on_the_paper_scenario(made):
+    # hybrid and smc are present and the analysis was saved, so nothing is "not available"
+    html = made["html"]
+    figures_part = html[html.index('id="figures"'):html.index('id="checklist"')]
+    assert "Not available" not in figures_part
+    assert (made["out"] / "data" / "analysis.json").is_file()
+
+
+def test_title_block_names_scenario_readings_and_provenance(made):
+    html = made["html"]
+    title = html[html.index('id="title"'):html.index('id="summary"')]
+    readings = json.loads((made["out"] / "data" / "runs" / "hybrid" / "seed-0" / "metrics.json").read_text())["readings"]
+    for key, value in readings.items():
+        assert f"<code>{key}</code>" in title and f"<code>{value}</code>" in title
+    assert "simulation.T=2" in title  # the override
+    assert "numpy" in title and "weasyprint" in title  # software versions
+    assert "simulation.T = 2.0 (paper: 10.0)" in title  # the difference from the paper's setup
+
+
+# ---------------------------------------------------------------------------
+# Numbers: the report shows the saved results, recomputed here from the runs
+# ---------------------------------------------------------------------------
+
+
+def _run_metric(out: Path, ctrl: str, seed: int, name: str) -> float:
+    return json.loads((out / "data" / "runs" / ctrl / f"seed-{seed}" / "metrics.json").read_text())["metrics"][name]
+
+
+def test_metric_table_shows_means_of_the_saved_runs(made):
+    from mpcsmc_cli.report.content import fmt
+
+    out, html = made["out"], made["html"]
+    table = html[html.index('id="metric-table"'):html.index("The paper's figures and claims")]
+    for ctrl in ("hybrid", "pid", "open-loop"):
+        for name in ("ISE", "IAE", "ITAE"):
+            # independent: mean of the two runs' metrics, and ISE from the saved trajectory itself
+            mean = (_run_metric(out, ctrl, 0, name) + _run_metric(out, ctrl, 1, name)) / 2
+            assert fmt(mean) in table, (ctrl, name, fmt(mean))
+    traj = np.genfromtxt(out / "data" / "runs" / "hybrid" / "seed-0" / "trajectory.csv", delimiter=",", names=True)
+    assert len(traj) == N_SHORT
+    ise = float(np.sum(traj["e"] ** 2) * 0.01)  # ISE = Σ e² Ts (paper, section 4.1)
+    assert ise == pytest.approx(_run_metric(out, "hybrid", 0, "ISE"), rel=1e-12)
+
+
+def test_winner_and_relative_change_agree_with_the_runs(made):
+    out, html = made["out"], made["html"]
+    summary = html[html.index('id="summary"'):html.index('id="tables"')]
+    means = {c: np.mean([_run_metric(out, c, s, "ISE") for s in (0, 1)]) for c in ("hybrid", "mpc", "smc", "pid")}
+    rel = 100 * (means["hybrid"] - means["pid"]) / means["pid"]
+    table = html[html.index('id="metric-table"'):]
+    assert f"{rel:+.1f} %" in table  # hybrid ISE against the pid baseline
+    row = re.search(r"<td>ISE \[rad² s\]</td><td><strong>([^<]+)</strong>", summary)
+    assert row is not None
+    winner = row.group(1)
+    payload = json.loads((out / "data" / "comparison.json").read_text())
+    assert winner == " = ".join(payload["winners"]["ISE"]) or winner == payload["winners"]["ISE"][0]
+    everyone = dict(means, **{"open-loop": np.mean([_run_metric(out, "open-loop", s, "ISE") for s in (0, 1)])})
+    assert winner == min(everyone, key=everyone.get)
+
+
+def test_paper_table_carries_the_papers_values(made):
+    html = made["html"]
+    part = html[html.index('id="tables"'):html.index('id="metric-table"')]
+    for v in ("806.7", "82.61", "390.4", "≈ 1450", "≈ 125", "≈ 680", "44.4 %", "33.9 %", "42.6 %"):  # the paper
+        assert v in part, v
+    # T = 2 s is not the paper's setup: nothing may be marked reproduced
+    assert 'class="status not-comparable"' in part and 'class="status reproduced"' not in part
+    assert 'class="status not-reproduced"' not in part
+
+
+def test_authority_verdict_and_bound_ratio(made):
+    out, html = made["out"], made["html"]
+    analysis = json.loads((out / "data" / "analysis.json").read_text())
+    summary = html[html.index('id="summary"'):html.index('id="tables"')]
+    # K = 0.01 N m/A cannot follow the reference (paper-notes item 8); the analysis says by how much
+    assert analysis["feasibility"]["feasible"] is False
+    assert "Actuator authority is insufficient" in summary
+    # the ratio to the bound, recomputed from the runs and the saved bound
+    b = analysis["bound"]["ISE"]
+    ratio = np.mean([_run_metric(out, "hybrid", s, "ISE") for s in (0, 1)]) / b
+    assert ratio >= 1.0 - 1e-6  # no controller beats the preview-optimal bound
+    row = re.search(r"<tr><td>hybrid</td><td class=\"num\">([^<]+)</td>", summary[summary.index("/ bound"):])
+    assert row is not None and float(row.group(1)) == pytest.approx(ratio, rel=5e-3)
+
+
+def test_lyapunov_shading_matches_the_saved_V_dot(made):
+    from mpcsmc_cli.report.figures import _intervals
+
+    out, html = made["out"], made["html"]
+    traj = np.genfromtxt(out / "data" / "runs" / "hybrid" / "seed-0" / "trajectory.csv", delimiter=",", names=True)
+    mask = np.nan_to_num(traj["V_dot"], nan=-1.0) > 0
+    frac = mask.mean()
+    fig = html[html.index('id="fig-lyapunov"'):html.index('id="fig-phase"')]
+    assert f"V̇ &gt; 0 ({100 * frac:.0f} % of the time)" in fig or f"V̇ > 0 ({100 * frac:.0f} % of the time)" in fig
+    # the shaded intervals cover exactly the samples with V̇ > 0
+    spans = _intervals(traj["t"], mask, 0.01)
+    covered = np.zeros(len(mask), dtype=bool)
+    for a, b in spans:
+        covered |= (traj["t"] >= a - 1e-9) & (traj["t"] < b - 1e-9)
+    assert np.array_equal(covered, mask)
+
+
+def test_intervals_of_a_known_mask():
+    from mpcsmc_cli.report.figures import _intervals
+
+    t = np.arange(8) * 0.5
+    mask = np.array([0, 1, 1, 0, 0, 1, 0, 1], dtype=bool)
+    # runs at samples 1-2, 5 and 7, each extended by one sample time
+    assert _intervals(t, mask, 0.5) == [(0.5, 1.5), (2.5, 3.0), (3.5, 4.0)]
+    assert _intervals(t, np.zeros(8, dtype=bool), 0.5) == []
+
+
+# ---------------------------------------------------------------------------
+# The PDF
+# ---------------------------------------------------------------------------
+
+
+def test_pdf_has_pages_and_the_metric_table_as_text(made, pdf_text):
+    from mpcsmc_cli.report.content import fmt
+
+    pages, text = pdf_text
+    assert pages >= 3
+    flat = " ".join(text.split())
+    assert "Metric table: every controller" in flat
+    for name in ("ISE [rad² s]", "IAE [rad s]", "ITAE [rad s²]"):
+        assert name in flat, name
+    mean = (_run_metric(made["out"], "hybrid", 0, "ISE") + _run_metric(made["out"], "hybrid", 1, "ISE")) / 2
+    assert fmt(mean) in flat
+    # figure text is text in the PDF (svg.fonttype = 'none'), so axis labels are searchable
+    assert "time t [s]" in flat and "angle θ [rad]" in flat
+
+
+# ---------------------------------------------------------------------------
+# The page in a browser
+# ---------------------------------------------------------------------------
+
+
+def chromium_screenshot(html_path: Path, png: Path, profile: Path, size=(1200, 2400)) -> list[str]:
+    """Draw ``html_path`` in headless Chromium to ``png``; return the page's console messages."""
+    if CHROMIUM is None:
+        pytest.skip("chromium is not installed (.ci/run installs Debian's chromium package)")
+    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+           "--disable-background-networking", "--disable-component-update", "--disable-sync",
+           f"--user-data-dir={profile}", f"--screenshot={png}", f"--window-size={size[0]},{size[1]}",
+           "--enable-logging=stderr", "--v=0", html_path.resolve().as_uri()]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert png.is_file(), proc.stderr[-2000:]
+    return [ln for ln in proc.stderr.splitlines() if ":CONSOLE" in ln]
+
+
+def png_is_blank(png: Path) -> bool:
+    from PIL import Image
+
+    im = np.asarray(Image.open(png).convert("L"), dtype=float)
+    return bool(im.std() < 2.0 or (im < 200).mean() < 0.005)
+
+
+def test_chromium_draws_the_report_without_console_errors(made, tmp_path):
+    png = tmp_path / "report.png"
+    console = chromium_screenshot(made["out"] / "report.html", png, tmp_path / "profile")
+    assert console == [], console
+    assert not png_is_blank(png)
+    from PIL import Image
+
+    assert Image.open(png).size == (1200, 2400)
+
+
+def test_chromium_draws_an_inline_figure(made, tmp_path):
+    # one figure alone on a page: the browser must draw its curves (not an empty box)
+    fig = re.search(r'<svg\b[^>]*id="svg-tracking".*?</svg>', made["html"], re.S).group(0)
+    page = tmp_path / "fig.html"
+    page.write_text(f"<!DOCTYPE html><html><body style='margin:0;width:800px'>{fig}</body></html>", encoding="utf-8")
+    png = tmp_path / "fig.png"
+    assert chromium_screenshot(page, png, tmp_path / "profile", size=(800, 500)) == []
+    assert not png_is_blank(png)
+
+
+def test_screenshot_checks_can_fail(tmp_path):
+    # the checks above see a console error and a blank page
+    page = tmp_path / "bad.html"
+    page.write_text("<!DOCTYPE html><html><body><script>throw new Error('boom')</script></body></html>")
+    console = chromium_screenshot(page, tmp_path / "bad.png", tmp_path / "profile", size=(400, 300))
+    assert any("boom" in ln for ln in console)
+    assert png_is_blank(tmp_path / "bad.png")
+
+
+# ---------------------------------------------------------------------------
+# Rendering from saved results only
+# ---------------------------------------------------------------------------
+
+
+def test_render_never_simulates(made, tmp_path, monkeypatch):
+    import mpcsmc_cli.simulation as simulation
+    from mpcsmc_cli.report import report_from_folder
+
+    def forbidden(*a, **k):
+        raise AssertionError("the report re-simulated")
+
+    monkeypatch.setattr(simulation, "simulate", forbidden)
+    monkeypatch.setitem(sys.modules, "mpcsmc_cli.analysis", None)  # nor may it re-analyse
+    rendered = report_from_folder(made["out"] / "data", tmp_path / "again", pdf=False)
+    html = rendered.html.read_text(encoding="utf-8")
+    # same numbers as the original report (same saved data)
+    table = lambda h: h[h.index('id="metric-table"'):h.index("The paper's figures and claims")]  # noqa: E731
+    assert table(html) == table(made["html"])
+    assert (tmp_path / "again" / "data" / "comparison.json").read_bytes() == \
+        (made["out"] / "data" / "comparison.json").read_bytes()
+
+
+def test_without_analysis_sections_say_not_available(made, tmp_path):
+    from mpcsmc_cli.report import report_from_folder
+    from mpcsmc_cli.report.render import count_inline_figures
+
+    data = tmp_path / "data"
+    shutil.copytree(made["out"] / "data", data)
+    (data / "analysis.json").unlink()
+    rendered = report_from_folder(data, tmp_path / "rep", pdf=False)
+    html = rendered.html.read_text(encoding="utf-8")
+    assert set(rendered.missing) == {"bode", "poles", "feasibility"}
+    assert html.count("Not available:") == 3
+    assert count_inline_figures(html) == 9
+    assert "linear analysis" in html and "not available" in html
+
+
+def test_report_from_a_single_simulate_folder_into_the_default_folder(tmp_path):
+    from mpcsmc_cli.results import save_result
+    from mpcsmc_cli.scenario import load_scenario
+    from mpcsmc_cli.simulation import simulate
+
+    sc = load_scenario("paper", ["simulation.T=0.5"])
+    save_result(simulate(sc, "pid", overrides=["simulation.T=0.5"]), tmp_path / "run")
+    proc = run_cli(["report", "--from", "run", "--no-pdf"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    made_dirs = list((tmp_path / "reports").iterdir())  # default: reports/<scenario>-<timestamp>/
+    assert len(made_dirs) == 1 and re.fullmatch(r"paper-\d{8}-\d{6}", made_dirs[0].name)
+    rep = made_dirs[0]
+    assert (rep / "data" / "trajectory.csv").is_file()
+    html = (rep / "report.html").read_text(encoding="utf-8")
+    assert not (rep / "report.pdf").exists()  # --no-pdf
+    # pid alone: no hybrid split, no k(t), s(t), V(t), no analysis; the rest is drawn
+    missing = {"hybrid-split", "gain", "sliding", "lyapunov", "bode", "poles", "feasibility"}
+    for fig in missing:
+        part = html[html.index(f'id="fig-{fig}"'):]
+        assert "Not available" in part[:600], fig
+    assert html.count('class="figure-svg"') == 12 - len(missing)
+    assert "figure" in proc.stderr  # notes naming the figures not drawn
+
+
+def test_interrupt_leaves_nothing(made, tmp_path, monkeypatch):
+    from mpcsmc_cli.report import build, render
+
+    def interrupted(data, progress=None):
+        (Path(data.source).parent / "figures").mkdir()  # something half-written
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(render, "make_figures", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        build.report_from_folder(made["out"] / "data", tmp_path / "rep", pdf=True)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_refuses_to_replace_a_folder_that_is_not_a_report(made, tmp_path):
+    from mpcsmc_cli.report import report_from_folder
+
+    (tmp_path / "keep").mkdir()
+    (tmp_path / "keep" / "notes.txt").write_text("mine")
+    with pytest.raises(InputError, match="not a report folder"):
+        report_from_folder(made["out"] / "data", tmp_path / "keep", pdf=False)
+    assert (tmp_path / "keep" / "notes.txt").read_text() == "mine"
+    with pytest.raises(InputError, match="--from"):
+        report_from_folder(made["out"] / "data", made["out"] / "data" / "inside", pdf=False)
+
+
+def test_from_with_another_baseline_is_refused(made, tmp_path):
+    proc = run_cli(["report", "--from", str(made["out"] / "data"), "--baseline", "hybrid", "--no-pdf",
+                    "--out", "rep"], tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().startswith("mpcsmc: error: --baseline")
+    assert "'pid'" in proc.stderr and not (tmp_path / "rep").exists()
+
+
+def test_fmt_significant_digits():
+    from mpcsmc_cli.report.content import fmt, fmt_mean_ci
+
+    assert fmt(806.68) == "806.7" and fmt(82.61) == "82.61" and fmt(1450.0) == "1450"
+    assert fmt(None) == "–" and fmt(math.nan) == "–" and fmt(0.0) == "0"
+    assert fmt_mean_ci(10.0, [9.0, 11.0]) == "10 ± 1"
+    assert fmt_mean_ci(10.0, None) == "10"
