@@ -312,3 +312,35 @@ def test_ctrl_c_while_report_renders_leaves_nothing(tmp_path):
     rc, err = interrupt_while_running(["report", "paper", "--seeds", "2", "--set", "simulation.T=2", "--out", "DIR"],
                                       tmp_path, ready=_temporary_sibling_exists, settle_s=0.2)
     assert_interrupted_cleanly(rc, err, tmp_path)
+
+
+# ---------------------------------------------------------------------------
+# The report shows faults (rendered from saved results, nothing recomputed)
+# ---------------------------------------------------------------------------
+
+
+def _report_text(tmp_path: Path, compare_args: list[str]) -> str:
+    import re
+
+    for args in (["compare", "paper", "--seeds", "1", "--no-bound", "--controllers", "hybrid,mpc",
+                  "--set", "simulation.T=0.5", *compare_args, "--out", "cmp"],
+                 ["report", "--from", "cmp", "--out", "rep", "--no-pdf"]):
+        proc = subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        assert "Traceback" not in proc.stderr
+    html = (tmp_path / "rep" / "report.html").read_text(encoding="utf-8")
+    return " ".join(re.sub(r"<[^>]+>", " ", html).split())
+
+
+def test_report_shows_the_injected_fallback_count(tmp_path):
+    text = _report_text(tmp_path, ["--set", "mpc.fail_every=5"])
+    n = len(expected_failed_samples(50, 5))  # T/Ts = 50 samples, every 5th solve failed: 10
+    assert "MPC fallbacks" in text
+    assert f"hybrid: {n} per run" in text and f"mpc: {n} per run" in text
+
+
+def test_report_flags_diverged_runs(tmp_path):
+    text = _report_text(tmp_path, ["--set", "simulation.divergence_bound=1"])
+    assert "diverged" in text and "samples kept" in text
+    assert "hybrid seed 0" in text
