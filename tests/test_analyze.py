@@ -265,13 +265,37 @@ def test_bound_traces_are_the_nonlinear_model_under_u(paper_analysis, paper):
     assert b["ISE_qp"] == pytest.approx(b["ISE"], rel=1e-4)
 
 
-@pytest.mark.parametrize("controller", ["open-loop", "pid"])
+@pytest.mark.parametrize("controller", ["open-loop", "pid", "hybrid"])
 def test_no_controller_beats_the_bound(paper_analysis, paper, controller):
     # The bound minimises the ISE over all |u| ≤ u_max input sequences with the deterministic
     # disturbance, so any controller run with noise_std = 0 scores at least as much.
     sc = paper.with_updates(disturbance={"noise_std": 0.0})
     res = simulate(sc, controller)
     assert res.metrics["ISE"] >= paper_analysis["bound"]["ISE"] * (1 - 1e-6)
+
+
+def test_bound_with_a_stalling_iteration_is_achievable_and_flagged():
+    # A step held against the disturbance makes the tanh tangent flip about ω = 0, so the
+    # damped (proximal) path of the iteration runs. Whatever the outcome, the reported u must
+    # be feasible, its metrics those of the nonlinear model, no worse than any iterate, no
+    # worse than u = 0, and the checklist must say whether it converged.
+    sc = load_scenario("paper", ["reference.kind=step", "simulation.T=3"])
+    b = preview_optimal_bound(sc)
+    u = np.array(b["u"])
+    assert np.abs(u).max() <= sc.actuator.u_max * (1 + 1e-9)
+    d = sc.disturbance.amplitude * np.sin(sc.disturbance.frequency * np.array(b["t"]))
+    e = np.array(b["r"]) - euler_states(sc, u, d)[:, 0]
+    assert b["ISE"] == pytest.approx(sc.simulation.Ts * float(e @ e), rel=1e-9)
+    e0 = np.array(b["r"]) - euler_states(sc, np.zeros_like(u), d)[:, 0]
+    assert b["ISE"] <= sc.simulation.Ts * float(e0 @ e0)
+    if not b["converged"]:
+        assert b["ISE"] <= min(b["ISE_history"]) * (1 + 1e-12)
+    from mpcsmc_cli.analysis.checks import model_checks
+
+    a = analyze(sc, bound=False, short_sim=False)
+    a["bound"] = b
+    status = {ch["name"]: ch["status"] for ch in model_checks(a)}
+    assert status["preview-optimal bound converged"] == ("pass" if b["converged"] else "warn")
 
 
 def test_bound_authority_is_small_and_feasible():

@@ -154,6 +154,7 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
     solve_s: list[float] = []
     status = "not solved"
     mu = 0.0
+    converged = False
     it = 0
     for it in range(1, max_iter + 1):
         s_k = friction_slope_at(omega_bar, p)
@@ -175,11 +176,12 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
         u_it = np.clip(np.asarray(u.value), -u_max, u_max)
         e_it = r - euler_rollout(x0, u_it, d, p, Ts)[:-1, 0]
         ise_history.append(float(np.sum(e_it * e_it) * Ts))
-        if best is None or ise_history[-1] <= best[0] or change < tol:
+        if best is None or ise_history[-1] <= best[0] or (change < tol and mu == 0.0):
             best = (ise_history[-1], u_it, float(tracking.value), it)  # at convergence: the last iterate
         omega_bar = new
         if change < tol:
             if mu == 0.0:
+                converged = True
                 break
             mu = 0.0  # confirm the fixed point with one undamped solve
             continue
@@ -192,8 +194,9 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
 
     if best is None:
         nan = float("nan")
-        return {"ISE": nan, "IAE": nan, "ITAE": nan, "ISE_qp": nan, "iterations": it, "final_change": change,
-                "changes": changes, "ISE_history": ise_history, "proximal_weight": mu, "converged": False, "status": status, "solve_s": solve_s, "N": N, "Ts": Ts,
+        return {"ISE": nan, "IAE": nan, "ITAE": nan, "ISE_qp": nan, "best_iteration": None, "changes": changes,
+                "ISE_history": ise_history, "proximal_weight": mu, "iterations": it, "final_change": change,
+                "converged": False, "status": status, "solve_s": solve_s, "N": N, "Ts": Ts,
                 "t": [], "r": [], "theta": [], "omega": [], "current": [], "u": []}
     _, u_opt, ise_qp, best_it = best
     X = euler_rollout(x0, u_opt, d, p, Ts)[:-1]
@@ -206,7 +209,7 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
         proximal_weight=mu,
         iterations=it,
         final_change=change,
-        converged=bool(change < tol),
+        converged=converged,
         status=status,
         solve_s=solve_s,
         N=N,

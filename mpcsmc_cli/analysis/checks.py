@@ -45,10 +45,8 @@ def model_checks(result: dict) -> list[dict]:
     for where in ("rest", "peak"):
         rho = mpc[where]["spectral_radius"]
         name = f"MPC nominal closed loop stable ({where})"
-        if rho < 1:
-            out.append(check(name, "pass", f"unconstrained MPC u = −K x: spectral radius of A_d − B_d K = {rho:.6f} < 1"))
-        else:
-            out.append(check(name, "fail", f"unconstrained MPC u = −K x: spectral radius of A_d − B_d K = {rho:.6f} ≥ 1"))
+        detail = f"unconstrained MPC u = −K x: spectral radius of A_d − B_d K = {rho:.6f}"
+        out.append(check(name, "pass", detail + " < 1") if rho < 1 else check(name, "fail", detail + " ≥ 1"))
 
     hyb = mpc.get("hybrid_linear")
     if hyb is not None:
@@ -85,7 +83,7 @@ def model_checks(result: dict) -> list[dict]:
 
     m = result["margins"]["pid"]
     name = "PID margins"
-    gm_txt = "∞" if not math.isfinite(m["gm"]) else f"{m['gm']:.3g} ({m['gm_db']:.1f} dB)"
+    gm_txt = "∞" if m["gm_infinite"] or not math.isfinite(m["gm"]) else f"{m['gm']:.3g} ({m['gm_db']:.1f} dB)"
     detail = f"discrete loop C(z)P(z) at rest: GM {gm_txt}, PM {m['pm']:.1f}° at {m['wcp']:.3g} rad/s"
     if not m["closed_loop_stable"]:
         out.append(check(name, "fail", detail + "; the linear closed loop is unstable"))
@@ -103,7 +101,8 @@ def model_checks(result: dict) -> list[dict]:
             hist = [v for v in b.get("ISE_history") or [] if v is not None]
             settled = ""
             if len(hist) >= 2 and hist[-1]:
-                settled = f"; the ISE changed by {abs(hist[-1] - hist[-2]) / abs(hist[-1]):.1e} (relative) in the last step"
+                rel = abs(hist[-1] - hist[-2]) / abs(hist[-1])
+                settled = f"; the ISE changed by {rel:.1e} (relative) in the last step"
             out.append(check("preview-optimal bound converged", "warn",
                              f"stopped after {b['iterations']} solves with change {b['final_change']:.2g} rad/s "
                              f"(status {b['status']}){settled}: the bound is achievable but may not be optimal"))
@@ -125,10 +124,12 @@ def simulation_checks(sim, scenario) -> list[dict]:
     name = "adaptive gain not pinned at k_max"
     if len(pinned):
         frac = len(pinned) / len(k)
-        out.append(check(name, "warn", f"k reaches k_max = {k_max:g} at t = {T[pinned[0]]:.3g} s and stays there "
-                                       f"{100 * frac:.0f} % of the {dur:g} s: the adaptation asks for more gain than allowed"))
+        out.append(check(name, "warn", f"k reaches k_max = {k_max:g} at t = {T[pinned[0]]:.3g} s and is there "
+                                       f"{100 * frac:.0f} % of the {dur:g} s: the adaptation asks for more gain "
+                                       "than allowed"))
     else:
-        out.append(check(name, "pass", f"k rises from {k[0]:.4g} to {np.nanmax(k):.4g} < k_max = {k_max:g} in {dur:g} s"))
+        out.append(check(name, "pass",
+                         f"k goes from {k[0]:.4g} to at most {np.nanmax(k):.4g} < k_max = {k_max:g} in {dur:g} s"))
     solve = sim.timing.get("mpc_solve_us")
     Ts_us = scenario.simulation.Ts * 1e6
     name = "MPC solve time within Ts"

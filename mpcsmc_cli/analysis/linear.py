@@ -258,7 +258,8 @@ def loop_margins(loop) -> dict:
     where the gain margin is read; python-control's ``margin`` name) and ``wcp``
     (gain-crossover frequency, where the phase margin is read), in rad/s.
     A gain margin above 1e12 (a numerical artefact of a phase that only
-    approaches −180° asymptotically) is reported as infinite.
+    approaches −180° asymptotically) is reported as infinite; ``gm_infinite``
+    says so (JSON turns the infinity itself into null).
     """
     import warnings
 
@@ -273,6 +274,7 @@ def loop_margins(loop) -> dict:
         gm, wpc = math.inf, math.nan
     return {
         "gm": gm,
+        "gm_infinite": gm == math.inf,
         "gm_db": 20 * math.log10(gm) if math.isfinite(gm) and gm > 0 else (math.inf if gm == math.inf else math.nan),
         "pm": pm,
         "sm": sm,

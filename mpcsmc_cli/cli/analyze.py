@@ -60,14 +60,15 @@ def _c(z) -> str:
 
 
 def _g(v, fmt=".4g") -> str:
-    return "∞ / none" if v is None else format(v, fmt)
+    return "—" if v is None else format(v, fmt)
 
 
 def print_analysis(a: dict) -> None:
     from rich.console import Console
+    from rich.text import Text
     from rich.table import Table
 
-    console = Console()
+    console = Console(markup=False)  # unit brackets such as [rad/s] are text, not markup
     m = a["model"]
     t = Table(title=f"{a['scenario']}: linearised plant θ/u (Ts = {m['Ts']:g} s)")
     for col in ("point", "continuous pole", "forward Euler (paper)", "ZOH (c2d)"):
@@ -117,7 +118,9 @@ def print_analysis(a: dict) -> None:
         t.add_column(col, justify="left" if col == "loop" else "right")
     for key, label in (("pid", "discrete C(z)P(z) (as simulated)"), ("pid_continuous", "continuous C(s)P(s)")):
         mg = a["margins"][key]
-        t.add_row(label, _g(mg["gm"]), _g(mg["gm_db"], ".1f"), _g(mg["wcg"]), _g(mg["pm"], ".1f"), _g(mg["wcp"]),
+        inf = mg.get("gm_infinite")
+        t.add_row(label, "∞" if inf else _g(mg["gm"]), "∞" if inf else _g(mg["gm_db"], ".1f"),
+                  "none" if inf else _g(mg["wcg"]), _g(mg["pm"], ".1f"), _g(mg["wcp"]),
                   "stable" if mg["closed_loop_stable"] else "UNSTABLE")
     console.print(t)
 
@@ -148,5 +151,5 @@ def print_analysis(a: dict) -> None:
     t.add_column("why")
     colour = {"pass": "green", "warn": "yellow", "fail": "red"}
     for c in a["checks"]:
-        t.add_row(c["name"], f"[{colour[c['status']]}]{c['status']}[/]", c["detail"])
+        t.add_row(c["name"], Text(c["status"], style=colour[c["status"]]), c["detail"])
     console.print(t)
