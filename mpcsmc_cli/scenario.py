@@ -334,12 +334,13 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir
             what = "unknown section" if isinstance(value, Mapping) else "unknown key"
             raise InputError(source, key, None if isinstance(value, Mapping) else value,
                              what + _suggest(key, [*SECTIONS, *TOP_LEVEL]))
-    ref = sections.get("reference")
-    if ref is not None and ref.file:
-        # resolved now, so a dumped scenario (e.g. a run folder's scenario.toml) loads from anywhere
-        sections["reference"] = dataclasses.replace(ref, file=str((Path(base_dir) / ref.file).resolve()))
     sc = Scenario(**top, **sections, source=source, base_dir=base_dir)
     _cross_checks(source, sc)
+    if sc.reference.file:
+        # resolved (after the checks, whose messages show the path as written), so a dumped
+        # scenario such as a run folder's scenario.toml loads from anywhere
+        resolved = str((Path(base_dir) / sc.reference.file).resolve())
+        sc = dataclasses.replace(sc, reference=dataclasses.replace(sc.reference, file=resolved))
     return sc
 
 
