@@ -218,10 +218,9 @@ CASES: list[Case] = [
     Case("report-from-and-set", ("report", "--from", "corrupt_run", "--set", "plant.K=1"), ("--set", "--from")),
 ]
 
-# --baseline is silently ignored with --from (exit 0, report written): reported to the report helper.
-XFAIL = {
-    "report-from-unknown-baseline": "cli/report.py ignores --baseline when rendering --from DIR (exit 0 instead of 2)",
-}
+# Cases expected to fail, by id -> reason (strict: an XPASS fails and the entry must go).
+# (report --from DIR --baseline nosuch was ignored with exit 0; fixed in ee32ea8.)
+XFAIL: dict[str, str] = {}
 CASES.append(Case("report-from-unknown-baseline", ("report", "--from", "saved_run", "--baseline", "nosuch", "--no-pdf"),
                   ("--baseline", "'nosuch'")))
 
