@@ -291,7 +291,7 @@ def bound_ratios(data: ReportData) -> dict[str, Any]:
             r = g.get(m) if isinstance(g, dict) else (g if m == "ISE" and _finite(g) else None)
             if not _finite(r) and _finite(bound.get(m)) and bound[m] > 0:
                 r = _mean(data, c, m) / float(bound[m])
-            cells.append(fmt(r, 3) if _finite(r) else "–")
+            cells.append(f"{r:.3f}" if _finite(r) else "–")
         rows.append({"controller": c, "cells": cells})
     return {"available": True, "metrics": names, "rows": rows,
             "bound": {m: fmt(bound.get(m)) for m in names},

@@ -54,6 +54,8 @@ def make_figures(data: ReportData, progress: Progress | None = None) -> list[dic
     paper = content.PAPER_VALUES if data.scenario_name == "paper" else None
     out = []
     total = len(F.FIGURES)
+    if progress is not None:
+        progress("figures", 0, total)
     for i, (fig_id, fn) in enumerate(F.FIGURES):
         if fig_id == "metric-bars":
             fig = fn(data, data.analysis, paper=paper)
@@ -153,6 +155,8 @@ def render_report(data_dir: Path, out_dir: Path, *, pdf: bool = True, progress: 
             p = fig_dir / f"{f['id']}.svg"
             p.write_text(standalone_svg(f["svg"]), encoding="utf-8")
             written.append(p)
+    if progress is not None:
+        progress("html", 0, 1)
     html = render_html(report_context(data, figs, command, source_label=source_label))
     html_path = out_dir / "report.html"
     html_path.write_text(html, encoding="utf-8")
@@ -160,6 +164,8 @@ def render_report(data_dir: Path, out_dir: Path, *, pdf: bool = True, progress: 
         progress("html", 1, 1)
     pdf_path = None
     if pdf:
+        if progress is not None:
+            progress("pdf", 0, 1)
         pdf_path = html_to_pdf(html, out_dir / "report.pdf")
         if progress is not None:
             progress("pdf", 1, 1)
