@@ -302,6 +302,8 @@ def _cross_checks(src: str, sc: Scenario) -> None:
             src, "reference.frequencies", list(ref.frequencies),
             f"needs as many entries as reference.amplitudes ({len(ref.amplitudes)})",
         )
+    if "\x00" in ref.file:  # no OS path can hold it; resolving it raised ValueError (a traceback)
+        raise InputError(src, "reference.file", ref.file, "must not contain a NUL character")
     if ref.kind == "csv":
         if not ref.file:
             raise InputError(src, "reference.file", ref.file, "kind = 'csv' needs a file of t, r")
