@@ -78,6 +78,7 @@ FILES: dict[str, str | bytes] = {
     "ref_repeat.toml": '[reference]\nkind = "csv"\nfile = "repeat.csv"\n',
     "ref_nan.toml": '[reference]\nkind = "csv"\nfile = "nanref.csv"\n',
     "ref_missing.toml": '[reference]\nkind = "csv"\nfile = "no_such_ref.csv"\n',
+    "ref_nul.toml": '[reference]\nkind = "csv"\nfile = "a\\u0000b.csv"\n',
     "gap.csv": "t,r\n0,0\n0.5,\n1,2\n",
     "nonmono.csv": "t,r\n0,0\n1,1\n0.5,2\n2,3\n",
     "repeat.csv": "t,r\n0,0\n1,1\n1,2\n",
@@ -158,6 +159,7 @@ CASES: list[Case] = [
     Case("ref-csv-repeated-time", sim("ref_repeat.toml"),
          ("ref_repeat.toml", "reference.file = 'repeat.csv'", "line 4", "must increase")),
     Case("ref-csv-nan", sim("ref_nan.toml"), ("ref_nan.toml", "reference.file = 'nanref.csv'", "NaN")),
+    Case("ref-file-nul", sim("ref_nul.toml"), ("ref_nul.toml", "reference.file = 'a\\x00b.csv'", "NUL")),
     Case("ref-csv-missing", sim("ref_missing.toml"), ("ref_missing.toml", "reference.file = 'no_such_ref.csv'")),
     # --- malformed --set -------------------------------------------------------------
     Case("set-no-value", sim("paper", "--set", "plant.K"), ("--set", "plant.K", "section.key=value")),

@@ -147,7 +147,8 @@ def any_valid_scenarios(draw):
         "actuator": {"u_max": draw(pos)},
         "reference": {"kind": draw(st.sampled_from(["sines", "step"])),
                       "amplitudes": [draw(anyf)], "frequencies": [draw(nonneg)],
-                      "step_value": draw(anyf), "step_time": draw(nonneg), "file": draw(TEXT)},
+                      "step_value": draw(anyf), "step_time": draw(nonneg),
+                      "file": draw(TEXT.filter(lambda f: "\x00" not in f))},  # NUL: InputError
         "disturbance": {"amplitude": draw(anyf), "frequency": draw(nonneg), "noise_std": draw(nonneg),
                         "seed": draw(st.integers(0, 2**63 - 1))},
         "simulation": {"Ts": Ts, "T": Ts * draw(st.integers(1, 10**6)),
@@ -193,6 +194,14 @@ def test_round_trip_of_the_bundled_scenarios():
     for name in ("paper", "authority"):
         sc = load_scenario(name)
         assert scenario_from_dict(tomllib.loads(dump_scenario(sc))) == sc
+
+
+def test_a_nul_character_in_a_path_is_rejected_by_the_loader():
+    from mpcsmc_cli.errors import InputError
+
+    for kind in ("sines", "csv"):
+        with pytest.raises(InputError, match="reference.file"):
+            scenario_from_dict({"reference": {"kind": kind, "file": "a\x00b"}})
 
 
 def test_a_cost_that_tracks_nothing_is_rejected_by_the_loader():
