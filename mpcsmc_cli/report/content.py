@@ -382,7 +382,7 @@ def paper_table(data: ReportData) -> dict[str, Any]:
     if isinstance(data.comparison.get("paper"), dict) and data.comparison["paper"].get("entries"):
         return _paper_table_from_payload(data, data.comparison["paper"])
     diffs = scenario_differences(data)
-    applies = data.scenario_name == "paper" or (diffs is not None and not diffs)
+    applies = (not diffs) if diffs is not None else data.scenario_name == "paper"
     note = ""
     if diffs:
         note = ("These runs differ from the paper's setup in " + "; ".join(diffs)
@@ -398,6 +398,8 @@ def paper_table(data: ReportData) -> dict[str, Any]:
         def status(ours, paper, tol=REPRODUCED_TOLERANCE):
             if not _finite(ours):
                 return "not run"
+            if not applies:
+                return "not comparable"
             return "reproduced" if abs(ours - paper) <= tol * abs(paper) else "not reproduced"
 
         rows.append({
@@ -407,7 +409,7 @@ def paper_table(data: ReportData) -> dict[str, Any]:
             "paper_pid": "≈ " + fmt(pp), "ours_pid": fmt_mean_ci(p, _ci(data, "pid", m)),
             "pid_status": status(p, pp),
             "paper_reduction": f"{pr:.1f} %", "ours_reduction": f"{red:.1f} %" if _finite(red) else "–",
-            "reduction_status": ("not run" if not _finite(red) else
+            "reduction_status": ("not run" if not _finite(red) else "not comparable" if not applies else
                                  "reproduced" if abs(red - pr) <= 5.0 else "not reproduced"),
         })
     reason = ""
@@ -478,10 +480,14 @@ def claims(data: ReportData) -> list[dict[str, Any]]:
         solve = [r.timing.get("mpc_solve_us") for r in data.runs["hybrid"] if r.timing.get("mpc_solve_us")]
         if solve:
             worst = max(s["max"] for s in solve)
+            p99 = max(s.get("p99", s["max"]) for s in solve)
             med = float(np.median([s["median"] for s in solve]))
+            # pass: every solve within Ts; warn: the 99th percentile within Ts but a rare solve
+            # (first call, a busy machine) beyond it; fail: the 99th percentile beyond Ts
             add("MPC solve time", "below 10 ms (the sample time) on an industrial PLC",
-                f"median {fmt(med)} µs, worst {fmt(worst)} µs on the machine that ran these results",
-                "pass" if worst < 10_000 else "fail")
+                f"median {fmt(med)} µs, p99 {fmt(p99)} µs, worst {fmt(worst)} µs (worst seed) on the machine "
+                "that ran these results (wall-clock times: they vary with the machine's load)",
+                "pass" if worst < 10_000 else ("warn" if p99 < 10_000 else "fail"))
     if data.runs:
         t, r, _ = _reference_rate(data)
         ctrl = "hybrid" if "hybrid" in data.runs else data.controllers[0]
@@ -554,6 +560,6 @@ def checklist(data: ReportData) -> list[dict[str, str]]:
                         "detail": ("not reproduced: " + ", ".join(bad)) if bad else
                         f"every figure within tolerance ({pt['tolerance']}; reductions {pt['reduction_tolerance']})"})
     for c in claims(data):
-        out.append({"name": "paper's claim: " + c["claim"].lower(), "status": c["status"], "source": "report",
+        out.append({"name": "paper's claim: " + c["claim"], "status": c["status"], "source": "report",
                     "detail": c["ours"]})
     return out

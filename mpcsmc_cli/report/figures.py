@@ -268,8 +268,9 @@ def sliding_figure(data, analysis=None) -> Figure | None:
             ax.plot(tr["t"], tr["s"], color=color(ctrl), lw=1.0, label=f"s, {ctrl}")
         if eta is not None:
             ax.axhspan(-eta, eta, color="#9467bd", alpha=0.25, lw=0, label=f"boundary layer ±η = ±{eta:g}")
-    axes[0].set_ylabel("s")
-    axes[1].set_ylabel("s (zoom)")
+    unit = " [rad/s²]" if data.scenario is not None and data.scenario.smc.surface == "error-derivatives" else ""
+    axes[0].set_ylabel("s = λ1 e + λ2 ė + λ3 ë" + unit if unit else "s = λ1 e + λ2 ė + λ3 i")
+    axes[1].set_ylabel("s (zoom)" + unit)
     if eta is not None:
         axes[1].set_ylim(-6 * eta, 6 * eta)
     _legend(axes[0], 3)
@@ -352,6 +353,7 @@ def phase_figure(data, analysis=None) -> Figure:
     fig, ax = plt.subplots(figsize=(WIDTH, 4.0), layout="constrained")
     _, r, rd = reference_rate(data)
     ax.plot(r, rd, color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference orbit (r, ṙ)")
+    ax.plot(r[:1], rd[:1], marker=">", color=REFERENCE_COLOR, ms=6, ls="none", label="reference at t = 0")
     for ctrl in data.controllers:
         tr = data.first_run(ctrl).trajectory
         ax.plot(tr["theta"], tr["omega"], color=color(ctrl), lw=1.0, label=ctrl)
@@ -360,8 +362,8 @@ def phase_figure(data, analysis=None) -> Figure:
     ax.set_ylabel("speed ω [rad/s]")
     _legend(ax, 3)
     return Figure("phase", "Phase portrait θ–ω with the reference orbit",
-                  "Each controller's trajectory in the (θ, ω) plane (dot: final state) against the orbit "
-                  "(r, ṙ) the reference traces." + _seed_note(data), figure_svg(fig, "phase"))
+                  "Each controller's trajectory in the (θ, ω) plane from x(0) (dot: final state) against the "
+                  "orbit (r, ṙ) the reference traces (triangle: its start)." + _seed_note(data), figure_svg(fig, "phase"))
 
 
 # ---------------------------------------------------------------------------
