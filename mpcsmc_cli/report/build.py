@@ -144,13 +144,26 @@ def _comparison_module():
     return comparison if hasattr(comparison, "run_comparison") and hasattr(comparison, "save_comparison") else None
 
 
-def _analyze(scenario):
-    """``mpcsmc_cli.analysis.analyze(scenario, bound=True)``, or None when that package is not installed."""
+ANALYSIS_ERROR_FILE = "analysis-error.txt"
+
+
+def _analyze(scenario) -> tuple[dict | None, str]:
+    """``mpcsmc_cli.analysis.analyze(scenario, bound=True)`` and a note; (None, why) when it is unavailable.
+
+    A failing analysis does not stop the report: its sections then say
+    "not available" with the reason (saved as ``data/analysis-error.txt``).
+    Bad input (:class:`InputError`) and Ctrl-C still stop it.
+    """
     try:
         from mpcsmc_cli.analysis import analyze
-    except ImportError:
-        return None
-    return analyze(scenario, bound=True)
+    except ImportError as exc:
+        return None, f"the analysis package is not installed ({exc})"
+    try:
+        return analyze(scenario, bound=True), ""
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - reported in the report, not hidden
+        return None, f"the analysis failed: {exc.__class__.__name__}: {' '.join(str(exc).split())}"
 
 
 def _save_runs_directly(scenario, controllers, seeds, overrides, dest: Path, argv, progress) -> None:
@@ -209,7 +222,7 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         data_dir = tmp / "data"
         if progress is not None:
             progress("analyze", 0, 1)
-        analysis = _analyze(scenario)
+        analysis, analysis_note = _analyze(scenario)
         if progress is not None:
             progress("analyze", 1, 1)
         if comparison is not None:
@@ -228,6 +241,8 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
                 from mpcsmc_cli.results import dumps_json
 
                 (data_dir / "analysis.json").write_text(dumps_json(analysis))
+        if analysis is None and analysis_note:
+            (data_dir / ANALYSIS_ERROR_FILE).write_text(analysis_note + "\n")
         rendered = render_report(data_dir, tmp, pdf=pdf, progress=progress, command=command,
                                  source_label="data/ (simulated for this report)")
     return _moved(rendered, tmp, Path(dest))

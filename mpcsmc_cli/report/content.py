@@ -524,9 +524,10 @@ def checklist(data: ReportData) -> list[dict[str, str]]:
             out.append({"name": str(c.get("name", "")), "status": str(c.get("status", "warn")),
                         "detail": str(c.get("detail", "")), "source": "analyze"})
     else:
+        why = data.analysis_note or "the analysis was not saved with these results"
         out.append({"name": "linear analysis", "status": "warn", "source": "report",
-                    "detail": "not available: the analysis was not saved with these results, so the sliding-surface, "
-                              "closed-loop eigenvalue, Hessian, margin and feasibility checks are missing"})
+                    "detail": f"not available ({why}), so the sliding-surface, closed-loop eigenvalue, Hessian, "
+                              "margin and feasibility checks are missing"})
     diverged = [f"{c} seed {r.seed}" for c, rs in data.runs.items() for r in rs if r.status != "ok"]
     out.append({"name": "every run completed", "status": "fail" if diverged else "pass", "source": "report",
                 "detail": ("diverged: " + ", ".join(diverged)) if diverged else

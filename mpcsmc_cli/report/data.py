@@ -64,6 +64,7 @@ class ReportData:
     scenario_toml: str
     scenario: Any
     provenance: dict[str, Any] = field(default_factory=dict)
+    analysis_note: str = ""
 
     @property
     def controllers(self) -> list[str]:
@@ -180,8 +181,11 @@ def load_report_data(folder: Path) -> ReportData:
         baseline = "pid" if "pid" in runs else None
         comparison = aggregate_runs(runs, baseline)
     scenario = _parse_scenario(scenario_toml, str(folder / "scenario.toml"))
+    note = ""
+    if analysis is None and (folder / "analysis-error.txt").is_file():
+        note = (folder / "analysis-error.txt").read_text().strip()
     return ReportData(source=src, kind=kind, runs=runs, comparison=comparison, analysis=analysis,
-                      scenario_toml=scenario_toml, scenario=scenario, provenance=provenance)
+                      scenario_toml=scenario_toml, scenario=scenario, provenance=provenance, analysis_note=note)
 
 
 # ---------------------------------------------------------------------------
@@ -196,9 +200,9 @@ def mean_ci95(values) -> tuple[float, float]:
         return math.nan, math.nan
     if len(v) < 2:
         return float(v.mean()), math.nan
-    from scipy import stats
+    from scipy.special import stdtrit  # the Student-t quantile (scipy.stats costs ~1.4 s to import)
 
-    half = float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v)))
+    half = float(stdtrit(len(v) - 1, 0.975) * v.std(ddof=1) / math.sqrt(len(v)))
     return float(v.mean()), half
 
 
