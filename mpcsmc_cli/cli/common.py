@@ -31,7 +31,8 @@ def fail(message: str, code: int = 2) -> NoReturn:
 
 
 def handle_errors(fn: Callable) -> Callable:
-    """Turn :class:`InputError` into a one-line message and exit code 2; Ctrl-C into 130."""
+    """Turn :class:`InputError` (and an allocation too large for memory) into a one-line
+    message and exit code 2; Ctrl-C into 130."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -43,6 +44,12 @@ def handle_errors(fn: Callable) -> Callable:
         except KeyboardInterrupt:
             print("mpcsmc: interrupted; no output written", file=sys.stderr)
             raise typer.Exit(130) from None
+        except MemoryError as exc:
+            # e.g. simulation.T = 1e12: numpy cannot allocate the trajectory; the input is too large
+            detail = " ".join(str(exc).split()) or "MemoryError"
+            print(f"mpcsmc: error: out of memory ({detail}); reduce the run (simulation.T/Ts, mpc.Np, "
+                  "the number of seeds); no output written", file=sys.stderr)
+            raise typer.Exit(2) from None
 
     return wrapper
 
