@@ -362,7 +362,7 @@ def phase_figure(data, analysis=None) -> Figure:
     ax.set_ylabel("speed ω [rad/s]")
     _legend(ax, 3)
     return Figure("phase", "Phase portrait θ–ω with the reference orbit",
-                  "Each controller's trajectory in the (θ, ω) plane from x(0) (dot: final state) against the "
+                  "The phase portrait: each controller's trajectory in the (θ, ω) plane from x(0) (dot: final state) against the "
                   "orbit (r, ṙ) the reference traces (triangle: its start)." + _seed_note(data), figure_svg(fig, "phase"))
 
 
