@@ -601,7 +601,7 @@ MISSING_REASON = {
     "gain": "no sliding-mode controller (hybrid, smc) in the data",
     "sliding": "no sliding-mode controller (hybrid, smc) in the data",
     "lyapunov": "no sliding-mode controller (hybrid, smc) in the data",
-    "bode": "the analysis (frequency response) was not saved with these results",
-    "poles": "the analysis (poles and eigenvalues) was not saved with these results",
-    "feasibility": "the analysis (required voltage) was not saved with these results",
+    "bode": "the analysis (frequency response) was not saved with these results; `mpcsmc report SCENARIO` saves it",
+    "poles": "the analysis (poles and eigenvalues) was not saved with these results; `mpcsmc report SCENARIO` saves it",
+    "feasibility": "the analysis (required voltage) was not saved with these results; `mpcsmc report SCENARIO` saves it",
 }
