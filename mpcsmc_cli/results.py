@@ -133,6 +133,9 @@ def check_output_destination(dest: Path) -> None:
     delete a home folder).
     """
     dest = Path(dest)
+    if dest.name in ("", ".", "..") or Path.cwd().resolve().is_relative_to(dest.resolve()):
+        # '.', '..', '/' or a folder holding the current one: it cannot be renamed into place
+        raise InputError(str(dest), None, None, "is the current folder or one of its parents; choose a new folder")
     if not dest.exists() and not dest.is_symlink():
         return
     if not dest.is_dir():
@@ -167,8 +170,17 @@ def atomic_folder(dest: Path) -> Iterator[Path]:
         yield tmp
         if dest.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old-", dir=parent))
-            os.replace(dest, old / dest.name)
-            os.replace(tmp, dest)
+            try:
+                os.replace(dest, old / dest.name)
+            except BaseException:
+                shutil.rmtree(old, ignore_errors=True)  # dest untouched; leave no .old- sibling
+                raise
+            try:
+                os.replace(tmp, dest)
+            except BaseException:
+                os.replace(old / dest.name, dest)  # put the earlier output back
+                shutil.rmtree(old, ignore_errors=True)
+                raise
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, dest)
