@@ -177,6 +177,9 @@ CASES: list[Case] = [
     Case("unknown-option", sim("paper", "--nosuch-option"), ("--nosuch-option",)),
     Case("unknown-command", ("simulat",), ("simulat",), out=False),
     Case("out-parent-is-a-file", sim("paper", "--out", "a_file/run"), ("a_file/run", "cannot create"), out=False),
+    Case("out-is-the-current-folder", sim("paper", "--out", "."), (".", "current folder"), out=False),
+    Case("run-too-large-for-memory", sim("paper", "-c", "pid", "--set", "simulation.T=1e12"),
+         ("out of memory", "simulation.T")),
     # --- compare ----------------------------------------------------------------------------
     Case("compare-syntax-error", ("compare", "syntax.toml"), ("syntax.toml", "TOML syntax error")),
     Case("compare-negative-J", ("compare", "negative_J.toml"), ("negative_J.toml", "plant.J = -0.01")),
@@ -193,6 +196,8 @@ CASES: list[Case] = [
     Case("compare-seed-list-negative", ("compare", "paper", "--seed-list", "1,-1"), ("--seed-list", "-1", ">= 0")),
     Case("compare-seeds-and-list", ("compare", "paper", "--seeds", "2", "--seed-list", "1"), ("--seeds", "not both")),
     Case("compare-jobs-zero", ("compare", "paper", "--jobs", "0"), ("--jobs", "0", ">= 1")),
+    Case("compare-too-large-for-memory", ("compare", "paper", "--seeds", "1", "--set", "simulation.T=1e12"),
+         ("out of memory",)),
     Case("compare-ref-csv-nonmonotonic", ("compare", "ref_nonmono.toml"), ("ref_nonmono.toml", "must increase")),
     # --- analyze (prints only; no --out) ------------------------------------------------------
     Case("analyze-umax-nan", ("analyze", "umax_nan.toml"), ("umax_nan.toml", "actuator.u_max = nan"), out=False),
@@ -402,6 +407,12 @@ def test_out_refuses_to_replace_a_file_or_foreign_folder(tmp_path):
     assert (tmp_path / "notes.txt").read_text() == "precious\n"
     assert (foreign / "thesis.tex").read_text() == "precious\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt", "project"]
+
+
+def test_out_dot_in_an_empty_folder_is_refused_and_leaves_it_empty(tmp_path):
+    proc = run_cli(["simulate", "paper", "-c", "open-loop", "--set", "simulation.T=0.05", "--out", "."], tmp_path)
+    assert_clean_failure(proc, (".", "current folder"), tmp_path, None)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_out_replaces_an_earlier_run(tmp_path):
