@@ -434,3 +434,23 @@ def test_aggregated_interval_is_the_student_t_interval():
     mean, half = mean_ci95([1.0, 2.0, 3.0, 4.0])
     assert mean == 2.5 and half == pytest.approx(3.182446 * math.sqrt(5 / 3) / 2, rel=1e-6)
     assert math.isnan(mean_ci95([3.0])[1])
+
+
+def test_diverged_runs_are_reported_not_hidden(tmp_path, monkeypatch):
+    from mpcsmc_cli.report import build
+    from mpcsmc_cli.scenario import load_scenario
+
+    monkeypatch.setattr(build, "_analyze", lambda sc: (None, "skipped in this test"))
+    # |i| exceeds 5 A within the first 0.2 s under every powered controller (the initial error asks for 24 V)
+    sets = ["simulation.T=1", "simulation.divergence_bound=5"]
+    sc = load_scenario("paper", sets)
+    rendered = build.report_from_scenario(sc, controllers=["hybrid"], baseline="pid", seeds=1, overrides=sets,
+                                          dest=tmp_path / "rep", pdf=False, jobs=1)
+    html = rendered.html.read_text(encoding="utf-8")
+    statuses = {c: json.loads((tmp_path / "rep" / "data" / "runs" / c / "seed-0" / "metrics.json").read_text())["status"]
+                for c in ("hybrid", "pid", "open-loop")}
+    assert statuses["hybrid"] == "diverged" and statuses["pid"] == "diverged"
+    assert "hybrid: diverged for seed(s) 0" in html
+    check = re.search(r"<td>every run completed</td><td class=\"status (\w+)\">", html)
+    assert check is not None and check.group(1) == "fail"
+    assert "every hybrid run diverged" in html

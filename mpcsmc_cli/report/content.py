@@ -426,7 +426,8 @@ def paper_table(data: ReportData) -> dict[str, Any]:
 
 
 def _all_traj(data: ReportData, ctrl: str, col: str) -> list[np.ndarray]:
-    return [np.asarray(r.trajectory[col], dtype=float) for r in data.runs.get(ctrl, [])]
+    """One column of every completed (not diverged) run of ``ctrl``."""
+    return [np.asarray(r.trajectory[col], dtype=float) for r in data.runs.get(ctrl, []) if r.status == "ok"]
 
 
 def _T(data: ReportData) -> float:
@@ -443,7 +444,10 @@ def claims(data: ReportData) -> list[dict[str, Any]]:
     def add(claim, paper, ours, status):
         out.append({"claim": claim, "paper": paper, "ours": ours, "status": status})
 
-    if "hybrid" in data.runs:
+    if "hybrid" in data.runs and not any(r.status == "ok" for r in data.runs["hybrid"]):
+        add("Every claim about the hybrid", "a stable closed loop", "every hybrid run diverged; nothing to compare",
+            "fail")
+    elif "hybrid" in data.runs:
         kp, kf = _mean(data, "hybrid", "k_peak"), _mean(data, "hybrid", "k_final")
         if _finite(kp):
             falls = _finite(kf) and kf < kp - 1e-6
@@ -477,7 +481,8 @@ def claims(data: ReportData) -> list[dict[str, Any]]:
             frac = float(np.mean(np.nan_to_num(v, nan=-1.0) > 0))
             add("Lyapunov stability", "V is non-increasing (V̇ ≤ 0), so s and k − k* stay bounded",
                 f"V̇ > 0 at {100 * frac:.1f} % of the samples", "pass" if frac == 0 else "fail")
-        solve = [r.timing.get("mpc_solve_us") for r in data.runs["hybrid"] if r.timing.get("mpc_solve_us")]
+        solve = [r.timing.get("mpc_solve_us") for r in data.runs["hybrid"]
+                 if r.status == "ok" and r.timing.get("mpc_solve_us")]
         if solve:
             worst = max(s["max"] for s in solve)
             p99 = max(s.get("p99", s["max"]) for s in solve)
@@ -488,9 +493,9 @@ def claims(data: ReportData) -> list[dict[str, Any]]:
                 f"median {fmt(med)} µs, p99 {fmt(p99)} µs, worst {fmt(worst)} µs (worst seed) on the machine "
                 "that ran these results (wall-clock times: they vary with the machine's load)",
                 "pass" if worst < 10_000 else ("warn" if p99 < 10_000 else "fail"))
-    if data.runs:
+    ctrl = "hybrid" if "hybrid" in data.runs else data.controllers[0]
+    if data.runs and data.first_run(ctrl).status == "ok":
         t, r, _ = _reference_rate(data)
-        ctrl = "hybrid" if "hybrid" in data.runs else data.controllers[0]
         tr = data.first_run(ctrl).trajectory
         half = tr["t"] >= 0.5 * _T(data)
         if half.any():

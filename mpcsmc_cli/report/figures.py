@@ -122,6 +122,9 @@ def _time_axes(axes, T: float) -> None:
 
 
 def _T(data) -> float:
+    """The run's duration T: the time axis of every time plot (also when a run diverged early)."""
+    if data.scenario is not None:
+        return float(data.scenario.simulation.T)
     return max(float(r.trajectory["t"][-1]) + _Ts(data) for rs in data.runs.values() for r in rs[:1])
 
 
