@@ -227,7 +227,14 @@ CASES: list[Case] = [
 
 # Cases expected to fail, by id -> reason (strict: an XPASS fails and the entry must go).
 # (report --from DIR --baseline nosuch was ignored with exit 0; fixed in ee32ea8.)
-XFAIL: dict[str, str] = {}
+XFAIL: dict[str, str] = {
+    "report-from-corrupt-trajectory": "report/: the error names its temporary copy (.DIR.tmp-*/data) "
+                                      "instead of the --from folder the user gave",
+    "report-from-rows-not-a-list": "report/: comparison.json with \"rows\": 5 is a TypeError traceback (exit 1)",
+}
+CASES.append(Case("report-from-corrupt-trajectory", ("report", "--from", "corrupt_traj", "--no-pdf"),
+                  ("corrupt_traj", "trajectory.csv")))
+CASES.append(Case("report-from-rows-not-a-list", ("report", "--from", "bad_rows", "--no-pdf"), ("bad_rows", "rows")))
 CASES.append(Case("report-from-unknown-baseline", ("report", "--from", "saved_run", "--baseline", "nosuch", "--no-pdf"),
                   ("--baseline", "'nosuch'")))
 
@@ -241,7 +248,7 @@ FOLDER_FILES: dict[str, str] = {
     "corrupt_compare/comparison.json": "{\n",
     "corrupt_compare/runs/.keep": "",
 }
-TOP_LEVEL_MADE = set(FILES) | {"a_file", "saved_run"} | {p.split("/")[0] for p in FOLDER_FILES}
+TOP_LEVEL_MADE = set(FILES) | {"a_file", "saved_run", "saved_compare", "corrupt_traj", "bad_rows"} | {p.split("/")[0] for p in FOLDER_FILES}
 
 
 def _write_files(root: Path) -> None:
@@ -263,8 +270,20 @@ def _save_a_run(root: Path) -> None:
     from mpcsmc_cli.scenario import load_scenario
     from mpcsmc_cli.simulation import simulate
 
+    import json
+    import shutil
+
     sc = load_scenario("paper", ["simulation.T=0.05"])
     save_result(simulate(sc, "pid"), root / "saved_run")
+    shutil.copytree(root / "saved_run", root / "corrupt_traj")
+    (root / "corrupt_traj" / "trajectory.csv").write_text("t,r\n")  # columns missing
+    proc = run_cli(["compare", "paper", "--controllers", "pid", "--seeds", "1", "--no-bound",
+                    "--set", "simulation.T=0.05", "--out", "saved_compare"], root)
+    assert proc.returncode == 0, proc.stderr
+    shutil.copytree(root / "saved_compare", root / "bad_rows")
+    payload = json.loads((root / "bad_rows" / "comparison.json").read_text())
+    payload["rows"] = 5
+    (root / "bad_rows" / "comparison.json").write_text(json.dumps(payload))
 
 
 def run_cli(args, cwd: Path, timeout: float = TIMEOUT_S) -> subprocess.CompletedProcess:
