@@ -100,9 +100,21 @@ def figure_svg(fig, fig_id: str) -> str:
     return text
 
 
+def _styled(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Run a figure function inside the report's style (rc_context: the global rcParams stay untouched)."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        plt = _plt()
+        with plt.rc_context(STYLE):
+            return fn(*args, **kwargs)
+
+    return wrapper
+
+
 def _new(rows: int = 1, height: float = 2.8, sharex: bool = True, **kw):
     plt = _plt()
-    plt.rcParams.update(STYLE)
     fig, axes = plt.subplots(rows, 1, figsize=(WIDTH, height), sharex=sharex, squeeze=False, layout="constrained", **kw)
     return fig, list(axes[:, 0])
 
@@ -151,6 +163,7 @@ def _u_max(data) -> float | None:
 # ---------------------------------------------------------------------------
 
 
+@_styled
 def tracking_figure(data, analysis=None) -> Figure:
     fig, (ax,) = _new(1, 3.0)
     first = next(iter(data.runs.values()))[0].trajectory
@@ -170,6 +183,7 @@ def tracking_figure(data, analysis=None) -> Figure:
                   + "." + _seed_note(data), figure_svg(fig, "tracking"))
 
 
+@_styled
 def error_figure(data, analysis=None) -> Figure:
     fig, (ax,) = _new(1, 2.8)
     for ctrl in data.controllers:
@@ -184,6 +198,7 @@ def error_figure(data, analysis=None) -> Figure:
                   "steady-state error below 0.5 rad." + _seed_note(data), figure_svg(fig, "error"))
 
 
+@_styled
 def control_figure(data, analysis=None) -> Figure:
     fig, (ax,) = _new(1, 2.8)
     for ctrl in data.controllers:
@@ -206,6 +221,7 @@ def control_figure(data, analysis=None) -> Figure:
                   figure_svg(fig, "control"))
 
 
+@_styled
 def hybrid_split_figure(data, analysis=None) -> Figure | None:
     run = data.first_run("hybrid")
     if run is None:
@@ -238,6 +254,7 @@ def _smc_controllers(data) -> list[str]:
     return out
 
 
+@_styled
 def gain_figure(data, analysis=None) -> Figure | None:
     ctrls = _smc_controllers(data)
     if not ctrls:
@@ -259,6 +276,7 @@ def gain_figure(data, analysis=None) -> Figure | None:
                   "and falls again." + _seed_note(data), figure_svg(fig, "gain"))
 
 
+@_styled
 def sliding_figure(data, analysis=None) -> Figure | None:
     ctrls = _smc_controllers(data)
     if not ctrls:
@@ -303,6 +321,7 @@ def _shade(ax, t: np.ndarray, mask: np.ndarray, dt: float, color: str, alpha: fl
     ax.fill_between(xs, 0, ys, color=color, alpha=alpha, lw=0, transform=ax.get_xaxis_transform(), label=label)
 
 
+@_styled
 def lyapunov_figure(data, analysis=None) -> Figure | None:
     ctrls = [c for c in _smc_controllers(data) if np.isfinite(data.first_run(c).trajectory["V"]).any()]
     if not ctrls:
@@ -350,9 +369,9 @@ def reference_rate(data) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return t, r, rd
 
 
+@_styled
 def phase_figure(data, analysis=None) -> Figure:
     plt = _plt()
-    plt.rcParams.update(STYLE)
     fig, ax = plt.subplots(figsize=(WIDTH, 4.0), layout="constrained")
     _, r, rd = reference_rate(data)
     ax.plot(r, rd, color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference orbit (r, ṙ)")
@@ -376,12 +395,12 @@ def phase_figure(data, analysis=None) -> Figure:
 BAR_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u")
 
 
+@_styled
 def metric_bars_figure(data, analysis=None, paper: dict | None = None) -> Figure:
     from mpcsmc_cli.metrics import METRIC_LABELS
     from mpcsmc_cli.report.data import ci_halfwidth, row_metrics
 
     plt = _plt()
-    plt.rcParams.update(STYLE)
     fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 4.4), layout="constrained")
     ctrls = data.controllers
     x = np.arange(len(ctrls))
@@ -427,6 +446,7 @@ def metric_bars_figure(data, analysis=None, paper: dict | None = None) -> Figure
 # ---------------------------------------------------------------------------
 
 
+@_styled
 def bode_figure(data, analysis=None) -> Figure | None:
     bode = (analysis or {}).get("bode") or {}
     curves = {k: v for k, v in bode.items() if isinstance(v, dict) and v.get("omega")}
@@ -489,6 +509,7 @@ def _is_discrete(name: str, analysis: dict) -> bool:
     return True
 
 
+@_styled
 def pole_figure(data, analysis=None) -> Figure | None:
     poles = (analysis or {}).get("poles") or {}
     sets = {k: v for k, v in poles.items() if isinstance(v, list) and v and isinstance(v[0], (list, tuple))}
@@ -497,7 +518,6 @@ def pole_figure(data, analysis=None) -> Figure | None:
     cont = {k: v for k, v in sets.items() if not _is_discrete(k, analysis)}
     disc = {k: v for k, v in sets.items() if _is_discrete(k, analysis)}
     plt = _plt()
-    plt.rcParams.update(STYLE)
     ncols = (1 if cont else 0) + (1 if disc else 0)
     fig, axes = plt.subplots(1, ncols, figsize=(WIDTH, 3.4), squeeze=False, layout="constrained")
     axes = list(axes[0])
@@ -535,6 +555,7 @@ def pole_figure(data, analysis=None) -> Figure | None:
                   "imaginary axis, stable discrete-time ones inside the unit circle.", figure_svg(fig, "poles"))
 
 
+@_styled
 def feasibility_figure(data, analysis=None) -> Figure | None:
     feas = (analysis or {}).get("feasibility") or {}
     if not (feas.get("t") and feas.get("u_required")):
