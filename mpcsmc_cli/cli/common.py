@@ -44,6 +44,11 @@ def handle_errors(fn: Callable) -> Callable:
         except KeyboardInterrupt:
             print("mpcsmc: interrupted; no output written", file=sys.stderr)
             raise typer.Exit(130) from None
+        except OSError as exc:
+            # the environment, not the input: a full disk, an unwritable --out or stdout (exit 1)
+            where = exc.filename if exc.filename is not None else "output"
+            print(f"mpcsmc: error: {where}: {exc.strerror or exc} ({exc.__class__.__name__})", file=sys.stderr)
+            raise typer.Exit(1) from None
         except MemoryError as exc:
             # e.g. simulation.T = 1e12: numpy cannot allocate the trajectory; the input is too large
             detail = " ".join(str(exc).split()) or "MemoryError"
