@@ -67,8 +67,8 @@ def test_report_folder_holds_html_pdf_figures_and_the_data(made):
     for p in svgs:  # each a well-formed standalone SVG whose labels are <text>, not glyph paths
         root = ET.fromstring(p.read_bytes())
         assert root.tag == "{http://www.w3.org/2000/svg}svg", p
-        assert root.iter("{http://www.w3.org/2000/svg}text") is not None
         assert any(True for _ in root.iter("{http://www.w3.org/2000/svg}text")), p
+        assert "DejaVuSans-" not in p.read_text(encoding="utf-8")  # no glyph outlines (svg.fonttype = 'path')
     data = out / "data"
     payload = json.loads((data / "comparison.json").read_text())
     assert payload["baseline"] == "pid" and payload["seeds"] == [0, 1]
