@@ -344,3 +344,19 @@ def test_report_flags_diverged_runs(tmp_path):
     text = _report_text(tmp_path, ["--set", "simulation.divergence_bound=1"])
     assert "diverged" in text and "samples kept" in text
     assert "hybrid seed 0" in text
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+@pytest.mark.parametrize("args", [
+    ["simulate", "paper", "-c", "pid", "--set", "simulation.T=0.1", "--json"],
+    ["simulate", "paper", "-c", "pid", "--set", "simulation.T=0.1"],
+    ["compare", "paper", "--seeds", "1", "--no-bound", "--controllers", "pid", "--set", "simulation.T=0.1"],
+], ids=["simulate-json", "simulate-table", "compare-table"])
+def test_a_full_disk_on_stdout_is_one_line_not_a_traceback(args, tmp_path):
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], cwd=tmp_path, stdout=full,
+                              stderr=subprocess.PIPE, text=True, timeout=120)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 1, proc.stderr  # the environment failed, not the input (2)
+    assert len(lines) == 1 and "No space left on device" in lines[0], lines
+    assert "Traceback" not in proc.stderr
