@@ -22,10 +22,15 @@ Progress = Callable[[str, int, int], None]
 
 
 def default_report_dir(scenario_name: str, now: datetime | None = None, base: Path = Path("reports")) -> Path:
-    """``reports/<scenario>-<UTC timestamp>/`` relative to the current folder."""
+    """``reports/<scenario>-<UTC timestamp>/`` relative to the current folder (``-2``, ``-3`` if taken)."""
     now = now or datetime.now(timezone.utc)
     safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in scenario_name) or "scenario"
-    return base / f"{safe}-{now.strftime('%Y%m%d-%H%M%S')}"
+    dest = base / f"{safe}-{now.strftime('%Y%m%d-%H%M%S')}"
+    n = 2
+    while dest.exists():  # two reports in the same second never share a folder
+        dest = base / f"{safe}-{now.strftime('%Y%m%d-%H%M%S')}-{n}"
+        n += 1
+    return dest
 
 
 def peek_scenario_name(folder: Path) -> str:
