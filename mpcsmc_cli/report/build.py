@@ -235,9 +235,10 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
                 if progress is not None:
                     progress("simulate", int(done), int(total))
 
+            # the analysis' bound is used as is (not computed twice; None if the analysis could not make it)
             bound = (analysis or {}).get("bound")
             payload = comparison.run_comparison(scenario, ctrls, baseline, seeds, jobs=jobs, overrides=list(overrides),
-                                                progress=cmp_progress, with_bound=bound is None, bound=bound)
+                                                progress=cmp_progress, with_bound=analysis is None, bound=bound)
             comparison.save_comparison(payload, getattr(payload, "results", None), data_dir, analysis=analysis,
                                        argv=command)
         else:
