@@ -89,11 +89,11 @@ def figure_svg(fig, fig_id: str) -> str:
     head = text[:head_end]
     head = re.sub(r'\s(width|height)="[^"]*"', "", head, count=2)
     head = re.sub(r'\sxmlns(:\w+)?="[^"]*"', "", head)  # implied for <svg> inside HTML
-    head += f' class="figure-svg" id="svg-{fig_id}" role="img"'
+    head += f' class="figure-svg" id="svg-{fig_id}" role="img" aria-labelledby="title-{fig_id}"'
     text = head + text[head_end:]
     text = re.sub(r"<metadata>.*?</metadata>\s*", "", text, flags=re.DOTALL)
     # ids inside are prefixed, so figures with equal geometry never share a clip path
-    text = re.sub(r'id="([^"]+)"', lambda m: f'id="{fig_id}-{m.group(1)}"' if not m.group(1).startswith("svg-") else m.group(0), text)
+    text = re.sub(r'id="([^"]+)"', lambda m: m.group(0) if m.group(1).startswith(("svg-", "title-")) else f'id="{fig_id}-{m.group(1)}"', text)
     text = re.sub(r'url\(#([^)]+)\)', lambda m: f"url(#{fig_id}-{m.group(1)})", text)
     text = re.sub(r'xlink:href="#([^"]+)"', lambda m: f'xlink:href="#{fig_id}-{m.group(1)}"', text)
     text = re.sub(r'(?<![:\w])href="#([^"]+)"', lambda m: f'href="#{fig_id}-{m.group(1)}"', text)
