@@ -93,6 +93,11 @@ def test_html_is_self_contained_with_inline_figures(made):
     assert not re.search(r"""(?:src|href)\s*=\s*["'](?!#)""", html, re.I)
     assert not re.search(r"url\(\s*['\"]?(?!#)", html)
     assert "http://" not in html and "https://" not in html
+    # one document: ids unique across all inline figures, every internal reference resolves
+    ids = re.findall(r'\sid="([^"]+)"', html)
+    assert len(ids) == len(set(ids))
+    refs = set(re.findall(r"url\(#([^)]+)\)", html)) | set(re.findall(r'href="#([^"]+)"', html))
+    assert refs and refs <= set(ids)
 
 
 def test_html_mentions_what_a_review_asks_for(made):
