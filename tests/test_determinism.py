@@ -70,3 +70,25 @@ def test_compare_serial_and_parallel_write_identical_runs(tmp_path):
     # a compare run is the same closed loop as simulate with that seed
     single = (tmp_path / "single" / "trajectory.csv").read_bytes()
     assert serial["runs/hybrid/seed-5/trajectory.csv"] == single
+
+
+def test_a_saved_run_loads_back_bit_for_bit(tmp_path):
+    """Reports read saved results: what is loaded is exactly what was computed (%.17g round-trips
+    every double; NaN where a column does not apply stays NaN)."""
+    import numpy as np
+
+    from mpcsmc_cli.results import TRAJECTORY_COLUMNS, load_result, save_result
+    from mpcsmc_cli.scenario import load_scenario
+    from mpcsmc_cli.simulation import simulate
+
+    sc = load_scenario("paper", ["simulation.T=0.3", "mpc.fail_every=4"])
+    for controller in ("hybrid", "pid"):
+        res = simulate(sc, controller, seed=7)
+        back = load_result(save_result(res, tmp_path / controller))
+        for col in TRAJECTORY_COLUMNS:
+            a, b = np.asarray(res.trajectory[col], dtype=float), back.trajectory[col]
+            assert a.shape == b.shape and np.array_equal(a, b, equal_nan=True), (controller, col)
+        assert back.metrics.keys() == res.metrics.keys()
+        for name, value in res.metrics.items():
+            assert np.array_equal(value, back.metrics[name], equal_nan=True), (controller, name)
+        assert (back.status, back.seed, back.controller) == (res.status, 7, controller)
