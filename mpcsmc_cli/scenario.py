@@ -112,7 +112,7 @@ class SimulationParams:
 
 @dataclass(frozen=True)
 class MPCParams:
-    Np: int = _i(20, "prediction horizon", ge=1)
+    Np: int = _i(20, "prediction horizon", ge=1, le=10_000)
     Nc: int = _i(10, "control horizon (moves); the last is held to Np", ge=1)
     Q: tuple[float, ...] = _v((100.0, 10.0, 1.0), "diagonal weight of [theta, omega, i]", length=3, ge=0)
     R: float = _f(0.1, "weight of u^2", gt=0)
@@ -240,8 +240,8 @@ def _check_value(src: str, key: str, value: Any, spec: Spec) -> Any:
         check_range(float(value))
         return float(value)
     if spec.kind == "int":
-        if isinstance(value, float) and value.is_integer():
-            value = int(value)
+        if isinstance(value, float) and value.is_integer() and abs(value) <= 2**53:
+            value = int(value)  # 20.0 -> 20; 1e300 stays a float (and is refused, shown as written)
         if not isinstance(value, int) or isinstance(value, bool):
             bad("must be an integer")
         check_range(value)
@@ -277,6 +277,10 @@ def _build_section(src: str, name: str, raw: Mapping[str, Any]) -> Any:
     return cls(**kwargs)
 
 
+#: Most samples N = T/Ts one run may have (10^7: 28 h at the paper's Ts; ~1 GB of trajectory).
+MAX_SAMPLES = 10_000_000
+
+
 def _cross_checks(src: str, sc: Scenario) -> None:
     sim, mpc, smc = sc.simulation, sc.mpc, sc.smc
     if sim.T < sim.Ts:
@@ -284,6 +288,9 @@ def _cross_checks(src: str, sc: Scenario) -> None:
     n = sim.T / sim.Ts
     if abs(n - round(n)) > 1e-9 * max(1.0, n):
         raise InputError(src, "simulation.T", sim.T, f"T/Ts = {n:.6g} must be an integer (Ts = {sim.Ts:g})")
+    if n > MAX_SAMPLES:  # beyond it the arrays alone need gigabytes (or numpy refuses the size)
+        raise InputError(src, "simulation.T", sim.T,
+                         f"T/Ts = {n:.6g} samples (Ts = {sim.Ts:g}); at most {MAX_SAMPLES:.0e} per run")
     if any(abs(v) > sim.divergence_bound for v in sim.x0):
         raise InputError(src, "simulation.x0", list(sim.x0),
                          f"must lie within simulation.divergence_bound = {sim.divergence_bound:g}")
