@@ -213,9 +213,6 @@ def test_a_cost_that_tracks_nothing_is_rejected_by_the_loader():
 
 
 
-@pytest.mark.xfail(strict=True, reason="mpc.py FastCondensedQP: np.concatenate of an empty list when no state "
-                   "row is weighted (ValueError in MPCCore.__init__, even with solver = 'cvxpy'); the loader "
-                   "now rejects such an mpc.Q, but the core should still build")
 def test_mpc_core_builds_when_no_state_is_weighted():
     """With W = 0 the cost is R Σ u² alone, so the optimal moves are U = 0 (analytic)."""
     from mpcsmc_cli.controllers.mpc import MPCCore

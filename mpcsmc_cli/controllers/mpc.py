@@ -195,8 +195,9 @@ class FastCondensedQP:
             row = np.where(idx < Np, 3 + c, np.where(idx == Np, 0, 6 + c))
             flat_G.append(row * self.ncol + col)
             flat_F.append(c * self.ncol + np.arange(1, Np + 1))
-        self.flat_G = np.concatenate(flat_G)
-        self.flat_F = np.concatenate(flat_F)
+        # no weighted row (Q = 0): G and F are empty and the cost is R Σ u² alone
+        self.flat_G = np.concatenate(flat_G) if flat_G else np.zeros(0, dtype=np.intp)
+        self.flat_F = np.concatenate(flat_F) if flat_F else np.zeros(0, dtype=np.intp)
 
     def scaled_targets(self, targets: np.ndarray) -> np.ndarray:
         """√(2w)-scaled targets of the weighted rows, shape (len(rows), n), for :meth:`build`."""
