@@ -178,8 +178,12 @@ CASES: list[Case] = [
     Case("unknown-command", ("simulat",), ("simulat",), out=False),
     Case("out-parent-is-a-file", sim("paper", "--out", "a_file/run"), ("a_file/run", "cannot create"), out=False),
     Case("out-is-the-current-folder", sim("paper", "--out", "."), (".", "current folder"), out=False),
-    Case("run-too-large-for-memory", sim("paper", "-c", "pid", "--set", "simulation.T=1e12"),
-         ("out of memory", "simulation.T")),
+    Case("too-many-samples", sim("paper", "-c", "pid", "--set", "simulation.T=1e12"),
+         ("--set", "simulation.T = 1000000000000.0", "at most")),
+    Case("Ts-tiny-too-many-samples", sim("paper", "--set", "simulation.Ts=1e-300"),
+         ("--set", "simulation.T = 10.0", "1e+301 samples")),
+    Case("Np-too-large", sim("paper", "--set", "mpc.Np=10001"), ("--set", "mpc.Np = 10001", "<= 10000")),
+    Case("Np-huge-float", sim("paper", "--set", "mpc.Np=1e300"), ("--set", "mpc.Np = 1e+300", "integer")),
     # --- compare ----------------------------------------------------------------------------
     Case("compare-syntax-error", ("compare", "syntax.toml"), ("syntax.toml", "TOML syntax error")),
     Case("compare-negative-J", ("compare", "negative_J.toml"), ("negative_J.toml", "plant.J = -0.01")),
@@ -196,8 +200,8 @@ CASES: list[Case] = [
     Case("compare-seed-list-negative", ("compare", "paper", "--seed-list", "1,-1"), ("--seed-list", "-1", ">= 0")),
     Case("compare-seeds-and-list", ("compare", "paper", "--seeds", "2", "--seed-list", "1"), ("--seeds", "not both")),
     Case("compare-jobs-zero", ("compare", "paper", "--jobs", "0"), ("--jobs", "0", ">= 1")),
-    Case("compare-too-large-for-memory", ("compare", "paper", "--seeds", "1", "--set", "simulation.T=1e12"),
-         ("out of memory",)),
+    Case("compare-too-many-samples", ("compare", "paper", "--seeds", "1", "--set", "simulation.T=1e12"),
+         ("simulation.T = 1000000000000.0", "at most")),
     Case("compare-ref-csv-nonmonotonic", ("compare", "ref_nonmono.toml"), ("ref_nonmono.toml", "must increase")),
     # --- analyze (prints only; no --out) ------------------------------------------------------
     Case("analyze-umax-nan", ("analyze", "umax_nan.toml"), ("umax_nan.toml", "actuator.u_max = nan"), out=False),
@@ -444,3 +448,29 @@ def test_out_replaces_an_earlier_run(tmp_path):
     import json
 
     assert json.loads((tmp_path / "run" / "metrics.json").read_text())["seed"] == 2
+
+
+# ---------------------------------------------------------------------------
+# handle_errors: the last line of defence, in process
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("exc,code,fragment", [
+    (MemoryError("Unable to allocate 728. TiB"), 2, "out of memory (Unable to allocate 728. TiB)"),
+    (OSError(28, "No space left on device", "DIR/trajectory.csv"), 1, "DIR/trajectory.csv: No space left on device"),
+    (KeyboardInterrupt(), 130, "interrupted"),
+])
+def test_handle_errors_turns_environment_failures_into_one_line(exc, code, fragment, capsys):
+    import typer
+
+    from mpcsmc_cli.cli.common import handle_errors
+
+    @handle_errors
+    def command():
+        raise exc
+
+    with pytest.raises(typer.Exit) as info:
+        command()
+    assert info.value.exit_code == code
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and fragment in err, err
