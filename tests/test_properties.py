@@ -212,9 +212,9 @@ def test_a_cost_that_tracks_nothing_is_rejected_by_the_loader():
             scenario_from_dict({"mpc": {"Q": q, "tracking": tracking}})
 
 
-
 def test_mpc_core_builds_when_no_state_is_weighted():
-    """With W = 0 the cost is R Σ u² alone, so the optimal moves are U = 0 (analytic)."""
+    """With W = 0 the cost is R Σ u² alone, so the optimal moves are U = 0 (analytic). The loader
+    refuses such a cost (it tracks nothing), but the core must still build (fixed in 8c48f9d)."""
     from mpcsmc_cli.controllers.mpc import MPCCore
     from mpcsmc_cli.reference import sample_reference
 
