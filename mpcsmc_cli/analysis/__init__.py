@@ -31,6 +31,7 @@ import numpy as np
 
 from mpcsmc_cli.analysis.bound import euler_rollout, preview_optimal_bound
 from mpcsmc_cli.analysis.feasibility import feasibility, flatness_inputs
+from mpcsmc_cli.results import json_safe
 from mpcsmc_cli.scenario import Scenario
 
 SHORT_SIM_T = 2.0
@@ -42,22 +43,6 @@ def pairs(z) -> list[list[float]]:
     return [[float(np.real(v)), float(np.imag(v))] for v in np.asarray(z, dtype=complex).ravel()]
 
 
-def json_safe(obj):
-    """Arrays to lists, numpy scalars to floats, non-finite floats to None (recursively)."""
-    if isinstance(obj, dict):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return json_safe(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    return obj
 
 
 def _model_summary(m: dict, omega: float) -> dict:

@@ -319,7 +319,6 @@ def _primal_active_set(H: np.ndarray, g: np.ndarray, bound: float, x: np.ndarray
     the current working set or adds a blocking bound; a bound whose multiplier
     has the wrong sign is dropped only at such a minimiser.
     """
-    n = len(g)
     state = np.where(x >= bound, 1.0, np.where(x <= -bound, -1.0, 0.0))
     for it in range(1, max_iter + 1):
         free = state == 0.0

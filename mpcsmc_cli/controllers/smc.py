@@ -57,7 +57,7 @@ def sliding_derivative(x, u, d, r, rd, rdd, rddd, smc: SMCParams, p: PlantParams
     Uses the applied u and the actual disturbance d of each sample, so it is the
     derivative of the recorded s signal along the continuous-time trajectory.
     """
-    theta, omega, current = x[0], x[1], x[2]
+    omega, current = x[1], x[2]
     l1, l2, l3 = smc.lam
     omega_dot = (p.K * current - p.b * omega - friction(omega, p) + d) / p.J
     current_dot = (u - p.R * current - p.K * omega) / p.L
