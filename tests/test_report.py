@@ -370,7 +370,8 @@ def test_interrupt_leaves_nothing(made, tmp_path, monkeypatch):
     from mpcsmc_cli.report import build, render
 
     def interrupted(data, progress=None):
-        (Path(data.source).parent / "figures").mkdir()  # something half-written
+        # by now the data are half copied into the temporary report folder
+        assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".rep.tmp-")]
         raise KeyboardInterrupt
 
     monkeypatch.setattr(render, "make_figures", interrupted)
@@ -459,3 +460,35 @@ def test_diverged_runs_are_reported_not_hidden(tmp_path, monkeypatch):
     check = re.search(r"<td>every run completed</td><td class=\"status (\w+)\">", html)
     assert check is not None and check.group(1) == "fail"
     assert "every hybrid run diverged" in html
+
+
+@pytest.mark.parametrize("file, change, expect", [
+    ("comparison.json", lambda p: p.update(rows=5), "comparison.json: rows: must be a JSON list"),
+    ("comparison.json", lambda p: p["rows"][0]["metrics"].update(ISE=[1, 2]), "rows[0].metrics.ISE"),
+    ("analysis.json", lambda a: a["poles"].update(plant_rest=[[1.0, "x"]]), "analysis.json: poles.plant_rest"),
+    ("analysis.json", lambda a: a.update(bode=[]), "analysis.json: bode: must be a JSON dict"),
+    ("analysis.json", lambda a: a["feasibility"].update(u_required="high"), "feasibility.u_required"),
+])
+def test_malformed_saved_json_is_one_input_error_naming_the_key(made, tmp_path, file, change, expect):
+    from mpcsmc_cli.report import report_from_folder
+
+    data = tmp_path / "saved"
+    shutil.copytree(made["out"] / "data", data)
+    obj = json.loads((data / file).read_text())
+    change(obj)
+    (data / file).write_text(json.dumps(obj))
+    with pytest.raises(InputError) as err:
+        report_from_folder(data, tmp_path / "rep", pdf=False)
+    assert expect in err.value.one_line() and str(data) in err.value.one_line()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["saved"]  # nothing written, no temporary copy
+
+
+def test_corrupt_trajectory_names_the_file_the_user_gave(made, tmp_path):
+    data = tmp_path / "saved"
+    shutil.copytree(made["out"] / "data", data)
+    (data / "runs" / "pid" / "seed-1" / "trajectory.csv").write_text("t,r\n0,0\n")
+    proc = run_cli(["report", "--from", "saved", "--no-pdf", "--out", "rep"], tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == ("mpcsmc: error: saved/runs/pid/seed-1/trajectory.csv: not a saved trajectory: "
+                                   "columns theta, omega, current, e, u, u_mpc, u_smc, s, k, V, V_dot, d missing")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["saved"]

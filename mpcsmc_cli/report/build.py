@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from mpcsmc_cli.errors import InputError
-from mpcsmc_cli.report.render import RenderedReport, render_report
+from mpcsmc_cli.report.data import load_report_data
+from mpcsmc_cli.report.render import RenderedReport, render_loaded, render_report
 from mpcsmc_cli.results import atomic_folder
 
 Progress = Callable[[str, int, int], None]
@@ -133,10 +134,12 @@ def report_from_folder(source: Path, dest: Path, *, pdf: bool = True, progress: 
         raise InputError("--from", "DIR", str(source), "no such results folder")
     dest = Path(dest)
     check_report_dest(dest, source)
+    # read (and check) the folder the user named, so an error names its files, not the copy's
+    data = load_report_data(source)
     with atomic_folder(dest) as tmp:
         _open_permissions(tmp)
         shutil.copytree(source, tmp / "data", ignore=shutil.ignore_patterns(".*.tmp-*"))
-        rendered = render_report(tmp / "data", tmp, pdf=pdf, progress=progress, command=command,
+        rendered = render_loaded(data, tmp, pdf=pdf, progress=progress, command=command,
                                  source_label=f"data/ (a copy of {source})")
     return _moved(rendered, tmp, dest)
 

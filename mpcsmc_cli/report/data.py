@@ -112,13 +112,35 @@ def _seed_of(folder: Path) -> int:
         raise InputError(str(folder), None, None, "run folders must be named seed-<integer>") from None
 
 
+def load_run(folder: Path) -> SimResult:
+    """:func:`mpcsmc_cli.results.load_result`, with the trajectory's header checked first.
+
+    A trajectory without the columns the report plots is an InputError that
+    names ``trajectory.csv`` and the missing columns.
+    """
+    from mpcsmc_cli.results import TRAJECTORY_COLUMNS
+
+    path = Path(folder) / "trajectory.csv"
+    if path.is_file():
+        try:
+            with path.open() as fh:
+                header = fh.readline().strip().split(",")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InputError(str(path), None, None, f"cannot read: {exc}") from None
+        missing = [c for c in TRAJECTORY_COLUMNS if c not in header]
+        if missing:
+            raise InputError(str(path), None, None, "not a saved trajectory: columns " + ", ".join(missing)
+                             + " missing")
+    return load_result(folder)
+
+
 def load_runs(runs_dir: Path) -> dict[str, list[SimResult]]:
     """Every ``runs/<controller>/seed-<seed>/`` folder, controllers in report order."""
     runs: dict[str, list[SimResult]] = {}
     for ctrl_dir in sorted(p for p in Path(runs_dir).iterdir() if p.is_dir()):
         seed_dirs = sorted((p for p in ctrl_dir.glob("seed-*") if p.is_dir()), key=_seed_of)
         if seed_dirs:
-            runs[ctrl_dir.name] = [load_result(p) for p in seed_dirs]
+            runs[ctrl_dir.name] = [load_run(p) for p in seed_dirs]
     return {c: runs[c] for c in _order(runs)}
 
 
@@ -131,6 +153,77 @@ def _parse_scenario(text: str, source: str):
         return scenario_from_dict(tomllib.loads(text), source=source, base_dir=str(Path(source).parent))
     except (InputError, tomllib.TOMLDecodeError, ValueError, TypeError, KeyError):
         return None
+
+
+_NUMBER = (int, float)
+
+#: The parts of ``comparison.json`` the report reads, and the JSON type each must have (None allowed).
+COMPARISON_TYPES = {"rows": list, "baseline": str, "seeds": list, "relative": dict, "relative_ci95": dict,
+                    "winners": dict, "flags": list, "bound": dict, "bound_ratio": dict, "paper": dict}
+#: The parts of ``analysis.json`` the report reads, and their JSON types (None allowed).
+ANALYSIS_TYPES = {"sliding_surface": dict, "feasibility": dict, "bound": dict, "margins": dict, "bode": dict,
+                  "poles": dict, "checks": list}
+#: Series inside the analysis that are plotted: (section, key) -> every entry a number or null.
+ANALYSIS_SERIES = (("feasibility", "t"), ("feasibility", "u_required"), ("bound", "t"), ("bound", "theta"))
+
+
+def _bad(path: Path, key: str, reason: str) -> InputError:
+    return InputError(str(path), key, None, reason)
+
+
+def _numbers(values: Any) -> bool:
+    return isinstance(values, list) and all(v is None or (isinstance(v, _NUMBER) and not isinstance(v, bool))
+                                            for v in values)
+
+
+def check_comparison(payload: Any, path: Path) -> dict[str, Any]:
+    """The saved comparison, checked for the structure the report reads (InputError naming the key)."""
+    if not isinstance(payload, dict):
+        raise _bad(path, "comparison", f"must be a JSON object, not {type(payload).__name__}")
+    for key, kind in COMPARISON_TYPES.items():
+        if payload.get(key) is not None and not isinstance(payload[key], kind):
+            raise _bad(path, key, f"must be a JSON {kind.__name__}, not {type(payload[key]).__name__}")
+    for i, row in enumerate(payload.get("rows") or []):
+        if not isinstance(row, dict) or not isinstance(row.get("controller"), str) \
+                or not isinstance(row.get("metrics"), dict):
+            raise _bad(path, f"rows[{i}]", "each row must be {\"controller\": name, \"metrics\": {...}}")
+        for name, m in row["metrics"].items():
+            if not isinstance(m, dict) or not (m.get("mean") is None or isinstance(m.get("mean"), _NUMBER)):
+                raise _bad(path, f"rows[{i}].metrics.{name}", "must be {\"mean\": number|null, \"ci95\": ..., \"values\": [...]}")
+            ci = m.get("ci95")
+            if not (ci is None or isinstance(ci, _NUMBER) or _numbers(ci)):
+                raise _bad(path, f"rows[{i}].metrics.{name}.ci95", "must be null, a number or [lo, hi]")
+    for key in ("relative", "relative_ci95", "winners", "bound_ratio"):
+        for ctrl, v in (payload.get(key) or {}).items():
+            if key == "winners":
+                if not (isinstance(v, list) and all(isinstance(c, str) for c in v)):
+                    raise _bad(path, f"winners.{ctrl}", "must be a list of controller names")
+            elif not (v is None or isinstance(v, dict)):
+                raise _bad(path, f"{key}.{ctrl}", "must be an object of metric values")
+    return payload
+
+
+def check_analysis(analysis: Any, path: Path) -> dict[str, Any]:
+    """The saved analysis, checked for the structure the report reads (InputError naming the key)."""
+    if not isinstance(analysis, dict):
+        raise _bad(path, "analysis", f"must be a JSON object, not {type(analysis).__name__}")
+    for key, kind in ANALYSIS_TYPES.items():
+        if analysis.get(key) is not None and not isinstance(analysis[key], kind):
+            raise _bad(path, key, f"must be a JSON {kind.__name__}, not {type(analysis[key]).__name__}")
+    for section, key in ANALYSIS_SERIES:
+        v = (analysis.get(section) or {}).get(key)
+        if v is not None and not _numbers(v):
+            raise _bad(path, f"{section}.{key}", "must be a list of numbers")
+    for name, curve in (analysis.get("bode") or {}).items():
+        if isinstance(curve, dict) and not all(_numbers(curve.get(k, [])) for k in ("omega", "mag_db", "phase_deg")):
+            raise _bad(path, f"bode.{name}", "omega, mag_db and phase_deg must be lists of numbers")
+    for name, z in (analysis.get("poles") or {}).items():
+        if isinstance(z, list) and not all(_numbers(p) and len(p) == 2 for p in z):
+            raise _bad(path, f"poles.{name}", "must be a list of [re, im] pairs")
+    for i, c in enumerate(analysis.get("checks") or []):
+        if not isinstance(c, dict):
+            raise _bad(path, f"checks[{i}]", "must be {\"name\", \"status\", \"detail\"}")
+    return analysis
 
 
 def load_report_data(folder: Path) -> ReportData:
@@ -152,9 +245,11 @@ def load_report_data(folder: Path) -> ReportData:
         runs = load_runs(folder / "runs")
         if not runs:
             raise InputError(src, None, None, "runs/ holds no runs/<controller>/seed-<seed>/ folders")
-        comparison = _read_json(folder / "comparison.json") if (folder / "comparison.json").is_file() else None
+        comparison = None
+        if (folder / "comparison.json").is_file():
+            comparison = check_comparison(_read_json(folder / "comparison.json"), folder / "comparison.json")
         if (folder / "analysis.json").is_file():
-            analysis = _read_json(folder / "analysis.json")
+            analysis = check_analysis(_read_json(folder / "analysis.json"), folder / "analysis.json")
         toml_path = folder / "scenario.toml"
         scenario_toml = toml_path.read_text() if toml_path.is_file() else ""
         for p in (folder / "provenance.json",):
@@ -162,7 +257,7 @@ def load_report_data(folder: Path) -> ReportData:
                 provenance = _read_json(p)
     elif (folder / "trajectory.csv").is_file() and (folder / "metrics.json").is_file():
         kind = "simulate"
-        result = load_result(folder)
+        result = load_run(folder)
         runs = {result.controller: [result]}
         comparison = None
         scenario_toml = ""

@@ -144,7 +144,13 @@ def render_report(data_dir: Path, out_dir: Path, *, pdf: bool = True, progress: 
     source_label : str, optional
         How the title block names the data (default: ``data_dir``).
     """
-    data = load_report_data(Path(data_dir))
+    return render_loaded(load_report_data(Path(data_dir)), out_dir, pdf=pdf, progress=progress, command=command,
+                         source_label=source_label)
+
+
+def render_loaded(data: ReportData, out_dir: Path, *, pdf: bool = True, progress: Progress | None = None,
+                  command: list[str] | None = None, source_label: str | None = None) -> RenderedReport:
+    """:func:`render_report` for data already loaded with :func:`load_report_data`."""
     out_dir = Path(out_dir)
     figs = make_figures(data, progress)
     fig_dir = out_dir / "figures"
