@@ -220,6 +220,10 @@ def check_analysis(analysis: Any, path: Path) -> dict[str, Any]:
     for name, z in (analysis.get("poles") or {}).items():
         if isinstance(z, list) and not all(_numbers(p) and len(p) == 2 for p in z):
             raise _bad(path, f"poles.{name}", "must be a list of [re, im] pairs")
+    for name, m in (analysis.get("margins") or {}).items():
+        if isinstance(m, dict) and not all(m.get(k) is None or isinstance(m.get(k), _NUMBER)
+                                           for k in ("gm", "pm", "wcg", "wcp")):
+            raise _bad(path, f"margins.{name}", "gm, pm, wcg and wcp must be numbers or null")
     for i, c in enumerate(analysis.get("checks") or []):
         if not isinstance(c, dict):
             raise _bad(path, f"checks[{i}]", "must be {\"name\", \"status\", \"detail\"}")
