@@ -1,5 +1,16 @@
 """The design-review report: load saved results, draw the figures, render HTML and PDF.
 
+A report folder (written atomically; ``reports/<scenario>-<UTC timestamp>/`` by default)::
+
+    report.html      self-contained: CSS inlined, every figure an inline <svg> with text as text
+    report.pdf       the same page printed by WeasyPrint (A4), searchable
+    figures/*.svg    each figure as a standalone SVG file
+    data/            the results it was rendered from: a ``compare --out`` layout
+                     (comparison.json, scenario.toml, analysis.json, provenance.json,
+                     runs/<controller>/seed-<seed>/) or a copy of a ``simulate --out`` run
+
+The page is rendered only from ``data/``: nothing is simulated or analysed while rendering.
+
 ``data``     load a saved ``compare --out`` / ``simulate --out`` folder
 ``figures``  the matplotlib figures as inline SVG
 ``content``  summary, tables, the paper's claims beside ours, the checklist
