@@ -492,3 +492,19 @@ def test_corrupt_trajectory_names_the_file_the_user_gave(made, tmp_path):
     assert proc.stderr.strip() == ("mpcsmc: error: saved/runs/pid/seed-1/trajectory.csv: not a saved trajectory: "
                                    "columns theta, omega, current, e, u, u_mpc, u_smc, s, k, V, V_dot, d missing")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["saved"]
+
+
+def test_long_series_are_thinned_keeping_their_extremes():
+    from mpcsmc_cli.report.figures import MAX_POINTS, envelope_indices
+
+    short = np.sin(np.arange(100.0))
+    assert np.array_equal(envelope_indices(short), np.arange(100))  # few samples: all kept
+    rng = np.random.default_rng(0)
+    y = rng.normal(size=200_000)
+    y[123_457] = 50.0  # one spike
+    y[7] = -40.0
+    idx = envelope_indices(y)
+    assert len(idx) <= MAX_POINTS + 2 and np.all(np.diff(idx) > 0)  # bounded, in time order
+    assert 123_457 in idx and 7 in idx and idx[0] == 0 and idx[-1] == len(y) - 1
+    # the drawn envelope spans the same range as the data (independent: numpy min/max)
+    assert y[idx].max() == y.max() and y[idx].min() == y.min()

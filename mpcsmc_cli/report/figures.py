@@ -113,6 +113,41 @@ def _styled(fn: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
+#: Most samples a time series is drawn with; longer runs keep each bucket's min and max (spikes stay visible).
+MAX_POINTS = 4000
+
+
+def envelope_indices(y: np.ndarray, max_points: int = MAX_POINTS) -> np.ndarray:
+    """Indices that draw ``y`` with at most about ``max_points`` samples, keeping each bucket's extremes.
+
+    Every sample is kept when there are few enough; otherwise the series is
+    cut into ``max_points // 2`` buckets and the first, last, minimum and
+    maximum sample of each is kept (in time order), so peaks and chattering
+    still show in the figure while the SVG stays small.
+    """
+    y = np.asarray(y, dtype=float)
+    n = len(y)
+    if n <= max_points:
+        return np.arange(n)
+    buckets = max(1, max_points // 4)
+    edges = np.linspace(0, n, buckets + 1).astype(int)
+    keep = [0, n - 1]
+    for a, b in zip(edges[:-1], edges[1:]):
+        if b <= a:
+            continue
+        seg = np.nan_to_num(y[a:b], nan=0.0)
+        keep += [a, b - 1, a + int(np.argmin(seg)), a + int(np.argmax(seg))]
+    return np.unique(np.asarray(keep))
+
+
+def _series(ax, t, y, **kw):
+    """``_series(ax, t, y)`` of a time series, thinned by :func:`envelope_indices` for long runs."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    idx = envelope_indices(y)
+    return ax.plot(t[idx], y[idx], **kw)
+
+
 def _new(rows: int = 1, height: float = 2.8, sharex: bool = True, **kw):
     plt = _plt()
     fig, axes = plt.subplots(rows, 1, figsize=(WIDTH, height), sharex=sharex, squeeze=False, layout="constrained", **kw)
@@ -167,13 +202,13 @@ def _u_max(data) -> float | None:
 def tracking_figure(data, analysis=None) -> Figure:
     fig, (ax,) = _new(1, 3.0)
     first = next(iter(data.runs.values()))[0].trajectory
-    ax.plot(first["t"], first["r"], color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference r")
+    _series(ax, first["t"], first["r"], color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference r")
     for ctrl in data.controllers:
         tr = data.first_run(ctrl).trajectory
-        ax.plot(tr["t"], tr["theta"], color=color(ctrl), label=f"θ, {ctrl}")
+        _series(ax, tr["t"], tr["theta"], color=color(ctrl), label=f"θ, {ctrl}")
     bound = (analysis or {}).get("bound") or {}
     if bound.get("t") and bound.get("theta"):
-        ax.plot(bound["t"], bound["theta"], color="#444444", ls=":", lw=1.4, label="θ, preview-optimal bound")
+        _series(ax, bound["t"], bound["theta"], color="#444444", ls=":", lw=1.4, label="θ, preview-optimal bound")
     ax.set_ylabel("angle [rad]")
     _legend(ax, 3)
     _time_axes([ax], _T(data))
@@ -188,7 +223,7 @@ def error_figure(data, analysis=None) -> Figure:
     fig, (ax,) = _new(1, 2.8)
     for ctrl in data.controllers:
         tr = data.first_run(ctrl).trajectory
-        ax.plot(tr["t"], tr["e"], color=color(ctrl), label=ctrl)
+        _series(ax, tr["t"], tr["e"], color=color(ctrl), label=ctrl)
     ax.axhspan(-0.5, 0.5, color="#999999", alpha=0.15, lw=0, label="paper's |e| < 0.5 rad")
     ax.set_ylabel("error e = r − θ [rad]")
     _legend(ax, 3)
@@ -203,7 +238,7 @@ def control_figure(data, analysis=None) -> Figure:
     fig, (ax,) = _new(1, 2.8)
     for ctrl in data.controllers:
         tr = data.first_run(ctrl).trajectory
-        ax.plot(tr["t"], tr["u"], color=color(ctrl), label=ctrl, lw=1.0)
+        _series(ax, tr["t"], tr["u"], color=color(ctrl), label=ctrl, lw=1.0)
     u_max = _u_max(data)
     if u_max is not None:
         for sgn in (1, -1):
@@ -229,9 +264,9 @@ def hybrid_split_figure(data, analysis=None) -> Figure | None:
     tr = run.trajectory
     alpha = data.scenario.hybrid.alpha if data.scenario is not None else None
     fig, (ax,) = _new(1, 2.8)
-    ax.plot(tr["t"], tr["u_mpc"], color="#ff7f0e", lw=1.0, label="u_MPC")
-    ax.plot(tr["t"], tr["u_smc"], color="#2ca02c", lw=1.0, label="u_SMC")
-    ax.plot(tr["t"], tr["u"], color=color("hybrid"), lw=1.4, label="u = sat(α u_MPC + (1 − α) u_SMC)")
+    _series(ax, tr["t"], tr["u_mpc"], color="#ff7f0e", lw=1.0, label="u_MPC")
+    _series(ax, tr["t"], tr["u_smc"], color="#2ca02c", lw=1.0, label="u_SMC")
+    _series(ax, tr["t"], tr["u"], color=color("hybrid"), lw=1.4, label="u = sat(α u_MPC + (1 − α) u_SMC)")
     u_max = _u_max(data)
     if u_max is not None:
         for sgn in (1, -1):
@@ -262,7 +297,7 @@ def gain_figure(data, analysis=None) -> Figure | None:
     fig, (ax,) = _new(1, 2.6)
     for ctrl in ctrls:
         tr = data.first_run(ctrl).trajectory
-        ax.plot(tr["t"], tr["k"], color=color(ctrl), label=f"k, {ctrl}")
+        _series(ax, tr["t"], tr["k"], color=color(ctrl), label=f"k, {ctrl}")
     if data.scenario is not None:
         smc = data.scenario.smc
         ax.axhline(smc.k_max, color=LIMIT_COLOR, ls="--", lw=1.0, label=f"k_max = {smc.k_max:g}")
@@ -286,7 +321,7 @@ def sliding_figure(data, analysis=None) -> Figure | None:
     for ax in axes:
         for ctrl in ctrls:
             tr = data.first_run(ctrl).trajectory
-            ax.plot(tr["t"], tr["s"], color=color(ctrl), lw=1.0, label=f"s, {ctrl}")
+            _series(ax, tr["t"], tr["s"], color=color(ctrl), lw=1.0, label=f"s, {ctrl}")
         if eta is not None:
             ax.axhspan(-eta, eta, color="#9467bd", alpha=0.25, lw=0, label=f"boundary layer ±η = ±{eta:g}")
     unit = " [rad/s²]" if data.scenario is not None and data.scenario.smc.surface == "error-derivatives" else ""
@@ -314,6 +349,15 @@ def _shade(ax, t: np.ndarray, mask: np.ndarray, dt: float, color: str, alpha: fl
     spans = _intervals(t, mask, dt)
     if not spans:
         return
+    # gaps narrower than ~1/2000 of the axis are invisible: merge across them (keeps long runs' SVG small)
+    min_gap = (float(t[-1]) - float(t[0])) / 2000.0 if len(t) > 1 else 0.0
+    merged = [spans[0]]
+    for a, b in spans[1:]:
+        if a - merged[-1][1] < min_gap:
+            merged[-1] = (merged[-1][0], b)
+        else:
+            merged.append((a, b))
+    spans = merged
     xs, ys = [], []
     for a, b in spans:
         xs += [a, a, b, b]
@@ -336,8 +380,8 @@ def lyapunov_figure(data, analysis=None) -> Figure | None:
         _shade(ax, tr["t"], mask, dt, "#fdae61", 0.45, f"V̇ > 0 ({main})" if i == 0 else None)
     for ctrl in ctrls:
         tc = data.first_run(ctrl).trajectory
-        axes[0].plot(tc["t"], tc["V"], color=color(ctrl), label=f"V, {ctrl}")
-    axes[1].plot(tr["t"], vdot, color=color(main), lw=0.7, label=f"V̇, {main}")
+        _series(axes[0], tc["t"], tc["V"], color=color(ctrl), label=f"V, {ctrl}")
+    _series(axes[1], tr["t"], vdot, color=color(main), lw=0.7, label=f"V̇, {main}")
     axes[1].axhline(0.0, color="#000000", lw=0.8)
     axes[1].set_yscale("symlog", linthresh=10.0)
     axes[0].set_ylabel("V = ½s² + (k − k*)²/(2γ)")
@@ -374,11 +418,13 @@ def phase_figure(data, analysis=None) -> Figure:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(WIDTH, 4.0), layout="constrained")
     _, r, rd = reference_rate(data)
-    ax.plot(r, rd, color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference orbit (r, ṙ)")
+    step = max(1, len(r) // MAX_POINTS)
+    ax.plot(r[::step], rd[::step], color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference orbit (r, ṙ)")
     ax.plot(r[:1], rd[:1], marker=">", color=REFERENCE_COLOR, ms=6, ls="none", label="reference at t = 0")
     for ctrl in data.controllers:
         tr = data.first_run(ctrl).trajectory
-        ax.plot(tr["theta"], tr["omega"], color=color(ctrl), lw=1.0, label=ctrl)
+        step = max(1, len(tr["theta"]) // MAX_POINTS)
+        ax.plot(tr["theta"][::step], tr["omega"][::step], color=color(ctrl), lw=1.0, label=ctrl)
         ax.plot(tr["theta"][-1:], tr["omega"][-1:], "o", color=color(ctrl), ms=3.5)
     ax.set_xlabel("angle θ [rad]")
     ax.set_ylabel("speed ω [rad/s]")
@@ -564,7 +610,7 @@ def feasibility_figure(data, analysis=None) -> Figure | None:
     u = np.asarray(feas["u_required"], dtype=float)
     u_max = float(feas.get("u_max") or (_u_max(data) or math.nan))
     fig, (ax,) = _new(1, 2.8)
-    ax.plot(t, u, color="#000000", label="voltage the reference needs (flatness)")
+    _series(ax, t, u, color="#000000", label="voltage the reference needs (flatness)")
     if math.isfinite(u_max):
         ax.fill_between(t, -u_max, u_max, color="#4daf4a", alpha=0.15, lw=0, label="reachable |u| ≤ u_max")
         for sgn in (1, -1):
