@@ -508,3 +508,20 @@ def test_long_series_are_thinned_keeping_their_extremes():
     assert 123_457 in idx and 7 in idx and idx[0] == 0 and idx[-1] == len(y) - 1
     # the drawn envelope spans the same range as the data (independent: numpy min/max)
     assert y[idx].max() == y.max() and y[idx].min() == y.min()
+
+
+def test_hybrid_against_the_baseline_with_a_paired_interval(made):
+    from scipy.special import stdtrit
+
+    out, html = made["out"], made["html"]
+    part = html[html.index("The paper's question"):html.index("Who wins which metric")]
+    h = np.array([_run_metric(out, "hybrid", s, "ISE") for s in (0, 1)])
+    p = np.array([_run_metric(out, "pid", s, "ISE") for s in (0, 1)])
+    rel = 100 * (h.mean() - p.mean()) / p.mean()
+    d = h - p  # seeds pair the runs (same disturbance); t_{0.975, 1} from scipy
+    half = stdtrit(1, 0.975) * d.std(ddof=1) / math.sqrt(2) * 100 / p.mean()
+    lo, hi = rel - half, rel + half
+    row = re.search(r"<td>ISE \[rad² s\]</td>.*?</tr>", part, re.S).group(0)
+    assert f"{rel:+.1f} % [{lo:+.1f}, {hi:+.1f}]" in row
+    verdict = "lower" if hi < 0 else "higher" if lo > 0 else "not distinguishable"
+    assert f">{verdict}</td>" in row

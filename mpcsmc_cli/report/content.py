@@ -200,6 +200,38 @@ def winners(data: ReportData) -> list[dict[str, Any]]:
     return rows
 
 
+def hybrid_vs_baseline(data: ReportData) -> dict[str, Any] | None:
+    """The paper's question: the hybrid against the baseline, per metric, with the paired interval.
+
+    ``verdict`` is "lower" / "higher" when the 95 % interval of the change
+    excludes 0, "not distinguishable" when it contains 0, and "one seed: no
+    interval" without an interval.
+    """
+    from mpcsmc_cli.metrics import METRIC_LABELS
+
+    base = data.baseline
+    if "hybrid" not in data.runs or not base or base == "hybrid" or base not in data.runs:
+        return None
+    rows = []
+    for name in ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u"):
+        rel, ci = relative_interval(data, "hybrid", name)
+        if not _finite(rel):
+            continue
+        if ci is None:
+            verdict = "one seed: no interval"
+        elif ci[1] < 0:
+            verdict = "lower"
+        elif ci[0] > 0:
+            verdict = "higher"
+        else:
+            verdict = "not distinguishable"
+        rows.append({"label": METRIC_LABELS.get(name, name), "hybrid": fmt_mean_ci(_mean(data, "hybrid", name),
+                                                                                      _ci(data, "hybrid", name)),
+                     "baseline": fmt_mean_ci(_mean(data, base, name), _ci(data, base, name)),
+                     "change": fmt_percent(rel, ci), "verdict": verdict})
+    return {"baseline": base, "rows": rows} if rows else None
+
+
 def metric_table(data: ReportData) -> dict[str, Any]:
     """Every controller × metric as mean ± 95 % half-width, plus the change against the baseline."""
     from mpcsmc_cli.metrics import METRIC_LABELS

@@ -91,6 +91,7 @@ def report_context(data: ReportData, figures: list[dict[str, Any]], command: lis
         "title": content.title_block(data, created, command, source_label),
         "authority": content.authority_verdict(data),
         "winners": content.winners(data),
+        "versus": content.hybrid_vs_baseline(data),
         "bound": content.bound_ratios(data),
         "flags": content.flags(data),
         "paper": content.paper_table(data),
