@@ -231,11 +231,9 @@ CASES: list[Case] = [
 
 # Cases expected to fail, by id -> reason (strict: an XPASS fails and the entry must go).
 # (report --from DIR --baseline nosuch was ignored with exit 0; fixed in ee32ea8.)
-XFAIL: dict[str, str] = {
-    "report-from-corrupt-trajectory": "report/: the error names its temporary copy (.DIR.tmp-*/data) "
-                                      "instead of the --from folder the user gave",
-    "report-from-rows-not-a-list": "report/: comparison.json with \"rows\": 5 is a TypeError traceback (exit 1)",
-}
+# (report-from-corrupt-trajectory named the temporary copy, report-from-rows-not-a-list was a
+#  TypeError traceback; both fixed in c0087aa.)
+XFAIL: dict[str, str] = {}
 CASES.append(Case("report-from-corrupt-trajectory", ("report", "--from", "corrupt_traj", "--no-pdf"),
                   ("corrupt_traj", "trajectory.csv")))
 CASES.append(Case("report-from-rows-not-a-list", ("report", "--from", "bad_rows", "--no-pdf"), ("bad_rows", "rows")))
