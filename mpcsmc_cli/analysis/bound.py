@@ -128,22 +128,25 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
     om = cp.Variable(N + 1, name="omega")
     cu = cp.Variable(N + 1, name="current")
     u = cp.Variable(N, name="u")
-    slope = cp.Parameter(N, name="friction_slope", nonneg=True)
-    offset = cp.Parameter(N, name="friction_offset")
-    cons = [
+    tracking = Ts * cp.sum_squares(r - th[:-1])
+    fixed = [
         th[0] == x0[0], om[0] == x0[1], cu[0] == x0[2],
         th[1:] == th[:-1] + Ts * om[:-1],
-        om[1:] == om[:-1] + (Ts / p.J) * (p.K * cu[:-1] - p.b * om[:-1]
-                                          - cp.multiply(slope, om[:-1]) - offset + d),
         cu[1:] == cu[:-1] + (Ts / p.L) * (u - p.R * cu[:-1] - p.K * om[:-1]),
         cp.abs(u) <= u_max,
     ]
-    # proximal term μ Ts Σ (ω_k − ω̄_k)², switched on only if the iteration stalls (see below);
-    # DPP form: √μ ω − √μ ω̄ with both factors as parameters
-    sqrt_mu = cp.Parameter(nonneg=True, name="sqrt_mu", value=0.0)
-    prox_ref = cp.Parameter(N, name="sqrt_mu_omega_bar")
-    tracking = Ts * cp.sum_squares(r - th[:-1])
-    problem = cp.Problem(cp.Minimize(tracking + Ts * cp.sum_squares(sqrt_mu * om[:-1] - prox_ref)), cons)
+
+    def linearised_problem(slope: np.ndarray, offset: np.ndarray, mu: float, omega_bar: np.ndarray):
+        """The QP with f_nl(ω) ≈ slope ω + offset about ω̄ and the proximal term μ Ts Σ (ω_k − ω̄_k)².
+
+        Rebuilt with constants each iteration rather than as a DPP problem: a
+        length-N parameter multiplying a variable makes CVXPY's parameter
+        tensor O(N²) (27 GB at N = 60 000), while a fresh compile is linear in N.
+        """
+        speed = om[1:] == om[:-1] + (Ts / p.J) * (p.K * cu[:-1] - p.b * om[:-1]
+                                                   - cp.multiply(slope, om[:-1]) - offset + d)
+        cost = tracking if mu == 0.0 else tracking + mu * Ts * cp.sum_squares(om[:-1] - omega_bar)
+        return cp.Problem(cp.Minimize(cost), [*fixed, speed])
 
     # first linearisation trajectory: the motor without input
     omega_bar = euler_rollout(x0, np.zeros(N), d, p, Ts)[:-1, 1]
@@ -158,11 +161,8 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
     it = 0
     for it in range(1, max_iter + 1):
         s_k = friction_slope_at(omega_bar, p)
-        slope.value = s_k
-        offset.value = friction(omega_bar, p) - s_k * omega_bar
-        sqrt_mu.value = np.sqrt(mu)
-        prox_ref.value = np.sqrt(mu) * omega_bar
         t0 = time.perf_counter()
+        problem = linearised_problem(s_k, friction(omega_bar, p) - s_k * omega_bar, mu, omega_bar)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "may be inaccurate": the status says so
             problem.solve(solver=cp.CLARABEL)
