@@ -38,8 +38,44 @@ def _click_exception_types() -> tuple[tuple[type, ...], tuple[type, ...]]:
     return tuple(usage), tuple(aborts)
 
 
+_MAIN_PID: int | None = None
+
+
+def _interrupt_once(signum, frame) -> None:
+    """SIGINT or SIGTERM in the CLI process: raise KeyboardInterrupt once, ignore the rest.
+
+    The first signal stops the command as Ctrl-C does (temporary output removed,
+    exit code 130). Later ones are ignored so that this cleanup completes: a
+    second Ctrl-C, or ``timeout`` (which signals the child and then its whole
+    group), used to interrupt a parallel ``compare`` while it shut its worker
+    pool down and left it hanging at exit. Forked workers inherit the handler
+    and ignore the signal; the parent cancels the queued runs and waits for the
+    running ones.
+    """
+    import os
+    import signal
+
+    if os.getpid() != _MAIN_PID:
+        return
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
 def main() -> None:
-    """Console entry point: one-line errors with exit code 2, no tracebacks for bad input."""
+    """Console entry point: one-line errors with exit code 2, no tracebacks for bad input.
+
+    SIGTERM (``timeout``, a CI runner stopping a job) is handled like Ctrl-C, so the
+    temporary output folder is removed instead of being left behind; see
+    :func:`_interrupt_once`.
+    """
+    import os
+    import signal
+
+    global _MAIN_PID
+    _MAIN_PID = os.getpid()
+    signal.signal(signal.SIGINT, _interrupt_once)
+    signal.signal(signal.SIGTERM, _interrupt_once)
     usage_errors, aborts = _click_exception_types()
     try:
         code = app(standalone_mode=False)
