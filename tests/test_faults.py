@@ -244,10 +244,12 @@ def _group_alive(pgid: int) -> bool:
     return False
 
 
-def interrupt_while_running(args, cwd: Path, ready, settle_s: float = 0.0, timeout: float = 120):
+def interrupt_while_running(args, cwd: Path, ready, settle_s: float = 0.0, timeout: float = 120,
+                            signals=(signal.SIGINT,), gap_s: float = 0.05):
     """Start ``python -m mpcsmc_cli ARGS`` in its own process group, wait until ``ready(proc, cwd)``
-    (polled every 10 ms), then send SIGINT to the group as a terminal's Ctrl-C does (the workers
-    of a parallel compare get it too). Returns (returncode, stderr)."""
+    (polled every 10 ms), then send each of ``signals`` (``gap_s`` apart) to the group as a
+    terminal's Ctrl-C or ``timeout`` does (the workers of a parallel compare get them too).
+    Returns (returncode, stderr)."""
     proc = subprocess.Popen([sys.executable, "-m", "mpcsmc_cli", *args], cwd=cwd, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
@@ -258,7 +260,10 @@ def interrupt_while_running(args, cwd: Path, ready, settle_s: float = 0.0, timeo
             time.sleep(0.01)
         time.sleep(settle_s)
         assert proc.poll() is None, "finished before it could be interrupted"
-        os.killpg(proc.pid, signal.SIGINT)
+        for i, sig in enumerate(signals):
+            if i:
+                time.sleep(gap_s)
+            os.killpg(proc.pid, sig)
         _, err = proc.communicate(timeout=timeout)
         # no worker of the group is left running (orphans would keep writing)
         deadline = time.monotonic() + 10
@@ -303,6 +308,24 @@ def test_ctrl_c_while_compare_writes_its_folder_leaves_nothing(tmp_path):
 def test_ctrl_c_during_compare_runs_leaves_nothing(tmp_path):
     rc, err = interrupt_while_running(["compare", "paper", "--seeds", "20", "--out", "DIR"], tmp_path,
                                       ready=_numpy_loaded, settle_s=0.5)
+    assert_interrupted_cleanly(rc, err, tmp_path)
+
+
+@needs_proc
+@pytest.mark.parametrize("signals", [(signal.SIGINT, signal.SIGINT), (signal.SIGTERM, signal.SIGTERM)],
+                         ids=["ctrl-c-twice", "sigterm-twice-like-timeout"])
+def test_two_signals_during_a_parallel_compare_do_not_hang_it(tmp_path, signals):
+    # the second signal used to land inside the worker-pool shutdown and hang the process at exit
+    rc, err = interrupt_while_running(["compare", "paper", "--seeds", "20", "--jobs", "2", "--out", "DIR"], tmp_path,
+                                      ready=_numpy_loaded, settle_s=0.8, signals=signals, timeout=60)
+    assert_interrupted_cleanly(rc, err, tmp_path)
+
+
+@needs_proc
+def test_sigterm_while_report_renders_leaves_nothing(tmp_path):
+    rc, err = interrupt_while_running(["report", "paper", "--seeds", "2", "--set", "simulation.T=2", "--out", "DIR"],
+                                      tmp_path, ready=_temporary_sibling_exists, settle_s=0.2,
+                                      signals=(signal.SIGTERM,))
     assert_interrupted_cleanly(rc, err, tmp_path)
 
 
