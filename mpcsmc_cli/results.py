@@ -195,11 +195,11 @@ def atomic_folder(dest: Path) -> Iterator[Path]:
 def write_result_files(result: SimResult, folder: Path, argv: list[str] | None = None) -> None:
     """Write a run's files into an existing folder (not atomic by itself)."""
     folder = Path(folder)
-    (folder / "trajectory.csv").write_text(trajectory_csv(result.trajectory))
-    (folder / "metrics.json").write_text(dumps_json(result.summary()))
-    (folder / "timing.json").write_text(dumps_json(result.timing))
-    (folder / "scenario.toml").write_text(result.scenario_toml)
-    (folder / "provenance.json").write_text(dumps_json(provenance(result.seed, argv)))
+    (folder / "trajectory.csv").write_text(trajectory_csv(result.trajectory), encoding="utf-8")
+    (folder / "metrics.json").write_text(dumps_json(result.summary()), encoding="utf-8")
+    (folder / "timing.json").write_text(dumps_json(result.timing), encoding="utf-8")
+    (folder / "scenario.toml").write_text(result.scenario_toml, encoding="utf-8")
+    (folder / "provenance.json").write_text(dumps_json(provenance(result.seed, argv)), encoding="utf-8")
 
 
 def save_result(result: SimResult, dest: Path, argv: list[str] | None = None) -> Path:
@@ -221,12 +221,12 @@ def load_result(folder: Path) -> SimResult:
         if not (folder / name).is_file():
             raise InputError(src, None, None, f"not a saved run: {name} missing")
     try:
-        summary = json.loads((folder / "metrics.json").read_text())
-        timing = json.loads((folder / "timing.json").read_text()) if (folder / "timing.json").is_file() else {}
+        summary = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
+        timing = json.loads((folder / "timing.json").read_text(encoding="utf-8")) if (folder / "timing.json").is_file() else {}
         data = np.genfromtxt(folder / "trajectory.csv", delimiter=",", names=True, dtype=float)
         data = np.atleast_1d(data)
         traj = {c: np.asarray(data[c], dtype=float) for c in TRAJECTORY_COLUMNS}
-        toml_text = (folder / "scenario.toml").read_text() if (folder / "scenario.toml").is_file() else ""
+        toml_text = (folder / "scenario.toml").read_text(encoding="utf-8") if (folder / "scenario.toml").is_file() else ""
         return SimResult(
             scenario_name=summary["scenario"],
             controller=summary["controller"],
