@@ -72,6 +72,13 @@ def main() -> None:
     import os
     import signal
 
+    for stream in (sys.stdout, sys.stderr):
+        # a scenario name the terminal's encoding cannot show ('motör' under LC_ALL=C) must
+        # not turn a finished run into a UnicodeEncodeError traceback
+        try:
+            stream.reconfigure(errors="backslashreplace")
+        except (AttributeError, ValueError):
+            pass
     global _MAIN_PID
     _MAIN_PID = os.getpid()
     signal.signal(signal.SIGINT, _interrupt_once)
