@@ -383,3 +383,19 @@ def test_a_full_disk_on_stdout_is_one_line_not_a_traceback(args, tmp_path):
     assert proc.returncode == 1, proc.stderr  # the environment failed, not the input (2)
     assert len(lines) == 1 and "No space left on device" in lines[0], lines
     assert "Traceback" not in proc.stderr
+
+
+def test_an_ascii_locale_still_saves_and_prints_a_non_ascii_scenario(tmp_path):
+    """Under LC_ALL=C without UTF-8 mode the default file and terminal encoding is ASCII."""
+    (tmp_path / "uni.toml").write_text('name = "motör"\ndescription = "λ = [5, 3, 1] — ö"\n'
+                                       "[simulation]\nT = 0.05\n", encoding="utf-8")
+    env = dict(os.environ, LC_ALL="C", LANG="C", PYTHONCOERCECLOCALE="0", PYTHONUTF8="0")
+    env.pop("PYTHONIOENCODING", None)
+    proc = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "simulate", "uni.toml", "-c", "pid", "--out", "run"],
+                          cwd=tmp_path, env=env, capture_output=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr.decode("ascii", "replace")
+    assert b"Traceback" not in proc.stderr
+    assert b"mot\\xf6r" in proc.stdout  # escaped on the ASCII terminal
+    saved = (tmp_path / "run" / "scenario.toml").read_text(encoding="utf-8")
+    assert 'name = "motör"' in saved and "λ = [5, 3, 1] — ö" in saved
+    assert load_result(tmp_path / "run").scenario_name == "motör"
