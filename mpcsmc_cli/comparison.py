@@ -891,13 +891,13 @@ def save_comparison(
     if dest.exists() and not dest.is_dir():
         raise InputError("--out", None, str(dest), "exists and is not a folder")
     with atomic_folder(dest) as tmp:
-        (tmp / "comparison.json").write_text(dumps_json(dict(payload)))
-        (tmp / "scenario.toml").write_text(first.scenario_toml)
+        (tmp / "comparison.json").write_text(dumps_json(dict(payload)), encoding="utf-8")
+        (tmp / "scenario.toml").write_text(first.scenario_toml, encoding="utf-8")
         if analysis is not None:
-            (tmp / "analysis.json").write_text(dumps_json(dict(analysis)))
+            (tmp / "analysis.json").write_text(dumps_json(dict(analysis)), encoding="utf-8")
         prov = provenance(seeds[0], argv)
         prov["seeds"] = seeds
-        (tmp / "provenance.json").write_text(dumps_json(prov))
+        (tmp / "provenance.json").write_text(dumps_json(prov), encoding="utf-8")
         for c in controllers:
             for r in results[c]:
                 folder = tmp / "runs" / c / run_folder_name(r.seed)
@@ -926,7 +926,7 @@ def load_comparison(folder: Path) -> tuple[dict[str, Any], dict[str, list[SimRes
     if not path.is_file():
         raise InputError(src, None, None, "not a comparison folder: comparison.json missing")
     try:
-        payload = json.loads(path.read_text())
+        payload = json.loads(path.read_text(encoding="utf-8"))
         controllers = [row["controller"] for row in payload["rows"]]
         seeds = [int(s) for s in payload["seeds"]]
     except (OSError, ValueError, KeyError, TypeError) as exc:
@@ -944,7 +944,7 @@ def load_comparison(folder: Path) -> tuple[dict[str, Any], dict[str, list[SimRes
     a_path = folder / "analysis.json"
     if a_path.is_file():
         try:
-            analysis = json.loads(a_path.read_text())
+            analysis = json.loads(a_path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
             raise InputError(str(a_path), None, None, f"cannot read analysis: {exc}") from None
     return payload, results, analysis

@@ -381,6 +381,8 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> dict[str,
             raise InputError("--set", f"{section}.{key}", value, "unknown section" + _suggest(section, SECTIONS))
         if key not in section_keys(section):
             raise InputError("--set", f"{section}.{key}", value, "unknown key" + _suggest(key, section_keys(section)))
+        if (section, key) == ("reference", "file") and isinstance(value, str) and value and "\0" not in value:
+            value = str(Path.cwd() / value)  # a path typed on the command line is relative to where it is typed
         out.setdefault(section, {})[key] = value
     return out
 

@@ -42,14 +42,15 @@ def compare(
     from mpcsmc_cli.comparison import (
         check_jobs, parse_name_list, resolve_controllers, run_comparison, save_comparison, seeds_from_options,
     )
-    from mpcsmc_cli.errors import InputError
 
     names = resolve_controllers(parse_name_list(controllers), baseline)  # validate before any work
     seed_values = seeds_from_options(seeds, seed_list, default=DEFAULT_SEEDS)
     n_jobs = check_jobs(jobs)
-    if out is not None and out.exists() and not out.is_dir():
-        raise InputError("--out", None, str(out), "exists and is not a folder")
     sc = load(scenario, set_)
+    if out is not None:
+        from mpcsmc_cli.results import check_output_destination
+
+        check_output_destination(out)  # refuse a bad --out before the runs, not after them
 
     label = f"{sc.name}: {len(names)} controllers x {len(seed_values)} seeds"
     with progress_bar(label) as bar:

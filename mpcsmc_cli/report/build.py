@@ -47,7 +47,7 @@ def peek_scenario_name(folder: Path) -> str:
         p = folder / name
         if p.is_file():
             try:
-                return str(json.loads(p.read_text())["scenario"])
+                return str(json.loads(p.read_text(encoding="utf-8"))["scenario"])
             except (OSError, ValueError, KeyError, TypeError) as exc:
                 raise InputError(str(p), None, None, f"cannot read: {exc.__class__.__name__}: {exc}") from None
     runs = sorted((folder / "runs").glob("*/seed-*/metrics.json")) if (folder / "runs").is_dir() else []
@@ -70,12 +70,12 @@ def check_saved_baseline(folder: Path, baseline: str) -> None:
     where = "the saved comparison"
     if (folder / "comparison.json").is_file():
         try:
-            saved = json.loads((folder / "comparison.json").read_text()).get("baseline")
+            saved = json.loads((folder / "comparison.json").read_text(encoding="utf-8")).get("baseline")
         except (OSError, ValueError, AttributeError) as exc:
             raise InputError(str(folder / "comparison.json"), None, None, f"cannot read: {exc}") from None
     elif (folder / "metrics.json").is_file():
         try:
-            saved = json.loads((folder / "metrics.json").read_text()).get("controller")
+            saved = json.loads((folder / "metrics.json").read_text(encoding="utf-8")).get("controller")
         except (OSError, ValueError, AttributeError) as exc:
             raise InputError(str(folder / "metrics.json"), None, None, f"cannot read: {exc}") from None
         where = "the saved run"
@@ -181,7 +181,7 @@ def _save_runs_directly(scenario, controllers, seeds, overrides, dest: Path, arg
     from mpcsmc_cli.simulation import simulate
 
     dest.mkdir(parents=True)
-    (dest / "scenario.toml").write_text(dump_scenario(scenario))
+    (dest / "scenario.toml").write_text(dump_scenario(scenario), encoding="utf-8")
     total = len(controllers) * seeds
     done = 0
     for ctrl in controllers:
@@ -249,9 +249,9 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
             if analysis is not None:
                 from mpcsmc_cli.results import dumps_json
 
-                (data_dir / "analysis.json").write_text(dumps_json(analysis))
+                (data_dir / "analysis.json").write_text(dumps_json(analysis), encoding="utf-8")
         if analysis is None and analysis_note:
-            (data_dir / ANALYSIS_ERROR_FILE).write_text(analysis_note + "\n")
+            (data_dir / ANALYSIS_ERROR_FILE).write_text(analysis_note + "\n", encoding="utf-8")
         rendered = render_report(data_dir, tmp, pdf=pdf, progress=progress, command=command,
                                  source_label="data/ (simulated for this report)")
     return _moved(rendered, tmp, Path(dest))

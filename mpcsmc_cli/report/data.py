@@ -94,7 +94,7 @@ class ReportData:
 
 def _read_json(path: Path) -> Any:
     try:
-        return json.loads(path.read_text())
+        return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise InputError(str(path), None, None, f"cannot read JSON: {exc}") from None
 
@@ -123,7 +123,7 @@ def load_run(folder: Path) -> SimResult:
     path = Path(folder) / "trajectory.csv"
     if path.is_file():
         try:
-            with path.open() as fh:
+            with path.open(encoding="utf-8") as fh:
                 header = fh.readline().strip().split(",")
         except (OSError, UnicodeDecodeError) as exc:
             raise InputError(str(path), None, None, f"cannot read: {exc}") from None
@@ -255,7 +255,7 @@ def load_report_data(folder: Path) -> ReportData:
         if (folder / "analysis.json").is_file():
             analysis = check_analysis(_read_json(folder / "analysis.json"), folder / "analysis.json")
         toml_path = folder / "scenario.toml"
-        scenario_toml = toml_path.read_text() if toml_path.is_file() else ""
+        scenario_toml = toml_path.read_text(encoding="utf-8") if toml_path.is_file() else ""
         for p in (folder / "provenance.json",):
             if p.is_file():
                 provenance = _read_json(p)
@@ -282,7 +282,7 @@ def load_report_data(folder: Path) -> ReportData:
     scenario = _parse_scenario(scenario_toml, str(folder / "scenario.toml"))
     note = ""
     if analysis is None and (folder / "analysis-error.txt").is_file():
-        note = (folder / "analysis-error.txt").read_text().strip()
+        note = (folder / "analysis-error.txt").read_text(encoding="utf-8").strip()
     return ReportData(source=src, kind=kind, runs=runs, comparison=comparison, analysis=analysis,
                       scenario_toml=scenario_toml, scenario=scenario, provenance=provenance, analysis_note=note)
 
