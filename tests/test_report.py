@@ -409,12 +409,12 @@ def test_fmt_significant_digits():
     assert fmt_mean_ci(10.0, None) == "10"
 
 
-def test_report_without_the_comparison_and_analysis_packages(tmp_path, monkeypatch):
-    # graceful degradation: runs saved in the compare layout by the report itself, analysis "not available"
+def test_report_without_the_analysis_and_from_runs_without_comparison(tmp_path, monkeypatch):
+    # graceful degradation: a failed analysis is "not available" with its reason; runs saved
+    # without comparison.json are summarised by the comparison's own statistics
     from mpcsmc_cli.report import build
     from mpcsmc_cli.scenario import load_scenario
 
-    monkeypatch.setattr(build, "_comparison_module", lambda: None)
     monkeypatch.setattr(build, "_analyze", lambda sc: (None, "the analysis failed: RuntimeError: test"))
     sc = load_scenario("paper", ["simulation.T=0.5"])
     rendered = build.report_from_scenario(sc, controllers=["hybrid"], baseline="pid", seeds=2,
@@ -422,24 +422,19 @@ def test_report_without_the_comparison_and_analysis_packages(tmp_path, monkeypat
     data = tmp_path / "rep" / "data"
     assert sorted(p.name for p in (data / "runs").iterdir()) == ["hybrid", "open-loop", "pid"]
     assert sorted(p.name for p in (data / "runs" / "pid").iterdir()) == ["seed-0", "seed-1"]
-    assert not (data / "comparison.json").exists() and not (data / "analysis.json").exists()
+    assert (data / "comparison.json").exists() and not (data / "analysis.json").exists()
     html = rendered.html.read_text(encoding="utf-8")
     assert set(rendered.missing) == {"bode", "poles", "feasibility"}
     assert "the analysis failed: RuntimeError: test" in html
-    # the summary aggregated by the report equals the mean of the saved per-run metrics
+
+    (data / "comparison.json").unlink()
+    again = build.report_from_folder(data, tmp_path / "rep2", pdf=False)
+    html = again.html.read_text(encoding="utf-8")
+    # the summary aggregated from the runs equals the mean of the saved per-run metrics
     from mpcsmc_cli.report.content import fmt
 
     mean = np.mean([_run_metric(tmp_path / "rep", "hybrid", s, "ISE") for s in (0, 1)])
     assert fmt(mean) in html[html.index('id="metric-table"'):]
-
-
-def test_aggregated_interval_is_the_student_t_interval():
-    from mpcsmc_cli.report.data import mean_ci95
-
-    # t_{0.975, 3} = 3.182446 (table of Student's t); sd of 1, 2, 3, 4 = sqrt(5/3)
-    mean, half = mean_ci95([1.0, 2.0, 3.0, 4.0])
-    assert mean == 2.5 and half == pytest.approx(3.182446 * math.sqrt(5 / 3) / 2, rel=1e-6)
-    assert math.isnan(mean_ci95([3.0])[1])
 
 
 def test_diverged_runs_are_reported_not_hidden(tmp_path, monkeypatch):

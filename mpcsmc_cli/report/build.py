@@ -144,55 +144,24 @@ def report_from_folder(source: Path, dest: Path, *, pdf: bool = True, progress: 
     return _moved(rendered, tmp, dest)
 
 
-def _comparison_module():
-    try:
-        from mpcsmc_cli import comparison
-    except ImportError:
-        return None
-    return comparison if hasattr(comparison, "run_comparison") and hasattr(comparison, "save_comparison") else None
-
-
 ANALYSIS_ERROR_FILE = "analysis-error.txt"
 
 
 def _analyze(scenario) -> tuple[dict | None, str]:
-    """``mpcsmc_cli.analysis.analyze(scenario, bound=True)`` and a note; (None, why) when it is unavailable.
+    """``mpcsmc_cli.analysis.analyze(scenario, bound=True)`` and a note; (None, why) when it failed.
 
     A failing analysis does not stop the report: its sections then say
     "not available" with the reason (saved as ``data/analysis-error.txt``).
     Bad input (:class:`InputError`) and Ctrl-C still stop it.
     """
-    try:
-        from mpcsmc_cli.analysis import analyze
-    except ImportError as exc:
-        return None, f"the analysis package is not installed ({exc})"
+    from mpcsmc_cli.analysis import analyze
+
     try:
         return analyze(scenario, bound=True), ""
     except InputError:
         raise
     except Exception as exc:  # noqa: BLE001 - reported in the report, not hidden
         return None, f"the analysis failed: {exc.__class__.__name__}: {' '.join(str(exc).split())}"
-
-
-def _save_runs_directly(scenario, controllers, seeds, overrides, dest: Path, argv, progress) -> None:
-    """Only when ``mpcsmc_cli.comparison`` is not installed: every run in the compare layout, serially."""
-    from mpcsmc_cli.results import write_result_files
-    from mpcsmc_cli.scenario import dump_scenario
-    from mpcsmc_cli.simulation import simulate
-
-    dest.mkdir(parents=True)
-    (dest / "scenario.toml").write_text(dump_scenario(scenario), encoding="utf-8")
-    total = len(controllers) * seeds
-    done = 0
-    for ctrl in controllers:
-        for seed in range(seeds):  # seeds 0..N-1, as compare numbers them
-            res = simulate(scenario, ctrl, seed=seed, overrides=list(overrides))
-            run_dir = dest / "runs" / ctrl / f"seed-{seed}"
-            run_dir.mkdir(parents=True)
-            write_result_files(res, run_dir, argv)
-            done += 1
-            if progress is not None:
-                progress("simulate", done, total)
 
 
 def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str, seeds: int,
@@ -223,7 +192,8 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         make_controller(c)
     if seeds < 1:
         raise InputError("--seeds", "seeds", seeds, "must be >= 1")
-    comparison = _comparison_module()
+    from mpcsmc_cli.comparison import run_comparison, save_comparison
+
     check_report_dest(Path(dest))
     with atomic_folder(Path(dest)) as tmp:
         _open_permissions(tmp)
@@ -233,23 +203,15 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         analysis, analysis_note = _analyze(scenario)
         if progress is not None:
             progress("analyze", 1, 1)
-        if comparison is not None:
-            def cmp_progress(done, total):
-                if progress is not None:
-                    progress("simulate", int(done), int(total))
+        def cmp_progress(done, total):
+            if progress is not None:
+                progress("simulate", int(done), int(total))
 
-            # the analysis' bound is used as is (not computed twice; None if the analysis could not make it)
-            bound = (analysis or {}).get("bound")
-            payload = comparison.run_comparison(scenario, ctrls, baseline, seeds, jobs=jobs, overrides=list(overrides),
-                                                progress=cmp_progress, with_bound=analysis is None, bound=bound)
-            comparison.save_comparison(payload, getattr(payload, "results", None), data_dir, analysis=analysis,
-                                       argv=command)
-        else:
-            _save_runs_directly(scenario, ctrls, seeds, overrides, data_dir, command, progress)
-            if analysis is not None:
-                from mpcsmc_cli.results import dumps_json
-
-                (data_dir / "analysis.json").write_text(dumps_json(analysis), encoding="utf-8")
+        # the analysis' bound is used as is (not computed twice; None if the analysis could not make it)
+        bound = (analysis or {}).get("bound")
+        payload = run_comparison(scenario, ctrls, baseline, seeds, jobs=jobs, overrides=list(overrides),
+                                 progress=cmp_progress, with_bound=analysis is None, bound=bound)
+        save_comparison(payload, payload.results, data_dir, analysis=analysis, argv=command)
         if analysis is None and analysis_note:
             (data_dir / ANALYSIS_ERROR_FILE).write_text(analysis_note + "\n", encoding="utf-8")
         rendered = render_report(data_dir, tmp, pdf=pdf, progress=progress, command=command,

@@ -12,16 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from mpcsmc_cli.comparison import PAPER_REDUCTIONS, PAPER_VALUES, REDUCTION_TOLERANCE_PP, VALUE_TOLERANCE
 from mpcsmc_cli.report.data import ReportData, ci_halfwidth, row_metrics
-
-#: The paper's reported values (Kien 2025, section 4.2; PID values "approximately").
-PAPER_VALUES = {
-    "hybrid": {"ISE": 806.68, "IAE": 82.61, "ITAE": 390.40},
-    "pid": {"ISE": 1450.0, "IAE": 125.0, "ITAE": 680.0},
-    "reduction_percent": {"ISE": 44.4, "IAE": 33.9, "ITAE": 42.6},
-}
-#: Relative distance under which a reproduced mean counts as matching a paper value.
-REPRODUCED_TOLERANCE = 0.10
 
 SUMMARY_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u", "peak_abs_u")
 TRACKING_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e")
@@ -399,8 +391,8 @@ def _paper_table_from_payload(data: ReportData, paper: dict[str, Any]) -> dict[s
     notes = list(paper.get("notes") or [])
     return {"applies": bool(paper.get("comparable", True)), "note": "", "rows": rows,
             "reason": " ".join(notes), "reasons": reasons,
-            "tolerance": f"{100 * float(paper.get('value_tolerance_rel', REPRODUCED_TOLERANCE)):.0f} %",
-            "reduction_tolerance": f"{float(paper.get('reduction_tolerance_pp', 5.0)):g} percentage points",
+            "tolerance": f"{100 * float(paper.get('value_tolerance_rel', VALUE_TOLERANCE)):.0f} %",
+            "reduction_tolerance": f"{float(paper.get('reduction_tolerance_pp', REDUCTION_TOLERANCE_PP)):g} percentage points",
             "source": paper.get("source", "")}
 
 
@@ -425,9 +417,9 @@ def paper_table(data: ReportData) -> dict[str, Any]:
     for m in ("ISE", "IAE", "ITAE"):
         h, p = _mean(data, "hybrid", m), _mean(data, "pid", m)
         red = 100.0 * (p - h) / p if _finite(h) and _finite(p) and p else math.nan
-        ph, pp, pr = PAPER_VALUES["hybrid"][m], PAPER_VALUES["pid"][m], PAPER_VALUES["reduction_percent"][m]
+        ph, pp, pr = PAPER_VALUES["hybrid"][m], PAPER_VALUES["pid"][m], PAPER_REDUCTIONS[m]
 
-        def status(ours, paper, tol=REPRODUCED_TOLERANCE):
+        def status(ours, paper, tol=VALUE_TOLERANCE):
             if not _finite(ours):
                 return "not run"
             if not applies:
@@ -442,7 +434,7 @@ def paper_table(data: ReportData) -> dict[str, Any]:
             "pid_status": status(p, pp),
             "paper_reduction": f"{pr:.1f} %", "ours_reduction": f"{red:.1f} %" if _finite(red) else "–",
             "reduction_status": ("not run" if not _finite(red) else "not comparable" if not applies else
-                                 "reproduced" if abs(red - pr) <= 5.0 else "not reproduced"),
+                                 "reproduced" if abs(red - pr) <= REDUCTION_TOLERANCE_PP else "not reproduced"),
         })
     reason = ""
     verdict = authority_verdict(data)["verdict"]
@@ -453,7 +445,7 @@ def paper_table(data: ReportData) -> dict[str, Any]:
                   "readings 1–7)." if verdict.startswith("insufficient") or data.scenario_name == "paper" else
                   "The values differ; see the readings used and the scenario differences above.")
     return {"applies": applies, "note": note, "rows": rows, "reason": reason, "reasons": [],
-            "tolerance": f"{100 * REPRODUCED_TOLERANCE:.0f} %", "reduction_tolerance": "5 percentage points",
+            "tolerance": f"{100 * VALUE_TOLERANCE:.0f} %", "reduction_tolerance": f"{REDUCTION_TOLERANCE_PP:g} percentage points",
             "source": "Kien 2025, section 4.2"}
 
 

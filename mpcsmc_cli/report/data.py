@@ -23,8 +23,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.results import SimResult, load_result
 
@@ -276,10 +274,9 @@ def load_report_data(folder: Path) -> ReportData:
         run_dir = folder if kind == "simulate" else folder / "runs" / first.controller / f"seed-{first.seed}"
         if (run_dir / "provenance.json").is_file():
             provenance = _read_json(run_dir / "provenance.json")
-    if comparison is None:
-        baseline = "pid" if "pid" in runs else None
-        comparison = aggregate_runs(runs, baseline)
     scenario = _parse_scenario(scenario_toml, str(folder / "scenario.toml"))
+    if comparison is None:
+        comparison = summarize_saved_runs(runs, scenario, src)
     note = ""
     if analysis is None and (folder / "analysis-error.txt").is_file():
         note = (folder / "analysis-error.txt").read_text(encoding="utf-8").strip()
@@ -292,54 +289,24 @@ def load_report_data(folder: Path) -> ReportData:
 # ---------------------------------------------------------------------------
 
 
-def mean_ci95(values) -> tuple[float, float]:
-    """Mean and half-width of the 95 % Student-t interval (NaN half-width for one value)."""
-    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
-    if not len(v):
-        return math.nan, math.nan
-    if len(v) < 2:
-        return float(v.mean()), math.nan
-    from scipy.special import stdtrit  # the Student-t quantile (scipy.stats costs ~1.4 s to import)
+def summarize_saved_runs(runs: dict[str, list[SimResult]], scenario, source: str) -> dict[str, Any]:
+    """The comparison payload of saved runs, by :func:`mpcsmc_cli.comparison.summarize`.
 
-    half = float(stdtrit(len(v) - 1, 0.975) * v.std(ddof=1) / math.sqrt(len(v)))
-    return float(v.mean()), half
+    For a ``simulate --out`` folder (one run) or a ``runs/`` folder saved
+    without ``comparison.json``: the same statistics ``compare`` computes, with
+    ``pid`` as the baseline when it ran (else the first controller).
+    """
+    from mpcsmc_cli.comparison import summarize
 
-
-def aggregate_runs(runs: dict[str, list[SimResult]], baseline: str | None) -> dict[str, Any]:
-    """A comparison payload aggregated from saved runs (same shape as ``comparison.json``)."""
-    first = next(iter(runs.values()))
-    rows = []
-    for ctrl, results in runs.items():
-        metrics = {}
-        for name in results[0].metrics:
-            values = [r.metrics.get(name, math.nan) for r in results]
-            mean, ci = mean_ci95(values)
-            metrics[name] = {"mean": mean, "ci95": ci, "values": values}
-        rows.append({"controller": ctrl, "metrics": metrics})
-    relative: dict[str, dict[str, float]] = {}
-    relative_ci: dict[str, dict[str, float]] = {}
-    if baseline in runs:
-        base = next(r for r in rows if r["controller"] == baseline)["metrics"]
-        for row in rows:
-            rel, rel_ci = {}, {}
-            for name, m in row["metrics"].items():
-                b = base.get(name, {}).get("mean", math.nan)
-                rel[name] = 100.0 * (m["mean"] - b) / b if b and math.isfinite(b) else math.nan
-                # paired over seeds: percent change of each seed's difference against the baseline mean
-                diffs = [100.0 * (x - y) / b if b else math.nan
-                         for x, y in zip(m["values"], base[name]["values"])]
-                rel_ci[name] = mean_ci95(diffs)[1]
-            relative[row["controller"]] = rel
-            relative_ci[row["controller"]] = rel_ci
-    return {
-        "scenario": first[0].scenario_name,
-        "baseline": baseline,
-        "seeds": [r.seed for r in first],
-        "rows": rows,
-        "relative": relative,
-        "relative_ci95": relative_ci,
-        "aggregated_by_report": True,
-    }
+    if scenario is None:
+        raise InputError(source, None, None, "scenario.toml missing or not a valid scenario: cannot summarise the runs")
+    baseline = "pid" if "pid" in runs else next(iter(runs))
+    seeds = [r.seed for r in next(iter(runs.values()))]
+    if any([r.seed for r in results] != seeds for results in runs.values()):
+        raise InputError(source, None, None, "the controllers' runs/ folders hold different seeds")
+    payload = summarize(scenario, runs, baseline, seeds)
+    payload["aggregated_by_report"] = True
+    return payload
 
 
 def row_metrics(comparison: dict[str, Any], controller: str) -> dict[str, dict[str, Any]]:

@@ -51,7 +51,7 @@ def make_figures(data: ReportData, progress: Progress | None = None) -> list[dic
     """Every figure in report order: ``{"id","title","caption","svg"}``, ``svg`` None when not available."""
     from mpcsmc_cli.report import figures as F
 
-    paper = content.PAPER_VALUES if data.scenario_name == "paper" else None
+    paper = content.PAPER_VALUES if data.scenario_name == "paper" else None  # (from comparison)
     out = []
     total = len(F.FIGURES)
     if progress is not None:
