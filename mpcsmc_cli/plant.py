@@ -42,15 +42,6 @@ def dynamics(t: float, x, u: float, d: float, p: PlantParams) -> np.ndarray:
     )
 
 
-def derivative_scalars(omega: float, current: float, u: float, d: float, p: PlantParams) -> tuple[float, float, float]:
-    """ẋ as three floats: the hot path of the closed loop (no array allocation)."""
-    return (
-        omega,
-        (p.K * current - p.b * omega - p.friction_coulomb * math.tanh(p.friction_slope * omega) + d) / p.J,
-        (u - p.R * current - p.K * omega) / p.L,
-    )
-
-
 def jacobian(x, p: PlantParams, with_friction: bool = True) -> np.ndarray:
     """A(x0) = ∂f/∂x at x0; ``with_friction=False`` gives the paper's printed A."""
     omega = float(x[1])

@@ -32,9 +32,10 @@ reached, not which point counts as converged.
 
 The problem is not convex (the friction), so the result is a local optimum:
 its metrics are achievable (u* is a feasible input of the nonlinear model),
-and the tests check it against an independent single-shooting solve. The QP is DPP-parametrised
-(slopes and offsets of the tangents are parameters), compiled once and
-re-solved.
+and the tests check it against an independent single-shooting solve. The QP is
+rebuilt with the tangents' slopes and offsets as constants at every iteration
+(a DPP parameter of length N multiplying a variable would make CVXPY's
+parameter tensor O(N²)).
 
 Reported metrics (``ISE``, ``IAE``, ``ITAE``) are those of the optimal input
 sequence u* applied to the NONLINEAR forward-Euler model (re-simulated, not the
@@ -53,6 +54,7 @@ import warnings
 import numpy as np
 
 from mpcsmc_cli.disturbance import deterministic_part
+from mpcsmc_cli.metrics import tracking_metrics
 from mpcsmc_cli.plant import friction, friction_slope_at
 from mpcsmc_cli.reference import sample_reference
 from mpcsmc_cli.scenario import Scenario
@@ -73,11 +75,6 @@ def euler_rollout(x0, u, d, p, Ts) -> np.ndarray:
         theta, omega, current = theta + Ts * omega, omega + Ts * domega, current + Ts * dcurrent
         X[k + 1] = theta, omega, current
     return X
-
-
-def _metrics(t, e, Ts) -> dict[str, float]:
-    ae = np.abs(e)
-    return {"ISE": float(np.sum(e * e) * Ts), "IAE": float(np.sum(ae) * Ts), "ITAE": float(np.sum(t * ae) * Ts)}
 
 
 PROX_START = 1e-2
@@ -200,7 +197,8 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
                 "t": [], "r": [], "theta": [], "omega": [], "current": [], "u": []}
     _, u_opt, ise_qp, best_it = best
     X = euler_rollout(x0, u_opt, d, p, Ts)[:-1]
-    out = _metrics(t, r - X[:, 0], Ts)
+    metrics = tracking_metrics(t, r - X[:, 0], u_opt, Ts, u_max)
+    out = {name: metrics[name] for name in ("ISE", "IAE", "ITAE")}
     out.update(
         ISE_qp=ise_qp,
         best_iteration=best_it,
