@@ -214,12 +214,29 @@ def _nan_floats(d: dict[str, Any]) -> dict[str, float]:
 
 
 def load_result(folder: Path) -> SimResult:
-    """Read a folder written by :func:`save_result` (no re-simulation)."""
+    """Read a folder written by :func:`save_result` (no re-simulation).
+
+    Raises
+    ------
+    InputError
+        A file missing, a trajectory without the columns of
+        :data:`TRAJECTORY_COLUMNS` (naming ``trajectory.csv`` and the columns), or
+        any file that does not parse.
+    """
     folder = Path(folder)
     src = str(folder)
     for name in ("trajectory.csv", "metrics.json"):
         if not (folder / name).is_file():
             raise InputError(src, None, None, f"not a saved run: {name} missing")
+    path = folder / "trajectory.csv"
+    try:
+        with path.open(encoding="utf-8") as fh:
+            header = fh.readline().strip().split(",")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(str(path), None, None, f"cannot read: {exc}") from None
+    missing = [c for c in TRAJECTORY_COLUMNS if c not in header]
+    if missing:
+        raise InputError(str(path), None, None, "not a saved trajectory: columns " + ", ".join(missing) + " missing")
     try:
         summary = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
         timing = json.loads((folder / "timing.json").read_text(encoding="utf-8")) if (folder / "timing.json").is_file() else {}

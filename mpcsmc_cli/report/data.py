@@ -110,35 +110,13 @@ def _seed_of(folder: Path) -> int:
         raise InputError(str(folder), None, None, "run folders must be named seed-<integer>") from None
 
 
-def load_run(folder: Path) -> SimResult:
-    """:func:`mpcsmc_cli.results.load_result`, with the trajectory's header checked first.
-
-    A trajectory without the columns the report plots is an InputError that
-    names ``trajectory.csv`` and the missing columns.
-    """
-    from mpcsmc_cli.results import TRAJECTORY_COLUMNS
-
-    path = Path(folder) / "trajectory.csv"
-    if path.is_file():
-        try:
-            with path.open(encoding="utf-8") as fh:
-                header = fh.readline().strip().split(",")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise InputError(str(path), None, None, f"cannot read: {exc}") from None
-        missing = [c for c in TRAJECTORY_COLUMNS if c not in header]
-        if missing:
-            raise InputError(str(path), None, None, "not a saved trajectory: columns " + ", ".join(missing)
-                             + " missing")
-    return load_result(folder)
-
-
 def load_runs(runs_dir: Path) -> dict[str, list[SimResult]]:
     """Every ``runs/<controller>/seed-<seed>/`` folder, controllers in report order."""
     runs: dict[str, list[SimResult]] = {}
     for ctrl_dir in sorted(p for p in Path(runs_dir).iterdir() if p.is_dir()):
         seed_dirs = sorted((p for p in ctrl_dir.glob("seed-*") if p.is_dir()), key=_seed_of)
         if seed_dirs:
-            runs[ctrl_dir.name] = [load_run(p) for p in seed_dirs]
+            runs[ctrl_dir.name] = [load_result(p) for p in seed_dirs]
     return {c: runs[c] for c in _order(runs)}
 
 
@@ -259,7 +237,7 @@ def load_report_data(folder: Path) -> ReportData:
                 provenance = _read_json(p)
     elif (folder / "trajectory.csv").is_file() and (folder / "metrics.json").is_file():
         kind = "simulate"
-        result = load_run(folder)
+        result = load_result(folder)
         runs = {result.controller: [result]}
         comparison = None
         scenario_toml = ""
