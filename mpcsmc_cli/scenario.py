@@ -187,6 +187,16 @@ class Scenario:
     base_dir: str = field(default=".", compare=False)
 
     @property
+    def model_plant(self) -> PlantParams:
+        """The motor the controllers and the design analysis believe in.
+
+        ``plant`` is the truth the simulation integrates; controllers (the MPC's
+        prediction, the SMC's model of ṡ) and the analysis of the designed loop
+        read this instead. Until a ``[model]`` section exists it is the plant.
+        """
+        return self.plant
+
+    @property
     def n_steps(self) -> int:
         """N = T/Ts, the number of samples k = 0..N-1."""
         return int(round(self.simulation.T / self.simulation.Ts))
