@@ -1,8 +1,9 @@
 """Scenarios: frozen, validated descriptions of one closed-loop experiment.
 
 A scenario is a TOML file with the sections ``plant``, ``actuator``,
-``reference``, ``disturbance``, ``simulation``, ``mpc``, ``smc``, ``hybrid``
-and ``pid`` (see ``scenarios/paper.toml`` for every key, its meaning and the
+``reference``, ``disturbance``, ``simulation``, ``mpc``, ``smc``, ``hybrid``,
+``pid``, ``model`` (what the controllers believe: any subset of the plant keys)
+and ``uncertainty`` (what ``mpcsmc robust`` samples) (see ``scenarios/paper.toml`` for every key, its meaning and the
 reading of the paper it encodes). Sections and keys left out take the paper's
 values. Every key is validated (type, range, cross-field rules); any problem is
 an :class:`~mpcsmc_cli.errors.InputError` naming the file, key and value.
@@ -34,7 +35,10 @@ from mpcsmc_cli.resources import bundled_scenario_names, bundled_scenario_path
 class Spec:
     """How one TOML key is checked.
 
-    kind: ``float``, ``int``, ``str``, ``bool`` or ``floats`` (a list of floats).
+    kind: ``float``, ``int``, ``str``, ``bool``, ``floats`` (a list of floats) or
+    ``range`` (an inline table ``{ rel = 0.2 }`` describing the uncertainty of a
+    parameter, validated into an :class:`Uncertain`). ``optional``: the key may
+    be left unset (``None``, as in ``[model]``, whose unset keys take the plant's value).
     """
 
     kind: str
@@ -44,6 +48,7 @@ class Spec:
     choices: tuple[str, ...] | None = None
     length: int | None = None
     doc: str = ""
+    optional: bool = False
 
 
 def _f(default, doc="", **kw):
@@ -154,6 +159,96 @@ class PIDParams:
     derivative_filter: float = _f(0.0, "derivative filter time constant [s] (0: none)", ge=0)
 
 
+def _model_field(f: dataclasses.Field):
+    spec = dataclasses.replace(f.metadata["spec"], optional=True,
+                               doc=f.metadata["spec"].doc + "; unset: the plant's value")
+    return field(default=None, metadata={**f.metadata, "spec": spec})
+
+
+ModelParams = dataclasses.make_dataclass(
+    "ModelParams",
+    [(f.name, "float | None", _model_field(f)) for f in dataclasses.fields(PlantParams)],
+    frozen=True,
+)
+ModelParams.__module__ = __name__  # importable by name, so scenarios pickle to worker processes
+ModelParams.__doc__ = """The motor the controllers believe in: any subset of the ``[plant]`` keys.
+
+Unset keys (``None``) take the plant's value, so an empty ``[model]`` is the
+plant itself (:attr:`Scenario.model_plant` resolves it). The MPC's prediction
+and linearisation, the SMC's model of ṡ and the linear analysis of the designed
+loop read the model; the simulation integrates ``[plant]``.
+"""
+
+
+@dataclass(frozen=True)
+class Uncertain:
+    """The uncertainty of one parameter, as validated from ``{ rel = .. }`` and friends.
+
+    ``dist = "uniform"``: uniform on ``[low, high]``, given directly or as
+    nominal·(1 ± rel). ``dist = "normal"``: nominal·(1 + rel_std·z), z a
+    standard normal truncated to |z| <= trunc. ``low``/``high`` are resolved
+    against the nominal value by :meth:`bounds`.
+    """
+
+    dist: str = "uniform"
+    rel: float | None = None
+    low: float | None = None
+    high: float | None = None
+    rel_std: float | None = None
+    trunc: float = 3.0
+
+    def bounds(self, nominal: float) -> tuple[float, float]:
+        """The interval [low, high] every sample lies in (the truncation bound for ``normal``)."""
+        if self.dist == "normal":
+            half = abs(nominal) * self.rel_std * self.trunc
+            return nominal - half, nominal + half
+        if self.rel is not None:
+            half = abs(nominal) * self.rel
+            return nominal - half, nominal + half
+        return self.low, self.high
+
+    def to_toml(self) -> dict[str, Any]:
+        """The inline table as written (only the keys that define it)."""
+        if self.dist == "normal":
+            return {"rel_std": self.rel_std, "dist": "normal", "trunc": self.trunc}
+        if self.rel is not None:
+            return {"rel": self.rel}
+        return {"low": self.low, "high": self.high}
+
+
+_RANGE_KEYS = ("rel", "low", "high", "rel_std", "dist", "trunc")
+
+
+def _u(doc):
+    return field(default=None, metadata={"spec": Spec("range", doc=doc, optional=True)})
+
+
+_RANGE_DOC = ("{ rel = 0.2 } uniform within nominal (1 ± rel); { low = .., high = .. } uniform; "
+              "{ rel_std = 0.1, dist = \"normal\", trunc = 3 } normal truncated at trunc std; ")
+
+
+@dataclass(frozen=True)
+class UncertaintyParams:
+    """Which plant parameters ``mpcsmc robust`` samples, and how (unset: held at nominal).
+
+    The nominal value is the ``[plant]`` key (``disturbance_amplitude``: the
+    ``[disturbance]`` amplitude). The controllers keep the nominal ``[model]``.
+    """
+
+    J: Uncertain | None = _u(_RANGE_DOC + "of plant.J [kg m^2]")
+    b: Uncertain | None = _u(_RANGE_DOC + "of plant.b [N m s]")
+    K: Uncertain | None = _u(_RANGE_DOC + "of plant.K [N m/A]")
+    R: Uncertain | None = _u(_RANGE_DOC + "of plant.R [ohm]")
+    L: Uncertain | None = _u(_RANGE_DOC + "of plant.L [H]")
+    friction_coulomb: Uncertain | None = _u(_RANGE_DOC + "of plant.friction_coulomb [N m]")
+    friction_slope: Uncertain | None = _u(_RANGE_DOC + "of plant.friction_slope [s/rad]")
+    disturbance_amplitude: Uncertain | None = _u(_RANGE_DOC + "of disturbance.amplitude [N m]")
+
+    def entries(self) -> dict[str, Uncertain]:
+        """The uncertain parameters, in section order."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
+
+
 SECTIONS: dict[str, type] = {
     "plant": PlantParams,
     "actuator": ActuatorParams,
@@ -164,8 +259,12 @@ SECTIONS: dict[str, type] = {
     "smc": SMCParams,
     "hybrid": HybridParams,
     "pid": PIDParams,
+    "model": ModelParams,
+    "uncertainty": UncertaintyParams,
 }
 TOP_LEVEL = ("name", "description")
+#: Sections whose keys are all optional; dumped only when some key is set.
+OPTIONAL_SECTIONS = ("model", "uncertainty")
 
 
 @dataclass(frozen=True)
@@ -183,6 +282,8 @@ class Scenario:
     smc: SMCParams = SMCParams()
     hybrid: HybridParams = HybridParams()
     pid: PIDParams = PIDParams()
+    model: ModelParams = ModelParams()
+    uncertainty: UncertaintyParams = UncertaintyParams()
     source: str = field(default="<defaults>", compare=False)
     base_dir: str = field(default=".", compare=False)
 
@@ -192,9 +293,13 @@ class Scenario:
 
         ``plant`` is the truth the simulation integrates; controllers (the MPC's
         prediction, the SMC's model of ṡ) and the analysis of the designed loop
-        read this instead. Until a ``[model]`` section exists it is the plant.
+        read this instead: the ``[model]`` keys that are set, the plant's value
+        for the others (so with an empty ``[model]`` it is the plant itself).
         """
-        return self.plant
+        if self.model == ModelParams():
+            return self.plant
+        return dataclasses.replace(self.plant, **{k: v for k, v in dataclasses.asdict(self.model).items()
+                                                  if v is not None})
 
     @property
     def n_steps(self) -> int:
@@ -272,7 +377,55 @@ def _check_value(src: str, key: str, value: Any, spec: Spec) -> Any:
         for v in value:
             check_range(float(v))
         return tuple(float(v) for v in value)
+    if spec.kind == "range":
+        return _check_range_table(src, key, value)
     raise AssertionError(spec.kind)
+
+
+def _check_range_table(src: str, key: str, value: Any) -> Uncertain:
+    """Validate an inline table ``{ rel = .. }``, ``{ low = .., high = .. }`` or
+    ``{ rel_std = .., dist = "normal", trunc = .. }`` into an :class:`Uncertain`."""
+    if not isinstance(value, Mapping):
+        raise InputError(src, key, value, "must be an inline table such as { rel = 0.2 }")
+    for k, v in value.items():
+        if k not in _RANGE_KEYS:
+            raise InputError(src, f"{key}.{k}", v, "unknown key" + _suggest(k, _RANGE_KEYS))
+    nums: dict[str, float] = {}
+    for k in ("rel", "low", "high", "rel_std", "trunc"):
+        if k in value:
+            v = value[k]
+            if not _is_number(v) or not math.isfinite(float(v)):
+                raise InputError(src, f"{key}.{k}", v, "must be a finite number")
+            nums[k] = float(v)
+    dist = value.get("dist", "normal" if "rel_std" in value else "uniform")
+    if dist not in ("uniform", "normal"):
+        raise InputError(src, f"{key}.dist", dist, "must be 'uniform' or 'normal'" + _suggest(str(dist), ("uniform", "normal")))
+    if dist == "normal":
+        extra = [k for k in ("rel", "low", "high") if k in nums]
+        if "rel_std" not in nums:
+            raise InputError(src, key, dict(value), "dist = 'normal' needs rel_std (relative standard deviation)")
+        if extra:
+            raise InputError(src, f"{key}.{extra[0]}", nums[extra[0]], "not allowed with dist = 'normal' (use rel_std, trunc)")
+        if not nums["rel_std"] > 0:
+            raise InputError(src, f"{key}.rel_std", nums["rel_std"], "must be > 0")
+        trunc = nums.get("trunc", 3.0)
+        if not trunc > 0:
+            raise InputError(src, f"{key}.trunc", trunc, "must be > 0 (standard deviations)")
+        return Uncertain("normal", rel_std=nums["rel_std"], trunc=trunc)
+    for k in ("rel_std", "trunc"):
+        if k in nums:
+            raise InputError(src, f"{key}.{k}", nums[k], "only with dist = 'normal'")
+    if "rel" in nums:
+        if "low" in nums or "high" in nums:
+            raise InputError(src, key, dict(value), "give either rel or low and high, not both")
+        if not nums["rel"] > 0:
+            raise InputError(src, f"{key}.rel", nums["rel"], "must be > 0")
+        return Uncertain("uniform", rel=nums["rel"])
+    if "low" not in nums or "high" not in nums:
+        raise InputError(src, key, dict(value), "needs rel, or both low and high, or rel_std with dist = 'normal'")
+    if not nums["low"] < nums["high"]:
+        raise InputError(src, f"{key}.high", nums["high"], f"must be > low = {nums['low']:g}")
+    return Uncertain("uniform", low=nums["low"], high=nums["high"])
 
 
 def _build_section(src: str, name: str, raw: Mapping[str, Any]) -> Any:
@@ -313,6 +466,7 @@ def _cross_checks(src: str, sc: Scenario) -> None:
         raise InputError(src, "mpc.Nc", mpc.Nc, f"must be <= mpc.Np = {mpc.Np}")
     if smc.k0 > smc.k_max:
         raise InputError(src, "smc.k0", smc.k0, f"must be <= smc.k_max = {smc.k_max:g}")
+    _uncertainty_checks(src, sc)
     ref = sc.reference
     if ref.kind == "sines" and len(ref.amplitudes) != len(ref.frequencies):
         raise InputError(
@@ -327,6 +481,32 @@ def _cross_checks(src: str, sc: Scenario) -> None:
         from mpcsmc_cli.reference import load_reference_csv  # validates gaps, monotonic time
 
         load_reference_csv(Path(sc.base_dir) / ref.file, source=src)
+
+
+def uncertainty_nominal(sc: Scenario, name: str) -> float:
+    """The nominal value of an ``[uncertainty]`` parameter: the plant's (or the disturbance amplitude)."""
+    if name == "disturbance_amplitude":
+        return sc.disturbance.amplitude
+    return getattr(sc.plant, name)
+
+
+def _uncertainty_checks(src: str, sc: Scenario) -> None:
+    """Every sample an ``[uncertainty]`` entry can give must be a value ``[plant]`` accepts."""
+    plant_specs = {f.name: f.metadata["spec"] for f in dataclasses.fields(PlantParams)}
+    for name, unc in sc.uncertainty.entries().items():
+        lo, hi = unc.bounds(uncertainty_nominal(sc, name))
+        if hi <= lo:
+            raise InputError(src, f"uncertainty.{name}", unc.to_toml(),
+                             f"gives an empty range around the nominal value {uncertainty_nominal(sc, name):g}")
+        spec = plant_specs.get(name)
+        if spec is None:
+            continue
+        if spec.gt is not None and not lo > spec.gt:
+            raise InputError(src, f"uncertainty.{name}", unc.to_toml(),
+                             f"reaches {lo:g}; plant.{name} must stay > {spec.gt:g}")
+        if spec.ge is not None and not lo >= spec.ge:
+            raise InputError(src, f"uncertainty.{name}", unc.to_toml(),
+                             f"reaches {lo:g}; plant.{name} must stay >= {spec.ge:g}")
 
 
 def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: str = ".") -> Scenario:
@@ -474,17 +654,32 @@ def _toml_value(v: Any) -> str:
                              for ch in v) + '"'
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, Mapping):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
     raise TypeError(type(v))
 
 
+def _dump_value(v: Any) -> Any:
+    if isinstance(v, tuple):
+        return list(v)
+    if isinstance(v, Uncertain):
+        return v.to_toml()
+    return v
+
+
 def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
-    """Plain mapping with TOML key names (``lambda``), lists for tuples."""
+    """Plain mapping with TOML key names (``lambda``), lists for tuples.
+
+    ``[model]`` holds only the keys set explicitly (the others are the plant's),
+    ``[uncertainty]`` only the uncertain parameters, as inline tables.
+    """
     out: dict[str, Any] = {"name": sc.name, "description": sc.description}
     for name in SECTIONS:
         sec = getattr(sc, name)
+        # [model] and [uncertainty]: only the keys that are set (unset = the plant's value / no uncertainty)
         out[name] = {
-            _toml_key(f): (list(getattr(sec, f.name)) if isinstance(getattr(sec, f.name), tuple) else getattr(sec, f.name))
-            for f in dataclasses.fields(sec)
+            _toml_key(f): _dump_value(getattr(sec, f.name))
+            for f in dataclasses.fields(sec) if getattr(sec, f.name) is not None
         }
     return out
 
@@ -494,6 +689,8 @@ def dump_scenario(sc: Scenario) -> str:
     d = scenario_to_dict(sc)
     lines = [f"name = {_toml_value(d['name'])}", f"description = {_toml_value(d['description'])}"]
     for name in SECTIONS:
+        if name in OPTIONAL_SECTIONS and not d[name]:
+            continue  # an empty [model] (= the plant) or [uncertainty] is left out
         lines.append("")
         lines.append(f"[{name}]")
         for k, v in d[name].items():

@@ -57,7 +57,7 @@ def simulate(
     sim = scenario.simulation
     Ts, N = sim.Ts, scenario.n_steps
     seed = scenario.disturbance.seed if seed is None else int(seed)
-    p = scenario.plant
+    p = scenario.plant  # the truth the loop integrates; the controllers read scenario.model_plant
     u_max = scenario.actuator.u_max
 
     reference = sample_reference(scenario.reference, Ts, N + scenario.mpc.Np + 1,
@@ -146,7 +146,8 @@ def simulate(
     traj["d"] = d[sl].copy()
     if np.isfinite(traj["s"]).any():  # the SMC ran (alone, in the hybrid, or as the MPC's fallback)
         s_dot = sliding_derivative(X.T, traj["u"], traj["d"], reference.r[sl], reference.rd[sl],
-                                   reference.rdd[sl], reference.rddd[sl], scenario.smc, p)
+                                   reference.rdd[sl], reference.rddd[sl], scenario.smc, scenario.model_plant,
+                                   truth=p)
         traj["V"], traj["V_dot"] = lyapunov(traj["s"], traj["k"], s_dot, scenario.smc)
     else:
         traj["V"] = np.full(n, np.nan)

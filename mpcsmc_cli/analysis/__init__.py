@@ -5,6 +5,10 @@ review: is the design stable, can the actuator do what the reference asks, and
 how good could any controller possibly be? It returns one JSON-able dict
 (non-finite floats become ``None``; complex numbers ``[re, im]`` pairs):
 
+Linear parts (``model``, ``sliding_surface``, ``mpc``, ``margins``, ``bode``) analyse
+the designed loop, on ``scenario.model_plant`` (the ``[model]``, equal to the plant
+unless set); ``feasibility`` and ``bound`` are about the true ``[plant]``.
+
 ``model``            the plant linearised at rest and at the reference's peak speed:
                      A, B, C, poles of the continuous model and of its forward-Euler
                      (the paper) and ZOH (``control.c2d``) discretisations, DC gains.
@@ -93,7 +97,9 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
     from mpcsmc_cli.analysis import checks as chk
     from mpcsmc_cli.analysis import linear as lin
 
-    p = scenario.plant
+    # the designed loop: the motor the controllers believe in ([model]); feasibility and the
+    # bound are about the motor itself ([plant], the truth the simulation integrates)
+    p = scenario.model_plant
     Ts = scenario.simulation.Ts
     feas = feasibility(scenario)
     omega_peak = feas["peak_speed"]
@@ -114,9 +120,10 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
         "surface_row_rest": ss["surface_row"].tolist(),
     }
 
-    # --- MPC as a linear state feedback, closed on the true plant's Euler linearisation
+    # --- MPC as a linear state feedback, closed on the model's Euler linearisation (the designed loop)
     mpc = {"note": ("unconstrained MPC (box inactive) at the linearisation point: u0 = −K x + K_ff x_ref; "
-                    "closed loop A_d − B_d K with the plant's forward-Euler linearisation (with friction)")}
+                    "closed loop A_d − B_d K with the forward-Euler linearisation (with friction) of the model the "
+                    "controllers believe in ([model]; the plant unless set)")}
     for where, x_lin, m in (("rest", x_rest, m_rest), ("peak", x_peak, m_peak)):
         g = lin.mpc_gain(scenario, x_lin)
         entry = _feedback_summary(m["Ad_euler"], m["Bd_euler"], g["K"])

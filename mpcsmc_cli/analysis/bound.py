@@ -113,7 +113,7 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
     """
     import cvxpy as cp
 
-    p = scenario.plant
+    p = scenario.plant  # the best any controller could do on the real motor ([plant])
     Ts, N = scenario.simulation.Ts, scenario.n_steps
     u_max = scenario.actuator.u_max
     ref = sample_reference(scenario.reference, Ts, N, base_dir=scenario.base_dir, source=scenario.source)

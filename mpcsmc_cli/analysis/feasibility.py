@@ -30,7 +30,7 @@ def flatness_inputs(scenario: Scenario, refine: int = 1) -> dict:
     On the grid t = j Ts/refine, j = 0..refine·N − 1 (``refine = 1``: the metric
     window's samples t_k = k Ts).
     """
-    p = scenario.plant
+    p = scenario.plant  # what the real motor needs ([plant], not the [model] the controllers believe)
     Ts, N = scenario.simulation.Ts / refine, scenario.n_steps * refine
     ref = sample_reference(scenario.reference, Ts, N, base_dir=scenario.base_dir, source=scenario.source)
     dist = scenario.disturbance

@@ -174,7 +174,7 @@ def mpc_gain(scenario: Scenario, x_lin) -> dict:
     """
     m = scenario.mpc
     Ts = scenario.simulation.Ts
-    Ad, Bd, _c = prediction_model(np.asarray(x_lin, dtype=float), scenario.plant, m, Ts)
+    Ad, Bd, _c = prediction_model(np.asarray(x_lin, dtype=float), scenario.model_plant, m, Ts)
     w = state_weights(m)
     qp = CondensedQP(m.Np, m.Nc, w, m.R)
     zero_ref = np.zeros((m.Np, 3))
@@ -216,7 +216,7 @@ def smc_linear_gain(scenario: Scenario, x_lin, k: float) -> np.ndarray:
     s = c x + (reference terms) is linear in the state at the linearisation
     point (:func:`surface_row`); so K_smc = −sign · k · c/η.
     """
-    smc, p = scenario.smc, scenario.plant
+    smc, p = scenario.smc, scenario.model_plant
     sign = -math.copysign(1.0, du_sensitivity(smc, p))
     return -sign * k * surface_row(x_lin, smc, p) / smc.eta
 

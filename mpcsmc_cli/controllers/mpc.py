@@ -155,7 +155,7 @@ class FastCondensedQP:
 
     # basis rows: 0: 1, 1: a, 2: b, 3: A1, 4: B1, 5: A2, 6: B2 (A1_i = Σ_{m<i} a_m, A2_i = Σ_{m<i} A1_m)
     def __init__(self, scenario: Scenario):
-        p, m, Ts = scenario.plant, scenario.mpc, scenario.simulation.Ts
+        p, m, Ts = scenario.model_plant, scenario.mpc, scenario.simulation.Ts
         Np, Nc = m.Np, m.Nc
         self.Np, self.Nc, self.Ts = Np, Nc, Ts
         self.p = p
@@ -409,7 +409,7 @@ class MPCCore:
     def __init__(self, scenario: Scenario, reference: ReferenceSamples):
         m = scenario.mpc
         self.m = m
-        self.p = scenario.plant
+        self.p = scenario.model_plant
         self.Ts = scenario.simulation.Ts
         self.u_max = scenario.actuator.u_max
         self.targets = reference_targets(reference, self.p)

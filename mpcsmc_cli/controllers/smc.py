@@ -51,16 +51,21 @@ def sliding_variable(x, r, rd, rdd, smc: SMCParams, p: PlantParams):
     return l1 * e + l2 * ed + l3 * current
 
 
-def sliding_derivative(x, u, d, r, rd, rdd, rddd, smc: SMCParams, p: PlantParams):
+def sliding_derivative(x, u, d, r, rd, rdd, rddd, smc: SMCParams, p: PlantParams, truth: PlantParams | None = None):
     """ṡ along the true dynamics: the time derivative of :func:`sliding_variable`.
 
     Uses the applied u and the actual disturbance d of each sample, so it is the
     derivative of the recorded s signal along the continuous-time trajectory.
+    ``p`` is the model that defines s (the controller's ``[model]``: its ë
+    term); ``truth`` the plant the state moves by (default ``p``), which gives
+    ω̇ and i̇. ṡ = λ1 ė + λ2 ë + λ3 (r⃛ − ġ_model), ġ_model = (K i̇ − (b + f_nl'(ω)) ω̇)/J
+    with the model's K, b, f_nl, J and the true ω̇, i̇.
     """
+    q = p if truth is None else truth
     omega, current = x[1], x[2]
     l1, l2, l3 = smc.lam
-    omega_dot = (p.K * current - p.b * omega - friction(omega, p) + d) / p.J
-    current_dot = (u - p.R * current - p.K * omega) / p.L
+    omega_dot = (q.K * current - q.b * omega - friction(omega, q) + d) / q.J
+    current_dot = (u - q.R * current - q.K * omega) / q.L
     ed = rd - omega
     edd = rdd - omega_dot
     if smc.surface == "error-derivatives":
@@ -102,7 +107,7 @@ class AdaptiveSMC:
 
     def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
         self.smc = scenario.smc
-        self.p = scenario.plant
+        self.p = scenario.model_plant
         self.Ts = scenario.simulation.Ts
         self.u_max = scenario.actuator.u_max
         # Python lists: indexing them gives floats, much cheaper in the per-sample path than numpy scalars
