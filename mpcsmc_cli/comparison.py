@@ -336,6 +336,7 @@ def run_all(
     overrides: Sequence[str] = (),
     progress: ProgressFn | None = None,
     with_bound: bool = False,
+    address: str | None = None,
 ) -> tuple[dict[str, list[SimResult]], dict | None, str]:
     """Run every controller for every seed, serially (jobs = 1) or over processes.
 
@@ -351,6 +352,16 @@ def run_all(
     done = 0
     out: dict[tuple[str, int], SimResult] = {}
     bound, note = None, "preview-optimal bound skipped (--no-bound)"
+    if address is not None:  # an existing Dask cluster (mpcsmc_cli.runner); same results as locally
+        from mpcsmc_cli.runner import run_tasks
+
+        runs = [(_run_one, (scenario, c, s, overrides)) for c, s in tasks]
+        done_tasks = run_tasks(([(compute_bound, (scenario,))] if with_bound else []) + runs,
+                               address=address, progress=progress)
+        if with_bound:
+            (bound, note), done_tasks = done_tasks[0], done_tasks[1:]
+        out = dict(zip(tasks, done_tasks))
+        return {c: [out[(c, s)] for s in seeds] for c in controllers}, bound, note
     if progress is not None:
         progress(0, total)
 
@@ -797,6 +808,7 @@ def run_comparison(
     progress: ProgressFn | None = None,
     with_bound: bool = True,
     bound: Mapping[str, Any] | None = None,
+    address: str | None = None,
 ) -> ComparisonPayload:
     """Run and summarise a comparison of controllers over seeds.
 
@@ -822,6 +834,9 @@ def run_comparison(
         bound ratios; ``bound_ratio`` is null when the package is missing.
     bound : dict, optional
         A bound already computed (``analyze(...)["bound"]``); used as is.
+    address : str, optional
+        A Dask scheduler address: the runs go to that cluster
+        (:mod:`mpcsmc_cli.runner`) instead of local processes; same payload.
 
     Returns
     -------
@@ -841,7 +856,7 @@ def run_comparison(
     seeds = check_seeds(seeds)
     jobs = check_jobs(jobs)
     results, computed, note = run_all(scenario, controllers, seeds, jobs=jobs, overrides=overrides,
-                                      progress=progress, with_bound=with_bound and bound is None)
+                                      progress=progress, with_bound=with_bound and bound is None, address=address)
     if bound is not None:
         computed, note = dict(bound), ""
     payload = ComparisonPayload(summarize(scenario, results, baseline, seeds, bound=computed,

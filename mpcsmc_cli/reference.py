@@ -3,7 +3,9 @@
 ``sines``: r = Σ A_j sin(w_j t), derivatives analytic. ``step``: r = step_value
 for t >= step_time (derivatives zero). ``csv``: a file of (t, r) rows,
 interpolated linearly onto the grid, held after its last sample; derivatives
-by central differences on the grid (``numpy.gradient``).
+by central differences on the grid (``numpy.gradient``). ``fade_in`` > 0
+multiplies any of them by a C³ smoothstep from 0 to 1 over that time
+(:func:`fade_in`), so the reference starts at rest.
 """
 
 from __future__ import annotations
@@ -69,8 +71,40 @@ def load_reference_csv(path: Path, source: str) -> tuple[np.ndarray, np.ndarray]
     return np.array(ts), np.array(rs)
 
 
+def smoothstep7(t, duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """w(t) = 35τ⁴ − 84τ⁵ + 70τ⁶ − 20τ⁷ (τ = t/duration, clipped to [0, 1]) and its first three
+    time derivatives: w rises from 0 to 1 with w', w'' and w''' zero at both ends (C³)."""
+    tau = np.clip(np.asarray(t, dtype=float) / duration, 0.0, 1.0)
+    w = tau**4 * (35 - 84 * tau + 70 * tau**2 - 20 * tau**3)
+    w1 = 140 * tau**3 * (1 - tau) ** 3 / duration
+    w2 = 420 * tau**2 * (1 - tau) ** 2 * (1 - 2 * tau) / duration**2
+    w3 = 840 * tau * (1 - tau) * (1 - 5 * tau + 5 * tau**2) / duration**3
+    return w, w1, w2, w3
+
+
+def fade_in(ref: ReferenceSamples, duration: float) -> ReferenceSamples:
+    """The reference times :func:`smoothstep7`, derivatives by the product rule (analytic).
+
+    r_f = w r, r_f' = w' r + w r', r_f'' = w'' r + 2 w' r' + w r'',
+    r_f''' = w''' r + 3 w'' r' + 3 w' r'' + w r''': r_f(0) = r_f'(0) = r_f''(0) = 0.
+    """
+    w, w1, w2, w3 = smoothstep7(ref.t, duration)
+    r, rd, rdd, rddd = ref.r, ref.rd, ref.rdd, ref.rddd
+    return ReferenceSamples(
+        ref.t, w * r, w1 * r + w * rd, w2 * r + 2 * w1 * rd + w * rdd,
+        w3 * r + 3 * w2 * rd + 3 * w1 * rdd + w * rddd,
+    )
+
+
 def sample_reference(params: ReferenceParams, Ts: float, n: int, base_dir: str = ".", source: str = "") -> ReferenceSamples:
-    """Sample the reference and its derivatives at t_k = k Ts for k = 0..n-1."""
+    """Sample the reference and its derivatives at t_k = k Ts for k = 0..n-1 (faded in if ``fade_in`` > 0)."""
+    ref = _sample_kind(params, Ts, n, base_dir, source)
+    if params.fade_in > 0:
+        return fade_in(ref, params.fade_in)
+    return ref
+
+
+def _sample_kind(params: ReferenceParams, Ts: float, n: int, base_dir: str, source: str) -> ReferenceSamples:
     t = np.arange(n) * Ts
     if params.kind == "sines":
         r = np.zeros(n)

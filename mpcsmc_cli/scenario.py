@@ -93,6 +93,8 @@ class ReferenceParams:
     step_value: float = _f(1.0, "step: final value [rad]")
     step_time: float = _f(0.0, "step: time of the step [s]", ge=0)
     file: str = _s("", None, "csv: file with columns t, r (relative to the scenario file)")
+    fade_in: float = _f(0.0, "fade the reference in over this time [s] with a C^3 smoothstep, so r(0) = r'(0) = 0 "
+                        "(0: no fade)", ge=0)
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,9 @@ def compare(
     no_bound: bool = typer.Option(False, "--no-bound", help="Skip the preview-optimal bound (no bound ratios)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     out: Optional[Path] = typer.Option(None, "--out", help="Save the comparison and every run to this folder."),
+    scheduler_address: Optional[str] = typer.Option(
+        None, "--scheduler-address", help="Run on an existing Dask cluster, e.g. tcp://host:8786 "
+        "(default: $DASK_SCHEDULER_ADDRESS; unset: local processes)."),
 ) -> None:
     """Compare controllers over seeds: mean, 95 % CI, change vs baseline, winners, the paper's table."""
     from mpcsmc_cli.comparison import (
@@ -46,6 +49,9 @@ def compare(
     names = resolve_controllers(parse_name_list(controllers), baseline)  # validate before any work
     seed_values = seeds_from_options(seeds, seed_list, default=DEFAULT_SEEDS)
     n_jobs = check_jobs(jobs)
+    from mpcsmc_cli.runner import scheduler_address as resolve_address
+
+    address = resolve_address(scheduler_address)
     sc = load(scenario, set_)
     if out is not None:
         from mpcsmc_cli.results import check_output_destination
@@ -58,7 +64,7 @@ def compare(
         payload = run_comparison(
             sc, names, baseline, seed_values, jobs=n_jobs, overrides=list(set_ or []),
             progress=lambda done, total: bar.update(task, completed=done, total=total),
-            with_bound=not no_bound,
+            with_bound=not no_bound, address=address,
         )
     if out is not None:
         save_comparison(payload, payload.results, out, argv=sys.argv)

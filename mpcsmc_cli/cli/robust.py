@@ -1,0 +1,116 @@
+"""``mpcsmc robust``: the controllers across the plants the scenario's ``[uncertainty]`` allows.
+
+The numerics live in :mod:`mpcsmc_cli.robust` and :mod:`mpcsmc_cli.runner`;
+this module parses, calls them and prints (a rich table, or ``--json``).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
+
+
+@app.command()
+@handle_errors
+def robust(
+    scenario: str = typer.Argument("servo-uncertain", help=SCENARIO_HELP + " It needs an [uncertainty] section."),
+    samples: int = typer.Option(64, "--samples", "-n", help="Number of sampled plants (corners: 2^p; "
+                                "sobol: rounded down to N (p + 2))."),
+    controllers: str = typer.Option("hybrid,mpc,smc,pid,open-loop", "--controllers", help="Comma-separated controllers."),
+    method: str = typer.Option("lhs", "--method", help="Sampling: lhs (Latin hypercube), sobol (with Sobol indices), "
+                               "mc (plain Monte Carlo), corners (all 2^p corners)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the sampling (the noise seed is disturbance.seed)."),
+    jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="Local worker processes (default: the number of cores)."),
+    scheduler_address: Optional[str] = typer.Option(
+        None, "--scheduler-address", help="Run on an existing Dask cluster, e.g. tcp://host:8786 "
+        "(default: $DASK_SCHEDULER_ADDRESS; unset: local)."),
+    spec: Optional[list[str]] = typer.Option(None, "--spec", help="A requirement METRIC<=VALUE, e.g. ISE<=1.2 "
+                                             "(repeatable; all must hold)."),
+    worst_evals: int = typer.Option(40, "--worst-evals", help="Closed-loop runs per controller for the local "
+                                    "worst-case search from the worst sample (0: none)."),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Save robust.json, scenario.toml and provenance.json here."),
+) -> None:
+    """Robustness: metric distributions, spec probability, worst case, sensitivity, linear stability."""
+    from mpcsmc_cli.comparison import check_jobs, parse_name_list
+    from mpcsmc_cli.robust import check_controllers, parse_spec, run_robust, save_robust
+    from mpcsmc_cli.runner import scheduler_address as resolve_address
+
+    names = check_controllers(parse_name_list(controllers))
+    specs = [parse_spec(s) for s in (spec or [])]
+    n_jobs = check_jobs(jobs)
+    address = resolve_address(scheduler_address)
+    sc = load(scenario, set_)
+    if out is not None:
+        from mpcsmc_cli.results import check_output_destination
+
+        check_output_destination(out)
+    label = f"{sc.name}: {len(names)} controllers x {samples} samples" + (f" on {address}" if address else "")
+    with progress_bar(label) as bar:
+        task = bar.add_task(label, total=None)
+        payload = run_robust(sc, samples=samples, controllers=names, method=method, seed=seed, jobs=n_jobs,
+                             address=address, specs=specs, worst_evals=worst_evals,
+                             progress=lambda done, total: bar.update(task, completed=done, total=total))
+    if out is not None:
+        save_robust(payload, sc, out, argv=sys.argv)
+    if as_json:
+        from mpcsmc_cli.results import dumps_json
+
+        sys.stdout.write(dumps_json(payload))
+    else:
+        print_robust(payload, out)
+
+
+def _num(v) -> str:
+    return "-" if v is None else f"{v:.4g}"
+
+
+def print_robust(payload: dict, out: Path | None) -> None:
+    """The study as rich tables on stdout."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    params = payload["parameters"]
+    console.print(f"[bold]{payload['scenario']}[/bold]: {payload['samples']} plants ({payload['method']}, seed "
+                  f"{payload['seed']}), noise seed {payload['noise_seed']}; "
+                  + ", ".join(f"{k} in [{v['low']:.4g}, {v['high']:.4g}]" for k, v in params.items()),
+                  highlight=False)
+    obj = payload["objective"]
+    table = Table(title=f"{obj} over the samples ('-': not meaningful, a diverged sample reached it)")
+    for col in ("controller", "diverged", "p50", "p95", "max", "spec met", "stable", "worst #", "worst found"):
+        table.add_column(col, justify="left" if col == "controller" else "right", no_wrap=True)
+    for r in payload["rows"]:
+        m = r["metrics"][obj]
+        search = r["worst_search"]
+        table.add_row(
+            r["controller"], str(r["diverged"]), _num(m["p50"]), _num(m["p95"]), _num(m["max"]),
+            "-" if r["spec_probability"] is None else f"{100 * r['spec_probability']:.0f} %",
+            "-" if r["stable_fraction"] is None else f"{100 * r['stable_fraction']:.0f} %",
+            f"{r['worst']['sample']}" + (" (div.)" if r["worst"]["diverged"] else ""),
+            "diverged" if search["diverged"] else _num(search["value"]),
+        )
+    console.print(table)
+    sens = Table(title=f"sensitivity: Spearman rank correlation with {obj}")
+    sens.add_column("controller")
+    for k in params:
+        sens.add_column(k, justify="right")
+    for c, rho in payload["sensitivity"].items():
+        sens.add_row(c, *(_num(rho[k]) for k in params))
+    console.print(sens)
+    for r in payload["rows"]:
+        s = r["worst_search"]
+        where = ", ".join(f"{k}={v:.4g}" for k, v in s["parameters"].items())
+        console.print(f"- {r['controller']}: worst plant found {where} ({obj} "
+                      f"{'diverged' if s['diverged'] else _num(s['value'])}, {s['evaluations']} runs of search)",
+                      highlight=False)
+    if payload["specs"]:
+        console.print("spec: " + " and ".join(payload["specs"]), highlight=False)
+    if out is not None:
+        console.print(f"saved to {out}")

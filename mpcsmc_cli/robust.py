@@ -1,0 +1,556 @@
+"""``mpcsmc robust``: how a design holds up across the motors it will meet.
+
+The scenario's ``[uncertainty]`` section says which plant parameters vary and
+how. :func:`run_robust` draws ``samples`` plants, runs every controller on
+each (the controllers keep the nominal ``[model]``; every run uses the
+scenario's noise seed ``disturbance.seed``, so sample i differs from the
+nominal run only by its plant) and summarises:
+
+Sampling (``method``; the unit cube by :mod:`scipy.stats.qmc`, seeded by ``seed``)
+    ``lhs`` Latin hypercube (default), ``sobol`` scrambled Sobol points in the
+    Saltelli layout of SALib (``N (p + 2)`` samples, N = samples // (p + 2),
+    so that first-order and total Sobol indices can be estimated), ``mc``
+    plain Monte Carlo (``numpy.random.default_rng(seed)``), ``corners`` all
+    2^p corners of the box. A unit coordinate u maps to the parameter by the
+    inverse CDF of its distribution: uniform on [low, high], or the nominal
+    times (1 + rel_std z) with z a standard normal truncated at ±trunc.
+Metric distributions
+    For every metric: the per-sample values (``None`` where the run
+    diverged or the metric is undefined), mean, p05, p50, p95 and max. A
+    diverged sample counts as +∞ (worse than any finite value), so a quantile
+    that reaches the diverged samples, the max and the mean are ``None``
+    (not meaningful), never a small number; the quantiles use numpy's
+    ``linear`` method over all samples.
+Spec probability
+    The fraction of all samples (diverged ones fail) that meet every ``--spec``
+    (``ISE<=1.2``, operators ``<=``, ``<``, ``>=``, ``>``).
+Worst sample and local worst-case search
+    The worst sample by the objective (the first spec's metric, else ISE;
+    the first diverged sample if any). From it, a bounded Nelder-Mead search
+    (:func:`scipy.optimize.minimize`, ``method="Nelder-Mead"`` on the unit
+    box, at most ``worst_evals`` closed-loop runs, in this process) maximises
+    the objective over the parameter box.
+Sensitivity
+    Spearman's rank correlation of each parameter with the objective (diverged
+    samples ranked worst); with ``method="sobol"`` also SALib's first-order and
+    total Sobol indices (only when no sample diverged: the estimator needs
+    finite values).
+Linear robust stability
+    For each sample: the plant linearised at rest and Euler-discretised at Ts
+    (the loop as it runs), closed with the nominal controller's linear part —
+    PID: C(z) as simulated (:func:`~mpcsmc_cli.analysis.linear.pid_discrete_tf`);
+    MPC: the unconstrained gain at rest (:func:`~mpcsmc_cli.analysis.linear.mpc_gain`);
+    SMC: its gain inside the boundary layer at k = k0; hybrid: α K_mpc + (1 − α) K_smc(k0);
+    open-loop: u = 0 (θ integrates ω: spectral radius 1, never asymptotically stable).
+    ``stable_fraction`` is the fraction with spectral radius < 1; ``None`` for
+    controllers without a known linear part.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import re
+import warnings
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from mpcsmc_cli.errors import InputError
+from mpcsmc_cli.metrics import METRIC_NAMES
+from mpcsmc_cli.scenario import PlantParams, Scenario, Uncertain, uncertainty_nominal
+
+METHODS = ("lhs", "sobol", "mc", "corners")
+DEFAULT_SAMPLES = 64
+DEFAULT_WORST_EVALS = 40
+OBJECTIVE_DEFAULT = "ISE"
+_PLANT_KEYS = tuple(f.name for f in dataclasses.fields(PlantParams))
+_OPS: dict[str, Callable[[float, float], bool]] = {
+    "<=": lambda a, b: a <= b, "<": lambda a, b: a < b, ">=": lambda a, b: a >= b, ">": lambda a, b: a > b,
+}
+
+
+# ---------------------------------------------------------------------------
+# Specs
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MetricSpec:
+    """A requirement ``metric op bound`` on one run's metric, e.g. ``ISE <= 1.2``."""
+
+    metric: str
+    op: str
+    bound: float
+
+    def met(self, value: float | None) -> bool:
+        """Whether a run's value meets it (a diverged run, ``None``, never does)."""
+        return value is not None and math.isfinite(value) and _OPS[self.op](value, self.bound)
+
+    def text(self) -> str:
+        return f"{self.metric}{self.op}{self.bound:g}"
+
+
+def parse_spec(text: str) -> MetricSpec:
+    """``ISE<=1.2`` into a :class:`MetricSpec` (InputError naming ``--spec`` otherwise)."""
+    m = re.fullmatch(r"\s*([A-Za-z_][A-Za-z0-9_]*)\s*(<=|>=|<|>)\s*(\S+)\s*", text or "")
+    if not m:
+        raise InputError("--spec", None, text, "expected METRIC<=VALUE (operators <=, <, >=, >), e.g. ISE<=1.2")
+    name, op, raw = m.groups()
+    if name not in METRIC_NAMES:
+        from mpcsmc_cli.scenario import _suggest
+
+        raise InputError("--spec", None, text, f"unknown metric {name!r}" + _suggest(name, METRIC_NAMES)
+                         + " (metrics: " + ", ".join(METRIC_NAMES) + ")")
+    try:
+        bound = float(raw)
+    except ValueError:
+        raise InputError("--spec", None, text, f"bound {raw!r} is not a number") from None
+    if not math.isfinite(bound):
+        raise InputError("--spec", None, text, "bound must be a finite number")
+    return MetricSpec(name, op, bound)
+
+
+# ---------------------------------------------------------------------------
+# Sampling
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One uncertain parameter: its name, distribution and nominal value."""
+
+    name: str
+    uncertain: Uncertain
+    nominal: float
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        return self.uncertain.bounds(self.nominal)
+
+    def from_unit(self, u: np.ndarray) -> np.ndarray:
+        """The parameter values at unit coordinates u ∈ [0, 1] (inverse CDF)."""
+        u = np.asarray(u, dtype=float)
+        lo, hi = self.bounds
+        if self.uncertain.dist == "normal":
+            from scipy.stats import truncnorm
+
+            t = self.uncertain.trunc
+            z = truncnorm.ppf(np.clip(u, 0.0, 1.0), -t, t)
+            return self.nominal + abs(self.nominal) * self.uncertain.rel_std * z
+        return lo + (hi - lo) * u
+
+
+def parameters(scenario: Scenario) -> list[Parameter]:
+    """The uncertain parameters of a scenario, in ``[uncertainty]`` order (InputError if none)."""
+    entries = scenario.uncertainty.entries()
+    if not entries:
+        raise InputError(scenario.source, "uncertainty", None,
+                         "the scenario has no [uncertainty] entries; add e.g. K = { rel = 0.2 } "
+                         "(or --set 'uncertainty.K={rel=0.2}')")
+    return [Parameter(name, unc, uncertainty_nominal(scenario, name)) for name, unc in entries.items()]
+
+
+def unit_samples(method: str, n: int, d: int, seed: int) -> np.ndarray:
+    """``(n_actual, d)`` points in the unit cube; ``n_actual`` differs from n for sobol and corners."""
+    from scipy.stats import qmc
+
+    if method == "lhs":
+        return qmc.LatinHypercube(d=d, seed=seed).random(n)
+    if method == "mc":
+        return np.random.default_rng(seed).random((n, d))
+    if method == "corners":
+        return np.array(list(itertools.product((0.0, 1.0), repeat=d)))
+    if method == "sobol":
+        from SALib.sample import sobol as salib_sobol
+
+        base = max(1, n // (d + 2))
+        problem = {"num_vars": d, "names": [f"x{i}" for i in range(d)], "bounds": [[0.0, 1.0]] * d}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # N not a power of two: the balance warning of scipy/SALib
+            return np.asarray(salib_sobol.sample(problem, base, calc_second_order=False, scramble=True, seed=seed))
+    raise InputError("--method", None, method, "must be one of " + ", ".join(METHODS))
+
+
+def sample_scenario(scenario: Scenario, names: Sequence[str], values: Sequence[float]) -> Scenario:
+    """The scenario of one sample: the plant (and disturbance amplitude) set to ``values``,
+    the ``[model]`` pinned at the nominal model so the controllers keep believing in it."""
+    plant = {n: float(v) for n, v in zip(names, values) if n in _PLANT_KEYS}
+    model = dataclasses.asdict(scenario.model_plant)
+    updates: dict[str, dict[str, Any]] = {"plant": plant, "model": model}
+    if "disturbance_amplitude" in names:
+        updates["disturbance"] = {"amplitude": float(values[list(names).index("disturbance_amplitude")])}
+    return scenario.with_updates(**updates)
+
+
+# ---------------------------------------------------------------------------
+# Running
+# ---------------------------------------------------------------------------
+
+
+def run_sample(scenario: Scenario, controller: str, names: Sequence[str], values: Sequence[float]) -> dict[str, Any]:
+    """One closed loop of one sample: ``{"status", "metrics"}`` (metrics None where not meaningful)."""
+    from mpcsmc_cli.simulation import simulate
+
+    res = simulate(sample_scenario(scenario, names, values), controller)
+    ok = res.status == "ok"
+    metrics = {k: (float(v) if ok and v is not None and math.isfinite(v) else None) for k, v in res.metrics.items()}
+    return {"status": res.status, "metrics": metrics, "message": res.message}
+
+
+def evaluate_batch(scenario: Scenario, controllers: Sequence[str], names: Sequence[str],
+                   rows: Sequence[Sequence[float]]) -> list[dict[str, list[dict[str, Any]]]]:
+    """A batch of samples: for each row of parameter values, every controller's :func:`run_sample`."""
+    return [{c: run_sample(scenario, c, names, row) for c in controllers} for row in rows]
+
+
+def _batches(n: int, workers: int, batch_size: int | None) -> list[slice]:
+    size = batch_size or max(1, min(50, math.ceil(n / max(1, 4 * workers))))
+    return [slice(i, min(n, i + size)) for i in range(0, n, size)]
+
+
+# ---------------------------------------------------------------------------
+# Statistics
+# ---------------------------------------------------------------------------
+
+
+def metric_summary(values: Sequence[float | None], diverged: Sequence[bool]) -> dict[str, Any]:
+    """mean, p05, p50, p95, max and the values; diverged samples count as +∞ (see the module docstring)."""
+    vals = [None if d else v for v, d in zip(values, diverged)]
+    out: dict[str, Any] = {"mean": None, "p05": None, "p50": None, "p95": None, "max": None, "values": vals}
+    defined = [v for v, d in zip(vals, diverged) if not d and v is not None]
+    if not defined:
+        return out
+    arr = np.array([math.inf if v is None else v for v in vals], dtype=float)
+    with np.errstate(invalid="ignore"):
+        for key, q in (("p05", 0.05), ("p50", 0.5), ("p95", 0.95)):
+            x = float(np.quantile(arr, q))
+            out[key] = x if math.isfinite(x) else None
+    if np.all(np.isfinite(arr)):
+        out["mean"] = float(np.mean(arr))
+        out["max"] = float(np.max(arr))
+    return out
+
+
+def _objective_values(results: Sequence[dict[str, Any]], metric: str) -> np.ndarray:
+    """The objective per sample, +∞ for diverged or undefined."""
+    return np.array([r["metrics"].get(metric) if r["status"] == "ok" and r["metrics"].get(metric) is not None
+                     else math.inf for r in results], dtype=float)
+
+
+def spearman(params: np.ndarray, y: np.ndarray) -> list[float | None]:
+    """Spearman's ρ of each column of ``params`` with ``y`` (None when either is constant)."""
+    from scipy.stats import rankdata
+
+    ry = rankdata(y)
+    out: list[float | None] = []
+    for j in range(params.shape[1]):
+        rx = rankdata(params[:, j])
+        if np.std(rx) == 0 or np.std(ry) == 0:
+            out.append(None)
+            continue
+        out.append(float(np.corrcoef(rx, ry)[0, 1]))
+    return out
+
+
+def sobol_indices(unit: np.ndarray, y: np.ndarray, names: Sequence[str], seed: int) -> dict[str, dict[str, float]] | None:
+    """First-order and total Sobol indices (SALib) of y over the Saltelli sample; None if y is not finite."""
+    if not np.all(np.isfinite(y)) or np.std(y) == 0:
+        return None
+    from SALib.analyze import sobol as salib_sobol
+
+    d = len(names)
+    problem = {"num_vars": d, "names": list(names), "bounds": [[0.0, 1.0]] * d}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        si = salib_sobol.analyze(problem, y, calc_second_order=False, num_resamples=100, seed=seed,
+                                 print_to_console=False)
+    return {n: {"S1": float(si["S1"][j]), "ST": float(si["ST"][j]),
+                "S1_conf": float(si["S1_conf"][j]), "ST_conf": float(si["ST_conf"][j])} for j, n in enumerate(names)}
+
+
+# ---------------------------------------------------------------------------
+# Linear robust stability
+# ---------------------------------------------------------------------------
+
+
+def linear_feedback(scenario: Scenario, controller: str):
+    """The nominal controller's linear part at rest: ``("state", K)`` (u = −K x), ``("pid", C_ss)``
+    (C(z) as a discrete state space), or None when it has none known."""
+    from mpcsmc_cli.analysis import linear as lin
+
+    x_rest = lin.operating_point(0.0)
+    if controller == "pid":
+        import control
+
+        return "pid", control.ss(lin.pid_discrete_tf(scenario))
+    if controller == "open-loop":
+        return "state", np.zeros(3)
+    if controller in ("mpc", "smc", "hybrid"):
+        k_smc = lin.smc_linear_gain(scenario, x_rest, scenario.smc.k0)
+        if controller == "smc":
+            return "state", k_smc
+        k_mpc = np.asarray(lin.mpc_gain(scenario, x_rest)["K"], dtype=float)
+        if controller == "mpc":
+            return "state", k_mpc
+        a = scenario.hybrid.alpha
+        return "state", a * k_mpc + (1 - a) * k_smc
+    return None
+
+
+def spectral_radius(plant: PlantParams, Ts: float, feedback) -> float:
+    """max |eig| of the sampled plant (rest, forward Euler at Ts) closed with ``feedback``."""
+    from mpcsmc_cli.plant import euler_discretize, linearize
+
+    A, B, C, _ = linearize(np.zeros(3), plant, with_friction=True)
+    Ad, Bd = euler_discretize(A, B, Ts)
+    kind, gain = feedback
+    if kind == "state":
+        ev = np.linalg.eigvals(Ad - Bd @ np.atleast_2d(gain))
+    else:
+        # u = C(z) e, e = r − θ = −θ: controller state x_c, u = Cc x_c + Dc e, x_c+ = Ac x_c + Bc e
+        Ac, Bc, Cc, Dc = (np.asarray(m, dtype=float) for m in (gain.A, gain.B, gain.C, gain.D))
+        n_c = Ac.shape[0]
+        top = np.hstack([Ad - Bd @ Dc @ C, Bd @ Cc])
+        bottom = np.hstack([-Bc @ C, Ac])
+        ev = np.linalg.eigvals(np.vstack([top, bottom])) if n_c else np.linalg.eigvals(Ad - Bd @ Dc @ C)
+    return float(np.max(np.abs(ev)))
+
+
+# ---------------------------------------------------------------------------
+# Worst-case search
+# ---------------------------------------------------------------------------
+
+
+def worst_case_search(scenario: Scenario, controller: str, params: Sequence[Parameter], start_unit: np.ndarray,
+                      start_value: float, objective: str, max_evals: int) -> dict[str, Any]:
+    """Maximise the objective from the worst sample by a bounded Nelder-Mead on the unit box.
+
+    At most ``max_evals`` closed-loop runs (``options={"maxfev": max_evals}``);
+    the initial simplex is the start and a step of 0.1 along each axis towards
+    the interior. A diverged run scores +∞ (the search stops there).
+    """
+    from scipy.optimize import minimize
+
+    names = [p.name for p in params]
+    d = len(params)
+    best = {"value": start_value, "unit": np.asarray(start_unit, dtype=float), "metrics": None, "status": "ok"}
+    evals = 0
+
+    class _Diverged(Exception):
+        pass
+
+    def run(u: np.ndarray) -> float:
+        nonlocal evals
+        evals += 1
+        u = np.clip(u, 0.0, 1.0)
+        values = [float(p.from_unit(u[j])) for j, p in enumerate(params)]
+        r = run_sample(scenario, controller, names, values)
+        v = r["metrics"].get(objective) if r["status"] == "ok" else None
+        v = math.inf if v is None else float(v)
+        if v > best["value"] or best["metrics"] is None and v >= best["value"]:
+            best.update(value=v, unit=u.copy(), metrics=r["metrics"], status=r["status"])
+        if not math.isfinite(v):
+            raise _Diverged
+        return -v
+
+    if max_evals > 0 and math.isfinite(start_value):
+        x0 = np.asarray(start_unit, dtype=float)
+        simplex = [x0]
+        for j in range(d):
+            step = np.zeros(d)
+            step[j] = -0.1 if x0[j] > 0.5 else 0.1
+            simplex.append(np.clip(x0 + step, 0.0, 1.0))
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                minimize(run, x0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * d,
+                         options={"maxfev": max_evals, "initial_simplex": np.array(simplex),
+                                  "xatol": 1e-3, "fatol": 1e-9})
+        except _Diverged:
+            pass
+    u = best["unit"]
+    improved = best["metrics"] is not None and best["value"] > start_value
+    return {
+        "method": "Nelder-Mead on the unit box (scipy.optimize.minimize), maximising " + objective,
+        "evaluations": evals,
+        "max_evaluations": max_evals,
+        "objective": objective,
+        "start_value": start_value if math.isfinite(start_value) else None,
+        "value": best["value"] if math.isfinite(best["value"]) else None,
+        "diverged": best["status"] != "ok",
+        "improved": bool(improved or best["status"] != "ok"),
+        "parameters": {p.name: float(p.from_unit(u[j])) for j, p in enumerate(params)},
+        "metrics": best["metrics"],
+    }
+
+
+# ---------------------------------------------------------------------------
+# The whole study
+# ---------------------------------------------------------------------------
+
+
+def check_controllers(names: Sequence[str]) -> list[str]:
+    from mpcsmc_cli.controllers import CONTROLLER_NAMES
+
+    out = []
+    for n in names:
+        if n not in CONTROLLER_NAMES:
+            from mpcsmc_cli.scenario import _suggest
+
+            raise InputError("--controllers", None, n, "unknown controller" + _suggest(n, CONTROLLER_NAMES)
+                             + " (known: " + ", ".join(CONTROLLER_NAMES) + ")")
+        if n not in out:
+            out.append(n)
+    if not out:
+        raise InputError("--controllers", None, "", "needs at least one controller")
+    return out
+
+
+def run_robust(
+    scenario: Scenario,
+    samples: int = DEFAULT_SAMPLES,
+    controllers: Sequence[str] = ("hybrid", "mpc", "smc", "pid", "open-loop"),
+    method: str = "lhs",
+    seed: int = 0,
+    jobs: int = 1,
+    address: str | None = None,
+    specs: Sequence[MetricSpec] = (),
+    worst_evals: int = DEFAULT_WORST_EVALS,
+    batch_size: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Run the robustness study and return the ``--json`` payload (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        With an ``[uncertainty]`` section.
+    samples : int
+        Number of plants (``corners``: ignored, 2^p; ``sobol``: rounded down to N (p + 2)).
+    controllers : sequence of str
+    method : {"lhs", "sobol", "mc", "corners"}
+    seed : int
+        Seed of the sampling (the noise seed is ``scenario.disturbance.seed``).
+    jobs : int
+        Local worker processes (1: in this process).
+    address : str, optional
+        A Dask scheduler; the result is identical to the local run.
+    specs : sequence of MetricSpec
+    worst_evals : int
+        Closed-loop runs the local worst-case search may spend per controller (0: none).
+    batch_size : int, optional
+        Samples per task (default: about four tasks per worker, at most 50).
+    progress : callable, optional
+        ``progress(done, total)`` in tasks (batches).
+    """
+    from mpcsmc_cli.runner import run_tasks
+
+    if method not in METHODS:
+        raise InputError("--method", None, method, "must be one of " + ", ".join(METHODS))
+    if samples < 1:
+        raise InputError("--samples", None, samples, "must be >= 1")
+    if seed < 0:
+        raise InputError("--seed", None, seed, "must be >= 0")
+    if worst_evals < 0:
+        raise InputError("--worst-evals", None, worst_evals, "must be >= 0")
+    controllers = check_controllers(controllers)
+    params = parameters(scenario)
+    names = [p.name for p in params]
+    d = len(params)
+    if method == "corners" and d > 12:
+        raise InputError("--method", None, method, f"corners of {d} parameters are 2^{d} runs; use lhs")
+    unit = unit_samples(method, samples, d, seed)
+    values = np.column_stack([p.from_unit(unit[:, j]) for j, p in enumerate(params)])
+    n = values.shape[0]
+    rows = [tuple(float(v) for v in values[i]) for i in range(n)]
+
+    slices = _batches(n, 1 if address else jobs, batch_size)
+    tasks = [(evaluate_batch, (scenario, controllers, names, rows[s])) for s in slices]
+    batched = run_tasks(tasks, jobs=jobs, address=address, progress=progress)
+    per_sample = [r for batch in batched for r in batch]  # sample order
+
+    objective = specs[0].metric if specs else OBJECTIVE_DEFAULT
+    Ts = scenario.simulation.Ts
+    out_rows, sensitivity, sobol = [], {}, {}
+    for c in controllers:
+        res = [per_sample[i][c] for i in range(n)]
+        diverged = [r["status"] != "ok" for r in res]
+        metrics = {m: metric_summary([r["metrics"].get(m) for r in res], diverged) for m in METRIC_NAMES}
+        spec_probability = None
+        if specs:
+            spec_probability = float(np.mean([all(s.met(r["metrics"].get(s.metric)) if r["status"] == "ok" else False
+                                                  for s in specs) for r in res]))
+        y = _objective_values(res, objective)
+        worst_i = int(np.argmax(y))  # the first maximum: the first diverged sample if any
+        worst = {"sample": worst_i, "parameters": dict(zip(names, rows[worst_i])),
+                 "metrics": res[worst_i]["metrics"], "diverged": diverged[worst_i],
+                 "objective": objective}
+        search = worst_case_search(scenario, c, params, unit[worst_i], float(y[worst_i]), objective, worst_evals)
+        feedback = linear_feedback(scenario, c)
+        if feedback is None:
+            radii, stable_fraction = None, None
+        else:
+            radii = [spectral_radius(sample_scenario(scenario, names, row).plant, Ts, feedback) for row in rows]
+            stable_fraction = float(np.mean([r < 1.0 for r in radii]))
+        rho = spearman(values, y)
+        sensitivity[c] = dict(zip(names, rho))
+        if method == "sobol":
+            sobol[c] = sobol_indices(unit, y, names, seed)
+        out_rows.append({
+            "controller": c,
+            "metrics": metrics,
+            "diverged": int(sum(diverged)),
+            "spec_probability": spec_probability,
+            "worst": worst,
+            "worst_search": search,
+            "stable_fraction": stable_fraction,
+            "spectral_radius": radii,
+        })
+    payload = {
+        "scenario": scenario.name,
+        "method": method,
+        "samples": n,
+        "seed": seed,
+        "noise_seed": scenario.disturbance.seed,
+        "objective": objective,
+        "specs": [s.text() for s in specs],
+        "parameters": {p.name: {"nominal": p.nominal, "low": p.bounds[0], "high": p.bounds[1],
+                                "dist": p.uncertain.dist, "values": [float(v) for v in values[:, j]]}
+                       for j, p in enumerate(params)},
+        "rows": out_rows,
+        "sensitivity": sensitivity,
+        "notes": [
+            "every controller runs on the same samples with the nominal [model] and the noise seed "
+            f"{scenario.disturbance.seed}; values[i] of every metric belongs to sample i of parameters",
+            "a diverged sample's metrics are null and it counts as +inf in the quantiles, the max and the mean "
+            "(null when reached); it never meets a spec",
+            "sensitivity: Spearman rank correlation of each parameter with " + objective
+            + " (diverged samples ranked worst)",
+            "stable_fraction: the fraction of samples whose plant, linearised at rest and Euler-discretised at Ts, "
+            "is stable under the nominal controller's linear part",
+        ],
+    }
+    if method == "sobol":
+        payload["sobol_indices"] = sobol
+    return payload
+
+
+def save_robust(payload: dict[str, Any], scenario: Scenario, dest, argv: list[str] | None = None) -> None:
+    """Write ``robust.json``, the resolved ``scenario.toml`` and ``provenance.json`` atomically to ``dest``."""
+    from pathlib import Path
+
+    from mpcsmc_cli.results import atomic_folder, dumps_json, provenance
+    from mpcsmc_cli.scenario import dump_scenario
+
+    with atomic_folder(Path(dest)) as tmp:
+        (tmp / "robust.json").write_text(dumps_json(payload), encoding="utf-8")
+        (tmp / "scenario.toml").write_text(dump_scenario(scenario), encoding="utf-8")
+        (tmp / "provenance.json").write_text(dumps_json(provenance(payload["seed"], argv)), encoding="utf-8")
+
+
+__all__ = ["METHODS", "MetricSpec", "Parameter", "evaluate_batch", "linear_feedback", "metric_summary",
+           "parameters", "parse_spec", "run_robust", "run_sample", "sample_scenario", "save_robust",
+           "spearman", "spectral_radius", "unit_samples", "worst_case_search"]
