@@ -97,19 +97,19 @@ def parse_spec(text: str) -> MetricSpec:
     """``ISE<=1.2`` into a :class:`MetricSpec` (InputError naming ``--spec`` otherwise)."""
     m = re.fullmatch(r"\s*([A-Za-z_][A-Za-z0-9_]*)\s*(<=|>=|<|>)\s*(\S+)\s*", text or "")
     if not m:
-        raise InputError("--spec", None, text, "expected METRIC<=VALUE (operators <=, <, >=, >), e.g. ISE<=1.2")
+        raise InputError("--spec", "spec", text, "expected METRIC<=VALUE (operators <=, <, >=, >), e.g. ISE<=1.2")
     name, op, raw = m.groups()
     if name not in METRIC_NAMES:
         from mpcsmc_cli.scenario import _suggest
 
-        raise InputError("--spec", None, text, f"unknown metric {name!r}" + _suggest(name, METRIC_NAMES)
+        raise InputError("--spec", "spec", text, f"unknown metric {name!r}" + _suggest(name, METRIC_NAMES)
                          + " (metrics: " + ", ".join(METRIC_NAMES) + ")")
     try:
         bound = float(raw)
     except ValueError:
-        raise InputError("--spec", None, text, f"bound {raw!r} is not a number") from None
+        raise InputError("--spec", "spec", text, f"bound {raw!r} is not a number") from None
     if not math.isfinite(bound):
-        raise InputError("--spec", None, text, "bound must be a finite number")
+        raise InputError("--spec", "spec", text, "bound must be a finite number")
     return MetricSpec(name, op, bound)
 
 
@@ -171,7 +171,7 @@ def unit_samples(method: str, n: int, d: int, seed: int) -> np.ndarray:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # N not a power of two: the balance warning of scipy/SALib
             return np.asarray(salib_sobol.sample(problem, base, calc_second_order=False, scramble=True, seed=seed))
-    raise InputError("--method", None, method, "must be one of " + ", ".join(METHODS))
+    raise InputError("--method", "method", method, "must be one of " + ", ".join(METHODS))
 
 
 def sample_scenario(scenario: Scenario, names: Sequence[str], values: Sequence[float]) -> Scenario:
@@ -224,14 +224,32 @@ def metric_summary(values: Sequence[float | None], diverged: Sequence[bool]) -> 
     if not defined:
         return out
     arr = np.array([math.inf if v is None else v for v in vals], dtype=float)
-    with np.errstate(invalid="ignore"):
-        for key, q in (("p05", 0.05), ("p50", 0.5), ("p95", 0.95)):
-            x = float(np.quantile(arr, q))
-            out[key] = x if math.isfinite(x) else None
+    for key, q in (("p05", 0.05), ("p50", 0.5), ("p95", 0.95)):
+        x = quantile_with_inf(arr, q)
+        out[key] = x if math.isfinite(x) else None
     if np.all(np.isfinite(arr)):
         out["mean"] = float(np.mean(arr))
         out["max"] = float(np.max(arr))
     return out
+
+
+def quantile_with_inf(values: np.ndarray, q: float) -> float:
+    """numpy's ``linear`` quantile, exact where it touches +∞ (+∞ if it interpolates towards one).
+
+    ``np.quantile`` computes a + (b − a)·0 = NaN when b = +∞ even at an exact
+    order statistic; here position h = (n − 1) q, and the result is x_(⌊h⌋)
+    when h is an integer, else the interpolation (+∞ if either end is).
+    """
+    x = np.sort(np.asarray(values, dtype=float))
+    h = (len(x) - 1) * q
+    lo = int(math.floor(h))
+    frac = h - lo
+    if frac == 0.0 or lo + 1 >= len(x):
+        return float(x[lo])
+    a, b = float(x[lo]), float(x[lo + 1])
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return math.inf
+    return a + (b - a) * frac
 
 
 def _objective_values(results: Sequence[dict[str, Any]], metric: str) -> np.ndarray:
@@ -400,12 +418,12 @@ def check_controllers(names: Sequence[str]) -> list[str]:
         if n not in CONTROLLER_NAMES:
             from mpcsmc_cli.scenario import _suggest
 
-            raise InputError("--controllers", None, n, "unknown controller" + _suggest(n, CONTROLLER_NAMES)
+            raise InputError("--controllers", "controllers", n, "unknown controller" + _suggest(n, CONTROLLER_NAMES)
                              + " (known: " + ", ".join(CONTROLLER_NAMES) + ")")
         if n not in out:
             out.append(n)
     if not out:
-        raise InputError("--controllers", None, "", "needs at least one controller")
+        raise InputError("--controllers", "controllers", "", "needs at least one controller")
     return out
 
 
@@ -449,19 +467,19 @@ def run_robust(
     from mpcsmc_cli.runner import run_tasks
 
     if method not in METHODS:
-        raise InputError("--method", None, method, "must be one of " + ", ".join(METHODS))
+        raise InputError("--method", "method", method, "must be one of " + ", ".join(METHODS))
     if samples < 1:
-        raise InputError("--samples", None, samples, "must be >= 1")
+        raise InputError("--samples", "samples", samples, "must be >= 1")
     if seed < 0:
-        raise InputError("--seed", None, seed, "must be >= 0")
+        raise InputError("--seed", "seed", seed, "must be >= 0")
     if worst_evals < 0:
-        raise InputError("--worst-evals", None, worst_evals, "must be >= 0")
+        raise InputError("--worst-evals", "worst-evals", worst_evals, "must be >= 0")
     controllers = check_controllers(controllers)
     params = parameters(scenario)
     names = [p.name for p in params]
     d = len(params)
     if method == "corners" and d > 12:
-        raise InputError("--method", None, method, f"corners of {d} parameters are 2^{d} runs; use lhs")
+        raise InputError("--method", "method", method, f"corners of {d} parameters are 2^{d} runs; use lhs")
     unit = unit_samples(method, samples, d, seed)
     values = np.column_stack([p.from_unit(unit[:, j]) for j, p in enumerate(params)])
     n = values.shape[0]

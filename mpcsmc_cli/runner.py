@@ -134,7 +134,7 @@ def connect(address: str, timeout: float = SCHEDULER_TIMEOUT_S):
         return Client(address, timeout=timeout, set_as_default=False)
     except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, ValueError (a malformed address), ...
         detail = " ".join(str(exc).split())[:160] or exc.__class__.__name__
-        raise InputError("--scheduler-address", None, address,
+        raise InputError("--scheduler-address", "scheduler-address", address,
                          f"no Dask scheduler reachable within {timeout:g} s ({exc.__class__.__name__}: {detail})"
                          ) from None
     finally:
@@ -150,7 +150,7 @@ def _run_dask(tasks: Sequence[Task], address: str, progress: ProgressFn | None) 
         # pure=False: every submission is a new key, so two runs never share results on the cluster
         futures = [client.submit(_call, fn, args, pure=False) for fn, args in tasks]
         done = 0
-        for _fut in as_completed(futures):
+        for _fut in as_completed(futures, loop=client.loop):
             done += 1
             if progress is not None:
                 progress(done, len(tasks))
