@@ -371,3 +371,54 @@ def test_quantile_with_inf_matches_numpy_on_finite_values():
             assert quantile_with_inf(x, q) == pytest.approx(float(np.quantile(x, q)), rel=1e-12, abs=1e-15)
     assert quantile_with_inf(np.array([1.0, 2.0, np.inf]), 0.5) == 2.0
     assert quantile_with_inf(np.array([1.0, 2.0, np.inf]), 0.95) == np.inf
+
+
+def test_ctrl_c_on_dask_cancels_everything(dask_cluster):
+    import signal
+
+    address, env = dask_cluster
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mpcsmc_cli", "robust", "authority", *set_args(UNCERTAIN[:3]), "--controllers", "mpc",
+         "--samples", "60", "--worst-evals", "0", "--json", "--scheduler-address", address],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    from distributed import Client
+
+    with Client(address, timeout=30) as client:
+        def n_tasks(dask_scheduler=None):
+            return len(dask_scheduler.tasks)
+
+        deadline = time.time() + 60
+        while client.run_on_scheduler(n_tasks) == 0:  # wait until the run has submitted its batches
+            assert time.time() < deadline and proc.poll() is None
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 130 and out == "" and "Traceback" not in err
+        deadline = time.time() + 20
+        while client.run_on_scheduler(n_tasks) > 0:  # the cancelled futures are released by the scheduler
+            assert time.time() < deadline, "tasks left on the cluster after Ctrl-C"
+            time.sleep(0.2)
+
+
+def test_report_has_robustness_section(tmp_path):
+    from mpcsmc_cli.results import dumps_json
+
+    data = tmp_path / "cmp"
+    r = cli("compare", "authority", "--controllers", "pid,mpc", "--seeds", "1", "--set", "simulation.T=1",
+            "--no-bound", "--jobs", "1", "--out", str(data))
+    assert r.returncode == 0, r.stderr
+    payload = run_robust(load_scenario("authority", UNCERTAIN), samples=4, controllers=["pid", "mpc"],
+                         specs=[parse_spec("ISE<=0.5")], worst_evals=0)
+    (data / "robust.json").write_text(dumps_json(payload), encoding="utf-8")
+    out = tmp_path / "rep"
+    r = cli("report", "--from", str(data), "--out", str(out), "--no-pdf")
+    assert r.returncode == 0, r.stderr
+    html = (out / "report.html").read_text(encoding="utf-8")
+    assert 'id="robustness"' in html and 'id="svg-robust-ecdf"' in html and 'id="svg-robust-tornado"' in html
+    assert "spec ISE &lt;= 0.5" in html or "ISE&lt;=0.5" in html
+    assert (out / "figures" / "robust-ecdf.svg").is_file()
+    # without robust.json there is no such section
+    plain = tmp_path / "rep2"
+    (data / "robust.json").unlink()
+    assert cli("report", "--from", str(data), "--out", str(plain), "--no-pdf").returncode == 0
+    assert 'id="robustness"' not in (plain / "report.html").read_text(encoding="utf-8")

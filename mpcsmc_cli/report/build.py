@@ -164,6 +164,12 @@ def _analyze(scenario) -> tuple[dict | None, str]:
         return None, f"the analysis failed: {exc.__class__.__name__}: {' '.join(str(exc).split())}"
 
 
+REPORT_ROBUST_SAMPLES = 32
+"""Plants the report samples for its robustness section (``mpcsmc robust`` for a larger study)."""
+REPORT_ROBUST_WORST_EVALS = 10
+"""Closed-loop runs of the worst-case search per controller in the report."""
+
+
 def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str, seeds: int,
                          overrides: Sequence[str] = (), dest: Path, pdf: bool = True,
                          progress: Progress | None = None, command: list[str] | None = None,
@@ -212,6 +218,18 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         payload = run_comparison(scenario, ctrls, baseline, seeds, jobs=jobs, overrides=list(overrides),
                                  progress=cmp_progress, with_bound=analysis is None, bound=bound)
         save_comparison(payload, payload.results, data_dir, analysis=analysis, argv=command)
+        if scenario.uncertainty.entries():  # the robustness section (mpcsmc_cli.report.robustness)
+            from mpcsmc_cli.results import dumps_json
+            from mpcsmc_cli.comparison import check_jobs
+            from mpcsmc_cli.robust import run_robust
+
+            def robust_progress(done, total):
+                if progress is not None:
+                    progress("robust", int(done), int(total))
+
+            robust = run_robust(scenario, samples=REPORT_ROBUST_SAMPLES, controllers=ctrls, jobs=check_jobs(jobs),
+                                worst_evals=REPORT_ROBUST_WORST_EVALS, progress=robust_progress)
+            (data_dir / "robust.json").write_text(dumps_json(robust), encoding="utf-8")
         if analysis is None and analysis_note:
             (data_dir / ANALYSIS_ERROR_FILE).write_text(analysis_note + "\n", encoding="utf-8")
         rendered = render_report(data_dir, tmp, pdf=pdf, progress=progress, command=command,

@@ -164,7 +164,15 @@ def render_loaded(data: ReportData, out_dir: Path, *, pdf: bool = True, progress
             written.append(p)
     if progress is not None:
         progress("html", 0, 1)
-    html = render_html(report_context(data, figs, command, source_label=source_label))
+    from mpcsmc_cli.report.robustness import robust_section
+
+    context = report_context(data, figs, command, source_label=source_label)
+    context["robust"] = robust_section(data.source)  # None unless the data folder has robust.json
+    for f in (context["robust"] or {}).get("figures", []):
+        p = fig_dir / f"{f['id']}.svg"
+        p.write_text(standalone_svg(f["svg"]), encoding="utf-8")
+        written.append(p)
+    html = render_html(context)
     html_path = out_dir / "report.html"
     html_path.write_text(html, encoding="utf-8")
     if progress is not None:

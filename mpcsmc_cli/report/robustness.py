@@ -1,0 +1,154 @@
+"""The report's robustness section: drawn from a saved ``robust.json`` (:mod:`mpcsmc_cli.robust`).
+
+Present when the report's data folder holds ``robust.json`` (``mpcsmc report``
+writes it for a scenario with an ``[uncertainty]`` section). Two figures, the
+ECDF of the objective (ISE unless a spec names another metric) per controller
+with the spec line, and a tornado chart of the Spearman rank correlations;
+and a table of the diverged count, quantiles, spec probability, the fraction of
+sampled plants the nominal controller's linear part stabilises, and the worst
+plant found. Nothing here computes a statistic: it formats the payload.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROBUST_FILE = "robust.json"
+
+
+def load_robust(data_dir: str | Path) -> dict[str, Any] | None:
+    """The saved robustness payload of a data folder, or None when there is none (or it is unreadable)."""
+    path = Path(data_dir) / ROBUST_FILE
+    if not path.is_file():
+        return None
+    try:
+        payload = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return payload if isinstance(payload, dict) and "rows" in payload else None
+
+
+def _spec_bound(payload: dict[str, Any], metric: str) -> list[tuple[str, float]]:
+    from mpcsmc_cli.robust import parse_spec
+
+    out = []
+    for text in payload.get("specs") or []:
+        s = parse_spec(text)
+        if s.metric == metric:
+            out.append((s.op, s.bound))
+    return out
+
+
+def ecdf_figure(payload: dict[str, Any]):
+    """Empirical CDF of the objective per controller over the samples; diverged samples never reach 1."""
+    from mpcsmc_cli.report import figures as F
+
+    @F._styled
+    def draw():
+        plt = F._plt()
+        obj = payload.get("objective", "ISE")
+        fig, ax = plt.subplots(figsize=(7.0, 3.2))
+        n = payload["samples"]
+        for row in payload["rows"]:
+            vals = np.sort([v for v in row["metrics"][obj]["values"] if v is not None])
+            if not len(vals):
+                continue
+            y = np.arange(1, len(vals) + 1) / n  # fraction of ALL samples: a diverged one never counts as met
+            ax.step(vals, y, where="post", color=F.color(row["controller"]), label=row["controller"])
+        for op, bound in _spec_bound(payload, obj):
+            ax.axvline(bound, color="k", ls="--", lw=1, label=f"spec {obj} {op} {bound:g}")
+        ax.set_xscale("log")
+        from mpcsmc_cli.metrics import METRIC_LABELS
+
+        ax.set_xlabel(METRIC_LABELS.get(obj, obj))
+        ax.set_ylabel("fraction of samples")
+        ax.set_ylim(0, 1.02)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, ncol=3)
+        fig.tight_layout()
+        return F.figure_svg(fig, "robust-ecdf")
+
+    return draw()
+
+
+def tornado_figure(payload: dict[str, Any]):
+    """Spearman rank correlation of each parameter with the objective, one bar group per controller."""
+    from mpcsmc_cli.report import figures as F
+
+    @F._styled
+    def draw():
+        plt = F._plt()
+        sens = payload.get("sensitivity") or {}
+        params = list(payload["parameters"])
+        ctrls = [c for c in sens if any(v is not None for v in sens[c].values())]
+        fig, ax = plt.subplots(figsize=(7.0, 0.5 + 0.45 * len(params) * max(1, len(ctrls)) ** 0.5))
+        height = 0.8 / max(1, len(ctrls))
+        for k, c in enumerate(ctrls):
+            vals = [sens[c].get(p) for p in params]
+            y = np.arange(len(params)) + (k - (len(ctrls) - 1) / 2) * height
+            ax.barh(y, [0.0 if v is None else v for v in vals], height=height, color=F.color(c), label=c)
+        ax.set_yticks(np.arange(len(params)))
+        ax.set_yticklabels(params)
+        ax.axvline(0, color="k", lw=0.8)
+        ax.set_xlim(-1, 1)
+        ax.set_xlabel(f"Spearman rank correlation with {payload.get('objective', 'ISE')}")
+        ax.grid(True, axis="x", alpha=0.3)
+        ax.legend(fontsize=7, ncol=3)
+        fig.tight_layout()
+        return F.figure_svg(fig, "robust-tornado")
+
+    return draw()
+
+
+def _fmt(v) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    return f"{v:.4g}"
+
+
+def robust_section(data_dir: str | Path) -> dict[str, Any] | None:
+    """The template context of the section (None without ``robust.json``)."""
+    payload = load_robust(data_dir)
+    if payload is None:
+        return None
+    obj = payload.get("objective", "ISE")
+    rows = []
+    for r in payload["rows"]:
+        m = r["metrics"][obj]
+        search = r.get("worst_search") or {}
+        worst_params = search.get("parameters") or r["worst"]["parameters"]
+        rows.append({
+            "controller": r["controller"],
+            "diverged": r["diverged"],
+            "p50": _fmt(m["p50"]), "p95": _fmt(m["p95"]), "max": _fmt(m["max"]),
+            "spec": "–" if r["spec_probability"] is None else f"{100 * r['spec_probability']:.0f} %",
+            "stable": "–" if r["stable_fraction"] is None else f"{100 * r['stable_fraction']:.0f} %",
+            "worst": ("diverged" if search.get("diverged") or (not search and r["worst"].get("diverged"))
+                      else _fmt(search.get("value", r["worst"]["metrics"].get(obj) if r["worst"]["metrics"] else None))),
+            "worst_plant": ", ".join(f"{k} = {v:.4g}" for k, v in worst_params.items()),
+        })
+    figures = [
+        {"id": "robust-ecdf", "title": f"Distribution of {obj} over the sampled plants (ECDF)",
+         "caption": (f"{payload['samples']} plants ({payload['method']}); the curve of a controller stops below 1 "
+                     "by the fraction of diverged samples" + ("; dashed: the spec" if payload.get("specs") else "")),
+         "svg": ecdf_figure(payload)},
+        {"id": "robust-tornado", "title": "Which parameters matter",
+         "caption": f"Spearman rank correlation of each parameter with {obj} (diverged samples ranked worst)",
+         "svg": tornado_figure(payload)},
+    ]
+    return {
+        "objective": obj,
+        "samples": payload["samples"],
+        "method": payload["method"],
+        "seed": payload["seed"],
+        "specs": payload.get("specs") or [],
+        "parameters": [{"name": k, "nominal": _fmt(v["nominal"]), "low": _fmt(v.get("low")), "high": _fmt(v.get("high")),
+                        "dist": v.get("dist", "")} for k, v in payload["parameters"].items()],
+        "rows": rows,
+        "figures": figures,
+    }
