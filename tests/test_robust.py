@@ -79,15 +79,12 @@ def test_lyapunov_trace_uses_true_dynamics_with_model_surface():
     tr = res.trajectory
     s = tr["s"]
     Ts = sc.simulation.Ts
-    from mpcsmc_cli.controllers.smc import lyapunov
-
     # recover ṡ from V̇ = s ṡ + (k − k*) k̇/γ: V̇ − (k − k*)·k̇/γ, with the integral law k̇/γ = |s| (k < k_max)
     s_dot = (tr["V_dot"] - (tr["k"] - sc.smc.k_star) * np.abs(s)) / s
     fd = (s[2:] - s[:-2]) / (2 * Ts)
     mid = slice(1, len(s) - 1)
     sel = np.abs(s[mid]) > 1e-3
     assert np.median(np.abs(fd - s_dot[mid])[sel] / (np.abs(fd[sel]) + 1.0)) < 0.05
-    assert lyapunov  # imported from the module under test for the formula's documentation
 
 
 def test_dump_round_trips_model_and_uncertainty(tmp_path):
