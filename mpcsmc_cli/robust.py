@@ -26,10 +26,11 @@ Spec probability
     (``ISE<=1.2``, operators ``<=``, ``<``, ``>=``, ``>``).
 Worst sample and local worst-case search
     The worst sample by the objective (the first spec's metric, else ISE;
-    the first diverged sample if any). From it, a bounded Nelder-Mead search
-    (:func:`scipy.optimize.minimize`, ``method="Nelder-Mead"`` on the unit
-    box, at most ``worst_evals`` closed-loop runs, in this process) maximises
-    the objective over the parameter box.
+    the first diverged sample if any). From the two worst samples, a bounded
+    Nelder-Mead search (:func:`scipy.optimize.minimize`, ``method="Nelder-Mead"``
+    on the unit box, at most ``worst_evals`` closed-loop runs in all, split
+    between the starts, in this process) maximises the objective over the
+    parameter box; none when a sample diverged (divergence is the worst case).
 Sensitivity
     Spearman's rank correlation of each parameter with the objective (diverged
     samples ranked worst); with ``method="sobol"`` also SALib's first-order and
@@ -405,6 +406,41 @@ def worst_case_search(scenario: Scenario, controller: str, params: Sequence[Para
     }
 
 
+SEARCH_STARTS = 2
+"""The worst-case search starts from this many of the worst samples, splitting its budget."""
+
+
+def worst_case_from_samples(scenario: Scenario, controller: str, params: Sequence[Parameter], unit: np.ndarray,
+                            y: np.ndarray, objective: str, max_evals: int) -> dict[str, Any]:
+    """:func:`worst_case_search` from the :data:`SEARCH_STARTS` worst samples (budget split evenly).
+
+    If a sample diverged there is nothing to search for (the worst case is
+    divergence): no runs are spent. The result is the worst plant over all starts,
+    with ``starts`` the sample indices searched from.
+    """
+    order = [int(i) for i in np.argsort(-y, kind="stable")]
+    if not len(order):
+        raise ValueError("no samples")
+    starts = order[: max(1, min(SEARCH_STARTS, len(order)))] if math.isfinite(y[order[0]]) else order[:1]
+    per_start = max_evals // len(starts) if max_evals > 0 else 0
+    results = []
+    for k, i in enumerate(starts):
+        budget = per_start + (max_evals - per_start * len(starts) if k == 0 else 0)
+        results.append(worst_case_search(scenario, controller, params, unit[i], float(y[i]), objective, budget))
+    best = max(results, key=lambda r: math.inf if r["diverged"] else (r["value"] if r["value"] is not None else -math.inf))
+    best = dict(best)
+    best["starts"] = starts
+    best["evaluations"] = sum(r["evaluations"] for r in results)
+    best["max_evaluations"] = max_evals
+    best["start_value"] = results[0]["start_value"]
+    worst_sampled = float(y[starts[0]])
+    if best["diverged"]:
+        best["improved"] = math.isfinite(worst_sampled)  # found a diverging plant where no sample diverged
+    else:
+        best["improved"] = best["value"] is not None and best["value"] > worst_sampled
+    return best
+
+
 # ---------------------------------------------------------------------------
 # The whole study
 # ---------------------------------------------------------------------------
@@ -506,7 +542,7 @@ def run_robust(
         worst = {"sample": worst_i, "parameters": dict(zip(names, rows[worst_i])),
                  "metrics": res[worst_i]["metrics"], "diverged": diverged[worst_i],
                  "objective": objective}
-        search = worst_case_search(scenario, c, params, unit[worst_i], float(y[worst_i]), objective, worst_evals)
+        search = worst_case_from_samples(scenario, c, params, unit, y, objective, worst_evals)
         feedback = linear_feedback(scenario, c)
         if feedback is None:
             radii, stable_fraction = None, None

@@ -419,3 +419,19 @@ def test_report_has_robustness_section(tmp_path):
     (data / "robust.json").unlink()
     assert cli("report", "--from", str(data), "--out", str(plain), "--no-pdf").returncode == 0
     assert 'id="robustness"' not in (plain / "report.html").read_text(encoding="utf-8")
+
+
+def test_ctrl_c_local_leaves_nothing_behind(tmp_path):
+    import signal
+
+    out = tmp_path / "robust-out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mpcsmc_cli", "robust", "authority", *set_args(UNCERTAIN[:3]), "--controllers", "mpc",
+         "--samples", "80", "--worst-evals", "0", "--jobs", "2", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(4.0)  # imports done, the pool busy (80 runs of 10 s take far longer)
+    assert proc.poll() is None
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
