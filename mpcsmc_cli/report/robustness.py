@@ -85,8 +85,9 @@ def tornado_figure(payload: dict[str, Any]):
         plt = F._plt()
         sens = payload.get("sensitivity") or {}
         params = list(payload["parameters"])
-        ctrls = [c for c in sens if any(v is not None for v in sens[c].values())]
-        fig, ax = plt.subplots(figsize=(7.0, 0.5 + 0.45 * len(params) * max(1, len(ctrls)) ** 0.5))
+        # the unpowered motor's sensitivity is the plant's, not a design's: left out
+        ctrls = [c for c in sens if c != "open-loop" and any(v is not None for v in sens[c].values())]
+        fig, ax = plt.subplots(figsize=(7.0, 1.0 + 0.25 * len(params) * max(1, len(ctrls)) ** 0.5))
         height = 0.8 / max(1, len(ctrls))
         for k, c in enumerate(ctrls):
             vals = [sens[c].get(p) for p in params]
@@ -138,7 +139,8 @@ def robust_section(data_dir: str | Path) -> dict[str, Any] | None:
                      "by the fraction of diverged samples" + ("; dashed: the spec" if payload.get("specs") else "")),
          "svg": ecdf_figure(payload)},
         {"id": "robust-tornado", "title": "Which parameters matter",
-         "caption": f"Spearman rank correlation of each parameter with {obj} (diverged samples ranked worst)",
+         "caption": f"Spearman rank correlation of each parameter with {obj} (diverged samples ranked worst; "
+                    "positive: a larger value makes it worse); open-loop left out",
          "svg": tornado_figure(payload)},
     ]
     return {
