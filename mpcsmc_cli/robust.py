@@ -67,6 +67,9 @@ METHODS = ("lhs", "sobol", "mc", "corners")
 DEFAULT_SAMPLES = 64
 DEFAULT_WORST_EVALS = 40
 OBJECTIVE_DEFAULT = "ISE"
+MAX_SAMPLES = 100_000
+"""Most plants one study may sample (the payload keeps every per-sample value of every metric)."""
+MAX_WORST_EVALS = 10_000
 _PLANT_KEYS = tuple(f.name for f in dataclasses.fields(PlantParams))
 _OPS: dict[str, Callable[[float, float], bool]] = {
     "<=": lambda a, b: a <= b, "<": lambda a, b: a < b, ">=": lambda a, b: a >= b, ">": lambda a, b: a > b,
@@ -201,14 +204,20 @@ def run_sample(scenario: Scenario, controller: str, names: Sequence[str], values
     return {"status": res.status, "metrics": metrics, "message": res.message}
 
 
-def evaluate_batch(scenario: Scenario, controllers: Sequence[str], names: Sequence[str],
-                   rows: Sequence[Sequence[float]]) -> list[dict[str, list[dict[str, Any]]]]:
-    """A batch of samples: for each row of parameter values, every controller's :func:`run_sample`."""
-    return [{c: run_sample(scenario, c, names, row) for c in controllers} for row in rows]
+def evaluate_batch(scenario: Scenario, controller: str, names: Sequence[str],
+                   rows: Sequence[Sequence[float]]) -> list[dict[str, Any]]:
+    """One task: a batch of samples (rows of parameter values) under one controller, :func:`run_sample` each."""
+    return [run_sample(scenario, controller, names, row) for row in rows]
 
 
-def _batches(n: int, workers: int, batch_size: int | None) -> list[slice]:
-    size = batch_size or max(1, min(50, math.ceil(n / max(1, 4 * workers))))
+#: Most samples in one task: locally small, so Ctrl-C (which waits for the running tasks) is quick;
+#: on a cluster larger, so the scheduler's per-task overhead stays small.
+LOCAL_BATCH_MAX = 10
+CLUSTER_BATCH_MAX = 50
+
+
+def _batches(n: int, workers: int, batch_size: int | None, cap: int) -> list[slice]:
+    size = batch_size or max(1, min(cap, math.ceil(n / max(1, 4 * workers))))
     return [slice(i, min(n, i + size)) for i in range(0, n, size)]
 
 
@@ -496,7 +505,8 @@ def run_robust(
     worst_evals : int
         Closed-loop runs the local worst-case search may spend per controller (0: none).
     batch_size : int, optional
-        Samples per task (default: about four tasks per worker, at most 50).
+        Samples per task, one controller per task (default: about four tasks per
+        worker, at most :data:`LOCAL_BATCH_MAX` locally, :data:`CLUSTER_BATCH_MAX` on a cluster).
     progress : callable, optional
         ``progress(done, total)`` in tasks (batches).
     """
@@ -504,12 +514,12 @@ def run_robust(
 
     if method not in METHODS:
         raise InputError("--method", "method", method, "must be one of " + ", ".join(METHODS))
-    if samples < 1:
-        raise InputError("--samples", "samples", samples, "must be >= 1")
-    if seed < 0:
-        raise InputError("--seed", "seed", seed, "must be >= 0")
-    if worst_evals < 0:
-        raise InputError("--worst-evals", "worst-evals", worst_evals, "must be >= 0")
+    if not 1 <= samples <= MAX_SAMPLES:
+        raise InputError("--samples", "samples", samples, f"must be between 1 and {MAX_SAMPLES}")
+    if not 0 <= seed < 2**32:
+        raise InputError("--seed", "seed", seed, "must be between 0 and 2^32 - 1")
+    if not 0 <= worst_evals <= MAX_WORST_EVALS:
+        raise InputError("--worst-evals", "worst-evals", worst_evals, f"must be between 0 and {MAX_WORST_EVALS}")
     controllers = check_controllers(controllers)
     params = parameters(scenario)
     names = [p.name for p in params]
@@ -521,16 +531,19 @@ def run_robust(
     n = values.shape[0]
     rows = [tuple(float(v) for v in values[i]) for i in range(n)]
 
-    slices = _batches(n, 1 if address else jobs, batch_size)
-    tasks = [(evaluate_batch, (scenario, controllers, names, rows[s])) for s in slices]
+    slices = _batches(n, 1 if address else jobs, batch_size, CLUSTER_BATCH_MAX if address else LOCAL_BATCH_MAX)
+    tasks = [(evaluate_batch, (scenario, c, names, rows[s])) for c in controllers for s in slices]
     batched = run_tasks(tasks, jobs=jobs, address=address, progress=progress)
-    per_sample = [r for batch in batched for r in batch]  # sample order
+    # back in sample order: {controller: [result of sample 0, 1, ...]} (tasks: controller-major, then slices)
+    by_controller: dict[str, list[dict[str, Any]]] = {c: [] for c in controllers}
+    for (_fn, (_sc, c, _names, _rows)), results in zip(tasks, batched):
+        by_controller[c].extend(results)
 
     objective = specs[0].metric if specs else OBJECTIVE_DEFAULT
     Ts = scenario.simulation.Ts
     out_rows, sensitivity, sobol = [], {}, {}
     for c in controllers:
-        res = [per_sample[i][c] for i in range(n)]
+        res = by_controller[c]
         diverged = [r["status"] != "ok" for r in res]
         metrics = {m: metric_summary([r["metrics"].get(m) for r in res], diverged) for m in METRIC_NAMES}
         spec_probability = None

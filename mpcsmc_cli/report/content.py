@@ -141,10 +141,11 @@ def scenario_differences(data: ReportData) -> list[str] | None:
     for section, values in paper.items():
         if not isinstance(values, dict):
             continue
-        for key, v in values.items():
-            w = ours.get(section, {}).get(key)
+        mine = ours.get(section, {})
+        for key in [*values, *(k for k in mine if k not in values)]:  # [model]/[uncertainty]: keys set only here
+            v, w = values.get(key), mine.get(key)
             if w != v:
-                out.append(f"{section}.{key} = {w!r} (paper: {v!r})")
+                out.append(f"{section}.{key} = {w!r} (paper: {'unset' if v is None else repr(v)})")
     return out
 
 
