@@ -83,8 +83,10 @@ def print_robust(payload: dict, out: Path | None) -> None:
                   + ", ".join(f"{k} in [{v['low']:.4g}, {v['high']:.4g}]" for k, v in params.items()),
                   highlight=False)
     obj = payload["objective"]
-    table = Table(title=f"{obj} over the samples ('-': not meaningful, a diverged sample reached it)")
-    for col in ("controller", "diverged", "p50", "p95", "max", "spec met", "stable", "worst #", "worst found"):
+    table = Table(title=f"{obj} over the samples (div.: diverged samples; '-': not meaningful, a diverged sample "
+                        "reached it; spec: samples meeting it; stable: linear part stabilises the sampled plant; "
+                        "search: worst found by the local search from the worst samples)")
+    for col in ("controller", "div.", "p50", "p95", "max", "spec", "stable", "search"):
         table.add_column(col, justify="left" if col == "controller" else "right", no_wrap=True)
     for r in payload["rows"]:
         m = r["metrics"][obj]
@@ -93,7 +95,6 @@ def print_robust(payload: dict, out: Path | None) -> None:
             r["controller"], str(r["diverged"]), _num(m["p50"]), _num(m["p95"]), _num(m["max"]),
             "-" if r["spec_probability"] is None else f"{100 * r['spec_probability']:.0f} %",
             "-" if r["stable_fraction"] is None else f"{100 * r['stable_fraction']:.0f} %",
-            f"{r['worst']['sample']}" + (" (div.)" if r["worst"]["diverged"] else ""),
             "diverged" if search["diverged"] else _num(search["value"]),
         )
     console.print(table)
@@ -104,10 +105,22 @@ def print_robust(payload: dict, out: Path | None) -> None:
     for c, rho in payload["sensitivity"].items():
         sens.add_row(c, *(_num(rho[k]) for k in params))
     console.print(sens)
+    if payload.get("sobol_indices"):
+        sob = Table(title=f"Sobol indices of {obj} (SALib): first order S1 / total ST")
+        sob.add_column("controller")
+        for k in params:
+            sob.add_column(k, justify="right")
+        for c, idx in payload["sobol_indices"].items():
+            if idx is None:
+                sob.add_row(c, *("-" for _ in params))  # a sample diverged: no finite estimator
+            else:
+                sob.add_row(c, *(f"{idx[k]['S1']:.2f} / {idx[k]['ST']:.2f}" for k in params))
+        console.print(sob)
     for r in payload["rows"]:
         s = r["worst_search"]
         where = ", ".join(f"{k}={v:.4g}" for k, v in s["parameters"].items())
-        console.print(f"- {r['controller']}: worst plant found {where} ({obj} "
+        console.print(f"- {r['controller']}: worst sample #{r['worst']['sample']}"
+                      f"{' (diverged)' if r['worst']['diverged'] else ''}; worst plant found {where} ({obj} "
                       f"{'diverged' if s['diverged'] else _num(s['value'])}, {s['evaluations']} runs of search)",
                       highlight=False)
     if payload["specs"]:
