@@ -8,6 +8,10 @@ e_k = r(t_k) − θ_k::
     int_u2 = Σ u_k² Ts      peak_abs_u = max |u_k|   TV_u = Σ_{k≥1} |u_k − u_{k−1}|
     time_in_saturation = Ts · #{k : |u_k| ≥ u_max}
     k_final, k_peak: the adaptive gain (NaN without SMC); mpc_fallbacks: count.
+
+In speed mode (``reference.quantity = "speed"``) e_k = r(t_k) − ω_k and the
+names stay; only the units change (rad/s for rad): :func:`metric_labels`.
+A step experiment adds a ``step`` block (:func:`step_metrics`).
 """
 
 from __future__ import annotations
@@ -85,3 +89,89 @@ def solve_time_summary(solve_s: np.ndarray) -> dict[str, float] | None:
         return None
     us = s * 1e6
     return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "max": float(us.max())}
+
+
+STEP_METRIC_NAMES = ("rise_time", "settling_time", "overshoot", "peak", "peak_time", "steady_state_value",
+                     "steady_state_error")
+"""The ``step`` block of the metrics of a step experiment (:func:`step_metrics`)."""
+
+STEP_SETTLING_BAND = 0.02
+"""Settling band: python-control ``step_info``'s default ``SettlingTimeThreshold``."""
+STEP_RISE_LIMITS = (0.1, 0.9)
+"""Rise-time limits: python-control ``step_info``'s default ``RiseTimeLimits``."""
+
+
+def step_metrics(t: np.ndarray, y: np.ndarray, t_step: float, r_final: float) -> dict[str, float]:
+    """Step-response figures of the controlled quantity y (θ or ω) for a step at ``t_step``.
+
+    The definitions are python-control's ``step_info`` (``control/timeresp.py``,
+    python-control 0.10.2) applied to the time series after the step, with the
+    time measured from the step instant and y measured from its value at that
+    instant, y₀ (the response is Δy = y − y₀ over τ = t − t_step ≥ 0), and
+    ``step_info``'s rule for time series: the steady-state value Δy_∞ is the
+    last sample. Then
+
+    ``rise_time``          τ of the first sample with sgn(Δy_∞)(Δy − 0.9 Δy_∞) ≥ 0
+                           minus that of the first with sgn(Δy_∞)(Δy − 0.1 Δy_∞) ≥ 0 [s]
+    ``settling_time``      τ of the first sample after the last one with
+                           |Δy/Δy_∞ − 1| ≥ 0.02 [s] (NaN if the last sample is outside)
+    ``overshoot``          100 (max sgn(Δy_∞) Δy − |Δy_∞|)/|Δy_∞| if positive, else 0 [%]
+    ``peak``, ``peak_time`` y₀ + Δy at the largest |Δy| and its τ [unit of y], [s]
+    ``steady_state_value`` y₀ + Δy_∞, the final value [unit of y]
+    ``steady_state_error`` |r_final − steady_state_value|, r_final the reference's
+                           last sample [unit of y] (not a ``step_info`` figure)
+
+    All are NaN when the final change Δy_∞ is zero or not finite (nothing
+    stepped), or when no sample lies at or after the step.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    nan = {name: math.nan for name in STEP_METRIC_NAMES}
+    after = np.flatnonzero(t >= t_step - 1e-9 * max(1.0, abs(t_step)))
+    if not len(after):
+        return nan
+    tau = t[after] - t[after[0]]
+    y0 = float(y[after[0]])
+    dy = y[after] - y0
+    final = float(dy[-1])
+    if not math.isfinite(final) or final == 0.0 or not np.isfinite(dy).all():
+        return nan
+    sgn = math.copysign(1.0, final)
+    lo, hi = STEP_RISE_LIMITS
+    i_lo = int(np.flatnonzero(sgn * (dy - lo * final) >= 0)[0])
+    i_hi = int(np.flatnonzero(sgn * (dy - hi * final) >= 0)[0])
+    outside = np.flatnonzero(np.abs(dy / final - 1.0) >= STEP_SETTLING_BAND)
+    settled = 0 if not len(outside) else int(outside[-1]) + 1
+    over = float((sgn * dy).max()) - abs(final)
+    i_peak = int(np.abs(dy).argmax())
+    return {
+        "rise_time": float(tau[i_hi] - tau[i_lo]),
+        "settling_time": float(tau[settled]) if settled < len(tau) else math.nan,
+        "overshoot": float(abs(100.0 * over / final)) if over > 0 else 0.0,
+        "peak": y0 + float(dy[i_peak]),
+        "peak_time": float(tau[i_peak]),
+        "steady_state_value": y0 + final,
+        "steady_state_error": abs(float(r_final) - (y0 + final)),
+    }
+
+
+def step_metric_labels(unit: str) -> dict[str, str]:
+    """Labels of the ``step`` block with the tracked quantity's unit (``rad`` or ``rad/s``)."""
+    return {
+        "rise_time": "rise time 10-90 % [s]",
+        "settling_time": "settling time 2 % [s]",
+        "overshoot": "overshoot [%]",
+        "peak": f"peak [{unit}]",
+        "peak_time": "peak time [s]",
+        "steady_state_value": f"steady-state value [{unit}]",
+        "steady_state_error": f"steady-state error [{unit}]",
+    }
+
+
+def metric_labels(unit: str = "rad") -> dict[str, str]:
+    """:data:`METRIC_LABELS` with the error's unit (``rad`` for the position, ``rad/s`` for the speed)."""
+    if unit == "rad":
+        return dict(METRIC_LABELS)
+    u = f"({unit})"
+    return {**METRIC_LABELS, "ISE": f"ISE [{u}² s]", "IAE": f"IAE [{unit} s]", "ITAE": f"ITAE [{unit} s²]",
+            "ITSE": f"ITSE [{u}² s²]", "RMS_e": f"RMS e [{unit}]", "peak_abs_e": f"peak |e| [{unit}]"}

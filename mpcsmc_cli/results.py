@@ -209,8 +209,9 @@ def save_result(result: SimResult, dest: Path, argv: list[str] | None = None) ->
     return Path(dest)
 
 
-def _nan_floats(d: dict[str, Any]) -> dict[str, float]:
-    return {k: (math.nan if v is None else float(v)) for k, v in d.items()}
+def _nan_floats(d: dict[str, Any]) -> dict[str, Any]:
+    # nested blocks (the step experiment's ``step``) keep their shape
+    return {k: (_nan_floats(v) if isinstance(v, dict) else math.nan if v is None else float(v)) for k, v in d.items()}
 
 
 def load_result(folder: Path) -> SimResult:

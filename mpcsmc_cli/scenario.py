@@ -1,8 +1,8 @@
 """Scenarios: frozen, validated descriptions of one closed-loop experiment.
 
 A scenario is a TOML file with the sections ``plant``, ``actuator``,
-``reference``, ``disturbance``, ``simulation``, ``mpc``, ``smc``, ``hybrid``
-and ``pid`` (see ``scenarios/paper.toml`` for every key, its meaning and the
+``reference``, ``disturbance``, ``simulation``, ``mpc``, ``smc``, ``hybrid``,
+``pid``, ``open_loop`` and ``specs`` (see ``scenarios/paper.toml`` for every key, its meaning and the
 reading of the paper it encodes). Sections and keys left out take the paper's
 values. Every key is validated (type, range, cross-field rules); any problem is
 an :class:`~mpcsmc_cli.errors.InputError` naming the file, key and value.
@@ -82,12 +82,57 @@ class ActuatorParams:
 
 @dataclass(frozen=True)
 class ReferenceParams:
-    kind: str = _s("sines", ("sines", "step", "csv"), "reference signal kind")
-    amplitudes: tuple[float, ...] = _v((10.0, 5.0), "sines: amplitudes [rad]")
+    """What the loop tracks (``quantity``) and the reference signal r(t), in that quantity's unit.
+
+    ``quantity = "position"``: e = r − θ [rad]; ``"speed"``: e = r − ω [rad/s]
+    (every controller then regulates the speed; see :mod:`mpcsmc_cli.tracking`).
+    Kinds: ``sines`` Σ A sin(w t); ``step`` 0 before ``step_time``, ``step_value``
+    from it on; ``ramp`` 0 before ``ramp_time``, ``ramp_slope`` (t − ramp_time)
+    after; ``trapezoid`` a servo move of ``move_distance`` starting at
+    ``move_time`` that accelerates at ``move_accel`` up to ``move_speed``,
+    cruises and decelerates to rest (a triangle when it is too short to reach
+    the speed); in speed mode r is that move's speed profile; ``csv`` a file.
+    """
+
+    kind: str = _s("sines", ("sines", "step", "csv", "ramp", "trapezoid"), "reference signal kind")
+    amplitudes: tuple[float, ...] = _v((10.0, 5.0), "sines: amplitudes [rad, or rad/s in speed mode]")
     frequencies: tuple[float, ...] = _v((0.5, 1.2), "sines: angular frequencies [rad/s]", ge=0)
-    step_value: float = _f(1.0, "step: final value [rad]")
+    step_value: float = _f(1.0, "step: value from step_time on (0 before) [rad, or rad/s in speed mode]")
     step_time: float = _f(0.0, "step: time of the step [s]", ge=0)
     file: str = _s("", None, "csv: file with columns t, r (relative to the scenario file)")
+    quantity: str = _s("position", ("position", "speed"),
+                       "tracked quantity: position (e = r - theta [rad]) or speed (e = r - omega [rad/s])")
+    ramp_slope: float = _f(1.0, "ramp: slope of r after ramp_time [rad/s, or rad/s^2 in speed mode]")
+    ramp_time: float = _f(0.0, "ramp: time the ramp starts (r = 0 before) [s]", ge=0)
+    move_distance: float = _f(1.0, "trapezoid: signed distance of the move [rad]; in speed mode r = its speed [rad/s]")
+    move_speed: float = _f(1.0, "trapezoid: cruise speed |theta'| of the move [rad/s]", gt=0)
+    move_accel: float = _f(1.0, "trapezoid: acceleration and deceleration |theta''| [rad/s^2]", gt=0)
+    move_time: float = _f(0.0, "trapezoid: time the move starts (at rest before) [s]", ge=0)
+
+
+@dataclass(frozen=True)
+class OpenLoopParams:
+    """The ``open-loop`` controller: u = 0 before ``step_time``, sat(u) from it on (a voltage step)."""
+
+    u: float = _f(0.0, "open-loop voltage from step_time on (0: the unpowered motor) [V]")
+    step_time: float = _f(0.0, "time the open-loop voltage is applied [s]", ge=0)
+
+
+@dataclass(frozen=True)
+class SpecsParams:
+    """Design specifications, checked by ``analyze`` and ``compare``; a key left out is not checked.
+
+    settling_time, overshoot and steady_state_error read the ``step`` block of
+    the metrics (:func:`mpcsmc_cli.metrics.step_metrics`), so they apply to step
+    experiments; ISE and peak_u apply to every run.
+    """
+
+    settling_time: float | None = _f(None, "2 % settling time from the step instant must be below this [s]", gt=0)
+    overshoot: float | None = _f(None, "overshoot must be below this [% of the final value]", ge=0)
+    steady_state_error: float | None = _f(
+        None, "|r - y| at the end of the run must be below this [rad, or rad/s in speed mode]", ge=0)
+    ISE: float | None = _f(None, "ISE must be below this [rad^2 s, or (rad/s)^2 s in speed mode]", ge=0)
+    peak_u: float | None = _f(None, "peak |u| must be below this [V]", gt=0)
 
 
 @dataclass(frozen=True)
@@ -164,6 +209,8 @@ SECTIONS: dict[str, type] = {
     "smc": SMCParams,
     "hybrid": HybridParams,
     "pid": PIDParams,
+    "open_loop": OpenLoopParams,
+    "specs": SpecsParams,
 }
 TOP_LEVEL = ("name", "description")
 
@@ -183,6 +230,8 @@ class Scenario:
     smc: SMCParams = SMCParams()
     hybrid: HybridParams = HybridParams()
     pid: PIDParams = PIDParams()
+    open_loop: OpenLoopParams = OpenLoopParams()
+    specs: SpecsParams = SpecsParams()
     source: str = field(default="<defaults>", compare=False)
     base_dir: str = field(default=".", compare=False)
 
@@ -304,11 +353,19 @@ def _cross_checks(src: str, sc: Scenario) -> None:
     if any(abs(v) > sim.divergence_bound for v in sim.x0):
         raise InputError(src, "simulation.x0", list(sim.x0),
                          f"must lie within simulation.divergence_bound = {sim.divergence_bound:g}")
-    tracked = mpc.Q[:1] if mpc.tracking == "output" else mpc.Q
+    speed = sc.reference.quantity == "speed"
+    # output tracking weighs the tracked quantity's own row; state tracking in speed mode leaves θ out
+    tracked = (mpc.Q[1:2] if speed else mpc.Q[:1]) if mpc.tracking == "output" else (mpc.Q[1:] if speed else mpc.Q)
     if not any(q > 0 for q in tracked):
+        used = {("output", False): "Q[0] only", ("output", True): "Q[1] only (speed mode)",
+                ("state", True): "Q[1] and Q[2] (speed mode)"}.get((mpc.tracking, speed))
         raise InputError(src, "mpc.Q", list(mpc.Q),
                          f"weights nothing that mpc.tracking = {mpc.tracking!r} tracks"
-                         + (" (output tracking uses Q[0] only)" if mpc.tracking == "output" else ""))
+                         + (f" ({mpc.tracking} tracking uses {used})" if used else ""))
+    if speed and smc.surface == "paper-literal":
+        raise InputError(src, "smc.surface", smc.surface,
+                         "the paper's literal surface (with the current) is defined for position tracking only; "
+                         "speed mode uses 'error-derivatives' (s = lambda1 e + lambda2 e')")
     if mpc.Nc > mpc.Np:
         raise InputError(src, "mpc.Nc", mpc.Nc, f"must be <= mpc.Np = {mpc.Np}")
     if smc.k0 > smc.k_max:
@@ -485,6 +542,7 @@ def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
         out[name] = {
             _toml_key(f): (list(getattr(sec, f.name)) if isinstance(getattr(sec, f.name), tuple) else getattr(sec, f.name))
             for f in dataclasses.fields(sec)
+            if getattr(sec, f.name) is not None  # an unset optional key ([specs]): TOML has no null
         }
     return out
 
@@ -512,4 +570,6 @@ def readings(sc: Scenario) -> dict[str, str]:
         "simulation.integrator": sc.simulation.integrator,
         "pid.anti_windup": sc.pid.anti_windup,
         "pid.derivative_filter": f"{sc.pid.derivative_filter:g}",
+        # only when it is not the paper's position tracking, so position runs record what they always did
+        **({"reference.quantity": sc.reference.quantity} if sc.reference.quantity != "position" else {}),
     }

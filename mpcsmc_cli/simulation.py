@@ -13,6 +13,10 @@ If the state becomes NaN/inf or leaves ``simulation.divergence_bound``, or a
 controller returns a non-finite u, the run stops there: what was computed is
 kept (the samples whose u was applied) and the result is flagged
 ``status = "diverged"`` with a diagnostic.
+
+e = r − θ, or r − ω when ``reference.quantity = "speed"``. A step
+experiment (:func:`step_instant`) adds a ``step`` block to the metrics
+(:func:`mpcsmc_cli.metrics.step_metrics`; all NaN for a diverged run).
 """
 
 from __future__ import annotations
@@ -26,10 +30,11 @@ import numpy as np
 from mpcsmc_cli.controllers import USES_MPC, make_controller
 from mpcsmc_cli.controllers.smc import lyapunov, sliding_derivative
 from mpcsmc_cli.disturbance import deterministic_part, noise_samples
-from mpcsmc_cli.metrics import solve_time_summary, tracking_metrics
+from mpcsmc_cli.metrics import STEP_METRIC_NAMES, solve_time_summary, step_metrics, tracking_metrics
 from mpcsmc_cli.reference import sample_reference
 from mpcsmc_cli.results import SimResult
 from mpcsmc_cli.scenario import Scenario, dump_scenario, readings
+from mpcsmc_cli.tracking import TRAJECTORY_COLUMN
 
 
 def simulate(
@@ -140,13 +145,14 @@ def simulate(
         "omega": X[:, 1].copy(),
         "current": X[:, 2].copy(),
     }
-    traj["e"] = traj["r"] - traj["theta"]
+    quantity = scenario.reference.quantity
+    traj["e"] = traj["r"] - traj[TRAJECTORY_COLUMN[quantity]]  # e = r − θ, or r − ω in speed mode
     for c in ("u", "u_mpc", "u_smc", "s", "k"):
         traj[c] = cols[c][sl]
     traj["d"] = d[sl].copy()
     if np.isfinite(traj["s"]).any():  # the SMC ran (alone, in the hybrid, or as the MPC's fallback)
         s_dot = sliding_derivative(X.T, traj["u"], traj["d"], reference.r[sl], reference.rd[sl],
-                                   reference.rdd[sl], reference.rddd[sl], scenario.smc, p)
+                                   reference.rdd[sl], reference.rddd[sl], scenario.smc, p, quantity)
         traj["V"], traj["V_dot"] = lyapunov(traj["s"], traj["k"], s_dot, scenario.smc)
     else:
         traj["V"] = np.full(n, np.nan)
@@ -156,6 +162,10 @@ def simulate(
 
     metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, u_max,
                                k=traj["k"], fallback=traj["fallback"])
+    t_step = step_instant(scenario, controller)
+    if t_step is not None:
+        metrics["step"] = (step_metrics(traj["t"], traj[TRAJECTORY_COLUMN[quantity]], t_step, float(traj["r"][-1]))
+                           if status == "ok" and n else {name: math.nan for name in STEP_METRIC_NAMES})
     timing = {"loop_s": loop_s, "mpc_solve_us": solve_time_summary(traj["solve_s"]) if controller in USES_MPC else None}
     if controller in USES_MPC:
         timing["active_set_fallbacks"] = ctrl.core.active_set_fallbacks
@@ -172,6 +182,21 @@ def simulate(
         scenario_toml=dump_scenario(scenario),
         overrides=list(overrides or []),
     )
+
+
+def step_instant(scenario: Scenario, controller: str) -> float | None:
+    """The step time of a step experiment, or None when the run is not one.
+
+    A run is a step experiment when the ``open-loop`` controller applies a
+    voltage step (``open_loop.u`` ≠ 0: the instant is ``open_loop.step_time``)
+    or, for any other controller, when the reference is a ``step`` (the
+    instant is ``reference.step_time``). Its metrics then carry a ``step`` block.
+    """
+    if controller == "open-loop":
+        return scenario.open_loop.step_time if scenario.open_loop.u != 0 else None
+    if scenario.reference.kind == "step":
+        return scenario.reference.step_time
+    return None
 
 
 def _rk4(theta, omega, current, u, t0, noise_k, dist, p, Ts, substeps):

@@ -14,6 +14,14 @@ with |u| ≤ u_max. ``tracking = "output"``: W weights θ only, by Q[0]
 x_ref = [r, ṙ, i_ref] with i_ref = (J r̈ + b ṙ + f_nl(ṙ))/K, the current the
 model needs to follow r exactly when d = 0. The MPC does not know d.
 
+Speed mode (``reference.quantity = "speed"``, :mod:`mpcsmc_cli.tracking`):
+output tracking weights ω alone by Q[1] (x_ref = r); state tracking weights
+(ω, i) by (Q[1], Q[2]) against [r, i_ref], i_ref = (J ṙ + b r + f_nl(r))/K,
+and leaves θ unweighted (it is not regulated). The cost still penalises u²,
+not u − u_ref, so a speed held against the viscous friction leaves an offset
+of about R u²-weight over the tracking weight: keep R small against Q (the
+``ctms-speed`` scenario does).
+
 Two solvers of the same problem (``mpc.solver``):
 
 ``cvxpy``  The source of truth: a DPP-parametrised CVXPY problem, compiled
@@ -38,6 +46,7 @@ import time
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
+from mpcsmc_cli import tracking
 from mpcsmc_cli.controllers.base import StepOutput, saturate
 from mpcsmc_cli.plant import euler_discretize, friction, input_matrix, linearize
 from mpcsmc_cli.reference import ReferenceSamples
@@ -49,8 +58,8 @@ from mpcsmc_cli.scenario import MPCParams, PlantParams, Scenario
 
 
 def reference_current(rd, rdd, p: PlantParams):
-    """i_ref = (J r̈ + b ṙ + f_nl(ṙ))/K, for ``tracking = "state"``."""
-    return (p.J * rdd + p.b * rd + friction(rd, p)) / p.K
+    """i_ref = (J r̈ + b ṙ + f_nl(ṙ))/K, for ``tracking = "state"`` of the position."""
+    return tracking.reference_current(None, rd, rdd, p, "position")
 
 
 def prediction_model(x, p: PlantParams, mpc: MPCParams, Ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -62,16 +71,15 @@ def prediction_model(x, p: PlantParams, mpc: MPCParams, Ts: float) -> tuple[np.n
     return Ad, Bd, c
 
 
-def state_weights(mpc: MPCParams) -> np.ndarray:
-    """Diagonal of W: (Q[0], 0, 0) for output tracking, Q for state tracking."""
-    if mpc.tracking == "output":
-        return np.array([mpc.Q[0], 0.0, 0.0])
-    return np.array(mpc.Q, dtype=float)
+def state_weights(mpc: MPCParams, quantity: str = "position") -> np.ndarray:
+    """Diagonal of W (:func:`mpcsmc_cli.tracking.state_weights`): (Q[0], 0, 0) for output
+    tracking of θ, Q for state tracking; in speed mode (0, Q[1], 0) and (0, Q[1], Q[2])."""
+    return tracking.state_weights(mpc, quantity)
 
 
-def reference_targets(reference: ReferenceSamples, p: PlantParams) -> np.ndarray:
-    """x_ref at every sample, shape (n, 3): [r, ṙ, i_ref]."""
-    return np.column_stack([reference.r, reference.rd, reference_current(reference.rd, reference.rdd, p)])
+def reference_targets(reference: ReferenceSamples, p: PlantParams, quantity: str = "position") -> np.ndarray:
+    """x_ref at every sample, shape (n, 3): [r, ṙ, i_ref] (speed: [0, r, i_ref])."""
+    return tracking.state_targets(reference, p, quantity)
 
 
 def _move_index(Np: int, Nc: int) -> np.ndarray:
@@ -164,7 +172,7 @@ class FastCondensedQP:
         self.m10 = -Ts * p.K / p.L
         self.m11 = 1.0 - Ts * p.R / p.L
         beta = Ts / p.L
-        w = state_weights(m)
+        w = state_weights(m, scenario.reference.quantity)
         rows = np.flatnonzero(w > 0)
         self.rows = rows
         # The cost is |√(2W) (F + G U − x_ref)|² / 2 + R |U|²: the rows of Z are scaled
@@ -412,8 +420,9 @@ class MPCCore:
         self.p = scenario.plant
         self.Ts = scenario.simulation.Ts
         self.u_max = scenario.actuator.u_max
-        self.targets = reference_targets(reference, self.p)
-        self.weights = state_weights(m)
+        quantity = scenario.reference.quantity
+        self.targets = reference_targets(reference, self.p, quantity)
+        self.weights = state_weights(m, quantity)
         self.Bd = input_matrix(self.p) * self.Ts
         self.qp = FastCondensedQP(scenario)
         self.scaled_targets = self.qp.scaled_targets(self.targets)

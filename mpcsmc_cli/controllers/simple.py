@@ -3,24 +3,30 @@
 from __future__ import annotations
 
 from mpcsmc_cli.controllers.base import StepOutput, saturate
-from mpcsmc_cli.reference import ReferenceSamples
+from mpcsmc_cli.reference import ReferenceSamples, first_sample_at
 from mpcsmc_cli.scenario import Scenario
 
 
 class OpenLoop:
-    """u = 0: the unpowered motor, the floor every comparison needs."""
+    """The motor without feedback: u = 0 before ``open_loop.step_time``, then sat(``open_loop.u``).
+
+    The default u = 0 is the unpowered motor, the floor every comparison needs;
+    a non-zero u is a voltage-step experiment.
+    """
 
     name = "open-loop"
 
     def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
-        pass
+        self.u = saturate(scenario.open_loop.u, scenario.actuator.u_max)
+        # the first sample at or after step_time, by the reference's own rule
+        self.k_step = first_sample_at(scenario.open_loop.step_time, scenario.simulation.Ts)
 
     def step(self, k: int, t: float, x) -> StepOutput:
-        return StepOutput(u=0.0)
+        return StepOutput(u=self.u if k >= self.k_step else 0.0)
 
 
 class PID:
-    """Discrete PID on e = r − θ (paper-notes item 7).
+    """Discrete PID on e = r − θ (paper-notes item 7), or on e = r − ω in speed mode.
 
     u_k = Kp e_k + Ki Σ_{j≤k} e_j Ts + D_k, clipped to ±u_max, with
     D_k = (Tf D_{k−1} + Kd (e_k − e_{k−1})) / (Tf + Ts) (backward-Euler
@@ -29,6 +35,12 @@ class PID:
     ``anti_windup = "clamp"``: conditional integration; the sample's error is
     not added to the integral when the unclamped output would saturate and the
     error drives it further into the limit.
+
+    In speed mode (``reference.quantity = "speed"``) the same law acts on the
+    speed error e = r − ω (gains in V/(rad/s), V/rad, V s²/rad). Because
+    e_{−1} = e_0, a reference step at t = 0 gives no derivative kick; a step at
+    a later sample gives Kd Δr/Ts for one sample, the sampled form of the
+    continuous PID's impulse Kd Δr δ(t).
     """
 
     name = "pid"
@@ -41,12 +53,13 @@ class PID:
         self.Ts = scenario.simulation.Ts
         self.u_max = scenario.actuator.u_max
         self.r = reference.r.tolist()  # floats: cheaper per sample than numpy scalars
+        self.j = 1 if scenario.reference.quantity == "speed" else 0  # x[j]: θ or ω
         self.integral = 0.0
         self.e_prev: float | None = None
         self.d_prev = 0.0
 
     def step(self, k: int, t: float, x) -> StepOutput:
-        e = self.r[k] - x[0]
+        e = self.r[k] - x[self.j]
         e_prev = e if self.e_prev is None else self.e_prev
         d_term = (self.tf * self.d_prev + self.kd * (e - e_prev)) / (self.tf + self.Ts)
         integral = self.integral + e * self.Ts

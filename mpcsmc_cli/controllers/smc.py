@@ -9,6 +9,18 @@ Surfaces (``smc.surface``, paper-notes item 1), with e = r − θ:
 ``paper-literal``
     s = λ1 e + λ2 ė + λ3 i, as the paper's formula is printed. ∂ṡ/∂u = λ3/L > 0.
 
+Speed mode (``reference.quantity = "speed"``), with e = r − ω:
+
+``error-derivatives``
+    s = λ1 e + λ2 ė, ė = ṙ − (K i − b ω − f_nl(ω))/J (ω̇ from the model at
+    the measured state, without d); λ3 is not used. The speed's relative
+    degree to u is two (u → i → ω), one lower than the position's, so one
+    derivative of e already brings in the current, whose derivative holds
+    u: ∂ṡ/∂u = −λ2 K/(J L) < 0, and s has relative degree one as it must for
+    a first-order sliding mode. Sliding dynamics λ2 p + λ1 = 0 (e decays with
+    rate λ1/λ2). The literal surface is a position reading only; the loader
+    refuses it in speed mode.
+
 The reaching law takes its sign from ∂ṡ/∂u so that s ṡ < 0 outside the
 boundary layer: u_SMC = −sign(∂ṡ/∂u) k sat(s/η). For the literal surface that
 is the paper's −k sat(s/η); for the error-derivative surface it is +k sat(s/η).
@@ -31,18 +43,22 @@ from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import PlantParams, Scenario, SMCParams
 
 
-def du_sensitivity(smc: SMCParams, p: PlantParams) -> float:
+def du_sensitivity(smc: SMCParams, p: PlantParams, quantity: str = "position") -> float:
     """∂ṡ/∂u of the chosen surface (a constant)."""
+    if quantity == "speed":
+        return -smc.lam[1] * p.K / (p.J * p.L)
     lam3 = smc.lam[2]
     if smc.surface == "error-derivatives":
         return -lam3 * p.K / (p.J * p.L)
     return lam3 / p.L
 
 
-def sliding_variable(x, r, rd, rdd, smc: SMCParams, p: PlantParams):
+def sliding_variable(x, r, rd, rdd, smc: SMCParams, p: PlantParams, quantity: str = "position"):
     """s at states x = (θ, ω, i) (arrays of shape (3, n) or a 3-sequence) and reference samples."""
     theta, omega, current = x[0], x[1], x[2]
     l1, l2, l3 = smc.lam
+    if quantity == "speed":
+        return l1 * (r - omega) + l2 * (rd - (p.K * current - p.b * omega - friction(omega, p)) / p.J)
     e = r - theta
     ed = rd - omega
     if smc.surface == "error-derivatives":
@@ -51,7 +67,7 @@ def sliding_variable(x, r, rd, rdd, smc: SMCParams, p: PlantParams):
     return l1 * e + l2 * ed + l3 * current
 
 
-def sliding_derivative(x, u, d, r, rd, rdd, rddd, smc: SMCParams, p: PlantParams):
+def sliding_derivative(x, u, d, r, rd, rdd, rddd, smc: SMCParams, p: PlantParams, quantity: str = "position"):
     """ṡ along the true dynamics: the time derivative of :func:`sliding_variable`.
 
     Uses the applied u and the actual disturbance d of each sample, so it is the
@@ -61,6 +77,9 @@ def sliding_derivative(x, u, d, r, rd, rdd, rddd, smc: SMCParams, p: PlantParams
     l1, l2, l3 = smc.lam
     omega_dot = (p.K * current - p.b * omega - friction(omega, p) + d) / p.J
     current_dot = (u - p.R * current - p.K * omega) / p.L
+    if quantity == "speed":
+        g_dot = (p.K * current_dot - (p.b + friction_slope_at(omega, p)) * omega_dot) / p.J
+        return l1 * (rd - omega_dot) + l2 * (rdd - g_dot)
     ed = rd - omega
     edd = rdd - omega_dot
     if smc.surface == "error-derivatives":
@@ -107,7 +126,8 @@ class AdaptiveSMC:
         self.u_max = scenario.actuator.u_max
         # Python lists: indexing them gives floats, much cheaper in the per-sample path than numpy scalars
         self._r, self._rd, self._rdd = reference.r.tolist(), reference.rd.tolist(), reference.rdd.tolist()
-        self.sign = -math.copysign(1.0, du_sensitivity(self.smc, self.p))
+        self._speed = scenario.reference.quantity == "speed"
+        self.sign = -math.copysign(1.0, du_sensitivity(self.smc, self.p, scenario.reference.quantity))
         self.k = self.smc.k0
         l1, l2, l3 = self.smc.lam
         self._lam = (l1, l2, l3)
@@ -119,6 +139,9 @@ class AdaptiveSMC:
         p = self.p
         theta, omega, current = x
         l1, l2, l3 = self._lam
+        if self._speed:
+            g = (p.K * current - p.b * omega - p.friction_coulomb * math.tanh(p.friction_slope * omega)) / p.J
+            return l1 * (self._r[k] - omega) + l2 * (self._rd[k] - g)
         e = self._r[k] - theta
         ed = self._rd[k] - omega
         if self._literal:
