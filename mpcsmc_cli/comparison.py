@@ -547,11 +547,67 @@ def summarize(
             "seeds": "seed s gives the same disturbance noise to every controller",
         },
     }
+    step = step_summary(results)
+    if step is not None:  # only for step experiments, so other comparisons keep their content
+        payload["step"] = step
+        payload["definitions"]["step"] = ("step-response figures (python-control step_info definitions, times "
+                                          "from the step instant): mean and 95 % CI over seeds")
+    specs = specs_summary(scenario, results)
+    if specs is not None:
+        payload["specs"] = specs
+        payload["definitions"]["specs"] = ("a controller passes a spec when every seed's value is below the limit "
+                                           "(a missing value, e.g. a diverged run, fails); worst = largest value")
     if scenario.name == "paper":
         payload["paper"] = paper_table(scenario, payload)
     # JSON-normal in memory too (NaN -> None, tuples -> lists), so a loaded
     # comparison equals the computed one.
     return json.loads(dumps_json(payload))
+
+
+def step_summary(results: Mapping[str, Sequence[SimResult]]) -> dict[str, dict[str, Any]] | None:
+    """Mean and 95 % CI over seeds of each step figure, per controller with a ``step`` block (None if none has)."""
+    from mpcsmc_cli.metrics import STEP_METRIC_NAMES
+
+    out = {}
+    for c, runs in results.items():
+        blocks = [r.metrics.get("step") for r in runs]
+        if not any(isinstance(b, Mapping) for b in blocks):
+            continue
+        out[c] = {}
+        for name in STEP_METRIC_NAMES:
+            vals: list[float | None] = []
+            for r, b in zip(runs, blocks):
+                v = b.get(name) if isinstance(b, Mapping) else None
+                ok = r.status == "ok" and isinstance(v, (int, float)) and math.isfinite(v)
+                vals.append(float(v) if ok else None)
+            out[c][name] = mean_ci95(vals)
+    return out or None
+
+
+def specs_summary(scenario: Scenario, results: Mapping[str, Sequence[SimResult]]) -> dict[str, Any] | None:
+    """Pass/fail of the ``[specs]`` per controller over every seed (None without specs).
+
+    A controller passes a spec when it passes on every seed (:func:`mpcsmc_cli.specs.evaluate_specs`);
+    ``worst`` is the largest value over the seeds (None if some seed has none).
+    """
+    from mpcsmc_cli.specs import active_specs, evaluate_specs
+
+    limits = active_specs(scenario.specs)
+    if not limits:
+        return None
+    verdicts = {}
+    for c, runs in results.items():
+        per_seed = [evaluate_specs(scenario.specs, r.metrics, r.status) for r in runs]
+        specs = {}
+        for j, key in enumerate(limits):
+            vals = [rows[j]["value"] for rows in per_seed]
+            specs[key] = {
+                "passed": all(rows[j]["passed"] for rows in per_seed),
+                "worst": None if any(v is None for v in vals) or not vals else max(vals),
+                "seeds_passed": sum(rows[j]["passed"] for rows in per_seed),
+            }
+        verdicts[c] = {"passed": all(v["passed"] for v in specs.values()), "specs": specs}
+    return {"limits": limits, "controllers": verdicts}
 
 
 # ---------------------------------------------------------------------------

@@ -19,7 +19,11 @@ how good could any controller possibly be? It returns one JSON-able dict
                      linear part of the hybrid and of the SMC (inside the boundary layer).
 ``bode``             frequency responses of the plant θ/u and of the PID loop.
 ``poles``            the poles above, in one place.
-``checks``           the review checklist (:mod:`.checks`).
+``checks``           the review checklist (:mod:`.checks`); with a ``[specs]`` section
+                     one pass/fail row per closed-loop controller, from its nominal run
+                     (:func:`spec_runs`; key ``specs``). Absent without specs.
+``quantity``         ``"speed"`` in speed mode (absent for position): every loop above is
+                     then closed on ω.
 ``short_sim``        summary of the short hybrid simulation the last checks use, or None.
 """
 
@@ -63,10 +67,16 @@ def _model_summary(m: dict, omega: float) -> dict:
     }
 
 
-def _feedback_summary(Ad, Bd, K) -> dict:
+def _feedback_summary(Ad, Bd, K, speed: bool = False) -> dict:
+    """u = −K x on (A_d, B_d); in speed mode on the (ω, i) subsystem (θ is not regulated:
+    its integrator would add the eigenvalue 1 whatever the controller does)."""
     from mpcsmc_cli.analysis.linear import closed_loop_eigenvalues
 
-    ev = closed_loop_eigenvalues(Ad, Bd, K)
+    if speed:
+        K = np.asarray(K, dtype=float).ravel()
+        ev = closed_loop_eigenvalues(Ad[1:, 1:], Bd[1:], K[1:])
+    else:
+        ev = closed_loop_eigenvalues(Ad, Bd, K)
     rho = float(np.max(np.abs(ev)))
     return {"K": np.asarray(K, dtype=float).ravel().tolist(), "closed_loop_eigenvalues": pairs(ev),
             "spectral_radius": rho, "stable": bool(rho < 1)}
@@ -102,7 +112,9 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
     m_rest = lin.model_at(x_rest, p, Ts)
     m_peak = lin.model_at(x_peak, p, Ts)
 
-    ss = lin.sliding_dynamics(scenario.smc, p, x_rest)
+    quantity = scenario.reference.quantity
+    speed = quantity == "speed"
+    ss = lin.sliding_dynamics(scenario.smc, p, x_rest, quantity)
     sliding = {
         "surface": ss["surface"],
         "eigenvalues": pairs(ss["eigenvalues"]),
@@ -119,7 +131,7 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
                     "closed loop A_d − B_d K with the plant's forward-Euler linearisation (with friction)")}
     for where, x_lin, m in (("rest", x_rest, m_rest), ("peak", x_peak, m_peak)):
         g = lin.mpc_gain(scenario, x_lin)
-        entry = _feedback_summary(m["Ad_euler"], m["Bd_euler"], g["K"])
+        entry = _feedback_summary(m["Ad_euler"], m["Bd_euler"], g["K"], speed)
         entry.update(
             operating_point=x_lin.tolist(),
             feedforward_gain=g["K_ff"].tolist(),
@@ -135,9 +147,9 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
     hybrid, smc_lin = {}, {}
     for label, k in (("k0", smc.k0), ("k_max", smc.k_max)):
         K_smc = lin.smc_linear_gain(scenario, x_rest, k)
-        smc_lin[label] = {"k": k, **_feedback_summary(m_rest["Ad_euler"], m_rest["Bd_euler"], K_smc)}
+        smc_lin[label] = {"k": k, **_feedback_summary(m_rest["Ad_euler"], m_rest["Bd_euler"], K_smc, speed)}
         hybrid[label] = {"k": k, **_feedback_summary(m_rest["Ad_euler"], m_rest["Bd_euler"],
-                                                       alpha * K_mpc + (1 - alpha) * K_smc)}
+                                                       alpha * K_mpc + (1 - alpha) * K_smc, speed)}
     note = ("inside the boundary layer |s| < η: u_SMC = sign·k·s/η with s = c x + reference terms linear in the "
             "state at rest; hybrid u = α(−K_mpc x) + (1 − α) u_SMC, before saturation, at k = k0 and k = k_max")
     mpc["hybrid_linear"] = {"alpha": alpha, "note": note, **hybrid}
@@ -157,9 +169,9 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
     w_nyq = math.pi / Ts
     omega = np.logspace(-2, math.log10(0.99 * w_nyq), 300)
     bode = {
-        "plant": lin.bode_data(m_rest["sys"], omega),
+        "plant": lin.bode_data(m_rest["sys_speed" if speed else "sys"], omega),
         "pid_loop": lin.bode_data(pid["discrete"]["loop"], omega),
-        "note": "plant: continuous θ/u at rest; pid_loop: the discrete loop C(z)P(z) at rest",
+        "note": f"plant: continuous {'ω' if speed else 'θ'}/u at rest; pid_loop: the discrete loop C(z)P(z) at rest",
     }
 
     result = {
@@ -169,7 +181,8 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
             "rest": _model_summary(m_rest, 0.0),
             "peak": _model_summary(m_peak, omega_peak),
             "note": "x = [θ, ω, i], input u, output θ; linearised with the friction tangent; "
-                    "θ/u has an integrator (infinite DC gain), dc_gain_speed is ω/u",
+                    "θ/u has an integrator (infinite DC gain), dc_gain_speed is ω/u"
+                    + ("; speed mode: the loops are closed on ω (plant ω/u, the (ω, i) subsystem)" if speed else ""),
         },
         "sliding_surface": sliding,
         "feasibility": feas,
@@ -199,8 +212,36 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
         checks += chk.simulation_checks(sim, scenario)
         result["short_sim"] = {"controller": "hybrid", "T": n * Ts, "status": sim.status,
                                "metrics": sim.metrics, "mpc_solve_us": sim.timing.get("mpc_solve_us")}
+    from mpcsmc_cli.specs import active_specs
+
+    if short_sim and active_specs(scenario.specs):
+        spec_rows, statuses = spec_runs(scenario)
+        checks += chk.spec_checks(spec_rows, statuses)
+        result["specs"] = {"limits": active_specs(scenario.specs), "runs": spec_rows,
+                           "note": "each closed-loop controller on the scenario's own T and default seed"}
+    if speed:
+        result["quantity"] = quantity
     result["checks"] = checks
     return json_safe(result)
+
+
+def spec_runs(scenario: Scenario) -> tuple[dict[str, list[dict]], dict[str, str]]:
+    """The ``[specs]`` evaluated on a nominal run (the scenario's own T and seed) of every closed-loop controller.
+
+    Returns ({controller: evaluate_specs rows}, {controller: run status}).
+    """
+    from mpcsmc_cli.controllers import CONTROLLER_NAMES
+    from mpcsmc_cli.simulation import simulate
+    from mpcsmc_cli.specs import evaluate_specs
+
+    rows, statuses = {}, {}
+    for c in CONTROLLER_NAMES:
+        if c == "open-loop":
+            continue
+        sim = simulate(scenario, c)
+        rows[c] = evaluate_specs(scenario.specs, sim.metrics, sim.status)
+        statuses[c] = sim.status
+    return rows, statuses
 
 
 __all__ = ["SHORT_SIM_T", "analyze", "euler_rollout", "feasibility", "flatness_inputs", "json_safe",

@@ -4,7 +4,7 @@ With perfect knowledge of the reference and of the deterministic part of the
 disturbance, over the scenario's own horizon and discretisation, the bound is
 the whole-horizon optimal-control problem
 
-    minimise    Σ_{k=0..N−1} (r(t_k) − θ_k)² Ts
+    minimise    Σ_{k=0..N−1} (r(t_k) − θ_k)² Ts      (ω_k in place of θ_k in speed mode)
     subject to  x_{k+1} = x_k + Ts f(x_k, u_k, d_k),   k = 0..N−1
                 x_0 = simulation.x0,   |u_k| ≤ u_max
 
@@ -125,7 +125,8 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
     om = cp.Variable(N + 1, name="omega")
     cu = cp.Variable(N + 1, name="current")
     u = cp.Variable(N, name="u")
-    tracking = Ts * cp.sum_squares(r - th[:-1])
+    speed = scenario.reference.quantity == "speed"
+    tracking = Ts * cp.sum_squares(r - (om if speed else th)[:-1])  # e = r − θ, or r − ω in speed mode
     fixed = [
         th[0] == x0[0], om[0] == x0[1], cu[0] == x0[2],
         th[1:] == th[:-1] + Ts * om[:-1],
@@ -171,7 +172,7 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
         change = float(np.max(np.abs(new - omega_bar)))
         changes.append(change)
         u_it = np.clip(np.asarray(u.value), -u_max, u_max)
-        e_it = r - euler_rollout(x0, u_it, d, p, Ts)[:-1, 0]
+        e_it = r - euler_rollout(x0, u_it, d, p, Ts)[:-1, 1 if speed else 0]
         ise_history.append(float(np.sum(e_it * e_it) * Ts))
         if best is None or ise_history[-1] <= best[0] or (change < tol and mu == 0.0):
             best = (ise_history[-1], u_it, float(tracking.value), it)  # at convergence: the last iterate
@@ -197,7 +198,7 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
                 "t": [], "r": [], "theta": [], "omega": [], "current": [], "u": []}
     _, u_opt, ise_qp, best_it = best
     X = euler_rollout(x0, u_opt, d, p, Ts)[:-1]
-    metrics = tracking_metrics(t, r - X[:, 0], u_opt, Ts, u_max)
+    metrics = tracking_metrics(t, r - X[:, 1 if speed else 0], u_opt, Ts, u_max)
     out = {name: metrics[name] for name in ("ISE", "IAE", "ITAE")}
     out.update(
         ISE_qp=ise_qp,

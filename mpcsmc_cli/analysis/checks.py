@@ -150,3 +150,18 @@ def simulation_checks(sim, scenario) -> list[dict]:
     else:
         out.append(check(name, "warn", f"{n_fb} of {len(k)} samples used a fallback plan"))
     return out
+
+
+def spec_checks(spec_rows: dict[str, list[dict]], statuses: dict[str, str]) -> list[dict]:
+    """One pass/fail row per controller for the ``[specs]`` on its nominal run.
+
+    ``spec_rows`` maps a controller to :func:`mpcsmc_cli.specs.evaluate_specs` of
+    its run; ``statuses`` to the run's status.
+    """
+    from mpcsmc_cli.specs import format_spec_rows
+
+    out = []
+    for c, rows in spec_rows.items():
+        detail = f"nominal run ({statuses[c]}): " + format_spec_rows(rows)
+        out.append(check(f"specs met by {c}", "pass" if all(r["passed"] for r in rows) else "fail", detail))
+    return out

@@ -8,7 +8,11 @@ controller can know it in advance), the current and voltage the reference needs 
     di/dt = (J r⃛ + b r̈ + f_nl'(ṙ) r̈ − ḋ) / K,      ḋ = a w cos(w t)
     u(t)  = L di/dt + R i + K ṙ
 
-(di/dt analytic, from the reference's own derivatives). They are evaluated on
+(di/dt analytic, from the reference's own derivatives). In speed mode
+(``reference.quantity = "speed"``) the flat output is still θ, and r is its
+derivative: ṙ, r̈, r⃛ above become r, ṙ, r̈ (ω = r, ω̇ = ṙ, ω̈ = r̈). A step
+of r has ṙ = 0 on the samples: its jump, which needs an infinite voltage
+with L > 0, is not counted, only the voltage that holds the new value. They are evaluated on
 the metric window t_k = k Ts, k = 0..N−1. The state is assumed to be on the
 reference trajectory (ω = ṙ, i = i(t)) from t = 0: a start from rest that does
 not match ṙ(0) needs more, never less.
@@ -36,10 +40,14 @@ def flatness_inputs(scenario: Scenario, refine: int = 1) -> dict:
     dist = scenario.disturbance
     d = deterministic_part(dist, ref.t)
     d_dot = dist.amplitude * dist.frequency * np.cos(dist.frequency * ref.t)
-    i_req = (p.J * ref.rdd + p.b * ref.rd + friction(ref.rd, p) - d) / p.K
-    di_req = (p.J * ref.rddd + p.b * ref.rdd + friction_slope_at(ref.rd, p) * ref.rdd - d_dot) / p.K
-    u_req = p.L * di_req + p.R * i_req + p.K * ref.rd
-    return {"t": ref.t, "i_required": i_req, "di_required": di_req, "u_required": u_req, "speed": ref.rd}
+    if scenario.reference.quantity == "speed":
+        w, wd, wdd = ref.r, ref.rd, ref.rdd  # the reference is the speed θ̇ itself
+    else:
+        w, wd, wdd = ref.rd, ref.rdd, ref.rddd
+    i_req = (p.J * wd + p.b * w + friction(w, p) - d) / p.K
+    di_req = (p.J * wdd + p.b * wd + friction_slope_at(w, p) * wd - d_dot) / p.K
+    u_req = p.L * di_req + p.R * i_req + p.K * w
+    return {"t": ref.t, "i_required": i_req, "di_required": di_req, "u_required": u_req, "speed": w}
 
 
 PEAK_REFINE = 10

@@ -1,5 +1,9 @@
 """Classical linear analysis of a scenario: model, sliding surface, MPC gain, PID loop.
 
+In speed mode (``reference.quantity = "speed"``) the loops are closed on ω:
+the PID's plant is ω/u, the surface is the speed surface and the MPC and SMC
+feedback act on (ω, i) (θ is not regulated; :mod:`mpcsmc_cli.tracking`).
+
 Everything here is pure: plain arrays in, plain arrays (or python-control
 systems) out. Complex numbers are returned as numpy arrays; :mod:`.` turns
 them into ``[re, im]`` pairs for the JSON-able result.
@@ -43,6 +47,8 @@ def model_at(x0, p: PlantParams, Ts: float) -> dict:
         ``A``, ``B``, ``C`` (arrays); ``sys`` (python-control ``StateSpace``,
         input u, output θ); ``sys_euler`` and ``sys_zoh`` (discrete, ``dt = Ts``);
         ``poles``, ``poles_euler``, ``poles_zoh`` (complex arrays, sorted);
+        ``sys_speed``, ``sys_speed_euler`` (ω/u: the (ω, i) subsystem, continuous
+        and forward Euler, the plant of speed control);
         ``dc_gain_theta`` (θ/u at s = 0: infinite, θ integrates ω) and
         ``dc_gain_speed`` (ω/u at s = 0, rad/s per V, ``control.dcgain`` of the
         (ω, i) subsystem; ``dc_gain_speed_analytic`` = K/(R (b + f_nl'(ω0)) + K²)).
@@ -57,6 +63,8 @@ def model_at(x0, p: PlantParams, Ts: float) -> dict:
     sys_zoh = control.c2d(sys, Ts, method="zoh")
     # ω/u: the (ω, i) subsystem (the θ integrator makes the full A singular)
     speed = control.ss(A[1:, 1:], B[1:], np.array([[1.0, 0.0]]), D)
+    Ad_w, Bd_w = euler_discretize(A[1:, 1:], B[1:], Ts)
+    speed_euler = control.ss(Ad_w, Bd_w, np.array([[1.0, 0.0]]), D, Ts)
     damping = p.b + float(friction_slope_at(float(x0[1]), p))
     return {
         "A": A,
@@ -69,6 +77,8 @@ def model_at(x0, p: PlantParams, Ts: float) -> dict:
         "sys": sys,
         "sys_euler": sys_euler,
         "sys_zoh": sys_zoh,
+        "sys_speed": speed,
+        "sys_speed_euler": speed_euler,
         "poles": sort_complex(np.linalg.eigvals(A)),
         "poles_euler": sort_complex(np.linalg.eigvals(Ad)),
         "poles_zoh": sort_complex(np.linalg.eigvals(np.asarray(sys_zoh.A))),
@@ -89,21 +99,25 @@ def sort_complex(z) -> np.ndarray:
 # ---------------------------------------------------------------------------
 
 
-def surface_row(x0, smc: SMCParams, p: PlantParams) -> np.ndarray:
+def surface_row(x0, smc: SMCParams, p: PlantParams, quantity: str = "position") -> np.ndarray:
     """c with s ≈ c x + (reference terms) for the linearised plant at x0 (e = r − θ).
 
     ``error-derivatives``: s = λ1 e + λ2 ė + λ3 ë, ë = r̈ − (K i − b ω − f_nl(ω))/J,
     so c = [−λ1, −λ2 + λ3 (b + f_nl'(ω0))/J, −λ3 K/J].
     ``paper-literal``: s = λ1 e + λ2 ė + λ3 i, c = [−λ1, −λ2, λ3].
+    Speed mode (e = r − ω): s = λ1 e + λ2 ė, ė = ṙ − (K i − b ω − f_nl(ω))/J,
+    so c = [0, −λ1 + λ2 (b + f_nl'(ω0))/J, −λ2 K/J].
     """
     l1, l2, l3 = smc.lam
+    damping = p.b + float(friction_slope_at(float(x0[1]), p))
+    if quantity == "speed":
+        return np.array([0.0, -l1 + l2 * damping / p.J, -l2 * p.K / p.J])
     if smc.surface == "error-derivatives":
-        damping = p.b + float(friction_slope_at(float(x0[1]), p))
         return np.array([-l1, -l2 + l3 * damping / p.J, -l3 * p.K / p.J])
     return np.array([-l1, -l2, l3])
 
 
-def sliding_dynamics(smc: SMCParams, p: PlantParams, x0=(0.0, 0.0, 0.0)) -> dict:
+def sliding_dynamics(smc: SMCParams, p: PlantParams, x0=(0.0, 0.0, 0.0), quantity: str = "position") -> dict:
     """The dynamics that s = 0 imposes, their eigenvalues and a verdict.
 
     ``error-derivatives``: on s = 0, λ3 ë + λ2 ė + λ1 e = 0, so the eigenvalues
@@ -115,14 +129,20 @@ def sliding_dynamics(smc: SMCParams, p: PlantParams, x0=(0.0, 0.0, 0.0)) -> dict
     p² + (b'/J − K λ2/(J λ3)) p − K λ1/(J λ3): its constant term is negative,
     so one root is real and positive (positive feedback of the angle).
 
-    In both cases ``eigenvalues_equivalent_control`` cross-checks the result:
+    Speed mode (e = r − ω): on s = 0, λ2 ė + λ1 e = 0: one eigenvalue −λ1/λ2.
+
+    In all cases ``eigenvalues_equivalent_control`` cross-checks the result:
     the eigenvalues of (I − B (cB)⁻¹ c) A, the linearised plant under the
     equivalent control that keeps ṡ = 0, without the one zero eigenvalue that
-    belongs to the s direction.
+    belongs to the s direction (in speed mode on the (ω, i) subsystem: θ is
+    not regulated and would add the integrator's zero).
     """
     l1, l2, l3 = smc.lam
     x0 = np.asarray(x0, dtype=float)
-    if smc.surface == "error-derivatives":
+    if quantity == "speed":
+        poly = np.array([l2, l1])
+        text = f"{l2:g} p + {l1:g} = 0 (speed error e = r − ω on s = 0)"
+    elif smc.surface == "error-derivatives":
         poly = np.array([l3, l2, l1])
         text = f"{l3:g} p² + {l2:g} p + {l1:g} = 0 (e on s = 0)"
     else:
@@ -132,19 +152,21 @@ def sliding_dynamics(smc: SMCParams, p: PlantParams, x0=(0.0, 0.0, 0.0)) -> dict
     eig = sort_complex(np.roots(poly))
     A = linearize(x0, p, with_friction=True)[0]
     B = input_matrix(p)
-    c = surface_row(x0, smc, p)
-    cB = float(c @ B[:, 0])
-    A_eq = (np.eye(3) - np.outer(B[:, 0], c) / cB) @ A
+    c = surface_row(x0, smc, p, quantity)
+    keep = slice(1, 3) if quantity == "speed" else slice(0, 3)
+    A, B, c_k = A[keep, keep], B[keep], c[keep]
+    cB = float(c_k @ B[:, 0])
+    A_eq = (np.eye(len(c_k)) - np.outer(B[:, 0], c_k) / cB) @ A
     eq = np.linalg.eigvals(A_eq)
     eq = sort_complex(np.delete(eq, int(np.argmin(np.abs(eq)))))
     return {
-        "surface": smc.surface,
+        "surface": smc.surface if quantity == "position" else f"{smc.surface} (speed)",
         "polynomial": poly,
         "dynamics": text,
         "eigenvalues": eig,
         "eigenvalues_equivalent_control": eq,
         "stable": bool(np.all(eig.real < 0)),
-        "ds_du": du_sensitivity(smc, p),
+        "ds_du": du_sensitivity(smc, p, quantity),
         "surface_row": c,
     }
 
@@ -175,7 +197,7 @@ def mpc_gain(scenario: Scenario, x_lin) -> dict:
     m = scenario.mpc
     Ts = scenario.simulation.Ts
     Ad, Bd, _c = prediction_model(np.asarray(x_lin, dtype=float), scenario.plant, m, Ts)
-    w = state_weights(m)
+    w = state_weights(m, scenario.reference.quantity)
     qp = CondensedQP(m.Np, m.Nc, w, m.R)
     zero_ref = np.zeros((m.Np, 3))
     cols = []
@@ -216,9 +238,9 @@ def smc_linear_gain(scenario: Scenario, x_lin, k: float) -> np.ndarray:
     s = c x + (reference terms) is linear in the state at the linearisation
     point (:func:`surface_row`); so K_smc = −sign · k · c/η.
     """
-    smc, p = scenario.smc, scenario.plant
-    sign = -math.copysign(1.0, du_sensitivity(smc, p))
-    return -sign * k * surface_row(x_lin, smc, p) / smc.eta
+    smc, p, q = scenario.smc, scenario.plant, scenario.reference.quantity
+    sign = -math.copysign(1.0, du_sensitivity(smc, p, q))
+    return -sign * k * surface_row(x_lin, smc, p, q) / smc.eta
 
 
 # ---------------------------------------------------------------------------
@@ -289,14 +311,16 @@ def pid_analysis(scenario: Scenario, model_rest: dict) -> dict:
     ``discrete``: C(z) (:func:`pid_discrete_tf`) times the forward-Euler plant
     (the simulation's own discretisation), evaluated on the unit circle.
     ``continuous``: C(s) (:func:`pid_continuous_tf`) times the continuous plant.
-    Each with margins and closed-loop poles of 1/(1 + L) (unity feedback on θ).
+    Each with margins and closed-loop poles of 1/(1 + L) (unity feedback on θ;
+    in speed mode on ω, with the plant ω/u of the (ω, i) subsystem).
     """
     import control
 
+    speed = scenario.reference.quantity == "speed"
     out = {}
     for name, C, P in (
-        ("discrete", pid_discrete_tf(scenario), model_rest["sys_euler"]),
-        ("continuous", pid_continuous_tf(scenario), model_rest["sys"]),
+        ("discrete", pid_discrete_tf(scenario), model_rest["sys_speed_euler" if speed else "sys_euler"]),
+        ("continuous", pid_continuous_tf(scenario), model_rest["sys_speed" if speed else "sys"]),
     ):
         L = control.tf(C) * control.tf(P)
         L = control.minreal(L, verbose=False) if name == "continuous" else L

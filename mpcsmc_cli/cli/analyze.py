@@ -70,7 +70,10 @@ def print_analysis(a: dict) -> None:
 
     console = Console(markup=False)  # unit brackets such as [rad/s] are text, not markup
     m = a["model"]
-    t = Table(title=f"{a['scenario']}: linearised plant θ/u (Ts = {m['Ts']:g} s)")
+    speed = a.get("quantity") == "speed"
+    unit = "rad/s" if speed else "rad"
+    t = Table(title=f"{a['scenario']}: linearised plant θ/u (Ts = {m['Ts']:g} s)"
+              + ("; speed mode: the loops are closed on ω/u" if speed else ""))
     for col in ("point", "continuous pole", "forward Euler (paper)", "ZOH (c2d)"):
         t.add_column(col, justify="right" if col != "point" else "left")
     for where in ("rest", "peak"):
@@ -104,9 +107,11 @@ def print_analysis(a: dict) -> None:
     b = a.get("bound")
     if b is not None:
         t = Table(title="preview-optimal bound (perfect preview, |u| ≤ u_max, nonlinear Euler model)")
-        t.add_column("ISE [rad² s]", justify="right")
-        t.add_column("IAE [rad s]", justify="right")
-        t.add_column("ITAE [rad s²]", justify="right")
+        from mpcsmc_cli.metrics import metric_labels
+
+        labels = metric_labels(unit)
+        for name in ("ISE", "IAE", "ITAE"):
+            t.add_column(labels[name], justify="right")
         t.add_column("iterations", justify="right")
         t.add_column("final change [rad/s]", justify="right")
         t.add_row(_g(b["ISE"], ".6g"), _g(b["IAE"], ".6g"), _g(b["ITAE"], ".6g"), str(b["iterations"]),

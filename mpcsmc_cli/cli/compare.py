@@ -193,6 +193,38 @@ def print_comparison(payload: dict, out: Path | None) -> None:
         for note in paper["notes"]:
             console.print(f"- {note}", highlight=False)
 
+    step = payload.get("step")
+    if step:
+        from mpcsmc_cli.metrics import step_metric_labels
+        from mpcsmc_cli.tracking import unit as quantity_unit
+
+        labels = step_metric_labels(quantity_unit(payload["readings"].get("reference.quantity", "position")))
+        st = Table(title="step response (python-control step_info definitions; times from the step instant)")
+        st.add_column("controller")
+        names = ("rise_time", "settling_time", "overshoot", "peak", "steady_state_error")
+        from rich.markup import escape
+
+        for name in names:
+            st.add_column(escape(labels[name]), justify="right")  # "[s]" would be markup
+        for c, figs in step.items():
+            st.add_row(c, *(_mean_ci(figs[n]) for n in names))
+        console.print(st)
+    specs = payload.get("specs")
+    if specs:
+        sp = Table(title="specs (pass = below the limit on every seed; worst value over the seeds)")
+        sp.add_column("controller")
+        for key, limit in specs["limits"].items():
+            sp.add_column(f"{key} < {limit:g}", justify="right")
+        sp.add_column("verdict")
+        for c, v in specs["controllers"].items():
+            cells = []
+            for key in specs["limits"]:
+                e = v["specs"][key]
+                worst = "—" if e["worst"] is None else f"{e['worst']:.4g}"
+                cells.append(f"{worst} " + ("[green]✓[/green]" if e["passed"] else "[red]✗[/red]"))
+            sp.add_row(c, *cells, "[green]pass[/green]" if v["passed"] else "[red]fail[/red]")
+        console.print(sp)
+
     worse = [f for f in payload["flags"] if f["kind"] == "worse_than_open_loop"]
     if worse:
         console.print("[bold]worse than the unpowered motor (open-loop, u = 0):[/bold]")

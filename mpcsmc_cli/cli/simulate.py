@@ -56,25 +56,44 @@ def simulate(
         }
         sys.stdout.write(dumps_json(payload))
     else:
-        print_result_table(result, out)
+        from mpcsmc_cli.specs import evaluate_specs
+
+        print_result_table(result, out, evaluate_specs(sc.specs, result.metrics, result.status))
     if result.status != "ok":
         print(f"mpcsmc: warning: {result.message}", file=sys.stderr)
 
 
-def print_result_table(result, out: Path | None) -> None:
+def print_result_table(result, out: Path | None, specs: list | None = None) -> None:
     from rich.console import Console
     from rich.markup import escape
     from rich.table import Table
 
-    from mpcsmc_cli.metrics import METRIC_LABELS
+    from mpcsmc_cli.metrics import metric_labels, step_metric_labels
+    from mpcsmc_cli.tracking import unit as quantity_unit
 
     console = Console()
+    unit = quantity_unit(result.readings.get("reference.quantity", "position"))
+    labels = metric_labels(unit)
     table = Table(title=f"{result.scenario_name}: {result.controller} (seed {result.seed})")
     table.add_column("metric")
     table.add_column("value", justify="right")
     for name, value in result.metrics.items():
-        table.add_row(escape(METRIC_LABELS.get(name, name)), f"{value:.6g}")
+        if not isinstance(value, dict):
+            table.add_row(escape(labels.get(name, name)), f"{value:.6g}")
     console.print(table)
+    step = result.metrics.get("step")
+    if isinstance(step, dict):
+        table = Table(title="step response (python-control step_info definitions; times from the step instant)")
+        table.add_column("figure")
+        table.add_column("value", justify="right")
+        for name, label in step_metric_labels(unit).items():
+            v = step.get(name)
+            table.add_row(escape(label), "—" if v is None or v != v else f"{v:.6g}")
+        console.print(table)
+    if specs is not None and specs:
+        from mpcsmc_cli.specs import format_spec_rows
+
+        console.print(escape("specs: " + format_spec_rows(specs)))
     readings = Table(title="readings of the paper used")
     readings.add_column("option")
     readings.add_column("value")

@@ -1,0 +1,81 @@
+"""Design specifications (``[specs]``) checked against a run's metrics.
+
+Each set key of :class:`~mpcsmc_cli.scenario.SpecsParams` is one requirement
+"value < limit" on one metric:
+
+======================  ==============================================  ==========
+spec                    metric                                          unit
+======================  ==============================================  ==========
+``settling_time``       ``step.settling_time`` (2 %, from the step)     s
+``overshoot``           ``step.overshoot``                              %
+``steady_state_error``  ``step.steady_state_error``                     rad, rad/s
+``ISE``                 ``ISE``                                         rad² s, (rad/s)² s
+``peak_u``              ``peak_abs_u``                                  V
+======================  ==============================================  ==========
+
+A requirement fails when the value is not below the limit, and also when it
+cannot be measured (a diverged run, a step that never settles, a step figure
+on a run that is not a step experiment): a number that is not there is not a
+pass. ``analyze`` evaluates the specs on a nominal run (the scenario's own T
+and seed) of every closed-loop controller; ``compare`` on every seed of
+every controller, a controller passing when every seed passes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Mapping
+
+from mpcsmc_cli.scenario import SpecsParams
+
+SPEC_METRICS = {
+    "settling_time": ("step", "settling_time"),
+    "overshoot": ("step", "overshoot"),
+    "steady_state_error": ("step", "steady_state_error"),
+    "ISE": (None, "ISE"),
+    "peak_u": (None, "peak_abs_u"),
+}
+"""Spec key -> (block, metric name) it bounds from above."""
+
+
+def active_specs(specs: SpecsParams) -> dict[str, float]:
+    """The set specs, {key: limit}, in :data:`SPEC_METRICS` order (empty when none is set)."""
+    out = {}
+    for f in dataclasses.fields(specs):
+        v = getattr(specs, f.name)
+        if v is not None:
+            out[f.name] = float(v)
+    return {k: out[k] for k in SPEC_METRICS if k in out}
+
+
+def spec_value(metrics: Mapping[str, Any], key: str) -> float:
+    """The metric a spec bounds, NaN when the run does not have it."""
+    block, name = SPEC_METRICS[key]
+    source = metrics.get(block) if block else metrics
+    if not isinstance(source, Mapping):
+        return math.nan
+    v = source.get(name)
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+
+
+def evaluate_specs(specs: SpecsParams, metrics: Mapping[str, Any], status: str = "ok") -> list[dict[str, Any]]:
+    """One row per set spec: ``spec``, ``limit``, ``value`` (None if not measurable), ``passed``."""
+    rows = []
+    for key, limit in active_specs(specs).items():
+        v = spec_value(metrics, key) if status == "ok" else math.nan
+        ok = math.isfinite(v)
+        rows.append({"spec": key, "limit": limit, "value": v if ok else None, "passed": bool(ok and v < limit)})
+    return rows
+
+
+def format_spec_rows(rows: list[dict[str, Any]]) -> str:
+    """``settling_time 0.256 < 2 ✓; overshoot 1.02 < 5 ✓`` (✗ for a failed one, — for a missing value)."""
+    parts = []
+    for r in rows:
+        v = "—" if r["value"] is None else f"{r['value']:.4g}"
+        parts.append(f"{r['spec']} {v} {'<' if r['passed'] else '≮'} {r['limit']:g} {'✓' if r['passed'] else '✗'}")
+    return "; ".join(parts)
+
+
+__all__ = ["SPEC_METRICS", "active_specs", "evaluate_specs", "format_spec_rows", "spec_value"]
