@@ -32,6 +32,46 @@ READING_NOTES = {
 }
 
 
+def _labels(data: ReportData) -> dict[str, str]:
+    """Metric labels with the tracked quantity's unit (rad, or rad/s in speed mode)."""
+    from mpcsmc_cli.metrics import metric_labels
+    from mpcsmc_cli.tracking import unit
+
+    return metric_labels(unit(data.readings.get("reference.quantity", "position")))
+
+
+def step_table(data: ReportData) -> dict[str, Any] | None:
+    """The step figures of each controller (mean ± 95 % half-width over seeds); None outside a step experiment."""
+    from mpcsmc_cli.metrics import STEP_METRIC_NAMES, step_metric_labels
+    from mpcsmc_cli.tracking import unit
+
+    step = data.comparison.get("step")
+    if not step:
+        return None
+    labels = step_metric_labels(unit(data.readings.get("reference.quantity", "position")))
+    rows = [{"label": labels[name],
+             "cells": [fmt_mean_ci((step.get(c) or {}).get(name, {}).get("mean"),
+                                   (step.get(c) or {}).get(name, {}).get("ci95")) if c in step else "–"
+                       for c in data.controllers]}
+            for name in STEP_METRIC_NAMES]
+    return {"controllers": data.controllers, "rows": rows}
+
+
+def specs_table(data: ReportData) -> dict[str, Any] | None:
+    """The [specs] verdicts per controller (worst value over seeds); None without specs."""
+    specs = data.comparison.get("specs")
+    if not specs:
+        return None
+    rows = []
+    for c, v in specs.get("controllers", {}).items():
+        cells = []
+        for key in specs["limits"]:
+            e = v["specs"][key]
+            cells.append({"value": fmt(e["worst"]), "passed": e["passed"]})
+        rows.append({"controller": c, "cells": cells, "passed": v["passed"]})
+    return {"limits": [{"spec": k, "limit": fmt(lim)} for k, lim in specs["limits"].items()], "rows": rows}
+
+
 def _finite(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
@@ -155,7 +195,7 @@ def scenario_differences(data: ReportData) -> list[str] | None:
 
 def winners(data: ReportData) -> list[dict[str, Any]]:
     """Per metric: the best powered controller, its margin over the baseline and the runner-up."""
-    from mpcsmc_cli.metrics import METRIC_LABELS
+    METRIC_LABELS = _labels(data)
 
     powered = [c for c in data.controllers if c != "open-loop"]
     given = data.comparison.get("winners") or {}
@@ -199,7 +239,7 @@ def hybrid_vs_baseline(data: ReportData) -> dict[str, Any] | None:
     excludes 0, "not distinguishable" when it contains 0, and "one seed: no
     interval" without an interval.
     """
-    from mpcsmc_cli.metrics import METRIC_LABELS
+    METRIC_LABELS = _labels(data)
 
     base = data.baseline
     if "hybrid" not in data.runs or not base or base == "hybrid" or base not in data.runs:
@@ -226,7 +266,7 @@ def hybrid_vs_baseline(data: ReportData) -> dict[str, Any] | None:
 
 def metric_table(data: ReportData) -> dict[str, Any]:
     """Every controller × metric as mean ± 95 % half-width, plus the change against the baseline."""
-    from mpcsmc_cli.metrics import METRIC_LABELS
+    METRIC_LABELS = _labels(data)
 
     present = [m for m in TABLE_METRICS if any(m in row_metrics(data.comparison, c) for c in data.controllers)]
     rows = []
@@ -468,6 +508,10 @@ def claims(data: ReportData) -> list[dict[str, Any]]:
     def add(claim, paper, ours, status):
         out.append({"claim": claim, "paper": paper, "ours": ours, "status": status})
 
+    if data.readings.get("reference.quantity") == "speed":
+        add("The paper's claims", "about position tracking (errors in rad)",
+            "not comparable: these runs regulate the speed (reference.quantity = speed)", "not-comparable")
+        return out
     if "hybrid" in data.runs and not any(r.status == "ok" for r in data.runs["hybrid"]):
         add("Every claim about the hybrid", "a stable closed loop", "every hybrid run diverged; nothing to compare",
             "fail")

@@ -198,39 +198,87 @@ def _u_max(data) -> float | None:
 # ---------------------------------------------------------------------------
 
 
+def _speed(data) -> bool:
+    """The runs regulate the speed ω (``reference.quantity = "speed"``), not the angle θ."""
+    return data.readings.get("reference.quantity") == "speed"
+
+
 @_styled
 def tracking_figure(data, analysis=None) -> Figure:
     fig, (ax,) = _new(1, 3.0)
     first = next(iter(data.runs.values()))[0].trajectory
+    speed = _speed(data)
+    col, sym = ("omega", "ω") if speed else ("theta", "θ")
     _series(ax, first["t"], first["r"], color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference r")
     for ctrl in data.controllers:
         tr = data.first_run(ctrl).trajectory
-        _series(ax, tr["t"], tr["theta"], color=color(ctrl), label=f"θ, {ctrl}")
+        _series(ax, tr["t"], tr[col], color=color(ctrl), label=f"{sym}, {ctrl}")
     bound = (analysis or {}).get("bound") or {}
-    if bound.get("t") and bound.get("theta"):
-        _series(ax, bound["t"], bound["theta"], color="#444444", ls=":", lw=1.4, label="θ, preview-optimal bound")
-    ax.set_ylabel("angle [rad]")
+    if bound.get("t") and bound.get(col):
+        _series(ax, bound["t"], bound[col], color="#444444", ls=":", lw=1.4, label=f"{sym}, preview-optimal bound")
+    ax.set_ylabel("speed [rad/s]" if speed else "angle [rad]")
     _legend(ax, 3)
     _time_axes([ax], _T(data))
-    return Figure("tracking", "Reference and angle θ(t) of every controller",
-                  "The reference r(t) (dashed) and the measured angle θ of each controller"
-                  + (", with the trajectory of the preview-optimal bound (dotted)" if bound.get("theta") else "")
+    what = "speed ω" if speed else "angle θ"
+    return Figure("tracking", f"Reference and {what}(t) of every controller",
+                  f"The reference r(t) (dashed) and the measured {what} of each controller"
+                  + (", with the trajectory of the preview-optimal bound (dotted)" if bound.get(col) else "")
                   + "." + _seed_note(data), figure_svg(fig, "tracking"))
 
 
 @_styled
 def error_figure(data, analysis=None) -> Figure:
     fig, (ax,) = _new(1, 2.8)
+    speed = _speed(data)
     for ctrl in data.controllers:
         tr = data.first_run(ctrl).trajectory
         _series(ax, tr["t"], tr["e"], color=color(ctrl), label=ctrl)
-    ax.axhspan(-0.5, 0.5, color="#999999", alpha=0.15, lw=0, label="paper's |e| < 0.5 rad")
-    ax.set_ylabel("error e = r − θ [rad]")
+    if not speed:
+        ax.axhspan(-0.5, 0.5, color="#999999", alpha=0.15, lw=0, label="paper's |e| < 0.5 rad")
+    ax.set_ylabel("error e = r − ω [rad/s]" if speed else "error e = r − θ [rad]")
     _legend(ax, 3)
     _time_axes([ax], _T(data))
-    return Figure("error", "Tracking error e(t)",
-                  "Tracking error e = r − θ of each controller; the grey band is the paper's claimed "
-                  "steady-state error below 0.5 rad." + _seed_note(data), figure_svg(fig, "error"))
+    if speed:
+        caption = "Speed tracking error e = r − ω of each controller."
+    else:
+        caption = ("Tracking error e = r − θ of each controller; the grey band is the paper's claimed "
+                   "steady-state error below 0.5 rad.")
+    return Figure("error", "Tracking error e(t)", caption + _seed_note(data), figure_svg(fig, "error"))
+
+
+@_styled
+def step_figure(data, analysis=None) -> Figure | None:
+    """The step experiment: the controlled quantity after the step, its 2 % band and the step figures."""
+    blocks = {c: (data.first_run(c).metrics.get("step") or None) for c in data.controllers}
+    blocks = {c: b for c, b in blocks.items() if isinstance(b, dict)}
+    if not blocks:
+        return None
+    speed = _speed(data)
+    col, unit = ("omega", "rad/s") if speed else ("theta", "rad")
+    fig, (ax,) = _new(1, 3.0)
+    first = next(iter(data.runs.values()))[0].trajectory
+    _series(ax, first["t"], first["r"], color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference r")
+    for ctrl, b in blocks.items():
+        tr = data.first_run(ctrl).trajectory
+        _series(ax, tr["t"], tr[col], color=color(ctrl), label=ctrl)
+        final = b.get("steady_state_value")
+        if final is not None and math.isfinite(final) and final != 0:
+            ax.axhspan(final - 0.02 * abs(final), final + 0.02 * abs(final), color=color(ctrl), alpha=0.12, lw=0)
+    ax.set_ylabel(f"{'speed ω' if speed else 'angle θ'} [{unit}]")
+    _legend(ax, 3)
+    _time_axes([ax], _T(data))
+    parts = []
+    for ctrl, b in blocks.items():
+        def g(name, fmt=".3g"):
+            v = b.get(name)
+            return "–" if v is None or not math.isfinite(v) else format(v, fmt)
+
+        parts.append(f"{ctrl}: rise {g('rise_time')} s, settling {g('settling_time')} s, "
+                     f"overshoot {g('overshoot')} %, final {g('steady_state_value', '.4g')} {unit}")
+    return Figure("step", "Step response", "The step experiment: each controller's response, its 2 % band about "
+                  "its final value (shaded) and the reference (dashed); python-control step_info definitions, "
+                  "times from the step instant. " + "; ".join(parts) + "." + _seed_note(data),
+                  figure_svg(fig, "step"))
 
 
 @_styled
@@ -419,8 +467,9 @@ def phase_figure(data, analysis=None) -> Figure:
     fig, ax = plt.subplots(figsize=(WIDTH, 4.0), layout="constrained")
     _, r, rd = reference_rate(data)
     step = max(1, len(r) // MAX_POINTS)
-    ax.plot(r[::step], rd[::step], color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference orbit (r, ṙ)")
-    ax.plot(r[:1], rd[:1], marker=">", color=REFERENCE_COLOR, ms=6, ls="none", label="reference at t = 0")
+    if not _speed(data):  # in speed mode r is ω, not a point of the (θ, ω) plane
+        ax.plot(r[::step], rd[::step], color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference orbit (r, ṙ)")
+        ax.plot(r[:1], rd[:1], marker=">", color=REFERENCE_COLOR, ms=6, ls="none", label="reference at t = 0")
     for ctrl in data.controllers:
         tr = data.first_run(ctrl).trajectory
         step = max(1, len(tr["theta"]) // MAX_POINTS)
@@ -443,7 +492,9 @@ BAR_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u")
 
 @_styled
 def metric_bars_figure(data, analysis=None, paper: dict | None = None) -> Figure:
-    from mpcsmc_cli.metrics import METRIC_LABELS
+    from mpcsmc_cli.metrics import metric_labels
+
+    METRIC_LABELS = metric_labels("rad/s" if _speed(data) else "rad")
     from mpcsmc_cli.report.data import ci_halfwidth, row_metrics
 
     plt = _plt()
@@ -649,7 +700,10 @@ FIGURES: tuple[tuple[str, Callable[..., Any]], ...] = (
     ("bode", bode_figure),
     ("poles", pole_figure),
     ("feasibility", feasibility_figure),
+    ("step", step_figure),
 )
+OPTIONAL_FIGURES = frozenset({"step"})
+"""Figures left out (no placeholder) when they do not apply: ``step`` outside a step experiment."""
 
 FIGURE_TITLES = {
     "tracking": "Reference and angle θ(t) of every controller",
@@ -664,6 +718,7 @@ FIGURE_TITLES = {
     "bode": "Bode plots with the PID loop's margins",
     "poles": "Pole and eigenvalue map",
     "feasibility": "Voltage the reference needs against the limit",
+    "step": "Step response",
 }
 
 MISSING_REASON = {

@@ -61,7 +61,9 @@ def make_figures(data: ReportData, progress: Progress | None = None) -> list[dic
             fig = fn(data, data.analysis, paper=paper)
         else:
             fig = fn(data, data.analysis)
-        if fig is None:
+        if fig is None and fig_id in F.OPTIONAL_FIGURES:
+            pass
+        elif fig is None:
             out.append({"id": fig_id, "title": F.FIGURE_TITLES[fig_id], "caption": "",
                         "svg": None, "missing": F.MISSING_REASON.get(fig_id, "data not saved")})
         else:
@@ -96,6 +98,8 @@ def report_context(data: ReportData, figures: list[dict[str, Any]], command: lis
         "flags": content.flags(data),
         "paper": content.paper_table(data),
         "metrics": content.metric_table(data),
+        "step": content.step_table(data),
+        "specs": content.specs_table(data),
         "claims": content.claims(data),
         "figures": figures,
         "checklist": content.checklist(data),
