@@ -497,7 +497,7 @@ def summarize(
                     "mean": m,
                     "open_loop_mean": m_ol,
                     "significant": significant,
-                    "detail": f"{c} {name} {m:.4g} > open-loop (u = 0) {m_ol:.4g}"
+                    "detail": f"{c} {name} {m:.4g} > open-loop (u = {scenario.open_loop.u:g}) {m_ol:.4g}"
                               + (" (paired 95 % CI of the difference excludes 0)" if significant else
                                  " (within the seed-to-seed noise)" if diff_ci is not None else ""),
                 })
@@ -556,7 +556,8 @@ def summarize(
     if specs is not None:
         payload["specs"] = specs
         payload["definitions"]["specs"] = ("a controller passes a spec when every seed's value is below the limit "
-                                           "(a missing value, e.g. a diverged run, fails); worst = largest value")
+                                           "(a missing value, e.g. a diverged run, fails; a step spec on a run that "
+                                           "is not a step experiment is null: n/a); worst = largest value")
     if scenario.name == "paper":
         payload["paper"] = paper_table(scenario, payload)
     # JSON-normal in memory too (NaN -> None, tuples -> lists), so a loaded
@@ -588,9 +589,11 @@ def specs_summary(scenario: Scenario, results: Mapping[str, Sequence[SimResult]]
     """Pass/fail of the ``[specs]`` per controller over every seed (None without specs).
 
     A controller passes a spec when it passes on every seed (:func:`mpcsmc_cli.specs.evaluate_specs`);
-    ``worst`` is the largest value over the seeds (None if some seed has none).
+    ``worst`` is the largest value over the seeds (None if some seed has none). ``passed`` is None
+    where a step spec does not apply (no seed is a step experiment), for a spec and for the verdict
+    when no spec applies.
     """
-    from mpcsmc_cli.specs import active_specs, evaluate_specs
+    from mpcsmc_cli.specs import active_specs, evaluate_specs, verdict
 
     limits = active_specs(scenario.specs)
     if not limits:
@@ -601,12 +604,13 @@ def specs_summary(scenario: Scenario, results: Mapping[str, Sequence[SimResult]]
         specs = {}
         for j, key in enumerate(limits):
             vals = [rows[j]["value"] for rows in per_seed]
+            passed = [rows[j]["passed"] for rows in per_seed]
             specs[key] = {
-                "passed": all(rows[j]["passed"] for rows in per_seed),
+                "passed": None if all(p is None for p in passed) else all(p is True for p in passed),
                 "worst": None if any(v is None for v in vals) or not vals else max(vals),
-                "seeds_passed": sum(rows[j]["passed"] for rows in per_seed),
+                "seeds_passed": sum(p is True for p in passed),
             }
-        verdicts[c] = {"passed": all(v["passed"] for v in specs.values()), "specs": specs}
+        verdicts[c] = {"passed": verdict([v["passed"] for v in specs.values()]), "specs": specs}
     return {"limits": limits, "controllers": verdicts}
 
 

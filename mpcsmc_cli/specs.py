@@ -14,11 +14,12 @@ spec                    metric                                          unit
 ======================  ==============================================  ==========
 
 A requirement fails when the value is not below the limit, and also when it
-cannot be measured (a diverged run, a step that never settles, a step figure
-on a run that is not a step experiment): a number that is not there is not a
-pass. ``analyze`` evaluates the specs on a nominal run (the scenario's own T
+cannot be measured (a diverged run, a step that never settles): a number that
+is not there is not a pass. A step figure on a run that is not a step
+experiment (no ``step`` block, e.g. the unpowered ``open-loop``) does not
+apply: ``passed`` is None ("n/a"). ``analyze`` evaluates the specs on a nominal run (the scenario's own T
 and seed) of every closed-loop controller; ``compare`` on every seed of
-every controller, a controller passing when every seed passes.
+every controller, a controller passing a spec when every seed passes it.
 """
 
 from __future__ import annotations
@@ -60,22 +61,36 @@ def spec_value(metrics: Mapping[str, Any], key: str) -> float:
 
 
 def evaluate_specs(specs: SpecsParams, metrics: Mapping[str, Any], status: str = "ok") -> list[dict[str, Any]]:
-    """One row per set spec: ``spec``, ``limit``, ``value`` (None if not measurable), ``passed``."""
+    """One row per set spec: ``spec``, ``limit``, ``value`` (None if not measurable) and
+    ``passed`` (True, False, or None when a step figure does not apply: not a step experiment)."""
     rows = []
     for key, limit in active_specs(specs).items():
+        block = SPEC_METRICS[key][0]
+        if block and status == "ok" and not isinstance(metrics.get(block), Mapping):
+            rows.append({"spec": key, "limit": limit, "value": None, "passed": None})
+            continue
         v = spec_value(metrics, key) if status == "ok" else math.nan
         ok = math.isfinite(v)
         rows.append({"spec": key, "limit": limit, "value": v if ok else None, "passed": bool(ok and v < limit)})
     return rows
 
 
+def verdict(passed: list[bool | None]) -> bool | None:
+    """False if any applicable spec failed, True if all applicable passed, None if none applied."""
+    applied = [p for p in passed if p is not None]
+    return None if not applied else all(applied)
+
+
 def format_spec_rows(rows: list[dict[str, Any]]) -> str:
-    """``settling_time 0.256 < 2 ✓; overshoot 1.02 < 5 ✓`` (✗ for a failed one, — for a missing value)."""
+    """``settling_time 0.256 < 2 ✓; overshoot 1.02 < 5 ✓`` (✗ failed, — no value, n/a: not a step experiment)."""
     parts = []
     for r in rows:
+        if r["passed"] is None:
+            parts.append(f"{r['spec']} n/a (not a step experiment)")
+            continue
         v = "—" if r["value"] is None else f"{r['value']:.4g}"
         parts.append(f"{r['spec']} {v} {'<' if r['passed'] else '≮'} {r['limit']:g} {'✓' if r['passed'] else '✗'}")
     return "; ".join(parts)
 
 
-__all__ = ["SPEC_METRICS", "active_specs", "evaluate_specs", "format_spec_rows", "spec_value"]
+__all__ = ["SPEC_METRICS", "active_specs", "evaluate_specs", "format_spec_rows", "spec_value", "verdict"]

@@ -303,6 +303,12 @@ def test_analyze_turns_the_specs_into_pass_fail_rows():
         "settling_time": SPEC_SETTLING, "overshoot": SPEC_OVERSHOOT, "steady_state_error": SPEC_SSE}
     tight = analyze(load_scenario("ctms-speed", ["specs.settling_time=0.2"]), bound=False)
     assert {c["name"]: c["status"] for c in tight["checks"]}["specs met by pid"] == "fail"  # 0.256 s > 0.2 s
+    # step specs on a move that is not a step: they do not apply (warn), ISE still does
+    move = analyze(load_scenario("ctms-speed", ["reference.kind=trapezoid", "simulation.T=2"]), bound=False)
+    assert {c["name"]: c["status"] for c in move["checks"]}["specs met by pid"] == "warn"
+    move = analyze(load_scenario("ctms-speed", ["reference.kind=trapezoid", "simulation.T=2", "specs.ISE=1"]),
+                   bound=False)
+    assert {c["name"]: c["status"] for c in move["checks"]}["specs met by pid"] == "pass"
 
 
 def test_compare_reports_step_figures_and_specs_only_when_asked():
@@ -313,7 +319,8 @@ def test_compare_reports_step_figures_and_specs_only_when_asked():
     assert payload["step"]["pid"]["settling_time"]["mean"] == pytest.approx(0.256, abs=0.002)
     v = payload["specs"]["controllers"]
     assert v["mpc"]["passed"] and not v["pid"]["passed"]  # the PID's 10 kV kick breaks peak_u < 5000 V
-    assert not v["open-loop"]["passed"]  # the unpowered motor has no step figures: not a pass
+    # the unpowered motor is no step experiment: its step specs do not apply, its peak_u does (0 V)
+    assert v["open-loop"]["specs"]["settling_time"]["passed"] is None and v["open-loop"]["passed"] is True
     assert not v["pid"]["specs"]["peak_u"]["passed"] and v["pid"]["specs"]["overshoot"]["passed"]
     plain = run_comparison(load_scenario("paper", ["simulation.T=0.5"]), controllers=["pid", "open-loop"],
                            baseline="pid", seeds=[0], jobs=1, with_bound=False)

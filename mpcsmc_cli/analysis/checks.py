@@ -158,10 +158,12 @@ def spec_checks(spec_rows: dict[str, list[dict]], statuses: dict[str, str]) -> l
     ``spec_rows`` maps a controller to :func:`mpcsmc_cli.specs.evaluate_specs` of
     its run; ``statuses`` to the run's status.
     """
-    from mpcsmc_cli.specs import format_spec_rows
+    from mpcsmc_cli.specs import format_spec_rows, verdict
 
     out = []
     for c, rows in spec_rows.items():
         detail = f"nominal run ({statuses[c]}): " + format_spec_rows(rows)
-        out.append(check(f"specs met by {c}", "pass" if all(r["passed"] for r in rows) else "fail", detail))
+        v = verdict([r["passed"] for r in rows])
+        # no spec applies (step specs on a run that is not a step experiment): a warning, not a pass
+        out.append(check(f"specs met by {c}", {True: "pass", False: "fail", None: "warn"}[v], detail))
     return out

@@ -220,9 +220,12 @@ def print_comparison(payload: dict, out: Path | None) -> None:
             cells = []
             for key in specs["limits"]:
                 e = v["specs"][key]
+                if e["passed"] is None:
+                    cells.append("n/a")
+                    continue
                 worst = "—" if e["worst"] is None else f"{e['worst']:.4g}"
                 cells.append(f"{worst} " + ("[green]✓[/green]" if e["passed"] else "[red]✗[/red]"))
-            sp.add_row(c, *cells, "[green]pass[/green]" if v["passed"] else "[red]fail[/red]")
+            sp.add_row(c, *cells, {True: "[green]pass[/green]", False: "[red]fail[/red]", None: "n/a"}[v["passed"]])
         console.print(sp)
 
     worse = [f for f in payload["flags"] if f["kind"] == "worse_than_open_loop"]

@@ -67,7 +67,7 @@ def specs_table(data: ReportData) -> dict[str, Any] | None:
         cells = []
         for key in specs["limits"]:
             e = v["specs"][key]
-            cells.append({"value": fmt(e["worst"]), "passed": e["passed"]})
+            cells.append({"value": "n/a" if e["passed"] is None else fmt(e["worst"]), "passed": e["passed"]})
         rows.append({"controller": c, "cells": cells, "passed": v["passed"]})
     return {"limits": [{"spec": k, "limit": fmt(lim)} for k, lim in specs["limits"].items()], "rows": rows}
 
