@@ -356,3 +356,23 @@ def test_the_resolved_scenario_round_trips_with_unset_specs():
         again = scenario_from_dict(tomllib.loads(dump_scenario(sc)))
         assert again.specs == sc.specs and again.reference == sc.reference and again.open_loop == sc.open_loop
     assert load_scenario("paper").specs.settling_time is None
+
+
+def test_speed_surface_and_its_derivative_along_the_run():
+    """The recorded s is λ1 e + λ2 ė of the speed, and sliding_derivative is its time derivative."""
+    from mpcsmc_cli.controllers.smc import sliding_derivative
+
+    sc = load_scenario("ctms-speed", ["simulation.T=1"])
+    tr = simulate(sc, "smc").trajectory
+    l1, l2, _ = sc.smc.lam
+    omega_dot_model = (K * tr["current"] - B * tr["omega"]) / J  # friction off in ctms-speed
+    assert np.allclose(tr["s"], l1 * (tr["r"] - tr["omega"]) + l2 * (0.0 - omega_dot_model), rtol=0, atol=1e-9)
+    X = np.vstack([tr["theta"], tr["omega"], tr["current"]])
+    z = np.zeros_like(tr["r"])
+    s_dot = sliding_derivative(X, tr["u"], tr["d"], tr["r"], z, z, z, sc.smc, sc.plant, "speed")
+    fd = np.diff(tr["s"]) / sc.simulation.Ts
+    k = np.arange(len(fd))
+    away = (k < 99) | (k > 100)  # the reference jumps between samples 99 and 100
+    err = np.abs(fd - s_dot[:-1])[away]
+    # one-sided difference over a sample against the derivative at its start: O(Ts s̈)
+    assert np.median(err) < 1e-4 * np.abs(s_dot).max() and err.max() < 0.02 * np.abs(s_dot).max()
