@@ -376,3 +376,17 @@ def test_speed_surface_and_its_derivative_along_the_run():
     err = np.abs(fd - s_dot[:-1])[away]
     # one-sided difference over a sample against the derivative at its start: O(Ts s̈)
     assert np.median(err) < 1e-4 * np.abs(s_dot).max() and err.max() < 0.02 * np.abs(s_dot).max()
+
+
+def test_report_of_the_speed_step_shows_step_figures_specs_and_speed_units(tmp_path):
+    from mpcsmc_cli.report.build import report_from_scenario
+
+    sc = load_scenario("ctms-speed", ["simulation.T=1"])
+    out = report_from_scenario(sc, controllers=["pid", "mpc"], baseline="pid", seeds=1, dest=tmp_path / "rep",
+                               pdf=False, jobs=1)
+    html = out.html.read_text(encoding="utf-8")
+    assert 'id="step-table"' in html and 'id="specs-table"' in html
+    assert "settling time 2 % [s]" in html and "steady-state error [rad/s]" in html
+    assert "ISE [(rad/s)² s]" in html and "ISE [rad² s]" not in html
+    assert (tmp_path / "rep" / "figures" / "step.svg").is_file()
+    assert "speed [rad/s]" in (tmp_path / "rep" / "figures" / "tracking.svg").read_text(encoding="utf-8")

@@ -267,6 +267,13 @@ def step_figure(data, analysis=None) -> Figure | None:
     ax.set_ylabel(f"{'speed ω' if speed else 'angle θ'} [{unit}]")
     _legend(ax, 3)
     _time_axes([ax], _T(data))
+    settle = [b.get("settling_time") for b in blocks.values()]
+    settle = [v for v in settle if v is not None and math.isfinite(v)]
+    if data.scenario is not None and settle:  # zoom on the transient: the step and 2.5 × the slowest settling
+        from mpcsmc_cli.simulation import step_instant
+
+        t_step = step_instant(data.scenario, next(iter(blocks))) or 0.0
+        ax.set_xlim(0.0, min(_T(data), t_step + 2.5 * max(max(settle), 10 * _Ts(data))))
     parts = []
     for ctrl, b in blocks.items():
         def g(name, fmt=".3g"):
