@@ -31,7 +31,7 @@ from mpcsmc_cli.controllers import USES_MPC, make_controller
 from mpcsmc_cli.controllers.smc import lyapunov, sliding_derivative
 from mpcsmc_cli.disturbance import deterministic_part, noise_samples
 from mpcsmc_cli.metrics import STEP_METRIC_NAMES, solve_time_summary, step_metrics, tracking_metrics
-from mpcsmc_cli.reference import sample_reference
+from mpcsmc_cli.reference import first_sample_at, sample_reference
 from mpcsmc_cli.results import SimResult
 from mpcsmc_cli.scenario import Scenario, dump_scenario, readings
 from mpcsmc_cli.tracking import TRAJECTORY_COLUMN
@@ -164,6 +164,7 @@ def simulate(
                                k=traj["k"], fallback=traj["fallback"])
     t_step = step_instant(scenario, controller)
     if t_step is not None:
+        t_step = first_sample_at(t_step, Ts) * Ts  # the sample the step acts at (the reference's and open-loop's rule)
         metrics["step"] = (step_metrics(traj["t"], traj[TRAJECTORY_COLUMN[quantity]], t_step, float(traj["r"][-1]))
                            if status == "ok" and n else {name: math.nan for name in STEP_METRIC_NAMES})
     timing = {"loop_s": loop_s, "mpc_solve_us": solve_time_summary(traj["solve_s"]) if controller in USES_MPC else None}
