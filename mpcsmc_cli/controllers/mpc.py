@@ -18,9 +18,12 @@ Speed mode (``reference.quantity = "speed"``, :mod:`mpcsmc_cli.tracking`):
 output tracking weights ω alone by Q[1] (x_ref = r); state tracking weights
 (ω, i) by (Q[1], Q[2]) against [r, i_ref], i_ref = (J ṙ + b r + f_nl(r))/K,
 and leaves θ unweighted (it is not regulated). The cost still penalises u²,
-not u − u_ref, so a speed held against the viscous friction leaves an offset
-of about R u²-weight over the tracking weight: keep R small against Q (the
-``ctms-speed`` scenario does).
+not u − u_ref, and has no integral action, so a speed held against the viscous
+friction (u_ss = (bR + K²)/K · r on the linear motor) settles short of r: the
+moves barely change ω within a short horizon, so R u² competes with a small
+tracking gradient. Keep R small against Q: on ``ctms-speed`` (Np = 20 at
+Ts = 1 ms) R = 1e-6 leaves 5e-7 rad/s of a 1 rad/s step, the paper's R = 0.1
+leaves 0.7 rad/s.
 
 Two solvers of the same problem (``mpc.solver``):
 
