@@ -390,3 +390,21 @@ def test_report_of_the_speed_step_shows_step_figures_specs_and_speed_units(tmp_p
     assert "ISE [(rad/s)² s]" in html and "ISE [rad² s]" not in html
     assert (tmp_path / "rep" / "figures" / "step.svg").is_file()
     assert "speed [rad/s]" in (tmp_path / "rep" / "figures" / "tracking.svg").read_text(encoding="utf-8")
+
+
+def test_simulate_and_compare_print_step_figures_and_specs():
+    sim = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "simulate", "ctms-speed", "-c", "pid"],
+                         capture_output=True, text=True, timeout=300)
+    assert sim.returncode == 0, sim.stderr
+    assert "settling time 2 % [s]" in sim.stdout and "ISE [(rad/s)² s]" in sim.stdout
+    assert "specs: settling_time 0.256 < 2 ✓" in " ".join(sim.stdout.split())
+    cmp = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "compare", "ctms-speed", "--controllers", "pid",
+                          "--seeds", "1", "--jobs", "1", "--set", "simulation.T=1", "--set", "specs.peak_u=5000"],
+                         capture_output=True, text=True, timeout=600, env={**__import__("os").environ,
+                                                                          "COLUMNS": "200"})
+    assert cmp.returncode == 0, cmp.stderr
+    lines = {ln.split("│")[1].strip(): ln for ln in cmp.stdout.splitlines() if ln.count("│") > 3}
+    spec_rows = [ln for ln in cmp.stdout.splitlines() if "✗" in ln or "n/a" in ln]
+    assert any(ln.split("│")[1].strip() == "pid" and "fail" in ln for ln in spec_rows)  # 10 kV > 5000 V
+    assert any(ln.split("│")[1].strip() == "open-loop" and "n/a" in ln for ln in spec_rows)
+    assert "rise time 10-90 % [s]" in cmp.stdout and "pid" in lines
