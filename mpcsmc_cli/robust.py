@@ -328,17 +328,22 @@ def linear_feedback(scenario: Scenario, controller: str):
     return None
 
 
-def spectral_radius(plant: PlantParams, Ts: float, feedback) -> float:
-    """max |eig| of the sampled plant (rest, forward Euler at Ts) closed with ``feedback``."""
-    from mpcsmc_cli.plant import euler_discretize, linearize
+def spectral_radius(plant: PlantParams, Ts: float, feedback, quantity: str = "position") -> float:
+    """max |eig| of the sampled plant (rest, forward Euler at Ts) closed with ``feedback``.
 
-    A, B, C, _ = linearize(np.zeros(3), plant, with_friction=True)
+    The PID closes on the tracked output (θ, or ω when ``quantity = "speed"``).
+    """
+    from mpcsmc_cli.plant import euler_discretize, linearize
+    from mpcsmc_cli.tracking import output_row
+
+    A, B, _, _ = linearize(np.zeros(3), plant, with_friction=True)
+    C = output_row(quantity)
     Ad, Bd = euler_discretize(A, B, Ts)
     kind, gain = feedback
     if kind == "state":
         ev = np.linalg.eigvals(Ad - Bd @ np.atleast_2d(gain))
     else:
-        # u = C(z) e, e = r − θ = −θ: controller state x_c, u = Cc x_c + Dc e, x_c+ = Ac x_c + Bc e
+        # u = C(z) e, e = r − y = −C x: controller state x_c, u = Cc x_c + Dc e, x_c+ = Ac x_c + Bc e
         Ac, Bc, Cc, Dc = (np.asarray(m, dtype=float) for m in (gain.A, gain.B, gain.C, gain.D))
         n_c = Ac.shape[0]
         top = np.hstack([Ad - Bd @ Dc @ C, Bd @ Cc])
@@ -560,7 +565,8 @@ def run_robust(
         if feedback is None:
             radii, stable_fraction = None, None
         else:
-            radii = [spectral_radius(sample_scenario(scenario, names, row).plant, Ts, feedback) for row in rows]
+            radii = [spectral_radius(sample_scenario(scenario, names, row).plant, Ts, feedback,
+                                     scenario.reference.quantity) for row in rows]
             stable_fraction = float(np.mean([r < 1.0 for r in radii]))
         rho = spearman(values, y)
         sensitivity[c] = dict(zip(names, rho))
