@@ -23,7 +23,9 @@ Metric distributions
     ``linear`` method over all samples.
 Spec probability
     The fraction of all samples (diverged ones fail) that meet every ``--spec``
-    (``ISE<=1.2``, operators ``<=``, ``<``, ``>=``, ``>``).
+    (``ISE<=1.2``, operators ``<=``, ``<``, ``>=``, ``>``; step figures of a step
+    experiment as ``step.settling_time`` etc.); without ``--spec``, the
+    scenario's ``[specs]`` (:func:`scenario_specs`).
 Worst sample and local worst-case search
     The worst sample by the objective (the first spec's metric, else ISE;
     the first diverged sample if any). From the two worst samples, a bounded
@@ -99,15 +101,16 @@ class MetricSpec:
 
 def parse_spec(text: str) -> MetricSpec:
     """``ISE<=1.2`` into a :class:`MetricSpec` (InputError naming ``--spec`` otherwise)."""
-    m = re.fullmatch(r"\s*([A-Za-z_][A-Za-z0-9_]*)\s*(<=|>=|<|>)\s*(\S+)\s*", text or "")
+    m = re.fullmatch(r"\s*([A-Za-z_][A-Za-z0-9_.]*)\s*(<=|>=|<|>)\s*(\S+)\s*", text or "")
     if not m:
         raise InputError("--spec", "spec", text, "expected METRIC<=VALUE (operators <=, <, >=, >), e.g. ISE<=1.2")
     name, op, raw = m.groups()
-    if name not in METRIC_NAMES:
+    known = metric_names()
+    if name not in known:
         from mpcsmc_cli.scenario import _suggest
 
-        raise InputError("--spec", "spec", text, f"unknown metric {name!r}" + _suggest(name, METRIC_NAMES)
-                         + " (metrics: " + ", ".join(METRIC_NAMES) + ")")
+        raise InputError("--spec", "spec", text, f"unknown metric {name!r}" + _suggest(name, known)
+                         + " (metrics: " + ", ".join(known) + ")")
     try:
         bound = float(raw)
     except ValueError:
@@ -115,6 +118,24 @@ def parse_spec(text: str) -> MetricSpec:
     if not math.isfinite(bound):
         raise InputError("--spec", "spec", text, "bound must be a finite number")
     return MetricSpec(name, op, bound)
+
+
+def scenario_specs(scenario: Scenario) -> list[MetricSpec]:
+    """The scenario's ``[specs]`` as strict upper bounds (``value < limit``, as :mod:`mpcsmc_cli.specs`).
+
+    Step figures (settling time, overshoot, steady-state error) are taken only
+    for a step experiment, where the runs have a ``step`` block.
+    """
+    from mpcsmc_cli.specs import SPEC_METRICS
+
+    step_experiment = scenario.reference.kind == "step"  # simulation.step_instant of the closed loops
+    out = []
+    for key, (block, metric) in SPEC_METRICS.items():
+        limit = getattr(scenario.specs, key, None)
+        if limit is None or (block is not None and not step_experiment):
+            continue
+        out.append(MetricSpec(f"{block}.{metric}" if block else metric, "<", float(limit)))
+    return out
 
 
 # ---------------------------------------------------------------------------
@@ -200,8 +221,27 @@ def run_sample(scenario: Scenario, controller: str, names: Sequence[str], values
 
     res = simulate(sample_scenario(scenario, names, values), controller)
     ok = res.status == "ok"
-    metrics = {k: (float(v) if ok and v is not None and math.isfinite(v) else None) for k, v in res.metrics.items()}
+    metrics = {k: (float(v) if ok and v is not None and math.isfinite(v) else None)
+               for k, v in flat_metrics(res.metrics).items()}
     return {"status": res.status, "metrics": metrics, "message": res.message}
+
+
+def flat_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
+    """A run's metrics with the ``step`` block of a step experiment flattened to ``step.<name>``."""
+    out: dict[str, Any] = {}
+    for k, v in metrics.items():
+        if isinstance(v, dict):
+            out.update({f"{k}.{kk}": vv for kk, vv in v.items()})
+        else:
+            out[k] = v
+    return out
+
+
+def metric_names() -> tuple[str, ...]:
+    """Every metric a robust study can summarise or a ``--spec`` can name."""
+    from mpcsmc_cli.metrics import STEP_METRIC_NAMES
+
+    return METRIC_NAMES + tuple(f"step.{n}" for n in STEP_METRIC_NAMES)
 
 
 def evaluate_batch(scenario: Scenario, controller: str, names: Sequence[str],
@@ -526,6 +566,8 @@ def run_robust(
     if not 0 <= worst_evals <= MAX_WORST_EVALS:
         raise InputError("--worst-evals", "worst-evals", worst_evals, f"must be between 0 and {MAX_WORST_EVALS}")
     controllers = check_controllers(controllers)
+    if not specs:
+        specs = scenario_specs(scenario)
     params = parameters(scenario)
     names = [p.name for p in params]
     d = len(params)
@@ -550,7 +592,8 @@ def run_robust(
     for c in controllers:
         res = by_controller[c]
         diverged = [r["status"] != "ok" for r in res]
-        metrics = {m: metric_summary([r["metrics"].get(m) for r in res], diverged) for m in METRIC_NAMES}
+        present = [m for m in metric_names() if any(m in r["metrics"] for r in res)]
+        metrics = {m: metric_summary([r["metrics"].get(m) for r in res], diverged) for m in present}
         spec_probability = None
         if specs:
             spec_probability = float(np.mean([all(s.met(r["metrics"].get(s.metric)) if r["status"] == "ok" else False

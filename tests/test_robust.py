@@ -448,3 +448,24 @@ def test_analyze_designs_on_the_model_and_checks_feasibility_on_the_plant():
     assert mismatch["mpc"]["rest"]["K"] != nominal["mpc"]["rest"]["K"]
     # the voltage the reference needs is a property of the real motor: unchanged by [model]
     assert mismatch["feasibility"] == nominal["feasibility"]
+
+
+def test_robust_on_a_step_experiment_with_scenario_specs():
+    """ctms-speed (a speed step): step figures are summarised, and [specs] are the default specs."""
+    sc = load_scenario("ctms-speed", ["uncertainty.K={rel=0.1}", "specs.settling_time=1.0", "specs.ISE=0.05"])
+    payload = run_robust(sc, samples=3, controllers=["pid"], worst_evals=0)
+    assert "step.settling_time<1" in payload["specs"] and "ISE<0.05" in payload["specs"]
+    row = payload["rows"][0]
+    settle = row["metrics"]["step.settling_time"]["values"]
+    plain = simulate(sample_scenario_for_test(sc, payload, 1), "pid").metrics
+    assert settle[1] == pytest.approx(plain["step"]["settling_time"], rel=1e-12)
+    specs = [parse_spec(t) for t in payload["specs"]]
+    met = [all(s.met(row["metrics"][s.metric]["values"][i]) for s in specs) for i in range(3)]
+    assert row["spec_probability"] == pytest.approx(sum(met) / 3)
+
+
+def sample_scenario_for_test(sc, payload, i):
+    from mpcsmc_cli.robust import sample_scenario
+
+    names = list(payload["parameters"])
+    return sample_scenario(sc, names, [payload["parameters"][n]["values"][i] for n in names])
