@@ -31,8 +31,9 @@ Worst sample and local worst-case search
     the first diverged sample if any). From the two worst samples, a bounded
     Nelder-Mead search (:func:`scipy.optimize.minimize`, ``method="Nelder-Mead"``
     on the unit box, at most ``worst_evals`` closed-loop runs in all, split
-    between the starts, in this process) maximises the objective over the
-    parameter box; none when a sample diverged (divergence is the worst case).
+    between the starts; one task per controller on the same engine as the
+    samples) maximises the objective over the parameter box; none when a
+    sample diverged (divergence is the worst case).
 Sensitivity
     Spearman's rank correlation of each parameter with the objective (diverged
     samples ranked worst); with ``method="sobol"`` also SALib's first-order and
@@ -553,7 +554,7 @@ def run_robust(
         Samples per task, one controller per task (default: about four tasks per
         worker, at most :data:`LOCAL_BATCH_MAX` locally, :data:`CLUSTER_BATCH_MAX` on a cluster).
     progress : callable, optional
-        ``progress(done, total)`` in tasks (batches).
+        ``progress(done, total)`` in tasks: the batches, then one worst-case search per controller.
     """
     from mpcsmc_cli.runner import run_tasks
 
@@ -580,7 +581,15 @@ def run_robust(
 
     slices = _batches(n, 1 if address else jobs, batch_size, CLUSTER_BATCH_MAX if address else LOCAL_BATCH_MAX)
     tasks = [(evaluate_batch, (scenario, c, names, rows[s])) for c in controllers for s in slices]
-    batched = run_tasks(tasks, jobs=jobs, address=address, progress=progress)
+    n_search = len(controllers) if worst_evals > 0 else 0
+    total = len(tasks) + n_search
+
+    def phase(offset: int):
+        if progress is None:
+            return None
+        return lambda done, _total: progress(offset + done, total)
+
+    batched = run_tasks(tasks, jobs=jobs, address=address, progress=phase(0))
     # back in sample order: {controller: [result of sample 0, 1, ...]} (tasks: controller-major, then slices)
     by_controller: dict[str, list[dict[str, Any]]] = {c: [] for c in controllers}
     for (_fn, (_sc, c, _names, _rows)), results in zip(tasks, batched):
@@ -588,6 +597,15 @@ def run_robust(
 
     objective = specs[0].metric if specs else OBJECTIVE_DEFAULT
     Ts = scenario.simulation.Ts
+    objectives = {c: _objective_values(by_controller[c], objective) for c in controllers}
+    # the local worst-case searches: one task per controller, on the same engine (a search is serial inside)
+    search_tasks = [(worst_case_from_samples, (scenario, c, params, unit, objectives[c], objective, worst_evals))
+                    for c in controllers]
+    if n_search:
+        searches = dict(zip(controllers, run_tasks(search_tasks, jobs=jobs, address=address,
+                                                   progress=phase(len(tasks)))))
+    else:
+        searches = {c: worst_case_from_samples(*args) for c, (_fn, args) in zip(controllers, search_tasks)}
     out_rows, sensitivity, sobol = [], {}, {}
     for c in controllers:
         res = by_controller[c]
@@ -598,12 +616,12 @@ def run_robust(
         if specs:
             spec_probability = float(np.mean([all(s.met(r["metrics"].get(s.metric)) if r["status"] == "ok" else False
                                                   for s in specs) for r in res]))
-        y = _objective_values(res, objective)
+        y = objectives[c]
         worst_i = int(np.argmax(y))  # the first maximum: the first diverged sample if any
         worst = {"sample": worst_i, "parameters": dict(zip(names, rows[worst_i])),
                  "metrics": res[worst_i]["metrics"], "diverged": diverged[worst_i],
                  "objective": objective}
-        search = worst_case_from_samples(scenario, c, params, unit, y, objective, worst_evals)
+        search = searches[c]
         feedback = linear_feedback(scenario, c)
         if feedback is None:
             radii, stable_fraction = None, None

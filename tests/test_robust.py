@@ -327,6 +327,11 @@ def test_robust_on_dask_cluster_equals_local(dask_cluster, local_payload):
     # the address from the environment, as Dask itself honours it
     from_env = robust_json(env=dict(env, DASK_SCHEDULER_ADDRESS=address))
     assert from_env["rows"] == local_payload["rows"]
+    # the worst-case searches run as tasks on the cluster too: the same plants found
+    searched_local = robust_json("--jobs", "1", "--worst-evals", "3")
+    searched_remote = robust_json("--scheduler-address", address, "--worst-evals", "3", env=env)
+    assert searched_remote["rows"] == searched_local["rows"]
+    assert all(r["worst_search"]["evaluations"] >= 1 for r in searched_local["rows"])
 
 
 def test_compare_on_dask_cluster_equals_local(dask_cluster):
