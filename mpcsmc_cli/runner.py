@@ -125,7 +125,16 @@ def connect(address: str, timeout: float = SCHEDULER_TIMEOUT_S):
     import logging
 
     from distributed import Client
+    from distributed.comm.addressing import parse_address, parse_host_port
 
+    try:  # a malformed address fails here, before a Client exists (a half-made one complains at exit)
+        scheme, location = parse_address(address)
+        if scheme in ("tcp", "tls", "ws", "wss"):
+            parse_host_port(location)
+    except (ValueError, TypeError) as exc:
+        raise InputError("--scheduler-address", "scheduler-address", address,
+                         f"not a Dask scheduler address such as tcp://host:8786 ({' '.join(str(exc).split())})"
+                         ) from None
     # a failed connection logs retries at WARNING; the InputError below is the one line the user sees
     logger = logging.getLogger("distributed")
     level = logger.level
