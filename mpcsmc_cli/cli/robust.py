@@ -30,9 +30,9 @@ def robust(
         None, "--scheduler-address", help="Run on an existing Dask cluster, e.g. tcp://host:8786 "
         "(default: $DASK_SCHEDULER_ADDRESS; unset: local)."),
     spec: Optional[list[str]] = typer.Option(None, "--spec", help="A requirement METRIC<=VALUE, e.g. ISE<=1.2 "
-                                             "(repeatable; all must hold)."),
+                                             "(repeatable; all must hold; default: the scenario's [specs])."),
     worst_evals: int = typer.Option(40, "--worst-evals", help="Closed-loop runs per controller for the local "
-                                    "worst-case search from the worst sample (0: none)."),
+                                    "worst-case search from the two worst samples (0: none)."),
     set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     out: Optional[Path] = typer.Option(None, "--out", help="Save robust.json, scenario.toml and provenance.json here."),
