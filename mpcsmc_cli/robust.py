@@ -380,6 +380,8 @@ def spectral_radius(plant: PlantParams, Ts: float, feedback, quantity: str = "po
     A, B, _, _ = linearize(np.zeros(3), plant, with_friction=True)
     C = output_row(quantity)
     Ad, Bd = euler_discretize(A, B, Ts)
+    if not (np.all(np.isfinite(Ad)) and np.all(np.isfinite(Bd))):
+        return math.inf  # a sampled parameter so extreme the linearisation overflows: not shown as stable
     kind, gain = feedback
     if kind == "state":
         ev = np.linalg.eigvals(Ad - Bd @ np.atleast_2d(gain))
