@@ -345,15 +345,18 @@ def test_compare_on_dask_cluster_equals_local(dask_cluster):
 
 
 def test_unreachable_scheduler_is_one_line_exit_2():
+    # robust and compare at once (each waits out the 10 s connection timeout)
     t0 = time.time()
-    r = cli("robust", "authority", *set_args(UNCERTAIN), "--samples", "2", "--scheduler-address", "tcp://127.0.0.1:9")
-    elapsed = time.time() - t0
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "tcp://127.0.0.1:9" in lines[0] and "Traceback" not in r.stderr
-    assert elapsed < 10 + 15  # the stated 10 s timeout plus the interpreter's start-up
-    r = cli("compare", "authority", "--seeds", "1", "--scheduler-address", "tcp://127.0.0.1:9", "--no-bound")
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    procs = [subprocess.Popen([sys.executable, "-m", "mpcsmc_cli", *args], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for args in (
+        ["robust", "authority", *set_args(UNCERTAIN), "--samples", "2", "--scheduler-address", "tcp://127.0.0.1:9"],
+        ["compare", "authority", "--seeds", "1", "--no-bound", "--scheduler-address", "tcp://127.0.0.1:9"])]
+    for p in procs:
+        _, err = p.communicate(timeout=120)
+        assert p.returncode == 2
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "tcp://127.0.0.1:9" in lines[0] and "within 10 s" in lines[0]
+    assert time.time() - t0 < 10 + 20  # the stated 10 s timeout plus the interpreters' start-up on a busy machine
 
 
 def test_input_error_type_for_bad_address():
