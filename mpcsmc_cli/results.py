@@ -3,7 +3,7 @@
 A saved run is a folder holding
 
 ``trajectory.csv``   one row per sample k: t, r, theta, omega, current, e, u,
-                     u_mpc, u_smc, s, k, V, V_dot, d (``nan`` where a column
+                     u_mpc, u_smc, s, k, V, V_dot, d, d_hat (``nan`` where a column
                      does not apply). Row k holds t_k, the state the controller
                      saw at t_k and what it computed from it.
 ``metrics.json``     scenario, controller, seed, readings, status, metrics
@@ -34,7 +34,10 @@ import numpy as np
 
 from mpcsmc_cli.errors import InputError
 
-TRAJECTORY_COLUMNS = ("t", "r", "theta", "omega", "current", "e", "u", "u_mpc", "u_smc", "s", "k", "V", "V_dot", "d")
+TRAJECTORY_COLUMNS = ("t", "r", "theta", "omega", "current", "e", "u", "u_mpc", "u_smc", "s", "k", "V", "V_dot", "d",
+                      "d_hat")
+#: Columns added after the first saved runs: a folder without them still loads (as NaN).
+OPTIONAL_COLUMNS = ("d_hat",)
 
 
 @dataclass
@@ -234,7 +237,7 @@ def load_result(folder: Path) -> SimResult:
             header = fh.readline().strip().split(",")
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(str(path), None, None, f"cannot read: {exc}") from None
-    missing = [c for c in TRAJECTORY_COLUMNS if c not in header]
+    missing = [c for c in TRAJECTORY_COLUMNS if c not in header and c not in OPTIONAL_COLUMNS]
     if missing:
         raise InputError(str(path), None, None, "not a saved trajectory: columns " + ", ".join(missing) + " missing")
     try:
@@ -242,7 +245,8 @@ def load_result(folder: Path) -> SimResult:
         timing = json.loads((folder / "timing.json").read_text(encoding="utf-8")) if (folder / "timing.json").is_file() else {}
         data = np.genfromtxt(folder / "trajectory.csv", delimiter=",", names=True, dtype=float)
         data = np.atleast_1d(data)
-        traj = {c: np.asarray(data[c], dtype=float) for c in TRAJECTORY_COLUMNS}
+        traj = {c: (np.asarray(data[c], dtype=float) if c in header else np.full(len(data), np.nan))
+                for c in TRAJECTORY_COLUMNS}
         toml_text = (folder / "scenario.toml").read_text(encoding="utf-8") if (folder / "scenario.toml").is_file() else ""
         return SimResult(
             scenario_name=summary["scenario"],

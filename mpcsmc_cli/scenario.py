@@ -120,6 +120,7 @@ class MPCParams:
     linearization: str = _s("online", ("online", "constant"), "prediction model (paper-notes item 4)")
     solver: str = _s("fast", ("fast", "cvxpy"), "fast condensed QP or the plain CVXPY+Clarabel solve")
     fail_every: int = _i(0, "fault injection: every n-th solve is declared failed (0: never)", ge=0)
+    observer: str = _s("off", ("off", "on"), "feed the [observer] disturbance estimate d_hat forward (held over Np)")
 
 
 @dataclass(frozen=True)
@@ -154,6 +155,46 @@ class PIDParams:
     derivative_filter: float = _f(0.0, "derivative filter time constant [s] (0: none)", ge=0)
 
 
+@dataclass(frozen=True)
+class ObserverParams:
+    """Disturbance observer on the model residual (``controllers/observer.py``)."""
+
+    kind: str = _s("harmonic", ("none", "constant", "harmonic"),
+                   "d_hat model: none, a constant, or a constant plus a sinusoid of known frequency")
+    frequency: float = _f(0.0, "harmonic: angular frequency [rad/s] (0: disturbance.frequency)", ge=0)
+    process_std: float = _f(0.01, "random-walk std of each estimated coefficient per sample [N m]", gt=0)
+    measurement_std: float = _f(0.3, "std of the residual torque (noise, model error) [N m]", gt=0)
+    initial_std: float = _f(1.0, "prior std of each coefficient at t = 0 [N m]", gt=0)
+
+
+@dataclass(frozen=True)
+class NMPCParams:
+    """Long-horizon real-time-iteration MPC (``controllers/nmpc.py``)."""
+
+    horizon: float = _f(7.0, "prediction horizon [s]", gt=0)
+    blocks: tuple[float, ...] = _v(
+        (1, 1, 2, 2, 4, 4, 8, 8, 16, 16, 32, 32, 64, 64, 128, 128),
+        "lengths of the move blocks [samples]; the last block is held to the end of the horizon", ge=1)
+    Q: float = _f(1.0, "weight of (theta - r)^2 at every predicted sample [1/rad^2]", gt=0)
+    R: float = _f(1e-6, "weight of u^2 at every predicted sample [1/V^2]", ge=0)
+    observer: str = _s("on", ("off", "on"), "feed the [observer] forecast of d forward over the horizon")
+    iterations: int = _i(1, "re-linearisations (QP solves) per sample; 1 = real-time iteration", ge=1, le=50)
+    solver: str = _s("fast", ("fast", "cvxpy"), "fast condensed QP or the CVXPY+Clarabel formulation")
+
+
+@dataclass(frozen=True)
+class DSMCParams:
+    """Discrete-time SMC with Gao's reaching law (``controllers/dsmc.py``)."""
+
+    surface_pole_Ts: float = _f(0.1, "double pole p of the sliding surface as p Ts (dimensionless)", gt=0, le=1)
+    reaching_rate_Ts: float = _f(0.5, "q Ts of the reaching law s+ = (1 - q Ts) s - eps Ts sgn(s) (dimensionless)",
+                                 ge=0, le=1)
+    switching_gain: float = _f(0.5, "eps of the reaching law [units of s per s]", ge=0)
+    reaching: str = _s("saturated", ("gao", "saturated"),
+                       "sgn(s) (Gao) or sat(s/phi) with phi the quasi-sliding band half-width")
+    observer: str = _s("on", ("off", "on"), "use the [observer] estimate d_hat in the model")
+
+
 SECTIONS: dict[str, type] = {
     "plant": PlantParams,
     "actuator": ActuatorParams,
@@ -164,6 +205,9 @@ SECTIONS: dict[str, type] = {
     "smc": SMCParams,
     "hybrid": HybridParams,
     "pid": PIDParams,
+    "observer": ObserverParams,
+    "nmpc": NMPCParams,
+    "dsmc": DSMCParams,
 }
 TOP_LEVEL = ("name", "description")
 
@@ -183,6 +227,9 @@ class Scenario:
     smc: SMCParams = SMCParams()
     hybrid: HybridParams = HybridParams()
     pid: PIDParams = PIDParams()
+    observer: ObserverParams = ObserverParams()
+    nmpc: NMPCParams = NMPCParams()
+    dsmc: DSMCParams = DSMCParams()
     source: str = field(default="<defaults>", compare=False)
     base_dir: str = field(default=".", compare=False)
 
@@ -313,6 +360,12 @@ def _cross_checks(src: str, sc: Scenario) -> None:
         raise InputError(src, "mpc.Nc", mpc.Nc, f"must be <= mpc.Np = {mpc.Np}")
     if smc.k0 > smc.k_max:
         raise InputError(src, "smc.k0", smc.k0, f"must be <= smc.k_max = {smc.k_max:g}")
+    nm = sc.nmpc
+    if any(not float(v).is_integer() for v in nm.blocks):
+        raise InputError(src, "nmpc.blocks", list(nm.blocks), "block lengths must be whole numbers of samples")
+    if round(nm.horizon / sim.Ts) < 1 or nm.horizon / sim.Ts > 100_000:
+        raise InputError(src, "nmpc.horizon", nm.horizon,
+                         f"must span 1 to 100000 samples of simulation.Ts = {sim.Ts:g}")
     ref = sc.reference
     if ref.kind == "sines" and len(ref.amplitudes) != len(ref.frequencies):
         raise InputError(

@@ -23,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-from mpcsmc_cli.controllers import USES_MPC, make_controller
+from mpcsmc_cli.controllers import TIMED, USES_MPC, make_controller
 from mpcsmc_cli.controllers.smc import lyapunov, sliding_derivative
 from mpcsmc_cli.disturbance import deterministic_part, noise_samples
 from mpcsmc_cli.metrics import solve_time_summary, tracking_metrics
@@ -60,14 +60,14 @@ def simulate(
     p = scenario.plant
     u_max = scenario.actuator.u_max
 
-    reference = sample_reference(scenario.reference, Ts, N + scenario.mpc.Np + 1,
+    reference = sample_reference(scenario.reference, Ts, N + preview_samples(scenario, controller) + 1,
                                  base_dir=scenario.base_dir, source=scenario.source)
     t = reference.t[:N]
     noise = noise_samples(scenario.disturbance, N, seed)
     d = deterministic_part(scenario.disturbance, t) + noise
 
     X = np.empty((N, 3))
-    cols = {name: np.full(N, np.nan) for name in ("u", "u_mpc", "u_smc", "s", "k", "solve_s")}
+    cols = {name: np.full(N, np.nan) for name in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat")}
     fallback = np.zeros(N, dtype=bool)
     ctrl.reset(scenario, reference)
 
@@ -80,7 +80,8 @@ def simulate(
     dist = scenario.disturbance
     every = max(1, N // 100)
     status, message, n = "ok", "", N
-    u_col, um_col, us_col, s_col, k_col, st_col = (cols[c] for c in ("u", "u_mpc", "u_smc", "s", "k", "solve_s"))
+    u_col, um_col, us_col, s_col, k_col, st_col, dh_col = (
+        cols[c] for c in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat"))
 
     t_list, d_list = t.tolist(), d.tolist()  # floats, cheaper than numpy scalars per sample
     t_start = time.perf_counter()
@@ -107,6 +108,7 @@ def simulate(
         s_col[k] = out.s
         k_col[k] = out.k
         st_col[k] = out.solve_s
+        dh_col[k] = out.d_hat
         fallback[k] = out.fallback
         dk = d_list[k]
         if use_rk4:
@@ -153,12 +155,14 @@ def simulate(
         traj["V_dot"] = np.full(n, np.nan)
     traj["fallback"] = fallback[sl]
     traj["solve_s"] = cols["solve_s"][sl]
+    traj["d_hat"] = cols["d_hat"][sl]
 
     metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, u_max,
                                k=traj["k"], fallback=traj["fallback"])
-    timing = {"loop_s": loop_s, "mpc_solve_us": solve_time_summary(traj["solve_s"]) if controller in USES_MPC else None}
-    if controller in USES_MPC:
-        timing["active_set_fallbacks"] = ctrl.core.active_set_fallbacks
+    timing = {"loop_s": loop_s,
+              "mpc_solve_us": solve_time_summary(traj["solve_s"]) if controller in USES_MPC | TIMED else None}
+    if controller in USES_MPC | TIMED:
+        timing["active_set_fallbacks"] = getattr(getattr(ctrl, "core", ctrl), "active_set_fallbacks", 0)
     return SimResult(
         scenario_name=scenario.name,
         controller=controller,
@@ -172,6 +176,15 @@ def simulate(
         scenario_toml=dump_scenario(scenario),
         overrides=list(overrides or []),
     )
+
+
+def preview_samples(scenario: Scenario, controller: str) -> int:
+    """Reference samples past the end the controller reads: mpc.Np, or the nmpc's horizon."""
+    if controller == "nmpc":
+        from mpcsmc_cli.controllers.nmpc import horizon_samples
+
+        return max(scenario.mpc.Np, horizon_samples(scenario))
+    return scenario.mpc.Np
 
 
 def _rk4(theta, omega, current, u, t0, noise_k, dist, p, Ts, substeps):

@@ -32,6 +32,8 @@ class StepOutput(NamedTuple):
     """The MPC solve failed (or was declared failed) and a fallback was used."""
     solve_s: float = NAN
     """Wall time of the MPC (build + solve) at this sample, seconds."""
+    d_hat: float = NAN
+    """The disturbance observer's estimate of d at this sample [N·m] (NaN without an observer)."""
 
 
 @runtime_checkable
