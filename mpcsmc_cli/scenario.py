@@ -186,12 +186,12 @@ class NMPCParams:
 class DSMCParams:
     """Discrete-time SMC with Gao's reaching law (``controllers/dsmc.py``)."""
 
-    surface_pole_Ts: float = _f(0.1, "double pole p of the sliding surface as p Ts (dimensionless)", gt=0, le=1)
+    surface_pole_Ts: float = _f(0.3, "double pole p of the sliding surface as p Ts (dimensionless)", gt=0, le=1)
     reaching_rate_Ts: float = _f(0.5, "q Ts of the reaching law s+ = (1 - q Ts) s - eps Ts sgn(s) (dimensionless)",
-                                 ge=0, le=1)
+                                 ge=0, le=0.99)
     switching_gain: float = _f(0.5, "eps of the reaching law [units of s per s]", ge=0)
     reaching: str = _s("saturated", ("gao", "saturated"),
-                       "sgn(s) (Gao) or sat(s/phi) with phi the quasi-sliding band half-width")
+                       "sgn(s) (Gao) or sat(s/phi), phi = eps Ts/(1 - q Ts): deadbeat inside the layer")
     observer: str = _s("on", ("off", "on"), "use the [observer] estimate d_hat in the model")
 
 

@@ -146,7 +146,7 @@ def simulate(
     for c in ("u", "u_mpc", "u_smc", "s", "k"):
         traj[c] = cols[c][sl]
     traj["d"] = d[sl].copy()
-    if np.isfinite(traj["s"]).any():  # the SMC ran (alone, in the hybrid, or as the MPC's fallback)
+    if controller not in TIMED and np.isfinite(traj["s"]).any():  # the paper's SMC ran (alone, in the hybrid, or as the MPC's fallback)
         s_dot = sliding_derivative(X.T, traj["u"], traj["d"], reference.r[sl], reference.rd[sl],
                                    reference.rdd[sl], reference.rddd[sl], scenario.smc, p)
         traj["V"], traj["V_dot"] = lyapunov(traj["s"], traj["k"], s_dot, scenario.smc)

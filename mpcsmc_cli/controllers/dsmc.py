@@ -1,0 +1,113 @@
+"""Discrete-time sliding-mode control with Gao's reaching law (``dsmc``, the ``[dsmc]`` section).
+
+Gao, Wang & Homaifa, "Discrete-time variable structure control systems",
+IEEE Trans. Ind. Electron. 42(2):117-122, 1995.
+
+Sliding variable, with x_ref = [r, ṙ, i_ref] and the tracked output's
+reference taken from :func:`mpcsmc_cli.controllers.nmpc.tracked_reference`'s
+source (θ: r and its derivatives):
+
+    s_k = σᵀ (x_ref,k − x_k),   σ = [λ1, λ2, 1],
+    i_ref = (J r̈ + b ṙ + f_nl(ṙ) − d̂)/K   (the current the model needs to follow r under d̂).
+
+On s = 0 the current error is −λ1 e − λ2 ė, and the (continuous) error
+dynamics are p² + (b/J + λ2 K/J) p + λ1 K/J = 0; the surface puts a double
+pole at −p with p = ``surface_pole_Ts``/Ts:  λ1 = p² J/K, λ2 = (2p − b/J) J/K.
+
+The control makes the model's one-step prediction of s follow the reaching law
+
+``gao``        s_{k+1} = (1 − qTs) s_k − εTs sgn(s_k)
+``saturated``  s_{k+1} = (1 − qTs) s_k − εTs sat(s_k/φ),  φ = εTs/(1 − qTs)
+               (identical outside |s| < φ, deadbeat s_{k+1} = 0 inside: no chattering)
+
+with q = ``reaching_rate_Ts``/Ts and ε = ``switching_gain``. The prediction is
+the Euler step of the model (``scenario.model_plant``) from the measured
+state, x̂_{k+1} = x_k + Ts f(x_k, u_k, d̂_k), which is affine in u_k
+(σᵀ B Ts = Ts/L), so u_k follows in closed form and is then clipped to
+±u_max. d̂ is the disturbance observer's estimate (:mod:`.observer`), zero
+without it.
+
+Quasi-sliding band (Gao et al. 1995): under the ``gao`` law, once s has
+crossed zero, it settles in the two-cycle s_{k+1} = −s_k, i.e.
+|s| = εTs/(2 − qTs): a band of width 2εTs/(2 − qTs) (:func:`quasi_sliding_band`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from mpcsmc_cli.controllers.base import StepOutput, sat, saturate
+from mpcsmc_cli.controllers.observer import make_observer
+from mpcsmc_cli.plant import dynamics, friction
+from mpcsmc_cli.reference import ReferenceSamples
+from mpcsmc_cli.scenario import DSMCParams, PlantParams, Scenario
+
+
+def surface_coefficients(params: DSMCParams, p: PlantParams, Ts: float) -> tuple[float, float]:
+    """(λ1, λ2) of the surface with a double pole at −surface_pole_Ts/Ts."""
+    pole = params.surface_pole_Ts / Ts
+    return pole * pole * p.J / p.K, (2.0 * pole - p.b / p.J) * p.J / p.K
+
+
+def quasi_sliding_band(params: DSMCParams, Ts: float) -> float:
+    """Width 2εTs/(2 − qTs) of the quasi-sliding band of Gao's reaching law (units of s)."""
+    qTs = params.reaching_rate_Ts
+    return 2.0 * params.switching_gain * Ts / (2.0 - qTs)
+
+
+def boundary_layer(params: DSMCParams, Ts: float) -> float:
+    """φ = εTs/(1 − qTs) of the saturated law (0 when ε = 0)."""
+    return params.switching_gain * Ts / (1.0 - params.reaching_rate_Ts)
+
+
+class DSMC:
+    """The ``dsmc`` controller (see the module docstring)."""
+
+    name = "dsmc"
+
+    def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
+        prm = scenario.dsmc
+        self.p = p = scenario.model_plant
+        self.Ts = Ts = scenario.simulation.Ts
+        self.u_max = scenario.actuator.u_max
+        self.lam1, self.lam2 = surface_coefficients(prm, p, Ts)
+        self.decay = 1.0 - prm.reaching_rate_Ts
+        self.eps_Ts = prm.switching_gain * Ts
+        self.phi = boundary_layer(prm, Ts)
+        self.gao = prm.reaching == "gao"
+        self.band = quasi_sliding_band(prm, Ts)
+        # the tracked output's reference and its derivatives, one sample of preview past the end
+        self.r, self.rd, self.rdd = reference.r, reference.rd, reference.rdd
+        self.i_ff = (p.J * reference.rdd + p.b * reference.rd + friction(reference.rd, p)) / p.K
+        self.observer = make_observer(scenario, scenario.dsmc.observer == "on")
+        self.u_prev: float | None = None
+
+    def sliding_variable(self, k: int, x, d_hat: float) -> float:
+        """s_k = λ1 (r − θ) + λ2 (ṙ − ω) + (i_ref − i) at sample k."""
+        i_ref = self.i_ff[k] - d_hat / self.p.K
+        return self.lam1 * (self.r[k] - x[0]) + self.lam2 * (self.rd[k] - x[1]) + (i_ref - x[2])
+
+    def step(self, k: int, t: float, x) -> StepOutput:
+        t0 = time.perf_counter()
+        d_now = d_next = 0.0
+        if self.observer is not None:
+            self.observer.update(t, x, self.u_prev)
+            d_now = self.observer.estimate(t)
+            d_next = self.observer.estimate(t + self.Ts)
+        s = self.sliding_variable(k, x, d_now)
+        if self.gao:
+            switch = 0.0 if s == 0.0 else math.copysign(1.0, s)
+        else:
+            switch = sat(s / self.phi) if self.phi > 0 else 0.0
+        s_target = self.decay * s - self.eps_Ts * switch
+        # s_{k+1} = σᵀ x_ref,k+1 − σᵀ (x_k + Ts f(x_k, 0, d̂)) − (Ts/L) u
+        x_free = np.asarray(x, dtype=float) + self.Ts * dynamics(t, x, 0.0, d_now, self.p)
+        s_free = self.sliding_variable(k + 1, x_free, d_next)
+        u_raw = (s_free - s_target) * self.p.L / self.Ts
+        u = saturate(u_raw, self.u_max)
+        self.u_prev = u
+        d_hat = d_now if self.observer is not None else math.nan
+        return StepOutput(u=u, u_smc=u_raw, s=s, solve_s=time.perf_counter() - t0, d_hat=d_hat)
