@@ -263,3 +263,37 @@ def load_result(folder: Path) -> SimResult:
         )
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(src, None, None, f"cannot read saved run: {exc.__class__.__name__}: {exc}") from None
+
+
+def check_output_file(dest: Path) -> None:
+    """Raise :class:`InputError` unless ``dest`` may be written as an output file (not a folder)."""
+    dest = Path(dest)
+    if dest.is_dir():
+        raise InputError(str(dest), None, None, "is a folder; expected a file name")
+    if dest.name in ("", ".", ".."):
+        raise InputError(str(dest), None, None, "is not a file name")
+
+
+def write_file_atomic(dest: Path, text: str) -> Path:
+    """Write ``text`` to ``dest`` atomically: into a temporary sibling, then renamed into place.
+
+    On any exception (including KeyboardInterrupt) the temporary file is removed
+    and ``dest`` is left as it was.
+    """
+    dest = Path(dest)
+    check_output_file(dest)
+    parent = dest.parent if str(dest.parent) else Path(".")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{dest.name}.tmp-", dir=parent)
+    except OSError as exc:
+        raise InputError(str(dest), None, None, f"cannot create the output file: {exc}") from None
+    tmp = Path(tmp_name)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, dest)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return dest

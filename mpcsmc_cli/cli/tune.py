@@ -1,0 +1,85 @@
+"""``mpcsmc tune``: tune a controller's parameters; write a scenario that reproduces the result."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
+
+
+@app.command()
+@handle_errors
+def tune(
+    scenario: str = typer.Argument("paper", help=SCENARIO_HELP),
+    controller: str = typer.Option("pid", "--controller", "-c", help="pid, hybrid, smc, mpc, nmpc or dsmc."),
+    params: Optional[str] = typer.Option(None, "--params", help="Comma-separated parameters, e.g. pid.kp,pid.ki "
+                                         "(default: the controller's; see mpcsmc_cli/tune.py for the bounds)."),
+    objective: str = typer.Option("ISE", "--objective", help="ISE, IAE or ITAE, averaged over the seeds."),
+    seeds: Optional[str] = typer.Option(None, "--seeds", help="Comma-separated disturbance seeds "
+                                        "(default: disturbance.seed)."),
+    budget: Optional[int] = typer.Option(None, "--budget", help="Closed-loop evaluations (each over every seed); "
+                                         "default 600."),
+    opt_seed: int = typer.Option(0, "--optimizer-seed", help="Seed of the optimiser."),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write the tuned scenario (TOML) here."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """Tune a controller for the objective over seeds (differential evolution, seeded)."""
+    from mpcsmc_cli.errors import InputError
+
+    sc = load(scenario, set_)
+    from mpcsmc_cli.comparison import check_seeds, parse_name_list
+
+    seed_values = [sc.disturbance.seed]
+    if seeds is not None:
+        try:
+            seed_values = [int(s) for s in parse_name_list(seeds, "--seeds")]
+        except ValueError:
+            raise InputError("--seeds", "seeds", seeds, "expected comma-separated integers, e.g. 0,1,2") from None
+        seed_values = check_seeds(seed_values, "--seeds")
+    if budget is not None and budget < 10:
+        raise InputError("--budget", "budget", budget, "must be >= 10")
+    if objective not in ("ISE", "IAE", "ITAE"):
+        raise InputError("--objective", "objective", objective, "must be one of ISE, IAE, ITAE")
+    names = parse_name_list(params, "--params") if params else None
+    from mpcsmc_cli.results import check_output_file, dumps_json, write_file_atomic
+    from mpcsmc_cli.tune import DEFAULT_BUDGET, resolve_parameters, tune as run
+
+    resolve_parameters(controller, names)  # validate before any work
+    if out is not None:
+        check_output_file(out)
+    budget = DEFAULT_BUDGET if budget is None else budget
+    with progress_bar(f"tune {controller}") as bar:
+        task = bar.add_task(f"tune {sc.name} / {controller}", total=budget)
+        result = run(sc, controller, params=names, objective=objective, seeds=seed_values, budget=budget,
+                     seed=opt_seed, progress=lambda n, total, best: bar.update(
+                         task, completed=n, description=f"tune {controller}: best J {best:.6g}"))
+    if out is not None:
+        write_file_atomic(out, result["scenario_toml"])
+    payload = {k: v for k, v in result.items() if k not in ("scenario", "scenario_toml")}
+    payload["scenario"] = sc.name
+    payload["out"] = None if out is None else str(out)
+    if as_json:
+        sys.stdout.write(dumps_json(payload))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{sc.name}: {controller} tuned for mean {objective} over seeds "
+                        f"{','.join(map(str, seed_values))} ({result['evaluations']} evaluations)")
+    table.add_column("parameter")
+    table.add_column("start", justify="right")
+    table.add_column("tuned", justify="right")
+    table.add_column("bounds", justify="right")
+    for name, value in result["params"].items():
+        lo, hi = result["bounds"][name]
+        table.add_row(name, f"{result['start']['params'][name]:.6g}", f"{value:.6g}", f"[{lo:g}, {hi:g}]")
+    table.add_row(objective, f"{result['start']['objective']:.6g}", f"{result['objective']['value']:.6g}", "")
+    table.add_row("J (penalised)", f"{result['start']['penalised']:.6g}", f"{result['penalised']:.6g}", "")
+    Console().print(table)
+    if out is not None:
+        print(f"tuned scenario written to {out}")

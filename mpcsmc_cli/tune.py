@@ -1,0 +1,322 @@
+"""``mpcsmc tune``: a controller's parameters tuned for a tracking objective over seeds.
+
+What is minimised, for the parameter vector p and the seeds S::
+
+    J(p) = M̄(p) · (1 + TV_WEIGHT · C̄(p) + EFFORT_WEIGHT · Ē(p))
+
+    M̄  the objective (ISE, IAE or ITAE) averaged over the seeds (np.mean, as ``compare``)
+    C̄  chattering: mean over the seeds of TV_u / (2 u_max (N − 1)), the total variation
+        of u as a fraction of the largest possible (a relay switching every sample): 0..1
+    Ē  effort: mean over the seeds of ∫u² dt / (u_max² T), the fraction of the energy of
+        a voltage held at ±u_max: 0..1
+
+The penalty is relative (scale-free across scenarios whose ISE differs by
+10⁴): with the default weights a relay chattering at every sample doubles the
+objective, a control always at the limit adds 10 %, a smooth control costs a
+fraction of a percent. A diverged run (or a non-finite metric) scores
+:data:`DIVERGED`. The reported objective is M̄ of the best p (what
+``simulate``/``compare`` of the written scenario over the same seeds give,
+bit for bit); J is reported beside it.
+
+The optimiser is :func:`scipy.optimize.differential_evolution` on the
+parameters normalised to [0, 1] (log-scaled where a parameter spans decades),
+seeded, without the gradient polish (so the budget is respected: about
+``budget`` closed-loop evaluations, each over every seed), with the current
+values of the scenario as one member of the initial population, so the result
+is never worse than the starting point.
+
+Bounds (:data:`PARAMETERS`) keep the result physically meaningful; for the PID
+in particular: unbounded, the optimum on ``paper`` is a relay (gains near
+1e16), a controller that only switches ±u_max. ``kp ≤ 500 V/rad`` already puts
+the output at the limit for errors above u_max/kp = 0.05 rad; ``kd ≤ 20 V s/rad``
+keeps the derivative kick of one sample of noise-free reference change
+(kd · Δe/Ts) in the range of u_max rather than far above it; ``ki ≤ 500
+V/(rad s)`` lets the integral alone reach u_max within a second at 0.05 rad of
+error. The tuned PID uses the clamping anti-windup (:data:`FIXED`): without it
+an integrator that winds up while the output saturates makes large integral
+gains useless, so the tuning would only measure the windup.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from mpcsmc_cli.errors import InputError
+from mpcsmc_cli.scenario import Scenario, _toml_key, dump_scenario
+
+OBJECTIVES = ("ISE", "IAE", "ITAE")
+TV_WEIGHT = 1.0
+"""Weight of the chattering fraction C̄ in J (see the module docstring)."""
+EFFORT_WEIGHT = 0.1
+"""Weight of the effort fraction Ē in J."""
+DIVERGED = 1e30
+"""J of a parameter vector whose run diverged on any seed."""
+DEFAULT_BUDGET = 600
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One tunable scenario value: ``section.key`` or ``section.key[i]`` of a list, within [low, high]."""
+
+    name: str
+    low: float
+    high: float
+    log: bool = False
+    unit: str = ""
+
+    @property
+    def section(self) -> str:
+        return self.name.split(".", 1)[0]
+
+    @property
+    def key(self) -> str:
+        return re.sub(r"\[\d+\]$", "", self.name.split(".", 1)[1])
+
+    @property
+    def index(self) -> int | None:
+        m = re.search(r"\[(\d+)\]$", self.name)
+        return int(m.group(1)) if m else None
+
+    def from_unit(self, z: float) -> float:
+        """The value at z in [0, 1] (log-uniform when ``log``)."""
+        z = min(1.0, max(0.0, float(z)))
+        if self.log:
+            return float(math.exp(math.log(self.low) + z * (math.log(self.high) - math.log(self.low))))
+        return float(self.low + z * (self.high - self.low))
+
+    def to_unit(self, v: float) -> float:
+        """The inverse of :meth:`from_unit`, clipped to [0, 1]."""
+        v = min(self.high, max(self.low, float(v)))
+        if self.log:
+            return (math.log(v) - math.log(self.low)) / (math.log(self.high) - math.log(self.low))
+        return (v - self.low) / (self.high - self.low)
+
+
+PARAMETERS: dict[str, Parameter] = {p.name: p for p in (
+    Parameter("pid.kp", 0.0, 500.0, unit="V/rad"),
+    Parameter("pid.ki", 0.0, 500.0, unit="V/(rad s)"),
+    Parameter("pid.kd", 0.0, 20.0, unit="V s/rad"),
+    Parameter("hybrid.alpha", 0.0, 1.0),
+    Parameter("smc.lambda[0]", 0.1, 100.0, log=True),
+    Parameter("smc.lambda[1]", 0.1, 100.0, log=True),
+    Parameter("smc.lambda[2]", 0.01, 10.0, log=True),
+    Parameter("smc.eta", 0.01, 100.0, log=True),
+    Parameter("smc.gamma", 0.01, 100.0, log=True),
+    Parameter("mpc.Q[0]", 1e-2, 1e4, log=True),
+    Parameter("mpc.Q[1]", 1e-4, 1e3, log=True),
+    Parameter("mpc.R", 1e-6, 10.0, log=True, unit="1/V^2"),
+    Parameter("nmpc.R", 1e-9, 1e-2, log=True, unit="1/V^2"),
+    Parameter("nmpc.horizon", 0.5, 8.0, unit="s"),
+    Parameter("dsmc.surface_pole_Ts", 0.01, 0.6, log=True),
+    Parameter("dsmc.reaching_rate_Ts", 0.0, 0.95),
+    Parameter("dsmc.switching_gain", 0.0, 5.0),
+)}
+"""Every parameter ``tune`` knows, with its search range (see the module docstring)."""
+
+DEFAULT_PARAMETERS: dict[str, tuple[str, ...]] = {
+    "pid": ("pid.kp", "pid.ki", "pid.kd"),
+    "hybrid": ("hybrid.alpha", "smc.lambda[0]", "smc.lambda[1]", "smc.eta"),
+    "smc": ("smc.lambda[0]", "smc.lambda[1]", "smc.eta"),
+    "mpc": ("mpc.Q[0]", "mpc.R"),
+    "nmpc": ("nmpc.R",),
+    "dsmc": ("dsmc.surface_pole_Ts", "dsmc.switching_gain"),
+}
+FIXED: dict[str, dict[str, dict[str, Any]]] = {"pid": {"pid": {"anti_windup": "clamp"}}}
+"""Settings a tuned controller always uses (the PID's anti-windup, see the module docstring)."""
+
+
+def resolve_parameters(controller: str, names: Sequence[str] | None) -> list[Parameter]:
+    """The parameters to tune (default per controller); an unknown name is an InputError."""
+    if not names:
+        if controller not in DEFAULT_PARAMETERS:
+            raise InputError("--controller", "controller", controller,
+                             "has no tunable parameters; one of " + ", ".join(DEFAULT_PARAMETERS))
+        names = DEFAULT_PARAMETERS[controller]
+    out = []
+    for n in names:
+        if n not in PARAMETERS:
+            import difflib
+
+            close = difflib.get_close_matches(n, PARAMETERS, n=1)
+            raise InputError("--params", "params", n, "unknown parameter; one of " + ", ".join(PARAMETERS)
+                             + (f" (did you mean {close[0]!r}?)" if close else ""))
+        if n in (p.name for p in out):
+            raise InputError("--params", "params", n, "listed twice")
+        out.append(PARAMETERS[n])
+    return out
+
+
+def current_value(sc: Scenario, p: Parameter) -> float:
+    """The scenario's value of a parameter."""
+    sec = getattr(sc, p.section)
+    field = _field_name(sec, p.key)
+    v = getattr(sec, field)
+    return float(v[p.index] if p.index is not None else v)
+
+
+def _field_name(sec: Any, toml_key: str) -> str:
+    for f in dataclasses.fields(sec):
+        if _toml_key(f) == toml_key:
+            return f.name
+    raise KeyError(toml_key)
+
+
+def with_values(sc: Scenario, params: Sequence[Parameter], values: Sequence[float], controller: str) -> Scenario:
+    """The scenario with the parameters set (and the controller's :data:`FIXED` settings)."""
+    changes: dict[str, dict[str, Any]] = {s: dict(kv) for s, kv in FIXED.get(controller, {}).items()}
+    for p, v in zip(params, values):
+        sec = getattr(sc, p.section)
+        field = _field_name(sec, p.key)
+        if p.index is None:
+            changes.setdefault(p.section, {})[field] = float(v)
+        else:
+            base = list(changes.get(p.section, {}).get(field, getattr(sec, field)))
+            base[p.index] = float(v)
+            changes.setdefault(p.section, {})[field] = tuple(base)
+    return sc.with_updates(**changes)
+
+
+def evaluate(sc: Scenario, controller: str, seeds: Sequence[int], objective: str) -> dict[str, Any]:
+    """Run the controller on every seed: the mean objective, the penalties and J."""
+    from mpcsmc_cli.simulation import simulate
+
+    values, chatter, effort = [], [], []
+    diverged = False
+    u_max, N, T = sc.actuator.u_max, sc.n_steps, sc.simulation.T
+    for s in seeds:
+        r = simulate(sc, controller, seed=s)
+        m = r.metrics
+        diverged |= r.status != "ok" or not math.isfinite(m[objective])
+        values.append(m[objective])
+        chatter.append(m["TV_u"] / (2.0 * u_max * max(1, N - 1)))
+        effort.append(m["int_u2"] / (u_max * u_max * T))
+    mean = float(np.mean(values))
+    c, e = float(np.mean(chatter)), float(np.mean(effort))
+    J = DIVERGED if diverged or not math.isfinite(mean) else mean * (1.0 + TV_WEIGHT * c + EFFORT_WEIGHT * e)
+    return {"objective": mean if not diverged else math.nan, "per_seed": values, "chattering": c, "effort": e,
+            "penalised": J, "diverged": diverged}
+
+
+def tune(
+    sc: Scenario,
+    controller: str,
+    params: Sequence[str] | None = None,
+    objective: str = "ISE",
+    seeds: Sequence[int] = (0,),
+    budget: int = DEFAULT_BUDGET,
+    seed: int = 0,
+    progress: Callable[[int, int, float], None] | None = None,
+) -> dict[str, Any]:
+    """Tune ``controller`` on ``sc`` (see the module docstring).
+
+    Parameters
+    ----------
+    sc : Scenario
+    controller : str
+    params : sequence of str, optional
+        Names of :data:`PARAMETERS`; default :data:`DEFAULT_PARAMETERS` of the controller.
+    objective : {"ISE", "IAE", "ITAE"}
+    seeds : sequence of int
+        Disturbance seeds; the objective is their mean.
+    budget : int
+        Closed-loop evaluations (each over every seed), at least 10.
+    seed : int
+        Seed of the optimiser.
+    progress : callable, optional
+        ``progress(evaluations, budget, best J)`` after every evaluation.
+
+    Returns
+    -------
+    dict
+        ``controller``, ``params`` (tuned values), ``objective`` ({name, value}:
+        the mean over the seeds), ``penalised`` (J), ``evaluations``,
+        ``history`` (every evaluation: params, objective, penalised),
+        ``start`` (the scenario's own values and their objective), ``seeds``,
+        ``bounds``, ``fixed``, ``scenario`` (the tuned :class:`Scenario`),
+        ``scenario_toml`` (it, dumped).
+    """
+    from scipy.optimize import differential_evolution
+
+    from mpcsmc_cli.controllers import make_controller
+
+    if objective not in OBJECTIVES:
+        raise InputError("--objective", "objective", objective, "must be one of " + ", ".join(OBJECTIVES))
+    if budget < 10:
+        raise InputError("--budget", "budget", budget, "must be >= 10")
+    if not seeds:
+        raise InputError("--seeds", "seeds", "", "needs at least one seed")
+    make_controller(controller)
+    plist = resolve_parameters(controller, params)
+    n = len(plist)
+    history: list[dict[str, Any]] = []
+    cache: dict[tuple[float, ...], dict[str, Any]] = {}
+    best: dict[str, Any] = {}
+
+    def run(values: tuple[float, ...]) -> dict[str, Any]:
+        if values not in cache:
+            res = evaluate(with_values(sc, plist, values, controller), controller, seeds, objective)
+            cache[values] = res
+            history.append({"params": dict(zip((p.name for p in plist), values)),
+                            "objective": res["objective"], "penalised": res["penalised"]})
+            if not best or res["penalised"] < best["res"]["penalised"]:
+                best.update(values=values, res=res)
+            if progress is not None:
+                progress(len(history), budget, best["res"]["penalised"])
+        return cache[values]
+
+    start_values = tuple(current_value(sc, p) for p in plist)
+    start_in = tuple(min(p.high, max(p.low, v)) for p, v in zip(plist, start_values))
+    start = run(start_in)
+
+    class _Budget(Exception):
+        pass
+
+    def fun(z: np.ndarray) -> float:
+        if len(history) >= budget:
+            raise _Budget
+        return run(tuple(p.from_unit(zi) for p, zi in zip(plist, z)))["penalised"]
+
+    members = max(5, min(15 * n, budget // 5))
+    popsize = max(1, math.ceil(members / n))
+    try:
+        differential_evolution(
+            fun, [(0.0, 1.0)] * n, seed=seed, popsize=popsize, maxiter=max(1, budget // (popsize * n)),
+            polish=False, tol=0.0, atol=0.0, x0=np.array([p.to_unit(v) for p, v in zip(plist, start_in)]),
+            init="latinhypercube", updating="immediate", workers=1,
+        )
+    except _Budget:
+        pass
+    values = best["values"]
+    tuned = with_values(sc, plist, values, controller)
+    tuned = dataclasses.replace(
+        tuned, name=f"{sc.name}-tuned-{controller}",
+        description=(f"{sc.name} with {controller} tuned by mpcsmc tune: {objective} averaged over seeds "
+                     f"{','.join(map(str, seeds))} = {best['res']['objective']!r}"),
+        disturbance=dataclasses.replace(tuned.disturbance, seed=int(seeds[0])),
+    )
+    return {
+        "controller": controller,
+        "params": dict(zip((p.name for p in plist), values)),
+        "objective": {"name": objective, "value": best["res"]["objective"]},
+        "penalised": best["res"]["penalised"],
+        "chattering": best["res"]["chattering"],
+        "effort": best["res"]["effort"],
+        "per_seed": best["res"]["per_seed"],
+        "evaluations": len(history),
+        "seeds": list(seeds),
+        "optimizer": {"method": "scipy.optimize.differential_evolution", "seed": seed, "popsize": popsize,
+                      "budget": budget, "tv_weight": TV_WEIGHT, "effort_weight": EFFORT_WEIGHT},
+        "bounds": {p.name: [p.low, p.high] for p in plist},
+        "fixed": FIXED.get(controller, {}),
+        "start": {"params": dict(zip((p.name for p in plist), start_values)), "objective": start["objective"],
+                  "penalised": start["penalised"]},
+        "history": history,
+        "scenario": tuned,
+        "scenario_toml": dump_scenario(tuned),
+    }

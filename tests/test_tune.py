@@ -1,0 +1,51 @@
+"""mpcsmc tune: seeded and reproducible; the written scenario reproduces the reported objective."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mpcsmc_cli.scenario import load_scenario
+from mpcsmc_cli.simulation import simulate
+from mpcsmc_cli.tune import PARAMETERS, tune
+
+
+def test_same_seed_same_result_and_never_worse_than_the_start():
+    sc = load_scenario("authority")
+    a = tune(sc, "pid", seeds=[0, 1], budget=40, seed=3)
+    b = tune(sc, "pid", seeds=[0, 1], budget=40, seed=3)
+    assert a["params"] == b["params"] and a["objective"] == b["objective"]
+    assert [h["penalised"] for h in a["history"]] == [h["penalised"] for h in b["history"]]
+    assert a["evaluations"] == 40 == len(a["history"])
+    assert a["penalised"] <= a["start"]["penalised"]  # the start is a member of the search
+    for name, v in a["params"].items():
+        assert PARAMETERS[name].low <= v <= PARAMETERS[name].high
+    assert a["scenario"].pid.anti_windup == "clamp"
+
+
+def test_written_scenario_reproduces_the_objective_exactly(tmp_path):
+    out = tmp_path / "tuned.toml"
+    cmd = [sys.executable, "-m", "mpcsmc_cli", "tune", "authority", "-c", "pid", "--seeds", "0,2",
+           "--budget", "30", "--out", str(out), "--json"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    payload = json.loads(proc.stdout)
+    assert set(payload) >= {"controller", "params", "objective", "evaluations", "history"}
+    assert payload["objective"]["name"] == "ISE"
+    tuned = load_scenario(str(out))
+    values = [simulate(tuned, "pid", seed=s).metrics["ISE"] for s in (0, 2)]
+    assert float(np.mean(values)) == payload["objective"]["value"]  # bit for bit, as compare averages
+    assert tuned.pid.kp == payload["params"]["pid.kp"]
+
+
+def test_bad_tune_input_is_one_line_exit_2(tmp_path):
+    for args in (["--params", "pid.nosuch"], ["--budget", "3"], ["--objective", "MSE"], ["--seeds", "a,b"],
+                 ["-c", "open-loop"], ["--out", str(tmp_path)]):
+        proc = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "tune", "authority", *args],
+                              capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2, (args, proc.stderr)
+        assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
