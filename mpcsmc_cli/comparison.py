@@ -58,6 +58,7 @@ The paper's table (scenario ``paper`` only) is described in :func:`paper_table`.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -67,7 +68,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from mpcsmc_cli.controllers import CONTROLLER_NAMES
+from mpcsmc_cli.controllers import ALL_CONTROLLER_NAMES, CONTROLLER_NAMES
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.metrics import METRIC_NAMES
 from mpcsmc_cli.results import SimResult, atomic_folder, dumps_json, load_result, provenance, write_result_files
@@ -163,20 +164,26 @@ def seeds_from_options(n_seeds: int | None = None, seed_list: str | None = None,
     return list(range(n))
 
 
-def resolve_controllers(controllers: Iterable[str], baseline: str) -> list[str]:
+def resolve_controllers(controllers: Iterable[str], baseline: str,
+                        variants: Mapping[str, Any] | None = None) -> list[str]:
     """Validated controller names in the given order, duplicates dropped.
 
     The baseline is appended when missing, and so is ``open-loop`` (its row is
-    always present). Unknown names raise :class:`InputError`.
+    always present). Unknown names raise :class:`InputError`. ``nmpc`` and
+    ``dsmc`` are accepted but not in the default list; the labels of
+    ``variants`` (a tuned scenario's controller, :func:`tuned_variant`) are
+    accepted too.
     """
     import difflib
 
+    known = (*ALL_CONTROLLER_NAMES, *(variants or {}))
+
     def check(name: str, source: str) -> str:
-        if name not in CONTROLLER_NAMES:
-            close = difflib.get_close_matches(name, CONTROLLER_NAMES, n=1)
+        if name not in known:
+            close = difflib.get_close_matches(name, known, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise InputError(source, "controller", name,
-                             "unknown controller; one of " + ", ".join(CONTROLLER_NAMES) + hint)
+                             "unknown controller; one of " + ", ".join(known) + hint)
         return name
 
     check(baseline, "--baseline")
@@ -301,10 +308,33 @@ def _preload(controllers: Sequence[str]) -> None:
         make_controller(name)
 
 
-def _run_one(scenario: Scenario, controller: str, seed: int, overrides: list[str]) -> SimResult:
+def _run_one(scenario: Scenario, controller: str, seed: int, overrides: list[str],
+             label: str | None = None) -> SimResult:
     from mpcsmc_cli.simulation import simulate
 
-    return simulate(scenario, controller, seed=seed, overrides=overrides)
+    result = simulate(scenario, controller, seed=seed, overrides=overrides)
+    if label is not None:
+        result.controller = label  # a tuned variant's row: its label, not the controller's name
+    return result
+
+
+def tuned_variant(scenario: Scenario, controller: str, tuned: Scenario) -> tuple[str, tuple[Scenario, str]]:
+    """(label, (scenario, controller)) of a tuned scenario's controller, compared beside the others.
+
+    The label is ``<controller>-tuned``. The tuned scenario must describe the
+    same experiment (plant, model, actuator, reference, disturbance,
+    simulation) as the compared one, so the seeds give the same realisations
+    and the same bound; else :class:`InputError`.
+    """
+    for section in ("plant", "actuator", "reference", "disturbance", "simulation", "model"):
+        a, b = getattr(scenario, section, None), getattr(tuned, section, None)
+        if section == "disturbance" and a is not None and b is not None:
+            a, b = dataclasses.replace(a, seed=0), dataclasses.replace(b, seed=0)
+        if a != b:
+            raise InputError("--tuned", "tuned", tuned.source,
+                             f"[{section}] differs from the compared scenario {scenario.name!r}; "
+                             "a tuned row must run the same experiment")
+    return f"{controller}-tuned", (tuned, controller)
 
 
 def compute_bound(scenario: Scenario) -> tuple[dict | None, str]:
@@ -336,6 +366,7 @@ def run_all(
     overrides: Sequence[str] = (),
     progress: ProgressFn | None = None,
     with_bound: bool = False,
+    variants: Mapping[str, tuple[Scenario, str]] | None = None,
 ) -> tuple[dict[str, list[SimResult]], dict | None, str]:
     """Run every controller for every seed, serially (jobs = 1) or over processes.
 
@@ -343,9 +374,19 @@ def run_all(
     The result does not depend on ``jobs``: each run is a pure function of
     (scenario, controller, seed) and is put back in its place. ``progress(done,
     total)`` is called after each finished task (the bound counts as one task).
+    ``variants`` maps a label to (scenario, controller): that row runs the
+    controller on its own (tuned) scenario.
     """
     jobs = check_jobs(jobs)
     overrides = list(overrides)
+    variants = dict(variants or {})
+
+    def job(c: str, s: int) -> tuple:
+        if c in variants:
+            vs, vc = variants[c]
+            return vs, vc, s, [], c
+        return scenario, c, s, overrides, None
+
     tasks = [(c, s) for c in controllers for s in seeds]
     total = len(tasks) + (1 if with_bound else 0)
     done = 0
@@ -361,21 +402,21 @@ def run_all(
             if progress is not None:
                 progress(done, total)
         for c, s in tasks:
-            out[(c, s)] = _run_one(scenario, c, s, overrides)
+            out[(c, s)] = _run_one(*job(c, s))
             done += 1
             if progress is not None:
                 progress(done, total)
     else:
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-        _preload(controllers)
+        _preload([variants[c][1] if c in variants else c for c in controllers])
         executor = ProcessPoolExecutor(max_workers=min(jobs, total), initializer=_worker_init)
         futures: dict = {}
         try:
             if with_bound:  # possibly the longest task: start it first
                 futures[executor.submit(compute_bound, scenario)] = None
             for c, s in tasks:
-                futures[executor.submit(_run_one, scenario, c, s, overrides)] = (c, s)
+                futures[executor.submit(_run_one, *job(c, s))] = (c, s)
             pending = set(futures)
             while pending:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -797,6 +838,7 @@ def run_comparison(
     progress: ProgressFn | None = None,
     with_bound: bool = True,
     bound: Mapping[str, Any] | None = None,
+    variants: Mapping[str, tuple[Scenario, str]] | None = None,
 ) -> ComparisonPayload:
     """Run and summarise a comparison of controllers over seeds.
 
@@ -822,6 +864,10 @@ def run_comparison(
         bound ratios; ``bound_ratio`` is null when the package is missing.
     bound : dict, optional
         A bound already computed (``analyze(...)["bound"]``); used as is.
+    variants : mapping, optional
+        label → (scenario, controller) from :func:`tuned_variant`: rows of a
+        controller on its tuned scenario, beside the others (add the label to
+        ``controllers``).
 
     Returns
     -------
@@ -833,7 +879,7 @@ def run_comparison(
     InputError
         Unknown controller or baseline, bad seeds or jobs.
     """
-    controllers = resolve_controllers(controllers, baseline)
+    controllers = resolve_controllers(controllers, baseline, variants)
     if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
         if seeds < 1:
             raise InputError("--seeds", "seeds", int(seeds), "must be >= 1")
@@ -841,7 +887,8 @@ def run_comparison(
     seeds = check_seeds(seeds)
     jobs = check_jobs(jobs)
     results, computed, note = run_all(scenario, controllers, seeds, jobs=jobs, overrides=overrides,
-                                      progress=progress, with_bound=with_bound and bound is None)
+                                      progress=progress, with_bound=with_bound and bound is None,
+                                      variants=variants)
     if bound is not None:
         computed, note = dict(bound), ""
     payload = ComparisonPayload(summarize(scenario, results, baseline, seeds, bound=computed,
@@ -955,5 +1002,5 @@ __all__ = [
     "LOWER_IS_BETTER", "PAPER_REDUCTIONS", "PAPER_VALUES", "REDUCTION_TOLERANCE_PP", "TRACKING_METRICS",
     "VALUE_TOLERANCE", "authority_summary", "check_seeds", "compute_bound", "load_comparison", "mean_ci95",
     "paired_relative_ci95", "paper_table", "parse_name_list", "parse_seed_list", "relative_change",
-    "resolve_controllers", "run_all", "run_comparison", "save_comparison", "seeds_from_options", "summarize",
+    "resolve_controllers", "run_all", "tuned_variant", "run_comparison", "save_comparison", "seeds_from_options", "summarize",
 ]

@@ -25,7 +25,12 @@ def compare(
     baseline: str = typer.Option("pid", "--baseline", "-b", help="Controller the relative changes are against."),
     controllers: str = typer.Option(
         "hybrid,mpc,smc,pid,open-loop", "--controllers",
-        help="Comma-separated controllers; the baseline and open-loop are always added.",
+        help="Comma-separated controllers; the baseline and open-loop are always added. "
+        "Beyond the paper's (opt-in): nmpc, dsmc.",
+    ),
+    tuned: Optional[list[str]] = typer.Option(
+        None, "--tuned", help="CONTROLLER=FILE: also compare CONTROLLER on a scenario written by "
+        "`mpcsmc tune --out FILE` (row CONTROLLER-tuned); repeatable.",
     ),
     seeds: Optional[int] = typer.Option(
         None, "--seeds", help=f"Number of seeds N: runs seeds 0..N-1 (default {DEFAULT_SEEDS}). "
@@ -47,6 +52,10 @@ def compare(
     seed_values = seeds_from_options(seeds, seed_list, default=DEFAULT_SEEDS)
     n_jobs = check_jobs(jobs)
     sc = load(scenario, set_)
+    variants = tuned_variants(sc, tuned or [])
+    for label in variants:
+        if label not in names:
+            names.insert(len(names) - 1 if names[-1] == "open-loop" else len(names), label)
     if out is not None:
         from mpcsmc_cli.results import check_output_destination
 
@@ -58,7 +67,7 @@ def compare(
         payload = run_comparison(
             sc, names, baseline, seed_values, jobs=n_jobs, overrides=list(set_ or []),
             progress=lambda done, total: bar.update(task, completed=done, total=total),
-            with_bound=not no_bound,
+            with_bound=not no_bound, variants=variants,
         )
     if out is not None:
         save_comparison(payload, payload.results, out, argv=sys.argv)
@@ -74,6 +83,24 @@ def compare(
         if flag["kind"] == "diverged":
             print(f"mpcsmc: warning: {flag['controller']} seed {flag['seed']} diverged: {flag['detail']}",
                   file=sys.stderr)
+
+
+def tuned_variants(sc, specs: list[str]) -> dict:
+    """``--tuned CONTROLLER=FILE`` options → {label: (tuned scenario, controller)} (InputError when bad)."""
+    from mpcsmc_cli.comparison import tuned_variant
+    from mpcsmc_cli.controllers import make_controller
+    from mpcsmc_cli.errors import InputError
+
+    out: dict = {}
+    for spec in specs:
+        controller, sep, path = spec.partition("=")
+        if not sep or not controller.strip() or not path.strip():
+            raise InputError("--tuned", "tuned", spec, "expected CONTROLLER=FILE, e.g. pid=tuned.toml")
+        controller = controller.strip()
+        make_controller(controller)
+        label, variant = tuned_variant(sc, controller, load(path.strip(), []))
+        out[label] = variant
+    return out
 
 
 SHORT_LABELS = {

@@ -24,20 +24,26 @@ class Hybrid:
         self.smc.reset(scenario, reference)
         self.alpha = scenario.hybrid.alpha
         self.u_max = scenario.actuator.u_max
+        self._u_prev: float | None = None
 
     def step(self, k: int, t: float, x) -> StepOutput:
+        if self.core.observer is not None:  # mpc.observer = "on"
+            self.core.observe(t, x, self._u_prev)
         u_mpc, fallback, elapsed = self.core.step(k, x)
         u_smc, s, gain = self.smc.control(k, x)
         if u_mpc is None:
             u = u_smc
         else:
             u = self.alpha * u_mpc + (1.0 - self.alpha) * u_smc
+        u = saturate(u, self.u_max)
+        self._u_prev = u
         return StepOutput(
-            u=saturate(u, self.u_max),
+            u=u,
             u_mpc=float("nan") if u_mpc is None else u_mpc,
             u_smc=u_smc,
             s=s,
             k=gain,
             fallback=fallback,
             solve_s=elapsed,
+            d_hat=self.core.d_hat,
         )

@@ -12,7 +12,10 @@ j < Nc and the last move is held to Np. The cost is
 with |u| ≤ u_max. ``tracking = "output"``: W weights θ only, by Q[0]
 (x_ref = r). ``tracking = "state"``: W = diag(Q) and
 x_ref = [r, ṙ, i_ref] with i_ref = (J r̈ + b ṙ + f_nl(ṙ))/K, the current the
-model needs to follow r exactly when d = 0. The MPC does not know d.
+model needs to follow r exactly when d = 0. The MPC does not know d, unless
+``mpc.observer = "on"``: then the [observer]'s current estimate d̂_k is added
+to the affine term (Ts d̂_k/J in the speed row) and held over the horizon (the
+cost's i_ref stays the d = 0 current); off by default, as the paper.
 
 Two solvers of the same problem (``mpc.solver``):
 
@@ -203,10 +206,12 @@ class FastCondensedQP:
         """√(2w)-scaled targets of the weighted rows, shape (len(rows), n), for :meth:`build`."""
         return np.ascontiguousarray((targets * self.scale)[:, self.rows].T)
 
-    def build(self, x0, scaled_xref) -> tuple[np.ndarray, np.ndarray]:
+    def build(self, x0, scaled_xref, c1_extra: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(H, g) at the measured state x0 = (θ, ω, i).
 
         scaled_xref : array (len(rows), Np), the columns k+1..k+Np of :meth:`scaled_targets`.
+        c1_extra : float
+            Added to the affine term of the speed row (Ts d̂/J: a disturbance estimate held over Np).
         """
         p, Ts, Np = self.p, self.Ts, self.Np
         theta0, omega0, i0 = x0
@@ -218,6 +223,8 @@ class FastCondensedQP:
         else:
             m00 = 1.0 - Ts * p.b / p.J
             c1 = 0.0
+        if c1_extra:
+            c1 = c1 + c1_extra
         m01, m10, m11 = self.m01, self.m10, self.m11
         tr = m00 + m11
         det = m00 * m11 - m01 * m10
@@ -429,6 +436,19 @@ class MPCCore:
         self.solves = 0
         self.fallbacks = 0
         self.active_set_fallbacks = 0
+        from mpcsmc_cli.controllers.observer import make_observer
+
+        self.observer = make_observer(scenario, m.observer == "on")
+        self.d_hat = float("nan")  # the estimate used at this sample (NaN without an observer)
+        self._c1_extra = 0.0
+
+    def observe(self, t: float, x, u_prev: float | None) -> None:
+        """Update the disturbance observer (when on) with the measured x and the last applied u."""
+        if self.observer is None:
+            return
+        self.observer.update(t, x, u_prev)
+        self.d_hat = self.observer.estimate(t)
+        self._c1_extra = self.Ts * self.d_hat / self.p.J
 
     def cvxpy_problem(self) -> CvxpyMPC:
         if self._cvx is None:
@@ -440,15 +460,23 @@ class MPCCore:
             return prediction_model(x, self.p, self.m, self.Ts)
         return self._Ad_const, self.Bd, self._c_const
 
+    def _with_d(self, c: np.ndarray) -> np.ndarray:
+        """The affine term with the held disturbance estimate in the speed row (c itself without one)."""
+        if not self._c1_extra:
+            return c
+        c = np.array(c, dtype=float)
+        c[1] += self._c1_extra
+        return c
+
     def solve_moves(self, k: int, x) -> np.ndarray | None:
         """The optimal moves U at sample k (None if the solve failed)."""
         xref = self.targets[k + 1 : k + 1 + self.m.Np]
         if self.m.solver == "cvxpy":
             x0 = np.array(x, dtype=float)
             Ad, Bd, c = self.model(x0)
-            U, _status = self._cvx.solve(Ad, c, x0, xref)
+            U, _status = self._cvx.solve(Ad, self._with_d(c), x0, xref)
             return U
-        H, g = self.qp.build(x, self.scaled_targets[:, k + 1 : k + 1 + self.m.Np])
+        H, g = self.qp.build(x, self.scaled_targets[:, k + 1 : k + 1 + self.m.Np], self._c1_extra)
         # warm start: the previous sample's active bounds, shifted by one move
         U, _, state = solve_box_qp(H, g, self.u_max, warm=self._warm)
         if U is None:
@@ -456,7 +484,7 @@ class MPCCore:
             self._warm = None
             x0 = np.array(x, dtype=float)
             Ad, Bd, c = self.model(x0)
-            U, _status = self.cvxpy_problem().solve(Ad, c, x0, xref)
+            U, _status = self.cvxpy_problem().solve(Ad, self._with_d(c), x0, xref)
             return U
         if np.count_nonzero(state):
             warm = np.empty_like(state)
@@ -497,10 +525,19 @@ class MPCController:
         self.u_max = scenario.actuator.u_max
         self.backup = AdaptiveSMC()  # applied only when the MPC has no plan left
         self.backup.reset(scenario, reference)
+        self._u_prev: float | None = None
 
     def step(self, k: int, t: float, x) -> StepOutput:
-        u_mpc, fallback, elapsed = self.core.step(k, x)
+        core = self.core
+        if core.observer is not None:
+            core.observe(t, x, self._u_prev)
+        u_mpc, fallback, elapsed = core.step(k, x)
         if u_mpc is None:
             u_smc, s, gain = self.backup.control(k, x)
-            return StepOutput(u=saturate(u_smc, self.u_max), u_smc=u_smc, s=s, k=gain, fallback=True, solve_s=elapsed)
-        return StepOutput(u=saturate(u_mpc, self.u_max), u_mpc=u_mpc, fallback=fallback, solve_s=elapsed)
+            out = StepOutput(u=saturate(u_smc, self.u_max), u_smc=u_smc, s=s, k=gain, fallback=True,
+                             solve_s=elapsed, d_hat=core.d_hat)
+        else:
+            out = StepOutput(u=saturate(u_mpc, self.u_max), u_mpc=u_mpc, fallback=fallback, solve_s=elapsed,
+                             d_hat=core.d_hat)
+        self._u_prev = out.u
+        return out
