@@ -45,7 +45,7 @@ def simulate(
     ----------
     scenario : Scenario
     controller : str
-        ``hybrid``, ``mpc``, ``smc``, ``pid`` or ``open-loop``.
+        ``hybrid``, ``mpc``, ``smc``, ``pid``, ``open-loop``, ``nmpc`` or ``dsmc``.
     seed : int, optional
         Seed of the disturbance noise; default ``scenario.disturbance.seed``.
     progress : callable, optional

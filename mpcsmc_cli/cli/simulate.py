@@ -15,7 +15,7 @@ from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, l
 @handle_errors
 def simulate(
     scenario: str = typer.Argument("paper", help=SCENARIO_HELP),
-    controller: str = typer.Option("hybrid", "--controller", "-c", help="hybrid, mpc, smc, pid or open-loop."),
+    controller: str = typer.Option("hybrid", "--controller", "-c", help="hybrid, mpc, smc, pid, open-loop; beyond the paper: nmpc, dsmc."),
     set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
     seed: Optional[int] = typer.Option(None, "--seed", help="Disturbance noise seed (default: disturbance.seed)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Save trajectory.csv, metrics.json, scenario.toml, provenance."),

@@ -308,6 +308,7 @@ def bound_ratios(data: ReportData) -> dict[str, Any]:
         names = sorted({m for v in given.values() if isinstance(v, dict) for m in v} & {"ISE", "IAE", "ITAE"},
                        key=["ISE", "IAE", "ITAE"].index)
     rows = []
+    ise_ratio: dict[str, float] = {}
     for c in data.controllers:
         cells = []
         for m in names:
@@ -316,10 +317,40 @@ def bound_ratios(data: ReportData) -> dict[str, Any]:
             if not _finite(r) and _finite(bound.get(m)) and bound[m] > 0:
                 r = _mean(data, c, m) / float(bound[m])
             cells.append(f"{r:.3f}" if _finite(r) else "–")
+            if m == "ISE" and _finite(r):
+                ise_ratio[c] = float(r)
         rows.append({"controller": c, "cells": cells})
-    return {"available": True, "metrics": names, "rows": rows,
+    return {"available": True, "metrics": names, "rows": rows, "closest": closest_to_bound(data, ise_ratio),
             "bound": {m: fmt(bound.get(m)) for m in names},
             "iterations": bound.get("iterations"), "final_change": bound.get("final_change")}
+
+
+def _us_per_step(data: ReportData, ctrl: str) -> float:
+    """Mean wall time of the closed loop per sample over the seeds [µs] (NaN without timing)."""
+    vals = []
+    for r in data.runs.get(ctrl, []):
+        loop = (r.timing or {}).get("loop_s")
+        n = len(r.trajectory.get("t", []))
+        if r.status == "ok" and _finite(loop) and n:
+            vals.append(1e6 * float(loop) / n)
+    return float(np.mean(vals)) if vals else math.nan
+
+
+def closest_to_bound(data: ReportData, ise_ratio: dict[str, float]) -> str | None:
+    """One sentence: the controller (open-loop aside) with the lowest ISE / bound, and what it costs."""
+    ranked = {c: v for c, v in ise_ratio.items() if c != "open-loop"}
+    if not ranked:
+        return None
+    best = min(ranked, key=ranked.get)
+    us = _us_per_step(data, best)
+    parts = [f"∫u² dt {fmt(_mean(data, best, 'int_u2'))} V² s",
+             f"total variation of u {fmt(_mean(data, best, 'TV_u'))} V (chattering)",
+             f"{us:.0f} µs per step of the loop (measured, machine-dependent)" if _finite(us) else
+             "time per step not recorded"]
+    others = sorted(((v, c) for c, v in ranked.items() if c != best))
+    tail = f"; next: {others[0][1]} at {others[0][0]:.3f}×" if others else ""
+    return (f"Closest to the bound: {best}, ISE {ranked[best]:.3f}× the bound, at a cost of "
+            + ", ".join(parts) + tail + ".")
 
 
 def flags(data: ReportData) -> list[str]:
