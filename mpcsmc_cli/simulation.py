@@ -163,6 +163,8 @@ def simulate(
               "mpc_solve_us": solve_time_summary(traj["solve_s"]) if controller in USES_MPC | TIMED else None}
     if controller in USES_MPC | TIMED:
         timing["active_set_fallbacks"] = getattr(getattr(ctrl, "core", ctrl), "active_set_fallbacks", 0)
+    if hasattr(ctrl, "info"):  # a controller's design figures (the dsmc's quasi-sliding band)
+        timing["controller_info"] = ctrl.info()
     return SimResult(
         scenario_name=scenario.name,
         controller=controller,

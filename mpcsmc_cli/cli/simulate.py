@@ -54,6 +54,8 @@ def simulate(
             "metrics": result.metrics,
             "timing": {"loop_s": result.timing["loop_s"], "mpc_solve_us": result.timing["mpc_solve_us"]},
         }
+        if "controller_info" in result.timing:
+            payload["controller_info"] = result.timing["controller_info"]
         sys.stdout.write(dumps_json(payload))
     else:
         print_result_table(result, out)

@@ -30,6 +30,8 @@ without it.
 Quasi-sliding band (Gao et al. 1995): under the ``gao`` law, once s has
 crossed zero, it settles in the two-cycle s_{k+1} = −s_k, i.e.
 |s| = εTs/(2 − qTs): a band of width 2εTs/(2 − qTs) (:func:`quasi_sliding_band`).
+A run reports it beside the measured one (``timing.json`` → ``controller_info``,
+``simulate --json`` → ``controller_info``).
 """
 
 from __future__ import annotations
@@ -84,6 +86,18 @@ class DSMC:
         self.i_ff = (p.J * reference.rdd + p.b * reference.rd + friction(reference.rd, p)) / p.K
         self.observer = make_observer(scenario, scenario.dsmc.observer == "on")
         self.u_prev: float | None = None
+        self._s: list[float] = []
+
+    def info(self) -> dict:
+        """The design and the band: theory 2εTs/(2 − qTs), and 2 max |s| over the second half of the run."""
+        half = self._s[len(self._s) // 2:]
+        return {
+            "lambda": [self.lam1, self.lam2, 1.0],
+            "reaching": "gao" if self.gao else "saturated",
+            "boundary_layer": self.phi,
+            "quasi_sliding_band_theory": self.band,
+            "band_measured_second_half": 2.0 * max(map(abs, half)) if half else math.nan,
+        }
 
     def sliding_variable(self, k: int, x, d_hat: float) -> float:
         """s_k = λ1 (r − θ) + λ2 (ṙ − ω) + (i_ref − i) at sample k."""
@@ -98,6 +112,7 @@ class DSMC:
             d_now = self.observer.estimate(t)
             d_next = self.observer.estimate(t + self.Ts)
         s = self.sliding_variable(k, x, d_now)
+        self._s.append(s)
         if self.gao:
             switch = 0.0 if s == 0.0 else math.copysign(1.0, s)
         else:
