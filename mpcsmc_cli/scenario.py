@@ -1,8 +1,9 @@
 """Scenarios: frozen, validated descriptions of one closed-loop experiment.
 
 A scenario is a TOML file with the sections ``plant``, ``actuator``,
-``reference``, ``disturbance``, ``simulation``, ``mpc``, ``smc``, ``hybrid``
-and ``pid`` (see ``scenarios/paper.toml`` for every key, its meaning and the
+``reference``, ``disturbance``, ``simulation``, ``mpc``, ``smc``, ``hybrid``,
+``pid``, and beyond the paper ``observer``, ``nmpc`` and ``dsmc`` (see
+``scenarios/paper.toml`` for every key of the paper, its meaning and the
 reading of the paper it encodes). Sections and keys left out take the paper's
 values. Every key is validated (type, range, cross-field rules); any problem is
 an :class:`~mpcsmc_cli.errors.InputError` naming the file, key and value.
@@ -173,7 +174,7 @@ class NMPCParams:
 
     horizon: float = _f(7.0, "prediction horizon [s]", gt=0)
     blocks: tuple[float, ...] = _v(
-        (1, 1, 2, 2, 4, 4, 8, 8, 16, 16, 32, 32, 64, 64, 128, 128),
+        (1.0, 1.0, 2.0, 2.0, 4.0, 4.0, 8.0, 8.0, 16.0, 16.0, 32.0, 32.0, 64.0, 64.0, 128.0, 128.0),
         "lengths of the move blocks [samples]; the last block is held to the end of the horizon", ge=1)
     Q: float = _f(1.0, "weight of (theta - r)^2 at every predicted sample [1/rad^2]", gt=0)
     R: float = _f(1e-6, "weight of u^2 at every predicted sample [1/V^2]", ge=0)

@@ -67,3 +67,31 @@ def test_fast_path_agrees_with_cvxpy_at_random_states(name):
         np.testing.assert_allclose(v_fast, v_cvx, atol=1e-6, rtol=0)
         np.testing.assert_allclose(w_fast[:-1], w_cvx[:-1], atol=1e-6)
         assert np.all(np.abs(v_fast) <= sc.actuator.u_max)
+
+
+@pytest.mark.parametrize("name", ["paper", "authority"])
+def test_nmpc_reaches_the_preview_optimal_bound(name):
+    # issue 13's target: noise off, ISE at most 1.10x the bound (analysis/bound.py, its own tests)
+    from mpcsmc_cli.analysis.bound import preview_optimal_bound
+    from mpcsmc_cli.simulation import simulate
+
+    sc = load_scenario(name, ["disturbance.noise_std=0"])
+    bound = preview_optimal_bound(sc)
+    r = simulate(sc, "nmpc")
+    assert r.status == "ok"
+    assert bound["ISE"] <= r.metrics["ISE"] * (1 + 1e-6)  # the bound is a lower bound (up to its tolerance)
+    assert r.metrics["ISE"] <= 1.10 * bound["ISE"]
+    assert r.metrics["peak_abs_u"] <= sc.actuator.u_max
+    assert r.timing["active_set_fallbacks"] == 0
+
+
+def test_closed_loop_cvxpy_and_fast_agree_and_iterations_converge():
+    from mpcsmc_cli.simulation import simulate
+
+    sets = ["disturbance.noise_std=0", "simulation.T=0.3", "nmpc.horizon=1.0", "nmpc.blocks=[1,1,2,4,8]"]
+    fast = simulate(load_scenario("authority", sets), "nmpc")
+    cvx = simulate(load_scenario("authority", [*sets, "nmpc.solver=cvxpy"]), "nmpc")
+    np.testing.assert_allclose(fast.trajectory["u"], cvx.trajectory["u"], atol=1e-5)
+    # more Gauss-Newton iterations per sample: the plan moves little (RTI already near the fixed point)
+    it3 = simulate(load_scenario("authority", [*sets, "nmpc.iterations=3"]), "nmpc")
+    assert abs(it3.metrics["ISE"] - fast.metrics["ISE"]) <= 0.05 * fast.metrics["ISE"]
