@@ -49,3 +49,37 @@ def test_bad_tune_input_is_one_line_exit_2(tmp_path):
                               capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2, (args, proc.stderr)
         assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_compare_shows_a_tuned_row_and_the_new_controllers(tmp_path):
+    from mpcsmc_cli.comparison import run_comparison, tuned_variant
+
+    sc = load_scenario("authority")
+    res = tune(sc, "pid", seeds=[0, 1], budget=20)
+    f = tmp_path / "t.toml"
+    f.write_text(res["scenario_toml"])
+    label, variant = tuned_variant(sc, "pid", load_scenario(str(f)))
+    assert label == "pid-tuned"
+    payload = run_comparison(sc, ["pid", "dsmc", label], "pid", [0, 1], jobs=1, with_bound=False,
+                             variants={label: variant})
+    assert payload["controllers"] == ["pid", "dsmc", "pid-tuned", "open-loop"]
+    rows = {r["controller"]: r for r in payload["rows"]}
+    assert rows["pid-tuned"]["metrics"]["ISE"]["mean"] == res["objective"]["value"]
+    # a tuned scenario of another experiment is refused
+    other = load_scenario(str(f), ["plant.K=0.4"])
+    with pytest.raises(Exception, match="plant"):
+        tuned_variant(sc, "pid", other)
+
+
+def test_saved_run_without_d_hat_still_loads(tmp_path):
+    from mpcsmc_cli.results import TRAJECTORY_COLUMNS, load_result, save_result
+
+    assert TRAJECTORY_COLUMNS[-1] == "d_hat"  # appended: earlier columns keep their positions
+    r = simulate(load_scenario("authority", ["simulation.T=0.05"]), "pid")
+    save_result(r, tmp_path / "run")
+    csv = tmp_path / "run" / "trajectory.csv"
+    lines = [",".join(line.split(",")[:-1]) for line in csv.read_text().splitlines()]
+    csv.write_text("\n".join(lines) + "\n")
+    back = load_result(tmp_path / "run")
+    assert np.isnan(back.trajectory["d_hat"]).all()
+    np.testing.assert_array_equal(back.trajectory["u"], r.trajectory["u"])
