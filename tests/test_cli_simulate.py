@@ -29,7 +29,8 @@ from mpcsmc_cli.results import load_result  # noqa: E402
 from mpcsmc_cli.scenario import load_scenario  # noqa: E402
 from mpcsmc_cli.simulation import simulate  # noqa: E402
 
-COLUMNS = ["t", "r", "theta", "omega", "current", "e", "u", "u_mpc", "u_smc", "s", "k", "V", "V_dot", "d"]
+COLUMNS = ["t", "r", "theta", "omega", "current", "e", "u", "u_mpc", "u_smc", "s", "k", "V", "V_dot", "d",
+           "d_hat"]  # d_hat (issue 13) appended at the end: the earlier columns keep their positions
 SHORT = ["--set", "simulation.T=1"]
 
 
