@@ -83,3 +83,19 @@ def test_saved_run_without_d_hat_still_loads(tmp_path):
     back = load_result(tmp_path / "run")
     assert np.isnan(back.trajectory["d_hat"]).all()
     np.testing.assert_array_equal(back.trajectory["u"], r.trajectory["u"])
+
+
+def test_report_names_the_design_closest_to_the_bound(tmp_path):
+    from mpcsmc_cli.comparison import run_comparison, save_comparison
+    from mpcsmc_cli.report import content
+    from mpcsmc_cli.report.data import load_report_data
+
+    sc = load_scenario("authority", ["disturbance.noise_std=0"])
+    payload = run_comparison(sc, ["pid", "dsmc"], "pid", [0], jobs=1, with_bound=True)
+    save_comparison(payload, payload.results, tmp_path / "cmp")
+    data = load_report_data(tmp_path / "cmp")
+    ratios = content.bound_ratios(data)
+    ratio = payload["bound_ratio"]["dsmc"]["ISE"]
+    assert ratio < payload["bound_ratio"]["pid"]["ISE"]
+    assert ratios["closest"].startswith(f"Closest to the bound: dsmc, ISE {ratio:.3f}× the bound")
+    assert "µs per step" in ratios["closest"] and "total variation" in ratios["closest"]

@@ -38,6 +38,8 @@ def report(
     seeds: Optional[int] = typer.Option(None, "--seeds", help=f"Number of seeds N: seeds 0..N-1 "
                                         f"(default {DEFAULT_SEEDS})."),
     set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
+    tuned: Optional[list[str]] = typer.Option(None, "--tuned", help="CONTROLLER=FILE: also report CONTROLLER on "
+                                              "a scenario written by `mpcsmc tune --out FILE`; repeatable."),
     jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="Worker processes (default: the number of cores)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Report folder (default reports/<scenario>-<timestamp>/)."),
     pdf: bool = typer.Option(True, "--pdf/--no-pdf", help="Also print the report to report.pdf."),
@@ -49,7 +51,8 @@ def report(
     if from_ is not None:
         if scenario is not None:
             raise InputError("--from", "SCENARIO", scenario, "give either a scenario or --from DIR, not both")
-        for name, value in (("--controllers", controllers), ("--seeds", seeds), ("--set", set_), ("--jobs", jobs)):
+        for name, value in (("--controllers", controllers), ("--seeds", seeds), ("--set", set_), ("--jobs", jobs),
+                            ("--tuned", tuned)):
             if value:
                 raise InputError(name, None, None, "only applies when simulating; --from renders saved results as they are")
         name = peek_scenario_name(from_)
@@ -66,6 +69,9 @@ def report(
         n_jobs = check_jobs(jobs)
         sc = load(scenario or "paper", set_)
         name = sc.name
+        from mpcsmc_cli.cli.compare import tuned_variants
+
+        variants = tuned_variants(sc, tuned or [])
     dest = out if out is not None else default_report_dir(name)
     check_report_dest(dest, from_)
 
@@ -86,7 +92,7 @@ def report(
 
             rendered = report_from_scenario(sc, controllers=names, baseline=baseline, seeds=n_seeds,
                                             overrides=list(set_ or []), dest=dest, pdf=pdf, progress=progress,
-                                            command=sys.argv, jobs=n_jobs)
+                                            command=sys.argv, jobs=n_jobs, variants=variants)
     print(f"report: {rendered.html}")
     if rendered.pdf is not None:
         print(f"pdf:    {rendered.pdf}")

@@ -167,7 +167,7 @@ def _analyze(scenario) -> tuple[dict | None, str]:
 def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str, seeds: int,
                          overrides: Sequence[str] = (), dest: Path, pdf: bool = True,
                          progress: Progress | None = None, command: list[str] | None = None,
-                         jobs: int | None = None) -> RenderedReport:
+                         jobs: int | None = None, variants: dict | None = None) -> RenderedReport:
     """Run the comparison and the analysis, save them to ``dest/data/``, render from there.
 
     Parameters
@@ -184,12 +184,15 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         The ``--set`` strings (recorded with the runs).
     dest : Path
         The report folder (written atomically).
+    variants : dict, optional
+        Tuned rows, label → (scenario, controller) (:func:`mpcsmc_cli.comparison.tuned_variant`).
     """
     from mpcsmc_cli.controllers import make_controller
 
-    ctrls = list(dict.fromkeys([*controllers, baseline, "open-loop"]))
+    variants = dict(variants or {})
+    ctrls = list(dict.fromkeys([*controllers, *variants, baseline, "open-loop"]))
     for c in ctrls:
-        make_controller(c)
+        make_controller(variants[c][1] if c in variants else c)
     if seeds < 1:
         raise InputError("--seeds", "seeds", seeds, "must be >= 1")
     from mpcsmc_cli.comparison import run_comparison, save_comparison
@@ -210,7 +213,8 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         # the analysis' bound is used as is (not computed twice; None if the analysis could not make it)
         bound = (analysis or {}).get("bound")
         payload = run_comparison(scenario, ctrls, baseline, seeds, jobs=jobs, overrides=list(overrides),
-                                 progress=cmp_progress, with_bound=analysis is None, bound=bound)
+                                 progress=cmp_progress, with_bound=analysis is None, bound=bound,
+                                 variants=variants)
         save_comparison(payload, payload.results, data_dir, analysis=analysis, argv=command)
         if analysis is None and analysis_note:
             (data_dir / ANALYSIS_ERROR_FILE).write_text(analysis_note + "\n", encoding="utf-8")
