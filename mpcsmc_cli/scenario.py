@@ -177,7 +177,7 @@ class NMPCParams:
         (1.0, 1.0, 2.0, 2.0, 4.0, 4.0, 8.0, 8.0, 16.0, 16.0, 32.0, 32.0, 64.0, 64.0, 128.0, 128.0),
         "lengths of the move blocks [samples]; the last block is held to the end of the horizon", ge=1)
     Q: float = _f(1.0, "weight of (theta - r)^2 at every predicted sample [1/rad^2]", gt=0)
-    R: float = _f(1e-6, "weight of u^2 at every predicted sample [1/V^2]", ge=0)
+    R: float = _f(1e-6, "weight of u^2 at every predicted sample [1/V^2]", gt=0)
     observer: str = _s("on", ("off", "on"), "feed the [observer] forecast of d forward over the horizon")
     iterations: int = _i(1, "re-linearisations (QP solves) per sample; 1 = real-time iteration", ge=1, le=50)
     solver: str = _s("fast", ("fast", "cvxpy"), "fast condensed QP or the CVXPY+Clarabel formulation")
@@ -362,6 +362,8 @@ def _cross_checks(src: str, sc: Scenario) -> None:
     if smc.k0 > smc.k_max:
         raise InputError(src, "smc.k0", smc.k0, f"must be <= smc.k_max = {smc.k_max:g}")
     nm = sc.nmpc
+    if not nm.blocks:
+        raise InputError(src, "nmpc.blocks", list(nm.blocks), "needs at least one block length")
     if any(not float(v).is_integer() for v in nm.blocks):
         raise InputError(src, "nmpc.blocks", list(nm.blocks), "block lengths must be whole numbers of samples")
     if round(nm.horizon / sim.Ts) < 1 or nm.horizon / sim.Ts > 100_000:

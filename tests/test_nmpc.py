@@ -95,3 +95,17 @@ def test_closed_loop_cvxpy_and_fast_agree_and_iterations_converge():
     # more Gauss-Newton iterations per sample: the plan moves little (RTI already near the fixed point)
     it3 = simulate(load_scenario("authority", [*sets, "nmpc.iterations=3"]), "nmpc")
     assert abs(it3.metrics["ISE"] - fast.metrics["ISE"]) <= 0.05 * fast.metrics["ISE"]
+
+
+@pytest.mark.parametrize("horizon", [0.01, 0.02, 0.03, 0.05])
+def test_short_horizons_fast_equals_cvxpy(horizon):
+    # the banded system's first rows are special (θ_1, θ_2 known): check the edge sizes H = 1, 2, 3, 5
+    sc = load_scenario("authority", [f"nmpc.horizon={horizon}", "nmpc.blocks=[1,1,2]"])
+    pr = NMPCProblem(sc)
+    rng = np.random.default_rng(int(horizon * 100))
+    x0 = rng.normal(0.0, [1.0, 2.0, 1.0])
+    lin = pr.linearise(rng.normal(0, 1, pr.H), rng.normal(0, 0.5, pr.H), x0, rng.normal(0, 1, pr.H))
+    v_fast, _, _ = pr.solve_fast(lin)
+    v_cvx, _, status = pr.solve_cvxpy(lin)
+    assert status == "optimal"
+    np.testing.assert_allclose(v_fast, v_cvx, atol=1e-6)

@@ -163,8 +163,9 @@ class NMPCProblem:
         ab = self._ab
         ab[1, 1:] = -1.0 - alpha  # column q ≥ 1: row q+1 = the equation of j = q−1
         ab[1, 0] = 0.0
-        ab[2, : H - 2] = (alpha - gamma)[: H - 2]
-        ab[3, : H - 3] = gamma[1 : H - 2]
+        n2, n3 = max(0, H - 2), max(0, H - 3)
+        ab[2, :n2] = (alpha - gamma)[:n2]
+        ab[3, :n3] = gamma[1 : 1 + n3]
         rhs = self._rhs
         theta1 = theta0 + Ts * omega0
         omega1 = m[0] * omega0 + self.a01 * i0 + c[0]
