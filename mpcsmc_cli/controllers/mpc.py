@@ -39,9 +39,9 @@ import math
 import time
 
 import numpy as np
-from scipy.linalg.lapack import dposv as _dposv
 
 from mpcsmc_cli.controllers.base import StepOutput, saturate
+from mpcsmc_cli.controllers.qp import _primal_active_set, solve_box_qp  # noqa: F401 (its home is qp.py)
 from mpcsmc_cli.plant import euler_discretize, friction, input_matrix, linearize
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import MPCParams, PlantParams, Scenario
@@ -256,106 +256,6 @@ class FastCondensedQP:
         H = G.T @ G
         H += self.R2
         return H, G.T @ err
-
-
-def solve_box_qp(H: np.ndarray, g: np.ndarray, bound: float, max_iter: int = 8,
-                 warm: np.ndarray | None = None) -> tuple[np.ndarray | None, int, np.ndarray | None]:
-    """Exact minimiser of ½ xᵀ H x + gᵀ x subject to |x_j| ≤ bound (H positive definite).
-
-    1. Without a warm start: the unconstrained minimiser, returned when it lies
-       in the box (it then satisfies the KKT conditions exactly).
-    2. The primal-dual active-set method (Hintermüller, Ito & Kunisch, SIAM J.
-       Optim. 13(3):865-888, 2002) from the warm start (e.g. the previous
-       sample's active bounds, shifted) or from the bounds the unconstrained
-       minimiser violates. It stops when the predicted active set repeats,
-       which is exactly the KKT conditions: the free variables solve
-       H_FF x_F = −g_F − H_FA x_A and lie in the box, and the multipliers
-       λ = −(H x + g) of the active bounds have the right sign (λ ≥ 0 at +bound,
-       ≤ 0 at −bound).
-    3. If it does not repeat within ``max_iter`` (it can cycle when H is not an
-       M-matrix), the primal active-set method (:func:`_primal_active_set`)
-       from the last iterate clipped to the box, which terminates for strictly
-       convex QPs.
-
-    Returns
-    -------
-    x : ndarray or None
-        None only if every method failed (a singular H).
-    iterations : int
-        Active-set iterations (0: the unconstrained minimiser was optimal).
-    state : ndarray or None
-        +1 / −1 where x is at ±bound, 0 where it is free (a warm start for the next solve).
-    """
-    if warm is None:
-        _, x, info = _dposv(H, -g)
-        if info != 0:
-            return None, 0, None
-        state = (x > bound).astype(float) - (x < -bound)
-        if not state.any():
-            return x, 0, state
-    else:
-        state = warm
-    n = len(g)
-    for it in range(1, max_iter + 1):
-        free = state == 0.0
-        nfree = np.count_nonzero(free)  # (cheaper than .any()/.all() on tiny arrays)
-        x = state * bound
-        if nfree == n:
-            _, x, info = _dposv(H, -g)
-            if info != 0:
-                return None, it, None
-        elif nfree:
-            Hf = H[free]
-            _, xf, info = _dposv(Hf[:, free], -g[free] - Hf @ x)
-            if info != 0:
-                return None, it, None
-            x[free] = xf
-        y = x - (H @ x + g)  # x + λ, with λ = −(H x + g) on the active bounds
-        y[free] = x[free]  # λ = 0 on the free variables
-        new_state = (y > bound) * 1.0 - (y < -bound)
-        if new_state.tobytes() == state.tobytes():
-            return x, it, state
-        state = new_state
-    return _primal_active_set(H, g, bound, np.clip(x, -bound, bound))
-
-
-def _primal_active_set(H: np.ndarray, g: np.ndarray, bound: float, x: np.ndarray, max_iter: int = 200):
-    """Primal active-set method for the box QP from a feasible x (Nocedal & Wright, Alg. 16.3).
-
-    Finite for a strictly convex QP: every step either reaches the minimiser on
-    the current working set or adds a blocking bound; a bound whose multiplier
-    has the wrong sign is dropped only at such a minimiser.
-    """
-    state = np.where(x >= bound, 1.0, np.where(x <= -bound, -1.0, 0.0))
-    for it in range(1, max_iter + 1):
-        free = state == 0.0
-        target = x.copy()
-        if free.any():
-            Hf = H[free]
-            fixed = ~free
-            _, xf, info = _dposv(Hf[:, free], -g[free] - Hf[:, fixed] @ x[fixed])
-            if info != 0:
-                return None, it, None
-            target[free] = xf
-        p = target - x
-        if np.abs(p).max() <= 1e-13 * max(1.0, bound):
-            lam = -(H @ x + g) * state  # ≥ 0 where the bound is rightly active
-            lam[free] = np.inf
-            j = int(np.argmin(lam))
-            if lam[j] >= -1e-12 * max(1.0, float(np.abs(g).max())):
-                return x, it, state
-            state[j] = 0.0
-            continue
-        alpha, block = 1.0, -1
-        for i in np.flatnonzero(free & (p != 0)):
-            lim = (bound - x[i]) / p[i] if p[i] > 0 else (-bound - x[i]) / p[i]
-            if lim < alpha:
-                alpha, block = lim, i
-        x = x + alpha * p
-        if block >= 0:
-            x[block] = bound if p[block] > 0 else -bound
-            state[block] = 1.0 if p[block] > 0 else -1.0
-    return None, max_iter, None
 
 
 CLARABEL_TIGHT = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10}

@@ -38,7 +38,7 @@ Two solvers of the same QP (``nmpc.solver``):
            response and the response to every move come from ONE banded
            triangular solve (LAPACK ``dtbtrs``, O(H · n_moves)) instead of
            matrix powers; θ is then a cumulative sum of ω. The small box QP is
-           solved exactly by :func:`mpcsmc_cli.controllers.mpc.solve_box_qp`
+           solved exactly by :func:`mpcsmc_cli.controllers.qp.solve_box_qp`
            (active-set, KKT verified); if it fails, CVXPY solves it.
 """
 
@@ -50,7 +50,8 @@ import numpy as np
 from scipy.linalg.lapack import dtbtrs
 
 from mpcsmc_cli.controllers.base import StepOutput, saturate
-from mpcsmc_cli.controllers.mpc import CLARABEL_TIGHT, solve_box_qp
+from mpcsmc_cli.controllers.mpc import CLARABEL_TIGHT
+from mpcsmc_cli.controllers.qp import solve_box_qp
 from mpcsmc_cli.controllers.observer import make_observer
 from mpcsmc_cli.plant import friction, friction_slope_at, output_matrix
 from mpcsmc_cli.reference import ReferenceSamples
