@@ -58,6 +58,14 @@ EFFORT_WEIGHT = 0.1
 DIVERGED = 1e30
 """J of a parameter vector whose run diverged on any seed."""
 DEFAULT_BUDGET = 600
+"""Default evaluations for the PID (a few ms per run)."""
+BUDGETS = {"pid": 600, "smc": 300, "dsmc": 300, "hybrid": 150, "mpc": 150, "nmpc": 40}
+"""Default evaluations per controller: the slower the closed loop, the fewer (a couple of minutes at most)."""
+
+
+def default_budget(controller: str) -> int:
+    """Evaluations ``tune`` spends by default on a controller (:data:`BUDGETS`)."""
+    return BUDGETS.get(controller, DEFAULT_BUDGET)
 
 
 @dataclass(frozen=True)
@@ -209,7 +217,7 @@ def tune(
     params: Sequence[str] | None = None,
     objective: str = "ISE",
     seeds: Sequence[int] = (0,),
-    budget: int = DEFAULT_BUDGET,
+    budget: int | None = None,
     seed: int = 0,
     progress: Callable[[int, int, float], None] | None = None,
 ) -> dict[str, Any]:
@@ -224,8 +232,9 @@ def tune(
     objective : {"ISE", "IAE", "ITAE"}
     seeds : sequence of int
         Disturbance seeds; the objective is their mean.
-    budget : int
-        Closed-loop evaluations (each over every seed), at least 10.
+    budget : int, optional
+        Closed-loop evaluations (each over every seed), at least 10; default
+        :func:`default_budget` of the controller.
     seed : int
         Seed of the optimiser.
     progress : callable, optional
@@ -245,6 +254,8 @@ def tune(
 
     from mpcsmc_cli.controllers import make_controller
 
+    if budget is None:
+        budget = default_budget(controller)
     if objective not in OBJECTIVES:
         raise InputError("--objective", "objective", objective, "must be one of " + ", ".join(OBJECTIVES))
     if budget < 10:

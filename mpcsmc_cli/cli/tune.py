@@ -22,7 +22,7 @@ def tune(
     seeds: Optional[str] = typer.Option(None, "--seeds", help="Comma-separated disturbance seeds "
                                         "(default: disturbance.seed)."),
     budget: Optional[int] = typer.Option(None, "--budget", help="Closed-loop evaluations (each over every seed); "
-                                         "default 600."),
+                                         "default per controller: pid 600, smc/dsmc 300, mpc/hybrid 150, nmpc 40."),
     opt_seed: int = typer.Option(0, "--optimizer-seed", help="Seed of the optimiser."),
     set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
     out: Optional[Path] = typer.Option(None, "--out", help="Write the tuned scenario (TOML) here."),
@@ -47,12 +47,12 @@ def tune(
         raise InputError("--objective", "objective", objective, "must be one of ISE, IAE, ITAE")
     names = parse_name_list(params, "--params") if params else None
     from mpcsmc_cli.results import check_output_file, dumps_json, write_file_atomic
-    from mpcsmc_cli.tune import DEFAULT_BUDGET, resolve_parameters, tune as run
+    from mpcsmc_cli.tune import default_budget, resolve_parameters, tune as run
 
     resolve_parameters(controller, names)  # validate before any work
     if out is not None:
         check_output_file(out)
-    budget = DEFAULT_BUDGET if budget is None else budget
+    budget = default_budget(controller) if budget is None else budget
     with progress_bar(f"tune {controller}") as bar:
         task = bar.add_task(f"tune {sc.name} / {controller}", total=budget)
         result = run(sc, controller, params=names, objective=objective, seeds=seed_values, budget=budget,
