@@ -538,7 +538,7 @@ def summarize(
                     "mean": m,
                     "open_loop_mean": m_ol,
                     "significant": significant,
-                    "detail": f"{c} {name} {m:.4g} > open-loop (u = 0) {m_ol:.4g}"
+                    "detail": f"{c} {name} {m:.4g} > open-loop (u = {scenario.open_loop.u:g}) {m_ol:.4g}"
                               + (" (paired 95 % CI of the difference excludes 0)" if significant else
                                  " (within the seed-to-seed noise)" if diff_ci is not None else ""),
                 })
@@ -588,11 +588,71 @@ def summarize(
             "seeds": "seed s gives the same disturbance noise to every controller",
         },
     }
+    step = step_summary(results)
+    if step is not None:  # only for step experiments, so other comparisons keep their content
+        payload["step"] = step
+        payload["definitions"]["step"] = ("step-response figures (python-control step_info definitions, times "
+                                          "from the step instant): mean and 95 % CI over seeds")
+    specs = specs_summary(scenario, results)
+    if specs is not None:
+        payload["specs"] = specs
+        payload["definitions"]["specs"] = ("a controller passes a spec when every seed's value is below the limit "
+                                           "(a missing value, e.g. a diverged run, fails; a step spec on a run that "
+                                           "is not a step experiment is null: n/a); worst = largest value")
     if scenario.name == "paper":
         payload["paper"] = paper_table(scenario, payload)
     # JSON-normal in memory too (NaN -> None, tuples -> lists), so a loaded
     # comparison equals the computed one.
     return json.loads(dumps_json(payload))
+
+
+def step_summary(results: Mapping[str, Sequence[SimResult]]) -> dict[str, dict[str, Any]] | None:
+    """Mean and 95 % CI over seeds of each step figure, per controller with a ``step`` block (None if none has)."""
+    from mpcsmc_cli.metrics import STEP_METRIC_NAMES
+
+    out = {}
+    for c, runs in results.items():
+        blocks = [r.metrics.get("step") for r in runs]
+        if not any(isinstance(b, Mapping) for b in blocks):
+            continue
+        out[c] = {}
+        for name in STEP_METRIC_NAMES:
+            vals: list[float | None] = []
+            for r, b in zip(runs, blocks):
+                v = b.get(name) if isinstance(b, Mapping) else None
+                ok = r.status == "ok" and isinstance(v, (int, float)) and math.isfinite(v)
+                vals.append(float(v) if ok else None)
+            out[c][name] = mean_ci95(vals)
+    return out or None
+
+
+def specs_summary(scenario: Scenario, results: Mapping[str, Sequence[SimResult]]) -> dict[str, Any] | None:
+    """Pass/fail of the ``[specs]`` per controller over every seed (None without specs).
+
+    A controller passes a spec when it passes on every seed (:func:`mpcsmc_cli.specs.evaluate_specs`);
+    ``worst`` is the largest value over the seeds (None if some seed has none). ``passed`` is None
+    where a step spec does not apply (no seed is a step experiment), for a spec and for the verdict
+    when no spec applies.
+    """
+    from mpcsmc_cli.specs import active_specs, evaluate_specs, verdict
+
+    limits = active_specs(scenario.specs)
+    if not limits:
+        return None
+    verdicts = {}
+    for c, runs in results.items():
+        per_seed = [evaluate_specs(scenario.specs, r.metrics, r.status) for r in runs]
+        specs = {}
+        for j, key in enumerate(limits):
+            vals = [rows[j]["value"] for rows in per_seed]
+            passed = [rows[j]["passed"] for rows in per_seed]
+            specs[key] = {
+                "passed": None if all(p is None for p in passed) else all(p is True for p in passed),
+                "worst": None if any(v is None for v in vals) or not vals else max(vals),
+                "seeds_passed": sum(p is True for p in passed),
+            }
+        verdicts[c] = {"passed": verdict([v["passed"] for v in specs.values()]), "specs": specs}
+    return {"limits": limits, "controllers": verdicts}
 
 
 # ---------------------------------------------------------------------------
