@@ -43,12 +43,16 @@ def test_prediction_matches_a_direct_recursion(name):
         x = np.array([x[0] + Ts * x[1], x[1] + Ts * domega, x[2] + Ts * ((u[j] - p.R * x[2] - p.K * x[1]) / p.L)])
         theta[j] = x[0]
     free, sens = pr.predict(lin)
-    np.testing.assert_allclose(free + sens @ v, theta, rtol=1e-9, atol=1e-9 * np.abs(theta).max())
+    pred = free + sens @ v  # θ_1..θ_{H+1}
+    np.testing.assert_allclose(pred[:H], theta, rtol=1e-9, atol=1e-9 * np.abs(theta).max())
+    # and the speeds from it: ω_H is (θ_{H+1} − θ_H)/Ts
+    np.testing.assert_allclose(pr.speeds(pred)[-1], x[1], rtol=1e-7, atol=1e-7)
 
 
-@pytest.mark.parametrize("name", ["paper", "authority"])
-def test_fast_path_agrees_with_cvxpy_at_random_states(name):
-    sc = load_scenario(name)
+@pytest.mark.parametrize("name,sets", [("paper", []), ("authority", []),
+                                       ("authority", ["reference.quantity=speed"])])
+def test_fast_path_agrees_with_cvxpy_at_random_states(name, sets):
+    sc = load_scenario(name, sets)
     pr = NMPCProblem(sc)
     rng = np.random.default_rng(7)
     H, Ts = pr.H, sc.simulation.Ts
@@ -65,7 +69,7 @@ def test_fast_path_agrees_with_cvxpy_at_random_states(name):
         assert status == "optimal"
         # both hit the box where the plan saturates (bang-bang on paper): a real constrained case
         np.testing.assert_allclose(v_fast, v_cvx, atol=1e-6, rtol=0)
-        np.testing.assert_allclose(w_fast[:-1], w_cvx[:-1], atol=1e-6)
+        np.testing.assert_allclose(w_fast, w_cvx, atol=1e-6)
         assert np.all(np.abs(v_fast) <= sc.actuator.u_max)
 
 

@@ -64,10 +64,11 @@ def test_observer_off_by_default_for_the_paper_controllers_and_d_hat_is_nan():
     assert np.isfinite(r.trajectory["d_hat"]).all()
 
 
-@pytest.mark.parametrize("eps", [0.5, 2.0])
-def test_gao_reaching_law_band_matches_theory(eps):
+@pytest.mark.parametrize("eps,quantity", [(0.5, "position"), (2.0, "position"), (0.5, "speed")])
+def test_gao_reaching_law_band_matches_theory(eps, quantity):
     # Gao, Wang & Homaifa 1995: the two-cycle of s+ = (1 - qTs) s - eps Ts sgn(s) has |s| = eps Ts/(2 - qTs)
-    sc = load_scenario("authority", ["disturbance.noise_std=0", "dsmc.reaching=gao", f"dsmc.switching_gain={eps}"])
+    sc = load_scenario("authority", ["disturbance.noise_std=0", "dsmc.reaching=gao", f"dsmc.switching_gain={eps}",
+                                     f"reference.quantity={quantity}"])
     r = simulate(sc, "dsmc")
     s = r.trajectory["s"][500:]
     u = r.trajectory["u"][500:]

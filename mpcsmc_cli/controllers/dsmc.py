@@ -3,12 +3,14 @@
 Gao, Wang & Homaifa, "Discrete-time variable structure control systems",
 IEEE Trans. Ind. Electron. 42(2):117-122, 1995.
 
-Sliding variable, with x_ref = [r, ṙ, i_ref] and the tracked output's
-reference taken from :func:`mpcsmc_cli.controllers.nmpc.tracked_reference`'s
-source (θ: r and its derivatives):
+Sliding variable, with x_ref = [r, ṙ, i_ref] (position mode, the paper):
 
     s_k = σᵀ (x_ref,k − x_k),   σ = [λ1, λ2, 1],
     i_ref = (J r̈ + b ṙ + f_nl(ṙ) − d̂)/K   (the current the model needs to follow r under d̂).
+
+Speed mode (``reference.quantity = "speed"``): s = λ1 (r − ω) + (i_ref − i) with
+the speed-mode i_ref of :func:`mpcsmc_cli.tracking.reference_current` (minus d̂/K)
+and a single surface pole, λ1 = (p − b/J) J/K.
 
 On s = 0 the current error is −λ1 e − λ2 ė, and the (continuous) error
 dynamics are p² + (b/J + λ2 K/J) p + λ1 K/J = 0; the surface puts a double
@@ -41,16 +43,23 @@ import time
 
 import numpy as np
 
+from mpcsmc_cli import tracking
 from mpcsmc_cli.controllers.base import StepOutput, sat, saturate
 from mpcsmc_cli.controllers.observer import make_observer
-from mpcsmc_cli.plant import dynamics, friction
+from mpcsmc_cli.plant import dynamics
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import DSMCParams, PlantParams, Scenario
 
 
-def surface_coefficients(params: DSMCParams, p: PlantParams, Ts: float) -> tuple[float, float]:
-    """(λ1, λ2) of the surface with a double pole at −surface_pole_Ts/Ts."""
+def surface_coefficients(params: DSMCParams, p: PlantParams, Ts: float,
+                         quantity: str = "position") -> tuple[float, float]:
+    """(λ1, λ2) of the surface with a double pole at −surface_pole_Ts/Ts.
+
+    Speed mode: s = λ1 (r − ω) + (i_ref − i) with a single pole, λ1 = (p − b/J) J/K, λ2 = 0.
+    """
     pole = params.surface_pole_Ts / Ts
+    if quantity == "speed":
+        return (pole - p.b / p.J) * p.J / p.K, 0.0
     return pole * pole * p.J / p.K, (2.0 * pole - p.b / p.J) * p.J / p.K
 
 
@@ -75,7 +84,9 @@ class DSMC:
         self.p = p = scenario.model_plant
         self.Ts = Ts = scenario.simulation.Ts
         self.u_max = scenario.actuator.u_max
-        self.lam1, self.lam2 = surface_coefficients(prm, p, Ts)
+        quantity = scenario.reference.quantity
+        self.lam1, self.lam2 = surface_coefficients(prm, p, Ts, quantity)
+        self.idx = tracking.tracked_index(quantity)
         self.decay = 1.0 - prm.reaching_rate_Ts
         self.eps_Ts = prm.switching_gain * Ts
         self.phi = boundary_layer(prm, Ts)
@@ -83,7 +94,7 @@ class DSMC:
         self.band = quasi_sliding_band(prm, Ts)
         # the tracked output's reference and its derivatives, one sample of preview past the end
         self.r, self.rd, self.rdd = reference.r, reference.rd, reference.rdd
-        self.i_ff = (p.J * reference.rdd + p.b * reference.rd + friction(reference.rd, p)) / p.K
+        self.i_ff = tracking.reference_current(reference.r, reference.rd, reference.rdd, p, quantity)
         self.observer = make_observer(scenario, scenario.dsmc.observer == "on")
         self.u_prev: float | None = None
         self._s: list[float] = []
@@ -100,9 +111,10 @@ class DSMC:
         }
 
     def sliding_variable(self, k: int, x, d_hat: float) -> float:
-        """s_k = λ1 (r − θ) + λ2 (ṙ − ω) + (i_ref − i) at sample k."""
+        """s_k = λ1 (r − θ) + λ2 (ṙ − ω) + (i_ref − i) at sample k (speed: λ1 (r − ω) + (i_ref − i))."""
         i_ref = self.i_ff[k] - d_hat / self.p.K
-        return self.lam1 * (self.r[k] - x[0]) + self.lam2 * (self.rd[k] - x[1]) + (i_ref - x[2])
+        s = self.lam1 * (self.r[k] - x[self.idx]) + (i_ref - x[2])
+        return s + self.lam2 * (self.rd[k] - x[1]) if self.idx == 0 else s
 
     def step(self, k: int, t: float, x) -> StepOutput:
         t0 = time.perf_counter()

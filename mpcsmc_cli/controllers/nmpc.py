@@ -23,8 +23,9 @@ the horizon), so a horizon of seconds has only a few moves. The cost is
 
     Σ_{j=1..H} Q (y_j − y_ref,k+j)² + R Σ_{j=0..H−1} u_j²,   |v_b| ≤ u_max,
 
-y = C x the tracked output (θ; :func:`mpcsmc_cli.plant.output_matrix`) and
-y_ref its reference samples (:func:`tracked_reference`).
+y = C x the tracked output (θ, or ω when ``reference.quantity = "speed"``;
+:func:`mpcsmc_cli.tracking.output_row`) and y_ref its reference samples
+(:func:`tracked_reference`).
 
 Two solvers of the same QP (``nmpc.solver``):
 
@@ -53,7 +54,8 @@ from mpcsmc_cli.controllers.base import StepOutput, saturate
 from mpcsmc_cli.controllers.mpc import CLARABEL_TIGHT
 from mpcsmc_cli.controllers.qp import solve_box_qp
 from mpcsmc_cli.controllers.observer import make_observer
-from mpcsmc_cli.plant import friction, friction_slope_at, output_matrix
+from mpcsmc_cli import tracking
+from mpcsmc_cli.plant import friction, friction_slope_at
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import Scenario
 
@@ -67,7 +69,7 @@ def horizon_samples(scenario: Scenario) -> int:
 
 
 def tracked_reference(reference: ReferenceSamples) -> np.ndarray:
-    """The samples of the tracked output's reference (θ: r). The one place the nmpc reads them."""
+    """The samples of the tracked output's reference (r, in θ's or ω's unit). The one place the nmpc reads them."""
     return reference.r
 
 
@@ -111,7 +113,7 @@ class NMPCProblem:
         self.n_moves = len(self.lengths)
         self.block_of = np.repeat(np.arange(self.n_moves), self.lengths)  # (H,) block of sample j
         self.Q, self.R = nm.Q, nm.R
-        self.C = output_matrix()[0]  # y = C x
+        self.C = tracking.output_row(scenario.reference.quantity)[0]  # y = C x: θ or ω
         self.a01 = Ts * p.K / p.J
         self.a10 = -Ts * p.K / p.L
         self.a11 = 1.0 - Ts * p.R / p.L
@@ -122,14 +124,14 @@ class NMPCProblem:
         # ω_{j+2} = α_j ω_{j+1} + γ_j ω_j + a01 β u_j + e_j, α_j = m_{j+1} + a11,
         # γ_j = a01 a10 − a11 m_j, e_j = c_{j+1} − a11 c_j; with ω_j = (θ_{j+1} − θ_j)/Ts:
         # θ_{j+3} − (1 + α_j) θ_{j+2} + (α_j − γ_j) θ_{j+1} + γ_j θ_j = Ts (a01 β u_j + e_j),
-        # a lower-triangular banded system (bandwidth 3, unit diagonal) in θ_1..θ_H whose first
-        # two rows fix the known θ_1 = θ_0 + Ts ω_0 and θ_2 = θ_1 + Ts ω_1.
-        self._ab = np.zeros((4, H), order="F")
+        # a lower-triangular banded system (bandwidth 3, unit diagonal) in θ_1..θ_{H+1} whose first
+        # two rows fix the known θ_1 = θ_0 + Ts ω_0 and θ_2 = θ_1 + Ts ω_1 (θ_{H+1} gives ω_H exactly).
+        self._ab = np.zeros((4, H + 1), order="F")
         self._ab[0] = 1.0
         self._a0110 = self.a01 * self.a10
         # right-hand sides: column 0 the free response, column 1 + b the response to v_b = 1
-        rhs = np.zeros((H, 1 + self.n_moves), order="F")
-        j = np.arange(max(0, H - 2))
+        rhs = np.zeros((H + 1, 1 + self.n_moves), order="F")
+        j = np.arange(max(0, H - 1))
         rhs[j + 2, 1 + self.block_of[j]] = Ts * self.a01 * self.beta
         self._rhs = rhs
         self.Rdiag = 2.0 * self.R * self.lengths.astype(float)
@@ -145,15 +147,16 @@ class NMPCProblem:
 
     # -- the fast path ---------------------------------------------------------------------
     def predict(self, lin: Linearisation) -> tuple[np.ndarray, np.ndarray]:
-        """Free response and move sensitivities of θ at samples 1..H.
+        """Free response and move sensitivities of θ at samples 1..H+1.
 
         One banded triangular solve (``dtbtrs``) with 1 + n_moves right-hand
-        sides of the third-order recursion in θ (see the constructor).
+        sides of the third-order recursion in θ (see the constructor); the
+        sample H+1 gives ω_H = (θ_{H+1} − θ_H)/Ts.
 
         Returns
         -------
-        free : ndarray (H,)
-        sens : ndarray (H, n_moves)
+        free : ndarray (H + 1,)
+        sens : ndarray (H + 1, n_moves)
         """
         H, Ts = self.H, self.Ts
         theta0, omega0, i0 = lin.x0
@@ -162,41 +165,36 @@ class NMPCProblem:
         alpha = m[1:] + a11  # α_j, j = 0..H−2
         gamma = self._a0110 - a11 * m[:-1]  # γ_j, j = 0..H−2
         ab = self._ab
-        ab[1, 1:] = -1.0 - alpha  # column q ≥ 1: row q+1 = the equation of j = q−1
-        ab[1, 0] = 0.0
-        n2, n3 = max(0, H - 2), max(0, H - 3)
-        ab[2, :n2] = (alpha - gamma)[:n2]
-        ab[3, :n3] = gamma[1 : 1 + n3]
+        ab[1, 1:H] = -1.0 - alpha  # column q ≥ 1: row q+1 = the equation of j = q−1
+        ab[2, : H - 1] = alpha - gamma  # column q: row q+2 = the equation of j = q
+        ab[3, : max(0, H - 2)] = gamma[1:]  # column q: row q+3 = the equation of j = q+1
         rhs = self._rhs
         theta1 = theta0 + Ts * omega0
         omega1 = m[0] * omega0 + self.a01 * i0 + c[0]
         rhs[0, 0] = theta1
+        rhs[1, 0] = theta1 + Ts * omega1
         if H > 1:
-            rhs[1, 0] = theta1 + Ts * omega1
-        if H > 2:
-            rhs[2:, 0] = Ts * (c[1 : H - 1] - a11 * c[: H - 2])
+            rhs[2:, 0] = Ts * (c[1:] - a11 * c[:-1])
             rhs[2, 0] -= gamma[0] * theta0
         theta, info = dtbtrs(ab, rhs, uplo="L", diag="U")
         if info != 0:
             raise np.linalg.LinAlgError(f"dtbtrs info {info}")
         return theta[:, 0], theta[:, 1:]
 
-    def speeds(self, theta: np.ndarray, x0) -> np.ndarray:
-        """ω_1..ω_H of a predicted θ_1..θ_H: (θ_{j+1} − θ_j)/Ts, the last one held."""
-        w = np.empty_like(theta)
-        w[:-1] = np.diff(theta, axis=0) / self.Ts
-        w[-1] = w[-2] if len(w) > 1 else x0[1]
-        return w
+    def speeds(self, theta: np.ndarray) -> np.ndarray:
+        """ω_1..ω_H of a predicted θ_1..θ_{H+1}: (θ_{j+1} − θ_j)/Ts."""
+        return np.diff(theta, axis=0) / self.Ts
 
     def output_prediction(self, lin: Linearisation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(f, G, θ_free, θ_sens): y over 1..H is f + G v (y = C x, C a combination of θ and ω)."""
         th, ths = self.predict(lin)
         ct, co = self.C[0], self.C[1]
         if co == 0.0:
-            return ct * th, ct * ths, th, ths
-        w, ws = self.speeds(th, lin.x0), self.speeds(ths, lin.x0)
-        ws[-1] = ws[-2] if len(ws) > 1 else 0.0
-        return ct * th + co * w, ct * ths + co * ws, th, ths
+            return ct * th[:-1], ct * ths[:-1], th, ths
+        w, ws = self.speeds(th), self.speeds(ths)
+        if ct == 0.0:
+            return co * w, co * ws, th, ths
+        return ct * th[:-1] + co * w, ct * ths[:-1] + co * ws, th, ths
 
     def condensed(self, lin: Linearisation):
         """(H_qp, g, f, G, θ_free, θ_sens) of ½ vᵀ H_qp v + gᵀ v (the cost up to a constant)."""
@@ -212,7 +210,7 @@ class NMPCProblem:
         v, _, state = solve_box_qp(Hq, g, self.u_max, warm=warm)
         if v is None:
             return None, None, None
-        return v, state, self.speeds(th + ths @ v, lin.x0)
+        return v, state, self.speeds(th + ths @ v)
 
     # -- the source of truth -----------------------------------------------------------------
     def solve_cvxpy(self, lin: Linearisation):
