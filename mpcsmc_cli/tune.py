@@ -139,13 +139,18 @@ FIXED: dict[str, dict[str, dict[str, Any]]] = {"pid": {"pid": {"anti_windup": "c
 """Settings a tuned controller always uses (the PID's anti-windup, see the module docstring)."""
 
 
-def resolve_parameters(controller: str, names: Sequence[str] | None) -> list[Parameter]:
-    """The parameters to tune (default per controller); an unknown name is an InputError."""
+def resolve_parameters(controller: str, names: Sequence[str] | None, quantity: str = "position") -> list[Parameter]:
+    """The parameters to tune (default per controller); an unknown name is an InputError.
+
+    In speed mode (``quantity = "speed"``) the MPC's default weight is Q[1], the one on ω.
+    """
     if not names:
         if controller not in DEFAULT_PARAMETERS:
             raise InputError("--controller", "controller", controller,
                              "has no tunable parameters; one of " + ", ".join(DEFAULT_PARAMETERS))
         names = DEFAULT_PARAMETERS[controller]
+        if quantity == "speed":
+            names = tuple("mpc.Q[1]" if n == "mpc.Q[0]" else n for n in names)
     out = []
     for n in names:
         if n not in PARAMETERS:
@@ -263,7 +268,7 @@ def tune(
     if not seeds:
         raise InputError("--seeds", "seeds", "", "needs at least one seed")
     make_controller(controller)
-    plist = resolve_parameters(controller, params)
+    plist = resolve_parameters(controller, params, sc.reference.quantity)
     n = len(plist)
     history: list[dict[str, Any]] = []
     cache: dict[tuple[float, ...], dict[str, Any]] = {}

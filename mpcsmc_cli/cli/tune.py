@@ -49,7 +49,7 @@ def tune(
     from mpcsmc_cli.results import check_output_file, dumps_json, write_file_atomic
     from mpcsmc_cli.tune import default_budget, resolve_parameters, tune as run
 
-    resolve_parameters(controller, names)  # validate before any work
+    resolve_parameters(controller, names, sc.reference.quantity)  # validate before any work
     if out is not None:
         check_output_file(out)
     budget = default_budget(controller) if budget is None else budget
