@@ -200,7 +200,7 @@ class NMPCProblem:
         """(H_qp, g, f, G, θ_free, θ_sens) of ½ vᵀ H_qp v + gᵀ v (the cost up to a constant)."""
         f, G, wf, ws = self.output_prediction(lin)
         Hq = (2.0 * self.Q) * (G.T @ G)
-        Hq[np.diag_indices_from(Hq)] += self.Rdiag
+        Hq.flat[:: self.n_moves + 1] += self.Rdiag  # the diagonal
         g = (2.0 * self.Q) * (G.T @ (f - lin.y_ref))
         return Hq, g, f, G, wf, ws
 
