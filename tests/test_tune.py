@@ -99,3 +99,13 @@ def test_report_names_the_design_closest_to_the_bound(tmp_path):
     assert ratio < payload["bound_ratio"]["pid"]["ISE"]
     assert ratios["closest"].startswith(f"Closest to the bound: dsmc, ISE {ratio:.3f}× the bound")
     assert "µs per step" in ratios["closest"] and "total variation" in ratios["closest"]
+
+
+@pytest.mark.parametrize("setting", ["nmpc.blocks=[1.5]", "nmpc.blocks=[]", "nmpc.horizon=1e9", "nmpc.R=0",
+                                     "dsmc.reaching_rate_Ts=1", "observer.kind=foo", "mpc.observer=yes",
+                                     "observer.process_std=nan"])
+def test_bad_new_keys_are_one_line_exit_2(setting):
+    proc = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "simulate", "authority", "-c", "nmpc",
+                           "--set", setting], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and setting.split("=")[0] in proc.stderr
