@@ -27,7 +27,7 @@ from typing import Callable
 
 import numpy as np
 
-from mpcsmc_cli.controllers import USES_MPC, make_controller
+from mpcsmc_cli.controllers import TIMED, USES_MPC, make_controller
 from mpcsmc_cli.controllers.smc import lyapunov, sliding_derivative
 from mpcsmc_cli.disturbance import deterministic_part, noise_samples
 from mpcsmc_cli.metrics import STEP_METRIC_NAMES, solve_time_summary, step_metrics, tracking_metrics
@@ -50,7 +50,7 @@ def simulate(
     ----------
     scenario : Scenario
     controller : str
-        ``hybrid``, ``mpc``, ``smc``, ``pid`` or ``open-loop``.
+        ``hybrid``, ``mpc``, ``smc``, ``pid``, ``open-loop``, ``nmpc`` or ``dsmc``.
     seed : int, optional
         Seed of the disturbance noise; default ``scenario.disturbance.seed``.
     progress : callable, optional
@@ -65,14 +65,14 @@ def simulate(
     p = scenario.plant  # the truth the loop integrates; the controllers read scenario.model_plant
     u_max = scenario.actuator.u_max
 
-    reference = sample_reference(scenario.reference, Ts, N + scenario.mpc.Np + 1,
+    reference = sample_reference(scenario.reference, Ts, N + preview_samples(scenario, controller) + 1,
                                  base_dir=scenario.base_dir, source=scenario.source)
     t = reference.t[:N]
     noise = noise_samples(scenario.disturbance, N, seed)
     d = deterministic_part(scenario.disturbance, t) + noise
 
     X = np.empty((N, 3))
-    cols = {name: np.full(N, np.nan) for name in ("u", "u_mpc", "u_smc", "s", "k", "solve_s")}
+    cols = {name: np.full(N, np.nan) for name in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat")}
     fallback = np.zeros(N, dtype=bool)
     ctrl.reset(scenario, reference)
 
@@ -85,7 +85,8 @@ def simulate(
     dist = scenario.disturbance
     every = max(1, N // 100)
     status, message, n = "ok", "", N
-    u_col, um_col, us_col, s_col, k_col, st_col = (cols[c] for c in ("u", "u_mpc", "u_smc", "s", "k", "solve_s"))
+    u_col, um_col, us_col, s_col, k_col, st_col, dh_col = (
+        cols[c] for c in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat"))
 
     t_list, d_list = t.tolist(), d.tolist()  # floats, cheaper than numpy scalars per sample
     t_start = time.perf_counter()
@@ -112,6 +113,7 @@ def simulate(
         s_col[k] = out.s
         k_col[k] = out.k
         st_col[k] = out.solve_s
+        dh_col[k] = out.d_hat
         fallback[k] = out.fallback
         dk = d_list[k]
         if use_rk4:
@@ -150,7 +152,7 @@ def simulate(
     for c in ("u", "u_mpc", "u_smc", "s", "k"):
         traj[c] = cols[c][sl]
     traj["d"] = d[sl].copy()
-    if np.isfinite(traj["s"]).any():  # the SMC ran (alone, in the hybrid, or as the MPC's fallback)
+    if controller not in TIMED and np.isfinite(traj["s"]).any():  # the paper's SMC ran (alone, in the hybrid, or as the MPC's fallback)
         s_dot = sliding_derivative(X.T, traj["u"], traj["d"], reference.r[sl], reference.rd[sl],
                                    reference.rdd[sl], reference.rddd[sl], scenario.smc, scenario.model_plant,
                                    quantity, truth=p)
@@ -160,6 +162,7 @@ def simulate(
         traj["V_dot"] = np.full(n, np.nan)
     traj["fallback"] = fallback[sl]
     traj["solve_s"] = cols["solve_s"][sl]
+    traj["d_hat"] = cols["d_hat"][sl]
 
     metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, u_max,
                                k=traj["k"], fallback=traj["fallback"])
@@ -168,9 +171,12 @@ def simulate(
         t_step = first_sample_at(t_step, Ts) * Ts  # the sample the step acts at (the reference's and open-loop's rule)
         metrics["step"] = (step_metrics(traj["t"], traj[TRAJECTORY_COLUMN[quantity]], t_step, float(traj["r"][-1]))
                            if status == "ok" and n else {name: math.nan for name in STEP_METRIC_NAMES})
-    timing = {"loop_s": loop_s, "mpc_solve_us": solve_time_summary(traj["solve_s"]) if controller in USES_MPC else None}
-    if controller in USES_MPC:
-        timing["active_set_fallbacks"] = ctrl.core.active_set_fallbacks
+    timing = {"loop_s": loop_s,
+              "mpc_solve_us": solve_time_summary(traj["solve_s"]) if controller in USES_MPC | TIMED else None}
+    if controller in USES_MPC | TIMED:
+        timing["active_set_fallbacks"] = getattr(getattr(ctrl, "core", ctrl), "active_set_fallbacks", 0)
+    if hasattr(ctrl, "info"):  # a controller's design figures (the dsmc's quasi-sliding band)
+        timing["controller_info"] = ctrl.info()
     return SimResult(
         scenario_name=scenario.name,
         controller=controller,
@@ -184,6 +190,15 @@ def simulate(
         scenario_toml=dump_scenario(scenario),
         overrides=list(overrides or []),
     )
+
+
+def preview_samples(scenario: Scenario, controller: str) -> int:
+    """Reference samples past the end the controller reads: mpc.Np, or the nmpc's horizon."""
+    if controller == "nmpc":
+        from mpcsmc_cli.controllers.nmpc import horizon_samples
+
+        return max(scenario.mpc.Np, horizon_samples(scenario))
+    return scenario.mpc.Np
 
 
 def step_instant(scenario: Scenario, controller: str) -> float | None:

@@ -15,7 +15,7 @@ from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, l
 @handle_errors
 def simulate(
     scenario: str = typer.Argument("paper", help=SCENARIO_HELP),
-    controller: str = typer.Option("hybrid", "--controller", "-c", help="hybrid, mpc, smc, pid or open-loop."),
+    controller: str = typer.Option("hybrid", "--controller", "-c", help="hybrid, mpc, smc, pid, open-loop; beyond the paper: nmpc, dsmc."),
     set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
     seed: Optional[int] = typer.Option(None, "--seed", help="Disturbance noise seed (default: disturbance.seed)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Save trajectory.csv, metrics.json, scenario.toml, provenance."),
@@ -54,6 +54,8 @@ def simulate(
             "metrics": result.metrics,
             "timing": {"loop_s": result.timing["loop_s"], "mpc_solve_us": result.timing["mpc_solve_us"]},
         }
+        if "controller_info" in result.timing:
+            payload["controller_info"] = result.timing["controller_info"]
         sys.stdout.write(dumps_json(payload))
     else:
         from mpcsmc_cli.specs import evaluate_specs

@@ -12,7 +12,10 @@ j < Nc and the last move is held to Np. The cost is
 with |u| ≤ u_max. ``tracking = "output"``: W weights θ only, by Q[0]
 (x_ref = r). ``tracking = "state"``: W = diag(Q) and
 x_ref = [r, ṙ, i_ref] with i_ref = (J r̈ + b ṙ + f_nl(ṙ))/K, the current the
-model needs to follow r exactly when d = 0. The MPC does not know d.
+model needs to follow r exactly when d = 0. The MPC does not know d, unless
+``mpc.observer = "on"``: then the [observer]'s current estimate d̂_k is added
+to the affine term (Ts d̂_k/J in the speed row) and held over the horizon (the
+cost's i_ref stays the d = 0 current); off by default, as the paper.
 
 Speed mode (``reference.quantity = "speed"``, :mod:`mpcsmc_cli.tracking`):
 output tracking weights ω alone by Q[1] (x_ref = r); state tracking weights
@@ -47,10 +50,10 @@ import math
 import time
 
 import numpy as np
-from scipy.linalg.lapack import dposv as _dposv
 
 from mpcsmc_cli import tracking
 from mpcsmc_cli.controllers.base import StepOutput, saturate
+from mpcsmc_cli.controllers.qp import _primal_active_set, solve_box_qp  # noqa: F401 (its home is qp.py)
 from mpcsmc_cli.plant import euler_discretize, friction, input_matrix, linearize
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import MPCParams, PlantParams, Scenario
@@ -214,10 +217,12 @@ class FastCondensedQP:
         """√(2w)-scaled targets of the weighted rows, shape (len(rows), n), for :meth:`build`."""
         return np.ascontiguousarray((targets * self.scale)[:, self.rows].T)
 
-    def build(self, x0, scaled_xref) -> tuple[np.ndarray, np.ndarray]:
+    def build(self, x0, scaled_xref, c1_extra: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(H, g) at the measured state x0 = (θ, ω, i).
 
         scaled_xref : array (len(rows), Np), the columns k+1..k+Np of :meth:`scaled_targets`.
+        c1_extra : float
+            Added to the affine term of the speed row (Ts d̂/J: a disturbance estimate held over Np).
         """
         p, Ts, Np = self.p, self.Ts, self.Np
         theta0, omega0, i0 = x0
@@ -229,6 +234,8 @@ class FastCondensedQP:
         else:
             m00 = 1.0 - Ts * p.b / p.J
             c1 = 0.0
+        if c1_extra:
+            c1 = c1 + c1_extra
         m01, m10, m11 = self.m01, self.m10, self.m11
         tr = m00 + m11
         det = m00 * m11 - m01 * m10
@@ -260,106 +267,6 @@ class FastCondensedQP:
         H = G.T @ G
         H += self.R2
         return H, G.T @ err
-
-
-def solve_box_qp(H: np.ndarray, g: np.ndarray, bound: float, max_iter: int = 8,
-                 warm: np.ndarray | None = None) -> tuple[np.ndarray | None, int, np.ndarray | None]:
-    """Exact minimiser of ½ xᵀ H x + gᵀ x subject to |x_j| ≤ bound (H positive definite).
-
-    1. Without a warm start: the unconstrained minimiser, returned when it lies
-       in the box (it then satisfies the KKT conditions exactly).
-    2. The primal-dual active-set method (Hintermüller, Ito & Kunisch, SIAM J.
-       Optim. 13(3):865-888, 2002) from the warm start (e.g. the previous
-       sample's active bounds, shifted) or from the bounds the unconstrained
-       minimiser violates. It stops when the predicted active set repeats,
-       which is exactly the KKT conditions: the free variables solve
-       H_FF x_F = −g_F − H_FA x_A and lie in the box, and the multipliers
-       λ = −(H x + g) of the active bounds have the right sign (λ ≥ 0 at +bound,
-       ≤ 0 at −bound).
-    3. If it does not repeat within ``max_iter`` (it can cycle when H is not an
-       M-matrix), the primal active-set method (:func:`_primal_active_set`)
-       from the last iterate clipped to the box, which terminates for strictly
-       convex QPs.
-
-    Returns
-    -------
-    x : ndarray or None
-        None only if every method failed (a singular H).
-    iterations : int
-        Active-set iterations (0: the unconstrained minimiser was optimal).
-    state : ndarray or None
-        +1 / −1 where x is at ±bound, 0 where it is free (a warm start for the next solve).
-    """
-    if warm is None:
-        _, x, info = _dposv(H, -g)
-        if info != 0:
-            return None, 0, None
-        state = (x > bound).astype(float) - (x < -bound)
-        if not state.any():
-            return x, 0, state
-    else:
-        state = warm
-    n = len(g)
-    for it in range(1, max_iter + 1):
-        free = state == 0.0
-        nfree = np.count_nonzero(free)  # (cheaper than .any()/.all() on tiny arrays)
-        x = state * bound
-        if nfree == n:
-            _, x, info = _dposv(H, -g)
-            if info != 0:
-                return None, it, None
-        elif nfree:
-            Hf = H[free]
-            _, xf, info = _dposv(Hf[:, free], -g[free] - Hf @ x)
-            if info != 0:
-                return None, it, None
-            x[free] = xf
-        y = x - (H @ x + g)  # x + λ, with λ = −(H x + g) on the active bounds
-        y[free] = x[free]  # λ = 0 on the free variables
-        new_state = (y > bound) * 1.0 - (y < -bound)
-        if new_state.tobytes() == state.tobytes():
-            return x, it, state
-        state = new_state
-    return _primal_active_set(H, g, bound, np.clip(x, -bound, bound))
-
-
-def _primal_active_set(H: np.ndarray, g: np.ndarray, bound: float, x: np.ndarray, max_iter: int = 200):
-    """Primal active-set method for the box QP from a feasible x (Nocedal & Wright, Alg. 16.3).
-
-    Finite for a strictly convex QP: every step either reaches the minimiser on
-    the current working set or adds a blocking bound; a bound whose multiplier
-    has the wrong sign is dropped only at such a minimiser.
-    """
-    state = np.where(x >= bound, 1.0, np.where(x <= -bound, -1.0, 0.0))
-    for it in range(1, max_iter + 1):
-        free = state == 0.0
-        target = x.copy()
-        if free.any():
-            Hf = H[free]
-            fixed = ~free
-            _, xf, info = _dposv(Hf[:, free], -g[free] - Hf[:, fixed] @ x[fixed])
-            if info != 0:
-                return None, it, None
-            target[free] = xf
-        p = target - x
-        if np.abs(p).max() <= 1e-13 * max(1.0, bound):
-            lam = -(H @ x + g) * state  # ≥ 0 where the bound is rightly active
-            lam[free] = np.inf
-            j = int(np.argmin(lam))
-            if lam[j] >= -1e-12 * max(1.0, float(np.abs(g).max())):
-                return x, it, state
-            state[j] = 0.0
-            continue
-        alpha, block = 1.0, -1
-        for i in np.flatnonzero(free & (p != 0)):
-            lim = (bound - x[i]) / p[i] if p[i] > 0 else (-bound - x[i]) / p[i]
-            if lim < alpha:
-                alpha, block = lim, i
-        x = x + alpha * p
-        if block >= 0:
-            x[block] = bound if p[block] > 0 else -bound
-            state[block] = 1.0 if p[block] > 0 else -1.0
-    return None, max_iter, None
 
 
 CLARABEL_TIGHT = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10}
@@ -441,6 +348,19 @@ class MPCCore:
         self.solves = 0
         self.fallbacks = 0
         self.active_set_fallbacks = 0
+        from mpcsmc_cli.controllers.observer import make_observer
+
+        self.observer = make_observer(scenario, m.observer == "on")
+        self.d_hat = float("nan")  # the estimate used at this sample (NaN without an observer)
+        self._c1_extra = 0.0
+
+    def observe(self, t: float, x, u_prev: float | None) -> None:
+        """Update the disturbance observer (when on) with the measured x and the last applied u."""
+        if self.observer is None:
+            return
+        self.observer.update(t, x, u_prev)
+        self.d_hat = self.observer.estimate(t)
+        self._c1_extra = self.Ts * self.d_hat / self.p.J
 
     def cvxpy_problem(self) -> CvxpyMPC:
         if self._cvx is None:
@@ -452,15 +372,23 @@ class MPCCore:
             return prediction_model(x, self.p, self.m, self.Ts)
         return self._Ad_const, self.Bd, self._c_const
 
+    def _with_d(self, c: np.ndarray) -> np.ndarray:
+        """The affine term with the held disturbance estimate in the speed row (c itself without one)."""
+        if not self._c1_extra:
+            return c
+        c = np.array(c, dtype=float)
+        c[1] += self._c1_extra
+        return c
+
     def solve_moves(self, k: int, x) -> np.ndarray | None:
         """The optimal moves U at sample k (None if the solve failed)."""
         xref = self.targets[k + 1 : k + 1 + self.m.Np]
         if self.m.solver == "cvxpy":
             x0 = np.array(x, dtype=float)
             Ad, Bd, c = self.model(x0)
-            U, _status = self._cvx.solve(Ad, c, x0, xref)
+            U, _status = self._cvx.solve(Ad, self._with_d(c), x0, xref)
             return U
-        H, g = self.qp.build(x, self.scaled_targets[:, k + 1 : k + 1 + self.m.Np])
+        H, g = self.qp.build(x, self.scaled_targets[:, k + 1 : k + 1 + self.m.Np], self._c1_extra)
         # warm start: the previous sample's active bounds, shifted by one move
         U, _, state = solve_box_qp(H, g, self.u_max, warm=self._warm)
         if U is None:
@@ -468,7 +396,7 @@ class MPCCore:
             self._warm = None
             x0 = np.array(x, dtype=float)
             Ad, Bd, c = self.model(x0)
-            U, _status = self.cvxpy_problem().solve(Ad, c, x0, xref)
+            U, _status = self.cvxpy_problem().solve(Ad, self._with_d(c), x0, xref)
             return U
         if np.count_nonzero(state):
             warm = np.empty_like(state)
@@ -509,10 +437,19 @@ class MPCController:
         self.u_max = scenario.actuator.u_max
         self.backup = AdaptiveSMC()  # applied only when the MPC has no plan left
         self.backup.reset(scenario, reference)
+        self._u_prev: float | None = None
 
     def step(self, k: int, t: float, x) -> StepOutput:
-        u_mpc, fallback, elapsed = self.core.step(k, x)
+        core = self.core
+        if core.observer is not None:
+            core.observe(t, x, self._u_prev)
+        u_mpc, fallback, elapsed = core.step(k, x)
         if u_mpc is None:
             u_smc, s, gain = self.backup.control(k, x)
-            return StepOutput(u=saturate(u_smc, self.u_max), u_smc=u_smc, s=s, k=gain, fallback=True, solve_s=elapsed)
-        return StepOutput(u=saturate(u_mpc, self.u_max), u_mpc=u_mpc, fallback=fallback, solve_s=elapsed)
+            out = StepOutput(u=saturate(u_smc, self.u_max), u_smc=u_smc, s=s, k=gain, fallback=True,
+                             solve_s=elapsed, d_hat=core.d_hat)
+        else:
+            out = StepOutput(u=saturate(u_mpc, self.u_max), u_mpc=u_mpc, fallback=fallback, solve_s=elapsed,
+                             d_hat=core.d_hat)
+        self._u_prev = out.u
+        return out
