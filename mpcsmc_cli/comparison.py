@@ -289,7 +289,11 @@ def paired_difference_ci95(values: Sequence[float], base_values: Sequence[float]
 def _worker_init() -> None:
     # Ctrl-C reaches the whole process group; the parent alone handles it and
     # stops the pool, so workers do not die mid-pickle with tracebacks.
+    # SIGTERM and SIGHUP end a worker at once (the parent stops its workers with SIGTERM).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_DFL)
 
 
 def _preload(controllers: Sequence[str]) -> None:
@@ -389,14 +393,16 @@ def run_all(
                     if progress is not None:
                         progress(done, total)
         except BaseException:
-            # Ctrl-C (or a failed run): cancel what has not started ourselves -
-            # shutdown(cancel_futures=True) alone races with the executor being
-            # garbage-collected, and then the manager thread runs every queued
-            # task before the interpreter can exit - and wait for the few
-            # runs already handed to the workers (they ignore SIGINT).
-            for fut in futures:
-                fut.cancel()
-            executor.shutdown(wait=True, cancel_futures=True)
+            # Ctrl-C (or a failed run): stop the workers, do not wait for them. A graceful
+            # shutdown hung: a worker blocked writing its result to a pipe that the pool's
+            # thread no longer read (the interrupt can land while that thread waits on a
+            # lock the main thread held), and queued runs were worked off before exit.
+            # The futures are not cancelled first: the pool marks them broken itself, and
+            # cancelling them races with that (InvalidStateError in the pool's thread).
+            from mpcsmc_cli.signals import stop_child_processes
+
+            stop_child_processes()
+            executor.shutdown(wait=False)
             raise
         executor.shutdown(wait=True)
 
@@ -862,8 +868,9 @@ def save_comparison(
     dest: Path,
     analysis: Mapping[str, Any] | None = None,
     argv: list[str] | None = None,
+    force: bool = False,
 ) -> Path:
-    """Write a comparison folder atomically (layout in the module docstring).
+    """Write a comparison folder atomically (layout in the module docstring; an output of kind ``compare``).
 
     Parameters
     ----------
@@ -875,6 +882,8 @@ def save_comparison(
         The folder; replaced as a whole, never left half-written (also on Ctrl-C).
     analysis : dict, optional
         An ``analyze`` dict, saved as ``analysis.json``.
+    force : bool
+        Replace a non-empty folder that is not an earlier ``compare`` output (``--force``).
     """
     if results is None:
         results = getattr(payload, "results", None)
@@ -890,7 +899,7 @@ def save_comparison(
     dest = Path(dest)
     if dest.exists() and not dest.is_dir():
         raise InputError("--out", None, str(dest), "exists and is not a folder")
-    with atomic_folder(dest) as tmp:
+    with atomic_folder(dest, "compare", force) as tmp:
         (tmp / "comparison.json").write_text(dumps_json(dict(payload)), encoding="utf-8")
         (tmp / "scenario.toml").write_text(first.scenario_toml, encoding="utf-8")
         if analysis is not None:

@@ -12,7 +12,10 @@ A saved run is a folder holding
 ``scenario.toml``    the fully resolved scenario.
 ``provenance.json``  package versions, seed, command line, time.
 
-Folders are written atomically: into a temporary sibling, then renamed.
+Folders are written atomically: into a temporary sibling, then renamed. Each
+holds a hidden marker ``.mpcsmc.json`` ({"kind": the command, "version"}); an
+existing folder is replaced only when it carries the marker of the same kind
+(or with ``--force``); see :func:`check_output_destination`.
 """
 
 from __future__ import annotations
@@ -122,73 +125,183 @@ def provenance(seed: int, argv: list[str] | None = None) -> dict[str, Any]:
     }
 
 
-#: Files by which an existing folder is recognised as an earlier mpcsmc output
-#: (a run, a comparison or a report) that ``atomic_folder`` may replace.
-OUTPUT_MARKERS = ("metrics.json", "provenance.json", "comparison.json", "report.html", "index.html")
+#: The hidden file by which mpcsmc recognises a folder it wrote itself, and which command wrote it.
+MARKER_FILE = ".mpcsmc.json"
 
 
-def check_output_destination(dest: Path) -> None:
-    """Raise :class:`InputError` unless ``dest`` may be (re)written as an output folder.
+def read_marker(folder: Path) -> dict[str, Any] | None:
+    """The marker of an mpcsmc output folder (``{"kind": ..., "version": ...}``), or None."""
+    try:
+        data = json.loads((Path(folder) / MARKER_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and isinstance(data.get("kind"), str) else None
 
-    Allowed: a path that does not exist, an empty folder, or a folder holding
-    one of :data:`OUTPUT_MARKERS` (an earlier output). Refused: an existing
-    file, or a non-empty folder mpcsmc did not write (``--out ~`` must not
-    delete a home folder).
+
+def check_output_destination(dest: Path, kind: str | None = None, force: bool = False) -> None:
+    """Raise :class:`InputError` unless ``dest`` may be (re)written as an output folder of ``kind``.
+
+    Allowed: a path that does not exist, an empty folder, or a folder that an
+    earlier mpcsmc command of the same kind wrote (it holds :data:`MARKER_FILE`
+    with that kind; ordinary file names such as ``metrics.json`` do not count).
+    Any other non-empty folder (a user's, or an mpcsmc output of another kind)
+    is refused unless ``force``. A file, the current folder or one of its
+    parents are refused always.
+
+    Parameters
+    ----------
+    dest : path
+    kind : str, optional
+        The command writing the folder (``simulate``, ``compare``, ``report``,
+        ``robust``, ``tune``...); None stands for ``output``.
+    force : bool
+        Replace a non-empty folder that is not an output of this kind (``--force``).
     """
     dest = Path(dest)
+    kind = kind or "output"
     if dest.name in ("", ".", "..") or Path.cwd().resolve().is_relative_to(dest.resolve()):
         # '.', '..', '/' or a folder holding the current one: it cannot be renamed into place
         raise InputError(str(dest), None, None, "is the current folder or one of its parents; choose a new folder")
+    _check_writable_parent(dest)
     if not dest.exists() and not dest.is_symlink():
         return
-    if not dest.is_dir():
+    if dest.is_symlink() or not dest.is_dir():
         raise InputError(str(dest), None, None, "exists and is not a folder; refusing to replace it")
     try:
         empty = not any(dest.iterdir())
     except OSError as exc:
         raise InputError(str(dest), None, None, f"cannot read the existing output folder: {exc}") from None
-    if not empty and not any((dest / m).is_file() for m in OUTPUT_MARKERS):
-        raise InputError(str(dest), None, None,
-                         "is a non-empty folder that is not an mpcsmc output; refusing to replace it")
+    if empty or force:
+        return
+    marker = read_marker(dest)
+    if marker is None:
+        raise InputError(str(dest), None, None, "is a non-empty folder that mpcsmc did not write; refusing to "
+                         "replace it (choose a new folder, or --force to replace it)")
+    if marker["kind"] != kind:
+        raise InputError(str(dest), None, None, f"holds the output of mpcsmc {marker['kind']}, not of {kind}; "
+                         "refusing to replace it (choose a new folder, or --force to replace it)")
+
+
+def _check_writable_parent(dest: Path) -> None:
+    """Refuse, before any work, an output whose folder cannot be created (a read-only place)."""
+    p = (Path.cwd() / dest).parent
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    if not p.is_dir():
+        raise InputError(str(dest), None, None, f"cannot create the output folder: {p} is not a folder")
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise InputError(str(dest), None, None, f"cannot create the output folder: {p} is not writable")
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _make_parents(parent: Path) -> list[Path]:
+    """Create ``parent`` and its missing ancestors; return those created (outermost first)."""
+    missing = []
+    p = parent
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    created = []
+    try:
+        for p in reversed(missing):
+            p.mkdir()
+            created.append(p)
+    except FileExistsError:
+        pass
+    except BaseException:
+        _remove_empty(created)
+        raise
+    return created
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for p in reversed(folders):
+        try:
+            p.rmdir()  # only if still empty: another writer may have put something there
+        except OSError:
+            break
 
 
 @contextlib.contextmanager
-def atomic_folder(dest: Path) -> Iterator[Path]:
+def _locked(folder: Path) -> Iterator[None]:
+    """An exclusive advisory lock on a folder (flock on its descriptor: no lock file is left behind)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX
+        yield
+        return
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+@contextlib.contextmanager
+def atomic_folder(dest: Path, kind: str | None = None, force: bool = False) -> Iterator[Path]:
     """Yield a temporary folder next to ``dest``; on success rename it to ``dest``.
 
-    On any exception (including KeyboardInterrupt) the temporary folder is
-    removed and ``dest`` is left as it was. An existing ``dest`` is replaced
-    only if :func:`check_output_destination` allows it (else InputError, before
-    anything is written); a parent that cannot be created is an InputError too.
+    The folder is marked as an mpcsmc output of ``kind`` (:data:`MARKER_FILE`),
+    and gets the permissions the umask gives a new folder. An existing
+    ``dest`` is replaced only if :func:`check_output_destination` allows it
+    (checked before anything is written, and again when it is replaced).
+
+    On any exception, and on SIGINT, SIGTERM or SIGHUP (:mod:`mpcsmc_cli.signals`),
+    the temporary folder and any parent folders created for it are removed and
+    ``dest`` is left as it was. The replacement itself runs with the folder's
+    parent locked and signals held back, so concurrent writers of the same
+    folder and a signal at any moment leave either the old or the new output,
+    never a ``.DIR.tmp-*`` or ``.DIR.old-*`` sibling.
     """
+    from mpcsmc_cli import __version__
+    from mpcsmc_cli.signals import deferred, raise_if_interrupted
+
     dest = Path(dest)
-    check_output_destination(dest)
+    kind = kind or "output"
+    check_output_destination(dest, kind, force)
     parent = dest.parent if str(dest.parent) else Path(".")
+    created: list[Path] = []
+    tmp: Path | None = None
     try:
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.tmp-", dir=parent))
-    except OSError as exc:
-        raise InputError(str(dest), None, None, f"cannot create the output folder: {exc}") from None
+        with deferred():
+            created = _make_parents(parent)
+            tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.tmp-", dir=parent))
+    except BaseException as exc:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+        _remove_empty(created)
+        if isinstance(exc, OSError):
+            raise InputError(str(dest), None, None, f"cannot create the output folder: {exc}") from None
+        raise
     try:
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it 0700
+        (tmp / MARKER_FILE).write_text(json.dumps({"kind": kind, "version": __version__}) + "\n", encoding="utf-8")
         yield tmp
-        if dest.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old-", dir=parent))
-            try:
-                os.replace(dest, old / dest.name)
-            except BaseException:
-                shutil.rmtree(old, ignore_errors=True)  # dest untouched; leave no .old- sibling
-                raise
-            try:
+        with deferred(), _locked(parent):
+            raise_if_interrupted()  # a signal whose KeyboardInterrupt was swallowed somewhere
+            check_output_destination(dest, kind, force)  # a concurrent writer may have put another kind there
+            if dest.exists():
+                old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old-", dir=parent))
+                try:
+                    os.replace(dest, old / dest.name)
+                    try:
+                        os.replace(tmp, dest)
+                    except BaseException:
+                        os.replace(old / dest.name, dest)  # put the earlier output back
+                        raise
+                finally:
+                    shutil.rmtree(old, ignore_errors=True)
+            else:
                 os.replace(tmp, dest)
-            except BaseException:
-                os.replace(old / dest.name, dest)  # put the earlier output back
-                shutil.rmtree(old, ignore_errors=True)
-                raise
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, dest)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        _remove_empty(created)
         raise
 
 
@@ -202,9 +315,9 @@ def write_result_files(result: SimResult, folder: Path, argv: list[str] | None =
     (folder / "provenance.json").write_text(dumps_json(provenance(result.seed, argv)), encoding="utf-8")
 
 
-def save_result(result: SimResult, dest: Path, argv: list[str] | None = None) -> Path:
-    """Save a run to ``dest`` atomically; returns ``dest``."""
-    with atomic_folder(Path(dest)) as tmp:
+def save_result(result: SimResult, dest: Path, argv: list[str] | None = None, force: bool = False) -> Path:
+    """Save a run to ``dest`` atomically (an output folder of kind ``simulate``); returns ``dest``."""
+    with atomic_folder(Path(dest), "simulate", force) as tmp:
         write_result_files(result, tmp, argv)
     return Path(dest)
 

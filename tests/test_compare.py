@@ -430,11 +430,18 @@ def test_ctrl_c_during_parallel_runs_leaves_nothing(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "mpcsmc_cli", "compare", "paper", "--seeds", "300",
                              "--jobs", "2", "--no-bound", "--out", str(out)],
                             start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(2.0)  # well inside the ~60 s the 1500 runs would take
-    os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
-    # prompt: the queued runs are cancelled, not worked off (that took 20-60 s before
-    # the futures were cancelled explicitly)
-    _, err = proc.communicate(timeout=20)
+    try:
+        time.sleep(2.0)  # well inside the ~60 s the 1500 runs would take
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
+        # prompt: the queued runs are cancelled, not worked off (that took 20-60 s before
+        # the futures were cancelled explicitly)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        try:  # never leave the command or its workers running, whatever the outcome
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait()
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []

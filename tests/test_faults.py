@@ -208,7 +208,7 @@ def test_interrupted_replacement_keeps_the_earlier_output(tmp_path):
     save_result(res, tmp_path / "run")
     before = (tmp_path / "run" / "trajectory.csv").read_bytes()
     with pytest.raises(KeyboardInterrupt):
-        with atomic_folder(tmp_path / "run") as tmp:
+        with atomic_folder(tmp_path / "run", "simulate") as tmp:
             (tmp / "trajectory.csv").write_text("partial")
             raise KeyboardInterrupt
     assert (tmp_path / "run" / "trajectory.csv").read_bytes() == before

@@ -8,6 +8,7 @@ Each command lives in its own module of this package. Heavy libraries
 from __future__ import annotations
 
 import sys
+from typing import NoReturn
 
 import typer
 
@@ -38,39 +39,36 @@ def _click_exception_types() -> tuple[tuple[type, ...], tuple[type, ...]]:
     return tuple(usage), tuple(aborts)
 
 
-_MAIN_PID: int | None = None
+def _interrupted() -> NoReturn:
+    """Exit after SIGINT/SIGTERM/SIGHUP: one line, 130 (129 for SIGHUP), no worker left running.
 
-
-def _interrupt_once(signum, frame) -> None:
-    """SIGINT or SIGTERM in the CLI process: raise KeyboardInterrupt once, ignore the rest.
-
-    The first signal stops the command as Ctrl-C does (temporary output removed,
-    exit code 130). Later ones are ignored so that this cleanup completes: a
-    second Ctrl-C, or ``timeout`` (which signals the child and then its whole
-    group), used to interrupt a parallel ``compare`` while it shut its worker
-    pool down and left it hanging at exit. Forked workers inherit the handler
-    and ignore the signal; the parent cancels the queued runs and waits for the
-    running ones.
+    The temporary output is already removed (``atomic_folder``). ``os._exit``
+    skips the interpreter's exit handlers: ``concurrent.futures`` joins its
+    pool threads there, and an interrupt that landed while one of them held a
+    lock would hang the process at exit.
     """
     import os
-    import signal
 
-    if os.getpid() != _MAIN_PID:
-        return
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    raise KeyboardInterrupt
+    from mpcsmc_cli import signals
+
+    print("mpcsmc: interrupted; no output written", file=sys.stderr)
+    signals.stop_child_processes()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(signals.exit_code())
 
 
 def main() -> None:
     """Console entry point: one-line errors with exit code 2, no tracebacks for bad input.
 
-    SIGTERM (``timeout``, a CI runner stopping a job) is handled like Ctrl-C, so the
-    temporary output folder is removed instead of being left behind; see
-    :func:`_interrupt_once`.
+    SIGTERM (``timeout``, a CI runner stopping a job) and SIGHUP (a closed terminal)
+    are handled like Ctrl-C, so the temporary output folder is removed instead of
+    being left behind; see :mod:`mpcsmc_cli.signals`.
     """
     import os
-    import signal
 
     for stream in (sys.stdout, sys.stderr):
         # a scenario name the terminal's encoding cannot show ('motör' under LC_ALL=C) must
@@ -79,21 +77,26 @@ def main() -> None:
             stream.reconfigure(errors="backslashreplace")
         except (AttributeError, ValueError):
             pass
-    global _MAIN_PID
-    _MAIN_PID = os.getpid()
-    signal.signal(signal.SIGINT, _interrupt_once)
-    signal.signal(signal.SIGTERM, _interrupt_once)
+    from mpcsmc_cli import signals
+
+    signals.install()
     usage_errors, aborts = _click_exception_types()
     try:
         code = app(standalone_mode=False)
     except usage_errors as exc:
         fail(exc.format_message() if hasattr(exc, "format_message") else str(exc))
-    except aborts:
-        print("mpcsmc: interrupted; no output written", file=sys.stderr)
-        sys.exit(130)
-    except KeyboardInterrupt:
-        print("mpcsmc: interrupted; no output written", file=sys.stderr)
-        sys.exit(130)
+    except (KeyboardInterrupt, *aborts):
+        _interrupted()
+    except Exception as exc:  # noqa: BLE001 - last resort: a bug must not print a traceback at a user
+        if signals.pending() is not None:
+            _interrupted()  # e.g. the pool broke because the signal stopped its workers first
+        if os.environ.get("MPCSMC_DEBUG"):
+            raise
+        detail = " ".join(str(exc).split())[:300]
+        fail(f"internal error ({exc.__class__.__name__}: {detail}); this is a bug in mpcsmc, please report it "
+             "with the command line (MPCSMC_DEBUG=1 shows the traceback)", code=1)
+    if signals.pending() is not None:
+        _interrupted()  # a signal whose KeyboardInterrupt a library swallowed: still an interrupt
     sys.exit(code if isinstance(code, int) else 0)
 
 

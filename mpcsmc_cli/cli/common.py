@@ -41,9 +41,6 @@ def handle_errors(fn: Callable) -> Callable:
         except InputError as exc:
             print(f"mpcsmc: error: {exc.one_line()}", file=sys.stderr)
             raise typer.Exit(2) from None
-        except KeyboardInterrupt:
-            print("mpcsmc: interrupted; no output written", file=sys.stderr)
-            raise typer.Exit(130) from None
         except OSError as exc:
             # the environment, not the input: a full disk, an unwritable --out or stdout (exit 1)
             where = exc.filename if exc.filename is not None else "output"

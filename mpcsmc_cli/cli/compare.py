@@ -37,6 +37,8 @@ def compare(
     no_bound: bool = typer.Option(False, "--no-bound", help="Skip the preview-optimal bound (no bound ratios)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     out: Optional[Path] = typer.Option(None, "--out", help="Save the comparison and every run to this folder."),
+    force: bool = typer.Option(False, "--force", help="Replace --out even if it is a non-empty folder that is "
+                               "not an earlier output of this command."),
 ) -> None:
     """Compare controllers over seeds: mean, 95 % CI, change vs baseline, winners, the paper's table."""
     from mpcsmc_cli.comparison import (
@@ -50,7 +52,7 @@ def compare(
     if out is not None:
         from mpcsmc_cli.results import check_output_destination
 
-        check_output_destination(out)  # refuse a bad --out before the runs, not after them
+        check_output_destination(out, "compare", force)  # refuse a bad --out before the runs, not after them
 
     label = f"{sc.name}: {len(names)} controllers x {len(seed_values)} seeds"
     with progress_bar(label) as bar:
@@ -61,7 +63,7 @@ def compare(
             with_bound=not no_bound,
         )
     if out is not None:
-        save_comparison(payload, payload.results, out, argv=sys.argv)
+        save_comparison(payload, payload.results, out, argv=sys.argv, force=force)
     if as_json:
         from mpcsmc_cli.results import dumps_json
 

@@ -41,6 +41,8 @@ def report(
     jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="Worker processes (default: the number of cores)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Report folder (default reports/<scenario>-<timestamp>/)."),
     pdf: bool = typer.Option(True, "--pdf/--no-pdf", help="Also print the report to report.pdf."),
+    force: bool = typer.Option(False, "--force", help="Replace --out even if it is a non-empty folder that is "
+                               "not an earlier output of this command."),
 ) -> None:
     """Write the design-review report (report.html, report.pdf, figures/, data/) from a scenario or saved results."""
     from mpcsmc_cli.errors import InputError
@@ -67,7 +69,7 @@ def report(
         sc = load(scenario or "paper", set_)
         name = sc.name
     dest = out if out is not None else default_report_dir(name)
-    check_report_dest(dest, from_)
+    check_report_dest(dest, from_, force)
 
     with progress_bar(f"report {name}") as bar:
         tasks: dict[str, int] = {}
@@ -80,13 +82,13 @@ def report(
         if from_ is not None:
             from mpcsmc_cli.report.build import report_from_folder
 
-            rendered = report_from_folder(from_, dest, pdf=pdf, progress=progress, command=sys.argv)
+            rendered = report_from_folder(from_, dest, pdf=pdf, progress=progress, command=sys.argv, force=force)
         else:
             from mpcsmc_cli.report.build import report_from_scenario
 
             rendered = report_from_scenario(sc, controllers=names, baseline=baseline, seeds=n_seeds,
                                             overrides=list(set_ or []), dest=dest, pdf=pdf, progress=progress,
-                                            command=sys.argv, jobs=n_jobs)
+                                            command=sys.argv, jobs=n_jobs, force=force)
     print(f"report: {rendered.html}")
     if rendered.pdf is not None:
         print(f"pdf:    {rendered.pdf}")

@@ -20,6 +20,8 @@ def simulate(
     seed: Optional[int] = typer.Option(None, "--seed", help="Disturbance noise seed (default: disturbance.seed)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Save trajectory.csv, metrics.json, scenario.toml, provenance."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    force: bool = typer.Option(False, "--force", help="Replace --out even if it is a non-empty folder that is "
+                               "not an earlier output of this command."),
 ) -> None:
     """Run a scenario with one controller and print its metrics."""
     if seed is not None and seed < 0:
@@ -33,7 +35,7 @@ def simulate(
     from mpcsmc_cli.results import check_output_destination, dumps_json, save_result
 
     if out is not None:
-        check_output_destination(out)  # refuse a bad --out before the run, not after it
+        check_output_destination(out, "simulate", force)  # refuse a bad --out before the run, not after it
     from mpcsmc_cli.simulation import simulate as run
 
     with progress_bar(f"{sc.name} / {controller}", enabled=sc.n_steps >= 20000) as bar:
@@ -41,7 +43,7 @@ def simulate(
         result = run(sc, controller, seed=seed, overrides=list(set_ or []),
                      progress=lambda k, n: bar.update(task, completed=k))
     if out is not None:
-        save_result(result, out, argv=sys.argv)
+        save_result(result, out, argv=sys.argv, force=force)
     if as_json:
         payload = {
             "scenario": result.scenario_name,

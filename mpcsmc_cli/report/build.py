@@ -87,31 +87,22 @@ def check_saved_baseline(folder: Path, baseline: str) -> None:
                          "when simulating (drop it, or use the saved one)")
 
 
-def check_report_dest(dest: Path, source: Path | None = None) -> None:
+def check_report_dest(dest: Path, source: Path | None = None, force: bool = False) -> None:
     """Refuse a destination that is a file, or a non-empty folder that is not an earlier report.
 
     A report folder is replaced as a whole, so it must not be, say, the
-    current folder or a folder of other results.
+    current folder or a folder of other results: only a folder an earlier
+    ``mpcsmc report`` wrote (its marker, see
+    :func:`mpcsmc_cli.results.check_output_destination`) is replaced, unless ``force``.
     """
+    from mpcsmc_cli.results import check_output_destination
+
     dest = Path(dest)
-    if dest.exists() and not dest.is_dir():
-        raise InputError("--out", None, str(dest), "exists and is not a folder")
-    if dest.is_dir() and any(dest.iterdir()) and not (dest / "report.html").is_file():
-        raise InputError("--out", None, str(dest), "exists, is not empty and is not a report folder; "
-                         "it would be replaced as a whole; choose a new folder")
     if source is not None:
         s, d = Path(source).resolve(), dest.resolve()
         if s == d or s in d.parents or d in s.parents:
             raise InputError("--out", None, str(dest), "must not be the --from folder, inside it, or contain it")
-
-
-def _open_permissions(folder: Path) -> None:
-    """The temporary folder is private (mkdtemp); a finished report is readable like any folder."""
-    import os
-
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(folder, 0o777 & ~mask)
+    check_output_destination(dest, "report", force)
 
 
 def _moved(rendered: RenderedReport, tmp: Path, dest: Path) -> RenderedReport:
@@ -123,7 +114,7 @@ def _moved(rendered: RenderedReport, tmp: Path, dest: Path) -> RenderedReport:
 
 
 def report_from_folder(source: Path, dest: Path, *, pdf: bool = True, progress: Progress | None = None,
-                       command: list[str] | None = None) -> RenderedReport:
+                       command: list[str] | None = None, force: bool = False) -> RenderedReport:
     """Render a saved ``compare --out`` / ``simulate --out`` folder into the report folder ``dest``.
 
     The saved data are copied to ``dest/data/`` so the report folder holds the
@@ -133,12 +124,11 @@ def report_from_folder(source: Path, dest: Path, *, pdf: bool = True, progress: 
     if not source.is_dir():
         raise InputError("--from", "DIR", str(source), "no such results folder")
     dest = Path(dest)
-    check_report_dest(dest, source)
+    check_report_dest(dest, source, force)
     # read (and check) the folder the user named, so an error names its files, not the copy's
     data = load_report_data(source)
-    with atomic_folder(dest) as tmp:
-        _open_permissions(tmp)
-        shutil.copytree(source, tmp / "data", ignore=shutil.ignore_patterns(".*.tmp-*"))
+    with atomic_folder(dest, "report", force) as tmp:
+        shutil.copytree(source, tmp / "data", ignore=shutil.ignore_patterns(".*.tmp-*", ".*.old-*"))
         rendered = render_loaded(data, tmp, pdf=pdf, progress=progress, command=command,
                                  source_label=f"data/ (a copy of {source})")
     return _moved(rendered, tmp, dest)
@@ -167,7 +157,7 @@ def _analyze(scenario) -> tuple[dict | None, str]:
 def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str, seeds: int,
                          overrides: Sequence[str] = (), dest: Path, pdf: bool = True,
                          progress: Progress | None = None, command: list[str] | None = None,
-                         jobs: int | None = None) -> RenderedReport:
+                         jobs: int | None = None, force: bool = False) -> RenderedReport:
     """Run the comparison and the analysis, save them to ``dest/data/``, render from there.
 
     Parameters
@@ -194,9 +184,8 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         raise InputError("--seeds", "seeds", seeds, "must be >= 1")
     from mpcsmc_cli.comparison import run_comparison, save_comparison
 
-    check_report_dest(Path(dest))
-    with atomic_folder(Path(dest)) as tmp:
-        _open_permissions(tmp)
+    check_report_dest(Path(dest), force=force)
+    with atomic_folder(Path(dest), "report", force) as tmp:
         data_dir = tmp / "data"
         if progress is not None:
             progress("analyze", 0, 1)
