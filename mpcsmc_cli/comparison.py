@@ -115,6 +115,12 @@ ProgressFn = Callable[[int, int], None]
 # ---------------------------------------------------------------------------
 
 
+#: Most seeds one comparison runs (each seed is one run per controller).
+MAX_SEEDS = 10_000
+#: Largest seed (as the scenario's disturbance.seed: a 64-bit signed integer).
+MAX_SEED = 2**63 - 1
+
+
 def parse_name_list(text: str, option: str = "--controllers") -> list[str]:
     """Split ``"hybrid, pid"`` into names (empty items are an :class:`InputError`)."""
     names = [part.strip() for part in str(text).split(",")]
@@ -146,6 +152,10 @@ def check_seeds(seeds: Iterable[int], source: str = "seeds") -> list[int]:
             raise InputError(source, "seed", s, "must be an integer")
         if s < 0:
             raise InputError(source, "seed", int(s), "must be >= 0")
+        if s > MAX_SEED:
+            raise InputError(source, "seed", int(s), f"must be <= {MAX_SEED} (2^63 - 1)")
+    if len(seeds) > MAX_SEEDS:
+        raise InputError(source, "seeds", len(seeds), f"at most {MAX_SEEDS} seeds per comparison")
     if len(set(seeds)) != len(seeds):
         raise InputError(source, "seeds", [int(s) for s in seeds], "seeds must be distinct")
     return [int(s) for s in seeds]
@@ -160,6 +170,8 @@ def seeds_from_options(n_seeds: int | None = None, seed_list: str | None = None,
     n = default if n_seeds is None else n_seeds
     if n < 1:
         raise InputError("--seeds", "seeds", n, "must be >= 1")
+    if n > MAX_SEEDS:
+        raise InputError("--seeds", "seeds", n, f"at most {MAX_SEEDS} seeds per comparison")
     return list(range(n))
 
 
@@ -841,9 +853,7 @@ def run_comparison(
     """
     controllers = resolve_controllers(controllers, baseline)
     if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
-        if seeds < 1:
-            raise InputError("--seeds", "seeds", int(seeds), "must be >= 1")
-        seeds = list(range(int(seeds)))
+        seeds = seeds_from_options(int(seeds))
     seeds = check_seeds(seeds)
     jobs = check_jobs(jobs)
     results, computed, note = run_all(scenario, controllers, seeds, jobs=jobs, overrides=overrides,

@@ -28,9 +28,20 @@ class InputError(Exception):
     def one_line(self) -> str:
         parts = [str(self.source)]
         if self.key is not None:
-            parts.append(f"{self.key} = {self.value!r}" if self.value is not None else str(self.key))
+            parts.append(f"{self.key} = {_short_repr(self.value)}" if self.value is not None else str(self.key))
         parts.append(self.reason)
         return ": ".join(parts).replace("\n", " ")
+
+
+def _short_repr(value: object, limit: int = 120) -> str:
+    """``repr`` of a value, cut in the middle when long (a 400-digit integer, a huge list)."""
+    try:
+        text = repr(value)
+    except (RecursionError, ValueError):  # deeply nested; an int beyond Python's str limit
+        text = f"<{type(value).__name__}>"
+    if len(text) > limit:
+        text = f"{text[:limit // 2]}...{text[-limit // 4:]} ({len(text)} characters)"
+    return text
 
 
 class SimulationDiverged(Exception):

@@ -19,6 +19,10 @@ from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.scenario import ReferenceParams
 
 
+#: Largest reference CSV read (bytes): about a million rows of t, r.
+MAX_REFERENCE_BYTES = 64 << 20
+
+
 @dataclass(frozen=True)
 class ReferenceSamples:
     """r and its derivatives at t_k = k Ts, k = 0 .. n-1 (arrays of length n)."""
@@ -40,8 +44,12 @@ def load_reference_csv(path: Path, source: str) -> tuple[np.ndarray, np.ndarray]
         time not strictly increasing, or a file that starts after t = 0.
     """
     key = "reference.file"
+    from mpcsmc_cli.scenario import read_text_limited
+
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = read_text_limited(Path(path), MAX_REFERENCE_BYTES)  # drops a byte-order mark
+    except ValueError as exc:
+        raise InputError(source, key, str(path), f"reference CSV {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(source, key, str(path), f"cannot read reference CSV: {exc.__class__.__name__}") from None
     ts, rs = [], []

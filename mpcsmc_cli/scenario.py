@@ -230,6 +230,14 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+#: Largest integer any key takes (a seed, a horizon, a count): a 64-bit signed integer.
+MAX_INT = 2**63 - 1
+#: Most elements of a list-valued key (amplitudes, frequencies).
+MAX_LIST = 1000
+#: Largest scenario file read (bytes); ``/dev/zero`` or a wrong file must not be read for ever.
+MAX_SCENARIO_BYTES = 1 << 20
+
+
 def _check_value(src: str, key: str, value: Any, spec: Spec) -> Any:
     def bad(reason: str):
         raise InputError(src, key, value, reason)
@@ -244,16 +252,24 @@ def _check_value(src: str, key: str, value: Any, spec: Spec) -> Any:
         if spec.le is not None and not x <= spec.le:
             bad(f"must be <= {spec.le:g}")
 
+    def as_float(x) -> float:
+        try:
+            return float(x)
+        except OverflowError:  # an integer of hundreds of digits
+            bad("is too large: beyond the range of a float (about 1.8e308)")
+
     if spec.kind == "float":
         if not _is_number(value):
             bad("must be a number")
-        check_range(float(value))
+        check_range(as_float(value))
         return float(value)
     if spec.kind == "int":
         if isinstance(value, float) and value.is_integer() and abs(value) <= 2**53:
             value = int(value)  # 20.0 -> 20; 1e300 stays a float (and is refused, shown as written)
         if not isinstance(value, int) or isinstance(value, bool):
             bad("must be an integer")
+        if abs(value) > MAX_INT:
+            bad(f"is too large: integers are at most {MAX_INT} (2^63 - 1)")
         check_range(value)
         return int(value)
     if spec.kind == "str":
@@ -269,8 +285,10 @@ def _check_value(src: str, key: str, value: Any, spec: Spec) -> Any:
             bad("must be a list of numbers")
         if spec.length is not None and len(value) != spec.length:
             bad(f"must have {spec.length} elements")
+        if len(value) > MAX_LIST:
+            bad(f"has {len(value)} elements; at most {MAX_LIST}")
         for v in value:
-            check_range(float(v))
+            check_range(as_float(v))
         return tuple(float(v) for v in value)
     raise AssertionError(spec.kind)
 
@@ -285,6 +303,49 @@ def _build_section(src: str, name: str, raw: Mapping[str, Any]) -> Any:
         f = fields[key]
         kwargs[f.name] = _check_value(src, f"{name}.{key}", value, f.metadata["spec"])
     return cls(**kwargs)
+
+
+#: Largest (fastest motor rate) x Ts accepted; beyond it the Euler and MPC arithmetic overflows.
+MAX_RATE_PER_SAMPLE = 1e6
+#: Most RK4 sub-steps (substeps x N) in one run: about an hour of pure-Python integration.
+MAX_RK4_STEPS = 200_000_000
+
+
+def plant_rate_bound(p: PlantParams) -> float:
+    """An upper bound [1/s] on the magnitude of the motor's eigenvalues (largest row sum of |A|).
+
+    A is the Jacobian of (θ̇, ω̇, i̇) with the friction's steepest slope
+    friction_coulomb * friction_slope (Gershgorin).
+    """
+    try:
+        mech = (p.b + p.friction_coulomb * p.friction_slope + p.K) / p.J
+        elec = (p.K + p.R) / p.L
+    except (OverflowError, ZeroDivisionError):
+        return math.inf
+    return max(1.0, mech, elec)
+
+
+def scenario_warnings(sc: "Scenario") -> list[str]:
+    """Problems that do not stop a run but make its result doubtful (printed as warnings).
+
+    Forward Euler (the paper's integrator) is stable on a mode of time constant
+    tau only if Ts < 2 tau: the electrical tau_e = L/R and the mechanical
+    tau_m = J/(b + friction_coulomb friction_slope) (friction linearised at rest).
+    """
+    out = []
+    p, Ts = sc.plant, sc.simulation.Ts
+    if sc.simulation.integrator == "euler":
+        tau_e = p.L / p.R
+        damping = p.b + p.friction_coulomb * p.friction_slope
+        if Ts >= 2 * tau_e:
+            out.append(f"simulation.Ts = {Ts:g} s >= 2 L/R = {2 * tau_e:.3g} s: forward Euler is unstable on the "
+                       "electrical time constant; the run will likely diverge (use a smaller Ts or "
+                       "simulation.integrator = 'rk4')")
+        if damping > 0 and Ts >= 2 * p.J / damping:
+            out.append(f"simulation.Ts = {Ts:g} s >= 2 J/(b + friction_coulomb friction_slope) = "
+                       f"{2 * p.J / damping:.3g} s: forward Euler is unstable on the mechanical time constant; "
+                       "the run will likely diverge (use a smaller Ts or simulation.integrator = 'rk4')")
+    return out
 
 
 #: Most samples N = T/Ts one run may have (10^7: 28 h at the paper's Ts; ~1 GB of trajectory).
@@ -319,6 +380,26 @@ def _cross_checks(src: str, sc: Scenario) -> None:
             src, "reference.frequencies", list(ref.frequencies),
             f"needs as many entries as reference.amplitudes ({len(ref.amplitudes)})",
         )
+    if ref.kind == "sines":
+        for a, w in zip(ref.amplitudes, ref.frequencies):
+            try:
+                ok = math.isfinite(abs(a) * w**3)
+            except OverflowError:
+                ok = False
+            if not ok:  # the SMC uses the reference up to its third derivative, a w^3
+                raise InputError(src, "reference.frequencies", list(ref.frequencies),
+                                 f"amplitude {a:g} at {w:g} rad/s: the reference's third derivative a w^3 "
+                                 "overflows a float")
+    rate = plant_rate_bound(sc.plant)
+    if not math.isfinite(rate) or rate * sim.Ts > MAX_RATE_PER_SAMPLE:
+        raise InputError(src, "plant", None,
+                         f"the motor's fastest rate (about {rate:.3g} 1/s from J, b, K, R, L and the friction) "
+                         f"times Ts = {sim.Ts:g} is {rate * sim.Ts:.3g} per sample; at most "
+                         f"{MAX_RATE_PER_SAMPLE:.0e}: the models' arithmetic would overflow")
+    if sim.integrator == "rk4" and sim.substeps * (sim.T / sim.Ts) > MAX_RK4_STEPS:
+        raise InputError(src, "simulation.substeps", sim.substeps,
+                         f"{sim.substeps} RK4 sub-steps x {sim.T / sim.Ts:.6g} samples exceeds the work budget of "
+                         f"{MAX_RK4_STEPS:.0e} sub-steps per run")
     if "\x00" in ref.file:  # no OS path can hold it; resolving it raised ValueError (a traceback)
         raise InputError(src, "reference.file", ref.file, "must not contain a NUL character")
     if ref.kind == "csv":
@@ -379,6 +460,9 @@ def parse_override(text: str) -> tuple[str, str, Any]:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw
+    except RecursionError:  # [[[[...]]]]: tomllib recurses once per level
+        raise InputError("--set", dotted, raw[:40] + ("..." if len(raw) > 40 else ""),
+                         "nested too deeply; a value is a number, a string or a flat list") from None
     return section, key, value
 
 
@@ -400,25 +484,53 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> dict[str,
 def read_scenario_file(path: Path) -> dict[str, Any]:
     """Parse a TOML scenario file, reporting syntax errors in one line."""
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_text_limited(path, MAX_SCENARIO_BYTES)
     except FileNotFoundError:
         raise InputError(str(path), None, None, "scenario file not found") from None
     except IsADirectoryError:
         raise InputError(str(path), None, None, "is a folder, not a scenario file") from None
+    except ValueError as exc:  # too large
+        raise InputError(str(path), None, None, str(exc)) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(str(path), None, None, f"cannot read: {exc}") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(str(path), None, None, f"TOML syntax error: {exc}") from None
+    except RecursionError:
+        raise InputError(str(path), None, None, "TOML nested too deeply") from None
+
+
+def read_text_limited(path: Path, limit: int) -> str:
+    """The UTF-8 text of a file (a leading byte-order mark dropped), refusing one of more than ``limit`` bytes.
+
+    Reads at most ``limit + 1`` bytes, so a device such as ``/dev/zero`` or a
+    huge file is refused at once instead of filling the memory.
+
+    Raises
+    ------
+    ValueError
+        The file is larger than ``limit`` (the message says so).
+    OSError, UnicodeDecodeError
+        As ``open`` and ``decode`` raise them.
+    """
+    with open(path, "rb") as fh:
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise ValueError(f"larger than {limit} bytes; not a file mpcsmc reads")
+    return data.decode("utf-8-sig")
 
 
 def resolve_scenario_path(name_or_path: str) -> Path:
     """A bundled scenario name (``paper``) or a path to a TOML file."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists() or "/" in name_or_path or "\\" in name_or_path:
+    if p.suffix == ".toml" or p.is_file() or "/" in name_or_path or "\\" in name_or_path:
         return p
+    # a bare name: an existing *file* of that name wins; a folder of that name (say ./paper/,
+    # a run saved with --out paper) does not hide the bundled scenario
     bundled = bundled_scenario_path(name_or_path)
+    if bundled is None and p.exists():
+        return p  # a folder: read_scenario_file says it is not a scenario file
     if bundled is None:
         raise InputError(
             name_or_path, None, None,

@@ -72,6 +72,21 @@ def _feedback_summary(Ad, Bd, K) -> dict:
             "spectral_radius": rho, "stable": bool(rho < 1)}
 
 
+def _bound_or_note(scenario: Scenario) -> tuple[dict | None, str]:
+    """The preview-optimal bound, or (None, why) when its problem cannot be posed or solved.
+
+    An unstable forward-Euler model (Ts beyond 2 L/R or 2 J/b') makes the
+    rollout overflow; the rest of the analysis stands without the bound.
+    """
+    try:
+        with np.errstate(all="ignore"):
+            return preview_optimal_bound(scenario), ""
+    except ImportError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - said in the result, not hidden
+        return None, f"preview-optimal bound failed: {exc.__class__.__name__}: {' '.join(str(exc).split())[:200]}"
+
+
 def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> dict:
     """Linear analysis, actuator authority, preview-optimal bound and review checks of a scenario.
 
@@ -173,7 +188,8 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
         },
         "sliding_surface": sliding,
         "feasibility": feas,
-        "bound": preview_optimal_bound(scenario) if bound else None,
+        "bound": None,
+        "bound_note": "" if bound else "skipped",
         "margins": margins,
         "mpc": mpc,
         "bode": bode,
@@ -190,6 +206,8 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
         },
         "short_sim": None,
     }
+    if bound:
+        result["bound"], result["bound_note"] = _bound_or_note(scenario)
     checks = chk.model_checks(result)
     if short_sim:
         from mpcsmc_cli.simulation import simulate

@@ -134,9 +134,12 @@ def sliding_dynamics(smc: SMCParams, p: PlantParams, x0=(0.0, 0.0, 0.0)) -> dict
     B = input_matrix(p)
     c = surface_row(x0, smc, p)
     cB = float(c @ B[:, 0])
-    A_eq = (np.eye(3) - np.outer(B[:, 0], c) / cB) @ A
-    eq = np.linalg.eigvals(A_eq)
-    eq = sort_complex(np.delete(eq, int(np.argmin(np.abs(eq)))))
+    if cB != 0 and math.isfinite(cB):
+        A_eq = (np.eye(3) - np.outer(B[:, 0], c) / cB) @ A
+        eq = np.linalg.eigvals(A_eq) if np.isfinite(A_eq).all() else np.full(3, np.nan, dtype=complex)
+        eq = sort_complex(np.delete(eq, int(np.argmin(np.abs(np.nan_to_num(eq, nan=np.inf))))))
+    else:  # s does not depend on u (λ3 = 0 in 'error-derivatives'): no equivalent control
+        eq = np.array([], dtype=complex)
     return {
         "surface": smc.surface,
         "polynomial": poly,
@@ -180,33 +183,53 @@ def mpc_gain(scenario: Scenario, x_lin) -> dict:
     zero_ref = np.zeros((m.Np, 3))
     cols = []
     H = None
-    for j in range(3):
-        e = np.zeros(3)
-        e[j] = 1.0
-        H, g, Gw, _ = qp.build(Ad, Bd, np.zeros(3), e, zero_ref)
-        cols.append(np.linalg.solve(H, g)[0])
-    K = np.array(cols)
-    # feedforward: ∂u0/∂x_ref = (H⁻¹ 2 (WG)ᵀ)[0] on the weighted rows
-    _, _, Gw, _ = qp.build(Ad, Bd, np.zeros(3), np.zeros(3), zero_ref)
-    M = np.linalg.solve(H, 2.0 * (Gw * qp.wflat[:, None]).T)[0]
+    with np.errstate(all="ignore"):
+        for j in range(3):
+            e = np.zeros(3)
+            e[j] = 1.0
+            H, g, Gw, _ = qp.build(Ad, Bd, np.zeros(3), e, zero_ref)
+            cols.append(_solve(H, g)[0])
+        K = np.array(cols)
+        # feedforward: ∂u0/∂x_ref = (H⁻¹ 2 (WG)ᵀ)[0] on the weighted rows
+        _, _, Gw, _ = qp.build(Ad, Bd, np.zeros(3), np.zeros(3), zero_ref)
+        M = _solve(H, 2.0 * (Gw * qp.wflat[:, None]).T)[0]
     K_ff = np.zeros((m.Np, 3))
     K_ff[:, qp.rows] = M.reshape(m.Np, len(qp.rows))
-    ev = np.linalg.eigvalsh(0.5 * (H + H.T))
+    finite = bool(np.isfinite(H).all())
+    ev = np.linalg.eigvalsh(0.5 * (H + H.T)) if finite else np.full(H.shape[0], np.nan)
+    # H = Gᵀ W G + R I with W ⪰ 0: its smallest eigenvalue is >= R > 0 by construction. The
+    # computed one can come out below R (even negative) by rounding, by about eps·λmax, when
+    # the prediction grows fast (unstable Euler model, large Q); that is ill conditioning,
+    # not indefiniteness, so the condition number uses max(λmin, R).
+    lam_min = max(float(ev.min()), m.R) if finite else math.nan
     return {
         "K": K,
         "K_ff": K_ff,
         "H": H,
         "hessian_eigenvalues": ev,
-        "hessian_pd": bool(ev.min() > 0),
-        "hessian_condition": float(ev.max() / ev.min()) if ev.min() > 0 else math.inf,
+        "hessian_pd": bool(finite and m.R > 0),
+        "hessian_condition": float(ev.max() / lam_min) if finite else math.inf,
         "Ad": Ad,
         "Bd": Bd,
     }
 
 
+def _solve(H: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """H⁻¹ g; least squares when H is numerically singular, NaN when H is not finite."""
+    if not (np.isfinite(H).all() and np.isfinite(g).all()):
+        return np.full(np.shape(g), np.nan)
+    try:
+        return np.linalg.solve(H, g)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(H, g, rcond=None)[0]
+
+
 def closed_loop_eigenvalues(Ad: np.ndarray, Bd: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Eigenvalues of A_d − B_d K (u = −K x)."""
-    return sort_complex(np.linalg.eigvals(Ad - Bd @ np.atleast_2d(K)))
+    """Eigenvalues of A_d − B_d K (u = −K x); NaN when the gain is not finite."""
+    M = Ad - Bd @ np.atleast_2d(K)
+    if not np.isfinite(M).all():
+        return np.full(M.shape[0], np.nan, dtype=complex)
+    return sort_complex(np.linalg.eigvals(M))
 
 
 def smc_linear_gain(scenario: Scenario, x_lin, k: float) -> np.ndarray:

@@ -56,6 +56,8 @@ def _c(z) -> str:
     if z is None:
         return "—"
     re, im = z
+    if re is None or im is None:
+        return "—"
     return f"{re:.5g}" if abs(im) < 1e-12 else f"{re:.5g} {'+' if im >= 0 else '−'} {abs(im):.5g}j"
 
 
@@ -65,20 +67,21 @@ def _g(v, fmt=".4g") -> str:
 
 def print_analysis(a: dict) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.text import Text
     from rich.table import Table
 
     console = Console(markup=False)  # unit brackets such as [rad/s] are text, not markup
     m = a["model"]
-    t = Table(title=f"{a['scenario']}: linearised plant θ/u (Ts = {m['Ts']:g} s)")
+    t = Table(title=f"{escape(a['scenario'])}: linearised plant θ/u (Ts = {_g(m['Ts'], 'g')} s)")
     for col in ("point", "continuous pole", "forward Euler (paper)", "ZOH (c2d)"):
         t.add_column(col, justify="right" if col != "point" else "left")
     for where in ("rest", "peak"):
         mm = m[where]
-        label = f"{where} (ω = {mm['operating_point'][1]:.4g} rad/s)"
+        label = f"{where} (ω = {_g(mm['operating_point'][1], '.4g')} rad/s)"
         for j, (pc, pe, pz) in enumerate(zip(mm["poles"], mm["poles_euler"], mm["poles_zoh"])):
             t.add_row(label if j == 0 else "", _c(pc), _c(pe), _c(pz))
-        t.add_row("", f"DC gain ω/u = {mm['dc_gain_speed']:.4g} rad/s/V", "θ/u: integrator", "", end_section=True)
+        t.add_row("", f"DC gain ω/u = {_g(mm['dc_gain_speed'], '.4g')} rad/s/V", "θ/u: integrator", "", end_section=True)
     console.print(t)
 
     s = a["sliding_surface"]
@@ -93,15 +96,17 @@ def print_analysis(a: dict) -> None:
     t = Table(title="actuator authority by flatness (deterministic disturbance)")
     t.add_column("quantity")
     t.add_column("value", justify="right")
-    t.add_row("peak voltage the reference needs [V]", f"{f['peak_voltage']:.4g} (at t = {f['t_peak_voltage']:.3g} s)")
-    t.add_row("u_max [V]", f"{f['u_max']:g}")
-    t.add_row("peak / u_max", f"{f['ratio']:.3g}")
-    t.add_row("peak current [A]", f"{f['peak_current']:.4g}")
-    t.add_row("fraction of time over u_max", f"{100 * f['fraction_over']:.1f} %")
+    t.add_row("peak voltage the reference needs [V]", f"{_g(f['peak_voltage'], '.4g')} (at t = {_g(f['t_peak_voltage'], '.3g')} s)")
+    t.add_row("u_max [V]", f"{_g(f['u_max'], 'g')}")
+    t.add_row("peak / u_max", f"{_g(f['ratio'], '.3g')}")
+    t.add_row("peak current [A]", f"{_g(f['peak_current'], '.4g')}")
+    t.add_row("fraction of time over u_max", f"{_g(None if f['fraction_over'] is None else 100 * f['fraction_over'], '.1f')} %")
     t.add_row("verdict", "feasible" if f["feasible"] else "INFEASIBLE: no controller can track the reference")
     console.print(t)
 
     b = a.get("bound")
+    if b is None and a.get("bound_note") not in (None, "", "skipped"):
+        console.print(f"preview-optimal bound: not available ({escape(a['bound_note'])})", highlight=False)
     if b is not None:
         t = Table(title="preview-optimal bound (perfect preview, |u| ≤ u_max, nonlinear Euler model)")
         t.add_column("ISE [rad² s]", justify="right")
@@ -110,7 +115,7 @@ def print_analysis(a: dict) -> None:
         t.add_column("iterations", justify="right")
         t.add_column("final change [rad/s]", justify="right")
         t.add_row(_g(b["ISE"], ".6g"), _g(b["IAE"], ".6g"), _g(b["ITAE"], ".6g"), str(b["iterations"]),
-                  f"{b['final_change']:.2g}" + ("" if b["converged"] else " (not converged)"))
+                  f"{_g(b['final_change'], '.2g')}" + ("" if b["converged"] else " (not converged)"))
         console.print(t)
 
     t = Table(title="PID loop margins at rest")
@@ -130,19 +135,19 @@ def print_analysis(a: dict) -> None:
         t.add_column(col, justify="left" if col in ("law", "closed-loop eigenvalues (z)") else "right")
 
     def row(label, e, extra=""):
-        t.add_row(label, ", ".join(f"{k:.4g}" for k in e["K"]),
-                  ", ".join(_c(z) for z in e["closed_loop_eigenvalues"]), f"{e['spectral_radius']:.6f}",
+        t.add_row(label, ", ".join(f"{_g(k, '.4g')}" for k in e["K"]),
+                  ", ".join(_c(z) for z in e["closed_loop_eigenvalues"]), f"{_g(e['spectral_radius'], '.6f')}",
                   ("stable" if e["stable"] else "UNSTABLE") + extra)
 
     row("MPC (rest)", mp["rest"])
-    row(f"MPC (peak, ω = {mp['peak']['operating_point'][1]:.3g})", mp["peak"])
+    row(f"MPC (peak, ω = {_g(mp['peak']['operating_point'][1], '.3g')})", mp["peak"])
     for lab in ("k0", "k_max"):
-        row(f"hybrid, k = {mp['hybrid_linear'][lab]['k']:g}", mp["hybrid_linear"][lab])
+        row(f"hybrid, k = {_g(mp['hybrid_linear'][lab]['k'], 'g')}", mp["hybrid_linear"][lab])
     for lab in ("k0", "k_max"):
-        row(f"SMC alone, k = {mp['smc_linear'][lab]['k']:g}", mp["smc_linear"][lab])
+        row(f"SMC alone, k = {_g(mp['smc_linear'][lab]['k'], 'g')}", mp["smc_linear"][lab])
     console.print(t)
     console.print(f"MPC Hessian: positive definite = {mp['rest']['hessian_pd']}, condition number "
-                  f"{mp['rest']['hessian_condition']:.4g} (rest), {mp['peak']['hessian_condition']:.4g} (peak); "
+                  f"{_g(mp['rest']['hessian_condition'], '.4g')} (rest), {_g(mp['peak']['hessian_condition'], '.4g')} (peak); "
                   f"constraints: {mp['constraints']}")
 
     t = Table(title="review checklist")

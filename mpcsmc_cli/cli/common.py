@@ -58,9 +58,12 @@ def handle_errors(fn: Callable) -> Callable:
 
 def load(scenario: str, overrides: list[str] | None):
     """Load and validate a scenario with overrides (raises InputError)."""
-    from mpcsmc_cli.scenario import load_scenario
+    from mpcsmc_cli.scenario import load_scenario, scenario_warnings
 
-    return load_scenario(scenario, overrides or [])
+    sc = load_scenario(scenario, overrides or [])
+    for text in scenario_warnings(sc):
+        print(f"mpcsmc: warning: {text}", file=sys.stderr)
+    return sc
 
 
 def progress_bar(description: str, enabled: bool = True):

@@ -112,6 +112,7 @@ def _pct(v, ci=None) -> str:
 def print_comparison(payload: dict, out: Path | None) -> None:
     """The comparison as rich tables on stdout."""
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     console = Console()
@@ -124,7 +125,7 @@ def print_comparison(payload: dict, out: Path | None) -> None:
         seed_text = "seeds (" + ",".join(map(str, seeds)) + ")"
     rows = {r["controller"]: r for r in payload["rows"]}
     winners = payload["winners"]
-    console.print(f"[bold]{payload['scenario']}[/bold]: {len(rows)} controller(s), {len(seeds)} {seed_text} "
+    console.print(f"[bold]{escape(payload['scenario'])}[/bold]: {len(rows)} controller(s), {len(seeds)} {seed_text} "
                   f"(same disturbance per seed); mean ± 95 % CI half-width; * best (lower is better)",
                   highlight=False)
     for title, names in (("tracking", TABLE_METRICS[:4]), ("control effort", TABLE_METRICS[4:])):
@@ -163,11 +164,11 @@ def print_comparison(payload: dict, out: Path | None) -> None:
             bt.add_row(c, *(_num(ratios[n]) for n in ("ISE", "IAE", "ITAE")))
         console.print(bt)
     else:
-        console.print(f"bound ratio: not available ({payload['bound_note']})")
+        console.print(f"bound ratio: not available ({escape(payload['bound_note'])})", highlight=False)
 
     paper = payload.get("paper")
     if paper:
-        pt = Table(title=f"the paper's table against this run ({paper['tolerance']})")
+        pt = Table(title=f"the paper's table against this run ({escape(paper['tolerance'])})")
         pt.add_column("quantity")
         pt.add_column("paper", justify="right")
         pt.add_column("reproduced ± 95 % CI", justify="right")
@@ -184,21 +185,21 @@ def print_comparison(payload: dict, out: Path | None) -> None:
             else:
                 dev = "-" if e["deviation_pp"] is None else f"{e['deviation_pp']:+.1f} pp"
             verdict = {True: "[green]yes[/green]", False: "[red]no[/red]", None: "-"}[e["reproduced"]]
-            pt.add_row(e["quantity"], paper_v, ours, dev, verdict)
+            pt.add_row(escape(e["quantity"]), paper_v, ours, dev, verdict)
         console.print(pt)
         reasons = []
         for e in paper["entries"]:
             if e["reason"] and e["reason"] not in reasons:
                 reasons.append(e["reason"])
         for text in reasons:
-            console.print(f"- not reproduced because: {text}", highlight=False)
+            console.print(f"- not reproduced because: {escape(text)}", highlight=False)
         for note in paper["notes"]:
-            console.print(f"- {note}", highlight=False)
+            console.print(f"- {escape(note)}", highlight=False)
 
     worse = [f for f in payload["flags"] if f["kind"] == "worse_than_open_loop"]
     if worse:
         console.print("[bold]worse than the unpowered motor (open-loop, u = 0):[/bold]")
         for f in worse:
-            console.print(f"  ! {f['detail']}", highlight=False)
+            console.print(f"  ! {escape(f['detail'])}", highlight=False)
     if out is not None:
-        console.print(f"saved to {out}")
+        console.print(f"saved to {escape(str(out))}", highlight=False)

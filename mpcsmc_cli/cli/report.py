@@ -62,9 +62,9 @@ def report(
         from mpcsmc_cli.comparison import check_jobs, parse_name_list, resolve_controllers
 
         names = resolve_controllers(parse_name_list(controllers or "hybrid,mpc,smc,pid,open-loop"), baseline)
-        n_seeds = DEFAULT_SEEDS if seeds is None else seeds
-        if n_seeds < 1:
-            raise InputError("--seeds", "seeds", n_seeds, "must be >= 1")
+        from mpcsmc_cli.comparison import seeds_from_options
+
+        n_seeds = len(seeds_from_options(seeds, default=DEFAULT_SEEDS))  # >= 1 and within the budget
         n_jobs = check_jobs(jobs)
         sc = load(scenario or "paper", set_)
         name = sc.name

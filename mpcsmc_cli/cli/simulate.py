@@ -24,10 +24,10 @@ def simulate(
                                "not an earlier output of this command."),
 ) -> None:
     """Run a scenario with one controller and print its metrics."""
-    if seed is not None and seed < 0:
+    if seed is not None and not 0 <= seed <= 2**63 - 1:
         from mpcsmc_cli.errors import InputError
 
-        raise InputError("--seed", "seed", seed, "must be >= 0")
+        raise InputError("--seed", "seed", seed, "must be >= 0 and <= 2^63 - 1")
     sc = load(scenario, set_)  # pure Python: a bad scenario is reported before numpy/scipy load
     from mpcsmc_cli.controllers import make_controller
 
@@ -71,7 +71,7 @@ def print_result_table(result, out: Path | None) -> None:
     from mpcsmc_cli.metrics import METRIC_LABELS
 
     console = Console()
-    table = Table(title=f"{result.scenario_name}: {result.controller} (seed {result.seed})")
+    table = Table(title=f"{escape(result.scenario_name)}: {result.controller} (seed {result.seed})")
     table.add_column("metric")
     table.add_column("value", justify="right")
     for name, value in result.metrics.items():
@@ -81,7 +81,7 @@ def print_result_table(result, out: Path | None) -> None:
     readings.add_column("option")
     readings.add_column("value")
     for k, v in result.readings.items():
-        readings.add_row(k, v)
+        readings.add_row(escape(k), escape(str(v)))
     console.print(readings)
     t = result.timing
     line = f"closed loop: {t['loop_s'] * 1e3:.1f} ms"
@@ -90,4 +90,4 @@ def print_result_table(result, out: Path | None) -> None:
         line += f"; MPC solve median {s['median']:.1f} µs, p99 {s['p99']:.1f} µs, max {s['max']:.1f} µs"
     console.print(line)
     if out is not None:
-        console.print(f"saved to {out}")
+        console.print(f"saved to {escape(str(out))}", highlight=False)
