@@ -469,6 +469,8 @@ def summarize(
             "controller": c,
             "n_ok": sum(r.status == "ok" for r in runs),
             "diverged_seeds": [r.seed for r in runs if r.status != "ok"],
+            # "ok" when every seed completed; else the first run's status that did not
+            "status": next((r.status for r in runs if r.status != "ok"), "ok"),
             "metrics": metrics,
         })
 

@@ -6,8 +6,17 @@ e_k = r(t_k) − θ_k::
     ISE  = Σ e_k² Ts        IAE = Σ |e_k| Ts        ITAE = Σ t_k |e_k| Ts
     ITSE = Σ t_k e_k² Ts    RMS_e = sqrt(mean e_k²)  peak_abs_e = max |e_k|
     int_u2 = Σ u_k² Ts      peak_abs_u = max |u_k|   TV_u = Σ_{k≥1} |u_k − u_{k−1}|
-    time_in_saturation = Ts · #{k : |u_k| ≥ u_max}
+    time_in_saturation = Ts · #{k : |u_k| ≥ u_max (1 − SATURATION_RTOL)}
     k_final, k_peak: the adaptive gain (NaN without SMC); mpc_fallbacks: count.
+
+Every metric is a function of the trajectory alone, whatever produced it: the
+saturation count has a stated relative tolerance so that a QP solver that
+meets the bound to 1e-8 (CVXPY + Clarabel) and one that clips exactly (the
+fast solver, the hybrid's saturation) count the same samples.
+
+A run that did not complete (``status`` ``diverged`` or ``overflow``) has no
+meaningful metric: :func:`unfinished_metrics` gives NaN (null in JSON) for
+all of them but the fallback count.
 """
 
 from __future__ import annotations
@@ -15,6 +24,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+#: |u| counts as saturated when |u| >= u_max (1 - SATURATION_RTOL) (above the QP solvers' tolerance).
+SATURATION_RTOL = 1e-6
 
 METRIC_NAMES = (
     "ISE",
@@ -65,7 +77,7 @@ def tracking_metrics(t: np.ndarray, e: np.ndarray, u: np.ndarray, Ts: float, u_m
         "peak_abs_e": float(ae.max()) if len(e) else math.nan,
         "int_u2": float(np.sum(u * u) * Ts),
         "peak_abs_u": float(np.abs(u).max()) if len(u) else math.nan,
-        "time_in_saturation": float(np.count_nonzero(np.abs(u) >= u_max * (1 - 1e-12)) * Ts),
+        "time_in_saturation": float(np.count_nonzero(np.abs(u) >= u_max * (1 - SATURATION_RTOL)) * Ts),
         "TV_u": float(np.sum(np.abs(np.diff(u)))),
     }
     if k is not None and len(k) and np.isfinite(k).any():
@@ -75,6 +87,15 @@ def tracking_metrics(t: np.ndarray, e: np.ndarray, u: np.ndarray, Ts: float, u_m
         out["k_final"] = out["k_peak"] = math.nan
     out["mpc_fallbacks"] = float(np.count_nonzero(fallback)) if fallback is not None else 0.0
     return out
+
+
+def unfinished_metrics(metrics: dict[str, float]) -> dict[str, float]:
+    """The metrics of a run that stopped early or overflowed: NaN, but for the fallback count.
+
+    Sums over the few samples before a divergence (an ISE of 1e-4, 0 from 0
+    samples) would read as a good result; they are not one.
+    """
+    return {name: (v if name == "mpc_fallbacks" else math.nan) for name, v in metrics.items()}
 
 
 def solve_time_summary(solve_s: np.ndarray) -> dict[str, float] | None:

@@ -59,6 +59,8 @@ class SimResult:
     message: str = ""
     scenario_toml: str = ""
     overrides: list[str] = field(default_factory=list)
+    #: failed MPC solves by solver status (``injected``: mpc.fail_every); empty without MPC
+    solver_failures: dict[str, int] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
         """The deterministic part (what ``metrics.json`` holds)."""
@@ -71,6 +73,7 @@ class SimResult:
             "status": self.status,
             "message": self.message,
             "metrics": self.metrics,
+            "solver_failures": self.solver_failures,
         }
 
 
@@ -369,6 +372,7 @@ def load_result(folder: Path) -> SimResult:
             message=summary.get("message", ""),
             scenario_toml=toml_text,
             overrides=summary.get("overrides", []),
+            solver_failures=summary.get("solver_failures") or {},
         )
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(src, None, None, f"cannot read saved run: {exc.__class__.__name__}: {exc}") from None

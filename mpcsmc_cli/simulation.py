@@ -12,7 +12,9 @@ plant over [t_k, t_k + Ts) with u_k and d_k held:
 If the state becomes NaN/inf or leaves ``simulation.divergence_bound``, or a
 controller returns a non-finite u, the run stops there: what was computed is
 kept (the samples whose u was applied) and the result is flagged
-``status = "diverged"`` with a diagnostic.
+``status = "diverged"`` with a diagnostic. A run whose samples are finite but
+whose metric sums overflow is flagged ``status = "overflow"``. Either way its
+metrics are NaN (null in JSON; the fallback count stays).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import numpy as np
 from mpcsmc_cli.controllers import USES_MPC, make_controller
 from mpcsmc_cli.controllers.smc import lyapunov, sliding_derivative
 from mpcsmc_cli.disturbance import deterministic_part, noise_samples
-from mpcsmc_cli.metrics import solve_time_summary, tracking_metrics
+from mpcsmc_cli.metrics import solve_time_summary, tracking_metrics, unfinished_metrics
 from mpcsmc_cli.reference import sample_reference
 from mpcsmc_cli.results import SimResult
 from mpcsmc_cli.scenario import Scenario, dump_scenario, readings
@@ -154,8 +156,17 @@ def simulate(
     traj["fallback"] = fallback[sl]
     traj["solve_s"] = cols["solve_s"][sl]
 
-    metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, u_max,
-                               k=traj["k"], fallback=traj["fallback"])
+    with np.errstate(all="ignore"):
+        metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, u_max,
+                                   k=traj["k"], fallback=traj["fallback"])
+    if status == "ok":
+        bad = [name for name in ("ISE", "IAE", "ITAE", "ITSE", "int_u2", "TV_u") if not math.isfinite(metrics[name])]
+        if bad:  # every sample finite, but a sum of them overflows (say r = 1e200 rad)
+            status = "overflow"
+            message = (f"the metrics {', '.join(bad)} overflow a float (the error or the voltage is too large "
+                       f"to square and sum); the run is not meaningful")
+    if status != "ok":
+        metrics = unfinished_metrics(metrics)
     timing = {"loop_s": loop_s, "mpc_solve_us": solve_time_summary(traj["solve_s"]) if controller in USES_MPC else None}
     if controller in USES_MPC:
         timing["active_set_fallbacks"] = ctrl.core.active_set_fallbacks
@@ -169,8 +180,10 @@ def simulate(
         timing=timing,
         status=status,
         message=message,
-        scenario_toml=dump_scenario(scenario),
+        # the seed actually used, so that the saved scenario.toml reruns this very run
+        scenario_toml=dump_scenario(scenario.with_updates(disturbance={"seed": seed})),
         overrides=list(overrides or []),
+        solver_failures=dict(sorted(ctrl.core.failures.items())) if controller in USES_MPC else {},
     )
 
 

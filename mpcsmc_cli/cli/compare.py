@@ -76,6 +76,17 @@ def compare(
         if flag["kind"] == "diverged":
             print(f"mpcsmc: warning: {flag['controller']} seed {flag['seed']} diverged: {flag['detail']}",
                   file=sys.stderr)
+    failures: dict[str, int] = {}
+    n_fallbacks = 0
+    for runs in payload.results.values():
+        for r in runs:
+            n_fallbacks += int(r.metrics.get("mpc_fallbacks") or 0)
+            for status, n in r.solver_failures.items():
+                failures[status] = failures.get(status, 0) + n
+    if n_fallbacks:
+        statuses = ", ".join(f"{status} x {n}" for status, n in sorted(failures.items()))
+        print(f"mpcsmc: warning: {n_fallbacks} MPC solves failed over all runs ({statuses}); those samples used "
+              "the previous plan or the SMC (see the fallbacks column)", file=sys.stderr)
 
 
 SHORT_LABELS = {
@@ -137,6 +148,9 @@ def print_comparison(payload: dict, out: Path | None) -> None:
             cells = []
             for name in names:
                 cell = _mean_ci(row["metrics"][name])
+                if row.get("diverged_seeds") and row["metrics"][name]["mean"] is None:
+                    # not a number: the mean over seeds some of which did not complete
+                    cell = f"[red]{row.get('status', 'diverged')} {len(row['diverged_seeds'])}/{len(seeds)}[/red]"
                 cells.append(f"[bold]{cell} *[/bold]" if c in winners.get(name, []) else cell)
             table.add_row(c + (" (baseline)" if c == payload["baseline"] else ""), *cells)
         console.print(table)
@@ -149,7 +163,10 @@ def print_comparison(payload: dict, out: Path | None) -> None:
     for c in rows:
         if c == payload["baseline"]:
             continue
-        rel.add_row(c, *(_pct(payload["relative"][c][n], payload["relative_ci95"][c][n]) for n in rel_names))
+        cells = [_pct(payload["relative"][c][n], payload["relative_ci95"][c][n]) for n in rel_names]
+        if rows[c].get("diverged_seeds"):
+            cells = [f"[red]{rows[c].get('status', 'diverged')}[/red]" if v == "-" else v for v in cells]
+        rel.add_row(c, *cells)
     if rel.row_count:
         console.print(rel)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 from typing import Optional
@@ -54,13 +55,24 @@ def simulate(
             "status": result.status,
             "message": result.message,
             "metrics": result.metrics,
+            "solver_failures": result.solver_failures,
             "timing": {"loop_s": result.timing["loop_s"], "mpc_solve_us": result.timing["mpc_solve_us"]},
         }
         sys.stdout.write(dumps_json(payload))
     else:
         print_result_table(result, out)
+    fallbacks = result.metrics.get("mpc_fallbacks") or 0
+    if fallbacks:
+        statuses = ", ".join(f"{status} x {n}" for status, n in result.solver_failures.items())
+        print(f"mpcsmc: warning: {fallbacks:.0f} of {len(result.trajectory['t'])} MPC solves failed "
+              f"({statuses}); those samples used the previous plan or the SMC", file=sys.stderr)
     if result.status != "ok":
-        print(f"mpcsmc: warning: {result.message}", file=sys.stderr)
+        print(f"mpcsmc: warning: {result.status}: {result.message}", file=sys.stderr)
+        raise typer.Exit(EXIT_DIVERGED)
+
+
+#: Exit code of ``simulate`` when the run diverged or overflowed (its metrics are null).
+EXIT_DIVERGED = 3
 
 
 def print_result_table(result, out: Path | None) -> None:
@@ -71,12 +83,19 @@ def print_result_table(result, out: Path | None) -> None:
     from mpcsmc_cli.metrics import METRIC_LABELS
 
     console = Console()
-    table = Table(title=f"{escape(result.scenario_name)}: {result.controller} (seed {result.seed})")
+    ok = result.status == "ok"
+    title = f"{escape(result.scenario_name)}: {result.controller} (seed {result.seed})"
+    if not ok:
+        title += f" [bold red]{result.status.upper()}: metrics not meaningful[/bold red]"
+    table = Table(title=title)
     table.add_column("metric")
     table.add_column("value", justify="right")
     for name, value in result.metrics.items():
-        table.add_row(escape(METRIC_LABELS.get(name, name)), f"{value:.6g}")
+        cell = f"{value:.6g}" if math.isfinite(value) else ("—" if ok else result.status)
+        table.add_row(escape(METRIC_LABELS.get(name, name)), cell)
     console.print(table)
+    if not ok:
+        console.print(f"[bold red]{result.status}[/bold red]: {escape(result.message)}", highlight=False)
     readings = Table(title="readings of the paper used")
     readings.add_column("option")
     readings.add_column("value")

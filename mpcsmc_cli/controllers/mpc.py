@@ -379,9 +379,12 @@ class CvxpyMPC:
             v = self.U[min(i, Nc - 1)]
             cons.append(self.X[:, i + 1] == self.Ad @ self.X[:, i] + b * v + self.c)
         cons += [self.U <= u_max, self.U >= -u_max]
-        cost = R * cp.sum_squares(self.U)
+        # the cost divided by its largest weight: the same minimiser, but Clarabel's absolute
+        # tolerances stay meaningful (with Q = [1e8, 0, 0] every solve failed unscaled)
+        scale = max(float(R), float(w.max()))
+        cost = (R / scale) * cp.sum_squares(self.U)
         for n, j in enumerate(self.rows):
-            cost = cost + w[j] * cp.sum_squares(self.X[j, 1:] - self.ref[n])
+            cost = cost + (w[j] / scale) * cp.sum_squares(self.X[j, 1:] - self.ref[n])
         self.problem = cp.Problem(cp.Minimize(cost), cons)
         assert self.problem.is_dpp()
 
@@ -429,6 +432,8 @@ class MPCCore:
         self.solves = 0
         self.fallbacks = 0
         self.active_set_fallbacks = 0
+        #: failed solves by solver status (``injected`` for mpc.fail_every)
+        self.failures: dict[str, int] = {}
 
     def cvxpy_problem(self) -> CvxpyMPC:
         if self._cvx is None:
@@ -446,7 +451,9 @@ class MPCCore:
         if self.m.solver == "cvxpy":
             x0 = np.array(x, dtype=float)
             Ad, Bd, c = self.model(x0)
-            U, _status = self._cvx.solve(Ad, c, x0, xref)
+            U, status = self._cvx.solve(Ad, c, x0, xref)
+            if U is None:
+                self.failures[status] = self.failures.get(status, 0) + 1
             return U
         H, g = self.qp.build(x, self.scaled_targets[:, k + 1 : k + 1 + self.m.Np])
         # warm start: the previous sample's active bounds, shifted by one move
@@ -456,7 +463,9 @@ class MPCCore:
             self._warm = None
             x0 = np.array(x, dtype=float)
             Ad, Bd, c = self.model(x0)
-            U, _status = self.cvxpy_problem().solve(Ad, c, x0, xref)
+            U, status = self.cvxpy_problem().solve(Ad, c, x0, xref)
+            if U is None:
+                self.failures[status] = self.failures.get(status, 0) + 1
             return U
         if np.count_nonzero(state):
             warm = np.empty_like(state)
@@ -473,6 +482,8 @@ class MPCCore:
         self.solves += 1
         injected = self.m.fail_every > 0 and self.solves % self.m.fail_every == 0
         U = None if injected else self.solve_moves(k, x)
+        if injected:
+            self.failures["injected"] = self.failures.get("injected", 0) + 1
         elapsed = time.perf_counter() - t0
         if U is not None:
             self.plan, self.plan_age = U, 0
