@@ -48,10 +48,10 @@ def load_reference_csv(path: Path, source: str) -> tuple[np.ndarray, np.ndarray]
 
     try:
         text = read_text_limited(Path(path), MAX_REFERENCE_BYTES)  # drops a byte-order mark
-    except ValueError as exc:
-        raise InputError(source, key, str(path), f"reference CSV {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(source, key, str(path), f"cannot read reference CSV: {exc.__class__.__name__}") from None
+    except ValueError as exc:  # too large
+        raise InputError(source, key, str(path), f"reference CSV {exc}") from None
     ts, rs = [], []
     for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
         if not row or all(not c.strip() for c in row):

@@ -489,10 +489,10 @@ def read_scenario_file(path: Path) -> dict[str, Any]:
         raise InputError(str(path), None, None, "scenario file not found") from None
     except IsADirectoryError:
         raise InputError(str(path), None, None, "is a folder, not a scenario file") from None
-    except ValueError as exc:  # too large
-        raise InputError(str(path), None, None, str(exc)) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(str(path), None, None, f"cannot read: {exc}") from None
+    except ValueError as exc:  # too large
+        raise InputError(str(path), None, None, str(exc)) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -30,6 +30,7 @@ HANDLED = ("SIGINT", "SIGTERM", "SIGHUP")
 _main_pid: int | None = None
 _pending: int | None = None
 _defer_depth = 0
+_reported = False
 
 
 def install() -> None:
@@ -97,3 +98,14 @@ def stop_child_processes(timeout: float = 3.0) -> None:
             if p.is_alive():
                 p.kill()
                 p.join(1.0)
+
+
+def report_interrupt() -> None:
+    """Say once on stderr that the command was interrupted, and stop its worker processes."""
+    import sys
+
+    global _reported
+    if not _reported:
+        _reported = True
+        print("mpcsmc: interrupted; no output written", file=sys.stderr)
+    stop_child_processes()

@@ -124,7 +124,9 @@ def test_out_folder_files_and_columns(tmp_path):
     assert summary["metrics"]["ISE"] == lib.metrics["ISE"]
     # scenario.toml: the resolved scenario, loading back to the same one
     tomllib.loads((dest / "scenario.toml").read_text())
-    assert load_scenario(str(dest / "scenario.toml")) == load_scenario("authority", ["simulation.T=1"])
+    # ... with the seed actually used (issue 10: rerunning it must give this very run)
+    assert load_scenario(str(dest / "scenario.toml")) == load_scenario("authority", ["simulation.T=1",
+                                                                                   "disturbance.seed=2"])
     # provenance: versions, seed, command line
     prov = json.loads((dest / "provenance.json").read_text())
     assert prov["seed"] == 2

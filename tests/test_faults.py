@@ -123,13 +123,13 @@ def test_fallback_count_reaches_the_cli_and_the_saved_run(tmp_path):
 
 
 def _check_metrics_of_kept_rows(res, Ts):
-    traj = res.trajectory
-    e = traj["r"] - traj["theta"]
-    m = ind.metrics(traj["t"], e, Ts)  # the paper's sums over the kept samples
-    for name in ("ISE", "IAE", "ITAE"):
-        assert res.metrics[name] == pytest.approx(m[name], rel=1e-12, abs=1e-15)
-    for name in ("ISE", "IAE", "ITAE", "ITSE", "int_u2", "peak_abs_u", "TV_u", "mpc_fallbacks"):
-        assert math.isfinite(res.metrics[name]) and res.metrics[name] >= 0, name
+    """Issue 10: a run that stopped early has no meaningful metric; sums over the few kept
+    samples (a small ISE) would read as a good result. Only the fallback count stays."""
+    for name, value in res.metrics.items():
+        if name == "mpc_fallbacks":
+            assert math.isfinite(value) and value >= 0
+        else:
+            assert math.isnan(value), (name, value)
 
 
 @pytest.mark.parametrize("controller", ["pid", "hybrid", "smc", "open-loop"])
@@ -150,8 +150,9 @@ def test_leaving_the_bound_stops_and_keeps_what_was_computed(controller):
     nxt = [full.trajectory[c][n] for c in ("theta", "omega", "current")]
     assert max(abs(v) for v in nxt) > bound
     _check_metrics_of_kept_rows(res, Ts)
-    if controller in ("hybrid", "smc"):
-        assert math.isfinite(res.metrics["k_final"]) and res.metrics["k_final"] >= 15.0
+    if controller in ("hybrid", "smc"):  # the adaptive gain was recorded on the kept rows
+        k = res.trajectory["k"]
+        assert np.all(np.isfinite(k)) and k[-1] >= 15.0
 
 
 @pytest.mark.parametrize("controller", ["pid", "smc", "hybrid", "mpc"])
@@ -166,18 +167,18 @@ def test_overflowing_state_is_flagged_not_propagated(controller):
     assert "NaN/inf" in res.message or "returned u = nan" in res.message
     u = res.trajectory["u"]
     assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= U_MAX)
-    for name in ("ISE", "IAE", "ITAE", "int_u2", "TV_u", "mpc_fallbacks"):
-        assert math.isfinite(res.metrics[name]), name
+    _check_metrics_of_kept_rows(res, 0.01)
 
 
-def test_divergence_from_the_cli_exits_0_with_one_warning_and_saves_flagged_rows(tmp_path):
+def test_divergence_from_the_cli_exits_3_with_one_warning_and_saves_flagged_rows(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "mpcsmc_cli", "simulate", "paper", "-c", "pid",
          "--set", "simulation.divergence_bound=1", "--set", "simulation.T=2", "--out", "run"],
         cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == 3, proc.stderr  # issue 10: a diverged run is not a success
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("mpcsmc: warning: state left the bound 1"), lines
+    assert len(lines) == 1 and lines[0].startswith("mpcsmc: warning: diverged: state left the bound 1"), lines
+    assert "DIVERGED" in proc.stdout
     assert "Traceback" not in proc.stderr + proc.stdout
     saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert saved["status"] == "diverged" and "samples kept" in saved["message"]
@@ -185,7 +186,7 @@ def test_divergence_from_the_cli_exits_0_with_one_warning_and_saves_flagged_rows
     n_kept = int(saved["message"].split(" of ")[0].rsplit(" ", 1)[1])
     assert len(rows) == 1 + n_kept
     for name in ("ISE", "IAE", "ITAE", "int_u2", "peak_abs_u"):
-        assert saved["metrics"][name] is not None and math.isfinite(saved["metrics"][name])
+        assert saved["metrics"][name] is None  # null, not a figure from the few kept samples
 
 
 # ---------------------------------------------------------------------------

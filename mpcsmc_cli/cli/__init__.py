@@ -51,8 +51,7 @@ def _interrupted() -> NoReturn:
 
     from mpcsmc_cli import signals
 
-    print("mpcsmc: interrupted; no output written", file=sys.stderr)
-    signals.stop_child_processes()
+    signals.report_interrupt()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()

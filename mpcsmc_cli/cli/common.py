@@ -41,6 +41,12 @@ def handle_errors(fn: Callable) -> Callable:
         except InputError as exc:
             print(f"mpcsmc: error: {exc.one_line()}", file=sys.stderr)
             raise typer.Exit(2) from None
+        except KeyboardInterrupt:
+            # SIGINT, SIGTERM or SIGHUP (mpcsmc_cli.signals): the temporary output is gone already
+            from mpcsmc_cli import signals
+
+            signals.report_interrupt()
+            raise typer.Exit(signals.exit_code()) from None
         except OSError as exc:
             # the environment, not the input: a full disk, an unwritable --out or stdout (exit 1)
             where = exc.filename if exc.filename is not None else "output"
