@@ -29,7 +29,8 @@ from hypothesis import strategies as st
 
 from mpcsmc_cli.controllers import CONTROLLER_NAMES, USES_SMC
 from mpcsmc_cli.metrics import METRIC_NAMES
-from mpcsmc_cli.scenario import dump_scenario, load_scenario, scenario_from_dict, scenario_to_dict
+from mpcsmc_cli.scenario import (MAX_RATE_PER_SAMPLE, MAX_RK4_STEPS, dump_scenario, load_scenario, scenario_from_dict,
+                                 scenario_to_dict)
 from mpcsmc_cli.simulation import simulate
 
 DATA = Path(__file__).parent / "data"
@@ -141,18 +142,27 @@ def any_valid_scenarios(draw):
     Np = draw(st.integers(1, 200))
     k0 = draw(st.floats(0, 1e6))
     bound = draw(st.floats(1e-3, 1e300))
+    # issue 10: the loader refuses a motor whose fastest rate times Ts overflows the arithmetic
+    # (rate * Ts > MAX_RATE_PER_SAMPLE): J and L are raised to what the other values allow
+    mid = st.one_of(st.just(0.0), st.floats(1e-300, 1e100))
+    b_, K_, R_, fc, fs = draw(mid), draw(st.floats(1e-300, 1e100)), draw(st.floats(1e-300, 1e100)), draw(mid), draw(mid)
+    J_ = max(draw(pos), 1.01 * (b_ + fc * fs + K_) * Ts / MAX_RATE_PER_SAMPLE)
+    L_ = max(draw(pos), 1.01 * (K_ + R_) * Ts / MAX_RATE_PER_SAMPLE)
+    integrator = draw(st.sampled_from(["euler", "rk4"]))
+    substeps = draw(st.integers(1, 1000))
+    n_max = 10**6 if integrator == "euler" else MAX_RK4_STEPS // substeps  # the RK4 work budget
     sections = {
-        "plant": {"J": draw(pos), "b": draw(nonneg), "K": draw(pos), "R": draw(pos), "L": draw(pos),
-                  "friction_coulomb": draw(nonneg), "friction_slope": draw(nonneg)},
+        "plant": {"J": J_, "b": b_, "K": K_, "R": R_, "L": L_, "friction_coulomb": fc, "friction_slope": fs},
         "actuator": {"u_max": draw(pos)},
         "reference": {"kind": draw(st.sampled_from(["sines", "step"])),
-                      "amplitudes": [draw(anyf)], "frequencies": [draw(nonneg)],
+                      # |a| w^3 (the third derivative the SMC uses) must be a float
+                      "amplitudes": [draw(fl(-1e150, 1e150))], "frequencies": [draw(st.floats(0, 1e50))],
                       "step_value": draw(anyf), "step_time": draw(nonneg),
                       "file": draw(TEXT.filter(lambda f: "\x00" not in f))},  # NUL: InputError
         "disturbance": {"amplitude": draw(anyf), "frequency": draw(nonneg), "noise_std": draw(nonneg),
                         "seed": draw(st.integers(0, 2**63 - 1))},
-        "simulation": {"Ts": Ts, "T": Ts * draw(st.integers(1, 10**6)),
-                       "integrator": draw(st.sampled_from(["euler", "rk4"])), "substeps": draw(st.integers(1, 1000)),
+        "simulation": {"Ts": Ts, "T": Ts * draw(st.integers(1, n_max)),
+                       "integrator": integrator, "substeps": substeps,
                        "x0": draw(st.lists(st.floats(-bound, bound), min_size=3, max_size=3)),
                        "divergence_bound": bound},
         "mpc": {"Np": Np, "Nc": draw(st.integers(1, Np)), "Q": [draw(pos), draw(nonneg), draw(nonneg)],

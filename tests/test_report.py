@@ -385,7 +385,7 @@ def test_refuses_to_replace_a_folder_that_is_not_a_report(made, tmp_path):
 
     (tmp_path / "keep").mkdir()
     (tmp_path / "keep" / "notes.txt").write_text("mine")
-    with pytest.raises(InputError, match="not a report folder"):
+    with pytest.raises(InputError, match="mpcsmc did not write"):
         report_from_folder(made["out"] / "data", tmp_path / "keep", pdf=False)
     assert (tmp_path / "keep" / "notes.txt").read_text() == "mine"
     with pytest.raises(InputError, match="--from"):
