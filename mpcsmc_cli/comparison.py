@@ -317,10 +317,15 @@ def _preload(controllers: Sequence[str]) -> None:
         make_controller(name)
 
 
-def _run_one(scenario: Scenario, controller: str, seed: int, overrides: list[str]) -> SimResult:
+def _run_one(scenario: Scenario, controller: str, seed: int, overrides: list[str],
+             keep_trajectory: bool = True) -> SimResult:
     from mpcsmc_cli.simulation import simulate
 
-    return simulate(scenario, controller, seed=seed, overrides=overrides)
+    result = simulate(scenario, controller, seed=seed, overrides=overrides)
+    if not keep_trajectory:
+        # metrics only: a comparison of many long runs must not hold (or pickle) every trajectory
+        result.trajectory = {name: np.zeros(0) for name in result.trajectory}
+    return result
 
 
 def compute_bound(scenario: Scenario) -> tuple[dict | None, str]:
@@ -352,6 +357,7 @@ def run_all(
     overrides: Sequence[str] = (),
     progress: ProgressFn | None = None,
     with_bound: bool = False,
+    keep_trajectories: bool = True,
 ) -> tuple[dict[str, list[SimResult]], dict | None, str]:
     """Run every controller for every seed, serially (jobs = 1) or over processes.
 
@@ -377,7 +383,7 @@ def run_all(
             if progress is not None:
                 progress(done, total)
         for c, s in tasks:
-            out[(c, s)] = _run_one(scenario, c, s, overrides)
+            out[(c, s)] = _run_one(scenario, c, s, overrides, keep_trajectories)
             done += 1
             if progress is not None:
                 progress(done, total)
@@ -391,7 +397,7 @@ def run_all(
             if with_bound:  # possibly the longest task: start it first
                 futures[executor.submit(compute_bound, scenario)] = None
             for c, s in tasks:
-                futures[executor.submit(_run_one, scenario, c, s, overrides)] = (c, s)
+                futures[executor.submit(_run_one, scenario, c, s, overrides, keep_trajectories)] = (c, s)
             pending = set(futures)
             while pending:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -817,6 +823,7 @@ def run_comparison(
     progress: ProgressFn | None = None,
     with_bound: bool = True,
     bound: Mapping[str, Any] | None = None,
+    keep_trajectories: bool = True,
 ) -> ComparisonPayload:
     """Run and summarise a comparison of controllers over seeds.
 
@@ -842,6 +849,9 @@ def run_comparison(
         bound ratios; ``bound_ratio`` is null when the package is missing.
     bound : dict, optional
         A bound already computed (``analyze(...)["bound"]``); used as is.
+    keep_trajectories : bool
+        Keep every run's trajectory in ``.results`` (needed to save the runs);
+        False keeps the metrics only (``compare`` without ``--out``).
 
     Returns
     -------
@@ -859,7 +869,8 @@ def run_comparison(
     seeds = check_seeds(seeds)
     jobs = check_jobs(jobs)
     results, computed, note = run_all(scenario, controllers, seeds, jobs=jobs, overrides=overrides,
-                                      progress=progress, with_bound=with_bound and bound is None)
+                                      progress=progress, with_bound=with_bound and bound is None,
+                                      keep_trajectories=keep_trajectories)
     if bound is not None:
         computed, note = dict(bound), ""
     payload = ComparisonPayload(summarize(scenario, results, baseline, seeds, bound=computed,

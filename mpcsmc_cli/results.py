@@ -194,6 +194,11 @@ def _check_writable_parent(dest: Path) -> None:
         raise InputError(str(dest), None, None, f"cannot create the output folder: {p} is not a folder")
     if not os.access(p, os.W_OK | os.X_OK):
         raise InputError(str(dest), None, None, f"cannot create the output folder: {p} is not writable")
+    try:  # access() says yes to root on a read-only mount in some cases: try it
+        os.rmdir(tempfile.mkdtemp(prefix=".mpcsmc-probe-", dir=p))
+    except OSError as exc:
+        raise InputError(str(dest), None, None,
+                         f"cannot create the output folder in {p}: {exc.strerror or exc}") from None
 
 
 def _umask() -> int:
@@ -308,10 +313,24 @@ def atomic_folder(dest: Path, kind: str | None = None, force: bool = False) -> I
         raise
 
 
+def write_trajectory_csv(traj: dict[str, np.ndarray], path: Path, chunk: int = 20000) -> None:
+    """Write :func:`trajectory_csv` text to ``path`` in chunks of rows (the same bytes).
+
+    A run of 10^7 samples would otherwise build gigabytes of Python strings at once.
+    """
+    cols = [np.asarray(traj[c], dtype=float) for c in TRAJECTORY_COLUMNS]
+    n = len(cols[0])
+    with open(path, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+        for start in range(0, n, chunk):
+            block = np.column_stack([c[start:start + chunk] for c in cols])
+            fh.write("".join(",".join(format(v, ".17g") for v in row) + "\n" for row in block.tolist()))
+
+
 def write_result_files(result: SimResult, folder: Path, argv: list[str] | None = None) -> None:
     """Write a run's files into an existing folder (not atomic by itself)."""
     folder = Path(folder)
-    (folder / "trajectory.csv").write_text(trajectory_csv(result.trajectory), encoding="utf-8")
+    write_trajectory_csv(result.trajectory, folder / "trajectory.csv")
     (folder / "metrics.json").write_text(dumps_json(result.summary()), encoding="utf-8")
     (folder / "timing.json").write_text(dumps_json(result.timing), encoding="utf-8")
     (folder / "scenario.toml").write_text(result.scenario_toml, encoding="utf-8")

@@ -348,8 +348,15 @@ def scenario_warnings(sc: "Scenario") -> list[str]:
     return out
 
 
-#: Most samples N = T/Ts one run may have (10^7: 28 h at the paper's Ts; ~1 GB of trajectory).
-MAX_SAMPLES = 10_000_000
+#: Memory one run may use [bytes]: the documented budget the sample count is checked against.
+MEMORY_BUDGET_BYTES = 2 << 30
+#: Memory per sample of one run [bytes], measured (about 340 for pid, 380 for hybrid: the
+#: state, the controller's columns, the reference and its derivatives, the loop's lists, the
+#: trajectory and the metrics' temporaries), with a margin.
+BYTES_PER_SAMPLE = 450
+#: Most samples N = T/Ts one run may have: the memory budget over the memory per sample
+#: (about 4.8e6: 13 h at the paper's Ts = 0.01 s).
+MAX_SAMPLES = MEMORY_BUDGET_BYTES // BYTES_PER_SAMPLE
 
 
 def _cross_checks(src: str, sc: Scenario) -> None:
@@ -359,9 +366,11 @@ def _cross_checks(src: str, sc: Scenario) -> None:
     n = sim.T / sim.Ts
     if abs(n - round(n)) > 1e-9 * max(1.0, n):
         raise InputError(src, "simulation.T", sim.T, f"T/Ts = {n:.6g} must be an integer (Ts = {sim.Ts:g})")
-    if n > MAX_SAMPLES:  # beyond it the arrays alone need gigabytes (or numpy refuses the size)
+    if n > MAX_SAMPLES:  # checked before anything is allocated
         raise InputError(src, "simulation.T", sim.T,
-                         f"T/Ts = {n:.6g} samples (Ts = {sim.Ts:g}); at most {MAX_SAMPLES:.0e} per run")
+                         f"T/Ts = {n:.6g} samples (Ts = {sim.Ts:g}) need about {n * BYTES_PER_SAMPLE / 2**30:.3g} GiB; "
+                         f"at most {MAX_SAMPLES} samples per run ({MEMORY_BUDGET_BYTES / 2**30:g} GiB at "
+                         f"{BYTES_PER_SAMPLE} bytes per sample)")
     if any(abs(v) > sim.divergence_bound for v in sim.x0):
         raise InputError(src, "simulation.x0", list(sim.x0),
                          f"must lie within simulation.divergence_bound = {sim.divergence_bound:g}")
@@ -372,6 +381,11 @@ def _cross_checks(src: str, sc: Scenario) -> None:
                          + (" (output tracking uses Q[0] only)" if mpc.tracking == "output" else ""))
     if mpc.Nc > mpc.Np:
         raise InputError(src, "mpc.Nc", mpc.Nc, f"must be <= mpc.Np = {mpc.Np}")
+    qp_bytes = 8 * (2 * 3 * mpc.Np * mpc.Nc + 2 * mpc.Nc * mpc.Nc)  # G and its indices, H and its copy
+    if qp_bytes > MEMORY_BUDGET_BYTES:
+        raise InputError(src, "mpc.Nc", mpc.Nc,
+                         f"with mpc.Np = {mpc.Np} the condensed QP needs about {qp_bytes / 2**30:.3g} GiB; "
+                         f"at most {MEMORY_BUDGET_BYTES / 2**30:g} GiB (reduce mpc.Np or mpc.Nc)")
     if smc.k0 > smc.k_max:
         raise InputError(src, "smc.k0", smc.k0, f"must be <= smc.k_max = {smc.k_max:g}")
     ref = sc.reference

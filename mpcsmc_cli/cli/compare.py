@@ -60,7 +60,7 @@ def compare(
         payload = run_comparison(
             sc, names, baseline, seed_values, jobs=n_jobs, overrides=list(set_ or []),
             progress=lambda done, total: bar.update(task, completed=done, total=total),
-            with_bound=not no_bound,
+            with_bound=not no_bound, keep_trajectories=out is not None,
         )
     if out is not None:
         save_comparison(payload, payload.results, out, argv=sys.argv, force=force)
