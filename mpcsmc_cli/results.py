@@ -344,6 +344,76 @@ def save_result(result: SimResult, dest: Path, argv: list[str] | None = None, fo
     return Path(dest)
 
 
+RUN_STATUSES = ("ok", "diverged", "overflow")
+
+
+def _number(v: Any) -> bool:
+    return v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))
+
+
+def check_summary(summary: Any, path: Path) -> dict[str, Any]:
+    """A run's ``metrics.json``, checked for the types :func:`load_result` reads (InputError naming the key)."""
+    def bad(key: str, reason: str) -> InputError:
+        return InputError(str(path), key, None, reason)
+
+    if not isinstance(summary, dict):
+        raise bad("metrics.json", f"must be a JSON object, not {type(summary).__name__}")
+    for key in ("scenario", "controller"):
+        if not isinstance(summary.get(key), str):
+            raise bad(key, "missing or not a string")
+    seed = summary.get("seed")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise bad("seed", f"must be an integer >= 0, not {seed!r}")
+    status = summary.get("status", "ok")
+    if status not in RUN_STATUSES:
+        raise bad("status", f"must be one of {', '.join(RUN_STATUSES)}, not {status!r}")
+    metrics = summary.get("metrics")
+    if not isinstance(metrics, dict):
+        raise bad("metrics", "missing or not an object of metric values")
+    for name, v in metrics.items():
+        if not _number(v):
+            raise bad(f"metrics.{name}", f"must be a number or null, not {v!r}")
+        if status == "ok" and name != "mpc_fallbacks" and v is not None and not math.isfinite(v):
+            raise bad(f"metrics.{name}", "must be finite")
+    for key, kind in (("readings", dict), ("overrides", list), ("message", str), ("solver_failures", dict)):
+        if summary.get(key) is not None and not isinstance(summary[key], kind):
+            raise bad(key, f"must be a JSON {kind.__name__}")
+    return summary
+
+
+def _read_trajectory(path: Path, header: list[str]) -> dict[str, np.ndarray]:
+    """The columns of ``trajectory.csv``; every cell must be a number (``nan``, ``inf`` included) or empty."""
+    try:
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, dtype=float, encoding="utf-8")
+        if not data.size:
+            data = data.reshape(0, len(header))
+        elif data.shape[1] != len(header):
+            raise ValueError("row length")
+    except ValueError:
+        rows = []
+        with path.open(encoding="utf-8") as fh:
+            fh.readline()
+            for lineno, line in enumerate(fh, start=2):
+                cells = line.rstrip("\r\n").split(",")
+                if cells == [""]:
+                    continue
+                if len(cells) != len(header):
+                    raise InputError(str(path), None, None,
+                                     f"line {lineno}: {len(cells)} cells, the header has {len(header)}") from None
+                row = []
+                for col, cell in zip(header, cells):
+                    cell = cell.strip()
+                    try:
+                        row.append(float(cell) if cell else math.nan)
+                    except ValueError:
+                        shown = cell if len(cell) <= 40 else cell[:40] + "..."
+                        raise InputError(str(path), None, None,
+                                         f"line {lineno}, column {col}: {shown!r} is not a number") from None
+                rows.append(row)
+        data = np.array(rows, dtype=float).reshape(len(rows), len(header))
+    return {c: np.ascontiguousarray(data[:, header.index(c)]) for c in TRAJECTORY_COLUMNS}
+
+
 def _nan_floats(d: dict[str, Any]) -> dict[str, float]:
     return {k: (math.nan if v is None else float(v)) for k, v in d.items()}
 
@@ -373,24 +443,28 @@ def load_result(folder: Path) -> SimResult:
     if missing:
         raise InputError(str(path), None, None, "not a saved trajectory: columns " + ", ".join(missing) + " missing")
     try:
-        summary = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
+        raw = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise InputError(str(folder / "metrics.json"), None, None, f"cannot read: {exc.__class__.__name__}: {exc}") from None
+    try:
+        summary = check_summary(raw, folder / "metrics.json")
         timing = json.loads((folder / "timing.json").read_text(encoding="utf-8")) if (folder / "timing.json").is_file() else {}
-        data = np.genfromtxt(folder / "trajectory.csv", delimiter=",", names=True, dtype=float)
-        data = np.atleast_1d(data)
-        traj = {c: np.asarray(data[c], dtype=float) for c in TRAJECTORY_COLUMNS}
+        if not isinstance(timing, dict):
+            raise InputError(str(folder / "timing.json"), None, None, "must be a JSON object")
+        traj = _read_trajectory(path, [h.strip() for h in header])
         toml_text = (folder / "scenario.toml").read_text(encoding="utf-8") if (folder / "scenario.toml").is_file() else ""
         return SimResult(
             scenario_name=summary["scenario"],
             controller=summary["controller"],
             seed=int(summary["seed"]),
-            readings=summary.get("readings", {}),
+            readings=summary.get("readings") or {},
             trajectory=traj,
             metrics=_nan_floats(summary["metrics"]),
             timing=timing,
             status=summary.get("status", "ok"),
             message=summary.get("message", ""),
             scenario_toml=toml_text,
-            overrides=summary.get("overrides", []),
+            overrides=summary.get("overrides") or [],
             solver_failures=summary.get("solver_failures") or {},
         )
     except (OSError, ValueError, KeyError, TypeError) as exc:

@@ -206,6 +206,68 @@ def check_analysis(analysis: Any, path: Path) -> dict[str, Any]:
     return analysis
 
 
+#: Relative tolerance of the consistency checks (JSON keeps every digit; this only absorbs
+#: the rounding of a mean recomputed in another order).
+CONSISTENCY_RTOL = 1e-9
+
+
+def _close(a: float, b: float) -> bool:
+    return abs(a - b) <= CONSISTENCY_RTOL * max(abs(a), abs(b), 1e-300)
+
+
+def check_consistency(payload: dict[str, Any], runs: dict[str, list[SimResult]], folder: Path) -> None:
+    """``comparison.json`` against itself and the saved runs; InputError naming the file and the problem.
+
+    The baseline is one of the rows; every row's controller and every seed has
+    its run folder; each metric's per-seed values are the runs' own
+    (``metrics.json``) and its mean is the mean of those values.
+    """
+    path = folder / "comparison.json"
+    rows = payload.get("rows") or []
+    controllers = [row["controller"] for row in rows]
+    if not rows:
+        raise _bad(path, "rows", "no controller rows")
+    seeds = payload.get("seeds")
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(x, int) and not isinstance(x, bool)
+                                                            for x in seeds):
+        raise _bad(path, "seeds", "must be a non-empty list of integer seeds")
+    baseline = payload.get("baseline")
+    if baseline not in controllers:
+        raise _bad(path, "baseline", f"{baseline!r} is not among the compared controllers {controllers}")
+    for i, row in enumerate(rows):
+        c = row["controller"]
+        saved = {r.seed: r for r in runs.get(c, [])}
+        for s in seeds:
+            if s not in saved:
+                raise InputError(str(folder), None, None, f"run missing: runs/{c}/seed-{s} (listed in comparison.json)")
+        for name, m in row["metrics"].items():
+            values = m.get("values")
+            if values is None:
+                continue
+            where = f"rows[{i}].metrics.{name}"
+            if not _numbers(values) or len(values) != len(seeds):
+                raise _bad(path, f"{where}.values", f"must be {len(seeds)} numbers or null, one per seed")
+            for s, v in zip(seeds, values):
+                run_v = saved[s].metrics.get(name)
+                if run_v is None:
+                    continue
+                run_ok = saved[s].status == "ok" and math.isfinite(run_v)
+                if (v is None) != (not run_ok) or (v is not None and not _close(float(v), run_v)):
+                    raise _bad(path, f"{where}.values", f"seed {s}: {v!r} disagrees with "
+                                                        f"runs/{c}/seed-{s}/metrics.json ({run_v!r})")
+            mean = m.get("mean")
+            if mean is not None:
+                if any(v is None for v in values):
+                    raise _bad(path, f"{where}.mean", "is a number although some per-seed values are null")
+                if not _close(float(mean), math.fsum(values) / len(values)):
+                    raise _bad(path, f"{where}.mean", f"{mean!r} is not the mean of its per-seed values "
+                                                      f"({math.fsum(values) / len(values)!r})")
+    for key in ("relative", "relative_ci95", "bound_ratio"):
+        for c in (payload.get(key) or {}):
+            if c not in controllers:
+                raise _bad(path, f"{key}.{c}", "is not among the compared controllers")
+
+
 def load_report_data(folder: Path) -> ReportData:
     """Read a saved ``compare --out`` or ``simulate --out`` folder.
 
@@ -253,6 +315,8 @@ def load_report_data(folder: Path) -> ReportData:
         if (run_dir / "provenance.json").is_file():
             provenance = _read_json(run_dir / "provenance.json")
     scenario = _parse_scenario(scenario_toml, str(folder / "scenario.toml"))
+    if comparison is not None:
+        check_consistency(comparison, runs, folder)
     if comparison is None:
         comparison = summarize_saved_runs(runs, scenario, src)
     note = ""
