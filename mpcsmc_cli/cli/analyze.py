@@ -67,13 +67,12 @@ def _g(v, fmt=".4g") -> str:
 
 def print_analysis(a: dict) -> None:
     from rich.console import Console
-    from rich.markup import escape
     from rich.text import Text
     from rich.table import Table
 
     console = Console(markup=False)  # unit brackets such as [rad/s] are text, not markup
     m = a["model"]
-    t = Table(title=f"{escape(a['scenario'])}: linearised plant θ/u (Ts = {_g(m['Ts'], 'g')} s)")
+    t = Table(title=f"{a['scenario']}: linearised plant θ/u (Ts = {_g(m['Ts'], 'g')} s)")
     for col in ("point", "continuous pole", "forward Euler (paper)", "ZOH (c2d)"):
         t.add_column(col, justify="right" if col != "point" else "left")
     for where in ("rest", "peak"):
@@ -106,7 +105,7 @@ def print_analysis(a: dict) -> None:
 
     b = a.get("bound")
     if b is None and a.get("bound_note") not in (None, "", "skipped"):
-        console.print(f"preview-optimal bound: not available ({escape(a['bound_note'])})", highlight=False)
+        console.print(f"preview-optimal bound: not available ({a['bound_note']})", highlight=False)
     if b is not None:
         t = Table(title="preview-optimal bound (perfect preview, |u| ≤ u_max, nonlinear Euler model)")
         t.add_column("ISE [rad² s]", justify="right")
