@@ -224,6 +224,16 @@ def hybrid_vs_baseline(data: ReportData) -> dict[str, Any] | None:
     return {"baseline": base, "rows": rows} if rows else None
 
 
+def _cell_or_status(data: ReportData, ctrl: str, metric: str) -> str:
+    """mean ± half-width; for a controller whose runs did not all complete, what happened (not '–')."""
+    mean = _mean(data, ctrl, metric)
+    runs = data.runs.get(ctrl, [])
+    bad = [r for r in runs if r.status != "ok"]
+    if bad and not _finite(mean):
+        return f"{bad[0].status} {len(bad)}/{len(runs)}"
+    return fmt_mean_ci(mean, _ci(data, ctrl, metric))
+
+
 def metric_table(data: ReportData) -> dict[str, Any]:
     """Every controller × metric as mean ± 95 % half-width, plus the change against the baseline."""
     from mpcsmc_cli.metrics import METRIC_LABELS
@@ -231,7 +241,7 @@ def metric_table(data: ReportData) -> dict[str, Any]:
     present = [m for m in TABLE_METRICS if any(m in row_metrics(data.comparison, c) for c in data.controllers)]
     rows = []
     for name in present:
-        cells = [fmt_mean_ci(_mean(data, c, name), _ci(data, c, name)) for c in data.controllers]
+        cells = [_cell_or_status(data, c, name) for c in data.controllers]
         rel = [fmt_percent(relative_interval(data, c, name)[0]) if data.baseline and c != data.baseline else ""
                for c in data.controllers]
         rel = ["" if r == "–" else r for r in rel]
