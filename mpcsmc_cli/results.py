@@ -371,6 +371,11 @@ def check_summary(summary: Any, path: Path) -> dict[str, Any]:
     if not isinstance(metrics, dict):
         raise bad("metrics", "missing or not an object of metric values")
     for name, v in metrics.items():
+        if isinstance(v, dict):  # a block of figures (the step experiment's ``step``)
+            for inner, w in v.items():
+                if not _number(w):
+                    raise bad(f"metrics.{name}.{inner}", f"must be a number or null, not {w!r}")
+            continue
         if not _number(v):
             raise bad(f"metrics.{name}", f"must be a number or null, not {v!r}")
         if status == "ok" and name != "mpc_fallbacks" and v is not None and not math.isfinite(v):
@@ -414,8 +419,9 @@ def _read_trajectory(path: Path, header: list[str]) -> dict[str, np.ndarray]:
     return {c: np.ascontiguousarray(data[:, header.index(c)]) for c in TRAJECTORY_COLUMNS}
 
 
-def _nan_floats(d: dict[str, Any]) -> dict[str, float]:
-    return {k: (math.nan if v is None else float(v)) for k, v in d.items()}
+def _nan_floats(d: dict[str, Any]) -> dict[str, Any]:
+    # nested blocks (the step experiment's ``step``) keep their shape
+    return {k: (_nan_floats(v) if isinstance(v, dict) else math.nan if v is None else float(v)) for k, v in d.items()}
 
 
 def load_result(folder: Path) -> SimResult:

@@ -60,7 +60,9 @@ def simulate(
         }
         sys.stdout.write(dumps_json(payload))
     else:
-        print_result_table(result, out)
+        from mpcsmc_cli.specs import evaluate_specs
+
+        print_result_table(result, out, evaluate_specs(sc.specs, result.metrics, result.status))
     fallbacks = result.metrics.get("mpc_fallbacks") or 0
     if fallbacks:
         statuses = ", ".join(f"{status} x {n}" for status, n in result.solver_failures.items())
@@ -75,14 +77,17 @@ def simulate(
 EXIT_DIVERGED = 3
 
 
-def print_result_table(result, out: Path | None) -> None:
+def print_result_table(result, out: Path | None, specs: list | None = None) -> None:
     from rich.console import Console
     from rich.markup import escape
     from rich.table import Table
 
-    from mpcsmc_cli.metrics import METRIC_LABELS
+    from mpcsmc_cli.metrics import metric_labels, step_metric_labels
+    from mpcsmc_cli.tracking import unit as quantity_unit
 
     console = Console()
+    unit = quantity_unit(result.readings.get("reference.quantity", "position"))
+    labels = metric_labels(unit)
     ok = result.status == "ok"
     title = f"{escape(result.scenario_name)}: {result.controller} (seed {result.seed})"
     if not ok:
@@ -91,11 +96,25 @@ def print_result_table(result, out: Path | None) -> None:
     table.add_column("metric")
     table.add_column("value", justify="right")
     for name, value in result.metrics.items():
-        cell = f"{value:.6g}" if math.isfinite(value) else ("—" if ok else result.status)
-        table.add_row(escape(METRIC_LABELS.get(name, name)), cell)
+        if not isinstance(value, dict):
+            cell = f"{value:.6g}" if math.isfinite(value) else ("—" if ok else result.status)
+            table.add_row(escape(labels.get(name, name)), cell)
     console.print(table)
     if not ok:
         console.print(f"[bold red]{result.status}[/bold red]: {escape(result.message)}", highlight=False)
+    step = result.metrics.get("step")
+    if isinstance(step, dict):
+        table = Table(title="step response (python-control step_info definitions; times from the step instant)")
+        table.add_column("figure")
+        table.add_column("value", justify="right")
+        for name, label in step_metric_labels(unit).items():
+            v = step.get(name)
+            table.add_row(escape(label), "—" if v is None or v != v else f"{v:.6g}")
+        console.print(table)
+    if specs is not None and specs:
+        from mpcsmc_cli.specs import format_spec_rows
+
+        console.print(escape("specs: " + format_spec_rows(specs)))
     readings = Table(title="readings of the paper used")
     readings.add_column("option")
     readings.add_column("value")
