@@ -146,8 +146,9 @@ def any_valid_scenarios(draw):
     # (rate * Ts > MAX_RATE_PER_SAMPLE): J and L are raised to what the other values allow
     mid = st.one_of(st.just(0.0), st.floats(1e-300, 1e100))
     b_, K_, R_, fc, fs = draw(mid), draw(st.floats(1e-300, 1e100)), draw(st.floats(1e-300, 1e100)), draw(mid), draw(mid)
-    J_ = max(draw(pos), 1.01 * (b_ + fc * fs + K_) * Ts / MAX_RATE_PER_SAMPLE)
-    L_ = max(draw(pos), 1.01 * (K_ + R_) * Ts / MAX_RATE_PER_SAMPLE)
+    Ts_any = max(Ts, 0.01)  # the drawn Ts, or the default one if [simulation] is left out
+    J_ = max(draw(pos), 1.01 * (b_ + fc * fs + K_) * Ts_any / MAX_RATE_PER_SAMPLE)
+    L_ = max(draw(pos), 1.01 * (K_ + R_) * Ts_any / MAX_RATE_PER_SAMPLE)
     integrator = draw(st.sampled_from(["euler", "rk4"]))
     substeps = draw(st.integers(1, 1000))
     n_max = 10**6 if integrator == "euler" else MAX_RK4_STEPS // substeps  # the RK4 work budget

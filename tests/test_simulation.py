@@ -274,7 +274,8 @@ def test_divergence_stops_the_run_and_keeps_what_was_computed():
     # the kept part equals the independent loop's first n samples
     ref = ind.run("pid", ind.params())
     np.testing.assert_allclose(res.trajectory["theta"], ref["x"][:n, 0], atol=1e-10)
-    assert res.metrics["ISE"] == pytest.approx(float(np.sum(ref["e"][:n] ** 2) * 0.01), rel=1e-9)
+    # issue 10: the ISE of the few kept samples is not a result; a diverged run's metrics are null
+    assert math.isnan(res.metrics["ISE"]) and res.metrics["mpc_fallbacks"] == 0
 
 
 def test_progress_is_reported():
