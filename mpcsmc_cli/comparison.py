@@ -928,6 +928,8 @@ def run_comparison(
         seeds = seeds_from_options(int(seeds))
     seeds = check_seeds(seeds)
     jobs = check_jobs(jobs)
+    if keep_trajectories:
+        check_kept_memory(scenario, len(controllers) * len(seeds))
     results, computed, note = run_all(scenario, controllers, seeds, jobs=jobs, overrides=overrides,
                                       progress=progress, with_bound=with_bound and bound is None,
                                       keep_trajectories=keep_trajectories)
@@ -938,6 +940,22 @@ def run_comparison(
     payload.results = results
     payload.bound_full = computed
     return payload
+
+
+#: Memory per sample of a run whose trajectory is kept for saving [bytes]: its 16 columns and overhead.
+KEPT_BYTES_PER_SAMPLE = 160
+
+
+def check_kept_memory(scenario: Scenario, n_runs: int) -> None:
+    """Refuse, before any run, a comparison whose kept trajectories would exceed the memory budget."""
+    from mpcsmc_cli.scenario import MEMORY_BUDGET_BYTES
+
+    need = n_runs * scenario.n_steps * KEPT_BYTES_PER_SAMPLE
+    if need > MEMORY_BUDGET_BYTES:
+        raise InputError("--seeds", "seeds", None,
+                         f"{n_runs} runs of {scenario.n_steps} samples kept for --out need about "
+                         f"{need / 2**30:.3g} GiB; at most {MEMORY_BUDGET_BYTES / 2**30:g} GiB (fewer seeds or "
+                         "controllers, a shorter simulation.T, or no --out)")
 
 
 def run_folder_name(seed: int) -> str:

@@ -228,6 +228,8 @@ REFUSED = {
     "dev-zero-scenario": (["simulate", "/dev/zero"], "/dev/zero", "larger than"),
     "dev-zero-reference": (["simulate", "--set", "reference.kind=csv", "--set", "reference.file=/dev/zero"],
                            "reference.file", "larger than"),
+    "compare-kept-memory": (["compare", "--seeds", "10000", "--set", "simulation.T=100", "--out", "big"], "--seeds",
+                            "GiB"),
     "out-unwritable": (["compare", "--seeds", "1000", "--out", "/proc/mpcsmc-out"], "/proc/mpcsmc-out",
                        "cannot create"),
 }
