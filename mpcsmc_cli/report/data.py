@@ -249,7 +249,7 @@ def check_consistency(payload: dict[str, Any], runs: dict[str, list[SimResult]],
                 raise _bad(path, f"{where}.values", f"must be {len(seeds)} numbers or null, one per seed")
             for s, v in zip(seeds, values):
                 run_v = saved[s].metrics.get(name)
-                if run_v is None:
+                if not isinstance(run_v, (int, float)):  # absent, or a block such as ``step``
                     continue
                 run_ok = saved[s].status == "ok" and math.isfinite(run_v)
                 if (v is None) != (not run_ok) or (v is not None and not _close(float(v), run_v)):
