@@ -35,9 +35,22 @@ _reported = False
 
 def install() -> None:
     """Install the handler for SIGINT, SIGTERM and SIGHUP in this (the main) process."""
+    import sys
+
     global _main_pid, _pending
     _main_pid = os.getpid()
     _pending = None
+    previous = sys.unraisablehook
+
+    def unraisable(info) -> None:
+        # our KeyboardInterrupt raised inside a finaliser or callback: Python prints
+        # "Exception ignored in ..." with a traceback and goes on; the signal is remembered
+        # (raise_if_interrupted), so the print is only noise
+        if issubclass(info.exc_type, KeyboardInterrupt) and _pending is not None:
+            return
+        previous(info)
+
+    sys.unraisablehook = unraisable
     for name in HANDLED:
         sig = getattr(signal, name, None)
         if sig is not None:

@@ -369,3 +369,20 @@ def test_compare_without_out_keeps_metrics_only():
     payload = run_comparison(load_scenario("paper", ["simulation.T=0.1"]), ["pid"], "pid", 2, jobs=1,
                              with_bound=False, keep_trajectories=False)
     assert all(len(r.trajectory["t"]) == 0 and math.isfinite(r.metrics["ISE"]) for r in payload.results["pid"])
+
+
+def test_an_interrupt_inside_a_finaliser_is_remembered_not_printed():
+    # the 'report' case of issue 10: "Exception ignored in ... KeyboardInterrupt" on stderr, exit 0
+    code = (
+        "import gc, os, signal\n"
+        "from mpcsmc_cli import signals\n"
+        "signals.install()\n"
+        "class X:\n"
+        "    def __del__(self):\n"
+        "        os.kill(os.getpid(), signal.SIGTERM)\n"
+        "        for _ in range(10000): pass\n"
+        "x = X(); del x; gc.collect()\n"
+        "print(signals.pending() == signal.SIGTERM)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.stdout.strip() == "True" and proc.stderr == "", proc.stderr
