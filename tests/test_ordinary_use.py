@@ -186,6 +186,7 @@ def test_a_swallowed_interrupt_still_ends_the_command():
 
     from mpcsmc_cli import signals
 
+    hook = sys.unraisablehook
     signals.install()
     try:
         with tempfile.TemporaryDirectory() as d:
@@ -199,6 +200,7 @@ def test_a_swallowed_interrupt_still_ends_the_command():
             assert list(Path(d).iterdir()) == []
             assert signals.exit_code() == 130
     finally:
+        sys.unraisablehook = hook
         signals._pending = None
         for name in signals.HANDLED:
             signal.signal(getattr(signal, name), signal.default_int_handler if name == "SIGINT" else signal.SIG_DFL)
