@@ -60,7 +60,10 @@ def model_checks(result: dict) -> list[dict]:
 
     hpd, cond = mpc["rest"]["hessian_pd"], max(mpc["rest"]["hessian_condition"], mpc["peak"]["hessian_condition"])
     if not hpd or not mpc["peak"]["hessian_pd"]:
-        out.append(check("MPC Hessian positive definite, well conditioned", "fail", "H is not positive definite"))
+        # H = GᵀWG + R I with R > 0 is positive definite by construction; it fails only when the
+        # prediction overflows over the horizon (a forward-Euler model far beyond its stability limit)
+        out.append(check("MPC Hessian positive definite, well conditioned", "fail",
+                         "H is not finite: the prediction model overflows over the horizon mpc.Np"))
     elif cond > HESSIAN_COND_WARN:
         out.append(check("MPC Hessian positive definite, well conditioned", "warn",
                          f"H positive definite but condition number {cond:.3g} > {HESSIAN_COND_WARN:.0e}"))
