@@ -178,7 +178,10 @@ def print_comparison(payload: dict, out: Path | None) -> None:
         for name in ("ISE", "IAE", "ITAE"):
             bt.add_column(name, justify="right")
         for c, ratios in payload["bound_ratio"].items():
-            bt.add_row(c, *(_num(ratios[n]) for n in ("ISE", "IAE", "ITAE")))
+            cells = [_num(ratios[n]) for n in ("ISE", "IAE", "ITAE")]
+            if c in rows and rows[c].get("diverged_seeds"):
+                cells = [f"[red]{rows[c].get('status', 'diverged')}[/red]" if v == "-" else v for v in cells]
+            bt.add_row(c, *cells)
         console.print(bt)
     else:
         console.print(f"bound ratio: not available ({escape(payload['bound_note'])})", highlight=False)
