@@ -34,10 +34,15 @@ _reported = False
 
 
 def install() -> None:
-    """Install the handler for SIGINT, SIGTERM and SIGHUP in this (the main) process."""
+    """Install the handler for SIGINT, SIGTERM and SIGHUP in this (the main) process.
+
+    A signal the process was started with ignored (``nohup``, a background job) stays ignored.
+    """
     import sys
 
     global _main_pid, _pending
+    if _main_pid == os.getpid():
+        return  # installed already (``python -m mpcsmc_cli`` installs before loading the CLI): keep what arrived
     _main_pid = os.getpid()
     _pending = None
     previous = sys.unraisablehook
@@ -53,7 +58,8 @@ def install() -> None:
     sys.unraisablehook = unraisable
     for name in HANDLED:
         sig = getattr(signal, name, None)
-        if sig is not None:
+        # an inherited SIG_IGN stays: ``nohup`` ignores SIGHUP, a shell's background job SIGINT
+        if sig is not None and signal.getsignal(sig) is not signal.SIG_IGN:
             signal.signal(sig, _handler)
 
 

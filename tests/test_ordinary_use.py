@@ -202,6 +202,7 @@ def test_a_swallowed_interrupt_still_ends_the_command():
     finally:
         sys.unraisablehook = hook
         signals._pending = None
+        signals._main_pid = None
         for name in signals.HANDLED:
             signal.signal(getattr(signal, name), signal.default_int_handler if name == "SIGINT" else signal.SIG_DFL)
 
