@@ -36,7 +36,7 @@ _reported = False
 def install() -> None:
     """Install the handler for SIGINT, SIGTERM and SIGHUP in this (the main) process.
 
-    A signal the process was started with ignored (``nohup``, a background job) stays ignored.
+    A SIGHUP the process was started with ignored (``nohup``) stays ignored.
     """
     import sys
 
@@ -58,9 +58,13 @@ def install() -> None:
     sys.unraisablehook = unraisable
     for name in HANDLED:
         sig = getattr(signal, name, None)
-        # an inherited SIG_IGN stays: ``nohup`` ignores SIGHUP, a shell's background job SIGINT
-        if sig is not None and signal.getsignal(sig) is not signal.SIG_IGN:
-            signal.signal(sig, _handler)
+        if sig is None:
+            continue
+        # ``nohup`` ignores SIGHUP: that stays. SIGINT is taken over even when inherited ignored
+        # (a shell's background job), so that ``kill -INT`` stops a command as Ctrl-C does.
+        if name == "SIGHUP" and signal.getsignal(sig) is signal.SIG_IGN:
+            continue
+        signal.signal(sig, _handler)
 
 
 def _handler(signum, frame) -> None:
