@@ -116,6 +116,12 @@ ProgressFn = Callable[[int, int], None]
 # ---------------------------------------------------------------------------
 
 
+#: Most seeds one comparison runs (each seed is one run per controller).
+MAX_SEEDS = 10_000
+#: Largest seed (as the scenario's disturbance.seed: a 64-bit signed integer).
+MAX_SEED = 2**63 - 1
+
+
 def parse_name_list(text: str, option: str = "--controllers") -> list[str]:
     """Split ``"hybrid, pid"`` into names (empty items are an :class:`InputError`)."""
     names = [part.strip() for part in str(text).split(",")]
@@ -147,6 +153,10 @@ def check_seeds(seeds: Iterable[int], source: str = "seeds") -> list[int]:
             raise InputError(source, "seed", s, "must be an integer")
         if s < 0:
             raise InputError(source, "seed", int(s), "must be >= 0")
+        if s > MAX_SEED:
+            raise InputError(source, "seed", int(s), f"must be <= {MAX_SEED} (2^63 - 1)")
+    if len(seeds) > MAX_SEEDS:
+        raise InputError(source, "seeds", len(seeds), f"at most {MAX_SEEDS} seeds per comparison")
     if len(set(seeds)) != len(seeds):
         raise InputError(source, "seeds", [int(s) for s in seeds], "seeds must be distinct")
     return [int(s) for s in seeds]
@@ -161,6 +171,8 @@ def seeds_from_options(n_seeds: int | None = None, seed_list: str | None = None,
     n = default if n_seeds is None else n_seeds
     if n < 1:
         raise InputError("--seeds", "seeds", n, "must be >= 1")
+    if n > MAX_SEEDS:
+        raise InputError("--seeds", "seeds", n, f"at most {MAX_SEEDS} seeds per comparison")
     return list(range(n))
 
 
@@ -296,7 +308,11 @@ def paired_difference_ci95(values: Sequence[float], base_values: Sequence[float]
 def _worker_init() -> None:
     # Ctrl-C reaches the whole process group; the parent alone handles it and
     # stops the pool, so workers do not die mid-pickle with tracebacks.
+    # SIGTERM and SIGHUP end a worker at once (the parent stops its workers with SIGTERM).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_DFL)
 
 
 def _preload(controllers: Sequence[str]) -> None:
@@ -309,12 +325,15 @@ def _preload(controllers: Sequence[str]) -> None:
 
 
 def _run_one(scenario: Scenario, controller: str, seed: int, overrides: list[str],
-             label: str | None = None) -> SimResult:
+             label: str | None = None, keep_trajectory: bool = True) -> SimResult:
     from mpcsmc_cli.simulation import simulate
 
     result = simulate(scenario, controller, seed=seed, overrides=overrides)
     if label is not None:
         result.controller = label  # a tuned variant's row: its label, not the controller's name
+    if not keep_trajectory:
+        # metrics only: a comparison of many long runs must not hold (or pickle) every trajectory
+        result.trajectory = {name: np.zeros(0) for name in result.trajectory}
     return result
 
 
@@ -368,6 +387,7 @@ def run_all(
     with_bound: bool = False,
     address: str | None = None,
     variants: Mapping[str, tuple[Scenario, str]] | None = None,
+    keep_trajectories: bool = True,
 ) -> tuple[dict[str, list[SimResult]], dict | None, str]:
     """Run every controller for every seed, serially (jobs = 1) or over processes.
 
@@ -385,8 +405,8 @@ def run_all(
     def job(c: str, s: int) -> tuple:
         if c in variants:
             vs, vc = variants[c]
-            return vs, vc, s, [], c
-        return scenario, c, s, overrides, None
+            return vs, vc, s, [], c, keep_trajectories
+        return scenario, c, s, overrides, None, keep_trajectories
 
     tasks = [(c, s) for c in controllers for s in seeds]
     total = len(tasks) + (1 if with_bound else 0)
@@ -441,14 +461,16 @@ def run_all(
                     if progress is not None:
                         progress(done, total)
         except BaseException:
-            # Ctrl-C (or a failed run): cancel what has not started ourselves -
-            # shutdown(cancel_futures=True) alone races with the executor being
-            # garbage-collected, and then the manager thread runs every queued
-            # task before the interpreter can exit - and wait for the few
-            # runs already handed to the workers (they ignore SIGINT).
-            for fut in futures:
-                fut.cancel()
-            executor.shutdown(wait=True, cancel_futures=True)
+            # Ctrl-C (or a failed run): stop the workers, do not wait for them. A graceful
+            # shutdown hung: a worker blocked writing its result to a pipe that the pool's
+            # thread no longer read (the interrupt can land while that thread waits on a
+            # lock the main thread held), and queued runs were worked off before exit.
+            # The futures are not cancelled first: the pool marks them broken itself, and
+            # cancelling them races with that (InvalidStateError in the pool's thread).
+            from mpcsmc_cli.signals import stop_child_processes
+
+            stop_child_processes()
+            executor.shutdown(wait=False)
             raise
         executor.shutdown(wait=True)
 
@@ -503,6 +525,8 @@ def summarize(
             "controller": c,
             "n_ok": sum(r.status == "ok" for r in runs),
             "diverged_seeds": [r.seed for r in runs if r.status != "ok"],
+            # "ok" when every seed completed; else the first run's status that did not
+            "status": next((r.status for r in runs if r.status != "ok"), "ok"),
             "metrics": metrics,
         })
 
@@ -911,6 +935,7 @@ def run_comparison(
     bound: Mapping[str, Any] | None = None,
     address: str | None = None,
     variants: Mapping[str, tuple[Scenario, str]] | None = None,
+    keep_trajectories: bool = True,
 ) -> ComparisonPayload:
     """Run and summarise a comparison of controllers over seeds.
 
@@ -943,6 +968,9 @@ def run_comparison(
         label → (scenario, controller) from :func:`tuned_variant`: rows of a
         controller on its tuned scenario, beside the others (add the label to
         ``controllers``).
+    keep_trajectories : bool
+        Keep every run's trajectory in ``.results`` (needed to save the runs);
+        False keeps the metrics only (``compare`` without ``--out``).
 
     Returns
     -------
@@ -956,14 +984,15 @@ def run_comparison(
     """
     controllers = resolve_controllers(controllers, baseline, variants)
     if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
-        if seeds < 1:
-            raise InputError("--seeds", "seeds", int(seeds), "must be >= 1")
-        seeds = list(range(int(seeds)))
+        seeds = seeds_from_options(int(seeds))
     seeds = check_seeds(seeds)
     jobs = check_jobs(jobs)
+    if keep_trajectories:
+        check_kept_memory(scenario, len(controllers) * len(seeds))
     results, computed, note = run_all(scenario, controllers, seeds, jobs=jobs, overrides=overrides,
                                       progress=progress, with_bound=with_bound and bound is None,
-                                      address=address, variants=variants)
+                                      address=address, variants=variants,
+                                      keep_trajectories=keep_trajectories)
     if bound is not None:
         computed, note = dict(bound), ""
     payload = ComparisonPayload(summarize(scenario, results, baseline, seeds, bound=computed,
@@ -971,6 +1000,22 @@ def run_comparison(
     payload.results = results
     payload.bound_full = computed
     return payload
+
+
+#: Memory per sample of a run whose trajectory is kept for saving [bytes]: its 16 columns and overhead.
+KEPT_BYTES_PER_SAMPLE = 160
+
+
+def check_kept_memory(scenario: Scenario, n_runs: int) -> None:
+    """Refuse, before any run, a comparison whose kept trajectories would exceed the memory budget."""
+    from mpcsmc_cli.scenario import MEMORY_BUDGET_BYTES
+
+    need = n_runs * scenario.n_steps * KEPT_BYTES_PER_SAMPLE
+    if need > MEMORY_BUDGET_BYTES:
+        raise InputError("--seeds", "seeds", None,
+                         f"{n_runs} runs of {scenario.n_steps} samples kept for --out need about "
+                         f"{need / 2**30:.3g} GiB; at most {MEMORY_BUDGET_BYTES / 2**30:g} GiB (fewer seeds or "
+                         "controllers, a shorter simulation.T, or no --out)")
 
 
 def run_folder_name(seed: int) -> str:
@@ -984,8 +1029,9 @@ def save_comparison(
     dest: Path,
     analysis: Mapping[str, Any] | None = None,
     argv: list[str] | None = None,
+    force: bool = False,
 ) -> Path:
-    """Write a comparison folder atomically (layout in the module docstring).
+    """Write a comparison folder atomically (layout in the module docstring; an output of kind ``compare``).
 
     Parameters
     ----------
@@ -997,6 +1043,8 @@ def save_comparison(
         The folder; replaced as a whole, never left half-written (also on Ctrl-C).
     analysis : dict, optional
         An ``analyze`` dict, saved as ``analysis.json``.
+    force : bool
+        Replace a non-empty folder that is not an earlier ``compare`` output (``--force``).
     """
     if results is None:
         results = getattr(payload, "results", None)
@@ -1012,7 +1060,7 @@ def save_comparison(
     dest = Path(dest)
     if dest.exists() and not dest.is_dir():
         raise InputError("--out", None, str(dest), "exists and is not a folder")
-    with atomic_folder(dest) as tmp:
+    with atomic_folder(dest, "compare", force) as tmp:
         (tmp / "comparison.json").write_text(dumps_json(dict(payload)), encoding="utf-8")
         (tmp / "scenario.toml").write_text(first.scenario_toml, encoding="utf-8")
         if analysis is not None:

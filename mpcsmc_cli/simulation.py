@@ -12,7 +12,9 @@ plant over [t_k, t_k + Ts) with u_k and d_k held:
 If the state becomes NaN/inf or leaves ``simulation.divergence_bound``, or a
 controller returns a non-finite u, the run stops there: what was computed is
 kept (the samples whose u was applied) and the result is flagged
-``status = "diverged"`` with a diagnostic.
+``status = "diverged"`` with a diagnostic. A run whose samples are finite but
+whose metric sums overflow is flagged ``status = "overflow"``. Either way its
+metrics are NaN (null in JSON; the fallback count stays).
 
 e = r − θ, or r − ω when ``reference.quantity = "speed"``. A step
 experiment (:func:`step_instant`) adds a ``step`` block to the metrics
@@ -30,7 +32,8 @@ import numpy as np
 from mpcsmc_cli.controllers import TIMED, USES_MPC, make_controller
 from mpcsmc_cli.controllers.smc import lyapunov, sliding_derivative
 from mpcsmc_cli.disturbance import deterministic_part, noise_samples
-from mpcsmc_cli.metrics import STEP_METRIC_NAMES, solve_time_summary, step_metrics, tracking_metrics
+from mpcsmc_cli.metrics import (STEP_METRIC_NAMES, solve_time_summary, step_metrics, tracking_metrics,
+                               unfinished_metrics)
 from mpcsmc_cli.reference import first_sample_at, sample_reference
 from mpcsmc_cli.results import SimResult
 from mpcsmc_cli.scenario import Scenario, dump_scenario, readings
@@ -164,8 +167,17 @@ def simulate(
     traj["solve_s"] = cols["solve_s"][sl]
     traj["d_hat"] = cols["d_hat"][sl]
 
-    metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, u_max,
-                               k=traj["k"], fallback=traj["fallback"])
+    with np.errstate(all="ignore"):
+        metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, u_max,
+                                   k=traj["k"], fallback=traj["fallback"])
+    if status == "ok":
+        bad = [name for name in ("ISE", "IAE", "ITAE", "ITSE", "int_u2", "TV_u") if not math.isfinite(metrics[name])]
+        if bad:  # every sample finite, but a sum of them overflows (say r = 1e200 rad)
+            status = "overflow"
+            message = (f"the metrics {', '.join(bad)} overflow a float (the error or the voltage is too large "
+                       f"to square and sum); the run is not meaningful")
+    if status != "ok":
+        metrics = unfinished_metrics(metrics)
     t_step = step_instant(scenario, controller)
     if t_step is not None:
         t_step = first_sample_at(t_step, Ts) * Ts  # the sample the step acts at (the reference's and open-loop's rule)
@@ -187,8 +199,10 @@ def simulate(
         timing=timing,
         status=status,
         message=message,
-        scenario_toml=dump_scenario(scenario),
+        # the seed actually used, so that the saved scenario.toml reruns this very run
+        scenario_toml=dump_scenario(scenario.with_updates(disturbance={"seed": seed})),
         overrides=list(overrides or []),
+        solver_failures=dict(sorted(ctrl.core.failures.items())) if controller in USES_MPC else {},
     )
 
 

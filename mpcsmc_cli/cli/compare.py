@@ -45,6 +45,8 @@ def compare(
     scheduler_address: Optional[str] = typer.Option(
         None, "--scheduler-address", help="Run on an existing Dask cluster, e.g. tcp://host:8786 "
         "(default: $DASK_SCHEDULER_ADDRESS; unset: local processes)."),
+    force: bool = typer.Option(False, "--force", help="Replace --out even if it is a non-empty folder that is "
+                               "not an earlier output of this command."),
 ) -> None:
     """Compare controllers over seeds: mean, 95 % CI, change vs baseline, winners, the paper's table."""
     from mpcsmc_cli.comparison import (
@@ -65,7 +67,7 @@ def compare(
     if out is not None:
         from mpcsmc_cli.results import check_output_destination
 
-        check_output_destination(out)  # refuse a bad --out before the runs, not after them
+        check_output_destination(out, "compare", force)  # refuse a bad --out before the runs, not after them
 
     label = f"{sc.name}: {len(names)} controllers x {len(seed_values)} seeds"
     with progress_bar(label) as bar:
@@ -74,9 +76,10 @@ def compare(
             sc, names, baseline, seed_values, jobs=n_jobs, overrides=list(set_ or []),
             progress=lambda done, total: bar.update(task, completed=done, total=total),
             with_bound=not no_bound, address=address, variants=variants,
+            keep_trajectories=out is not None,
         )
     if out is not None:
-        save_comparison(payload, payload.results, out, argv=sys.argv)
+        save_comparison(payload, payload.results, out, argv=sys.argv, force=force)
     if as_json:
         from mpcsmc_cli.results import dumps_json
 
@@ -89,6 +92,17 @@ def compare(
         if flag["kind"] == "diverged":
             print(f"mpcsmc: warning: {flag['controller']} seed {flag['seed']} diverged: {flag['detail']}",
                   file=sys.stderr)
+    failures: dict[str, int] = {}
+    n_fallbacks = 0
+    for runs in payload.results.values():
+        for r in runs:
+            n_fallbacks += int(r.metrics.get("mpc_fallbacks") or 0)
+            for status, n in r.solver_failures.items():
+                failures[status] = failures.get(status, 0) + n
+    if n_fallbacks:
+        statuses = ", ".join(f"{status} x {n}" for status, n in sorted(failures.items()))
+        print(f"mpcsmc: warning: {n_fallbacks} MPC solves failed over all runs ({statuses}); those samples used "
+              "the previous plan or the SMC (see the fallbacks column)", file=sys.stderr)
 
 
 def tuned_variants(sc, specs: list[str]) -> dict:
@@ -143,6 +157,7 @@ def _pct(v, ci=None) -> str:
 def print_comparison(payload: dict, out: Path | None) -> None:
     """The comparison as rich tables on stdout."""
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     console = Console()
@@ -155,7 +170,7 @@ def print_comparison(payload: dict, out: Path | None) -> None:
         seed_text = "seeds (" + ",".join(map(str, seeds)) + ")"
     rows = {r["controller"]: r for r in payload["rows"]}
     winners = payload["winners"]
-    console.print(f"[bold]{payload['scenario']}[/bold]: {len(rows)} controller(s), {len(seeds)} {seed_text} "
+    console.print(f"[bold]{escape(payload['scenario'])}[/bold]: {len(rows)} controller(s), {len(seeds)} {seed_text} "
                   f"(same disturbance per seed); mean ± 95 % CI half-width; * best (lower is better)",
                   highlight=False)
     for title, names in (("tracking", TABLE_METRICS[:4]), ("control effort", TABLE_METRICS[4:])):
@@ -167,6 +182,9 @@ def print_comparison(payload: dict, out: Path | None) -> None:
             cells = []
             for name in names:
                 cell = _mean_ci(row["metrics"][name])
+                if row.get("diverged_seeds") and row["metrics"][name]["mean"] is None:
+                    # not a number: the mean over seeds some of which did not complete
+                    cell = f"[red]{row.get('status', 'diverged')} {len(row['diverged_seeds'])}/{len(seeds)}[/red]"
                 cells.append(f"[bold]{cell} *[/bold]" if c in winners.get(name, []) else cell)
             table.add_row(c + (" (baseline)" if c == payload["baseline"] else ""), *cells)
         console.print(table)
@@ -179,7 +197,10 @@ def print_comparison(payload: dict, out: Path | None) -> None:
     for c in rows:
         if c == payload["baseline"]:
             continue
-        rel.add_row(c, *(_pct(payload["relative"][c][n], payload["relative_ci95"][c][n]) for n in rel_names))
+        cells = [_pct(payload["relative"][c][n], payload["relative_ci95"][c][n]) for n in rel_names]
+        if rows[c].get("diverged_seeds"):
+            cells = [f"[red]{rows[c].get('status', 'diverged')}[/red]" if v == "-" else v for v in cells]
+        rel.add_row(c, *cells)
     if rel.row_count:
         console.print(rel)
 
@@ -191,14 +212,17 @@ def print_comparison(payload: dict, out: Path | None) -> None:
         for name in ("ISE", "IAE", "ITAE"):
             bt.add_column(name, justify="right")
         for c, ratios in payload["bound_ratio"].items():
-            bt.add_row(c, *(_num(ratios[n]) for n in ("ISE", "IAE", "ITAE")))
+            cells = [_num(ratios[n]) for n in ("ISE", "IAE", "ITAE")]
+            if c in rows and rows[c].get("diverged_seeds"):
+                cells = [f"[red]{rows[c].get('status', 'diverged')}[/red]" if v == "-" else v for v in cells]
+            bt.add_row(c, *cells)
         console.print(bt)
     else:
-        console.print(f"bound ratio: not available ({payload['bound_note']})")
+        console.print(f"bound ratio: not available ({escape(payload['bound_note'])})", highlight=False)
 
     paper = payload.get("paper")
     if paper:
-        pt = Table(title=f"the paper's table against this run ({paper['tolerance']})")
+        pt = Table(title=f"the paper's table against this run ({escape(paper['tolerance'])})")
         pt.add_column("quantity")
         pt.add_column("paper", justify="right")
         pt.add_column("reproduced ± 95 % CI", justify="right")
@@ -215,16 +239,16 @@ def print_comparison(payload: dict, out: Path | None) -> None:
             else:
                 dev = "-" if e["deviation_pp"] is None else f"{e['deviation_pp']:+.1f} pp"
             verdict = {True: "[green]yes[/green]", False: "[red]no[/red]", None: "-"}[e["reproduced"]]
-            pt.add_row(e["quantity"], paper_v, ours, dev, verdict)
+            pt.add_row(escape(e["quantity"]), paper_v, ours, dev, verdict)
         console.print(pt)
         reasons = []
         for e in paper["entries"]:
             if e["reason"] and e["reason"] not in reasons:
                 reasons.append(e["reason"])
         for text in reasons:
-            console.print(f"- not reproduced because: {text}", highlight=False)
+            console.print(f"- not reproduced because: {escape(text)}", highlight=False)
         for note in paper["notes"]:
-            console.print(f"- {note}", highlight=False)
+            console.print(f"- {escape(note)}", highlight=False)
 
     step = payload.get("step")
     if step:
@@ -265,6 +289,6 @@ def print_comparison(payload: dict, out: Path | None) -> None:
     if worse:
         console.print("[bold]worse than the unpowered motor (open-loop, u = 0):[/bold]")
         for f in worse:
-            console.print(f"  ! {f['detail']}", highlight=False)
+            console.print(f"  ! {escape(f['detail'])}", highlight=False)
     if out is not None:
-        console.print(f"saved to {out}")
+        console.print(f"saved to {escape(str(out))}", highlight=False)

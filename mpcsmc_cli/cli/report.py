@@ -43,6 +43,8 @@ def report(
     jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="Worker processes (default: the number of cores)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Report folder (default reports/<scenario>-<timestamp>/)."),
     pdf: bool = typer.Option(True, "--pdf/--no-pdf", help="Also print the report to report.pdf."),
+    force: bool = typer.Option(False, "--force", help="Replace --out even if it is a non-empty folder that is "
+                               "not an earlier output of this command."),
 ) -> None:
     """Write the design-review report (report.html, report.pdf, figures/, data/) from a scenario or saved results."""
     from mpcsmc_cli.errors import InputError
@@ -63,9 +65,9 @@ def report(
         from mpcsmc_cli.comparison import check_jobs, parse_name_list, resolve_controllers
 
         names = resolve_controllers(parse_name_list(controllers or "hybrid,mpc,smc,pid,open-loop"), baseline)
-        n_seeds = DEFAULT_SEEDS if seeds is None else seeds
-        if n_seeds < 1:
-            raise InputError("--seeds", "seeds", n_seeds, "must be >= 1")
+        from mpcsmc_cli.comparison import seeds_from_options
+
+        n_seeds = len(seeds_from_options(seeds, default=DEFAULT_SEEDS))  # >= 1 and within the budget
         n_jobs = check_jobs(jobs)
         sc = load(scenario or "paper", set_)
         name = sc.name
@@ -73,7 +75,7 @@ def report(
 
         variants = tuned_variants(sc, tuned or [])
     dest = out if out is not None else default_report_dir(name)
-    check_report_dest(dest, from_)
+    check_report_dest(dest, from_, force)
 
     with progress_bar(f"report {name}") as bar:
         tasks: dict[str, int] = {}
@@ -86,13 +88,13 @@ def report(
         if from_ is not None:
             from mpcsmc_cli.report.build import report_from_folder
 
-            rendered = report_from_folder(from_, dest, pdf=pdf, progress=progress, command=sys.argv)
+            rendered = report_from_folder(from_, dest, pdf=pdf, progress=progress, command=sys.argv, force=force)
         else:
             from mpcsmc_cli.report.build import report_from_scenario
 
             rendered = report_from_scenario(sc, controllers=names, baseline=baseline, seeds=n_seeds,
                                             overrides=list(set_ or []), dest=dest, pdf=pdf, progress=progress,
-                                            command=sys.argv, jobs=n_jobs, variants=variants)
+                                            command=sys.argv, jobs=n_jobs, variants=variants, force=force)
     print(f"report: {rendered.html}")
     if rendered.pdf is not None:
         print(f"pdf:    {rendered.pdf}")
