@@ -8,34 +8,54 @@ the whole-horizon optimal-control problem
     subject to  x_{k+1} = x_k + Ts f(x_k, u_k, d_k),   k = 0..N−1
                 x_0 = simulation.x0,   |u_k| ≤ u_max
 
-with N = T/Ts, f the nonlinear motor (:func:`mpcsmc_cli.plant.dynamics`) and
+with N = T/Ts, f the nonlinear motor (:func:`mpcsmc_cli.plant.dynamics`, here
+written out in forward-Euler form as the closed loop integrates it) and
 d_k = amplitude sin(frequency t_k) (the noise is left out: no controller can
 know it in advance). This is exactly the metric window of
 :func:`mpcsmc_cli.metrics.tracking_metrics` (paper-notes item 6).
 
 The only nonlinearity is the friction f_nl(ω) = c tanh(a ω). It is handled by
 sequential convexification: f_nl is replaced by its tangent about the last
-trajectory ω̄, f_nl(ω̄_k) + f_nl'(ω̄_k)(ω_k − ω̄_k); the resulting convex QP
-(≈ 4N variables) is solved by CVXPY + Clarabel; ω̄ is updated and the QP
-re-solved until the largest change of the speed trajectory, max_k |ω_k − ω̄_k|,
-is below ``tol``. At that fixed point the tangent model coincides with the
-nonlinear one along the trajectory, so the solution satisfies the first-order
-optimality conditions of the nonlinear problem. Where the plain iteration
-stalls after ``PLAIN_ITER`` iterations (the tangent of tanh flipping back and
-forth about ω = 0, e.g. for a step reference held against the disturbance), a
-proximal term μ Ts Σ (ω_k − ω̄_k)² damps the step; μ starts at ``PROX_START``,
-grows by ``PROX_GROWTH`` (at most to ``PROX_MAX``) while the iteration stalls
-and falls again while it progresses. The term vanishes at a fixed point
-(ω = ω̄), and convergence is only declared after an undamped solve (μ = 0)
-whose change is below ``tol``, so damping changes how the fixed point is
-reached, not which point counts as converged.
+trajectory ω̄, f_nl(ω̄_k) + f_nl'(ω̄_k)(ω_k − ω̄_k); the resulting convex QP is
+solved, ω̄ is updated and the QP re-solved until the largest change of the
+speed trajectory, max_k |ω_k − ω̄_k|, is below ``tol``. At that fixed point the
+tangent model coincides with the nonlinear one along the trajectory, so the
+solution satisfies the first-order optimality conditions of the nonlinear
+problem. Where the plain iteration stalls after ``PLAIN_ITER`` iterations (the
+tangent of tanh flipping back and forth about ω = 0, e.g. for a step reference
+held against the disturbance), a proximal term μ Ts Σ (ω_k − ω̄_k)² damps the
+step; μ starts at ``PROX_START``, grows by ``PROX_GROWTH`` (at most to
+``PROX_MAX``) while the iteration stalls and falls again while it progresses.
+The term vanishes at a fixed point (ω = ω̄), and convergence is only declared
+after an undamped solve (μ = 0) whose change is below ``tol``, so damping
+changes how the fixed point is reached, not which point counts as converged.
+
+Each QP is the sparse multiple-shooting problem in the states x_0..x_N and
+inputs u_0..u_{N−1} (4N + 3 variables, with θ_k written as the tracking error
+e_k = r_k − θ_k so that the objective is the ISE itself; 3N + 3 equality rows
+for x_0 and the tangent forward-Euler dynamics, the discretisation of the
+closed loop; 2N rows for the box), handed to Clarabel directly as
+scipy.sparse CSC data (:class:`TangentQP`, :class:`ClarabelTangentQP`).
+Between iterations only N values of the constraint matrix (the ω_k
+coefficient 1 − Ts (b + f_nl'(ω̄_k))/J of the speed rows), the speed rows'
+right-hand side and, with the proximal term, N diagonal entries of the
+objective change; the sparsity pattern is fixed, so one Clarabel solver is
+built once and its data updated in place (``DefaultSolver.update``), keeping
+its equilibration and symbolic factorisation. The first iterations, whose
+changes are O(1), are solved coarsely (tolerance ``COARSE_TOL``, no iterative
+refinement); from the first change below ``COARSE_ABOVE`` on, every solve uses
+Clarabel's default settings, the same as v0.1 through CVXPY, so the iterate
+that counts as converged is a precise one. Clarabel has no warm start (an
+interior-point method); the reuse of its factorisation pattern is what is
+kept from one iteration to the next.
+:func:`preview_optimal_bound_cvxpy` runs the same iteration with each QP built
+and solved through CVXPY (the formulation of v0.1, rebuilt with the tangents
+as constants at every iteration); it is kept as the cross-check the tests hold
+the direct path to.
 
 The problem is not convex (the friction), so the result is a local optimum:
 its metrics are achievable (u* is a feasible input of the nonlinear model),
-and the tests check it against an independent single-shooting solve. The QP is
-rebuilt with the tangents' slopes and offsets as constants at every iteration
-(a DPP parameter of length N multiplying a variable would make CVXPY's
-parameter tensor O(N²)).
+and the tests check it against an independent single-shooting solve.
 
 Reported metrics (``ISE``, ``IAE``, ``ITAE``) are those of the optimal input
 sequence u* applied to the NONLINEAR forward-Euler model (re-simulated, not the
@@ -43,13 +63,17 @@ QP's own state prediction), so they are achievable by construction. u* is the
 last iterate when the iteration converged, else the iterate whose u gave the
 smallest nonlinear ISE (``best_iteration`` says which). The QP's own
 tracking objective for that iterate is reported beside them as ``ISE_qp``
-(the two agree to within the final change).
+(the two agree to within the final change). The last inputs u_{N−3}..u_{N−1}
+do not reach θ_0..θ_{N−1}; with μ = 0 the QP leaves them free within the box
+and the solver returns values near the middle of it.
 """
 
 from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -57,23 +81,38 @@ from mpcsmc_cli.disturbance import deterministic_part
 from mpcsmc_cli.metrics import tracking_metrics
 from mpcsmc_cli.plant import friction, friction_slope_at
 from mpcsmc_cli.reference import sample_reference
-from mpcsmc_cli.scenario import Scenario
+from mpcsmc_cli.scenario import PlantParams, Scenario
 
 
 def euler_rollout(x0, u, d, p, Ts) -> np.ndarray:
-    """States x_0..x_N of the nonlinear forward-Euler motor under inputs u_0..u_{N−1}, shape (N+1, 3)."""
+    """States x_0..x_N of the nonlinear forward-Euler motor under inputs u_0..u_{N−1}, shape (N+1, 3).
+
+    The same arithmetic as the closed loop's Euler step, operation for
+    operation: ω and i advance together in a scalar loop (the friction makes
+    them a nonlinear recursion), θ_{k+1} = θ_k + Ts ω_k is then a running sum,
+    which ``numpy.cumsum`` adds in the same order.
+    """
     n = len(u)
-    X = np.empty((n + 1, 3))
-    theta, omega, current = (float(v) for v in x0)
+    _, omega, current = (float(v) for v in x0)
     J, b, K, R, L = p.J, p.b, p.K, p.R, p.L
     fc, fs = p.friction_coulomb, p.friction_slope
     tanh = np.tanh
-    X[0] = theta, omega, current
+    speeds = [omega] * (n + 1)
+    currents = [current] * (n + 1)
+    inputs = np.asarray(u, dtype=float).tolist()
+    torques = np.asarray(d, dtype=float).tolist()
     for k in range(n):
-        domega = (K * current - b * omega - fc * float(tanh(fs * omega)) + d[k]) / J
-        dcurrent = (u[k] - R * current - K * omega) / L
-        theta, omega, current = theta + Ts * omega, omega + Ts * domega, current + Ts * dcurrent
-        X[k + 1] = theta, omega, current
+        domega = (K * current - b * omega - fc * float(tanh(fs * omega)) + torques[k]) / J
+        dcurrent = (inputs[k] - R * current - K * omega) / L
+        omega, current = omega + Ts * domega, current + Ts * dcurrent
+        speeds[k + 1] = omega
+        currents[k + 1] = current
+    X = np.empty((n + 1, 3))
+    X[:, 1] = speeds
+    X[:, 2] = currents
+    X[0, 0] = float(x0[0])
+    X[1:, 0] = Ts * X[:-1, 1]
+    np.cumsum(X[:, 0], out=X[:, 0])
     return X
 
 
@@ -85,9 +124,282 @@ PROX_MAX = 1.0
 """Largest μ: a larger one would make the steps, and so the change, small without convergence."""
 PLAIN_ITER = 10
 """Undamped iterations before the proximal term may be switched on."""
+COARSE_ABOVE = 1e-2
+"""Change [rad/s] above which the next QP may be solved coarsely (only undamped, only before the first below)."""
+COARSE_TOL = 1e-6
+"""Clarabel's gap and feasibility tolerances for a coarse solve (its defaults, 1e-8, for a precise one)."""
+
+ACCEPTED = ("optimal", "optimal_inaccurate")
+"""QP statuses (CVXPY's names) whose solution the iteration uses."""
+
+CLARABEL_STATUS = {
+    "Solved": "optimal",
+    "AlmostSolved": "optimal_inaccurate",
+    "PrimalInfeasible": "infeasible",
+    "AlmostPrimalInfeasible": "infeasible_inaccurate",
+    "DualInfeasible": "unbounded",
+    "AlmostDualInfeasible": "unbounded_inaccurate",
+    "MaxIterations": "user_limit",
+    "MaxTime": "user_limit",
+}
+"""Clarabel's status names mapped to CVXPY's (the names v0.1 reported); anything else is ``solver_error``."""
+
+Progress = Callable[[int, int, float], None]
+"""``progress(iteration, max_iter, change)``: called after every successful QP solve."""
 
 
-def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int = 50) -> dict:
+@dataclass(frozen=True)
+class BoundProblem:
+    """The data of the bound's optimal-control problem, sampled once.
+
+    ``t``, ``r``, ``d`` have length N (samples k = 0..N−1); ``x0`` is the
+    initial state; ``p`` the plant the bound is computed for.
+    """
+
+    p: PlantParams
+    Ts: float
+    N: int
+    u_max: float
+    t: np.ndarray
+    r: np.ndarray
+    d: np.ndarray
+    x0: np.ndarray
+
+    @classmethod
+    def of(cls, scenario: Scenario) -> "BoundProblem":
+        """Sample the reference and the deterministic disturbance of ``scenario``."""
+        Ts, N = scenario.simulation.Ts, scenario.n_steps
+        ref = sample_reference(scenario.reference, Ts, N, base_dir=scenario.base_dir, source=scenario.source)
+        return cls(p=scenario.plant, Ts=Ts, N=N, u_max=scenario.actuator.u_max, t=ref.t, r=ref.r,
+                   d=deterministic_part(scenario.disturbance, ref.t),
+                   x0=np.asarray(scenario.simulation.x0, dtype=float))
+
+
+class TangentQP:
+    """The tangent QP of one iteration as sparse data with a fixed pattern (the multiple-shooting form).
+
+    Variables z = (e_0, ω_0, i_0, u_0, e_1, …, u_{N−1}, θ_N, ω_N, i_N), stage
+    by stage (4N + 3), where e_k = r_k − θ_k is the tracking error of the
+    state θ_k (k < N), so that the objective is the tracking ISE itself and
+    Clarabel's relative duality gap is relative to it (with θ_k as the
+    variable the objective would be ISE − Ts Σ r_k², a large negative number
+    for a small ISE). Constraints in Clarabel's form A z + s = b:
+
+    - zero cone (3N + 3 rows): e_0 = r_0 − θ(0), ω_0, i_0 as simulation.x0; per k
+      e_k − e_{k+1} − Ts ω_k = r_k − r_{k+1} (θ_{k+1} = θ_k + Ts ω_k; for
+      k = N − 1: θ_N + e_{N−1} − Ts ω_{N−1} = r_{N−1}),
+      ω_{k+1} − (1 − Ts (b + s_k)/J) ω_k − (Ts K/J) i_k = (Ts/J)(d_k − o_k),
+      i_{k+1} − (1 − Ts R/L) i_k + (Ts K/L) ω_k − (Ts/L) u_k = 0,
+      with the tangent f_nl(ω) ≈ s_k ω + o_k about ω̄_k: the forward-Euler
+      step of the closed loop with the friction replaced by its tangent;
+    - nonnegative cone (2N rows): u_k ≤ u_max, −u_k ≤ u_max.
+
+    Objective ½ zᵀ P z + qᵀ z with P = diag(2 Ts on e_k, 2 μ Ts on ω_k) and
+    q = −2 μ Ts ω̄_k on ω_k (k < N): Ts Σ e_k² + μ Ts Σ (ω_k − ω̄_k)² less the
+    constant μ Ts Σ ω̄_k². The ω_k entries of P are stored even when μ = 0, so
+    the pattern never changes and :meth:`set_tangent` only writes values.
+    """
+
+    def __init__(self, prob: BoundProblem):
+        import scipy.sparse as sp
+
+        p, Ts, N, r = prob.p, prob.Ts, prob.N, prob.r
+        self.prob = prob
+        k = np.arange(N)
+        self.error, self.omega, self.current, self.u = 4 * k, 4 * k + 1, 4 * k + 2, 4 * k + 3
+        self.theta_end = 4 * N
+        n = 4 * N + 3
+        row_theta, row_omega, row_current = 3 + 3 * k, 4 + 3 * k, 5 + 3 * k
+        self.m_eq = m_eq = 3 * N + 3
+        ones = np.ones(N)
+        entries = [  # (rows, columns, values)
+            (np.arange(3), np.arange(3), np.ones(3)),
+            (row_theta, self.error, ones), (row_theta, self.error + 4, np.where(k < N - 1, -1.0, 1.0)),
+            (row_theta, self.omega, -Ts * ones),
+            (row_omega, self.omega + 4, ones), (row_omega, self.omega, -ones),  # entry 5: the tangent's slope
+            (row_omega, self.current, -(Ts * p.K / p.J) * ones),
+            (row_current, self.current + 4, ones), (row_current, self.current, -(1.0 - Ts * p.R / p.L) * ones),
+            (row_current, self.omega, (Ts * p.K / p.L) * ones), (row_current, self.u, -(Ts / p.L) * ones),
+            (m_eq + k, self.u, ones), (m_eq + N + k, self.u, -ones),
+        ]
+        rows = np.concatenate([e[0] for e in entries])
+        cols = np.concatenate([e[1] for e in entries])
+        vals = np.concatenate([e[2] for e in entries])
+        first_slope = sum(len(e[0]) for e in entries[:5])
+        # CSC order of the entries: convert their numbers 1..nnz, which no conversion drops or merges
+        numbered = sp.csc_matrix((np.arange(1, len(rows) + 1, dtype=float), (rows, cols)), shape=(m_eq + 2 * N, n))
+        numbered.sort_indices()
+        order = numbered.data.astype(np.int64) - 1
+        self.A = sp.csc_matrix((vals[order], numbered.indices, numbered.indptr), shape=numbered.shape)
+        where = np.empty(len(order), dtype=np.int64)
+        where[order] = np.arange(len(order))
+        self._a_slope = where[first_slope:first_slope + N]  # positions of the ω_k coefficients in A.data
+        self._row_omega = row_omega
+        self.b = np.zeros(m_eq + 2 * N)
+        self.b[:3] = r[0] - prob.x0[0], prob.x0[1], prob.x0[2]
+        self.b[row_theta] = np.where(k < N - 1, r - np.append(r[1:], 0.0), r[-1])
+        self.b[m_eq:] = prob.u_max
+        diag = np.sort(np.concatenate([self.error, self.omega]))
+        indptr = np.zeros(n + 1, dtype=np.int64)
+        indptr[diag + 1] = 1
+        self.P = sp.csc_matrix((np.where(diag % 4 == 0, 2.0 * Ts, 0.0), diag, np.cumsum(indptr)), shape=(n, n))
+        self._p_omega = np.searchsorted(diag, self.omega)
+        self.q = np.zeros(n)
+        self.mu = 0.0
+
+    def set_tangent(self, slope: np.ndarray, offset: np.ndarray, mu: float, omega_bar: np.ndarray) -> None:
+        """Write the tangent f_nl(ω) ≈ slope ω + offset about ω̄ and the proximal weight μ."""
+        prob = self.prob
+        p, Ts = prob.p, prob.Ts
+        self.A.data[self._a_slope] = -(1.0 - (Ts / p.J) * (p.b + slope))
+        self.b[self._row_omega] = (Ts / p.J) * (prob.d - offset)
+        if mu != 0.0 or self.mu != 0.0:
+            self.P.data[self._p_omega] = 2.0 * mu * Ts
+            self.q[self.omega] = -2.0 * mu * Ts * np.asarray(omega_bar, dtype=float)
+            self.mu = mu
+
+    def tracking(self, z: np.ndarray) -> float:
+        """Ts Σ (r_k − θ_k)² of a solution z."""
+        e = z[self.error]
+        return float(self.prob.Ts * np.sum(e * e))
+
+
+class ClarabelTangentQP:
+    """The tangent QP (:class:`TangentQP`) handed to Clarabel: one solver, its data updated in place.
+
+    Two settings of the same solver: *precise*, Clarabel's defaults (those
+    CVXPY uses too), and *coarse*, tolerances ``COARSE_TOL`` and no iterative
+    refinement of the Newton steps, for the first iterations, whose solutions
+    only have to be accurate relative to their O(1) changes. The iteration
+    switches to precise once the change falls below ``COARSE_ABOVE`` and
+    stays there, so every iterate near the fixed point, and the one that
+    counts as converged, comes from a precise solve. A coarse solve that ends
+    neither ``Solved`` nor ``AlmostSolved`` is repeated precisely.
+
+    One solver is kept for the whole iteration (its equilibration and
+    symbolic factorisation too): the QP is flat in some directions (a
+    saturated start-up transient), and a differently set up solver can land
+    elsewhere along them, which the iteration would see as a change.
+    """
+
+    def __init__(self, prob: BoundProblem):
+        import clarabel
+
+        self._clarabel = clarabel
+        self.data = TangentQP(prob)
+        self.cones = [clarabel.ZeroConeT(self.data.m_eq), clarabel.NonnegativeConeT(2 * prob.N)]
+        self._solver = None
+        self._coarse: bool | None = None
+        self.solves = {"coarse": 0, "precise": 0}
+        """How many solves ran with each setting."""
+
+    def settings(self, coarse: bool):
+        """Quiet, data updates allowed; Clarabel's default tolerances, or coarse ones without refinement."""
+        s = self._clarabel.DefaultSettings()
+        s.verbose = False
+        s.presolve_enable = False  # data updates need the problem exactly as given
+        s.chordal_decomposition_enable = False
+        s.input_sparse_dropzeros = False  # keep the explicit zeros of P (μ = 0): a fixed pattern
+        s.direct_solve_method = "qdldl"
+        if coarse:
+            s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = COARSE_TOL
+            s.iterative_refinement_enable = False
+        return s
+
+    def _solve(self, coarse: bool):
+        d = self.data
+        if self._solver is None:
+            self._solver = self._clarabel.DefaultSolver(d.P, d.q, d.A, d.b, self.cones, self.settings(coarse))
+        elif coarse != self._coarse:
+            self._solver.update(settings=self.settings(coarse))
+        self._coarse = coarse
+        self.solves["coarse" if coarse else "precise"] += 1
+        return self._solver.solve()
+
+    def solve(self, slope: np.ndarray, offset: np.ndarray, mu: float, omega_bar: np.ndarray,
+              coarse: bool = False):
+        """Solve the QP with f_nl(ω) ≈ slope ω + offset about ω̄ and proximal weight μ.
+
+        Parameters
+        ----------
+        slope, offset : ndarray
+            The tangent's s_k and o_k (length N).
+        mu : float
+            Proximal weight.
+        omega_bar : ndarray
+            The linearisation trajectory ω̄_k (length N).
+        coarse : bool
+            Solve with the coarse setting (see the class docstring).
+
+        Returns
+        -------
+        status : str
+            CVXPY's name for Clarabel's status (``"optimal"``, …).
+        omega, u : ndarray or None
+            ω_0..ω_{N−1} and u_0..u_{N−1} of the solution (None unless accepted).
+        tracking : float
+            Ts Σ (r_k − θ_k)² of the solution.
+        """
+        d = self.data
+        d.set_tangent(slope, offset, mu, omega_bar)
+        if self._solver is not None:
+            self._solver.update(P=d.P.data, q=d.q, A=d.A.data, b=d.b)
+        sol = self._solve(coarse)
+        if coarse and str(sol.status) not in ("Solved", "AlmostSolved"):
+            sol = self._solve(coarse=False)
+        status = CLARABEL_STATUS.get(str(sol.status), "solver_error")
+        if status not in ACCEPTED:
+            return status, None, None, float("nan")
+        z = np.asarray(sol.x)
+        return status, z[d.omega], z[d.u], d.tracking(z)
+
+
+class CvxpyTangentQP:
+    """The same tangent QP written in CVXPY and solved by Clarabel through it (the v0.1 formulation).
+
+    Rebuilt with constants each iteration rather than as a DPP problem: a
+    length-N parameter multiplying a variable makes CVXPY's parameter tensor
+    O(N²) (27 GB at N = 60 000), while a fresh compile is linear in N.
+    """
+
+    def __init__(self, prob: BoundProblem):
+        import cvxpy as cp
+
+        self.cp = cp
+        self.prob = prob
+        p, Ts, N, x0 = prob.p, prob.Ts, prob.N, prob.x0
+        self.th = th = cp.Variable(N + 1, name="theta")
+        self.om = om = cp.Variable(N + 1, name="omega")
+        self.cu = cu = cp.Variable(N + 1, name="current")
+        self.u = u = cp.Variable(N, name="u")
+        self.tracking = Ts * cp.sum_squares(prob.r - th[:-1])
+        self.fixed = [
+            th[0] == x0[0], om[0] == x0[1], cu[0] == x0[2],
+            th[1:] == th[:-1] + Ts * om[:-1],
+            cu[1:] == cu[:-1] + (Ts / p.L) * (u - p.R * cu[:-1] - p.K * om[:-1]),
+            cp.abs(u) <= prob.u_max,
+        ]
+
+    def solve(self, slope: np.ndarray, offset: np.ndarray, mu: float, omega_bar: np.ndarray,
+              coarse: bool = False):
+        """As :meth:`ClarabelTangentQP.solve`; ``coarse`` is ignored (every solve with CVXPY's Clarabel defaults)."""
+        cp, prob = self.cp, self.prob
+        p, Ts, om = prob.p, prob.Ts, self.om
+        speed = om[1:] == om[:-1] + (Ts / p.J) * (p.K * self.cu[:-1] - p.b * om[:-1]
+                                                   - cp.multiply(slope, om[:-1]) - offset + prob.d)
+        cost = self.tracking if mu == 0.0 else self.tracking + mu * Ts * cp.sum_squares(om[:-1] - omega_bar)
+        problem = cp.Problem(cp.Minimize(cost), [*self.fixed, speed])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "may be inaccurate": the status says so
+            problem.solve(solver=cp.CLARABEL)
+        status = str(problem.status)
+        if status not in ACCEPTED or om.value is None:
+            return status, None, None, float("nan")
+        return status, np.asarray(om.value)[:-1], np.asarray(self.u.value), float(self.tracking.value)
+
+
+def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int = 50,
+                          progress: Progress | None = None) -> dict:
     """The preview-optimal tracking bound of a scenario (see the module docstring).
 
     Parameters
@@ -98,6 +410,10 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
         trajectory between two iterations, is below ``tol``.
     max_iter : int
         Most QP solves.
+    progress : callable, optional
+        ``progress(iteration, max_iter, change)`` after every successful QP
+        solve (``change`` in rad/s, to be compared with ``tol``), e.g. for a
+        progress bar; its return value is ignored.
 
     Returns
     -------
@@ -106,44 +422,32 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
         ``ISE_qp`` (the last QP's tracking objective); ``iterations`` (QP
         solves); ``final_change`` (rad/s) and ``changes`` (every iteration's);
         ``ISE_history`` (the nonlinear-model ISE of every iterate's u);
-        ``proximal_weight`` (μ at the end, 0 if never needed); ``converged``; ``status`` (Clarabel's, last
-        solve); ``solve_s`` (wall time of each solve); ``N``, ``Ts``; the
-        traces ``t``, ``r``, ``theta``, ``omega``, ``current``, ``u``
-        (length N: samples k = 0..N−1; u_{N−1} does not enter the cost).
+        ``proximal_weight`` (μ at the end, 0 if never needed); ``converged``;
+        ``status`` (the last solve's, in CVXPY's names: ``"optimal"``, …);
+        ``solve_s`` (wall time of each QP: data update and solve); ``N``,
+        ``Ts``; the traces ``t``, ``r``, ``theta``, ``omega``, ``current``,
+        ``u`` (length N: samples k = 0..N−1; u_{N−1} does not enter the cost).
     """
-    import cvxpy as cp
+    return sequential_convexification(BoundProblem.of(scenario), ClarabelTangentQP, tol, max_iter, progress)
 
-    p = scenario.plant
-    Ts, N = scenario.simulation.Ts, scenario.n_steps
-    u_max = scenario.actuator.u_max
-    ref = sample_reference(scenario.reference, Ts, N, base_dir=scenario.base_dir, source=scenario.source)
-    t, r = ref.t, ref.r
-    d = deterministic_part(scenario.disturbance, t)
-    x0 = np.asarray(scenario.simulation.x0, dtype=float)
 
-    th = cp.Variable(N + 1, name="theta")
-    om = cp.Variable(N + 1, name="omega")
-    cu = cp.Variable(N + 1, name="current")
-    u = cp.Variable(N, name="u")
-    tracking = Ts * cp.sum_squares(r - th[:-1])
-    fixed = [
-        th[0] == x0[0], om[0] == x0[1], cu[0] == x0[2],
-        th[1:] == th[:-1] + Ts * om[:-1],
-        cu[1:] == cu[:-1] + (Ts / p.L) * (u - p.R * cu[:-1] - p.K * om[:-1]),
-        cp.abs(u) <= u_max,
-    ]
+def preview_optimal_bound_cvxpy(scenario: Scenario, tol: float = 1e-6, max_iter: int = 50,
+                                progress: Progress | None = None) -> dict:
+    """:func:`preview_optimal_bound` with every QP built and solved through CVXPY (the v0.1 path).
 
-    def linearised_problem(slope: np.ndarray, offset: np.ndarray, mu: float, omega_bar: np.ndarray):
-        """The QP with f_nl(ω) ≈ slope ω + offset about ω̄ and the proximal term μ Ts Σ (ω_k − ω̄_k)².
+    The same iteration, the same QPs, the same result to the solver's
+    tolerance; several times slower (a fresh CVXPY compile of ≈ 4N variables
+    per iteration). Kept as the cross-check of the direct Clarabel path.
+    """
+    return sequential_convexification(BoundProblem.of(scenario), CvxpyTangentQP, tol, max_iter, progress)
 
-        Rebuilt with constants each iteration rather than as a DPP problem: a
-        length-N parameter multiplying a variable makes CVXPY's parameter
-        tensor O(N²) (27 GB at N = 60 000), while a fresh compile is linear in N.
-        """
-        speed = om[1:] == om[:-1] + (Ts / p.J) * (p.K * cu[:-1] - p.b * om[:-1]
-                                                   - cp.multiply(slope, om[:-1]) - offset + d)
-        cost = tracking if mu == 0.0 else tracking + mu * Ts * cp.sum_squares(om[:-1] - omega_bar)
-        return cp.Problem(cp.Minimize(cost), [*fixed, speed])
+
+def sequential_convexification(prob: BoundProblem, qp_class, tol: float = 1e-6, max_iter: int = 50,
+                               progress: Progress | None = None) -> dict:
+    """Iterate tangent QPs (``qp_class(prob).solve``) to a fixed point; the result of :func:`preview_optimal_bound`."""
+    p, Ts, N, u_max = prob.p, prob.Ts, prob.N, prob.u_max
+    t, r, d, x0 = prob.t, prob.r, prob.d, prob.x0
+    qp = qp_class(prob)
 
     # first linearisation trajectory: the motor without input
     omega_bar = euler_rollout(x0, np.zeros(N), d, p, Ts)[:-1, 1]
@@ -155,27 +459,27 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
     status = "not solved"
     mu = 0.0
     converged = False
+    coarse = True
     it = 0
     for it in range(1, max_iter + 1):
         s_k = friction_slope_at(omega_bar, p)
         t0 = time.perf_counter()
-        problem = linearised_problem(s_k, friction(omega_bar, p) - s_k * omega_bar, mu, omega_bar)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # "may be inaccurate": the status says so
-            problem.solve(solver=cp.CLARABEL)
+        coarse = coarse and mu == 0.0 and (not changes or changes[-1] > COARSE_ABOVE)  # once precise, precise
+        status, new, u_qp, tracking = qp.solve(s_k, friction(omega_bar, p) - s_k * omega_bar, mu, omega_bar,
+                                               coarse=coarse)
         solve_s.append(time.perf_counter() - t0)
-        status = str(problem.status)
-        if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or om.value is None:
+        if new is None:
             break
-        new = np.asarray(om.value)[:-1]
         change = float(np.max(np.abs(new - omega_bar)))
         changes.append(change)
-        u_it = np.clip(np.asarray(u.value), -u_max, u_max)
+        u_it = np.clip(u_qp, -u_max, u_max)
         e_it = r - euler_rollout(x0, u_it, d, p, Ts)[:-1, 0]
         ise_history.append(float(np.sum(e_it * e_it) * Ts))
         if best is None or ise_history[-1] <= best[0] or (change < tol and mu == 0.0):
-            best = (ise_history[-1], u_it, float(tracking.value), it)  # at convergence: the last iterate
+            best = (ise_history[-1], u_it, tracking, it)  # at convergence: the last iterate
         omega_bar = new
+        if progress is not None:
+            progress(it, max_iter, change)
         if change < tol:
             if mu == 0.0:
                 converged = True
