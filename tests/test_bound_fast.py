@@ -180,3 +180,28 @@ def test_result_shape_is_unchanged():
                       "N", "Ts", "t", "r", "theta", "omega", "current", "u"}
     assert b["status"] == "optimal" and len(b["solve_s"]) == b["iterations"]
     assert all(math.isfinite(b[m]) for m in METRICS)
+
+
+def test_speed_mode_bound_equals_the_cvxpy_bound():
+    # reference.quantity = "speed": the tracking term is on ω (r in rad/s)
+    sc = load_scenario("paper", ["reference.quantity=speed", "simulation.T=3"])
+    direct, reference = preview_optimal_bound(sc), preview_optimal_bound_cvxpy(sc)
+    assert direct["converged"] and reference["converged"]
+    for m in METRICS:
+        assert direct[m] == pytest.approx(reference[m], rel=1e-6), m
+    e = np.array(direct["r"]) - np.array(direct["omega"])
+    assert direct["ISE"] == pytest.approx(sc.simulation.Ts * float(e @ e), rel=1e-12)
+
+
+def test_speed_step_with_a_large_box_is_no_worse_than_cvxpy():
+    # ctms-speed (u_max = 1e5 V, Ts = 1 ms): through CVXPY, Clarabel stops at |u| < 900 V with an
+    # ISE 4x higher (also at tolerance 1e-12); the direct QP finds inputs that do better. Both are
+    # re-simulated on the nonlinear model, so the lower one is the better (achievable) bound.
+    sc = load_scenario("ctms-speed", ["simulation.T=0.5"])
+    direct, reference = preview_optimal_bound(sc), preview_optimal_bound_cvxpy(sc)
+    assert direct["converged"]
+    assert np.abs(direct["u"]).max() <= sc.actuator.u_max
+    assert direct["ISE"] <= reference["ISE"] * (1 + 1e-9)
+    X = plain_euler(sc.simulation.x0, np.array(direct["u"]), np.zeros(sc.n_steps), sc.plant, sc.simulation.Ts)
+    e = np.array(direct["r"]) - X[:-1, 1]
+    assert direct["ISE"] == pytest.approx(sc.simulation.Ts * float(e @ e), rel=1e-9)

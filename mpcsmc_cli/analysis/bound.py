@@ -4,7 +4,7 @@ With perfect knowledge of the reference and of the deterministic part of the
 disturbance, over the scenario's own horizon and discretisation, the bound is
 the whole-horizon optimal-control problem
 
-    minimise    Σ_{k=0..N−1} (r(t_k) − θ_k)² Ts
+    minimise    Σ_{k=0..N−1} (r(t_k) − θ_k)² Ts      (ω_k in place of θ_k in speed mode)
     subject to  x_{k+1} = x_k + Ts f(x_k, u_k, d_k),   k = 0..N−1
                 x_0 = simulation.x0,   |u_k| ≤ u_max
 
@@ -32,7 +32,8 @@ changes how the fixed point is reached, not which point counts as converged.
 
 Each QP is the sparse multiple-shooting problem in the states x_0..x_N and
 inputs u_0..u_{N−1} (4N + 3 variables, with θ_k written as the tracking error
-e_k = r_k − θ_k so that the objective is the ISE itself; 3N + 3 equality rows
+e_k = r_k − θ_k so that the objective is the ISE itself, in position mode;
+3N + 3 equality rows
 for x_0 and the tangent forward-Euler dynamics, the discretisation of the
 closed loop; 2N rows for the box), handed to Clarabel directly as
 scipy.sparse CSC data (:class:`TangentQP`, :class:`ClarabelTangentQP`).
@@ -153,7 +154,8 @@ class BoundProblem:
     """The data of the bound's optimal-control problem, sampled once.
 
     ``t``, ``r``, ``d`` have length N (samples k = 0..N−1); ``x0`` is the
-    initial state; ``p`` the plant the bound is computed for.
+    initial state; ``p`` the plant the bound is computed for; ``speed``: the
+    tracked quantity is ω (``reference.quantity = "speed"``), else θ.
     """
 
     p: PlantParams
@@ -164,6 +166,12 @@ class BoundProblem:
     r: np.ndarray
     d: np.ndarray
     x0: np.ndarray
+    speed: bool = False
+
+    @property
+    def tracked(self) -> int:
+        """Index of the tracked state in x = (θ, ω, i)."""
+        return 1 if self.speed else 0
 
     @classmethod
     def of(cls, scenario: Scenario) -> "BoundProblem":
@@ -172,7 +180,8 @@ class BoundProblem:
         ref = sample_reference(scenario.reference, Ts, N, base_dir=scenario.base_dir, source=scenario.source)
         return cls(p=scenario.plant, Ts=Ts, N=N, u_max=scenario.actuator.u_max, t=ref.t, r=ref.r,
                    d=deterministic_part(scenario.disturbance, ref.t),
-                   x0=np.asarray(scenario.simulation.x0, dtype=float))
+                   x0=np.asarray(scenario.simulation.x0, dtype=float),
+                   speed=scenario.reference.quantity == "speed")
 
 
 class TangentQP:
@@ -198,6 +207,10 @@ class TangentQP:
     q = −2 μ Ts ω̄_k on ω_k (k < N): Ts Σ e_k² + μ Ts Σ (ω_k − ω̄_k)² less the
     constant μ Ts Σ ω̄_k². The ω_k entries of P are stored even when μ = 0, so
     the pattern never changes and :meth:`set_tangent` only writes values.
+
+    In speed mode the first variable of each stage is θ_k itself (rows
+    θ_0 = θ(0), θ_{k+1} − θ_k − Ts ω_k = 0) and the tracking term is on ω:
+    P = 2 Ts (1 + μ) on ω_k, q = −2 Ts (r_k + μ ω̄_k) on ω_k.
     """
 
     def __init__(self, prob: BoundProblem):
@@ -207,6 +220,7 @@ class TangentQP:
         self.prob = prob
         k = np.arange(N)
         self.error, self.omega, self.current, self.u = 4 * k, 4 * k + 1, 4 * k + 2, 4 * k + 3
+        self.speed = speed = prob.speed  # then self.error holds θ_k, not r_k − θ_k
         self.theta_end = 4 * N
         n = 4 * N + 3
         row_theta, row_omega, row_current = 3 + 3 * k, 4 + 3 * k, 5 + 3 * k
@@ -214,7 +228,8 @@ class TangentQP:
         ones = np.ones(N)
         entries = [  # (rows, columns, values)
             (np.arange(3), np.arange(3), np.ones(3)),
-            (row_theta, self.error, ones), (row_theta, self.error + 4, np.where(k < N - 1, -1.0, 1.0)),
+            (row_theta, self.error, -ones if speed else ones),
+            (row_theta, self.error + 4, ones if speed else np.where(k < N - 1, -1.0, 1.0)),
             (row_theta, self.omega, -Ts * ones),
             (row_omega, self.omega + 4, ones), (row_omega, self.omega, -ones),  # entry 5: the tangent's slope
             (row_omega, self.current, -(Ts * p.K / p.J) * ones),
@@ -236,15 +251,19 @@ class TangentQP:
         self._a_slope = where[first_slope:first_slope + N]  # positions of the ω_k coefficients in A.data
         self._row_omega = row_omega
         self.b = np.zeros(m_eq + 2 * N)
-        self.b[:3] = r[0] - prob.x0[0], prob.x0[1], prob.x0[2]
-        self.b[row_theta] = np.where(k < N - 1, r - np.append(r[1:], 0.0), r[-1])
+        self.b[:3] = prob.x0[0] if speed else r[0] - prob.x0[0], prob.x0[1], prob.x0[2]
+        if not speed:
+            self.b[row_theta] = np.where(k < N - 1, r - np.append(r[1:], 0.0), r[-1])
         self.b[m_eq:] = prob.u_max
         diag = np.sort(np.concatenate([self.error, self.omega]))
         indptr = np.zeros(n + 1, dtype=np.int64)
         indptr[diag + 1] = 1
-        self.P = sp.csc_matrix((np.where(diag % 4 == 0, 2.0 * Ts, 0.0), diag, np.cumsum(indptr)), shape=(n, n))
+        tracked = (diag % 4 == 1) if speed else (diag % 4 == 0)
+        self.P = sp.csc_matrix((np.where(tracked, 2.0 * Ts, 0.0), diag, np.cumsum(indptr)), shape=(n, n))
         self._p_omega = np.searchsorted(diag, self.omega)
         self.q = np.zeros(n)
+        if speed:
+            self.q[self.omega] = -2.0 * Ts * r
         self.mu = 0.0
 
     def set_tangent(self, slope: np.ndarray, offset: np.ndarray, mu: float, omega_bar: np.ndarray) -> None:
@@ -254,13 +273,18 @@ class TangentQP:
         self.A.data[self._a_slope] = -(1.0 - (Ts / p.J) * (p.b + slope))
         self.b[self._row_omega] = (Ts / p.J) * (prob.d - offset)
         if mu != 0.0 or self.mu != 0.0:
-            self.P.data[self._p_omega] = 2.0 * mu * Ts
-            self.q[self.omega] = -2.0 * mu * Ts * np.asarray(omega_bar, dtype=float)
+            w_bar = np.asarray(omega_bar, dtype=float)
+            if self.speed:
+                self.P.data[self._p_omega] = 2.0 * Ts * (1.0 + mu)
+                self.q[self.omega] = -2.0 * Ts * (prob.r + mu * w_bar)
+            else:
+                self.P.data[self._p_omega] = 2.0 * mu * Ts
+                self.q[self.omega] = -2.0 * mu * Ts * w_bar
             self.mu = mu
 
     def tracking(self, z: np.ndarray) -> float:
-        """Ts Σ (r_k − θ_k)² of a solution z."""
-        e = z[self.error]
+        """Ts Σ (r_k − θ_k)² (speed mode: (r_k − ω_k)²) of a solution z."""
+        e = self.prob.r - z[self.omega] if self.speed else z[self.error]
         return float(self.prob.Ts * np.sum(e * e))
 
 
@@ -372,7 +396,7 @@ class CvxpyTangentQP:
         self.om = om = cp.Variable(N + 1, name="omega")
         self.cu = cu = cp.Variable(N + 1, name="current")
         self.u = u = cp.Variable(N, name="u")
-        self.tracking = Ts * cp.sum_squares(prob.r - th[:-1])
+        self.tracking = Ts * cp.sum_squares(prob.r - (om if prob.speed else th)[:-1])  # e = r − θ, or r − ω
         self.fixed = [
             th[0] == x0[0], om[0] == x0[1], cu[0] == x0[2],
             th[1:] == th[:-1] + Ts * om[:-1],
@@ -473,7 +497,7 @@ def sequential_convexification(prob: BoundProblem, qp_class, tol: float = 1e-6, 
         change = float(np.max(np.abs(new - omega_bar)))
         changes.append(change)
         u_it = np.clip(u_qp, -u_max, u_max)
-        e_it = r - euler_rollout(x0, u_it, d, p, Ts)[:-1, 0]
+        e_it = r - euler_rollout(x0, u_it, d, p, Ts)[:-1, prob.tracked]
         ise_history.append(float(np.sum(e_it * e_it) * Ts))
         if best is None or ise_history[-1] <= best[0] or (change < tol and mu == 0.0):
             best = (ise_history[-1], u_it, tracking, it)  # at convergence: the last iterate
@@ -501,7 +525,7 @@ def sequential_convexification(prob: BoundProblem, qp_class, tol: float = 1e-6, 
                 "t": [], "r": [], "theta": [], "omega": [], "current": [], "u": []}
     _, u_opt, ise_qp, best_it = best
     X = euler_rollout(x0, u_opt, d, p, Ts)[:-1]
-    metrics = tracking_metrics(t, r - X[:, 0], u_opt, Ts, u_max)
+    metrics = tracking_metrics(t, r - X[:, prob.tracked], u_opt, Ts, u_max)
     out = {name: metrics[name] for name in ("ISE", "IAE", "ITAE")}
     out.update(
         ISE_qp=ise_qp,
