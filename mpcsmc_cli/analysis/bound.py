@@ -67,6 +67,14 @@ tracking objective for that iterate is reported beside them as ``ISE_qp``
 (the two agree to within the final change). The last inputs u_{N−3}..u_{N−1}
 do not reach θ_0..θ_{N−1}; with μ = 0 the QP leaves them free within the box
 and the solver returns values near the middle of it.
+
+Precision: where the optimum tracks exactly over long stretches (a motor with
+enough authority, e.g. ``authority``, or a step once reached), the error
+there is zero up to the QP solver's tolerance (|e| ~ 1e-5), and IAE and ITAE
+sum that noise: they are reproducible to about 1e-4 and 1e-2 (relative)
+between solver set-ups, the ISE to about 1e-6. The optimal input itself is
+then not unique to that precision either (flat directions of the start-up
+transient: u can differ by volts between set-ups at the same ISE).
 """
 
 from __future__ import annotations
