@@ -186,6 +186,7 @@ class BoundProblem:
         """Sample the reference and the deterministic disturbance of ``scenario``."""
         Ts, N = scenario.simulation.Ts, scenario.n_steps
         ref = sample_reference(scenario.reference, Ts, N, base_dir=scenario.base_dir, source=scenario.source)
+        # the best any controller could do on the real motor ([plant]), not on the [model] it believes in
         return cls(p=scenario.plant, Ts=Ts, N=N, u_max=scenario.actuator.u_max, t=ref.t, r=ref.r,
                    d=deterministic_part(scenario.disturbance, ref.t),
                    x0=np.asarray(scenario.simulation.x0, dtype=float),

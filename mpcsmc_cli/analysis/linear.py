@@ -196,7 +196,7 @@ def mpc_gain(scenario: Scenario, x_lin) -> dict:
     """
     m = scenario.mpc
     Ts = scenario.simulation.Ts
-    Ad, Bd, _c = prediction_model(np.asarray(x_lin, dtype=float), scenario.plant, m, Ts)
+    Ad, Bd, _c = prediction_model(np.asarray(x_lin, dtype=float), scenario.model_plant, m, Ts)
     w = state_weights(m, scenario.reference.quantity)
     qp = CondensedQP(m.Np, m.Nc, w, m.R)
     zero_ref = np.zeros((m.Np, 3))
@@ -238,7 +238,7 @@ def smc_linear_gain(scenario: Scenario, x_lin, k: float) -> np.ndarray:
     s = c x + (reference terms) is linear in the state at the linearisation
     point (:func:`surface_row`); so K_smc = −sign · k · c/η.
     """
-    smc, p, q = scenario.smc, scenario.plant, scenario.reference.quantity
+    smc, p, q = scenario.smc, scenario.model_plant, scenario.reference.quantity
     sign = -math.copysign(1.0, du_sensitivity(smc, p, q))
     return -sign * k * surface_row(x_lin, smc, p, q) / smc.eta
 
