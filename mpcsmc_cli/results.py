@@ -481,23 +481,50 @@ def load_result(folder: Path) -> SimResult:
         raise InputError(src, None, None, f"cannot read saved run: {exc.__class__.__name__}: {exc}") from None
 
 
-def check_output_file(dest: Path) -> None:
-    """Raise :class:`InputError` unless ``dest`` may be written as an output file (not a folder)."""
+def file_marker(kind: str) -> str:
+    """The first line of an output file written by ``mpcsmc KIND`` (a TOML comment)."""
+    return f"# written by mpcsmc {kind}"
+
+
+def check_output_file(dest: Path, kind: str | None = None, force: bool = False) -> None:
+    """Raise :class:`InputError` unless ``dest`` may be written as an output file (not a folder).
+
+    An existing file is replaced only when its first line is :func:`file_marker`
+    of ``kind`` (an earlier output of the same command) or with ``force``: a
+    user's file (say a hand-written scenario) is never overwritten silently.
+    """
     dest = Path(dest)
     if dest.is_dir():
         raise InputError(str(dest), None, None, "is a folder; expected a file name")
     if dest.name in ("", ".", ".."):
         raise InputError(str(dest), None, None, "is not a file name")
+    if force or not (dest.exists() or dest.is_symlink()):
+        return
+    first = b""
+    if dest.is_file() and not dest.is_symlink():
+        try:
+            with dest.open("rb") as fh:
+                first = fh.readline(200)
+        except OSError:
+            pass
+    if kind is None or not first.decode("utf-8", "replace").startswith(file_marker(kind)):
+        what = f"mpcsmc {kind}" if kind else "mpcsmc"
+        raise InputError(str(dest), None, None,
+                         f"exists and was not written by {what}; refusing to replace it (--force replaces it)")
 
 
-def write_file_atomic(dest: Path, text: str) -> Path:
+def write_file_atomic(dest: Path, text: str, kind: str | None = None, force: bool = False) -> Path:
     """Write ``text`` to ``dest`` atomically: into a temporary sibling, then renamed into place.
 
-    On any exception (including KeyboardInterrupt) the temporary file is removed
-    and ``dest`` is left as it was.
+    With ``kind`` the file starts with :func:`file_marker` (so a later run of the
+    same command may replace it; see :func:`check_output_file`). On any
+    exception (including KeyboardInterrupt) the temporary file is removed and
+    ``dest`` is left as it was.
     """
     dest = Path(dest)
-    check_output_file(dest)
+    check_output_file(dest, kind, force)
+    if kind is not None:
+        text = file_marker(kind) + "\n" + text
     parent = dest.parent if str(dest.parent) else Path(".")
     try:
         parent.mkdir(parents=True, exist_ok=True)

@@ -674,14 +674,19 @@ def run_robust(
     return payload
 
 
-def save_robust(payload: dict[str, Any], scenario: Scenario, dest, argv: list[str] | None = None) -> None:
-    """Write ``robust.json``, the resolved ``scenario.toml`` and ``provenance.json`` atomically to ``dest``."""
+def save_robust(payload: dict[str, Any], scenario: Scenario, dest, argv: list[str] | None = None,
+                force: bool = False) -> None:
+    """Write ``robust.json``, the resolved ``scenario.toml`` and ``provenance.json`` atomically to ``dest``.
+
+    ``dest`` is replaced only when an earlier ``robust`` wrote it, or with ``force``
+    (:func:`mpcsmc_cli.results.check_output_destination`).
+    """
     from pathlib import Path
 
     from mpcsmc_cli.results import atomic_folder, dumps_json, provenance
     from mpcsmc_cli.scenario import dump_scenario
 
-    with atomic_folder(Path(dest)) as tmp:
+    with atomic_folder(Path(dest), "robust", force) as tmp:
         (tmp / "robust.json").write_text(dumps_json(payload), encoding="utf-8")
         (tmp / "scenario.toml").write_text(dump_scenario(scenario), encoding="utf-8")
         (tmp / "provenance.json").write_text(dumps_json(provenance(payload["seed"], argv)), encoding="utf-8")

@@ -95,6 +95,38 @@ def test_outputs_of_another_kind_are_refused_and_force_replaces(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["D"]
 
 
+ROBUST_SHORT = ["--samples", "2", "--controllers", "pid", "--worst-evals", "0", "--set", "simulation.T=0.05",
+                "--set", "uncertainty.K={ rel = 0.1 }"]
+
+
+def test_robust_out_onto_a_users_folder_is_refused_and_its_own_output_is_replaced(tmp_path):
+    user = tmp_path / "mine"
+    user.mkdir()
+    (user / "robust.json").write_text("{}")
+    (user / "notes.txt").write_text("mine")
+    before = snapshot(user)
+    one_error_line(run(["robust", "paper", *ROBUST_SHORT, "--out", "mine"], tmp_path), "mine", "did not write")
+    assert snapshot(user) == before
+    assert run(["robust", "paper", *ROBUST_SHORT, "--out", "R"], tmp_path).returncode == 0
+    assert read_marker(tmp_path / "R")["kind"] == "robust"
+    assert run(["robust", "paper", *ROBUST_SHORT, "--out", "R"], tmp_path).returncode == 0  # its own: replaced
+    one_error_line(run(["simulate", "paper", "-c", "pid", *SHORT, "--out", "R"], tmp_path), "mpcsmc robust")
+
+
+def test_tune_out_never_overwrites_a_users_file(tmp_path):
+    mine = tmp_path / "paper.toml"
+    mine.write_text("# my hand-written scenario\nname = 'mine'\n")
+    args = ["tune", "paper", "-c", "pid", "--budget", "10", *SHORT]
+    one_error_line(run([*args, "--out", "paper.toml"], tmp_path), "paper.toml", "not written by mpcsmc tune",
+                   "--force")
+    assert mine.read_text() == "# my hand-written scenario\nname = 'mine'\n"
+    assert run([*args, "--out", "tuned.toml"], tmp_path).returncode == 0
+    assert (tmp_path / "tuned.toml").read_text().startswith("# written by mpcsmc tune")
+    assert run([*args, "--out", "tuned.toml"], tmp_path).returncode == 0  # an earlier tune output is replaced
+    assert run([*args, "--out", "paper.toml", "--force"], tmp_path).returncode == 0
+    assert mine.read_text().startswith("# written by mpcsmc tune")
+
+
 def test_a_user_folder_with_force_is_replaced(tmp_path):
     (tmp_path / "old").mkdir()
     (tmp_path / "old" / "notes.txt").write_text("x")

@@ -108,7 +108,7 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
     ----------
     scenario : Scenario
     bound : bool
-        Compute the preview-optimal bound (a few CVXPY + Clarabel solves of
+        Compute the preview-optimal bound (a few sparse QPs handed to Clarabel of
         ≈ 4N variables); ``False`` gives ``"bound": None``.
     short_sim : bool
         Run a short hybrid simulation (``SHORT_SIM_T`` s) for the checks on the

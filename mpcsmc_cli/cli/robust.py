@@ -36,6 +36,8 @@ def robust(
     set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     out: Optional[Path] = typer.Option(None, "--out", help="Save robust.json, scenario.toml and provenance.json here."),
+    force: bool = typer.Option(False, "--force", help="Replace --out even if it is a non-empty folder that is "
+                               "not an earlier output of this command."),
 ) -> None:
     """Robustness: metric distributions, spec probability, worst case, sensitivity, linear stability."""
     from mpcsmc_cli.comparison import check_jobs, parse_name_list
@@ -50,7 +52,7 @@ def robust(
     if out is not None:
         from mpcsmc_cli.results import check_output_destination
 
-        check_output_destination(out)
+        check_output_destination(out, "robust", force)  # refuse a bad --out before the runs
     label = f"{sc.name}: {len(names)} controllers x {samples} samples" + (f" on {address}" if address else "")
     with progress_bar(label) as bar:
         task = bar.add_task(label, total=None)
@@ -58,7 +60,7 @@ def robust(
                              address=address, specs=specs, worst_evals=worst_evals,
                              progress=lambda done, total: bar.update(task, completed=done, total=total))
     if out is not None:
-        save_robust(payload, sc, out, argv=sys.argv)
+        save_robust(payload, sc, out, argv=sys.argv, force=force)
     if as_json:
         from mpcsmc_cli.results import dumps_json
 

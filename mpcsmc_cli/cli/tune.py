@@ -26,6 +26,8 @@ def tune(
     opt_seed: int = typer.Option(0, "--optimizer-seed", help="Seed of the optimiser."),
     set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
     out: Optional[Path] = typer.Option(None, "--out", help="Write the tuned scenario (TOML) here."),
+    force: bool = typer.Option(False, "--force", help="Replace --out even if it is a file that an earlier "
+                               "mpcsmc tune did not write."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Tune a controller for the objective over seeds (differential evolution, seeded)."""
@@ -51,7 +53,7 @@ def tune(
 
     resolve_parameters(controller, names, sc.reference.quantity)  # validate before any work
     if out is not None:
-        check_output_file(out)
+        check_output_file(out, "tune", force)
     budget = default_budget(controller) if budget is None else budget
     with progress_bar(f"tune {controller}") as bar:
         task = bar.add_task(f"tune {sc.name} / {controller}", total=budget)
@@ -59,7 +61,7 @@ def tune(
                      seed=opt_seed, progress=lambda n, total, best: bar.update(
                          task, completed=n, description=f"tune {controller}: best J {best:.6g}"))
     if out is not None:
-        write_file_atomic(out, result["scenario_toml"])
+        write_file_atomic(out, result["scenario_toml"], "tune", force)
     payload = {k: v for k, v in result.items() if k not in ("scenario", "scenario_toml")}
     payload["scenario"] = sc.name
     payload["out"] = None if out is None else str(out)
