@@ -100,17 +100,6 @@ def dumps_json(obj: Any) -> str:
     return json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n"
 
 
-def trajectory_csv(traj: dict[str, np.ndarray]) -> str:
-    """The trajectory as CSV text with round-trip float formatting (``%.17g``)."""
-    cols = [np.asarray(traj[c], dtype=float) for c in TRAJECTORY_COLUMNS]
-    n = len(cols[0])
-    lines = [",".join(TRAJECTORY_COLUMNS)]
-    stacked = np.column_stack(cols) if n else np.zeros((0, len(cols)))
-    for row in stacked:
-        lines.append(",".join(format(v, ".17g") for v in row))
-    return "\n".join(lines) + "\n"
-
-
 def provenance(seed: int, argv: list[str] | None = None) -> dict[str, Any]:
     """Versions of Python and the numerical packages, the seed, the command line, the time."""
     from importlib import metadata
@@ -317,7 +306,7 @@ def atomic_folder(dest: Path, kind: str | None = None, force: bool = False) -> I
 
 
 def write_trajectory_csv(traj: dict[str, np.ndarray], path: Path, chunk: int = 20000) -> None:
-    """Write :func:`trajectory_csv` text to ``path`` in chunks of rows (the same bytes).
+    """Write the trajectory to ``path`` as CSV, round-trip float formatting (``%.17g``), in chunks of rows.
 
     A run of 10^7 samples would otherwise build gigabytes of Python strings at once.
     """
