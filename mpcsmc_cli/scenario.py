@@ -297,6 +297,10 @@ class UncertaintyParams:
     def entries(self) -> dict[str, Uncertain]:
         """The uncertain parameters, in section order."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
+#: Range of the observer's standard deviations (their squares stay normal floats).
+OBSERVER_STD_MIN, OBSERVER_STD_MAX = 1e-100, 1e100
+
+
 @dataclass(frozen=True)
 class ObserverParams:
     """Disturbance observer on the model residual (``controllers/observer.py``)."""
@@ -304,9 +308,14 @@ class ObserverParams:
     kind: str = _s("harmonic", ("none", "constant", "harmonic"),
                    "d_hat model: none, a constant, or a constant plus a sinusoid of known frequency")
     frequency: float = _f(0.0, "harmonic: angular frequency [rad/s] (0: disturbance.frequency)", ge=0)
-    process_std: float = _f(0.01, "random-walk std of each estimated coefficient per sample [N m]", gt=0)
-    measurement_std: float = _f(0.3, "std of the residual torque (noise, model error) [N m]", gt=0)
-    initial_std: float = _f(1.0, "prior std of each coefficient at t = 0 [N m]", gt=0)
+    # The Kalman filter works with the squares (variances): kept within [1e-200, 1e200], so that neither
+    # underflows to 0 (0/0 gains) nor overflows (and 1e5 samples of process noise add up finitely)
+    process_std: float = _f(0.01, "random-walk std of each estimated coefficient per sample [N m]",
+                            ge=OBSERVER_STD_MIN, le=OBSERVER_STD_MAX)
+    measurement_std: float = _f(0.3, "std of the residual torque (noise, model error) [N m]",
+                                ge=OBSERVER_STD_MIN, le=OBSERVER_STD_MAX)
+    initial_std: float = _f(1.0, "prior std of each coefficient at t = 0 [N m]",
+                            ge=OBSERVER_STD_MIN, le=OBSERVER_STD_MAX)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,72 @@
+"""Values at the seams of the features merged together (observer, nmpc/dsmc, tune, robust, speed mode).
+
+Each case is a real ``python -m mpcsmc_cli`` subprocess at a short T. A value
+the loader (or an option check) refuses gives exit 2 and exactly one stderr
+line naming the key and the value; a value it accepts runs to an honest end
+(exit 0, or 3 when the run diverged), never a traceback or an internal error.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+TIMEOUT_S = 120
+HUGE_INT = "1" + "0" * 400
+SHORT = ("--set", "simulation.T=0.1")
+
+# (id, args, fragments the one error line must contain)
+REFUSED = [
+    # the observer's Kalman filter squares its standard deviations: 1e300 overflowed (internal error, exit 1)
+    *[(f"observer-{key}-huge", ("simulate", "paper", "-c", "dsmc", *SHORT, "--set", f"observer.{key}=1e300"),
+       (f"observer.{key}", "1e+300", "<= 1e+100")) for key in ("process_std", "measurement_std", "initial_std")],
+    # ... and 1e-300 squared underflows to 0 (0/0 gains when all three do)
+    *[(f"observer-{key}-tiny", ("simulate", "paper", "-c", "nmpc", *SHORT, "--set", f"observer.{key}=1e-300"),
+       (f"observer.{key}", "1e-300", ">= 1e-100")) for key in ("process_std", "measurement_std", "initial_std")],
+]
+
+# (id, args, accepted exit codes)
+ACCEPTED = [
+    *[(f"observer-bounds-{c}", ("simulate", "paper", "-c", c, *SHORT, "--set", "mpc.observer=on",
+                                "--set", "observer.process_std=1e100", "--set", "observer.initial_std=1e-100",
+                                "--set", "observer.measurement_std=1e-100"), (0,))
+      for c in ("nmpc", "dsmc", "hybrid")],
+]
+
+
+def _run(args: tuple[str, ...], cwd) -> subprocess.CompletedProcess:
+    env = dict(os.environ, COLUMNS="200")
+    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=TIMEOUT_S)
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp("seams")
+    cases = [(cid, args) for cid, args, _ in REFUSED + ACCEPTED]
+    with ThreadPoolExecutor(2) as pool:
+        done = list(pool.map(lambda c: _run(c[1], cwd), cases))
+    return {cid: p for (cid, _), p in zip(cases, done)}
+
+
+@pytest.mark.parametrize("cid,args,expect", REFUSED, ids=[c[0] for c in REFUSED])
+def test_refused_with_one_line(results, cid, args, expect):
+    p = results[cid]
+    assert p.returncode == 2, (p.returncode, p.stderr)
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mpcsmc: error:"), p.stderr
+    for fragment in expect:
+        assert fragment in lines[0], (fragment, lines[0])
+    assert "Traceback" not in p.stderr + p.stdout
+
+
+@pytest.mark.parametrize("cid,args,codes", ACCEPTED, ids=[c[0] for c in ACCEPTED])
+def test_accepted_runs_to_an_honest_end(results, cid, args, codes):
+    p = results[cid]
+    assert p.returncode in codes, (p.returncode, p.stderr)
+    assert "Traceback" not in p.stderr + p.stdout
+    assert "internal error" not in p.stderr
