@@ -63,6 +63,18 @@ BUDGETS = {"pid": 600, "smc": 300, "dsmc": 300, "hybrid": 150, "mpc": 150, "nmpc
 """Default evaluations per controller: the slower the closed loop, the fewer (a couple of minutes at most)."""
 
 
+MIN_BUDGET, MAX_BUDGET = 10, 100_000
+"""Accepted ``--budget`` range: beyond 1e5 evaluations a tuning run would not end in any useful time
+(an integer of hundreds of digits used to be accepted and ran forever)."""
+
+
+def check_budget(budget: int) -> int:
+    """Refuse a ``--budget`` outside [:data:`MIN_BUDGET`, :data:`MAX_BUDGET`] (an :class:`InputError`)."""
+    if not MIN_BUDGET <= budget <= MAX_BUDGET:
+        raise InputError("--budget", "budget", budget, f"must be between {MIN_BUDGET} and {MAX_BUDGET}")
+    return budget
+
+
 def default_budget(controller: str) -> int:
     """Evaluations ``tune`` spends by default on a controller (:data:`BUDGETS`)."""
     return BUDGETS.get(controller, DEFAULT_BUDGET)
@@ -263,8 +275,7 @@ def tune(
         budget = default_budget(controller)
     if objective not in OBJECTIVES:
         raise InputError("--objective", "objective", objective, "must be one of " + ", ".join(OBJECTIVES))
-    if budget < 10:
-        raise InputError("--budget", "budget", budget, "must be >= 10")
+    check_budget(budget)
     if not seeds:
         raise InputError("--seeds", "seeds", "", "needs at least one seed")
     make_controller(controller)

@@ -27,6 +27,10 @@ REFUSED = [
     # ... and 1e-300 squared underflows to 0 (0/0 gains when all three do)
     *[(f"observer-{key}-tiny", ("simulate", "paper", "-c", "nmpc", *SHORT, "--set", f"observer.{key}=1e-300"),
        (f"observer.{key}", "1e-300", ">= 1e-100")) for key in ("process_std", "measurement_std", "initial_std")],
+    # tune --budget had no upper limit: an integer of 400 digits was accepted and tuned forever
+    ("tune-budget-huge", ("tune", "paper", "--budget", HUGE_INT, *SHORT), ("--budget", "401 characters", "between 10")),
+    ("tune-budget-above-max", ("tune", "paper", "--budget", "100001", *SHORT), ("--budget", "100001", "and 100000")),
+    ("tune-budget-below-min", ("tune", "paper", "--budget", "9", *SHORT), ("--budget", "9", "between 10")),
 ]
 
 # (id, args, accepted exit codes)

@@ -43,8 +43,10 @@ def tune(
         except ValueError:
             raise InputError("--seeds", "seeds", seeds, "expected comma-separated integers, e.g. 0,1,2") from None
         seed_values = check_seeds(seed_values, "--seeds")
-    if budget is not None and budget < 10:
-        raise InputError("--budget", "budget", budget, "must be >= 10")
+    if budget is not None:
+        from mpcsmc_cli.tune import check_budget
+
+        check_budget(budget)
     if objective not in ("ISE", "IAE", "ITAE"):
         raise InputError("--objective", "objective", objective, "must be one of ISE, IAE, ITAE")
     names = parse_name_list(params, "--params") if params else None
