@@ -524,6 +524,7 @@ def write_file_atomic(dest: Path, text: str, kind: str | None = None, force: boo
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600; a new file gets what the umask gives
         os.replace(tmp, dest)
     except BaseException:
         tmp.unlink(missing_ok=True)

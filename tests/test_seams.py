@@ -74,3 +74,18 @@ def test_accepted_runs_to_an_honest_end(results, cid, args, codes):
     assert p.returncode in codes, (p.returncode, p.stderr)
     assert "Traceback" not in p.stderr + p.stdout
     assert "internal error" not in p.stderr
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027])
+def test_tune_out_file_respects_the_umask(umask, tmp_path):
+    """``tune --out FILE`` went through mkstemp and stayed 0600 whatever the umask (folders respect it)."""
+    import stat
+
+    p = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "tune", "paper", "--budget", "10", "--seeds", "0",
+                        "--set", "simulation.T=0.05", "--out", "sub/tuned.toml", "--json"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=TIMEOUT_S,
+                       preexec_fn=lambda: os.umask(umask))
+    assert p.returncode == 0, p.stderr
+    assert stat.S_IMODE((tmp_path / "sub/tuned.toml").stat().st_mode) == 0o666 & ~umask
+    assert stat.S_IMODE((tmp_path / "sub").stat().st_mode) == 0o777 & ~umask
+    assert [f.name for f in (tmp_path / "sub").iterdir()] == ["tuned.toml"]  # no temporary sibling
