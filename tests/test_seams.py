@@ -89,3 +89,49 @@ def test_tune_out_file_respects_the_umask(umask, tmp_path):
     assert stat.S_IMODE((tmp_path / "sub/tuned.toml").stat().st_mode) == 0o666 & ~umask
     assert stat.S_IMODE((tmp_path / "sub").stat().st_mode) == 0o777 & ~umask
     assert [f.name for f in (tmp_path / "sub").iterdir()] == ["tuned.toml"]  # no temporary sibling
+
+
+MARKUP_NAME = 'name = "[/] [bold]x[/bold] [link=file:///etc]y"\n[simulation]\nT = 0.05\n[uncertainty]\nK = { rel = 0.2 }\n'
+
+
+@pytest.mark.parametrize("args", [
+    ("robust", "markup.toml", "-n", "2", "--controllers", "pid", "-j", "1", "--worst-evals", "0", "--out", "[/]r"),
+    ("tune", "markup.toml", "--budget", "10", "--seeds", "0"),
+], ids=["robust", "tune"])
+def test_markup_in_names_reaches_the_new_tables_escaped(args, tmp_path):
+    """A scenario name (or --out path) with rich markup crashed robust's and tune's tables (MarkupError, exit 1)."""
+    (tmp_path / "markup.toml").write_text(MARKUP_NAME)
+    p = _run(args, tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "[/] [bold]x[/bold] [link=file:///etc]y" in p.stdout  # shown literally
+    if "--out" in args:
+        assert "saved to [/]r" in p.stdout
+
+
+def test_markup_in_names_reaches_the_progress_bar_escaped(tmp_path):
+    """On a terminal the progress bar shows the scenario name; markup in it crashed the bar (MarkupError)."""
+    import pty
+
+    (tmp_path / "markup.toml").write_text(MARKUP_NAME)
+    master, slave = pty.openpty()
+    try:
+        p = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "tune", "markup.toml", "--budget", "10",
+                            "--seeds", "0", "--json"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=slave,
+                           text=True, timeout=TIMEOUT_S)
+        os.close(slave)
+        slave = None
+        err = b""
+        while True:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:  # EIO: the pty's other end is closed
+                break
+            if not chunk:
+                break
+            err += chunk
+    finally:
+        if slave is not None:
+            os.close(slave)
+        os.close(master)
+    assert p.returncode == 0, err.decode(errors="replace")
+    assert b"MarkupError" not in err and b"internal error" not in err

@@ -76,11 +76,12 @@ def _num(v) -> str:
 def print_robust(payload: dict, out: Path | None) -> None:
     """The study as rich tables on stdout."""
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     console = Console()
     params = payload["parameters"]
-    console.print(f"[bold]{payload['scenario']}[/bold]: {payload['samples']} plants ({payload['method']}, seed "
+    console.print(f"[bold]{escape(payload['scenario'])}[/bold]: {payload['samples']} plants ({payload['method']}, seed "
                   f"{payload['seed']}), noise seed {payload['noise_seed']}; "
                   + ", ".join(f"{k} in [{v['low']:.4g}, {v['high']:.4g}]" for k, v in params.items()),
                   highlight=False)
@@ -128,4 +129,4 @@ def print_robust(payload: dict, out: Path | None) -> None:
     if payload["specs"]:
         console.print("spec: " + " and ".join(payload["specs"]), highlight=False)
     if out is not None:
-        console.print(f"saved to {out}")
+        console.print(f"saved to {escape(str(out))}", highlight=False)

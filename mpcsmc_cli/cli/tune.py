@@ -71,9 +71,10 @@ def tune(
         sys.stdout.write(dumps_json(payload))
         return
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
-    table = Table(title=f"{sc.name}: {controller} tuned for mean {objective} over seeds "
+    table = Table(title=f"{escape(sc.name)}: {controller} tuned for mean {objective} over seeds "
                         f"{','.join(map(str, seed_values))} ({result['evaluations']} evaluations)")
     table.add_column("parameter")
     table.add_column("start", justify="right")
