@@ -412,7 +412,9 @@ def worst_case_search(scenario: Scenario, controller: str, params: Sequence[Para
 
     names = [p.name for p in params]
     d = len(params)
-    best = {"value": start_value, "unit": np.asarray(start_unit, dtype=float), "metrics": None, "status": "ok"}
+    # a diverged start (value +inf) is itself the worst case found: marked diverged, not an unknown '-'
+    best = {"value": start_value, "unit": np.asarray(start_unit, dtype=float), "metrics": None,
+            "status": "ok" if math.isfinite(start_value) else "diverged"}
     evals = 0
 
     class _Diverged(Exception):

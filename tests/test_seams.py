@@ -135,3 +135,19 @@ def test_markup_in_names_reaches_the_progress_bar_escaped(tmp_path):
         os.close(master)
     assert p.returncode == 0, err.decode(errors="replace")
     assert b"MarkupError" not in err and b"internal error" not in err
+
+
+def test_robust_marks_a_diverged_worst_case_as_diverged(tmp_path):
+    """Every sample diverges (L = 1e-4 H with Euler at Ts = 0.01 s: Ts > 2 L/R): the worst case found is
+    that diverged sample, so worst_search says diverged (it said diverged = False with value null, a '-')."""
+    import json
+
+    p = _run(("robust", "servo-uncertain", "-n", "2", "--controllers", "pid", "-j", "1", "--set",
+              "simulation.T=0.2", "--set", "uncertainty.L={low=1e-4,high=2e-4}", "--worst-evals", "2",
+              "--spec", "ISE<=1e9", "--json"), tmp_path)
+    assert p.returncode == 0, p.stderr
+    row = json.loads(p.stdout)["rows"][0]
+    assert row["diverged"] == 2 and row["metrics"]["ISE"]["values"] == [None, None]
+    assert row["metrics"]["ISE"]["p50"] is None and row["spec_probability"] == 0.0
+    assert row["worst"]["diverged"] is True
+    assert row["worst_search"]["diverged"] is True and row["worst_search"]["value"] is None
