@@ -290,7 +290,8 @@ def tune(
             res = evaluate(with_values(sc, plist, values, controller), controller, seeds, objective)
             cache[values] = res
             history.append({"params": dict(zip((p.name for p in plist), values)),
-                            "objective": res["objective"], "penalised": res["penalised"]})
+                            "objective": res["objective"], "diverged": res["diverged"],
+                            "penalised": None if res["diverged"] else res["penalised"]})
             if not best or res["penalised"] < best["res"]["penalised"]:
                 best.update(values=values, res=res)
             if progress is not None:
@@ -324,14 +325,17 @@ def tune(
     tuned = dataclasses.replace(
         tuned, name=f"{sc.name}-tuned-{controller}",
         description=(f"{sc.name} with {controller} tuned by mpcsmc tune: {objective} averaged over seeds "
-                     f"{','.join(map(str, seeds))} = {best['res']['objective']!r}"),
+                     f"{','.join(map(str, seeds))} = "
+                     + ("diverged" if best["res"]["diverged"] else repr(best["res"]["objective"]))),
         disturbance=dataclasses.replace(tuned.disturbance, seed=int(seeds[0])),
     )
     return {
         "controller": controller,
         "params": dict(zip((p.name for p in plist), values)),
         "objective": {"name": objective, "value": best["res"]["objective"]},
-        "penalised": best["res"]["penalised"],
+        # every evaluated point diverged: the result is marked, and J is null rather than the internal 1e30
+        "status": "diverged" if best["res"]["diverged"] else "ok",
+        "penalised": None if best["res"]["diverged"] else best["res"]["penalised"],
         "chattering": best["res"]["chattering"],
         "effort": best["res"]["effort"],
         "per_seed": best["res"]["per_seed"],
@@ -342,7 +346,8 @@ def tune(
         "bounds": {p.name: [p.low, p.high] for p in plist},
         "fixed": FIXED.get(controller, {}),
         "start": {"params": dict(zip((p.name for p in plist), start_values)), "objective": start["objective"],
-                  "penalised": start["penalised"]},
+                  "status": "diverged" if start["diverged"] else "ok",
+                  "penalised": None if start["diverged"] else start["penalised"]},
         "history": history,
         "scenario": tuned,
         "scenario_toml": dump_scenario(tuned),

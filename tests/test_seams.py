@@ -151,3 +151,30 @@ def test_robust_marks_a_diverged_worst_case_as_diverged(tmp_path):
     assert row["metrics"]["ISE"]["p50"] is None and row["spec_probability"] == 0.0
     assert row["worst"]["diverged"] is True
     assert row["worst_search"]["diverged"] is True and row["worst_search"]["value"] is None
+
+
+def test_tune_where_every_point_diverges_says_so(tmp_path):
+    """L = 1e-4 H with Euler at Ts = 0.01 s (Ts > 2 L/R): every PID diverges. tune showed ISE nan and
+    J = 1e+30 (its internal penalty) and exited 0; now the result is marked diverged, J null, exit 3."""
+    import json
+
+    p = _run(("tune", "paper", "--budget", "10", "--seeds", "0", "--set", "simulation.T=0.1",
+              "--set", "plant.L=1e-4", "--json"), tmp_path)
+    assert p.returncode == 3, p.stderr
+    assert "Traceback" not in p.stderr and "diverged" in p.stderr.splitlines()[-1]
+    payload = json.loads(p.stdout)
+    assert payload["status"] == "diverged" and payload["start"]["status"] == "diverged"
+    assert payload["objective"]["value"] is None and payload["penalised"] is None
+    assert all(h["diverged"] and h["penalised"] is None for h in payload["history"])
+    table = _run(("tune", "paper", "--budget", "10", "--seeds", "0", "--set", "simulation.T=0.1",
+                  "--set", "plant.L=1e-4"), tmp_path)
+    assert table.returncode == 3 and "1e+30" not in table.stdout and "diverged" in table.stdout
+
+
+def test_tune_that_converges_is_ok(tmp_path):
+    import json
+
+    p = _run(("tune", "paper", "--budget", "10", "--seeds", "0", "--set", "simulation.T=0.1", "--json"), tmp_path)
+    assert p.returncode == 0, p.stderr
+    payload = json.loads(p.stdout)
+    assert payload["status"] == "ok" and payload["penalised"] > 0 and payload["objective"]["value"] > 0

@@ -69,6 +69,7 @@ def tune(
     payload["out"] = None if out is None else str(out)
     if as_json:
         sys.stdout.write(dumps_json(payload))
+        _exit_if_diverged(result)
         return
     from rich.console import Console
     from rich.markup import escape
@@ -83,8 +84,27 @@ def tune(
     for name, value in result["params"].items():
         lo, hi = result["bounds"][name]
         table.add_row(name, f"{result['start']['params'][name]:.6g}", f"{value:.6g}", f"[{lo:g}, {hi:g}]")
-    table.add_row(objective, f"{result['start']['objective']:.6g}", f"{result['objective']['value']:.6g}", "")
-    table.add_row("J (penalised)", f"{result['start']['penalised']:.6g}", f"{result['penalised']:.6g}", "")
+    start = result["start"]
+    table.add_row(objective, _value(start["objective"], start["status"]),
+                  _value(result["objective"]["value"], result["status"]), "")
+    table.add_row("J (penalised)", _value(start["penalised"], start["status"]),
+                  _value(result["penalised"], result["status"]), "")
     Console().print(table)
     if out is not None:
         print(f"tuned scenario written to {out}")
+    _exit_if_diverged(result)
+
+
+def _value(v, status: str) -> str:
+    """A tuning figure, or ``diverged`` when its runs diverged (never the internal penalty 1e30)."""
+    return "diverged" if status != "ok" or v is None else f"{v:.6g}"
+
+
+def _exit_if_diverged(result: dict) -> None:
+    """Every point tune evaluated diverged: say so and exit 3, as ``simulate`` does for a diverged run."""
+    if result["status"] != "ok":
+        from mpcsmc_cli.cli.simulate import EXIT_DIVERGED
+
+        print(f"mpcsmc: warning: diverged: every one of the {result['evaluations']} evaluated parameter sets "
+              "diverged on some seed; the result is not a tuning", file=sys.stderr)
+        raise typer.Exit(EXIT_DIVERGED)
