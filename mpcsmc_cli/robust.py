@@ -401,7 +401,8 @@ def spectral_radius(plant: PlantParams, Ts: float, feedback, quantity: str = "po
 
 
 def worst_case_search(scenario: Scenario, controller: str, params: Sequence[Parameter], start_unit: np.ndarray,
-                      start_value: float, objective: str, max_evals: int) -> dict[str, Any]:
+                      start_value: float, objective: str, max_evals: int,
+                      start_diverged: bool = False) -> dict[str, Any]:
     """Maximise the objective from the worst sample by a bounded Nelder-Mead on the unit box.
 
     At most ``max_evals`` closed-loop runs (``options={"maxfev": max_evals}``);
@@ -412,9 +413,10 @@ def worst_case_search(scenario: Scenario, controller: str, params: Sequence[Para
 
     names = [p.name for p in params]
     d = len(params)
-    # a diverged start (value +inf) is itself the worst case found: marked diverged, not an unknown '-'
+    # a diverged start is itself the worst case found: marked diverged, not an unknown '-' (an infinite
+    # start value can also be an undefined metric, e.g. a settling time never reached: not a divergence)
     best = {"value": start_value, "unit": np.asarray(start_unit, dtype=float), "metrics": None,
-            "status": "ok" if math.isfinite(start_value) else "diverged"}
+            "status": "diverged" if start_diverged else "ok"}
     evals = 0
 
     class _Diverged(Exception):
@@ -470,7 +472,8 @@ SEARCH_STARTS = 2
 
 
 def worst_case_from_samples(scenario: Scenario, controller: str, params: Sequence[Parameter], unit: np.ndarray,
-                            y: np.ndarray, objective: str, max_evals: int) -> dict[str, Any]:
+                            y: np.ndarray, objective: str, max_evals: int,
+                            diverged: Sequence[bool] | None = None) -> dict[str, Any]:
     """:func:`worst_case_search` from the :data:`SEARCH_STARTS` worst samples (budget split evenly).
 
     If a sample diverged there is nothing to search for (the worst case is
@@ -485,7 +488,8 @@ def worst_case_from_samples(scenario: Scenario, controller: str, params: Sequenc
     results = []
     for k, i in enumerate(starts):
         budget = per_start + (max_evals - per_start * len(starts) if k == 0 else 0)
-        results.append(worst_case_search(scenario, controller, params, unit[i], float(y[i]), objective, budget))
+        results.append(worst_case_search(scenario, controller, params, unit[i], float(y[i]), objective, budget,
+                                         start_diverged=bool(diverged[i]) if diverged is not None else False))
     best = max(results, key=lambda r: math.inf if r["diverged"] else (r["value"] if r["value"] is not None else -math.inf))
     best = dict(best)
     best["starts"] = starts
@@ -603,7 +607,8 @@ def run_robust(
     Ts = scenario.simulation.Ts
     objectives = {c: _objective_values(by_controller[c], objective) for c in controllers}
     # the local worst-case searches: one task per controller, on the same engine (a search is serial inside)
-    search_tasks = [(worst_case_from_samples, (scenario, c, params, unit, objectives[c], objective, worst_evals))
+    search_tasks = [(worst_case_from_samples, (scenario, c, params, unit, objectives[c], objective, worst_evals,
+                                               [r["status"] != "ok" for r in by_controller[c]]))
                     for c in controllers]
     if n_search:
         searches = dict(zip(controllers, run_tasks(search_tasks, jobs=jobs, address=address,
@@ -614,7 +619,8 @@ def run_robust(
     for c in controllers:
         res = by_controller[c]
         diverged = [r["status"] != "ok" for r in res]
-        present = [m for m in metric_names() if any(m in r["metrics"] for r in res)]
+        wanted = {objective, *(sp.metric for sp in specs)}  # shown even where undefined (no step block)
+        present = [m for m in metric_names() if m in wanted or any(m in r["metrics"] for r in res)]
         metrics = {m: metric_summary([r["metrics"].get(m) for r in res], diverged) for m in present}
         spec_probability = None
         if specs:

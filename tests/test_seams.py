@@ -178,3 +178,23 @@ def test_tune_that_converges_is_ok(tmp_path):
     assert p.returncode == 0, p.stderr
     payload = json.loads(p.stdout)
     assert payload["status"] == "ok" and payload["penalised"] > 0 and payload["objective"]["value"] > 0
+
+
+@pytest.mark.parametrize("spec", [("--spec", "step.settling_time<=1"), ("--set", "specs.settling_time=1")],
+                         ids=["--spec", "[specs]"])
+def test_robust_step_spec_with_a_controller_without_a_step_block(spec, tmp_path):
+    """A step experiment where open-loop applies no voltage step (open_loop.u = 0) has no step block:
+    robust's table looked the objective up in its metrics and died (KeyError: 'step.settling_time')."""
+    import json
+
+    args = ("robust", "servo-uncertain", "-n", "2", "-j", "1", "--controllers", "pid,open-loop", "--worst-evals",
+            "2", "--set", "simulation.T=0.2", "--set", "reference.kind=step", *spec)
+    p = _run(args + ("--json",), tmp_path)
+    assert p.returncode == 0, p.stderr
+    rows = {r["controller"]: r for r in json.loads(p.stdout)["rows"]}
+    ol = rows["open-loop"]
+    assert ol["metrics"]["step.settling_time"]["values"] == [None, None] and ol["spec_probability"] == 0.0
+    assert ol["diverged"] == 0 and ol["worst_search"]["diverged"] is False  # undefined, not diverged
+    assert rows["pid"]["metrics"]["step.settling_time"]["p50"] > 0
+    table = _run(args, tmp_path)
+    assert table.returncode == 0 and "internal error" not in table.stderr, table.stderr
