@@ -478,7 +478,10 @@ def run_cli(*args):
 
 def test_cli_json_one_object():
     out = run_cli("paper", "--json", "--no-bound", "--no-sim", "--no-traces")
-    assert out.returncode == 0, out.stderr
+    # the paper's reference is infeasible within ±24 V (flatness, above): a failed check, so the gate says 1,
+    # and the JSON is still the whole answer on stdout
+    assert out.returncode == 1, out.stderr
+    assert "reference feasible within actuator limits (fail)" in out.stderr
     a = json.loads(out.stdout)
     assert a["bound"] is None
     got = sorted_c([c(z) for z in a["sliding_surface"]["eigenvalues"]])
@@ -488,7 +491,7 @@ def test_cli_json_one_object():
 
 
 def test_cli_tables_and_bad_input():
-    out = run_cli("authority", "--no-bound", "--no-sim")
+    out = run_cli("authority", "--no-bound", "--no-sim", "--fail-on", "never")
     assert out.returncode == 0, out.stderr
     assert "review checklist" in out.stdout and "sliding surface" in out.stdout
     bad = run_cli("paper", "--set", "plant.K=nan")
@@ -496,3 +499,48 @@ def test_cli_tables_and_bad_input():
     assert bad.stderr.count("\n") == 1 and "plant.K" in bad.stderr and "Traceback" not in bad.stderr
     bad = run_cli("no-such-scenario")
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
+
+
+def test_gate_exit_codes_follow_the_checklist(authority_analysis):
+    """``analyze`` is a gate: 1 when a check is at or above --fail-on, 0 otherwise, 2 for a bad level.
+
+    On authority the hybrid's linear part is unstable at Ts (its spectral radius, checked against an
+    independent gain above, is > 1), so the default gate fails and ``--fail-on never`` passes.
+    """
+    statuses = {c["name"]: c["status"] for c in authority_analysis["checks"]}
+    assert "fail" in statuses.values()
+    out = run_cli("authority", "--no-bound")
+    assert out.returncode == 1, out.stderr
+    failed = [n for n, s in statuses.items() if s == "fail"]
+    assert all(n in out.stderr for n in failed) and "Traceback" not in out.stderr
+    assert run_cli("authority", "--no-bound", "--fail-on", "never").returncode == 0
+    bad = run_cli("authority", "--no-bound", "--no-sim", "--fail-on", "sometimes")
+    assert bad.returncode == 2 and "--fail-on" in bad.stderr and bad.stderr.count("\n") == 1
+
+
+def test_gate_levels():
+    from mpcsmc_cli.analysis.checks import check, gate_failed
+
+    cl = [check("a", "pass", ""), check("b", "warn", ""), check("c", "fail", "")]
+    assert [c["name"] for c in gate_failed(cl, "fail")] == ["c"]
+    assert [c["name"] for c in gate_failed(cl, "warn")] == ["b", "c"]
+    assert gate_failed(cl, "never") == []
+    assert gate_failed(cl[:2], "fail") == []
+
+
+def test_every_stability_result_has_a_checklist_row(paper_analysis, authority_analysis):
+    """Each law of the table of linear laws (MPC rest/peak, hybrid and SMC alone at k0 and k_max)
+    appears in the checklist, with fail exactly when its spectral radius is ≥ 1."""
+    for a in (paper_analysis, authority_analysis):
+        rows = {c["name"]: c for c in a["checks"]}
+        mpc = a["mpc"]
+        for label in ("k0", "k_max"):
+            e = mpc["smc_linear"][label]
+            row = rows[f"SMC alone linear part stable (k = {e['k']:g})"]
+            assert row["status"] == ("pass" if e["spectral_radius"] < 1 else "fail")
+        for where in ("rest", "peak"):
+            row = rows[f"MPC nominal closed loop stable ({where})"]
+            assert row["status"] == ("pass" if mpc[where]["spectral_radius"] < 1 else "fail")
+        hyb = [mpc["hybrid_linear"][k]["spectral_radius"] for k in ("k0", "k_max")]
+        assert rows["hybrid linear part stable"]["status"] == ("pass" if max(hyb) < 1 else
+                                                              "fail" if min(hyb) >= 1 else "warn")

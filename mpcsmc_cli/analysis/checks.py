@@ -58,6 +58,18 @@ def model_checks(result: dict) -> list[dict]:
         status = "pass" if r0 < 1 and r1 < 1 else ("warn" if r0 < 1 or r1 < 1 else "fail")
         out.append(check(name, status, detail))
 
+    smc_lin = mpc.get("smc_linear")
+    if smc_lin is not None:
+        # one row per analysed gain, as the table of linear laws shows them (SMC alone is a compared
+        # controller, so an unstable linear part of it is a failed check like any other law's)
+        for label in ("k0", "k_max"):
+            e = smc_lin[label]
+            name = f"SMC alone linear part stable (k = {e['k']:g})"
+            detail = (f"inside the boundary layer, u = u_SMC on the Euler plant at rest, k = {label}: "
+                      f"spectral radius {e['spectral_radius']:.6g}")
+            out.append(check(name, "pass", detail + " < 1") if e["stable"] else
+                       check(name, "fail", detail + " ≥ 1 (the loop chatters inside the boundary layer at this Ts)"))
+
     hpd, cond = mpc["rest"]["hessian_pd"], max(mpc["rest"]["hessian_condition"], mpc["peak"]["hessian_condition"])
     if not hpd or not mpc["peak"]["hessian_pd"]:
         out.append(check("MPC Hessian positive definite, well conditioned", "fail", "H is not positive definite"))
@@ -150,3 +162,23 @@ def simulation_checks(sim, scenario) -> list[dict]:
     else:
         out.append(check(name, "warn", f"{n_fb} of {len(k)} samples used a fallback plan"))
     return out
+
+
+FAIL_ON = ("fail", "warn", "never")
+"""The levels ``analyze --fail-on`` accepts: fail on a failed check, on a warning too, or never."""
+
+
+def gate_failed(checks: list[dict], fail_on: str = "fail") -> list[dict]:
+    """The checks that make a gate fail at level ``fail_on`` (empty list: the gate passes).
+
+    Parameters
+    ----------
+    checks : list of dict
+        The checklist (``analyze(...)["checks"]``).
+    fail_on : {"fail", "warn", "never"}
+        ``"fail"``: failed checks; ``"warn"``: failed checks and warnings; ``"never"``: none.
+    """
+    if fail_on not in FAIL_ON:
+        raise ValueError(f"fail_on must be one of {FAIL_ON}, not {fail_on!r}")
+    levels = {"fail": ("fail",), "warn": ("fail", "warn"), "never": ()}[fail_on]
+    return [c for c in checks if c["status"] in levels]

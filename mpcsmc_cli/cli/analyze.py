@@ -25,8 +25,19 @@ def analyze(
     no_sim: bool = typer.Option(False, "--no-sim", help="Skip the short hybrid simulation behind the last checks."),
     traces: bool = typer.Option(True, "--traces/--no-traces",
                                 help="With --json: include the time traces and Bode data (default) or leave them out."),
+    fail_on: str = typer.Option("fail", "--fail-on",
+                                help="Exit code 1 when a check fails (fail, the default), also when one warns "
+                                     "(warn), or never (never): analyze as a gate in CI."),
 ) -> None:
-    """Stability, margins, actuator authority and the best achievable tracking of a scenario."""
+    """Stability, margins, actuator authority and the best achievable tracking of a scenario.
+
+    Exit code 0 when the checklist passes at the --fail-on level, 1 when it does not, 2 on bad input.
+    """
+    from mpcsmc_cli.analysis.checks import FAIL_ON, gate_failed
+    from mpcsmc_cli.errors import InputError
+
+    if fail_on not in FAIL_ON:
+        raise InputError("--fail-on", None, fail_on, f"must be one of {', '.join(FAIL_ON)}")
     sc = load(scenario, set_)
     from mpcsmc_cli.analysis import analyze as run
     from mpcsmc_cli.results import dumps_json
@@ -38,6 +49,11 @@ def analyze(
         sys.stdout.write(dumps_json(result))
     else:
         print_analysis(result)
+    failed = gate_failed(result["checks"], fail_on)
+    if failed:
+        names = "; ".join(f"{c['name']} ({c['status']})" for c in failed)
+        print(f"mpcsmc: analyze: {len(failed)} check(s) at or above --fail-on {fail_on}: {names}", file=sys.stderr)
+        raise typer.Exit(1)
 
 
 def strip_traces(result: dict) -> dict:
