@@ -862,6 +862,7 @@ def save_comparison(
     dest: Path,
     analysis: Mapping[str, Any] | None = None,
     argv: list[str] | None = None,
+    analysis_note: str = "",
 ) -> Path:
     """Write a comparison folder atomically (layout in the module docstring).
 
@@ -875,6 +876,9 @@ def save_comparison(
         The folder; replaced as a whole, never left half-written (also on Ctrl-C).
     analysis : dict, optional
         An ``analyze`` dict, saved as ``analysis.json``.
+    analysis_note : str, optional
+        Why the analysis is missing (saved as ``analysis-error.txt`` when
+        ``analysis`` is None), so a report of the folder says why.
     """
     if results is None:
         results = getattr(payload, "results", None)
@@ -895,6 +899,8 @@ def save_comparison(
         (tmp / "scenario.toml").write_text(first.scenario_toml, encoding="utf-8")
         if analysis is not None:
             (tmp / "analysis.json").write_text(dumps_json(dict(analysis)), encoding="utf-8")
+        elif analysis_note:
+            (tmp / "analysis-error.txt").write_text(analysis_note + "\n", encoding="utf-8")
         prov = provenance(seeds[0], argv)
         prov["seeds"] = seeds
         (tmp / "provenance.json").write_text(dumps_json(prov), encoding="utf-8")

@@ -415,7 +415,7 @@ def test_report_without_the_analysis_and_from_runs_without_comparison(tmp_path, 
     from mpcsmc_cli.report import build
     from mpcsmc_cli.scenario import load_scenario
 
-    monkeypatch.setattr(build, "_analyze", lambda sc: (None, "the analysis failed: RuntimeError: test"))
+    monkeypatch.setattr(build, "_analyze", lambda sc, **kw: (None, "the analysis failed: RuntimeError: test"))
     sc = load_scenario("paper", ["simulation.T=0.5"])
     rendered = build.report_from_scenario(sc, controllers=["hybrid"], baseline="pid", seeds=2,
                                           overrides=["simulation.T=0.5"], dest=tmp_path / "rep", pdf=False)
@@ -441,7 +441,7 @@ def test_diverged_runs_are_reported_not_hidden(tmp_path, monkeypatch):
     from mpcsmc_cli.report import build
     from mpcsmc_cli.scenario import load_scenario
 
-    monkeypatch.setattr(build, "_analyze", lambda sc: (None, "skipped in this test"))
+    monkeypatch.setattr(build, "_analyze", lambda sc, **kw: (None, "skipped in this test"))
     # |i| exceeds 5 A within the first 0.2 s under every powered controller (the initial error asks for 24 V)
     sets = ["simulation.T=1", "simulation.divergence_bound=5"]
     sc = load_scenario("paper", sets)
@@ -520,3 +520,43 @@ def test_hybrid_against_the_baseline_with_a_paired_interval(made):
     assert f"{rel:+.1f} % [{lo:+.1f}, {hi:+.1f}]" in row
     verdict = "lower" if hi < 0 else "higher" if lo > 0 else "not distinguishable"
     assert f">{verdict}</td>" in row
+
+
+# ---------------------------------------------------------------------------
+# Complete from saved runs (issue 15)
+# ---------------------------------------------------------------------------
+
+
+def test_report_from_a_compare_folder_has_every_figure(made, tmp_path):
+    """``compare --out`` saves the analysis, so ``report --from`` draws the same figures as ``report``
+    (no "not saved" gaps); ``--no-bound`` is respected: the saved analysis then has no bound."""
+    proc = run_cli(["compare", "paper", *SHORT, "--out", "cmp"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    analysis = json.loads((tmp_path / "cmp" / "analysis.json").read_text(encoding="utf-8"))
+    saved = json.loads((tmp_path / "cmp" / "comparison.json").read_text(encoding="utf-8"))
+    assert analysis["bound"]["ISE"] == pytest.approx(saved["bound"]["ISE"], rel=1e-12)  # one bound, not two
+    proc = run_cli(["report", "--from", "cmp", "--out", "rep", "--no-pdf"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "not available" not in proc.stderr
+    made_figs = sorted(p.name for p in (made["out"] / "figures").iterdir())
+    assert sorted(p.name for p in (tmp_path / "rep" / "figures").iterdir()) == made_figs
+    html = (tmp_path / "rep" / "report.html").read_text(encoding="utf-8")
+    assert "not saved" not in html
+
+    proc = run_cli(["compare", "paper", *SHORT, "--no-bound", "--out", "cmp-nb"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    analysis = json.loads((tmp_path / "cmp-nb" / "analysis.json").read_text(encoding="utf-8"))
+    assert analysis["bound"] is None and analysis["checks"]
+
+
+def test_report_no_bound(tmp_path):
+    """``report --no-bound`` computes no bound: the saved analysis and comparison have none, and the
+    option is refused with --from (the saved results are shown as they are)."""
+    proc = run_cli(["report", "paper", "--set", "simulation.T=1", "--seeds", "1", "--controllers", "pid",
+                    "--no-bound", "--no-pdf", "--out", "rep"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    data = tmp_path / "rep" / "data"
+    assert json.loads((data / "analysis.json").read_text(encoding="utf-8"))["bound"] is None
+    assert json.loads((data / "comparison.json").read_text(encoding="utf-8"))["bound_ratio"] is None
+    bad = run_cli(["report", "--from", "rep/data", "--no-bound", "--out", "rep2"], tmp_path)
+    assert bad.returncode == 2 and "--no-bound" in bad.stderr and "Traceback" not in bad.stderr

@@ -203,5 +203,32 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
     return json_safe(result)
 
 
-__all__ = ["SHORT_SIM_T", "analyze", "euler_rollout", "feasibility", "flatness_inputs", "json_safe",
+def analyze_or_note(scenario: Scenario, bound: bool = True) -> tuple[dict | None, str]:
+    """:func:`analyze` for saving beside a comparison: ``(analysis, "")``, or ``(None, why)`` when it failed.
+
+    A failing analysis must not cost the runs of a ``compare --out`` or a
+    ``report``: its sections then say "not available" with the reason. Bad
+    input (:class:`~mpcsmc_cli.errors.InputError`) and Ctrl-C still stop.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    bound : bool
+        Compute the preview-optimal bound (``--no-bound`` gives ``False``).
+    """
+    from mpcsmc_cli.errors import InputError
+
+    try:
+        return analyze(scenario, bound=bound), ""
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - reported beside the results, not hidden
+        return None, f"the analysis failed: {exc.__class__.__name__}: {' '.join(str(exc).split())}"
+
+
+ANALYSIS_ERROR_FILE = "analysis-error.txt"
+"""Where a saved comparison records why its analysis is missing."""
+
+
+__all__ = ["ANALYSIS_ERROR_FILE", "SHORT_SIM_T", "analyze", "analyze_or_note", "euler_rollout", "feasibility", "flatness_inputs", "json_safe",
            "pairs", "preview_optimal_bound"]

@@ -53,15 +53,26 @@ def compare(
         check_output_destination(out)  # refuse a bad --out before the runs, not after them
 
     label = f"{sc.name}: {len(names)} controllers x {len(seed_values)} seeds"
+    analysis, analysis_note = None, ""
     with progress_bar(label) as bar:
+        if out is not None:
+            # a saved comparison carries its analysis, so `report --from` renders every figure
+            # without re-simulating; its bound is the comparison's (computed once)
+            from mpcsmc_cli.analysis import analyze_or_note
+
+            a_task = bar.add_task("analysis" + ("" if no_bound else " and bound"), total=1)
+            analysis, analysis_note = analyze_or_note(sc, bound=not no_bound)
+            bar.update(a_task, completed=1)
         task = bar.add_task(label, total=None)
         payload = run_comparison(
             sc, names, baseline, seed_values, jobs=n_jobs, overrides=list(set_ or []),
             progress=lambda done, total: bar.update(task, completed=done, total=total),
-            with_bound=not no_bound,
+            with_bound=not no_bound and analysis is None,
+            bound=None if analysis is None else analysis.get("bound"),
         )
     if out is not None:
-        save_comparison(payload, payload.results, out, argv=sys.argv)
+        save_comparison(payload, payload.results, out, argv=sys.argv, analysis=analysis,
+                        analysis_note=analysis_note)
     if as_json:
         from mpcsmc_cli.results import dumps_json
 

@@ -41,6 +41,8 @@ def report(
     jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="Worker processes (default: the number of cores)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Report folder (default reports/<scenario>-<timestamp>/)."),
     pdf: bool = typer.Option(True, "--pdf/--no-pdf", help="Also print the report to report.pdf."),
+    no_bound: bool = typer.Option(False, "--no-bound", help="Skip the preview-optimal bound (no bound ratios, "
+                                  "no bound trace); with --from the saved results are shown as they are."),
 ) -> None:
     """Write the design-review report (report.html, report.pdf, figures/, data/) from a scenario or saved results."""
     from mpcsmc_cli.errors import InputError
@@ -49,7 +51,8 @@ def report(
     if from_ is not None:
         if scenario is not None:
             raise InputError("--from", "SCENARIO", scenario, "give either a scenario or --from DIR, not both")
-        for name, value in (("--controllers", controllers), ("--seeds", seeds), ("--set", set_), ("--jobs", jobs)):
+        for name, value in (("--controllers", controllers), ("--seeds", seeds), ("--set", set_), ("--jobs", jobs),
+                            ("--no-bound", no_bound)):
             if value:
                 raise InputError(name, None, None, "only applies when simulating; --from renders saved results as they are")
         name = peek_scenario_name(from_)
@@ -86,7 +89,7 @@ def report(
 
             rendered = report_from_scenario(sc, controllers=names, baseline=baseline, seeds=n_seeds,
                                             overrides=list(set_ or []), dest=dest, pdf=pdf, progress=progress,
-                                            command=sys.argv, jobs=n_jobs)
+                                            command=sys.argv, jobs=n_jobs, bound=not no_bound)
     print(f"report: {rendered.html}")
     if rendered.pdf is not None:
         print(f"pdf:    {rendered.pdf}")

@@ -144,30 +144,17 @@ def report_from_folder(source: Path, dest: Path, *, pdf: bool = True, progress: 
     return _moved(rendered, tmp, dest)
 
 
-ANALYSIS_ERROR_FILE = "analysis-error.txt"
+def _analyze(scenario, bound: bool = True) -> tuple[dict | None, str]:
+    """:func:`mpcsmc_cli.analysis.analyze_or_note` (the analysis, or None and why it failed)."""
+    from mpcsmc_cli.analysis import analyze_or_note
 
-
-def _analyze(scenario) -> tuple[dict | None, str]:
-    """``mpcsmc_cli.analysis.analyze(scenario, bound=True)`` and a note; (None, why) when it failed.
-
-    A failing analysis does not stop the report: its sections then say
-    "not available" with the reason (saved as ``data/analysis-error.txt``).
-    Bad input (:class:`InputError`) and Ctrl-C still stop it.
-    """
-    from mpcsmc_cli.analysis import analyze
-
-    try:
-        return analyze(scenario, bound=True), ""
-    except InputError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - reported in the report, not hidden
-        return None, f"the analysis failed: {exc.__class__.__name__}: {' '.join(str(exc).split())}"
+    return analyze_or_note(scenario, bound=bound)
 
 
 def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str, seeds: int,
                          overrides: Sequence[str] = (), dest: Path, pdf: bool = True,
                          progress: Progress | None = None, command: list[str] | None = None,
-                         jobs: int | None = None) -> RenderedReport:
+                         jobs: int | None = None, bound: bool = True) -> RenderedReport:
     """Run the comparison and the analysis, save them to ``dest/data/``, render from there.
 
     Parameters
@@ -184,7 +171,11 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         The ``--set`` strings (recorded with the runs).
     dest : Path
         The report folder (written atomically).
+    bound : bool
+        Compute the preview-optimal bound (``report --no-bound`` gives ``False``:
+        no bound ratios, no bound trace in the figures).
     """
+    from mpcsmc_cli.analysis import ANALYSIS_ERROR_FILE
     from mpcsmc_cli.controllers import make_controller
 
     ctrls = list(dict.fromkeys([*controllers, baseline, "open-loop"]))
@@ -200,7 +191,7 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         data_dir = tmp / "data"
         if progress is not None:
             progress("analyze", 0, 1)
-        analysis, analysis_note = _analyze(scenario)
+        analysis, analysis_note = _analyze(scenario, bound=bound)
         if progress is not None:
             progress("analyze", 1, 1)
         def cmp_progress(done, total):
@@ -208,9 +199,9 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
                 progress("simulate", int(done), int(total))
 
         # the analysis' bound is used as is (not computed twice; None if the analysis could not make it)
-        bound = (analysis or {}).get("bound")
+        saved_bound = (analysis or {}).get("bound")
         payload = run_comparison(scenario, ctrls, baseline, seeds, jobs=jobs, overrides=list(overrides),
-                                 progress=cmp_progress, with_bound=analysis is None, bound=bound)
+                                 progress=cmp_progress, with_bound=bound and analysis is None, bound=saved_bound)
         save_comparison(payload, payload.results, data_dir, analysis=analysis, argv=command)
         if analysis is None and analysis_note:
             (data_dir / ANALYSIS_ERROR_FILE).write_text(analysis_note + "\n", encoding="utf-8")
