@@ -97,7 +97,7 @@ class DisturbanceParams:
     amplitude: float = _f(0.5, "torque disturbance amplitude [N m]")
     frequency: float = _f(3.0, "disturbance angular frequency [rad/s]", ge=0)
     noise_std: float = _f(0.3, "standard deviation of the held noise [N m]", ge=0)
-    seed: int = _i(0, "seed of the noise generator", ge=0)
+    seed: int = _i(0, "seed of the noise generator [1]", ge=0)
 
 
 @dataclass(frozen=True)
@@ -105,34 +105,34 @@ class SimulationParams:
     Ts: float = _f(0.01, "sample time [s]", gt=0)
     T: float = _f(10.0, "duration [s]; N = T/Ts samples", gt=0)
     integrator: str = _s("euler", ("euler", "rk4"), "plant integrator")
-    substeps: int = _i(10, "rk4 sub-steps per sample", ge=1)
-    x0: tuple[float, ...] = _v((0.0, 0.0, 0.0), "initial state [theta, omega, i]", length=3)
-    divergence_bound: float = _f(1e6, "stop when any |state| exceeds this", gt=0)
+    substeps: int = _i(10, "rk4 sub-steps per sample [1]", ge=1)
+    x0: tuple[float, ...] = _v((0.0, 0.0, 0.0), "initial state theta, omega, i [rad, rad/s, A]", length=3)
+    divergence_bound: float = _f(1e6, "stop when any |state| exceeds this [rad, rad/s, A]", gt=0)
 
 
 @dataclass(frozen=True)
 class MPCParams:
-    Np: int = _i(20, "prediction horizon", ge=1, le=10_000)
-    Nc: int = _i(10, "control horizon (moves); the last is held to Np", ge=1)
-    Q: tuple[float, ...] = _v((100.0, 10.0, 1.0), "diagonal weight of [theta, omega, i]", length=3, ge=0)
-    R: float = _f(0.1, "weight of u^2", gt=0)
+    Np: int = _i(20, "prediction horizon [samples]", ge=1, le=10_000)
+    Nc: int = _i(10, "control horizon (moves); the last is held to Np [samples]", ge=1)
+    Q: tuple[float, ...] = _v((100.0, 10.0, 1.0), "diagonal weight of the theta, omega, i errors [1/rad^2, s^2/rad^2, 1/A^2]", length=3, ge=0)
+    R: float = _f(0.1, "weight of u^2 [1/V^2]", gt=0)
     tracking: str = _s("state", ("output", "state"), "what the cost tracks (paper-notes item 3)")
     linearization: str = _s("online", ("online", "constant"), "prediction model (paper-notes item 4)")
     solver: str = _s("fast", ("fast", "cvxpy"), "fast condensed QP or the plain CVXPY+Clarabel solve")
-    fail_every: int = _i(0, "fault injection: every n-th solve is declared failed (0: never)", ge=0)
+    fail_every: int = _i(0, "fault injection: every n-th solve is declared failed (0: never) [solves]", ge=0)
 
 
 @dataclass(frozen=True)
 class SMCParams:
     lam: tuple[float, ...] = field(
         default=(5.0, 3.0, 1.0),
-        metadata={"spec": Spec("floats", length=3, doc="surface coefficients"), "toml": "lambda"},
+        metadata={"spec": Spec("floats", length=3, doc="surface coefficients lambda1, lambda2, lambda3 of e, its first and second derivative [1, s, s^2]"), "toml": "lambda"},
     )
-    eta: float = _f(0.5, "boundary layer width", gt=0)
-    gamma: float = _f(2.5, "adaptation rate", gt=0)
-    k0: float = _f(15.0, "initial gain k(0)", ge=0)
-    k_max: float = _f(50.0, "gain limit", gt=0)
-    k_star: float = _f(50.0, "ideal gain k* of the Lyapunov candidate", ge=0)
+    eta: float = _f(0.5, "boundary layer width, in the unit of s [rad]", gt=0)
+    gamma: float = _f(2.5, "adaptation rate: k' = gamma |s| [V/(rad s)]", gt=0)
+    k0: float = _f(15.0, "initial gain k(0) [V]", ge=0)
+    k_max: float = _f(50.0, "gain limit [V]", gt=0)
+    k_star: float = _f(50.0, "ideal gain k* of the Lyapunov candidate [V]", ge=0)
     surface: str = _s(
         "error-derivatives", ("error-derivatives", "paper-literal"), "sliding surface (paper-notes item 1)"
     )
@@ -142,7 +142,7 @@ class SMCParams:
 
 @dataclass(frozen=True)
 class HybridParams:
-    alpha: float = _f(0.7, "u = sat(alpha u_MPC + (1 - alpha) u_SMC)", ge=0, le=1)
+    alpha: float = _f(0.7, "u = sat(alpha u_MPC + (1 - alpha) u_SMC) [1]", ge=0, le=1)
 
 
 @dataclass(frozen=True)

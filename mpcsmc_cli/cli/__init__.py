@@ -16,6 +16,7 @@ from mpcsmc_cli.cli import simulate as _simulate  # noqa: F401  (registers the c
 from mpcsmc_cli.cli import analyze as _analyze  # noqa: F401
 from mpcsmc_cli.cli import compare as _compare  # noqa: F401
 from mpcsmc_cli.cli import report as _report  # noqa: F401
+from mpcsmc_cli.cli import scenario as _scenario  # noqa: F401
 
 
 def _click_exception_types() -> tuple[tuple[type, ...], tuple[type, ...]]:
