@@ -88,24 +88,11 @@ LOWER_IS_BETTER = TRACKING_METRICS + EFFORT_METRICS + ("mpc_fallbacks",)
 
 BOUND_METRICS = ("ISE", "IAE", "ITAE")
 
-PAPER_SOURCE = (
-    "Kien 2025, Int J Future Eng Innov 2(6):37-43, results section: hybrid ISE 806.68, IAE 82.61, "
-    "ITAE 390.40; PID ISE ~1450, IAE ~125, ITAE ~680; '44.4%, 33.9%, 42.6% reduction'"
+# the paper's figures and tolerances live in mpcsmc_cli.paper; the names stay importable from here
+from mpcsmc_cli.paper import (  # noqa: E402
+    CONSISTENCY_TOLERANCE_PP, PAPER_REDUCTIONS, PAPER_SOURCE, PAPER_VALUES, REDUCTION_TOLERANCE_PP, VALUE_TOLERANCE,
+    differences_from_paper,
 )
-PAPER_VALUES = {
-    "hybrid": {"ISE": 806.68, "IAE": 82.61, "ITAE": 390.40},
-    "pid": {"ISE": 1450.0, "IAE": 125.0, "ITAE": 680.0},
-}
-"""The paper's reported metrics (the PID ones are given as "approximately")."""
-PAPER_REDUCTIONS = {"ISE": 44.4, "IAE": 33.9, "ITAE": 42.6}
-"""The paper's reduction of the hybrid against PID, percent."""
-
-VALUE_TOLERANCE = 0.10
-"""A reported metric is reproduced when |ours − paper| ≤ 10 % of the paper's value."""
-REDUCTION_TOLERANCE_PP = 5.0
-"""A reported reduction is reproduced when it is within ±5 percentage points."""
-CONSISTENCY_TOLERANCE_PP = 0.1
-"""The paper's reductions agree with its own values when within rounding (±0.1 pp)."""
 
 ProgressFn = Callable[[int, int], None]
 
@@ -585,15 +572,6 @@ def authority_summary(scenario: Scenario) -> dict[str, Any]:
         "reference_peak_speed": w_ref,
         "sufficient": bool(w_max >= w_ref and stall > load),
     }
-
-
-def differences_from_paper(scenario: Scenario) -> list[str]:
-    """The ``section.key`` values where the scenario differs from the bundled ``paper`` scenario."""
-    from mpcsmc_cli.scenario import SECTIONS, load_scenario, scenario_to_dict
-
-    ours, paper = scenario_to_dict(scenario), scenario_to_dict(load_scenario("paper"))
-    return [f"{sec}.{key} = {value!r}" for sec in SECTIONS for key, value in ours[sec].items()
-            if paper[sec].get(key) != value]
 
 
 def paper_table(scenario: Scenario, payload: Mapping[str, Any]) -> dict[str, Any]:

@@ -93,6 +93,22 @@ def model_checks(result: dict) -> list[dict]:
                          f"{f['u_max']:g} V), more than u_max {100 * f['fraction_over']:.1f} % of the time: "
                          "no controller can track it"))
 
+    tr = f.get("transient")
+    if tr is not None:
+        name = "start-up and step transients within authority"
+        events = "; ".join(f"t = {e['t']:.3g} s: Δθ = {e['d_theta']:.3g} rad, Δω = {e['d_omega']:.3g} rad/s, "
+                           f"at least {e['least_time']:.3g} s" for e in tr["events"][:3])
+        more = f" (+{len(tr['events']) - 3} more)" if len(tr["events"]) > 3 else ""
+        if not tr["events"]:
+            out.append(check(name, "pass", "x(0) is on the reference and the reference has no jumps"))
+        elif not math.isfinite(tr["least_time_total"]):
+            out.append(check(name, "fail", f"{events}{more}: the motor cannot close the gap at all within u_max"))
+        else:
+            detail = (f"{events}{more}; together at least {tr['least_time_total']:.3g} s = "
+                      f"{100 * tr['share']:.1f} % of the run ({tr['note']})")
+            out.append(check(name, "warn" if tr["limited"] else "pass", detail + (
+                "; the flatness verdict above leaves this out" if tr["limited"] else "")))
+
     m = result["margins"]["pid"]
     name = "PID margins"
     gm_txt = "∞" if m["gm_infinite"] or not math.isfinite(m["gm"]) else f"{m['gm']:.3g} ({m['gm_db']:.1f} dB)"

@@ -60,7 +60,9 @@ def feasibility(scenario: Scenario) -> dict:
         (peak_voltage ≤ u_max), ``fraction_over`` (fraction of the samples
         t_k, k = 0..N−1, where |u(t_k)| > u_max), ``t_peak_voltage`` and the
         traces ``t``, ``u_required``, ``i_required`` on the samples t_k
-        (lists, for the report).
+        (lists, for the report); ``transient``: the start-up and the
+        reference's jumps, which the flatness verdict leaves out
+        (:func:`transient_authority`).
     """
     f = flatness_inputs(scenario)
     fine = flatness_inputs(scenario, refine=PEAK_REFINE)
@@ -82,4 +84,89 @@ def feasibility(scenario: Scenario) -> dict:
         "t": f["t"].tolist(),
         "u_required": f["u_required"].tolist(),
         "i_required": f["i_required"].tolist(),
+        "transient": transient_authority(scenario),
+    }
+
+
+TRANSIENT_SHARE_MAX = 0.05
+"""A start-up or step transient whose least duration exceeds this share of the run T is an
+authority limit the smooth-part verdict does not see."""
+
+
+def _least_move_time(d_theta: float, d_omega: float, a_max: float, w_max: float) -> float:
+    """A lower bound [s] on the time to close a position gap ``d_theta`` and a speed gap ``d_omega``.
+
+    With |θ̈| ≤ a_max and |ω| ≤ w_max: the speed gap needs |Δω|/a_max; a
+    rest-to-rest move of |Δθ| needs 2 sqrt(|Δθ|/a_max) (triangle) or
+    |Δθ|/w_max + w_max/a_max (trapezoid) — whichever is longer bounds both.
+    """
+    if a_max <= 0 or w_max <= 0:
+        return float("inf")
+    dth, dw = abs(d_theta), abs(d_omega)
+    t_speed = dw / a_max
+    if dth <= w_max ** 2 / a_max:
+        t_pos = 2.0 * np.sqrt(dth / a_max)
+    else:
+        t_pos = dth / w_max + w_max / a_max
+    return float(max(t_speed, t_pos))
+
+
+def transient_authority(scenario: Scenario) -> dict:
+    """The start-up transient and the reference's jumps against the motor's authority.
+
+    The flatness verdict assumes the state is on the reference from t = 0; it
+    is not when x(0) ≠ [r(0), ṙ(0), ·] (the paper's sines start with
+    ṙ(0) = 11 rad/s from rest) or where the reference jumps (a step, a ramp's
+    corner). For each such event this gives a lower bound on the time the
+    motor needs to close the gap: acceleration at most
+    a_max = (K u_max / R + |a_d|)/J (stall torque plus the disturbance's
+    amplitude helping, friction and back-EMF ignored) and speed at most the
+    steady speed at u_max with that disturbance (:func:`mpcsmc_cli.plant.steady_speed`);
+    the electrical lag L/R is ignored too, so the true transient is longer.
+
+    Returns
+    -------
+    dict
+        ``events`` (``t`` [s], ``d_theta`` [rad], ``d_omega`` [rad/s],
+        ``least_time`` [s], ``what``), ``least_time_total`` [s], ``share``
+        (of T), ``a_max`` [rad/s²], ``w_max`` [rad/s], ``limited``
+        (share > :data:`TRANSIENT_SHARE_MAX`), ``note``.
+    """
+    from mpcsmc_cli.plant import steady_speed
+
+    p, u_max = scenario.plant, scenario.actuator.u_max
+    Ts, N = scenario.simulation.Ts, scenario.n_steps
+    ref = sample_reference(scenario.reference, Ts, N, base_dir=scenario.base_dir, source=scenario.source)
+    a_d = abs(scenario.disturbance.amplitude)
+    a_max = (p.K * u_max / p.R + a_d) / p.J
+    w_max = abs(steady_speed(u_max, p, a_d))
+    x0 = scenario.simulation.x0
+    events = []
+    d_th0, d_w0 = float(ref.r[0] - x0[0]), float(ref.rd[0] - x0[1])
+    if abs(d_th0) > 0 or abs(d_w0) > 0:
+        events.append({"t": 0.0, "d_theta": d_th0, "d_omega": d_w0, "what": "start: x(0) is not on the reference"})
+    if N > 1:
+        # a jump: a change per sample far larger than the derivative the reference itself reports
+        dr, drd = np.diff(ref.r), np.diff(ref.rd)
+        slope = Ts * np.maximum(np.abs(ref.rd[:-1]), np.abs(ref.rd[1:]))
+        curv = Ts * np.maximum(np.abs(ref.rdd[:-1]), np.abs(ref.rdd[1:]))
+        jump_r = np.abs(dr) > 10.0 * slope + 1e-9 * (1.0 + np.abs(ref.r[1:]))
+        jump_w = np.abs(drd) > 10.0 * curv + 1e-9 * (1.0 + np.abs(ref.rd[1:]))
+        for k in np.flatnonzero(jump_r | jump_w)[:100]:
+            events.append({"t": float(ref.t[k + 1]), "d_theta": float(dr[k]) if jump_r[k] else 0.0,
+                           "d_omega": float(drd[k]) if jump_w[k] else 0.0, "what": "the reference jumps"})
+    for e in events:
+        e["least_time"] = _least_move_time(e["d_theta"], e["d_omega"], a_max, w_max)
+    total = float(sum(e["least_time"] for e in events))
+    T = N * Ts
+    share = total / T if T > 0 else 0.0
+    return {
+        "events": events,
+        "least_time_total": total,
+        "share": share,
+        "a_max": a_max,
+        "w_max": w_max,
+        "limited": bool(share > TRANSIENT_SHARE_MAX),
+        "note": ("lower bound: acceleration ≤ (K u_max/R + |a_d|)/J, speed ≤ the steady speed at u_max; "
+                 "friction, back-EMF and the electrical lag L/R ignored, so the true transient is longer"),
     }

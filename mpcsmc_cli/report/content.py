@@ -12,7 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from mpcsmc_cli.comparison import PAPER_REDUCTIONS, PAPER_VALUES, REDUCTION_TOLERANCE_PP, VALUE_TOLERANCE
+from mpcsmc_cli import paper as P
+from mpcsmc_cli.paper import PAPER_REDUCTIONS, PAPER_VALUES, REDUCTION_TOLERANCE_PP, VALUE_TOLERANCE
 from mpcsmc_cli.report.data import ReportData, ci_halfwidth, row_metrics
 
 SUMMARY_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u", "peak_abs_u")
@@ -239,8 +240,19 @@ def metric_table(data: ReportData) -> dict[str, Any]:
     return {"controllers": data.controllers, "rows": rows, "baseline": data.baseline}
 
 
+SATURATION_SHARE_MAX = 0.5
+"""A powered controller at ±u_max for more than this share of the run makes "sufficient" read "limited"."""
+
+
 def authority_verdict(data: ReportData) -> dict[str, Any]:
-    """Can the actuator do what the reference asks? From the analysis and from the runs."""
+    """Can the actuator do what the reference asks? From the analysis and from the runs.
+
+    ``verdict`` is ``sufficient`` only when the smooth reference fits within
+    u_max (flatness), the start-up and step transients take at most a small
+    share of the run (``feasibility.transient``) and no powered controller
+    spends more than :data:`SATURATION_SHARE_MAX` of it at ±u_max; else
+    ``limited (...)``, ``insufficient`` or ``unknown``.
+    """
     feas = (data.analysis or {}).get("feasibility") or {}
     lines = []
     verdict = "unknown"
@@ -279,18 +291,44 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
                          f"{best}, scores {fmt(_mean(data, best, 'ISE'))}, {100 * ratio:.0f} % of the unpowered value.")
             if verdict == "unknown":
                 verdict = "insufficient (indicated)" if ratio > 0.5 else "sufficient (indicated)"
+    tr = feas.get("transient") if isinstance(feas.get("transient"), dict) else None
+    if tr is not None and tr.get("events"):
+        first = tr["events"][0]
+        lines.append(f"The flatness figure assumes the motor is on the reference from t = 0; it is not at "
+                     f"{len(tr['events'])} instant(s) (first t = {fmt(first.get('t'))} s: Δθ = "
+                     f"{fmt(first.get('d_theta'))} rad, Δω = {fmt(first.get('d_omega'))} rad/s). Closing these "
+                     f"gaps takes at least {fmt(tr.get('least_time_total'))} s, "
+                     f"{100 * float(tr.get('share') or 0):.1f} % of the run (a lower bound).")
+        if verdict.startswith("sufficient") and tr.get("limited"):
+            verdict = "limited (start-up and steps)"
     sat = []
+    saturated = []
     for c in data.controllers:
         v = _mean(data, c, "time_in_saturation")
         if c != "open-loop" and _finite(v) and T > 0:
             sat.append(f"{c} {100 * v / T:.0f} %")
+            if v / T > SATURATION_SHARE_MAX:
+                saturated.append(c)
     if sat:
         lines.append("Share of the run spent at ±u_max: " + ", ".join(sat) + ".")
+    if verdict.startswith("sufficient") and saturated:
+        # the runs show what the criterion does not: the loop lives at the limit (start-up, steps, a
+        # controller's gains), so the smooth-part verdict alone would mislead
+        verdict = "limited (the runs saturate)"
+        lines.append(f"{', '.join(saturated)} spend{'s' if len(saturated) == 1 else ''} more than "
+                     f"{100 * SATURATION_SHARE_MAX:.0f} % of the run at ±u_max: on these runs the voltage limit, "
+                     "not only the controller, shapes the result.")
     if verdict.startswith("insufficient"):
         headline = ("Actuator authority is insufficient: no controller can track this reference within the "
                     "voltage limit, so differences between controllers measure how they fail, not how well they track.")
     elif verdict.startswith("sufficient"):
         headline = "Actuator authority is sufficient: the reference can be tracked within the voltage limit."
+    elif verdict.startswith("limited"):
+        headline = ("Actuator authority is limited: the smooth part of the reference fits within the voltage limit, "
+                    "but " + ("the start-up transient and the reference's steps need a visible share of the run at "
+                              "the limit" if "start-up" in verdict else
+                              "the runs spend much of their time at ±u_max (start-up, steps or the gains)")
+                    + ", so the comparison partly measures saturation.")
     else:
         headline = "Actuator authority: not available."
     return {"verdict": verdict, "headline": headline, "lines": lines}
@@ -406,7 +444,7 @@ def paper_table(data: ReportData) -> dict[str, Any]:
     if isinstance(data.comparison.get("paper"), dict) and data.comparison["paper"].get("entries"):
         return _paper_table_from_payload(data, data.comparison["paper"])
     diffs = scenario_differences(data)
-    applies = (not diffs) if diffs is not None else data.scenario_name == "paper"
+    applies = P.verdict(data.scenario).comparable
     note = ""
     if diffs:
         note = ("These runs differ from the paper's setup in " + "; ".join(diffs)
@@ -462,11 +500,18 @@ def _T(data: ReportData) -> float:
 
 
 def claims(data: ReportData) -> list[dict[str, Any]]:
-    """The paper's qualitative claims (its figures) beside what the saved runs show."""
+    """The paper's qualitative claims (its figures) beside what the saved runs show.
+
+    Judged (pass / warn / fail) only on the paper's setup (:func:`mpcsmc_cli.paper.verdict`);
+    on any other scenario each is shown with what the runs give and the status
+    "not comparable".
+    """
     out = []
+    comparable = P.verdict(data.scenario).comparable
 
     def add(claim, paper, ours, status):
-        out.append({"claim": claim, "paper": paper, "ours": ours, "status": status})
+        out.append({"claim": claim, "paper": paper, "ours": ours,
+                    "status": status if comparable else "not comparable"})
 
     if "hybrid" in data.runs and not any(r.status == "ok" for r in data.runs["hybrid"]):
         add("Every claim about the hybrid", "a stable closed loop", "every hybrid run diverged; nothing to compare",
@@ -475,36 +520,38 @@ def claims(data: ReportData) -> list[dict[str, Any]]:
         kp, kf = _mean(data, "hybrid", "k_peak"), _mean(data, "hybrid", "k_final")
         if _finite(kp):
             falls = _finite(kf) and kf < kp - 1e-6
-            add("Adaptive gain k(t)", "rises from 15 to ≈ 35 at peak disturbance, then falls again",
+            add("Adaptive gain k(t)", f"rises from {P.K_START:g} to ≈ {P.K_PEAK:g} at peak disturbance, then falls again",
                 f"peak {fmt(kp)}, final {fmt(kf)} (mean over seeds); " + ("falls" if falls else "never falls"),
-                "pass" if (30 <= kp <= 40 and falls) else "fail")
+                "pass" if (P.K_PEAK_RANGE[0] <= kp <= P.K_PEAK_RANGE[1] and falls) else "fail")
         us = _all_traj(data, "hybrid", "u")
         if us:
             u = np.concatenate(us)
-            frac15 = float(np.mean(np.abs(u) <= 15.0))
+            frac15 = float(np.mean(np.abs(u) <= P.U_TYPICAL))
             peak = float(np.max(np.abs(u)))
-            add("Control effort", "typically within ±15 V, spikes to ±20 V, within ±24 V throughout",
-                f"|u| ≤ 15 V {100 * frac15:.0f} % of the time; peak |u| {fmt(peak)} V",
-                "pass" if frac15 >= 0.8 and peak <= 20.5 else ("warn" if frac15 >= 0.5 else "fail"))
+            add("Control effort", f"typically within ±{P.U_TYPICAL:g} V, spikes to ±{P.U_SPIKE:g} V, within ±24 V throughout",
+                f"|u| ≤ {P.U_TYPICAL:g} V {100 * frac15:.0f} % of the time; peak |u| {fmt(peak)} V",
+                "pass" if frac15 >= P.U_TYPICAL_SHARE and peak <= P.U_SPIKE + 0.5 else ("warn" if frac15 >= 0.5 else "fail"))
         ts = _all_traj(data, "hybrid", "t")
         es = _all_traj(data, "hybrid", "e")
         if es:
-            after = [np.abs(e[t >= 1.0]) for t, e in zip(ts, es)]
+            after = [np.abs(e[t >= P.STEADY_STATE_AFTER]) for t, e in zip(ts, es)]
             ss = max((float(a.max()) for a in after if len(a)), default=math.nan)
-            add("Steady-state error", "maximum steady-state error below 0.5 rad (after the t < 1 s transient)",
-                f"max |e| for t ≥ 1 s: {fmt(ss)} rad (worst seed)",
-                "pass" if _finite(ss) and ss < 0.5 else "fail")
+            add("Steady-state error", f"maximum steady-state error below {P.STEADY_STATE_ERROR:g} rad "
+                f"(after the t < {P.STEADY_STATE_AFTER:g} s transient)",
+                f"max |e| for t ≥ {P.STEADY_STATE_AFTER:g} s: {fmt(ss)} rad (worst seed)",
+                "pass" if _finite(ss) and ss < P.STEADY_STATE_ERROR else "fail")
             pe = _mean(data, "hybrid", "peak_abs_e")
             pp = _mean(data, "pid", "peak_abs_e") if "pid" in data.runs else math.nan
-            add("Error spikes under disturbance", "hybrid below 0.7 rad, PID up to 1.2 rad",
+            add("Error spikes under disturbance", f"hybrid below {P.ERROR_SPIKE['hybrid']:g} rad, "
+                f"PID up to {P.ERROR_SPIKE['pid']:g} rad",
                 f"peak |e|: hybrid {fmt(pe)} rad, PID {fmt(pp)} rad (means over seeds)",
-                "pass" if _finite(pe) and pe < 0.7 else "fail")
+                "pass" if _finite(pe) and pe < P.ERROR_SPIKE["hybrid"] else "fail")
         vd = _all_traj(data, "hybrid", "V_dot")
         if vd and np.isfinite(np.concatenate(vd)).any():
             v = np.concatenate(vd)
             frac = float(np.mean(np.nan_to_num(v, nan=-1.0) > 0))
-            add("Lyapunov stability", "V is non-increasing (V̇ ≤ 0), so s and k − k* stay bounded",
-                f"V̇ > 0 at {100 * frac:.1f} % of the samples", "pass" if frac == 0 else "fail")
+            add("Lyapunov stability", "V is non-increasing (dV/dt ≤ 0), so s and k − k* stay bounded",
+                f"dV/dt > 0 at {100 * frac:.1f} % of the samples", "pass" if frac == 0 else "fail")
         solve = [r.timing.get("mpc_solve_us") for r in data.runs["hybrid"]
                  if r.status == "ok" and r.timing.get("mpc_solve_us")]
         if solve:
@@ -513,10 +560,11 @@ def claims(data: ReportData) -> list[dict[str, Any]]:
             med = float(np.median([s["median"] for s in solve]))
             # pass: every solve within Ts; warn: the 99th percentile within Ts but a rare solve
             # (first call, a busy machine) beyond it; fail: the 99th percentile beyond Ts
-            add("MPC solve time", "below 10 ms (the sample time) on an industrial PLC",
+            budget_us = 1e6 * P.SOLVE_TIME_S
+            add("MPC solve time", f"below {1e3 * P.SOLVE_TIME_S:g} ms (the sample time) on an industrial PLC",
                 f"median {fmt(med)} µs, p99 {fmt(p99)} µs, worst {fmt(worst)} µs (worst seed) on the machine "
                 "that ran these results (wall-clock times: they vary with the machine's load)",
-                "pass" if worst < 10_000 else ("warn" if p99 < 10_000 else "fail"))
+                "pass" if worst < budget_us else ("warn" if p99 < budget_us else "fail"))
     ctrl = "hybrid" if "hybrid" in data.runs else data.controllers[0]
     if data.runs and data.first_run(ctrl).status == "ok":
         t, r, _ = _reference_rate(data)
@@ -590,6 +638,25 @@ def checklist(data: ReportData) -> list[dict[str, str]]:
                         "detail": ("not reproduced: " + ", ".join(bad)) if bad else
                         f"every figure within tolerance ({pt['tolerance']}; reductions {pt['reduction_tolerance']})"})
     for c in claims(data):
+        if c["status"] == "not comparable":
+            continue  # shown in the claims table; not a check of a scenario that is not the paper's
         out.append({"name": "paper's claim: " + c["claim"], "status": c["status"], "source": "report",
                     "detail": c["ours"]})
+    return out
+
+
+def alarms(data: ReportData, checklist_rows: list[dict[str, str]] | None = None) -> list[str]:
+    """What the summary box must say: every failed check and every controller worse than the unpowered motor.
+
+    Parameters
+    ----------
+    checklist_rows : list of dict, optional
+        :func:`checklist` (computed here when not given).
+    """
+    rows = checklist(data) if checklist_rows is None else checklist_rows
+    out = [f"Failed check: {c['name']} — {c['detail']}" for c in rows
+           if c["status"] == "fail" and c["name"] != "better than the unpowered motor"]
+    for f in flags(data):
+        if "worse than the unpowered motor" in f:
+            out.append(f[0].upper() + f[1:])
     return out

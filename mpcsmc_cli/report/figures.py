@@ -193,6 +193,67 @@ def _u_max(data) -> float | None:
     return float(data.scenario.actuator.u_max) if data.scenario is not None else None
 
 
+
+
+# ---------------------------------------------------------------------------
+# One panel per controller, zoom windows for long runs
+# ---------------------------------------------------------------------------
+
+LONG_RUN = 30.0
+"""Runs longer than this [s] get zoom windows beside the whole (decimated) run."""
+ZOOM = 5.0
+"""Width [s] of each zoom window: the first seconds and a representative interval mid-run."""
+
+
+def time_windows(T: float) -> list[tuple[str, float, float]]:
+    """``(title, t0, t1)`` of each column of a time plot: the whole run, plus two zooms for long runs."""
+    if T <= LONG_RUN:
+        return [("", 0.0, T)]
+    mid = 0.5 * T
+    return [("whole run (min/max envelope)", 0.0, T), (f"first {ZOOM:g} s", 0.0, ZOOM),
+            (f"t = {mid - ZOOM / 2:g} to {mid + ZOOM / 2:g} s", mid - ZOOM / 2, mid + ZOOM / 2)]
+
+
+def _window(t, y, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    m = (t >= t0) & (t <= t1)
+    return t[m], y[m]
+
+
+def _panels(data, rows: list[str], height_per: float = 1.05, sharey: bool = True, extra_rows: int = 0):
+    """A grid of axes: one row per controller (shared axes), one column per :func:`time_windows` window."""
+    plt = _plt()
+    wins = time_windows(_T(data))
+    ncol = len(wins)
+    fig, axes = plt.subplots(len(rows), ncol, figsize=(WIDTH, max(1.8, height_per * len(rows) + 0.7)),
+                             sharex="col", sharey=sharey, squeeze=False, layout="constrained",
+                             gridspec_kw={"width_ratios": [2.0] + [1.0] * (ncol - 1)})
+    for j, (title, t0, t1) in enumerate(wins):
+        axes[0][j].set_xlim(t0, t1)
+        if title:
+            axes[0][j].set_title(title, fontsize=8)
+        axes[-1][j].set_xlabel("time t [s]")
+    return fig, axes, wins
+
+
+def _row_label(ax, text: str, c: str) -> None:
+    """The controller's name inside its panel (top left), in its colour."""
+    ax.text(0.005, 0.97, text, transform=ax.transAxes, ha="left", va="top", fontsize=8, color=c,
+            fontweight="bold", bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1.0})
+
+
+def _paper(data) -> dict | None:
+    """The paper's marks to draw (None unless the runs are the paper's setup: :func:`mpcsmc_cli.paper.verdict`)."""
+    from mpcsmc_cli.paper import paper_marks
+
+    return paper_marks(data.scenario)
+
+
+def _powered(data) -> list[str]:
+    return [c for c in data.controllers if c != "open-loop"]
+
+
 # ---------------------------------------------------------------------------
 # Time responses
 # ---------------------------------------------------------------------------
@@ -224,36 +285,57 @@ def error_figure(data, analysis=None) -> Figure:
     for ctrl in data.controllers:
         tr = data.first_run(ctrl).trajectory
         _series(ax, tr["t"], tr["e"], color=color(ctrl), label=ctrl)
-    ax.axhspan(-0.5, 0.5, color="#999999", alpha=0.15, lw=0, label="paper's |e| < 0.5 rad")
+    marks = _paper(data)
+    if marks:
+        band = marks["steady_state_error"]
+        ax.axhspan(-band, band, color="#999999", alpha=0.15, lw=0, label=f"paper's |e| < {band:g} rad")
     ax.set_ylabel("error e = r − θ [rad]")
     _legend(ax, 3)
     _time_axes([ax], _T(data))
     return Figure("error", "Tracking error e(t)",
-                  "Tracking error e = r − θ of each controller; the grey band is the paper's claimed "
-                  "steady-state error below 0.5 rad." + _seed_note(data), figure_svg(fig, "error"))
+                  "Tracking error e = r − θ of each controller"
+                  + (f"; the grey band is the paper's claimed steady-state error below {marks['steady_state_error']:g} rad"
+                     if marks else "") + "." + _seed_note(data), figure_svg(fig, "error"))
 
 
 @_styled
 def control_figure(data, analysis=None) -> Figure:
-    fig, (ax,) = _new(1, 2.8)
-    for ctrl in data.controllers:
-        tr = data.first_run(ctrl).trajectory
-        _series(ax, tr["t"], tr["u"], color=color(ctrl), label=ctrl, lw=1.0)
+    ctrls = _powered(data) or data.controllers
+    fig, axes, wins = _panels(data, ctrls)
     u_max = _u_max(data)
-    if u_max is not None:
-        for sgn in (1, -1):
-            ax.axhline(sgn * u_max, color=LIMIT_COLOR, ls="--", lw=1.2,
-                       label="±u_max = ±%g V" % u_max if sgn > 0 else None)
-            ax.axhline(sgn * 15.0, color="#555555", ls=":", lw=1.0,
-                       label="paper's ±15 V" if sgn > 0 else None)
-        ax.set_ylim(-1.15 * u_max, 1.35 * u_max)
-    ax.set_ylabel("voltage u [V]")
-    _legend(ax, 4)
-    _time_axes([ax], _T(data))
+    marks = _paper(data)
+    for i, ctrl in enumerate(ctrls):
+        tr = data.first_run(ctrl).trajectory
+        u = np.asarray(tr["u"], dtype=float)
+        for j, (_, t0, t1) in enumerate(wins):
+            ax = axes[i][j]
+            if u_max is not None:
+                # the saturation band lies outside the limits, so a trace at ±u_max runs along its edge
+                # instead of hiding under a limit line of its own colour
+                ax.axhspan(u_max, 1.3 * u_max, color=LIMIT_COLOR, alpha=0.12, lw=0,
+                           label="saturation |u| ≥ u_max" if i == 0 and j == 0 else None)
+                ax.axhspan(-1.3 * u_max, -u_max, color=LIMIT_COLOR, alpha=0.12, lw=0)
+                if marks:
+                    for sgn in (1, -1):
+                        ax.axhline(sgn * marks["u_typical"], color="#555555", ls=":", lw=0.9,
+                                   label=f"paper's ±{marks['u_typical']:g} V" if i == 0 and j == 0 and sgn > 0 else None)
+            tw, uw = _window(tr["t"], u, t0, t1)
+            _series(ax, tw, uw, color=color(ctrl), lw=0.9)
+        if u_max is not None:
+            axes[i][0].set_ylim(-1.3 * u_max, 1.3 * u_max)
+            at = float(np.mean(np.abs(u) >= u_max * (1 - 1e-9))) if len(u) else math.nan
+            _row_label(axes[i][0], f"{ctrl}: at ±u_max {100 * at:.0f} % of the run", color(ctrl))
+        else:
+            _row_label(axes[i][0], ctrl, color(ctrl))
+        axes[i][0].set_ylabel("u [V]")
+    _legend(axes[0][0], 2)
+    lim = f" ±u_max = ±{u_max:g} V" if u_max is not None else ""
     return Figure("control", "Control voltage u(t) with the actuator limit",
-                  "Applied voltage of each controller, the limit ±u_max (dashed) and the paper's "
-                  "claim that |u| stays mostly within ±15 V (dotted)." + _seed_note(data),
-                  figure_svg(fig, "control"))
+                  f"Applied voltage, one panel per controller on shared axes (open-loop, u = 0, left out); "
+                  f"shaded: the saturation band beyond{lim}"
+                  + (f"; dotted: the paper's claim that |u| stays mostly within ±{marks['u_typical']:g} V" if marks else "")
+                  + (". Long runs: the whole run as a min/max envelope, and zooms on the first seconds and "
+                     "mid-run" if len(wins) > 1 else "") + "." + _seed_note(data), figure_svg(fig, "control"))
 
 
 @_styled
@@ -294,21 +376,31 @@ def gain_figure(data, analysis=None) -> Figure | None:
     ctrls = _smc_controllers(data)
     if not ctrls:
         return None
-    fig, (ax,) = _new(1, 2.6)
-    for ctrl in ctrls:
+    fig, axes, wins = _panels(data, ctrls, height_per=1.2)
+    marks = _paper(data)
+    for i, ctrl in enumerate(ctrls):
         tr = data.first_run(ctrl).trajectory
-        _series(ax, tr["t"], tr["k"], color=color(ctrl), label=f"k, {ctrl}")
-    if data.scenario is not None:
-        smc = data.scenario.smc
-        ax.axhline(smc.k_max, color=LIMIT_COLOR, ls="--", lw=1.0, label=f"k_max = {smc.k_max:g}")
-        ax.axhline(smc.k0, color="#555555", ls="-.", lw=1.0, label=f"k(0) = {smc.k0:g}")
-    ax.axhline(35.0, color="#555555", ls=":", lw=1.0, label="paper: peak ≈ 35, then falls")
-    ax.set_ylabel("adaptive gain k [V]")
-    _legend(ax, 3)
-    _time_axes([ax], _T(data))
+        for j, (_, t0, t1) in enumerate(wins):
+            ax = axes[i][j]
+            if data.scenario is not None:
+                smc = data.scenario.smc
+                ax.axhline(smc.k_max, color=LIMIT_COLOR, ls="--", lw=1.0,
+                           label=f"k_max = {smc.k_max:g}" if i == 0 and j == 0 else None)
+                ax.axhline(smc.k0, color="#555555", ls="-.", lw=1.0,
+                           label=f"k(0) = {smc.k0:g}" if i == 0 and j == 0 else None)
+            if marks:
+                ax.axhline(marks["k_peak"], color="#555555", ls=":", lw=1.0,
+                           label=f"paper: peak ≈ {marks['k_peak']:g}, then falls" if i == 0 and j == 0 else None)
+            tw, kw = _window(tr["t"], tr["k"], t0, t1)
+            _series(ax, tw, kw, color=color(ctrl))
+        _row_label(axes[i][0], ctrl, color(ctrl))
+        axes[i][0].set_ylabel("k [V]")
+    _legend(axes[0][0], 3)
     return Figure("gain", "Adaptive gain k(t)",
-                  "The sliding-mode gain under the adaptation law; the paper says it rises from 15 to about 35 "
-                  "and falls again." + _seed_note(data), figure_svg(fig, "gain"))
+                  "The sliding-mode gain under the adaptation law, one panel per sliding-mode controller "
+                  "(shared axes, so the hybrid's gain is not hidden under the SMC's)"
+                  + ("; the paper says it rises from 15 to about 35 and falls again" if marks else "")
+                  + "." + _seed_note(data), figure_svg(fig, "gain"))
 
 
 @_styled
@@ -317,23 +409,34 @@ def sliding_figure(data, analysis=None) -> Figure | None:
     if not ctrls:
         return None
     eta = data.scenario.smc.eta if data.scenario is not None else None
-    fig, axes = _new(2, 4.0, gridspec_kw={"height_ratios": [1.3, 1]})
-    for ax in axes:
-        for ctrl in ctrls:
-            tr = data.first_run(ctrl).trajectory
-            _series(ax, tr["t"], tr["s"], color=color(ctrl), lw=1.0, label=f"s, {ctrl}")
-        if eta is not None:
-            ax.axhspan(-eta, eta, color="#9467bd", alpha=0.25, lw=0, label=f"boundary layer ±η = ±{eta:g}")
-    unit = " [rad/s²]" if data.scenario is not None and data.scenario.smc.surface == "error-derivatives" else ""
-    axes[0].set_ylabel("s = λ1 e + λ2 ė + λ3 ë" + unit if unit else "s = λ1 e + λ2 ė + λ3 i")
-    axes[1].set_ylabel("s (zoom)" + unit)
+    fig, axes, wins = _panels(data, ctrls, height_per=1.2)
+    lim = 0.0
+    for i, ctrl in enumerate(ctrls):
+        tr = data.first_run(ctrl).trajectory
+        sv = np.asarray(tr["s"], dtype=float)
+        fin = np.abs(sv[np.isfinite(sv)])
+        if len(fin):
+            lim = max(lim, 1.1 * float(np.quantile(fin, 0.98)))
+        for j, (_, t0, t1) in enumerate(wins):
+            ax = axes[i][j]
+            if eta is not None:
+                ax.axhspan(-eta, eta, color="#9467bd", alpha=0.2, lw=0,
+                           label=f"boundary layer ±η = ±{eta:g}" if i == 0 and j == 0 else None)
+            tw, sw = _window(tr["t"], sv, t0, t1)
+            _series(ax, tw, sw, color=color(ctrl), lw=0.9)
+        _row_label(axes[i][0], ctrl, color(ctrl))
     if eta is not None:
-        axes[1].set_ylim(-6 * eta, 6 * eta)
-    _legend(axes[0], 3)
-    _time_axes(axes, _T(data))
+        lim = max(lim, 4 * eta)
+    if lim > 0:
+        axes[0][0].set_ylim(-lim, lim)
+    unit = " [rad/s²]" if data.scenario is not None and data.scenario.smc.surface == "error-derivatives" else ""
+    for i in range(len(ctrls)):
+        axes[i][0].set_ylabel("s" + unit)
+    _legend(axes[0][0], 2)
     return Figure("sliding", "Sliding variable s(t) and the boundary layer",
-                  "The sliding variable of each sliding-mode controller (top: full range; bottom: zoom on the "
-                  "boundary layer |s| ≤ η, shaded)." + _seed_note(data), figure_svg(fig, "sliding"))
+                  "The sliding variable, one panel per sliding-mode controller on shared axes, with the boundary "
+                  "layer |s| ≤ η shaded; the vertical range covers 98 % of the samples (rarer spikes run off "
+                  "the panel)." + _seed_note(data), figure_svg(fig, "sliding"))
 
 
 def _intervals(t: np.ndarray, mask: np.ndarray, dt: float) -> list[tuple[float, float]]:
@@ -370,30 +473,54 @@ def lyapunov_figure(data, analysis=None) -> Figure | None:
     ctrls = [c for c in _smc_controllers(data) if np.isfinite(data.first_run(c).trajectory["V"]).any()]
     if not ctrls:
         return None
-    fig, axes = _new(2, 4.2)
+    plt = _plt()
+    wins = time_windows(_T(data))
+    ncol = len(wins)
+    ratios = []
+    for _ in ctrls:
+        ratios += [1.0, 1.0, 0.22]
+    fig, axes = plt.subplots(3 * len(ctrls), ncol, figsize=(WIDTH, 2.5 * len(ctrls) + 0.6), sharex="col",
+                             squeeze=False, layout="constrained",
+                             gridspec_kw={"height_ratios": ratios, "width_ratios": [2.0] + [1.0] * (ncol - 1)})
     dt = _Ts(data)
-    main = ctrls[0]
-    tr = data.first_run(main).trajectory
-    vdot = tr["V_dot"]
-    mask = np.nan_to_num(vdot, nan=-1.0) > 0
-    for i, ax in enumerate(axes):
-        _shade(ax, tr["t"], mask, dt, "#fdae61", 0.45, f"V̇ > 0 ({main})" if i == 0 else None)
-    for ctrl in ctrls:
-        tc = data.first_run(ctrl).trajectory
-        _series(axes[0], tc["t"], tc["V"], color=color(ctrl), label=f"V, {ctrl}")
-    _series(axes[1], tr["t"], vdot, color=color(main), lw=0.7, label=f"V̇, {main}")
-    axes[1].axhline(0.0, color="#000000", lw=0.8)
-    axes[1].set_yscale("symlog", linthresh=10.0)
-    axes[0].set_ylabel("V = ½s² + (k − k*)²/(2γ)")
-    axes[1].set_ylabel("V̇ = dV/dt [per s] (symlog)")
-    _legend(axes[0], 3)
-    _time_axes(axes, _T(data))
-    frac = float(np.mean(mask)) if len(mask) else math.nan
-    return Figure("lyapunov", "Lyapunov function V(t) and its derivative V̇(t)",
-                  f"The Lyapunov candidate V and, for the {main} controller, its derivative V̇ along the run; shaded: "
-                  f"the intervals where V̇ > 0 ({100 * frac:.0f} % of the time), where the candidate does not "
-                  f"decrease and the paper's Lyapunov argument does not hold." + _seed_note(data),
-                  figure_svg(fig, "lyapunov"))
+    fracs = []
+    for i, ctrl in enumerate(ctrls):
+        tr = data.first_run(ctrl).trajectory
+        t = np.asarray(tr["t"], dtype=float)
+        V = np.asarray(tr["V"], dtype=float)
+        vdot = np.asarray(tr["V_dot"], dtype=float)
+        pos = np.nan_to_num(vdot, nan=-1.0) > 0
+        fracs.append(f"{ctrl} {100 * float(np.mean(pos)):.0f} %")
+        for j, (title, t0, t1) in enumerate(wins):
+            a_v, a_d, a_s = axes[3 * i][j], axes[3 * i + 1][j], axes[3 * i + 2][j]
+            m = (t >= t0) & (t <= t1)
+            tw = t[m]
+            _series(a_v, tw, np.where(V[m] > 0, V[m], np.nan), color=color(ctrl))
+            _series(a_d, tw, np.where(np.abs(vdot[m]) > 0, np.abs(vdot[m]), np.nan), color=color(ctrl), lw=0.7)
+            for ax in (a_v, a_d):
+                ax.set_yscale("log")
+            # the sign of dV/dt as a strip: red where V rises, green where it falls
+            _shade(a_s, tw, pos[m], dt, LIMIT_COLOR, 0.85, "dV/dt > 0" if i == 0 and j == 0 else None)
+            _shade(a_s, tw, ~pos[m], dt, "#1a9850", 0.55, "dV/dt ≤ 0" if i == 0 and j == 0 else None)
+            a_s.set_yticks([])
+            a_s.grid(False)
+            a_s.set_xlim(t0, t1)
+            if i == 0 and title:
+                a_v.set_title(title, fontsize=8)
+        _row_label(axes[3 * i][0], ctrl, color(ctrl))
+        axes[3 * i][0].set_ylabel("V (log)")
+        axes[3 * i + 1][0].set_ylabel("|dV/dt| (log)")
+        axes[3 * i + 2][0].set_ylabel("sign", rotation=0, ha="right", va="center")
+    for j in range(ncol):
+        axes[-1][j].set_xlabel("time t [s]")
+    handles, labels = axes[2][0].get_legend_handles_labels()
+    if labels:
+        fig.legend(handles, labels, loc="outside lower center", ncol=2)
+    return Figure("lyapunov", "Lyapunov function V(t) and its derivative dV/dt",
+                  "Per sliding-mode controller: the Lyapunov candidate V = s²/2 + (k − k*)²/(2γ) and the magnitude "
+                  "of its derivative dV/dt on log scales, with the sign of dV/dt as a strip (red: V rises, so the "
+                  f"paper's Lyapunov argument does not hold there; {', '.join(fracs)} of the time)."
+                  + _seed_note(data), figure_svg(fig, "lyapunov"))
 
 
 def reference_rate(data) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -416,22 +543,38 @@ def reference_rate(data) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 @_styled
 def phase_figure(data, analysis=None) -> Figure:
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(WIDTH, 4.0), layout="constrained")
+    ctrls = data.controllers
+    ncol = min(3, len(ctrls))
+    nrow = int(math.ceil(len(ctrls) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(WIDTH, 2.3 * nrow + 0.5), sharex=True, sharey=True,
+                             squeeze=False, layout="constrained")
     _, r, rd = reference_rate(data)
     step = max(1, len(r) // MAX_POINTS)
-    ax.plot(r[::step], rd[::step], color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference orbit (r, ṙ)")
-    ax.plot(r[:1], rd[:1], marker=">", color=REFERENCE_COLOR, ms=6, ls="none", label="reference at t = 0")
-    for ctrl in data.controllers:
+    for n, ctrl in enumerate(ctrls):
+        ax = axes[n // ncol][n % ncol]
+        ax.plot(r[::step], rd[::step], color=REFERENCE_COLOR, ls="--", lw=1.0,
+                label="reference orbit (r, ṙ)" if n == 0 else None)
+        ax.plot(r[:1], rd[:1], marker=">", color=REFERENCE_COLOR, ms=5, ls="none",
+                label="reference at t = 0" if n == 0 else None)
         tr = data.first_run(ctrl).trajectory
-        step = max(1, len(tr["theta"]) // MAX_POINTS)
-        ax.plot(tr["theta"][::step], tr["omega"][::step], color=color(ctrl), lw=1.0, label=ctrl)
-        ax.plot(tr["theta"][-1:], tr["omega"][-1:], "o", color=color(ctrl), ms=3.5)
-    ax.set_xlabel("angle θ [rad]")
-    ax.set_ylabel("speed ω [rad/s]")
-    _legend(ax, 3)
+        th, om = np.asarray(tr["theta"], dtype=float), np.asarray(tr["omega"], dtype=float)
+        st = max(1, len(th) // MAX_POINTS)
+        ax.plot(th[::st], om[::st], color=color(ctrl), lw=0.8)
+        ax.plot(th[-1:], om[-1:], "o", color=color(ctrl), ms=3.5, label="final state" if n == 0 else None)
+        _row_label(ax, ctrl, color(ctrl))
+        if n // ncol == nrow - 1:
+            ax.set_xlabel("angle θ [rad]")
+        if n % ncol == 0:
+            ax.set_ylabel("speed ω [rad/s]")
+    for n in range(len(ctrls), nrow * ncol):
+        axes[n // ncol][n % ncol].set_visible(False)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    if labels:
+        fig.legend(handles, labels, loc="outside lower center", ncol=3)
     return Figure("phase", "Phase portrait θ–ω with the reference orbit",
-                  "The phase portrait: each controller's trajectory in the (θ, ω) plane from x(0) (dot: final state) against the "
-                  "orbit (r, ṙ) the reference traces (triangle: its start)." + _seed_note(data), figure_svg(fig, "phase"))
+                  "The phase portrait, one panel per controller on shared axes: the trajectory in the (θ, ω) plane "
+                  "from x(0) (dot: final state) against the orbit (r, ṙ) the reference traces (triangle: its "
+                  "start)." + _seed_note(data), figure_svg(fig, "phase"))
 
 
 # ---------------------------------------------------------------------------
@@ -439,6 +582,8 @@ def phase_figure(data, analysis=None) -> Figure:
 # ---------------------------------------------------------------------------
 
 BAR_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u")
+LOG_BARS_RATIO = 20.0
+"""A metric whose largest and smallest positive means differ by more than this is drawn on a log axis."""
 
 
 @_styled
@@ -473,7 +618,13 @@ def metric_bars_figure(data, analysis=None, paper: dict | None = None) -> Figure
         ax.set_xticks(x)
         ax.set_xticklabels(ctrls, rotation=30, ha="right")
         ax.grid(axis="x", visible=False)
-        ax.set_ylim(bottom=0.0)  # every metric is >= 0; a t-interval reaching below 0 is clipped
+        pos = [v for v in means if math.isfinite(v) and v > 0]
+        if len(pos) >= 2 and max(pos) / min(pos) > LOG_BARS_RATIO:
+            # one bar (the unpowered motor, a diverging law) would squash the rest: a log axis keeps each readable
+            ax.set_yscale("log")
+            ax.set_title(METRIC_LABELS.get(name, name) + " (log)")
+        else:
+            ax.set_ylim(bottom=0.0)  # every metric is >= 0; a t-interval reaching below 0 is clipped
     handles, labels = {}, {}
     for ax in axes.ravel():
         for h, lab in zip(*ax.get_legend_handles_labels()):
@@ -483,8 +634,9 @@ def metric_bars_figure(data, analysis=None, paper: dict | None = None) -> Figure
     n = len(data.seeds)
     return Figure("metric-bars", "Metrics with 95 % confidence intervals",
                   f"Mean over {n} seed{'s' if n > 1 else ''} with the 95 % confidence interval (error bars; "
-                  "none with one seed); white diamonds: the paper's reported values; dotted: the "
-                  "preview-optimal bound where it was computed.", figure_svg(fig, "metric-bars"))
+                  "none with one seed)" + ("; white diamonds: the paper's reported values" if paper else "")
+                  + f"; dotted: the preview-optimal bound where it was computed; panels marked (log) span more "
+                  f"than a factor {LOG_BARS_RATIO:g} and use a log axis.", figure_svg(fig, "metric-bars"))
 
 
 # ---------------------------------------------------------------------------
@@ -543,6 +695,9 @@ _POLE_STYLE = {
     "mpc_closed_loop": ("s", color("mpc"), "MPC closed loop at rest"),
     "mpc_closed_loop_peak": ("D", color("mpc"), "MPC closed loop at peak speed"),
     "hybrid_linear_k0": ("v", color("hybrid"), "hybrid linear part, k = k0"),
+    "hybrid_linear_k_max": ("<", color("hybrid"), "hybrid linear part, k = k_max"),
+    "smc_linear_k0": ("v", color("smc"), "SMC alone linear part, k = k0"),
+    "smc_linear_k_max": ("<", color("smc"), "SMC alone linear part, k = k_max"),
     "pid_closed_loop": ("^", color("pid"), "PID closed loop"),
 }
 #: Eigenvalue sets of continuous-time models (s-plane); every other set is discrete (z-plane).
@@ -555,50 +710,86 @@ def _is_discrete(name: str, analysis: dict) -> bool:
     return True
 
 
+def _analysed_poles(analysis: dict) -> dict[str, list]:
+    """Every eigenvalue set of the analysis; the linear laws of ``mpc`` fill in sets an older ``poles`` lacks."""
+    poles = dict((analysis or {}).get("poles") or {})
+    mpc = (analysis or {}).get("mpc") or {}
+    for law in ("hybrid_linear", "smc_linear"):
+        for k in ("k0", "k_max"):
+            ev = ((mpc.get(law) or {}).get(k) or {}).get("closed_loop_eigenvalues")
+            if ev and f"{law}_{k}" not in poles:
+                poles[f"{law}_{k}"] = ev
+    return {k: v for k, v in poles.items() if isinstance(v, list) and v and isinstance(v[0], (list, tuple))}
+
+
+def _pole_label(k: str, z: np.ndarray, discrete: bool) -> str:
+    label = _POLE_STYLE.get(k, ("d", None, k))[2]
+    if discrete and len(z):
+        rho = float(np.max(np.hypot(z[:, 0], z[:, 1])))
+        state = ", on the unit circle" if abs(rho - 1) < 1e-9 else (", UNSTABLE" if rho > 1 else "")
+        label += f" (|z|max {rho:.4f}{state})"
+    return label
+
+
 @_styled
 def pole_figure(data, analysis=None) -> Figure | None:
-    poles = (analysis or {}).get("poles") or {}
-    sets = {k: v for k, v in poles.items() if isinstance(v, list) and v and isinstance(v[0], (list, tuple))}
+    sets = _analysed_poles(analysis)
     if not sets:
         return None
     cont = {k: v for k, v in sets.items() if not _is_discrete(k, analysis)}
     disc = {k: v for k, v in sets.items() if _is_discrete(k, analysis)}
     plt = _plt()
-    ncols = (1 if cont else 0) + (1 if disc else 0)
-    fig, axes = plt.subplots(1, ncols, figsize=(WIDTH, 3.4), squeeze=False, layout="constrained")
+    ncols = (1 if cont else 0) + (2 if disc else 0)
+    fig, axes = plt.subplots(1, ncols, figsize=(WIDTH, 3.6), squeeze=False, layout="constrained")
     axes = list(axes[0])
     col = 0
+    handles: dict[str, Any] = {}
     if cont:
         ax = axes[col]
         col += 1
         for k, v in cont.items():
-            mk, c, label = _POLE_STYLE.get(k, ("d", None, k))
+            mk, c, _ = _POLE_STYLE.get(k, ("d", None, k))
             z = np.asarray(v, dtype=float)
-            ax.plot(z[:, 0], z[:, 1], mk, color=c, ms=7, mfc="none" if mk in "os^vD" else c, mew=1.5, label=label)
+            (h,) = ax.plot(z[:, 0], z[:, 1], mk, color=c, ms=7, mfc="none" if mk in "os^vD<" else c, mew=1.5)
+            handles[_pole_label(k, z, False)] = h
         ax.axvline(0.0, color="#000000", lw=0.8)
         ax.axhline(0.0, color="#000000", lw=0.5)
         ax.set_xscale("symlog", linthresh=1.0)
         ax.set_xlabel("Re s [1/s] (symlog)")
         ax.set_ylabel("Im s [rad/s]")
         ax.set_title("continuous time (s-plane)")
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7)
     if disc:
-        ax = axes[col]
-        th = np.linspace(0, 2 * np.pi, 361)
-        ax.plot(np.cos(th), np.sin(th), color="#000000", lw=0.8, label="unit circle")
-        for k, v in disc.items():
-            mk, c, label = _POLE_STYLE.get(k, ("d", None, k))
-            z = np.asarray(v, dtype=float)
-            ax.plot(z[:, 0], z[:, 1], mk, color=c, ms=6, mfc="none", mew=1.5, label=label)
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("Re z")
-        ax.set_ylabel("Im z")
-        ax.set_title(f"discrete time (z-plane, Ts = {_Ts(data):g} s)")
-        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7)
+        th = np.linspace(0, 2 * np.pi, 721)
+        every = np.concatenate([np.asarray(v, dtype=float) for v in disc.values()])
+        near = every[np.hypot(every[:, 0] - 1, every[:, 1]) < 0.08]
+        w = max(0.01, 1.3 * float(np.max(np.hypot(near[:, 0] - 1, near[:, 1])))) if len(near) else 0.05
+        for ax, zoom in ((axes[col], False), (axes[col + 1], True)):
+            ax.plot(np.cos(th), np.sin(th), color="#000000", lw=0.8)
+            for k, v in disc.items():
+                mk, c, _ = _POLE_STYLE.get(k, ("d", None, k))
+                z = np.asarray(v, dtype=float)
+                (h,) = ax.plot(z[:, 0], z[:, 1], mk, color=c, ms=6, mfc="none", mew=1.4)
+                handles.setdefault(_pole_label(k, z, True), h)
+            ax.set_xlabel("Re z")
+            if zoom:
+                ax.set_xlim(1 - w, 1 + w)
+                ax.set_ylim(-w, w)
+                ax.set_aspect("equal", adjustable="box")
+                ax.set_title(f"zoom near z = 1 (±{w:.2g})")
+            else:
+                r = max(1.1, 1.05 * float(np.max(np.abs(every))))
+                ax.set_xlim(-r, r)
+                ax.set_ylim(-r, r)
+                ax.set_aspect("equal", adjustable="box")
+                ax.set_ylabel("Im z")
+                ax.set_title(f"z-plane, Ts = {_Ts(data):g} s")
+    fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center", ncol=2, fontsize=7)
     return Figure("poles", "Pole and eigenvalue map",
-                  "Poles of the linearised plant, eigenvalues of the sliding dynamics and of the nominal "
-                  "closed loops, from the saved analysis; stable continuous-time eigenvalues lie left of the "
-                  "imaginary axis, stable discrete-time ones inside the unit circle.", figure_svg(fig, "poles"))
+                  "Poles of the linearised plant, eigenvalues of the sliding dynamics and of every analysed linear "
+                  "law (MPC at rest and at peak speed, the hybrid's and the SMC's linear parts at k = k0 and "
+                  "k = k_max, PID), unstable ones included; stable continuous-time eigenvalues lie left of the "
+                  "imaginary axis, stable discrete-time ones inside the unit circle; the right panel zooms on "
+                  "z = 1, where the sampled modes crowd.", figure_svg(fig, "poles"))
 
 
 @_styled
@@ -658,7 +849,7 @@ FIGURE_TITLES = {
     "hybrid-split": "The hybrid's two parts: u_MPC and u_SMC",
     "gain": "Adaptive gain k(t)",
     "sliding": "Sliding variable s(t) and the boundary layer",
-    "lyapunov": "Lyapunov function V(t) and its derivative V̇(t)",
+    "lyapunov": "Lyapunov function V(t) and its derivative dV/dt",
     "phase": "Phase portrait θ–ω with the reference orbit",
     "metric-bars": "Metrics with 95 % confidence intervals",
     "bode": "Bode plots with the PID loop's margins",

@@ -51,7 +51,10 @@ def make_figures(data: ReportData, progress: Progress | None = None) -> list[dic
     """Every figure in report order: ``{"id","title","caption","svg"}``, ``svg`` None when not available."""
     from mpcsmc_cli.report import figures as F
 
-    paper = content.PAPER_VALUES if data.scenario_name == "paper" else None  # (from comparison)
+    from mpcsmc_cli.paper import paper_marks
+
+    marks = paper_marks(data.scenario)  # the paper's figures only on the paper's setup
+    paper = marks["values"] if marks else None
     out = []
     total = len(F.FIGURES)
     if progress is not None:
@@ -86,6 +89,7 @@ def report_context(data: ReportData, figures: list[dict[str, Any]], command: lis
     if root.is_dir():
         data_files = sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
     n_runs_files = sum(1 for f in data_files if f.startswith("runs/"))
+    checklist = content.checklist(data)
     listed = [f for f in data_files if not f.startswith("runs/")]
     return {
         "title": content.title_block(data, created, command, source_label),
@@ -98,7 +102,8 @@ def report_context(data: ReportData, figures: list[dict[str, Any]], command: lis
         "metrics": content.metric_table(data),
         "claims": content.claims(data),
         "figures": figures,
-        "checklist": content.checklist(data),
+        "checklist": checklist,
+        "alarms": content.alarms(data, checklist),
         "scenario_toml": data.scenario_toml,
         "analysis_available": data.analysis is not None,
         "aggregated": bool(data.comparison.get("aggregated_by_report")),
