@@ -544,3 +544,61 @@ def test_every_stability_result_has_a_checklist_row(paper_analysis, authority_an
         hyb = [mpc["hybrid_linear"][k]["spectral_radius"] for k in ("k0", "k_max")]
         assert rows["hybrid linear part stable"]["status"] == ("pass" if max(hyb) < 1 else
                                                               "fail" if min(hyb) >= 1 else "warn")
+
+
+# ---------------------------------------------------------------------------
+# The loops in frequency: S, T, disk margins (issue 15)
+# ---------------------------------------------------------------------------
+
+
+def independent_loop(sc, K, w):
+    """L(e^{jωTs}) = K (zI − A_d)⁻¹ B_d of u = −K x on the Euler plant at rest, by numpy alone."""
+    _, _, Ad, Bd = rest_matrices(sc.plant, sc.simulation.Ts)
+    z = np.exp(1j * np.asarray(w) * sc.simulation.Ts)
+    return np.array([np.asarray(K, dtype=float) @ np.linalg.solve(zz * np.eye(3) - Ad, Bd) for zz in z])
+
+
+@pytest.mark.parametrize("name", ["paper", "authority"])
+def test_loop_sensitivities_and_disk_margins_match_independent(name, paper_analysis, authority_analysis):
+    """Disk margin (balanced, skew 0): α = 1/max_ω |S − T|/2 = 1/max_ω |S − 1/2| (Seiler, Packard & Gahinet
+    2020, "An introduction to disk margins", eq. for σ = 0; python-control's doc says the same). Computed
+    here from L by numpy on the analysis' own grid, for the MPC loop and the PID loop; the closed-loop poles
+    of S are the eigenvalues of A_d − B_d K."""
+    a = paper_analysis if name == "paper" else authority_analysis
+    sc = load_scenario(name)
+    loops = a["loops"]
+    w = np.asarray(loops["mpc"]["omega"])
+    for key, L in (("mpc", independent_loop(sc, a["mpc"]["rest"]["K"], w)),
+                   ("pid", np.array([pid_loop_response(sc, x) for x in w]))):
+        lp = loops[key]
+        S = 1 / (1 + L)
+        T = L / (1 + L)
+        # relative 1e-5: at low frequency |S| ~ 1e-3.3 comes out of a near-cancellation (the θ integrator at z = 1)
+        np.testing.assert_allclose(10 ** (np.asarray(lp["S_db"]) / 20), np.abs(S), rtol=1e-5)
+        np.testing.assert_allclose(10 ** (np.asarray(lp["T_db"]) / 20), np.abs(T), rtol=1e-5)
+        assert lp["stable"]
+        alpha = 1 / np.max(np.abs(S - T) / 2)
+        assert lp["disk_margin"] == pytest.approx(alpha, rel=1e-7)
+        if alpha < 2:  # disk gain margin: the gain interval [(1 − α/2)/(1 + α/2), (1 + α/2)/(1 − α/2)]
+            assert lp["disk_gain_margin_db"] == pytest.approx(20 * math.log10((1 + alpha / 2) / (1 - alpha / 2)),
+                                                              rel=1e-7)
+        assert lp["peak_S"] == pytest.approx(np.max(np.abs(S)), rel=1e-7)
+        # |S − 1/2| ≥ |S| − 1/2 at the peak of |S|, so α ≤ 1/(peak|S| − 1/2)
+        assert lp["disk_margin"] <= 1.0 / (lp["peak_S"] - 0.5) * (1 + 1e-9)
+    ev = sorted_c(np.linalg.eigvals(rest_matrices(sc.plant, sc.simulation.Ts)[2]
+                                    - np.outer(rest_matrices(sc.plant, sc.simulation.Ts)[3], a["mpc"]["rest"]["K"])))
+    np.testing.assert_allclose(sorted_c([c(z) for z in loops["mpc"]["closed_loop_poles"]]), ev, atol=1e-8)
+
+
+def test_unstable_loops_have_no_margins(authority_analysis):
+    """On authority the hybrid's linear part is unstable at Ts (spectral radius > 1, above): its margins and
+    peak |S| are not numbers but null, and the closed-loop poles agree with the table's eigenvalues."""
+    a = authority_analysis
+    for k in ("k0", "k_max"):
+        lp = a["loops"][f"hybrid_{k}"]
+        assert a["mpc"]["hybrid_linear"][k]["spectral_radius"] > 1
+        assert lp["stable"] is False
+        assert lp["disk_margin"] is None and lp["peak_S"] is None and lp["margins"] is None
+        np.testing.assert_allclose(sorted_c([c(z) for z in lp["closed_loop_poles"]]),
+                                   sorted_c([c(z) for z in a["mpc"]["hybrid_linear"][k]["closed_loop_eigenvalues"]]),
+                                   atol=1e-6)

@@ -18,6 +18,8 @@ how good could any controller possibly be? It returns one JSON-able dict
                      eigenvalues at rest and at peak speed, Hessian health, and the
                      linear part of the hybrid and of the SMC (inside the boundary layer).
 ``bode``             frequency responses of the plant θ/u and of the PID loop.
+``loops``            every linear law (PID, MPC, hybrid and SMC linear parts at k0, k_max)
+                     as a loop at the plant input: S, T, gain/phase and disk margins, peak |S|.
 ``poles``            the poles above, in one place.
 ``checks``           the review checklist (:mod:`.checks`).
 ``short_sim``        summary of the short hybrid simulation the last checks use, or None.
@@ -156,6 +158,24 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
     # --- Bode
     w_nyq = math.pi / Ts
     omega = np.logspace(-2, math.log10(0.99 * w_nyq), 300)
+
+    # --- the loops in frequency: every linear law broken at the plant input, beside the PID's
+    omega_loops = np.logspace(-2, math.log10(0.999 * w_nyq), 800)
+    Ad, Bd = m_rest["Ad_euler"], m_rest["Bd_euler"]
+    loop_laws = {"pid": pid["discrete"]["loop"],
+                 "mpc": lin.state_feedback_loop(Ad, Bd, K_mpc, Ts)}
+    for label in ("k0", "k_max"):
+        loop_laws[f"hybrid_{label}"] = lin.state_feedback_loop(Ad, Bd, hybrid[label]["K"], Ts)
+        loop_laws[f"smc_{label}"] = lin.state_feedback_loop(Ad, Bd, smc_lin[label]["K"], Ts)
+    loops = {"note": ("discrete loops at rest on the forward-Euler plant, broken at the plant input: PID "
+                      "C(z)P(z); a state feedback u = −K x (the unconstrained MPC, the hybrid's and the SMC's "
+                      "linear parts inside the boundary layer) L(z) = K (zI − A_d)⁻¹ B_d. S = 1/(1 + L), "
+                      "T = L/(1 + L); disk margin balanced (skew 0): α = 1/max|S − T|/2; margins of an unstable "
+                      "closed loop are null")}
+    for name, L in loop_laws.items():
+        props = lin.loop_properties(L, omega_loops)
+        props["closed_loop_poles"] = pairs(props["closed_loop_poles"])
+        loops[name] = props
     bode = {
         "plant": lin.bode_data(m_rest["sys"], omega),
         "pid_loop": lin.bode_data(pid["discrete"]["loop"], omega),
@@ -177,6 +197,7 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
         "margins": margins,
         "mpc": mpc,
         "bode": bode,
+        "loops": loops,
         "poles": {
             "plant_rest": pairs(m_rest["poles"]),
             "plant_peak": pairs(m_peak["poles"]),

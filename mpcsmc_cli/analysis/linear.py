@@ -317,8 +317,84 @@ def bode_data(sys, omega) -> dict:
     return {"omega": np.asarray(resp.omega).ravel(), "mag_db": 20 * np.log10(mag), "phase_deg": np.degrees(phase)}
 
 
+def state_feedback_loop(Ad: np.ndarray, Bd: np.ndarray, K: np.ndarray, Ts: float):
+    """The loop of u = −K x broken at the plant input: L(z) = K (zI − A_d)⁻¹ B_d (python-control ``StateSpace``).
+
+    With every state measured the plant input is the one point where a
+    state-feedback law meets a single signal, so it is where its gain, phase
+    and disk margins are read (as the PID's C(z)P(z), a SISO loop too).
+    """
+    import control
+
+    K = np.asarray(K, dtype=float).reshape(1, -1)
+    return control.ss(np.asarray(Ad, dtype=float), np.asarray(Bd, dtype=float).reshape(-1, 1), K,
+                      np.zeros((1, 1)), Ts)
+
+
+def loop_properties(L, omega) -> dict:
+    """Sensitivity S = 1/(1 + L), complementary sensitivity T = L/(1 + L), margins and disk margins of a SISO loop.
+
+    Parameters
+    ----------
+    L : control.StateSpace or control.TransferFunction
+        The loop transfer (discrete: evaluated on z = exp(jωTs)).
+    omega : array_like
+        Frequencies [rad/s] (up to the Nyquist frequency for a discrete loop).
+
+    Returns
+    -------
+    dict
+        ``stable`` (closed loop 1/(1 + L)), ``closed_loop_poles``; ``margins``
+        (:func:`loop_margins`); ``disk_margin`` α, ``disk_gain_margin_db``,
+        ``disk_phase_margin_deg`` (balanced, skew σ = 0:
+        α = 1/max_ω |S − T|/2, from ``control.disk_margins``) and
+        ``peak_S`` = max |S|, ``peak_T``, with their frequencies. Margins of
+        an unstable closed loop mean nothing and are None (so are its peaks). ``omega``,
+        ``S_db``, ``T_db``, ``L_db``, ``L_phase_deg`` for the figures.
+    """
+    import control
+
+    omega = np.asarray(omega, dtype=float)
+    S = control.feedback(1, L)
+    T = control.feedback(L, 1)
+    poles = sort_complex(S.poles())
+    stable = bool(np.all(np.abs(poles) < 1)) if L.isdtime(strict=True) else bool(np.all(poles.real < 0))
+    s_resp = control.frequency_response(S, omega)
+    t_resp = control.frequency_response(T, omega)
+    l_resp = control.frequency_response(L, omega)
+    s_mag = np.asarray(s_resp.magnitude).ravel()
+    t_mag = np.asarray(t_resp.magnitude).ravel()
+    out = {
+        "stable": stable,
+        "closed_loop_poles": poles,
+        "omega": omega,
+        "S_db": 20 * np.log10(s_mag),
+        "T_db": 20 * np.log10(t_mag),
+        "L_db": 20 * np.log10(np.asarray(l_resp.magnitude).ravel()),
+        "L_phase_deg": np.degrees(np.unwrap(np.asarray(l_resp.phase).ravel())),
+        "peak_S": float(np.max(s_mag)),
+        "w_peak_S": float(omega[int(np.argmax(s_mag))]),
+        "peak_T": float(np.max(t_mag)),
+        "w_peak_T": float(omega[int(np.argmax(t_mag))]),
+        "margins": None,
+        "disk_margin": None,
+        "disk_gain_margin_db": None,
+        "disk_phase_margin_deg": None,
+    }
+    if not stable:
+        # the frequency response of an unstable closed loop is no steady-state gain: no ‖S‖∞, no margins
+        out.update(peak_S=None, w_peak_S=None, peak_T=None, w_peak_T=None)
+    else:
+        out["margins"] = loop_margins(L)
+        dm, dgm, dpm = control.disk_margins(L, omega, skew=0.0)
+        out.update(disk_margin=float(dm), disk_gain_margin_db=float(dgm), disk_phase_margin_deg=float(dpm))
+    return out
+
+
 __all__ = [
     "bode_data",
+    "loop_properties",
+    "state_feedback_loop",
     "closed_loop_eigenvalues",
     "loop_margins",
     "model_at",

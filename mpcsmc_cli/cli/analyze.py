@@ -9,6 +9,7 @@ import typer
 
 from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load
 
+LOOP_TRACE_KEYS = ("omega", "S_db", "T_db", "L_db", "L_phase_deg")
 TRACE_KEYS = {
     "feasibility": ("t", "u_required", "i_required"),
     "bound": ("t", "r", "theta", "omega", "current", "u", "solve_s"),
@@ -63,9 +64,16 @@ def strip_traces(result: dict) -> dict:
         if out.get(section) is not None:
             out[section] = {k: v for k, v in out[section].items() if k not in keys}
     out.pop("bode", None)
+    if isinstance(out.get("loops"), dict):
+        out["loops"] = {k: ({kk: vv for kk, vv in v.items() if kk not in LOOP_TRACE_KEYS} if isinstance(v, dict) else v)
+                        for k, v in out["loops"].items()}
     out["mpc"] = {k: ({kk: vv for kk, vv in v.items() if kk != "feedforward_gain"} if isinstance(v, dict) else v)
                   for k, v in out["mpc"].items()}
     return out
+
+
+LOOP_LABELS = {"pid": "PID C(z)P(z)", "mpc": "MPC (unconstrained) K(zI−A)⁻¹B", "hybrid_k0": "hybrid linear, k = k0",
+               "hybrid_k_max": "hybrid linear, k = k_max", "smc_k0": "SMC alone, k = k0", "smc_k_max": "SMC alone, k = k_max"}
 
 
 def _c(z) -> str:
@@ -139,6 +147,24 @@ def print_analysis(a: dict) -> None:
                   "none" if inf else _g(mg["wcg"]), _g(mg["pm"], ".1f"), _g(mg["wcp"]),
                   "stable" if mg["closed_loop_stable"] else "UNSTABLE")
     console.print(t)
+
+    loops = a.get("loops") or {}
+    if loops:
+        t = Table(title="the loops at the plant input (discrete, at rest): margins, disk margins (balanced), peak |S|")
+        for col in ("loop", "GM [dB]", "PM [deg]", "disk margin α", "disk GM [dB]", "disk PM [deg]",
+                    "peak |S| (at rad/s)", "closed loop"):
+            t.add_column(col, justify="left" if col == "loop" else "right")
+        for name, lp in loops.items():
+            if not isinstance(lp, dict):
+                continue
+            mg = lp.get("margins") or {}
+            gm = "∞" if mg.get("gm_infinite") else _g(mg.get("gm_db"), ".1f")
+            t.add_row(LOOP_LABELS.get(name, name), gm if mg else "—", _g(mg.get("pm"), ".1f") if mg else "—",
+                      _g(lp.get("disk_margin"), ".3g"), _g(lp.get("disk_gain_margin_db"), ".2f"),
+                      _g(lp.get("disk_phase_margin_deg"), ".1f"),
+                      "—" if lp.get("peak_S") is None else f"{lp['peak_S']:.3g} ({lp['w_peak_S']:.3g})",
+                      "stable" if lp["stable"] else "UNSTABLE")
+        console.print(t)
 
     mp = a["mpc"]
     t = Table(title="linear feedback laws (unconstrained, at rest unless noted): u = −K x + feedforward")

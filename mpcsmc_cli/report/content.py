@@ -288,7 +288,7 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
             best = min(powered, key=lambda c: _mean(data, c, "ISE"))
             ratio = _mean(data, best, "ISE") / ol
             lines.append(f"The unpowered motor (open-loop, u = 0) scores ISE {fmt(ol)}; the best controller, "
-                         f"{best}, scores {fmt(_mean(data, best, 'ISE'))}, {100 * ratio:.0f} % of the unpowered value.")
+                         f"{best}, scores {fmt(_mean(data, best, 'ISE'))}, {100 * ratio:.2g} % of the unpowered value.")
             if verdict == "unknown":
                 verdict = "insufficient (indicated)" if ratio > 0.5 else "sufficient (indicated)"
     tr = feas.get("transient") if isinstance(feas.get("transient"), dict) else None
@@ -324,11 +324,14 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
     elif verdict.startswith("sufficient"):
         headline = "Actuator authority is sufficient: the reference can be tracked within the voltage limit."
     elif verdict.startswith("limited"):
-        headline = ("Actuator authority is limited: the smooth part of the reference fits within the voltage limit, "
-                    "but " + ("the start-up transient and the reference's steps need a visible share of the run at "
-                              "the limit" if "start-up" in verdict else
-                              "the runs spend much of their time at ±u_max (start-up, steps or the gains)")
-                    + ", so the comparison partly measures saturation.")
+        if "start-up" in verdict:
+            why = ("the start-up transient and the reference's steps need a visible share of the run at the limit, "
+                   "so the comparison partly measures saturation.")
+        else:
+            why = (f"{', '.join(saturated)} spend{'s' if len(saturated) == 1 else ''} most of the run at ±u_max, "
+                   "so for them the comparison measures saturation (start-up, steps or their gains).")
+        headline = ("Actuator authority is limited in these runs: the smooth part of the reference fits within the "
+                    "voltage limit (flatness), but " + why)
     else:
         headline = "Actuator authority: not available."
     return {"verdict": verdict, "headline": headline, "lines": lines}
@@ -659,4 +662,14 @@ def alarms(data: ReportData, checklist_rows: list[dict[str, str]] | None = None)
     for f in flags(data):
         if "worse than the unpowered motor" in f:
             out.append(f[0].upper() + f[1:])
+    versus = hybrid_vs_baseline(data)
+    if versus:
+        from mpcsmc_cli.metrics import METRIC_LABELS
+
+        tracking = {METRIC_LABELS.get(m, m) for m in TRACKING_METRICS}
+        worse = [f"{r['label']} {r['change']}" for r in versus["rows"]
+                 if r["verdict"] == "higher" and r["label"] in tracking]
+        if worse:
+            out.append(f"The paper's hybrid tracks worse than {versus['baseline']} (paired 95 % interval above 0): "
+                       + "; ".join(worse))
     return out
