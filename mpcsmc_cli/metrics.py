@@ -85,3 +85,71 @@ def solve_time_summary(solve_s: np.ndarray) -> dict[str, float] | None:
         return None
     us = s * 1e6
     return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "max": float(us.max())}
+
+
+# ---------------------------------------------------------------------------
+# Chattering (a review item of its own; not part of the tracking metrics above)
+# ---------------------------------------------------------------------------
+
+CHATTER_SPLIT_HZ = 5.0
+"""The frequency [Hz] above which the power of u counts as chattering: well above the paper's
+reference (0.5 and 1.2 rad/s, below 0.2 Hz) and disturbance (3 rad/s, 0.48 Hz), and at most a
+tenth of the Nyquist frequency of Ts = 0.01 s (50 Hz)."""
+
+CHATTERING_LABELS = {
+    "dominant_hz": "dominant frequency of u [Hz]",
+    "high_share": "share of the power of u above the split frequency",
+    "chattering_index": "chattering index mean|Δu|/(2 u_max)",
+    "TV_u": "total variation of u [V]",
+    "reversals_per_s": "reversals of u per second [1/s]",
+}
+
+
+def u_spectrum(u: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """One-sided power spectral density of u − mean(u) by Welch's method (``scipy.signal.welch``).
+
+    Segments of ``min(N, 1024)`` samples (Hann window, half overlap), so the
+    frequency resolution is about 1/(1024 Ts) for long runs; returns
+    (f [Hz], PSD [V²/Hz]).
+    """
+    from scipy.signal import welch
+
+    u = np.asarray(u, dtype=float)
+    u = u[np.isfinite(u)]
+    if len(u) < 8:
+        return np.zeros(0), np.zeros(0)
+    f, p = welch(u - u.mean(), fs=1.0 / Ts, nperseg=min(len(u), 1024))
+    return f, p
+
+
+def chattering_metrics(u: np.ndarray, Ts: float, u_max: float, split_hz: float = CHATTER_SPLIT_HZ) -> dict[str, float]:
+    """How much a control signal chatters, one definition each.
+
+    ``dominant_hz``: the frequency of the largest Welch PSD value above DC
+    (:func:`u_spectrum`); ``high_share``: the share of the PSD's power (its
+    integral over f > 0) above ``split_hz``; ``chattering_index``:
+    mean |u_k − u_{k−1}| / (2 u_max), 0 for a constant u and 1 for a u that
+    swings from rail to rail every sample; ``TV_u``: Σ |u_k − u_{k−1}| [V]
+    (the tracking metric of the same name); ``reversals_per_s``: sign changes
+    of Δu (ignoring |Δu| below 1e-9 u_max) per second. NaN when u is too short
+    or constant where a ratio is undefined.
+    """
+    u = np.asarray(u, dtype=float)
+    u = u[np.isfinite(u)]
+    du = np.diff(u)
+    out = {"TV_u": float(np.sum(np.abs(du))) if len(du) else math.nan,
+           "chattering_index": float(np.mean(np.abs(du)) / (2.0 * u_max)) if len(du) else math.nan,
+           "split_hz": float(split_hz)}
+    moving = du[np.abs(du) > 1e-9 * u_max]
+    duration = len(u) * Ts
+    out["reversals_per_s"] = (float(np.count_nonzero(np.diff(np.sign(moving)) != 0)) / duration
+                              if duration > 0 else math.nan)
+    f, p = u_spectrum(u, Ts)
+    pos = f > 0
+    total = float(np.sum(p[pos]))
+    if total > 0:
+        out["dominant_hz"] = float(f[pos][int(np.argmax(p[pos]))])
+        out["high_share"] = float(np.sum(p[pos & (f > split_hz)]) / total)
+    else:
+        out["dominant_hz"] = out["high_share"] = math.nan
+    return out

@@ -210,8 +210,10 @@ def test_lyapunov_shading_matches_the_saved_V_dot(made):
     traj = np.genfromtxt(out / "data" / "runs" / "hybrid" / "seed-0" / "trajectory.csv", delimiter=",", names=True)
     mask = np.nan_to_num(traj["V_dot"], nan=-1.0) > 0
     frac = mask.mean()
-    fig = html[html.index('id="fig-lyapunov"'):html.index('id="fig-phase"')]
-    assert f"V̇ &gt; 0 ({100 * frac:.0f} % of the time)" in fig or f"V̇ > 0 ({100 * frac:.0f} % of the time)" in fig
+    fig = html[html.index('id="fig-lyapunov"'):html.index('id="fig-spectrum"')]
+    assert f"hybrid {100 * frac:.0f} %" in fig  # the caption: share of the samples with dV/dt > 0
+    assert "dV/dt &gt; 0" in fig  # the sign strip's legend, as text in the SVG
+    assert "\u0307" not in fig  # no combining dot (it comes apart in the PDF: "V◌")
     # the shaded intervals cover exactly the samples with V̇ > 0
     spans = _intervals(traj["t"], mask, 0.01)
     covered = np.zeros(len(mask), dtype=bool)
@@ -336,9 +338,9 @@ def test_without_analysis_sections_say_not_available(made, tmp_path):
     (data / "analysis.json").unlink()
     rendered = report_from_folder(data, tmp_path / "rep", pdf=False)
     html = rendered.html.read_text(encoding="utf-8")
-    assert set(rendered.missing) == {"bode", "poles", "feasibility"}
-    assert html.count("Not available:") == 3
-    assert count_inline_figures(html) == 9
+    assert set(rendered.missing) == {"bode", "sensitivity", "poles", "feasibility"}
+    assert html.count("Not available:") == 4
+    assert count_inline_figures(html) == 10
     assert "linear analysis" in html and "not available" in html
 
 
@@ -358,11 +360,13 @@ def test_report_from_a_single_simulate_folder_into_the_default_folder(tmp_path):
     html = (rep / "report.html").read_text(encoding="utf-8")
     assert not (rep / "report.pdf").exists()  # --no-pdf
     # pid alone: no hybrid split, no k(t), s(t), V(t), no analysis; the rest is drawn
-    missing = {"hybrid-split", "gain", "sliding", "lyapunov", "bode", "poles", "feasibility"}
+    missing = {"hybrid-split", "gain", "sliding", "lyapunov", "bode", "sensitivity", "poles", "feasibility"}
     for fig in missing:
         part = html[html.index(f'id="fig-{fig}"'):]
         assert "Not available" in part[:600], fig
-    assert html.count('class="figure-svg"') == 12 - len(missing)
+    from mpcsmc_cli.report.figures import FIGURES
+
+    assert html.count('class="figure-svg"') == len(FIGURES) - len(missing)
     assert "figure" in proc.stderr  # notes naming the figures not drawn
 
 
@@ -424,7 +428,7 @@ def test_report_without_the_analysis_and_from_runs_without_comparison(tmp_path, 
     assert sorted(p.name for p in (data / "runs" / "pid").iterdir()) == ["seed-0", "seed-1"]
     assert (data / "comparison.json").exists() and not (data / "analysis.json").exists()
     html = rendered.html.read_text(encoding="utf-8")
-    assert set(rendered.missing) == {"bode", "poles", "feasibility"}
+    assert set(rendered.missing) == {"bode", "sensitivity", "poles", "feasibility"}
     assert "the analysis failed: RuntimeError: test" in html
 
     (data / "comparison.json").unlink()
@@ -560,3 +564,119 @@ def test_report_no_bound(tmp_path):
     assert json.loads((data / "comparison.json").read_text(encoding="utf-8"))["bound_ratio"] is None
     bad = run_cli(["report", "--from", "rep/data", "--no-bound", "--out", "rep2"], tmp_path)
     assert bad.returncode == 2 and "--no-bound" in bad.stderr and "Traceback" not in bad.stderr
+
+
+# ---------------------------------------------------------------------------
+# Long runs: bounded size and time (issue 15)
+# ---------------------------------------------------------------------------
+
+#: Budget of a T = 600 s report (hybrid, pid and open-loop, one seed, --no-bound --no-pdf): the page and its
+#: figures must not grow with T (min/max envelopes, zoom windows). Measured at about 2.5 MB of HTML and
+#: 60 s on 2 shared cores under load; the budget leaves room for a slower machine.
+LONG_T = 600
+LONG_HTML_MAX_BYTES = 8_000_000
+LONG_FIGURE_MAX_BYTES = 1_500_000
+LONG_SECONDS_MAX = 300
+
+
+def test_a_600_s_report_stays_within_its_size_and_time_budget(tmp_path):
+    import time
+
+    t0 = time.perf_counter()
+    proc = run_cli(["report", "paper", "--set", f"simulation.T={LONG_T}", "--seeds", "1", "--controllers",
+                    "hybrid,pid", "--no-bound", "--no-pdf", "--out", "long"], tmp_path, timeout=2 * LONG_SECONDS_MAX)
+    elapsed = time.perf_counter() - t0
+    assert proc.returncode == 0, proc.stderr
+    out = tmp_path / "long"
+    html = out / "report.html"
+    assert html.stat().st_size < LONG_HTML_MAX_BYTES, html.stat().st_size
+    sizes = {p.name: p.stat().st_size for p in (out / "figures").iterdir()}
+    assert max(sizes.values()) < LONG_FIGURE_MAX_BYTES, sizes
+    assert elapsed < LONG_SECONDS_MAX, elapsed
+    text = html.read_text(encoding="utf-8")
+    # the zoom windows of a long run: the first seconds and a representative interval mid-run
+    fig = text[text.index('id="fig-control"'):text.index('id="fig-hybrid-split"')]
+    assert "first 5 s" in fig and f"t = {LONG_T / 2 - 2.5:g} to {LONG_T / 2 + 2.5:g} s" in fig
+    # every point of a drawn series is a path vertex: bounded by the envelope, not by N = T/Ts = 60000
+    from mpcsmc_cli.report.figures import MAX_POINTS
+
+    longest = max(len(d.split()) for d in re.findall(r' d="([^"]*)"', fig))
+    assert longest < 4 * MAX_POINTS
+
+
+# ---------------------------------------------------------------------------
+# The new figures in a browser and in the PDF (issue 15)
+# ---------------------------------------------------------------------------
+
+NEW_FIGURES = ("control", "gain", "sliding", "lyapunov", "spectrum", "phase", "sensitivity", "poles")
+
+
+def _controller_color_share(png: Path, hex_color: str) -> float:
+    """Share of the pixels within a small distance of a controller's colour."""
+    from PIL import Image
+
+    im = np.asarray(Image.open(png).convert("RGB"), dtype=float)
+    rgb = np.array([int(hex_color[i:i + 2], 16) for i in (1, 3, 5)], dtype=float)
+    return float((np.abs(im - rgb).sum(axis=2) < 60).mean())
+
+
+@pytest.mark.parametrize("fig_id", NEW_FIGURES)
+def test_chromium_draws_each_new_figure(made, tmp_path, fig_id):
+    """Each rewritten figure alone on a page: drawn (not blank), no console errors, and the figures with one
+    panel per controller show every controller's colour (so no trace hides another)."""
+    from mpcsmc_cli.report.figures import color
+
+    fig = re.search(rf'<svg\b[^>]*id="svg-{fig_id}".*?</svg>', made["html"], re.S).group(0)
+    page = tmp_path / f"{fig_id}.html"
+    page.write_text(f"<!DOCTYPE html><html><body style='margin:0;width:900px'>{fig}</body></html>", encoding="utf-8")
+    png = tmp_path / f"{fig_id}.png"
+    assert chromium_screenshot(page, png, tmp_path / "profile", size=(900, 1100)) == []
+    assert not png_is_blank(png)
+    per_controller = {"control": ("hybrid", "mpc", "smc", "pid"), "gain": ("hybrid", "smc"),
+                      "sliding": ("hybrid", "smc"), "lyapunov": ("hybrid", "smc"),
+                      "phase": ("hybrid", "mpc", "smc", "pid", "open-loop")}
+    for ctrl in per_controller.get(fig_id, ()):
+        assert _controller_color_share(png, color(ctrl)) > 1e-4, ctrl
+
+
+def test_the_control_figure_has_one_panel_per_powered_controller(made):
+    fig = made["html"][made["html"].index('id="svg-control"'):made["html"].index('id="fig-hybrid-split"')]
+    for ctrl in ("hybrid", "mpc", "smc", "pid"):
+        assert f"{ctrl}: at ±u_max" in fig
+    assert "open-loop: at" not in fig and "saturation |u| ≥ u_max" in fig
+
+
+def test_pdf_holds_the_new_figures_text(pdf_text):
+    """The figure text survives the PDF: dV/dt (no combining dot), the pole map's zoom, every analysed law,
+    S and T, the spectrum, and the tables of loops and chattering."""
+    _, text = pdf_text
+    flat = " ".join(text.split())
+    assert "\u0307" not in flat
+    for s in ("|dV/dt| (log)", "dV/dt > 0", "zoom near z = 1", "SMC alone linear part, k = k_max",
+              "hybrid linear part, k = k_max", "|S| [dB]", "|T| [dB]", "PSD of u [V²/Hz]",
+              "The loops in frequency", "disk margin", "Chattering of the control voltage", "u [V]"):
+        assert s in flat, s
+
+
+def test_paper_marks_only_on_the_paper_setup(made):
+    """The short report (T = 2 s) is not the paper's setup: no ±15 V, |e| < 0.5 rad or k ≈ 35 marks, the claims
+    are "not comparable" and none of them is a check."""
+    html = made["html"]
+    figs = html[html.index('<section id="figures">'):html.index('<section id="checklist">')]
+    for mark in ("paper's ±15 V", "paper's |e| &lt; 0.5 rad", "paper: peak ≈ 35"):
+        assert mark not in figs, mark
+    claims = html[html.index('class="data claims"'):html.index('id="loops"')]
+    assert "not comparable" in claims and ">pass<" not in claims and ">fail<" not in claims
+    checklist = html[html.index('<section id="checklist">'):html.index('<section id="appendix">')]
+    assert "paper's claim:" not in checklist
+
+
+def test_summary_lists_every_failed_check(made):
+    html = made["html"]
+    summary = html[html.index('<section id="summary">'):html.index('<section id="tables">')]
+    checklist = html[html.index('<section id="checklist">'):html.index('<section id="appendix">')]
+    failed = re.findall(r'<tr><td>([^<]+)</td><td class="status fail">fail</td>', checklist)
+    assert failed  # the paper's reference is infeasible within ±24 V: at least that check fails
+    for name in failed:
+        if name != "better than the unpowered motor":
+            assert f"Failed check: {name}" in summary.replace("&#39;", "'"), name

@@ -28,6 +28,7 @@ how good could any controller possibly be? It returns one JSON-able dict
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -74,7 +75,26 @@ def _feedback_summary(Ad, Bd, K) -> dict:
             "spectral_radius": rho, "stable": bool(rho < 1)}
 
 
-def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> dict:
+BOUND_SECONDS_PER_SAMPLE = 3e-4
+"""Wall time of one bound iteration per sample N [s], measured for the CVXPY + Clarabel bound on
+the paper scenario (T = 10 s and 40 s, 2 shared cores, under load): a rough guide, not a promise."""
+BOUND_MAX_ITER = 50
+"""Most QP solves of the bound (:func:`~mpcsmc_cli.analysis.bound.preview_optimal_bound`'s ``max_iter``)."""
+
+
+def bound_time_estimate(scenario: Scenario) -> dict:
+    """A rough duration of the preview-optimal bound before it starts: per iteration and at most.
+
+    Returns ``{"N", "per_iteration_s", "max_iterations", "worst_s"}`` from
+    :data:`BOUND_SECONDS_PER_SAMPLE` (one QP of about 4N variables per iteration).
+    """
+    per = BOUND_SECONDS_PER_SAMPLE * scenario.n_steps
+    return {"N": scenario.n_steps, "per_iteration_s": per, "max_iterations": BOUND_MAX_ITER,
+            "worst_s": per * BOUND_MAX_ITER}
+
+
+def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
+            progress: Callable[[str, int, int], None] | None = None) -> dict:
     """Linear analysis, actuator authority, preview-optimal bound and review checks of a scenario.
 
     Parameters
@@ -86,6 +106,10 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
     short_sim : bool
         Run a short hybrid simulation (``SHORT_SIM_T`` s) for the checks on the
         adaptive gain, the MPC solve time and fallbacks.
+    progress : callable, optional
+        ``progress(stage, done, total)``: stage ``"bound"`` after each of its
+        QP solves (done = iteration, total = the most iterations; a last call
+        with done = total when it ends), ``"short simulation"`` before and after it.
 
     Returns
     -------
@@ -145,6 +169,18 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
     mpc["hybrid_linear"] = {"alpha": alpha, "note": note, **hybrid}
     mpc["smc_linear"] = {"note": note.split("; hybrid")[0], **smc_lin}
 
+    # --- the discrete quasi-sliding band: how far one sample of the switching term moves s
+    eta = smc.eta
+    quasi = {"note": ("one sample of u_SMC = k sat(s/η) moves s by up to k |∂ṡ/∂u| Ts (the band the discrete "
+                      "loop keeps s in once it switches); inside the boundary layer the loop gain per sample is "
+                      "k |∂ṡ/∂u| Ts / η, and s = 0 is reached without chattering only when it is below 2 (below 1: "
+                      "without overshoot)"),
+             "eta": eta, "Ts": Ts, "ds_du": ss["ds_du"]}
+    for label, k in (("k0", smc.k0), ("k_max", smc.k_max)):
+        band = k * abs(ss["ds_du"]) * Ts
+        quasi[label] = {"k": k, "band": band, "band_over_eta": band / eta}
+    sliding["quasi_sliding"] = quasi
+
     # --- PID
     pid = lin.pid_analysis(scenario, m_rest)
     margins = {
@@ -193,7 +229,7 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
         },
         "sliding_surface": sliding,
         "feasibility": feas,
-        "bound": preview_optimal_bound(scenario) if bound else None,
+        "bound": _bound(scenario, progress) if bound else None,
         "margins": margins,
         "mpc": mpc,
         "bode": bode,
@@ -219,7 +255,11 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
         from mpcsmc_cli.simulation import simulate
 
         n = max(1, int(round(min(SHORT_SIM_T, scenario.simulation.T) / Ts)))
+        if progress is not None:
+            progress("short simulation", 0, 1)
         sim = simulate(scenario.with_updates(simulation={"T": n * Ts}), "hybrid")
+        if progress is not None:
+            progress("short simulation", 1, 1)
         checks += chk.simulation_checks(sim, scenario)
         result["short_sim"] = {"controller": "hybrid", "T": n * Ts, "status": sim.status,
                                "metrics": sim.metrics, "mpc_solve_us": sim.timing.get("mpc_solve_us")}
@@ -227,7 +267,19 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
     return json_safe(result)
 
 
-def analyze_or_note(scenario: Scenario, bound: bool = True) -> tuple[dict | None, str]:
+def _bound(scenario: Scenario, progress) -> dict:
+    """The preview-optimal bound, reporting its iterations as stage ``"bound"``."""
+    if progress is None:
+        return preview_optimal_bound(scenario, max_iter=BOUND_MAX_ITER)
+    progress("bound", 0, BOUND_MAX_ITER)
+    out = preview_optimal_bound(scenario, max_iter=BOUND_MAX_ITER,
+                                progress=lambda it, total, change: progress("bound", it, total))
+    progress("bound", BOUND_MAX_ITER, BOUND_MAX_ITER)
+    return out
+
+
+def analyze_or_note(scenario: Scenario, bound: bool = True,
+                    progress: Callable[[str, int, int], None] | None = None) -> tuple[dict | None, str]:
     """:func:`analyze` for saving beside a comparison: ``(analysis, "")``, or ``(None, why)`` when it failed.
 
     A failing analysis must not cost the runs of a ``compare --out`` or a
@@ -239,11 +291,13 @@ def analyze_or_note(scenario: Scenario, bound: bool = True) -> tuple[dict | None
     scenario : Scenario
     bound : bool
         Compute the preview-optimal bound (``--no-bound`` gives ``False``).
+    progress : callable, optional
+        As :func:`analyze`'s.
     """
     from mpcsmc_cli.errors import InputError
 
     try:
-        return analyze(scenario, bound=bound), ""
+        return analyze(scenario, bound=bound, progress=progress), ""
     except InputError:
         raise
     except Exception as exc:  # noqa: BLE001 - reported beside the results, not hidden
@@ -254,5 +308,6 @@ ANALYSIS_ERROR_FILE = "analysis-error.txt"
 """Where a saved comparison records why its analysis is missing."""
 
 
-__all__ = ["ANALYSIS_ERROR_FILE", "SHORT_SIM_T", "analyze", "analyze_or_note", "euler_rollout", "feasibility", "flatness_inputs", "json_safe",
+__all__ = ["ANALYSIS_ERROR_FILE", "BOUND_MAX_ITER", "BOUND_SECONDS_PER_SAMPLE", "SHORT_SIM_T", "analyze",
+           "analyze_or_note", "bound_time_estimate", "euler_rollout", "feasibility", "flatness_inputs", "json_safe",
            "pairs", "preview_optimal_bound"]

@@ -48,6 +48,8 @@ tracking objective for that iterate is reported beside them as ``ISE_qp``
 
 from __future__ import annotations
 
+from typing import Callable
+
 import time
 import warnings
 
@@ -87,7 +89,12 @@ PLAIN_ITER = 10
 """Undamped iterations before the proximal term may be switched on."""
 
 
-def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int = 50) -> dict:
+Progress = Callable[[int, int, float], None]
+"""``progress(iteration, max_iter, change)``: called after every successful QP solve."""
+
+
+def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int = 50,
+                          progress: Progress | None = None) -> dict:
     """The preview-optimal tracking bound of a scenario (see the module docstring).
 
     Parameters
@@ -98,6 +105,10 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
         trajectory between two iterations, is below ``tol``.
     max_iter : int
         Most QP solves.
+    progress : callable, optional
+        ``progress(iteration, max_iter, change)`` after every successful QP
+        solve (``change`` in rad/s, to be compared with ``tol``), e.g. for a
+        progress bar; its return value is ignored.
 
     Returns
     -------
@@ -170,6 +181,8 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
         new = np.asarray(om.value)[:-1]
         change = float(np.max(np.abs(new - omega_bar)))
         changes.append(change)
+        if progress is not None:
+            progress(it, max_iter, change)
         u_it = np.clip(np.asarray(u.value), -u_max, u_max)
         e_it = r - euler_rollout(x0, u_it, d, p, Ts)[:-1, 0]
         ise_history.append(float(np.sum(e_it * e_it) * Ts))

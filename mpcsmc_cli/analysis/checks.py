@@ -41,6 +41,22 @@ def model_checks(result: dict) -> list[dict]:
         out.append(check("sliding surface stable", "fail",
                          f"{ss['surface']}: eigenvalues {_fmt_eig(ss['eigenvalues'])}; s = 0 does not make e → 0"))
 
+    q = ss.get("quasi_sliding")
+    if q is not None:
+        worst = max(q["k0"]["band_over_eta"], q["k_max"]["band_over_eta"])
+        name = "sliding layer η against the discrete switching step"
+        detail = (f"one sample of the switching term moves s by k |∂ṡ/∂u| Ts = {q['k0']['band']:.3g} (k0) to "
+                  f"{q['k_max']['band']:.3g} (k_max) against η = {q['eta']:g}: per-sample gain "
+                  f"{q['k0']['band_over_eta']:.3g} to {q['k_max']['band_over_eta']:.3g} inside the layer")
+        if worst < 1:
+            out.append(check(name, "pass", detail + " (< 1: s settles into the layer without overshoot)"))
+        elif worst < 2:
+            out.append(check(name, "warn", detail + " (between 1 and 2: s overshoots inside the layer, "
+                                                    "a damped quasi-sliding oscillation)"))
+        else:
+            out.append(check(name, "warn", detail + " (≥ 2: the sampled layer cannot hold s; u chatters at "
+                                                    "the sample rate; a wider η or a smaller Ts or k would)"))
+
     mpc = result["mpc"]
     for where in ("rest", "peak"):
         rho = mpc[where]["spectral_radius"]

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load
+from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
 
 LOOP_TRACE_KEYS = ("omega", "S_db", "T_db", "L_db", "L_phase_deg")
 TRACE_KEYS = {
@@ -41,9 +41,13 @@ def analyze(
         raise InputError("--fail-on", None, fail_on, f"must be one of {', '.join(FAIL_ON)}")
     sc = load(scenario, set_)
     from mpcsmc_cli.analysis import analyze as run
+    from mpcsmc_cli.analysis import bound_time_estimate
     from mpcsmc_cli.results import dumps_json
 
-    result = run(sc, bound=not no_bound, short_sim=not no_sim)
+    if not no_bound:
+        note_long_bound(bound_time_estimate(sc))
+    with progress_bar(f"analyze {sc.name}") as bar:
+        result = run(sc, bound=not no_bound, short_sim=not no_sim, progress=stage_progress(bar))
     if as_json:
         if not traces:
             result = strip_traces(result)
@@ -55,6 +59,33 @@ def analyze(
         names = "; ".join(f"{c['name']} ({c['status']})" for c in failed)
         print(f"mpcsmc: analyze: {len(failed)} check(s) at or above --fail-on {fail_on}: {names}", file=sys.stderr)
         raise typer.Exit(1)
+
+
+LONG_BOUND_S = 30.0
+"""A bound estimated to take longer than this [s] is announced on stderr before it starts."""
+
+
+def note_long_bound(estimate: dict) -> None:
+    """One line on stderr before a bound estimated to run long (what it is, how long, how to skip it)."""
+    if estimate["worst_s"] <= LONG_BOUND_S:
+        return
+    per = estimate["per_iteration_s"]
+    print(f"mpcsmc: note: the preview-optimal bound solves up to {estimate['max_iterations']} QPs over "
+          f"N = {estimate['N']} samples, roughly {per:.2g} s each (up to about {estimate['worst_s'] / 60:.1f} min "
+          "on 2 shared cores; usually fewer iterations); --no-bound skips it", file=sys.stderr)
+
+
+def stage_progress(bar):
+    """A ``progress(stage, done, total)`` callback that shows each stage as its own task of ``bar``."""
+    tasks: dict[str, int] = {}
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if stage not in tasks:
+            label = {"bound": "preview-optimal bound (QP iterations)"}.get(stage, stage)
+            tasks[stage] = bar.add_task(label, total=total or None)
+        bar.update(tasks[stage], completed=done, total=total or None)
+
+    return progress
 
 
 def strip_traces(result: dict) -> dict:

@@ -58,11 +58,12 @@ def compare(
         if out is not None:
             # a saved comparison carries its analysis, so `report --from` renders every figure
             # without re-simulating; its bound is the comparison's (computed once)
-            from mpcsmc_cli.analysis import analyze_or_note
+            from mpcsmc_cli.analysis import analyze_or_note, bound_time_estimate
+            from mpcsmc_cli.cli.analyze import note_long_bound, stage_progress
 
-            a_task = bar.add_task("analysis" + ("" if no_bound else " and bound"), total=1)
-            analysis, analysis_note = analyze_or_note(sc, bound=not no_bound)
-            bar.update(a_task, completed=1)
+            if not no_bound:
+                note_long_bound(bound_time_estimate(sc))
+            analysis, analysis_note = analyze_or_note(sc, bound=not no_bound, progress=stage_progress(bar))
         task = bar.add_task(label, total=None)
         payload = run_comparison(
             sc, names, baseline, seed_values, jobs=n_jobs, overrides=list(set_ or []),

@@ -16,7 +16,9 @@ from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, l
 
 DEFAULT_SEEDS = 10  # as `compare`
 STAGES = {
-    "analyze": "analysis and bound",
+    "analyze": "analysis",
+    "bound": "preview-optimal bound (QP iterations)",
+    "short simulation": "analysis: short hybrid simulation",
     "simulate": "closed-loop runs",
     "figures": "figures",
     "html": "HTML",
@@ -69,6 +71,11 @@ def report(
         n_jobs = check_jobs(jobs)
         sc = load(scenario or "paper", set_)
         name = sc.name
+        if not no_bound:
+            from mpcsmc_cli.analysis import bound_time_estimate
+            from mpcsmc_cli.cli.analyze import note_long_bound
+
+            note_long_bound(bound_time_estimate(sc))
     dest = out if out is not None else default_report_dir(name)
     check_report_dest(dest, from_)
 

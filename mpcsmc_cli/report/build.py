@@ -144,11 +144,11 @@ def report_from_folder(source: Path, dest: Path, *, pdf: bool = True, progress: 
     return _moved(rendered, tmp, dest)
 
 
-def _analyze(scenario, bound: bool = True) -> tuple[dict | None, str]:
+def _analyze(scenario, bound: bool = True, progress: Progress | None = None) -> tuple[dict | None, str]:
     """:func:`mpcsmc_cli.analysis.analyze_or_note` (the analysis, or None and why it failed)."""
     from mpcsmc_cli.analysis import analyze_or_note
 
-    return analyze_or_note(scenario, bound=bound)
+    return analyze_or_note(scenario, bound=bound, progress=progress)
 
 
 def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str, seeds: int,
@@ -191,7 +191,7 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         data_dir = tmp / "data"
         if progress is not None:
             progress("analyze", 0, 1)
-        analysis, analysis_note = _analyze(scenario, bound=bound)
+        analysis, analysis_note = _analyze(scenario, bound=bound, progress=progress)
         if progress is not None:
             progress("analyze", 1, 1)
         def cmp_progress(done, total):

@@ -23,7 +23,7 @@ TABLE_METRICS = ("ISE", "IAE", "ITAE", "ITSE", "RMS_e", "peak_abs_e", "int_u2", 
 
 READING_NOTES = {
     "smc.surface": "paper-notes 1: sliding surface (the printed s with the current is positive feedback)",
-    "smc.adaptation": "paper-notes 2: gain law (k̇ = γ|s| can only grow)",
+    "smc.adaptation": "paper-notes 2: gain law (dk/dt = γ|s| can only grow)",
     "mpc.tracking": "paper-notes 3: what the MPC cost tracks (Q is a state weight)",
     "mpc.linearization": "paper-notes 4: prediction model linearised online or the printed constant A",
     "mpc.solver": "implementation of the same QP (not a reading of the paper)",
@@ -673,3 +673,72 @@ def alarms(data: ReportData, checklist_rows: list[dict[str, str]] | None = None)
             out.append(f"The paper's hybrid tracks worse than {versus['baseline']} (paired 95 % interval above 0): "
                        + "; ".join(worse))
     return out
+
+
+# ---------------------------------------------------------------------------
+# The loops in frequency, chattering (issue 15)
+# ---------------------------------------------------------------------------
+
+LOOP_LABELS = {"pid": "PID C(z)P(z)", "mpc": "MPC, unconstrained", "hybrid_k0": "hybrid linear part, k = k0",
+               "hybrid_k_max": "hybrid linear part, k = k_max", "smc_k0": "SMC alone, k = k0",
+               "smc_k_max": "SMC alone, k = k_max"}
+
+
+def loop_table(data: ReportData) -> dict[str, Any]:
+    """The saved analysis' loops at the plant input: margins, disk margins, peak |S| (unavailable: why)."""
+    loops = (data.analysis or {}).get("loops")
+    if not isinstance(loops, dict):
+        return {"available": False, "reason": data.analysis_note or "the analysis (loops) was not saved with these "
+                                                                    "results", "rows": [], "note": ""}
+    rows = []
+    for name, lp in loops.items():
+        if not isinstance(lp, dict):
+            continue
+        mg = lp.get("margins") if isinstance(lp.get("margins"), dict) else {}
+        stable = bool(lp.get("stable"))
+        rows.append({
+            "loop": LOOP_LABELS.get(name, name),
+            "stable": "stable" if stable else "UNSTABLE",
+            "gm": ("∞" if mg.get("gm_infinite") else fmt(mg.get("gm_db"), 3)) if mg else "–",
+            "pm": fmt(mg.get("pm"), 3) if mg else "–",
+            "dm": fmt(lp.get("disk_margin"), 3),
+            "dgm": fmt(lp.get("disk_gain_margin_db"), 3),
+            "dpm": fmt(lp.get("disk_phase_margin_deg"), 3),
+            "peak_s": (f"{fmt(lp.get('peak_S'), 3)} at {fmt(lp.get('w_peak_S'), 3)} rad/s"
+                       if _finite(lp.get("peak_S")) else "–"),
+        })
+    return {"available": True, "rows": rows, "reason": "", "note": str(loops.get("note", ""))}
+
+
+def chattering(data: ReportData) -> dict[str, Any]:
+    """Chattering of u per controller (mean over the completed runs; :func:`mpcsmc_cli.metrics.chattering_metrics`)
+    and the discrete quasi-sliding band of the saved analysis."""
+    from mpcsmc_cli.metrics import CHATTER_SPLIT_HZ, chattering_metrics
+
+    Ts = data.scenario.simulation.Ts if data.scenario is not None else None
+    u_max = data.scenario.actuator.u_max if data.scenario is not None else None
+    rows = []
+    if Ts is not None:
+        for c in data.controllers:
+            if c == "open-loop":
+                continue
+            ms = [chattering_metrics(r.trajectory["u"], Ts, u_max) for r in data.runs[c] if r.status == "ok"]
+            if not ms:
+                rows.append({"controller": c, "cells": ["diverged"] * 5})
+                continue
+
+            def mean(key):
+                v = [m[key] for m in ms if _finite(m[key])]
+                return float(np.mean(v)) if v else math.nan
+
+            rows.append({"controller": c, "cells": [fmt(mean("dominant_hz"), 3), f"{100 * mean('high_share'):.1f} %"
+                         if _finite(mean("high_share")) else "–", fmt(mean("chattering_index"), 3),
+                         fmt(mean("TV_u")), fmt(mean("reversals_per_s"), 3)]})
+    q = ((data.analysis or {}).get("sliding_surface") or {}).get("quasi_sliding")
+    quasi = None
+    if isinstance(q, dict) and isinstance(q.get("k0"), dict) and isinstance(q.get("k_max"), dict):
+        quasi = {"eta": fmt(q.get("eta")), "Ts": fmt(q.get("Ts")),
+                 "rows": [{"k": fmt(q[lab].get("k")), "band": fmt(q[lab].get("band"), 3),
+                           "ratio": fmt(q[lab].get("band_over_eta"), 3)} for lab in ("k0", "k_max")],
+                 "note": str(q.get("note", ""))}
+    return {"split_hz": f"{CHATTER_SPLIT_HZ:g}", "rows": rows, "quasi": quasi}

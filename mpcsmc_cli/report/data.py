@@ -138,7 +138,7 @@ COMPARISON_TYPES = {"rows": list, "baseline": str, "seeds": list, "relative": di
                     "winners": dict, "flags": list, "bound": dict, "bound_ratio": dict, "paper": dict}
 #: The parts of ``analysis.json`` the report reads, and their JSON types (None allowed).
 ANALYSIS_TYPES = {"sliding_surface": dict, "feasibility": dict, "bound": dict, "margins": dict, "bode": dict,
-                  "poles": dict, "checks": list}
+                  "poles": dict, "checks": list, "loops": dict}
 #: Series inside the analysis that are plotted: (section, key) -> every entry a number or null.
 ANALYSIS_SERIES = (("feasibility", "t"), ("feasibility", "u_required"), ("bound", "t"), ("bound", "theta"))
 
@@ -193,6 +193,12 @@ def check_analysis(analysis: Any, path: Path) -> dict[str, Any]:
     for name, curve in (analysis.get("bode") or {}).items():
         if isinstance(curve, dict) and not all(_numbers(curve.get(k, [])) for k in ("omega", "mag_db", "phase_deg")):
             raise _bad(path, f"bode.{name}", "omega, mag_db and phase_deg must be lists of numbers")
+    for name, lp in (analysis.get("loops") or {}).items():
+        if isinstance(lp, dict) and not all(_numbers(lp.get(k, [])) for k in ("omega", "S_db", "T_db")):
+            raise _bad(path, f"loops.{name}", "omega, S_db and T_db must be lists of numbers")
+        if isinstance(lp, dict) and not all(lp.get(k) is None or isinstance(lp.get(k), _NUMBER)
+                                            for k in ("peak_S", "disk_margin", "w_peak_S")):
+            raise _bad(path, f"loops.{name}", "peak_S, w_peak_S and disk_margin must be numbers or null")
     for name, z in (analysis.get("poles") or {}).items():
         if isinstance(z, list) and not all(_numbers(p) and len(p) == 2 for p in z):
             raise _bad(path, f"poles.{name}", "must be a list of [re, im] pairs")

@@ -261,41 +261,50 @@ def _powered(data) -> list[str]:
 
 @_styled
 def tracking_figure(data, analysis=None) -> Figure:
-    fig, (ax,) = _new(1, 3.0)
+    fig, axes, wins = _panels(data, ["all"], height_per=2.4)
     first = next(iter(data.runs.values()))[0].trajectory
-    _series(ax, first["t"], first["r"], color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference r")
-    for ctrl in data.controllers:
-        tr = data.first_run(ctrl).trajectory
-        _series(ax, tr["t"], tr["theta"], color=color(ctrl), label=f"θ, {ctrl}")
     bound = (analysis or {}).get("bound") or {}
-    if bound.get("t") and bound.get("theta"):
-        _series(ax, bound["t"], bound["theta"], color="#444444", ls=":", lw=1.4, label="θ, preview-optimal bound")
-    ax.set_ylabel("angle [rad]")
-    _legend(ax, 3)
-    _time_axes([ax], _T(data))
+    for j, (_, t0, t1) in enumerate(wins):
+        ax = axes[0][j]
+        lab = (lambda text: text) if j == 0 else (lambda text: None)
+        _series(ax, *_window(first["t"], first["r"], t0, t1), color=REFERENCE_COLOR, ls="--", lw=1.6,
+                label=lab("reference r"))
+        for ctrl in data.controllers:
+            tr = data.first_run(ctrl).trajectory
+            _series(ax, *_window(tr["t"], tr["theta"], t0, t1), color=color(ctrl), label=lab(f"θ, {ctrl}"))
+        if bound.get("t") and bound.get("theta"):
+            _series(ax, *_window(bound["t"], bound["theta"], t0, t1), color="#444444", ls=":", lw=1.4,
+                    label=lab("θ, preview-optimal bound"))
+    axes[0][0].set_ylabel("angle [rad]")
+    _legend(axes[0][0], 3)
     return Figure("tracking", "Reference and angle θ(t) of every controller",
                   "The reference r(t) (dashed) and the measured angle θ of each controller"
                   + (", with the trajectory of the preview-optimal bound (dotted)" if bound.get("theta") else "")
+                  + ("; beside the whole run, zooms on the first seconds and mid-run" if len(wins) > 1 else "")
                   + "." + _seed_note(data), figure_svg(fig, "tracking"))
 
 
 @_styled
 def error_figure(data, analysis=None) -> Figure:
-    fig, (ax,) = _new(1, 2.8)
-    for ctrl in data.controllers:
-        tr = data.first_run(ctrl).trajectory
-        _series(ax, tr["t"], tr["e"], color=color(ctrl), label=ctrl)
+    fig, axes, wins = _panels(data, ["all"], height_per=2.2)
     marks = _paper(data)
-    if marks:
-        band = marks["steady_state_error"]
-        ax.axhspan(-band, band, color="#999999", alpha=0.15, lw=0, label=f"paper's |e| < {band:g} rad")
-    ax.set_ylabel("error e = r − θ [rad]")
-    _legend(ax, 3)
-    _time_axes([ax], _T(data))
+    for j, (_, t0, t1) in enumerate(wins):
+        ax = axes[0][j]
+        for ctrl in data.controllers:
+            tr = data.first_run(ctrl).trajectory
+            _series(ax, *_window(tr["t"], tr["e"], t0, t1), color=color(ctrl), label=ctrl if j == 0 else None)
+        if marks:
+            band = marks["steady_state_error"]
+            ax.axhspan(-band, band, color="#999999", alpha=0.15, lw=0,
+                       label=f"paper's |e| < {band:g} rad" if j == 0 else None)
+    axes[0][0].set_ylabel("error e = r − θ [rad]")
+    _legend(axes[0][0], 3)
     return Figure("error", "Tracking error e(t)",
                   "Tracking error e = r − θ of each controller"
                   + (f"; the grey band is the paper's claimed steady-state error below {marks['steady_state_error']:g} rad"
-                     if marks else "") + "." + _seed_note(data), figure_svg(fig, "error"))
+                     if marks else "")
+                  + ("; beside the whole run, zooms on the first seconds and mid-run" if len(wins) > 1 else "")
+                  + "." + _seed_note(data), figure_svg(fig, "error"))
 
 
 @_styled
@@ -803,7 +812,7 @@ def feasibility_figure(data, analysis=None) -> Figure | None:
     fig, (ax,) = _new(1, 2.8)
     _series(ax, t, u, color="#000000", label="voltage the reference needs (flatness)")
     if math.isfinite(u_max):
-        ax.fill_between(t, -u_max, u_max, color="#4daf4a", alpha=0.15, lw=0, label="reachable |u| ≤ u_max")
+        ax.axhspan(-u_max, u_max, color="#4daf4a", alpha=0.15, lw=0, label="reachable |u| ≤ u_max")
         for sgn in (1, -1):
             ax.axhline(sgn * u_max, color=LIMIT_COLOR, ls="--", lw=1.2, label="±u_max" if sgn > 0 else None)
         over = np.abs(u) > u_max
@@ -826,6 +835,74 @@ def feasibility_figure(data, analysis=None) -> Figure | None:
                   figure_svg(fig, "feasibility"))
 
 
+_LOOP_STYLE = {"pid": (color("pid"), "-", "PID"), "mpc": (color("mpc"), "-", "MPC"),
+               "hybrid_k0": (color("hybrid"), "-", "hybrid, k = k0"), "hybrid_k_max": (color("hybrid"), "--", "hybrid, k = k_max"),
+               "smc_k0": (color("smc"), "-", "SMC, k = k0"), "smc_k_max": (color("smc"), "--", "SMC, k = k_max")}
+
+
+@_styled
+def sensitivity_figure(data, analysis=None) -> Figure | None:
+    loops = (analysis or {}).get("loops")
+    if not isinstance(loops, dict):
+        return None
+    curves = {k: v for k, v in loops.items() if isinstance(v, dict) and v.get("omega") and v.get("S_db")}
+    if not curves:
+        return None
+    fig, axes = _new(2, 4.4)
+    unstable = []
+    for name, lp in curves.items():
+        c, ls, label = _LOOP_STYLE.get(name, ("#9467bd", "-", name))
+        if not lp.get("stable"):
+            unstable.append(label)
+            continue
+        w = np.asarray(lp["omega"], dtype=float)
+        axes[0].semilogx(w, np.asarray(lp["S_db"], dtype=float), color=c, ls=ls,
+                         label=f"{label} (peak |S| {lp['peak_S']:.3g})" if _num(lp.get("peak_S")) else label)
+        axes[1].semilogx(w, np.asarray(lp["T_db"], dtype=float), color=c, ls=ls)
+    for ax in axes:
+        ax.axhline(0.0, color="#000000", lw=0.6)
+    axes[0].axhline(20 * math.log10(2.0), color="#555555", ls=":", lw=0.9, label="|S| = 2 (6 dB)")
+    axes[0].set_ylabel("|S| [dB]")
+    axes[1].set_ylabel("|T| [dB]")
+    axes[1].set_xlabel("ω [rad/s] (up to the Nyquist frequency π/Ts)")
+    _legend(axes[0], 2)
+    note = (" Left out, their closed loop being unstable (no steady-state S or T): " + ", ".join(unstable) + "."
+            if unstable else "")
+    return Figure("sensitivity", "Sensitivity S and complementary sensitivity T of every loop",
+                  "S = 1/(1 + L) and T = L/(1 + L) of the PID loop and of the unconstrained MPC and the hybrid's "
+                  "and SMC's linear parts as state feedbacks, each broken at the plant input (discrete, at rest); "
+                  "a peak |S| above 2 (dotted) means less than 6 dB of gain margin in the disk sense." + note,
+                  figure_svg(fig, "sensitivity"))
+
+
+def _num(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+@_styled
+def spectrum_figure(data, analysis=None) -> Figure | None:
+    from mpcsmc_cli.metrics import CHATTER_SPLIT_HZ, u_spectrum
+
+    Ts = _Ts(data)
+    ctrls = [c for c in _powered(data) if data.first_run(c).status == "ok" or len(data.first_run(c).trajectory["u"]) > 8]
+    if not ctrls:
+        return None
+    fig, (ax,) = _new(1, 3.0)
+    for ctrl in ctrls:
+        f, p = u_spectrum(data.first_run(ctrl).trajectory["u"], Ts)
+        keep = (f > 0) & (p > 0)
+        if keep.any():
+            ax.loglog(f[keep], p[keep], color=color(ctrl), lw=1.0, label=ctrl)
+    ax.axvline(CHATTER_SPLIT_HZ, color="#555555", ls=":", lw=1.0, label=f"split {CHATTER_SPLIT_HZ:g} Hz")
+    ax.set_xlabel("frequency f [Hz] (up to the Nyquist frequency 1/(2 Ts))")
+    ax.set_ylabel("PSD of u [V²/Hz]")
+    _legend(ax, 5)
+    return Figure("spectrum", "Spectrum of the control voltage u",
+                  "Welch power spectral density of u − mean(u) of each powered controller; power right of the "
+                  f"dotted line ({CHATTER_SPLIT_HZ:g} Hz) counts as chattering in the table of section 2."
+                  + _seed_note(data), figure_svg(fig, "spectrum"))
+
+
 #: The figures in report order: (id, function).
 FIGURES: tuple[tuple[str, Callable[..., Any]], ...] = (
     ("tracking", tracking_figure),
@@ -835,9 +912,11 @@ FIGURES: tuple[tuple[str, Callable[..., Any]], ...] = (
     ("gain", gain_figure),
     ("sliding", sliding_figure),
     ("lyapunov", lyapunov_figure),
+    ("spectrum", spectrum_figure),
     ("phase", phase_figure),
     ("metric-bars", metric_bars_figure),
     ("bode", bode_figure),
+    ("sensitivity", sensitivity_figure),
     ("poles", pole_figure),
     ("feasibility", feasibility_figure),
 )
@@ -850,6 +929,8 @@ FIGURE_TITLES = {
     "gain": "Adaptive gain k(t)",
     "sliding": "Sliding variable s(t) and the boundary layer",
     "lyapunov": "Lyapunov function V(t) and its derivative dV/dt",
+    "spectrum": "Spectrum of the control voltage u",
+    "sensitivity": "Sensitivity S and complementary sensitivity T of every loop",
     "phase": "Phase portrait θ–ω with the reference orbit",
     "metric-bars": "Metrics with 95 % confidence intervals",
     "bode": "Bode plots with the PID loop's margins",
@@ -863,6 +944,8 @@ MISSING_REASON = {
     "sliding": "no sliding-mode controller (hybrid, smc) in the data",
     "lyapunov": "no sliding-mode controller (hybrid, smc) in the data",
     "bode": "the analysis (frequency response) was not saved with these results; `mpcsmc report SCENARIO` saves it",
+    "spectrum": "no powered controller in the data",
+    "sensitivity": "the analysis (loops) was not saved with these results; `mpcsmc report SCENARIO` or `compare --out` saves it",
     "poles": "the analysis (poles and eigenvalues) was not saved with these results; `mpcsmc report SCENARIO` saves it",
     "feasibility": "the analysis (required voltage) was not saved with these results; `mpcsmc report SCENARIO` saves it",
 }

@@ -104,6 +104,8 @@ def report_context(data: ReportData, figures: list[dict[str, Any]], command: lis
         "figures": figures,
         "checklist": checklist,
         "alarms": content.alarms(data, checklist),
+        "loops": content.loop_table(data),
+        "chattering": content.chattering(data),
         "scenario_toml": data.scenario_toml,
         "analysis_available": data.analysis is not None,
         "aggregated": bool(data.comparison.get("aggregated_by_report")),
@@ -118,15 +120,23 @@ def render_html(context: dict[str, Any]) -> str:
     return _environment().get_template("report.html.j2").render(**context)
 
 
-def html_to_pdf(html: str, dest: Path) -> Path:
-    """Print the report page to PDF with WeasyPrint (A4, the print rules of report.css)."""
+def html_to_pdf(html: str, dest: Path, progress: Progress | None = None) -> Path:
+    """Print the report page to PDF with WeasyPrint (A4, the print rules of report.css).
+
+    ``progress("pdf", done, 2)``: 1 once the pages are laid out, 2 once the file is written.
+    """
     import logging
 
     import weasyprint
 
     logging.getLogger("weasyprint").setLevel(logging.ERROR)
     logging.getLogger("fontTools").setLevel(logging.ERROR)
-    weasyprint.HTML(string=html, base_url=None).write_pdf(str(dest))
+    document = weasyprint.HTML(string=html, base_url=None).render()
+    if progress is not None:
+        progress("pdf", 1, 2)
+    document.write_pdf(str(dest))
+    if progress is not None:
+        progress("pdf", 2, 2)
     return Path(dest)
 
 
@@ -177,10 +187,8 @@ def render_loaded(data: ReportData, out_dir: Path, *, pdf: bool = True, progress
     pdf_path = None
     if pdf:
         if progress is not None:
-            progress("pdf", 0, 1)
-        pdf_path = html_to_pdf(html, out_dir / "report.pdf")
-        if progress is not None:
-            progress("pdf", 1, 1)
+            progress("pdf", 0, 2)
+        pdf_path = html_to_pdf(html, out_dir / "report.pdf", progress=progress)
     return RenderedReport(html=html_path, pdf=pdf_path, figures=written,
                           missing={f["id"]: f["missing"] for f in figs if f["svg"] is None})
 
