@@ -50,6 +50,23 @@ def test_simulate_twice_gives_identical_files(tmp_path, controller):
     assert (tmp_path / "a" / "trajectory.csv").read_bytes() != (tmp_path / "other_seed" / "trajectory.csv").read_bytes()
 
 
+WALL_CLOCK_CHECKS = ("MPC solve time within Ts",)
+"""Checks of the saved analysis that read wall-clock times (they differ from run to run by nature)."""
+
+
+def _without_wall_clock(analysis_json: bytes) -> dict:
+    """A saved analysis without its wall-clock parts: the short run's solve times, the bound's solve_s."""
+    import json
+
+    a = json.loads(analysis_json)
+    if a.get("short_sim"):
+        a["short_sim"].pop("mpc_solve_us", None)
+    if a.get("bound"):
+        a["bound"].pop("solve_s", None)
+    a["checks"] = [c for c in a["checks"] if c["name"] not in WALL_CLOCK_CHECKS]
+    return a
+
+
 def _run_files(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
             if p.is_file() and p.name not in ("timing.json", "provenance.json")}
@@ -66,6 +83,9 @@ def test_compare_serial_and_parallel_write_identical_runs(tmp_path):
     assert {Path(k).parent.parent.name for k in runs} >= {"hybrid", "smc", "pid", "open-loop"}
     assert {Path(k).parent.name for k in runs} == {"seed-2", "seed-5"}
     for name in serial:
+        if name == "analysis.json":  # saved beside the runs (issue 15); its timings are wall-clock
+            assert _without_wall_clock(serial[name]) == _without_wall_clock(parallel[name])
+            continue
         assert serial[name] == parallel[name], name
     # a compare run is the same closed loop as simulate with that seed
     single = (tmp_path / "single" / "trajectory.csv").read_bytes()

@@ -243,6 +243,13 @@ def _row_label(ax, text: str, c: str) -> None:
             fontweight="bold", bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1.0})
 
 
+def _fig_legend(fig, ax, ncol: int) -> None:
+    """The legend of a grid of panels below it, so it never covers a column title or a trace."""
+    handles, labels = ax.get_legend_handles_labels()
+    if labels:
+        fig.legend(handles, labels, loc="outside lower center", ncol=ncol, handlelength=2.2, columnspacing=1.2)
+
+
 def _paper(data) -> dict | None:
     """The paper's marks to draw (None unless the runs are the paper's setup: :func:`mpcsmc_cli.paper.verdict`)."""
     from mpcsmc_cli.paper import paper_marks
@@ -276,7 +283,7 @@ def tracking_figure(data, analysis=None) -> Figure:
             _series(ax, *_window(bound["t"], bound["theta"], t0, t1), color="#444444", ls=":", lw=1.4,
                     label=lab("θ, preview-optimal bound"))
     axes[0][0].set_ylabel("angle [rad]")
-    _legend(axes[0][0], 3)
+    _fig_legend(fig, axes[0][0], 3)
     return Figure("tracking", "Reference and angle θ(t) of every controller",
                   "The reference r(t) (dashed) and the measured angle θ of each controller"
                   + (", with the trajectory of the preview-optimal bound (dotted)" if bound.get("theta") else "")
@@ -298,7 +305,7 @@ def error_figure(data, analysis=None) -> Figure:
             ax.axhspan(-band, band, color="#999999", alpha=0.15, lw=0,
                        label=f"paper's |e| < {band:g} rad" if j == 0 else None)
     axes[0][0].set_ylabel("error e = r − θ [rad]")
-    _legend(axes[0][0], 3)
+    _fig_legend(fig, axes[0][0], 3)
     return Figure("error", "Tracking error e(t)",
                   "Tracking error e = r − θ of each controller"
                   + (f"; the grey band is the paper's claimed steady-state error below {marks['steady_state_error']:g} rad"
@@ -337,7 +344,7 @@ def control_figure(data, analysis=None) -> Figure:
         else:
             _row_label(axes[i][0], ctrl, color(ctrl))
         axes[i][0].set_ylabel("u [V]")
-    _legend(axes[0][0], 2)
+    _fig_legend(fig, axes[0][0], 2)
     lim = f" ±u_max = ±{u_max:g} V" if u_max is not None else ""
     return Figure("control", "Control voltage u(t) with the actuator limit",
                   f"Applied voltage, one panel per controller on shared axes (open-loop, u = 0, left out); "
@@ -404,7 +411,7 @@ def gain_figure(data, analysis=None) -> Figure | None:
             _series(ax, tw, kw, color=color(ctrl))
         _row_label(axes[i][0], ctrl, color(ctrl))
         axes[i][0].set_ylabel("k [V]")
-    _legend(axes[0][0], 3)
+    _fig_legend(fig, axes[0][0], 3)
     return Figure("gain", "Adaptive gain k(t)",
                   "The sliding-mode gain under the adaptation law, one panel per sliding-mode controller "
                   "(shared axes, so the hybrid's gain is not hidden under the SMC's)"
@@ -441,7 +448,7 @@ def sliding_figure(data, analysis=None) -> Figure | None:
     unit = " [rad/s²]" if data.scenario is not None and data.scenario.smc.surface == "error-derivatives" else ""
     for i in range(len(ctrls)):
         axes[i][0].set_ylabel("s" + unit)
-    _legend(axes[0][0], 2)
+    _fig_legend(fig, axes[0][0], 2)
     return Figure("sliding", "Sliding variable s(t) and the boundary layer",
                   "The sliding variable, one panel per sliding-mode controller on shared axes, with the boundary "
                   "layer |s| ≤ η shaded; the vertical range covers 98 % of the samples (rarer spikes run off "
@@ -477,6 +484,48 @@ def _shade(ax, t: np.ndarray, mask: np.ndarray, dt: float, color: str, alpha: fl
     ax.fill_between(xs, 0, ys, color=color, alpha=alpha, lw=0, transform=ax.get_xaxis_transform(), label=label)
 
 
+SIGN_COLORS = ("#1a9850", "#d7301f")
+"""The sign strip of dV/dt: green where V falls, red where it rises."""
+SIGN_BINS = 600
+"""Most cells of a sign strip; a cell of several samples is coloured by its share of dV/dt > 0."""
+
+
+SIGN_LEVELS = 5
+"""Colour levels of a sign-strip cell (its share of samples with dV/dt > 0, rounded to quarters)."""
+
+
+def _sign_strip(ax, t: np.ndarray, positive: np.ndarray, t0: float, t1: float) -> None:
+    """The sign of dV/dt along [t0, t1] as a strip of at most :data:`SIGN_BINS` cells (vector, no image).
+
+    Each cell is coloured from green (every sample dV/dt ≤ 0) through yellow
+    (half) to red (every sample > 0) by its share of samples with dV/dt > 0,
+    rounded to :data:`SIGN_LEVELS` levels; neighbouring cells of one level are
+    drawn as one bar, so a long run shows where V rises as a density and the
+    SVG stays small.
+    """
+    from matplotlib.colors import LinearSegmentedColormap
+
+    n = len(positive)
+    if n == 0:
+        return
+    cells = min(n, SIGN_BINS)
+    edges = np.linspace(0, n, cells + 1).astype(int)
+    share = np.array([positive[a:b].mean() if b > a else 0.0 for a, b in zip(edges[:-1], edges[1:])])
+    level = np.rint(share * (SIGN_LEVELS - 1)).astype(int)
+    dt = float(t[1] - t[0]) if n > 1 else float(t1 - t0)
+    left = np.asarray(t, dtype=float)[np.minimum(edges[:-1], n - 1)]
+    right = np.asarray(t, dtype=float)[np.minimum(edges[1:], n) - 1] + dt
+    cmap = LinearSegmentedColormap.from_list("sign", [SIGN_COLORS[0], "#fee08b", SIGN_COLORS[1]])
+    for lv in range(SIGN_LEVELS):
+        idx = np.flatnonzero(level == lv)
+        if not len(idx):
+            continue
+        runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+        bars = [(float(left[r[0]]), float(right[r[-1]] - left[r[0]])) for r in runs]
+        ax.broken_barh(bars, (0.0, 1.0), facecolors=cmap(lv / (SIGN_LEVELS - 1)), lw=0)
+    ax.set_ylim(0.0, 1.0)
+
+
 @_styled
 def lyapunov_figure(data, analysis=None) -> Figure | None:
     ctrls = [c for c in _smc_controllers(data) if np.isfinite(data.first_run(c).trajectory["V"]).any()]
@@ -508,9 +557,7 @@ def lyapunov_figure(data, analysis=None) -> Figure | None:
             _series(a_d, tw, np.where(np.abs(vdot[m]) > 0, np.abs(vdot[m]), np.nan), color=color(ctrl), lw=0.7)
             for ax in (a_v, a_d):
                 ax.set_yscale("log")
-            # the sign of dV/dt as a strip: red where V rises, green where it falls
-            _shade(a_s, tw, pos[m], dt, LIMIT_COLOR, 0.85, "dV/dt > 0" if i == 0 and j == 0 else None)
-            _shade(a_s, tw, ~pos[m], dt, "#1a9850", 0.55, "dV/dt ≤ 0" if i == 0 and j == 0 else None)
+            _sign_strip(a_s, tw, pos[m], t0, t1)
             a_s.set_yticks([])
             a_s.grid(False)
             a_s.set_xlim(t0, t1)
@@ -522,13 +569,16 @@ def lyapunov_figure(data, analysis=None) -> Figure | None:
         axes[3 * i + 2][0].set_ylabel("sign", rotation=0, ha="right", va="center")
     for j in range(ncol):
         axes[-1][j].set_xlabel("time t [s]")
-    handles, labels = axes[2][0].get_legend_handles_labels()
-    if labels:
-        fig.legend(handles, labels, loc="outside lower center", ncol=2)
+    from matplotlib.patches import Patch
+
+    fig.legend([Patch(color=SIGN_COLORS[1]), Patch(color="#fee08b"), Patch(color=SIGN_COLORS[0])],
+               ["dV/dt > 0 (V rises)", "half of a cell's samples each", "dV/dt ≤ 0"],
+               loc="outside lower center", ncol=3)
     return Figure("lyapunov", "Lyapunov function V(t) and its derivative dV/dt",
                   "Per sliding-mode controller: the Lyapunov candidate V = s²/2 + (k − k*)²/(2γ) and the magnitude "
                   "of its derivative dV/dt on log scales, with the sign of dV/dt as a strip (red: V rises, so the "
-                  f"paper's Lyapunov argument does not hold there; {', '.join(fracs)} of the time)."
+                  f"paper's Lyapunov argument does not hold there; {', '.join(fracs)} of the time; where a strip cell "
+                  "spans several samples its colour is the share of them with dV/dt > 0)."
                   + _seed_note(data), figure_svg(fig, "lyapunov"))
 
 
