@@ -602,3 +602,37 @@ def test_unstable_loops_have_no_margins(authority_analysis):
         np.testing.assert_allclose(sorted_c([c(z) for z in lp["closed_loop_poles"]]),
                                    sorted_c([c(z) for z in a["mpc"]["hybrid_linear"][k]["closed_loop_eigenvalues"]]),
                                    atol=1e-6)
+
+
+# ---------------------------------------------------------------------------
+# Progress on long work (issue 15)
+# ---------------------------------------------------------------------------
+
+
+def test_bound_reports_its_iterations():
+    """analyze(progress=...) reports each QP solve of the bound as stage "bound", then completion; the
+    number of solve reports equals the bound's own iteration count (or one less when the last solve failed)."""
+    from mpcsmc_cli.analysis import BOUND_MAX_ITER
+
+    calls = []
+    a = analyze(load_scenario("paper", ["simulation.T=1"]), bound=True, short_sim=True,
+                progress=lambda stage, done, total: calls.append((stage, done, total)))
+    bound = [c for c in calls if c[0] == "bound"]
+    assert bound[0] == ("bound", 0, BOUND_MAX_ITER) and bound[-1] == ("bound", BOUND_MAX_ITER, BOUND_MAX_ITER)
+    solves = [d for _, d, _ in bound[1:-1]]
+    assert solves == list(range(1, len(solves) + 1))
+    assert a["bound"]["iterations"] - len(solves) in (0, 1)
+    assert ("short simulation", 1, 1) in calls
+
+
+def test_a_long_bound_is_announced_with_its_size(capsys):
+    from mpcsmc_cli.analysis import BOUND_SECONDS_PER_SAMPLE, bound_time_estimate
+    from mpcsmc_cli.cli.analyze import note_long_bound
+
+    est = bound_time_estimate(load_scenario("paper", ["simulation.T=600"]))
+    assert est["N"] == 60000 and est["per_iteration_s"] == pytest.approx(60000 * BOUND_SECONDS_PER_SAMPLE)
+    note_long_bound(est)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "N = 60000" in err and "--no-bound" in err
+    note_long_bound(bound_time_estimate(load_scenario("paper")))  # 10 s: a few seconds, no note
+    assert capsys.readouterr().err == ""

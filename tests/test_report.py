@@ -680,3 +680,17 @@ def test_summary_lists_every_failed_check(made):
     for name in failed:
         if name != "better than the unpowered motor":
             assert f"Failed check: {name}" in summary.replace("&#39;", "'"), name
+
+
+def test_every_stage_reports_progress(made, tmp_path):
+    """Rendering reports the figures one by one, the HTML, and the PDF in two steps (layout, then file)."""
+    from mpcsmc_cli.report import report_from_folder
+    from mpcsmc_cli.report.figures import FIGURES
+
+    calls = []
+    report_from_folder(made["out"] / "data", tmp_path / "rep", pdf=True,
+                       progress=lambda stage, done, total: calls.append((stage, done, total)))
+    figs = [c for c in calls if c[0] == "figures"]
+    assert figs == [("figures", i, len(FIGURES)) for i in range(len(FIGURES) + 1)]
+    assert ("html", 1, 1) in calls
+    assert [c for c in calls if c[0] == "pdf"] == [("pdf", 0, 2), ("pdf", 1, 2), ("pdf", 2, 2)]
