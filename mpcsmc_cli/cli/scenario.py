@@ -9,8 +9,16 @@ import typer
 from mpcsmc_cli.cli.common import SCENARIO_HELP, app, handle_errors
 
 scenario_app = typer.Typer(help="Bundled scenarios and the scenario file schema (sections, keys, units, ranges).",
-                           no_args_is_help=True, add_completion=False, rich_markup_mode=None)
+                           add_completion=False, rich_markup_mode=None)
 app.add_typer(scenario_app, name="scenario")
+
+
+@scenario_app.callback(invoke_without_command=True)
+def _scenario(ctx: typer.Context) -> None:
+    """Bundled scenarios and the scenario file schema (sections, keys, units, ranges)."""
+    if ctx.invoked_subcommand is None:  # `mpcsmc scenario` alone: its help, exit 0
+        typer.echo(ctx.get_help())
+        raise typer.Exit(0)
 
 
 @scenario_app.command("show")
