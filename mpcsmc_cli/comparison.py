@@ -91,7 +91,7 @@ BOUND_METRICS = ("ISE", "IAE", "ITAE")
 # the paper's figures and tolerances live in mpcsmc_cli.paper; the names stay importable from here
 from mpcsmc_cli.paper import (  # noqa: E402
     CONSISTENCY_TOLERANCE_PP, PAPER_REDUCTIONS, PAPER_SOURCE, PAPER_VALUES, REDUCTION_TOLERANCE_PP, VALUE_TOLERANCE,
-    differences_from_paper,
+    differences_from_paper, names_the_paper,
 )
 
 ProgressFn = Callable[[int, int], None]
@@ -534,7 +534,7 @@ def summarize(
             "seeds": "seed s gives the same disturbance noise to every controller",
         },
     }
-    if scenario.name == "paper":
+    if names_the_paper(scenario):
         payload["paper"] = paper_table(scenario, payload)
     # JSON-normal in memory too (NaN -> None, tuples -> lists), so a loaded
     # comparison equals the computed one.

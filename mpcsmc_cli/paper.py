@@ -97,6 +97,16 @@ def verdict(scenario: Any) -> PaperVerdict:
                         + "), so the paper's figures do not apply to it")
 
 
+def names_the_paper(scenario: Any) -> bool:
+    """Whether results are presented against the paper at all: the scenario is called ``paper``.
+
+    The paper's table is attached to those results (then :func:`verdict` says
+    whether its figures are comparable, e.g. not after ``--set simulation.T=2``);
+    any other scenario gets no paper table.
+    """
+    return scenario is not None and getattr(scenario, "name", None) == "paper"
+
+
 def paper_marks(scenario: Any) -> dict[str, Any] | None:
     """The paper's values to draw on the figures (None: not the paper's setup, draw none)."""
     if not verdict(scenario).comparable:

@@ -101,3 +101,10 @@ def test_the_paper_verdict_is_one_decision():
     assert not verdict(load_scenario("paper", ["simulation.T=2"])).comparable
     assert paper_marks(load_scenario("authority")) is None
     assert not verdict(None).comparable
+
+
+def test_the_paper_table_goes_with_the_paper_name_only():
+    from mpcsmc_cli.paper import names_the_paper
+
+    assert names_the_paper(load_scenario("paper")) and names_the_paper(load_scenario("paper", ["simulation.T=2"]))
+    assert not names_the_paper(load_scenario("authority")) and not names_the_paper(None)

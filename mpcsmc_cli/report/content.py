@@ -262,7 +262,7 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
         if feasible is None and _finite(u_max):
             feasible = peak <= u_max
         verdict = "sufficient" if feasible else "insufficient"
-        line = f"Following the reference exactly needs up to {fmt(peak)} V"
+        line = f"Following the reference exactly, from a state already on it, needs up to {fmt(peak)} V"
         if _finite(u_max):
             line += f" against the limit ±{fmt(u_max)} V ({fmt(peak / u_max, 3)}× the limit)"
         if _finite(feas.get("peak_current")):
@@ -483,7 +483,7 @@ def paper_table(data: ReportData) -> dict[str, Any]:
         reason = ("Where the values differ, the named reason is the actuator authority (paper-notes item 8): "
                   "with K = 0.01 N·m/A the motor cannot follow the reference, so the metrics are dominated by "
                   "the untracked part of r(t) and depend on details the paper does not give (disturbance seed, "
-                  "readings 1–7)." if verdict.startswith("insufficient") or data.scenario_name == "paper" else
+                  "readings 1–7)." if verdict.startswith("insufficient") or P.names_the_paper(data.scenario) else
                   "The values differ; see the readings used and the scenario differences above.")
     return {"applies": applies, "note": note, "rows": rows, "reason": reason, "reasons": [],
             "tolerance": f"{100 * VALUE_TOLERANCE:.0f} %", "reduction_tolerance": f"{REDUCTION_TOLERANCE_PP:g} percentage points",
