@@ -487,6 +487,8 @@ def test_cli_json_one_object():
     got = sorted_c([c(z) for z in a["sliding_surface"]["eigenvalues"]])
     np.testing.assert_allclose(got, [-1.5 - 1.6583124j, -1.5 + 1.6583124j], atol=1e-6)  # analytic, as above
     assert "t" not in a["feasibility"] and "bode" not in a
+    assert all("S_db" not in lp and "omega" not in lp for k, lp in a["loops"].items() if k != "note")
+    assert a["loops"]["pid"]["disk_margin"] > 0  # the scalars stay
     assert a["feasibility"]["peak_voltage"] > 24
 
 
