@@ -8,7 +8,11 @@ controller can know it in advance), the current and voltage the reference needs 
     di/dt = (J r⃛ + b r̈ + f_nl'(ṙ) r̈ − ḋ) / K,      ḋ = a w cos(w t)
     u(t)  = L di/dt + R i + K ṙ
 
-(di/dt analytic, from the reference's own derivatives). They are evaluated on
+(di/dt analytic, from the reference's own derivatives). In speed mode
+(``reference.quantity = "speed"``) the flat output is still θ, and r is its
+derivative: ṙ, r̈, r⃛ above become r, ṙ, r̈ (ω = r, ω̇ = ṙ, ω̈ = r̈). A step
+of r has ṙ = 0 on the samples: its jump, which needs an infinite voltage
+with L > 0, is not counted, only the voltage that holds the new value. They are evaluated on
 the metric window t_k = k Ts, k = 0..N−1. The state is assumed to be on the
 reference trajectory (ω = ṙ, i = i(t)) from t = 0: a start from rest that does
 not match ṙ(0) needs more, never less.
@@ -36,10 +40,14 @@ def flatness_inputs(scenario: Scenario, refine: int = 1) -> dict:
     dist = scenario.disturbance
     d = deterministic_part(dist, ref.t)
     d_dot = dist.amplitude * dist.frequency * np.cos(dist.frequency * ref.t)
-    i_req = (p.J * ref.rdd + p.b * ref.rd + friction(ref.rd, p) - d) / p.K
-    di_req = (p.J * ref.rddd + p.b * ref.rdd + friction_slope_at(ref.rd, p) * ref.rdd - d_dot) / p.K
-    u_req = p.L * di_req + p.R * i_req + p.K * ref.rd
-    return {"t": ref.t, "i_required": i_req, "di_required": di_req, "u_required": u_req, "speed": ref.rd}
+    if scenario.reference.quantity == "speed":
+        w, wd, wdd = ref.r, ref.rd, ref.rdd  # the reference is the speed θ̇ itself
+    else:
+        w, wd, wdd = ref.rd, ref.rdd, ref.rddd
+    i_req = (p.J * wd + p.b * w + friction(w, p) - d) / p.K
+    di_req = (p.J * wdd + p.b * wd + friction_slope_at(w, p) * wd - d_dot) / p.K
+    u_req = p.L * di_req + p.R * i_req + p.K * w
+    return {"t": ref.t, "i_required": i_req, "di_required": di_req, "u_required": u_req, "speed": w}
 
 
 PEAK_REFINE = 10
@@ -117,7 +125,7 @@ def transient_authority(scenario: Scenario) -> dict:
     The flatness verdict assumes the state is on the reference from t = 0; it
     is not when x(0) ≠ [r(0), ṙ(0), ·] (the paper's sines start with
     ṙ(0) = 11 rad/s from rest) or where the reference jumps (a step, a ramp's
-    corner). For each such event this gives a lower bound on the time the
+    corner; in speed mode, where r is ω, a speed step). For each such event this gives a lower bound on the time the
     motor needs to close the gap: acceleration at most
     a_max = (K u_max / R + |a_d|)/J (stall torque plus the disturbance's
     amplitude helping, friction and back-EMF ignored) and speed at most the
@@ -141,17 +149,26 @@ def transient_authority(scenario: Scenario) -> dict:
     a_max = (p.K * u_max / p.R + a_d) / p.J
     w_max = abs(steady_speed(u_max, p, a_d))
     x0 = scenario.simulation.x0
+    speed = scenario.reference.quantity == "speed"
     events = []
-    d_th0, d_w0 = float(ref.r[0] - x0[0]), float(ref.rd[0] - x0[1])
+    if speed:  # r is the speed: only speed gaps (θ is free)
+        d_th0, d_w0 = 0.0, float(ref.r[0] - x0[1])
+    else:
+        d_th0, d_w0 = float(ref.r[0] - x0[0]), float(ref.rd[0] - x0[1])
     if abs(d_th0) > 0 or abs(d_w0) > 0:
         events.append({"t": 0.0, "d_theta": d_th0, "d_omega": d_w0, "what": "start: x(0) is not on the reference"})
     if N > 1:
         # a jump: a change per sample far larger than the derivative the reference itself reports
-        dr, drd = np.diff(ref.r), np.diff(ref.rd)
-        slope = Ts * np.maximum(np.abs(ref.rd[:-1]), np.abs(ref.rd[1:]))
-        curv = Ts * np.maximum(np.abs(ref.rdd[:-1]), np.abs(ref.rdd[1:]))
-        jump_r = np.abs(dr) > 10.0 * slope + 1e-9 * (1.0 + np.abs(ref.r[1:]))
-        jump_w = np.abs(drd) > 10.0 * curv + 1e-9 * (1.0 + np.abs(ref.rd[1:]))
+        pos, vel, acc = (None, ref.r, ref.rd) if speed else (ref.r, ref.rd, ref.rdd)
+        jump_r = np.zeros(N - 1, dtype=bool)
+        dr = np.zeros(N - 1)
+        if pos is not None:
+            dr = np.diff(pos)
+            slope = Ts * np.maximum(np.abs(vel[:-1]), np.abs(vel[1:]))
+            jump_r = np.abs(dr) > 10.0 * slope + 1e-9 * (1.0 + np.abs(pos[1:]))
+        drd = np.diff(vel)
+        curv = Ts * np.maximum(np.abs(acc[:-1]), np.abs(acc[1:]))
+        jump_w = np.abs(drd) > 10.0 * curv + 1e-9 * (1.0 + np.abs(vel[1:]))
         for k in np.flatnonzero(jump_r | jump_w)[:100]:
             events.append({"t": float(ref.t[k + 1]), "d_theta": float(dr[k]) if jump_r[k] else 0.0,
                            "d_omega": float(drd[k]) if jump_w[k] else 0.0, "what": "the reference jumps"})

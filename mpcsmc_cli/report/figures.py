@@ -266,11 +266,18 @@ def _powered(data) -> list[str]:
 # ---------------------------------------------------------------------------
 
 
+def _speed(data) -> bool:
+    """The runs regulate the speed ω (``reference.quantity = "speed"``), not the angle θ."""
+    return data.readings.get("reference.quantity") == "speed"
+
+
 @_styled
 def tracking_figure(data, analysis=None) -> Figure:
     fig, axes, wins = _panels(data, ["all"], height_per=2.4)
     first = next(iter(data.runs.values()))[0].trajectory
     bound = (analysis or {}).get("bound") or {}
+    speed = _speed(data)
+    col, sym = ("omega", "ω") if speed else ("theta", "θ")
     for j, (_, t0, t1) in enumerate(wins):
         ax = axes[0][j]
         lab = (lambda text: text) if j == 0 else (lambda text: None)
@@ -278,15 +285,16 @@ def tracking_figure(data, analysis=None) -> Figure:
                 label=lab("reference r"))
         for ctrl in data.controllers:
             tr = data.first_run(ctrl).trajectory
-            _series(ax, *_window(tr["t"], tr["theta"], t0, t1), color=color(ctrl), label=lab(f"θ, {ctrl}"))
-        if bound.get("t") and bound.get("theta"):
-            _series(ax, *_window(bound["t"], bound["theta"], t0, t1), color="#444444", ls=":", lw=1.4,
-                    label=lab("θ, preview-optimal bound"))
-    axes[0][0].set_ylabel("angle [rad]")
+            _series(ax, *_window(tr["t"], tr[col], t0, t1), color=color(ctrl), label=lab(f"{sym}, {ctrl}"))
+        if bound.get("t") and bound.get(col):
+            _series(ax, *_window(bound["t"], bound[col], t0, t1), color="#444444", ls=":", lw=1.4,
+                    label=lab(f"{sym}, preview-optimal bound"))
+    axes[0][0].set_ylabel("speed [rad/s]" if speed else "angle [rad]")
     _fig_legend(fig, axes[0][0], 3)
-    return Figure("tracking", "Reference and angle θ(t) of every controller",
-                  "The reference r(t) (dashed) and the measured angle θ of each controller"
-                  + (", with the trajectory of the preview-optimal bound (dotted)" if bound.get("theta") else "")
+    what = "speed ω" if speed else "angle θ"
+    return Figure("tracking", f"Reference and {what}(t) of every controller",
+                  f"The reference r(t) (dashed) and the measured {what} of each controller"
+                  + (", with the trajectory of the preview-optimal bound (dotted)" if bound.get(col) else "")
                   + ("; beside the whole run, zooms on the first seconds and mid-run" if len(wins) > 1 else "")
                   + "." + _seed_note(data), figure_svg(fig, "tracking"))
 
@@ -295,6 +303,7 @@ def tracking_figure(data, analysis=None) -> Figure:
 def error_figure(data, analysis=None) -> Figure:
     fig, axes, wins = _panels(data, ["all"], height_per=2.2)
     marks = _paper(data)
+    speed = _speed(data)
     for j, (_, t0, t1) in enumerate(wins):
         ax = axes[0][j]
         for ctrl in data.controllers:
@@ -304,14 +313,56 @@ def error_figure(data, analysis=None) -> Figure:
             band = marks["steady_state_error"]
             ax.axhspan(-band, band, color="#999999", alpha=0.15, lw=0,
                        label=f"paper's |e| < {band:g} rad" if j == 0 else None)
-    axes[0][0].set_ylabel("error e = r − θ [rad]")
+    axes[0][0].set_ylabel("error e = r − ω [rad/s]" if speed else "error e = r − θ [rad]")
     _fig_legend(fig, axes[0][0], 3)
     return Figure("error", "Tracking error e(t)",
-                  "Tracking error e = r − θ of each controller"
+                  ("Speed tracking error e = r − ω" if speed else "Tracking error e = r − θ") + " of each controller"
                   + (f"; the grey band is the paper's claimed steady-state error below {marks['steady_state_error']:g} rad"
                      if marks else "")
                   + ("; beside the whole run, zooms on the first seconds and mid-run" if len(wins) > 1 else "")
                   + "." + _seed_note(data), figure_svg(fig, "error"))
+
+
+@_styled
+def step_figure(data, analysis=None) -> Figure | None:
+    """The step experiment: the controlled quantity after the step, its 2 % band and the step figures."""
+    blocks = {c: (data.first_run(c).metrics.get("step") or None) for c in data.controllers}
+    blocks = {c: b for c, b in blocks.items() if isinstance(b, dict)}
+    if not blocks:
+        return None
+    speed = _speed(data)
+    col, unit = ("omega", "rad/s") if speed else ("theta", "rad")
+    fig, (ax,) = _new(1, 3.0)
+    first = next(iter(data.runs.values()))[0].trajectory
+    _series(ax, first["t"], first["r"], color=REFERENCE_COLOR, ls="--", lw=1.6, label="reference r")
+    for ctrl, b in blocks.items():
+        tr = data.first_run(ctrl).trajectory
+        _series(ax, tr["t"], tr[col], color=color(ctrl), label=ctrl)
+        final = b.get("steady_state_value")
+        if final is not None and math.isfinite(final) and final != 0:
+            ax.axhspan(final - 0.02 * abs(final), final + 0.02 * abs(final), color=color(ctrl), alpha=0.12, lw=0)
+    ax.set_ylabel(f"{'speed ω' if speed else 'angle θ'} [{unit}]")
+    _legend(ax, 3)
+    _time_axes([ax], _T(data))
+    settle = [b.get("settling_time") for b in blocks.values()]
+    settle = [v for v in settle if v is not None and math.isfinite(v)]
+    if data.scenario is not None and settle:  # zoom on the transient: the step and 2.5 × the slowest settling
+        from mpcsmc_cli.simulation import step_instant
+
+        t_step = step_instant(data.scenario, next(iter(blocks))) or 0.0
+        ax.set_xlim(0.0, min(_T(data), t_step + 2.5 * max(max(settle), 10 * _Ts(data))))
+    parts = []
+    for ctrl, b in blocks.items():
+        def g(name, fmt=".3g"):
+            v = b.get(name)
+            return "–" if v is None or not math.isfinite(v) else format(v, fmt)
+
+        parts.append(f"{ctrl}: rise {g('rise_time')} s, settling {g('settling_time')} s, "
+                     f"overshoot {g('overshoot')} %, final {g('steady_state_value', '.4g')} {unit}")
+    return Figure("step", "Step response", "The step experiment: each controller's response, its 2 % band about "
+                  "its final value (shaded) and the reference (dashed); python-control step_info definitions, "
+                  "times from the step instant. " + "; ".join(parts) + "." + _seed_note(data),
+                  figure_svg(fig, "step"))
 
 
 @_styled
@@ -611,10 +662,11 @@ def phase_figure(data, analysis=None) -> Figure:
     step = max(1, len(r) // MAX_POINTS)
     for n, ctrl in enumerate(ctrls):
         ax = axes[n // ncol][n % ncol]
-        ax.plot(r[::step], rd[::step], color=REFERENCE_COLOR, ls="--", lw=1.0,
-                label="reference orbit (r, ṙ)" if n == 0 else None)
-        ax.plot(r[:1], rd[:1], marker=">", color=REFERENCE_COLOR, ms=5, ls="none",
-                label="reference at t = 0" if n == 0 else None)
+        if not _speed(data):  # in speed mode r is ω, not a point of the (θ, ω) plane
+            ax.plot(r[::step], rd[::step], color=REFERENCE_COLOR, ls="--", lw=1.0,
+                    label="reference orbit (r, ṙ)" if n == 0 else None)
+            ax.plot(r[:1], rd[:1], marker=">", color=REFERENCE_COLOR, ms=5, ls="none",
+                    label="reference at t = 0" if n == 0 else None)
         tr = data.first_run(ctrl).trajectory
         th, om = np.asarray(tr["theta"], dtype=float), np.asarray(tr["omega"], dtype=float)
         st = max(1, len(th) // MAX_POINTS)
@@ -647,7 +699,9 @@ LOG_BARS_RATIO = 20.0
 
 @_styled
 def metric_bars_figure(data, analysis=None, paper: dict | None = None) -> Figure:
-    from mpcsmc_cli.metrics import METRIC_LABELS
+    from mpcsmc_cli.metrics import metric_labels
+
+    METRIC_LABELS = metric_labels("rad/s" if _speed(data) else "rad")
     from mpcsmc_cli.report.data import ci_halfwidth, row_metrics
 
     plt = _plt()
@@ -969,7 +1023,10 @@ FIGURES: tuple[tuple[str, Callable[..., Any]], ...] = (
     ("sensitivity", sensitivity_figure),
     ("poles", pole_figure),
     ("feasibility", feasibility_figure),
+    ("step", step_figure),
 )
+OPTIONAL_FIGURES = frozenset({"step"})
+"""Figures left out (no placeholder) when they do not apply: ``step`` outside a step experiment."""
 
 FIGURE_TITLES = {
     "tracking": "Reference and angle θ(t) of every controller",
@@ -986,6 +1043,7 @@ FIGURE_TITLES = {
     "bode": "Bode plots with the PID loop's margins",
     "poles": "Pole and eigenvalue map",
     "feasibility": "Voltage the reference needs against the limit",
+    "step": "Step response",
 }
 
 MISSING_REASON = {
