@@ -364,9 +364,10 @@ def test_report_from_a_single_simulate_folder_into_the_default_folder(tmp_path):
     for fig in missing:
         part = html[html.index(f'id="fig-{fig}"'):]
         assert "Not available" in part[:600], fig
-    from mpcsmc_cli.report.figures import FIGURES
+    from mpcsmc_cli.report.figures import FIGURES, OPTIONAL_FIGURES
 
-    assert html.count('class="figure-svg"') == len(FIGURES) - len(missing)
+    # optional figures (the step response outside a step experiment) are left out, not "not available"
+    assert html.count('class="figure-svg"') == len(FIGURES) - len(OPTIONAL_FIGURES) - len(missing)
     assert "figure" in proc.stderr  # notes naming the figures not drawn
 
 

@@ -708,9 +708,8 @@ def alarms(data: ReportData, checklist_rows: list[dict[str, str]] | None = None)
             out.append(f[0].upper() + f[1:])
     versus = hybrid_vs_baseline(data)
     if versus:
-        from mpcsmc_cli.metrics import METRIC_LABELS
-
-        tracking = {METRIC_LABELS.get(m, m) for m in TRACKING_METRICS}
+        labels = _labels(data)
+        tracking = {labels.get(m, m) for m in TRACKING_METRICS}
         worse = [f"{r['label']} {r['change']}" for r in versus["rows"]
                  if r["verdict"] == "higher" and r["label"] in tracking]
         if worse:
