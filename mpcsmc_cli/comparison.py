@@ -58,6 +58,7 @@ The paper's table (scenario ``paper`` only) is described in :func:`paper_table`.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -67,7 +68,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from mpcsmc_cli.controllers import CONTROLLER_NAMES
+from mpcsmc_cli.controllers import ALL_CONTROLLER_NAMES, CONTROLLER_NAMES
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.metrics import METRIC_NAMES
 from mpcsmc_cli.results import SimResult, atomic_folder, dumps_json, load_result, provenance, write_result_files
@@ -102,6 +103,12 @@ ProgressFn = Callable[[int, int], None]
 # ---------------------------------------------------------------------------
 
 
+#: Most seeds one comparison runs (each seed is one run per controller).
+MAX_SEEDS = 10_000
+#: Largest seed (as the scenario's disturbance.seed: a 64-bit signed integer).
+MAX_SEED = 2**63 - 1
+
+
 def parse_name_list(text: str, option: str = "--controllers") -> list[str]:
     """Split ``"hybrid, pid"`` into names (empty items are an :class:`InputError`)."""
     names = [part.strip() for part in str(text).split(",")]
@@ -133,6 +140,10 @@ def check_seeds(seeds: Iterable[int], source: str = "seeds") -> list[int]:
             raise InputError(source, "seed", s, "must be an integer")
         if s < 0:
             raise InputError(source, "seed", int(s), "must be >= 0")
+        if s > MAX_SEED:
+            raise InputError(source, "seed", int(s), f"must be <= {MAX_SEED} (2^63 - 1)")
+    if len(seeds) > MAX_SEEDS:
+        raise InputError(source, "seeds", len(seeds), f"at most {MAX_SEEDS} seeds per comparison")
     if len(set(seeds)) != len(seeds):
         raise InputError(source, "seeds", [int(s) for s in seeds], "seeds must be distinct")
     return [int(s) for s in seeds]
@@ -147,23 +158,31 @@ def seeds_from_options(n_seeds: int | None = None, seed_list: str | None = None,
     n = default if n_seeds is None else n_seeds
     if n < 1:
         raise InputError("--seeds", "seeds", n, "must be >= 1")
+    if n > MAX_SEEDS:
+        raise InputError("--seeds", "seeds", n, f"at most {MAX_SEEDS} seeds per comparison")
     return list(range(n))
 
 
-def resolve_controllers(controllers: Iterable[str], baseline: str) -> list[str]:
+def resolve_controllers(controllers: Iterable[str], baseline: str,
+                        variants: Mapping[str, Any] | None = None) -> list[str]:
     """Validated controller names in the given order, duplicates dropped.
 
     The baseline is appended when missing, and so is ``open-loop`` (its row is
-    always present). Unknown names raise :class:`InputError`.
+    always present). Unknown names raise :class:`InputError`. ``nmpc`` and
+    ``dsmc`` are accepted but not in the default list; the labels of
+    ``variants`` (a tuned scenario's controller, :func:`tuned_variant`) are
+    accepted too.
     """
     import difflib
 
+    known = (*ALL_CONTROLLER_NAMES, *(variants or {}))
+
     def check(name: str, source: str) -> str:
-        if name not in CONTROLLER_NAMES:
-            close = difflib.get_close_matches(name, CONTROLLER_NAMES, n=1)
+        if name not in known:
+            close = difflib.get_close_matches(name, known, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise InputError(source, "controller", name,
-                             "unknown controller; one of " + ", ".join(CONTROLLER_NAMES) + hint)
+                             "unknown controller; one of " + ", ".join(known) + hint)
         return name
 
     check(baseline, "--baseline")
@@ -276,7 +295,11 @@ def paired_difference_ci95(values: Sequence[float], base_values: Sequence[float]
 def _worker_init() -> None:
     # Ctrl-C reaches the whole process group; the parent alone handles it and
     # stops the pool, so workers do not die mid-pickle with tracebacks.
+    # SIGTERM and SIGHUP end a worker at once (the parent stops its workers with SIGTERM).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_DFL)
 
 
 def _preload(controllers: Sequence[str]) -> None:
@@ -288,10 +311,36 @@ def _preload(controllers: Sequence[str]) -> None:
         make_controller(name)
 
 
-def _run_one(scenario: Scenario, controller: str, seed: int, overrides: list[str]) -> SimResult:
+def _run_one(scenario: Scenario, controller: str, seed: int, overrides: list[str],
+             label: str | None = None, keep_trajectory: bool = True) -> SimResult:
     from mpcsmc_cli.simulation import simulate
 
-    return simulate(scenario, controller, seed=seed, overrides=overrides)
+    result = simulate(scenario, controller, seed=seed, overrides=overrides)
+    if label is not None:
+        result.controller = label  # a tuned variant's row: its label, not the controller's name
+    if not keep_trajectory:
+        # metrics only: a comparison of many long runs must not hold (or pickle) every trajectory
+        result.trajectory = {name: np.zeros(0) for name in result.trajectory}
+    return result
+
+
+def tuned_variant(scenario: Scenario, controller: str, tuned: Scenario) -> tuple[str, tuple[Scenario, str]]:
+    """(label, (scenario, controller)) of a tuned scenario's controller, compared beside the others.
+
+    The label is ``<controller>-tuned``. The tuned scenario must describe the
+    same experiment (plant, model, actuator, reference, disturbance,
+    simulation) as the compared one, so the seeds give the same realisations
+    and the same bound; else :class:`InputError`.
+    """
+    for section in ("plant", "actuator", "reference", "disturbance", "simulation", "model"):
+        a, b = getattr(scenario, section, None), getattr(tuned, section, None)
+        if section == "disturbance" and a is not None and b is not None:
+            a, b = dataclasses.replace(a, seed=0), dataclasses.replace(b, seed=0)
+        if a != b:
+            raise InputError("--tuned", "tuned", tuned.source,
+                             f"[{section}] differs from the compared scenario {scenario.name!r}; "
+                             "a tuned row must run the same experiment")
+    return f"{controller}-tuned", (tuned, controller)
 
 
 def compute_bound(scenario: Scenario) -> tuple[dict | None, str]:
@@ -323,6 +372,9 @@ def run_all(
     overrides: Sequence[str] = (),
     progress: ProgressFn | None = None,
     with_bound: bool = False,
+    address: str | None = None,
+    variants: Mapping[str, tuple[Scenario, str]] | None = None,
+    keep_trajectories: bool = True,
 ) -> tuple[dict[str, list[SimResult]], dict | None, str]:
     """Run every controller for every seed, serially (jobs = 1) or over processes.
 
@@ -330,14 +382,34 @@ def run_all(
     The result does not depend on ``jobs``: each run is a pure function of
     (scenario, controller, seed) and is put back in its place. ``progress(done,
     total)`` is called after each finished task (the bound counts as one task).
+    ``variants`` maps a label to (scenario, controller): that row runs the
+    controller on its own (tuned) scenario.
     """
     jobs = check_jobs(jobs)
     overrides = list(overrides)
+    variants = dict(variants or {})
+
+    def job(c: str, s: int) -> tuple:
+        if c in variants:
+            vs, vc = variants[c]
+            return vs, vc, s, [], c, keep_trajectories
+        return scenario, c, s, overrides, None, keep_trajectories
+
     tasks = [(c, s) for c in controllers for s in seeds]
     total = len(tasks) + (1 if with_bound else 0)
     done = 0
     out: dict[tuple[str, int], SimResult] = {}
     bound, note = None, "preview-optimal bound skipped (--no-bound)"
+    if address is not None:  # an existing Dask cluster (mpcsmc_cli.runner); same results as locally
+        from mpcsmc_cli.runner import run_tasks
+
+        runs = [(_run_one, job(c, s)) for c, s in tasks]
+        done_tasks = run_tasks(([(compute_bound, (scenario,))] if with_bound else []) + runs,
+                               address=address, progress=progress)
+        if with_bound:
+            (bound, note), done_tasks = done_tasks[0], done_tasks[1:]
+        out = dict(zip(tasks, done_tasks))
+        return {c: [out[(c, s)] for s in seeds] for c in controllers}, bound, note
     if progress is not None:
         progress(0, total)
 
@@ -348,21 +420,21 @@ def run_all(
             if progress is not None:
                 progress(done, total)
         for c, s in tasks:
-            out[(c, s)] = _run_one(scenario, c, s, overrides)
+            out[(c, s)] = _run_one(*job(c, s))
             done += 1
             if progress is not None:
                 progress(done, total)
     else:
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-        _preload(controllers)
+        _preload([variants[c][1] if c in variants else c for c in controllers])
         executor = ProcessPoolExecutor(max_workers=min(jobs, total), initializer=_worker_init)
         futures: dict = {}
         try:
             if with_bound:  # possibly the longest task: start it first
                 futures[executor.submit(compute_bound, scenario)] = None
             for c, s in tasks:
-                futures[executor.submit(_run_one, scenario, c, s, overrides)] = (c, s)
+                futures[executor.submit(_run_one, *job(c, s))] = (c, s)
             pending = set(futures)
             while pending:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -376,14 +448,16 @@ def run_all(
                     if progress is not None:
                         progress(done, total)
         except BaseException:
-            # Ctrl-C (or a failed run): cancel what has not started ourselves -
-            # shutdown(cancel_futures=True) alone races with the executor being
-            # garbage-collected, and then the manager thread runs every queued
-            # task before the interpreter can exit - and wait for the few
-            # runs already handed to the workers (they ignore SIGINT).
-            for fut in futures:
-                fut.cancel()
-            executor.shutdown(wait=True, cancel_futures=True)
+            # Ctrl-C (or a failed run): stop the workers, do not wait for them. A graceful
+            # shutdown hung: a worker blocked writing its result to a pipe that the pool's
+            # thread no longer read (the interrupt can land while that thread waits on a
+            # lock the main thread held), and queued runs were worked off before exit.
+            # The futures are not cancelled first: the pool marks them broken itself, and
+            # cancelling them races with that (InvalidStateError in the pool's thread).
+            from mpcsmc_cli.signals import stop_child_processes
+
+            stop_child_processes()
+            executor.shutdown(wait=False)
             raise
         executor.shutdown(wait=True)
 
@@ -438,6 +512,8 @@ def summarize(
             "controller": c,
             "n_ok": sum(r.status == "ok" for r in runs),
             "diverged_seeds": [r.seed for r in runs if r.status != "ok"],
+            # "ok" when every seed completed; else the first run's status that did not
+            "status": next((r.status for r in runs if r.status != "ok"), "ok"),
             "metrics": metrics,
         })
 
@@ -835,6 +911,9 @@ def run_comparison(
     progress: ProgressFn | None = None,
     with_bound: bool = True,
     bound: Mapping[str, Any] | None = None,
+    address: str | None = None,
+    variants: Mapping[str, tuple[Scenario, str]] | None = None,
+    keep_trajectories: bool = True,
 ) -> ComparisonPayload:
     """Run and summarise a comparison of controllers over seeds.
 
@@ -860,6 +939,16 @@ def run_comparison(
         bound ratios; ``bound_ratio`` is null when the package is missing.
     bound : dict, optional
         A bound already computed (``analyze(...)["bound"]``); used as is.
+    address : str, optional
+        A Dask scheduler address: the runs go to that cluster
+        (:mod:`mpcsmc_cli.runner`) instead of local processes; same payload.
+    variants : mapping, optional
+        label → (scenario, controller) from :func:`tuned_variant`: rows of a
+        controller on its tuned scenario, beside the others (add the label to
+        ``controllers``).
+    keep_trajectories : bool
+        Keep every run's trajectory in ``.results`` (needed to save the runs);
+        False keeps the metrics only (``compare`` without ``--out``).
 
     Returns
     -------
@@ -871,15 +960,17 @@ def run_comparison(
     InputError
         Unknown controller or baseline, bad seeds or jobs.
     """
-    controllers = resolve_controllers(controllers, baseline)
+    controllers = resolve_controllers(controllers, baseline, variants)
     if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
-        if seeds < 1:
-            raise InputError("--seeds", "seeds", int(seeds), "must be >= 1")
-        seeds = list(range(int(seeds)))
+        seeds = seeds_from_options(int(seeds))
     seeds = check_seeds(seeds)
     jobs = check_jobs(jobs)
+    if keep_trajectories:
+        check_kept_memory(scenario, len(controllers) * len(seeds))
     results, computed, note = run_all(scenario, controllers, seeds, jobs=jobs, overrides=overrides,
-                                      progress=progress, with_bound=with_bound and bound is None)
+                                      progress=progress, with_bound=with_bound and bound is None,
+                                      address=address, variants=variants,
+                                      keep_trajectories=keep_trajectories)
     if bound is not None:
         computed, note = dict(bound), ""
     payload = ComparisonPayload(summarize(scenario, results, baseline, seeds, bound=computed,
@@ -887,6 +978,22 @@ def run_comparison(
     payload.results = results
     payload.bound_full = computed
     return payload
+
+
+#: Memory per sample of a run whose trajectory is kept for saving [bytes]: its 16 columns and overhead.
+KEPT_BYTES_PER_SAMPLE = 160
+
+
+def check_kept_memory(scenario: Scenario, n_runs: int) -> None:
+    """Refuse, before any run, a comparison whose kept trajectories would exceed the memory budget."""
+    from mpcsmc_cli.scenario import MEMORY_BUDGET_BYTES
+
+    need = n_runs * scenario.n_steps * KEPT_BYTES_PER_SAMPLE
+    if need > MEMORY_BUDGET_BYTES:
+        raise InputError("--seeds", "seeds", None,
+                         f"{n_runs} runs of {scenario.n_steps} samples kept for --out need about "
+                         f"{need / 2**30:.3g} GiB; at most {MEMORY_BUDGET_BYTES / 2**30:g} GiB (fewer seeds or "
+                         "controllers, a shorter simulation.T, or no --out)")
 
 
 def run_folder_name(seed: int) -> str:
@@ -900,9 +1007,10 @@ def save_comparison(
     dest: Path,
     analysis: Mapping[str, Any] | None = None,
     argv: list[str] | None = None,
+    force: bool = False,
     analysis_note: str = "",
 ) -> Path:
-    """Write a comparison folder atomically (layout in the module docstring).
+    """Write a comparison folder atomically (layout in the module docstring; an output of kind ``compare``).
 
     Parameters
     ----------
@@ -914,6 +1022,8 @@ def save_comparison(
         The folder; replaced as a whole, never left half-written (also on Ctrl-C).
     analysis : dict, optional
         An ``analyze`` dict, saved as ``analysis.json``.
+    force : bool
+        Replace a non-empty folder that is not an earlier ``compare`` output (``--force``).
     analysis_note : str, optional
         Why the analysis is missing (saved as ``analysis-error.txt`` when
         ``analysis`` is None), so a report of the folder says why.
@@ -932,7 +1042,7 @@ def save_comparison(
     dest = Path(dest)
     if dest.exists() and not dest.is_dir():
         raise InputError("--out", None, str(dest), "exists and is not a folder")
-    with atomic_folder(dest) as tmp:
+    with atomic_folder(dest, "compare", force) as tmp:
         (tmp / "comparison.json").write_text(dumps_json(dict(payload)), encoding="utf-8")
         (tmp / "scenario.toml").write_text(first.scenario_toml, encoding="utf-8")
         if analysis is not None:
@@ -999,5 +1109,5 @@ __all__ = [
     "LOWER_IS_BETTER", "PAPER_REDUCTIONS", "PAPER_VALUES", "REDUCTION_TOLERANCE_PP", "TRACKING_METRICS",
     "VALUE_TOLERANCE", "authority_summary", "check_seeds", "compute_bound", "load_comparison", "mean_ci95",
     "paired_relative_ci95", "paper_table", "parse_name_list", "parse_seed_list", "relative_change",
-    "resolve_controllers", "run_all", "run_comparison", "save_comparison", "seeds_from_options", "summarize",
+    "resolve_controllers", "run_all", "tuned_variant", "run_comparison", "save_comparison", "seeds_from_options", "summarize",
 ]

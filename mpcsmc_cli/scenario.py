@@ -2,7 +2,10 @@
 
 A scenario is a TOML file with the sections ``plant``, ``actuator``,
 ``reference``, ``disturbance``, ``simulation``, ``mpc``, ``smc``, ``hybrid``,
-``pid``, ``open_loop`` and ``specs`` (see ``scenarios/paper.toml`` for every key, its meaning and the
+``pid``, ``open_loop``, ``specs``, ``model`` (what the controllers believe: any subset of the
+plant keys) and ``uncertainty`` (what ``mpcsmc robust`` samples) (see ``scenarios/paper.toml`` for every key, its meaning and the
+``pid``, ``open_loop`` and ``specs``, and beyond the paper ``observer``, ``nmpc``
+and ``dsmc`` (see ``scenarios/paper.toml`` for every key, its meaning and the
 reading of the paper it encodes). Sections and keys left out take the paper's
 values. Every key is validated (type, range, cross-field rules); any problem is
 an :class:`~mpcsmc_cli.errors.InputError` naming the file, key and value.
@@ -34,7 +37,10 @@ from mpcsmc_cli.resources import bundled_scenario_names, bundled_scenario_path
 class Spec:
     """How one TOML key is checked.
 
-    kind: ``float``, ``int``, ``str``, ``bool`` or ``floats`` (a list of floats).
+    kind: ``float``, ``int``, ``str``, ``bool``, ``floats`` (a list of floats) or
+    ``range`` (an inline table ``{ rel = 0.2 }`` describing the uncertainty of a
+    parameter, validated into an :class:`Uncertain`). ``optional``: the key may
+    be left unset (``None``, as in ``[model]``, whose unset keys take the plant's value).
     """
 
     kind: str
@@ -44,6 +50,7 @@ class Spec:
     choices: tuple[str, ...] | None = None
     length: int | None = None
     doc: str = ""
+    optional: bool = False
 
 
 def _f(default, doc="", **kw):
@@ -100,6 +107,8 @@ class ReferenceParams:
     step_value: float = _f(1.0, "step: value from step_time on (0 before) [rad, or rad/s in speed mode]")
     step_time: float = _f(0.0, "step: time of the step [s]", ge=0)
     file: str = _s("", None, "csv: file with columns t, r (relative to the scenario file)")
+    fade_in: float = _f(0.0, "fade the reference in over this time [s] with a C^3 smoothstep, so r(0) = r'(0) = 0 "
+                        "(0: no fade)", ge=0)
     quantity: str = _s("position", ("position", "speed"),
                        "tracked quantity: position (e = r - theta [rad]) or speed (e = r - omega [rad/s])")
     ramp_slope: float = _f(1.0, "ramp: slope of r after ramp_time [rad/s, or rad/s^2 in speed mode]")
@@ -165,6 +174,7 @@ class MPCParams:
     linearization: str = _s("online", ("online", "constant"), "prediction model (paper-notes item 4)")
     solver: str = _s("fast", ("fast", "cvxpy"), "fast condensed QP or the plain CVXPY+Clarabel solve")
     fail_every: int = _i(0, "fault injection: every n-th solve is declared failed (0: never) [solves]", ge=0)
+    observer: str = _s("off", ("off", "on"), "feed the [observer] disturbance estimate d_hat forward (held over Np)")
 
 
 @dataclass(frozen=True)
@@ -199,6 +209,134 @@ class PIDParams:
     derivative_filter: float = _f(0.0, "derivative filter time constant [s] (0: none)", ge=0)
 
 
+def _model_field(f: dataclasses.Field):
+    spec = dataclasses.replace(f.metadata["spec"], optional=True,
+                               doc=f.metadata["spec"].doc + "; unset: the plant's value")
+    return field(default=None, metadata={**f.metadata, "spec": spec})
+
+
+ModelParams = dataclasses.make_dataclass(
+    "ModelParams",
+    [(f.name, "float | None", _model_field(f)) for f in dataclasses.fields(PlantParams)],
+    frozen=True,
+)
+ModelParams.__module__ = __name__  # importable by name, so scenarios pickle to worker processes
+ModelParams.__doc__ = """The motor the controllers believe in: any subset of the ``[plant]`` keys.
+
+Unset keys (``None``) take the plant's value, so an empty ``[model]`` is the
+plant itself (:attr:`Scenario.model_plant` resolves it). The MPC's prediction
+and linearisation, the SMC's model of ṡ and the linear analysis of the designed
+loop read the model; the simulation integrates ``[plant]``.
+"""
+
+
+@dataclass(frozen=True)
+class Uncertain:
+    """The uncertainty of one parameter, as validated from ``{ rel = .. }`` and friends.
+
+    ``dist = "uniform"``: uniform on ``[low, high]``, given directly or as
+    nominal·(1 ± rel). ``dist = "normal"``: nominal·(1 + rel_std·z), z a
+    standard normal truncated to |z| <= trunc. ``low``/``high`` are resolved
+    against the nominal value by :meth:`bounds`.
+    """
+
+    dist: str = "uniform"
+    rel: float | None = None
+    low: float | None = None
+    high: float | None = None
+    rel_std: float | None = None
+    trunc: float = 3.0
+
+    def bounds(self, nominal: float) -> tuple[float, float]:
+        """The interval [low, high] every sample lies in (the truncation bound for ``normal``)."""
+        if self.dist == "normal":
+            half = abs(nominal) * self.rel_std * self.trunc
+            return nominal - half, nominal + half
+        if self.rel is not None:
+            half = abs(nominal) * self.rel
+            return nominal - half, nominal + half
+        return self.low, self.high
+
+    def to_toml(self) -> dict[str, Any]:
+        """The inline table as written (only the keys that define it)."""
+        if self.dist == "normal":
+            return {"rel_std": self.rel_std, "dist": "normal", "trunc": self.trunc}
+        if self.rel is not None:
+            return {"rel": self.rel}
+        return {"low": self.low, "high": self.high}
+
+
+_RANGE_KEYS = ("rel", "low", "high", "rel_std", "dist", "trunc")
+
+
+def _u(doc):
+    return field(default=None, metadata={"spec": Spec("range", doc=doc, optional=True)})
+
+
+_RANGE_DOC = ("{ rel = 0.2 } uniform within nominal (1 ± rel); { low = .., high = .. } uniform; "
+              "{ rel_std = 0.1, dist = \"normal\", trunc = 3 } normal truncated at trunc std; ")
+
+
+@dataclass(frozen=True)
+class UncertaintyParams:
+    """Which plant parameters ``mpcsmc robust`` samples, and how (unset: held at nominal).
+
+    The nominal value is the ``[plant]`` key (``disturbance_amplitude``: the
+    ``[disturbance]`` amplitude). The controllers keep the nominal ``[model]``.
+    """
+
+    J: Uncertain | None = _u(_RANGE_DOC + "of plant.J [kg m^2]")
+    b: Uncertain | None = _u(_RANGE_DOC + "of plant.b [N m s]")
+    K: Uncertain | None = _u(_RANGE_DOC + "of plant.K [N m/A]")
+    R: Uncertain | None = _u(_RANGE_DOC + "of plant.R [ohm]")
+    L: Uncertain | None = _u(_RANGE_DOC + "of plant.L [H]")
+    friction_coulomb: Uncertain | None = _u(_RANGE_DOC + "of plant.friction_coulomb [N m]")
+    friction_slope: Uncertain | None = _u(_RANGE_DOC + "of plant.friction_slope [s/rad]")
+    disturbance_amplitude: Uncertain | None = _u(_RANGE_DOC + "of disturbance.amplitude [N m]")
+
+    def entries(self) -> dict[str, Uncertain]:
+        """The uncertain parameters, in section order."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
+@dataclass(frozen=True)
+class ObserverParams:
+    """Disturbance observer on the model residual (``controllers/observer.py``)."""
+
+    kind: str = _s("harmonic", ("none", "constant", "harmonic"),
+                   "d_hat model: none, a constant, or a constant plus a sinusoid of known frequency")
+    frequency: float = _f(0.0, "harmonic: angular frequency [rad/s] (0: disturbance.frequency)", ge=0)
+    process_std: float = _f(0.01, "random-walk std of each estimated coefficient per sample [N m]", gt=0)
+    measurement_std: float = _f(0.3, "std of the residual torque (noise, model error) [N m]", gt=0)
+    initial_std: float = _f(1.0, "prior std of each coefficient at t = 0 [N m]", gt=0)
+
+
+@dataclass(frozen=True)
+class NMPCParams:
+    """Long-horizon real-time-iteration MPC (``controllers/nmpc.py``)."""
+
+    horizon: float = _f(7.0, "prediction horizon [s]", gt=0)
+    blocks: tuple[float, ...] = _v(
+        (1.0, 1.0, 2.0, 2.0, 4.0, 4.0, 8.0, 8.0, 16.0, 16.0, 32.0, 32.0, 64.0, 64.0, 128.0, 128.0),
+        "lengths of the move blocks [samples]; the last block is held to the end of the horizon", ge=1)
+    Q: float = _f(1.0, "weight of (theta - r)^2 at every predicted sample [1/rad^2]", gt=0)
+    R: float = _f(1e-6, "weight of u^2 at every predicted sample [1/V^2]", gt=0)
+    observer: str = _s("on", ("off", "on"), "feed the [observer] forecast of d forward over the horizon")
+    iterations: int = _i(1, "re-linearisations (QP solves) per sample; 1 = real-time iteration", ge=1, le=50)
+    solver: str = _s("fast", ("fast", "cvxpy"), "fast condensed QP or the CVXPY+Clarabel formulation")
+
+
+@dataclass(frozen=True)
+class DSMCParams:
+    """Discrete-time SMC with Gao's reaching law (``controllers/dsmc.py``)."""
+
+    surface_pole_Ts: float = _f(0.3, "double pole p of the sliding surface as p Ts (dimensionless)", gt=0, le=1)
+    reaching_rate_Ts: float = _f(0.5, "q Ts of the reaching law s+ = (1 - q Ts) s - eps Ts sgn(s) (dimensionless)",
+                                 ge=0, le=0.99)
+    switching_gain: float = _f(0.5, "eps of the reaching law [units of s per s]", ge=0)
+    reaching: str = _s("saturated", ("gao", "saturated"),
+                       "sgn(s) (Gao) or sat(s/phi), phi = eps Ts/(1 - q Ts): deadbeat inside the layer")
+    observer: str = _s("on", ("off", "on"), "use the [observer] estimate d_hat in the model")
+
+
 SECTIONS: dict[str, type] = {
     "plant": PlantParams,
     "actuator": ActuatorParams,
@@ -211,8 +349,15 @@ SECTIONS: dict[str, type] = {
     "pid": PIDParams,
     "open_loop": OpenLoopParams,
     "specs": SpecsParams,
+    "model": ModelParams,
+    "uncertainty": UncertaintyParams,
+    "observer": ObserverParams,
+    "nmpc": NMPCParams,
+    "dsmc": DSMCParams,
 }
 TOP_LEVEL = ("name", "description")
+#: Sections whose keys are all optional; dumped only when some key is set.
+OPTIONAL_SECTIONS = ("model", "uncertainty")
 
 
 @dataclass(frozen=True)
@@ -232,6 +377,11 @@ class Scenario:
     pid: PIDParams = PIDParams()
     open_loop: OpenLoopParams = OpenLoopParams()
     specs: SpecsParams = SpecsParams()
+    model: ModelParams = ModelParams()
+    uncertainty: UncertaintyParams = UncertaintyParams()
+    observer: ObserverParams = ObserverParams()
+    nmpc: NMPCParams = NMPCParams()
+    dsmc: DSMCParams = DSMCParams()
     source: str = field(default="<defaults>", compare=False)
     base_dir: str = field(default=".", compare=False)
 
@@ -241,9 +391,13 @@ class Scenario:
 
         ``plant`` is the truth the simulation integrates; controllers (the MPC's
         prediction, the SMC's model of ṡ) and the analysis of the designed loop
-        read this instead. Until a ``[model]`` section exists it is the plant.
+        read this instead: the ``[model]`` keys that are set, the plant's value
+        for the others (so with an empty ``[model]`` it is the plant itself).
         """
-        return self.plant
+        if self.model == ModelParams():
+            return self.plant
+        return dataclasses.replace(self.plant, **{k: v for k, v in dataclasses.asdict(self.model).items()
+                                                  if v is not None})
 
     @property
     def n_steps(self) -> int:
@@ -279,6 +433,14 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+#: Largest integer any key takes (a seed, a horizon, a count): a 64-bit signed integer.
+MAX_INT = 2**63 - 1
+#: Most elements of a list-valued key (amplitudes, frequencies).
+MAX_LIST = 1000
+#: Largest scenario file read (bytes); ``/dev/zero`` or a wrong file must not be read for ever.
+MAX_SCENARIO_BYTES = 1 << 20
+
+
 def _check_value(src: str, key: str, value: Any, spec: Spec) -> Any:
     def bad(reason: str):
         raise InputError(src, key, value, reason)
@@ -293,16 +455,24 @@ def _check_value(src: str, key: str, value: Any, spec: Spec) -> Any:
         if spec.le is not None and not x <= spec.le:
             bad(f"must be <= {spec.le:g}")
 
+    def as_float(x) -> float:
+        try:
+            return float(x)
+        except OverflowError:  # an integer of hundreds of digits
+            bad("is too large: beyond the range of a float (about 1.8e308)")
+
     if spec.kind == "float":
         if not _is_number(value):
             bad("must be a number")
-        check_range(float(value))
+        check_range(as_float(value))
         return float(value)
     if spec.kind == "int":
         if isinstance(value, float) and value.is_integer() and abs(value) <= 2**53:
             value = int(value)  # 20.0 -> 20; 1e300 stays a float (and is refused, shown as written)
         if not isinstance(value, int) or isinstance(value, bool):
             bad("must be an integer")
+        if abs(value) > MAX_INT:
+            bad(f"is too large: integers are at most {MAX_INT} (2^63 - 1)")
         check_range(value)
         return int(value)
     if spec.kind == "str":
@@ -318,10 +488,60 @@ def _check_value(src: str, key: str, value: Any, spec: Spec) -> Any:
             bad("must be a list of numbers")
         if spec.length is not None and len(value) != spec.length:
             bad(f"must have {spec.length} elements")
+        if len(value) > MAX_LIST:
+            bad(f"has {len(value)} elements; at most {MAX_LIST}")
         for v in value:
-            check_range(float(v))
+            check_range(as_float(v))
         return tuple(float(v) for v in value)
+    if spec.kind == "range":
+        return _check_range_table(src, key, value)
     raise AssertionError(spec.kind)
+
+
+def _check_range_table(src: str, key: str, value: Any) -> Uncertain:
+    """Validate an inline table ``{ rel = .. }``, ``{ low = .., high = .. }`` or
+    ``{ rel_std = .., dist = "normal", trunc = .. }`` into an :class:`Uncertain`."""
+    if not isinstance(value, Mapping):
+        raise InputError(src, key, value, "must be an inline table such as { rel = 0.2 }")
+    for k, v in value.items():
+        if k not in _RANGE_KEYS:
+            raise InputError(src, f"{key}.{k}", v, "unknown key" + _suggest(k, _RANGE_KEYS))
+    nums: dict[str, float] = {}
+    for k in ("rel", "low", "high", "rel_std", "trunc"):
+        if k in value:
+            v = value[k]
+            if not _is_number(v) or not math.isfinite(float(v)):
+                raise InputError(src, f"{key}.{k}", v, "must be a finite number")
+            nums[k] = float(v)
+    dist = value.get("dist", "normal" if "rel_std" in value else "uniform")
+    if dist not in ("uniform", "normal"):
+        raise InputError(src, f"{key}.dist", dist, "must be 'uniform' or 'normal'" + _suggest(str(dist), ("uniform", "normal")))
+    if dist == "normal":
+        extra = [k for k in ("rel", "low", "high") if k in nums]
+        if "rel_std" not in nums:
+            raise InputError(src, key, dict(value), "dist = 'normal' needs rel_std (relative standard deviation)")
+        if extra:
+            raise InputError(src, f"{key}.{extra[0]}", nums[extra[0]], "not allowed with dist = 'normal' (use rel_std, trunc)")
+        if not nums["rel_std"] > 0:
+            raise InputError(src, f"{key}.rel_std", nums["rel_std"], "must be > 0")
+        trunc = nums.get("trunc", 3.0)
+        if not trunc > 0:
+            raise InputError(src, f"{key}.trunc", trunc, "must be > 0 (standard deviations)")
+        return Uncertain("normal", rel_std=nums["rel_std"], trunc=trunc)
+    for k in ("rel_std", "trunc"):
+        if k in nums:
+            raise InputError(src, f"{key}.{k}", nums[k], "only with dist = 'normal'")
+    if "rel" in nums:
+        if "low" in nums or "high" in nums:
+            raise InputError(src, key, dict(value), "give either rel or low and high, not both")
+        if not nums["rel"] > 0:
+            raise InputError(src, f"{key}.rel", nums["rel"], "must be > 0")
+        return Uncertain("uniform", rel=nums["rel"])
+    if "low" not in nums or "high" not in nums:
+        raise InputError(src, key, dict(value), "needs rel, or both low and high, or rel_std with dist = 'normal'")
+    if not nums["low"] < nums["high"]:
+        raise InputError(src, f"{key}.high", nums["high"], f"must be > low = {nums['low']:g}")
+    return Uncertain("uniform", low=nums["low"], high=nums["high"])
 
 
 def _build_section(src: str, name: str, raw: Mapping[str, Any]) -> Any:
@@ -336,8 +556,58 @@ def _build_section(src: str, name: str, raw: Mapping[str, Any]) -> Any:
     return cls(**kwargs)
 
 
-#: Most samples N = T/Ts one run may have (10^7: 28 h at the paper's Ts; ~1 GB of trajectory).
-MAX_SAMPLES = 10_000_000
+#: Largest (fastest motor rate) x Ts accepted; beyond it the Euler and MPC arithmetic overflows.
+MAX_RATE_PER_SAMPLE = 1e6
+#: Most RK4 sub-steps (substeps x N) in one run: about an hour of pure-Python integration.
+MAX_RK4_STEPS = 200_000_000
+
+
+def plant_rate_bound(p: PlantParams) -> float:
+    """An upper bound [1/s] on the magnitude of the motor's eigenvalues (largest row sum of |A|).
+
+    A is the Jacobian of (θ̇, ω̇, i̇) with the friction's steepest slope
+    friction_coulomb * friction_slope (Gershgorin).
+    """
+    try:
+        mech = (p.b + p.friction_coulomb * p.friction_slope + p.K) / p.J
+        elec = (p.K + p.R) / p.L
+    except (OverflowError, ZeroDivisionError):
+        return math.inf
+    return max(1.0, mech, elec)
+
+
+def scenario_warnings(sc: "Scenario") -> list[str]:
+    """Problems that do not stop a run but make its result doubtful (printed as warnings).
+
+    Forward Euler (the paper's integrator) is stable on a mode of time constant
+    tau only if Ts < 2 tau: the electrical tau_e = L/R and the mechanical
+    tau_m = J/(b + friction_coulomb friction_slope) (friction linearised at rest).
+    """
+    out = []
+    p, Ts = sc.plant, sc.simulation.Ts
+    if sc.simulation.integrator == "euler":
+        tau_e = p.L / p.R
+        damping = p.b + p.friction_coulomb * p.friction_slope
+        if Ts >= 2 * tau_e:
+            out.append(f"simulation.Ts = {Ts:g} s >= 2 L/R = {2 * tau_e:.3g} s: forward Euler is unstable on the "
+                       "electrical time constant; the run will likely diverge (use a smaller Ts or "
+                       "simulation.integrator = 'rk4')")
+        if damping > 0 and Ts >= 2 * p.J / damping:
+            out.append(f"simulation.Ts = {Ts:g} s >= 2 J/(b + friction_coulomb friction_slope) = "
+                       f"{2 * p.J / damping:.3g} s: forward Euler is unstable on the mechanical time constant; "
+                       "the run will likely diverge (use a smaller Ts or simulation.integrator = 'rk4')")
+    return out
+
+
+#: Memory one run may use [bytes]: the documented budget the sample count is checked against.
+MEMORY_BUDGET_BYTES = 2 << 30
+#: Memory per sample of one run [bytes], measured (about 340 for pid, 380 for hybrid: the
+#: state, the controller's columns, the reference and its derivatives, the loop's lists, the
+#: trajectory and the metrics' temporaries), with a margin.
+BYTES_PER_SAMPLE = 450
+#: Most samples N = T/Ts one run may have: the memory budget over the memory per sample
+#: (about 4.8e6: 13 h at the paper's Ts = 0.01 s).
+MAX_SAMPLES = MEMORY_BUDGET_BYTES // BYTES_PER_SAMPLE
 
 
 def _cross_checks(src: str, sc: Scenario) -> None:
@@ -347,9 +617,11 @@ def _cross_checks(src: str, sc: Scenario) -> None:
     n = sim.T / sim.Ts
     if abs(n - round(n)) > 1e-9 * max(1.0, n):
         raise InputError(src, "simulation.T", sim.T, f"T/Ts = {n:.6g} must be an integer (Ts = {sim.Ts:g})")
-    if n > MAX_SAMPLES:  # beyond it the arrays alone need gigabytes (or numpy refuses the size)
+    if n > MAX_SAMPLES:  # checked before anything is allocated
         raise InputError(src, "simulation.T", sim.T,
-                         f"T/Ts = {n:.6g} samples (Ts = {sim.Ts:g}); at most {MAX_SAMPLES:.0e} per run")
+                         f"T/Ts = {n:.6g} samples (Ts = {sim.Ts:g}) need about {n * BYTES_PER_SAMPLE / 2**30:.3g} GiB; "
+                         f"at most {MAX_SAMPLES} samples per run ({MEMORY_BUDGET_BYTES / 2**30:g} GiB at "
+                         f"{BYTES_PER_SAMPLE} bytes per sample)")
     if any(abs(v) > sim.divergence_bound for v in sim.x0):
         raise InputError(src, "simulation.x0", list(sim.x0),
                          f"must lie within simulation.divergence_bound = {sim.divergence_bound:g}")
@@ -368,14 +640,48 @@ def _cross_checks(src: str, sc: Scenario) -> None:
                          "speed mode uses 'error-derivatives' (s = lambda1 e + lambda2 e')")
     if mpc.Nc > mpc.Np:
         raise InputError(src, "mpc.Nc", mpc.Nc, f"must be <= mpc.Np = {mpc.Np}")
+    qp_bytes = 8 * (2 * 3 * mpc.Np * mpc.Nc + 2 * mpc.Nc * mpc.Nc)  # G and its indices, H and its copy
+    if qp_bytes > MEMORY_BUDGET_BYTES:
+        raise InputError(src, "mpc.Nc", mpc.Nc,
+                         f"with mpc.Np = {mpc.Np} the condensed QP needs about {qp_bytes / 2**30:.3g} GiB; "
+                         f"at most {MEMORY_BUDGET_BYTES / 2**30:g} GiB (reduce mpc.Np or mpc.Nc)")
     if smc.k0 > smc.k_max:
         raise InputError(src, "smc.k0", smc.k0, f"must be <= smc.k_max = {smc.k_max:g}")
+    _uncertainty_checks(src, sc)
+    nm = sc.nmpc
+    if not nm.blocks:
+        raise InputError(src, "nmpc.blocks", list(nm.blocks), "needs at least one block length")
+    if any(not float(v).is_integer() for v in nm.blocks):
+        raise InputError(src, "nmpc.blocks", list(nm.blocks), "block lengths must be whole numbers of samples")
+    if round(nm.horizon / sim.Ts) < 1 or nm.horizon / sim.Ts > 100_000:
+        raise InputError(src, "nmpc.horizon", nm.horizon,
+                         f"must span 1 to 100000 samples of simulation.Ts = {sim.Ts:g}")
     ref = sc.reference
     if ref.kind == "sines" and len(ref.amplitudes) != len(ref.frequencies):
         raise InputError(
             src, "reference.frequencies", list(ref.frequencies),
             f"needs as many entries as reference.amplitudes ({len(ref.amplitudes)})",
         )
+    if ref.kind == "sines":
+        for a, w in zip(ref.amplitudes, ref.frequencies):
+            try:
+                ok = math.isfinite(abs(a) * w**3)
+            except OverflowError:
+                ok = False
+            if not ok:  # the SMC uses the reference up to its third derivative, a w^3
+                raise InputError(src, "reference.frequencies", list(ref.frequencies),
+                                 f"amplitude {a:g} at {w:g} rad/s: the reference's third derivative a w^3 "
+                                 "overflows a float")
+    rate = plant_rate_bound(sc.plant)
+    if not math.isfinite(rate) or rate * sim.Ts > MAX_RATE_PER_SAMPLE:
+        raise InputError(src, "plant", None,
+                         f"the motor's fastest rate (about {rate:.3g} 1/s from J, b, K, R, L and the friction) "
+                         f"times Ts = {sim.Ts:g} is {rate * sim.Ts:.3g} per sample; at most "
+                         f"{MAX_RATE_PER_SAMPLE:.0e}: the models' arithmetic would overflow")
+    if sim.integrator == "rk4" and sim.substeps * (sim.T / sim.Ts) > MAX_RK4_STEPS:
+        raise InputError(src, "simulation.substeps", sim.substeps,
+                         f"{sim.substeps} RK4 sub-steps x {sim.T / sim.Ts:.6g} samples exceeds the work budget of "
+                         f"{MAX_RK4_STEPS:.0e} sub-steps per run")
     if "\x00" in ref.file:  # no OS path can hold it; resolving it raised ValueError (a traceback)
         raise InputError(src, "reference.file", ref.file, "must not contain a NUL character")
     if ref.kind == "csv":
@@ -384,6 +690,32 @@ def _cross_checks(src: str, sc: Scenario) -> None:
         from mpcsmc_cli.reference import load_reference_csv  # validates gaps, monotonic time
 
         load_reference_csv(Path(sc.base_dir) / ref.file, source=src)
+
+
+def uncertainty_nominal(sc: Scenario, name: str) -> float:
+    """The nominal value of an ``[uncertainty]`` parameter: the plant's (or the disturbance amplitude)."""
+    if name == "disturbance_amplitude":
+        return sc.disturbance.amplitude
+    return getattr(sc.plant, name)
+
+
+def _uncertainty_checks(src: str, sc: Scenario) -> None:
+    """Every sample an ``[uncertainty]`` entry can give must be a value ``[plant]`` accepts."""
+    plant_specs = {f.name: f.metadata["spec"] for f in dataclasses.fields(PlantParams)}
+    for name, unc in sc.uncertainty.entries().items():
+        lo, hi = unc.bounds(uncertainty_nominal(sc, name))
+        if hi <= lo:
+            raise InputError(src, f"uncertainty.{name}", unc.to_toml(),
+                             f"gives an empty range around the nominal value {uncertainty_nominal(sc, name):g}")
+        spec = plant_specs.get(name)
+        if spec is None:
+            continue
+        if spec.gt is not None and not lo > spec.gt:
+            raise InputError(src, f"uncertainty.{name}", unc.to_toml(),
+                             f"reaches {lo:g}; plant.{name} must stay > {spec.gt:g}")
+        if spec.ge is not None and not lo >= spec.ge:
+            raise InputError(src, f"uncertainty.{name}", unc.to_toml(),
+                             f"reaches {lo:g}; plant.{name} must stay >= {spec.ge:g}")
 
 
 def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: str = ".") -> Scenario:
@@ -436,6 +768,9 @@ def parse_override(text: str) -> tuple[str, str, Any]:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw
+    except RecursionError:  # [[[[...]]]]: tomllib recurses once per level
+        raise InputError("--set", dotted, raw[:40] + ("..." if len(raw) > 40 else ""),
+                         "nested too deeply; a value is a number, a string or a flat list") from None
     return section, key, value
 
 
@@ -457,25 +792,53 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> dict[str,
 def read_scenario_file(path: Path) -> dict[str, Any]:
     """Parse a TOML scenario file, reporting syntax errors in one line."""
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_text_limited(path, MAX_SCENARIO_BYTES)
     except FileNotFoundError:
         raise InputError(str(path), None, None, "scenario file not found") from None
     except IsADirectoryError:
         raise InputError(str(path), None, None, "is a folder, not a scenario file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(str(path), None, None, f"cannot read: {exc}") from None
+    except ValueError as exc:  # too large
+        raise InputError(str(path), None, None, str(exc)) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(str(path), None, None, f"TOML syntax error: {exc}") from None
+    except RecursionError:
+        raise InputError(str(path), None, None, "TOML nested too deeply") from None
+
+
+def read_text_limited(path: Path, limit: int) -> str:
+    """The UTF-8 text of a file (a leading byte-order mark dropped), refusing one of more than ``limit`` bytes.
+
+    Reads at most ``limit + 1`` bytes, so a device such as ``/dev/zero`` or a
+    huge file is refused at once instead of filling the memory.
+
+    Raises
+    ------
+    ValueError
+        The file is larger than ``limit`` (the message says so).
+    OSError, UnicodeDecodeError
+        As ``open`` and ``decode`` raise them.
+    """
+    with open(path, "rb") as fh:
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise ValueError(f"larger than {limit} bytes; not a file mpcsmc reads")
+    return data.decode("utf-8-sig")
 
 
 def resolve_scenario_path(name_or_path: str) -> Path:
     """A bundled scenario name (``paper``) or a path to a TOML file."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists() or "/" in name_or_path or "\\" in name_or_path:
+    if p.suffix == ".toml" or p.is_file() or "/" in name_or_path or "\\" in name_or_path:
         return p
+    # a bare name: an existing *file* of that name wins; a folder of that name (say ./paper/,
+    # a run saved with --out paper) does not hide the bundled scenario
     bundled = bundled_scenario_path(name_or_path)
+    if bundled is None and p.exists():
+        return p  # a folder: read_scenario_file says it is not a scenario file
     if bundled is None:
         raise InputError(
             name_or_path, None, None,
@@ -531,18 +894,32 @@ def _toml_value(v: Any) -> str:
                              for ch in v) + '"'
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, Mapping):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
     raise TypeError(type(v))
 
 
+def _dump_value(v: Any) -> Any:
+    if isinstance(v, tuple):
+        return list(v)
+    if isinstance(v, Uncertain):
+        return v.to_toml()
+    return v
+
+
 def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
-    """Plain mapping with TOML key names (``lambda``), lists for tuples."""
+    """Plain mapping with TOML key names (``lambda``), lists for tuples.
+
+    ``[model]`` holds only the keys set explicitly (the others are the plant's),
+    ``[uncertainty]`` only the uncertain parameters, as inline tables.
+    """
     out: dict[str, Any] = {"name": sc.name, "description": sc.description}
     for name in SECTIONS:
         sec = getattr(sc, name)
+        # [model] and [uncertainty]: only the keys that are set (unset = the plant's value / no uncertainty)
         out[name] = {
-            _toml_key(f): (list(getattr(sec, f.name)) if isinstance(getattr(sec, f.name), tuple) else getattr(sec, f.name))
-            for f in dataclasses.fields(sec)
-            if getattr(sec, f.name) is not None  # an unset optional key ([specs]): TOML has no null
+            _toml_key(f): _dump_value(getattr(sec, f.name))
+            for f in dataclasses.fields(sec) if getattr(sec, f.name) is not None
         }
     return out
 
@@ -552,6 +929,8 @@ def dump_scenario(sc: Scenario) -> str:
     d = scenario_to_dict(sc)
     lines = [f"name = {_toml_value(d['name'])}", f"description = {_toml_value(d['description'])}"]
     for name in SECTIONS:
+        if name in OPTIONAL_SECTIONS and not d[name]:
+            continue  # an empty [model] (= the plant) or [uncertainty] is left out
         lines.append("")
         lines.append(f"[{name}]")
         for k, v in d[name].items():

@@ -12,7 +12,9 @@ plant over [t_k, t_k + Ts) with u_k and d_k held:
 If the state becomes NaN/inf or leaves ``simulation.divergence_bound``, or a
 controller returns a non-finite u, the run stops there: what was computed is
 kept (the samples whose u was applied) and the result is flagged
-``status = "diverged"`` with a diagnostic.
+``status = "diverged"`` with a diagnostic. A run whose samples are finite but
+whose metric sums overflow is flagged ``status = "overflow"``. Either way its
+metrics are NaN (null in JSON; the fallback count stays).
 
 e = r − θ, or r − ω when ``reference.quantity = "speed"``. A step
 experiment (:func:`step_instant`) adds a ``step`` block to the metrics
@@ -27,10 +29,11 @@ from typing import Callable
 
 import numpy as np
 
-from mpcsmc_cli.controllers import USES_MPC, make_controller
+from mpcsmc_cli.controllers import TIMED, USES_MPC, make_controller
 from mpcsmc_cli.controllers.smc import lyapunov, sliding_derivative
 from mpcsmc_cli.disturbance import deterministic_part, noise_samples
-from mpcsmc_cli.metrics import STEP_METRIC_NAMES, solve_time_summary, step_metrics, tracking_metrics
+from mpcsmc_cli.metrics import (STEP_METRIC_NAMES, solve_time_summary, step_metrics, tracking_metrics,
+                               unfinished_metrics)
 from mpcsmc_cli.reference import first_sample_at, sample_reference
 from mpcsmc_cli.results import SimResult
 from mpcsmc_cli.scenario import Scenario, dump_scenario, readings
@@ -50,7 +53,7 @@ def simulate(
     ----------
     scenario : Scenario
     controller : str
-        ``hybrid``, ``mpc``, ``smc``, ``pid`` or ``open-loop``.
+        ``hybrid``, ``mpc``, ``smc``, ``pid``, ``open-loop``, ``nmpc`` or ``dsmc``.
     seed : int, optional
         Seed of the disturbance noise; default ``scenario.disturbance.seed``.
     progress : callable, optional
@@ -62,17 +65,17 @@ def simulate(
     sim = scenario.simulation
     Ts, N = sim.Ts, scenario.n_steps
     seed = scenario.disturbance.seed if seed is None else int(seed)
-    p = scenario.plant
+    p = scenario.plant  # the truth the loop integrates; the controllers read scenario.model_plant
     u_max = scenario.actuator.u_max
 
-    reference = sample_reference(scenario.reference, Ts, N + scenario.mpc.Np + 1,
+    reference = sample_reference(scenario.reference, Ts, N + preview_samples(scenario, controller) + 1,
                                  base_dir=scenario.base_dir, source=scenario.source)
     t = reference.t[:N]
     noise = noise_samples(scenario.disturbance, N, seed)
     d = deterministic_part(scenario.disturbance, t) + noise
 
     X = np.empty((N, 3))
-    cols = {name: np.full(N, np.nan) for name in ("u", "u_mpc", "u_smc", "s", "k", "solve_s")}
+    cols = {name: np.full(N, np.nan) for name in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat")}
     fallback = np.zeros(N, dtype=bool)
     ctrl.reset(scenario, reference)
 
@@ -85,7 +88,8 @@ def simulate(
     dist = scenario.disturbance
     every = max(1, N // 100)
     status, message, n = "ok", "", N
-    u_col, um_col, us_col, s_col, k_col, st_col = (cols[c] for c in ("u", "u_mpc", "u_smc", "s", "k", "solve_s"))
+    u_col, um_col, us_col, s_col, k_col, st_col, dh_col = (
+        cols[c] for c in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat"))
 
     t_list, d_list = t.tolist(), d.tolist()  # floats, cheaper than numpy scalars per sample
     t_start = time.perf_counter()
@@ -112,6 +116,7 @@ def simulate(
         s_col[k] = out.s
         k_col[k] = out.k
         st_col[k] = out.solve_s
+        dh_col[k] = out.d_hat
         fallback[k] = out.fallback
         dk = d_list[k]
         if use_rk4:
@@ -150,26 +155,40 @@ def simulate(
     for c in ("u", "u_mpc", "u_smc", "s", "k"):
         traj[c] = cols[c][sl]
     traj["d"] = d[sl].copy()
-    if np.isfinite(traj["s"]).any():  # the SMC ran (alone, in the hybrid, or as the MPC's fallback)
+    if controller not in TIMED and np.isfinite(traj["s"]).any():  # the paper's SMC ran (alone, in the hybrid, or as the MPC's fallback)
         s_dot = sliding_derivative(X.T, traj["u"], traj["d"], reference.r[sl], reference.rd[sl],
-                                   reference.rdd[sl], reference.rddd[sl], scenario.smc, p, quantity)
+                                   reference.rdd[sl], reference.rddd[sl], scenario.smc, scenario.model_plant,
+                                   quantity, truth=p)
         traj["V"], traj["V_dot"] = lyapunov(traj["s"], traj["k"], s_dot, scenario.smc)
     else:
         traj["V"] = np.full(n, np.nan)
         traj["V_dot"] = np.full(n, np.nan)
     traj["fallback"] = fallback[sl]
     traj["solve_s"] = cols["solve_s"][sl]
+    traj["d_hat"] = cols["d_hat"][sl]
 
-    metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, u_max,
-                               k=traj["k"], fallback=traj["fallback"])
+    with np.errstate(all="ignore"):
+        metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, u_max,
+                                   k=traj["k"], fallback=traj["fallback"])
+    if status == "ok":
+        bad = [name for name in ("ISE", "IAE", "ITAE", "ITSE", "int_u2", "TV_u") if not math.isfinite(metrics[name])]
+        if bad:  # every sample finite, but a sum of them overflows (say r = 1e200 rad)
+            status = "overflow"
+            message = (f"the metrics {', '.join(bad)} overflow a float (the error or the voltage is too large "
+                       f"to square and sum); the run is not meaningful")
+    if status != "ok":
+        metrics = unfinished_metrics(metrics)
     t_step = step_instant(scenario, controller)
     if t_step is not None:
         t_step = first_sample_at(t_step, Ts) * Ts  # the sample the step acts at (the reference's and open-loop's rule)
         metrics["step"] = (step_metrics(traj["t"], traj[TRAJECTORY_COLUMN[quantity]], t_step, float(traj["r"][-1]))
                            if status == "ok" and n else {name: math.nan for name in STEP_METRIC_NAMES})
-    timing = {"loop_s": loop_s, "mpc_solve_us": solve_time_summary(traj["solve_s"]) if controller in USES_MPC else None}
-    if controller in USES_MPC:
-        timing["active_set_fallbacks"] = ctrl.core.active_set_fallbacks
+    timing = {"loop_s": loop_s,
+              "mpc_solve_us": solve_time_summary(traj["solve_s"]) if controller in USES_MPC | TIMED else None}
+    if controller in USES_MPC | TIMED:
+        timing["active_set_fallbacks"] = getattr(getattr(ctrl, "core", ctrl), "active_set_fallbacks", 0)
+    if hasattr(ctrl, "info"):  # a controller's design figures (the dsmc's quasi-sliding band)
+        timing["controller_info"] = ctrl.info()
     return SimResult(
         scenario_name=scenario.name,
         controller=controller,
@@ -180,9 +199,20 @@ def simulate(
         timing=timing,
         status=status,
         message=message,
-        scenario_toml=dump_scenario(scenario),
+        # the seed actually used, so that the saved scenario.toml reruns this very run
+        scenario_toml=dump_scenario(scenario.with_updates(disturbance={"seed": seed})),
         overrides=list(overrides or []),
+        solver_failures=dict(sorted(ctrl.core.failures.items())) if controller in USES_MPC else {},
     )
+
+
+def preview_samples(scenario: Scenario, controller: str) -> int:
+    """Reference samples past the end the controller reads: mpc.Np, or the nmpc's horizon."""
+    if controller == "nmpc":
+        from mpcsmc_cli.controllers.nmpc import horizon_samples
+
+        return max(scenario.mpc.Np, horizon_samples(scenario))
+    return scenario.mpc.Np
 
 
 def step_instant(scenario: Scenario, controller: str) -> float | None:

@@ -29,7 +29,8 @@ from mpcsmc_cli.results import load_result  # noqa: E402
 from mpcsmc_cli.scenario import load_scenario  # noqa: E402
 from mpcsmc_cli.simulation import simulate  # noqa: E402
 
-COLUMNS = ["t", "r", "theta", "omega", "current", "e", "u", "u_mpc", "u_smc", "s", "k", "V", "V_dot", "d"]
+COLUMNS = ["t", "r", "theta", "omega", "current", "e", "u", "u_mpc", "u_smc", "s", "k", "V", "V_dot", "d",
+           "d_hat"]  # d_hat (issue 13) appended at the end: the earlier columns keep their positions
 SHORT = ["--set", "simulation.T=1"]
 
 
@@ -124,7 +125,9 @@ def test_out_folder_files_and_columns(tmp_path):
     assert summary["metrics"]["ISE"] == lib.metrics["ISE"]
     # scenario.toml: the resolved scenario, loading back to the same one
     tomllib.loads((dest / "scenario.toml").read_text())
-    assert load_scenario(str(dest / "scenario.toml")) == load_scenario("authority", ["simulation.T=1"])
+    # ... with the seed actually used (issue 10: rerunning it must give this very run)
+    assert load_scenario(str(dest / "scenario.toml")) == load_scenario("authority", ["simulation.T=1",
+                                                                                   "disturbance.seed=2"])
     # provenance: versions, seed, command line
     prov = json.loads((dest / "provenance.json").read_text())
     assert prov["seed"] == 2

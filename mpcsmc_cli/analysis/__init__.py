@@ -5,6 +5,10 @@ review: is the design stable, can the actuator do what the reference asks, and
 how good could any controller possibly be? It returns one JSON-able dict
 (non-finite floats become ``None``; complex numbers ``[re, im]`` pairs):
 
+Linear parts (``model``, ``sliding_surface``, ``mpc``, ``margins``, ``bode``) analyse
+the designed loop, on ``scenario.model_plant`` (the ``[model]``, equal to the plant
+unless set); ``feasibility`` and ``bound`` are about the true ``[plant]``.
+
 ``model``            the plant linearised at rest and at the reference's peak speed:
                      A, B, C, poles of the continuous model and of its forward-Euler
                      (the paper) and ZOH (``control.c2d``) discretisations, DC gains.
@@ -85,6 +89,21 @@ def _feedback_summary(Ad, Bd, K, speed: bool = False) -> dict:
             "spectral_radius": rho, "stable": bool(rho < 1)}
 
 
+def _bound_or_note(scenario: Scenario, progress=None) -> tuple[dict | None, str]:
+    """The preview-optimal bound, or (None, why) when its problem cannot be posed or solved.
+
+    An unstable forward-Euler model (Ts beyond 2 L/R or 2 J/b') makes the
+    rollout overflow; the rest of the analysis stands without the bound.
+    """
+    try:
+        with np.errstate(all="ignore"):
+            return _bound(scenario, progress), ""
+    except ImportError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - said in the result, not hidden
+        return None, f"preview-optimal bound failed: {exc.__class__.__name__}: {' '.join(str(exc).split())[:200]}"
+
+
 BOUND_SECONDS_PER_SAMPLE = 3e-4
 """Wall time of one bound iteration per sample N [s], measured for the CVXPY + Clarabel bound on
 the paper scenario (T = 10 s and 40 s, 2 shared cores, under load): a rough guide, not a promise."""
@@ -129,7 +148,9 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
     from mpcsmc_cli.analysis import checks as chk
     from mpcsmc_cli.analysis import linear as lin
 
-    p = scenario.plant
+    # the designed loop: the motor the controllers believe in ([model]); feasibility and the
+    # bound are about the motor itself ([plant], the truth the simulation integrates)
+    p = scenario.model_plant
     Ts = scenario.simulation.Ts
     feas = feasibility(scenario)
     omega_peak = feas["peak_speed"]
@@ -152,9 +173,10 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
         "surface_row_rest": ss["surface_row"].tolist(),
     }
 
-    # --- MPC as a linear state feedback, closed on the true plant's Euler linearisation
+    # --- MPC as a linear state feedback, closed on the model's Euler linearisation (the designed loop)
     mpc = {"note": ("unconstrained MPC (box inactive) at the linearisation point: u0 = −K x + K_ff x_ref; "
-                    "closed loop A_d − B_d K with the plant's forward-Euler linearisation (with friction)")}
+                    "closed loop A_d − B_d K with the forward-Euler linearisation (with friction) of the model the "
+                    "controllers believe in ([model]; the plant unless set)")}
     for where, x_lin, m in (("rest", x_rest, m_rest), ("peak", x_peak, m_peak)):
         g = lin.mpc_gain(scenario, x_lin)
         entry = _feedback_summary(m["Ad_euler"], m["Bd_euler"], g["K"], speed)
@@ -246,7 +268,8 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
         },
         "sliding_surface": sliding,
         "feasibility": feas,
-        "bound": _bound(scenario, progress) if bound else None,
+        "bound": None,
+        "bound_note": "" if bound else "skipped",
         "margins": margins,
         "mpc": mpc,
         "bode": bode,
@@ -267,6 +290,8 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
         },
         "short_sim": None,
     }
+    if bound:
+        result["bound"], result["bound_note"] = _bound_or_note(scenario, progress)
     checks = chk.model_checks(result)
     if short_sim:
         from mpcsmc_cli.simulation import simulate

@@ -42,8 +42,11 @@ def handle_errors(fn: Callable) -> Callable:
             print(f"mpcsmc: error: {exc.one_line()}", file=sys.stderr)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
-            print("mpcsmc: interrupted; no output written", file=sys.stderr)
-            raise typer.Exit(130) from None
+            # SIGINT, SIGTERM or SIGHUP (mpcsmc_cli.signals): the temporary output is gone already
+            from mpcsmc_cli import signals
+
+            signals.report_interrupt()
+            raise typer.Exit(signals.exit_code()) from None
         except OSError as exc:
             # the environment, not the input: a full disk, an unwritable --out or stdout (exit 1)
             where = exc.filename if exc.filename is not None else "output"
@@ -61,9 +64,12 @@ def handle_errors(fn: Callable) -> Callable:
 
 def load(scenario: str, overrides: list[str] | None):
     """Load and validate a scenario with overrides (raises InputError)."""
-    from mpcsmc_cli.scenario import load_scenario
+    from mpcsmc_cli.scenario import load_scenario, scenario_warnings
 
-    return load_scenario(scenario, overrides or [])
+    sc = load_scenario(scenario, overrides or [])
+    for text in scenario_warnings(sc):
+        print(f"mpcsmc: warning: {text}", file=sys.stderr)
+    return sc
 
 
 def progress_bar(description: str, enabled: bool = True):

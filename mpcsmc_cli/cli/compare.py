@@ -25,7 +25,12 @@ def compare(
     baseline: str = typer.Option("pid", "--baseline", "-b", help="Controller the relative changes are against."),
     controllers: str = typer.Option(
         "hybrid,mpc,smc,pid,open-loop", "--controllers",
-        help="Comma-separated controllers; the baseline and open-loop are always added.",
+        help="Comma-separated controllers; the baseline and open-loop are always added. "
+        "Beyond the paper's (opt-in): nmpc, dsmc.",
+    ),
+    tuned: Optional[list[str]] = typer.Option(
+        None, "--tuned", help="CONTROLLER=FILE: also compare CONTROLLER on a scenario written by "
+        "`mpcsmc tune --out FILE` (row CONTROLLER-tuned); repeatable.",
     ),
     seeds: Optional[int] = typer.Option(
         None, "--seeds", help=f"Number of seeds N: runs seeds 0..N-1 (default {DEFAULT_SEEDS}). "
@@ -37,6 +42,11 @@ def compare(
     no_bound: bool = typer.Option(False, "--no-bound", help="Skip the preview-optimal bound (no bound ratios)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     out: Optional[Path] = typer.Option(None, "--out", help="Save the comparison and every run to this folder."),
+    scheduler_address: Optional[str] = typer.Option(
+        None, "--scheduler-address", help="Run on an existing Dask cluster, e.g. tcp://host:8786 "
+        "(default: $DASK_SCHEDULER_ADDRESS; unset: local processes)."),
+    force: bool = typer.Option(False, "--force", help="Replace --out even if it is a non-empty folder that is "
+                               "not an earlier output of this command."),
 ) -> None:
     """Compare controllers over seeds: mean, 95 % CI, change vs baseline, winners, the paper's table."""
     from mpcsmc_cli.comparison import (
@@ -46,11 +56,18 @@ def compare(
     names = resolve_controllers(parse_name_list(controllers), baseline)  # validate before any work
     seed_values = seeds_from_options(seeds, seed_list, default=DEFAULT_SEEDS)
     n_jobs = check_jobs(jobs)
+    from mpcsmc_cli.runner import scheduler_address as resolve_address
+
+    address = resolve_address(scheduler_address)
     sc = load(scenario, set_)
+    variants = tuned_variants(sc, tuned or [])
+    for label in variants:
+        if label not in names:
+            names.insert(len(names) - 1 if names[-1] == "open-loop" else len(names), label)
     if out is not None:
         from mpcsmc_cli.results import check_output_destination
 
-        check_output_destination(out)  # refuse a bad --out before the runs, not after them
+        check_output_destination(out, "compare", force)  # refuse a bad --out before the runs, not after them
 
     label = f"{sc.name}: {len(names)} controllers x {len(seed_values)} seeds"
     analysis, analysis_note = None, ""
@@ -68,11 +85,12 @@ def compare(
         payload = run_comparison(
             sc, names, baseline, seed_values, jobs=n_jobs, overrides=list(set_ or []),
             progress=lambda done, total: bar.update(task, completed=done, total=total),
-            with_bound=not no_bound and analysis is None,
+            with_bound=not no_bound and analysis is None, address=address, variants=variants,
             bound=None if analysis is None else analysis.get("bound"),
+            keep_trajectories=out is not None,
         )
     if out is not None:
-        save_comparison(payload, payload.results, out, argv=sys.argv, analysis=analysis,
+        save_comparison(payload, payload.results, out, argv=sys.argv, force=force, analysis=analysis,
                         analysis_note=analysis_note)
     if as_json:
         from mpcsmc_cli.results import dumps_json
@@ -86,6 +104,35 @@ def compare(
         if flag["kind"] == "diverged":
             print(f"mpcsmc: warning: {flag['controller']} seed {flag['seed']} diverged: {flag['detail']}",
                   file=sys.stderr)
+    failures: dict[str, int] = {}
+    n_fallbacks = 0
+    for runs in payload.results.values():
+        for r in runs:
+            n_fallbacks += int(r.metrics.get("mpc_fallbacks") or 0)
+            for status, n in r.solver_failures.items():
+                failures[status] = failures.get(status, 0) + n
+    if n_fallbacks:
+        statuses = ", ".join(f"{status} x {n}" for status, n in sorted(failures.items()))
+        print(f"mpcsmc: warning: {n_fallbacks} MPC solves failed over all runs ({statuses}); those samples used "
+              "the previous plan or the SMC (see the fallbacks column)", file=sys.stderr)
+
+
+def tuned_variants(sc, specs: list[str]) -> dict:
+    """``--tuned CONTROLLER=FILE`` options → {label: (tuned scenario, controller)} (InputError when bad)."""
+    from mpcsmc_cli.comparison import tuned_variant
+    from mpcsmc_cli.controllers import make_controller
+    from mpcsmc_cli.errors import InputError
+
+    out: dict = {}
+    for spec in specs:
+        controller, sep, path = spec.partition("=")
+        if not sep or not controller.strip() or not path.strip():
+            raise InputError("--tuned", "tuned", spec, "expected CONTROLLER=FILE, e.g. pid=tuned.toml")
+        controller = controller.strip()
+        make_controller(controller)
+        label, variant = tuned_variant(sc, controller, load(path.strip(), []))
+        out[label] = variant
+    return out
 
 
 SHORT_LABELS = {
@@ -122,6 +169,7 @@ def _pct(v, ci=None) -> str:
 def print_comparison(payload: dict, out: Path | None) -> None:
     """The comparison as rich tables on stdout."""
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     console = Console()
@@ -134,7 +182,7 @@ def print_comparison(payload: dict, out: Path | None) -> None:
         seed_text = "seeds (" + ",".join(map(str, seeds)) + ")"
     rows = {r["controller"]: r for r in payload["rows"]}
     winners = payload["winners"]
-    console.print(f"[bold]{payload['scenario']}[/bold]: {len(rows)} controller(s), {len(seeds)} {seed_text} "
+    console.print(f"[bold]{escape(payload['scenario'])}[/bold]: {len(rows)} controller(s), {len(seeds)} {seed_text} "
                   f"(same disturbance per seed); mean ± 95 % CI half-width; * best (lower is better)",
                   highlight=False)
     for title, names in (("tracking", TABLE_METRICS[:4]), ("control effort", TABLE_METRICS[4:])):
@@ -146,6 +194,9 @@ def print_comparison(payload: dict, out: Path | None) -> None:
             cells = []
             for name in names:
                 cell = _mean_ci(row["metrics"][name])
+                if row.get("diverged_seeds") and row["metrics"][name]["mean"] is None:
+                    # not a number: the mean over seeds some of which did not complete
+                    cell = f"[red]{row.get('status', 'diverged')} {len(row['diverged_seeds'])}/{len(seeds)}[/red]"
                 cells.append(f"[bold]{cell} *[/bold]" if c in winners.get(name, []) else cell)
             table.add_row(c + (" (baseline)" if c == payload["baseline"] else ""), *cells)
         console.print(table)
@@ -158,7 +209,10 @@ def print_comparison(payload: dict, out: Path | None) -> None:
     for c in rows:
         if c == payload["baseline"]:
             continue
-        rel.add_row(c, *(_pct(payload["relative"][c][n], payload["relative_ci95"][c][n]) for n in rel_names))
+        cells = [_pct(payload["relative"][c][n], payload["relative_ci95"][c][n]) for n in rel_names]
+        if rows[c].get("diverged_seeds"):
+            cells = [f"[red]{rows[c].get('status', 'diverged')}[/red]" if v == "-" else v for v in cells]
+        rel.add_row(c, *cells)
     if rel.row_count:
         console.print(rel)
 
@@ -170,14 +224,17 @@ def print_comparison(payload: dict, out: Path | None) -> None:
         for name in ("ISE", "IAE", "ITAE"):
             bt.add_column(name, justify="right")
         for c, ratios in payload["bound_ratio"].items():
-            bt.add_row(c, *(_num(ratios[n]) for n in ("ISE", "IAE", "ITAE")))
+            cells = [_num(ratios[n]) for n in ("ISE", "IAE", "ITAE")]
+            if c in rows and rows[c].get("diverged_seeds"):
+                cells = [f"[red]{rows[c].get('status', 'diverged')}[/red]" if v == "-" else v for v in cells]
+            bt.add_row(c, *cells)
         console.print(bt)
     else:
-        console.print(f"bound ratio: not available ({payload['bound_note']})")
+        console.print(f"bound ratio: not available ({escape(payload['bound_note'])})", highlight=False)
 
     paper = payload.get("paper")
     if paper:
-        pt = Table(title=f"the paper's table against this run ({paper['tolerance']})")
+        pt = Table(title=f"the paper's table against this run ({escape(paper['tolerance'])})")
         pt.add_column("quantity")
         pt.add_column("paper", justify="right")
         pt.add_column("reproduced ± 95 % CI", justify="right")
@@ -194,16 +251,16 @@ def print_comparison(payload: dict, out: Path | None) -> None:
             else:
                 dev = "-" if e["deviation_pp"] is None else f"{e['deviation_pp']:+.1f} pp"
             verdict = {True: "[green]yes[/green]", False: "[red]no[/red]", None: "-"}[e["reproduced"]]
-            pt.add_row(e["quantity"], paper_v, ours, dev, verdict)
+            pt.add_row(escape(e["quantity"]), paper_v, ours, dev, verdict)
         console.print(pt)
         reasons = []
         for e in paper["entries"]:
             if e["reason"] and e["reason"] not in reasons:
                 reasons.append(e["reason"])
         for text in reasons:
-            console.print(f"- not reproduced because: {text}", highlight=False)
+            console.print(f"- not reproduced because: {escape(text)}", highlight=False)
         for note in paper["notes"]:
-            console.print(f"- {note}", highlight=False)
+            console.print(f"- {escape(note)}", highlight=False)
 
     step = payload.get("step")
     if step:
@@ -244,6 +301,6 @@ def print_comparison(payload: dict, out: Path | None) -> None:
     if worse:
         console.print("[bold]worse than the unpowered motor (open-loop, u = 0):[/bold]")
         for f in worse:
-            console.print(f"  ! {f['detail']}", highlight=False)
+            console.print(f"  ! {escape(f['detail'])}", highlight=False)
     if out is not None:
-        console.print(f"saved to {out}")
+        console.print(f"saved to {escape(str(out))}", highlight=False)

@@ -40,9 +40,13 @@ def report(
     seeds: Optional[int] = typer.Option(None, "--seeds", help=f"Number of seeds N: seeds 0..N-1 "
                                         f"(default {DEFAULT_SEEDS})."),
     set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
+    tuned: Optional[list[str]] = typer.Option(None, "--tuned", help="CONTROLLER=FILE: also report CONTROLLER on "
+                                              "a scenario written by `mpcsmc tune --out FILE`; repeatable."),
     jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="Worker processes (default: the number of cores)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Report folder (default reports/<scenario>-<timestamp>/)."),
     pdf: bool = typer.Option(True, "--pdf/--no-pdf", help="Also print the report to report.pdf."),
+    force: bool = typer.Option(False, "--force", help="Replace --out even if it is a non-empty folder that is "
+                               "not an earlier output of this command."),
     no_bound: bool = typer.Option(False, "--no-bound", help="Skip the preview-optimal bound (no bound ratios, "
                                   "no bound trace); with --from the saved results are shown as they are."),
 ) -> None:
@@ -54,7 +58,7 @@ def report(
         if scenario is not None:
             raise InputError("--from", "SCENARIO", scenario, "give either a scenario or --from DIR, not both")
         for name, value in (("--controllers", controllers), ("--seeds", seeds), ("--set", set_), ("--jobs", jobs),
-                            ("--no-bound", no_bound)):
+                            ("--tuned", tuned), ("--no-bound", no_bound)):
             if value:
                 raise InputError(name, None, None, "only applies when simulating; --from renders saved results as they are")
         name = peek_scenario_name(from_)
@@ -65,19 +69,22 @@ def report(
         from mpcsmc_cli.comparison import check_jobs, parse_name_list, resolve_controllers
 
         names = resolve_controllers(parse_name_list(controllers or "hybrid,mpc,smc,pid,open-loop"), baseline)
-        n_seeds = DEFAULT_SEEDS if seeds is None else seeds
-        if n_seeds < 1:
-            raise InputError("--seeds", "seeds", n_seeds, "must be >= 1")
+        from mpcsmc_cli.comparison import seeds_from_options
+
+        n_seeds = len(seeds_from_options(seeds, default=DEFAULT_SEEDS))  # >= 1 and within the budget
         n_jobs = check_jobs(jobs)
         sc = load(scenario or "paper", set_)
         name = sc.name
+        from mpcsmc_cli.cli.compare import tuned_variants
+
+        variants = tuned_variants(sc, tuned or [])
         if not no_bound:
             from mpcsmc_cli.analysis import bound_time_estimate
             from mpcsmc_cli.cli.analyze import note_long_bound
 
             note_long_bound(bound_time_estimate(sc))
     dest = out if out is not None else default_report_dir(name)
-    check_report_dest(dest, from_)
+    check_report_dest(dest, from_, force)
 
     with progress_bar(f"report {name}") as bar:
         tasks: dict[str, int] = {}
@@ -90,13 +97,14 @@ def report(
         if from_ is not None:
             from mpcsmc_cli.report.build import report_from_folder
 
-            rendered = report_from_folder(from_, dest, pdf=pdf, progress=progress, command=sys.argv)
+            rendered = report_from_folder(from_, dest, pdf=pdf, progress=progress, command=sys.argv, force=force)
         else:
             from mpcsmc_cli.report.build import report_from_scenario
 
             rendered = report_from_scenario(sc, controllers=names, baseline=baseline, seeds=n_seeds,
                                             overrides=list(set_ or []), dest=dest, pdf=pdf, progress=progress,
-                                            command=sys.argv, jobs=n_jobs, bound=not no_bound)
+                                            command=sys.argv, jobs=n_jobs, variants=variants, force=force,
+                                            bound=not no_bound)
     print(f"report: {rendered.html}")
     if rendered.pdf is not None:
         print(f"pdf:    {rendered.pdf}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 from typing import Optional
@@ -15,17 +16,19 @@ from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, l
 @handle_errors
 def simulate(
     scenario: str = typer.Argument("paper", help=SCENARIO_HELP),
-    controller: str = typer.Option("hybrid", "--controller", "-c", help="hybrid, mpc, smc, pid or open-loop."),
+    controller: str = typer.Option("hybrid", "--controller", "-c", help="hybrid, mpc, smc, pid, open-loop; beyond the paper: nmpc, dsmc."),
     set_: Optional[list[str]] = typer.Option(None, "--set", help=SET_HELP),
     seed: Optional[int] = typer.Option(None, "--seed", help="Disturbance noise seed (default: disturbance.seed)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Save trajectory.csv, metrics.json, scenario.toml, provenance."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    force: bool = typer.Option(False, "--force", help="Replace --out even if it is a non-empty folder that is "
+                               "not an earlier output of this command."),
 ) -> None:
     """Run a scenario with one controller and print its metrics."""
-    if seed is not None and seed < 0:
+    if seed is not None and not 0 <= seed <= 2**63 - 1:
         from mpcsmc_cli.errors import InputError
 
-        raise InputError("--seed", "seed", seed, "must be >= 0")
+        raise InputError("--seed", "seed", seed, "must be >= 0 and <= 2^63 - 1")
     sc = load(scenario, set_)  # pure Python: a bad scenario is reported before numpy/scipy load
     from mpcsmc_cli.controllers import make_controller
 
@@ -33,7 +36,7 @@ def simulate(
     from mpcsmc_cli.results import check_output_destination, dumps_json, save_result
 
     if out is not None:
-        check_output_destination(out)  # refuse a bad --out before the run, not after it
+        check_output_destination(out, "simulate", force)  # refuse a bad --out before the run, not after it
     from mpcsmc_cli.simulation import simulate as run
 
     with progress_bar(f"{sc.name} / {controller}", enabled=sc.n_steps >= 20000) as bar:
@@ -41,7 +44,7 @@ def simulate(
         result = run(sc, controller, seed=seed, overrides=list(set_ or []),
                      progress=lambda k, n: bar.update(task, completed=k))
     if out is not None:
-        save_result(result, out, argv=sys.argv)
+        save_result(result, out, argv=sys.argv, force=force)
     if as_json:
         payload = {
             "scenario": result.scenario_name,
@@ -52,15 +55,28 @@ def simulate(
             "status": result.status,
             "message": result.message,
             "metrics": result.metrics,
+            "solver_failures": result.solver_failures,
             "timing": {"loop_s": result.timing["loop_s"], "mpc_solve_us": result.timing["mpc_solve_us"]},
         }
+        if "controller_info" in result.timing:
+            payload["controller_info"] = result.timing["controller_info"]
         sys.stdout.write(dumps_json(payload))
     else:
         from mpcsmc_cli.specs import evaluate_specs
 
         print_result_table(result, out, evaluate_specs(sc.specs, result.metrics, result.status))
+    fallbacks = result.metrics.get("mpc_fallbacks") or 0
+    if fallbacks:
+        statuses = ", ".join(f"{status} x {n}" for status, n in result.solver_failures.items())
+        print(f"mpcsmc: warning: {fallbacks:.0f} of {len(result.trajectory['t'])} MPC solves failed "
+              f"({statuses}); those samples used the previous plan or the SMC", file=sys.stderr)
     if result.status != "ok":
-        print(f"mpcsmc: warning: {result.message}", file=sys.stderr)
+        print(f"mpcsmc: warning: {result.status}: {result.message}", file=sys.stderr)
+        raise typer.Exit(EXIT_DIVERGED)
+
+
+#: Exit code of ``simulate`` when the run diverged or overflowed (its metrics are null).
+EXIT_DIVERGED = 3
 
 
 def print_result_table(result, out: Path | None, specs: list | None = None) -> None:
@@ -74,13 +90,20 @@ def print_result_table(result, out: Path | None, specs: list | None = None) -> N
     console = Console()
     unit = quantity_unit(result.readings.get("reference.quantity", "position"))
     labels = metric_labels(unit)
-    table = Table(title=f"{result.scenario_name}: {result.controller} (seed {result.seed})")
+    ok = result.status == "ok"
+    title = f"{escape(result.scenario_name)}: {result.controller} (seed {result.seed})"
+    if not ok:
+        title += f" [bold red]{result.status.upper()}: metrics not meaningful[/bold red]"
+    table = Table(title=title)
     table.add_column("metric")
     table.add_column("value", justify="right")
     for name, value in result.metrics.items():
         if not isinstance(value, dict):
-            table.add_row(escape(labels.get(name, name)), f"{value:.6g}")
+            cell = f"{value:.6g}" if math.isfinite(value) else ("—" if ok else result.status)
+            table.add_row(escape(labels.get(name, name)), cell)
     console.print(table)
+    if not ok:
+        console.print(f"[bold red]{result.status}[/bold red]: {escape(result.message)}", highlight=False)
     step = result.metrics.get("step")
     if isinstance(step, dict):
         table = Table(title="step response (python-control step_info definitions; times from the step instant)")
@@ -98,7 +121,7 @@ def print_result_table(result, out: Path | None, specs: list | None = None) -> N
     readings.add_column("option")
     readings.add_column("value")
     for k, v in result.readings.items():
-        readings.add_row(k, v)
+        readings.add_row(escape(k), escape(str(v)))
     console.print(readings)
     t = result.timing
     line = f"closed loop: {t['loop_s'] * 1e3:.1f} ms"
@@ -107,4 +130,4 @@ def print_result_table(result, out: Path | None, specs: list | None = None) -> N
         line += f"; MPC solve median {s['median']:.1f} µs, p99 {s['p99']:.1f} µs, max {s['max']:.1f} µs"
     console.print(line)
     if out is not None:
-        console.print(f"saved to {out}")
+        console.print(f"saved to {escape(str(out))}", highlight=False)

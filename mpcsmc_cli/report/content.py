@@ -182,10 +182,11 @@ def scenario_differences(data: ReportData) -> list[str] | None:
     for section, values in paper.items():
         if not isinstance(values, dict):
             continue
-        for key, v in values.items():
-            w = ours.get(section, {}).get(key)
+        mine = ours.get(section, {})
+        for key in [*values, *(k for k in mine if k not in values)]:  # [model]/[uncertainty]: keys set only here
+            v, w = values.get(key), mine.get(key)
             if w != v:
-                out.append(f"{section}.{key} = {w!r} (paper: {v!r})")
+                out.append(f"{section}.{key} = {w!r} (paper: {'unset' if v is None else repr(v)})")
     return out
 
 
@@ -265,6 +266,16 @@ def hybrid_vs_baseline(data: ReportData) -> dict[str, Any] | None:
     return {"baseline": base, "rows": rows} if rows else None
 
 
+def _cell_or_status(data: ReportData, ctrl: str, metric: str) -> str:
+    """mean ± half-width; for a controller whose runs did not all complete, what happened (not '–')."""
+    mean = _mean(data, ctrl, metric)
+    runs = data.runs.get(ctrl, [])
+    bad = [r for r in runs if r.status != "ok"]
+    if bad and not _finite(mean):
+        return f"{bad[0].status} {len(bad)}/{len(runs)}"
+    return fmt_mean_ci(mean, _ci(data, ctrl, metric))
+
+
 def metric_table(data: ReportData) -> dict[str, Any]:
     """Every controller × metric as mean ± 95 % half-width, plus the change against the baseline."""
     METRIC_LABELS = _labels(data)
@@ -272,7 +283,7 @@ def metric_table(data: ReportData) -> dict[str, Any]:
     present = [m for m in TABLE_METRICS if any(m in row_metrics(data.comparison, c) for c in data.controllers)]
     rows = []
     for name in present:
-        cells = [fmt_mean_ci(_mean(data, c, name), _ci(data, c, name)) for c in data.controllers]
+        cells = [_cell_or_status(data, c, name) for c in data.controllers]
         rel = [fmt_percent(relative_interval(data, c, name)[0]) if data.baseline and c != data.baseline else ""
                for c in data.controllers]
         rel = ["" if r == "–" else r for r in rel]
@@ -389,6 +400,7 @@ def bound_ratios(data: ReportData) -> dict[str, Any]:
         names = sorted({m for v in given.values() if isinstance(v, dict) for m in v} & {"ISE", "IAE", "ITAE"},
                        key=["ISE", "IAE", "ITAE"].index)
     rows = []
+    ise_ratio: dict[str, float] = {}
     for c in data.controllers:
         cells = []
         for m in names:
@@ -397,10 +409,40 @@ def bound_ratios(data: ReportData) -> dict[str, Any]:
             if not _finite(r) and _finite(bound.get(m)) and bound[m] > 0:
                 r = _mean(data, c, m) / float(bound[m])
             cells.append(f"{r:.3f}" if _finite(r) else "–")
+            if m == "ISE" and _finite(r):
+                ise_ratio[c] = float(r)
         rows.append({"controller": c, "cells": cells})
-    return {"available": True, "metrics": names, "rows": rows,
+    return {"available": True, "metrics": names, "rows": rows, "closest": closest_to_bound(data, ise_ratio),
             "bound": {m: fmt(bound.get(m)) for m in names},
             "iterations": bound.get("iterations"), "final_change": bound.get("final_change")}
+
+
+def _us_per_step(data: ReportData, ctrl: str) -> float:
+    """Mean wall time of the closed loop per sample over the seeds [µs] (NaN without timing)."""
+    vals = []
+    for r in data.runs.get(ctrl, []):
+        loop = (r.timing or {}).get("loop_s")
+        n = len(r.trajectory.get("t", []))
+        if r.status == "ok" and _finite(loop) and n:
+            vals.append(1e6 * float(loop) / n)
+    return float(np.mean(vals)) if vals else math.nan
+
+
+def closest_to_bound(data: ReportData, ise_ratio: dict[str, float]) -> str | None:
+    """One sentence: the controller (open-loop aside) with the lowest ISE / bound, and what it costs."""
+    ranked = {c: v for c, v in ise_ratio.items() if c != "open-loop"}
+    if not ranked:
+        return None
+    best = min(ranked, key=ranked.get)
+    us = _us_per_step(data, best)
+    parts = [f"∫u² dt {fmt(_mean(data, best, 'int_u2'))} V² s",
+             f"total variation of u {fmt(_mean(data, best, 'TV_u'))} V (chattering)",
+             f"{us:.0f} µs per step of the loop (measured, machine-dependent)" if _finite(us) else
+             "time per step not recorded"]
+    others = sorted(((v, c) for c, v in ranked.items() if c != best))
+    tail = f"; next: {others[0][1]} at {others[0][0]:.3f}×" if others else ""
+    return (f"Closest to the bound: {best}, ISE {ranked[best]:.3f}× the bound, at a cost of "
+            + ", ".join(parts) + tail + ".")
 
 
 def flags(data: ReportData) -> list[str]:
