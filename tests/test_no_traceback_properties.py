@@ -112,7 +112,7 @@ def test_simulate_never_raises(sets, controller):
 @FAST
 @given(sets=overrides())
 def test_analyze_never_raises(sets):
-    check(runner.invoke(app, ["analyze", "--no-bound", *sets]))
+    check(runner.invoke(app, ["analyze", "--no-bound", *sets]), allowed=(0, 1, 2))  # 1: a check failed (the gate)
 
 
 @SLOW

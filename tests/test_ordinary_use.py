@@ -262,7 +262,8 @@ RUNS = {
 @pytest.mark.parametrize("case", sorted(RUNS))
 def test_type_valid_values_run_without_a_traceback(case, tmp_path):
     proc = run(RUNS[case], tmp_path, timeout=300)
-    assert proc.returncode in (0, 3), proc.stderr  # 3: the run diverged (documented)
+    # 3: the run diverged (documented); 1: analyze's gate, a check failed (issue 15)
+    assert proc.returncode in ((0, 1) if RUNS[case][0] == "analyze" else (0, 3)), proc.stderr
     assert "Traceback" not in proc.stderr + proc.stdout and "internal error" not in proc.stderr
     assert "H is not positive definite" not in proc.stdout  # R > 0: H >= R I by construction
 
@@ -274,7 +275,7 @@ def test_euler_instability_is_warned_about(tmp_path):
 
 @pytest.mark.parametrize("name", ["[/]", "[bold]x[/bold] [/red]", "[link=x]y"])
 @pytest.mark.parametrize("command", [["simulate", "-c", "pid"], ["compare", "--seeds", "1", "--no-bound"],
-                                     ["analyze", "--no-bound", "--no-sim"]])
+                                     ["analyze", "--no-bound", "--no-sim", "--fail-on", "never"]])
 def test_rich_markup_in_a_scenario_name_is_shown_literally(name, command, tmp_path):
     (tmp_path / "s.toml").write_text(f'name = {json.dumps(name)}\n[simulation]\nT = 0.05\n')
     proc = run([command[0], "s.toml", *command[1:]], tmp_path)

@@ -169,7 +169,9 @@ def simulation_checks(sim, scenario) -> list[dict]:
     k_max = scenario.smc.k_max
     pinned = np.flatnonzero(k >= k_max * (1 - 1e-12))
     name = "adaptive gain not pinned at k_max"
-    if len(pinned):
+    if not len(k) or not np.isfinite(k).any():  # a short run that diverged at once: no gain to judge
+        out.append(check(name, "warn", "no finite sample of k in the short simulation"))
+    elif len(pinned):
         frac = len(pinned) / len(k)
         out.append(check(name, "warn", f"k reaches k_max = {k_max:g} at t = {T[pinned[0]]:.3g} s and is there "
                                        f"{100 * frac:.0f} % of the {dur:g} s: the adaptation asks for more gain "

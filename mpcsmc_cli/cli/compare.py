@@ -68,6 +68,10 @@ def compare(
         from mpcsmc_cli.results import check_output_destination
 
         check_output_destination(out, "compare", force)  # refuse a bad --out before the runs, not after them
+        from mpcsmc_cli.comparison import check_kept_memory
+
+        # before the analysis (and its bound) too: a run that cannot be kept fails in a second, not after minutes
+        check_kept_memory(sc, len(resolve_controllers(names, baseline, variants)) * len(seed_values))
 
     label = f"{sc.name}: {len(names)} controllers x {len(seed_values)} seeds"
     analysis, analysis_note = None, ""
