@@ -104,9 +104,10 @@ def _bound_or_note(scenario: Scenario, progress=None) -> tuple[dict | None, str]
         return None, f"preview-optimal bound failed: {exc.__class__.__name__}: {' '.join(str(exc).split())[:200]}"
 
 
-BOUND_SECONDS_PER_SAMPLE = 3e-4
-"""Wall time of one bound iteration per sample N [s], measured for the CVXPY + Clarabel bound on
-the paper scenario (T = 10 s and 40 s, 2 shared cores, under load): a rough guide, not a promise."""
+BOUND_SECONDS_PER_SAMPLE = 3e-5
+"""Wall time of one bound iteration per sample N [s], measured for the sparse-QP bound handed to
+Clarabel on the paper scenario (T = 10 s: 20 µs, T = 40 s: 27 µs per sample and iteration, 2 shared
+cores, under load): a rough guide, not a promise."""
 BOUND_MAX_ITER = 50
 """Most QP solves of the bound (:func:`~mpcsmc_cli.analysis.bound.preview_optimal_bound`'s ``max_iter``)."""
 
