@@ -478,17 +478,22 @@ def run_cli(*args):
 
 def test_cli_json_one_object():
     out = run_cli("paper", "--json", "--no-bound", "--no-sim", "--no-traces")
-    assert out.returncode == 0, out.stderr
+    # the paper's reference is infeasible within ±24 V (flatness, above): a failed check, so the gate says 1,
+    # and the JSON is still the whole answer on stdout
+    assert out.returncode == 1, out.stderr
+    assert "reference feasible within actuator limits (fail)" in out.stderr
     a = json.loads(out.stdout)
     assert a["bound"] is None
     got = sorted_c([c(z) for z in a["sliding_surface"]["eigenvalues"]])
     np.testing.assert_allclose(got, [-1.5 - 1.6583124j, -1.5 + 1.6583124j], atol=1e-6)  # analytic, as above
     assert "t" not in a["feasibility"] and "bode" not in a
+    assert all("S_db" not in lp and "omega" not in lp for k, lp in a["loops"].items() if k != "note")
+    assert a["loops"]["pid"]["disk_margin"] > 0  # the scalars stay
     assert a["feasibility"]["peak_voltage"] > 24
 
 
 def test_cli_tables_and_bad_input():
-    out = run_cli("authority", "--no-bound", "--no-sim")
+    out = run_cli("authority", "--no-bound", "--no-sim", "--fail-on", "never")
     assert out.returncode == 0, out.stderr
     assert "review checklist" in out.stdout and "sliding surface" in out.stdout
     bad = run_cli("paper", "--set", "plant.K=nan")
@@ -496,3 +501,140 @@ def test_cli_tables_and_bad_input():
     assert bad.stderr.count("\n") == 1 and "plant.K" in bad.stderr and "Traceback" not in bad.stderr
     bad = run_cli("no-such-scenario")
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
+
+
+def test_gate_exit_codes_follow_the_checklist(authority_analysis):
+    """``analyze`` is a gate: 1 when a check is at or above --fail-on, 0 otherwise, 2 for a bad level.
+
+    On authority the hybrid's linear part is unstable at Ts (its spectral radius, checked against an
+    independent gain above, is > 1), so the default gate fails and ``--fail-on never`` passes.
+    """
+    statuses = {c["name"]: c["status"] for c in authority_analysis["checks"]}
+    assert "fail" in statuses.values()
+    out = run_cli("authority", "--no-bound")
+    assert out.returncode == 1, out.stderr
+    failed = [n for n, s in statuses.items() if s == "fail"]
+    assert all(n in out.stderr for n in failed) and "Traceback" not in out.stderr
+    assert run_cli("authority", "--no-bound", "--fail-on", "never").returncode == 0
+    bad = run_cli("authority", "--no-bound", "--no-sim", "--fail-on", "sometimes")
+    assert bad.returncode == 2 and "--fail-on" in bad.stderr and bad.stderr.count("\n") == 1
+
+
+def test_gate_levels():
+    from mpcsmc_cli.analysis.checks import check, gate_failed
+
+    cl = [check("a", "pass", ""), check("b", "warn", ""), check("c", "fail", "")]
+    assert [c["name"] for c in gate_failed(cl, "fail")] == ["c"]
+    assert [c["name"] for c in gate_failed(cl, "warn")] == ["b", "c"]
+    assert gate_failed(cl, "never") == []
+    assert gate_failed(cl[:2], "fail") == []
+
+
+def test_every_stability_result_has_a_checklist_row(paper_analysis, authority_analysis):
+    """Each law of the table of linear laws (MPC rest/peak, hybrid and SMC alone at k0 and k_max)
+    appears in the checklist, with fail exactly when its spectral radius is ≥ 1."""
+    for a in (paper_analysis, authority_analysis):
+        rows = {c["name"]: c for c in a["checks"]}
+        mpc = a["mpc"]
+        for label in ("k0", "k_max"):
+            e = mpc["smc_linear"][label]
+            row = rows[f"SMC alone linear part stable (k = {e['k']:g})"]
+            assert row["status"] == ("pass" if e["spectral_radius"] < 1 else "fail")
+        for where in ("rest", "peak"):
+            row = rows[f"MPC nominal closed loop stable ({where})"]
+            assert row["status"] == ("pass" if mpc[where]["spectral_radius"] < 1 else "fail")
+        hyb = [mpc["hybrid_linear"][k]["spectral_radius"] for k in ("k0", "k_max")]
+        assert rows["hybrid linear part stable"]["status"] == ("pass" if max(hyb) < 1 else
+                                                              "fail" if min(hyb) >= 1 else "warn")
+
+
+# ---------------------------------------------------------------------------
+# The loops in frequency: S, T, disk margins (issue 15)
+# ---------------------------------------------------------------------------
+
+
+def independent_loop(sc, K, w):
+    """L(e^{jωTs}) = K (zI − A_d)⁻¹ B_d of u = −K x on the Euler plant at rest, by numpy alone."""
+    _, _, Ad, Bd = rest_matrices(sc.plant, sc.simulation.Ts)
+    z = np.exp(1j * np.asarray(w) * sc.simulation.Ts)
+    return np.array([np.asarray(K, dtype=float) @ np.linalg.solve(zz * np.eye(3) - Ad, Bd) for zz in z])
+
+
+@pytest.mark.parametrize("name", ["paper", "authority"])
+def test_loop_sensitivities_and_disk_margins_match_independent(name, paper_analysis, authority_analysis):
+    """Disk margin (balanced, skew 0): α = 1/max_ω |S − T|/2 = 1/max_ω |S − 1/2| (Seiler, Packard & Gahinet
+    2020, "An introduction to disk margins", eq. for σ = 0; python-control's doc says the same). Computed
+    here from L by numpy on the analysis' own grid, for the MPC loop and the PID loop; the closed-loop poles
+    of S are the eigenvalues of A_d − B_d K."""
+    a = paper_analysis if name == "paper" else authority_analysis
+    sc = load_scenario(name)
+    loops = a["loops"]
+    w = np.asarray(loops["mpc"]["omega"])
+    for key, L in (("mpc", independent_loop(sc, a["mpc"]["rest"]["K"], w)),
+                   ("pid", np.array([pid_loop_response(sc, x) for x in w]))):
+        lp = loops[key]
+        S = 1 / (1 + L)
+        T = L / (1 + L)
+        # relative 1e-5: at low frequency |S| ~ 1e-3.3 comes out of a near-cancellation (the θ integrator at z = 1)
+        np.testing.assert_allclose(10 ** (np.asarray(lp["S_db"]) / 20), np.abs(S), rtol=1e-5)
+        np.testing.assert_allclose(10 ** (np.asarray(lp["T_db"]) / 20), np.abs(T), rtol=1e-5)
+        assert lp["stable"]
+        alpha = 1 / np.max(np.abs(S - T) / 2)
+        assert lp["disk_margin"] == pytest.approx(alpha, rel=1e-7)
+        if alpha < 2:  # disk gain margin: the gain interval [(1 − α/2)/(1 + α/2), (1 + α/2)/(1 − α/2)]
+            assert lp["disk_gain_margin_db"] == pytest.approx(20 * math.log10((1 + alpha / 2) / (1 - alpha / 2)),
+                                                              rel=1e-7)
+        assert lp["peak_S"] == pytest.approx(np.max(np.abs(S)), rel=1e-7)
+        # |S − 1/2| ≥ |S| − 1/2 at the peak of |S|, so α ≤ 1/(peak|S| − 1/2)
+        assert lp["disk_margin"] <= 1.0 / (lp["peak_S"] - 0.5) * (1 + 1e-9)
+    ev = sorted_c(np.linalg.eigvals(rest_matrices(sc.plant, sc.simulation.Ts)[2]
+                                    - np.outer(rest_matrices(sc.plant, sc.simulation.Ts)[3], a["mpc"]["rest"]["K"])))
+    np.testing.assert_allclose(sorted_c([c(z) for z in loops["mpc"]["closed_loop_poles"]]), ev, atol=1e-8)
+
+
+def test_unstable_loops_have_no_margins(authority_analysis):
+    """On authority the hybrid's linear part is unstable at Ts (spectral radius > 1, above): its margins and
+    peak |S| are not numbers but null, and the closed-loop poles agree with the table's eigenvalues."""
+    a = authority_analysis
+    for k in ("k0", "k_max"):
+        lp = a["loops"][f"hybrid_{k}"]
+        assert a["mpc"]["hybrid_linear"][k]["spectral_radius"] > 1
+        assert lp["stable"] is False
+        assert lp["disk_margin"] is None and lp["peak_S"] is None and lp["margins"] is None
+        np.testing.assert_allclose(sorted_c([c(z) for z in lp["closed_loop_poles"]]),
+                                   sorted_c([c(z) for z in a["mpc"]["hybrid_linear"][k]["closed_loop_eigenvalues"]]),
+                                   atol=1e-6)
+
+
+# ---------------------------------------------------------------------------
+# Progress on long work (issue 15)
+# ---------------------------------------------------------------------------
+
+
+def test_bound_reports_its_iterations():
+    """analyze(progress=...) reports each QP solve of the bound as stage "bound", then completion; the
+    number of solve reports equals the bound's own iteration count (or one less when the last solve failed)."""
+    from mpcsmc_cli.analysis import BOUND_MAX_ITER
+
+    calls = []
+    a = analyze(load_scenario("paper", ["simulation.T=1"]), bound=True, short_sim=True,
+                progress=lambda stage, done, total: calls.append((stage, done, total)))
+    bound = [c for c in calls if c[0] == "bound"]
+    assert bound[0] == ("bound", 0, BOUND_MAX_ITER) and bound[-1] == ("bound", BOUND_MAX_ITER, BOUND_MAX_ITER)
+    solves = [d for _, d, _ in bound[1:-1]]
+    assert solves == list(range(1, len(solves) + 1))
+    assert a["bound"]["iterations"] - len(solves) in (0, 1)
+    assert ("short simulation", 1, 1) in calls
+
+
+def test_a_long_bound_is_announced_with_its_size(capsys):
+    from mpcsmc_cli.analysis import BOUND_SECONDS_PER_SAMPLE, bound_time_estimate
+    from mpcsmc_cli.cli.analyze import note_long_bound
+
+    est = bound_time_estimate(load_scenario("paper", ["simulation.T=600"]))
+    assert est["N"] == 60000 and est["per_iteration_s"] == pytest.approx(60000 * BOUND_SECONDS_PER_SAMPLE)
+    note_long_bound(est)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "N = 60000" in err and "--no-bound" in err
+    note_long_bound(bound_time_estimate(load_scenario("paper")))  # 10 s: a few seconds, no note
+    assert capsys.readouterr().err == ""

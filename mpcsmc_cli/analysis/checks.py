@@ -41,6 +41,22 @@ def model_checks(result: dict) -> list[dict]:
         out.append(check("sliding surface stable", "fail",
                          f"{ss['surface']}: eigenvalues {_fmt_eig(ss['eigenvalues'])}; s = 0 does not make e → 0"))
 
+    q = ss.get("quasi_sliding")
+    if q is not None:
+        worst = max(q["k0"]["band_over_eta"], q["k_max"]["band_over_eta"])
+        name = "sliding layer η against the discrete switching step"
+        detail = (f"one sample of the switching term moves s by k |∂ṡ/∂u| Ts = {q['k0']['band']:.3g} (k0) to "
+                  f"{q['k_max']['band']:.3g} (k_max) against η = {q['eta']:g}: per-sample gain "
+                  f"{q['k0']['band_over_eta']:.3g} to {q['k_max']['band_over_eta']:.3g} inside the layer")
+        if worst < 1:
+            out.append(check(name, "pass", detail + " (< 1: s settles into the layer without overshoot)"))
+        elif worst < 2:
+            out.append(check(name, "warn", detail + " (between 1 and 2: s overshoots inside the layer, "
+                                                    "a damped quasi-sliding oscillation)"))
+        else:
+            out.append(check(name, "warn", detail + " (≥ 2: the sampled layer cannot hold s; u chatters at "
+                                                    "the sample rate; a wider η or a smaller Ts or k would)"))
+
     mpc = result["mpc"]
     for where in ("rest", "peak"):
         rho = mpc[where]["spectral_radius"]
@@ -57,6 +73,18 @@ def model_checks(result: dict) -> list[dict]:
                   + ("" if r0 < 1 and r1 < 1 else " (≥ 1: the loop chatters inside the boundary layer at this Ts)"))
         status = "pass" if r0 < 1 and r1 < 1 else ("warn" if r0 < 1 or r1 < 1 else "fail")
         out.append(check(name, status, detail))
+
+    smc_lin = mpc.get("smc_linear")
+    if smc_lin is not None:
+        # one row per analysed gain, as the table of linear laws shows them (SMC alone is a compared
+        # controller, so an unstable linear part of it is a failed check like any other law's)
+        for label in ("k0", "k_max"):
+            e = smc_lin[label]
+            name = f"SMC alone linear part stable (k = {e['k']:g})"
+            detail = (f"inside the boundary layer, u = u_SMC on the Euler plant at rest, k = {label}: "
+                      f"spectral radius {e['spectral_radius']:.6g}")
+            out.append(check(name, "pass", detail + " < 1") if e["stable"] else
+                       check(name, "fail", detail + " ≥ 1 (the loop chatters inside the boundary layer at this Ts)"))
 
     hpd, cond = mpc["rest"]["hessian_pd"], max(mpc["rest"]["hessian_condition"], mpc["peak"]["hessian_condition"])
     if not hpd or not mpc["peak"]["hessian_pd"]:
@@ -83,6 +111,22 @@ def model_checks(result: dict) -> list[dict]:
                          f"the reference needs up to {f['peak_voltage']:.4g} V ({f['ratio']:.3g}× u_max = "
                          f"{f['u_max']:g} V), more than u_max {100 * f['fraction_over']:.1f} % of the time: "
                          "no controller can track it"))
+
+    tr = f.get("transient")
+    if tr is not None:
+        name = "start-up and step transients within authority"
+        events = "; ".join(f"t = {e['t']:.3g} s: Δθ = {e['d_theta']:.3g} rad, Δω = {e['d_omega']:.3g} rad/s, "
+                           f"at least {e['least_time']:.3g} s" for e in tr["events"][:3])
+        more = f" (+{len(tr['events']) - 3} more)" if len(tr["events"]) > 3 else ""
+        if not tr["events"]:
+            out.append(check(name, "pass", "x(0) is on the reference and the reference has no jumps"))
+        elif not math.isfinite(tr["least_time_total"]):
+            out.append(check(name, "fail", f"{events}{more}: the motor cannot close the gap at all within u_max"))
+        else:
+            detail = (f"{events}{more}; together at least {tr['least_time_total']:.3g} s = "
+                      f"{100 * tr['share']:.1f} % of the run ({tr['note']})")
+            out.append(check(name, "warn" if tr["limited"] else "pass", detail + (
+                "; the flatness verdict above leaves this out" if tr["limited"] else "")))
 
     m = result["margins"]["pid"]
     name = "PID margins"
@@ -125,7 +169,9 @@ def simulation_checks(sim, scenario) -> list[dict]:
     k_max = scenario.smc.k_max
     pinned = np.flatnonzero(k >= k_max * (1 - 1e-12))
     name = "adaptive gain not pinned at k_max"
-    if len(pinned):
+    if not len(k) or not np.isfinite(k).any():  # a short run that diverged at once: no gain to judge
+        out.append(check(name, "warn", "no finite sample of k in the short simulation"))
+    elif len(pinned):
         frac = len(pinned) / len(k)
         out.append(check(name, "warn", f"k reaches k_max = {k_max:g} at t = {T[pinned[0]]:.3g} s and is there "
                                        f"{100 * frac:.0f} % of the {dur:g} s: the adaptation asks for more gain "
@@ -170,3 +216,23 @@ def spec_checks(spec_rows: dict[str, list[dict]], statuses: dict[str, str]) -> l
         # no spec applies (step specs on a run that is not a step experiment): a warning, not a pass
         out.append(check(f"specs met by {c}", {True: "pass", False: "fail", None: "warn"}[v], detail))
     return out
+
+
+FAIL_ON = ("fail", "warn", "never")
+"""The levels ``analyze --fail-on`` accepts: fail on a failed check, on a warning too, or never."""
+
+
+def gate_failed(checks: list[dict], fail_on: str = "fail") -> list[dict]:
+    """The checks that make a gate fail at level ``fail_on`` (empty list: the gate passes).
+
+    Parameters
+    ----------
+    checks : list of dict
+        The checklist (``analyze(...)["checks"]``).
+    fail_on : {"fail", "warn", "never"}
+        ``"fail"``: failed checks; ``"warn"``: failed checks and warnings; ``"never"``: none.
+    """
+    if fail_on not in FAIL_ON:
+        raise ValueError(f"fail_on must be one of {FAIL_ON}, not {fail_on!r}")
+    levels = {"fail": ("fail",), "warn": ("fail", "warn"), "never": ()}[fail_on]
+    return [c for c in checks if c["status"] in levels]

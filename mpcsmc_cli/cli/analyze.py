@@ -7,8 +7,9 @@ from typing import Optional
 
 import typer
 
-from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load
+from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
 
+LOOP_TRACE_KEYS = ("omega", "S_db", "T_db", "L_db", "L_phase_deg")
 TRACE_KEYS = {
     "feasibility": ("t", "u_required", "i_required"),
     "bound": ("t", "r", "theta", "omega", "current", "u", "solve_s"),
@@ -25,19 +26,66 @@ def analyze(
     no_sim: bool = typer.Option(False, "--no-sim", help="Skip the short hybrid simulation behind the last checks."),
     traces: bool = typer.Option(True, "--traces/--no-traces",
                                 help="With --json: include the time traces and Bode data (default) or leave them out."),
+    fail_on: str = typer.Option("fail", "--fail-on",
+                                help="Exit code 1 when a check fails (fail, the default), also when one warns "
+                                     "(warn), or never (never): analyze as a gate in CI."),
 ) -> None:
-    """Stability, margins, actuator authority and the best achievable tracking of a scenario."""
+    """Stability, margins, actuator authority and the best achievable tracking of a scenario.
+
+    Exit code 0 when the checklist passes at the --fail-on level, 1 when it does not, 2 on bad input.
+    """
+    from mpcsmc_cli.analysis.checks import FAIL_ON, gate_failed
+    from mpcsmc_cli.errors import InputError
+
+    if fail_on not in FAIL_ON:
+        raise InputError("--fail-on", None, fail_on, f"must be one of {', '.join(FAIL_ON)}")
     sc = load(scenario, set_)
     from mpcsmc_cli.analysis import analyze as run
+    from mpcsmc_cli.analysis import bound_time_estimate
     from mpcsmc_cli.results import dumps_json
 
-    result = run(sc, bound=not no_bound, short_sim=not no_sim)
+    if not no_bound:
+        note_long_bound(bound_time_estimate(sc))
+    with progress_bar(f"analyze {sc.name}") as bar:
+        result = run(sc, bound=not no_bound, short_sim=not no_sim, progress=stage_progress(bar))
     if as_json:
         if not traces:
             result = strip_traces(result)
         sys.stdout.write(dumps_json(result))
     else:
         print_analysis(result)
+    failed = gate_failed(result["checks"], fail_on)
+    if failed:
+        names = "; ".join(f"{c['name']} ({c['status']})" for c in failed)
+        print(f"mpcsmc: analyze: {len(failed)} check(s) at or above --fail-on {fail_on}: {names}", file=sys.stderr)
+        raise typer.Exit(1)
+
+
+LONG_BOUND_S = 30.0
+"""A bound estimated to take longer than this [s] is announced on stderr before it starts."""
+
+
+def note_long_bound(estimate: dict) -> None:
+    """One line on stderr before a bound estimated to run long (what it is, how long, how to skip it)."""
+    if estimate["worst_s"] <= LONG_BOUND_S:
+        return
+    per = estimate["per_iteration_s"]
+    print(f"mpcsmc: note: the preview-optimal bound solves up to {estimate['max_iterations']} QPs over "
+          f"N = {estimate['N']} samples, roughly {per:.2g} s each (up to about {estimate['worst_s'] / 60:.1f} min "
+          "on 2 shared cores; usually fewer iterations); --no-bound skips it", file=sys.stderr)
+
+
+def stage_progress(bar):
+    """A ``progress(stage, done, total)`` callback that shows each stage as its own task of ``bar``."""
+    tasks: dict[str, int] = {}
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if stage not in tasks:
+            label = {"bound": "preview-optimal bound (QP iterations)"}.get(stage, stage)
+            tasks[stage] = bar.add_task(label, total=total or None)
+        bar.update(tasks[stage], completed=done, total=total or None)
+
+    return progress
 
 
 def strip_traces(result: dict) -> dict:
@@ -47,9 +95,16 @@ def strip_traces(result: dict) -> dict:
         if out.get(section) is not None:
             out[section] = {k: v for k, v in out[section].items() if k not in keys}
     out.pop("bode", None)
+    if isinstance(out.get("loops"), dict):
+        out["loops"] = {k: ({kk: vv for kk, vv in v.items() if kk not in LOOP_TRACE_KEYS} if isinstance(v, dict) else v)
+                        for k, v in out["loops"].items()}
     out["mpc"] = {k: ({kk: vv for kk, vv in v.items() if kk != "feedforward_gain"} if isinstance(v, dict) else v)
                   for k, v in out["mpc"].items()}
     return out
+
+
+LOOP_LABELS = {"pid": "PID C(z)P(z)", "mpc": "MPC (unconstrained) K(zI−A)⁻¹B", "hybrid_k0": "hybrid linear, k = k0",
+               "hybrid_k_max": "hybrid linear, k = k_max", "smc_k0": "SMC alone, k = k0", "smc_k_max": "SMC alone, k = k_max"}
 
 
 def _c(z) -> str:
@@ -132,6 +187,24 @@ def print_analysis(a: dict) -> None:
                   "none" if inf else _g(mg["wcg"]), _g(mg["pm"], ".1f"), _g(mg["wcp"]),
                   "stable" if mg["closed_loop_stable"] else "UNSTABLE")
     console.print(t)
+
+    loops = a.get("loops") or {}
+    if loops:
+        t = Table(title="the loops at the plant input (discrete, at rest): margins, disk margins (balanced), peak |S|")
+        for col in ("loop", "GM [dB]", "PM [deg]", "disk margin α", "disk GM [dB]", "disk PM [deg]",
+                    "peak |S| (at rad/s)", "closed loop"):
+            t.add_column(col, justify="left" if col == "loop" else "right")
+        for name, lp in loops.items():
+            if not isinstance(lp, dict):
+                continue
+            mg = lp.get("margins") or {}
+            gm = "∞" if mg.get("gm_infinite") else _g(mg.get("gm_db"), ".1f")
+            t.add_row(LOOP_LABELS.get(name, name), gm if mg else "—", _g(mg.get("pm"), ".1f") if mg else "—",
+                      _g(lp.get("disk_margin"), ".3g"), _g(lp.get("disk_gain_margin_db"), ".2f"),
+                      _g(lp.get("disk_phase_margin_deg"), ".1f"),
+                      "—" if lp.get("peak_S") is None else f"{lp['peak_S']:.3g} ({lp['w_peak_S']:.3g})",
+                      "stable" if lp["stable"] else "UNSTABLE")
+        console.print(t)
 
     mp = a["mpc"]
     t = Table(title="linear feedback laws (unconstrained, at rest unless noted): u = −K x + feedforward")
