@@ -16,7 +16,9 @@ from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, l
 
 DEFAULT_SEEDS = 10  # as `compare`
 STAGES = {
-    "analyze": "analysis and bound",
+    "analyze": "analysis",
+    "bound": "preview-optimal bound (QP iterations)",
+    "short simulation": "analysis: short hybrid simulation",
     "simulate": "closed-loop runs",
     "figures": "figures",
     "html": "HTML",
@@ -45,6 +47,8 @@ def report(
     pdf: bool = typer.Option(True, "--pdf/--no-pdf", help="Also print the report to report.pdf."),
     force: bool = typer.Option(False, "--force", help="Replace --out even if it is a non-empty folder that is "
                                "not an earlier output of this command."),
+    no_bound: bool = typer.Option(False, "--no-bound", help="Skip the preview-optimal bound (no bound ratios, "
+                                  "no bound trace); with --from the saved results are shown as they are."),
 ) -> None:
     """Write the design-review report (report.html, report.pdf, figures/, data/) from a scenario or saved results."""
     from mpcsmc_cli.errors import InputError
@@ -54,7 +58,7 @@ def report(
         if scenario is not None:
             raise InputError("--from", "SCENARIO", scenario, "give either a scenario or --from DIR, not both")
         for name, value in (("--controllers", controllers), ("--seeds", seeds), ("--set", set_), ("--jobs", jobs),
-                            ("--tuned", tuned)):
+                            ("--tuned", tuned), ("--no-bound", no_bound)):
             if value:
                 raise InputError(name, None, None, "only applies when simulating; --from renders saved results as they are")
         name = peek_scenario_name(from_)
@@ -74,6 +78,11 @@ def report(
         from mpcsmc_cli.cli.compare import tuned_variants
 
         variants = tuned_variants(sc, tuned or [])
+        if not no_bound:
+            from mpcsmc_cli.analysis import bound_time_estimate
+            from mpcsmc_cli.cli.analyze import note_long_bound
+
+            note_long_bound(bound_time_estimate(sc))
     dest = out if out is not None else default_report_dir(name)
     check_report_dest(dest, from_, force)
 
@@ -94,7 +103,8 @@ def report(
 
             rendered = report_from_scenario(sc, controllers=names, baseline=baseline, seeds=n_seeds,
                                             overrides=list(set_ or []), dest=dest, pdf=pdf, progress=progress,
-                                            command=sys.argv, jobs=n_jobs, variants=variants, force=force)
+                                            command=sys.argv, jobs=n_jobs, variants=variants, force=force,
+                                            bound=not no_bound)
     print(f"report: {rendered.html}")
     if rendered.pdf is not None:
         print(f"pdf:    {rendered.pdf}")
