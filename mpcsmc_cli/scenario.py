@@ -298,7 +298,7 @@ class UncertaintyParams:
         """The uncertain parameters, in section order."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
 #: Range of the observer's standard deviations (their squares stay normal floats).
-OBSERVER_STD_MIN, OBSERVER_STD_MAX = 1e-100, 1e100
+OBSERVER_STD_MIN, OBSERVER_STD_MAX = 1e-100, 1e12
 
 
 @dataclass(frozen=True)
@@ -308,7 +308,7 @@ class ObserverParams:
     kind: str = _s("harmonic", ("none", "constant", "harmonic"),
                    "d_hat model: none, a constant, or a constant plus a sinusoid of known frequency")
     frequency: float = _f(0.0, "harmonic: angular frequency [rad/s] (0: disturbance.frequency)", ge=0)
-    # The Kalman filter works with the squares (variances): kept within [1e-200, 1e200], so that neither
+    # The Kalman filter works with the squares (variances): kept within [1e-200, 1e24], so that neither
     # underflows to 0 (0/0 gains) nor overflows (and 1e5 samples of process noise add up finitely)
     process_std: float = _f(0.01, "random-walk std of each estimated coefficient per sample [N m]",
                             ge=OBSERVER_STD_MIN, le=OBSERVER_STD_MAX)

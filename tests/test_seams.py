@@ -23,7 +23,7 @@ SHORT = ("--set", "simulation.T=0.1")
 REFUSED = [
     # the observer's Kalman filter squares its standard deviations: 1e300 overflowed (internal error, exit 1)
     *[(f"observer-{key}-huge", ("simulate", "paper", "-c", "dsmc", *SHORT, "--set", f"observer.{key}=1e300"),
-       (f"observer.{key}", "1e+300", "<= 1e+100")) for key in ("process_std", "measurement_std", "initial_std")],
+       (f"observer.{key}", "1e+300", "<= 1e+12")) for key in ("process_std", "measurement_std", "initial_std")],
     # ... and 1e-300 squared underflows to 0 (0/0 gains when all three do)
     *[(f"observer-{key}-tiny", ("simulate", "paper", "-c", "nmpc", *SHORT, "--set", f"observer.{key}=1e-300"),
        (f"observer.{key}", "1e-300", ">= 1e-100")) for key in ("process_std", "measurement_std", "initial_std")],
@@ -36,7 +36,7 @@ REFUSED = [
 # (id, args, accepted exit codes)
 ACCEPTED = [
     *[(f"observer-bounds-{c}", ("simulate", "paper", "-c", c, *SHORT, "--set", "mpc.observer=on",
-                                "--set", "observer.process_std=1e100", "--set", "observer.initial_std=1e-100",
+                                "--set", "observer.process_std=1e12", "--set", "observer.initial_std=1e-100",
                                 "--set", "observer.measurement_std=1e-100"), (0,))
       for c in ("nmpc", "dsmc", "hybrid")],
 ]
