@@ -725,6 +725,21 @@ def _uncertainty_checks(src: str, sc: Scenario) -> None:
         if spec.ge is not None and not lo >= spec.ge:
             raise InputError(src, f"uncertainty.{name}", unc.to_toml(),
                              f"reaches {lo:g}; plant.{name} must stay >= {spec.ge:g}")
+    # the plant's overflow guard (plant_rate_bound, as for [plant]) at the fastest corner of the box: the rate
+    # grows with b, K, R and the friction, and falls with J and L; each entry alone, then all together
+    entries = {n: u for n, u in sc.uncertainty.entries().items() if n in plant_specs}
+    fastest = {n: u.bounds(uncertainty_nominal(sc, n))[0 if n in ("J", "L") else 1] for n, u in entries.items()}
+    for names in [[n] for n in fastest] + ([list(fastest)] if len(fastest) > 1 else []):
+        corner = dataclasses.replace(sc.plant, **{n: fastest[n] for n in names})
+        rate = plant_rate_bound(corner)
+        if not math.isfinite(rate) or rate * sc.simulation.Ts > MAX_RATE_PER_SAMPLE:
+            key = f"uncertainty.{names[0]}" if len(names) == 1 else "uncertainty"
+            value = entries[names[0]].to_toml() if len(names) == 1 else None
+            raise InputError(src, key, value,
+                             f"reaches a motor whose fastest rate (about {rate:.3g} 1/s at "
+                             + ", ".join(f"{n} = {fastest[n]:g}" for n in names)
+                             + f") times Ts = {sc.simulation.Ts:g} exceeds {MAX_RATE_PER_SAMPLE:.0e} per sample: "
+                             "the models' arithmetic would overflow")
 
 
 def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: str = ".") -> Scenario:

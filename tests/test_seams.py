@@ -27,6 +27,15 @@ REFUSED = [
     # ... and 1e-300 squared underflows to 0 (0/0 gains when all three do)
     *[(f"observer-{key}-tiny", ("simulate", "paper", "-c", "nmpc", *SHORT, "--set", f"observer.{key}=1e-300"),
        (f"observer.{key}", "1e-300", ">= 1e-100")) for key in ("process_std", "measurement_std", "initial_std")],
+    # [uncertainty] ranges reaching a motor [plant] refuses (overflowing arithmetic) were sampled and "ran"
+    *[(f"uncertainty-{key}-overflowing", ("robust", "servo-uncertain", "-n", "2", "-j", "1", *SHORT, "--set",
+                                           f"uncertainty.{key}={rng}"), (f"uncertainty.{key}", "would overflow"))
+      for key, rng in (("J", "{low=1e-300,high=1e-290}"), ("L", "{low=1e-300,high=1e-290}"),
+                       ("K", "{low=1e290,high=1e300}"), ("R", "{low=1,high=1e300}"))],
+    ("uncertainty-corner-overflowing", ("robust", "servo-uncertain", "-n", "2", "-j", "1", *SHORT,
+                                        "--set", "uncertainty.J={low=1e-6,high=1}",
+                                        "--set", "uncertainty.K={low=1,high=1e4}"),
+     ("uncertainty:", "K = 10000", "J = 1e-06", "would overflow")),
     # tune --budget had no upper limit: an integer of 400 digits was accepted and tuned forever
     ("tune-budget-huge", ("tune", "paper", "--budget", HUGE_INT, *SHORT), ("--budget", "401 characters", "between 10")),
     ("tune-budget-above-max", ("tune", "paper", "--budget", "100001", *SHORT), ("--budget", "100001", "and 100000")),
