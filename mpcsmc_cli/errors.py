@@ -29,6 +29,8 @@ class InputError(Exception):
         parts = [str(self.source)]
         if self.key is not None:
             parts.append(f"{self.key} = {_short_repr(self.value)}" if self.value is not None else str(self.key))
+        elif self.value is not None:  # an option's own value (--fail-on FOO): the line still names it
+            parts.append(_short_repr(self.value))
         parts.append(self.reason)
         return ": ".join(parts).replace("\n", " ")
 

@@ -36,6 +36,9 @@ REFUSED = [
                                         "--set", "uncertainty.J={low=1e-6,high=1}",
                                         "--set", "uncertainty.K={low=1,high=1e4}"),
      ("uncertainty:", "K = 10000", "J = 1e-06", "would overflow")),
+    # an error with an option but no key dropped the value: "--fail-on: must be one of fail, warn, never"
+    ("analyze-fail-on-unknown", ("analyze", "paper", "--no-bound", "--no-sim", "--fail-on", "FOO"),
+     ("--fail-on: 'FOO': must be one of",)),
     # tune --budget had no upper limit: an integer of 400 digits was accepted and tuned forever
     ("tune-budget-huge", ("tune", "paper", "--budget", HUGE_INT, *SHORT), ("--budget", "401 characters", "between 10")),
     ("tune-budget-above-max", ("tune", "paper", "--budget", "100001", *SHORT), ("--budget", "100001", "and 100000")),
