@@ -519,9 +519,15 @@ def _check_range_table(src: str, key: str, value: Any) -> Uncertain:
     for k in ("rel", "low", "high", "rel_std", "trunc"):
         if k in value:
             v = value[k]
-            if not _is_number(v) or not math.isfinite(float(v)):
+            if not _is_number(v):
                 raise InputError(src, f"{key}.{k}", v, "must be a finite number")
-            nums[k] = float(v)
+            try:
+                nums[k] = float(v)
+            except OverflowError:  # an integer of hundreds of digits
+                raise InputError(src, f"{key}.{k}", v,
+                                 "is too large: beyond the range of a float (about 1.8e308)") from None
+            if not math.isfinite(nums[k]):
+                raise InputError(src, f"{key}.{k}", v, "must be a finite number")
     dist = value.get("dist", "normal" if "rel_std" in value else "uniform")
     if dist not in ("uniform", "normal"):
         raise InputError(src, f"{key}.dist", dist, "must be 'uniform' or 'normal'" + _suggest(str(dist), ("uniform", "normal")))

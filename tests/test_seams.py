@@ -39,6 +39,9 @@ REFUSED = [
     # an error with an option but no key dropped the value: "--fail-on: must be one of fail, warn, never"
     ("analyze-fail-on-unknown", ("analyze", "paper", "--no-bound", "--no-sim", "--fail-on", "FOO"),
      ("--fail-on: 'FOO': must be one of",)),
+    # an integer of 400 digits inside an [uncertainty] table: OverflowError converting it (internal error)
+    *[(f"uncertainty-{k}-400-digits", ("simulate", "paper", *SHORT, "--set", f"uncertainty.K={{{k}={HUGE_INT}{rest}}}"),
+       (f"uncertainty.K.{k}", "401 characters", "too large")) for k, rest in (("high", ",low=1"), ("trunc", ",rel=0.1"))],
     # tune --budget had no upper limit: an integer of 400 digits was accepted and tuned forever
     ("tune-budget-huge", ("tune", "paper", "--budget", HUGE_INT, *SHORT), ("--budget", "401 characters", "between 10")),
     ("tune-budget-above-max", ("tune", "paper", "--budget", "100001", *SHORT), ("--budget", "100001", "and 100000")),
