@@ -687,6 +687,10 @@ def _cross_checks(src: str, sc: Scenario) -> None:
                 raise InputError(src, "reference.frequencies", list(ref.frequencies),
                                  f"amplitude {a:g} at {w:g} rad/s: the reference's third derivative a w^3 "
                                  "overflows a float")
+    if ref.fade_in != 0 and not 1e-100 <= ref.fade_in <= 1e100:  # the fade's r''' ~ 1/fade_in^3
+        raise InputError(src, "reference.fade_in", ref.fade_in,
+                         "must be 0 (no fade) or between 1e-100 and 1e100 s: the fade's third derivative "
+                         "scales as 1/fade_in^3, which a float cannot hold beyond these")
     rate = plant_rate_bound(sc.plant)
     if not math.isfinite(rate) or rate * sim.Ts > MAX_RATE_PER_SAMPLE:
         raise InputError(src, "plant", None,

@@ -42,6 +42,10 @@ REFUSED = [
     # an integer of 400 digits inside an [uncertainty] table: OverflowError converting it (internal error)
     *[(f"uncertainty-{k}-400-digits", ("simulate", "paper", *SHORT, "--set", f"uncertainty.K={{{k}={HUGE_INT}{rest}}}"),
        (f"uncertainty.K.{k}", "401 characters", "too large")) for k, rest in (("high", ",low=1"), ("trunc", ",rel=0.1"))],
+    # reference.fade_in of 1e308 overflowed 1/fade_in^3 (internal error); 1e-200 underflowed it to 0/0 = NaN,
+    # reported as a divergence of the controller
+    *[(f"fade-in-{v}", ("simulate", "paper", *SHORT, "--set", f"reference.fade_in={v}"),
+       ("reference.fade_in", v, "between 1e-100 and 1e100")) for v in ("1e+308", "1e-200")],
     # tune --budget had no upper limit: an integer of 400 digits was accepted and tuned forever
     ("tune-budget-huge", ("tune", "paper", "--budget", HUGE_INT, *SHORT), ("--budget", "401 characters", "between 10")),
     ("tune-budget-above-max", ("tune", "paper", "--budget", "100001", *SHORT), ("--budget", "100001", "and 100000")),
@@ -54,6 +58,9 @@ ACCEPTED = [
                                 "--set", "observer.process_std=1e12", "--set", "observer.initial_std=1e-100",
                                 "--set", "observer.measurement_std=1e-100"), (0,))
       for c in ("nmpc", "dsmc", "hybrid")],
+    *[(f"fade-in-{v}-{q}", ("simulate", "paper", "-c", "smc", *SHORT, "--set", f"reference.fade_in={v}",
+                            "--set", f"reference.quantity={q}"), (0,))
+      for v in ("1e-100", "1e100") for q in ("position", "speed")],
 ]
 
 
