@@ -276,6 +276,8 @@ def tune(
     if objective not in OBJECTIVES:
         raise InputError("--objective", "objective", objective, "must be one of " + ", ".join(OBJECTIVES))
     check_budget(budget)
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:  # numpy's seed range
+        raise InputError("--optimizer-seed", "optimizer-seed", seed, "must be an integer between 0 and 2^32 - 1")
     if not seeds:
         raise InputError("--seeds", "seeds", "", "needs at least one seed")
     make_controller(controller)

@@ -46,6 +46,9 @@ REFUSED = [
     # reported as a divergence of the controller
     *[(f"fade-in-{v}", ("simulate", "paper", *SHORT, "--set", f"reference.fade_in={v}"),
        ("reference.fade_in", v, "between 1e-100 and 1e100")) for v in ("1e+308", "1e-200")],
+    # tune --optimizer-seed outside numpy's seed range reached differential_evolution (ValueError, internal error)
+    *[(f"tune-optimizer-seed-{v[:4]}", ("tune", "paper", "--budget", "10", *SHORT, "--optimizer-seed", v),
+       ("--optimizer-seed", "between 0 and 2^32 - 1")) for v in ("-1", str(2**32), HUGE_INT)],
     # tune --budget had no upper limit: an integer of 400 digits was accepted and tuned forever
     ("tune-budget-huge", ("tune", "paper", "--budget", HUGE_INT, *SHORT), ("--budget", "401 characters", "between 10")),
     ("tune-budget-above-max", ("tune", "paper", "--budget", "100001", *SHORT), ("--budget", "100001", "and 100000")),

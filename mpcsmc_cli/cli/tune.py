@@ -43,6 +43,8 @@ def tune(
         except ValueError:
             raise InputError("--seeds", "seeds", seeds, "expected comma-separated integers, e.g. 0,1,2") from None
         seed_values = check_seeds(seed_values, "--seeds")
+    if not 0 <= opt_seed < 2**32:  # checked again by tune(); here before the scenario's first run
+        raise InputError("--optimizer-seed", "optimizer-seed", opt_seed, "must be an integer between 0 and 2^32 - 1")
     if budget is not None:
         from mpcsmc_cli.tune import check_budget
 
