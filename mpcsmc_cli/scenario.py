@@ -697,6 +697,15 @@ def _cross_checks(src: str, sc: Scenario) -> None:
                          f"the motor's fastest rate (about {rate:.3g} 1/s from J, b, K, R, L and the friction) "
                          f"times Ts = {sim.Ts:g} is {rate * sim.Ts:.3g} per sample; at most "
                          f"{MAX_RATE_PER_SAMPLE:.0e}: the models' arithmetic would overflow")
+    if sc.model != ModelParams():  # the controllers' and the analysis' motor: the same guard as the plant's
+        rate = plant_rate_bound(sc.model_plant)
+        if not math.isfinite(rate) or rate * sim.Ts > MAX_RATE_PER_SAMPLE:
+            set_keys = {k: v for k, v in dataclasses.asdict(sc.model).items() if v is not None}
+            raise InputError(src, "model", set_keys,
+                             f"the believed motor's fastest rate (about {rate:.3g} 1/s from J, b, K, R, L and the "
+                             f"friction, unset keys taken from [plant]) times Ts = {sim.Ts:g} is {rate * sim.Ts:.3g} "
+                             f"per sample; at most {MAX_RATE_PER_SAMPLE:.0e}: the controllers' arithmetic would "
+                             "overflow")
     if sim.integrator == "rk4" and sim.substeps * (sim.T / sim.Ts) > MAX_RK4_STEPS:
         raise InputError(src, "simulation.substeps", sim.substeps,
                          f"{sim.substeps} RK4 sub-steps x {sim.T / sim.Ts:.6g} samples exceeds the work budget of "

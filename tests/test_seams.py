@@ -49,6 +49,10 @@ REFUSED = [
     # tune --optimizer-seed outside numpy's seed range reached differential_evolution (ValueError, internal error)
     *[(f"tune-optimizer-seed-{v[:4]}", ("tune", "paper", "--budget", "10", *SHORT, "--optimizer-seed", v),
        ("--optimizer-seed", "between 0 and 2^32 - 1")) for v in ("-1", str(2**32), HUGE_INT)],
+    # [model] values the plant's overflow guard refuses for [plant] crashed analyze (LinAlgError) and made the
+    # controllers return NaN, reported as a divergence of the run
+    *[(f"model-{kv}-overflowing", (cmd, "paper", *SHORT, "--set", f"model.{kv}"), ("model = {", "would overflow"))
+      for kv in ("J=1e-300", "L=1e-300", "K=1e300", "friction_slope=1e300") for cmd in ("analyze", "simulate")],
     # tune --budget had no upper limit: an integer of 400 digits was accepted and tuned forever
     ("tune-budget-huge", ("tune", "paper", "--budget", HUGE_INT, *SHORT), ("--budget", "401 characters", "between 10")),
     ("tune-budget-above-max", ("tune", "paper", "--budget", "100001", *SHORT), ("--budget", "100001", "and 100000")),
