@@ -347,7 +347,10 @@ def tune(
                       "budget": budget, "tv_weight": TV_WEIGHT, "effort_weight": EFFORT_WEIGHT},
         "bounds": {p.name: [p.low, p.high] for p in plist},
         "fixed": FIXED.get(controller, {}),
-        "start": {"params": dict(zip((p.name for p in plist), start_values)), "objective": start["objective"],
+        # the start's figures belong to the point evaluated: the scenario's values clipped into the bounds
+        "start": {"params": dict(zip((p.name for p in plist), start_in)),
+                  "scenario_params": dict(zip((p.name for p in plist), start_values)),
+                  "objective": start["objective"],
                   "status": "diverged" if start["diverged"] else "ok",
                   "penalised": None if start["diverged"] else start["penalised"]},
         "history": history,

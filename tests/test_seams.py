@@ -227,3 +227,18 @@ def test_robust_step_spec_with_a_controller_without_a_step_block(spec, tmp_path)
     assert rows["pid"]["metrics"]["step.settling_time"]["p50"] > 0
     table = _run(args, tmp_path)
     assert table.returncode == 0 and "internal error" not in table.stderr, table.stderr
+
+
+def test_tune_start_figures_belong_to_the_evaluated_start(tmp_path):
+    """pid.kp = 1000 lies outside tune's bounds [0, 500]: the start evaluated is kp = 500, so the start row
+    says 500 (clipped from 1000); it said 1000 next to the ISE of kp = 500."""
+    import json
+
+    args = ("tune", "paper", "--budget", "10", "--seeds", "0", "--params", "pid.kp", "--set", "simulation.T=0.1",
+            "--set", "pid.kp=1000")
+    p = _run(args + ("--json",), tmp_path)
+    assert p.returncode == 0, p.stderr
+    start = json.loads(p.stdout)["start"]
+    assert start["params"] == {"pid.kp": 500.0} and start["scenario_params"] == {"pid.kp": 1000.0}
+    table = _run(args, tmp_path)
+    assert "500 (clipped from 1000)" in table.stdout

@@ -85,7 +85,9 @@ def tune(
     table.add_column("bounds", justify="right")
     for name, value in result["params"].items():
         lo, hi = result["bounds"][name]
-        table.add_row(name, f"{result['start']['params'][name]:.6g}", f"{value:.6g}", f"[{lo:g}, {hi:g}]")
+        start_v, given = result["start"]["params"][name], result["start"]["scenario_params"][name]
+        shown = f"{start_v:.6g}" if start_v == given else f"{start_v:.6g} (clipped from {given:.6g})"
+        table.add_row(name, shown, f"{value:.6g}", f"[{lo:g}, {hi:g}]")
     start = result["start"]
     table.add_row(objective, _value(start["objective"], start["status"]),
                   _value(result["objective"]["value"], result["status"]), "")
