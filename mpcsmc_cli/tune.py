@@ -282,6 +282,16 @@ def tune(
         raise InputError("--seeds", "seeds", "", "needs at least one seed")
     make_controller(controller)
     plist = resolve_parameters(controller, params, sc.reference.quantity)
+    # the loader's limit nmpc.horizon in [1, 100000] samples of Ts holds inside the search box too, so that
+    # every candidate (and the tuned scenario written) is one the loader accepts
+    Ts = sc.simulation.Ts
+    for i, p in enumerate(plist):
+        if p.name == "nmpc.horizon":
+            low, high = max(p.low, Ts), min(p.high, 100_000 * Ts)
+            if low > high:
+                raise InputError("--params", "params", p.name, f"no horizon in [{p.low:g}, {p.high:g}] s spans "
+                                 f"1 to 100000 samples of simulation.Ts = {Ts:g}")
+            plist[i] = dataclasses.replace(p, low=low, high=high)
     n = len(plist)
     history: list[dict[str, Any]] = []
     cache: dict[tuple[float, ...], dict[str, Any]] = {}

@@ -242,3 +242,19 @@ def test_tune_start_figures_belong_to_the_evaluated_start(tmp_path):
     assert start["params"] == {"pid.kp": 500.0} and start["scenario_params"] == {"pid.kp": 1000.0}
     table = _run(args, tmp_path)
     assert "500 (clipped from 1000)" in table.stdout
+
+
+def test_tune_nmpc_horizon_stays_within_what_the_loader_accepts(tmp_path):
+    """At Ts = 1e-5 s tune's horizon box [0.5, 8] s reached 8e5 samples, beyond the loader's 1e5: the box is
+    narrowed to [0.5, 1] s, so every candidate and the written scenario load again."""
+    import json
+
+    p = _run(("tune", "paper", "-c", "nmpc", "--params", "nmpc.horizon", "--budget", "10", "--set",
+              "simulation.T=0.0001", "--set", "simulation.Ts=1e-5", "--set", "nmpc.horizon=0.5",
+              "--out", "hz.toml", "--json"), tmp_path)
+    assert p.returncode == 0, p.stderr
+    payload = json.loads(p.stdout)
+    assert payload["bounds"]["nmpc.horizon"] == [0.5, pytest.approx(1.0)]
+    assert all(h["params"]["nmpc.horizon"] <= 1.0 + 1e-12 for h in payload["history"])
+    again = _run(("simulate", "hz.toml", "-c", "nmpc", "--json"), tmp_path)
+    assert again.returncode == 0, again.stderr
