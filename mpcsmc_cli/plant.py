@@ -6,8 +6,22 @@ State x = [θ, ω, i] (rad, rad/s, A), input u (V), torque disturbance d (N·m):
     ω̇ = (K i − b ω − f_nl(ω) + d) / J,     f_nl(v) = c tanh(a v)
     i̇ = (u − R i − K ω) / L
 
-All functions are pure: they read a :class:`~mpcsmc_cli.scenario.PlantParams`
-and plain floats or arrays.
+These equations are typed once, in :func:`motor_rates` (and the friction in
+:func:`friction` / :func:`friction_tangent`); every other module (the closed
+loop's Euler and RK4 steps, the bound, the SMC's s and ṡ, the MPC's
+linearisation and affine term, the flatness inputs) calls them. They work
+on Python floats and on arrays alike: x of shape (..., 3) with a leading
+batch axis, and parameters that are floats or arrays broadcastable against
+x[..., 0] (``p`` is a :class:`~mpcsmc_cli.scenario.PlantParams` or any object
+with its attributes, e.g. one whose ``K`` is an array of sampled plants).
+
+``tanh`` is the caller's: ``math.tanh`` for a Python float (the per-sample
+closed loop and the controllers, which must keep their arithmetic to the
+bit), ``numpy.tanh`` (the default) for arrays. The two may differ in the
+last ulp (numpy's vectorised tanh is not libm's), which is why the choice is
+the caller's and not silently made here.
+
+All functions are pure.
 """
 
 from __future__ import annotations
@@ -19,27 +33,87 @@ import numpy as np
 from mpcsmc_cli.scenario import PlantParams
 
 
-def friction(v, p: PlantParams):
+def friction(v, p: PlantParams, tanh=np.tanh):
     """f_nl(v) = friction_coulomb · tanh(friction_slope · v) [N·m]; works on arrays."""
-    return p.friction_coulomb * np.tanh(p.friction_slope * v)
+    return p.friction_coulomb * tanh(p.friction_slope * v)
 
 
-def friction_slope_at(v, p: PlantParams):
+def friction_slope_at(v, p: PlantParams, tanh=np.tanh):
     """df_nl/dv = c a (1 − tanh²(a v)); works on arrays."""
-    th = np.tanh(p.friction_slope * v)
+    th = tanh(p.friction_slope * v)
     return p.friction_coulomb * p.friction_slope * (1.0 - th * th)
 
 
-def dynamics(t: float, x, u: float, d: float, p: PlantParams) -> np.ndarray:
-    """ẋ = f(t, x, u, d) of the nonlinear motor (``t`` is unused: the plant is time-invariant)."""
-    theta, omega, current = x
-    return np.array(
-        [
-            omega,
-            (p.K * current - p.b * omega - p.friction_coulomb * math.tanh(p.friction_slope * omega) + d) / p.J,
-            (u - p.R * current - p.K * omega) / p.L,
-        ]
-    )
+def friction_tangent(v, p: PlantParams, tanh=np.tanh):
+    """(f_nl(v), f_nl'(v)) from one tanh: the friction's tangent at v (linearisations)."""
+    th = tanh(p.friction_slope * v)
+    return p.friction_coulomb * th, p.friction_coulomb * p.friction_slope * (1.0 - th * th)
+
+
+def motor_rates(omega, current, u, d, p: PlantParams, tanh=np.tanh):
+    """(ω̇, i̇) of the motor: THE equations of the plant (θ̇ = ω needs no code).
+
+    ω̇ = (K i − b ω − f_nl(ω) + d)/J and i̇ = (u − R i − K ω)/L, evaluated in
+    exactly this order (the closed loop's results depend on it to the bit).
+    Floats or arrays (broadcasting; parameters may be arrays too). A caller
+    that wants ω̇ without the disturbance passes d = −0.0, which is an exact
+    identity of floating-point addition (x + (−0.0) = x for every x,
+    including +0.0), so its arithmetic is the same as if no d were added.
+    """
+    return ((p.K * current - p.b * omega - p.friction_coulomb * tanh(p.friction_slope * omega) + d) / p.J,
+            (u - p.R * current - p.K * omega) / p.L)
+
+
+def dynamics(t: float, x, u, d, p: PlantParams, tanh=None) -> np.ndarray:
+    """ẋ = f(t, x, u, d) of the nonlinear motor (``t`` is unused: the plant is time-invariant).
+
+    Parameters
+    ----------
+    x : array_like, shape (3,) or (..., 3)
+        One state (θ, ω, i) or a batch of them along the leading axes.
+    u, d : float or array broadcastable against x[..., 0]
+    p : PlantParams or an object with its attributes (floats or broadcastable arrays)
+    tanh : callable, optional
+        Default: ``math.tanh`` for one state of floats (the closed loop's
+        arithmetic), ``numpy.tanh`` for a batch (x with leading axes, or u, d
+        or the parameters given as arrays; other parameters are taken as
+        floats or arrays alike).
+
+    Returns
+    -------
+    ndarray, shape (3,) or (..., 3)
+    """
+    if not (isinstance(x, np.ndarray) and x.ndim > 1 or isinstance(u, np.ndarray) or isinstance(d, np.ndarray)
+            or isinstance(p.friction_slope, np.ndarray)):  # one state of floats: the per-sample path
+        _, omega, current = x
+        domega, dcurrent = motor_rates(omega, current, u, d, p, math.tanh if tanh is None else tanh)
+        if not (isinstance(domega, np.ndarray) or isinstance(dcurrent, np.ndarray)):
+            return np.array([omega, domega, dcurrent])
+        # some parameter is an array: a batch of plants at one state
+    x = np.asarray(x, dtype=float)
+    omega, current = x[..., 1], x[..., 2]
+    domega, dcurrent = motor_rates(omega, current, u, d, p, np.tanh if tanh is None else tanh)
+    return np.stack(np.broadcast_arrays(omega, domega, dcurrent), axis=-1)
+
+
+def required_current(w, wd, d, p: PlantParams, tanh=np.tanh):
+    """The current that gives ω = w with ω̇ = wd under the torque d: (J ẇ + b w + f_nl(w) − d)/K.
+
+    The inverse of the speed row of :func:`motor_rates` (flatness; d = 0.0 is
+    an exact identity of the subtraction, for the d = 0 reference current).
+    """
+    return (p.J * wd + p.b * w + friction(w, p, tanh) - d) / p.K
+
+
+def required_current_rate(w, wd, wdd, d_dot, p: PlantParams, tanh=np.tanh):
+    """d/dt of :func:`required_current` along w(t): (J ẅ + b ẇ + f_nl'(w) ẇ − ḋ)/K."""
+    return (p.J * wdd + p.b * wd + friction_slope_at(w, p, tanh) * wd - d_dot) / p.K
+
+
+def required_voltage(w, current, current_rate, p: PlantParams):
+    """The voltage that gives i̇ = current_rate at (ω, i) = (w, current): L i̇ + R i + K w
+    (the inverse of the current row of :func:`motor_rates`)."""
+    return p.L * current_rate + p.R * current + p.K * w
 
 
 def jacobian(x, p: PlantParams, with_friction: bool = True) -> np.ndarray:
@@ -98,24 +172,34 @@ def state_space(x0, p: PlantParams, with_friction: bool = True):
 
 
 def steady_speed(u: float, p: PlantParams, d: float = 0.0) -> float:
-    """ω at which ω̇ = 0 and i̇ = 0 under constant u and d (a root of a monotone function).
+    """ω at which ω̇ = 0 and i̇ = 0 under constant u and d (the root of a monotone function).
 
-    With i = (u − K ω)/R the torque balance is K(u − K ω)/R − b ω − f_nl(ω) + d = 0,
-    strictly decreasing in ω, so bisection finds its unique root.
+    With i = (u − K ω)/R (i̇ = 0) the speed row of :func:`motor_rates` is
+    strictly decreasing in ω; :func:`scipy.optimize.brentq` finds its unique
+    root in a bracket that doubles until it changes sign. The last lines step
+    from Brent's root to the two adjacent floats between which the
+    floating-point ω̇ changes sign and return their midpoint rounded to even,
+    so the result is defined to the bit (it is the float v0.1's bisection
+    returned on the bundled scenarios, within 2e-15 relative of it anywhere).
     """
+    from scipy.optimize import brentq
 
     def g(w: float) -> float:
-        return p.K * (u - p.K * w) / p.R - p.b * w - p.friction_coulomb * math.tanh(p.friction_slope * w) + d
+        return motor_rates(w, (u - p.K * w) / p.R, u, d, p, math.tanh)[0]
 
     lo, hi = -1.0, 1.0
     while g(lo) < 0:
         lo *= 2
     while g(hi) > 0:
         hi *= 2
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if g(mid) > 0:
-            lo = mid
-        else:
-            hi = mid
+    root = brentq(g, lo, hi, xtol=1e-300, rtol=4 * np.finfo(float).eps, maxiter=500)
+    # the adjacent pair lo < hi with g(lo) > 0 >= g(hi) next to the root
+    if g(root) > 0:
+        lo, hi = root, math.nextafter(root, math.inf)
+        while g(hi) > 0:
+            lo, hi = hi, math.nextafter(hi, math.inf)
+    else:
+        lo, hi = math.nextafter(root, -math.inf), root
+        while not g(lo) > 0:
+            lo, hi = math.nextafter(lo, -math.inf), lo
     return 0.5 * (lo + hi)

@@ -34,6 +34,7 @@ from mpcsmc_cli.controllers.smc import lyapunov, sliding_derivative
 from mpcsmc_cli.disturbance import deterministic_part, noise_samples
 from mpcsmc_cli.metrics import (STEP_METRIC_NAMES, solve_time_summary, step_metrics, tracking_metrics,
                                unfinished_metrics)
+from mpcsmc_cli.plant import motor_rates
 from mpcsmc_cli.reference import first_sample_at, sample_reference
 from mpcsmc_cli.results import SimResult
 from mpcsmc_cli.scenario import Scenario, dump_scenario, readings
@@ -81,9 +82,7 @@ def simulate(
 
     theta, omega, current = (float(v) for v in sim.x0)
     bound = sim.divergence_bound
-    J, b, K, R, L = p.J, p.b, p.K, p.R, p.L
-    fc, fs = p.friction_coulomb, p.friction_slope
-    tanh = math.tanh
+    tanh = math.tanh  # the plant's friction on floats (:func:`mpcsmc_cli.plant.motor_rates`)
     use_rk4 = sim.integrator == "rk4"
     dist = scenario.disturbance
     every = max(1, N // 100)
@@ -92,11 +91,13 @@ def simulate(
         cols[c] for c in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat"))
 
     t_list, d_list = t.tolist(), d.tolist()  # floats, cheaper than numpy scalars per sample
+    # the measured states, as floats in lists (cheaper per sample than stores into X)
+    thetas, omegas, currents = [math.nan] * N, [math.nan] * N, [math.nan] * N
     t_start = time.perf_counter()
     for k in range(N):
-        X[k, 0] = theta
-        X[k, 1] = omega
-        X[k, 2] = current
+        thetas[k] = theta
+        omegas[k] = omega
+        currents[k] = current
         out = ctrl.step(k, t_list[k], (theta, omega, current))
         u = out.u
         if not math.isfinite(u):
@@ -122,8 +123,7 @@ def simulate(
         if use_rk4:
             theta, omega, current = _rk4(theta, omega, current, u, t[k], noise[k], dist, p, Ts, sim.substeps)
         else:
-            domega = (K * current - b * omega - fc * tanh(fs * omega) + dk) / J
-            dcurrent = (u - R * current - K * omega) / L
+            domega, dcurrent = motor_rates(omega, current, u, dk, p, tanh)
             theta, omega, current = theta + Ts * omega, omega + Ts * domega, current + Ts * dcurrent
         if not (abs(theta) <= bound and abs(omega) <= bound and abs(current) <= bound):
             # not (… <= bound) is also true for NaN
@@ -142,6 +142,7 @@ def simulate(
         progress(N if status == "ok" else n, N)
 
     sl = slice(0, n)
+    X[:, 0], X[:, 1], X[:, 2] = thetas, omegas, currents
     X = X[sl]
     traj = {
         "t": t[sl].copy(),
@@ -233,14 +234,12 @@ def step_instant(scenario: Scenario, controller: str) -> float | None:
 def _rk4(theta, omega, current, u, t0, noise_k, dist, p, Ts, substeps):
     """Advance the plant over one sample with ``substeps`` RK4 steps (u and noise held)."""
     h = Ts / substeps
-    J, b, K, R, L = p.J, p.b, p.K, p.R, p.L
-    fc, fs = p.friction_coulomb, p.friction_slope
     amp, freq = dist.amplitude, dist.frequency
     tanh, sin = math.tanh, math.sin
 
     def f(t, w, i):
         d = amp * sin(freq * t) + noise_k
-        return w, (K * i - b * w - fc * tanh(fs * w) + d) / J, (u - R * i - K * w) / L
+        return (w, *motor_rates(w, i, u, d, p, tanh))
 
     x1, x2, x3 = theta, omega, current
     tt = t0

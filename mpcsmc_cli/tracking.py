@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mpcsmc_cli.plant import friction
+from mpcsmc_cli.plant import required_current
 from mpcsmc_cli.scenario import MPCParams, PlantParams
 
 QUANTITIES = ("position", "speed")
@@ -61,8 +61,8 @@ def tracking_error(x, r, quantity: str):
 def reference_current(r, rd, rdd, p: PlantParams, quantity: str = "position"):
     """i_ref, the current that makes the model follow r exactly (d = 0)."""
     if quantity == "speed":
-        return (p.J * rd + p.b * r + friction(r, p)) / p.K
-    return (p.J * rdd + p.b * rd + friction(rd, p)) / p.K
+        return required_current(r, rd, 0.0, p)
+    return required_current(rd, rdd, 0.0, p)
 
 
 def state_targets(reference, p: PlantParams, quantity: str = "position") -> np.ndarray:

@@ -8,8 +8,8 @@ the whole-horizon optimal-control problem
     subject to  x_{k+1} = x_k + Ts f(x_k, u_k, d_k),   k = 0..N−1
                 x_0 = simulation.x0,   |u_k| ≤ u_max
 
-with N = T/Ts, f the nonlinear motor (:func:`mpcsmc_cli.plant.dynamics`, here
-written out in forward-Euler form as the closed loop integrates it) and
+with N = T/Ts, f the nonlinear motor (:func:`mpcsmc_cli.plant.motor_rates`, in
+forward-Euler form as the closed loop integrates it) and
 d_k = amplitude sin(frequency t_k) (the noise is left out: no controller can
 know it in advance). This is exactly the metric window of
 :func:`mpcsmc_cli.metrics.tracking_metrics` (paper-notes item 6).
@@ -88,7 +88,7 @@ import numpy as np
 
 from mpcsmc_cli.disturbance import deterministic_part
 from mpcsmc_cli.metrics import tracking_metrics
-from mpcsmc_cli.plant import friction, friction_slope_at
+from mpcsmc_cli.plant import friction, friction_slope_at, motor_rates
 from mpcsmc_cli.reference import sample_reference
 from mpcsmc_cli.scenario import PlantParams, Scenario
 
@@ -96,23 +96,21 @@ from mpcsmc_cli.scenario import PlantParams, Scenario
 def euler_rollout(x0, u, d, p, Ts) -> np.ndarray:
     """States x_0..x_N of the nonlinear forward-Euler motor under inputs u_0..u_{N−1}, shape (N+1, 3).
 
-    The same arithmetic as the closed loop's Euler step, operation for
-    operation: ω and i advance together in a scalar loop (the friction makes
-    them a nonlinear recursion), θ_{k+1} = θ_k + Ts ω_k is then a running sum,
-    which ``numpy.cumsum`` adds in the same order.
+    The closed loop's Euler step (:func:`mpcsmc_cli.plant.motor_rates`),
+    operation for operation, except the tanh: numpy's (as v0.1's bound, whose
+    figures stay to the bit), which can differ from the closed loop's
+    ``math.tanh`` in the last ulp. ω and i advance together in a scalar loop
+    (the friction makes them a nonlinear recursion), θ_{k+1} = θ_k + Ts ω_k
+    is then a running sum, which ``numpy.cumsum`` adds in the same order.
     """
     n = len(u)
     _, omega, current = (float(v) for v in x0)
-    J, b, K, R, L = p.J, p.b, p.K, p.R, p.L
-    fc, fs = p.friction_coulomb, p.friction_slope
-    tanh = np.tanh
     speeds = [omega] * (n + 1)
     currents = [current] * (n + 1)
     inputs = np.asarray(u, dtype=float).tolist()
     torques = np.asarray(d, dtype=float).tolist()
     for k in range(n):
-        domega = (K * current - b * omega - fc * float(tanh(fs * omega)) + torques[k]) / J
-        dcurrent = (inputs[k] - R * current - K * omega) / L
+        domega, dcurrent = motor_rates(omega, current, inputs[k], torques[k], p, _numpy_tanh_float)
         omega, current = omega + Ts * domega, current + Ts * dcurrent
         speeds[k + 1] = omega
         currents[k + 1] = current
@@ -123,6 +121,11 @@ def euler_rollout(x0, u, d, p, Ts) -> np.ndarray:
     X[1:, 0] = Ts * X[:-1, 1]
     np.cumsum(X[:, 0], out=X[:, 0])
     return X
+
+
+def _numpy_tanh_float(v: float) -> float:
+    """numpy's tanh of a float, as a float (cheaper than numpy scalars in the scalar rollout)."""
+    return float(np.tanh(v))
 
 
 PROX_START = 1e-2

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from mpcsmc_cli.disturbance import deterministic_part
-from mpcsmc_cli.plant import friction, friction_slope_at
+from mpcsmc_cli.plant import required_current, required_current_rate, required_voltage
 from mpcsmc_cli.reference import sample_reference
 from mpcsmc_cli.scenario import Scenario
 
@@ -44,9 +44,9 @@ def flatness_inputs(scenario: Scenario, refine: int = 1) -> dict:
         w, wd, wdd = ref.r, ref.rd, ref.rdd  # the reference is the speed θ̇ itself
     else:
         w, wd, wdd = ref.rd, ref.rdd, ref.rddd
-    i_req = (p.J * wd + p.b * w + friction(w, p) - d) / p.K
-    di_req = (p.J * wdd + p.b * wd + friction_slope_at(w, p) * wd - d_dot) / p.K
-    u_req = p.L * di_req + p.R * i_req + p.K * w
+    i_req = required_current(w, wd, d, p)
+    di_req = required_current_rate(w, wd, wdd, d_dot, p)
+    u_req = required_voltage(w, i_req, di_req, p)
     return {"t": ref.t, "i_required": i_req, "di_required": di_req, "u_required": u_req, "speed": w}
 
 

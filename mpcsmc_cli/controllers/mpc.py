@@ -54,7 +54,7 @@ import numpy as np
 from mpcsmc_cli import tracking
 from mpcsmc_cli.controllers.base import StepOutput, saturate
 from mpcsmc_cli.controllers.qp import _primal_active_set, solve_box_qp  # noqa: F401 (its home is qp.py)
-from mpcsmc_cli.plant import euler_discretize, friction, input_matrix, linearize
+from mpcsmc_cli.plant import euler_discretize, friction_tangent, input_matrix, linearize
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import MPCParams, PlantParams, Scenario
 
@@ -227,10 +227,9 @@ class FastCondensedQP:
         p, Ts, Np = self.p, self.Ts, self.Np
         theta0, omega0, i0 = x0
         if self.online:
-            th = math.tanh(p.friction_slope * omega0)
-            slope = p.friction_coulomb * p.friction_slope * (1.0 - th * th)
-            m00 = 1.0 - Ts * (p.b + slope) / p.J
-            c1 = Ts * (slope * omega0 - p.friction_coulomb * th) / p.J
+            fric, slope = friction_tangent(omega0, p, math.tanh)
+            m00 = 1.0 - Ts * (p.b + slope) / p.J  # 1 + Ts A(x0)[1, 1]
+            c1 = Ts * (slope * omega0 - fric) / p.J  # Ts (f(x0, 0, 0) − A(x0) x0)[1]
         else:
             m00 = 1.0 - Ts * p.b / p.J
             c1 = 0.0

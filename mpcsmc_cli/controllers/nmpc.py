@@ -55,7 +55,7 @@ from mpcsmc_cli.controllers.mpc import CLARABEL_TIGHT
 from mpcsmc_cli.controllers.qp import solve_box_qp
 from mpcsmc_cli.controllers.observer import make_observer
 from mpcsmc_cli import tracking
-from mpcsmc_cli.plant import friction, friction_slope_at
+from mpcsmc_cli.plant import friction_tangent
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import Scenario
 
@@ -140,9 +140,9 @@ class NMPCProblem:
     def linearise(self, omega_bar: np.ndarray, d_hat: np.ndarray, x0, y_ref: np.ndarray) -> Linearisation:
         """Tangent model along ω̄ (length H) with the disturbance forecast d̂ (length H)."""
         p, Ts = self.p, self.Ts
-        slope = friction_slope_at(omega_bar, p)
+        fric, slope = friction_tangent(omega_bar, p)
         m = 1.0 - Ts * (p.b + slope) / p.J
-        c = (Ts / p.J) * (slope * omega_bar - friction(omega_bar, p) + d_hat)
+        c = (Ts / p.J) * (slope * omega_bar - fric + d_hat)
         return Linearisation(m, c, x0, y_ref)
 
     # -- the fast path ---------------------------------------------------------------------

@@ -38,7 +38,7 @@ import math
 import numpy as np
 
 from mpcsmc_cli.controllers.base import StepOutput, sat, saturate
-from mpcsmc_cli.plant import friction, friction_slope_at
+from mpcsmc_cli.plant import friction_slope_at, motor_rates
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import PlantParams, Scenario, SMCParams
 
@@ -53,16 +53,25 @@ def du_sensitivity(smc: SMCParams, p: PlantParams, quantity: str = "position") -
     return lam3 / p.L
 
 
+def model_acceleration(omega, current, p: PlantParams, tanh=np.tanh):
+    """ω̇ of the model without the disturbance, (K i − b ω − f_nl(ω))/J (the surface's ë or ė term).
+
+    The speed row of :func:`mpcsmc_cli.plant.motor_rates` with d = −0.0 (an
+    exact identity of the addition, so this is the d-free expression to the bit).
+    """
+    return motor_rates(omega, current, 0.0, -0.0, p, tanh)[0]
+
+
 def sliding_variable(x, r, rd, rdd, smc: SMCParams, p: PlantParams, quantity: str = "position"):
     """s at states x = (θ, ω, i) (arrays of shape (3, n) or a 3-sequence) and reference samples."""
     theta, omega, current = x[0], x[1], x[2]
     l1, l2, l3 = smc.lam
     if quantity == "speed":
-        return l1 * (r - omega) + l2 * (rd - (p.K * current - p.b * omega - friction(omega, p)) / p.J)
+        return l1 * (r - omega) + l2 * (rd - model_acceleration(omega, current, p, np.tanh))
     e = r - theta
     ed = rd - omega
     if smc.surface == "error-derivatives":
-        edd = rdd - (p.K * current - p.b * omega - friction(omega, p)) / p.J
+        edd = rdd - model_acceleration(omega, current, p, np.tanh)
         return l1 * e + l2 * ed + l3 * edd
     return l1 * e + l2 * ed + l3 * current
 
@@ -81,8 +90,7 @@ def sliding_derivative(x, u, d, r, rd, rdd, rddd, smc: SMCParams, p: PlantParams
     pt = p if truth is None else truth
     omega, current = x[1], x[2]
     l1, l2, l3 = smc.lam
-    omega_dot = (pt.K * current - pt.b * omega - friction(omega, pt) + d) / pt.J
-    current_dot = (u - pt.R * current - pt.K * omega) / pt.L
+    omega_dot, current_dot = motor_rates(omega, current, u, d, pt)
     if quantity == "speed":
         g_dot = (p.K * current_dot - (p.b + friction_slope_at(omega, p)) * omega_dot) / p.J
         return l1 * (rd - omega_dot) + l2 * (rdd - g_dot)
@@ -146,13 +154,13 @@ class AdaptiveSMC:
         theta, omega, current = x
         l1, l2, l3 = self._lam
         if self._speed:
-            g = (p.K * current - p.b * omega - p.friction_coulomb * math.tanh(p.friction_slope * omega)) / p.J
+            g = model_acceleration(omega, current, p, math.tanh)
             return l1 * (self._r[k] - omega) + l2 * (self._rd[k] - g)
         e = self._r[k] - theta
         ed = self._rd[k] - omega
         if self._literal:
             return l1 * e + l2 * ed + l3 * current
-        g = (p.K * current - p.b * omega - p.friction_coulomb * math.tanh(p.friction_slope * omega)) / p.J
+        g = model_acceleration(omega, current, p, math.tanh)
         return l1 * e + l2 * ed + l3 * (self._rdd[k] - g)
 
     def control(self, k: int, x) -> tuple[float, float, float]:
