@@ -29,8 +29,7 @@ from typing import Callable
 
 import numpy as np
 
-from mpcsmc_cli.controllers import TIMED, USES_MPC, make_controller
-from mpcsmc_cli.controllers.smc import lyapunov, sliding_derivative
+from mpcsmc_cli.controllers import Controller, make_controller
 from mpcsmc_cli.disturbance import deterministic_part, noise_samples
 from mpcsmc_cli.metrics import (STEP_METRIC_NAMES, solve_time_summary, step_metrics, tracking_metrics,
                                unfinished_metrics)
@@ -43,7 +42,7 @@ from mpcsmc_cli.tracking import TRAJECTORY_COLUMN
 
 def simulate(
     scenario: Scenario,
-    controller: str = "hybrid",
+    controller: str | Controller = "hybrid",
     seed: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     overrides: list[str] | None = None,
@@ -53,8 +52,12 @@ def simulate(
     Parameters
     ----------
     scenario : Scenario
-    controller : str
-        ``hybrid``, ``mpc``, ``smc``, ``pid``, ``open-loop``, ``nmpc`` or ``dsmc``.
+    controller : str or Controller
+        ``hybrid``, ``mpc``, ``smc``, ``pid``, ``open-loop``, ``nmpc`` or
+        ``dsmc``, or a controller object (:mod:`mpcsmc_cli.controllers.base`:
+        ``name``, ``reset``, ``step`` and the optional ``preview_samples`` and
+        ``diagnostics``, which give its post-processing: Lyapunov traces,
+        solver statistics, design figures). The result records its ``name``.
     seed : int, optional
         Seed of the disturbance noise; default ``scenario.disturbance.seed``.
     progress : callable, optional
@@ -62,14 +65,17 @@ def simulate(
     overrides : list of str, optional
         The ``--set`` strings that made the scenario (recorded only).
     """
-    ctrl = make_controller(controller)
+    if isinstance(controller, str):
+        ctrl = make_controller(controller)
+    else:
+        ctrl, controller = controller, controller.name
     sim = scenario.simulation
     Ts, N = sim.Ts, scenario.n_steps
     seed = scenario.disturbance.seed if seed is None else int(seed)
     p = scenario.plant  # the truth the loop integrates; the controllers read scenario.model_plant
     u_max = scenario.actuator.u_max
 
-    reference = sample_reference(scenario.reference, Ts, N + preview_samples(scenario, controller) + 1,
+    reference = sample_reference(scenario.reference, Ts, N + _preview(ctrl, scenario) + 1,
                                  base_dir=scenario.base_dir, source=scenario.source)
     t = reference.t[:N]
     noise = noise_samples(scenario.disturbance, N, seed)
@@ -156,17 +162,17 @@ def simulate(
     for c in ("u", "u_mpc", "u_smc", "s", "k"):
         traj[c] = cols[c][sl]
     traj["d"] = d[sl].copy()
-    if controller not in TIMED and np.isfinite(traj["s"]).any():  # the paper's SMC ran (alone, in the hybrid, or as the MPC's fallback)
-        s_dot = sliding_derivative(X.T, traj["u"], traj["d"], reference.r[sl], reference.rd[sl],
-                                   reference.rdd[sl], reference.rddd[sl], scenario.smc, scenario.model_plant,
-                                   quantity, truth=p)
-        traj["V"], traj["V_dot"] = lyapunov(traj["s"], traj["k"], s_dot, scenario.smc)
-    else:
-        traj["V"] = np.full(n, np.nan)
-        traj["V_dot"] = np.full(n, np.nan)
+    traj["V"] = np.full(n, np.nan)
+    traj["V_dot"] = np.full(n, np.nan)
     traj["fallback"] = fallback[sl]
     traj["solve_s"] = cols["solve_s"][sl]
     traj["d_hat"] = cols["d_hat"][sl]
+    # the controller's own post-processing (the SMC's Lyapunov traces, the MPC's solver statistics, ...)
+    diagnostics = getattr(ctrl, "diagnostics", None)
+    diag = diagnostics(traj, p) if diagnostics is not None else {}
+    for c in ("V", "V_dot"):
+        if c in diag:
+            traj[c] = np.asarray(diag[c], dtype=float)
 
     with np.errstate(all="ignore"):
         metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, u_max,
@@ -184,12 +190,12 @@ def simulate(
         t_step = first_sample_at(t_step, Ts) * Ts  # the sample the step acts at (the reference's and open-loop's rule)
         metrics["step"] = (step_metrics(traj["t"], traj[TRAJECTORY_COLUMN[quantity]], t_step, float(traj["r"][-1]))
                            if status == "ok" and n else {name: math.nan for name in STEP_METRIC_NAMES})
-    timing = {"loop_s": loop_s,
-              "mpc_solve_us": solve_time_summary(traj["solve_s"]) if controller in USES_MPC | TIMED else None}
-    if controller in USES_MPC | TIMED:
-        timing["active_set_fallbacks"] = getattr(getattr(ctrl, "core", ctrl), "active_set_fallbacks", 0)
-    if hasattr(ctrl, "info"):  # a controller's design figures (the dsmc's quasi-sliding band)
-        timing["controller_info"] = ctrl.info()
+    stats = diag.get("solver_statistics")
+    timing = {"loop_s": loop_s, "mpc_solve_us": solve_time_summary(traj["solve_s"]) if stats is not None else None}
+    if stats is not None:
+        timing["active_set_fallbacks"] = stats.get("active_set_fallbacks", 0)
+    if "controller_info" in diag:  # a controller's design figures (the dsmc's quasi-sliding band)
+        timing["controller_info"] = diag["controller_info"]
     return SimResult(
         scenario_name=scenario.name,
         controller=controller,
@@ -203,17 +209,18 @@ def simulate(
         # the seed actually used, so that the saved scenario.toml reruns this very run
         scenario_toml=dump_scenario(scenario.with_updates(disturbance={"seed": seed})),
         overrides=list(overrides or []),
-        solver_failures=dict(sorted(ctrl.core.failures.items())) if controller in USES_MPC else {},
+        solver_failures=dict(sorted(stats.get("failures", {}).items())) if stats is not None else {},
     )
 
 
-def preview_samples(scenario: Scenario, controller: str) -> int:
-    """Reference samples past the end the controller reads: mpc.Np, or the nmpc's horizon."""
-    if controller == "nmpc":
-        from mpcsmc_cli.controllers.nmpc import horizon_samples
+def preview_samples(scenario: Scenario, controller: str | Controller) -> int:
+    """Reference samples past the end the controller reads: mpc.Np, or what it asks (the nmpc's horizon)."""
+    return _preview(make_controller(controller) if isinstance(controller, str) else controller, scenario)
 
-        return max(scenario.mpc.Np, horizon_samples(scenario))
-    return scenario.mpc.Np
+
+def _preview(ctrl: Controller, scenario: Scenario) -> int:
+    ask = getattr(ctrl, "preview_samples", None)
+    return scenario.mpc.Np if ask is None else int(ask(scenario))
 
 
 def step_instant(scenario: Scenario, controller: str) -> float | None:

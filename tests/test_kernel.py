@@ -14,9 +14,11 @@ import math
 import numpy as np
 import pytest
 
+from mpcsmc_cli.controllers.base import StepOutput
 from mpcsmc_cli.plant import (dynamics, friction_tangent, motor_rates, required_current, required_current_rate,
                               required_voltage, steady_speed)
 from mpcsmc_cli.scenario import PlantParams, load_scenario
+from mpcsmc_cli.simulation import simulate
 
 PAPER = PlantParams()
 SCENARIOS = __import__("pathlib").Path(__file__).resolve().parents[1] / "scenarios"
@@ -134,3 +136,79 @@ def test_steady_speed_of_the_bundled_scenarios_is_v01s_bisection_to_the_bit():
     for name, w in expected.items():
         sc = load_scenario(SCENARIOS / f"{name}.toml")
         assert steady_speed(sc.actuator.u_max, sc.plant, 0.0) == w
+
+
+# --- item 4: a controller from outside the package -------------------------------------------------
+
+
+class HeldVoltage:
+    """A controller written here, not in mpcsmc_cli: u = u0 from the first sample on."""
+
+    name = "held-voltage"
+
+    def __init__(self, u0: float):
+        self.u0 = u0
+        self.resets = 0
+
+    def reset(self, scenario, reference):
+        self.resets += 1
+        self.n_reference = len(reference.r)
+        self.u_max = scenario.actuator.u_max
+
+    def step(self, k, t, x):
+        return StepOutput(u=max(-self.u_max, min(self.u_max, self.u0)))
+
+    def preview_samples(self, scenario):
+        return 7
+
+    def diagnostics(self, trajectory, plant):
+        # a made-up Lyapunov-like trace (½ ω²) and design figures, to see them come back
+        return {"V": 0.5 * trajectory["omega"] ** 2, "V_dot": np.zeros(len(trajectory["t"])),
+                "controller_info": {"u0": self.u0, "plant_K": plant.K}}
+
+
+def test_simulate_runs_a_controller_object_from_outside_the_package():
+    sc = load_scenario(SCENARIOS / "authority.toml").with_updates(simulation={"T": 2.0})
+    ctrl = HeldVoltage(5.0)
+    res = simulate(sc, ctrl)
+    assert ctrl.resets == 1 and res.controller == "held-voltage"
+    assert ctrl.n_reference == sc.n_steps + 7 + 1  # its own preview was asked for
+    # the same run as the package's open-loop voltage step at t = 0 (u = 5 V from sample 0 on)
+    ref = simulate(sc.with_updates(open_loop={"u": 5.0, "step_time": 0.0}), "open-loop")
+    for c in ("theta", "omega", "current", "u", "e"):
+        assert np.array_equal(res.trajectory[c], ref.trajectory[c]), c
+    assert res.metrics["ISE"] == ref.metrics["ISE"]
+    # its diagnostics come back in the result
+    np.testing.assert_array_equal(res.trajectory["V"], 0.5 * res.trajectory["omega"] ** 2)
+    assert res.timing["controller_info"] == {"u0": 5.0, "plant_K": sc.plant.K}
+    assert res.timing["mpc_solve_us"] is None and res.solver_failures == {}
+    assert np.isnan(ref.trajectory["V"]).all()
+
+
+def test_a_controller_without_the_optional_methods_runs():
+    class Bare:
+        name = "bare"
+
+        def reset(self, scenario, reference):
+            pass
+
+        def step(self, k, t, x):
+            return StepOutput(u=0.0)
+
+    sc = load_scenario(SCENARIOS / "paper.toml").with_updates(simulation={"T": 1.0})
+    res = simulate(sc, Bare())
+    ref = simulate(sc, "open-loop")
+    assert np.array_equal(res.trajectory["theta"], ref.trajectory["theta"])
+    assert np.isnan(res.trajectory["V"]).all() and "controller_info" not in res.timing
+
+
+def test_package_controllers_report_through_the_protocol():
+    from mpcsmc_cli.controllers import make_controller
+
+    sc = load_scenario(SCENARIOS / "paper.toml").with_updates(simulation={"T": 1.0})
+    hyb = simulate(sc, make_controller("hybrid"))
+    assert np.isfinite(hyb.trajectory["V"]).all() and "active_set_fallbacks" in hyb.timing
+    assert hyb.timing["mpc_solve_us"] is not None
+    by_name = simulate(sc, "hybrid")
+    for c in ("theta", "u", "V", "V_dot"):
+        assert np.array_equal(hyb.trajectory[c], by_name.trajectory[c]), c

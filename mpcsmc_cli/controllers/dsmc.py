@@ -110,6 +110,10 @@ class DSMC:
             "band_measured_second_half": 2.0 * max(map(abs, half)) if half else math.nan,
         }
 
+    def diagnostics(self, trajectory: dict, plant) -> dict:
+        """Its design figures (:meth:`info`); its per-sample wall time is reported like a solver's."""
+        return {"solver_statistics": {"active_set_fallbacks": 0}, "controller_info": self.info()}
+
     def sliding_variable(self, k: int, x, d_hat: float) -> float:
         """s_k = λ1 (r − θ) + λ2 (ṙ − ω) + (i_ref − i) at sample k (speed: λ1 (r − ω) + (i_ref − i))."""
         i_ref = self.i_ff[k] - d_hat / self.p.K

@@ -12,7 +12,7 @@ from mpcsmc_cli.controllers.base import StepOutput, saturate
 from mpcsmc_cli.controllers.mpc import MPCCore
 from mpcsmc_cli.controllers.smc import AdaptiveSMC
 from mpcsmc_cli.reference import ReferenceSamples
-from mpcsmc_cli.scenario import Scenario
+from mpcsmc_cli.scenario import PlantParams, Scenario
 
 
 class Hybrid:
@@ -47,3 +47,7 @@ class Hybrid:
             solve_s=elapsed,
             d_hat=self.core.d_hat,
         )
+
+    def diagnostics(self, trajectory: dict, plant: PlantParams) -> dict:
+        """V, V̇ of the SMC part and the MPC's solver statistics."""
+        return {**self.smc.diagnostics(trajectory, plant), "solver_statistics": self.core.solver_statistics()}

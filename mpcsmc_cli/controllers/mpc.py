@@ -415,6 +415,10 @@ class MPCCore:
             self._warm = None
         return U
 
+    def solver_statistics(self) -> dict:
+        """Active-set fallbacks and failed solves by status, for ``diagnostics``."""
+        return {"active_set_fallbacks": self.active_set_fallbacks, "failures": dict(self.failures)}
+
     def step(self, k: int, x) -> tuple[float | None, bool, float]:
         """(u_mpc or None when no plan is left, fallback used, wall time in s)."""
         t0 = time.perf_counter()
@@ -463,3 +467,7 @@ class MPCController:
                              d_hat=core.d_hat)
         self._u_prev = out.u
         return out
+
+    def diagnostics(self, trajectory: dict, plant: PlantParams) -> dict:
+        """The solver statistics, and V, V̇ where the SMC backup ran."""
+        return {**self.backup.diagnostics(trajectory, plant), "solver_statistics": self.core.solver_statistics()}

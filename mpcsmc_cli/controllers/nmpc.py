@@ -276,6 +276,14 @@ class NMPC:
         self._plan_u: np.ndarray | None = None
         self._plan_age = 0
 
+    def preview_samples(self, scenario: Scenario) -> int:
+        """Reference samples past the end it reads: its horizon, or mpc.Np if longer."""
+        return max(scenario.mpc.Np, horizon_samples(scenario))
+
+    def diagnostics(self, trajectory: dict, plant) -> dict:
+        """Its solver statistics (active-set fallbacks; it counts no failures by status)."""
+        return {"solver_statistics": {"active_set_fallbacks": self.active_set_fallbacks}}
+
     def linearisation_trajectory(self, omega_k: float) -> np.ndarray:
         """ω̄_0..ω̄_{H−1}: ω_k, then the last plan's prediction shifted by one sample (last held)."""
         wb = np.empty(self.H)

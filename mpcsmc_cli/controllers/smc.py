@@ -128,12 +128,32 @@ def lyapunov(s, k, s_dot, smc: SMCParams):
     return V, V_dot
 
 
+def lyapunov_traces(trajectory: dict, scenario: Scenario, reference: ReferenceSamples, truth: PlantParams) -> dict:
+    """{``V``, ``V_dot``} along a recorded run whose s is finite somewhere ({} when the SMC never ran).
+
+    ṡ (:func:`sliding_derivative`) at the recorded states, with the applied u
+    and the actual d, of the model's surface (``scenario.model_plant``) along
+    the ``truth`` the loop integrated; :func:`lyapunov` then gives V and V̇.
+    """
+    s = trajectory["s"]
+    if not np.isfinite(s).any():
+        return {}
+    n = len(s)
+    x = (trajectory["theta"], trajectory["omega"], trajectory["current"])
+    s_dot = sliding_derivative(x, trajectory["u"], trajectory["d"], reference.r[:n], reference.rd[:n],
+                               reference.rdd[:n], reference.rddd[:n], scenario.smc, scenario.model_plant,
+                               scenario.reference.quantity, truth=truth)
+    V, V_dot = lyapunov(s, trajectory["k"], s_dot, scenario.smc)
+    return {"V": V, "V_dot": V_dot}
+
+
 class AdaptiveSMC:
     """Adaptive SMC alone: u = sat(u_SMC)."""
 
     name = "smc"
 
     def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
+        self._scenario, self._reference = scenario, reference
         self.smc = scenario.smc
         self.p = scenario.model_plant
         self.Ts = scenario.simulation.Ts
@@ -179,3 +199,7 @@ class AdaptiveSMC:
     def step(self, k: int, t: float, x) -> StepOutput:
         u, s, gain = self.control(k, x)
         return StepOutput(u=saturate(u, self.u_max), u_smc=u, s=s, k=gain)
+
+    def diagnostics(self, trajectory: dict, plant: PlantParams) -> dict:
+        """The Lyapunov traces V, V̇ of the run (:func:`lyapunov_traces`)."""
+        return lyapunov_traces(trajectory, self._scenario, self._reference, plant)
