@@ -82,8 +82,9 @@ def simulate(
     d = deterministic_part(scenario.disturbance, t) + noise
 
     X = np.empty((N, 3))
-    cols = {name: np.full(N, np.nan) for name in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat")}
-    fallback = np.zeros(N, dtype=bool)
+    # the recorded columns as lists (cheaper per sample than numpy item stores), arrays after the loop
+    cols = {name: [math.nan] * N for name in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat")}
+    fallback = [False] * N
     ctrl.reset(scenario, reference)
 
     theta, omega, current = (float(v) for v in sim.x0)
@@ -148,6 +149,8 @@ def simulate(
         progress(N if status == "ok" else n, N)
 
     sl = slice(0, n)
+    cols = {name: np.array(values, dtype=float) for name, values in cols.items()}
+    fallback = np.array(fallback, dtype=bool)
     X[:, 0], X[:, 1], X[:, 2] = thetas, omegas, currents
     X = X[sl]
     traj = {

@@ -174,13 +174,13 @@ class AdaptiveSMC:
         theta, omega, current = x
         l1, l2, l3 = self._lam
         if self._speed:
-            g = model_acceleration(omega, current, p, math.tanh)
+            g = motor_rates(omega, current, 0.0, -0.0, p, math.tanh)[0]  # model_acceleration, one call less
             return l1 * (self._r[k] - omega) + l2 * (self._rd[k] - g)
         e = self._r[k] - theta
         ed = self._rd[k] - omega
         if self._literal:
             return l1 * e + l2 * ed + l3 * current
-        g = model_acceleration(omega, current, p, math.tanh)
+        g = motor_rates(omega, current, 0.0, -0.0, p, math.tanh)[0]  # model_acceleration, one call less
         return l1 * e + l2 * ed + l3 * (self._rdd[k] - g)
 
     def control(self, k: int, x) -> tuple[float, float, float]:
