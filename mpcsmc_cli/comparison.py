@@ -89,24 +89,11 @@ LOWER_IS_BETTER = TRACKING_METRICS + EFFORT_METRICS + ("mpc_fallbacks",)
 
 BOUND_METRICS = ("ISE", "IAE", "ITAE")
 
-PAPER_SOURCE = (
-    "Kien 2025, Int J Future Eng Innov 2(6):37-43, results section: hybrid ISE 806.68, IAE 82.61, "
-    "ITAE 390.40; PID ISE ~1450, IAE ~125, ITAE ~680; '44.4%, 33.9%, 42.6% reduction'"
+# the paper's figures and tolerances live in mpcsmc_cli.paper; the names stay importable from here
+from mpcsmc_cli.paper import (  # noqa: E402
+    CONSISTENCY_TOLERANCE_PP, PAPER_REDUCTIONS, PAPER_SOURCE, PAPER_VALUES, REDUCTION_TOLERANCE_PP, VALUE_TOLERANCE,
+    differences_from_paper, names_the_paper,
 )
-PAPER_VALUES = {
-    "hybrid": {"ISE": 806.68, "IAE": 82.61, "ITAE": 390.40},
-    "pid": {"ISE": 1450.0, "IAE": 125.0, "ITAE": 680.0},
-}
-"""The paper's reported metrics (the PID ones are given as "approximately")."""
-PAPER_REDUCTIONS = {"ISE": 44.4, "IAE": 33.9, "ITAE": 42.6}
-"""The paper's reduction of the hybrid against PID, percent."""
-
-VALUE_TOLERANCE = 0.10
-"""A reported metric is reproduced when |ours − paper| ≤ 10 % of the paper's value."""
-REDUCTION_TOLERANCE_PP = 5.0
-"""A reported reduction is reproduced when it is within ±5 percentage points."""
-CONSISTENCY_TOLERANCE_PP = 0.1
-"""The paper's reductions agree with its own values when within rounding (±0.1 pp)."""
 
 ProgressFn = Callable[[int, int], None]
 
@@ -634,7 +621,7 @@ def summarize(
         payload["definitions"]["specs"] = ("a controller passes a spec when every seed's value is below the limit "
                                            "(a missing value, e.g. a diverged run, fails; a step spec on a run that "
                                            "is not a step experiment is null: n/a); worst = largest value")
-    if scenario.name == "paper":
+    if names_the_paper(scenario):
         payload["paper"] = paper_table(scenario, payload)
     # JSON-normal in memory too (NaN -> None, tuples -> lists), so a loaded
     # comparison equals the computed one.
@@ -721,15 +708,6 @@ def authority_summary(scenario: Scenario) -> dict[str, Any]:
         "reference_peak_speed": w_ref,
         "sufficient": bool(w_max >= w_ref and stall > load),
     }
-
-
-def differences_from_paper(scenario: Scenario) -> list[str]:
-    """The ``section.key`` values where the scenario differs from the bundled ``paper`` scenario."""
-    from mpcsmc_cli.scenario import SECTIONS, load_scenario, scenario_to_dict
-
-    ours, paper = scenario_to_dict(scenario), scenario_to_dict(load_scenario("paper"))
-    return [f"{sec}.{key} = {value!r}" for sec in SECTIONS for key, value in ours[sec].items()
-            if paper[sec].get(key) != value]
 
 
 def paper_table(scenario: Scenario, payload: Mapping[str, Any]) -> dict[str, Any]:
@@ -1030,6 +1008,7 @@ def save_comparison(
     analysis: Mapping[str, Any] | None = None,
     argv: list[str] | None = None,
     force: bool = False,
+    analysis_note: str = "",
 ) -> Path:
     """Write a comparison folder atomically (layout in the module docstring; an output of kind ``compare``).
 
@@ -1045,6 +1024,9 @@ def save_comparison(
         An ``analyze`` dict, saved as ``analysis.json``.
     force : bool
         Replace a non-empty folder that is not an earlier ``compare`` output (``--force``).
+    analysis_note : str, optional
+        Why the analysis is missing (saved as ``analysis-error.txt`` when
+        ``analysis`` is None), so a report of the folder says why.
     """
     if results is None:
         results = getattr(payload, "results", None)
@@ -1065,6 +1047,8 @@ def save_comparison(
         (tmp / "scenario.toml").write_text(first.scenario_toml, encoding="utf-8")
         if analysis is not None:
             (tmp / "analysis.json").write_text(dumps_json(dict(analysis)), encoding="utf-8")
+        elif analysis_note:
+            (tmp / "analysis-error.txt").write_text(analysis_note + "\n", encoding="utf-8")
         prov = provenance(seeds[0], argv)
         prov["seeds"] = seeds
         (tmp / "provenance.json").write_text(dumps_json(prov), encoding="utf-8")

@@ -22,6 +22,8 @@ unless set); ``feasibility`` and ``bound`` are about the true ``[plant]``.
                      eigenvalues at rest and at peak speed, Hessian health, and the
                      linear part of the hybrid and of the SMC (inside the boundary layer).
 ``bode``             frequency responses of the plant θ/u and of the PID loop.
+``loops``            every linear law (PID, MPC, hybrid and SMC linear parts at k0, k_max)
+                     as a loop at the plant input: S, T, gain/phase and disk margins, peak |S|.
 ``poles``            the poles above, in one place.
 ``checks``           the review checklist (:mod:`.checks`); with a ``[specs]`` section
                      one pass/fail row per closed-loop controller, from its nominal run
@@ -34,6 +36,7 @@ unless set); ``feasibility`` and ``bound`` are about the true ``[plant]``.
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -86,7 +89,7 @@ def _feedback_summary(Ad, Bd, K, speed: bool = False) -> dict:
             "spectral_radius": rho, "stable": bool(rho < 1)}
 
 
-def _bound_or_note(scenario: Scenario) -> tuple[dict | None, str]:
+def _bound_or_note(scenario: Scenario, progress=None) -> tuple[dict | None, str]:
     """The preview-optimal bound, or (None, why) when its problem cannot be posed or solved.
 
     An unstable forward-Euler model (Ts beyond 2 L/R or 2 J/b') makes the
@@ -94,14 +97,34 @@ def _bound_or_note(scenario: Scenario) -> tuple[dict | None, str]:
     """
     try:
         with np.errstate(all="ignore"):
-            return preview_optimal_bound(scenario), ""
+            return _bound(scenario, progress), ""
     except ImportError:
         raise
     except Exception as exc:  # noqa: BLE001 - said in the result, not hidden
         return None, f"preview-optimal bound failed: {exc.__class__.__name__}: {' '.join(str(exc).split())[:200]}"
 
 
-def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> dict:
+BOUND_SECONDS_PER_SAMPLE = 3e-5
+"""Wall time of one bound iteration per sample N [s], measured for the sparse-QP bound handed to
+Clarabel on the paper scenario (T = 10 s: 20 µs, T = 40 s: 27 µs per sample and iteration, 2 shared
+cores, under load): a rough guide, not a promise."""
+BOUND_MAX_ITER = 50
+"""Most QP solves of the bound (:func:`~mpcsmc_cli.analysis.bound.preview_optimal_bound`'s ``max_iter``)."""
+
+
+def bound_time_estimate(scenario: Scenario) -> dict:
+    """A rough duration of the preview-optimal bound before it starts: per iteration and at most.
+
+    Returns ``{"N", "per_iteration_s", "max_iterations", "worst_s"}`` from
+    :data:`BOUND_SECONDS_PER_SAMPLE` (one QP of about 4N variables per iteration).
+    """
+    per = BOUND_SECONDS_PER_SAMPLE * scenario.n_steps
+    return {"N": scenario.n_steps, "per_iteration_s": per, "max_iterations": BOUND_MAX_ITER,
+            "worst_s": per * BOUND_MAX_ITER}
+
+
+def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
+            progress: Callable[[str, int, int], None] | None = None) -> dict:
     """Linear analysis, actuator authority, preview-optimal bound and review checks of a scenario.
 
     Parameters
@@ -113,6 +136,10 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
     short_sim : bool
         Run a short hybrid simulation (``SHORT_SIM_T`` s) for the checks on the
         adaptive gain, the MPC solve time and fallbacks.
+    progress : callable, optional
+        ``progress(stage, done, total)``: stage ``"bound"`` after each of its
+        QP solves (done = iteration, total = the most iterations; a last call
+        with done = total when it ends), ``"short simulation"`` before and after it.
 
     Returns
     -------
@@ -177,6 +204,18 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
     mpc["hybrid_linear"] = {"alpha": alpha, "note": note, **hybrid}
     mpc["smc_linear"] = {"note": note.split("; hybrid")[0], **smc_lin}
 
+    # --- the discrete quasi-sliding band: how far one sample of the switching term moves s
+    eta = smc.eta
+    quasi = {"note": ("one sample of u_SMC = k sat(s/η) moves s by up to k |∂ṡ/∂u| Ts (the band the discrete "
+                      "loop keeps s in once it switches); inside the boundary layer the loop gain per sample is "
+                      "k |∂ṡ/∂u| Ts / η, and s = 0 is reached without chattering only when it is below 2 (below 1: "
+                      "without overshoot)"),
+             "eta": eta, "Ts": Ts, "ds_du": ss["ds_du"]}
+    for label, k in (("k0", smc.k0), ("k_max", smc.k_max)):
+        band = k * abs(ss["ds_du"]) * Ts
+        quasi[label] = {"k": k, "band": band, "band_over_eta": band / eta}
+    sliding["quasi_sliding"] = quasi
+
     # --- PID
     pid = lin.pid_analysis(scenario, m_rest)
     margins = {
@@ -190,6 +229,28 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
     # --- Bode
     w_nyq = math.pi / Ts
     omega = np.logspace(-2, math.log10(0.99 * w_nyq), 300)
+
+    # --- the loops in frequency: every linear law broken at the plant input, beside the PID's
+    omega_loops = np.logspace(-2, math.log10(0.999 * w_nyq), 800)
+    Ad, Bd = m_rest["Ad_euler"], m_rest["Bd_euler"]
+    keep = slice(1, None) if speed else slice(None)  # speed mode: the (ω, i) subsystem, θ is not fed back
+
+    def state_loop(K):
+        return lin.state_feedback_loop(Ad[keep, keep], np.asarray(Bd)[keep], np.asarray(K, dtype=float)[keep], Ts)
+
+    loop_laws = {"pid": pid["discrete"]["loop"], "mpc": state_loop(K_mpc)}
+    for label in ("k0", "k_max"):
+        loop_laws[f"hybrid_{label}"] = state_loop(hybrid[label]["K"])
+        loop_laws[f"smc_{label}"] = state_loop(smc_lin[label]["K"])
+    loops = {"note": ("discrete loops at rest on the forward-Euler plant, broken at the plant input: PID "
+                      "C(z)P(z); a state feedback u = −K x (the unconstrained MPC, the hybrid's and the SMC's "
+                      "linear parts inside the boundary layer) L(z) = K (zI − A_d)⁻¹ B_d. S = 1/(1 + L), "
+                      "T = L/(1 + L); disk margin balanced (skew 0): α = 1/max|S − T|/2; margins of an unstable "
+                      "closed loop are null")}
+    for name, L in loop_laws.items():
+        props = lin.loop_properties(L, omega_loops)
+        props["closed_loop_poles"] = pairs(props["closed_loop_poles"])
+        loops[name] = props
     bode = {
         "plant": lin.bode_data(m_rest["sys_speed" if speed else "sys"], omega),
         "pid_loop": lin.bode_data(pid["discrete"]["loop"], omega),
@@ -213,6 +274,7 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
         "margins": margins,
         "mpc": mpc,
         "bode": bode,
+        "loops": loops,
         "poles": {
             "plant_rest": pairs(m_rest["poles"]),
             "plant_peak": pairs(m_peak["poles"]),
@@ -221,19 +283,26 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True) -> d
             "mpc_closed_loop": mpc["rest"]["closed_loop_eigenvalues"],
             "mpc_closed_loop_peak": mpc["peak"]["closed_loop_eigenvalues"],
             "hybrid_linear_k0": hybrid["k0"]["closed_loop_eigenvalues"],
+            "hybrid_linear_k_max": hybrid["k_max"]["closed_loop_eigenvalues"],
+            "smc_linear_k0": smc_lin["k0"]["closed_loop_eigenvalues"],
+            "smc_linear_k_max": smc_lin["k_max"]["closed_loop_eigenvalues"],
             "pid_closed_loop": pairs(pid["discrete"]["closed_loop_poles"]),
             "sliding_surface": sliding["eigenvalues"],
         },
         "short_sim": None,
     }
     if bound:
-        result["bound"], result["bound_note"] = _bound_or_note(scenario)
+        result["bound"], result["bound_note"] = _bound_or_note(scenario, progress)
     checks = chk.model_checks(result)
     if short_sim:
         from mpcsmc_cli.simulation import simulate
 
         n = max(1, int(round(min(SHORT_SIM_T, scenario.simulation.T) / Ts)))
+        if progress is not None:
+            progress("short simulation", 0, 1)
         sim = simulate(scenario.with_updates(simulation={"T": n * Ts}), "hybrid")
+        if progress is not None:
+            progress("short simulation", 1, 1)
         checks += chk.simulation_checks(sim, scenario)
         result["short_sim"] = {"controller": "hybrid", "T": n * Ts, "status": sim.status,
                                "metrics": sim.metrics, "mpc_solve_us": sim.timing.get("mpc_solve_us")}
@@ -269,5 +338,47 @@ def spec_runs(scenario: Scenario) -> tuple[dict[str, list[dict]], dict[str, str]
     return rows, statuses
 
 
-__all__ = ["SHORT_SIM_T", "analyze", "euler_rollout", "feasibility", "flatness_inputs", "json_safe",
+def _bound(scenario: Scenario, progress) -> dict:
+    """The preview-optimal bound, reporting its iterations as stage ``"bound"``."""
+    if progress is None:
+        return preview_optimal_bound(scenario, max_iter=BOUND_MAX_ITER)
+    progress("bound", 0, BOUND_MAX_ITER)
+    out = preview_optimal_bound(scenario, max_iter=BOUND_MAX_ITER,
+                                progress=lambda it, total, change: progress("bound", it, total))
+    progress("bound", BOUND_MAX_ITER, BOUND_MAX_ITER)
+    return out
+
+
+def analyze_or_note(scenario: Scenario, bound: bool = True,
+                    progress: Callable[[str, int, int], None] | None = None) -> tuple[dict | None, str]:
+    """:func:`analyze` for saving beside a comparison: ``(analysis, "")``, or ``(None, why)`` when it failed.
+
+    A failing analysis must not cost the runs of a ``compare --out`` or a
+    ``report``: its sections then say "not available" with the reason. Bad
+    input (:class:`~mpcsmc_cli.errors.InputError`) and Ctrl-C still stop.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    bound : bool
+        Compute the preview-optimal bound (``--no-bound`` gives ``False``).
+    progress : callable, optional
+        As :func:`analyze`'s.
+    """
+    from mpcsmc_cli.errors import InputError
+
+    try:
+        return analyze(scenario, bound=bound, progress=progress), ""
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - reported beside the results, not hidden
+        return None, f"the analysis failed: {exc.__class__.__name__}: {' '.join(str(exc).split())}"
+
+
+ANALYSIS_ERROR_FILE = "analysis-error.txt"
+"""Where a saved comparison records why its analysis is missing."""
+
+
+__all__ = ["ANALYSIS_ERROR_FILE", "BOUND_MAX_ITER", "BOUND_SECONDS_PER_SAMPLE", "SHORT_SIM_T", "analyze",
+           "analyze_or_note", "bound_time_estimate", "euler_rollout", "feasibility", "flatness_inputs", "json_safe",
            "pairs", "preview_optimal_bound"]

@@ -68,18 +68,34 @@ def compare(
         from mpcsmc_cli.results import check_output_destination
 
         check_output_destination(out, "compare", force)  # refuse a bad --out before the runs, not after them
+        from mpcsmc_cli.comparison import check_kept_memory
+
+        # before the analysis (and its bound) too: a run that cannot be kept fails in a second, not after minutes
+        check_kept_memory(sc, len(resolve_controllers(names, baseline, variants)) * len(seed_values))
 
     label = f"{sc.name}: {len(names)} controllers x {len(seed_values)} seeds"
+    analysis, analysis_note = None, ""
     with progress_bar(label) as bar:
+        if out is not None:
+            # a saved comparison carries its analysis, so `report --from` renders every figure
+            # without re-simulating; its bound is the comparison's (computed once)
+            from mpcsmc_cli.analysis import analyze_or_note, bound_time_estimate
+            from mpcsmc_cli.cli.analyze import note_long_bound, stage_progress
+
+            if not no_bound:
+                note_long_bound(bound_time_estimate(sc))
+            analysis, analysis_note = analyze_or_note(sc, bound=not no_bound, progress=stage_progress(bar))
         task = bar.add_task(label, total=None)
         payload = run_comparison(
             sc, names, baseline, seed_values, jobs=n_jobs, overrides=list(set_ or []),
             progress=lambda done, total: bar.update(task, completed=done, total=total),
-            with_bound=not no_bound, address=address, variants=variants,
+            with_bound=not no_bound and analysis is None, address=address, variants=variants,
+            bound=None if analysis is None else analysis.get("bound"),
             keep_trajectories=out is not None,
         )
     if out is not None:
-        save_comparison(payload, payload.results, out, argv=sys.argv, force=force)
+        save_comparison(payload, payload.results, out, argv=sys.argv, force=force, analysis=analysis,
+                        analysis_note=analysis_note)
     if as_json:
         from mpcsmc_cli.results import dumps_json
 

@@ -51,7 +51,10 @@ def make_figures(data: ReportData, progress: Progress | None = None) -> list[dic
     """Every figure in report order: ``{"id","title","caption","svg"}``, ``svg`` None when not available."""
     from mpcsmc_cli.report import figures as F
 
-    paper = content.PAPER_VALUES if data.scenario_name == "paper" else None  # (from comparison)
+    from mpcsmc_cli.paper import paper_marks
+
+    marks = paper_marks(data.scenario)  # the paper's figures only on the paper's setup
+    paper = marks["values"] if marks else None
     out = []
     total = len(F.FIGURES)
     if progress is not None:
@@ -88,6 +91,7 @@ def report_context(data: ReportData, figures: list[dict[str, Any]], command: lis
     if root.is_dir():
         data_files = sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
     n_runs_files = sum(1 for f in data_files if f.startswith("runs/"))
+    checklist = content.checklist(data)
     listed = [f for f in data_files if not f.startswith("runs/")]
     return {
         "title": content.title_block(data, created, command, source_label),
@@ -102,7 +106,10 @@ def report_context(data: ReportData, figures: list[dict[str, Any]], command: lis
         "specs": content.specs_table(data),
         "claims": content.claims(data),
         "figures": figures,
-        "checklist": content.checklist(data),
+        "checklist": checklist,
+        "alarms": content.alarms(data, checklist),
+        "loops": content.loop_table(data),
+        "chattering": content.chattering(data),
         "scenario_toml": data.scenario_toml,
         "analysis_available": data.analysis is not None,
         "aggregated": bool(data.comparison.get("aggregated_by_report")),
@@ -117,15 +124,23 @@ def render_html(context: dict[str, Any]) -> str:
     return _environment().get_template("report.html.j2").render(**context)
 
 
-def html_to_pdf(html: str, dest: Path) -> Path:
-    """Print the report page to PDF with WeasyPrint (A4, the print rules of report.css)."""
+def html_to_pdf(html: str, dest: Path, progress: Progress | None = None) -> Path:
+    """Print the report page to PDF with WeasyPrint (A4, the print rules of report.css).
+
+    ``progress("pdf", done, 2)``: 1 once the pages are laid out, 2 once the file is written.
+    """
     import logging
 
     import weasyprint
 
     logging.getLogger("weasyprint").setLevel(logging.ERROR)
     logging.getLogger("fontTools").setLevel(logging.ERROR)
-    weasyprint.HTML(string=html, base_url=None).write_pdf(str(dest))
+    document = weasyprint.HTML(string=html, base_url=None).render()
+    if progress is not None:
+        progress("pdf", 1, 2)
+    document.write_pdf(str(dest))
+    if progress is not None:
+        progress("pdf", 2, 2)
     return Path(dest)
 
 
@@ -184,10 +199,8 @@ def render_loaded(data: ReportData, out_dir: Path, *, pdf: bool = True, progress
     pdf_path = None
     if pdf:
         if progress is not None:
-            progress("pdf", 0, 1)
-        pdf_path = html_to_pdf(html, out_dir / "report.pdf")
-        if progress is not None:
-            progress("pdf", 1, 1)
+            progress("pdf", 0, 2)
+        pdf_path = html_to_pdf(html, out_dir / "report.pdf", progress=progress)
     return RenderedReport(html=html_path, pdf=pdf_path, figures=written,
                           missing={f["id"]: f["missing"] for f in figs if f["svg"] is None})
 
