@@ -54,7 +54,7 @@ import numpy as np
 from mpcsmc_cli import tracking
 from mpcsmc_cli.controllers.base import StepOutput, saturate
 from mpcsmc_cli.controllers.qp import _primal_active_set, solve_box_qp  # noqa: F401 (its home is qp.py)
-from mpcsmc_cli.plant import euler_discretize, friction, input_matrix, linearize
+from mpcsmc_cli.plant import euler_discretize, friction_tangent, input_matrix, linearize
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import MPCParams, PlantParams, Scenario
 
@@ -227,10 +227,9 @@ class FastCondensedQP:
         p, Ts, Np = self.p, self.Ts, self.Np
         theta0, omega0, i0 = x0
         if self.online:
-            th = math.tanh(p.friction_slope * omega0)
-            slope = p.friction_coulomb * p.friction_slope * (1.0 - th * th)
-            m00 = 1.0 - Ts * (p.b + slope) / p.J
-            c1 = Ts * (slope * omega0 - p.friction_coulomb * th) / p.J
+            fric, slope = friction_tangent(omega0, p, math.tanh)
+            m00 = 1.0 - Ts * (p.b + slope) / p.J  # 1 + Ts A(x0)[1, 1]
+            c1 = Ts * (slope * omega0 - fric) / p.J  # Ts (f(x0, 0, 0) − A(x0) x0)[1]
         else:
             m00 = 1.0 - Ts * p.b / p.J
             c1 = 0.0
@@ -416,6 +415,10 @@ class MPCCore:
             self._warm = None
         return U
 
+    def solver_statistics(self) -> dict:
+        """Active-set fallbacks and failed solves by status, for ``diagnostics``."""
+        return {"active_set_fallbacks": self.active_set_fallbacks, "failures": dict(self.failures)}
+
     def step(self, k: int, x) -> tuple[float | None, bool, float]:
         """(u_mpc or None when no plan is left, fallback used, wall time in s)."""
         t0 = time.perf_counter()
@@ -464,3 +467,7 @@ class MPCController:
                              d_hat=core.d_hat)
         self._u_prev = out.u
         return out
+
+    def diagnostics(self, trajectory: dict, plant: PlantParams) -> dict:
+        """The solver statistics, and V, V̇ where the SMC backup ran."""
+        return {**self.backup.diagnostics(trajectory, plant), "solver_statistics": self.core.solver_statistics()}
