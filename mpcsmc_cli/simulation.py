@@ -29,11 +29,11 @@ from typing import Callable
 
 import numpy as np
 
-from mpcsmc_cli.controllers import TIMED, USES_MPC, make_controller
-from mpcsmc_cli.controllers.smc import lyapunov, sliding_derivative
+from mpcsmc_cli.controllers import Controller, make_controller
 from mpcsmc_cli.disturbance import deterministic_part, noise_samples
 from mpcsmc_cli.metrics import (STEP_METRIC_NAMES, solve_time_summary, step_metrics, tracking_metrics,
                                unfinished_metrics)
+from mpcsmc_cli.plant import motor_rates
 from mpcsmc_cli.reference import first_sample_at, sample_reference
 from mpcsmc_cli.results import SimResult
 from mpcsmc_cli.scenario import Scenario, dump_scenario, readings
@@ -42,7 +42,7 @@ from mpcsmc_cli.tracking import TRAJECTORY_COLUMN
 
 def simulate(
     scenario: Scenario,
-    controller: str = "hybrid",
+    controller: str | Controller = "hybrid",
     seed: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     overrides: list[str] | None = None,
@@ -52,8 +52,12 @@ def simulate(
     Parameters
     ----------
     scenario : Scenario
-    controller : str
-        ``hybrid``, ``mpc``, ``smc``, ``pid``, ``open-loop``, ``nmpc`` or ``dsmc``.
+    controller : str or Controller
+        ``hybrid``, ``mpc``, ``smc``, ``pid``, ``open-loop``, ``nmpc`` or
+        ``dsmc``, or a controller object (:mod:`mpcsmc_cli.controllers.base`:
+        ``name``, ``reset``, ``step`` and the optional ``preview_samples`` and
+        ``diagnostics``, which give its post-processing: Lyapunov traces,
+        solver statistics, design figures). The result records its ``name``.
     seed : int, optional
         Seed of the disturbance noise; default ``scenario.disturbance.seed``.
     progress : callable, optional
@@ -61,29 +65,31 @@ def simulate(
     overrides : list of str, optional
         The ``--set`` strings that made the scenario (recorded only).
     """
-    ctrl = make_controller(controller)
+    if isinstance(controller, str):
+        ctrl = make_controller(controller)
+    else:
+        ctrl, controller = controller, controller.name
     sim = scenario.simulation
     Ts, N = sim.Ts, scenario.n_steps
     seed = scenario.disturbance.seed if seed is None else int(seed)
     p = scenario.plant  # the truth the loop integrates; the controllers read scenario.model_plant
     u_max = scenario.actuator.u_max
 
-    reference = sample_reference(scenario.reference, Ts, N + preview_samples(scenario, controller) + 1,
+    reference = sample_reference(scenario.reference, Ts, N + _preview(ctrl, scenario) + 1,
                                  base_dir=scenario.base_dir, source=scenario.source)
     t = reference.t[:N]
     noise = noise_samples(scenario.disturbance, N, seed)
     d = deterministic_part(scenario.disturbance, t) + noise
 
     X = np.empty((N, 3))
-    cols = {name: np.full(N, np.nan) for name in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat")}
-    fallback = np.zeros(N, dtype=bool)
+    # the recorded columns as lists (cheaper per sample than numpy item stores), arrays after the loop
+    cols = {name: [math.nan] * N for name in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat")}
+    fallback = [False] * N
     ctrl.reset(scenario, reference)
 
     theta, omega, current = (float(v) for v in sim.x0)
     bound = sim.divergence_bound
-    J, b, K, R, L = p.J, p.b, p.K, p.R, p.L
-    fc, fs = p.friction_coulomb, p.friction_slope
-    tanh = math.tanh
+    tanh = math.tanh  # the plant's friction on floats (:func:`mpcsmc_cli.plant.motor_rates`)
     use_rk4 = sim.integrator == "rk4"
     dist = scenario.disturbance
     every = max(1, N // 100)
@@ -92,11 +98,13 @@ def simulate(
         cols[c] for c in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat"))
 
     t_list, d_list = t.tolist(), d.tolist()  # floats, cheaper than numpy scalars per sample
+    # the measured states, as floats in lists (cheaper per sample than stores into X)
+    thetas, omegas, currents = [math.nan] * N, [math.nan] * N, [math.nan] * N
     t_start = time.perf_counter()
     for k in range(N):
-        X[k, 0] = theta
-        X[k, 1] = omega
-        X[k, 2] = current
+        thetas[k] = theta
+        omegas[k] = omega
+        currents[k] = current
         out = ctrl.step(k, t_list[k], (theta, omega, current))
         u = out.u
         if not math.isfinite(u):
@@ -122,8 +130,7 @@ def simulate(
         if use_rk4:
             theta, omega, current = _rk4(theta, omega, current, u, t[k], noise[k], dist, p, Ts, sim.substeps)
         else:
-            domega = (K * current - b * omega - fc * tanh(fs * omega) + dk) / J
-            dcurrent = (u - R * current - K * omega) / L
+            domega, dcurrent = motor_rates(omega, current, u, dk, p, tanh)
             theta, omega, current = theta + Ts * omega, omega + Ts * domega, current + Ts * dcurrent
         if not (abs(theta) <= bound and abs(omega) <= bound and abs(current) <= bound):
             # not (… <= bound) is also true for NaN
@@ -142,6 +149,9 @@ def simulate(
         progress(N if status == "ok" else n, N)
 
     sl = slice(0, n)
+    cols = {name: np.array(values, dtype=float) for name, values in cols.items()}
+    fallback = np.array(fallback, dtype=bool)
+    X[:, 0], X[:, 1], X[:, 2] = thetas, omegas, currents
     X = X[sl]
     traj = {
         "t": t[sl].copy(),
@@ -155,17 +165,17 @@ def simulate(
     for c in ("u", "u_mpc", "u_smc", "s", "k"):
         traj[c] = cols[c][sl]
     traj["d"] = d[sl].copy()
-    if controller not in TIMED and np.isfinite(traj["s"]).any():  # the paper's SMC ran (alone, in the hybrid, or as the MPC's fallback)
-        s_dot = sliding_derivative(X.T, traj["u"], traj["d"], reference.r[sl], reference.rd[sl],
-                                   reference.rdd[sl], reference.rddd[sl], scenario.smc, scenario.model_plant,
-                                   quantity, truth=p)
-        traj["V"], traj["V_dot"] = lyapunov(traj["s"], traj["k"], s_dot, scenario.smc)
-    else:
-        traj["V"] = np.full(n, np.nan)
-        traj["V_dot"] = np.full(n, np.nan)
+    traj["V"] = np.full(n, np.nan)
+    traj["V_dot"] = np.full(n, np.nan)
     traj["fallback"] = fallback[sl]
     traj["solve_s"] = cols["solve_s"][sl]
     traj["d_hat"] = cols["d_hat"][sl]
+    # the controller's own post-processing (the SMC's Lyapunov traces, the MPC's solver statistics, ...)
+    diagnostics = getattr(ctrl, "diagnostics", None)
+    diag = diagnostics(traj, p) if diagnostics is not None else {}
+    for c in ("V", "V_dot"):
+        if c in diag:
+            traj[c] = np.asarray(diag[c], dtype=float)
 
     with np.errstate(all="ignore"):
         metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, u_max,
@@ -183,12 +193,12 @@ def simulate(
         t_step = first_sample_at(t_step, Ts) * Ts  # the sample the step acts at (the reference's and open-loop's rule)
         metrics["step"] = (step_metrics(traj["t"], traj[TRAJECTORY_COLUMN[quantity]], t_step, float(traj["r"][-1]))
                            if status == "ok" and n else {name: math.nan for name in STEP_METRIC_NAMES})
-    timing = {"loop_s": loop_s,
-              "mpc_solve_us": solve_time_summary(traj["solve_s"]) if controller in USES_MPC | TIMED else None}
-    if controller in USES_MPC | TIMED:
-        timing["active_set_fallbacks"] = getattr(getattr(ctrl, "core", ctrl), "active_set_fallbacks", 0)
-    if hasattr(ctrl, "info"):  # a controller's design figures (the dsmc's quasi-sliding band)
-        timing["controller_info"] = ctrl.info()
+    stats = diag.get("solver_statistics")
+    timing = {"loop_s": loop_s, "mpc_solve_us": solve_time_summary(traj["solve_s"]) if stats is not None else None}
+    if stats is not None:
+        timing["active_set_fallbacks"] = stats.get("active_set_fallbacks", 0)
+    if "controller_info" in diag:  # a controller's design figures (the dsmc's quasi-sliding band)
+        timing["controller_info"] = diag["controller_info"]
     return SimResult(
         scenario_name=scenario.name,
         controller=controller,
@@ -202,17 +212,18 @@ def simulate(
         # the seed actually used, so that the saved scenario.toml reruns this very run
         scenario_toml=dump_scenario(scenario.with_updates(disturbance={"seed": seed})),
         overrides=list(overrides or []),
-        solver_failures=dict(sorted(ctrl.core.failures.items())) if controller in USES_MPC else {},
+        solver_failures=dict(sorted(stats.get("failures", {}).items())) if stats is not None else {},
     )
 
 
-def preview_samples(scenario: Scenario, controller: str) -> int:
-    """Reference samples past the end the controller reads: mpc.Np, or the nmpc's horizon."""
-    if controller == "nmpc":
-        from mpcsmc_cli.controllers.nmpc import horizon_samples
+def preview_samples(scenario: Scenario, controller: str | Controller) -> int:
+    """Reference samples past the end the controller reads: mpc.Np, or what it asks (the nmpc's horizon)."""
+    return _preview(make_controller(controller) if isinstance(controller, str) else controller, scenario)
 
-        return max(scenario.mpc.Np, horizon_samples(scenario))
-    return scenario.mpc.Np
+
+def _preview(ctrl: Controller, scenario: Scenario) -> int:
+    ask = getattr(ctrl, "preview_samples", None)
+    return scenario.mpc.Np if ask is None else int(ask(scenario))
 
 
 def step_instant(scenario: Scenario, controller: str) -> float | None:
@@ -233,14 +244,12 @@ def step_instant(scenario: Scenario, controller: str) -> float | None:
 def _rk4(theta, omega, current, u, t0, noise_k, dist, p, Ts, substeps):
     """Advance the plant over one sample with ``substeps`` RK4 steps (u and noise held)."""
     h = Ts / substeps
-    J, b, K, R, L = p.J, p.b, p.K, p.R, p.L
-    fc, fs = p.friction_coulomb, p.friction_slope
     amp, freq = dist.amplitude, dist.frequency
     tanh, sin = math.tanh, math.sin
 
     def f(t, w, i):
         d = amp * sin(freq * t) + noise_k
-        return w, (K * i - b * w - fc * tanh(fs * w) + d) / J, (u - R * i - K * w) / L
+        return (w, *motor_rates(w, i, u, d, p, tanh))
 
     x1, x2, x3 = theta, omega, current
     tt = t0

@@ -38,7 +38,7 @@ import math
 import numpy as np
 
 from mpcsmc_cli.controllers.base import StepOutput, sat, saturate
-from mpcsmc_cli.plant import friction, friction_slope_at
+from mpcsmc_cli.plant import friction_slope_at, motor_rates
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import PlantParams, Scenario, SMCParams
 
@@ -53,16 +53,25 @@ def du_sensitivity(smc: SMCParams, p: PlantParams, quantity: str = "position") -
     return lam3 / p.L
 
 
+def model_acceleration(omega, current, p: PlantParams, tanh=np.tanh):
+    """ω̇ of the model without the disturbance, (K i − b ω − f_nl(ω))/J (the surface's ë or ė term).
+
+    The speed row of :func:`mpcsmc_cli.plant.motor_rates` with d = −0.0 (an
+    exact identity of the addition, so this is the d-free expression to the bit).
+    """
+    return motor_rates(omega, current, 0.0, -0.0, p, tanh)[0]
+
+
 def sliding_variable(x, r, rd, rdd, smc: SMCParams, p: PlantParams, quantity: str = "position"):
     """s at states x = (θ, ω, i) (arrays of shape (3, n) or a 3-sequence) and reference samples."""
     theta, omega, current = x[0], x[1], x[2]
     l1, l2, l3 = smc.lam
     if quantity == "speed":
-        return l1 * (r - omega) + l2 * (rd - (p.K * current - p.b * omega - friction(omega, p)) / p.J)
+        return l1 * (r - omega) + l2 * (rd - model_acceleration(omega, current, p, np.tanh))
     e = r - theta
     ed = rd - omega
     if smc.surface == "error-derivatives":
-        edd = rdd - (p.K * current - p.b * omega - friction(omega, p)) / p.J
+        edd = rdd - model_acceleration(omega, current, p, np.tanh)
         return l1 * e + l2 * ed + l3 * edd
     return l1 * e + l2 * ed + l3 * current
 
@@ -81,8 +90,7 @@ def sliding_derivative(x, u, d, r, rd, rdd, rddd, smc: SMCParams, p: PlantParams
     pt = p if truth is None else truth
     omega, current = x[1], x[2]
     l1, l2, l3 = smc.lam
-    omega_dot = (pt.K * current - pt.b * omega - friction(omega, pt) + d) / pt.J
-    current_dot = (u - pt.R * current - pt.K * omega) / pt.L
+    omega_dot, current_dot = motor_rates(omega, current, u, d, pt)
     if quantity == "speed":
         g_dot = (p.K * current_dot - (p.b + friction_slope_at(omega, p)) * omega_dot) / p.J
         return l1 * (rd - omega_dot) + l2 * (rdd - g_dot)
@@ -120,12 +128,32 @@ def lyapunov(s, k, s_dot, smc: SMCParams):
     return V, V_dot
 
 
+def lyapunov_traces(trajectory: dict, scenario: Scenario, reference: ReferenceSamples, truth: PlantParams) -> dict:
+    """{``V``, ``V_dot``} along a recorded run whose s is finite somewhere ({} when the SMC never ran).
+
+    ṡ (:func:`sliding_derivative`) at the recorded states, with the applied u
+    and the actual d, of the model's surface (``scenario.model_plant``) along
+    the ``truth`` the loop integrated; :func:`lyapunov` then gives V and V̇.
+    """
+    s = trajectory["s"]
+    if not np.isfinite(s).any():
+        return {}
+    n = len(s)
+    x = (trajectory["theta"], trajectory["omega"], trajectory["current"])
+    s_dot = sliding_derivative(x, trajectory["u"], trajectory["d"], reference.r[:n], reference.rd[:n],
+                               reference.rdd[:n], reference.rddd[:n], scenario.smc, scenario.model_plant,
+                               scenario.reference.quantity, truth=truth)
+    V, V_dot = lyapunov(s, trajectory["k"], s_dot, scenario.smc)
+    return {"V": V, "V_dot": V_dot}
+
+
 class AdaptiveSMC:
     """Adaptive SMC alone: u = sat(u_SMC)."""
 
     name = "smc"
 
     def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
+        self._scenario, self._reference = scenario, reference
         self.smc = scenario.smc
         self.p = scenario.model_plant
         self.Ts = scenario.simulation.Ts
@@ -146,13 +174,13 @@ class AdaptiveSMC:
         theta, omega, current = x
         l1, l2, l3 = self._lam
         if self._speed:
-            g = (p.K * current - p.b * omega - p.friction_coulomb * math.tanh(p.friction_slope * omega)) / p.J
+            g = motor_rates(omega, current, 0.0, -0.0, p, math.tanh)[0]  # model_acceleration, one call less
             return l1 * (self._r[k] - omega) + l2 * (self._rd[k] - g)
         e = self._r[k] - theta
         ed = self._rd[k] - omega
         if self._literal:
             return l1 * e + l2 * ed + l3 * current
-        g = (p.K * current - p.b * omega - p.friction_coulomb * math.tanh(p.friction_slope * omega)) / p.J
+        g = motor_rates(omega, current, 0.0, -0.0, p, math.tanh)[0]  # model_acceleration, one call less
         return l1 * e + l2 * ed + l3 * (self._rdd[k] - g)
 
     def control(self, k: int, x) -> tuple[float, float, float]:
@@ -171,3 +199,7 @@ class AdaptiveSMC:
     def step(self, k: int, t: float, x) -> StepOutput:
         u, s, gain = self.control(k, x)
         return StepOutput(u=saturate(u, self.u_max), u_smc=u, s=s, k=gain)
+
+    def diagnostics(self, trajectory: dict, plant: PlantParams) -> dict:
+        """The Lyapunov traces V, V̇ of the run (:func:`lyapunov_traces`)."""
+        return lyapunov_traces(trajectory, self._scenario, self._reference, plant)
