@@ -297,6 +297,10 @@ class UncertaintyParams:
     def entries(self) -> dict[str, Uncertain]:
         """The uncertain parameters, in section order."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
+#: Range of the observer's standard deviations (their squares stay normal floats).
+OBSERVER_STD_MIN, OBSERVER_STD_MAX = 1e-100, 1e12
+
+
 @dataclass(frozen=True)
 class ObserverParams:
     """Disturbance observer on the model residual (``controllers/observer.py``)."""
@@ -304,9 +308,14 @@ class ObserverParams:
     kind: str = _s("harmonic", ("none", "constant", "harmonic"),
                    "d_hat model: none, a constant, or a constant plus a sinusoid of known frequency")
     frequency: float = _f(0.0, "harmonic: angular frequency [rad/s] (0: disturbance.frequency)", ge=0)
-    process_std: float = _f(0.01, "random-walk std of each estimated coefficient per sample [N m]", gt=0)
-    measurement_std: float = _f(0.3, "std of the residual torque (noise, model error) [N m]", gt=0)
-    initial_std: float = _f(1.0, "prior std of each coefficient at t = 0 [N m]", gt=0)
+    # The Kalman filter works with the squares (variances): kept within [1e-200, 1e24], so that neither
+    # underflows to 0 (0/0 gains) nor overflows (and 1e5 samples of process noise add up finitely)
+    process_std: float = _f(0.01, "random-walk std of each estimated coefficient per sample [N m]",
+                            ge=OBSERVER_STD_MIN, le=OBSERVER_STD_MAX)
+    measurement_std: float = _f(0.3, "std of the residual torque (noise, model error) [N m]",
+                                ge=OBSERVER_STD_MIN, le=OBSERVER_STD_MAX)
+    initial_std: float = _f(1.0, "prior std of each coefficient at t = 0 [N m]",
+                            ge=OBSERVER_STD_MIN, le=OBSERVER_STD_MAX)
 
 
 @dataclass(frozen=True)
@@ -510,9 +519,15 @@ def _check_range_table(src: str, key: str, value: Any) -> Uncertain:
     for k in ("rel", "low", "high", "rel_std", "trunc"):
         if k in value:
             v = value[k]
-            if not _is_number(v) or not math.isfinite(float(v)):
+            if not _is_number(v):
                 raise InputError(src, f"{key}.{k}", v, "must be a finite number")
-            nums[k] = float(v)
+            try:
+                nums[k] = float(v)
+            except OverflowError:  # an integer of hundreds of digits
+                raise InputError(src, f"{key}.{k}", v,
+                                 "is too large: beyond the range of a float (about 1.8e308)") from None
+            if not math.isfinite(nums[k]):
+                raise InputError(src, f"{key}.{k}", v, "must be a finite number")
     dist = value.get("dist", "normal" if "rel_std" in value else "uniform")
     if dist not in ("uniform", "normal"):
         raise InputError(src, f"{key}.dist", dist, "must be 'uniform' or 'normal'" + _suggest(str(dist), ("uniform", "normal")))
@@ -672,12 +687,25 @@ def _cross_checks(src: str, sc: Scenario) -> None:
                 raise InputError(src, "reference.frequencies", list(ref.frequencies),
                                  f"amplitude {a:g} at {w:g} rad/s: the reference's third derivative a w^3 "
                                  "overflows a float")
+    if ref.fade_in != 0 and not 1e-100 <= ref.fade_in <= 1e100:  # the fade's r''' ~ 1/fade_in^3
+        raise InputError(src, "reference.fade_in", ref.fade_in,
+                         "must be 0 (no fade) or between 1e-100 and 1e100 s: the fade's third derivative "
+                         "scales as 1/fade_in^3, which a float cannot hold beyond these")
     rate = plant_rate_bound(sc.plant)
     if not math.isfinite(rate) or rate * sim.Ts > MAX_RATE_PER_SAMPLE:
         raise InputError(src, "plant", None,
                          f"the motor's fastest rate (about {rate:.3g} 1/s from J, b, K, R, L and the friction) "
                          f"times Ts = {sim.Ts:g} is {rate * sim.Ts:.3g} per sample; at most "
                          f"{MAX_RATE_PER_SAMPLE:.0e}: the models' arithmetic would overflow")
+    if sc.model != ModelParams():  # the controllers' and the analysis' motor: the same guard as the plant's
+        rate = plant_rate_bound(sc.model_plant)
+        if not math.isfinite(rate) or rate * sim.Ts > MAX_RATE_PER_SAMPLE:
+            set_keys = {k: v for k, v in dataclasses.asdict(sc.model).items() if v is not None}
+            raise InputError(src, "model", set_keys,
+                             f"the believed motor's fastest rate (about {rate:.3g} 1/s from J, b, K, R, L and the "
+                             f"friction, unset keys taken from [plant]) times Ts = {sim.Ts:g} is {rate * sim.Ts:.3g} "
+                             f"per sample; at most {MAX_RATE_PER_SAMPLE:.0e}: the controllers' arithmetic would "
+                             "overflow")
     if sim.integrator == "rk4" and sim.substeps * (sim.T / sim.Ts) > MAX_RK4_STEPS:
         raise InputError(src, "simulation.substeps", sim.substeps,
                          f"{sim.substeps} RK4 sub-steps x {sim.T / sim.Ts:.6g} samples exceeds the work budget of "
@@ -716,6 +744,21 @@ def _uncertainty_checks(src: str, sc: Scenario) -> None:
         if spec.ge is not None and not lo >= spec.ge:
             raise InputError(src, f"uncertainty.{name}", unc.to_toml(),
                              f"reaches {lo:g}; plant.{name} must stay >= {spec.ge:g}")
+    # the plant's overflow guard (plant_rate_bound, as for [plant]) at the fastest corner of the box: the rate
+    # grows with b, K, R and the friction, and falls with J and L; each entry alone, then all together
+    entries = {n: u for n, u in sc.uncertainty.entries().items() if n in plant_specs}
+    fastest = {n: u.bounds(uncertainty_nominal(sc, n))[0 if n in ("J", "L") else 1] for n, u in entries.items()}
+    for names in [[n] for n in fastest] + ([list(fastest)] if len(fastest) > 1 else []):
+        corner = dataclasses.replace(sc.plant, **{n: fastest[n] for n in names})
+        rate = plant_rate_bound(corner)
+        if not math.isfinite(rate) or rate * sc.simulation.Ts > MAX_RATE_PER_SAMPLE:
+            key = f"uncertainty.{names[0]}" if len(names) == 1 else "uncertainty"
+            value = entries[names[0]].to_toml() if len(names) == 1 else None
+            raise InputError(src, key, value,
+                             f"reaches a motor whose fastest rate (about {rate:.3g} 1/s at "
+                             + ", ".join(f"{n} = {fastest[n]:g}" for n in names)
+                             + f") times Ts = {sc.simulation.Ts:g} exceeds {MAX_RATE_PER_SAMPLE:.0e} per sample: "
+                             "the models' arithmetic would overflow")
 
 
 def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: str = ".") -> Scenario:

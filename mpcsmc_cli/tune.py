@@ -63,6 +63,18 @@ BUDGETS = {"pid": 600, "smc": 300, "dsmc": 300, "hybrid": 150, "mpc": 150, "nmpc
 """Default evaluations per controller: the slower the closed loop, the fewer (a couple of minutes at most)."""
 
 
+MIN_BUDGET, MAX_BUDGET = 10, 100_000
+"""Accepted ``--budget`` range: beyond 1e5 evaluations a tuning run would not end in any useful time
+(an integer of hundreds of digits used to be accepted and ran forever)."""
+
+
+def check_budget(budget: int) -> int:
+    """Refuse a ``--budget`` outside [:data:`MIN_BUDGET`, :data:`MAX_BUDGET`] (an :class:`InputError`)."""
+    if not MIN_BUDGET <= budget <= MAX_BUDGET:
+        raise InputError("--budget", "budget", budget, f"must be between {MIN_BUDGET} and {MAX_BUDGET}")
+    return budget
+
+
 def default_budget(controller: str) -> int:
     """Evaluations ``tune`` spends by default on a controller (:data:`BUDGETS`)."""
     return BUDGETS.get(controller, DEFAULT_BUDGET)
@@ -263,12 +275,23 @@ def tune(
         budget = default_budget(controller)
     if objective not in OBJECTIVES:
         raise InputError("--objective", "objective", objective, "must be one of " + ", ".join(OBJECTIVES))
-    if budget < 10:
-        raise InputError("--budget", "budget", budget, "must be >= 10")
+    check_budget(budget)
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:  # numpy's seed range
+        raise InputError("--optimizer-seed", "optimizer-seed", seed, "must be an integer between 0 and 2^32 - 1")
     if not seeds:
         raise InputError("--seeds", "seeds", "", "needs at least one seed")
     make_controller(controller)
     plist = resolve_parameters(controller, params, sc.reference.quantity)
+    # the loader's limit nmpc.horizon in [1, 100000] samples of Ts holds inside the search box too, so that
+    # every candidate (and the tuned scenario written) is one the loader accepts
+    Ts = sc.simulation.Ts
+    for i, p in enumerate(plist):
+        if p.name == "nmpc.horizon":
+            low, high = max(p.low, Ts), min(p.high, 100_000 * Ts)
+            if low > high:
+                raise InputError("--params", "params", p.name, f"no horizon in [{p.low:g}, {p.high:g}] s spans "
+                                 f"1 to 100000 samples of simulation.Ts = {Ts:g}")
+            plist[i] = dataclasses.replace(p, low=low, high=high)
     n = len(plist)
     history: list[dict[str, Any]] = []
     cache: dict[tuple[float, ...], dict[str, Any]] = {}
@@ -279,7 +302,8 @@ def tune(
             res = evaluate(with_values(sc, plist, values, controller), controller, seeds, objective)
             cache[values] = res
             history.append({"params": dict(zip((p.name for p in plist), values)),
-                            "objective": res["objective"], "penalised": res["penalised"]})
+                            "objective": res["objective"], "diverged": res["diverged"],
+                            "penalised": None if res["diverged"] else res["penalised"]})
             if not best or res["penalised"] < best["res"]["penalised"]:
                 best.update(values=values, res=res)
             if progress is not None:
@@ -313,14 +337,17 @@ def tune(
     tuned = dataclasses.replace(
         tuned, name=f"{sc.name}-tuned-{controller}",
         description=(f"{sc.name} with {controller} tuned by mpcsmc tune: {objective} averaged over seeds "
-                     f"{','.join(map(str, seeds))} = {best['res']['objective']!r}"),
+                     f"{','.join(map(str, seeds))} = "
+                     + ("diverged" if best["res"]["diverged"] else repr(best["res"]["objective"]))),
         disturbance=dataclasses.replace(tuned.disturbance, seed=int(seeds[0])),
     )
     return {
         "controller": controller,
         "params": dict(zip((p.name for p in plist), values)),
         "objective": {"name": objective, "value": best["res"]["objective"]},
-        "penalised": best["res"]["penalised"],
+        # every evaluated point diverged: the result is marked, and J is null rather than the internal 1e30
+        "status": "diverged" if best["res"]["diverged"] else "ok",
+        "penalised": None if best["res"]["diverged"] else best["res"]["penalised"],
         "chattering": best["res"]["chattering"],
         "effort": best["res"]["effort"],
         "per_seed": best["res"]["per_seed"],
@@ -330,8 +357,12 @@ def tune(
                       "budget": budget, "tv_weight": TV_WEIGHT, "effort_weight": EFFORT_WEIGHT},
         "bounds": {p.name: [p.low, p.high] for p in plist},
         "fixed": FIXED.get(controller, {}),
-        "start": {"params": dict(zip((p.name for p in plist), start_values)), "objective": start["objective"],
-                  "penalised": start["penalised"]},
+        # the start's figures belong to the point evaluated: the scenario's values clipped into the bounds
+        "start": {"params": dict(zip((p.name for p in plist), start_in)),
+                  "scenario_params": dict(zip((p.name for p in plist), start_values)),
+                  "objective": start["objective"],
+                  "status": "diverged" if start["diverged"] else "ok",
+                  "penalised": None if start["diverged"] else start["penalised"]},
         "history": history,
         "scenario": tuned,
         "scenario_toml": dump_scenario(tuned),

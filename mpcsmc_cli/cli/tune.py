@@ -43,8 +43,12 @@ def tune(
         except ValueError:
             raise InputError("--seeds", "seeds", seeds, "expected comma-separated integers, e.g. 0,1,2") from None
         seed_values = check_seeds(seed_values, "--seeds")
-    if budget is not None and budget < 10:
-        raise InputError("--budget", "budget", budget, "must be >= 10")
+    if not 0 <= opt_seed < 2**32:  # checked again by tune(); here before the scenario's first run
+        raise InputError("--optimizer-seed", "optimizer-seed", opt_seed, "must be an integer between 0 and 2^32 - 1")
+    if budget is not None:
+        from mpcsmc_cli.tune import check_budget
+
+        check_budget(budget)
     if objective not in ("ISE", "IAE", "ITAE"):
         raise InputError("--objective", "objective", objective, "must be one of ISE, IAE, ITAE")
     names = parse_name_list(params, "--params") if params else None
@@ -67,11 +71,13 @@ def tune(
     payload["out"] = None if out is None else str(out)
     if as_json:
         sys.stdout.write(dumps_json(payload))
+        _exit_if_diverged(result)
         return
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
-    table = Table(title=f"{sc.name}: {controller} tuned for mean {objective} over seeds "
+    table = Table(title=f"{escape(sc.name)}: {controller} tuned for mean {objective} over seeds "
                         f"{','.join(map(str, seed_values))} ({result['evaluations']} evaluations)")
     table.add_column("parameter")
     table.add_column("start", justify="right")
@@ -79,9 +85,30 @@ def tune(
     table.add_column("bounds", justify="right")
     for name, value in result["params"].items():
         lo, hi = result["bounds"][name]
-        table.add_row(name, f"{result['start']['params'][name]:.6g}", f"{value:.6g}", f"[{lo:g}, {hi:g}]")
-    table.add_row(objective, f"{result['start']['objective']:.6g}", f"{result['objective']['value']:.6g}", "")
-    table.add_row("J (penalised)", f"{result['start']['penalised']:.6g}", f"{result['penalised']:.6g}", "")
+        start_v, given = result["start"]["params"][name], result["start"]["scenario_params"][name]
+        shown = f"{start_v:.6g}" if start_v == given else f"{start_v:.6g} (clipped from {given:.6g})"
+        table.add_row(name, shown, f"{value:.6g}", f"[{lo:g}, {hi:g}]")
+    start = result["start"]
+    table.add_row(objective, _value(start["objective"], start["status"]),
+                  _value(result["objective"]["value"], result["status"]), "")
+    table.add_row("J (penalised)", _value(start["penalised"], start["status"]),
+                  _value(result["penalised"], result["status"]), "")
     Console().print(table)
     if out is not None:
         print(f"tuned scenario written to {out}")
+    _exit_if_diverged(result)
+
+
+def _value(v, status: str) -> str:
+    """A tuning figure, or ``diverged`` when its runs diverged (never the internal penalty 1e30)."""
+    return "diverged" if status != "ok" or v is None else f"{v:.6g}"
+
+
+def _exit_if_diverged(result: dict) -> None:
+    """Every point tune evaluated diverged: say so and exit 3, as ``simulate`` does for a diverged run."""
+    if result["status"] != "ok":
+        from mpcsmc_cli.cli.simulate import EXIT_DIVERGED
+
+        print(f"mpcsmc: warning: diverged: every one of the {result['evaluations']} evaluated parameter sets "
+              "diverged on some seed; the result is not a tuning", file=sys.stderr)
+        raise typer.Exit(EXIT_DIVERGED)
