@@ -468,6 +468,10 @@ def test_diverged_runs_are_reported_not_hidden(tmp_path, monkeypatch):
     ("analysis.json", lambda a: a["poles"].update(plant_rest=[[1.0, "x"]]), "analysis.json: poles.plant_rest"),
     ("analysis.json", lambda a: a.update(bode=[]), "analysis.json: bode: must be a JSON dict"),
     ("analysis.json", lambda a: a["feasibility"].update(u_required="high"), "feasibility.u_required"),
+    # a checklist row must be one the report can classify (analysis.checks.check writes pass/warn/fail)
+    ("analysis.json", lambda a: a["checks"].insert(0, {"name": 1}), "analysis.json: checks[0]"),
+    ("analysis.json", lambda a: a["checks"].insert(1, {"name": "x", "status": "ok", "detail": ""}), "checks[1]"),
+    ("analysis.json", lambda a: a["checks"].append({"name": "x", "status": "pass", "detail": 3}), "checks["),
 ])
 def test_malformed_saved_json_is_one_input_error_naming_the_key(made, tmp_path, file, change, expect):
     from mpcsmc_cli.report import report_from_folder

@@ -139,6 +139,8 @@ COMPARISON_TYPES = {"rows": list, "baseline": str, "seeds": list, "relative": di
 #: The parts of ``analysis.json`` the report reads, and their JSON types (None allowed).
 ANALYSIS_TYPES = {"sliding_surface": dict, "feasibility": dict, "bound": dict, "margins": dict, "bode": dict,
                   "poles": dict, "checks": list, "loops": dict}
+#: The statuses of a checklist row (:func:`mpcsmc_cli.analysis.checks.check`).
+CHECK_STATUSES = ("pass", "warn", "fail")
 #: Series inside the analysis that are plotted: (section, key) -> every entry a number or null.
 ANALYSIS_SERIES = (("feasibility", "t"), ("feasibility", "u_required"), ("bound", "t"), ("bound", "theta"))
 
@@ -207,8 +209,12 @@ def check_analysis(analysis: Any, path: Path) -> dict[str, Any]:
                                            for k in ("gm", "pm", "wcg", "wcp")):
             raise _bad(path, f"margins.{name}", "gm, pm, wcg and wcp must be numbers or null")
     for i, c in enumerate(analysis.get("checks") or []):
-        if not isinstance(c, dict):
-            raise _bad(path, f"checks[{i}]", "must be {\"name\", \"status\", \"detail\"}")
+        # the statuses analysis.checks.check writes; a checklist row the report cannot classify
+        # would be drawn (or counted in the summary) as something it is not
+        if not (isinstance(c, dict) and isinstance(c.get("name"), str) and c.get("status") in CHECK_STATUSES
+                and (c.get("detail") is None or isinstance(c.get("detail"), str))):
+            raise _bad(path, f"checks[{i}]", "must be {\"name\": text, \"status\": "
+                       + "|".join(CHECK_STATUSES) + ", \"detail\": text}")
     return analysis
 
 
