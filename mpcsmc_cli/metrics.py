@@ -82,7 +82,7 @@ def tracking_metrics(t: np.ndarray, e: np.ndarray, u: np.ndarray, Ts: float, u_m
         "int_u2": float(np.sum(u * u) * Ts),
         "peak_abs_u": float(np.abs(u).max()) if len(u) else math.nan,
         "time_in_saturation": float(np.count_nonzero(np.abs(u) >= u_max * (1 - SATURATION_RTOL)) * Ts),
-        "TV_u": float(np.sum(np.abs(np.diff(u)))),
+        "TV_u": total_variation(u),
     }
     if k is not None and len(k) and np.isfinite(k).any():
         out["k_final"] = float(k[np.isfinite(k)][-1])
@@ -233,6 +233,11 @@ def u_spectrum(u: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
     return f, p
 
 
+def total_variation(u: np.ndarray) -> float:
+    """TV(u) = Σ |u_k − u_{k−1}| [V]: the one definition behind ``TV_u`` (0 for fewer than two samples)."""
+    return float(np.sum(np.abs(np.diff(u))))
+
+
 def chattering_metrics(u: np.ndarray, Ts: float, u_max: float, split_hz: float = CHATTER_SPLIT_HZ) -> dict[str, float]:
     """How much a control signal chatters, one definition each.
 
@@ -248,7 +253,7 @@ def chattering_metrics(u: np.ndarray, Ts: float, u_max: float, split_hz: float =
     u = np.asarray(u, dtype=float)
     u = u[np.isfinite(u)]
     du = np.diff(u)
-    out = {"TV_u": float(np.sum(np.abs(du))) if len(du) else math.nan,
+    out = {"TV_u": total_variation(u) if len(du) else math.nan,
            "chattering_index": float(np.mean(np.abs(du)) / (2.0 * u_max)) if len(du) else math.nan,
            "split_hz": float(split_hz)}
     moving = du[np.abs(du) > 1e-9 * u_max]
