@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
+import tomli_w
+
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.resources import bundled_scenario_names, bundled_scenario_path
 
@@ -921,25 +923,17 @@ def load_scenario(name_or_path: str = "paper", overrides: Iterable[str] = ()) ->
 # ---------------------------------------------------------------------------
 
 
-# TOML basic strings: backslash, quote and control characters must be escaped
-_TOML_ESCAPES = {"\\": "\\\\", '"': '\\"', "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
-
-
 def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + "".join(_TOML_ESCAPES.get(ch) or (f"\\u{ord(ch):04x}" if ord(ch) < 0x20 or ord(ch) == 0x7F else ch)
-                             for ch in v) + '"'
+    """One value as a one-line TOML literal (the schema's defaults); arrays stay on one line.
+
+    Scalars are formatted by ``tomli_w`` (the writer of :func:`dump_scenario`), so
+    the two never disagree on a float's digits or a string's escapes.
+    """
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, Mapping):
-        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(type(v))
+        raise TypeError(type(v))
+    return tomli_w.dumps({"v": v})[len("v = "):-1]
 
 
 def _dump_value(v: Any) -> Any:
@@ -968,17 +962,16 @@ def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
 
 
 def dump_scenario(sc: Scenario) -> str:
-    """The fully resolved scenario as TOML; ``load`` of it gives an equal scenario."""
+    """The fully resolved scenario as TOML (written by ``tomli_w``); ``load`` of it gives an equal scenario.
+
+    An empty ``[model]`` (= the plant) or ``[uncertainty]`` is left out; the
+    uncertain parameters are written as sub-tables (``[uncertainty.K]``).
+    """
     d = scenario_to_dict(sc)
-    lines = [f"name = {_toml_value(d['name'])}", f"description = {_toml_value(d['description'])}"]
-    for name in SECTIONS:
-        if name in OPTIONAL_SECTIONS and not d[name]:
-            continue  # an empty [model] (= the plant) or [uncertainty] is left out
-        lines.append("")
-        lines.append(f"[{name}]")
-        for k, v in d[name].items():
-            lines.append(f"{k} = {_toml_value(v)}")
-    return "\n".join(lines) + "\n"
+    for name in OPTIONAL_SECTIONS:
+        if not d[name]:
+            del d[name]
+    return tomli_w.dumps(d)
 
 
 def readings(sc: Scenario) -> dict[str, str]:
