@@ -308,15 +308,16 @@ def atomic_folder(dest: Path, kind: str | None = None, force: bool = False) -> I
 def write_trajectory_csv(traj: dict[str, np.ndarray], path: Path, chunk: int = 20000) -> None:
     """Write the trajectory to ``path`` as CSV, round-trip float formatting (``%.17g``), in chunks of rows.
 
-    A run of 10^7 samples would otherwise build gigabytes of Python strings at once.
+    :func:`numpy.savetxt` writes the rows (``'%.17g' % x`` is the same text as
+    ``format(x, '.17g')``, so the bytes are v0.1's); the chunks keep a run of
+    10^7 samples from stacking all its columns into one array at once.
     """
     cols = [np.asarray(traj[c], dtype=float) for c in TRAJECTORY_COLUMNS]
     n = len(cols[0])
     with open(path, "w", encoding="utf-8", newline="\n") as fh:
         fh.write(",".join(TRAJECTORY_COLUMNS) + "\n")
         for start in range(0, n, chunk):
-            block = np.column_stack([c[start:start + chunk] for c in cols])
-            fh.write("".join(",".join(format(v, ".17g") for v in row) + "\n" for row in block.tolist()))
+            np.savetxt(fh, np.column_stack([c[start:start + chunk] for c in cols]), fmt="%.17g", delimiter=",")
 
 
 def write_result_files(result: SimResult, folder: Path, argv: list[str] | None = None) -> None:
