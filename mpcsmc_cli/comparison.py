@@ -682,15 +682,19 @@ def specs_summary(scenario: Scenario, results: Mapping[str, Sequence[SimResult]]
 # ---------------------------------------------------------------------------
 
 
-def authority_summary(scenario: Scenario) -> dict[str, Any]:
+def authority_summary(scenario: Scenario, verdict=None) -> dict[str, Any]:
     """How much the actuator can do against what the reference asks (paper-notes item 8).
 
-    ``stall_torque`` = K u_max / R; ``max_speed`` = the steady speed at u_max
-    without disturbance (:func:`mpcsmc_cli.plant.steady_speed`);
-    ``reference_peak_speed`` = max |ṙ| over the run. ``sufficient`` when the
-    motor can reach the reference's peak speed and its stall torque exceeds
-    friction plus the disturbance amplitude.
+    ``sufficient`` is the one actuator-authority verdict
+    (:func:`mpcsmc_cli.analysis.feasibility.authority`: flatness, with the
+    start-up transient and the reference's steps; pass ``verdict`` when it is
+    already computed). The other keys describe the motor: ``stall_torque`` =
+    K u_max / R; ``max_speed`` = the steady speed at u_max without
+    disturbance (:func:`mpcsmc_cli.plant.steady_speed`);
+    ``reference_peak_speed`` = max |ω| the reference asks over the samples
+    (|ṙ|; |r| itself in speed mode).
     """
+    from mpcsmc_cli.analysis.feasibility import authority
     from mpcsmc_cli.plant import steady_speed
     from mpcsmc_cli.reference import sample_reference
 
@@ -700,13 +704,14 @@ def authority_summary(scenario: Scenario) -> dict[str, Any]:
     stall = p.K * u_max / p.R
     load = p.friction_coulomb + abs(scenario.disturbance.amplitude)
     w_max = steady_speed(u_max, p, 0.0)
-    w_ref = float(np.max(np.abs(ref.rd))) if len(ref.rd) else 0.0
+    speed = ref.r if scenario.reference.quantity == "speed" else ref.rd
+    w_ref = float(np.max(np.abs(speed))) if len(speed) else 0.0
     return {
         "stall_torque": stall,
         "friction_plus_disturbance": load,
         "max_speed": w_max,
         "reference_peak_speed": w_ref,
-        "sufficient": bool(w_max >= w_ref and stall > load),
+        "sufficient": (verdict if verdict is not None else authority(scenario)).sufficient,
     }
 
 
@@ -728,7 +733,10 @@ def paper_table(scenario: Scenario, payload: Mapping[str, Any]) -> dict[str, Any
     differences are listed and ``reproduced`` is None throughout.
     """
     stats = {row["controller"]: row["metrics"] for row in payload["rows"]}
-    auth = authority_summary(scenario)
+    from mpcsmc_cli.analysis.feasibility import authority
+
+    one = authority(scenario)
+    auth = authority_summary(scenario, one)
     differs = differences_from_paper(scenario)
     not_comparable = (
         "this scenario is not the paper's setup (differs in " + ", ".join(differs)
@@ -749,13 +757,20 @@ def paper_table(scenario: Scenario, payload: Mapping[str, Any]) -> dict[str, Any
 
     authority_note = None
     authority_reason = None
-    if not auth["sufficient"]:
+    if one.insufficient:
+        why = []  # the facts behind the flatness verdict that hold on this plant
+        if auth["stall_torque"] < auth["friction_plus_disturbance"]:
+            why.append(f"the stall torque K u_max/R = {auth['stall_torque']:.3g} N m is below friction plus "
+                       f"disturbance amplitude {auth['friction_plus_disturbance']:.3g} N m")
+        if auth["max_speed"] < auth["reference_peak_speed"]:
+            why.append(f"the motor reaches at most {auth['max_speed']:.3g} rad/s, while the reference needs "
+                       f"{auth['reference_peak_speed']:.3g} rad/s")
+        if not why:
+            why.append(f"following r(t) needs up to {one.peak_voltage:.3g} V (flatness)")
         authority_note = (
-            f"Actuator authority (paper-notes item 8): at u_max = {scenario.actuator.u_max:g} V the stall torque "
-            f"K u_max/R = {auth['stall_torque']:.3g} N m is below friction plus disturbance amplitude "
-            f"{auth['friction_plus_disturbance']:.3g} N m and the motor reaches at most {auth['max_speed']:.3g} rad/s, "
-            f"while the reference needs {auth['reference_peak_speed']:.3g} rad/s: no controller can track r(t), "
-            "so the metrics measure how the controllers fail, not how they track."
+            f"Actuator authority (paper-notes item 8): at u_max = {scenario.actuator.u_max:g} V "
+            + " and ".join(why)
+            + ": no controller can track r(t), so the metrics measure how the controllers fail, not how they track."
         )
         authority_reason = "actuator authority (paper-notes item 8): no controller can track r(t) on this plant"
         if open_loop is not None and open_loop["ISE"]["mean"] is not None:
@@ -765,6 +780,14 @@ def paper_table(scenario: Scenario, payload: Mapping[str, Any]) -> dict[str, Any
                 "hybrid 806.68, 82.61, 390.40."
             )
             authority_reason += f"; open-loop (u = 0) scores ISE {open_loop['ISE']['mean']:.4g} vs the paper's hybrid 806.68"
+    elif not one.sufficient:
+        authority_note = (
+            f"Actuator authority is limited: following r(t) from a state on it needs up to {one.peak_voltage:.3g} V "
+            f"(u_max = {scenario.actuator.u_max:g} V), but the start-up transient and the reference's steps take at "
+            f"least {100 * (one.transient_share or 0.0):.1f} % of the run at the limit, so the metrics partly "
+            "measure saturation."
+        )
+        authority_reason = "actuator authority is limited by the start-up and step transients (the runs saturate)"
     hybrid_reading = (
         "the paper leaves the sliding surface, MPC cost and linearisation open (paper-notes items 1, 3, 4); "
         f"this run: smc.surface = {rd['smc.surface']}, mpc.tracking = {rd['mpc.tracking']}, "

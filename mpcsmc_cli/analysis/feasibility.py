@@ -16,9 +16,17 @@ with L > 0, is not counted, only the voltage that holds the new value. They are 
 the metric window t_k = k Ts, k = 0..N−1. The state is assumed to be on the
 reference trajectory (ω = ṙ, i = i(t)) from t = 0: a start from rest that does
 not match ṙ(0) needs more, never less.
+
+:func:`authority` turns both into the one actuator-authority verdict
+(:class:`AuthorityVerdict`) that ``compare``'s paper table, ``analyze`` and
+the report state.
 """
 
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -187,3 +195,84 @@ def transient_authority(scenario: Scenario) -> dict:
         "note": ("lower bound: acceleration ≤ (K u_max/R + |a_d|)/J, speed ≤ the steady speed at u_max; "
                  "friction, back-EMF and the electrical lag L/R ignored, so the true transient is longer"),
     }
+
+
+SUFFICIENT = "sufficient"
+LIMITED = "limited (start-up and steps)"
+INSUFFICIENT = "insufficient"
+
+
+@dataclass(frozen=True)
+class AuthorityVerdict:
+    """Can the actuator do what the reference asks? The one verdict of a scenario.
+
+    Attributes
+    ----------
+    verdict : str
+        :data:`INSUFFICIENT` when following r exactly, from a state on it, needs
+        more than u_max somewhere (flatness: ``peak_voltage > u_max``; no
+        controller can track r); :data:`LIMITED` when that smooth part fits but
+        the start-up transient and the reference's steps need more than
+        :data:`TRANSIENT_SHARE_MAX` of the run (:func:`transient_authority`);
+        :data:`SUFFICIENT` otherwise.
+    peak_voltage : float
+        Peak |u| the reference needs [V] (:func:`feasibility`'s ``peak_voltage``).
+    u_max : float
+        The voltage limit [V] (NaN when a saved analysis does not say).
+    transient_share : float or None
+        Least share of the run the start-up and step transients take (None: not known).
+    """
+
+    verdict: str
+    peak_voltage: float
+    u_max: float
+    transient_share: float | None
+
+    @property
+    def sufficient(self) -> bool:
+        """The reference can be tracked within u_max, transients included."""
+        return self.verdict == SUFFICIENT
+
+    @property
+    def insufficient(self) -> bool:
+        """No controller can track the reference within u_max."""
+        return self.verdict == INSUFFICIENT
+
+
+def verdict_from_feasibility(feas: Mapping[str, Any]) -> AuthorityVerdict | None:
+    """The verdict from a :func:`feasibility` result, computed now or loaded from a saved ``analysis.json``.
+
+    None when the result has no finite peak voltage (an analysis without the
+    flatness part). A saved result without ``feasible`` is judged by
+    ``peak_voltage <= u_max``; one without ``transient`` has no transient share.
+    """
+    peak = feas.get("peak_voltage")
+    if isinstance(peak, bool) or not isinstance(peak, (int, float)) or not math.isfinite(peak):
+        return None
+    u_max = feas.get("u_max")
+    u_max = float(u_max) if isinstance(u_max, (int, float)) and not isinstance(u_max, bool) else math.nan
+    feasible = feas.get("feasible")
+    if feasible is None:
+        feasible = peak <= u_max  # False when u_max is unknown (NaN)
+    tr = feas.get("transient") if isinstance(feas.get("transient"), Mapping) else {}
+    share = tr.get("share")
+    share = float(share) if isinstance(share, (int, float)) and not isinstance(share, bool) else None
+    if not feasible:
+        verdict = INSUFFICIENT
+    elif tr.get("limited"):
+        verdict = LIMITED
+    else:
+        verdict = SUFFICIENT
+    return AuthorityVerdict(verdict=verdict, peak_voltage=float(peak), u_max=u_max, transient_share=share)
+
+
+def authority(scenario: Scenario) -> AuthorityVerdict:
+    """The actuator-authority verdict of ``scenario`` (:func:`feasibility` judged by :func:`verdict_from_feasibility`).
+
+    A required voltage that is not finite (a reference whose derivatives
+    overflow) is :data:`INSUFFICIENT`: no voltage within u_max gives it.
+    """
+    v = verdict_from_feasibility(feasibility(scenario))
+    if v is None:
+        return AuthorityVerdict(INSUFFICIENT, math.inf, scenario.actuator.u_max, None)
+    return v

@@ -298,21 +298,23 @@ SATURATION_SHARE_MAX = 0.5
 def authority_verdict(data: ReportData) -> dict[str, Any]:
     """Can the actuator do what the reference asks? From the analysis and from the runs.
 
-    ``verdict`` is ``sufficient`` only when the smooth reference fits within
-    u_max (flatness), the start-up and step transients take at most a small
-    share of the run (``feasibility.transient``) and no powered controller
-    spends more than :data:`SATURATION_SHARE_MAX` of it at ±u_max; else
-    ``limited (...)``, ``insufficient`` or ``unknown``.
+    The verdict is the analysis' one (:func:`mpcsmc_cli.analysis.feasibility.verdict_from_feasibility`
+    of the saved ``feasibility``: flatness, start-up and steps), else the
+    saved comparison's ``authority`` (the same verdict), else what the
+    unpowered run indicates. A ``sufficient`` verdict reads ``limited (the
+    runs saturate)`` when a powered controller spends more than
+    :data:`SATURATION_SHARE_MAX` of the run at ±u_max; ``unknown`` when
+    nothing was saved.
     """
+    from mpcsmc_cli.analysis.feasibility import verdict_from_feasibility
+
     feas = (data.analysis or {}).get("feasibility") or {}
+    one = verdict_from_feasibility(feas)
     lines = []
     verdict = "unknown"
-    if _finite(feas.get("peak_voltage")):
-        peak, u_max = float(feas["peak_voltage"]), float(feas.get("u_max") or math.nan)
-        feasible = feas.get("feasible")
-        if feasible is None and _finite(u_max):
-            feasible = peak <= u_max
-        verdict = "sufficient" if feasible else "insufficient"
+    if one is not None:
+        peak, u_max = one.peak_voltage, one.u_max
+        verdict = one.verdict
         line = f"Following the reference exactly, from a state already on it, needs up to {fmt(peak)} V"
         if _finite(u_max):
             line += f" against the limit ±{fmt(u_max)} V ({fmt(peak / u_max, 3)}× the limit)"
@@ -324,7 +326,7 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
     else:
         lines.append("The flatness analysis of the required voltage is not available for these results; "
                      "the verdict below rests on the comparison and the runs.")
-        auth = (data.comparison.get("paper") or {}).get("authority") or data.comparison.get("authority")
+        auth = (data.comparison.get("paper") or {}).get("authority")
         if isinstance(auth, dict) and "sufficient" in auth:
             verdict = "sufficient" if auth["sufficient"] else "insufficient"
             lines.append(f"Stall torque K·u_max/R = {fmt(auth.get('stall_torque'))} N·m against friction plus "
@@ -350,8 +352,6 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
                      f"{fmt(first.get('d_theta'))} rad, Δω = {fmt(first.get('d_omega'))} rad/s). Closing these "
                      f"gaps takes at least {fmt(tr.get('least_time_total'))} s, "
                      f"{100 * float(tr.get('share') or 0):.1f} % of the run (a lower bound).")
-        if verdict.startswith("sufficient") and tr.get("limited"):
-            verdict = "limited (start-up and steps)"
     sat = []
     saturated = []
     for c in data.controllers:
