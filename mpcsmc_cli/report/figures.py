@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import io
 import math
-import re
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -75,29 +74,59 @@ def _plt():
     return plt
 
 
+SVG_NS = "http://www.w3.org/2000/svg"
+XLINK_NS = "http://www.w3.org/1999/xlink"
+_SVG, _XLINK_HREF = f"{{{SVG_NS}}}", f"{{{XLINK_NS}}}href"
+
+
 def figure_svg(fig, fig_id: str) -> str:
-    """The figure as an ``<svg>`` element for inlining (no XML prolog, ids unique to ``fig_id``)."""
+    """The figure as an ``<svg>`` element for inlining (no XML prolog, ids unique to ``fig_id``).
+
+    The SVG matplotlib writes is parsed (:mod:`xml.etree.ElementTree`) and
+    changed as a tree: the fixed width and height go (CSS sizes the figure by
+    its viewBox), so does ``<metadata>``; the root gets the report's class, id
+    and ARIA label; every id inside is prefixed with ``fig_id`` (figures of
+    equal geometry never share a clip path), and so is every reference to one
+    (``url(#..)`` in attributes and the ``<style>``, ``xlink:href`` and
+    ``href``). It is written without namespace declarations, which an
+    ``<svg>`` inside HTML implies (:func:`mpcsmc_cli.report.render.standalone_svg`
+    adds them back for a standalone file).
+    """
+    import xml.etree.ElementTree as ET
+
     plt = _plt()
     buf = io.StringIO()
     with plt.rc_context({"svg.hashsalt": fig_id}):
         fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": None})
     plt.close(fig)
-    text = buf.getvalue()
-    text = text[text.index("<svg"):]
-    # Let CSS size the figure: keep the viewBox, drop the fixed width/height.
-    head_end = text.index(">")
-    head = text[:head_end]
-    head = re.sub(r'\s(width|height)="[^"]*"', "", head, count=2)
-    head = re.sub(r'\sxmlns(:\w+)?="[^"]*"', "", head)  # implied for <svg> inside HTML
-    head += f' class="figure-svg" id="svg-{fig_id}" role="img" aria-labelledby="title-{fig_id}"'
-    text = head + text[head_end:]
-    text = re.sub(r"<metadata>.*?</metadata>\s*", "", text, flags=re.DOTALL)
-    # ids inside are prefixed, so figures with equal geometry never share a clip path
-    text = re.sub(r'id="([^"]+)"', lambda m: m.group(0) if m.group(1).startswith(("svg-", "title-")) else f'id="{fig_id}-{m.group(1)}"', text)
-    text = re.sub(r'url\(#([^)]+)\)', lambda m: f"url(#{fig_id}-{m.group(1)})", text)
-    text = re.sub(r'xlink:href="#([^"]+)"', lambda m: f'xlink:href="#{fig_id}-{m.group(1)}"', text)
-    text = re.sub(r'(?<![:\w])href="#([^"]+)"', lambda m: f'href="#{fig_id}-{m.group(1)}"', text)
-    return text
+    root = ET.fromstring(buf.getvalue().encode("utf-8"))
+    for meta in root.findall(f"{_SVG}metadata"):
+        root.remove(meta)
+    for key in ("width", "height"):
+        root.attrib.pop(key, None)
+
+    def local(ref: str) -> str:  # "#id" -> "#<fig_id>-id"
+        return f"#{fig_id}-{ref[1:]}" if ref.startswith("#") else ref
+
+    for el in root.iter():
+        if el.tag.startswith(_SVG):
+            el.tag = el.tag[len(_SVG):]
+        attrib = {}
+        for key, value in el.attrib.items():
+            if key == "id":
+                value = f"{fig_id}-{value}"
+            elif key == _XLINK_HREF:
+                key, value = "xlink:href", local(value)
+            elif key == "href":
+                value = local(value)
+            attrib[key] = value.replace("url(#", f"url(#{fig_id}-")
+        el.attrib.clear()
+        el.attrib.update(attrib)
+        if el.tag == "style" and el.text:
+            el.text = el.text.replace("url(#", f"url(#{fig_id}-")
+    root.attrib.update({"class": "figure-svg", "id": f"svg-{fig_id}", "role": "img",
+                        "aria-labelledby": f"title-{fig_id}"})
+    return ET.tostring(root, encoding="unicode") + "\n"
 
 
 def _styled(fn: Callable[..., Any]) -> Callable[..., Any]:
