@@ -346,21 +346,14 @@ def tuned_variant(scenario: Scenario, controller: str, tuned: Scenario) -> tuple
 def compute_bound(scenario: Scenario) -> tuple[dict | None, str]:
     """The preview-optimal bound of ``mpcsmc_cli.analysis`` and a note on it.
 
-    Returns ``(bound, "")`` or ``(None, why)`` when the analysis package is not
-    available (ImportError) or the bound could not be computed.
+    Returns ``(bound, "")`` or ``(None, why)`` when the bound could not be computed.
     """
-    try:
-        from mpcsmc_cli.analysis import preview_optimal_bound
-    except ImportError as exc:
-        return None, f"preview-optimal bound not available: mpcsmc_cli.analysis cannot be imported ({exc})"
+    from mpcsmc_cli.analysis import preview_optimal_bound
+
     try:
         bound = preview_optimal_bound(scenario)
-    except ImportError as exc:
-        return None, f"preview-optimal bound not available: {exc}"
     except Exception as exc:  # noqa: BLE001 - the comparison stands without the bound; the note says why
         return None, f"preview-optimal bound failed: {exc.__class__.__name__}: {' '.join(str(exc).split())}"
-    if not isinstance(bound, Mapping):
-        return None, f"preview-optimal bound returned {type(bound).__name__}, not a dict"
     return dict(bound), ""
 
 

@@ -229,11 +229,8 @@ CASES: list[Case] = [
     Case("report-from-and-set", ("report", "--from", "corrupt_run", "--set", "plant.K=1"), ("--set", "--from")),
 ]
 
-# Cases expected to fail, by id -> reason (strict: an XPASS fails and the entry must go).
-# (report --from DIR --baseline nosuch was ignored with exit 0; fixed in ee32ea8.)
-# (report-from-corrupt-trajectory named the temporary copy, report-from-rows-not-a-list was a
-#  TypeError traceback; both fixed in c0087aa.)
-XFAIL: dict[str, str] = {}
+# (report --from DIR --baseline nosuch was ignored with exit 0, fixed in ee32ea8; report-from-corrupt-trajectory
+#  named the temporary copy, report-from-rows-not-a-list was a TypeError traceback, both fixed in c0087aa.)
 CASES.append(Case("report-from-corrupt-trajectory", ("report", "--from", "corrupt_traj", "--no-pdf"),
                   ("corrupt_traj", "trajectory.csv")))
 CASES.append(Case("report-from-rows-not-a-list", ("report", "--from", "bad_rows", "--no-pdf"), ("bad_rows", "rows")))
@@ -340,12 +337,7 @@ def test_table_is_large_enough():
     assert {"simulate", "compare", "analyze", "report"} <= commands
 
 
-def _param(case: Case):
-    marks = [pytest.mark.xfail(strict=True, reason=XFAIL[case.id])] if case.id in XFAIL else []
-    return pytest.param(case, id=case.id, marks=marks)
-
-
-@pytest.mark.parametrize("case", [_param(c) for c in CASES])
+@pytest.mark.parametrize("case", [pytest.param(c, id=c.id) for c in CASES])
 def test_bad_input_case(case, outcomes):
     root, done = outcomes
     assert_clean_failure(done[case.id], case.expect, root, out_name(case) if case.out else None)
@@ -355,7 +347,7 @@ def test_no_temporary_folders_anywhere(outcomes):
     """After all cases: nothing but the inputs in the working folder."""
     root, _ = outcomes
     made = {p.name for p in root.iterdir()}
-    left = made - TOP_LEVEL_MADE - {out_name(c) for c in CASES if c.id in XFAIL}
+    left = made - TOP_LEVEL_MADE
     assert left == set(), sorted(left)
     # the input folders hold exactly what was put there (nothing written beside or into them)
     tops = {rel.split("/")[0] for rel in FOLDER_FILES}

@@ -14,7 +14,6 @@ import signal
 import subprocess
 import sys
 import time
-import types
 from pathlib import Path
 
 import numpy as np
@@ -200,11 +199,12 @@ def test_diverged_run_gives_null_mean_and_a_flag():
 # ---------------------------------------------------------------------------
 
 
-def test_bound_ratio_with_a_stand_in_analysis_module(monkeypatch):
-    fake = types.ModuleType("mpcsmc_cli.analysis")
-    fake.preview_optimal_bound = lambda scenario: {"ISE": 2.0, "IAE": 4.0, "ITAE": 8.0, "iterations": 3,
-                                                   "final_change": 0.0, "t": [0.0], "theta": [0.0], "u": [0.0]}
-    monkeypatch.setitem(sys.modules, "mpcsmc_cli.analysis", fake)
+def test_bound_ratio_with_a_stand_in_bound(monkeypatch):
+    import mpcsmc_cli.analysis
+
+    fake = lambda scenario: {"ISE": 2.0, "IAE": 4.0, "ITAE": 8.0, "iterations": 3,  # noqa: E731
+                             "final_change": 0.0, "t": [0.0], "theta": [0.0], "u": [0.0]}
+    monkeypatch.setattr(mpcsmc_cli.analysis, "preview_optimal_bound", fake)
     payload = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 2, jobs=1)
     for row in payload["rows"]:
         c = row["controller"]
@@ -214,20 +214,15 @@ def test_bound_ratio_with_a_stand_in_analysis_module(monkeypatch):
     assert payload["bound_note"] == ""
 
 
-def test_missing_analysis_module_leaves_bound_null(monkeypatch):
-    monkeypatch.setitem(sys.modules, "mpcsmc_cli.analysis", None)  # import raises ImportError
-    payload = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 1, jobs=1)
-    assert payload["bound_ratio"] is None and payload["bound"] is None
-    assert "not available" in payload["bound_note"]
+def test_a_skipped_bound_leaves_bound_null():
     skipped = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 1, jobs=1, with_bound=False)
+    assert skipped["bound"] is None
     assert skipped["bound_ratio"] is None and "skipped" in skipped["bound_note"]
 
 
-def test_real_bound_when_the_analysis_package_exists():
-    try:
-        from mpcsmc_cli.analysis import preview_optimal_bound
-    except ImportError:
-        pytest.skip("mpcsmc_cli.analysis.preview_optimal_bound not available yet")
+def test_the_real_bound_in_a_worker_is_the_direct_one():
+    from mpcsmc_cli.analysis import preview_optimal_bound
+
     sc = short_paper(1.0)
     payload = cmp.run_comparison(sc, ["pid"], "pid", 2, jobs=2)  # the bound runs in a worker
     assert payload["bound"] is not None, payload["bound_note"]

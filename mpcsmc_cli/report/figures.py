@@ -250,7 +250,7 @@ def _window(t, y, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
     return t[m], y[m]
 
 
-def _panels(data, rows: list[str], height_per: float = 1.05, sharey: bool = True, extra_rows: int = 0):
+def _panels(data, rows: list[str], height_per: float = 1.05, sharey: bool = True):
     """A grid of axes: one row per controller (shared axes), one column per :func:`time_windows` window."""
     plt = _plt()
     wins = time_windows(_T(data))
@@ -846,10 +846,9 @@ _POLE_STYLE = {
 CONTINUOUS_POLES = ("plant_rest", "plant_peak", "sliding_surface")
 
 
-def _is_discrete(name: str, analysis: dict) -> bool:
-    if name in CONTINUOUS_POLES or "continuous" in name:
-        return False
-    return True
+def _is_discrete(name: str) -> bool:
+    """Whether the eigenvalue set ``name`` is of a discrete-time model (z-plane)."""
+    return not (name in CONTINUOUS_POLES or "continuous" in name)
 
 
 def _analysed_poles(analysis: dict) -> dict[str, list]:
@@ -878,8 +877,8 @@ def pole_figure(data, analysis=None) -> Figure | None:
     sets = _analysed_poles(analysis)
     if not sets:
         return None
-    cont = {k: v for k, v in sets.items() if not _is_discrete(k, analysis)}
-    disc = {k: v for k, v in sets.items() if _is_discrete(k, analysis)}
+    cont = {k: v for k, v in sets.items() if not _is_discrete(k)}
+    disc = {k: v for k, v in sets.items() if _is_discrete(k)}
     plt = _plt()
     ncols = (1 if cont else 0) + (2 if disc else 0)
     fig, axes = plt.subplots(1, ncols, figsize=(WIDTH, 3.6), squeeze=False, layout="constrained")
