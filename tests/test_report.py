@@ -319,7 +319,13 @@ def test_render_never_simulates(made, tmp_path, monkeypatch):
         raise AssertionError("the report re-simulated")
 
     monkeypatch.setattr(simulation, "simulate", forbidden)
-    monkeypatch.setitem(sys.modules, "mpcsmc_cli.analysis", None)  # nor may it re-analyse
+    import mpcsmc_cli.analysis as analysis
+    import mpcsmc_cli.analysis.feasibility as feasibility
+
+    # nor may it re-analyse (it reads the one authority verdict of the saved feasibility, computing nothing)
+    for module, name in ((analysis, "analyze"), (analysis, "analyze_or_note"), (analysis, "preview_optimal_bound"),
+                         (feasibility, "feasibility"), (feasibility, "authority"), (feasibility, "flatness_inputs")):
+        monkeypatch.setattr(module, name, forbidden)
     rendered = report_from_folder(made["out"] / "data", tmp_path / "again", pdf=False)
     html = rendered.html.read_text(encoding="utf-8")
     # same numbers as the original report (same saved data)
