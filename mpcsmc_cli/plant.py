@@ -179,8 +179,11 @@ def steady_speed(u: float, p: PlantParams, d: float = 0.0) -> float:
     root in a bracket that doubles until it changes sign. The last lines step
     from Brent's root to the two adjacent floats between which the
     floating-point ω̇ changes sign and return their midpoint rounded to even,
-    so the result is defined to the bit (it is the float v0.1's bisection
-    returned on the bundled scenarios, within 2e-15 relative of it anywhere).
+    so the result is defined to the bit. It is the float v0.1's bisection
+    returned on the bundled scenarios; elsewhere the two can differ by the
+    rounding of ω̇ itself where ω̇ is flat at its root (v0.1 evaluated the
+    torque balance in another order): at most 9.5e-14 relative over 3000
+    random plants, this one the nearer to the exact root in the worst case.
     """
     from scipy.optimize import brentq
 
