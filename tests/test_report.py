@@ -319,8 +319,11 @@ def test_render_never_simulates(made, tmp_path, monkeypatch):
         raise AssertionError("the report re-simulated")
 
     monkeypatch.setattr(simulation, "simulate", forbidden)
+    import importlib
+
     import mpcsmc_cli.analysis as analysis
-    import mpcsmc_cli.analysis.feasibility as feasibility
+
+    feasibility = importlib.import_module("mpcsmc_cli.analysis.feasibility")  # the package's name is the function
 
     # nor may it re-analyse (it reads the one authority verdict of the saved feasibility, computing nothing)
     for module, name in ((analysis, "analyze"), (analysis, "analyze_or_note"), (analysis, "preview_optimal_bound"),
