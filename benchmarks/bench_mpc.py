@@ -1,4 +1,4 @@
-"""Speed and memory of the closed loop (issue 3), measured side by side in one run.
+"""Speed and memory of the closed loop (issues 3 and 11), measured side by side in one run.
 
 Run from the repository root::
 
@@ -12,12 +12,22 @@ What it prints:
        ``problem.solve(solver=CLARABEL)`` every sample at Clarabel's default
        tolerances (what issue 3 calls the plain approach),
    (b) the same CVXPY loop at the tolerances the project uses for it (1e-12),
-   (c) the project's loop (``mpc.solver = "fast"``),
-   each the best of several repeats; wall time of the closed loop alone, the
-   ratio (a)/(c), and the MPC solve time median/p99 of (c).
-   Targets: ratio >= 50, median <= 30 us.
+   (c) the project's fast path in numpy (``mpc.solver = "fast"``, ``MPCSMC_COMPILED=0``),
+   (d) the same fast path compiled by numba (``MPCSMC_COMPILED=1``, the kernel loaded
+       before the timing),
+   each the best of several repeats ((c) and (d) interleaved); wall time of the closed
+   loop alone, the ratios (a)/(c) and (a)/(d), the MPC solve time median/p99, and the
+   largest relative difference of u between (c) and (d).
+   Targets: (a)/(c) >= 50, (a)/(d) >= 150 (issue 11).
 2. ``mpcsmc --help`` start-up time (best of 5 subprocesses). Target <= 0.3 s.
-3. The hybrid for 360 s and 3600 s in fresh subprocesses: wall time, peak
+3. Cold start (issue 11: a cold first run must not become slower): wall time of a whole
+   fresh process running the paper hybrid, (i) on the numpy path (``MPCSMC_COMPILED=0``,
+   today's path), (ii) in the default auto mode with an empty ``NUMBA_CACHE_DIR`` and
+   marker directory (a first run on a new machine: numpy for this run, the cache
+   compiled by a detached background process, whose duration is printed), (iii) the
+   compiled path loading that now-warm cache (``MPCSMC_COMPILED=1``): what a process pays
+   to import numba and load the kernel.
+4. The hybrid for 360 s and 3600 s in fresh subprocesses: wall time, peak
    resident memory and the count of live Python objects after the run, with
    the ratios 3600/360 (linear cost: time ratio about 10; no per-step object
    growth: the object counts equal).
@@ -30,13 +40,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
 import subprocess
+import tempfile
 import sys
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+_COLD_CHILD = r"""
+from mpcsmc_cli.scenario import load_scenario
+from mpcsmc_cli.simulation import simulate
+simulate(load_scenario("paper"), "hybrid")
+"""
 
 _CHILD = r"""
 import gc, json, resource, sys, time
@@ -51,7 +70,7 @@ r = simulate(sc, "hybrid")
 wall = time.perf_counter() - t0
 del r
 gc.collect(); after = len(gc.get_objects())
-print(json.dumps({"T": T, "wall_s": wall, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+print(json.dumps({"T": T, "wall_s": wall, "compiled": "mpcsmc_cli.controllers.mpc_kernel" in sys.modules, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                   "objects_before": before, "objects_after": after}))
 """
 
@@ -65,6 +84,54 @@ def best_loop(scenario, controller, repeats):
         if best is None or r.timing["loop_s"] < best.timing["loop_s"]:
             best = r
     return best
+
+
+def fast_paths(scenario, repeats):
+    """(numpy, compiled): the best of ``repeats`` runs of each, interleaved."""
+    from mpcsmc_cli.simulation import simulate
+
+    best = {}
+    for _ in range(repeats):
+        for mode in ("0", "1"):
+            os.environ["MPCSMC_COMPILED"] = mode
+            r = simulate(scenario, "hybrid")
+            if mode not in best or r.timing["loop_s"] < best[mode].timing["loop_s"]:
+                best[mode] = r
+    os.environ.pop("MPCSMC_COMPILED")
+    return best["0"], best["1"]
+
+
+def process_wall(env, script=_COLD_CHILD):
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", script], check=True, capture_output=True, cwd=ROOT, env=env)
+    return time.perf_counter() - t0
+
+
+def cold_start(repeats=2, timeout=300.0):
+    """Section 3: rows of (numpy s, cold auto s, warmer s, warm compiled s)."""
+    rows = []
+    for _ in range(repeats):
+        tmp = Path(tempfile.mkdtemp(prefix="mpcsmc-bench-"))
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "NUMBA_CACHE_DIR": str(tmp / "numba"),
+               "XDG_CACHE_HOME": str(tmp / "xdg")}
+        env.pop("MPCSMC_COMPILED", None)
+        try:
+            numpy_s = process_wall({**env, "MPCSMC_COMPILED": "0"})
+            t0 = time.perf_counter()
+            cold_s = process_wall(env)
+            # the background warmer started by the cold run: wait for its marker
+            probe = [sys.executable, "-c", "from mpcsmc_cli.controllers import compiled; "
+                     "raise SystemExit(0 if compiled.cache_is_warm() else 1)"]
+            while subprocess.run(probe, cwd=ROOT, env=env).returncode != 0:
+                if time.perf_counter() - t0 > timeout:
+                    raise RuntimeError("the background compilation did not finish")
+                time.sleep(0.5)
+            warmer_s = time.perf_counter() - t0
+            warm_s = process_wall({**env, "MPCSMC_COMPILED": "1"})
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        rows.append((numpy_s, cold_s, warmer_s, warm_s))
+    return rows
 
 
 def main() -> None:
@@ -86,19 +153,30 @@ def main() -> None:
     finally:
         mpc_module.CLARABEL_TIGHT.update(tight)
     plain_tight = best_loop(plain_sc, "hybrid", 2)
-    fast = best_loop(paper, "hybrid", 5)
+    os.environ["MPCSMC_COMPILED"] = "1"
+    best_loop(load_scenario("paper", ["simulation.T=0.2"]), "hybrid", 1)  # load (or compile) the kernel
+    fast, comp = fast_paths(paper, 5)
 
+    import numpy as np
+
+    u_c, u_d = np.asarray(fast.trajectory["u"]), np.asarray(comp.trajectory["u"])
+    u_rel = float(np.max(np.abs(u_d - u_c) / np.maximum(np.abs(u_c), 1e-300)))
     print("1. paper hybrid, 10 s (1000 samples), closed loop wall time")
     print(f"   (a) plain CVXPY + Clarabel (default tol) : {plain.timing['loop_s'] * 1e3:9.1f} ms"
           f"   MPC median {plain.timing['mpc_solve_us']['median']:8.1f} us")
     print(f"   (b) CVXPY + Clarabel at 1e-12            : {plain_tight.timing['loop_s'] * 1e3:9.1f} ms"
           f"   MPC median {plain_tight.timing['mpc_solve_us']['median']:8.1f} us")
-    s = fast.timing["mpc_solve_us"]
-    print(f"   (c) mpcsmc fast path                     : {fast.timing['loop_s'] * 1e3:9.1f} ms"
-          f"   MPC median {s['median']:8.1f} us, p99 {s['p99']:8.1f} us, max {s['max']:8.1f} us")
+    for label, r in (("(c) mpcsmc fast path, numpy   ", fast), ("(d) mpcsmc fast path, compiled", comp)):
+        s = r.timing["mpc_solve_us"]
+        print(f"   {label}           : {r.timing['loop_s'] * 1e3:9.1f} ms"
+              f"   MPC median {s['median']:8.1f} us, p99 {s['p99']:8.1f} us, max {s['max']:8.1f} us")
     print(f"   ratio (a)/(c) = {plain.timing['loop_s'] / fast.timing['loop_s']:.1f}x   (target >= 50)")
-    print(f"   ratio (b)/(c) = {plain_tight.timing['loop_s'] / fast.timing['loop_s']:.1f}x")
-    print(f"   ISE (a) {plain.metrics['ISE']:.9g}  (b) {plain_tight.metrics['ISE']:.9g}  (c) {fast.metrics['ISE']:.9g}")
+    print(f"   ratio (a)/(d) = {plain.timing['loop_s'] / comp.timing['loop_s']:.1f}x   (target >= 150)")
+    print(f"   ratio (b)/(c) = {plain_tight.timing['loop_s'] / fast.timing['loop_s']:.1f}x, "
+          f"(b)/(d) = {plain_tight.timing['loop_s'] / comp.timing['loop_s']:.1f}x, "
+          f"(c)/(d) = {fast.timing['loop_s'] / comp.timing['loop_s']:.1f}x")
+    print(f"   ISE (a) {plain.metrics['ISE']:.9g}  (b) {plain_tight.metrics['ISE']:.9g}  (c) {fast.metrics['ISE']:.9g}"
+          f"  (d) {comp.metrics['ISE']:.9g};  max |u_d - u_c| / |u_c| = {u_rel:.2e}")
 
     times = []
     for _ in range(5):
@@ -107,15 +185,26 @@ def main() -> None:
         times.append(time.perf_counter() - t0)
     print(f"2. mpcsmc --help start-up: best {min(times):.3f} s, median {sorted(times)[2]:.3f} s   (target <= 0.3 s)")
 
+    rows = cold_start()
+    print("3. cold start: a whole fresh process running the paper hybrid (10 s), best of", len(rows))
+    numpy_s, cold_s, warmer_s, warm_s = (min(c) for c in zip(*rows))
+    print(f"   (i)   numpy path (MPCSMC_COMPILED=0)                 : {numpy_s:6.2f} s")
+    print(f"   (ii)  auto, empty NUMBA_CACHE_DIR (first run)         : {cold_s:6.2f} s"
+          f"   ratio (ii)/(i) = {cold_s / numpy_s:.2f}   (target <= 1: not slower)")
+    print(f"         background compilation until the cache is warm : {warmer_s:6.2f} s")
+    print(f"   (iii) compiled, warm cache (MPCSMC_COMPILED=1)         : {warm_s:6.2f} s"
+          f"   (+{warm_s - numpy_s:.2f} s: importing numba and loading the kernel)")
+
     if args.quick:
         return
     rows = []
     for T in (360.0, 3600.0):
         out = subprocess.run([sys.executable, "-c", _CHILD, str(T)], check=True, capture_output=True, text=True, cwd=ROOT)
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
-    print("3. long runs of the paper hybrid (fresh subprocess each)")
+    print("4. long runs of the paper hybrid (fresh subprocess each)")
     for r in rows:
-        print(f"   T = {r['T']:6.0f} s: {r['wall_s']:7.2f} s wall, peak RSS {r['peak_rss_mb']:7.1f} MB, "
+        path = "compiled" if r["compiled"] else "numpy"
+        print(f"   T = {r['T']:6.0f} s ({path:8s}): {r['wall_s']:7.2f} s wall, peak RSS {r['peak_rss_mb']:7.1f} MB, "
               f"live objects {r['objects_before']} -> {r['objects_after']}")
     a, b = rows
     print(f"   ratios 3600/360: time {b['wall_s'] / a['wall_s']:.2f} (linear: 10), "

@@ -8,7 +8,7 @@ part is applied alone: u = sat(u_SMC).
 
 from __future__ import annotations
 
-from mpcsmc_cli.controllers.base import StepOutput, saturate
+from mpcsmc_cli.controllers.base import NAN, StepOutput
 from mpcsmc_cli.controllers.mpc import MPCCore
 from mpcsmc_cli.controllers.smc import AdaptiveSMC
 from mpcsmc_cli.reference import ReferenceSamples
@@ -27,26 +27,21 @@ class Hybrid:
         self._u_prev: float | None = None
 
     def step(self, k: int, t: float, x) -> StepOutput:
-        if self.core.observer is not None:  # mpc.observer = "on"
-            self.core.observe(t, x, self._u_prev)
-        u_mpc, fallback, elapsed = self.core.step(k, x)
+        core = self.core
+        if core.observer is not None:  # mpc.observer = "on"
+            core.observe(t, x, self._u_prev)
+        u_mpc, fallback, elapsed = core.step(k, x)
         u_smc, s, gain = self.smc.control(k, x)
         if u_mpc is None:
             u = u_smc
+            u_mpc = NAN
         else:
             u = self.alpha * u_mpc + (1.0 - self.alpha) * u_smc
-        u = saturate(u, self.u_max)
+        u_max = self.u_max
+        u = u_max if u > u_max else (-u_max if u < -u_max else u)  # saturate(u, u_max), inlined
         self._u_prev = u
-        return StepOutput(
-            u=u,
-            u_mpc=float("nan") if u_mpc is None else u_mpc,
-            u_smc=u_smc,
-            s=s,
-            k=gain,
-            fallback=fallback,
-            solve_s=elapsed,
-            d_hat=self.core.d_hat,
-        )
+        # positional, in StepOutput's field order: u, u_mpc, u_smc, s, k, fallback, solve_s, d_hat
+        return StepOutput(u, u_mpc, u_smc, s, gain, fallback, elapsed, core.d_hat)
 
     def diagnostics(self, trajectory: dict, plant: PlantParams) -> dict:
         """V, V̇ of the SMC part and the MPC's solver statistics."""

@@ -339,6 +339,15 @@ class MPCCore:
         self.qp = FastCondensedQP(scenario)
         self.scaled_targets = self.qp.scaled_targets(self.targets)
         self._warm: np.ndarray | None = None
+        #: the compiled solve of :mod:`.mpc_kernel` when :mod:`.compiled` chooses it for this run, else None
+        self.kernel = None
+        if m.solver == "fast":
+            from mpcsmc_cli.controllers import compiled
+
+            n_samples = int(round(scenario.simulation.T / self.Ts))
+            self.kernel = compiled.kernel_for_run(n_samples)
+            if self.kernel is not None:
+                self._prepare_kernel()
         self._cvx: CvxpyMPC | None = None
         if m.solver == "cvxpy":
             self._cvx = self.cvxpy_problem()
@@ -357,6 +366,14 @@ class MPCCore:
         self._c1_extra = 0.0
         #: failed solves by solver status (``injected`` for mpc.fail_every)
         self.failures: dict[str, int] = {}
+
+    def _prepare_kernel(self) -> None:
+        """The constants and the warm-start buffer of :func:`.mpc_kernel.solve_mpc_sample`, once per run."""
+        self._kconsts, self._kindex = self.kernel.pack_constants(self.qp, self.u_max)
+        self._ktargets = np.ascontiguousarray(self.scaled_targets, dtype=float)
+        self._klast = self._ktargets.shape[1] - 1 - self.m.Np  # the last k whose window lies in the targets
+        self._kwarm = np.zeros(self.m.Nc + 1)  # active bounds in [:Nc], [Nc] != 0: use them
+        self._ksolve = self.kernel.solve_mpc_sample
 
     def observe(self, t: float, x, u_prev: float | None) -> None:
         """Update the disturbance observer (when on) with the measured x and the last applied u."""
@@ -386,11 +403,15 @@ class MPCCore:
 
     def solve_moves(self, k: int, x) -> np.ndarray | None:
         """The optimal moves U at sample k (None if the solve failed)."""
-        xref = self.targets[k + 1 : k + 1 + self.m.Np]
+        if self.kernel is not None and k <= self._klast:  # the compiled solve of the same QP
+            theta, omega, current = x
+            ok, U = self._ksolve(self._kconsts, self._kindex, self._ktargets, self._kwarm, theta, omega, current,
+                                 k, self._c1_extra)
+            return U if ok else self._cvxpy_fallback(k, x)
         if self.m.solver == "cvxpy":
             x0 = np.array(x, dtype=float)
             Ad, Bd, c = self.model(x0)
-            U, status = self._cvx.solve(Ad, self._with_d(c), x0, xref)
+            U, status = self._cvx.solve(Ad, self._with_d(c), x0, self.targets[k + 1 : k + 1 + self.m.Np])
             if U is None:
                 self.failures[status] = self.failures.get(status, 0) + 1
             return U
@@ -398,14 +419,8 @@ class MPCCore:
         # warm start: the previous sample's active bounds, shifted by one move
         U, _, state = solve_box_qp(H, g, self.u_max, warm=self._warm)
         if U is None:
-            self.active_set_fallbacks += 1
             self._warm = None
-            x0 = np.array(x, dtype=float)
-            Ad, Bd, c = self.model(x0)
-            U, status = self.cvxpy_problem().solve(Ad, self._with_d(c), x0, xref)
-            if U is None:
-                self.failures[status] = self.failures.get(status, 0) + 1
-            return U
+            return self._cvxpy_fallback(k, x)
         if np.count_nonzero(state):
             warm = np.empty_like(state)
             warm[:-1] = state[1:]
@@ -413,6 +428,16 @@ class MPCCore:
             self._warm = warm
         else:
             self._warm = None
+        return U
+
+    def _cvxpy_fallback(self, k: int, x) -> np.ndarray | None:
+        """The CVXPY solve at sample k when the exact box-QP solver failed (an active-set fallback)."""
+        self.active_set_fallbacks += 1
+        x0 = np.array(x, dtype=float)
+        Ad, Bd, c = self.model(x0)
+        U, status = self.cvxpy_problem().solve(Ad, self._with_d(c), x0, self.targets[k + 1 : k + 1 + self.m.Np])
+        if U is None:
+            self.failures[status] = self.failures.get(status, 0) + 1
         return U
 
     def solver_statistics(self) -> dict:
@@ -423,10 +448,18 @@ class MPCCore:
         """(u_mpc or None when no plan is left, fallback used, wall time in s)."""
         t0 = time.perf_counter()
         self.solves += 1
-        injected = self.m.fail_every > 0 and self.solves % self.m.fail_every == 0
-        U = None if injected else self.solve_moves(k, x)
-        if injected:
+        fail_every = self.m.fail_every
+        if fail_every > 0 and self.solves % fail_every == 0:
             self.failures["injected"] = self.failures.get("injected", 0) + 1
+            U = None
+        elif self.kernel is not None and k <= self._klast:  # solve_moves' compiled branch, inlined
+            theta, omega, current = x
+            ok, U = self._ksolve(self._kconsts, self._kindex, self._ktargets, self._kwarm, theta, omega, current,
+                                 k, self._c1_extra)
+            if not ok:
+                U = self._cvxpy_fallback(k, x)
+        else:
+            U = self.solve_moves(k, x)
         elapsed = time.perf_counter() - t0
         if U is not None:
             self.plan, self.plan_age = U, 0

@@ -1,0 +1,181 @@
+"""Whether a run of the fast MPC uses the numba-compiled solve (:mod:`.mpc_kernel`) or numpy.
+
+Both paths solve the same QP by the same algorithm; they agree to round-off
+(the order of the sums inside the matrix products differs). The compiled
+solve costs a few µs a sample against tens of µs, but importing numba and
+loading the kernel from numba's on-disk cache costs about a second per
+process, and compiling it (no cache yet) about ten. So, per run:
+
+(any other value is bad input: a one-line error, exit 2)
+
+``MPCSMC_COMPILED=0``     numpy, always.
+``MPCSMC_COMPILED=1``     compiled, always (compiled now, in this process, if the cache is cold;
+                          an error if numba is not installed).
+``MPCSMC_COMPILED=auto``  (the default) compiled when the cache is warm and the run has at least
+                          ``MPCSMC_COMPILED_MIN_SAMPLES`` samples (default 20000, about where the
+                          second of loading is paid back); otherwise numpy. When the cache is
+                          cold, a detached, low-priority background process compiles it
+                          (``python -m mpcsmc_cli.controllers.compiled``) so that a later run
+                          finds it warm; the run itself never waits for a compilation.
+
+"Warm" is known without importing numba (which alone costs a third of a
+second): the background process, once the kernel is compiled and cached,
+writes a marker file naming numba's cache index files; the marker's name is
+a hash of the kernel's source, its path, the Python and numba versions and
+``NUMBA_CACHE_DIR``, so any change of these makes the cache cold again. It
+lives in ``$XDG_CACHE_HOME/mpcsmc`` (``~/.cache/mpcsmc``); where that cannot be
+written the auto mode simply stays on numpy.
+
+Nothing here imports numba; :func:`load_kernel` does, on demand.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ENV_SWITCH = "MPCSMC_COMPILED"
+ENV_MIN_SAMPLES = "MPCSMC_COMPILED_MIN_SAMPLES"
+DEFAULT_MIN_SAMPLES = 20000
+_KERNEL_MODULE = "mpcsmc_cli.controllers.mpc_kernel"
+_KERNEL_FILE = Path(__file__).with_name("mpc_kernel.py")
+_WARMER_STARTED = False
+
+
+def mode() -> str:
+    """``"0"``, ``"1"`` or ``"auto"`` from ``MPCSMC_COMPILED`` (anything else is an error)."""
+    raw = os.environ.get(ENV_SWITCH, "auto")
+    value = raw.strip().lower() or "auto"
+    if value not in ("0", "1", "auto"):
+        from mpcsmc_cli.errors import InputError
+
+        raise InputError("environment", ENV_SWITCH, raw, "expected 0 (numpy), 1 (compiled) or auto")
+    return value
+
+
+def numba_installed() -> bool:
+    """True when numba can be imported (found without importing it)."""
+    return importlib.util.find_spec("numba") is not None
+
+
+def _numba_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("numba")
+    except PackageNotFoundError:
+        return "none"
+
+
+def marker_path() -> Path:
+    """The marker file that says the kernel's numba cache is warm for this interpreter and source."""
+    key = hashlib.sha256()
+    for part in (_KERNEL_FILE.read_bytes(), str(_KERNEL_FILE.resolve()).encode(), sys.version.encode(),
+                 sys.executable.encode(), _numba_version().encode(), os.environ.get("NUMBA_CACHE_DIR", "").encode()):
+        key.update(part)
+        key.update(b"\0")
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "mpcsmc"
+    return base / f"mpc-kernel-{key.hexdigest()[:24]}.json"
+
+
+def cache_is_warm() -> bool:
+    """True when the marker exists and every numba cache index file it names still exists."""
+    try:
+        info = json.loads(marker_path().read_text())
+        files = info["index_files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    return bool(files) and all(os.path.exists(f) for f in files)
+
+
+def start_warmer() -> bool:
+    """Start the background compilation once per process (and not while another one runs).
+
+    Returns True when a process was started.
+    """
+    global _WARMER_STARTED
+    if _WARMER_STARTED:
+        return False
+    _WARMER_STARTED = True
+    lock = Path(tempfile.gettempdir()) / f"{marker_path().stem}-{os.getuid() if hasattr(os, 'getuid') else 0}.lock"
+    try:
+        if time.time() - lock.stat().st_mtime < 600:  # a warmer started in the last 10 minutes
+            return False
+        lock.unlink()
+    except OSError:
+        pass
+    try:
+        os.close(os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600))
+    except OSError:
+        return False
+    try:
+        subprocess.Popen([sys.executable, "-m", "mpcsmc_cli.controllers.compiled"], stdin=subprocess.DEVNULL,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                         close_fds=True, env={**os.environ, ENV_SWITCH: "1"})
+    except OSError:
+        return False
+    return True
+
+
+def load_kernel():
+    """Import :mod:`.mpc_kernel` (numba; loads the cache or compiles) and return it."""
+    import importlib
+
+    return importlib.import_module(_KERNEL_MODULE)
+
+
+def kernel_for_run(n_samples: int):
+    """The compiled kernel module for a run of ``n_samples`` MPC samples, or None for numpy (see the module doc)."""
+    m = mode()
+    if m == "0":
+        return None
+    if m == "1":
+        return load_kernel()
+    if not numba_installed():
+        return None
+    if not cache_is_warm():
+        start_warmer()
+        return None
+    raw = os.environ.get(ENV_MIN_SAMPLES, "")
+    try:
+        min_samples = int(raw) if raw.strip() else DEFAULT_MIN_SAMPLES
+    except ValueError:
+        from mpcsmc_cli.errors import InputError
+
+        raise InputError("environment", ENV_MIN_SAMPLES, raw, "expected an integer number of samples") from None
+    return load_kernel() if n_samples >= min_samples else None
+
+
+def warm_cache() -> Path:
+    """Compile (or load) the kernel, then write the marker naming its numba cache index files."""
+    kernel = load_kernel()
+    files = []
+    for name in kernel.CACHED_ENTRY_POINTS:
+        disp = getattr(kernel, name)
+        files.append(disp._cache._cache_file._index_path)  # numba's own record of where it cached
+    path = marker_path()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({"index_files": files, "written": time.time()}))
+    os.replace(tmp, path)
+    return path
+
+
+def main() -> None:
+    """Entry of the background warmer: lowest priority, compile, write the marker."""
+    try:
+        os.nice(19)
+    except (AttributeError, OSError):
+        pass
+    warm_cache()
+
+
+if __name__ == "__main__":
+    main()
