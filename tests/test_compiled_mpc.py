@@ -266,15 +266,17 @@ def test_warm_cache_writes_a_marker_naming_numbas_index(monkeypatch, tmp_path):
     assert compiled.cache_is_warm()
 
 
-def test_numba_is_not_imported_unless_the_mpc_runs_compiled(tmp_path):
+def test_numba_is_not_imported_unless_the_mpc_runs_compiled(monkeypatch, tmp_path):
     code = ("import sys; import mpcsmc_cli; from mpcsmc_cli.scenario import load_scenario; "
             "from mpcsmc_cli.simulation import simulate; "
             "simulate(load_scenario('paper', ['simulation.T=0.5']), sys.argv[1]); "
             "print('numba' in sys.modules)")
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "XDG_CACHE_HOME": str(tmp_path), "TMPDIR": str(tmp_path)}
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "XDG_CACHE_HOME": str(tmp_path)}
     env.pop("MPCSMC_COMPILED", None)
     # a fresh lock: the cold hybrid run below must not start a background compilation from a test
-    lock = tmp_path / f"{compiled.marker_path().stem}-{os.getuid()}.lock"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    lock = compiled.marker_path().with_suffix(".lock")
+    lock.parent.mkdir(parents=True)
     lock.write_text("")
     for controller in ("smc", "pid", "hybrid"):  # hybrid: auto mode, cold cache (no marker): numpy
         out = subprocess.run([sys.executable, "-c", code, controller], capture_output=True, text=True, env=env,

@@ -15,8 +15,9 @@ process, and compiling it (no cache yet) about ten. So, per run:
                           ``MPCSMC_COMPILED_MIN_SAMPLES`` samples (default 20000, about where the
                           second of loading is paid back); otherwise numpy. When the cache is
                           cold, a detached, low-priority background process compiles it
-                          (``python -m mpcsmc_cli.controllers.compiled``) so that a later run
-                          finds it warm; the run itself never waits for a compilation.
+                          (``python -m mpcsmc_cli.controllers.compiled``) once the process that
+                          started it has exited, so that a later run finds it warm; the run
+                          itself never waits for, nor competes with, a compilation.
 
 "Warm" is known without importing numba (which alone costs a third of a
 second): the background process, once the kernel is compiled and cached,
@@ -37,7 +38,6 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -104,8 +104,9 @@ def start_warmer() -> bool:
     if _WARMER_STARTED:
         return False
     _WARMER_STARTED = True
-    lock = Path(tempfile.gettempdir()) / f"{marker_path().stem}-{os.getuid() if hasattr(os, 'getuid') else 0}.lock"
+    lock = marker_path().with_suffix(".lock")  # beside the marker: where the warmer must write anyway
     try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
         if time.time() - lock.stat().st_mtime < 600:  # a warmer started in the last 10 minutes
             return False
         lock.unlink()
@@ -116,7 +117,8 @@ def start_warmer() -> bool:
     except OSError:
         return False
     try:
-        subprocess.Popen([sys.executable, "-m", "mpcsmc_cli.controllers.compiled"], stdin=subprocess.DEVNULL,
+        subprocess.Popen([sys.executable, "-m", "mpcsmc_cli.controllers.compiled", "--after-pid", str(os.getpid()),
+                          "--lock", str(lock)], stdin=subprocess.DEVNULL,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
                          close_fds=True, env={**os.environ, ENV_SWITCH: "1"})
     except OSError:
@@ -168,13 +170,44 @@ def warm_cache() -> Path:
     return path
 
 
-def main() -> None:
-    """Entry of the background warmer: lowest priority, compile, write the marker."""
+def _wait_for_exit(pid: int, lock: Path | None, poll_s: float = 0.5) -> None:
+    """Sleep until process ``pid`` has exited, touching ``lock`` meanwhile (so no second warmer starts)."""
+    while True:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        except OSError:  # exists, but not ours to signal: still running
+            pass
+        if lock is not None:
+            try:
+                os.utime(lock)
+            except OSError:
+                pass
+        time.sleep(poll_s)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry of the background warmer: wait until the run that started it has exited (it must not
+    compete with that run for the CPU), then compile at the lowest priority and write the marker."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m mpcsmc_cli.controllers.compiled", description=warm_cache.__doc__)
+    ap.add_argument("--after-pid", type=int, default=None, help="wait until this process has exited")
+    ap.add_argument("--lock", type=Path, default=None, help="the lock file to keep fresh while waiting")
+    args = ap.parse_args(argv)
     try:
         os.nice(19)
     except (AttributeError, OSError):
         pass
+    if args.after_pid is not None:
+        _wait_for_exit(args.after_pid, args.lock)
     warm_cache()
+    if args.lock is not None:  # done: a later cold cache (say, a new NUMBA_CACHE_DIR) may warm again
+        try:
+            args.lock.unlink()
+        except OSError:
+            pass
 
 
 if __name__ == "__main__":
