@@ -22,8 +22,8 @@ process, and compiling it (no cache yet) about ten. So, per run:
 "Warm" is known without importing numba (which alone costs a third of a
 second): the background process, once the kernel is compiled and cached,
 writes a marker file naming numba's cache index files; the marker's name is
-a hash of the kernel's source, its path, the Python and numba versions and
-``NUMBA_CACHE_DIR``, so any change of these makes the cache cold again. It
+a hash of the kernel's source, its path, the Python version, numba's installed
+``__init__.py`` (path, size, mtime) and ``NUMBA_CACHE_DIR``, so any change of these makes the cache cold again. It
 lives in ``$XDG_CACHE_HOME/mpcsmc`` (``~/.cache/mpcsmc``); where that cannot be
 written the auto mode simply stays on numpy.
 
@@ -62,27 +62,37 @@ def mode() -> str:
 
 def numba_installed() -> bool:
     """True when numba can be imported (found without importing it)."""
-    return importlib.util.find_spec("numba") is not None
+    return _numba_stamp() != ""
 
 
-def _numba_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
+def _numba_stamp() -> str:
+    """Where numba is installed and its ``__init__.py``'s size and mtime ("" when not installed):
+    changes with any reinstall or upgrade, and costs a stat (importlib.metadata would cost ~0.1 s)."""
+    spec = importlib.util.find_spec("numba")
+    if spec is None or not spec.origin:
+        return ""
     try:
-        return version("numba")
-    except PackageNotFoundError:
-        return "none"
+        st = os.stat(spec.origin)
+    except OSError:
+        return ""
+    return f"{spec.origin}:{st.st_size}:{st.st_mtime_ns}"
+
+
+_MARKERS: dict[tuple, Path] = {}
 
 
 def marker_path() -> Path:
     """The marker file that says the kernel's numba cache is warm for this interpreter and source."""
-    key = hashlib.sha256()
-    for part in (_KERNEL_FILE.read_bytes(), str(_KERNEL_FILE.resolve()).encode(), sys.version.encode(),
-                 sys.executable.encode(), _numba_version().encode(), os.environ.get("NUMBA_CACHE_DIR", "").encode()):
-        key.update(part)
-        key.update(b"\0")
     base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "mpcsmc"
-    return base / f"mpc-kernel-{key.hexdigest()[:24]}.json"
+    where = (str(base), os.environ.get("NUMBA_CACHE_DIR", ""))
+    if where not in _MARKERS:  # once per process (and cache location)
+        key = hashlib.sha256()
+        for part in (_KERNEL_FILE.read_bytes(), str(_KERNEL_FILE.resolve()).encode(), sys.version.encode(),
+                     sys.executable.encode(), _numba_stamp().encode(), where[1].encode()):
+            key.update(part)
+            key.update(b"\0")
+        _MARKERS[where] = base / f"mpc-kernel-{key.hexdigest()[:24]}.json"
+    return _MARKERS[where]
 
 
 def cache_is_warm() -> bool:
