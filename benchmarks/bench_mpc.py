@@ -43,8 +43,8 @@ import json
 import os
 import shutil
 import subprocess
-import tempfile
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -55,6 +55,14 @@ _COLD_CHILD = r"""
 from mpcsmc_cli.scenario import load_scenario
 from mpcsmc_cli.simulation import simulate
 simulate(load_scenario("paper"), "hybrid")
+"""
+
+_WARM_CHILD = _COLD_CHILD + r"""
+import sys
+k = sys.modules.get("mpcsmc_cli.controllers.mpc_kernel")
+hits = dict(k.solve_mpc_sample.stats.cache_hits) if k else {}
+misses = dict(k.solve_mpc_sample.stats.cache_misses) if k else {}
+print(sum(hits.values()), sum(misses.values()))
 """
 
 _CHILD = r"""
@@ -102,13 +110,21 @@ def fast_paths(scenario, repeats):
 
 
 def process_wall(env, script=_COLD_CHILD):
+    """((wall, CPU) time of a fresh process running ``script``, its stdout). The CPU time
+    (user + system) is the steadier number on a shared machine."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", script], check=True, capture_output=True, cwd=ROOT, env=env)
-    return time.perf_counter() - t0
+    out = subprocess.run([sys.executable, "-c", script], check=True, capture_output=True, cwd=ROOT, env=env, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return (wall, cpu), out.stdout
 
 
 def cold_start(repeats=2, timeout=300.0):
-    """Section 3: rows of (numpy s, cold auto s, warmer s, warm compiled s)."""
+    """Section 3: rows of (numpy, cold auto, warm compiled) as (wall, CPU) s, and the warmer's wall s."""
     rows = []
     for _ in range(repeats):
         tmp = Path(tempfile.mkdtemp(prefix="mpcsmc-bench-"))
@@ -116,9 +132,9 @@ def cold_start(repeats=2, timeout=300.0):
                "XDG_CACHE_HOME": str(tmp / "xdg")}
         env.pop("MPCSMC_COMPILED", None)
         try:
-            numpy_s = process_wall({**env, "MPCSMC_COMPILED": "0"})
+            numpy_s, _ = process_wall({**env, "MPCSMC_COMPILED": "0"})
             t0 = time.perf_counter()
-            cold_s = process_wall(env)
+            cold_s, _ = process_wall(env)
             # the background warmer started by the cold run: wait for its marker
             probe = [sys.executable, "-c", "from mpcsmc_cli.controllers import compiled; "
                      "raise SystemExit(0 if compiled.cache_is_warm() else 1)"]
@@ -127,10 +143,13 @@ def cold_start(repeats=2, timeout=300.0):
                     raise RuntimeError("the background compilation did not finish")
                 time.sleep(0.5)
             warmer_s = time.perf_counter() - t0
-            warm_s = process_wall({**env, "MPCSMC_COMPILED": "1"})
+            warm_s, out = process_wall({**env, "MPCSMC_COMPILED": "1"}, _WARM_CHILD)
+            hits, misses = (int(v) for v in out.split()[-2:])
+            if hits != 1 or misses != 0:
+                raise RuntimeError(f"the warm run did not load the kernel from the cache: {hits} hits, {misses} misses")
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
-        rows.append((numpy_s, cold_s, warmer_s, warm_s))
+        rows.append((numpy_s, cold_s, warm_s, warmer_s))
     return rows
 
 
@@ -185,15 +204,18 @@ def main() -> None:
         times.append(time.perf_counter() - t0)
     print(f"2. mpcsmc --help start-up: best {min(times):.3f} s, median {sorted(times)[2]:.3f} s   (target <= 0.3 s)")
 
-    rows = cold_start()
-    print("3. cold start: a whole fresh process running the paper hybrid (10 s), best of", len(rows))
-    numpy_s, cold_s, warmer_s, warm_s = (min(c) for c in zip(*rows))
-    print(f"   (i)   numpy path (MPCSMC_COMPILED=0)                 : {numpy_s:6.2f} s")
-    print(f"   (ii)  auto, empty NUMBA_CACHE_DIR (first run)         : {cold_s:6.2f} s"
-          f"   ratio (ii)/(i) = {cold_s / numpy_s:.2f}   (target <= 1: not slower)")
-    print(f"         background compilation until the cache is warm : {warmer_s:6.2f} s")
-    print(f"   (iii) compiled, warm cache (MPCSMC_COMPILED=1)         : {warm_s:6.2f} s"
-          f"   (+{warm_s - numpy_s:.2f} s: importing numba and loading the kernel)")
+    rows = cold_start(3)
+    print("3. cold start: a whole fresh process running the paper hybrid (10 s); best of", len(rows),
+          "(wall / CPU = user + system)")
+    best = [min(r[i][0] for r in rows) for i in range(3)], [min(r[i][1] for r in rows) for i in range(3)]
+    (numpy_w, cold_w, warm_w), (numpy_c, cold_c, warm_c) = best
+    warmer_s = min(r[3] for r in rows)
+    print(f"   (i)   numpy path (MPCSMC_COMPILED=0)                  : {numpy_w:6.2f} s / {numpy_c:6.2f} s CPU")
+    print(f"   (ii)  auto, empty NUMBA_CACHE_DIR (first run)          : {cold_w:6.2f} s / {cold_c:6.2f} s CPU"
+          f"   ratio (ii)/(i) = {cold_w / numpy_w:.2f} / {cold_c / numpy_c:.2f} CPU   (target <= 1: not slower)")
+    print(f"         after it, the background compilation until warm  : {warmer_s:6.2f} s")
+    print(f"   (iii) compiled, warm cache (MPCSMC_COMPILED=1)          : {warm_w:6.2f} s / {warm_c:6.2f} s CPU"
+          f"   (+{warm_c - numpy_c:.2f} s CPU: importing numba and loading the kernel)")
 
     if args.quick:
         return
