@@ -143,6 +143,17 @@ def load_kernel():
     return importlib.import_module(_KERNEL_MODULE)
 
 
+def min_samples() -> int:
+    """``MPCSMC_COMPILED_MIN_SAMPLES`` (default :data:`DEFAULT_MIN_SAMPLES`)."""
+    raw = os.environ.get(ENV_MIN_SAMPLES, "")
+    try:
+        return int(raw) if raw.strip() else DEFAULT_MIN_SAMPLES
+    except ValueError:
+        from mpcsmc_cli.errors import InputError
+
+        raise InputError("environment", ENV_MIN_SAMPLES, raw, "expected an integer number of samples") from None
+
+
 def kernel_for_run(n_samples: int):
     """The compiled kernel module for a run of ``n_samples`` MPC samples, or None for numpy (see the module doc)."""
     m = mode()
@@ -150,19 +161,18 @@ def kernel_for_run(n_samples: int):
         return None
     if m == "1":
         return load_kernel()
+    least = min_samples()
     if not numba_installed():
         return None
     if not cache_is_warm():
         start_warmer()
         return None
-    raw = os.environ.get(ENV_MIN_SAMPLES, "")
+    if n_samples < least:
+        return None
     try:
-        min_samples = int(raw) if raw.strip() else DEFAULT_MIN_SAMPLES
-    except ValueError:
-        from mpcsmc_cli.errors import InputError
-
-        raise InputError("environment", ENV_MIN_SAMPLES, raw, "expected an integer number of samples") from None
-    return load_kernel() if n_samples >= min_samples else None
+        return load_kernel()
+    except Exception:  # a numba that cannot load (say, a broken install): the numpy path, as without numba
+        return None
 
 
 def warm_cache() -> Path:
