@@ -105,6 +105,32 @@ def cache_is_warm() -> bool:
     return bool(files) and all(os.path.exists(f) for f in files)
 
 
+_WARMER = """
+import os, sys, time
+try:
+    os.nice(19)
+except (AttributeError, OSError):
+    pass
+pid, lock = int(sys.argv[1]), sys.argv[2]
+while True:  # wait for the run that started us, importing nothing heavy meanwhile
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        break
+    except OSError:
+        pass
+    try:
+        os.utime(lock)
+    except OSError:
+        pass
+    time.sleep(0.5)
+from mpcsmc_cli.controllers.compiled import main
+main(["--lock", lock])
+"""
+"""The background warmer: it waits for its parent with the standard library alone (importing
+mpcsmc and numpy first would take CPU from the very run it must not slow down)."""
+
+
 def start_warmer() -> bool:
     """Start the background compilation once per process (and not while another one runs).
 
@@ -127,8 +153,7 @@ def start_warmer() -> bool:
     except OSError:
         return False
     try:
-        subprocess.Popen([sys.executable, "-m", "mpcsmc_cli.controllers.compiled", "--after-pid", str(os.getpid()),
-                          "--lock", str(lock)], stdin=subprocess.DEVNULL,
+        subprocess.Popen([sys.executable, "-c", _WARMER, str(os.getpid()), str(lock)], stdin=subprocess.DEVNULL,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
                          close_fds=True, env={**os.environ, ENV_SWITCH: "1"})
     except OSError:
