@@ -19,6 +19,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -287,3 +288,30 @@ def test_numba_is_not_imported_unless_the_mpc_runs_compiled(monkeypatch, tmp_pat
     assert "Usage" in out.stdout and "import time:" in out.stderr
     assert " numba" not in out.stderr
     assert "mpcsmc_cli.controllers.compiled" not in out.stderr
+
+
+def test_a_cold_run_warms_the_cache_in_the_background_for_the_next_run(tmp_path):
+    """End to end, in fresh processes with an empty numba cache: the first run takes the numpy
+    path and leaves a background compilation behind; once it has written its marker, a run
+    loads the kernel from numba's cache (a cache hit, no compilation)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "XDG_CACHE_HOME": str(tmp_path / "xdg"),
+           "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "MPCSMC_COMPILED_MIN_SAMPLES": "0"}
+    env.pop("MPCSMC_COMPILED", None)
+    code = ("import sys; from mpcsmc_cli.scenario import load_scenario; from mpcsmc_cli.simulation import simulate; "
+            "simulate(load_scenario('paper', ['simulation.T=0.5']), 'hybrid'); "
+            "k = sys.modules.get('mpcsmc_cli.controllers.mpc_kernel'); "
+            "print(0 if k is None else sum(k.solve_mpc_sample.stats.cache_hits.values()), "
+            "0 if k is None else sum(k.solve_mpc_sample.stats.cache_misses.values()))")
+    first = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path,
+                           check=True)
+    assert first.stdout.split() == ["0", "0"]  # numpy: numba not even imported
+    probe = [sys.executable, "-c", "from mpcsmc_cli.controllers import compiled; "
+             "raise SystemExit(0 if compiled.cache_is_warm() else 1)"]
+    deadline = time.monotonic() + 300
+    while subprocess.run(probe, env=env, cwd=tmp_path).returncode != 0:
+        assert time.monotonic() < deadline, "the background compilation wrote no marker"
+        time.sleep(1.0)
+    second = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path,
+                            check=True)
+    assert second.stdout.split() == ["1", "0"]  # compiled, loaded from the cache
+    assert list((tmp_path / "numba").rglob("*.nbi"))
