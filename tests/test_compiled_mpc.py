@@ -251,7 +251,10 @@ def test_switch_selects_the_path(monkeypatch, tmp_path):
     index.write_text("")
     assert _core(monkeypatch, "auto")[1].kernel is not None  # warm
     monkeypatch.setenv("MPCSMC_COMPILED_MIN_SAMPLES", "1001")
-    assert _core(monkeypatch, "auto")[1].kernel is None  # warm, but a run of 1000 samples is too short
+    sc, core = _core(monkeypatch, "auto")
+    assert core.kernel is None  # warm, but a run of 1000 samples is too short ...
+    ref = sample_reference(sc.reference, sc.simulation.Ts, sc.n_steps + sc.mpc.Np + 1)
+    assert MPCCore(sc, ref, expected_samples=1001).kernel is not None  # ... unless the caller expects more
     monkeypatch.setenv("MPCSMC_COMPILED", "yes")
     from mpcsmc_cli.errors import InputError
 

@@ -324,9 +324,15 @@ class CvxpyMPC:
 
 
 class MPCCore:
-    """Solves the MPC at each sample and handles failures; shared by ``mpc`` and ``hybrid``."""
+    """Solves the MPC at each sample and handles failures; shared by ``mpc`` and ``hybrid``.
 
-    def __init__(self, scenario: Scenario, reference: ReferenceSamples):
+    ``expected_samples``: how many MPC samples the caller will solve with this scenario
+    in this process (default: this run's T/Ts), which decides, in the default auto mode of
+    :mod:`.compiled`, whether the compiled solve pays for its loading; a runner that
+    advances many runs together passes their total.
+    """
+
+    def __init__(self, scenario: Scenario, reference: ReferenceSamples, expected_samples: int | None = None):
         m = scenario.mpc
         self.m = m
         self.p = scenario.model_plant
@@ -344,7 +350,7 @@ class MPCCore:
         if m.solver == "fast":
             from mpcsmc_cli.controllers import compiled
 
-            n_samples = int(round(scenario.simulation.T / self.Ts))
+            n_samples = int(round(scenario.simulation.T / self.Ts)) if expected_samples is None else expected_samples
             self.kernel = compiled.kernel_for_run(n_samples)
             if self.kernel is not None:
                 self._prepare_kernel()
