@@ -25,6 +25,11 @@ class InputError(Exception):
         self.reason = reason
         super().__init__(self.one_line())
 
+    def __reduce__(self):
+        # rebuilt from its four fields: raised in a worker process (compare --jobs 2, a Dask task), it must reach
+        # the parent as the same one-line error, not as a pickling failure that breaks the pool
+        return (type(self), (self.source, self.key, self.value, self.reason))
+
     def one_line(self) -> str:
         parts = [str(self.source)]
         if self.key is not None:
