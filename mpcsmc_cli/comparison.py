@@ -70,24 +70,20 @@ import numpy as np
 
 from mpcsmc_cli.controllers import ALL_CONTROLLER_NAMES, CONTROLLER_NAMES
 from mpcsmc_cli.errors import InputError
-from mpcsmc_cli.metrics import METRIC_NAMES
+from mpcsmc_cli.metrics import (
+    BOUND_METRICS, EFFORT_METRICS, LOWER_IS_BETTER, METRIC_NAMES, OPEN_LOOP, TRACKING_METRICS,
+)
 from mpcsmc_cli.results import SimResult, atomic_folder, dumps_json, load_result, provenance, write_result_files
 from mpcsmc_cli.scenario import Scenario, readings
+from mpcsmc_cli.stats import (
+    DEFAULT_SEEDS, mean_ci95, paired_difference_ci95, paired_relative_ci95, relative_change,
+)
 
 DEFAULT_CONTROLLERS = CONTROLLER_NAMES
 """hybrid, mpc, smc, pid, open-loop."""
 
-OPEN_LOOP = "open-loop"
-
 COMPARED_METRICS = METRIC_NAMES
 """Every metric of a run is summarised (mean, ci95, per-seed values)."""
-
-TRACKING_METRICS = ("ISE", "IAE", "ITAE", "ITSE", "RMS_e", "peak_abs_e")
-EFFORT_METRICS = ("int_u2", "peak_abs_u", "time_in_saturation", "TV_u")
-LOWER_IS_BETTER = TRACKING_METRICS + EFFORT_METRICS + ("mpc_fallbacks",)
-"""Metrics ranked for a winner; k_final and k_peak are informational."""
-
-BOUND_METRICS = ("ISE", "IAE", "ITAE")
 
 # the paper's figures and tolerances live in mpcsmc_cli.paper; the names stay importable from here
 from mpcsmc_cli.paper import (  # noqa: E402
@@ -149,7 +145,7 @@ def check_seeds(seeds: Iterable[int], source: str = "seeds") -> list[int]:
     return [int(s) for s in seeds]
 
 
-def seeds_from_options(n_seeds: int | None = None, seed_list: str | None = None, default: int = 10) -> list[int]:
+def seeds_from_options(n_seeds: int | None = None, seed_list: str | None = None, default: int = DEFAULT_SEEDS) -> list[int]:
     """``--seeds N`` gives 0..N−1; ``--seed-list 1,2,3`` gives those; not both."""
     if n_seeds is not None and seed_list is not None:
         raise InputError("--seeds", "seeds", n_seeds, "give either --seeds N or --seed-list, not both")
@@ -203,88 +199,6 @@ def check_jobs(jobs: int | None) -> int:
     if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
         raise InputError("--jobs", "jobs", jobs, "must be an integer >= 1")
     return int(jobs)
-
-
-# ---------------------------------------------------------------------------
-# Statistics
-# ---------------------------------------------------------------------------
-
-
-def _t975(dof: int) -> float:
-    """The 97.5 % quantile of Student's t with ``dof`` degrees of freedom."""
-    # scipy.special, not scipy.stats: the latter costs ~1.4 s to import.
-    from scipy.special import stdtrit
-
-    return float(stdtrit(dof, 0.975))
-
-
-def mean_ci95(values: Sequence[float | None]) -> dict[str, Any]:
-    """Mean, two-sided 95 % Student-t interval of the mean, and the values.
-
-    Parameters
-    ----------
-    values : sequence of float or None
-        One value per seed; ``None`` or NaN (a diverged run) makes the mean
-        and interval ``None``.
-
-    Returns
-    -------
-    dict
-        ``{"mean": float|None, "ci95": [lo, hi]|None, "values": [...]}``;
-        ``ci95`` is ``None`` for a single value (undefined).
-    """
-    vals = [None if v is None or not math.isfinite(float(v)) else float(v) for v in values]
-    out: dict[str, Any] = {"mean": None, "ci95": None, "values": vals}
-    if not vals or any(v is None for v in vals):
-        return out
-    x = np.asarray(vals, dtype=float)
-    mean = float(np.mean(x))
-    out["mean"] = mean
-    if len(x) >= 2:
-        half = _t975(len(x) - 1) * float(np.std(x, ddof=1)) / math.sqrt(len(x))
-        out["ci95"] = [mean - half, mean + half]
-    return out
-
-
-def relative_change(mean: float | None, base_mean: float | None) -> float | None:
-    """100 · (mean − base_mean) / base_mean, or None when undefined."""
-    if mean is None or base_mean is None or base_mean == 0:
-        return None
-    return 100.0 * (mean - base_mean) / base_mean
-
-
-def paired_relative_ci95(values: Sequence[float | None], base_values: Sequence[float | None]) -> list[float] | None:
-    """Paired 95 % interval of the relative change, percent (see the module docstring).
-
-    The Student-t interval of the per-seed differences x_s − b_s, scaled by
-    100 / mean(b). None with fewer than two seeds, a missing value, or mean(b) = 0.
-    """
-    if len(values) != len(base_values) or len(values) < 2:
-        return None
-    if any(v is None or not math.isfinite(v) for v in [*values, *base_values]):
-        return None
-    x = np.asarray(values, dtype=float)
-    b = np.asarray(base_values, dtype=float)
-    base_mean = float(np.mean(b))
-    if base_mean == 0:
-        return None
-    diff = x - b
-    centre = float(np.mean(diff))
-    half = _t975(len(diff) - 1) * float(np.std(diff, ddof=1)) / math.sqrt(len(diff))
-    lo, hi = 100.0 * (centre - half) / base_mean, 100.0 * (centre + half) / base_mean
-    return [min(lo, hi), max(lo, hi)]
-
-
-def paired_difference_ci95(values: Sequence[float], base_values: Sequence[float]) -> list[float] | None:
-    """Student-t 95 % interval of mean(x_s − b_s) in the metric's unit (None if undefined)."""
-    if len(values) != len(base_values) or len(values) < 2:
-        return None
-    if any(v is None or not math.isfinite(v) for v in [*values, *base_values]):
-        return None
-    diff = np.asarray(values, dtype=float) - np.asarray(base_values, dtype=float)
-    centre = float(np.mean(diff))
-    half = _t975(len(diff) - 1) * float(np.std(diff, ddof=1)) / math.sqrt(len(diff))
-    return [centre - half, centre + half]
 
 
 # ---------------------------------------------------------------------------
@@ -905,7 +819,7 @@ def run_comparison(
     scenario: Scenario,
     controllers: Iterable[str] = DEFAULT_CONTROLLERS,
     baseline: str = "pid",
-    seeds: Iterable[int] | int = 10,
+    seeds: Iterable[int] | int = DEFAULT_SEEDS,
     jobs: int | None = None,
     overrides: Sequence[str] = (),
     progress: ProgressFn | None = None,

@@ -48,6 +48,24 @@ METRIC_NAMES = (
     "mpc_fallbacks",
 )
 
+# --- named lists of metrics: one name per list, for every module from the CLI up to the paper table
+TRACKING_METRICS = ("ISE", "IAE", "ITAE", "ITSE", "RMS_e", "peak_abs_e")
+"""Every metric of the tracking error; the metrics on which a controller is flagged worse than open-loop."""
+EFFORT_METRICS = ("int_u2", "peak_abs_u", "time_in_saturation", "TV_u")
+"""Every metric of the control effort (open-loop, u ≡ 0, is left out of their ranking)."""
+LOWER_IS_BETTER = TRACKING_METRICS + EFFORT_METRICS + ("mpc_fallbacks",)
+"""Metrics ranked for a winner; k_final and k_peak are informational."""
+BOUND_METRICS = ("ISE", "IAE", "ITAE")
+"""The metrics the preview-optimal bound gives and the paper reports."""
+HEADLINE_TRACKING_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e")
+"""The tracking metrics a summary shows (the report's winners, the "better than u = 0" check, the console table)."""
+HEADLINE_EFFORT_METRICS = ("int_u2", "TV_u", "peak_abs_u")
+"""The effort metrics a summary shows."""
+SUMMARY_METRICS = HEADLINE_TRACKING_METRICS + HEADLINE_EFFORT_METRICS
+"""The metrics of a summary: the report's winners table; the console table adds ``mpc_fallbacks``."""
+OPEN_LOOP = "open-loop"
+"""The unpowered motor's row (u = 0): the floor every controller must beat."""
+
 METRIC_LABELS = {
     "ISE": "ISE [rad² s]",
     "IAE": "IAE [rad s]",

@@ -65,6 +65,7 @@ import numpy as np
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.metrics import METRIC_NAMES
 from mpcsmc_cli.scenario import PlantParams, Scenario, Uncertain, uncertainty_nominal
+from mpcsmc_cli.stats import quantile_with_inf
 
 METHODS = ("lhs", "sobol", "mc", "corners")
 DEFAULT_SAMPLES = 64
@@ -282,25 +283,6 @@ def metric_summary(values: Sequence[float | None], diverged: Sequence[bool]) -> 
         out["mean"] = float(np.mean(arr))
         out["max"] = float(np.max(arr))
     return out
-
-
-def quantile_with_inf(values: np.ndarray, q: float) -> float:
-    """numpy's ``linear`` quantile, exact where it touches +∞ (+∞ if it interpolates towards one).
-
-    ``np.quantile`` computes a + (b − a)·0 = NaN when b = +∞ even at an exact
-    order statistic; here position h = (n − 1) q, and the result is x_(⌊h⌋)
-    when h is an integer, else the interpolation (+∞ if either end is).
-    """
-    x = np.sort(np.asarray(values, dtype=float))
-    h = (len(x) - 1) * q
-    lo = int(math.floor(h))
-    frac = h - lo
-    if frac == 0.0 or lo + 1 >= len(x):
-        return float(x[lo])
-    a, b = float(x[lo]), float(x[lo + 1])
-    if not (math.isfinite(a) and math.isfinite(b)):
-        return math.inf
-    return a + (b - a) * frac
 
 
 def _objective_values(results: Sequence[dict[str, Any]], metric: str) -> np.ndarray:

@@ -21,6 +21,8 @@ import numpy as np
 import pytest
 
 from mpcsmc_cli import comparison as cmp
+from mpcsmc_cli import stats
+from mpcsmc_cli.metrics import TRACKING_METRICS
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.scenario import load_scenario
 from mpcsmc_cli.simulation import simulate
@@ -47,7 +49,7 @@ def small():
 
 def test_mean_ci95_matches_student_t_table():
     # t_{0.975, 3} = 3.182446 (standard table of Student's t); sd of 1,2,3,4 = sqrt(5/3)
-    out = cmp.mean_ci95([1.0, 2.0, 3.0, 4.0])
+    out = stats.mean_ci95([1.0, 2.0, 3.0, 4.0])
     half = 3.182446 * math.sqrt(5.0 / 3.0) / 2.0
     assert out["mean"] == pytest.approx(2.5, abs=1e-15)
     assert out["ci95"] == pytest.approx([2.5 - half, 2.5 + half], rel=1e-6)
@@ -55,8 +57,8 @@ def test_mean_ci95_matches_student_t_table():
 
 
 def test_mean_ci95_one_seed_undefined_and_missing_value():
-    assert cmp.mean_ci95([3.0]) == {"mean": 3.0, "ci95": None, "values": [3.0]}
-    out = cmp.mean_ci95([1.0, None, float("nan")])
+    assert stats.mean_ci95([3.0]) == {"mean": 3.0, "ci95": None, "values": [3.0]}
+    out = stats.mean_ci95([1.0, None, float("nan")])
     assert out["mean"] is None and out["ci95"] is None and out["values"] == [1.0, None, None]
 
 
@@ -65,19 +67,19 @@ def test_paired_relative_ci_is_the_t_interval_of_the_differences_over_the_baseli
     d = np.array(x) - np.array(b)  # -1, 1, 1
     half = 4.302653 * np.std(d, ddof=1) / math.sqrt(3)  # t_{0.975, 2} = 4.302653 (table)
     scale = 100.0 / np.mean(b)
-    ci = cmp.paired_relative_ci95(x, b)
+    ci = stats.paired_relative_ci95(x, b)
     assert ci == pytest.approx([scale * (d.mean() - half), scale * (d.mean() + half)], rel=1e-6)
     # centred on the relative change of the means
-    rel = cmp.relative_change(np.mean(x), np.mean(b))
+    rel = stats.relative_change(np.mean(x), np.mean(b))
     assert 0.5 * (ci[0] + ci[1]) == pytest.approx(rel, rel=1e-12)
-    assert cmp.paired_relative_ci95([1.0], [2.0]) is None
-    assert cmp.paired_relative_ci95([1.0, 2.0], [0.0, 0.0]) is None
+    assert stats.paired_relative_ci95([1.0], [2.0]) is None
+    assert stats.paired_relative_ci95([1.0, 2.0], [0.0, 0.0]) is None
 
 
 def test_relative_change_definition():
-    assert cmp.relative_change(50.0, 200.0) == pytest.approx(-75.0)  # 100 (50 - 200)/200
-    assert cmp.relative_change(1.0, 0.0) is None
-    assert cmp.relative_change(None, 1.0) is None
+    assert stats.relative_change(50.0, 200.0) == pytest.approx(-75.0)  # 100 (50 - 200)/200
+    assert stats.relative_change(1.0, 0.0) is None
+    assert stats.relative_change(None, 1.0) is None
 
 
 # ---------------------------------------------------------------------------
@@ -156,12 +158,12 @@ def test_winners_and_open_loop_flags_follow_the_means(small):
     _, payload = small
     means = {r["controller"]: {k: v["mean"] for k, v in r["metrics"].items()} for r in payload["rows"]}
     for name in cmp.LOWER_IS_BETTER:
-        pool = list(means) if name in cmp.TRACKING_METRICS else ["hybrid", "pid"]
+        pool = list(means) if name in TRACKING_METRICS else ["hybrid", "pid"]
         best = min(means[c][name] for c in pool)
         assert payload["winners"][name] == [c for c in pool if means[c][name] == best]
     assert "k_final" not in payload["winners"]
     flagged = {(f["controller"], f["metric"]) for f in payload["flags"] if f["kind"] == "worse_than_open_loop"}
-    expected = {(c, n) for c in ("hybrid", "pid") for n in cmp.TRACKING_METRICS
+    expected = {(c, n) for c in ("hybrid", "pid") for n in TRACKING_METRICS
                 if means[c][n] > means["open-loop"][n]}
     assert flagged == expected
 
@@ -445,3 +447,28 @@ def test_ctrl_c_during_parallel_runs_leaves_nothing(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_one_default_seed_count_and_one_home_per_metric_list():
+    """DEFAULT_SEEDS and the metric lists have one definition each, read by every user."""
+    from mpcsmc_cli import metrics
+    from mpcsmc_cli.cli import compare as cli_compare
+    from mpcsmc_cli.cli import report as cli_report
+
+    assert cli_compare.DEFAULT_SEEDS is stats.DEFAULT_SEEDS and cli_report.DEFAULT_SEEDS is stats.DEFAULT_SEEDS
+    assert cmp.seeds_from_options() == list(range(stats.DEFAULT_SEEDS))
+    assert cmp.TRACKING_METRICS is metrics.TRACKING_METRICS and cmp.LOWER_IS_BETTER is metrics.LOWER_IS_BETTER
+    # every named list holds known metric names only
+    for name in ("TRACKING_METRICS", "EFFORT_METRICS", "LOWER_IS_BETTER", "BOUND_METRICS",
+                 "HEADLINE_TRACKING_METRICS", "HEADLINE_EFFORT_METRICS", "SUMMARY_METRICS"):
+        assert set(getattr(metrics, name)) <= set(metrics.METRIC_NAMES), name
+
+
+def test_paired_difference_ci95_against_a_hand_computed_t_interval():
+    # differences 1, 2, 3: mean 2, sd 1, t_{0.975, 2} = 4.302652729749464 (Student-t table)
+    ci = stats.paired_difference_ci95([2.0, 4.0, 6.0], [1.0, 2.0, 3.0])
+    half = 4.302652729749464 * 1.0 / math.sqrt(3)
+    assert ci == pytest.approx([2.0 - half, 2.0 + half], rel=1e-12)
+    assert stats.paired_difference_ci95([1.0], [0.0]) is None
+    assert stats.paired_difference_ci95([1.0, None], [0.0, 0.0]) is None
+    assert stats.ci_halfwidth([1.0, 3.0]) == 1.0 and math.isnan(stats.ci_halfwidth(None))

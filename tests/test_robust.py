@@ -367,7 +367,7 @@ def test_input_error_type_for_bad_address():
 
 
 def test_quantile_with_inf_matches_numpy_on_finite_values():
-    from mpcsmc_cli.robust import quantile_with_inf
+    from mpcsmc_cli.stats import quantile_with_inf
 
     rng = np.random.default_rng(3)
     for n in (1, 2, 5, 20, 101):

@@ -14,8 +14,7 @@ import typer
 
 from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
 
-DEFAULT_SEEDS = 10
-TABLE_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u", "peak_abs_u", "mpc_fallbacks")
+from mpcsmc_cli.stats import DEFAULT_SEEDS
 
 
 @app.command()
@@ -189,7 +188,10 @@ def print_comparison(payload: dict, out: Path | None) -> None:
     console.print(f"[bold]{escape(payload['scenario'])}[/bold]: {len(rows)} controller(s), {len(seeds)} {seed_text} "
                   f"(same disturbance per seed); mean ± 95 % CI half-width; * best (lower is better)",
                   highlight=False)
-    for title, names in (("tracking", TABLE_METRICS[:4]), ("control effort", TABLE_METRICS[4:])):
+    from mpcsmc_cli.metrics import HEADLINE_EFFORT_METRICS, HEADLINE_TRACKING_METRICS
+
+    for title, names in (("tracking", HEADLINE_TRACKING_METRICS),
+                         ("control effort", HEADLINE_EFFORT_METRICS + ("mpc_fallbacks",))):
         table = Table(title=title)
         table.add_column("controller")
         for name in names:

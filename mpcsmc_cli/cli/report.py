@@ -14,7 +14,7 @@ import typer
 
 from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
 
-DEFAULT_SEEDS = 10  # as `compare`
+from mpcsmc_cli.stats import DEFAULT_SEEDS
 STAGES = {
     "analyze": "analysis",
     "bound": "preview-optimal bound (QP iterations)",

@@ -14,12 +14,9 @@ import numpy as np
 
 from mpcsmc_cli import paper as P
 from mpcsmc_cli.paper import PAPER_REDUCTIONS, PAPER_VALUES, REDUCTION_TOLERANCE_PP, VALUE_TOLERANCE
-from mpcsmc_cli.report.data import ReportData, ci_halfwidth, row_metrics
-
-SUMMARY_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u", "peak_abs_u")
-TRACKING_METRICS = ("ISE", "IAE", "ITAE", "peak_abs_e")
-TABLE_METRICS = ("ISE", "IAE", "ITAE", "ITSE", "RMS_e", "peak_abs_e", "int_u2", "peak_abs_u",
-                 "time_in_saturation", "TV_u", "k_final", "k_peak", "mpc_fallbacks")
+from mpcsmc_cli.metrics import HEADLINE_TRACKING_METRICS, METRIC_NAMES, SUMMARY_METRICS
+from mpcsmc_cli.report.data import ReportData, row_metrics
+from mpcsmc_cli.stats import ci_halfwidth
 
 READING_NOTES = {
     "smc.surface": "paper-notes 1: sliding surface (the printed s with the current is positive feedback)",
@@ -97,7 +94,7 @@ def fmt(x: Any, digits: int = 4) -> str:
 
 
 def fmt_mean_ci(mean: Any, ci: Any) -> str:
-    h = ci_halfwidth(ci, mean)
+    h = ci_halfwidth(ci)
     if _finite(h) and _finite(mean):
         return f"{fmt(mean)} ± {fmt(h, 2 if abs(h) < 10 else 3)}"
     return fmt(mean)
@@ -226,7 +223,7 @@ def winners(data: ReportData) -> list[dict[str, Any]]:
                                          / _mean(data, runner, name)) if runner and _mean(data, runner, name) else "–"),
             "open_loop": fmt_mean_ci(_mean(data, "open-loop", name), _ci(data, "open-loop", name))
             if "open-loop" in data.runs else "–",
-            "open_loop_better": (name in TRACKING_METRICS and "open-loop" in data.runs
+            "open_loop_better": (name in HEADLINE_TRACKING_METRICS and "open-loop" in data.runs
                                  and _mean(data, "open-loop", name) <= min(_mean(data, c, name) for c in ranked
                                                                           if c != "open-loop")),
         }
@@ -280,7 +277,7 @@ def metric_table(data: ReportData) -> dict[str, Any]:
     """Every controller × metric as mean ± 95 % half-width, plus the change against the baseline."""
     METRIC_LABELS = _labels(data)
 
-    present = [m for m in TABLE_METRICS if any(m in row_metrics(data.comparison, c) for c in data.controllers)]
+    present = [m for m in METRIC_NAMES if any(m in row_metrics(data.comparison, c) for c in data.controllers)]
     rows = []
     for name in present:
         cells = [_cell_or_status(data, c, name) for c in data.controllers]
@@ -477,7 +474,7 @@ def flags(data: ReportData) -> list[str]:
         for c in data.controllers:
             if c == "open-loop":
                 continue
-            worse = [m for m in TRACKING_METRICS if _mean(data, c, m) > _mean(data, "open-loop", m)]
+            worse = [m for m in HEADLINE_TRACKING_METRICS if _mean(data, c, m) > _mean(data, "open-loop", m)]
             if worse:
                 out.append(f"{c} does worse than the unpowered motor on {', '.join(worse)}")
     return out
@@ -751,7 +748,7 @@ def alarms(data: ReportData, checklist_rows: list[dict[str, str]] | None = None)
     versus = hybrid_vs_baseline(data)
     if versus:
         labels = _labels(data)
-        tracking = {labels.get(m, m) for m in TRACKING_METRICS}
+        tracking = {labels.get(m, m) for m in HEADLINE_TRACKING_METRICS}
         worse = [f"{r['label']} {r['change']}" for r in versus["rows"]
                  if r["verdict"] == "higher" and r["label"] in tracking]
         if worse:

@@ -371,15 +371,9 @@ def row_metrics(comparison: dict[str, Any], controller: str) -> dict[str, dict[s
     return {}
 
 
-def ci_halfwidth(ci: Any, mean: float | None = None) -> float:
-    """A CI given as a half-width or as ``[lo, hi]`` turned into a half-width (NaN if unknown)."""
-    if ci is None:
-        return math.nan
-    if isinstance(ci, (list, tuple)):
-        if len(ci) == 2 and all(isinstance(x, (int, float)) for x in ci):
-            return (float(ci[1]) - float(ci[0])) / 2.0
-        return math.nan
-    try:
-        return float(ci)
-    except (TypeError, ValueError):
-        return math.nan
+def ci_halfwidth(ci: Any, _mean: Any = None) -> float:
+    """:func:`mpcsmc_cli.stats.ci_halfwidth` for ``report/figures.py``, which still passes a second
+    argument (not touched in this change; point it at ``mpcsmc_cli.stats.ci_halfwidth(ci)``)."""
+    from mpcsmc_cli.stats import ci_halfwidth as halfwidth
+
+    return halfwidth(ci)
