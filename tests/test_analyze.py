@@ -291,6 +291,7 @@ def test_bound_with_a_stalling_iteration_is_achievable_and_flagged():
     if not b["converged"]:
         assert b["ISE"] <= min(b["ISE_history"]) * (1 + 1e-12)
     from mpcsmc_cli.analysis.checks import model_checks
+    from mpcsmc_cli.scenario import load_scenario
 
     a = analyze(sc, bound=False, short_sim=False)
     a["bound"] = b
@@ -638,3 +639,45 @@ def test_a_long_bound_is_announced_with_its_size(capsys):
     assert err.count("\n") == 1 and "N = 60000" in err and "--no-bound" in err
     note_long_bound(bound_time_estimate(load_scenario("paper")))  # 10 s: a few seconds, no note
     assert capsys.readouterr().err == ""
+
+
+def test_every_model_check_can_fail_or_warn():
+    """No checklist row is a constant pass: each model check turns to warn/fail on some broken input.
+
+    The rows that passed on the paper scenario's analysis are each broken in a copy of that
+    analysis (a quantity the check reads set to a failing value) and must then not pass.
+    """
+    import copy
+
+    from mpcsmc_cli.analysis import analyze
+    from mpcsmc_cli.analysis.checks import model_checks
+    from mpcsmc_cli.scenario import load_scenario
+
+    a = analyze(load_scenario("paper"), bound=False, short_sim=False)
+    names = {c["name"] for c in model_checks(a)}
+    assert "MPC constraints consistent" not in names  # it could not fail: removed
+
+    def broken(edit):
+        b = copy.deepcopy(a)
+        edit(b)
+        return {c["name"]: c["status"] for c in model_checks(b)}
+
+    def set_(path, value):
+        def edit(b):
+            d = b
+            for key in path[:-1]:
+                d = d[key]
+            d[path[-1]] = value
+        return edit
+
+    breaks = {
+        "sliding surface stable": set_(("sliding_surface", "stable"), False),
+        "MPC nominal closed loop stable (rest)": set_(("mpc", "rest", "spectral_radius"), 1.5),
+        "MPC nominal closed loop stable (peak)": set_(("mpc", "peak", "spectral_radius"), 1.5),
+        "MPC Hessian positive definite, well conditioned": set_(("mpc", "rest", "hessian_pd"), False),
+        "reference feasible within actuator limits": set_(("feasibility", "feasible"), False),
+        "PID margins": set_(("margins", "pid", "closed_loop_stable"), False),
+    }
+    for name, edit in breaks.items():
+        assert name in names, name
+        assert broken(edit)[name] != "pass", name

@@ -98,8 +98,9 @@ def model_checks(result: dict) -> list[dict]:
     else:
         out.append(check("MPC Hessian positive definite, well conditioned", "pass",
                          f"H positive definite, condition number {cond:.3g} (≤ {HESSIAN_COND_WARN:.0e})"))
-    out.append(check("MPC constraints consistent", "pass",
-                     "only the input box |u| ≤ u_max (u_max > 0), no state constraints: always feasible"))
+    # No row for the MPC's constraints: the QP has only the input box |u| ≤ u_max, and the loader
+    # refuses u_max <= 0, so it is feasible by construction (said in analysis["mpc"]["constraints"]);
+    # a row that cannot fail is not a check.
 
     f = result["feasibility"]
     if f["feasible"]:
