@@ -2,10 +2,12 @@
 
 :func:`run_comparison` runs every controller on one scenario for every seed,
 each seed giving the *same* disturbance realisation to every controller
-(``simulate(..., seed=s)``), in parallel over processes, and summarises the
-runs into a JSON-able payload (the ``mpcsmc compare --json`` output);
-:func:`save_comparison` / :func:`load_comparison` write and read a comparison
-folder::
+(``simulate(..., seed=s)``), through :func:`mpcsmc_cli.runner.run_all` (in
+parallel over processes), and :func:`summarize` turns the runs into the
+comparison (the ``mpcsmc compare --json`` output). The statistics are
+:mod:`mpcsmc_cli.stats`', the paper's table :func:`mpcsmc_cli.paper.paper_table`;
+:func:`mpcsmc_cli.results.save_comparison` / :func:`~mpcsmc_cli.results.load_comparison`
+write and read a comparison folder::
 
     DIR/comparison.json               the payload
     DIR/scenario.toml                 the fully resolved scenario
@@ -53,7 +55,7 @@ bound_ratio
     disturbance noise out (no controller can know it in advance), so a mean
     slightly below 1 can occur by chance, mostly on short runs.
 
-The paper's table (scenario ``paper`` only) is described in :func:`paper_table`.
+The paper's table (scenario ``paper`` only) is described in :func:`mpcsmc_cli.paper.paper_table`.
 """
 
 from __future__ import annotations
@@ -61,9 +63,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import signal
-from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
@@ -73,7 +72,7 @@ from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.metrics import (
     BOUND_METRICS, EFFORT_METRICS, LOWER_IS_BETTER, METRIC_NAMES, OPEN_LOOP, TRACKING_METRICS,
 )
-from mpcsmc_cli.results import SimResult, atomic_folder, dumps_json, load_result, provenance, write_result_files
+from mpcsmc_cli.results import SimResult, dumps_json
 from mpcsmc_cli.scenario import Scenario, readings
 from mpcsmc_cli.stats import (
     DEFAULT_SEEDS, mean_ci95, paired_difference_ci95, paired_relative_ci95, relative_change,
@@ -85,11 +84,7 @@ DEFAULT_CONTROLLERS = CONTROLLER_NAMES
 COMPARED_METRICS = METRIC_NAMES
 """Every metric of a run is summarised (mean, ci95, per-seed values)."""
 
-# the paper's figures and tolerances live in mpcsmc_cli.paper; the names stay importable from here
-from mpcsmc_cli.paper import (  # noqa: E402
-    CONSISTENCY_TOLERANCE_PP, PAPER_REDUCTIONS, PAPER_SOURCE, PAPER_VALUES, REDUCTION_TOLERANCE_PP, VALUE_TOLERANCE,
-    differences_from_paper, names_the_paper,
-)
+from mpcsmc_cli.paper import names_the_paper, paper_table  # noqa: E402
 
 ProgressFn = Callable[[int, int], None]
 
@@ -103,27 +98,6 @@ ProgressFn = Callable[[int, int], None]
 MAX_SEEDS = 10_000
 #: Largest seed (as the scenario's disturbance.seed: a 64-bit signed integer).
 MAX_SEED = 2**63 - 1
-
-
-def parse_name_list(text: str, option: str = "--controllers") -> list[str]:
-    """Split ``"hybrid, pid"`` into names (empty items are an :class:`InputError`)."""
-    names = [part.strip() for part in str(text).split(",")]
-    if not names or any(not n for n in names):
-        raise InputError(option, option.lstrip("-"), text, "expected a comma-separated list of names")
-    return names
-
-
-def parse_seed_list(text: str) -> list[int]:
-    """Split ``"1,2,3"`` into distinct non-negative integer seeds."""
-    seeds = []
-    for part in str(text).split(","):
-        part = part.strip()
-        try:
-            seed = int(part)
-        except ValueError:
-            raise InputError("--seed-list", "seed", part, "expected comma-separated integers, e.g. 1,2,3") from None
-        seeds.append(seed)
-    return check_seeds(seeds, "--seed-list")
 
 
 def check_seeds(seeds: Iterable[int], source: str = "seeds") -> list[int]:
@@ -143,20 +117,6 @@ def check_seeds(seeds: Iterable[int], source: str = "seeds") -> list[int]:
     if len(set(seeds)) != len(seeds):
         raise InputError(source, "seeds", [int(s) for s in seeds], "seeds must be distinct")
     return [int(s) for s in seeds]
-
-
-def seeds_from_options(n_seeds: int | None = None, seed_list: str | None = None, default: int = DEFAULT_SEEDS) -> list[int]:
-    """``--seeds N`` gives 0..N−1; ``--seed-list 1,2,3`` gives those; not both."""
-    if n_seeds is not None and seed_list is not None:
-        raise InputError("--seeds", "seeds", n_seeds, "give either --seeds N or --seed-list, not both")
-    if seed_list is not None:
-        return parse_seed_list(seed_list)
-    n = default if n_seeds is None else n_seeds
-    if n < 1:
-        raise InputError("--seeds", "seeds", n, "must be >= 1")
-    if n > MAX_SEEDS:
-        raise InputError("--seeds", "seeds", n, f"at most {MAX_SEEDS} seeds per comparison")
-    return list(range(n))
 
 
 def resolve_controllers(controllers: Iterable[str], baseline: str,
@@ -192,52 +152,6 @@ def resolve_controllers(controllers: Iterable[str], baseline: str,
     return out
 
 
-def check_jobs(jobs: int | None) -> int:
-    """``None`` → the number of cores; otherwise an integer >= 1."""
-    if jobs is None:
-        return max(1, os.cpu_count() or 1)
-    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
-        raise InputError("--jobs", "jobs", jobs, "must be an integer >= 1")
-    return int(jobs)
-
-
-# ---------------------------------------------------------------------------
-# Running
-# ---------------------------------------------------------------------------
-
-
-def _worker_init() -> None:
-    # Ctrl-C reaches the whole process group; the parent alone handles it and
-    # stops the pool, so workers do not die mid-pickle with tracebacks.
-    # SIGTERM and SIGHUP end a worker at once (the parent stops its workers with SIGTERM).
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for name in ("SIGTERM", "SIGHUP"):
-        if hasattr(signal, name):
-            signal.signal(getattr(signal, name), signal.SIG_DFL)
-
-
-def _preload(controllers: Sequence[str]) -> None:
-    """Import the simulation and controller modules once in the parent, so forked workers inherit them."""
-    import mpcsmc_cli.simulation  # noqa: F401
-    from mpcsmc_cli.controllers import make_controller
-
-    for name in controllers:
-        make_controller(name)
-
-
-def _run_one(scenario: Scenario, controller: str, seed: int, overrides: list[str],
-             label: str | None = None, keep_trajectory: bool = True) -> SimResult:
-    from mpcsmc_cli.simulation import simulate
-
-    result = simulate(scenario, controller, seed=seed, overrides=overrides)
-    if label is not None:
-        result.controller = label  # a tuned variant's row: its label, not the controller's name
-    if not keep_trajectory:
-        # metrics only: a comparison of many long runs must not hold (or pickle) every trajectory
-        result.trajectory = {name: np.zeros(0) for name in result.trajectory}
-    return result
-
-
 def tuned_variant(scenario: Scenario, controller: str, tuned: Scenario) -> tuple[str, tuple[Scenario, str]]:
     """(label, (scenario, controller)) of a tuned scenario's controller, compared beside the others.
 
@@ -255,128 +169,6 @@ def tuned_variant(scenario: Scenario, controller: str, tuned: Scenario) -> tuple
                              f"[{section}] differs from the compared scenario {scenario.name!r}; "
                              "a tuned row must run the same experiment")
     return f"{controller}-tuned", (tuned, controller)
-
-
-def compute_bound(scenario: Scenario) -> tuple[dict | None, str]:
-    """The preview-optimal bound of ``mpcsmc_cli.analysis`` and a note on it.
-
-    Returns ``(bound, "")`` or ``(None, why)`` when the analysis package is not
-    available (ImportError) or the bound could not be computed.
-    """
-    try:
-        from mpcsmc_cli.analysis import preview_optimal_bound
-    except ImportError as exc:
-        return None, f"preview-optimal bound not available: mpcsmc_cli.analysis cannot be imported ({exc})"
-    try:
-        bound = preview_optimal_bound(scenario)
-    except ImportError as exc:
-        return None, f"preview-optimal bound not available: {exc}"
-    except Exception as exc:  # noqa: BLE001 - the comparison stands without the bound; the note says why
-        return None, f"preview-optimal bound failed: {exc.__class__.__name__}: {' '.join(str(exc).split())}"
-    if not isinstance(bound, Mapping):
-        return None, f"preview-optimal bound returned {type(bound).__name__}, not a dict"
-    return dict(bound), ""
-
-
-def run_all(
-    scenario: Scenario,
-    controllers: Sequence[str],
-    seeds: Sequence[int],
-    jobs: int | None = None,
-    overrides: Sequence[str] = (),
-    progress: ProgressFn | None = None,
-    with_bound: bool = False,
-    address: str | None = None,
-    variants: Mapping[str, tuple[Scenario, str]] | None = None,
-    keep_trajectories: bool = True,
-) -> tuple[dict[str, list[SimResult]], dict | None, str]:
-    """Run every controller for every seed, serially (jobs = 1) or over processes.
-
-    Returns ``({controller: [SimResult per seed, in seed order]}, bound, note)``.
-    The result does not depend on ``jobs``: each run is a pure function of
-    (scenario, controller, seed) and is put back in its place. ``progress(done,
-    total)`` is called after each finished task (the bound counts as one task).
-    ``variants`` maps a label to (scenario, controller): that row runs the
-    controller on its own (tuned) scenario.
-    """
-    jobs = check_jobs(jobs)
-    overrides = list(overrides)
-    variants = dict(variants or {})
-
-    def job(c: str, s: int) -> tuple:
-        if c in variants:
-            vs, vc = variants[c]
-            return vs, vc, s, [], c, keep_trajectories
-        return scenario, c, s, overrides, None, keep_trajectories
-
-    tasks = [(c, s) for c in controllers for s in seeds]
-    total = len(tasks) + (1 if with_bound else 0)
-    done = 0
-    out: dict[tuple[str, int], SimResult] = {}
-    bound, note = None, "preview-optimal bound skipped (--no-bound)"
-    if address is not None:  # an existing Dask cluster (mpcsmc_cli.runner); same results as locally
-        from mpcsmc_cli.runner import run_tasks
-
-        runs = [(_run_one, job(c, s)) for c, s in tasks]
-        done_tasks = run_tasks(([(compute_bound, (scenario,))] if with_bound else []) + runs,
-                               address=address, progress=progress)
-        if with_bound:
-            (bound, note), done_tasks = done_tasks[0], done_tasks[1:]
-        out = dict(zip(tasks, done_tasks))
-        return {c: [out[(c, s)] for s in seeds] for c in controllers}, bound, note
-    if progress is not None:
-        progress(0, total)
-
-    if jobs == 1 or total == 1:
-        if with_bound:
-            bound, note = compute_bound(scenario)
-            done += 1
-            if progress is not None:
-                progress(done, total)
-        for c, s in tasks:
-            out[(c, s)] = _run_one(*job(c, s))
-            done += 1
-            if progress is not None:
-                progress(done, total)
-    else:
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-        _preload([variants[c][1] if c in variants else c for c in controllers])
-        executor = ProcessPoolExecutor(max_workers=min(jobs, total), initializer=_worker_init)
-        futures: dict = {}
-        try:
-            if with_bound:  # possibly the longest task: start it first
-                futures[executor.submit(compute_bound, scenario)] = None
-            for c, s in tasks:
-                futures[executor.submit(_run_one, *job(c, s))] = (c, s)
-            pending = set(futures)
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    key = futures[fut]
-                    if key is None:
-                        bound, note = fut.result()
-                    else:
-                        out[key] = fut.result()
-                    done += 1
-                    if progress is not None:
-                        progress(done, total)
-        except BaseException:
-            # Ctrl-C (or a failed run): stop the workers, do not wait for them. A graceful
-            # shutdown hung: a worker blocked writing its result to a pipe that the pool's
-            # thread no longer read (the interrupt can land while that thread waits on a
-            # lock the main thread held), and queued runs were worked off before exit.
-            # The futures are not cancelled first: the pool marks them broken itself, and
-            # cancelling them races with that (InvalidStateError in the pool's thread).
-            from mpcsmc_cli.signals import stop_child_processes
-
-            stop_child_processes()
-            executor.shutdown(wait=False)
-            raise
-        executor.shutdown(wait=True)
-
-    results = {c: [out[(c, s)] for s in seeds] for c in controllers}
-    return results, bound, note
 
 
 # ---------------------------------------------------------------------------
@@ -536,7 +328,7 @@ def summarize(
                                            "(a missing value, e.g. a diverged run, fails; a step spec on a run that "
                                            "is not a step experiment is null: n/a); worst = largest value")
     if names_the_paper(scenario):
-        payload["paper"] = paper_table(scenario, payload)
+        payload["paper"] = paper_table(scenario, stats, payload["readings"], authority_summary(scenario))
     # JSON-normal in memory too (NaN -> None, tuples -> lists), so a loaded
     # comparison equals the computed one.
     return json.loads(dumps_json(payload))
@@ -624,180 +416,6 @@ def authority_summary(scenario: Scenario) -> dict[str, Any]:
     }
 
 
-def paper_table(scenario: Scenario, payload: Mapping[str, Any]) -> dict[str, Any]:
-    """The paper's reported figures beside the reproduced ones.
-
-    Entries (``kind`` "value"): hybrid and PID ISE, IAE, ITAE; the reproduced
-    value is the mean over seeds, ``reproduced`` is true when it is within
-    :data:`VALUE_TOLERANCE` (10 %) of the paper's figure. Entries (``kind``
-    "reduction"): the hybrid's reduction against PID, 100 (1 − hybrid/PID) of
-    the means, with the paired interval; reproduced within
-    :data:`REDUCTION_TOLERANCE_PP` (5 percentage points). Each reduction also
-    carries ``implied_by_paper``, 100 (1 − hybrid/PID) of the paper's own
-    values, and ``paper_consistent`` (within 0.1 pp, rounding). ``reason``
-    names why a figure does not reproduce where that can be named: actuator
-    authority (an unpowered motor scores about as well as the paper's hybrid),
-    and the readings of the paper the run used. When the scenario differs from
-    the bundled ``paper`` one (``--set``), ``comparable`` is false, the
-    differences are listed and ``reproduced`` is None throughout.
-    """
-    stats = {row["controller"]: row["metrics"] for row in payload["rows"]}
-    auth = authority_summary(scenario)
-    differs = differences_from_paper(scenario)
-    not_comparable = (
-        "this scenario is not the paper's setup (differs in " + ", ".join(differs)
-        + "), so the paper's figures do not apply to it" if differs else ""
-    )
-    rd = payload["readings"]
-
-    open_loop = None
-    if OPEN_LOOP in stats:
-        open_loop = {}
-        for name in BOUND_METRICS:
-            m = stats[OPEN_LOOP][name]["mean"]
-            paper_h = PAPER_VALUES["hybrid"][name]
-            open_loop[name] = {
-                "mean": m,
-                "vs_paper_hybrid_percent": None if m is None else 100.0 * (m - paper_h) / paper_h,
-            }
-
-    authority_note = None
-    authority_reason = None
-    if not auth["sufficient"]:
-        authority_note = (
-            f"Actuator authority (paper-notes item 8): at u_max = {scenario.actuator.u_max:g} V the stall torque "
-            f"K u_max/R = {auth['stall_torque']:.3g} N m is below friction plus disturbance amplitude "
-            f"{auth['friction_plus_disturbance']:.3g} N m and the motor reaches at most {auth['max_speed']:.3g} rad/s, "
-            f"while the reference needs {auth['reference_peak_speed']:.3g} rad/s: no controller can track r(t), "
-            "so the metrics measure how the controllers fail, not how they track."
-        )
-        authority_reason = "actuator authority (paper-notes item 8): no controller can track r(t) on this plant"
-        if open_loop is not None and open_loop["ISE"]["mean"] is not None:
-            authority_note += (
-                f" The unpowered motor (u = 0) scores ISE {open_loop['ISE']['mean']:.4g}, "
-                f"IAE {open_loop['IAE']['mean']:.4g}, ITAE {open_loop['ITAE']['mean']:.4g} against the paper's "
-                "hybrid 806.68, 82.61, 390.40."
-            )
-            authority_reason += f"; open-loop (u = 0) scores ISE {open_loop['ISE']['mean']:.4g} vs the paper's hybrid 806.68"
-    hybrid_reading = (
-        "the paper leaves the sliding surface, MPC cost and linearisation open (paper-notes items 1, 3, 4); "
-        f"this run: smc.surface = {rd['smc.surface']}, mpc.tracking = {rd['mpc.tracking']}, "
-        f"mpc.linearization = {rd['mpc.linearization']}"
-    )
-    pid_reading = (
-        "the paper does not give the PID discretisation (paper-notes item 7); this run: "
-        f"pid.anti_windup = {rd['pid.anti_windup']}, pid.derivative_filter = {rd['pid.derivative_filter']}"
-    )
-
-    def value_entry(controller: str, name: str) -> dict[str, Any]:
-        paper = PAPER_VALUES[controller][name]
-        entry: dict[str, Any] = {
-            "quantity": f"{controller} {name}",
-            "kind": "value",
-            "controller": controller,
-            "metric": name,
-            "paper": paper,
-            "paper_approximate": controller == "pid",
-            "ours": None,
-            "ci95": None,
-            "deviation_percent": None,
-            "reproduced": None,
-            "reason": "",
-        }
-        if controller not in stats or stats[controller][name]["mean"] is None:
-            entry["reason"] = f"{controller} was not compared (or diverged)"
-            return entry
-        m = stats[controller][name]
-        entry["ours"] = m["mean"]
-        entry["ci95"] = m["ci95"]
-        entry["deviation_percent"] = 100.0 * (m["mean"] - paper) / paper
-        if not_comparable:
-            entry["reason"] = not_comparable
-            return entry
-        entry["reproduced"] = bool(abs(m["mean"] - paper) <= VALUE_TOLERANCE * abs(paper))
-        if not entry["reproduced"]:
-            reasons = [r for r in (authority_reason, hybrid_reading if controller == "hybrid" else pid_reading) if r]
-            entry["reason"] = "; ".join(reasons)
-        return entry
-
-    entries = [value_entry(c, name) for c in ("hybrid", "pid") for name in BOUND_METRICS]
-
-    consistency = []
-    for name in BOUND_METRICS:
-        implied = 100.0 * (1.0 - PAPER_VALUES["hybrid"][name] / PAPER_VALUES["pid"][name])
-        consistent = abs(implied - PAPER_REDUCTIONS[name]) <= CONSISTENCY_TOLERANCE_PP
-        consistency.append(
-            f"{name}: 1 - {PAPER_VALUES['hybrid'][name]:g}/{PAPER_VALUES['pid'][name]:g} = {implied:.2f} % "
-            f"vs reported {PAPER_REDUCTIONS[name]:g} % ({'consistent' if consistent else 'INCONSISTENT'})"
-        )
-        entry: dict[str, Any] = {
-            "quantity": f"{name} reduction hybrid vs PID [%]",
-            "kind": "reduction",
-            "controller": "hybrid",
-            "metric": name,
-            "paper": PAPER_REDUCTIONS[name],
-            "implied_by_paper": implied,
-            "paper_consistent": consistent,
-            "ours": None,
-            "ci95": None,
-            "deviation_pp": None,
-            "reproduced": None,
-            "reason": "",
-        }
-        if "hybrid" in stats and "pid" in stats and stats["pid"][name]["mean"] not in (None, 0.0) \
-                and stats["hybrid"][name]["mean"] is not None:
-            h, p = stats["hybrid"][name], stats["pid"][name]
-            ours = -relative_change(h["mean"], p["mean"])
-            ci = paired_relative_ci95(h["values"], p["values"])
-            entry["ours"] = ours
-            entry["ci95"] = None if ci is None else [-ci[1], -ci[0]]
-            entry["deviation_pp"] = ours - PAPER_REDUCTIONS[name]
-            entry["reproduced"] = None if not_comparable else \
-                bool(abs(ours - PAPER_REDUCTIONS[name]) <= REDUCTION_TOLERANCE_PP)
-            if not_comparable:
-                entry["reason"] = not_comparable
-            elif not entry["reproduced"]:
-                entry["reason"] = (
-                    f"follows from the reproduced values, hybrid {h['mean']:.4g} vs PID {p['mean']:.4g}"
-                    + (f"; {authority_reason}" if authority_reason else "")
-                )
-        else:
-            entry["reason"] = "needs both hybrid and pid in the comparison"
-        entries.append(entry)
-
-    all_consistent = all("INCONSISTENT" not in c for c in consistency)
-    notes = [
-        "The paper's reductions " + ("agree" if all_consistent else "do NOT all agree")
-        + " with its own values within rounding: " + "; ".join(consistency)
-        + ". The PID values are given only as 'approximately', so this consistency says little about them.",
-    ]
-    if not_comparable:
-        notes.insert(0, not_comparable[0].upper() + not_comparable[1:] + ": no figure is marked reproduced or not.")
-    if authority_note:
-        notes.append(authority_note)
-    n_rep = sum(1 for e in entries if e["reproduced"])
-    n_known = sum(1 for e in entries if e["reproduced"] is not None)
-    return {
-        "source": PAPER_SOURCE,
-        "tolerance": (
-            f"a value is reproduced within {VALUE_TOLERANCE * 100:g} % of the paper's figure (the mean over seeds); "
-            f"a reduction within {REDUCTION_TOLERANCE_PP:g} percentage points"
-        ),
-        "value_tolerance_rel": VALUE_TOLERANCE,
-        "reduction_tolerance_pp": REDUCTION_TOLERANCE_PP,
-        "entries": entries,
-        "reproduced_count": n_rep,
-        "checked_count": n_known,
-        "comparable": not differs,
-        "differences": differs,
-        "paper_consistent": all_consistent,
-        "consistency": consistency,
-        "open_loop": open_loop,
-        "authority": auth,
-        "notes": notes,
-    }
-
-
 # ---------------------------------------------------------------------------
 # The one entry point, save and load
 # ---------------------------------------------------------------------------
@@ -875,8 +493,10 @@ def run_comparison(
         Unknown controller or baseline, bad seeds or jobs.
     """
     controllers = resolve_controllers(controllers, baseline, variants)
+    from mpcsmc_cli.runner import check_jobs, run_all
+
     if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
-        seeds = seeds_from_options(int(seeds))
+        seeds = range(int(seeds))  # seeds 0..N-1
     seeds = check_seeds(seeds)
     jobs = check_jobs(jobs)
     if keep_trajectories:
@@ -910,118 +530,8 @@ def check_kept_memory(scenario: Scenario, n_runs: int) -> None:
                          "controllers, a shorter simulation.T, or no --out)")
 
 
-def run_folder_name(seed: int) -> str:
-    """``seed-<seed>``: the folder of one run under ``runs/<controller>/``."""
-    return f"seed-{int(seed)}"
-
-
-def save_comparison(
-    payload: Mapping[str, Any],
-    results: Mapping[str, Sequence[SimResult]] | None,
-    dest: Path,
-    analysis: Mapping[str, Any] | None = None,
-    argv: list[str] | None = None,
-    force: bool = False,
-    analysis_note: str = "",
-) -> Path:
-    """Write a comparison folder atomically (layout in the module docstring; an output of kind ``compare``).
-
-    Parameters
-    ----------
-    payload : dict
-        From :func:`run_comparison`.
-    results : mapping controller -> list of SimResult, or None
-        The runs, in ``payload["seeds"]`` order; None takes ``payload.results``.
-    dest : path
-        The folder; replaced as a whole, never left half-written (also on Ctrl-C).
-    analysis : dict, optional
-        An ``analyze`` dict, saved as ``analysis.json``.
-    force : bool
-        Replace a non-empty folder that is not an earlier ``compare`` output (``--force``).
-    analysis_note : str, optional
-        Why the analysis is missing (saved as ``analysis-error.txt`` when
-        ``analysis`` is None), so a report of the folder says why.
-    """
-    if results is None:
-        results = getattr(payload, "results", None)
-        if results is None:
-            raise ValueError("save_comparison needs the runs: pass results or a payload from run_comparison")
-    seeds = list(payload["seeds"])
-    controllers = [row["controller"] for row in payload["rows"]]
-    for c in controllers:
-        runs = results.get(c)
-        if runs is None or [r.seed for r in runs] != seeds:
-            raise ValueError(f"results for {c!r} do not match the payload's seeds {seeds}")
-    first = results[controllers[0]][0]
-    dest = Path(dest)
-    if dest.exists() and not dest.is_dir():
-        raise InputError("--out", None, str(dest), "exists and is not a folder")
-    with atomic_folder(dest, "compare", force) as tmp:
-        (tmp / "comparison.json").write_text(dumps_json(dict(payload)), encoding="utf-8")
-        (tmp / "scenario.toml").write_text(first.scenario_toml, encoding="utf-8")
-        if analysis is not None:
-            (tmp / "analysis.json").write_text(dumps_json(dict(analysis)), encoding="utf-8")
-        elif analysis_note:
-            (tmp / "analysis-error.txt").write_text(analysis_note + "\n", encoding="utf-8")
-        prov = provenance(seeds[0], argv)
-        prov["seeds"] = seeds
-        (tmp / "provenance.json").write_text(dumps_json(prov), encoding="utf-8")
-        for c in controllers:
-            for r in results[c]:
-                folder = tmp / "runs" / c / run_folder_name(r.seed)
-                folder.mkdir(parents=True)
-                write_result_files(r, folder, argv)
-    return dest
-
-
-def load_comparison(folder: Path) -> tuple[dict[str, Any], dict[str, list[SimResult]], dict[str, Any] | None]:
-    """Read a folder written by :func:`save_comparison` (no re-simulation).
-
-    Returns
-    -------
-    (payload, {controller: [SimResult per seed]}, analysis or None)
-
-    Raises
-    ------
-    InputError
-        Not a comparison folder, unreadable JSON, a missing run.
-    """
-    folder = Path(folder)
-    src = str(folder)
-    if not folder.is_dir():
-        raise InputError(src, None, None, "comparison folder not found")
-    path = folder / "comparison.json"
-    if not path.is_file():
-        raise InputError(src, None, None, "not a comparison folder: comparison.json missing")
-    try:
-        payload = json.loads(path.read_text(encoding="utf-8"))
-        controllers = [row["controller"] for row in payload["rows"]]
-        seeds = [int(s) for s in payload["seeds"]]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise InputError(str(path), None, None, f"cannot read comparison: {exc.__class__.__name__}: {exc}") from None
-    results = {}
-    for c in controllers:
-        runs = []
-        for s in seeds:
-            run_dir = folder / "runs" / c / run_folder_name(s)
-            if not run_dir.is_dir():
-                raise InputError(src, None, None, f"run missing: runs/{c}/{run_folder_name(s)}")
-            runs.append(load_result(run_dir))
-        results[c] = runs
-    analysis = None
-    a_path = folder / "analysis.json"
-    if a_path.is_file():
-        try:
-            analysis = json.loads(a_path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise InputError(str(a_path), None, None, f"cannot read analysis: {exc}") from None
-    return payload, results, analysis
-
-
 __all__ = [
-    "BOUND_METRICS", "COMPARED_METRICS", "ComparisonPayload", "DEFAULT_CONTROLLERS", "EFFORT_METRICS",
-    "LOWER_IS_BETTER", "PAPER_REDUCTIONS", "PAPER_VALUES", "REDUCTION_TOLERANCE_PP", "TRACKING_METRICS",
-    "VALUE_TOLERANCE", "authority_summary", "check_seeds", "compute_bound", "load_comparison", "mean_ci95",
-    "paired_relative_ci95", "paper_table", "parse_name_list", "parse_seed_list", "relative_change",
-    "resolve_controllers", "run_all", "tuned_variant", "run_comparison", "save_comparison", "seeds_from_options", "summarize",
+    "COMPARED_METRICS", "ComparisonPayload", "DEFAULT_CONTROLLERS", "KEPT_BYTES_PER_SAMPLE", "MAX_SEED", "MAX_SEEDS",
+    "authority_summary", "check_kept_memory", "check_seeds", "resolve_controllers", "run_comparison", "specs_summary",
+    "step_summary", "summarize", "tuned_variant",
 ]

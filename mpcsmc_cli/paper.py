@@ -11,7 +11,10 @@ values) are drawn and judged only where it says ``comparable``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Mapping
+
+from mpcsmc_cli.metrics import BOUND_METRICS, OPEN_LOOP
+from mpcsmc_cli.stats import paired_relative_ci95, relative_change
 
 PAPER_SOURCE = (
     "Kien 2025, Int J Future Eng Innov 2(6):37-43, results section: hybrid ISE 806.68, IAE 82.61, "
@@ -113,3 +116,184 @@ def paper_marks(scenario: Any) -> dict[str, Any] | None:
         return None
     return {"values": PAPER_VALUES, "u_typical": U_TYPICAL, "steady_state_error": STEADY_STATE_ERROR,
             "k_peak": K_PEAK}
+
+
+def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, Mapping[str, Any]]], readings: Mapping[str, str],
+                auth: Mapping[str, Any]) -> dict[str, Any]:
+    """The paper's reported figures beside the reproduced ones.
+
+    Entries (``kind`` "value"): hybrid and PID ISE, IAE, ITAE; the reproduced
+    value is the mean over seeds, ``reproduced`` is true when it is within
+    :data:`VALUE_TOLERANCE` (10 %) of the paper's figure. Entries (``kind``
+    "reduction"): the hybrid's reduction against PID, 100 (1 − hybrid/PID) of
+    the means, with the paired interval; reproduced within
+    :data:`REDUCTION_TOLERANCE_PP` (5 percentage points). Each reduction also
+    carries ``implied_by_paper``, 100 (1 − hybrid/PID) of the paper's own
+    values, and ``paper_consistent`` (within 0.1 pp, rounding). ``reason``
+    names why a figure does not reproduce where that can be named: actuator
+    authority (an unpowered motor scores about as well as the paper's hybrid),
+    and the readings of the paper the run used. When the scenario differs from
+    the bundled ``paper`` one (``--set``), ``comparable`` is false, the
+    differences are listed and ``reproduced`` is None throughout.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    stats : mapping
+        ``{controller: {metric: {"mean", "ci95", "values"}}}``, the comparison's rows.
+    readings : mapping
+        The readings of the paper the runs used (:func:`mpcsmc_cli.scenario.readings`).
+    auth : mapping
+        The actuator authority of the scenario (``comparison.authority_summary``).
+    """
+    judged = verdict(scenario)
+    differs, not_comparable = judged.differences, judged.reason
+    rd = readings
+
+    open_loop = None
+    if OPEN_LOOP in stats:
+        open_loop = {}
+        for name in BOUND_METRICS:
+            m = stats[OPEN_LOOP][name]["mean"]
+            paper_h = PAPER_VALUES["hybrid"][name]
+            open_loop[name] = {
+                "mean": m,
+                "vs_paper_hybrid_percent": None if m is None else 100.0 * (m - paper_h) / paper_h,
+            }
+
+    authority_note = None
+    authority_reason = None
+    if not auth["sufficient"]:
+        authority_note = (
+            f"Actuator authority (paper-notes item 8): at u_max = {scenario.actuator.u_max:g} V the stall torque "
+            f"K u_max/R = {auth['stall_torque']:.3g} N m is below friction plus disturbance amplitude "
+            f"{auth['friction_plus_disturbance']:.3g} N m and the motor reaches at most {auth['max_speed']:.3g} rad/s, "
+            f"while the reference needs {auth['reference_peak_speed']:.3g} rad/s: no controller can track r(t), "
+            "so the metrics measure how the controllers fail, not how they track."
+        )
+        authority_reason = "actuator authority (paper-notes item 8): no controller can track r(t) on this plant"
+        if open_loop is not None and open_loop["ISE"]["mean"] is not None:
+            authority_note += (
+                f" The unpowered motor (u = 0) scores ISE {open_loop['ISE']['mean']:.4g}, "
+                f"IAE {open_loop['IAE']['mean']:.4g}, ITAE {open_loop['ITAE']['mean']:.4g} against the paper's "
+                "hybrid " + ", ".join(f"{PAPER_VALUES['hybrid'][m]:.2f}" for m in BOUND_METRICS) + "."
+            )
+            authority_reason += (f"; open-loop (u = 0) scores ISE {open_loop['ISE']['mean']:.4g} vs the paper's "
+                                 f"hybrid {PAPER_VALUES['hybrid']['ISE']:.2f}")
+    hybrid_reading = (
+        "the paper leaves the sliding surface, MPC cost and linearisation open (paper-notes items 1, 3, 4); "
+        f"this run: smc.surface = {rd['smc.surface']}, mpc.tracking = {rd['mpc.tracking']}, "
+        f"mpc.linearization = {rd['mpc.linearization']}"
+    )
+    pid_reading = (
+        "the paper does not give the PID discretisation (paper-notes item 7); this run: "
+        f"pid.anti_windup = {rd['pid.anti_windup']}, pid.derivative_filter = {rd['pid.derivative_filter']}"
+    )
+
+    def value_entry(controller: str, name: str) -> dict[str, Any]:
+        paper = PAPER_VALUES[controller][name]
+        entry: dict[str, Any] = {
+            "quantity": f"{controller} {name}",
+            "kind": "value",
+            "controller": controller,
+            "metric": name,
+            "paper": paper,
+            "paper_approximate": controller == "pid",
+            "ours": None,
+            "ci95": None,
+            "deviation_percent": None,
+            "reproduced": None,
+            "reason": "",
+        }
+        if controller not in stats or stats[controller][name]["mean"] is None:
+            entry["reason"] = f"{controller} was not compared (or diverged)"
+            return entry
+        m = stats[controller][name]
+        entry["ours"] = m["mean"]
+        entry["ci95"] = m["ci95"]
+        entry["deviation_percent"] = 100.0 * (m["mean"] - paper) / paper
+        if not_comparable:
+            entry["reason"] = not_comparable
+            return entry
+        entry["reproduced"] = bool(abs(m["mean"] - paper) <= VALUE_TOLERANCE * abs(paper))
+        if not entry["reproduced"]:
+            reasons = [r for r in (authority_reason, hybrid_reading if controller == "hybrid" else pid_reading) if r]
+            entry["reason"] = "; ".join(reasons)
+        return entry
+
+    entries = [value_entry(c, name) for c in ("hybrid", "pid") for name in BOUND_METRICS]
+
+    consistency = []
+    for name in BOUND_METRICS:
+        implied = 100.0 * (1.0 - PAPER_VALUES["hybrid"][name] / PAPER_VALUES["pid"][name])
+        consistent = abs(implied - PAPER_REDUCTIONS[name]) <= CONSISTENCY_TOLERANCE_PP
+        consistency.append(
+            f"{name}: 1 - {PAPER_VALUES['hybrid'][name]:g}/{PAPER_VALUES['pid'][name]:g} = {implied:.2f} % "
+            f"vs reported {PAPER_REDUCTIONS[name]:g} % ({'consistent' if consistent else 'INCONSISTENT'})"
+        )
+        entry: dict[str, Any] = {
+            "quantity": f"{name} reduction hybrid vs PID [%]",
+            "kind": "reduction",
+            "controller": "hybrid",
+            "metric": name,
+            "paper": PAPER_REDUCTIONS[name],
+            "implied_by_paper": implied,
+            "paper_consistent": consistent,
+            "ours": None,
+            "ci95": None,
+            "deviation_pp": None,
+            "reproduced": None,
+            "reason": "",
+        }
+        if "hybrid" in stats and "pid" in stats and stats["pid"][name]["mean"] not in (None, 0.0) \
+                and stats["hybrid"][name]["mean"] is not None:
+            h, p = stats["hybrid"][name], stats["pid"][name]
+            ours = -relative_change(h["mean"], p["mean"])
+            ci = paired_relative_ci95(h["values"], p["values"])
+            entry["ours"] = ours
+            entry["ci95"] = None if ci is None else [-ci[1], -ci[0]]
+            entry["deviation_pp"] = ours - PAPER_REDUCTIONS[name]
+            entry["reproduced"] = None if not_comparable else \
+                bool(abs(ours - PAPER_REDUCTIONS[name]) <= REDUCTION_TOLERANCE_PP)
+            if not_comparable:
+                entry["reason"] = not_comparable
+            elif not entry["reproduced"]:
+                entry["reason"] = (
+                    f"follows from the reproduced values, hybrid {h['mean']:.4g} vs PID {p['mean']:.4g}"
+                    + (f"; {authority_reason}" if authority_reason else "")
+                )
+        else:
+            entry["reason"] = "needs both hybrid and pid in the comparison"
+        entries.append(entry)
+
+    all_consistent = all("INCONSISTENT" not in c for c in consistency)
+    notes = [
+        "The paper's reductions " + ("agree" if all_consistent else "do NOT all agree")
+        + " with its own values within rounding: " + "; ".join(consistency)
+        + ". The PID values are given only as 'approximately', so this consistency says little about them.",
+    ]
+    if not_comparable:
+        notes.insert(0, not_comparable[0].upper() + not_comparable[1:] + ": no figure is marked reproduced or not.")
+    if authority_note:
+        notes.append(authority_note)
+    n_rep = sum(1 for e in entries if e["reproduced"])
+    n_known = sum(1 for e in entries if e["reproduced"] is not None)
+    return {
+        "source": PAPER_SOURCE,
+        "tolerance": (
+            f"a value is reproduced within {VALUE_TOLERANCE * 100:g} % of the paper's figure (the mean over seeds); "
+            f"a reduction within {REDUCTION_TOLERANCE_PP:g} percentage points"
+        ),
+        "value_tolerance_rel": VALUE_TOLERANCE,
+        "reduction_tolerance_pp": REDUCTION_TOLERANCE_PP,
+        "entries": entries,
+        "reproduced_count": n_rep,
+        "checked_count": n_known,
+        "comparable": not differs,
+        "differences": differs,
+        "paper_consistent": all_consistent,
+        "consistency": consistency,
+        "open_loop": open_loop,
+        "authority": auth,
+        "notes": notes,
+    }

@@ -31,7 +31,7 @@ import tempfile
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -530,3 +530,116 @@ def write_file_atomic(dest: Path, text: str, kind: str | None = None, force: boo
         tmp.unlink(missing_ok=True)
         raise
     return dest
+
+
+# ---------------------------------------------------------------------------
+# A comparison folder (``compare --out``)
+# ---------------------------------------------------------------------------
+
+
+def run_folder_name(seed: int) -> str:
+    """``seed-<seed>``: the folder of one run under ``runs/<controller>/``."""
+    return f"seed-{int(seed)}"
+
+
+def save_comparison(
+    payload: Mapping[str, Any],
+    results: Mapping[str, Sequence[SimResult]] | None,
+    dest: Path,
+    analysis: Mapping[str, Any] | None = None,
+    argv: list[str] | None = None,
+    force: bool = False,
+    analysis_note: str = "",
+) -> Path:
+    """Write a comparison folder atomically (layout in the module docstring; an output of kind ``compare``).
+
+    Parameters
+    ----------
+    payload : dict
+        From :func:`run_comparison`.
+    results : mapping controller -> list of SimResult, or None
+        The runs, in ``payload["seeds"]`` order; None takes ``payload.results``.
+    dest : path
+        The folder; replaced as a whole, never left half-written (also on Ctrl-C).
+    analysis : dict, optional
+        An ``analyze`` dict, saved as ``analysis.json``.
+    force : bool
+        Replace a non-empty folder that is not an earlier ``compare`` output (``--force``).
+    analysis_note : str, optional
+        Why the analysis is missing (saved as ``analysis-error.txt`` when
+        ``analysis`` is None), so a report of the folder says why.
+    """
+    if results is None:
+        results = getattr(payload, "results", None)
+        if results is None:
+            raise ValueError("save_comparison needs the runs: pass results or a payload from run_comparison")
+    seeds = list(payload["seeds"])
+    controllers = [row["controller"] for row in payload["rows"]]
+    for c in controllers:
+        runs = results.get(c)
+        if runs is None or [r.seed for r in runs] != seeds:
+            raise ValueError(f"results for {c!r} do not match the payload's seeds {seeds}")
+    first = results[controllers[0]][0]
+    dest = Path(dest)
+    if dest.exists() and not dest.is_dir():
+        raise InputError("--out", None, str(dest), "exists and is not a folder")
+    with atomic_folder(dest, "compare", force) as tmp:
+        (tmp / "comparison.json").write_text(dumps_json(dict(payload)), encoding="utf-8")
+        (tmp / "scenario.toml").write_text(first.scenario_toml, encoding="utf-8")
+        if analysis is not None:
+            (tmp / "analysis.json").write_text(dumps_json(dict(analysis)), encoding="utf-8")
+        elif analysis_note:
+            (tmp / "analysis-error.txt").write_text(analysis_note + "\n", encoding="utf-8")
+        prov = provenance(seeds[0], argv)
+        prov["seeds"] = seeds
+        (tmp / "provenance.json").write_text(dumps_json(prov), encoding="utf-8")
+        for c in controllers:
+            for r in results[c]:
+                folder = tmp / "runs" / c / run_folder_name(r.seed)
+                folder.mkdir(parents=True)
+                write_result_files(r, folder, argv)
+    return dest
+
+
+def load_comparison(folder: Path) -> tuple[dict[str, Any], dict[str, list[SimResult]], dict[str, Any] | None]:
+    """Read a folder written by :func:`save_comparison` (no re-simulation).
+
+    Returns
+    -------
+    (payload, {controller: [SimResult per seed]}, analysis or None)
+
+    Raises
+    ------
+    InputError
+        Not a comparison folder, unreadable JSON, a missing run.
+    """
+    folder = Path(folder)
+    src = str(folder)
+    if not folder.is_dir():
+        raise InputError(src, None, None, "comparison folder not found")
+    path = folder / "comparison.json"
+    if not path.is_file():
+        raise InputError(src, None, None, "not a comparison folder: comparison.json missing")
+    try:
+        payload = json.loads(path.read_text(encoding="utf-8"))
+        controllers = [row["controller"] for row in payload["rows"]]
+        seeds = [int(s) for s in payload["seeds"]]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(str(path), None, None, f"cannot read comparison: {exc.__class__.__name__}: {exc}") from None
+    results = {}
+    for c in controllers:
+        runs = []
+        for s in seeds:
+            run_dir = folder / "runs" / c / run_folder_name(s)
+            if not run_dir.is_dir():
+                raise InputError(src, None, None, f"run missing: runs/{c}/{run_folder_name(s)}")
+            runs.append(load_result(run_dir))
+        results[c] = runs
+    analysis = None
+    a_path = folder / "analysis.json"
+    if a_path.is_file():
+        try:
+            analysis = json.loads(a_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise InputError(str(a_path), None, None, f"cannot read analysis: {exc}") from None
+    return payload, results, analysis

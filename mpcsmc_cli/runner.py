@@ -22,15 +22,26 @@ no address, ``jobs`` > 1
     tasks and waits for the running ones).
 ``jobs`` = 1
     In this process, one task after the other.
+
+The closed-loop runs of ``compare``
+-----------------------------------
+:func:`run_all` runs every (controller, seed) of a comparison: serially, over
+a local process pool (its own signal handling: Ctrl-C stops the workers at
+once) or on a Dask cluster through :func:`run_tasks`; the preview-optimal bound
+(:func:`mpcsmc_cli.analysis.compute_bound`) can ride along as one more task.
 """
 
 from __future__ import annotations
 
 import os
 import signal
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 from mpcsmc_cli.errors import InputError
+
+if TYPE_CHECKING:
+    from mpcsmc_cli.results import SimResult
+    from mpcsmc_cli.scenario import Scenario
 
 SCHEDULER_TIMEOUT_S = 10.0
 """Seconds to wait for a Dask scheduler before giving up (exit code 2)."""
@@ -172,4 +183,156 @@ def _run_dask(tasks: Sequence[Task], address: str, progress: ProgressFn | None) 
         client.close()
 
 
-__all__ = ["ENV_SCHEDULER", "SCHEDULER_TIMEOUT_S", "connect", "run_tasks", "scheduler_address"]
+def check_jobs(jobs: int | None) -> int:
+    """``None`` → the number of cores; otherwise an integer >= 1."""
+    if jobs is None:
+        return max(1, os.cpu_count() or 1)
+    import numpy as np
+
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+        raise InputError("--jobs", "jobs", jobs, "must be an integer >= 1")
+    return int(jobs)
+
+
+# ---------------------------------------------------------------------------
+# Running
+# ---------------------------------------------------------------------------
+
+
+def _worker_init() -> None:
+    # Ctrl-C reaches the whole process group; the parent alone handles it and
+    # stops the pool, so workers do not die mid-pickle with tracebacks.
+    # SIGTERM and SIGHUP end a worker at once (the parent stops its workers with SIGTERM).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_DFL)
+
+
+def _preload(controllers: Sequence[str]) -> None:
+    """Import the simulation and controller modules once in the parent, so forked workers inherit them."""
+    import mpcsmc_cli.simulation  # noqa: F401
+    from mpcsmc_cli.controllers import make_controller
+
+    for name in controllers:
+        make_controller(name)
+
+
+def _run_one(scenario: Scenario, controller: str, seed: int, overrides: list[str],
+             label: str | None = None, keep_trajectory: bool = True) -> SimResult:
+    from mpcsmc_cli.simulation import simulate
+
+    result = simulate(scenario, controller, seed=seed, overrides=overrides)
+    if label is not None:
+        result.controller = label  # a tuned variant's row: its label, not the controller's name
+    if not keep_trajectory:
+        import numpy as np
+
+        # metrics only: a comparison of many long runs must not hold (or pickle) every trajectory
+        result.trajectory = {name: np.zeros(0) for name in result.trajectory}
+    return result
+
+
+def run_all(
+    scenario: Scenario,
+    controllers: Sequence[str],
+    seeds: Sequence[int],
+    jobs: int | None = None,
+    overrides: Sequence[str] = (),
+    progress: ProgressFn | None = None,
+    with_bound: bool = False,
+    address: str | None = None,
+    variants: Mapping[str, tuple[Scenario, str]] | None = None,
+    keep_trajectories: bool = True,
+) -> tuple[dict[str, list[SimResult]], dict | None, str]:
+    """Run every controller for every seed, serially (jobs = 1) or over processes.
+
+    Returns ``({controller: [SimResult per seed, in seed order]}, bound, note)``.
+    The result does not depend on ``jobs``: each run is a pure function of
+    (scenario, controller, seed) and is put back in its place. ``progress(done,
+    total)`` is called after each finished task (the bound counts as one task).
+    ``variants`` maps a label to (scenario, controller): that row runs the
+    controller on its own (tuned) scenario.
+    """
+    if with_bound:  # the bound is the analysis' (imported only when it is asked for)
+        from mpcsmc_cli.analysis import compute_bound
+    jobs = check_jobs(jobs)
+    overrides = list(overrides)
+    variants = dict(variants or {})
+
+    def job(c: str, s: int) -> tuple:
+        if c in variants:
+            vs, vc = variants[c]
+            return vs, vc, s, [], c, keep_trajectories
+        return scenario, c, s, overrides, None, keep_trajectories
+
+    tasks = [(c, s) for c in controllers for s in seeds]
+    total = len(tasks) + (1 if with_bound else 0)
+    done = 0
+    out: dict[tuple[str, int], SimResult] = {}
+    bound, note = None, "preview-optimal bound skipped (--no-bound)"
+    if address is not None:  # an existing Dask cluster (run_tasks); same results as locally
+        runs = [(_run_one, job(c, s)) for c, s in tasks]
+        done_tasks = run_tasks(([(compute_bound, (scenario,))] if with_bound else []) + runs,
+                               address=address, progress=progress)
+        if with_bound:
+            (bound, note), done_tasks = done_tasks[0], done_tasks[1:]
+        out = dict(zip(tasks, done_tasks))
+        return {c: [out[(c, s)] for s in seeds] for c in controllers}, bound, note
+    if progress is not None:
+        progress(0, total)
+
+    if jobs == 1 or total == 1:
+        if with_bound:
+            bound, note = compute_bound(scenario)
+            done += 1
+            if progress is not None:
+                progress(done, total)
+        for c, s in tasks:
+            out[(c, s)] = _run_one(*job(c, s))
+            done += 1
+            if progress is not None:
+                progress(done, total)
+    else:
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        _preload([variants[c][1] if c in variants else c for c in controllers])
+        executor = ProcessPoolExecutor(max_workers=min(jobs, total), initializer=_worker_init)
+        futures: dict = {}
+        try:
+            if with_bound:  # possibly the longest task: start it first
+                futures[executor.submit(compute_bound, scenario)] = None
+            for c, s in tasks:
+                futures[executor.submit(_run_one, *job(c, s))] = (c, s)
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    key = futures[fut]
+                    if key is None:
+                        bound, note = fut.result()
+                    else:
+                        out[key] = fut.result()
+                    done += 1
+                    if progress is not None:
+                        progress(done, total)
+        except BaseException:
+            # Ctrl-C (or a failed run): stop the workers, do not wait for them. A graceful
+            # shutdown hung: a worker blocked writing its result to a pipe that the pool's
+            # thread no longer read (the interrupt can land while that thread waits on a
+            # lock the main thread held), and queued runs were worked off before exit.
+            # The futures are not cancelled first: the pool marks them broken itself, and
+            # cancelling them races with that (InvalidStateError in the pool's thread).
+            from mpcsmc_cli.signals import stop_child_processes
+
+            stop_child_processes()
+            executor.shutdown(wait=False)
+            raise
+        executor.shutdown(wait=True)
+
+    results = {c: [out[(c, s)] for s in seeds] for c in controllers}
+    return results, bound, note
+
+
+__all__ = ["ENV_SCHEDULER", "SCHEDULER_TIMEOUT_S", "check_jobs", "connect", "run_all", "run_tasks",
+           "scheduler_address"]

@@ -22,6 +22,9 @@ import pytest
 
 from mpcsmc_cli import comparison as cmp
 from mpcsmc_cli import stats
+from mpcsmc_cli.cli.options import seeds_from_options
+from mpcsmc_cli.results import load_comparison, save_comparison
+from mpcsmc_cli.runner import check_jobs
 from mpcsmc_cli.metrics import TRACKING_METRICS
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.scenario import load_scenario
@@ -97,18 +100,18 @@ def test_controllers_baseline_and_open_loop_added_in_order():
 
 
 def test_seed_options():
-    assert cmp.seeds_from_options(3, None) == [0, 1, 2]
-    assert cmp.seeds_from_options(None, " 7, 2,5") == [7, 2, 5]
-    assert cmp.seeds_from_options(None, None, default=4) == [0, 1, 2, 3]
+    assert seeds_from_options(3, None) == [0, 1, 2]
+    assert seeds_from_options(None, " 7, 2,5") == [7, 2, 5]
+    assert seeds_from_options(None, None, default=4) == [0, 1, 2, 3]
     for bad in ("1,1", "1,-2", "1,x", "1,,2"):
         with pytest.raises(InputError):
-            cmp.seeds_from_options(None, bad)
+            seeds_from_options(None, bad)
     with pytest.raises(InputError, match="not both"):
-        cmp.seeds_from_options(2, "1,2")
+        seeds_from_options(2, "1,2")
     with pytest.raises(InputError, match=">= 1"):
-        cmp.seeds_from_options(0, None)
+        seeds_from_options(0, None)
     with pytest.raises(InputError):
-        cmp.check_jobs(0)
+        check_jobs(0)
 
 
 # ---------------------------------------------------------------------------
@@ -204,8 +207,8 @@ def test_diverged_run_gives_null_mean_and_a_flag():
 
 def test_bound_ratio_with_a_stand_in_analysis_module(monkeypatch):
     fake = types.ModuleType("mpcsmc_cli.analysis")
-    fake.preview_optimal_bound = lambda scenario: {"ISE": 2.0, "IAE": 4.0, "ITAE": 8.0, "iterations": 3,
-                                                   "final_change": 0.0, "t": [0.0], "theta": [0.0], "u": [0.0]}
+    fake.compute_bound = lambda scenario: ({"ISE": 2.0, "IAE": 4.0, "ITAE": 8.0, "iterations": 3,
+                                            "final_change": 0.0, "t": [0.0], "theta": [0.0], "u": [0.0]}, "")
     monkeypatch.setitem(sys.modules, "mpcsmc_cli.analysis", fake)
     payload = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 2, jobs=1)
     for row in payload["rows"]:
@@ -216,11 +219,16 @@ def test_bound_ratio_with_a_stand_in_analysis_module(monkeypatch):
     assert payload["bound_note"] == ""
 
 
-def test_missing_analysis_module_leaves_bound_null(monkeypatch):
-    monkeypatch.setitem(sys.modules, "mpcsmc_cli.analysis", None)  # import raises ImportError
+def test_failed_bound_leaves_bound_null_with_the_reason(monkeypatch):
+    import mpcsmc_cli.analysis as analysis
+
+    def broken(scenario, progress):
+        raise RuntimeError("solver gave up")
+
+    monkeypatch.setattr(analysis, "_bound", broken)  # the one bound entry point, compute_bound, says why
     payload = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 1, jobs=1)
     assert payload["bound_ratio"] is None and payload["bound"] is None
-    assert "not available" in payload["bound_note"]
+    assert payload["bound_note"] == "preview-optimal bound failed: RuntimeError: solver gave up"
     skipped = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 1, jobs=1, with_bound=False)
     assert skipped["bound_ratio"] is None and "skipped" in skipped["bound_note"]
 
@@ -316,13 +324,13 @@ def test_modified_paper_scenario_is_not_marked(small):
 def test_save_and_load_round_trip(small, tmp_path):
     _, payload = small
     dest = tmp_path / "cmp"
-    cmp.save_comparison(payload, payload.results, dest, analysis={"checks": []})
+    save_comparison(payload, payload.results, dest, analysis={"checks": []})
     assert (dest / "comparison.json").is_file() and (dest / "scenario.toml").is_file()
     assert json.loads((dest / "analysis.json").read_text()) == {"checks": []}
     for c in ("hybrid", "pid", "open-loop"):
         for s in (0, 1, 2):
             assert (dest / "runs" / c / f"seed-{s}" / "trajectory.csv").is_file()
-    loaded, results, analysis = cmp.load_comparison(dest)
+    loaded, results, analysis = load_comparison(dest)
     assert loaded == dict(payload)
     assert analysis == {"checks": []}
     for c, runs in results.items():
@@ -330,9 +338,9 @@ def test_save_and_load_round_trip(small, tmp_path):
             assert a.seed == b.seed and a.metrics == pytest.approx(b.metrics, nan_ok=True)
             assert np.array_equal(a.trajectory["theta"], b.trajectory["theta"])
     # no analysis -> no analysis.json; results default to the payload's own
-    cmp.save_comparison(payload, None, dest)
+    save_comparison(payload, None, dest)
     assert not (dest / "analysis.json").exists()
-    assert cmp.load_comparison(dest)[2] is None
+    assert load_comparison(dest)[2] is None
 
 
 def test_interrupted_save_leaves_no_folder(small, tmp_path, monkeypatch):
@@ -345,23 +353,25 @@ def test_interrupted_save_leaves_no_folder(small, tmp_path, monkeypatch):
         if len(calls) == 3:
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(cmp, "write_result_files", interrupt)
+    import mpcsmc_cli.results as results
+
+    monkeypatch.setattr(results, "write_result_files", interrupt)
     with pytest.raises(KeyboardInterrupt):
-        cmp.save_comparison(payload, payload.results, dest)
+        save_comparison(payload, payload.results, dest)
     assert list(tmp_path.iterdir()) == []
 
 
 def test_load_comparison_errors(tmp_path):
     with pytest.raises(InputError, match="not found"):
-        cmp.load_comparison(tmp_path / "nope")
+        load_comparison(tmp_path / "nope")
     with pytest.raises(InputError, match="comparison.json missing"):
-        cmp.load_comparison(tmp_path)
+        load_comparison(tmp_path)
     (tmp_path / "comparison.json").write_text('{"rows": [{"controller": "pid"}], "seeds": [0]}')
     with pytest.raises(InputError, match="run missing"):
-        cmp.load_comparison(tmp_path)
+        load_comparison(tmp_path)
     (tmp_path / "comparison.json").write_text("{not json")
     with pytest.raises(InputError, match="cannot read"):
-        cmp.load_comparison(tmp_path)
+        load_comparison(tmp_path)
 
 
 # ---------------------------------------------------------------------------
@@ -398,7 +408,7 @@ def test_cli_table_and_out(tmp_path):
                 "--jobs", "2", "--out", str(out), "--no-bound")
     assert r.returncode == 0, r.stderr
     assert "hybrid" in r.stdout and "open-loop" in r.stdout and "change against pid" in r.stdout
-    payload, results, _ = cmp.load_comparison(out)
+    payload, results, _ = load_comparison(out)
     assert payload["seeds"] == [3, 5] and list(results) == ["hybrid", "pid", "open-loop"]
     assert json.loads((out / "runs" / "pid" / "seed-5" / "metrics.json").read_text())["seed"] == 5
 
@@ -456,7 +466,7 @@ def test_one_default_seed_count_and_one_home_per_metric_list():
     from mpcsmc_cli.cli import report as cli_report
 
     assert cli_compare.DEFAULT_SEEDS is stats.DEFAULT_SEEDS and cli_report.DEFAULT_SEEDS is stats.DEFAULT_SEEDS
-    assert cmp.seeds_from_options() == list(range(stats.DEFAULT_SEEDS))
+    assert seeds_from_options() == list(range(stats.DEFAULT_SEEDS))
     assert cmp.TRACKING_METRICS is metrics.TRACKING_METRICS and cmp.LOWER_IS_BETTER is metrics.LOWER_IS_BETTER
     # every named list holds known metric names only
     for name in ("TRACKING_METRICS", "EFFORT_METRICS", "LOWER_IS_BETTER", "BOUND_METRICS",

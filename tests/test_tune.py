@@ -86,7 +86,8 @@ def test_saved_run_without_d_hat_still_loads(tmp_path):
 
 
 def test_report_names_the_design_closest_to_the_bound(tmp_path):
-    from mpcsmc_cli.comparison import run_comparison, save_comparison
+    from mpcsmc_cli.comparison import run_comparison
+    from mpcsmc_cli.results import save_comparison
     from mpcsmc_cli.report import content
     from mpcsmc_cli.report.data import load_report_data
 

@@ -89,11 +89,19 @@ def _feedback_summary(Ad, Bd, K, speed: bool = False) -> dict:
             "spectral_radius": rho, "stable": bool(rho < 1)}
 
 
-def _bound_or_note(scenario: Scenario, progress=None) -> tuple[dict | None, str]:
-    """The preview-optimal bound, or (None, why) when its problem cannot be posed or solved.
+def compute_bound(scenario: Scenario, progress=None) -> tuple[dict | None, str]:
+    """The preview-optimal bound, or ``(None, why)`` when its problem cannot be posed or solved.
 
-    An unstable forward-Euler model (Ts beyond 2 L/R or 2 J/b') makes the
-    rollout overflow; the rest of the analysis stands without the bound.
+    The one entry point for every command that needs the bound (``analyze``, and
+    ``compare`` as a task of its runs, :func:`mpcsmc_cli.runner.run_all`). An
+    unstable forward-Euler model (Ts beyond 2 L/R or 2 J/b') makes the rollout
+    overflow; the rest of the analysis, or the comparison, stands without the bound.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    progress : callable, optional
+        As :func:`analyze`'s (stage ``"bound"``).
     """
     try:
         with np.errstate(all="ignore"):
@@ -292,7 +300,7 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
         "short_sim": None,
     }
     if bound:
-        result["bound"], result["bound_note"] = _bound_or_note(scenario, progress)
+        result["bound"], result["bound_note"] = compute_bound(scenario, progress)
     checks = chk.model_checks(result)
     if short_sim:
         from mpcsmc_cli.simulation import simulate
@@ -380,5 +388,5 @@ ANALYSIS_ERROR_FILE = "analysis-error.txt"
 
 
 __all__ = ["ANALYSIS_ERROR_FILE", "BOUND_MAX_ITER", "BOUND_SECONDS_PER_SAMPLE", "SHORT_SIM_T", "analyze",
-           "analyze_or_note", "bound_time_estimate", "euler_rollout", "feasibility", "flatness_inputs", "json_safe",
+           "analyze_or_note", "bound_time_estimate", "compute_bound", "euler_rollout", "feasibility", "flatness_inputs", "json_safe",
            "pairs", "preview_optimal_bound"]

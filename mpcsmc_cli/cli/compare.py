@@ -48,9 +48,10 @@ def compare(
                                "not an earlier output of this command."),
 ) -> None:
     """Compare controllers over seeds: mean, 95 % CI, change vs baseline, winners, the paper's table."""
-    from mpcsmc_cli.comparison import (
-        check_jobs, parse_name_list, resolve_controllers, run_comparison, save_comparison, seeds_from_options,
-    )
+    from mpcsmc_cli.cli.options import parse_name_list, seeds_from_options
+    from mpcsmc_cli.comparison import resolve_controllers, run_comparison
+    from mpcsmc_cli.results import save_comparison
+    from mpcsmc_cli.runner import check_jobs
 
     names = resolve_controllers(parse_name_list(controllers), baseline)  # validate before any work
     seed_values = seeds_from_options(seeds, seed_list, default=DEFAULT_SEEDS)

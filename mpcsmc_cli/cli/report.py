@@ -66,11 +66,11 @@ def report(
             check_saved_baseline(from_, baseline)
     else:
         baseline = baseline or "pid"
-        from mpcsmc_cli.comparison import check_jobs, parse_name_list, resolve_controllers
+        from mpcsmc_cli.cli.options import parse_name_list, seeds_from_options
+        from mpcsmc_cli.comparison import resolve_controllers
+        from mpcsmc_cli.runner import check_jobs
 
         names = resolve_controllers(parse_name_list(controllers or "hybrid,mpc,smc,pid,open-loop"), baseline)
-        from mpcsmc_cli.comparison import seeds_from_options
-
         n_seeds = len(seeds_from_options(seeds, default=DEFAULT_SEEDS))  # >= 1 and within the budget
         n_jobs = check_jobs(jobs)
         sc = load(scenario or "paper", set_)

@@ -40,7 +40,8 @@ def robust(
                                "not an earlier output of this command."),
 ) -> None:
     """Robustness: metric distributions, spec probability, worst case, sensitivity, linear stability."""
-    from mpcsmc_cli.comparison import check_jobs, parse_name_list
+    from mpcsmc_cli.cli.options import parse_name_list
+    from mpcsmc_cli.runner import check_jobs
     from mpcsmc_cli.robust import check_controllers, parse_spec, run_robust, save_robust
     from mpcsmc_cli.runner import scheduler_address as resolve_address
 

@@ -34,7 +34,8 @@ def tune(
     from mpcsmc_cli.errors import InputError
 
     sc = load(scenario, set_)
-    from mpcsmc_cli.comparison import check_seeds, parse_name_list
+    from mpcsmc_cli.cli.options import parse_name_list
+    from mpcsmc_cli.comparison import check_seeds
 
     seed_values = [sc.disturbance.seed]
     if seeds is not None:

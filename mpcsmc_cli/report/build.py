@@ -183,7 +183,8 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         make_controller(variants[c][1] if c in variants else c)
     if seeds < 1:
         raise InputError("--seeds", "seeds", seeds, "must be >= 1")
-    from mpcsmc_cli.comparison import run_comparison, save_comparison
+    from mpcsmc_cli.comparison import run_comparison
+    from mpcsmc_cli.results import save_comparison
 
     check_report_dest(Path(dest), force=force)
     with atomic_folder(Path(dest), "report", force) as tmp:
@@ -205,7 +206,7 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         save_comparison(payload, payload.results, data_dir, analysis=analysis, argv=command)
         if scenario.uncertainty.entries():  # the robustness section (mpcsmc_cli.report.robustness)
             from mpcsmc_cli.results import dumps_json
-            from mpcsmc_cli.comparison import check_jobs
+            from mpcsmc_cli.runner import check_jobs
             from mpcsmc_cli.robust import run_robust
 
             def robust_progress(done, total):
