@@ -52,14 +52,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"jobs = {args.jobs}, cold (as one `mpcsmc compare` call sees it): wall {wall_cold:.2f} s")
     parallel, wall = timed(args.jobs)  # modules loaded in the parent, inherited by the forked workers
     print(f"jobs = {args.jobs}, warm: wall {wall:.2f} s ({wall / n_runs * 1e3:.1f} ms per run)")
-    rows = {r["controller"]: r["metrics"] for r in parallel["rows"]}
-    print("  mean ISE: " + ", ".join(f"{c} {m['ISE']['mean']:.1f}" for c, m in rows.items()))
-    if dict(cold) != dict(parallel):
+    print("  mean ISE: " + ", ".join(f"{r.controller} {r.metrics['ISE'].mean:.1f}" for r in parallel.rows))
+    if cold != parallel:
         print("cold and warm payloads differ")
         return 1
     if args.serial:
         serial, wall1 = timed(1)
-        same = dict(serial) == dict(parallel)
+        same = serial == parallel
         print(f"jobs = 1, warm: wall {wall1:.2f} s; speed-up {wall1 / wall:.2f}x; identical payload: {same}")
         if not same:
             return 1

@@ -87,7 +87,7 @@ def _stages(args, tmp: Path) -> None:
         analysis = analyze(sc, bound=True)
         stages.append(("analyze (with bound)", time.perf_counter() - t))
         t = time.perf_counter()
-        run_comparison(sc, list(DEFAULT_CONTROLLERS), "pid", args.seeds, jobs=args.jobs, bound=analysis["bound"])
+        run_comparison(sc, list(DEFAULT_CONTROLLERS), "pid", args.seeds, jobs=args.jobs, bound=analysis.bound)
         stages.append((f"run_comparison ({args.seeds} seeds x 5)", time.perf_counter() - t))
     except ImportError as exc:
         print(f"(analysis/comparison stages skipped: {exc})")

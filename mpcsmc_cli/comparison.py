@@ -70,9 +70,9 @@ import numpy as np
 from mpcsmc_cli.controllers import ALL_CONTROLLER_NAMES, CONTROLLER_NAMES
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.metrics import (
-    BOUND_METRICS, EFFORT_METRICS, LOWER_IS_BETTER, METRIC_NAMES, OPEN_LOOP, TRACKING_METRICS,
+    BOUND_METRICS, LOWER_IS_BETTER, METRIC_NAMES, OPEN_LOOP, TRACKING_METRICS,
 )
-from mpcsmc_cli.results import SimResult, dumps_json
+from mpcsmc_cli.results import Comparison, SimResult, dumps_json
 from mpcsmc_cli.scenario import Scenario, readings
 from mpcsmc_cli.stats import (
     DEFAULT_SEEDS, mean_ci95, paired_difference_ci95, paired_relative_ci95, relative_change,
@@ -192,8 +192,8 @@ def summarize(
     bound: Mapping[str, Any] | None = None,
     bound_note: str = "",
     overrides: Sequence[str] = (),
-) -> dict[str, Any]:
-    """The comparison payload from finished runs (pure; see the module docstring).
+) -> Comparison:
+    """The comparison of finished runs (pure; see the module docstring).
 
     Parameters
     ----------
@@ -329,9 +329,9 @@ def summarize(
                                            "is not a step experiment is null: n/a); worst = largest value")
     if names_the_paper(scenario):
         payload["paper"] = paper_table(scenario, stats, payload["readings"], authority_summary(scenario))
-    # JSON-normal in memory too (NaN -> None, tuples -> lists), so a loaded
-    # comparison equals the computed one.
-    return json.loads(dumps_json(payload))
+    # built as its JSON object, made JSON-normal (NaN -> None, numpy scalars -> floats) and typed
+    # from that, so a saved and re-read comparison equals this one
+    return Comparison.from_json(json.loads(dumps_json(payload)))
 
 
 def step_summary(results: Mapping[str, Sequence[SimResult]]) -> dict[str, dict[str, Any]] | None:
@@ -421,18 +421,6 @@ def authority_summary(scenario: Scenario) -> dict[str, Any]:
 # ---------------------------------------------------------------------------
 
 
-class ComparisonPayload(dict):
-    """The comparison payload (a plain JSON-able dict) that also carries its runs.
-
-    ``.results`` is ``{controller: [SimResult per seed]}`` and ``.bound_full``
-    the full bound dict (with its trajectory) or None; neither is part of the
-    JSON. :func:`save_comparison` uses ``.results`` when no results are passed.
-    """
-
-    results: dict[str, list[SimResult]]
-    bound_full: dict | None
-
-
 def run_comparison(
     scenario: Scenario,
     controllers: Iterable[str] = DEFAULT_CONTROLLERS,
@@ -446,7 +434,7 @@ def run_comparison(
     address: str | None = None,
     variants: Mapping[str, tuple[Scenario, str]] | None = None,
     keep_trajectories: bool = True,
-) -> ComparisonPayload:
+) -> Comparison:
     """Run and summarise a comparison of controllers over seeds.
 
     Parameters
@@ -479,13 +467,13 @@ def run_comparison(
         controller on its tuned scenario, beside the others (add the label to
         ``controllers``).
     keep_trajectories : bool
-        Keep every run's trajectory in ``.results`` (needed to save the runs);
+        Keep every run's trajectory in ``.runs`` (needed to save the runs);
         False keeps the metrics only (``compare`` without ``--out``).
 
     Returns
     -------
-    ComparisonPayload
-        The ``--json`` payload (see the module docstring) with ``.results``.
+    Comparison
+        With its runs (``.runs``); ``to_json()`` is the ``--json`` object (see the module docstring).
 
     Raises
     ------
@@ -507,11 +495,8 @@ def run_comparison(
                                       keep_trajectories=keep_trajectories)
     if bound is not None:
         computed, note = dict(bound), ""
-    payload = ComparisonPayload(summarize(scenario, results, baseline, seeds, bound=computed,
-                                          bound_note=note, overrides=overrides))
-    payload.results = results
-    payload.bound_full = computed
-    return payload
+    comparison = summarize(scenario, results, baseline, seeds, bound=computed, bound_note=note, overrides=overrides)
+    return dataclasses.replace(comparison, runs=results)
 
 
 #: Memory per sample of a run whose trajectory is kept for saving [bytes]: its 16 columns and overhead.
@@ -531,7 +516,7 @@ def check_kept_memory(scenario: Scenario, n_runs: int) -> None:
 
 
 __all__ = [
-    "COMPARED_METRICS", "ComparisonPayload", "DEFAULT_CONTROLLERS", "KEPT_BYTES_PER_SAMPLE", "MAX_SEED", "MAX_SEEDS",
+    "COMPARED_METRICS", "DEFAULT_CONTROLLERS", "KEPT_BYTES_PER_SAMPLE", "MAX_SEED", "MAX_SEEDS",
     "authority_summary", "check_kept_memory", "check_seeds", "resolve_controllers", "run_comparison", "specs_summary",
     "step_summary", "summarize", "tuned_variant",
 ]

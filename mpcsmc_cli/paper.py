@@ -73,13 +73,37 @@ class PaperVerdict:
     reason: str = ""
 
 
-def differences_from_paper(scenario) -> list[str]:
-    """The ``section.key = value`` entries where ``scenario`` differs from the bundled ``paper`` scenario."""
+@dataclass(frozen=True)
+class Difference:
+    """One key where a scenario differs from the bundled ``paper`` scenario (``paper_value`` None: unset there)."""
+
+    section: str
+    key: str
+    value: Any
+    paper_value: Any
+
+
+def scenario_differences(scenario) -> list[Difference]:
+    """Every key where ``scenario`` differs from the bundled ``paper`` scenario, in section order.
+
+    The one diff against the paper: a section's keys as the paper has them, then
+    the keys set only in ``scenario`` (``[model]``, ``[uncertainty]``).
+    """
     from mpcsmc_cli.scenario import SECTIONS, load_scenario, scenario_to_dict
 
     ours, paper = scenario_to_dict(scenario), scenario_to_dict(load_scenario("paper"))
-    return [f"{sec}.{key} = {value!r}" for sec in SECTIONS for key, value in ours[sec].items()
-            if paper[sec].get(key) != value]
+    out = []
+    for sec in SECTIONS:
+        theirs, mine = paper.get(sec, {}), ours.get(sec, {})
+        for key in [*theirs, *(k for k in mine if k not in theirs)]:
+            if mine.get(key) != theirs.get(key):
+                out.append(Difference(sec, key, mine.get(key), theirs.get(key)))
+    return out
+
+
+def differences_from_paper(scenario) -> list[str]:
+    """The ``section.key = value`` entries where ``scenario`` differs from the bundled ``paper`` scenario."""
+    return [f"{d.section}.{d.key} = {d.value!r}" for d in scenario_differences(scenario)]
 
 
 def verdict(scenario: Any) -> PaperVerdict:
@@ -297,3 +321,33 @@ def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, Mapping[str, Any
         "authority": auth,
         "notes": notes,
     }
+
+
+def paper_table_of(comparison: Any, scenario: Any) -> Any:
+    """The paper's table of a comparison: its own, else the one :func:`paper_table` gives for ``scenario``.
+
+    A comparison carries the table only when its scenario is called ``paper``
+    (:func:`names_the_paper`; ``comparison.json`` keeps that shape); for any other
+    scenario the same rules judge it here, and :func:`verdict` marks every figure
+    "not comparable" where the scenario is not the paper's setup.
+
+    Parameters
+    ----------
+    comparison : mpcsmc_cli.results.Comparison
+    scenario : Scenario or None
+        The runs' scenario; None (unreadable) gives None.
+
+    Returns
+    -------
+    mpcsmc_cli.results.PaperTable or None
+    """
+    if comparison.paper is not None and comparison.paper.entries:
+        return comparison.paper
+    if scenario is None:
+        return None
+    from mpcsmc_cli.comparison import authority_summary
+    from mpcsmc_cli.results import PaperTable, json_safe
+
+    stats = {row.controller: {name: m.to_json() for name, m in row.metrics.items()} for row in comparison.rows}
+    return PaperTable.from_json(json_safe(paper_table(scenario, stats, comparison.readings,
+                                                      authority_summary(scenario))))

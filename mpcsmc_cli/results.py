@@ -1,4 +1,11 @@
-"""Results as data: :class:`SimResult`, saved to and loaded from a folder.
+"""Results as data, and their files: the one place of every result's JSON.
+
+:class:`SimResult` (one run), :class:`Comparison` (``compare``: controllers over
+seeds) and :class:`Analysis` (``analyze``), each frozen, with ``to_json()`` /
+``from_json()`` (the shape of ``comparison.json`` / ``analysis.json`` and of the
+``--json`` outputs, which other tools read); :func:`save_comparison` /
+:func:`load_comparison` for a comparison folder, :func:`read_comparison_file` /
+:func:`read_analysis_file` for the saved JSON with its structure checked.
 
 A saved run is a folder holding
 
@@ -543,26 +550,33 @@ def run_folder_name(seed: int) -> str:
 
 
 def save_comparison(
-    payload: Mapping[str, Any],
+    comparison: "Comparison",
     results: Mapping[str, Sequence[SimResult]] | None,
     dest: Path,
-    analysis: Mapping[str, Any] | None = None,
+    analysis: "Analysis | None" = None,
     argv: list[str] | None = None,
     force: bool = False,
     analysis_note: str = "",
 ) -> Path:
-    """Write a comparison folder atomically (layout in the module docstring; an output of kind ``compare``).
+    """Write a comparison folder atomically (an output of kind ``compare``)::
+
+        DIR/comparison.json               the comparison (:meth:`Comparison.to_json`)
+        DIR/scenario.toml                 the fully resolved scenario
+        DIR/analysis.json                 the analysis (:meth:`Analysis.to_json`), when one was computed
+        DIR/analysis-error.txt            why the analysis is missing, when it failed
+        DIR/provenance.json               package versions, command line, time
+        DIR/runs/<controller>/seed-<s>/   every run, a ``simulate --out`` run folder
 
     Parameters
     ----------
-    payload : dict
-        From :func:`run_comparison`.
+    comparison : Comparison
+        From :func:`mpcsmc_cli.comparison.run_comparison`.
     results : mapping controller -> list of SimResult, or None
-        The runs, in ``payload["seeds"]`` order; None takes ``payload.results``.
+        The runs, in ``comparison.seeds`` order; None takes ``comparison.runs``.
     dest : path
         The folder; replaced as a whole, never left half-written (also on Ctrl-C).
-    analysis : dict, optional
-        An ``analyze`` dict, saved as ``analysis.json``.
+    analysis : Analysis, optional
+        Saved as ``analysis.json``.
     force : bool
         Replace a non-empty folder that is not an earlier ``compare`` output (``--force``).
     analysis_note : str, optional
@@ -570,24 +584,24 @@ def save_comparison(
         ``analysis`` is None), so a report of the folder says why.
     """
     if results is None:
-        results = getattr(payload, "results", None)
+        results = comparison.runs
         if results is None:
-            raise ValueError("save_comparison needs the runs: pass results or a payload from run_comparison")
-    seeds = list(payload["seeds"])
-    controllers = [row["controller"] for row in payload["rows"]]
+            raise ValueError("save_comparison needs the runs: pass results or a comparison from run_comparison")
+    seeds = list(comparison.seeds)
+    controllers = [row.controller for row in comparison.rows]
     for c in controllers:
         runs = results.get(c)
         if runs is None or [r.seed for r in runs] != seeds:
-            raise ValueError(f"results for {c!r} do not match the payload's seeds {seeds}")
+            raise ValueError(f"results for {c!r} do not match the comparison's seeds {seeds}")
     first = results[controllers[0]][0]
     dest = Path(dest)
     if dest.exists() and not dest.is_dir():
         raise InputError("--out", None, str(dest), "exists and is not a folder")
     with atomic_folder(dest, "compare", force) as tmp:
-        (tmp / "comparison.json").write_text(dumps_json(dict(payload)), encoding="utf-8")
+        (tmp / "comparison.json").write_text(dumps_json(comparison.to_json()), encoding="utf-8")
         (tmp / "scenario.toml").write_text(first.scenario_toml, encoding="utf-8")
         if analysis is not None:
-            (tmp / "analysis.json").write_text(dumps_json(dict(analysis)), encoding="utf-8")
+            (tmp / "analysis.json").write_text(dumps_json(analysis.to_json()), encoding="utf-8")
         elif analysis_note:
             (tmp / "analysis-error.txt").write_text(analysis_note + "\n", encoding="utf-8")
         prov = provenance(seeds[0], argv)
@@ -601,12 +615,12 @@ def save_comparison(
     return dest
 
 
-def load_comparison(folder: Path) -> tuple[dict[str, Any], dict[str, list[SimResult]], dict[str, Any] | None]:
+def load_comparison(folder: Path) -> tuple["Comparison", dict[str, list[SimResult]], "Analysis | None"]:
     """Read a folder written by :func:`save_comparison` (no re-simulation).
 
     Returns
     -------
-    (payload, {controller: [SimResult per seed]}, analysis or None)
+    (Comparison with its runs, {controller: [SimResult per seed]}, Analysis or None)
 
     Raises
     ------
@@ -639,7 +653,483 @@ def load_comparison(folder: Path) -> tuple[dict[str, Any], dict[str, list[SimRes
     a_path = folder / "analysis.json"
     if a_path.is_file():
         try:
-            analysis = json.loads(a_path.read_text(encoding="utf-8"))
+            analysis = Analysis.from_json(json.loads(a_path.read_text(encoding="utf-8")))
         except (OSError, ValueError) as exc:
             raise InputError(str(a_path), None, None, f"cannot read analysis: {exc}") from None
-    return payload, results, analysis
+    return Comparison.from_json(payload, runs=results), results, analysis
+
+
+# ---------------------------------------------------------------------------
+# Typed results <-> JSON: the comparison (``comparison.json``, ``compare --json``)
+# ---------------------------------------------------------------------------
+#
+# Every class below is frozen and has ``to_json()`` (the JSON object, keys in the
+# order the files have always had) and ``from_json(obj)``; ``from_json(x.to_json())
+# == x``. Sequences are tuples in memory and lists in JSON. Sections whose content
+# is a free-form table of numbers (the bound's scalars, the readings, the specs'
+# verdicts) stay plain mappings.
+
+
+def _tuple_or_none(v: Any) -> tuple | None:
+    return None if v is None else tuple(v)
+
+
+def _list_or_none(v: Any) -> list | None:
+    return None if v is None else list(v)
+
+
+def _ci_in(v: Any) -> Any:
+    """An interval as read: ``[lo, hi]`` as a tuple; a half-width (older files) as it is."""
+    return tuple(v) if isinstance(v, (list, tuple)) else v
+
+
+def _ci_out(v: Any) -> Any:
+    return list(v) if isinstance(v, tuple) else v
+
+
+@dataclass(frozen=True)
+class MetricStats:
+    """One metric of one controller over the seeds: mean, 95 % Student-t interval, per-seed values.
+
+    ``mean`` and ``ci95`` are None where undefined (a diverged seed; ``ci95`` with one seed)
+    (:func:`mpcsmc_cli.stats.mean_ci95`).
+    """
+
+    mean: float | None
+    ci95: tuple[float, float] | None
+    values: tuple[float | None, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"mean": self.mean, "ci95": _ci_out(self.ci95), "values": list(self.values)}
+
+    @classmethod
+    def from_json(cls, obj: Mapping[str, Any]) -> "MetricStats":
+        return cls(mean=obj.get("mean"), ci95=_ci_in(obj.get("ci95")), values=tuple(obj.get("values") or ()))
+
+
+def _stats_table(obj: Mapping[str, Any]) -> dict[str, MetricStats]:
+    return {name: MetricStats.from_json(m) for name, m in obj.items()}
+
+
+@dataclass(frozen=True)
+class ComparisonRow:
+    """One controller of a comparison: how many seeds completed, and every metric's statistics."""
+
+    controller: str
+    n_ok: int
+    diverged_seeds: tuple[int, ...]
+    status: str
+    metrics: Mapping[str, MetricStats]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"controller": self.controller, "n_ok": self.n_ok, "diverged_seeds": list(self.diverged_seeds),
+                "status": self.status, "metrics": {k: m.to_json() for k, m in self.metrics.items()}}
+
+    @classmethod
+    def from_json(cls, obj: Mapping[str, Any]) -> "ComparisonRow":
+        return cls(controller=obj["controller"], n_ok=obj.get("n_ok", 0),
+                   diverged_seeds=tuple(obj.get("diverged_seeds") or ()), status=obj.get("status", "ok"),
+                   metrics=_stats_table(obj.get("metrics") or {}))
+
+
+@dataclass(frozen=True)
+class Flag:
+    """A warning of a comparison: ``kind`` ``"diverged"`` (a run, by seed) or ``"worse_than_open_loop"``
+    (a controller's mean on a tracking metric above the unpowered motor's; ``significant``: the paired
+    95 % interval of the difference excludes 0)."""
+
+    kind: str
+    controller: str
+    detail: str
+    seed: int | None = None
+    metric: str | None = None
+    mean: float | None = None
+    open_loop_mean: float | None = None
+    significant: bool | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        if self.kind == "diverged":
+            return {"kind": self.kind, "controller": self.controller, "seed": self.seed, "detail": self.detail}
+        return {"kind": self.kind, "controller": self.controller, "metric": self.metric, "mean": self.mean,
+                "open_loop_mean": self.open_loop_mean, "significant": self.significant, "detail": self.detail}
+
+    @classmethod
+    def from_json(cls, obj: Any) -> "Flag":
+        if not isinstance(obj, Mapping):  # a hand-written flag: its text
+            return cls(kind="", controller="", detail=str(obj))
+        return cls(kind=obj.get("kind", ""), controller=obj.get("controller", ""), detail=obj.get("detail") or "",
+                   seed=obj.get("seed"), metric=obj.get("metric"), mean=obj.get("mean"),
+                   open_loop_mean=obj.get("open_loop_mean"), significant=obj.get("significant"))
+
+
+@dataclass(frozen=True)
+class PaperEntry:
+    """One figure of the paper's table beside ours (:func:`mpcsmc_cli.paper.paper_table`).
+
+    ``kind`` ``"value"`` (a metric of hybrid or PID; ``deviation_percent``, ``paper_approximate``)
+    or ``"reduction"`` (the hybrid's reduction against PID, percent; ``implied_by_paper``,
+    ``paper_consistent``, ``deviation_pp``). ``reproduced`` is None where not judged.
+    """
+
+    quantity: str
+    kind: str
+    controller: str
+    metric: str
+    paper: float
+    ours: float | None
+    ci95: tuple[float, float] | None
+    reproduced: bool | None
+    reason: str
+    paper_approximate: bool | None = None
+    deviation_percent: float | None = None
+    implied_by_paper: float | None = None
+    paper_consistent: bool | None = None
+    deviation_pp: float | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        head = {"quantity": self.quantity, "kind": self.kind, "controller": self.controller, "metric": self.metric,
+                "paper": self.paper}
+        if self.kind == "value":
+            return {**head, "paper_approximate": self.paper_approximate, "ours": self.ours,
+                    "ci95": _list_or_none(self.ci95), "deviation_percent": self.deviation_percent,
+                    "reproduced": self.reproduced, "reason": self.reason}
+        return {**head, "implied_by_paper": self.implied_by_paper, "paper_consistent": self.paper_consistent,
+                "ours": self.ours, "ci95": _list_or_none(self.ci95), "deviation_pp": self.deviation_pp,
+                "reproduced": self.reproduced, "reason": self.reason}
+
+    @classmethod
+    def from_json(cls, obj: Mapping[str, Any]) -> "PaperEntry":
+        return cls(quantity=obj.get("quantity", ""), kind=obj.get("kind", ""), controller=obj.get("controller", ""),
+                   metric=obj.get("metric", ""), paper=obj.get("paper"), ours=obj.get("ours"),
+                   ci95=_tuple_or_none(obj.get("ci95")), reproduced=obj.get("reproduced"),
+                   reason=obj.get("reason") or "", paper_approximate=obj.get("paper_approximate"),
+                   deviation_percent=obj.get("deviation_percent"), implied_by_paper=obj.get("implied_by_paper"),
+                   paper_consistent=obj.get("paper_consistent"), deviation_pp=obj.get("deviation_pp"))
+
+
+@dataclass(frozen=True)
+class PaperTable:
+    """The paper's reported figures beside the reproduced ones (:func:`mpcsmc_cli.paper.paper_table`)."""
+
+    source: str
+    tolerance: str
+    value_tolerance_rel: float
+    reduction_tolerance_pp: float
+    entries: tuple[PaperEntry, ...]
+    reproduced_count: int
+    checked_count: int
+    comparable: bool
+    differences: tuple[str, ...]
+    paper_consistent: bool
+    consistency: tuple[str, ...]
+    open_loop: Mapping[str, Any] | None
+    authority: Mapping[str, Any]
+    notes: tuple[str, ...]
+
+    def entry(self, kind: str, controller: str, metric: str) -> PaperEntry | None:
+        """The entry of one figure (None when the table has none)."""
+        return next((e for e in self.entries if (e.kind, e.controller, e.metric) == (kind, controller, metric)), None)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"source": self.source, "tolerance": self.tolerance, "value_tolerance_rel": self.value_tolerance_rel,
+                "reduction_tolerance_pp": self.reduction_tolerance_pp,
+                "entries": [e.to_json() for e in self.entries], "reproduced_count": self.reproduced_count,
+                "checked_count": self.checked_count, "comparable": self.comparable,
+                "differences": list(self.differences), "paper_consistent": self.paper_consistent,
+                "consistency": list(self.consistency), "open_loop": self.open_loop, "authority": self.authority,
+                "notes": list(self.notes)}
+
+    @classmethod
+    def from_json(cls, obj: Mapping[str, Any]) -> "PaperTable":
+        return cls(source=obj.get("source", ""), tolerance=obj.get("tolerance", ""),
+                   value_tolerance_rel=obj.get("value_tolerance_rel"),
+                   reduction_tolerance_pp=obj.get("reduction_tolerance_pp"),
+                   entries=tuple(PaperEntry.from_json(e) for e in obj.get("entries") or () if isinstance(e, Mapping)),
+                   reproduced_count=obj.get("reproduced_count", 0), checked_count=obj.get("checked_count", 0),
+                   comparable=bool(obj.get("comparable", True)), differences=tuple(obj.get("differences") or ()),
+                   paper_consistent=obj.get("paper_consistent"), consistency=tuple(obj.get("consistency") or ()),
+                   open_loop=obj.get("open_loop"), authority=obj.get("authority") or {},
+                   notes=tuple(obj.get("notes") or ()))
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Controllers side by side over seeds (:func:`mpcsmc_cli.comparison.summarize`; the statistics in
+    :mod:`mpcsmc_cli.comparison`'s docstring).
+
+    ``runs`` (``{controller: [SimResult per seed]}``) is not part of the JSON nor of
+    equality: it is there when the comparison was run or loaded with its runs.
+    ``step`` and ``specs`` are None outside a step experiment / without ``[specs]``
+    (and then absent from the JSON); ``aggregated_by_report`` is True when the
+    report summarised saved runs that had no ``comparison.json``.
+    """
+
+    scenario: str
+    source: str
+    overrides: tuple[str, ...]
+    readings: Mapping[str, str]
+    baseline: str
+    controllers: tuple[str, ...]
+    seeds: tuple[int, ...]
+    metrics: tuple[str, ...]
+    lower_is_better: tuple[str, ...]
+    tracking_metrics: tuple[str, ...]
+    rows: tuple[ComparisonRow, ...]
+    relative: Mapping[str, Mapping[str, float | None]]
+    relative_ci95: Mapping[str, Mapping[str, tuple[float, float] | None]]
+    winners: Mapping[str, tuple[str, ...]]
+    bound: Mapping[str, Any] | None
+    bound_note: str
+    bound_ratio: Mapping[str, Mapping[str, float | None]] | None
+    flags: tuple[Flag, ...]
+    paper: PaperTable | None
+    definitions: Mapping[str, str]
+    step: Mapping[str, Mapping[str, MetricStats]] | None = None
+    specs: Mapping[str, Any] | None = None
+    aggregated_by_report: bool = False
+    runs: Mapping[str, Sequence[SimResult]] | None = field(default=None, compare=False, repr=False)
+
+    # --- reading
+    def row(self, controller: str) -> ComparisonRow | None:
+        """The row of ``controller`` (None when it was not compared)."""
+        return next((r for r in self.rows if r.controller == controller), None)
+
+    def stats(self, controller: str, metric: str) -> MetricStats | None:
+        """One metric's statistics of one controller (None when absent)."""
+        row = self.row(controller)
+        return None if row is None else row.metrics.get(metric)
+
+    def mean(self, controller: str, metric: str) -> float:
+        """The mean over seeds (NaN when absent or undefined)."""
+        m = self.stats(controller, metric)
+        return math.nan if m is None or m.mean is None else float(m.mean)
+
+    # --- JSON
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "scenario": self.scenario, "source": self.source, "overrides": list(self.overrides),
+            "readings": dict(self.readings), "baseline": self.baseline, "controllers": list(self.controllers),
+            "seeds": list(self.seeds), "metrics": list(self.metrics), "lower_is_better": list(self.lower_is_better),
+            "tracking_metrics": list(self.tracking_metrics), "rows": [r.to_json() for r in self.rows],
+            "relative": {c: dict(v) for c, v in self.relative.items()},
+            "relative_ci95": {c: {k: _ci_out(ci) for k, ci in v.items()} for c, v in self.relative_ci95.items()},
+            "winners": {k: list(v) for k, v in self.winners.items()},
+            "bound": None if self.bound is None else dict(self.bound), "bound_note": self.bound_note,
+            "bound_ratio": None if self.bound_ratio is None else {c: dict(v) for c, v in self.bound_ratio.items()},
+            "flags": [f.to_json() for f in self.flags],
+            "paper": None if self.paper is None else self.paper.to_json(),
+            "definitions": dict(self.definitions),
+        }
+        if self.step is not None:
+            out["step"] = {c: {k: m.to_json() for k, m in v.items()} for c, v in self.step.items()}
+        if self.specs is not None:
+            out["specs"] = self.specs
+        if self.aggregated_by_report:
+            out["aggregated_by_report"] = True
+        return out
+
+    @classmethod
+    def from_json(cls, obj: Mapping[str, Any], runs: Mapping[str, Sequence[SimResult]] | None = None) -> "Comparison":
+        """The comparison of a JSON object (``comparison.json``); ``runs`` attached when given."""
+        step = obj.get("step")
+        return cls(
+            scenario=obj.get("scenario", ""), source=obj.get("source", ""),
+            overrides=tuple(obj.get("overrides") or ()), readings=dict(obj.get("readings") or {}),
+            baseline=obj.get("baseline"), controllers=tuple(obj.get("controllers") or ()),
+            seeds=tuple(obj.get("seeds") or ()), metrics=tuple(obj.get("metrics") or ()),
+            lower_is_better=tuple(obj.get("lower_is_better") or ()),
+            tracking_metrics=tuple(obj.get("tracking_metrics") or ()),
+            rows=tuple(ComparisonRow.from_json(r) for r in obj.get("rows") or ()),
+            relative={c: dict(v or {}) for c, v in (obj.get("relative") or {}).items()},
+            relative_ci95={c: {k: _ci_in(ci) for k, ci in (v or {}).items()}
+                           for c, v in (obj.get("relative_ci95") or {}).items()},
+            winners={k: tuple(v) for k, v in (obj.get("winners") or {}).items()},
+            bound=obj.get("bound"), bound_note=obj.get("bound_note") or "",
+            bound_ratio=None if obj.get("bound_ratio") is None else
+            {c: dict(v or {}) for c, v in obj["bound_ratio"].items()},
+            flags=tuple(Flag.from_json(f) for f in obj.get("flags") or ()),
+            paper=None if not obj.get("paper") else PaperTable.from_json(obj["paper"]),
+            definitions=dict(obj.get("definitions") or {}),
+            step=None if step is None else {c: _stats_table(v) for c, v in step.items()},
+            specs=obj.get("specs"), aggregated_by_report=bool(obj.get("aggregated_by_report", False)),
+            runs=runs,
+        )
+
+
+# ---------------------------------------------------------------------------
+# Typed results <-> JSON: the analysis (``analysis.json``, ``analyze --json``)
+# ---------------------------------------------------------------------------
+
+
+CHECK_STATUSES = ("pass", "warn", "fail")
+"""The statuses of a checklist row."""
+
+
+@dataclass(frozen=True)
+class Check:
+    """One row of the review checklist (:mod:`mpcsmc_cli.analysis.checks`)."""
+
+    name: str
+    status: str
+    detail: str
+
+    def to_json(self) -> dict[str, Any]:
+        return {"name": self.name, "status": self.status, "detail": self.detail}
+
+    @classmethod
+    def from_json(cls, obj: Mapping[str, Any]) -> "Check":
+        return cls(name=obj["name"], status=obj["status"], detail=obj.get("detail") or "")
+
+
+#: The sections of an analysis, in the order of its JSON object (``specs`` and ``quantity`` only when set).
+ANALYSIS_SECTIONS = ("scenario", "model", "sliding_surface", "feasibility", "bound", "bound_note", "margins", "mpc",
+                     "bode", "loops", "poles", "short_sim", "specs", "quantity", "checks")
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """The design review of a scenario (:func:`mpcsmc_cli.analysis.analyze`; each section there).
+
+    The sections are the JSON objects the analysis modules compute (matrices as
+    lists, complex numbers as ``[re, im]``, non-finite numbers as None); the
+    checklist is typed. A section absent from a saved file is None.
+    """
+
+    scenario: str = ""
+    model: Mapping[str, Any] | None = None
+    sliding_surface: Mapping[str, Any] | None = None
+    feasibility: Mapping[str, Any] | None = None
+    bound: Mapping[str, Any] | None = None
+    bound_note: str = ""
+    margins: Mapping[str, Any] | None = None
+    mpc: Mapping[str, Any] | None = None
+    bode: Mapping[str, Any] | None = None
+    loops: Mapping[str, Any] | None = None
+    poles: Mapping[str, Any] | None = None
+    short_sim: Mapping[str, Any] | None = None
+    checks: tuple[Check, ...] = ()
+    specs: Mapping[str, Any] | None = None
+    quantity: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name in ANALYSIS_SECTIONS:
+            value = getattr(self, name)
+            if name in ("specs", "quantity") and value is None:
+                continue
+            out[name] = [c.to_json() for c in value] if name == "checks" else value
+        return out
+
+    @classmethod
+    def from_json(cls, obj: Mapping[str, Any]) -> "Analysis":
+        """The analysis of a JSON object (``analysis.json``; unknown keys are ignored)."""
+        kw = {name: obj[name] for name in ANALYSIS_SECTIONS if name in obj and obj[name] is not None}
+        kw["checks"] = tuple(Check.from_json(c) for c in obj.get("checks") or ())
+        return cls(**kw)
+
+
+# ---------------------------------------------------------------------------
+# Reading saved comparison.json / analysis.json: the structure the typed results need
+# ---------------------------------------------------------------------------
+
+
+_JSON_NUMBER = (int, float)
+
+#: The parts of ``comparison.json`` the report reads, and the JSON type each must have (None allowed).
+COMPARISON_TYPES = {"rows": list, "baseline": str, "seeds": list, "relative": dict, "relative_ci95": dict,
+                    "winners": dict, "flags": list, "bound": dict, "bound_ratio": dict, "paper": dict}
+#: The parts of ``analysis.json`` the report reads, and their JSON types (None allowed).
+ANALYSIS_TYPES = {"sliding_surface": dict, "feasibility": dict, "bound": dict, "margins": dict, "bode": dict,
+                  "poles": dict, "checks": list, "loops": dict}
+#: Series inside the analysis that are plotted: (section, key) -> every entry a number or null.
+ANALYSIS_SERIES = (("feasibility", "t"), ("feasibility", "u_required"), ("bound", "t"), ("bound", "theta"))
+
+
+def _bad_json(path: Path, key: str, reason: str) -> InputError:
+    return InputError(str(path), key, None, reason)
+
+
+def _json_numbers(values: Any) -> bool:
+    return isinstance(values, list) and all(v is None or (isinstance(v, _JSON_NUMBER) and not isinstance(v, bool))
+                                            for v in values)
+
+
+def check_comparison(payload: Any, path: Path) -> dict[str, Any]:
+    """The saved comparison, checked for the structure the report reads (InputError naming the key)."""
+    if not isinstance(payload, dict):
+        raise _bad_json(path, "comparison", f"must be a JSON object, not {type(payload).__name__}")
+    for key, kind in COMPARISON_TYPES.items():
+        if payload.get(key) is not None and not isinstance(payload[key], kind):
+            raise _bad_json(path, key, f"must be a JSON {kind.__name__}, not {type(payload[key]).__name__}")
+    for i, row in enumerate(payload.get("rows") or []):
+        if not isinstance(row, dict) or not isinstance(row.get("controller"), str) \
+                or not isinstance(row.get("metrics"), dict):
+            raise _bad_json(path, f"rows[{i}]", "each row must be {\"controller\": name, \"metrics\": {...}}")
+        for name, m in row["metrics"].items():
+            if not isinstance(m, dict) or not (m.get("mean") is None or isinstance(m.get("mean"), _JSON_NUMBER)):
+                raise _bad_json(path, f"rows[{i}].metrics.{name}", "must be {\"mean\": number|null, \"ci95\": ..., \"values\": [...]}")
+            ci = m.get("ci95")
+            if not (ci is None or isinstance(ci, _JSON_NUMBER) or _json_numbers(ci)):
+                raise _bad_json(path, f"rows[{i}].metrics.{name}.ci95", "must be null, a number or [lo, hi]")
+    for key in ("relative", "relative_ci95", "winners", "bound_ratio"):
+        for ctrl, v in (payload.get(key) or {}).items():
+            if key == "winners":
+                if not (isinstance(v, list) and all(isinstance(c, str) for c in v)):
+                    raise _bad_json(path, f"winners.{ctrl}", "must be a list of controller names")
+            elif not (v is None or isinstance(v, dict)):
+                raise _bad_json(path, f"{key}.{ctrl}", "must be an object of metric values")
+    return payload
+
+
+def check_analysis(analysis: Any, path: Path) -> dict[str, Any]:
+    """The saved analysis, checked for the structure the report reads (InputError naming the key)."""
+    if not isinstance(analysis, dict):
+        raise _bad_json(path, "analysis", f"must be a JSON object, not {type(analysis).__name__}")
+    for key, kind in ANALYSIS_TYPES.items():
+        if analysis.get(key) is not None and not isinstance(analysis[key], kind):
+            raise _bad_json(path, key, f"must be a JSON {kind.__name__}, not {type(analysis[key]).__name__}")
+    for section, key in ANALYSIS_SERIES:
+        v = (analysis.get(section) or {}).get(key)
+        if v is not None and not _json_numbers(v):
+            raise _bad_json(path, f"{section}.{key}", "must be a list of numbers")
+    for name, curve in (analysis.get("bode") or {}).items():
+        if isinstance(curve, dict) and not all(_json_numbers(curve.get(k, [])) for k in ("omega", "mag_db", "phase_deg")):
+            raise _bad_json(path, f"bode.{name}", "omega, mag_db and phase_deg must be lists of numbers")
+    for name, lp in (analysis.get("loops") or {}).items():
+        if isinstance(lp, dict) and not all(_json_numbers(lp.get(k, [])) for k in ("omega", "S_db", "T_db")):
+            raise _bad_json(path, f"loops.{name}", "omega, S_db and T_db must be lists of numbers")
+        if isinstance(lp, dict) and not all(lp.get(k) is None or isinstance(lp.get(k), _JSON_NUMBER)
+                                            for k in ("peak_S", "disk_margin", "w_peak_S")):
+            raise _bad_json(path, f"loops.{name}", "peak_S, w_peak_S and disk_margin must be numbers or null")
+    for name, z in (analysis.get("poles") or {}).items():
+        if isinstance(z, list) and not all(_json_numbers(p) and len(p) == 2 for p in z):
+            raise _bad_json(path, f"poles.{name}", "must be a list of [re, im] pairs")
+    for name, m in (analysis.get("margins") or {}).items():
+        if isinstance(m, dict) and not all(m.get(k) is None or isinstance(m.get(k), _JSON_NUMBER)
+                                           for k in ("gm", "pm", "wcg", "wcp")):
+            raise _bad_json(path, f"margins.{name}", "gm, pm, wcg and wcp must be numbers or null")
+    for i, c in enumerate(analysis.get("checks") or []):
+        # the statuses analysis.checks.check writes; a checklist row the report cannot classify
+        # would be drawn (or counted in the summary) as something it is not
+        if not (isinstance(c, dict) and isinstance(c.get("name"), str) and c.get("status") in CHECK_STATUSES
+                and (c.get("detail") is None or isinstance(c.get("detail"), str))):
+            raise _bad_json(path, f"checks[{i}]", "must be {\"name\": text, \"status\": "
+                       + "|".join(CHECK_STATUSES) + ", \"detail\": text}")
+    return analysis
+
+
+def _read_json_file(path: Path) -> Any:
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise InputError(str(path), None, None, f"cannot read JSON: {exc}") from None
+
+
+def read_comparison_file(path: Path) -> Comparison:
+    """A saved ``comparison.json`` as a :class:`Comparison` (InputError naming the file and key when malformed)."""
+    return Comparison.from_json(check_comparison(_read_json_file(path), Path(path)))
+
+
+def read_analysis_file(path: Path) -> Analysis:
+    """A saved ``analysis.json`` as an :class:`Analysis` (InputError naming the file and key when malformed)."""
+    return Analysis.from_json(check_analysis(_read_json_file(path), Path(path)))

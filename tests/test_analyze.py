@@ -22,6 +22,7 @@ from scipy.optimize import brentq, minimize
 from scipy.signal import ss2tf
 
 from mpcsmc_cli.analysis import analyze, preview_optimal_bound
+from mpcsmc_cli.results import Analysis
 from mpcsmc_cli.scenario import load_scenario
 from mpcsmc_cli.simulation import simulate
 
@@ -33,12 +34,12 @@ def paper():
 
 @pytest.fixture(scope="module")
 def paper_analysis(paper):
-    return analyze(paper, bound=True, short_sim=True)
+    return analyze(paper, bound=True, short_sim=True).to_json()
 
 
 @pytest.fixture(scope="module")
 def authority_analysis():
-    return analyze(load_scenario("authority"), bound=False, short_sim=False)
+    return analyze(load_scenario("authority"), bound=False, short_sim=False).to_json()
 
 
 def c(pair):
@@ -138,7 +139,7 @@ def test_paper_sliding_surface_eigenvalues(paper_analysis):
 
 def test_paper_literal_surface_is_unstable():
     sc = load_scenario("paper", ["smc.surface=paper-literal"])
-    a = analyze(sc, bound=False, short_sim=False)
+    a = analyze(sc, bound=False, short_sim=False).to_json()
     s = a["sliding_surface"]
     assert s["surface"] == "paper-literal" and s["stable"] is False
     # Independent: on s = λ1 e + λ2 ė + λ3 i = 0 with r = 0, i = (λ1 θ + λ2 ω)/λ3; the (θ, ω)
@@ -291,11 +292,10 @@ def test_bound_with_a_stalling_iteration_is_achievable_and_flagged():
     if not b["converged"]:
         assert b["ISE"] <= min(b["ISE_history"]) * (1 + 1e-12)
     from mpcsmc_cli.analysis.checks import model_checks
-    from mpcsmc_cli.scenario import load_scenario
 
-    a = analyze(sc, bound=False, short_sim=False)
+    a = analyze(sc, bound=False, short_sim=False).to_json()
     a["bound"] = b
-    status = {ch["name"]: ch["status"] for ch in model_checks(a)}
+    status = {ch.name: ch.status for ch in model_checks(Analysis.from_json(a))}
     assert status["preview-optimal bound converged"] == ("pass" if b["converged"] else "warn")
 
 
@@ -410,7 +410,7 @@ def test_mpc_gain_is_the_cvxpy_mpc_first_move(paper):
     _, _, Ad, Bd = rest_matrices(paper.plant, paper.simulation.Ts)
     m = paper.mpc
     mpc = CvxpyMPC(m.Np, m.Nc, state_weights(m), m.R, Bd[:, None], paper.actuator.u_max)
-    K = np.array(analyze(paper, bound=False, short_sim=False)["mpc"]["rest"]["K"])
+    K = np.array(analyze(paper, bound=False, short_sim=False).to_json()["mpc"]["rest"]["K"])
     for x0 in ([0.3, 0.0, 0.0], [0.0, 0.5, -1.0]):
         U, status = mpc.solve(Ad, np.zeros(3), np.array(x0), np.zeros((m.Np, 3)))
         assert status == "optimal"
@@ -461,7 +461,7 @@ def test_simulation_checks_agree_with_a_short_run(paper_analysis, paper):
 
 def test_injected_fallbacks_warn():
     sc = load_scenario("paper", ["mpc.fail_every=5", "simulation.T=0.5"])
-    a = analyze(sc, bound=False, short_sim=True)
+    a = analyze(sc, bound=False, short_sim=True).to_json()
     fb = next(ch for ch in a["checks"] if ch["name"] == "no MPC fallbacks")
     # every 5th of 50 solves declared failed (fault injection): 10 fallbacks
     assert fb["status"] == "warn" and "10 of 50" in fb["detail"]
@@ -525,8 +525,8 @@ def test_gate_levels():
     from mpcsmc_cli.analysis.checks import check, gate_failed
 
     cl = [check("a", "pass", ""), check("b", "warn", ""), check("c", "fail", "")]
-    assert [c["name"] for c in gate_failed(cl, "fail")] == ["c"]
-    assert [c["name"] for c in gate_failed(cl, "warn")] == ["b", "c"]
+    assert [c.name for c in gate_failed(cl, "fail")] == ["c"]
+    assert [c.name for c in gate_failed(cl, "warn")] == ["b", "c"]
     assert gate_failed(cl, "never") == []
     assert gate_failed(cl[:2], "fail") == []
 
@@ -619,7 +619,7 @@ def test_bound_reports_its_iterations():
 
     calls = []
     a = analyze(load_scenario("paper", ["simulation.T=1"]), bound=True, short_sim=True,
-                progress=lambda stage, done, total: calls.append((stage, done, total)))
+                progress=lambda stage, done, total: calls.append((stage, done, total))).to_json()
     bound = [c for c in calls if c[0] == "bound"]
     assert bound[0] == ("bound", 0, BOUND_MAX_ITER) and bound[-1] == ("bound", BOUND_MAX_ITER, BOUND_MAX_ITER)
     solves = [d for _, d, _ in bound[1:-1]]
@@ -651,16 +651,15 @@ def test_every_model_check_can_fail_or_warn():
 
     from mpcsmc_cli.analysis import analyze
     from mpcsmc_cli.analysis.checks import model_checks
-    from mpcsmc_cli.scenario import load_scenario
 
-    a = analyze(load_scenario("paper"), bound=False, short_sim=False)
-    names = {c["name"] for c in model_checks(a)}
+    a = analyze(load_scenario("paper"), bound=False, short_sim=False).to_json()
+    names = {c.name for c in model_checks(Analysis.from_json(a))}
     assert "MPC constraints consistent" not in names  # it could not fail: removed
 
     def broken(edit):
         b = copy.deepcopy(a)
         edit(b)
-        return {c["name"]: c["status"] for c in model_checks(b)}
+        return {c.name: c.status for c in model_checks(Analysis.from_json(b))}
 
     def set_(path, value):
         def edit(b):

@@ -23,7 +23,7 @@ import pytest
 from mpcsmc_cli import comparison as cmp
 from mpcsmc_cli import stats
 from mpcsmc_cli.cli.options import seeds_from_options
-from mpcsmc_cli.results import load_comparison, save_comparison
+from mpcsmc_cli.results import Analysis, load_comparison, save_comparison
 from mpcsmc_cli.runner import check_jobs
 from mpcsmc_cli.metrics import TRACKING_METRICS
 from mpcsmc_cli.errors import InputError
@@ -121,9 +121,9 @@ def test_seed_options():
 
 def test_rows_are_the_independent_runs_per_seed(small):
     sc, payload = small
-    assert [r["controller"] for r in payload["rows"]] == ["hybrid", "pid", "open-loop"]
-    assert payload["seeds"] == [0, 1, 2]
-    for row in payload["rows"]:
+    assert [r["controller"] for r in payload.to_json()["rows"]] == ["hybrid", "pid", "open-loop"]
+    assert payload.to_json()["seeds"] == [0, 1, 2]
+    for row in payload.to_json()["rows"]:
         for name in ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u", "peak_abs_u", "mpc_fallbacks"):
             # independent: a fresh simulate() per seed, and the mean / t-interval from numpy
             vals = [simulate(sc, row["controller"], seed=s).metrics[name] for s in (0, 1, 2)]
@@ -136,7 +136,7 @@ def test_rows_are_the_independent_runs_per_seed(small):
 
 def test_same_disturbance_for_every_controller_per_seed(small):
     _, payload = small
-    res = payload.results
+    res = payload.runs
     for i in range(3):
         d_h, d_p, d_o = (res[c][i].trajectory["d"] for c in ("hybrid", "pid", "open-loop"))
         assert np.array_equal(d_h, d_p) and np.array_equal(d_h, d_o)
@@ -145,27 +145,27 @@ def test_same_disturbance_for_every_controller_per_seed(small):
 
 def test_relative_agrees_with_the_means_and_paired_ci_contains_it(small):
     _, payload = small
-    means = {r["controller"]: {k: v["mean"] for k, v in r["metrics"].items()} for r in payload["rows"]}
-    for c, rel in payload["relative"].items():
+    means = {r["controller"]: {k: v["mean"] for k, v in r["metrics"].items()} for r in payload.to_json()["rows"]}
+    for c, rel in payload.to_json()["relative"].items():
         for name in ("ISE", "IAE", "ITAE", "int_u2"):
             expected = 100.0 * (means[c][name] - means["pid"][name]) / means["pid"][name]
             assert rel[name] == pytest.approx(expected, rel=1e-12, abs=1e-12)
-            ci = payload["relative_ci95"][c][name]
+            ci = payload.to_json()["relative_ci95"][c][name]
             assert ci[0] <= rel[name] + 1e-9 and rel[name] <= ci[1] + 1e-9
-    assert payload["relative"]["pid"]["ISE"] == 0.0
+    assert payload.to_json()["relative"]["pid"]["ISE"] == 0.0
     # open-loop spends no voltage: exactly -100 % of the baseline's effort
-    assert payload["relative"]["open-loop"]["int_u2"] == -100.0
+    assert payload.to_json()["relative"]["open-loop"]["int_u2"] == -100.0
 
 
 def test_winners_and_open_loop_flags_follow_the_means(small):
     _, payload = small
-    means = {r["controller"]: {k: v["mean"] for k, v in r["metrics"].items()} for r in payload["rows"]}
+    means = {r["controller"]: {k: v["mean"] for k, v in r["metrics"].items()} for r in payload.to_json()["rows"]}
     for name in cmp.LOWER_IS_BETTER:
         pool = list(means) if name in TRACKING_METRICS else ["hybrid", "pid"]
         best = min(means[c][name] for c in pool)
-        assert payload["winners"][name] == [c for c in pool if means[c][name] == best]
-    assert "k_final" not in payload["winners"]
-    flagged = {(f["controller"], f["metric"]) for f in payload["flags"] if f["kind"] == "worse_than_open_loop"}
+        assert payload.to_json()["winners"][name] == [c for c in pool if means[c][name] == best]
+    assert "k_final" not in payload.to_json()["winners"]
+    flagged = {(f["controller"], f["metric"]) for f in payload.to_json()["flags"] if f["kind"] == "worse_than_open_loop"}
     expected = {(c, n) for c in ("hybrid", "pid") for n in TRACKING_METRICS
                 if means[c][n] > means["open-loop"][n]}
     assert flagged == expected
@@ -174,9 +174,9 @@ def test_winners_and_open_loop_flags_follow_the_means(small):
 def test_parallel_equals_serial(small):
     sc, serial = small
     parallel = cmp.run_comparison(sc, ["hybrid", "pid"], "pid", 3, jobs=2, overrides=SHORT, with_bound=False)
-    assert dict(parallel) == dict(serial)
-    for c in serial.results:
-        for a, b in zip(serial.results[c], parallel.results[c]):
+    assert parallel == serial and parallel.to_json() == serial.to_json()
+    for c in serial.runs:
+        for a, b in zip(serial.runs[c], parallel.runs[c]):
             # every column but solve_s (wall time of each MPC solve)
             for k in a.trajectory:
                 if k != "solve_s":
@@ -195,9 +195,9 @@ def test_diverged_run_gives_null_mean_and_a_flag():
     sc = load_scenario("paper", ["simulation.T=1", "simulation.divergence_bound=2"])
     # PID drives the current past 2 A (u = 24 V over R = 1 ohm) within 1 s; open-loop stays put
     payload = cmp.run_comparison(sc, ["pid"], "pid", 2, jobs=1, with_bound=False)
-    pid = payload["rows"][0]
+    pid = payload.to_json()["rows"][0]
     assert pid["diverged_seeds"] == [0, 1] and pid["metrics"]["ISE"]["mean"] is None
-    assert {f["seed"] for f in payload["flags"] if f["kind"] == "diverged"} == {0, 1}
+    assert {f["seed"] for f in payload.to_json()["flags"] if f["kind"] == "diverged"} == {0, 1}
 
 
 # ---------------------------------------------------------------------------
@@ -211,12 +211,12 @@ def test_bound_ratio_with_a_stand_in_analysis_module(monkeypatch):
                                             "final_change": 0.0, "t": [0.0], "theta": [0.0], "u": [0.0]}, "")
     monkeypatch.setitem(sys.modules, "mpcsmc_cli.analysis", fake)
     payload = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 2, jobs=1)
-    for row in payload["rows"]:
+    for row in payload.to_json()["rows"]:
         c = row["controller"]
         for name, b in (("ISE", 2.0), ("IAE", 4.0), ("ITAE", 8.0)):
-            assert payload["bound_ratio"][c][name] == pytest.approx(row["metrics"][name]["mean"] / b, rel=1e-12)
-    assert payload["bound"] == {"ISE": 2.0, "IAE": 4.0, "ITAE": 8.0, "iterations": 3, "final_change": 0.0}
-    assert payload["bound_note"] == ""
+            assert payload.to_json()["bound_ratio"][c][name] == pytest.approx(row["metrics"][name]["mean"] / b, rel=1e-12)
+    assert payload.to_json()["bound"] == {"ISE": 2.0, "IAE": 4.0, "ITAE": 8.0, "iterations": 3, "final_change": 0.0}
+    assert payload.to_json()["bound_note"] == ""
 
 
 def test_failed_bound_leaves_bound_null_with_the_reason(monkeypatch):
@@ -227,10 +227,10 @@ def test_failed_bound_leaves_bound_null_with_the_reason(monkeypatch):
 
     monkeypatch.setattr(analysis, "_bound", broken)  # the one bound entry point, compute_bound, says why
     payload = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 1, jobs=1)
-    assert payload["bound_ratio"] is None and payload["bound"] is None
-    assert payload["bound_note"] == "preview-optimal bound failed: RuntimeError: solver gave up"
+    assert payload.to_json()["bound_ratio"] is None and payload.to_json()["bound"] is None
+    assert payload.to_json()["bound_note"] == "preview-optimal bound failed: RuntimeError: solver gave up"
     skipped = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 1, jobs=1, with_bound=False)
-    assert skipped["bound_ratio"] is None and "skipped" in skipped["bound_note"]
+    assert skipped.to_json()["bound_ratio"] is None and "skipped" in skipped.to_json()["bound_note"]
 
 
 def test_real_bound_when_the_analysis_package_exists():
@@ -240,14 +240,14 @@ def test_real_bound_when_the_analysis_package_exists():
         pytest.skip("mpcsmc_cli.analysis.preview_optimal_bound not available yet")
     sc = short_paper(1.0)
     payload = cmp.run_comparison(sc, ["pid"], "pid", 2, jobs=2)  # the bound runs in a worker
-    assert payload["bound"] is not None, payload["bound_note"]
+    assert payload.to_json()["bound"] is not None, payload.to_json()["bound_note"]
     direct = preview_optimal_bound(sc)  # independent call in this process
     for name in ("ISE", "IAE", "ITAE"):
-        assert payload["bound"][name] == pytest.approx(direct[name], rel=1e-9)
-    for row in payload["rows"]:
-        ratio = payload["bound_ratio"][row["controller"]]["ISE"]
+        assert payload.to_json()["bound"][name] == pytest.approx(direct[name], rel=1e-9)
+    for row in payload.to_json()["rows"]:
+        ratio = payload.to_json()["bound_ratio"][row["controller"]]["ISE"]
         assert ratio == pytest.approx(row["metrics"]["ISE"]["mean"] / direct["ISE"], rel=1e-9)
-    assert "t" not in payload["bound"]  # the trajectory is not part of the payload
+    assert "t" not in payload.to_json()["bound"]  # the trajectory is not part of the payload
 
 
 # ---------------------------------------------------------------------------
@@ -258,7 +258,7 @@ def test_real_bound_when_the_analysis_package_exists():
 @pytest.fixture(scope="module")
 def paper_full():
     """The paper's exact setup (10 s), hybrid and PID, 2 seeds."""
-    return cmp.run_comparison(load_scenario("paper"), ["hybrid", "pid"], "pid", 2, jobs=2, with_bound=False)
+    return cmp.run_comparison(load_scenario("paper"), ["hybrid", "pid"], "pid", 2, jobs=2, with_bound=False).to_json()
 
 
 def test_paper_figures_and_their_internal_consistency(paper_full):
@@ -307,11 +307,11 @@ def test_authority_scenario_is_sufficient_and_gets_no_paper_table():
     sc = load_scenario("authority")
     assert cmp.authority_summary(sc)["sufficient"] is True  # K = 0.5: stall torque 12 N m
     payload = cmp.run_comparison(load_scenario("authority", SHORT), ["pid"], "pid", 1, jobs=1, with_bound=False)
-    assert payload["paper"] is None
+    assert payload.to_json()["paper"] is None
 
 
 def test_modified_paper_scenario_is_not_marked(small):
-    paper = small[1]["paper"]
+    paper = small[1].to_json()["paper"]
     assert paper["comparable"] is False and paper["differences"] == ["simulation.T = 1.0"]
     assert all(e["reproduced"] is None for e in paper["entries"])
 
@@ -324,17 +324,17 @@ def test_modified_paper_scenario_is_not_marked(small):
 def test_save_and_load_round_trip(small, tmp_path):
     _, payload = small
     dest = tmp_path / "cmp"
-    save_comparison(payload, payload.results, dest, analysis={"checks": []})
+    save_comparison(payload, payload.runs, dest, analysis=Analysis())
     assert (dest / "comparison.json").is_file() and (dest / "scenario.toml").is_file()
-    assert json.loads((dest / "analysis.json").read_text()) == {"checks": []}
+    assert Analysis.from_json(json.loads((dest / "analysis.json").read_text())) == Analysis()
     for c in ("hybrid", "pid", "open-loop"):
         for s in (0, 1, 2):
             assert (dest / "runs" / c / f"seed-{s}" / "trajectory.csv").is_file()
     loaded, results, analysis = load_comparison(dest)
-    assert loaded == dict(payload)
-    assert analysis == {"checks": []}
+    assert loaded == payload and loaded.to_json() == payload.to_json()
+    assert analysis == Analysis()
     for c, runs in results.items():
-        for a, b in zip(runs, payload.results[c]):
+        for a, b in zip(runs, payload.runs[c]):
             assert a.seed == b.seed and a.metrics == pytest.approx(b.metrics, nan_ok=True)
             assert np.array_equal(a.trajectory["theta"], b.trajectory["theta"])
     # no analysis -> no analysis.json; results default to the payload's own
@@ -357,7 +357,7 @@ def test_interrupted_save_leaves_no_folder(small, tmp_path, monkeypatch):
 
     monkeypatch.setattr(results, "write_result_files", interrupt)
     with pytest.raises(KeyboardInterrupt):
-        save_comparison(payload, payload.results, dest)
+        save_comparison(payload, payload.runs, dest)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -409,7 +409,7 @@ def test_cli_table_and_out(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "hybrid" in r.stdout and "open-loop" in r.stdout and "change against pid" in r.stdout
     payload, results, _ = load_comparison(out)
-    assert payload["seeds"] == [3, 5] and list(results) == ["hybrid", "pid", "open-loop"]
+    assert payload.to_json()["seeds"] == [3, 5] and list(results) == ["hybrid", "pid", "open-loop"]
     assert json.loads((out / "runs" / "pid" / "seed-5" / "metrics.json").read_text())["seed"] == 5
 
 

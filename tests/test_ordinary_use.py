@@ -404,7 +404,7 @@ def test_compare_without_out_keeps_metrics_only():
 
     payload = run_comparison(load_scenario("paper", ["simulation.T=0.1"]), ["pid"], "pid", 2, jobs=1,
                              with_bound=False, keep_trajectories=False)
-    assert all(len(r.trajectory["t"]) == 0 and math.isfinite(r.metrics["ISE"]) for r in payload.results["pid"])
+    assert all(len(r.trajectory["t"]) == 0 and math.isfinite(r.metrics["ISE"]) for r in payload.runs["pid"])
 
 
 def test_an_interrupt_inside_a_finaliser_is_remembered_not_printed():

@@ -83,7 +83,7 @@ def test_quasi_sliding_band(name):
     from mpcsmc_cli.analysis import analyze
 
     sc = load_scenario(name)
-    q = analyze(sc, bound=False, short_sim=False)["sliding_surface"]["quasi_sliding"]
+    q = analyze(sc, bound=False, short_sim=False).to_json()["sliding_surface"]["quasi_sliding"]
     p, smc = sc.plant, sc.smc
     dsdu = smc.lam[2] * p.K / (p.J * p.L)
     for lab, k in (("k0", smc.k0), ("k_max", smc.k_max)):

@@ -448,8 +448,8 @@ def test_ctrl_c_local_leaves_nothing_behind(tmp_path):
 def test_analyze_designs_on_the_model_and_checks_feasibility_on_the_plant():
     from mpcsmc_cli.analysis import analyze
 
-    nominal = analyze(load_scenario("authority"), bound=False, short_sim=False)
-    mismatch = analyze(load_scenario("authority", ["model.K=0.4"]), bound=False, short_sim=False)
+    nominal = analyze(load_scenario("authority"), bound=False, short_sim=False).to_json()
+    mismatch = analyze(load_scenario("authority", ["model.K=0.4"]), bound=False, short_sim=False).to_json()
     # A[1][2] = K/J of the linearised motor (plant.py): 0.4/0.01 for the model the design believes in
     assert mismatch["model"]["rest"]["A"][1][2] == pytest.approx(0.4 / 0.01, rel=1e-12)
     assert nominal["model"]["rest"]["A"][1][2] == pytest.approx(0.5 / 0.01, rel=1e-12)

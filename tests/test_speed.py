@@ -295,19 +295,19 @@ def test_mpc_output_tracking_of_the_speed_weights_omega_alone():
 def test_analyze_turns_the_specs_into_pass_fail_rows():
     from mpcsmc_cli.analysis import analyze
 
-    a = analyze(load_scenario("ctms-speed"), bound=False)
+    a = analyze(load_scenario("ctms-speed"), bound=False).to_json()
     rows = {c["name"]: c for c in a["checks"]}
     for c in ("pid", "mpc"):
         assert rows[f"specs met by {c}"]["status"] == "pass", rows[f"specs met by {c}"]
     assert a["quantity"] == "speed" and a["specs"]["limits"] == {
         "settling_time": SPEC_SETTLING, "overshoot": SPEC_OVERSHOOT, "steady_state_error": SPEC_SSE}
-    tight = analyze(load_scenario("ctms-speed", ["specs.settling_time=0.2"]), bound=False)
+    tight = analyze(load_scenario("ctms-speed", ["specs.settling_time=0.2"]), bound=False).to_json()
     assert {c["name"]: c["status"] for c in tight["checks"]}["specs met by pid"] == "fail"  # 0.256 s > 0.2 s
     # step specs on a move that is not a step: they do not apply (warn), ISE still does
-    move = analyze(load_scenario("ctms-speed", ["reference.kind=trapezoid", "simulation.T=2"]), bound=False)
+    move = analyze(load_scenario("ctms-speed", ["reference.kind=trapezoid", "simulation.T=2"]), bound=False).to_json()
     assert {c["name"]: c["status"] for c in move["checks"]}["specs met by pid"] == "warn"
     move = analyze(load_scenario("ctms-speed", ["reference.kind=trapezoid", "simulation.T=2", "specs.ISE=1"]),
-                   bound=False)
+                   bound=False).to_json()
     assert {c["name"]: c["status"] for c in move["checks"]}["specs met by pid"] == "pass"
 
 
@@ -315,7 +315,7 @@ def test_compare_reports_step_figures_and_specs_only_when_asked():
     from mpcsmc_cli.comparison import run_comparison
 
     payload = run_comparison(load_scenario("ctms-speed", ["simulation.T=2", "specs.peak_u=5000"]),
-                             controllers=["pid", "mpc"], baseline="pid", seeds=[0], jobs=1, with_bound=False)
+                             controllers=["pid", "mpc"], baseline="pid", seeds=[0], jobs=1, with_bound=False).to_json()
     assert payload["step"]["pid"]["settling_time"]["mean"] == pytest.approx(0.256, abs=0.002)
     v = payload["specs"]["controllers"]
     assert v["mpc"]["passed"] and not v["pid"]["passed"]  # the PID's 10 kV kick breaks peak_u < 5000 V
@@ -323,7 +323,7 @@ def test_compare_reports_step_figures_and_specs_only_when_asked():
     assert v["open-loop"]["specs"]["settling_time"]["passed"] is None and v["open-loop"]["passed"] is True
     assert not v["pid"]["specs"]["peak_u"]["passed"] and v["pid"]["specs"]["overshoot"]["passed"]
     plain = run_comparison(load_scenario("paper", ["simulation.T=0.5"]), controllers=["pid", "open-loop"],
-                           baseline="pid", seeds=[0], jobs=1, with_bound=False)
+                           baseline="pid", seeds=[0], jobs=1, with_bound=False).to_json()
     assert "step" not in plain and "specs" not in plain
 
 

@@ -61,7 +61,7 @@ def test_compare_shows_a_tuned_row_and_the_new_controllers(tmp_path):
     label, variant = tuned_variant(sc, "pid", load_scenario(str(f)))
     assert label == "pid-tuned"
     payload = run_comparison(sc, ["pid", "dsmc", label], "pid", [0, 1], jobs=1, with_bound=False,
-                             variants={label: variant})
+                             variants={label: variant}).to_json()
     assert payload["controllers"] == ["pid", "dsmc", "pid-tuned", "open-loop"]
     rows = {r["controller"]: r for r in payload["rows"]}
     assert rows["pid-tuned"]["metrics"]["ISE"]["mean"] == res["objective"]["value"]
@@ -93,11 +93,11 @@ def test_report_names_the_design_closest_to_the_bound(tmp_path):
 
     sc = load_scenario("authority", ["disturbance.noise_std=0"])
     payload = run_comparison(sc, ["pid", "dsmc"], "pid", [0], jobs=1, with_bound=True)
-    save_comparison(payload, payload.results, tmp_path / "cmp")
+    save_comparison(payload, payload.runs, tmp_path / "cmp")
     data = load_report_data(tmp_path / "cmp")
     ratios = content.bound_ratios(data)
-    ratio = payload["bound_ratio"]["dsmc"]["ISE"]
-    assert ratio < payload["bound_ratio"]["pid"]["ISE"]
+    ratio = payload.bound_ratio["dsmc"]["ISE"]
+    assert ratio < payload.bound_ratio["pid"]["ISE"]
     assert ratios["closest"].startswith(f"Closest to the bound: dsmc, ISE {ratio:.3f}× the bound")
     assert "µs per step" in ratios["closest"] and "total variation" in ratios["closest"]
 

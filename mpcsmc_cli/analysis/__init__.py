@@ -2,7 +2,8 @@
 
 :func:`analyze` answers, before any long simulation, the questions of a design
 review: is the design stable, can the actuator do what the reference asks, and
-how good could any controller possibly be? It returns one JSON-able dict
+how good could any controller possibly be? It returns one
+:class:`~mpcsmc_cli.results.Analysis` whose sections are JSON objects
 (non-finite floats become ``None``; complex numbers ``[re, im]`` pairs):
 
 Linear parts (``model``, ``sliding_surface``, ``mpc``, ``margins``, ``bode``) analyse
@@ -42,7 +43,7 @@ import numpy as np
 
 from mpcsmc_cli.analysis.bound import euler_rollout, preview_optimal_bound
 from mpcsmc_cli.analysis.feasibility import feasibility, flatness_inputs
-from mpcsmc_cli.results import json_safe
+from mpcsmc_cli.results import Analysis, json_safe
 from mpcsmc_cli.scenario import Scenario
 
 SHORT_SIM_T = 2.0
@@ -132,7 +133,7 @@ def bound_time_estimate(scenario: Scenario) -> dict:
 
 
 def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
-            progress: Callable[[str, int, int], None] | None = None) -> dict:
+            progress: Callable[[str, int, int], None] | None = None) -> Analysis:
     """Linear analysis, actuator authority, preview-optimal bound and review checks of a scenario.
 
     Parameters
@@ -151,8 +152,9 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
 
     Returns
     -------
-    dict
-        JSON-able; see the module docstring for the keys.
+    Analysis
+        The sections of the module docstring (:class:`mpcsmc_cli.results.Analysis`;
+        ``to_json()`` is the ``analyze --json`` object).
     """
     from mpcsmc_cli.analysis import checks as chk
     from mpcsmc_cli.analysis import linear as lin
@@ -301,7 +303,8 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
     }
     if bound:
         result["bound"], result["bound_note"] = compute_bound(scenario, progress)
-    checks = chk.model_checks(result)
+    draft = Analysis(**result)  # the sections as computed; the checks read them
+    checks = chk.model_checks(draft)
     if short_sim:
         from mpcsmc_cli.simulation import simulate
 
@@ -323,8 +326,8 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
                            "note": "each closed-loop controller on the scenario's own T and default seed"}
     if speed:
         result["quantity"] = quantity
-    result["checks"] = checks
-    return json_safe(result)
+    # JSON-normal (arrays to lists, NaN to None), so a saved and re-read analysis equals this one
+    return Analysis.from_json(json_safe({**Analysis(**result).to_json(), "checks": [c.to_json() for c in checks]}))
 
 
 def spec_runs(scenario: Scenario) -> tuple[dict[str, list[dict]], dict[str, str]]:
@@ -358,7 +361,7 @@ def _bound(scenario: Scenario, progress) -> dict:
 
 
 def analyze_or_note(scenario: Scenario, bound: bool = True,
-                    progress: Callable[[str, int, int], None] | None = None) -> tuple[dict | None, str]:
+                    progress: Callable[[str, int, int], None] | None = None) -> tuple[Analysis | None, str]:
     """:func:`analyze` for saving beside a comparison: ``(analysis, "")``, or ``(None, why)`` when it failed.
 
     A failing analysis must not cost the runs of a ``compare --out`` or a

@@ -7,8 +7,11 @@ report can quote them.
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 import numpy as np
+
+from mpcsmc_cli.results import CHECK_STATUSES, Analysis, Check
 
 HESSIAN_COND_WARN = 1e8
 """A condition number above this loses more than half of double precision in the QP solve."""
@@ -20,9 +23,11 @@ SOLVE_BUDGET_PASS = 0.5
 """An MPC solve time (p99) below this fraction of Ts passes; below Ts warns; above fails."""
 
 
-def check(name: str, status: str, detail: str) -> dict:
-    assert status in ("pass", "warn", "fail"), status
-    return {"name": name, "status": status, "detail": detail}
+def check(name: str, status: str, detail: str) -> Check:
+    """One checklist row; ``status`` one of pass, warn, fail."""
+    if status not in CHECK_STATUSES:
+        raise ValueError(f"a check's status is one of {CHECK_STATUSES}, not {status!r}")
+    return Check(name, status, detail)
 
 
 def _fmt_eig(z) -> str:
@@ -30,10 +35,10 @@ def _fmt_eig(z) -> str:
     return ", ".join(f"{v.real:.4g}{v.imag:+.4g}j" if abs(v.imag) > 1e-12 else f"{v.real:.4g}" for v in z)
 
 
-def model_checks(result: dict) -> list[dict]:
+def model_checks(analysis: Analysis) -> list[Check]:
     """Checks that need no simulation: surface, MPC and hybrid loops, QP, feasibility, PID, bound."""
     out = []
-    ss = result["sliding_surface"]
+    ss = analysis.sliding_surface
     if ss["stable"]:
         out.append(check("sliding surface stable", "pass",
                          f"{ss['surface']}: eigenvalues {_fmt_eig(ss['eigenvalues'])} in the left half plane"))
@@ -57,7 +62,7 @@ def model_checks(result: dict) -> list[dict]:
             out.append(check(name, "warn", detail + " (≥ 2: the sampled layer cannot hold s; u chatters at "
                                                     "the sample rate; a wider η or a smaller Ts or k would)"))
 
-    mpc = result["mpc"]
+    mpc = analysis.mpc
     for where in ("rest", "peak"):
         rho = mpc[where]["spectral_radius"]
         name = f"MPC nominal closed loop stable ({where})"
@@ -102,7 +107,7 @@ def model_checks(result: dict) -> list[dict]:
     # refuses u_max <= 0, so it is feasible by construction (said in analysis["mpc"]["constraints"]);
     # a row that cannot fail is not a check.
 
-    f = result["feasibility"]
+    f = analysis.feasibility
     if f["feasible"]:
         out.append(check("reference feasible within actuator limits", "pass",
                          f"the reference needs at most {f['peak_voltage']:.4g} V ({100 * f['ratio']:.0f} % of "
@@ -129,7 +134,7 @@ def model_checks(result: dict) -> list[dict]:
             out.append(check(name, "warn" if tr["limited"] else "pass", detail + (
                 "; the flatness verdict above leaves this out" if tr["limited"] else "")))
 
-    m = result["margins"]["pid"]
+    m = analysis.margins["pid"]
     name = "PID margins"
     gm_txt = "∞" if m["gm_infinite"] or not math.isfinite(m["gm"]) else f"{m['gm']:.3g} ({m['gm_db']:.1f} dB)"
     detail = f"discrete loop C(z)P(z) at rest: GM {gm_txt}, PM {m['pm']:.1f}° at {m['wcp']:.3g} rad/s"
@@ -140,7 +145,7 @@ def model_checks(result: dict) -> list[dict]:
     else:
         out.append(check(name, "pass", detail))
 
-    b = result.get("bound")
+    b = analysis.bound
     if b is not None:
         if b["converged"]:
             out.append(check("preview-optimal bound converged", "pass",
@@ -157,7 +162,7 @@ def model_checks(result: dict) -> list[dict]:
     return out
 
 
-def simulation_checks(sim, scenario) -> list[dict]:
+def simulation_checks(sim, scenario) -> list[Check]:
     """Checks from a short simulation of the hybrid (a :class:`~mpcsmc_cli.results.SimResult`)."""
     out = []
     T = sim.trajectory["t"]
@@ -202,7 +207,7 @@ def simulation_checks(sim, scenario) -> list[dict]:
     return out
 
 
-def spec_checks(spec_rows: dict[str, list[dict]], statuses: dict[str, str]) -> list[dict]:
+def spec_checks(spec_rows: dict[str, list[dict]], statuses: dict[str, str]) -> list[Check]:
     """One pass/fail row per controller for the ``[specs]`` on its nominal run.
 
     ``spec_rows`` maps a controller to :func:`mpcsmc_cli.specs.evaluate_specs` of
@@ -223,17 +228,17 @@ FAIL_ON = ("fail", "warn", "never")
 """The levels ``analyze --fail-on`` accepts: fail on a failed check, on a warning too, or never."""
 
 
-def gate_failed(checks: list[dict], fail_on: str = "fail") -> list[dict]:
+def gate_failed(checks: Sequence[Check], fail_on: str = "fail") -> list[Check]:
     """The checks that make a gate fail at level ``fail_on`` (empty list: the gate passes).
 
     Parameters
     ----------
-    checks : list of dict
-        The checklist (``analyze(...)["checks"]``).
+    checks : sequence of Check
+        The checklist (``analyze(...).checks``).
     fail_on : {"fail", "warn", "never"}
         ``"fail"``: failed checks; ``"warn"``: failed checks and warnings; ``"never"``: none.
     """
     if fail_on not in FAIL_ON:
         raise ValueError(f"fail_on must be one of {FAIL_ON}, not {fail_on!r}")
     levels = {"fail": ("fail",), "warn": ("fail", "warn"), "never": ()}[fail_on]
-    return [c for c in checks if c["status"] in levels]
+    return [c for c in checks if c.status in levels]

@@ -49,14 +49,12 @@ def analyze(
     with progress_bar(f"analyze {sc.name}") as bar:
         result = run(sc, bound=not no_bound, short_sim=not no_sim, progress=stage_progress(bar))
     if as_json:
-        if not traces:
-            result = strip_traces(result)
-        sys.stdout.write(dumps_json(result))
+        sys.stdout.write(dumps_json(result.to_json() if traces else strip_traces(result.to_json())))
     else:
         print_analysis(result)
-    failed = gate_failed(result["checks"], fail_on)
+    failed = gate_failed(result.checks, fail_on)
     if failed:
-        names = "; ".join(f"{c['name']} ({c['status']})" for c in failed)
+        names = "; ".join(f"{c.name} ({c.status})" for c in failed)
         print(f"mpcsmc: analyze: {len(failed)} check(s) at or above --fail-on {fail_on}: {names}", file=sys.stderr)
         raise typer.Exit(1)
 
@@ -89,7 +87,7 @@ def stage_progress(bar):
 
 
 def strip_traces(result: dict) -> dict:
-    """The analysis without its long arrays (time traces, Bode data, MPC feedforward gains)."""
+    """The analysis (its JSON object) without its long arrays (time traces, Bode data, MPC feedforward gains)."""
     out = dict(result)
     for section, keys in TRACE_KEYS.items():
         if out.get(section) is not None:
@@ -120,16 +118,17 @@ def _g(v, fmt=".4g") -> str:
     return "—" if v is None else format(v, fmt)
 
 
-def print_analysis(a: dict) -> None:
+def print_analysis(a) -> None:
+    """The analysis (:class:`~mpcsmc_cli.results.Analysis`) as rich tables."""
     from rich.console import Console
     from rich.text import Text
     from rich.table import Table
 
     console = Console(markup=False)  # unit brackets such as [rad/s] are text, not markup
-    m = a["model"]
-    speed = a.get("quantity") == "speed"
+    m = a.model
+    speed = a.quantity == "speed"
     unit = "rad/s" if speed else "rad"
-    t = Table(title=f"{a['scenario']}: linearised plant θ/u (Ts = {_g(m['Ts'], 'g')} s)"
+    t = Table(title=f"{a.scenario}: linearised plant θ/u (Ts = {_g(m['Ts'], 'g')} s)"
               + ("; speed mode: the loops are closed on ω/u" if speed else ""))
     for col in ("point", "continuous pole", "forward Euler (paper)", "ZOH (c2d)"):
         t.add_column(col, justify="right" if col != "point" else "left")
@@ -141,7 +140,7 @@ def print_analysis(a: dict) -> None:
         t.add_row("", f"DC gain ω/u = {_g(mm['dc_gain_speed'], '.4g')} rad/s/V", "θ/u: integrator", "", end_section=True)
     console.print(t)
 
-    s = a["sliding_surface"]
+    s = a.sliding_surface
     t = Table(title=f"sliding surface: {s['surface']}")
     t.add_column("sliding dynamics")
     t.add_column("eigenvalues", justify="right")
@@ -149,7 +148,7 @@ def print_analysis(a: dict) -> None:
     t.add_row(s["dynamics"], ", ".join(_c(z) for z in s["eigenvalues"]), "stable" if s["stable"] else "UNSTABLE")
     console.print(t)
 
-    f = a["feasibility"]
+    f = a.feasibility
     t = Table(title="actuator authority by flatness (deterministic disturbance)")
     t.add_column("quantity")
     t.add_column("value", justify="right")
@@ -161,9 +160,9 @@ def print_analysis(a: dict) -> None:
     t.add_row("verdict", "feasible" if f["feasible"] else "INFEASIBLE: no controller can track the reference")
     console.print(t)
 
-    b = a.get("bound")
-    if b is None and a.get("bound_note") not in (None, "", "skipped"):
-        console.print(f"preview-optimal bound: not available ({a['bound_note']})", highlight=False)
+    b = a.bound
+    if b is None and a.bound_note not in (None, "", "skipped"):
+        console.print(f"preview-optimal bound: not available ({a.bound_note})", highlight=False)
     if b is not None:
         t = Table(title="preview-optimal bound (perfect preview, |u| ≤ u_max, nonlinear Euler model)")
         from mpcsmc_cli.metrics import metric_labels
@@ -181,14 +180,14 @@ def print_analysis(a: dict) -> None:
     for col in ("loop", "GM", "GM [dB]", "phase crossover [rad/s]", "PM [deg]", "gain crossover [rad/s]", "closed loop"):
         t.add_column(col, justify="left" if col == "loop" else "right")
     for key, label in (("pid", "discrete C(z)P(z) (as simulated)"), ("pid_continuous", "continuous C(s)P(s)")):
-        mg = a["margins"][key]
+        mg = a.margins[key]
         inf = mg.get("gm_infinite")
         t.add_row(label, "∞" if inf else _g(mg["gm"]), "∞" if inf else _g(mg["gm_db"], ".1f"),
                   "none" if inf else _g(mg["wcg"]), _g(mg["pm"], ".1f"), _g(mg["wcp"]),
                   "stable" if mg["closed_loop_stable"] else "UNSTABLE")
     console.print(t)
 
-    loops = a.get("loops") or {}
+    loops = a.loops or {}
     if loops:
         t = Table(title="the loops at the plant input (discrete, at rest): margins, disk margins (balanced), peak |S|")
         for col in ("loop", "GM [dB]", "PM [deg]", "disk margin α", "disk GM [dB]", "disk PM [deg]",
@@ -206,7 +205,7 @@ def print_analysis(a: dict) -> None:
                       "stable" if lp["stable"] else "UNSTABLE")
         console.print(t)
 
-    mp = a["mpc"]
+    mp = a.mpc
     t = Table(title="linear feedback laws (unconstrained, at rest unless noted): u = −K x + feedforward")
     for col in ("law", "K = [k_θ, k_ω, k_i]", "closed-loop eigenvalues (z)", "|z|max", "verdict"):
         t.add_column(col, justify="left" if col in ("law", "closed-loop eigenvalues (z)") else "right")
@@ -232,6 +231,6 @@ def print_analysis(a: dict) -> None:
     t.add_column("status")
     t.add_column("why")
     colour = {"pass": "green", "warn": "yellow", "fail": "red"}
-    for c in a["checks"]:
-        t.add_row(c["name"], Text(c["status"], style=colour[c["status"]]), c["detail"])
+    for c in a.checks:
+        t.add_row(c.name, Text(c.status, style=colour[c.status]), c.detail)
     console.print(t)

@@ -90,27 +90,27 @@ def compare(
             sc, names, baseline, seed_values, jobs=n_jobs, overrides=list(set_ or []),
             progress=lambda done, total: bar.update(task, completed=done, total=total),
             with_bound=not no_bound and analysis is None, address=address, variants=variants,
-            bound=None if analysis is None else analysis.get("bound"),
+            bound=None if analysis is None else analysis.bound,
             keep_trajectories=out is not None,
         )
     if out is not None:
-        save_comparison(payload, payload.results, out, argv=sys.argv, force=force, analysis=analysis,
+        save_comparison(payload, payload.runs, out, argv=sys.argv, force=force, analysis=analysis,
                         analysis_note=analysis_note)
     if as_json:
         from mpcsmc_cli.results import dumps_json
 
-        sys.stdout.write(dumps_json(dict(payload)))
+        sys.stdout.write(dumps_json(payload.to_json()))
     else:
         print_comparison(payload, out)
-    if payload["bound_note"].startswith("preview-optimal bound failed"):
-        print(f"mpcsmc: warning: {payload['bound_note']}", file=sys.stderr)
-    for flag in payload["flags"]:
-        if flag["kind"] == "diverged":
-            print(f"mpcsmc: warning: {flag['controller']} seed {flag['seed']} diverged: {flag['detail']}",
+    if payload.bound_note.startswith("preview-optimal bound failed"):
+        print(f"mpcsmc: warning: {payload.bound_note}", file=sys.stderr)
+    for flag in payload.flags:
+        if flag.kind == "diverged":
+            print(f"mpcsmc: warning: {flag.controller} seed {flag.seed} diverged: {flag.detail}",
                   file=sys.stderr)
     failures: dict[str, int] = {}
     n_fallbacks = 0
-    for runs in payload.results.values():
+    for runs in payload.runs.values():
         for r in runs:
             n_fallbacks += int(r.metrics.get("mpc_fallbacks") or 0)
             for status, n in r.solver_failures.items():
@@ -149,12 +149,13 @@ def _num(v) -> str:
     return "-" if v is None else f"{v:.4g}"
 
 
-def _mean_ci(m: dict) -> str:
-    if m["mean"] is None:
+def _mean_ci(m) -> str:
+    """A :class:`~mpcsmc_cli.results.MetricStats` as mean ± half-width."""
+    if m.mean is None:
         return "-"
-    if m["ci95"] is None:
-        return _num(m["mean"])
-    return f"{m['mean']:.4g} ± {_half(m['ci95'])}"
+    if m.ci95 is None:
+        return _num(m.mean)
+    return f"{m.mean:.4g} ± {_half(m.ci95)}"
 
 
 def _half(ci) -> str:
@@ -170,23 +171,23 @@ def _pct(v, ci=None) -> str:
     return f"{v:+.1f} ± {_half(ci)} %"
 
 
-def print_comparison(payload: dict, out: Path | None) -> None:
-    """The comparison as rich tables on stdout."""
+def print_comparison(payload, out: Path | None) -> None:
+    """The comparison (:class:`~mpcsmc_cli.results.Comparison`) as rich tables on stdout."""
     from rich.console import Console
     from rich.markup import escape
     from rich.table import Table
 
     console = Console()
-    seeds = payload["seeds"]
+    seeds = list(payload.seeds)
     if len(seeds) == 1:
         seed_text = f"seed ({seeds[0]}; no CI with one seed)"
     elif seeds == list(range(seeds[0], seeds[-1] + 1)):
         seed_text = f"seeds ({seeds[0]}..{seeds[-1]})"
     else:
         seed_text = "seeds (" + ",".join(map(str, seeds)) + ")"
-    rows = {r["controller"]: r for r in payload["rows"]}
-    winners = payload["winners"]
-    console.print(f"[bold]{escape(payload['scenario'])}[/bold]: {len(rows)} controller(s), {len(seeds)} {seed_text} "
+    rows = {r.controller: r for r in payload.rows}
+    winners = payload.winners
+    console.print(f"[bold]{escape(payload.scenario)}[/bold]: {len(rows)} controller(s), {len(seeds)} {seed_text} "
                   f"(same disturbance per seed); mean ± 95 % CI half-width; * best (lower is better)",
                   highlight=False)
     from mpcsmc_cli.metrics import HEADLINE_EFFORT_METRICS, HEADLINE_TRACKING_METRICS
@@ -200,81 +201,81 @@ def print_comparison(payload: dict, out: Path | None) -> None:
         for c, row in rows.items():
             cells = []
             for name in names:
-                cell = _mean_ci(row["metrics"][name])
-                if row.get("diverged_seeds") and row["metrics"][name]["mean"] is None:
+                cell = _mean_ci(row.metrics[name])
+                if row.diverged_seeds and row.metrics[name].mean is None:
                     # not a number: the mean over seeds some of which did not complete
-                    cell = f"[red]{row.get('status', 'diverged')} {len(row['diverged_seeds'])}/{len(seeds)}[/red]"
-                cells.append(f"[bold]{cell} *[/bold]" if c in winners.get(name, []) else cell)
-            table.add_row(c + (" (baseline)" if c == payload["baseline"] else ""), *cells)
+                    cell = f"[red]{row.status} {len(row.diverged_seeds)}/{len(seeds)}[/red]"
+                cells.append(f"[bold]{cell} *[/bold]" if c in winners.get(name, ()) else cell)
+            table.add_row(c + (" (baseline)" if c == payload.baseline else ""), *cells)
         console.print(table)
 
     rel_names = ("ISE", "IAE", "ITAE", "int_u2")
-    rel = Table(title=f"change against {payload['baseline']}: 100 (c - b)/b of the means ± paired 95 % CI")
+    rel = Table(title=f"change against {payload.baseline}: 100 (c - b)/b of the means ± paired 95 % CI")
     rel.add_column("controller")
     for name in rel_names:
         rel.add_column(SHORT_LABELS[name], justify="right")
     for c in rows:
-        if c == payload["baseline"]:
+        if c == payload.baseline:
             continue
-        cells = [_pct(payload["relative"][c][n], payload["relative_ci95"][c][n]) for n in rel_names]
-        if rows[c].get("diverged_seeds"):
-            cells = [f"[red]{rows[c].get('status', 'diverged')}[/red]" if v == "-" else v for v in cells]
+        cells = [_pct(payload.relative[c][n], payload.relative_ci95[c][n]) for n in rel_names]
+        if rows[c].diverged_seeds:
+            cells = [f"[red]{rows[c].status}[/red]" if v == "-" else v for v in cells]
         rel.add_row(c, *cells)
     if rel.row_count:
         console.print(rel)
 
-    if payload["bound_ratio"] is not None:
-        b = payload["bound"]
+    if payload.bound_ratio is not None:
+        b = payload.bound
         bt = Table(title=f"ratio to the preview-optimal bound (ISE {_num(b.get('ISE'))}, IAE {_num(b.get('IAE'))}, "
                          f"ITAE {_num(b.get('ITAE'))})")
         bt.add_column("controller")
         for name in ("ISE", "IAE", "ITAE"):
             bt.add_column(name, justify="right")
-        for c, ratios in payload["bound_ratio"].items():
+        for c, ratios in payload.bound_ratio.items():
             cells = [_num(ratios[n]) for n in ("ISE", "IAE", "ITAE")]
-            if c in rows and rows[c].get("diverged_seeds"):
-                cells = [f"[red]{rows[c].get('status', 'diverged')}[/red]" if v == "-" else v for v in cells]
+            if c in rows and rows[c].diverged_seeds:
+                cells = [f"[red]{rows[c].status}[/red]" if v == "-" else v for v in cells]
             bt.add_row(c, *cells)
         console.print(bt)
     else:
-        console.print(f"bound ratio: not available ({escape(payload['bound_note'])})", highlight=False)
+        console.print(f"bound ratio: not available ({escape(payload.bound_note)})", highlight=False)
 
-    paper = payload.get("paper")
+    paper = payload.paper
     if paper:
-        pt = Table(title=f"the paper's table against this run ({escape(paper['tolerance'])})")
+        pt = Table(title=f"the paper's table against this run ({escape(paper.tolerance)})")
         pt.add_column("quantity")
         pt.add_column("paper", justify="right")
         pt.add_column("reproduced ± 95 % CI", justify="right")
         pt.add_column("deviation", justify="right")
         pt.add_column("reproduced?")
-        for e in paper["entries"]:
-            paper_v = ("≈ " if e.get("paper_approximate") else "") + f"{e['paper']:g}"
-            if e["ours"] is None:
+        for e in paper.entries:
+            paper_v = ("≈ " if e.paper_approximate else "") + f"{e.paper:g}"
+            if e.ours is None:
                 ours = "-"
             else:
-                ours = f"{e['ours']:.4g}" + (f" ± {_half(e['ci95'])}" if e["ci95"] else "")
-            if e["kind"] == "value":
-                dev = "-" if e["deviation_percent"] is None else f"{e['deviation_percent']:+.1f} %"
+                ours = f"{e.ours:.4g}" + (f" ± {_half(e.ci95)}" if e.ci95 else "")
+            if e.kind == "value":
+                dev = "-" if e.deviation_percent is None else f"{e.deviation_percent:+.1f} %"
             else:
-                dev = "-" if e["deviation_pp"] is None else f"{e['deviation_pp']:+.1f} pp"
-            verdict = {True: "[green]yes[/green]", False: "[red]no[/red]", None: "-"}[e["reproduced"]]
-            pt.add_row(escape(e["quantity"]), paper_v, ours, dev, verdict)
+                dev = "-" if e.deviation_pp is None else f"{e.deviation_pp:+.1f} pp"
+            verdict = {True: "[green]yes[/green]", False: "[red]no[/red]", None: "-"}[e.reproduced]
+            pt.add_row(escape(e.quantity), paper_v, ours, dev, verdict)
         console.print(pt)
         reasons = []
-        for e in paper["entries"]:
-            if e["reason"] and e["reason"] not in reasons:
-                reasons.append(e["reason"])
+        for e in paper.entries:
+            if e.reason and e.reason not in reasons:
+                reasons.append(e.reason)
         for text in reasons:
             console.print(f"- not reproduced because: {escape(text)}", highlight=False)
-        for note in paper["notes"]:
+        for note in paper.notes:
             console.print(f"- {escape(note)}", highlight=False)
 
-    step = payload.get("step")
+    step = payload.step
     if step:
         from mpcsmc_cli.metrics import step_metric_labels
         from mpcsmc_cli.tracking import unit as quantity_unit
 
-        labels = step_metric_labels(quantity_unit(payload["readings"].get("reference.quantity", "position")))
+        labels = step_metric_labels(quantity_unit(payload.readings.get("reference.quantity", "position")))
         st = Table(title="step response (python-control step_info definitions; times from the step instant)")
         st.add_column("controller")
         names = ("rise_time", "settling_time", "overshoot", "peak", "steady_state_error")
@@ -285,7 +286,7 @@ def print_comparison(payload: dict, out: Path | None) -> None:
         for c, figs in step.items():
             st.add_row(c, *(_mean_ci(figs[n]) for n in names))
         console.print(st)
-    specs = payload.get("specs")
+    specs = payload.specs
     if specs:
         sp = Table(title="specs (pass = below the limit on every seed; worst value over the seeds)")
         sp.add_column("controller")
@@ -304,10 +305,10 @@ def print_comparison(payload: dict, out: Path | None) -> None:
             sp.add_row(c, *cells, {True: "[green]pass[/green]", False: "[red]fail[/red]", None: "n/a"}[v["passed"]])
         console.print(sp)
 
-    worse = [f for f in payload["flags"] if f["kind"] == "worse_than_open_loop"]
+    worse = [f for f in payload.flags if f.kind == "worse_than_open_loop"]
     if worse:
         console.print("[bold]worse than the unpowered motor (open-loop, u = 0):[/bold]")
         for f in worse:
-            console.print(f"  ! {escape(f['detail'])}", highlight=False)
+            console.print(f"  ! {escape(f.detail)}", highlight=False)
     if out is not None:
         console.print(f"saved to {escape(str(out))}", highlight=False)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import shutil
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.report.data import load_report_data
@@ -134,7 +134,7 @@ def report_from_folder(source: Path, dest: Path, *, pdf: bool = True, progress: 
     return _moved(rendered, tmp, dest)
 
 
-def _analyze(scenario, bound: bool = True, progress: Progress | None = None) -> tuple[dict | None, str]:
+def _analyze(scenario, bound: bool = True, progress: Progress | None = None) -> tuple[Any, str]:
     """:func:`mpcsmc_cli.analysis.analyze_or_note` (the analysis, or None and why it failed)."""
     from mpcsmc_cli.analysis import analyze_or_note
 
@@ -199,11 +199,11 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
                 progress("simulate", int(done), int(total))
 
         # the analysis' bound is used as is (not computed twice; None if the analysis could not make it)
-        saved_bound = (analysis or {}).get("bound")
+        saved_bound = None if analysis is None else analysis.bound
         payload = run_comparison(scenario, ctrls, baseline, seeds, jobs=jobs, overrides=list(overrides),
                                  progress=cmp_progress, with_bound=bound and analysis is None, bound=saved_bound,
                                  variants=variants)
-        save_comparison(payload, payload.results, data_dir, analysis=analysis, argv=command)
+        save_comparison(payload, payload.runs, data_dir, analysis=analysis, argv=command)
         if scenario.uncertainty.entries():  # the robustness section (mpcsmc_cli.report.robustness)
             from mpcsmc_cli.results import dumps_json
             from mpcsmc_cli.runner import check_jobs

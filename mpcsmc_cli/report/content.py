@@ -13,9 +13,9 @@ from typing import Any
 import numpy as np
 
 from mpcsmc_cli import paper as P
-from mpcsmc_cli.paper import PAPER_REDUCTIONS, PAPER_VALUES, REDUCTION_TOLERANCE_PP, VALUE_TOLERANCE
-from mpcsmc_cli.metrics import HEADLINE_TRACKING_METRICS, METRIC_NAMES, SUMMARY_METRICS
-from mpcsmc_cli.report.data import ReportData, row_metrics
+from mpcsmc_cli.paper import REDUCTION_TOLERANCE_PP, VALUE_TOLERANCE
+from mpcsmc_cli.metrics import BOUND_METRICS, HEADLINE_TRACKING_METRICS, METRIC_NAMES, SUMMARY_METRICS
+from mpcsmc_cli.report.data import ReportData
 from mpcsmc_cli.stats import ci_halfwidth
 
 READING_NOTES = {
@@ -43,21 +43,22 @@ def step_table(data: ReportData) -> dict[str, Any] | None:
     from mpcsmc_cli.metrics import STEP_METRIC_NAMES, step_metric_labels
     from mpcsmc_cli.tracking import unit
 
-    step = data.comparison.get("step")
+    step = data.comparison.step
     if not step:
         return None
     labels = step_metric_labels(unit(data.readings.get("reference.quantity", "position")))
-    rows = [{"label": labels[name],
-             "cells": [fmt_mean_ci((step.get(c) or {}).get(name, {}).get("mean"),
-                                   (step.get(c) or {}).get(name, {}).get("ci95")) if c in step else "–"
-                       for c in data.controllers]}
-            for name in STEP_METRIC_NAMES]
+
+    def cell(c: str, name: str) -> str:
+        m = step[c].get(name) if c in step else None
+        return "–" if m is None else fmt_mean_ci(m.mean, m.ci95)
+
+    rows = [{"label": labels[name], "cells": [cell(c, name) for c in data.controllers]} for name in STEP_METRIC_NAMES]
     return {"controllers": data.controllers, "rows": rows}
 
 
 def specs_table(data: ReportData) -> dict[str, Any] | None:
     """The [specs] verdicts per controller (worst value over seeds); None without specs."""
-    specs = data.comparison.get("specs")
+    specs = data.comparison.specs
     if not specs:
         return None
     rows = []
@@ -110,22 +111,19 @@ def fmt_percent(p: Any, lo_hi: tuple[float, float] | None = None) -> str:
 
 
 def _mean(data: ReportData, ctrl: str, metric: str) -> float:
-    m = row_metrics(data.comparison, ctrl).get(metric, {})
-    v = m.get("mean")
+    v = data.comparison.mean(ctrl, metric)
     return float(v) if _finite(v) else math.nan
 
 
 def _ci(data: ReportData, ctrl: str, metric: str):
-    return row_metrics(data.comparison, ctrl).get(metric, {}).get("ci95")
+    m = data.comparison.stats(ctrl, metric)
+    return None if m is None else m.ci95
 
 
 def relative_interval(data: ReportData, ctrl: str, metric: str) -> tuple[float, tuple[float, float] | None]:
-    """Percent change of ``ctrl`` against the baseline and its 95 % interval (lo, hi) if known."""
-    rel = (data.comparison.get("relative") or {}).get(ctrl, {}).get(metric)
-    if not _finite(rel):
-        b, c = _mean(data, data.baseline or "", metric), _mean(data, ctrl, metric)
-        rel = 100.0 * (c - b) / b if _finite(b) and b != 0 and _finite(c) else math.nan
-    ci = (data.comparison.get("relative_ci95") or {}).get(ctrl, {}).get(metric)
+    """Percent change of ``ctrl`` against the baseline and its 95 % interval (lo, hi), as the comparison gives them."""
+    rel = data.comparison.relative.get(ctrl, {}).get(metric)
+    ci = data.comparison.relative_ci95.get(ctrl, {}).get(metric)
     if isinstance(ci, (list, tuple)) and len(ci) == 2 and all(_finite(v) for v in ci):
         return float(rel), (float(ci[0]), float(ci[1]))
     if _finite(ci) and _finite(rel):
@@ -171,20 +169,8 @@ def scenario_differences(data: ReportData) -> list[str] | None:
     """Keys where the runs' scenario differs from the bundled ``paper`` scenario (None if unknown)."""
     if data.scenario is None:
         return None
-    from mpcsmc_cli.scenario import load_scenario, scenario_to_dict
-
-    ours = scenario_to_dict(data.scenario)
-    paper = scenario_to_dict(load_scenario("paper"))
-    out = []
-    for section, values in paper.items():
-        if not isinstance(values, dict):
-            continue
-        mine = ours.get(section, {})
-        for key in [*values, *(k for k in mine if k not in values)]:  # [model]/[uncertainty]: keys set only here
-            v, w = values.get(key), mine.get(key)
-            if w != v:
-                out.append(f"{section}.{key} = {w!r} (paper: {'unset' if v is None else repr(v)})")
-    return out
+    return [f"{d.section}.{d.key} = {d.value!r} (paper: {'unset' if d.paper_value is None else repr(d.paper_value)})"
+            for d in P.scenario_differences(data.scenario)]
 
 
 # ---------------------------------------------------------------------------
@@ -197,7 +183,7 @@ def winners(data: ReportData) -> list[dict[str, Any]]:
     METRIC_LABELS = _labels(data)
 
     powered = [c for c in data.controllers if c != "open-loop"]
-    given = data.comparison.get("winners") or {}
+    given = data.comparison.winners
     rows = []
     for name in SUMMARY_METRICS:
         ranked = sorted((c for c in powered if _finite(_mean(data, c, name))), key=lambda c: _mean(data, c, name))
@@ -277,7 +263,7 @@ def metric_table(data: ReportData) -> dict[str, Any]:
     """Every controller × metric as mean ± 95 % half-width, plus the change against the baseline."""
     METRIC_LABELS = _labels(data)
 
-    present = [m for m in METRIC_NAMES if any(m in row_metrics(data.comparison, c) for c in data.controllers)]
+    present = [m for m in METRIC_NAMES if any(data.comparison.stats(c, m) is not None for c in data.controllers)]
     rows = []
     for name in present:
         cells = [_cell_or_status(data, c, name) for c in data.controllers]
@@ -301,7 +287,7 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
     spends more than :data:`SATURATION_SHARE_MAX` of it at ±u_max; else
     ``limited (...)``, ``insufficient`` or ``unknown``.
     """
-    feas = (data.analysis or {}).get("feasibility") or {}
+    feas = (data.analysis.feasibility if data.analysis is not None else None) or {}
     lines = []
     verdict = "unknown"
     if _finite(feas.get("peak_voltage")):
@@ -321,7 +307,7 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
     else:
         lines.append("The flatness analysis of the required voltage is not available for these results; "
                      "the verdict below rests on the comparison and the runs.")
-        auth = (data.comparison.get("paper") or {}).get("authority") or data.comparison.get("authority")
+        auth = data.comparison.paper.authority if data.comparison.paper is not None else None
         if isinstance(auth, dict) and "sufficient" in auth:
             verdict = "sufficient" if auth["sufficient"] else "insufficient"
             lines.append(f"Stall torque K·u_max/R = {fmt(auth.get('stall_torque'))} N·m against friction plus "
@@ -386,25 +372,19 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
 
 
 def bound_ratios(data: ReportData) -> dict[str, Any]:
-    """Each controller's metric divided by the preview-optimal bound's (≥ 1 by construction)."""
-    bound = (data.analysis or {}).get("bound") or data.comparison.get("bound") or {}
-    names = [m for m in ("ISE", "IAE", "ITAE") if _finite(bound.get(m))]
-    given = data.comparison.get("bound_ratio") or {}
-    if not names and not given:
-        note = data.comparison.get("bound_note") or ""
+    """Each controller's metric divided by the preview-optimal bound's (≥ 1 by construction), as the comparison gives it."""
+    bound = (data.analysis.bound if data.analysis is not None else None) or data.comparison.bound or {}
+    given = data.comparison.bound_ratio
+    if not given:
+        note = data.comparison.bound_note
         return {"available": False, "reason": note or "the preview-optimal bound (analyze) was not saved with these results"}
-    if not names:
-        names = sorted({m for v in given.values() if isinstance(v, dict) for m in v} & {"ISE", "IAE", "ITAE"},
-                       key=["ISE", "IAE", "ITAE"].index)
+    names = [m for m in BOUND_METRICS if any(m in (v or {}) for v in given.values())]
     rows = []
     ise_ratio: dict[str, float] = {}
     for c in data.controllers:
         cells = []
         for m in names:
-            g = given.get(c)
-            r = g.get(m) if isinstance(g, dict) else (g if m == "ISE" and _finite(g) else None)
-            if not _finite(r) and _finite(bound.get(m)) and bound[m] > 0:
-                r = _mean(data, c, m) / float(bound[m])
+            r = (given.get(c) or {}).get(m)
             cells.append(f"{r:.3f}" if _finite(r) else "–")
             if m == "ISE" and _finite(r):
                 ise_ratio[c] = float(r)
@@ -449,34 +429,19 @@ def flags(data: ReportData) -> list[str]:
         bad = [r.seed for r in rs if r.status != "ok"]
         if bad:
             out.append(f"{c}: diverged for seed(s) {', '.join(map(str, bad))} ({rs[0].message or 'see the run'})")
-    given = data.comparison.get("flags")
-    if isinstance(given, list):
-        worse: dict[str, list[str]] = {}
-        for f in given:
-            if isinstance(f, dict) and f.get("kind") == "diverged":
-                continue  # listed above from the runs themselves
-            if isinstance(f, dict) and f.get("kind") == "worse_than_open_loop" and f.get("controller"):
-                m = f.get("metric", "?")
-                star = "" if f.get("significant") else " (within seed noise)"
-                worse.setdefault(f["controller"], []).append(
-                    f"{m} {fmt(f.get('mean'))} vs {fmt(f.get('open_loop_mean'))}{star}")
-            elif isinstance(f, dict):
-                out.append(f.get("detail") or ", ".join(f"{k}: {v}" for k, v in f.items()))
-            else:
-                out.append(str(f))
-        for c, items in worse.items():
-            out.append(f"{c} does worse than the unpowered motor (open-loop, u = 0) on " + "; ".join(items)
-                       + " (paired 95 % interval of the difference excludes 0 unless marked)")
-    elif isinstance(given, dict):
-        for k, v in given.items():
-            out.append(f"{k}: {v}")
-    elif "open-loop" in data.runs:
-        for c in data.controllers:
-            if c == "open-loop":
-                continue
-            worse = [m for m in HEADLINE_TRACKING_METRICS if _mean(data, c, m) > _mean(data, "open-loop", m)]
-            if worse:
-                out.append(f"{c} does worse than the unpowered motor on {', '.join(worse)}")
+    worse: dict[str, list[str]] = {}
+    for f in data.comparison.flags:
+        if f.kind == "diverged":
+            continue  # listed above from the runs themselves
+        if f.kind == "worse_than_open_loop" and f.controller:
+            star = "" if f.significant else " (within seed noise)"
+            worse.setdefault(f.controller, []).append(
+                f"{f.metric or '?'} {fmt(f.mean)} vs {fmt(f.open_loop_mean)}{star}")
+        else:
+            out.append(f.detail or f"{f.kind}: {f.controller}")
+    for c, items in worse.items():
+        out.append(f"{c} does worse than the unpowered motor (open-loop, u = 0) on " + "; ".join(items)
+                   + " (paired 95 % interval of the difference excludes 0 unless marked)")
     return out
 
 
@@ -489,84 +454,44 @@ def _status(reproduced: Any) -> str:
     return "not comparable" if reproduced is None else ("reproduced" if reproduced else "not reproduced")
 
 
-def _paper_table_from_payload(data: ReportData, paper: dict[str, Any]) -> dict[str, Any]:
-    """The comparison's own paper table (``comparison.json["paper"]``), laid out for the report."""
-    entries = paper.get("entries") or []
-    by = {(e.get("kind"), e.get("controller"), e.get("metric")): e for e in entries}
-    rows = []
-    for m in ("ISE", "IAE", "ITAE"):
-        h, p, r = by.get(("value", "hybrid", m), {}), by.get(("value", "pid", m), {}), by.get(("reduction", "hybrid", m), {})
-        rows.append({
-            "metric": m,
-            "paper_hybrid": fmt(h.get("paper")), "ours_hybrid": fmt_mean_ci(h.get("ours"), h.get("ci95")),
-            "hybrid_status": _status(h.get("reproduced")) if h.get("ours") is not None else "not run",
-            "paper_pid": "≈ " + fmt(p.get("paper")), "ours_pid": fmt_mean_ci(p.get("ours"), p.get("ci95")),
-            "pid_status": _status(p.get("reproduced")) if p.get("ours") is not None else "not run",
-            "paper_reduction": f"{r['paper']:.1f} %" if _finite(r.get("paper")) else "–",
-            "ours_reduction": (f"{r['ours']:.1f} %" + (f" [{r['ci95'][0]:.1f}, {r['ci95'][1]:.1f}]"
-                               if isinstance(r.get("ci95"), list) else "")) if _finite(r.get("ours")) else "–",
-            "reduction_status": _status(r.get("reproduced")) if r.get("ours") is not None else "not run",
-        })
-    reasons = list(dict.fromkeys(e.get("reason") for e in entries if e.get("reason") and e.get("reproduced") is False))
-    notes = list(paper.get("notes") or [])
-    return {"applies": bool(paper.get("comparable", True)), "note": "", "rows": rows,
-            "reason": " ".join(notes), "reasons": reasons,
-            "tolerance": f"{100 * float(paper.get('value_tolerance_rel', VALUE_TOLERANCE)):.0f} %",
-            "reduction_tolerance": f"{float(paper.get('reduction_tolerance_pp', REDUCTION_TOLERANCE_PP)):g} percentage points",
-            "source": paper.get("source", "")}
-
-
 def paper_table(data: ReportData) -> dict[str, Any]:
-    """The paper's ISE/IAE/ITAE and reductions beside ours, each marked reproduced or not.
+    """The paper's ISE/IAE/ITAE and reductions beside ours, each marked reproduced or not, laid out for the report.
 
-    Uses the comparison's own table (``comparison.json["paper"]``) when it was
-    saved, else marks values within 10 % (reductions within 5 percentage
-    points) as reproduced.
+    The table is :func:`mpcsmc_cli.paper.paper_table_of` (the comparison's own, or
+    the one the paper's rules give for the runs' scenario); this only formats it.
     """
-    if isinstance(data.comparison.get("paper"), dict) and data.comparison["paper"].get("entries"):
-        return _paper_table_from_payload(data, data.comparison["paper"])
-    diffs = scenario_differences(data)
-    applies = P.verdict(data.scenario).comparable
-    note = ""
-    if diffs:
-        note = ("These runs differ from the paper's setup in " + "; ".join(diffs)
-                + ", so the paper's numbers are shown for orientation only.")
-    elif diffs is None:
-        note = "The scenario of these runs could not be read; the comparison assumes the paper's setup."
+    table = P.paper_table_of(data.comparison, data.scenario)
+    if table is None:  # the runs' scenario could not be read: nothing can be held against the paper
+        return {"applies": False, "note": P.verdict(None).reason[0].upper() + P.verdict(None).reason[1:] + ".",
+                "rows": [], "reason": "", "reasons": [], "tolerance": f"{100 * VALUE_TOLERANCE:.0f} %",
+                "reduction_tolerance": f"{REDUCTION_TOLERANCE_PP:g} percentage points", "source": P.PAPER_SOURCE}
+
+    def status(e) -> str:
+        if e is None or e.ours is None:
+            return "not run"
+        return "not comparable" if e.reproduced is None else ("reproduced" if e.reproduced else "not reproduced")
+
     rows = []
-    for m in ("ISE", "IAE", "ITAE"):
-        h, p = _mean(data, "hybrid", m), _mean(data, "pid", m)
-        red = 100.0 * (p - h) / p if _finite(h) and _finite(p) and p else math.nan
-        ph, pp, pr = PAPER_VALUES["hybrid"][m], PAPER_VALUES["pid"][m], PAPER_REDUCTIONS[m]
-
-        def status(ours, paper, tol=VALUE_TOLERANCE):
-            if not _finite(ours):
-                return "not run"
-            if not applies:
-                return "not comparable"
-            return "reproduced" if abs(ours - paper) <= tol * abs(paper) else "not reproduced"
-
+    for m in BOUND_METRICS:
+        h, p, r = (table.entry("value", "hybrid", m), table.entry("value", "pid", m),
+                   table.entry("reduction", "hybrid", m))
         rows.append({
             "metric": m,
-            "paper_hybrid": fmt(ph), "ours_hybrid": fmt_mean_ci(h, _ci(data, "hybrid", m)),
-            "hybrid_status": status(h, ph),
-            "paper_pid": "≈ " + fmt(pp), "ours_pid": fmt_mean_ci(p, _ci(data, "pid", m)),
-            "pid_status": status(p, pp),
-            "paper_reduction": f"{pr:.1f} %", "ours_reduction": f"{red:.1f} %" if _finite(red) else "–",
-            "reduction_status": ("not run" if not _finite(red) else "not comparable" if not applies else
-                                 "reproduced" if abs(red - pr) <= REDUCTION_TOLERANCE_PP else "not reproduced"),
+            "paper_hybrid": fmt(h.paper if h else None), "ours_hybrid": fmt_mean_ci(h.ours, h.ci95) if h else "–",
+            "hybrid_status": status(h),
+            "paper_pid": "≈ " + fmt(p.paper if p else None), "ours_pid": fmt_mean_ci(p.ours, p.ci95) if p else "–",
+            "pid_status": status(p),
+            "paper_reduction": f"{r.paper:.1f} %" if r is not None and _finite(r.paper) else "–",
+            "ours_reduction": (f"{r.ours:.1f} %" + (f" [{r.ci95[0]:.1f}, {r.ci95[1]:.1f}]"
+                               if isinstance(r.ci95, tuple) else "")) if r is not None and _finite(r.ours) else "–",
+            "reduction_status": status(r),
         })
-    reason = ""
-    verdict = authority_verdict(data)["verdict"]
-    if any(r["hybrid_status"] == "not reproduced" or r["pid_status"] == "not reproduced" for r in rows):
-        reason = ("Where the values differ, the named reason is the actuator authority (paper-notes item 8): "
-                  "with K = 0.01 N·m/A the motor cannot follow the reference, so the metrics are dominated by "
-                  "the untracked part of r(t) and depend on details the paper does not give (disturbance seed, "
-                  "readings 1–7)." if verdict.startswith("insufficient") or P.names_the_paper(data.scenario) else
-                  "The values differ; see the readings used and the scenario differences above.")
-    return {"applies": applies, "note": note, "rows": rows, "reason": reason, "reasons": [],
-            "tolerance": f"{100 * VALUE_TOLERANCE:.0f} %", "reduction_tolerance": f"{REDUCTION_TOLERANCE_PP:g} percentage points",
-            "source": "Kien 2025, section 4.2"}
+    reasons = list(dict.fromkeys(e.reason for e in table.entries if e.reason and e.reproduced is False))
+    return {"applies": table.comparable, "note": "", "rows": rows,
+            "reason": " ".join(table.notes), "reasons": reasons,
+            "tolerance": f"{100 * float(table.value_tolerance_rel):.0f} %",
+            "reduction_tolerance": f"{float(table.reduction_tolerance_pp):g} percentage points",
+            "source": table.source}
 
 
 def _all_traj(data: ReportData, ctrl: str, col: str) -> list[np.ndarray]:
@@ -681,11 +606,10 @@ def _reference_rate(data: ReportData):
 def checklist(data: ReportData) -> list[dict[str, str]]:
     """The analysis' checks (when saved) followed by the checks this report can make from the runs."""
     out = []
-    checks = (data.analysis or {}).get("checks")
-    if isinstance(checks, list) and checks:
+    checks = data.analysis.checks if data.analysis is not None else ()
+    if checks:
         for c in checks:
-            out.append({"name": str(c.get("name", "")), "status": str(c.get("status", "warn")),
-                        "detail": str(c.get("detail", "")), "source": "analyze"})
+            out.append({"name": c.name, "status": c.status, "detail": c.detail, "source": "analyze"})
     else:
         why = data.analysis_note or "the analysis was not saved with these results"
         out.append({"name": "linear analysis", "status": "warn", "source": "report",
@@ -768,7 +692,7 @@ LOOP_LABELS = {"pid": "PID C(z)P(z)", "mpc": "MPC, unconstrained", "hybrid_k0": 
 
 def loop_table(data: ReportData) -> dict[str, Any]:
     """The saved analysis' loops at the plant input: margins, disk margins, peak |S| (unavailable: why)."""
-    loops = (data.analysis or {}).get("loops")
+    loops = data.analysis.loops if data.analysis is not None else None
     if not isinstance(loops, dict):
         return {"available": False, "reason": data.analysis_note or "the analysis (loops) was not saved with these "
                                                                     "results", "rows": [], "note": ""}
@@ -816,7 +740,7 @@ def chattering(data: ReportData) -> dict[str, Any]:
             rows.append({"controller": c, "cells": [fmt(mean("dominant_hz"), 3), f"{100 * mean('high_share'):.1f} %"
                          if _finite(mean("high_share")) else "–", fmt(mean("chattering_index"), 3),
                          fmt(mean("TV_u")), fmt(mean("reversals_per_s"), 3)]})
-    q = ((data.analysis or {}).get("sliding_surface") or {}).get("quasi_sliding")
+    q = ((data.analysis.sliding_surface if data.analysis is not None else None) or {}).get("quasi_sliding")
     quasi = None
     if isinstance(q, dict) and isinstance(q.get("k0"), dict) and isinstance(q.get("k_max"), dict):
         quasi = {"eta": fmt(q.get("eta")), "Ts": fmt(q.get("Ts")),

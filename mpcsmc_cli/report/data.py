@@ -16,6 +16,7 @@ metrics; no closed loop is run.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import tomllib
@@ -24,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from mpcsmc_cli.errors import InputError
-from mpcsmc_cli.results import SimResult, load_result
+from mpcsmc_cli.results import Analysis, Comparison, SimResult, load_result, read_analysis_file, read_comparison_file
 
 #: Controllers in the order the report shows them.
 CONTROLLER_ORDER = ("hybrid", "mpc", "smc", "pid", "open-loop")
@@ -42,9 +43,9 @@ class ReportData:
         ``"compare"`` or ``"simulate"``.
     runs : dict
         ``{controller: [SimResult, ...]}`` (one per seed, seeds ascending).
-    comparison : dict
-        The comparison payload (from ``comparison.json`` or aggregated here).
-    analysis : dict or None
+    comparison : Comparison
+        The comparison (from ``comparison.json`` or aggregated here).
+    analysis : Analysis or None
         The ``analyze`` output, when it was saved.
     scenario_toml : str
         The resolved scenario the runs used.
@@ -57,8 +58,8 @@ class ReportData:
     source: str
     kind: str
     runs: dict[str, list[SimResult]]
-    comparison: dict[str, Any]
-    analysis: dict[str, Any] | None
+    comparison: Comparison
+    analysis: Analysis | None
     scenario_toml: str
     scenario: Any
     provenance: dict[str, Any] = field(default_factory=dict)
@@ -70,7 +71,7 @@ class ReportData:
 
     @property
     def baseline(self) -> str | None:
-        return self.comparison.get("baseline")
+        return self.comparison.baseline
 
     @property
     def seeds(self) -> list[int]:
@@ -133,17 +134,6 @@ def _parse_scenario(text: str, source: str):
 
 _NUMBER = (int, float)
 
-#: The parts of ``comparison.json`` the report reads, and the JSON type each must have (None allowed).
-COMPARISON_TYPES = {"rows": list, "baseline": str, "seeds": list, "relative": dict, "relative_ci95": dict,
-                    "winners": dict, "flags": list, "bound": dict, "bound_ratio": dict, "paper": dict}
-#: The parts of ``analysis.json`` the report reads, and their JSON types (None allowed).
-ANALYSIS_TYPES = {"sliding_surface": dict, "feasibility": dict, "bound": dict, "margins": dict, "bode": dict,
-                  "poles": dict, "checks": list, "loops": dict}
-#: The statuses of a checklist row (:func:`mpcsmc_cli.analysis.checks.check`).
-CHECK_STATUSES = ("pass", "warn", "fail")
-#: Series inside the analysis that are plotted: (section, key) -> every entry a number or null.
-ANALYSIS_SERIES = (("feasibility", "t"), ("feasibility", "u_required"), ("bound", "t"), ("bound", "theta"))
-
 
 def _bad(path: Path, key: str, reason: str) -> InputError:
     return InputError(str(path), key, None, reason)
@@ -152,70 +142,6 @@ def _bad(path: Path, key: str, reason: str) -> InputError:
 def _numbers(values: Any) -> bool:
     return isinstance(values, list) and all(v is None or (isinstance(v, _NUMBER) and not isinstance(v, bool))
                                             for v in values)
-
-
-def check_comparison(payload: Any, path: Path) -> dict[str, Any]:
-    """The saved comparison, checked for the structure the report reads (InputError naming the key)."""
-    if not isinstance(payload, dict):
-        raise _bad(path, "comparison", f"must be a JSON object, not {type(payload).__name__}")
-    for key, kind in COMPARISON_TYPES.items():
-        if payload.get(key) is not None and not isinstance(payload[key], kind):
-            raise _bad(path, key, f"must be a JSON {kind.__name__}, not {type(payload[key]).__name__}")
-    for i, row in enumerate(payload.get("rows") or []):
-        if not isinstance(row, dict) or not isinstance(row.get("controller"), str) \
-                or not isinstance(row.get("metrics"), dict):
-            raise _bad(path, f"rows[{i}]", "each row must be {\"controller\": name, \"metrics\": {...}}")
-        for name, m in row["metrics"].items():
-            if not isinstance(m, dict) or not (m.get("mean") is None or isinstance(m.get("mean"), _NUMBER)):
-                raise _bad(path, f"rows[{i}].metrics.{name}", "must be {\"mean\": number|null, \"ci95\": ..., \"values\": [...]}")
-            ci = m.get("ci95")
-            if not (ci is None or isinstance(ci, _NUMBER) or _numbers(ci)):
-                raise _bad(path, f"rows[{i}].metrics.{name}.ci95", "must be null, a number or [lo, hi]")
-    for key in ("relative", "relative_ci95", "winners", "bound_ratio"):
-        for ctrl, v in (payload.get(key) or {}).items():
-            if key == "winners":
-                if not (isinstance(v, list) and all(isinstance(c, str) for c in v)):
-                    raise _bad(path, f"winners.{ctrl}", "must be a list of controller names")
-            elif not (v is None or isinstance(v, dict)):
-                raise _bad(path, f"{key}.{ctrl}", "must be an object of metric values")
-    return payload
-
-
-def check_analysis(analysis: Any, path: Path) -> dict[str, Any]:
-    """The saved analysis, checked for the structure the report reads (InputError naming the key)."""
-    if not isinstance(analysis, dict):
-        raise _bad(path, "analysis", f"must be a JSON object, not {type(analysis).__name__}")
-    for key, kind in ANALYSIS_TYPES.items():
-        if analysis.get(key) is not None and not isinstance(analysis[key], kind):
-            raise _bad(path, key, f"must be a JSON {kind.__name__}, not {type(analysis[key]).__name__}")
-    for section, key in ANALYSIS_SERIES:
-        v = (analysis.get(section) or {}).get(key)
-        if v is not None and not _numbers(v):
-            raise _bad(path, f"{section}.{key}", "must be a list of numbers")
-    for name, curve in (analysis.get("bode") or {}).items():
-        if isinstance(curve, dict) and not all(_numbers(curve.get(k, [])) for k in ("omega", "mag_db", "phase_deg")):
-            raise _bad(path, f"bode.{name}", "omega, mag_db and phase_deg must be lists of numbers")
-    for name, lp in (analysis.get("loops") or {}).items():
-        if isinstance(lp, dict) and not all(_numbers(lp.get(k, [])) for k in ("omega", "S_db", "T_db")):
-            raise _bad(path, f"loops.{name}", "omega, S_db and T_db must be lists of numbers")
-        if isinstance(lp, dict) and not all(lp.get(k) is None or isinstance(lp.get(k), _NUMBER)
-                                            for k in ("peak_S", "disk_margin", "w_peak_S")):
-            raise _bad(path, f"loops.{name}", "peak_S, w_peak_S and disk_margin must be numbers or null")
-    for name, z in (analysis.get("poles") or {}).items():
-        if isinstance(z, list) and not all(_numbers(p) and len(p) == 2 for p in z):
-            raise _bad(path, f"poles.{name}", "must be a list of [re, im] pairs")
-    for name, m in (analysis.get("margins") or {}).items():
-        if isinstance(m, dict) and not all(m.get(k) is None or isinstance(m.get(k), _NUMBER)
-                                           for k in ("gm", "pm", "wcg", "wcp")):
-            raise _bad(path, f"margins.{name}", "gm, pm, wcg and wcp must be numbers or null")
-    for i, c in enumerate(analysis.get("checks") or []):
-        # the statuses analysis.checks.check writes; a checklist row the report cannot classify
-        # would be drawn (or counted in the summary) as something it is not
-        if not (isinstance(c, dict) and isinstance(c.get("name"), str) and c.get("status") in CHECK_STATUSES
-                and (c.get("detail") is None or isinstance(c.get("detail"), str))):
-            raise _bad(path, f"checks[{i}]", "must be {\"name\": text, \"status\": "
-                       + "|".join(CHECK_STATUSES) + ", \"detail\": text}")
-    return analysis
 
 
 #: Relative tolerance of the consistency checks (JSON keeps every digit; this only absorbs
@@ -227,7 +153,7 @@ def _close(a: float, b: float) -> bool:
     return abs(a - b) <= CONSISTENCY_RTOL * max(abs(a), abs(b), 1e-300)
 
 
-def check_consistency(payload: dict[str, Any], runs: dict[str, list[SimResult]], folder: Path) -> None:
+def check_consistency(comparison: Comparison, runs: dict[str, list[SimResult]], folder: Path) -> None:
     """``comparison.json`` against itself and the saved runs; InputError naming the file and the problem.
 
     The baseline is one of the rows; every row's controller and every seed has
@@ -235,26 +161,24 @@ def check_consistency(payload: dict[str, Any], runs: dict[str, list[SimResult]],
     (``metrics.json``) and its mean is the mean of those values.
     """
     path = folder / "comparison.json"
-    rows = payload.get("rows") or []
-    controllers = [row["controller"] for row in rows]
+    rows = comparison.rows
+    controllers = [row.controller for row in rows]
     if not rows:
         raise _bad(path, "rows", "no controller rows")
-    seeds = payload.get("seeds")
-    if not isinstance(seeds, list) or not seeds or not all(isinstance(x, int) and not isinstance(x, bool)
-                                                            for x in seeds):
+    seeds = list(comparison.seeds)
+    if not seeds or not all(isinstance(x, int) and not isinstance(x, bool) for x in seeds):
         raise _bad(path, "seeds", "must be a non-empty list of integer seeds")
-    baseline = payload.get("baseline")
-    if baseline not in controllers:
-        raise _bad(path, "baseline", f"{baseline!r} is not among the compared controllers {controllers}")
+    if comparison.baseline not in controllers:
+        raise _bad(path, "baseline", f"{comparison.baseline!r} is not among the compared controllers {controllers}")
     for i, row in enumerate(rows):
-        c = row["controller"]
+        c = row.controller
         saved = {r.seed: r for r in runs.get(c, [])}
         for s in seeds:
             if s not in saved:
                 raise InputError(str(folder), None, None, f"run missing: runs/{c}/seed-{s} (listed in comparison.json)")
-        for name, m in row["metrics"].items():
-            values = m.get("values")
-            if values is None:
+        for name, m in row.metrics.items():
+            values = list(m.values)
+            if not values:
                 continue
             where = f"rows[{i}].metrics.{name}"
             if not _numbers(values) or len(values) != len(seeds):
@@ -267,15 +191,15 @@ def check_consistency(payload: dict[str, Any], runs: dict[str, list[SimResult]],
                 if (v is None) != (not run_ok) or (v is not None and not _close(float(v), run_v)):
                     raise _bad(path, f"{where}.values", f"seed {s}: {v!r} disagrees with "
                                                         f"runs/{c}/seed-{s}/metrics.json ({run_v!r})")
-            mean = m.get("mean")
-            if mean is not None:
+            if m.mean is not None:
                 if any(v is None for v in values):
                     raise _bad(path, f"{where}.mean", "is a number although some per-seed values are null")
-                if not _close(float(mean), math.fsum(values) / len(values)):
-                    raise _bad(path, f"{where}.mean", f"{mean!r} is not the mean of its per-seed values "
+                if not _close(float(m.mean), math.fsum(values) / len(values)):
+                    raise _bad(path, f"{where}.mean", f"{m.mean!r} is not the mean of its per-seed values "
                                                       f"({math.fsum(values) / len(values)!r})")
-    for key in ("relative", "relative_ci95", "bound_ratio"):
-        for c in (payload.get(key) or {}):
+    for key, table in (("relative", comparison.relative), ("relative_ci95", comparison.relative_ci95),
+                       ("bound_ratio", comparison.bound_ratio)):
+        for c in (table or {}):
             if c not in controllers:
                 raise _bad(path, f"{key}.{c}", "is not among the compared controllers")
 
@@ -301,9 +225,9 @@ def load_report_data(folder: Path) -> ReportData:
             raise InputError(src, None, None, "runs/ holds no runs/<controller>/seed-<seed>/ folders")
         comparison = None
         if (folder / "comparison.json").is_file():
-            comparison = check_comparison(_read_json(folder / "comparison.json"), folder / "comparison.json")
+            comparison = read_comparison_file(folder / "comparison.json")
         if (folder / "analysis.json").is_file():
-            analysis = check_analysis(_read_json(folder / "analysis.json"), folder / "analysis.json")
+            analysis = read_analysis_file(folder / "analysis.json")
         toml_path = folder / "scenario.toml"
         scenario_toml = toml_path.read_text(encoding="utf-8") if toml_path.is_file() else ""
         for p in (folder / "provenance.json",):
@@ -329,6 +253,7 @@ def load_report_data(folder: Path) -> ReportData:
     scenario = _parse_scenario(scenario_toml, str(folder / "scenario.toml"))
     if comparison is not None:
         check_consistency(comparison, runs, folder)
+        comparison = dataclasses.replace(comparison, runs=runs)
     if comparison is None:
         comparison = summarize_saved_runs(runs, scenario, src)
     note = ""
@@ -343,8 +268,8 @@ def load_report_data(folder: Path) -> ReportData:
 # ---------------------------------------------------------------------------
 
 
-def summarize_saved_runs(runs: dict[str, list[SimResult]], scenario, source: str) -> dict[str, Any]:
-    """The comparison payload of saved runs, by :func:`mpcsmc_cli.comparison.summarize`.
+def summarize_saved_runs(runs: dict[str, list[SimResult]], scenario, source: str) -> Comparison:
+    """The comparison of saved runs, by :func:`mpcsmc_cli.comparison.summarize`.
 
     For a ``simulate --out`` folder (one run) or a ``runs/`` folder saved
     without ``comparison.json``: the same statistics ``compare`` computes, with
@@ -358,17 +283,17 @@ def summarize_saved_runs(runs: dict[str, list[SimResult]], scenario, source: str
     seeds = [r.seed for r in next(iter(runs.values()))]
     if any([r.seed for r in results] != seeds for results in runs.values()):
         raise InputError(source, None, None, "the controllers' runs/ folders hold different seeds")
-    payload = summarize(scenario, runs, baseline, seeds)
-    payload["aggregated_by_report"] = True
-    return payload
+    return dataclasses.replace(summarize(scenario, runs, baseline, seeds), aggregated_by_report=True, runs=runs)
 
 
-def row_metrics(comparison: dict[str, Any], controller: str) -> dict[str, dict[str, Any]]:
-    """``{metric: {"mean", "ci95", "values"}}`` of one controller ({} when absent)."""
-    for row in comparison.get("rows", []):
-        if row.get("controller") == controller:
-            return row.get("metrics", {})
-    return {}
+def row_metrics(comparison: Comparison, controller: str) -> dict[str, dict[str, Any]]:
+    """``{metric: {"mean", "ci95", "values"}}`` of one controller ({} when absent), as JSON objects.
+
+    For ``report/figures.py``, which reads the metrics as JSON objects; the report's
+    text reads :meth:`Comparison.stats` instead.
+    """
+    row = comparison.row(controller)
+    return {} if row is None else {name: m.to_json() for name, m in row.metrics.items()}
 
 
 def ci_halfwidth(ci: Any, _mean: Any = None) -> float:

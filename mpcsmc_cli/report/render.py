@@ -55,15 +55,17 @@ def make_figures(data: ReportData, progress: Progress | None = None) -> list[dic
 
     marks = paper_marks(data.scenario)  # the paper's figures only on the paper's setup
     paper = marks["values"] if marks else None
+    # the figures read the analysis as its JSON object (report/figures.py is not typed yet)
+    analysis = None if data.analysis is None else data.analysis.to_json()
     out = []
     total = len(F.FIGURES)
     if progress is not None:
         progress("figures", 0, total)
     for i, (fig_id, fn) in enumerate(F.FIGURES):
         if fig_id == "metric-bars":
-            fig = fn(data, data.analysis, paper=paper)
+            fig = fn(data, analysis, paper=paper)
         else:
-            fig = fn(data, data.analysis)
+            fig = fn(data, analysis)
         if fig is None and fig_id in F.OPTIONAL_FIGURES:
             pass
         elif fig is None:
@@ -112,7 +114,7 @@ def report_context(data: ReportData, figures: list[dict[str, Any]], command: lis
         "chattering": content.chattering(data),
         "scenario_toml": data.scenario_toml,
         "analysis_available": data.analysis is not None,
-        "aggregated": bool(data.comparison.get("aggregated_by_report")),
+        "aggregated": data.comparison.aggregated_by_report,
         "data_files": listed,
         "n_run_files": n_runs_files,
         "runs": {c: [r.seed for r in rs] for c, rs in data.runs.items()},
