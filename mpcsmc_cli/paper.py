@@ -10,8 +10,11 @@ values) are drawn and judged only where it says ``comparable``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
+
+import numpy as np
 
 from mpcsmc_cli.metrics import BOUND_METRICS, OPEN_LOOP
 from mpcsmc_cli.stats import paired_relative_ci95, relative_change
@@ -52,6 +55,9 @@ ERROR_SPIKE = {"hybrid": 0.7, "pid": 1.2}
 """Error spikes under the disturbance [rad]: hybrid below 0.7, PID up to 1.2."""
 SOLVE_TIME_S = 0.010
 """The MPC solves "in under 10 ms" [s]."""
+PHASE_PORTRAIT_RMS = 0.5
+"""The phase portrait "converges to a stable limit cycle around the reference orbit": judged met when the RMS
+distance to the orbit in θ over the second half of the run is below this [rad]."""
 
 
 @dataclass(frozen=True)
@@ -351,3 +357,115 @@ def paper_table_of(comparison: Any, scenario: Any) -> Any:
     stats = {row.controller: {name: m.to_json() for name, m in row.metrics.items()} for row in comparison.rows}
     return PaperTable.from_json(json_safe(paper_table(scenario, stats, comparison.readings,
                                                       authority_summary(scenario))))
+
+
+def judge_claims(runs: Mapping[str, Any], comparison: Any, scenario: Any, readings: Mapping[str, str],
+                 reference: tuple | None, T: float, fmt) -> list[dict[str, Any]]:
+    """The paper's qualitative claims (its figures) judged on saved runs: ``{claim, paper, ours, status}`` each.
+
+    Judged (pass / warn / fail) against the thresholds above only on the paper's
+    setup (:func:`verdict`); on any other scenario each is shown with what the
+    runs give and the status "not comparable".
+
+    Parameters
+    ----------
+    runs : mapping controller -> list of SimResult
+    comparison : mpcsmc_cli.results.Comparison
+        The means over seeds.
+    scenario : Scenario or None
+    readings : mapping
+        The runs' readings (``reference.quantity``).
+    reference : (t, r, ṙ) arrays, or None
+        The reference of the runs (the phase-portrait claim).
+    T : float
+        The duration of the runs [s].
+    fmt : callable
+        The number format of the text (the report's).
+    """
+    out = []
+    comparable = verdict(scenario).comparable
+    controllers = list(runs)
+
+    def _finite(x: Any) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+    def mean(ctrl: str, metric: str) -> float:
+        return comparison.mean(ctrl, metric)
+
+    def all_traj(ctrl: str, col: str) -> list:
+        return [np.asarray(r.trajectory[col], dtype=float) for r in runs.get(ctrl, []) if r.status == "ok"]
+
+    def add(claim, paper, ours, status):
+        out.append({"claim": claim, "paper": paper, "ours": ours,
+                    "status": status if comparable else "not comparable"})
+
+    if readings.get("reference.quantity") == "speed":
+        add("The paper's claims", "about position tracking (errors in rad)",
+            "not comparable: these runs regulate the speed (reference.quantity = speed)", "not-comparable")
+        return out
+    if "hybrid" in runs and not any(r.status == "ok" for r in runs["hybrid"]):
+        add("Every claim about the hybrid", "a stable closed loop", "every hybrid run diverged; nothing to compare",
+            "fail")
+    elif "hybrid" in runs:
+        kp, kf = mean("hybrid", "k_peak"), mean("hybrid", "k_final")
+        if _finite(kp):
+            falls = _finite(kf) and kf < kp - 1e-6
+            add("Adaptive gain k(t)", f"rises from {K_START:g} to ≈ {K_PEAK:g} at peak disturbance, then falls again",
+                f"peak {fmt(kp)}, final {fmt(kf)} (mean over seeds); " + ("falls" if falls else "never falls"),
+                "pass" if (K_PEAK_RANGE[0] <= kp <= K_PEAK_RANGE[1] and falls) else "fail")
+        us = all_traj("hybrid", "u")
+        if us:
+            u = np.concatenate(us)
+            frac15 = float(np.mean(np.abs(u) <= U_TYPICAL))
+            peak = float(np.max(np.abs(u)))
+            add("Control effort", f"typically within ±{U_TYPICAL:g} V, spikes to ±{U_SPIKE:g} V, within ±24 V throughout",
+                f"|u| ≤ {U_TYPICAL:g} V {100 * frac15:.0f} % of the time; peak |u| {fmt(peak)} V",
+                "pass" if frac15 >= U_TYPICAL_SHARE and peak <= U_SPIKE + 0.5 else ("warn" if frac15 >= 0.5 else "fail"))
+        ts = all_traj("hybrid", "t")
+        es = all_traj("hybrid", "e")
+        if es:
+            after = [np.abs(e[t >= STEADY_STATE_AFTER]) for t, e in zip(ts, es)]
+            ss = max((float(a.max()) for a in after if len(a)), default=math.nan)
+            add("Steady-state error", f"maximum steady-state error below {STEADY_STATE_ERROR:g} rad "
+                f"(after the t < {STEADY_STATE_AFTER:g} s transient)",
+                f"max |e| for t ≥ {STEADY_STATE_AFTER:g} s: {fmt(ss)} rad (worst seed)",
+                "pass" if _finite(ss) and ss < STEADY_STATE_ERROR else "fail")
+            pe = mean("hybrid", "peak_abs_e")
+            pp = mean("pid", "peak_abs_e") if "pid" in runs else math.nan
+            add("Error spikes under disturbance", f"hybrid below {ERROR_SPIKE['hybrid']:g} rad, "
+                f"PID up to {ERROR_SPIKE['pid']:g} rad",
+                f"peak |e|: hybrid {fmt(pe)} rad, PID {fmt(pp)} rad (means over seeds)",
+                "pass" if _finite(pe) and pe < ERROR_SPIKE["hybrid"] else "fail")
+        vd = all_traj("hybrid", "V_dot")
+        if vd and np.isfinite(np.concatenate(vd)).any():
+            v = np.concatenate(vd)
+            frac = float(np.mean(np.nan_to_num(v, nan=-1.0) > 0))
+            add("Lyapunov stability", "V is non-increasing (dV/dt ≤ 0), so s and k − k* stay bounded",
+                f"dV/dt > 0 at {100 * frac:.1f} % of the samples", "pass" if frac == 0 else "fail")
+        solve = [r.timing.get("mpc_solve_us") for r in runs["hybrid"]
+                 if r.status == "ok" and r.timing.get("mpc_solve_us")]
+        if solve:
+            worst = max(s["max"] for s in solve)
+            p99 = max(s.get("p99", s["max"]) for s in solve)
+            med = float(np.median([s["median"] for s in solve]))
+            # pass: every solve within Ts; warn: the 99th percentile within Ts but a rare solve
+            # (first call, a busy machine) beyond it; fail: the 99th percentile beyond Ts
+            budget_us = 1e6 * SOLVE_TIME_S
+            add("MPC solve time", f"below {1e3 * SOLVE_TIME_S:g} ms (the sample time) on an industrial PLC",
+                f"median {fmt(med)} µs, p99 {fmt(p99)} µs, worst {fmt(worst)} µs (worst seed) on the machine "
+                "that ran these results (wall-clock times: they vary with the machine's load)",
+                "pass" if worst < budget_us else ("warn" if p99 < budget_us else "fail"))
+    ctrl = "hybrid" if "hybrid" in runs else controllers[0]
+    if runs and reference is not None and runs[ctrl][0].status == "ok":
+        t, r, _ = reference
+        tr = runs[ctrl][0].trajectory
+        half = tr["t"] >= 0.5 * T
+        if half.any():
+            n = min(len(tr["t"]), len(r))
+            e_th = (r[:n] - tr["theta"][:n])[half[:n]]
+            e_om = (_[:n] - tr["omega"][:n])[half[:n]]
+            add("Phase portrait", "converges to a stable limit cycle around the reference orbit",
+                f"{ctrl}, second half of the run: RMS distance to the orbit {fmt(float(np.sqrt(np.mean(e_th ** 2))))} rad "
+                f"in θ and {fmt(float(np.sqrt(np.mean(e_om ** 2))))} rad/s in ω",
+                "pass" if float(np.sqrt(np.mean(e_th ** 2))) < PHASE_PORTRAIT_RMS else "fail")
+    return out

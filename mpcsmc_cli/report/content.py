@@ -494,11 +494,6 @@ def paper_table(data: ReportData) -> dict[str, Any]:
             "source": table.source}
 
 
-def _all_traj(data: ReportData, ctrl: str, col: str) -> list[np.ndarray]:
-    """One column of every completed (not diverged) run of ``ctrl``."""
-    return [np.asarray(r.trajectory[col], dtype=float) for r in data.runs.get(ctrl, []) if r.status == "ok"]
-
-
 def _T(data: ReportData) -> float:
     if data.scenario is not None:
         return float(data.scenario.simulation.T)
@@ -509,87 +504,12 @@ def _T(data: ReportData) -> float:
 def claims(data: ReportData) -> list[dict[str, Any]]:
     """The paper's qualitative claims (its figures) beside what the saved runs show.
 
-    Judged (pass / warn / fail) only on the paper's setup (:func:`mpcsmc_cli.paper.verdict`);
-    on any other scenario each is shown with what the runs give and the status
-    "not comparable".
+    Judged by :func:`mpcsmc_cli.paper.judge_claims` (pass / warn / fail on the
+    paper's setup, "not comparable" elsewhere); this supplies the runs and the
+    report's number format.
     """
-    out = []
-    comparable = P.verdict(data.scenario).comparable
-
-    def add(claim, paper, ours, status):
-        out.append({"claim": claim, "paper": paper, "ours": ours,
-                    "status": status if comparable else "not comparable"})
-
-    if data.readings.get("reference.quantity") == "speed":
-        add("The paper's claims", "about position tracking (errors in rad)",
-            "not comparable: these runs regulate the speed (reference.quantity = speed)", "not-comparable")
-        return out
-    if "hybrid" in data.runs and not any(r.status == "ok" for r in data.runs["hybrid"]):
-        add("Every claim about the hybrid", "a stable closed loop", "every hybrid run diverged; nothing to compare",
-            "fail")
-    elif "hybrid" in data.runs:
-        kp, kf = _mean(data, "hybrid", "k_peak"), _mean(data, "hybrid", "k_final")
-        if _finite(kp):
-            falls = _finite(kf) and kf < kp - 1e-6
-            add("Adaptive gain k(t)", f"rises from {P.K_START:g} to ≈ {P.K_PEAK:g} at peak disturbance, then falls again",
-                f"peak {fmt(kp)}, final {fmt(kf)} (mean over seeds); " + ("falls" if falls else "never falls"),
-                "pass" if (P.K_PEAK_RANGE[0] <= kp <= P.K_PEAK_RANGE[1] and falls) else "fail")
-        us = _all_traj(data, "hybrid", "u")
-        if us:
-            u = np.concatenate(us)
-            frac15 = float(np.mean(np.abs(u) <= P.U_TYPICAL))
-            peak = float(np.max(np.abs(u)))
-            add("Control effort", f"typically within ±{P.U_TYPICAL:g} V, spikes to ±{P.U_SPIKE:g} V, within ±24 V throughout",
-                f"|u| ≤ {P.U_TYPICAL:g} V {100 * frac15:.0f} % of the time; peak |u| {fmt(peak)} V",
-                "pass" if frac15 >= P.U_TYPICAL_SHARE and peak <= P.U_SPIKE + 0.5 else ("warn" if frac15 >= 0.5 else "fail"))
-        ts = _all_traj(data, "hybrid", "t")
-        es = _all_traj(data, "hybrid", "e")
-        if es:
-            after = [np.abs(e[t >= P.STEADY_STATE_AFTER]) for t, e in zip(ts, es)]
-            ss = max((float(a.max()) for a in after if len(a)), default=math.nan)
-            add("Steady-state error", f"maximum steady-state error below {P.STEADY_STATE_ERROR:g} rad "
-                f"(after the t < {P.STEADY_STATE_AFTER:g} s transient)",
-                f"max |e| for t ≥ {P.STEADY_STATE_AFTER:g} s: {fmt(ss)} rad (worst seed)",
-                "pass" if _finite(ss) and ss < P.STEADY_STATE_ERROR else "fail")
-            pe = _mean(data, "hybrid", "peak_abs_e")
-            pp = _mean(data, "pid", "peak_abs_e") if "pid" in data.runs else math.nan
-            add("Error spikes under disturbance", f"hybrid below {P.ERROR_SPIKE['hybrid']:g} rad, "
-                f"PID up to {P.ERROR_SPIKE['pid']:g} rad",
-                f"peak |e|: hybrid {fmt(pe)} rad, PID {fmt(pp)} rad (means over seeds)",
-                "pass" if _finite(pe) and pe < P.ERROR_SPIKE["hybrid"] else "fail")
-        vd = _all_traj(data, "hybrid", "V_dot")
-        if vd and np.isfinite(np.concatenate(vd)).any():
-            v = np.concatenate(vd)
-            frac = float(np.mean(np.nan_to_num(v, nan=-1.0) > 0))
-            add("Lyapunov stability", "V is non-increasing (dV/dt ≤ 0), so s and k − k* stay bounded",
-                f"dV/dt > 0 at {100 * frac:.1f} % of the samples", "pass" if frac == 0 else "fail")
-        solve = [r.timing.get("mpc_solve_us") for r in data.runs["hybrid"]
-                 if r.status == "ok" and r.timing.get("mpc_solve_us")]
-        if solve:
-            worst = max(s["max"] for s in solve)
-            p99 = max(s.get("p99", s["max"]) for s in solve)
-            med = float(np.median([s["median"] for s in solve]))
-            # pass: every solve within Ts; warn: the 99th percentile within Ts but a rare solve
-            # (first call, a busy machine) beyond it; fail: the 99th percentile beyond Ts
-            budget_us = 1e6 * P.SOLVE_TIME_S
-            add("MPC solve time", f"below {1e3 * P.SOLVE_TIME_S:g} ms (the sample time) on an industrial PLC",
-                f"median {fmt(med)} µs, p99 {fmt(p99)} µs, worst {fmt(worst)} µs (worst seed) on the machine "
-                "that ran these results (wall-clock times: they vary with the machine's load)",
-                "pass" if worst < budget_us else ("warn" if p99 < budget_us else "fail"))
-    ctrl = "hybrid" if "hybrid" in data.runs else data.controllers[0]
-    if data.runs and data.first_run(ctrl).status == "ok":
-        t, r, _ = _reference_rate(data)
-        tr = data.first_run(ctrl).trajectory
-        half = tr["t"] >= 0.5 * _T(data)
-        if half.any():
-            n = min(len(tr["t"]), len(r))
-            e_th = (r[:n] - tr["theta"][:n])[half[:n]]
-            e_om = (_[:n] - tr["omega"][:n])[half[:n]]
-            add("Phase portrait", "converges to a stable limit cycle around the reference orbit",
-                f"{ctrl}, second half of the run: RMS distance to the orbit {fmt(float(np.sqrt(np.mean(e_th ** 2))))} rad "
-                f"in θ and {fmt(float(np.sqrt(np.mean(e_om ** 2))))} rad/s in ω",
-                "pass" if float(np.sqrt(np.mean(e_th ** 2))) < 0.5 else "fail")
-    return out
+    return P.judge_claims(data.runs, data.comparison, data.scenario, data.readings,
+                          _reference_rate(data) if data.runs else None, _T(data), fmt)
 
 
 def _reference_rate(data: ReportData):
