@@ -14,12 +14,18 @@ import signal
 import subprocess
 import sys
 import time
+import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mpcsmc_cli import comparison as cmp
+from mpcsmc_cli import stats
+from mpcsmc_cli.cli.options import seeds_from_options
+from mpcsmc_cli.results import Analysis, load_comparison, save_comparison
+from mpcsmc_cli.runner import check_jobs
+from mpcsmc_cli.metrics import TRACKING_METRICS
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.scenario import load_scenario
 from mpcsmc_cli.simulation import simulate
@@ -46,7 +52,7 @@ def small():
 
 def test_mean_ci95_matches_student_t_table():
     # t_{0.975, 3} = 3.182446 (standard table of Student's t); sd of 1,2,3,4 = sqrt(5/3)
-    out = cmp.mean_ci95([1.0, 2.0, 3.0, 4.0])
+    out = stats.mean_ci95([1.0, 2.0, 3.0, 4.0])
     half = 3.182446 * math.sqrt(5.0 / 3.0) / 2.0
     assert out["mean"] == pytest.approx(2.5, abs=1e-15)
     assert out["ci95"] == pytest.approx([2.5 - half, 2.5 + half], rel=1e-6)
@@ -54,8 +60,8 @@ def test_mean_ci95_matches_student_t_table():
 
 
 def test_mean_ci95_one_seed_undefined_and_missing_value():
-    assert cmp.mean_ci95([3.0]) == {"mean": 3.0, "ci95": None, "values": [3.0]}
-    out = cmp.mean_ci95([1.0, None, float("nan")])
+    assert stats.mean_ci95([3.0]) == {"mean": 3.0, "ci95": None, "values": [3.0]}
+    out = stats.mean_ci95([1.0, None, float("nan")])
     assert out["mean"] is None and out["ci95"] is None and out["values"] == [1.0, None, None]
 
 
@@ -64,19 +70,19 @@ def test_paired_relative_ci_is_the_t_interval_of_the_differences_over_the_baseli
     d = np.array(x) - np.array(b)  # -1, 1, 1
     half = 4.302653 * np.std(d, ddof=1) / math.sqrt(3)  # t_{0.975, 2} = 4.302653 (table)
     scale = 100.0 / np.mean(b)
-    ci = cmp.paired_relative_ci95(x, b)
+    ci = stats.paired_relative_ci95(x, b)
     assert ci == pytest.approx([scale * (d.mean() - half), scale * (d.mean() + half)], rel=1e-6)
     # centred on the relative change of the means
-    rel = cmp.relative_change(np.mean(x), np.mean(b))
+    rel = stats.relative_change(np.mean(x), np.mean(b))
     assert 0.5 * (ci[0] + ci[1]) == pytest.approx(rel, rel=1e-12)
-    assert cmp.paired_relative_ci95([1.0], [2.0]) is None
-    assert cmp.paired_relative_ci95([1.0, 2.0], [0.0, 0.0]) is None
+    assert stats.paired_relative_ci95([1.0], [2.0]) is None
+    assert stats.paired_relative_ci95([1.0, 2.0], [0.0, 0.0]) is None
 
 
 def test_relative_change_definition():
-    assert cmp.relative_change(50.0, 200.0) == pytest.approx(-75.0)  # 100 (50 - 200)/200
-    assert cmp.relative_change(1.0, 0.0) is None
-    assert cmp.relative_change(None, 1.0) is None
+    assert stats.relative_change(50.0, 200.0) == pytest.approx(-75.0)  # 100 (50 - 200)/200
+    assert stats.relative_change(1.0, 0.0) is None
+    assert stats.relative_change(None, 1.0) is None
 
 
 # ---------------------------------------------------------------------------
@@ -94,18 +100,18 @@ def test_controllers_baseline_and_open_loop_added_in_order():
 
 
 def test_seed_options():
-    assert cmp.seeds_from_options(3, None) == [0, 1, 2]
-    assert cmp.seeds_from_options(None, " 7, 2,5") == [7, 2, 5]
-    assert cmp.seeds_from_options(None, None, default=4) == [0, 1, 2, 3]
+    assert seeds_from_options(3, None) == [0, 1, 2]
+    assert seeds_from_options(None, " 7, 2,5") == [7, 2, 5]
+    assert seeds_from_options(None, None, default=4) == [0, 1, 2, 3]
     for bad in ("1,1", "1,-2", "1,x", "1,,2"):
         with pytest.raises(InputError):
-            cmp.seeds_from_options(None, bad)
+            seeds_from_options(None, bad)
     with pytest.raises(InputError, match="not both"):
-        cmp.seeds_from_options(2, "1,2")
+        seeds_from_options(2, "1,2")
     with pytest.raises(InputError, match=">= 1"):
-        cmp.seeds_from_options(0, None)
+        seeds_from_options(0, None)
     with pytest.raises(InputError):
-        cmp.check_jobs(0)
+        check_jobs(0)
 
 
 # ---------------------------------------------------------------------------
@@ -115,9 +121,9 @@ def test_seed_options():
 
 def test_rows_are_the_independent_runs_per_seed(small):
     sc, payload = small
-    assert [r["controller"] for r in payload["rows"]] == ["hybrid", "pid", "open-loop"]
-    assert payload["seeds"] == [0, 1, 2]
-    for row in payload["rows"]:
+    assert [r["controller"] for r in payload.to_json()["rows"]] == ["hybrid", "pid", "open-loop"]
+    assert payload.to_json()["seeds"] == [0, 1, 2]
+    for row in payload.to_json()["rows"]:
         for name in ("ISE", "IAE", "ITAE", "peak_abs_e", "int_u2", "TV_u", "peak_abs_u", "mpc_fallbacks"):
             # independent: a fresh simulate() per seed, and the mean / t-interval from numpy
             vals = [simulate(sc, row["controller"], seed=s).metrics[name] for s in (0, 1, 2)]
@@ -130,7 +136,7 @@ def test_rows_are_the_independent_runs_per_seed(small):
 
 def test_same_disturbance_for_every_controller_per_seed(small):
     _, payload = small
-    res = payload.results
+    res = payload.runs
     for i in range(3):
         d_h, d_p, d_o = (res[c][i].trajectory["d"] for c in ("hybrid", "pid", "open-loop"))
         assert np.array_equal(d_h, d_p) and np.array_equal(d_h, d_o)
@@ -139,28 +145,28 @@ def test_same_disturbance_for_every_controller_per_seed(small):
 
 def test_relative_agrees_with_the_means_and_paired_ci_contains_it(small):
     _, payload = small
-    means = {r["controller"]: {k: v["mean"] for k, v in r["metrics"].items()} for r in payload["rows"]}
-    for c, rel in payload["relative"].items():
+    means = {r["controller"]: {k: v["mean"] for k, v in r["metrics"].items()} for r in payload.to_json()["rows"]}
+    for c, rel in payload.to_json()["relative"].items():
         for name in ("ISE", "IAE", "ITAE", "int_u2"):
             expected = 100.0 * (means[c][name] - means["pid"][name]) / means["pid"][name]
             assert rel[name] == pytest.approx(expected, rel=1e-12, abs=1e-12)
-            ci = payload["relative_ci95"][c][name]
+            ci = payload.to_json()["relative_ci95"][c][name]
             assert ci[0] <= rel[name] + 1e-9 and rel[name] <= ci[1] + 1e-9
-    assert payload["relative"]["pid"]["ISE"] == 0.0
+    assert payload.to_json()["relative"]["pid"]["ISE"] == 0.0
     # open-loop spends no voltage: exactly -100 % of the baseline's effort
-    assert payload["relative"]["open-loop"]["int_u2"] == -100.0
+    assert payload.to_json()["relative"]["open-loop"]["int_u2"] == -100.0
 
 
 def test_winners_and_open_loop_flags_follow_the_means(small):
     _, payload = small
-    means = {r["controller"]: {k: v["mean"] for k, v in r["metrics"].items()} for r in payload["rows"]}
+    means = {r["controller"]: {k: v["mean"] for k, v in r["metrics"].items()} for r in payload.to_json()["rows"]}
     for name in cmp.LOWER_IS_BETTER:
-        pool = list(means) if name in cmp.TRACKING_METRICS else ["hybrid", "pid"]
+        pool = list(means) if name in TRACKING_METRICS else ["hybrid", "pid"]
         best = min(means[c][name] for c in pool)
-        assert payload["winners"][name] == [c for c in pool if means[c][name] == best]
-    assert "k_final" not in payload["winners"]
-    flagged = {(f["controller"], f["metric"]) for f in payload["flags"] if f["kind"] == "worse_than_open_loop"}
-    expected = {(c, n) for c in ("hybrid", "pid") for n in cmp.TRACKING_METRICS
+        assert payload.to_json()["winners"][name] == [c for c in pool if means[c][name] == best]
+    assert "k_final" not in payload.to_json()["winners"]
+    flagged = {(f["controller"], f["metric"]) for f in payload.to_json()["flags"] if f["kind"] == "worse_than_open_loop"}
+    expected = {(c, n) for c in ("hybrid", "pid") for n in TRACKING_METRICS
                 if means[c][n] > means["open-loop"][n]}
     assert flagged == expected
 
@@ -168,9 +174,9 @@ def test_winners_and_open_loop_flags_follow_the_means(small):
 def test_parallel_equals_serial(small):
     sc, serial = small
     parallel = cmp.run_comparison(sc, ["hybrid", "pid"], "pid", 3, jobs=2, overrides=SHORT, with_bound=False)
-    assert dict(parallel) == dict(serial)
-    for c in serial.results:
-        for a, b in zip(serial.results[c], parallel.results[c]):
+    assert parallel == serial and parallel.to_json() == serial.to_json()
+    for c in serial.runs:
+        for a, b in zip(serial.runs[c], parallel.runs[c]):
             # every column but solve_s (wall time of each MPC solve)
             for k in a.trajectory:
                 if k != "solve_s":
@@ -189,9 +195,9 @@ def test_diverged_run_gives_null_mean_and_a_flag():
     sc = load_scenario("paper", ["simulation.T=1", "simulation.divergence_bound=2"])
     # PID drives the current past 2 A (u = 24 V over R = 1 ohm) within 1 s; open-loop stays put
     payload = cmp.run_comparison(sc, ["pid"], "pid", 2, jobs=1, with_bound=False)
-    pid = payload["rows"][0]
+    pid = payload.to_json()["rows"][0]
     assert pid["diverged_seeds"] == [0, 1] and pid["metrics"]["ISE"]["mean"] is None
-    assert {f["seed"] for f in payload["flags"] if f["kind"] == "diverged"} == {0, 1}
+    assert {f["seed"] for f in payload.to_json()["flags"] if f["kind"] == "diverged"} == {0, 1}
 
 
 # ---------------------------------------------------------------------------
@@ -199,25 +205,32 @@ def test_diverged_run_gives_null_mean_and_a_flag():
 # ---------------------------------------------------------------------------
 
 
-def test_bound_ratio_with_a_stand_in_bound(monkeypatch):
-    import mpcsmc_cli.analysis
-
-    fake = lambda scenario: {"ISE": 2.0, "IAE": 4.0, "ITAE": 8.0, "iterations": 3,  # noqa: E731
-                             "final_change": 0.0, "t": [0.0], "theta": [0.0], "u": [0.0]}
-    monkeypatch.setattr(mpcsmc_cli.analysis, "preview_optimal_bound", fake)
+def test_bound_ratio_with_a_stand_in_analysis_module(monkeypatch):
+    fake = types.ModuleType("mpcsmc_cli.analysis")
+    fake.compute_bound = lambda scenario: ({"ISE": 2.0, "IAE": 4.0, "ITAE": 8.0, "iterations": 3,
+                                            "final_change": 0.0, "t": [0.0], "theta": [0.0], "u": [0.0]}, "")
+    monkeypatch.setitem(sys.modules, "mpcsmc_cli.analysis", fake)
     payload = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 2, jobs=1)
-    for row in payload["rows"]:
+    for row in payload.to_json()["rows"]:
         c = row["controller"]
         for name, b in (("ISE", 2.0), ("IAE", 4.0), ("ITAE", 8.0)):
-            assert payload["bound_ratio"][c][name] == pytest.approx(row["metrics"][name]["mean"] / b, rel=1e-12)
-    assert payload["bound"] == {"ISE": 2.0, "IAE": 4.0, "ITAE": 8.0, "iterations": 3, "final_change": 0.0}
-    assert payload["bound_note"] == ""
+            assert payload.to_json()["bound_ratio"][c][name] == pytest.approx(row["metrics"][name]["mean"] / b, rel=1e-12)
+    assert payload.to_json()["bound"] == {"ISE": 2.0, "IAE": 4.0, "ITAE": 8.0, "iterations": 3, "final_change": 0.0}
+    assert payload.to_json()["bound_note"] == ""
 
 
-def test_a_skipped_bound_leaves_bound_null():
+def test_failed_bound_leaves_bound_null_with_the_reason(monkeypatch):
+    import mpcsmc_cli.analysis as analysis
+
+    def broken(scenario, progress):
+        raise RuntimeError("solver gave up")
+
+    monkeypatch.setattr(analysis, "_bound", broken)  # the one bound entry point, compute_bound, says why
+    payload = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 1, jobs=1)
+    assert payload.to_json()["bound_ratio"] is None and payload.to_json()["bound"] is None
+    assert payload.to_json()["bound_note"] == "preview-optimal bound failed: RuntimeError: solver gave up"
     skipped = cmp.run_comparison(short_paper(0.5), ["pid"], "pid", 1, jobs=1, with_bound=False)
-    assert skipped["bound"] is None
-    assert skipped["bound_ratio"] is None and "skipped" in skipped["bound_note"]
+    assert skipped.to_json()["bound_ratio"] is None and "skipped" in skipped.to_json()["bound_note"]
 
 
 def test_the_real_bound_in_a_worker_is_the_direct_one():
@@ -225,14 +238,14 @@ def test_the_real_bound_in_a_worker_is_the_direct_one():
 
     sc = short_paper(1.0)
     payload = cmp.run_comparison(sc, ["pid"], "pid", 2, jobs=2)  # the bound runs in a worker
-    assert payload["bound"] is not None, payload["bound_note"]
+    assert payload.to_json()["bound"] is not None, payload.to_json()["bound_note"]
     direct = preview_optimal_bound(sc)  # independent call in this process
     for name in ("ISE", "IAE", "ITAE"):
-        assert payload["bound"][name] == pytest.approx(direct[name], rel=1e-9)
-    for row in payload["rows"]:
-        ratio = payload["bound_ratio"][row["controller"]]["ISE"]
+        assert payload.to_json()["bound"][name] == pytest.approx(direct[name], rel=1e-9)
+    for row in payload.to_json()["rows"]:
+        ratio = payload.to_json()["bound_ratio"][row["controller"]]["ISE"]
         assert ratio == pytest.approx(row["metrics"]["ISE"]["mean"] / direct["ISE"], rel=1e-9)
-    assert "t" not in payload["bound"]  # the trajectory is not part of the payload
+    assert "t" not in payload.to_json()["bound"]  # the trajectory is not part of the payload
 
 
 # ---------------------------------------------------------------------------
@@ -243,7 +256,7 @@ def test_the_real_bound_in_a_worker_is_the_direct_one():
 @pytest.fixture(scope="module")
 def paper_full():
     """The paper's exact setup (10 s), hybrid and PID, 2 seeds."""
-    return cmp.run_comparison(load_scenario("paper"), ["hybrid", "pid"], "pid", 2, jobs=2, with_bound=False)
+    return cmp.run_comparison(load_scenario("paper"), ["hybrid", "pid"], "pid", 2, jobs=2, with_bound=False).to_json()
 
 
 def test_paper_figures_and_their_internal_consistency(paper_full):
@@ -292,11 +305,11 @@ def test_authority_scenario_is_sufficient_and_gets_no_paper_table():
     sc = load_scenario("authority")
     assert cmp.authority_summary(sc)["sufficient"] is True  # K = 0.5: stall torque 12 N m
     payload = cmp.run_comparison(load_scenario("authority", SHORT), ["pid"], "pid", 1, jobs=1, with_bound=False)
-    assert payload["paper"] is None
+    assert payload.to_json()["paper"] is None
 
 
 def test_modified_paper_scenario_is_not_marked(small):
-    paper = small[1]["paper"]
+    paper = small[1].to_json()["paper"]
     assert paper["comparable"] is False and paper["differences"] == ["simulation.T = 1.0"]
     assert all(e["reproduced"] is None for e in paper["entries"])
 
@@ -309,23 +322,23 @@ def test_modified_paper_scenario_is_not_marked(small):
 def test_save_and_load_round_trip(small, tmp_path):
     _, payload = small
     dest = tmp_path / "cmp"
-    cmp.save_comparison(payload, payload.results, dest, analysis={"checks": []})
+    save_comparison(payload, payload.runs, dest, analysis=Analysis())
     assert (dest / "comparison.json").is_file() and (dest / "scenario.toml").is_file()
-    assert json.loads((dest / "analysis.json").read_text()) == {"checks": []}
+    assert Analysis.from_json(json.loads((dest / "analysis.json").read_text())) == Analysis()
     for c in ("hybrid", "pid", "open-loop"):
         for s in (0, 1, 2):
             assert (dest / "runs" / c / f"seed-{s}" / "trajectory.csv").is_file()
-    loaded, results, analysis = cmp.load_comparison(dest)
-    assert loaded == dict(payload)
-    assert analysis == {"checks": []}
+    loaded, results, analysis = load_comparison(dest)
+    assert loaded == payload and loaded.to_json() == payload.to_json()
+    assert analysis == Analysis()
     for c, runs in results.items():
-        for a, b in zip(runs, payload.results[c]):
+        for a, b in zip(runs, payload.runs[c]):
             assert a.seed == b.seed and a.metrics == pytest.approx(b.metrics, nan_ok=True)
             assert np.array_equal(a.trajectory["theta"], b.trajectory["theta"])
     # no analysis -> no analysis.json; results default to the payload's own
-    cmp.save_comparison(payload, None, dest)
+    save_comparison(payload, None, dest)
     assert not (dest / "analysis.json").exists()
-    assert cmp.load_comparison(dest)[2] is None
+    assert load_comparison(dest)[2] is None
 
 
 def test_interrupted_save_leaves_no_folder(small, tmp_path, monkeypatch):
@@ -338,23 +351,25 @@ def test_interrupted_save_leaves_no_folder(small, tmp_path, monkeypatch):
         if len(calls) == 3:
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(cmp, "write_result_files", interrupt)
+    import mpcsmc_cli.results as results
+
+    monkeypatch.setattr(results, "write_result_files", interrupt)
     with pytest.raises(KeyboardInterrupt):
-        cmp.save_comparison(payload, payload.results, dest)
+        save_comparison(payload, payload.runs, dest)
     assert list(tmp_path.iterdir()) == []
 
 
 def test_load_comparison_errors(tmp_path):
     with pytest.raises(InputError, match="not found"):
-        cmp.load_comparison(tmp_path / "nope")
+        load_comparison(tmp_path / "nope")
     with pytest.raises(InputError, match="comparison.json missing"):
-        cmp.load_comparison(tmp_path)
+        load_comparison(tmp_path)
     (tmp_path / "comparison.json").write_text('{"rows": [{"controller": "pid"}], "seeds": [0]}')
     with pytest.raises(InputError, match="run missing"):
-        cmp.load_comparison(tmp_path)
+        load_comparison(tmp_path)
     (tmp_path / "comparison.json").write_text("{not json")
     with pytest.raises(InputError, match="cannot read"):
-        cmp.load_comparison(tmp_path)
+        load_comparison(tmp_path)
 
 
 # ---------------------------------------------------------------------------
@@ -391,8 +406,8 @@ def test_cli_table_and_out(tmp_path):
                 "--jobs", "2", "--out", str(out), "--no-bound")
     assert r.returncode == 0, r.stderr
     assert "hybrid" in r.stdout and "open-loop" in r.stdout and "change against pid" in r.stdout
-    payload, results, _ = cmp.load_comparison(out)
-    assert payload["seeds"] == [3, 5] and list(results) == ["hybrid", "pid", "open-loop"]
+    payload, results, _ = load_comparison(out)
+    assert payload.to_json()["seeds"] == [3, 5] and list(results) == ["hybrid", "pid", "open-loop"]
     assert json.loads((out / "runs" / "pid" / "seed-5" / "metrics.json").read_text())["seed"] == 5
 
 
@@ -440,3 +455,28 @@ def test_ctrl_c_during_parallel_runs_leaves_nothing(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_one_default_seed_count_and_one_home_per_metric_list():
+    """DEFAULT_SEEDS and the metric lists have one definition each, read by every user."""
+    from mpcsmc_cli import metrics
+    from mpcsmc_cli.cli import compare as cli_compare
+    from mpcsmc_cli.cli import report as cli_report
+
+    assert cli_compare.DEFAULT_SEEDS is stats.DEFAULT_SEEDS and cli_report.DEFAULT_SEEDS is stats.DEFAULT_SEEDS
+    assert seeds_from_options() == list(range(stats.DEFAULT_SEEDS))
+    assert cmp.TRACKING_METRICS is metrics.TRACKING_METRICS and cmp.LOWER_IS_BETTER is metrics.LOWER_IS_BETTER
+    # every named list holds known metric names only
+    for name in ("TRACKING_METRICS", "EFFORT_METRICS", "LOWER_IS_BETTER", "BOUND_METRICS",
+                 "HEADLINE_TRACKING_METRICS", "HEADLINE_EFFORT_METRICS", "SUMMARY_METRICS"):
+        assert set(getattr(metrics, name)) <= set(metrics.METRIC_NAMES), name
+
+
+def test_paired_difference_ci95_against_a_hand_computed_t_interval():
+    # differences 1, 2, 3: mean 2, sd 1, t_{0.975, 2} = 4.302652729749464 (Student-t table)
+    ci = stats.paired_difference_ci95([2.0, 4.0, 6.0], [1.0, 2.0, 3.0])
+    half = 4.302652729749464 * 1.0 / math.sqrt(3)
+    assert ci == pytest.approx([2.0 - half, 2.0 + half], rel=1e-12)
+    assert stats.paired_difference_ci95([1.0], [0.0]) is None
+    assert stats.paired_difference_ci95([1.0, None], [0.0, 0.0]) is None
+    assert stats.ci_halfwidth([1.0, 3.0]) == 1.0 and math.isnan(stats.ci_halfwidth(None))

@@ -2,7 +2,8 @@
 
 :func:`analyze` answers, before any long simulation, the questions of a design
 review: is the design stable, can the actuator do what the reference asks, and
-how good could any controller possibly be? It returns one JSON-able dict
+how good could any controller possibly be? It returns one
+:class:`~mpcsmc_cli.results.Analysis` whose sections are JSON objects
 (non-finite floats become ``None``; complex numbers ``[re, im]`` pairs):
 
 Linear parts (``model``, ``sliding_surface``, ``mpc``, ``margins``, ``bode``) analyse
@@ -42,7 +43,7 @@ import numpy as np
 
 from mpcsmc_cli.analysis.bound import euler_rollout, preview_optimal_bound
 from mpcsmc_cli.analysis.feasibility import feasibility, flatness_inputs
-from mpcsmc_cli.results import json_safe
+from mpcsmc_cli.results import Analysis, json_safe
 from mpcsmc_cli.scenario import Scenario
 
 SHORT_SIM_T = 2.0
@@ -89,11 +90,19 @@ def _feedback_summary(Ad, Bd, K, speed: bool = False) -> dict:
             "spectral_radius": rho, "stable": bool(rho < 1)}
 
 
-def _bound_or_note(scenario: Scenario, progress=None) -> tuple[dict | None, str]:
-    """The preview-optimal bound, or (None, why) when its problem cannot be posed or solved.
+def compute_bound(scenario: Scenario, progress=None) -> tuple[dict | None, str]:
+    """The preview-optimal bound, or ``(None, why)`` when its problem cannot be posed or solved.
 
-    An unstable forward-Euler model (Ts beyond 2 L/R or 2 J/b') makes the
-    rollout overflow; the rest of the analysis stands without the bound.
+    The one entry point for every command that needs the bound (``analyze``, and
+    ``compare`` as a task of its runs, :func:`mpcsmc_cli.runner.run_all`). An
+    unstable forward-Euler model (Ts beyond 2 L/R or 2 J/b') makes the rollout
+    overflow; the rest of the analysis, or the comparison, stands without the bound.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    progress : callable, optional
+        As :func:`analyze`'s (stage ``"bound"``).
     """
     try:
         with np.errstate(all="ignore"):
@@ -124,7 +133,7 @@ def bound_time_estimate(scenario: Scenario) -> dict:
 
 
 def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
-            progress: Callable[[str, int, int], None] | None = None) -> dict:
+            progress: Callable[[str, int, int], None] | None = None) -> Analysis:
     """Linear analysis, actuator authority, preview-optimal bound and review checks of a scenario.
 
     Parameters
@@ -143,8 +152,9 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
 
     Returns
     -------
-    dict
-        JSON-able; see the module docstring for the keys.
+    Analysis
+        The sections of the module docstring (:class:`mpcsmc_cli.results.Analysis`;
+        ``to_json()`` is the ``analyze --json`` object).
     """
     from mpcsmc_cli.analysis import checks as chk
     from mpcsmc_cli.analysis import linear as lin
@@ -292,8 +302,9 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
         "short_sim": None,
     }
     if bound:
-        result["bound"], result["bound_note"] = _bound_or_note(scenario, progress)
-    checks = chk.model_checks(result)
+        result["bound"], result["bound_note"] = compute_bound(scenario, progress)
+    draft = Analysis(**result)  # the sections as computed; the checks read them
+    checks = chk.model_checks(draft)
     if short_sim:
         from mpcsmc_cli.simulation import simulate
 
@@ -315,8 +326,8 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
                            "note": "each closed-loop controller on the scenario's own T and default seed"}
     if speed:
         result["quantity"] = quantity
-    result["checks"] = checks
-    return json_safe(result)
+    # JSON-normal (arrays to lists, NaN to None), so a saved and re-read analysis equals this one
+    return Analysis.from_json(json_safe({**Analysis(**result).to_json(), "checks": [c.to_json() for c in checks]}))
 
 
 def spec_runs(scenario: Scenario) -> tuple[dict[str, list[dict]], dict[str, str]]:
@@ -350,7 +361,7 @@ def _bound(scenario: Scenario, progress) -> dict:
 
 
 def analyze_or_note(scenario: Scenario, bound: bool = True,
-                    progress: Callable[[str, int, int], None] | None = None) -> tuple[dict | None, str]:
+                    progress: Callable[[str, int, int], None] | None = None) -> tuple[Analysis | None, str]:
     """:func:`analyze` for saving beside a comparison: ``(analysis, "")``, or ``(None, why)`` when it failed.
 
     A failing analysis must not cost the runs of a ``compare --out`` or a
@@ -380,5 +391,5 @@ ANALYSIS_ERROR_FILE = "analysis-error.txt"
 
 
 __all__ = ["ANALYSIS_ERROR_FILE", "BOUND_MAX_ITER", "BOUND_SECONDS_PER_SAMPLE", "SHORT_SIM_T", "analyze",
-           "analyze_or_note", "bound_time_estimate", "euler_rollout", "feasibility", "flatness_inputs", "json_safe",
+           "analyze_or_note", "bound_time_estimate", "compute_bound", "euler_rollout", "feasibility", "flatness_inputs", "json_safe",
            "pairs", "preview_optimal_bound"]
