@@ -24,6 +24,7 @@ from mpcsmc_cli.analysis.feasibility import (INSUFFICIENT, LIMITED, SUFFICIENT, 
                                              feasibility, verdict_from_feasibility)
 from mpcsmc_cli.report import content
 from mpcsmc_cli.report.data import ReportData
+from mpcsmc_cli.results import Analysis
 from mpcsmc_cli.scenario import load_scenario
 
 FRICTIONLESS = ["plant.friction_coulomb=0.0", "disturbance.amplitude=0.0", "disturbance.noise_std=0.0"]
@@ -47,8 +48,8 @@ def closed_form_peak_voltage(sc) -> float:
 
 def report_verdict(sc) -> str:
     """The report's verdict from the saved analysis alone (no runs, so no saturation qualifier)."""
-    data = ReportData(source="<test>", kind="compare", runs={}, comparison={},
-                      analysis={"feasibility": feasibility(sc)}, scenario_toml="", scenario=sc)
+    data = ReportData(source="<test>", kind="compare", runs={}, comparison=None,
+                      analysis=Analysis(feasibility=feasibility(sc)), scenario_toml="", scenario=sc)
     return content.authority_verdict(data)["verdict"]
 
 
@@ -107,7 +108,7 @@ def test_the_paper_table_says_limited_not_untrackable_for_a_limited_plant():
                                  "simulation.T=2.0"])
     assert authority(sc).verdict == LIMITED
     payload = cmp.run_comparison(sc, ["pid"], "pid", 1, jobs=1, with_bound=False)
-    table = payload["paper"]
+    table = payload.to_json()["paper"]
     assert table["authority"]["sufficient"] is False
     assert any(n.startswith("Actuator authority is limited") for n in table["notes"])
     assert not any("no controller can track" in n for n in table["notes"])
