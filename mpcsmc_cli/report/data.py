@@ -296,9 +296,3 @@ def row_metrics(comparison: Comparison, controller: str) -> dict[str, dict[str, 
     return {} if row is None else {name: m.to_json() for name, m in row.metrics.items()}
 
 
-def ci_halfwidth(ci: Any, _mean: Any = None) -> float:
-    """:func:`mpcsmc_cli.stats.ci_halfwidth` for ``report/figures.py``, which still passes a second
-    argument (not touched in this change; point it at ``mpcsmc_cli.stats.ci_halfwidth(ci)``)."""
-    from mpcsmc_cli.stats import ci_halfwidth as halfwidth
-
-    return halfwidth(ci)
