@@ -313,15 +313,32 @@ def _preload(controllers: Sequence[str]) -> None:
 
 def _run_one(scenario: Scenario, controller: str, seed: int, overrides: list[str],
              label: str | None = None, keep_trajectory: bool = True) -> SimResult:
-    from mpcsmc_cli.simulation import simulate
+    return _run_batch(scenario, controller, [seed], overrides, label, keep_trajectory)[0]
 
-    result = simulate(scenario, controller, seed=seed, overrides=overrides)
+
+def _run_batch(scenario: Scenario, controller: str, seeds: Sequence[int], overrides: list[str],
+               label: str | None = None, keep_trajectory: bool = True) -> list[SimResult]:
+    """The runs of one controller over ``seeds``, advanced together (:func:`mpcsmc_cli.simulation.simulate_batch`;
+    each result is the one ``simulate(..., seed=s)`` gives)."""
+    from mpcsmc_cli.simulation import simulate_batch
+
+    # metrics only (keep_trajectory False): a comparison of many long runs must not hold (or pickle) every trajectory
+    results = simulate_batch(scenario, controller, seeds, overrides=overrides, keep_trajectory=keep_trajectory)
     if label is not None:
-        result.controller = label  # a tuned variant's row: its label, not the controller's name
-    if not keep_trajectory:
-        # metrics only: a comparison of many long runs must not hold (or pickle) every trajectory
-        result.trajectory = {name: np.zeros(0) for name in result.trajectory}
-    return result
+        for result in results:
+            result.controller = label  # a tuned variant's row: its label, not the controller's name
+    return results
+
+
+#: Most seeds of one controller advanced together in one task (bounds the memory of a batch).
+BATCH_SEEDS_MAX = 128
+
+
+def _seed_chunks(seeds: Sequence[int], jobs: int) -> list[list[int]]:
+    """``seeds`` cut into consecutive batches of at most :data:`BATCH_SEEDS_MAX` (and at least two per worker)."""
+    seeds = list(seeds)
+    size = max(1, min(BATCH_SEEDS_MAX, math.ceil(len(seeds) / max(1, jobs))))
+    return [seeds[i:i + size] for i in range(0, len(seeds), size)]
 
 
 def tuned_variant(scenario: Scenario, controller: str, tuned: Scenario) -> tuple[str, tuple[Scenario, str]]:
@@ -389,52 +406,60 @@ def run_all(
     overrides = list(overrides)
     variants = dict(variants or {})
 
-    def job(c: str, s: int) -> tuple:
+    def job(c: str, chunk: list[int]) -> tuple:
         if c in variants:
             vs, vc = variants[c]
-            return vs, vc, s, [], c, keep_trajectories
-        return scenario, c, s, overrides, None, keep_trajectories
+            return vs, vc, chunk, [], c, keep_trajectories
+        return scenario, c, chunk, overrides, None, keep_trajectories
 
-    tasks = [(c, s) for c in controllers for s in seeds]
-    total = len(tasks) + (1 if with_bound else 0)
+    # one task per controller and batch of seeds: the seeds of a batch advance together
+    tasks = [(c, chunk) for c in controllers for chunk in _seed_chunks(seeds, jobs if address is None else 8)]
+    total = len(controllers) * len(seeds) + (1 if with_bound else 0)
     done = 0
     out: dict[tuple[str, int], SimResult] = {}
     bound, note = None, "preview-optimal bound skipped (--no-bound)"
+
+    def put(c: str, chunk: list[int], runs: list[SimResult]) -> None:
+        for s, run in zip(chunk, runs):
+            out[(c, s)] = run
+
     if address is not None:  # an existing Dask cluster (mpcsmc_cli.runner); same results as locally
         from mpcsmc_cli.runner import run_tasks
 
-        runs = [(_run_one, job(c, s)) for c, s in tasks]
+        runs = [(_run_batch, job(c, chunk)) for c, chunk in tasks]
         done_tasks = run_tasks(([(compute_bound, (scenario,))] if with_bound else []) + runs,
                                address=address, progress=progress)
         if with_bound:
             (bound, note), done_tasks = done_tasks[0], done_tasks[1:]
-        out = dict(zip(tasks, done_tasks))
+        for (c, chunk), batch in zip(tasks, done_tasks):
+            put(c, chunk, batch)
         return {c: [out[(c, s)] for s in seeds] for c in controllers}, bound, note
     if progress is not None:
         progress(0, total)
 
-    if jobs == 1 or total == 1:
+    if jobs == 1 or len(tasks) + (1 if with_bound else 0) == 1:
         if with_bound:
             bound, note = compute_bound(scenario)
             done += 1
             if progress is not None:
                 progress(done, total)
-        for c, s in tasks:
-            out[(c, s)] = _run_one(*job(c, s))
-            done += 1
+        for c, chunk in tasks:
+            put(c, chunk, _run_batch(*job(c, chunk)))
+            done += len(chunk)
             if progress is not None:
                 progress(done, total)
     else:
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
         _preload([variants[c][1] if c in variants else c for c in controllers])
-        executor = ProcessPoolExecutor(max_workers=min(jobs, total), initializer=_worker_init)
+        executor = ProcessPoolExecutor(max_workers=min(jobs, len(tasks) + (1 if with_bound else 0)),
+                                       initializer=_worker_init)
         futures: dict = {}
         try:
             if with_bound:  # possibly the longest task: start it first
                 futures[executor.submit(compute_bound, scenario)] = None
-            for c, s in tasks:
-                futures[executor.submit(_run_one, *job(c, s))] = (c, s)
+            for c, chunk in tasks:
+                futures[executor.submit(_run_batch, *job(c, chunk))] = (c, chunk)
             pending = set(futures)
             while pending:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -442,9 +467,10 @@ def run_all(
                     key = futures[fut]
                     if key is None:
                         bound, note = fut.result()
+                        done += 1
                     else:
-                        out[key] = fut.result()
-                    done += 1
+                        put(*key, fut.result())
+                        done += len(key[1])
                     if progress is not None:
                         progress(done, total)
         except BaseException:

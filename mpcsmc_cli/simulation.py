@@ -23,20 +23,23 @@ experiment (:func:`step_instant`) adds a ``step`` block to the metrics
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import math
 import time
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
 from mpcsmc_cli.controllers import Controller, make_controller
+from mpcsmc_cli.controllers.base import BatchOutput, libm_tanh
 from mpcsmc_cli.disturbance import deterministic_part, noise_samples
 from mpcsmc_cli.metrics import (STEP_METRIC_NAMES, solve_time_summary, step_metrics, tracking_metrics,
                                unfinished_metrics)
 from mpcsmc_cli.plant import motor_rates
 from mpcsmc_cli.reference import first_sample_at, sample_reference
 from mpcsmc_cli.results import SimResult
-from mpcsmc_cli.scenario import Scenario, dump_scenario, readings
+from mpcsmc_cli.scenario import PlantParams, Scenario, dump_scenario, readings
 from mpcsmc_cli.tracking import TRAJECTORY_COLUMN
 
 
@@ -73,7 +76,6 @@ def simulate(
     Ts, N = sim.Ts, scenario.n_steps
     seed = scenario.disturbance.seed if seed is None else int(seed)
     p = scenario.plant  # the truth the loop integrates; the controllers read scenario.model_plant
-    u_max = scenario.actuator.u_max
 
     reference = sample_reference(scenario.reference, Ts, N + _preview(ctrl, scenario) + 1,
                                  base_dir=scenario.base_dir, source=scenario.source)
@@ -81,7 +83,6 @@ def simulate(
     noise = noise_samples(scenario.disturbance, N, seed)
     d = deterministic_part(scenario.disturbance, t) + noise
 
-    X = np.empty((N, 3))
     # the recorded columns as lists (cheaper per sample than numpy item stores), arrays after the loop
     cols = {name: [math.nan] * N for name in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat")}
     fallback = [False] * N
@@ -148,13 +149,285 @@ def simulate(
     if progress is not None:
         progress(N if status == "ok" else n, N)
 
+    diagnostics = getattr(ctrl, "diagnostics", None)
+    return _finish_run(
+        scenario, controller, seed, p, reference, d, n, status, message, loop_s,
+        states=(thetas, omegas, currents), cols=cols, fallback=fallback,
+        diagnostics=(lambda traj, plant: diagnostics(traj, plant)) if diagnostics is not None else None,
+        scenario_toml=dump_scenario(scenario.with_updates(disturbance={"seed": seed})),
+        overrides=overrides)
+
+
+#: Most memory the recorded samples of one batch may take [bytes]; a larger batch is run in parts.
+BATCH_BYTES = 256 << 20
+#: Bytes recorded per sample and run: 13 float columns (states, controller outputs, d, noise) and a flag.
+BATCH_BYTES_PER_SAMPLE = 13 * 8 + 1
+
+
+def simulate_batch(
+    scenario: Scenario,
+    controller: str | Controller = "hybrid",
+    seeds: Sequence[int] | None = None,
+    plants: Sequence[PlantParams] | None = None,
+    overrides: list[str] | None = None,
+    keep_trajectory: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[SimResult]:
+    """Run B closed loops together along a batch axis; element b equals ``simulate`` of run b to the bit.
+
+    The runs share the scenario (reference, controller settings, integrator) and
+    differ in the disturbance seed and, optionally, in the plant the loop
+    integrates (``plants``: the truth of each run; the controllers still read
+    ``scenario.model_plant``). The states are three arrays of shape (B,),
+    advanced by :func:`mpcsmc_cli.plant.motor_rates` (Euler or RK4) with the
+    friction's tanh taken element by element by ``math.tanh``, as the single
+    run does (:func:`mpcsmc_cli.controllers.base.libm_tanh`). Seed s draws the
+    noise a single run with seed s draws. Each run stops at its own sample
+    when its state leaves the divergence bound or its u is not finite; the
+    others go on. A controller with ``reset_batch``/``step_batch`` (pid,
+    open-loop, smc, hybrid, mpc) advances all runs at once; any other is run
+    as one copy per element.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controller : str or Controller
+        As for :func:`simulate`; an object without ``step_batch`` is deep-copied per run.
+    seeds : sequence of int, optional
+        One disturbance seed per run; default ``scenario.disturbance.seed`` for every plant.
+    plants : sequence of PlantParams, optional
+        One plant per run (the same length as ``seeds``); default ``scenario.plant``.
+    overrides : list of str, optional
+        The ``--set`` strings that made the scenario (recorded only).
+    keep_trajectory : bool
+        False returns each result with empty trajectory columns (metrics only).
+    progress : callable, optional
+        Called as ``progress(k, N)`` about a hundred times.
+
+    Returns
+    -------
+    list of SimResult
+        In the order of ``seeds`` (and ``plants``). ``timing.loop_s`` is the
+        loop's wall time divided by B.
+    """
+    if seeds is None:
+        seeds = [scenario.disturbance.seed] * (1 if plants is None else len(plants))
+    seeds = [int(s) for s in seeds]
+    B = len(seeds)
+    if plants is not None and len(plants) != B:
+        raise ValueError(f"simulate_batch: {len(plants)} plants for {B} seeds")
+    if B == 0:
+        return []
+    sim = scenario.simulation
+    Ts, N = sim.Ts, scenario.n_steps
+    most = max(1, BATCH_BYTES // (BATCH_BYTES_PER_SAMPLE * max(1, N)))
+    if B > most:  # the recorded columns of B runs would exceed BATCH_BYTES: batches of `most` runs
+        return [res for i in range(0, B, most)
+                for res in simulate_batch(scenario, controller, seeds[i:i + most],
+                                          None if plants is None else plants[i:i + most], overrides,
+                                          keep_trajectory, progress)]
+    if isinstance(controller, str):
+        name = controller
+        proto = make_controller(controller)
+    else:
+        name, proto = controller.name, controller
+    if getattr(proto, "step_batch", None) is not None:
+        ctrl = proto
+    else:
+        ctrl = _PerRun([make_controller(name) if isinstance(controller, str) else copy.deepcopy(proto)
+                        for _ in range(B)])
+    dist = scenario.disturbance
+    truth = [scenario.plant] * B if plants is None else list(plants)
+    p = _plant_batch(truth)
+
+    reference = sample_reference(scenario.reference, Ts, N + _preview(proto, scenario) + 1,
+                                 base_dir=scenario.base_dir, source=scenario.source)
+    t = reference.t[:N]
+    noise = np.empty((N, B))
+    for b, seed in enumerate(seeds):
+        noise[:, b] = noise_samples(dist, N, seed)
+    D = deterministic_part(dist, t)[:, None] + noise
+    ctrl.reset_batch(scenario, reference, B)
+
+    col_names = ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat")
+    cols = {c: np.full((N, B), np.nan) for c in col_names}
+    fallback = np.zeros((N, B), dtype=bool)
+    TH, OM, CU = np.full((N, B), np.nan), np.full((N, B), np.nan), np.full((N, B), np.nan)
+    theta, omega, current = (np.full(B, float(v)) for v in sim.x0)
+    bound = sim.divergence_bound
+    use_rk4 = sim.integrator == "rk4"
+    every = max(1, N // 100)
+    active = np.ones(B, dtype=bool)
+    n_kept = [N] * B
+    status, message = ["ok"] * B, [""] * B
+    t_list = t.tolist()
+
+    t_start = time.perf_counter()
+    with np.errstate(all="ignore"):  # a stopped run's row may overflow; it is never read
+        for k in range(N):
+            TH[k], OM[k], CU[k] = theta, omega, current
+            out = ctrl.step_batch(k, t_list[k], (theta, omega, current), active)
+            u = out.u
+            finite = np.isfinite(u)
+            if not finite.all():
+                stop = active & ~finite
+                if stop.any():
+                    # as simulate: u is not applied, samples 0..k-1 are kept
+                    for b in np.flatnonzero(stop).tolist():
+                        status[b] = "diverged"
+                        message[b] = (
+                            f"the {name} controller returned u = {float(u[b])!r} at t = {t[k]:.4g} s "
+                            f"(theta={theta[b]:.4g}, omega={omega[b]:.4g}, i={current[b]:.4g}); the run stops, "
+                            f"{k} of {N} samples kept"
+                        )
+                        n_kept[b] = k
+                    active = active & ~stop
+                    if not active.any():
+                        break
+            for c, values in zip(col_names, (u, out.u_mpc, out.u_smc, out.s, out.k, out.solve_s, out.d_hat)):
+                if values is not None:
+                    cols[c][k] = values
+            if out.fallback is not None:
+                fallback[k] = out.fallback
+            if use_rk4:
+                theta, omega, current = _rk4(theta, omega, current, u, t[k], noise[k], dist, p, Ts, sim.substeps,
+                                             libm_tanh)
+            else:
+                domega, dcurrent = motor_rates(omega, current, u, D[k], p, libm_tanh)
+                theta, omega, current = theta + Ts * omega, omega + Ts * domega, current + Ts * dcurrent
+            inside = (np.abs(theta) <= bound) & (np.abs(omega) <= bound) & (np.abs(current) <= bound)
+            if not inside.all():
+                stop = active & ~inside  # not (… <= bound) is also true for NaN
+                if stop.any():
+                    for b in np.flatnonzero(stop).tolist():
+                        status[b] = "diverged"
+                        message[b] = (
+                            f"state left the bound {bound:g} (or became NaN/inf) after t = {t[k]:.4g} s: "
+                            f"theta={theta[b]:.4g}, omega={omega[b]:.4g}, i={current[b]:.4g}; the run stops, "
+                            f"{k + 1} of {N} samples kept"
+                        )
+                        n_kept[b] = k + 1
+                    active = active & ~stop
+                    if not active.any():
+                        break
+            if progress is not None and k % every == 0:
+                progress(k, N)
+    loop_s = (time.perf_counter() - t_start) / B
+    if progress is not None:
+        progress(N if all(st == "ok" for st in status) else max(n_kept), N)
+
+    diagnostics = getattr(ctrl, "diagnostics_batch", None)
+    tomls = _scenario_tomls(scenario, seeds, plants)
+    results = []
+    for b in range(B):
+        results.append(_finish_run(
+            scenario, name, seeds[b], truth[b], reference, D[:, b], n_kept[b], status[b], message[b], loop_s,
+            states=(TH[:, b], OM[:, b], CU[:, b]), cols={c: v[:, b] for c, v in cols.items()},
+            fallback=fallback[:, b],
+            diagnostics=(lambda traj, plant, b=b: diagnostics(b, traj, plant)) if diagnostics is not None else None,
+            scenario_toml=tomls[b], overrides=overrides, keep_trajectory=keep_trajectory))
+    return results
+
+
+class _PerRun:
+    """A controller without ``step_batch`` run as one copy per element of the batch."""
+
+    def __init__(self, controllers: list):
+        self.controllers = controllers
+
+    def reset_batch(self, scenario: Scenario, reference, n: int) -> None:
+        for c in self.controllers:
+            c.reset(scenario, reference)
+
+    def step_batch(self, k: int, t: float, X, active) -> BatchOutput:
+        n = len(self.controllers)
+        nan = math.nan
+        u, u_mpc, u_smc, s, gain, solve_s, d_hat = ([nan] * n for _ in range(7))
+        fallback = [False] * n
+        th, om, cu = (v.tolist() for v in X)
+        for b in np.flatnonzero(active).tolist():
+            out = self.controllers[b].step(k, t, (th[b], om[b], cu[b]))
+            u[b], u_mpc[b], u_smc[b], s[b], gain[b] = out.u, out.u_mpc, out.u_smc, out.s, out.k
+            fallback[b], solve_s[b], d_hat[b] = out.fallback, out.solve_s, out.d_hat
+        return BatchOutput(u=np.array(u, dtype=float), u_mpc=np.array(u_mpc, dtype=float),
+                           u_smc=np.array(u_smc, dtype=float), s=np.array(s, dtype=float),
+                           k=np.array(gain, dtype=float), fallback=np.array(fallback, dtype=bool),
+                           solve_s=np.array(solve_s, dtype=float), d_hat=np.array(d_hat, dtype=float))
+
+    def diagnostics_batch(self, b: int, trajectory: dict, plant) -> dict:
+        diagnostics = getattr(self.controllers[b], "diagnostics", None)
+        return diagnostics(trajectory, plant) if diagnostics is not None else {}
+
+
+class _PlantArrays:
+    """The plants of a batch as one object with the attributes of PlantParams: a float where every
+    run has the same value, else an array of shape (B,) (:func:`motor_rates` broadcasts either)."""
+
+    def __init__(self, plants: Sequence[PlantParams]):
+        for f in dataclasses.fields(plants[0]):
+            values = [getattr(q, f.name) for q in plants]
+            first = values[0]
+            same = all(v == first for v in values)
+            setattr(self, f.name, first if same else np.array(values, dtype=float))
+
+
+def _plant_batch(plants: Sequence[PlantParams]):
+    """The plant argument of the batch kernel: the one PlantParams when all runs share it."""
+    first = plants[0]
+    if all(q is first or q == first for q in plants):
+        return first
+    return _PlantArrays(plants)
+
+
+def _scenario_tomls(scenario: Scenario, seeds: Sequence[int], plants: Sequence[PlantParams] | None) -> list[str]:
+    """``dump_scenario`` of every run's scenario (its seed, its plant), dumped once when only the seed varies.
+
+    The runs' TOML then differs only in the ``seed = ...`` line of ``[disturbance]``; that line is
+    substituted and the result checked against a full dump for a second seed (any difference, and
+    every run is dumped in full).
+    """
+    if plants is not None:
+        return [dump_scenario(scenario.with_updates(plant=dataclasses.asdict(q), disturbance={"seed": s}))
+                for s, q in zip(seeds, plants)]
+    first = dump_scenario(scenario.with_updates(disturbance={"seed": seeds[0]}))
+    if len(seeds) == 1:
+        return [first]
+    lines = first.split("\n")
+    try:
+        head = lines.index("[disturbance]")
+        at = next(i for i in range(head + 1, len(lines))
+                  if lines[i] == f"seed = {seeds[0]}" or lines[i].startswith("["))
+    except (ValueError, StopIteration):
+        at = None
+    if at is None or lines[at] != f"seed = {seeds[0]}":
+        return [dump_scenario(scenario.with_updates(disturbance={"seed": s})) for s in seeds]
+
+    def fill(seed: int) -> str:
+        return "\n".join([*lines[:at], f"seed = {seed}", *lines[at + 1:]])
+
+    probe = seeds[1]
+    if fill(probe) != dump_scenario(scenario.with_updates(disturbance={"seed": probe})):
+        return [dump_scenario(scenario.with_updates(disturbance={"seed": s})) for s in seeds]
+    return [first] + [fill(s) for s in seeds[1:]]
+
+
+def _finish_run(scenario: Scenario, controller: str, seed: int, plant, reference, d: np.ndarray, n: int,
+                status: str, message: str, loop_s: float, states, cols: dict, fallback,
+                diagnostics: Callable[[dict, object], dict] | None, scenario_toml: str,
+                overrides: list[str] | None, keep_trajectory: bool = True) -> SimResult:
+    """The :class:`SimResult` of one run from its recorded samples (shared by :func:`simulate` and
+    :func:`simulate_batch`, so both finish a run by the same code).
+
+    ``states`` are the θ, ω, i samples and ``cols`` the controller's columns (sequences of at least
+    ``n`` values; the first ``n`` are kept), ``d`` the disturbance samples, ``diagnostics`` the
+    controller's post-processing of this run (or None).
+    """
+    Ts = scenario.simulation.Ts
     sl = slice(0, n)
-    cols = {name: np.array(values, dtype=float) for name, values in cols.items()}
-    fallback = np.array(fallback, dtype=bool)
-    X[:, 0], X[:, 1], X[:, 2] = thetas, omegas, currents
-    X = X[sl]
+    X = np.empty((n, 3))
+    X[:, 0], X[:, 1], X[:, 2] = (v[:n] for v in states)
     traj = {
-        "t": t[sl].copy(),
+        "t": reference.t[sl].copy(),
         "r": reference.r[sl].copy(),
         "theta": X[:, 0].copy(),
         "omega": X[:, 1].copy(),
@@ -163,22 +436,21 @@ def simulate(
     quantity = scenario.reference.quantity
     traj["e"] = traj["r"] - traj[TRAJECTORY_COLUMN[quantity]]  # e = r − θ, or r − ω in speed mode
     for c in ("u", "u_mpc", "u_smc", "s", "k"):
-        traj[c] = cols[c][sl]
+        traj[c] = np.array(cols[c][:n], dtype=float)
     traj["d"] = d[sl].copy()
     traj["V"] = np.full(n, np.nan)
     traj["V_dot"] = np.full(n, np.nan)
-    traj["fallback"] = fallback[sl]
-    traj["solve_s"] = cols["solve_s"][sl]
-    traj["d_hat"] = cols["d_hat"][sl]
+    traj["fallback"] = np.array(fallback[:n], dtype=bool)
+    traj["solve_s"] = np.array(cols["solve_s"][:n], dtype=float)
+    traj["d_hat"] = np.array(cols["d_hat"][:n], dtype=float)
     # the controller's own post-processing (the SMC's Lyapunov traces, the MPC's solver statistics, ...)
-    diagnostics = getattr(ctrl, "diagnostics", None)
-    diag = diagnostics(traj, p) if diagnostics is not None else {}
+    diag = diagnostics(traj, plant) if diagnostics is not None else {}
     for c in ("V", "V_dot"):
         if c in diag:
             traj[c] = np.asarray(diag[c], dtype=float)
 
     with np.errstate(all="ignore"):
-        metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, u_max,
+        metrics = tracking_metrics(traj["t"], traj["e"], traj["u"], Ts, scenario.actuator.u_max,
                                    k=traj["k"], fallback=traj["fallback"])
     if status == "ok":
         bad = [name for name in ("ISE", "IAE", "ITAE", "ITSE", "int_u2", "TV_u") if not math.isfinite(metrics[name])]
@@ -199,6 +471,9 @@ def simulate(
         timing["active_set_fallbacks"] = stats.get("active_set_fallbacks", 0)
     if "controller_info" in diag:  # a controller's design figures (the dsmc's quasi-sliding band)
         timing["controller_info"] = diag["controller_info"]
+    if not keep_trajectory:
+        # metrics only: a comparison of many long runs must not hold (or pickle) every trajectory
+        traj = {name: np.zeros(0) for name in traj}
     return SimResult(
         scenario_name=scenario.name,
         controller=controller,
@@ -210,7 +485,7 @@ def simulate(
         status=status,
         message=message,
         # the seed actually used, so that the saved scenario.toml reruns this very run
-        scenario_toml=dump_scenario(scenario.with_updates(disturbance={"seed": seed})),
+        scenario_toml=scenario_toml,
         overrides=list(overrides or []),
         solver_failures=dict(sorted(stats.get("failures", {}).items())) if stats is not None else {},
     )
@@ -241,11 +516,14 @@ def step_instant(scenario: Scenario, controller: str) -> float | None:
     return None
 
 
-def _rk4(theta, omega, current, u, t0, noise_k, dist, p, Ts, substeps):
-    """Advance the plant over one sample with ``substeps`` RK4 steps (u and noise held)."""
+def _rk4(theta, omega, current, u, t0, noise_k, dist, p, Ts, substeps, tanh=math.tanh):
+    """Advance the plant over one sample with ``substeps`` RK4 steps (u and noise held).
+
+    Floats (``tanh = math.tanh``) or arrays of a batch (``tanh = libm_tanh``): the same operations.
+    """
     h = Ts / substeps
     amp, freq = dist.amplitude, dist.frequency
-    tanh, sin = math.tanh, math.sin
+    sin = math.sin
 
     def f(t, w, i):
         d = amp * sin(freq * t) + noise_k

@@ -25,6 +25,25 @@ complete controller):
     of ``solve_s``, and ``active_set_fallbacks``; its ``failures``, counts by
     solver status, become ``solver_failures``), ``controller_info`` (a dict
     of design figures, reported as ``timing.controller_info``).
+
+The batched closed loop (:func:`~mpcsmc_cli.simulation.simulate_batch`)
+advances B independent runs (seeds, plant samples) together. A controller
+that can do so vectorised has three more optional methods; one without them
+is run as B copies of itself, element by element, so every controller works:
+
+``reset_batch(scenario, reference, n)``
+    Prepare n independent runs (each its own state: gain, integrator, plan).
+``step_batch(k, t, X, active) -> BatchOutput``
+    Control of every run at sample k from X = (θ, ω, i), three arrays of
+    shape (n,); ``active`` (bool, shape (n,)) marks the runs still going (the
+    others stopped: their rows hold anything, NaN included, and their outputs
+    are ignored). Element b must equal, to the bit, what ``step`` of a single
+    run gives at the same state: so the friction's tanh is
+    :func:`libm_tanh` (``math.tanh`` per element; ``numpy.tanh`` differs in
+    the last ulp), and ``min``/``max``/saturation keep the scalar comparison
+    order (:func:`saturate_batch`, :func:`sat_batch`).
+``diagnostics_batch(b, trajectory, plant) -> dict``
+    What ``diagnostics`` gives for run b alone.
 """
 
 from __future__ import annotations
@@ -76,6 +95,19 @@ class Diagnostics(TypedDict, total=False):
     controller_info: dict
 
 
+class BatchOutput(NamedTuple):
+    """:class:`StepOutput` of a batch of runs: arrays of shape (n,); None where a field is NaN for every run."""
+
+    u: np.ndarray
+    u_mpc: np.ndarray | None = None
+    u_smc: np.ndarray | None = None
+    s: np.ndarray | None = None
+    k: np.ndarray | None = None
+    fallback: np.ndarray | None = None
+    solve_s: np.ndarray | None = None
+    d_hat: np.ndarray | None = None
+
+
 @runtime_checkable
 class Controller(Protocol):
     name: str
@@ -95,3 +127,18 @@ def saturate(u: float, u_max: float) -> float:
 def sat(z: float) -> float:
     """The boundary-layer saturation sat(z) = clip(z, −1, 1)."""
     return 1.0 if z > 1.0 else (-1.0 if z < -1.0 else z)
+
+
+def saturate_batch(u: np.ndarray, u_max: float) -> np.ndarray:
+    """:func:`saturate` element by element (the same comparisons: NaN stays NaN, −0.0 stays −0.0)."""
+    return np.where(u > u_max, u_max, np.where(u < -u_max, -u_max, u))
+
+
+def sat_batch(z: np.ndarray) -> np.ndarray:
+    """:func:`sat` element by element (the same comparisons as the scalar)."""
+    return np.where(z > 1.0, 1.0, np.where(z < -1.0, -1.0, z))
+
+
+def libm_tanh(a: np.ndarray) -> np.ndarray:
+    """``math.tanh`` of every element of a 1-D array (numpy's vectorised tanh may differ in the last ulp)."""
+    return np.fromiter(map(math.tanh, a.tolist()), dtype=float, count=a.shape[0])

@@ -8,7 +8,9 @@ part is applied alone: u = sat(u_SMC).
 
 from __future__ import annotations
 
-from mpcsmc_cli.controllers.base import StepOutput, saturate
+import numpy as np
+
+from mpcsmc_cli.controllers.base import BatchOutput, StepOutput, saturate, saturate_batch
 from mpcsmc_cli.controllers.mpc import MPCCore
 from mpcsmc_cli.controllers.smc import AdaptiveSMC
 from mpcsmc_cli.reference import ReferenceSamples
@@ -51,3 +53,44 @@ class Hybrid:
     def diagnostics(self, trajectory: dict, plant: PlantParams) -> dict:
         """V, V̇ of the SMC part and the MPC's solver statistics."""
         return {**self.smc.diagnostics(trajectory, plant), "solver_statistics": self.core.solver_statistics()}
+
+    # -- the batch of runs (mpcsmc_cli.controllers.base): one MPCCore per run, the SMC part vectorised --
+
+    def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
+        """n runs: n MPC cores (each its own plan, warm start and observer) and one batched SMC."""
+        self.cores = [MPCCore(scenario, reference) for _ in range(n)]
+        self.smc = AdaptiveSMC()
+        self.smc.reset_batch(scenario, reference, n)
+        self.alpha = scenario.hybrid.alpha
+        self.u_max = scenario.actuator.u_max
+        self._u_prevs: list[float | None] = [None] * n
+
+    def step_batch(self, k: int, t: float, X, active) -> BatchOutput:
+        """:meth:`step` of every active run: the MPC solved per run, the SMC part for all at once."""
+        n = len(self.cores)
+        u_mpc = [float("nan")] * n
+        have = [False] * n
+        fallback = [False] * n
+        solve_s = [float("nan")] * n
+        d_hat = [float("nan")] * n
+        th, om, cu = (v.tolist() for v in X)
+        for b in np.flatnonzero(active).tolist():
+            core = self.cores[b]
+            x = (th[b], om[b], cu[b])
+            if core.observer is not None:
+                core.observe(t, x, self._u_prevs[b])
+            ub, fallback[b], solve_s[b] = core.step(k, x)
+            if ub is not None:
+                u_mpc[b], have[b] = ub, True
+            d_hat[b] = core.d_hat
+        u_smc, s, gain = self.smc.control_batch(k, X)
+        u_mpc = np.array(u_mpc)
+        u = np.where(have, self.alpha * u_mpc + (1.0 - self.alpha) * u_smc, u_smc)
+        u = saturate_batch(u, self.u_max)
+        self._u_prevs = u.tolist()
+        return BatchOutput(u=u, u_mpc=u_mpc, u_smc=u_smc, s=s, k=gain, fallback=np.array(fallback),
+                           solve_s=np.array(solve_s), d_hat=np.array(d_hat))
+
+    def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
+        """:meth:`diagnostics` of run b: its SMC part's V, V̇ and its MPC core's solver statistics."""
+        return {**self.smc.diagnostics(trajectory, plant), "solver_statistics": self.cores[b].solver_statistics()}

@@ -471,3 +471,35 @@ class MPCController:
     def diagnostics(self, trajectory: dict, plant: PlantParams) -> dict:
         """The solver statistics, and V, V̇ where the SMC backup ran."""
         return {**self.backup.diagnostics(trajectory, plant), "solver_statistics": self.core.solver_statistics()}
+
+    # -- the batch of runs (mpcsmc_cli.controllers.base): one MPCController per run --
+
+    def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
+        """n runs, each its own MPCCore (plan, warm start, observer) and SMC backup."""
+        self.runs = []
+        for _ in range(n):
+            run = MPCController()
+            run.reset(scenario, reference)
+            self.runs.append(run)
+
+    def step_batch(self, k: int, t: float, X, active):
+        """:meth:`step` of every active run (the MPC is solved per run: ``MPCCore.step``)."""
+        from mpcsmc_cli.controllers.base import BatchOutput
+
+        n = len(self.runs)
+        nan = float("nan")
+        cols = [[nan] * n for _ in range(7)]
+        fallback = [False] * n
+        u, u_mpc, u_smc, s, gain, solve_s, d_hat = cols
+        th, om, cu = (v.tolist() for v in X)
+        for b in np.flatnonzero(active).tolist():
+            out = self.runs[b].step(k, t, (th[b], om[b], cu[b]))
+            u[b], u_mpc[b], u_smc[b], s[b], gain[b] = out.u, out.u_mpc, out.u_smc, out.s, out.k
+            fallback[b], solve_s[b], d_hat[b] = out.fallback, out.solve_s, out.d_hat
+        return BatchOutput(u=np.array(u), u_mpc=np.array(u_mpc), u_smc=np.array(u_smc), s=np.array(s),
+                           k=np.array(gain), fallback=np.array(fallback), solve_s=np.array(solve_s),
+                           d_hat=np.array(d_hat))
+
+    def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
+        """:meth:`diagnostics` of run b."""
+        return self.runs[b].diagnostics(trajectory, plant)

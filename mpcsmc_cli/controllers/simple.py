@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from mpcsmc_cli.controllers.base import StepOutput, saturate
+import numpy as np
+
+from mpcsmc_cli.controllers.base import BatchOutput, StepOutput, saturate, saturate_batch
 from mpcsmc_cli.reference import ReferenceSamples, first_sample_at
 from mpcsmc_cli.scenario import Scenario
 
@@ -23,6 +25,14 @@ class OpenLoop:
 
     def step(self, k: int, t: float, x) -> StepOutput:
         return StepOutput(u=self.u if k >= self.k_step else 0.0)
+
+    def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
+        """n runs (the open loop has no state: they all apply the same u)."""
+        self.reset(scenario, reference)
+        self._on, self._off = np.full(n, self.u), np.zeros(n)
+
+    def step_batch(self, k: int, t: float, X, active) -> BatchOutput:
+        return BatchOutput(u=self._on if k >= self.k_step else self._off)
 
 
 class PID:
@@ -71,3 +81,26 @@ class PID:
         self.e_prev = e
         self.d_prev = d_term
         return StepOutput(u=saturate(u_raw, self.u_max))
+
+    def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
+        """n runs, each its own integral, previous error and derivative term (arrays of shape (n,))."""
+        self.reset(scenario, reference)
+        self.integral = np.zeros(n)
+        self.d_prev = np.zeros(n)
+
+    def step_batch(self, k: int, t: float, X, active) -> BatchOutput:
+        """:meth:`step` of every run at once (the same operations in the same order, element by element)."""
+        e = self.r[k] - X[self.j]
+        e_prev = e if self.e_prev is None else self.e_prev
+        d_term = (self.tf * self.d_prev + self.kd * (e - e_prev)) / (self.tf + self.Ts)
+        integral = self.integral + e * self.Ts
+        u_raw = self.kp * e + self.ki * integral + d_term
+        if self.clamp:
+            hold = (np.abs(u_raw) > self.u_max) & (e * u_raw > 0)
+            if hold.any():
+                integral = np.where(hold, self.integral, integral)
+                u_raw = np.where(hold, self.kp * e + self.ki * integral + d_term, u_raw)
+        self.integral = integral
+        self.e_prev = e
+        self.d_prev = d_term
+        return BatchOutput(u=saturate_batch(u_raw, self.u_max))

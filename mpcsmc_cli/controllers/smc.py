@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from mpcsmc_cli.controllers.base import StepOutput, sat, saturate
+from mpcsmc_cli.controllers.base import BatchOutput, StepOutput, libm_tanh, sat, sat_batch, saturate, saturate_batch
 from mpcsmc_cli.plant import friction_slope_at, motor_rates
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import PlantParams, Scenario, SMCParams
@@ -203,3 +203,53 @@ class AdaptiveSMC:
     def diagnostics(self, trajectory: dict, plant: PlantParams) -> dict:
         """The Lyapunov traces V, V̇ of the run (:func:`lyapunov_traces`)."""
         return lyapunov_traces(trajectory, self._scenario, self._reference, plant)
+
+    # -- the batch of runs (mpcsmc_cli.controllers.base: reset_batch, step_batch, diagnostics_batch) --
+
+    def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
+        """n runs, each its own adaptive gain (``self.k`` becomes an array of shape (n,))."""
+        self.reset(scenario, reference)
+        self.k = np.full(n, self.smc.k0)
+
+    def surface_batch(self, k: int, X) -> np.ndarray:
+        """:meth:`surface` of every run (X = (θ, ω, i) arrays; the same operations, element by element)."""
+        p = self.p
+        theta, omega, current = X
+        l1, l2, l3 = self._lam
+        if self._speed:
+            g = motor_rates(omega, current, 0.0, -0.0, p, libm_tanh)[0]
+            return l1 * (self._r[k] - omega) + l2 * (self._rd[k] - g)
+        e = self._r[k] - theta
+        ed = self._rd[k] - omega
+        if self._literal:
+            return l1 * e + l2 * ed + l3 * current
+        g = motor_rates(omega, current, 0.0, -0.0, p, libm_tanh)[0]
+        return l1 * e + l2 * ed + l3 * (self._rdd[k] - g)
+
+    def control_batch(self, k: int, X) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`control` of every run: (u_SMC, s, k_n) arrays; advances every gain.
+
+        ``min``/``max`` of the scalar law are written as the comparisons they
+        make (``min(a, b)`` is b only where b < a), so a NaN s gives what the
+        scalar gives.
+        """
+        s = self.surface_batch(k, X)
+        gain = self.k
+        u = self.sign * gain * sat_batch(s / self.smc.eta)
+        c = self.smc
+        if self._sigma:
+            nxt = gain + self.Ts * (c.gamma * np.abs(s) - c.sigma * (gain - c.k0))
+            low = np.where(nxt > c.k0, nxt, c.k0)  # max(k0, nxt)
+            self.k = np.where(low < c.k_max, low, c.k_max)  # min(k_max, .)
+        else:
+            nxt = gain + c.gamma * np.abs(s) * self.Ts
+            self.k = np.where(nxt < c.k_max, nxt, c.k_max)
+        return u, s, gain
+
+    def step_batch(self, k: int, t: float, X, active) -> BatchOutput:
+        u, s, gain = self.control_batch(k, X)
+        return BatchOutput(u=saturate_batch(u, self.u_max), u_smc=u, s=s, k=gain)
+
+    def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
+        """The Lyapunov traces of run b (they depend on its trajectory alone)."""
+        return self.diagnostics(trajectory, plant)
