@@ -130,13 +130,14 @@ def sat(z: float) -> float:
 
 
 def saturate_batch(u: np.ndarray, u_max: float) -> np.ndarray:
-    """:func:`saturate` element by element (the same comparisons: NaN stays NaN, −0.0 stays −0.0)."""
-    return np.where(u > u_max, u_max, np.where(u < -u_max, -u_max, u))
+    """:func:`saturate` element by element: the same value for every float (NaN stays NaN, −0.0 stays −0.0,
+    since ``maximum``/``minimum`` propagate NaN and return u itself unless the bound is strictly beyond it)."""
+    return np.minimum(np.maximum(u, -u_max), u_max)
 
 
 def sat_batch(z: np.ndarray) -> np.ndarray:
-    """:func:`sat` element by element (the same comparisons as the scalar)."""
-    return np.where(z > 1.0, 1.0, np.where(z < -1.0, -1.0, z))
+    """:func:`sat` element by element (the same value as the scalar for every float, as :func:`saturate_batch`)."""
+    return np.minimum(np.maximum(z, -1.0), 1.0)
 
 
 def libm_tanh(a: np.ndarray) -> np.ndarray:

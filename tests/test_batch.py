@@ -1,0 +1,219 @@
+"""The batched closed loop (:func:`mpcsmc_cli.simulation.simulate_batch`) against the single run.
+
+Source of every expected value: :func:`mpcsmc_cli.simulation.simulate` of the
+same run (seed, plant) on its own, which the rest of the suite checks against
+independent implementations. A batch must reproduce it to the bit: every
+trajectory column, the metrics, the status and message, the solver statistics,
+the saved scenario TOML (the wall times ``solve_s`` and ``timing`` excepted).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from mpcsmc_cli.comparison import run_all
+from mpcsmc_cli.controllers.base import StepOutput, libm_tanh, sat, sat_batch, saturate, saturate_batch
+from mpcsmc_cli.disturbance import deterministic_part, noise_samples
+from mpcsmc_cli.scenario import load_scenario
+from mpcsmc_cli import simulation
+from mpcsmc_cli.simulation import simulate, simulate_batch
+
+SHORT = ["simulation.T=1.5"]
+
+
+def assert_same_run(single, batch):
+    """Every deterministic part of two SimResults equal to the bit (NaN equal to NaN)."""
+    assert batch.status == single.status
+    assert batch.message == single.message
+    assert repr(batch.metrics) == repr(single.metrics)  # repr: NaN == NaN, and -0.0 != 0.0
+    assert batch.solver_failures == single.solver_failures
+    assert batch.scenario_toml == single.scenario_toml
+    assert batch.readings == single.readings and batch.seed == single.seed
+    assert batch.controller == single.controller
+    assert list(batch.trajectory) == list(single.trajectory)
+    for name, col in single.trajectory.items():
+        if name == "solve_s":  # wall time
+            assert batch.trajectory[name].shape == col.shape
+            continue
+        other = batch.trajectory[name]
+        assert other.dtype == col.dtype and other.shape == col.shape, name
+        assert np.array_equal(other, col, equal_nan=True), name
+        assert np.array_equal(np.signbit(other), np.signbit(col)), name
+    for key in ("active_set_fallbacks",):
+        assert batch.timing.get(key) == single.timing.get(key)
+
+
+@pytest.mark.parametrize("scenario_name, controller, extra", [
+    ("paper", "pid", []),
+    ("paper", "pid", ["pid.anti_windup=clamp", "pid.derivative_filter=0.05"]),
+    ("paper", "open-loop", []),
+    ("paper", "open-loop", ["open_loop.u=5", "open_loop.step_time=0.3"]),
+    ("paper", "smc", []),
+    ("paper", "smc", ["smc.adaptation=sigma", "smc.surface=paper-literal"]),
+    ("paper", "hybrid", []),
+    ("paper", "hybrid", ["mpc.observer=on", "mpc.fail_every=7"]),
+    ("paper", "mpc", ["mpc.fail_every=3"]),
+    ("paper", "nmpc", ["simulation.T=0.3"]),
+    ("paper", "dsmc", []),
+    ("ctms-speed", "pid", ["simulation.T=0.2"]),
+    ("ctms-speed", "smc", ["simulation.T=0.2"]),
+    ("ctms-speed", "hybrid", ["simulation.T=0.1"]),
+    ("servo-uncertain", "hybrid", []),
+    ("servo-uncertain", "mpc", []),
+])
+def test_batch_equals_single_runs(scenario_name, controller, extra):
+    sc = load_scenario(scenario_name, SHORT + extra)
+    seeds = [0, 3, 11]
+    batch = simulate_batch(sc, controller, seeds)
+    assert [r.seed for r in batch] == seeds
+    for seed, res in zip(seeds, batch):
+        assert_same_run(simulate(sc, controller, seed=seed), res)
+
+
+@pytest.mark.parametrize("controller", ["pid", "smc", "hybrid", "open-loop"])
+def test_batch_equals_single_runs_rk4(controller):
+    sc = load_scenario("paper", ["simulation.T=0.4", "simulation.integrator=rk4", "simulation.substeps=4",
+                                 "open_loop.u=3"])
+    batch = simulate_batch(sc, controller, [2, 7])
+    for seed, res in zip([2, 7], batch):
+        assert_same_run(simulate(sc, controller, seed=seed), res)
+
+
+def test_disturbance_stream_is_the_single_runs_whatever_the_batch():
+    """Seed s draws the noise of a single run with seed s, wherever s sits in the batch."""
+    sc = load_scenario("paper", SHORT)
+    t = np.arange(sc.n_steps) * sc.simulation.Ts
+    a = simulate_batch(sc, "pid", [5, 1, 9])
+    b = simulate_batch(sc, "pid", [9, 5])
+    for res in a:
+        # d_k = amplitude sin(frequency t_k) + noise_std n_k, n from default_rng(seed) (disturbance.py)
+        expected = deterministic_part(sc.disturbance, t) + noise_samples(sc.disturbance, sc.n_steps, res.seed)
+        assert np.array_equal(res.trajectory["d"], expected)
+    assert_same_run(a[0], b[1])
+    assert_same_run(a[2], b[0])
+    assert not np.array_equal(a[0].trajectory["d"], a[1].trajectory["d"])
+
+
+def _plants(sc, **changes_per_run):
+    n = len(next(iter(changes_per_run.values())))
+    return [dataclasses.replace(sc.plant, **{k: v[i] for k, v in changes_per_run.items()}) for i in range(n)]
+
+
+@pytest.mark.parametrize("controller", ["pid", "hybrid", "smc", "dsmc"])
+def test_plants_per_element(controller):
+    """Each run integrates its own plant; the controllers keep believing in the scenario's model."""
+    sc = load_scenario("paper", SHORT)
+    plants = _plants(sc, K=[0.01, 0.02, 0.005], J=[0.01, 0.012, 0.009])
+    batch = simulate_batch(sc, controller, [0, 0, 4], plants=plants)
+    for plant, res, seed in zip(plants, batch, [0, 0, 4]):
+        # the single run of that plant with the model pinned at the nominal one (as robust samples it)
+        single_sc = sc.with_updates(plant=dataclasses.asdict(plant), model=dataclasses.asdict(sc.model_plant))
+        single = simulate(single_sc, controller, seed=seed)
+        assert res.status == single.status and res.message == single.message
+        assert repr(res.metrics) == repr(single.metrics)
+        for name in ("theta", "omega", "current", "u", "s", "k", "V", "V_dot"):
+            assert np.array_equal(res.trajectory[name], single.trajectory[name], equal_nan=True), name
+    assert batch[0].metrics["ISE"] != batch[1].metrics["ISE"]  # the same seed, another plant
+
+
+def test_one_element_diverges_the_others_finish():
+    """A run that leaves the divergence bound stops at its own sample; the batch goes on without it."""
+    # open loop at u = 24 V: the current settles at u/R (24 A at R = 1, 0.24 A at R = 100), so a
+    # bound of 5 is crossed by the R = 1 plant only, a few samples in (i ≈ u/L t)
+    sc = load_scenario("paper", SHORT + ["open_loop.u=24", "open_loop.step_time=0", "simulation.divergence_bound=5"])
+    plants = _plants(sc, R=[100.0, 1.0, 100.0])
+    batch = simulate_batch(sc, "open-loop", [0, 1, 2], plants=plants)
+    assert [r.status for r in batch] == ["ok", "diverged", "ok"]
+    n = len(batch[1].trajectory["t"])
+    assert 0 < n < sc.n_steps and "state left the bound 5" in batch[1].message
+    assert all(len(r.trajectory["t"]) == sc.n_steps for r in (batch[0], batch[2]))
+    assert all(math.isnan(v) for v in (batch[1].metrics["ISE"], batch[1].metrics["IAE"]))
+    for plant, res, seed in zip(plants, batch, [0, 1, 2]):
+        assert_same_run(simulate(sc.with_updates(plant=dataclasses.asdict(plant)), "open-loop", seed=seed), res)
+
+
+class NaNWhenFast:
+    """A user controller (no step_batch): PID-like u = 50 e, NaN once |ω| exceeds a limit."""
+
+    name = "nan-when-fast"
+
+    def __init__(self, limit):
+        self.limit = limit
+        self.calls = 0
+
+    def reset(self, scenario, reference):
+        self.r = reference.r.tolist()
+        self.calls = 0
+
+    def step(self, k, t, x):
+        self.calls += 1
+        if abs(x[1]) > self.limit:
+            return StepOutput(u=math.nan)
+        return StepOutput(u=saturate(50.0 * (self.r[k] - x[0]), 24.0), s=float(self.calls))
+
+
+def test_a_controller_without_step_batch_runs_per_element_and_a_nan_u_stops_its_run():
+    sc = load_scenario("paper", SHORT)
+    plants = _plants(sc, K=[0.01, 0.5])  # the strong motor turns fast enough to hit the limit
+    ctrl = NaNWhenFast(limit=10.0)
+    batch = simulate_batch(sc, ctrl, [0, 0], plants=plants)
+    assert ctrl.calls == 0  # the object itself is not run: one deep copy per element
+    assert batch[0].status == "ok" and batch[1].status == "diverged"
+    assert "returned u = nan" in batch[1].message
+    for plant, res in zip(plants, batch):
+        assert_same_run(simulate(sc.with_updates(plant=dataclasses.asdict(plant)), NaNWhenFast(10.0), seed=0), res)
+    # each element kept its own state: the call counter of run 0 counts every one of its samples
+    assert batch[0].trajectory["s"][-1] == sc.n_steps
+
+
+def test_all_elements_stop():
+    sc = load_scenario("paper", SHORT + ["open_loop.u=24", "open_loop.step_time=0", "simulation.divergence_bound=5"])
+    batch = simulate_batch(sc, "open-loop", [0, 1])
+    assert [r.status for r in batch] == ["diverged", "diverged"]
+    assert_same_run(simulate(sc, "open-loop", seed=1), batch[1])
+
+
+def test_a_batch_too_large_for_memory_runs_in_parts(monkeypatch):
+    sc = load_scenario("paper", ["simulation.T=0.5"])
+    whole = simulate_batch(sc, "smc", [0, 1, 2, 3, 4])
+    # room for two runs of N samples per part: 5 runs become parts of 2, 2 and 1
+    monkeypatch.setattr(simulation, "BATCH_BYTES", 2 * simulation.BATCH_BYTES_PER_SAMPLE * sc.n_steps)
+    parts = simulate_batch(sc, "smc", [0, 1, 2, 3, 4])
+    for a, b in zip(whole, parts):
+        assert_same_run(a, b)
+
+
+def test_metrics_only_and_the_scenario_toml_of_each_seed():
+    sc = load_scenario("paper", SHORT)
+    batch = simulate_batch(sc, "pid", [4, 40, 400], keep_trajectory=False, overrides=["simulation.T=1.5"])
+    for res in batch:
+        single = simulate(sc, "pid", seed=res.seed, overrides=["simulation.T=1.5"])
+        assert all(len(v) == 0 for v in res.trajectory.values())
+        assert repr(res.metrics) == repr(single.metrics)
+        assert res.scenario_toml == single.scenario_toml and f"seed = {res.seed}\n" in res.scenario_toml
+        assert res.overrides == ["simulation.T=1.5"]
+
+
+def test_compare_runs_equal_the_single_runs():
+    """``compare`` (run_all, jobs = 1) hands every controller's seeds to one batch: same runs as simulate."""
+    sc = load_scenario("paper", ["simulation.T=0.8"])
+    seeds = [0, 1, 2]
+    results, _, _ = run_all(sc, ["hybrid", "pid", "open-loop"], seeds, jobs=1)
+    for c, runs in results.items():
+        assert [r.seed for r in runs] == seeds
+        for s, r in zip(seeds, runs):
+            assert_same_run(simulate(sc, c, seed=s), r)
+
+
+def test_batch_helpers_are_the_scalar_ones_element_by_element():
+    z = np.array([-3.0, -1.0, -0.0, 0.0, 0.5, 1.0, 2.0, np.nan, np.inf, -np.inf, 24.0, 30.0])
+    for fast, slow, args in ((sat_batch, sat, ()), (saturate_batch, saturate, (24.0,))):
+        got = fast(z, *args)
+        want = np.array([slow(v, *args) for v in z.tolist()])
+        assert np.array_equal(got, want, equal_nan=True) and np.array_equal(np.signbit(got), np.signbit(want))
+    x = np.random.default_rng(1).standard_normal(1000) * 3
+    assert libm_tanh(x).tolist() == [math.tanh(v) for v in x.tolist()]
