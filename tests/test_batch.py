@@ -57,6 +57,9 @@ def assert_same_run(single, batch):
     ("paper", "hybrid", []),
     ("paper", "hybrid", ["mpc.observer=on", "mpc.fail_every=7"]),
     ("paper", "mpc", ["mpc.fail_every=3"]),
+    ("paper", "mpc", ["mpc.fail_every=1"]),  # no plan ever: the SMC backup of every run
+    ("paper", "mpc", ["mpc.observer=on", "mpc.tracking=output"]),
+    ("paper", "hybrid", ["mpc.fail_every=1"]),
     ("paper", "nmpc", ["simulation.T=0.3"]),
     ("paper", "dsmc", []),
     ("ctms-speed", "pid", ["simulation.T=0.2"]),

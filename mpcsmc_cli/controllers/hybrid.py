@@ -59,6 +59,7 @@ class Hybrid:
     def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
         """n runs: n MPC cores (each its own plan, warm start and observer) and one batched SMC."""
         self.cores = [MPCCore(scenario, reference) for _ in range(n)]
+        self._observed = any(core.observer is not None for core in self.cores)
         self.smc = AdaptiveSMC()
         self.smc.reset_batch(scenario, reference, n)
         self.alpha = scenario.hybrid.alpha
@@ -67,29 +68,46 @@ class Hybrid:
 
     def step_batch(self, k: int, t: float, X, active) -> BatchOutput:
         """:meth:`step` of every active run: the MPC solved per run, the SMC part for all at once."""
-        n = len(self.cores)
-        u_mpc = [float("nan")] * n
-        have = [False] * n
+        cores = self.cores
+        n = len(cores)
+        nan = float("nan")
+        u_mpc = [nan] * n
         fallback = [False] * n
-        solve_s = [float("nan")] * n
-        d_hat = [float("nan")] * n
-        th, om, cu = (v.tolist() for v in X)
-        for b in np.flatnonzero(active).tolist():
-            core = self.cores[b]
-            x = (th[b], om[b], cu[b])
-            if core.observer is not None:
+        solve_s = [nan] * n
+        no_plan = []  # runs whose MPC has no plan left: u = sat(u_SMC)
+        th, om, cu = X[0].tolist(), X[1].tolist(), X[2].tolist()
+        runs = range(n) if active.all() else np.flatnonzero(active).tolist()
+        d_hat = None
+        if self._observed:
+            d_hat = [nan] * n
+            for b in runs:
+                core = cores[b]
+                x = (th[b], om[b], cu[b])
                 core.observe(t, x, self._u_prevs[b])
-            ub, fallback[b], solve_s[b] = core.step(k, x)
-            if ub is not None:
-                u_mpc[b], have[b] = ub, True
-            d_hat[b] = core.d_hat
+                ub, fallback[b], solve_s[b] = core.step(k, x)
+                if ub is None:
+                    no_plan.append(b)
+                else:
+                    u_mpc[b] = ub
+                d_hat[b] = core.d_hat
+            d_hat = np.array(d_hat)
+        else:  # no observer: d_hat is NaN for every run
+            for b in runs:
+                ub, fallback[b], solve_s[b] = cores[b].step(k, (th[b], om[b], cu[b]))
+                if ub is None:
+                    no_plan.append(b)
+                else:
+                    u_mpc[b] = ub
         u_smc, s, gain = self.smc.control_batch(k, X)
         u_mpc = np.array(u_mpc)
-        u = np.where(have, self.alpha * u_mpc + (1.0 - self.alpha) * u_smc, u_smc)
+        u = self.alpha * u_mpc + (1.0 - self.alpha) * u_smc
+        if no_plan:
+            u[no_plan] = u_smc[no_plan]
         u = saturate_batch(u, self.u_max)
-        self._u_prevs = u.tolist()
+        if self._observed:
+            self._u_prevs = u.tolist()
         return BatchOutput(u=u, u_mpc=u_mpc, u_smc=u_smc, s=s, k=gain, fallback=np.array(fallback),
-                           solve_s=np.array(solve_s), d_hat=np.array(d_hat))
+                           solve_s=np.array(solve_s), d_hat=d_hat)
 
     def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
         """:meth:`diagnostics` of run b: its SMC part's V, V̇ and its MPC core's solver statistics."""

@@ -472,34 +472,61 @@ class MPCController:
         """The solver statistics, and V, V̇ where the SMC backup ran."""
         return {**self.backup.diagnostics(trajectory, plant), "solver_statistics": self.core.solver_statistics()}
 
-    # -- the batch of runs (mpcsmc_cli.controllers.base): one MPCController per run --
+    # -- the batch of runs (mpcsmc_cli.controllers.base): one MPCCore and one SMC backup per run --
 
     def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
         """n runs, each its own MPCCore (plan, warm start, observer) and SMC backup."""
-        self.runs = []
+        from mpcsmc_cli.controllers.smc import AdaptiveSMC
+
+        self.cores = [MPCCore(scenario, reference) for _ in range(n)]
+        self._observed = any(core.observer is not None for core in self.cores)
+        self.u_max = scenario.actuator.u_max
+        self.backups = []
         for _ in range(n):
-            run = MPCController()
-            run.reset(scenario, reference)
-            self.runs.append(run)
+            backup = AdaptiveSMC()
+            backup.reset(scenario, reference)
+            self.backups.append(backup)
+        self._u_prevs: list[float | None] = [None] * n
 
     def step_batch(self, k: int, t: float, X, active):
         """:meth:`step` of every active run (the MPC is solved per run: ``MPCCore.step``)."""
         from mpcsmc_cli.controllers.base import BatchOutput
 
-        n = len(self.runs)
+        cores = self.cores
+        n = len(cores)
         nan = float("nan")
-        cols = [[nan] * n for _ in range(7)]
+        u_mpc = [nan] * n
         fallback = [False] * n
-        u, u_mpc, u_smc, s, gain, solve_s, d_hat = cols
-        th, om, cu = (v.tolist() for v in X)
-        for b in np.flatnonzero(active).tolist():
-            out = self.runs[b].step(k, t, (th[b], om[b], cu[b]))
-            u[b], u_mpc[b], u_smc[b], s[b], gain[b] = out.u, out.u_mpc, out.u_smc, out.s, out.k
-            fallback[b], solve_s[b], d_hat[b] = out.fallback, out.solve_s, out.d_hat
-        return BatchOutput(u=np.array(u), u_mpc=np.array(u_mpc), u_smc=np.array(u_smc), s=np.array(s),
-                           k=np.array(gain), fallback=np.array(fallback), solve_s=np.array(solve_s),
-                           d_hat=np.array(d_hat))
+        solve_s = [nan] * n
+        d_hat = [nan] * n
+        th, om, cu = X[0].tolist(), X[1].tolist(), X[2].tolist()
+        observed = self._observed
+        no_plan = []
+        for b in (range(n) if active.all() else np.flatnonzero(active).tolist()):
+            core = cores[b]
+            x = (th[b], om[b], cu[b])
+            if observed and core.observer is not None:
+                core.observe(t, x, self._u_prevs[b])
+            ub, fallback[b], solve_s[b] = core.step(k, x)
+            if ub is None:
+                no_plan.append(b)
+            else:
+                u_mpc[b] = ub
+            d_hat[b] = core.d_hat
+        u = [saturate(v, self.u_max) for v in u_mpc]
+        u_smc = s = gain = None
+        if no_plan:  # the SMC backup of those runs alone (it keeps its own gain per run)
+            u_smc, s, gain = [nan] * n, [nan] * n, [nan] * n
+            for b in no_plan:
+                u_smc[b], s[b], gain[b] = self.backups[b].control(k, (th[b], om[b], cu[b]))
+                u[b] = saturate(u_smc[b], self.u_max)
+                fallback[b] = True
+            u_smc, s, gain = np.array(u_smc), np.array(s), np.array(gain)
+        if observed:
+            self._u_prevs = u
+        return BatchOutput(u=np.array(u), u_mpc=np.array(u_mpc), u_smc=u_smc, s=s, k=gain,
+                           fallback=np.array(fallback), solve_s=np.array(solve_s), d_hat=np.array(d_hat))
 
     def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
-        """:meth:`diagnostics` of run b."""
-        return self.runs[b].diagnostics(trajectory, plant)
+        """:meth:`diagnostics` of run b: its solver statistics, and V, V̇ where its SMC backup ran."""
+        return {**self.backups[b].diagnostics(trajectory, plant), "solver_statistics": self.cores[b].solver_statistics()}
