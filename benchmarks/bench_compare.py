@@ -1,70 +1,160 @@
-"""Benchmark of ``mpcsmc compare``: 20 seeds x 5 controllers of the ``paper`` scenario on 2 cores.
+"""Benchmark of ``mpcsmc compare``: this tree against v0.1, and the per-seed loop against the batched one.
 
 Run from the repository root::
 
-    python3 benchmarks/bench_compare.py                 # jobs = 2, no bound (the target case)
-    python3 benchmarks/bench_compare.py --serial        # also jobs = 1: speed-up and identical payload
-    python3 benchmarks/bench_compare.py --with-bound    # plus the preview-optimal bound in a worker
-    python3 benchmarks/bench_compare.py --seeds 40 --jobs 4
+    python3 benchmarks/bench_compare.py --v01 /work/venv01/bin/mpcsmc      # the outside check, 100 seeds
+    MPCSMC_V01=/work/venv01/bin/mpcsmc python3 benchmarks/bench_compare.py --seeds 20 --repeat 3
+    python3 benchmarks/bench_compare.py --no-cli                           # the in-process part only
 
-It prints the wall time of :func:`mpcsmc_cli.comparison.run_comparison` (all
-100 closed loops of 10 s, Ts = 0.01 s, and the summary) twice: cold (the first
-call in the process, imports and first-call costs included, as one ``mpcsmc
-compare`` sees it) and warm (modules already loaded), the time per run, and
-the load average of the machine, which a shared CI box makes worth knowing.
-Not a test: nothing is asserted except, with ``--serial``, that the parallel
-and serial payloads are identical.
+Two measurements, each interleaved (A, B, A, B, ...) and reported as the best
+of ``--repeat`` rounds, so that a busy shared machine slows both alike:
+
+1. The command ``compare SCENARIO --baseline pid --seeds N --no-bound
+   --jobs 1 --json`` as a separate process: its CPU time (user + sys, from
+   ``os.wait4``, what ``/usr/bin/time`` reports) for v0.1 (``--v01`` or the
+   environment variable ``MPCSMC_V01``: its ``mpcsmc`` executable) and for
+   this tree (``python -m mpcsmc_cli`` with this tree on ``PYTHONPATH``), and
+   the ratio. The per-seed ISE, IAE and ITAE of every controller in the two
+   JSON payloads are checked against each other (relative 1e-9; the worst
+   relative difference is printed, and whether they are bit-identical).
+2. In this process, per controller: the seeds run one after the other
+   (``simulate(sc, c, seed=s)`` for each s, the loop v0.1's compare ran) against
+   one :func:`~mpcsmc_cli.simulation.simulate_batch` call, CPU time and ratio,
+   and a check that the batch's metrics equal the single runs' to the bit.
+
+Exit status 1 when a check fails.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
+import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+CONTROLLERS = ("hybrid", "mpc", "smc", "pid", "open-loop")
+TRACKING = ("ISE", "IAE", "ITAE")
+
+
+def run_cpu(cmd: list[str], env: dict[str, str]) -> tuple[float, dict]:
+    """CPU seconds (user + sys) of one command and its JSON stdout."""
+    with tempfile.TemporaryFile() as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.PIPE, env=env, cwd=tempfile.gettempdir())
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        err = proc.stderr.read().decode(errors="replace")
+        proc.stderr.close()
+        if proc.returncode != 0:
+            raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {err.strip()[-400:]}")
+        out.seek(0)
+        return usage.ru_utime + usage.ru_stime, json.loads(out.read())
+
+
+def per_seed(payload: dict) -> dict[tuple[str, str], list[float]]:
+    return {(row["controller"], m): row["metrics"][m]["values"] for row in payload["rows"] for m in TRACKING}
+
+
+def check_same(a: dict, b: dict, rel: float) -> tuple[bool, float, bool]:
+    """(within rel, worst relative difference, bit-identical) of the per-seed ISE/IAE/ITAE of two payloads."""
+    va, vb = per_seed(a), per_seed(b)
+    if va.keys() != vb.keys():
+        return False, math.inf, False
+    worst, bitwise = 0.0, True
+    for key in va:
+        if len(va[key]) != len(vb[key]):
+            return False, math.inf, False
+        for x, y in zip(va[key], vb[key]):
+            if x is None or y is None:
+                if x is not y:
+                    return False, math.inf, False
+                continue
+            bitwise &= x == y
+            worst = max(worst, abs(x - y) / max(abs(x), abs(y), 1e-300))
+    return worst <= rel, worst, bitwise
+
+
+def bench_cli(args) -> bool:
+    common = ["compare", args.scenario, "--baseline", "pid", "--seeds", str(args.seeds), "--no-bound", "--jobs", "1",
+              "--json"]
+    env_tree = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    commands = {"this tree": ([sys.executable, "-m", "mpcsmc_cli", *common], env_tree)}
+    if args.v01:
+        env01 = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+        commands = {"v0.1": ([args.v01, *common], env01), **commands}
+    best = {name: math.inf for name in commands}
+    payloads = {}
+    for _ in range(args.repeat):
+        for name, (cmd, env) in commands.items():
+            cpu, payloads[name] = run_cpu(cmd, env)
+            best[name] = min(best[name], cpu)
+    print(f"`mpcsmc {' '.join(common)}`: CPU time (user + sys), best of {args.repeat}, interleaved")
+    for name, cpu in best.items():
+        print(f"  {name:10s} {cpu:7.2f} s")
+    ok = True
+    if "v0.1" in best:
+        print(f"  ratio v0.1 / this tree: {best['v0.1'] / best['this tree']:.2f}x (target >= 5)")
+        within, worst, bitwise = check_same(payloads["v0.1"], payloads["this tree"], 1e-9)
+        n = sum(len(v) for v in per_seed(payloads["this tree"]).values())
+        print(f"  per-seed ISE/IAE/ITAE ({n} values) vs v0.1: worst relative difference {worst:.3g} "
+              f"({'bit-identical' if bitwise else 'not bit-identical'}); within 1e-9: {within}")
+        ok &= within
+    return ok
+
+
+def bench_in_process(args) -> bool:
+    from mpcsmc_cli.scenario import load_scenario
+    from mpcsmc_cli.simulation import simulate, simulate_batch
+
+    sc = load_scenario(args.scenario)
+    seeds = list(range(args.seeds))
+    print(f"in process, {args.scenario}, {len(seeds)} seeds of {sc.n_steps} samples: CPU time, best of "
+          f"{args.repeat}, interleaved")
+    print(f"  {'controller':10s} {'per seed':>9s} {'batched':>9s} {'ratio':>7s}  identical metrics")
+    ok = True
+    simulate_batch(sc, "hybrid", seeds[:1])  # first-call costs (imports, compiled kernels) outside the timing
+    tot_single = tot_batch = 0.0
+    for c in CONTROLLERS:
+        t_single = t_batch = math.inf
+        for _ in range(args.repeat):
+            t0 = time.process_time()
+            single = [simulate(sc, c, seed=s) for s in seeds]
+            t1 = time.process_time()
+            batch = simulate_batch(sc, c, seeds, keep_trajectory=False)
+            t2 = time.process_time()
+            t_single, t_batch = min(t_single, t1 - t0), min(t_batch, t2 - t1)
+        same = all(repr(a.metrics) == repr(b.metrics) and a.status == b.status for a, b in zip(single, batch))
+        ok &= same
+        tot_single += t_single
+        tot_batch += t_batch
+        print(f"  {c:10s} {t_single:8.2f}s {t_batch:8.2f}s {t_single / t_batch:6.2f}x  {same}")
+    print(f"  {'all':10s} {tot_single:8.2f}s {tot_batch:8.2f}s {tot_single / tot_batch:6.2f}x")
+    return ok
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=20, help="seeds 0..N-1 (default 20)")
-    ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    ap.add_argument("--seeds", type=int, default=100, help="seeds 0..N-1 (default 100)")
     ap.add_argument("--scenario", default="paper")
-    ap.add_argument("--serial", action="store_true", help="also run with jobs = 1 and compare the payloads")
-    ap.add_argument("--with-bound", action="store_true", help="include the preview-optimal bound")
+    ap.add_argument("--repeat", type=int, default=1, help="rounds; the best of them is reported (default 1)")
+    ap.add_argument("--v01", default=os.environ.get("MPCSMC_V01"),
+                    help="v0.1's mpcsmc executable (default: $MPCSMC_V01; without it only this tree is timed)")
+    ap.add_argument("--no-cli", action="store_true", help="skip the command-line timing")
+    ap.add_argument("--no-in-process", action="store_true", help="skip the in-process per-seed/batched timing")
     args = ap.parse_args(argv)
-
-    from mpcsmc_cli.comparison import DEFAULT_CONTROLLERS, run_comparison
-    from mpcsmc_cli.scenario import load_scenario
-
-    sc = load_scenario(args.scenario)
-    controllers = list(DEFAULT_CONTROLLERS)
-    n_runs = args.seeds * len(controllers)
-    print(f"{args.scenario}: {len(controllers)} controllers x {args.seeds} seeds = {n_runs} runs of "
-          f"{sc.simulation.T:g} s ({sc.n_steps} steps); cores: {os.cpu_count()}; "
-          f"load average before: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
-
-    def timed(jobs: int):
-        t0 = time.perf_counter()
-        payload = run_comparison(sc, controllers, "pid", args.seeds, jobs=jobs, with_bound=args.with_bound)
-        return payload, time.perf_counter() - t0
-
-    cold, wall_cold = timed(args.jobs)  # first call in this process: imports and first-call costs included
-    print(f"jobs = {args.jobs}, cold (as one `mpcsmc compare` call sees it): wall {wall_cold:.2f} s")
-    parallel, wall = timed(args.jobs)  # modules loaded in the parent, inherited by the forked workers
-    print(f"jobs = {args.jobs}, warm: wall {wall:.2f} s ({wall / n_runs * 1e3:.1f} ms per run)")
-    rows = {r["controller"]: r["metrics"] for r in parallel["rows"]}
-    print("  mean ISE: " + ", ".join(f"{c} {m['ISE']['mean']:.1f}" for c, m in rows.items()))
-    if dict(cold) != dict(parallel):
-        print("cold and warm payloads differ")
-        return 1
-    if args.serial:
-        serial, wall1 = timed(1)
-        same = dict(serial) == dict(parallel)
-        print(f"jobs = 1, warm: wall {wall1:.2f} s; speed-up {wall1 / wall:.2f}x; identical payload: {same}")
-        if not same:
-            return 1
-    print(f"load average after: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
-    return 0
+    print(f"cores: {os.cpu_count()}; load average: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    ok = True
+    if not args.no_cli:
+        ok &= bench_cli(args)
+    if not args.no_in_process:
+        sys.path.insert(0, str(ROOT))
+        ok &= bench_in_process(args)
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

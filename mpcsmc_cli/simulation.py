@@ -261,6 +261,7 @@ def simulate_batch(
     n_kept = [N] * B
     status, message = ["ok"] * B, [""] * B
     t_list = t.tolist()
+    add_reduce, max_reduce = np.add.reduce, np.maximum.reduce
 
     t_start = time.perf_counter()
     with np.errstate(all="ignore"):  # a stopped run's row may overflow; it is never read
@@ -268,9 +269,9 @@ def simulate_batch(
             TH[k], OM[k], CU[k] = theta, omega, current
             out = ctrl.step_batch(k, t_list[k], (theta, omega, current), active)
             u = out.u
-            finite = np.isfinite(u)
-            if not finite.all():
-                stop = active & ~finite
+            if not math.isfinite(add_reduce(u)):  # a sum of finite values can overflow: then look closer
+                bad = ~np.isfinite(u)
+                stop = active & bad
                 if stop.any():
                     # as simulate: u is not applied, samples 0..k-1 are kept
                     for b in np.flatnonzero(stop).tolist():
@@ -284,6 +285,7 @@ def simulate_batch(
                     active = active & ~stop
                     if not active.any():
                         break
+                u = np.where(bad, 0.0, u)  # a stopped run's u is not applied: its motor rests (never read)
             for c, values in zip(col_names, (u, out.u_mpc, out.u_smc, out.s, out.k, out.solve_s, out.d_hat)):
                 if values is not None:
                     cols[c][k] = values
@@ -295,9 +297,11 @@ def simulate_batch(
             else:
                 domega, dcurrent = motor_rates(omega, current, u, D[k], p, libm_tanh)
                 theta, omega, current = theta + Ts * omega, omega + Ts * domega, current + Ts * dcurrent
-            inside = (np.abs(theta) <= bound) & (np.abs(omega) <= bound) & (np.abs(current) <= bound)
-            if not inside.all():
-                stop = active & ~inside  # not (… <= bound) is also true for NaN
+            # not (… <= bound) is also true for NaN (max_reduce propagates it)
+            if not (max_reduce(np.abs(theta)) <= bound and max_reduce(np.abs(omega)) <= bound
+                    and max_reduce(np.abs(current)) <= bound):
+                inside = (np.abs(theta) <= bound) & (np.abs(omega) <= bound) & (np.abs(current) <= bound)
+                stop = active & ~inside
                 if stop.any():
                     for b in np.flatnonzero(stop).tolist():
                         status[b] = "diverged"
@@ -310,6 +314,7 @@ def simulate_batch(
                     active = active & ~stop
                     if not active.any():
                         break
+                theta[~active], omega[~active], current[~active] = 0.0, 0.0, 0.0  # stopped runs rest
             if progress is not None and k % every == 0:
                 progress(k, N)
     loop_s = (time.perf_counter() - t_start) / B
@@ -536,8 +541,9 @@ def _rk4(theta, omega, current, u, t0, noise_k, dist, p, Ts, substeps, tanh=math
         b1, b2, b3 = f(tt + h / 2, x2 + h / 2 * a2, x3 + h / 2 * a3)
         c1, c2, c3 = f(tt + h / 2, x2 + h / 2 * b2, x3 + h / 2 * b3)
         d1, d2, d3 = f(tt + h, x2 + h * c2, x3 + h * c3)
-        x1 += h / 6 * (a1 + 2 * b1 + 2 * c1 + d1)
-        x2 += h / 6 * (a2 + 2 * b2 + 2 * c2 + d2)
-        x3 += h / 6 * (a3 + 2 * b3 + 2 * c3 + d3)
+        # x = x + ..., not x += ...: the arrays of a batch are the caller's (recorded, seen by the controller)
+        x1 = x1 + h / 6 * (a1 + 2 * b1 + 2 * c1 + d1)
+        x2 = x2 + h / 6 * (a2 + 2 * b2 + 2 * c2 + d2)
+        x3 = x3 + h / 6 * (a3 + 2 * b3 + 2 * c3 + d3)
         tt += h
     return x1, x2, x3

@@ -128,15 +128,35 @@ def test_one_element_diverges_the_others_finish():
     # open loop at u = 24 V: the current settles at u/R (24 A at R = 1, 0.24 A at R = 100), so a
     # bound of 5 is crossed by the R = 1 plant only, a few samples in (i ≈ u/L t)
     sc = load_scenario("paper", SHORT + ["open_loop.u=24", "open_loop.step_time=0", "simulation.divergence_bound=5"])
-    plants = _plants(sc, R=[100.0, 1.0, 100.0])
-    batch = simulate_batch(sc, "open-loop", [0, 1, 2], plants=plants)
-    assert [r.status for r in batch] == ["ok", "diverged", "ok"]
+    # (R = 2: 12 A, crossed later than at R = 1)
+    plants = _plants(sc, R=[100.0, 1.0, 100.0, 2.0])
+    batch = simulate_batch(sc, "open-loop", [0, 1, 2, 3], plants=plants)
+    assert [r.status for r in batch] == ["ok", "diverged", "ok", "diverged"]
     n = len(batch[1].trajectory["t"])
-    assert 0 < n < sc.n_steps and "state left the bound 5" in batch[1].message
+    assert 0 < n < len(batch[3].trajectory["t"]) < sc.n_steps and "state left the bound 5" in batch[1].message
     assert all(len(r.trajectory["t"]) == sc.n_steps for r in (batch[0], batch[2]))
     assert all(math.isnan(v) for v in (batch[1].metrics["ISE"], batch[1].metrics["IAE"]))
-    for plant, res, seed in zip(plants, batch, [0, 1, 2]):
+    for plant, res, seed in zip(plants, batch, [0, 1, 2, 3]):
         assert_same_run(simulate(sc.with_updates(plant=dataclasses.asdict(plant)), "open-loop", seed=seed), res)
+
+
+@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+@pytest.mark.parametrize("controller", ["pid", "hybrid"])
+def test_runs_stop_at_their_own_samples_under_feedback(controller, integrator):
+    """Closed loops on plants that differ: the runs leaving a tight bound stop each at its own sample."""
+    sc = load_scenario("paper", ["simulation.T=1.0", f"simulation.integrator={integrator}", "simulation.substeps=3",
+                                 "simulation.divergence_bound=8"])
+    plants = _plants(sc, R=[1.0, 30.0, 2.0, 60.0], K=[0.01, 0.2, 0.05, 0.4])
+    batch = simulate_batch(sc, controller, [0, 1, 2, 3], plants=plants)
+    statuses = [r.status for r in batch]
+    assert "diverged" in statuses and "ok" in statuses, statuses
+    for plant, res, seed in zip(plants, batch, [0, 1, 2, 3]):
+        single_sc = sc.with_updates(plant=dataclasses.asdict(plant), model=dataclasses.asdict(sc.model_plant))
+        single = simulate(single_sc, controller, seed=seed)
+        assert res.status == single.status and res.message == single.message
+        assert repr(res.metrics) == repr(single.metrics)
+        for name in ("theta", "omega", "current", "u", "s", "k", "V"):
+            assert np.array_equal(res.trajectory[name], single.trajectory[name], equal_nan=True), name
 
 
 class NaNWhenFast:
