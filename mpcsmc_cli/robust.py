@@ -220,7 +220,11 @@ def run_sample(scenario: Scenario, controller: str, names: Sequence[str], values
     """One closed loop of one sample: ``{"status", "metrics"}`` (metrics None where not meaningful)."""
     from mpcsmc_cli.simulation import simulate
 
-    res = simulate(sample_scenario(scenario, names, values), controller)
+    return _sample_result(simulate(sample_scenario(scenario, names, values), controller))
+
+
+def _sample_result(res) -> dict[str, Any]:
+    """``{"status", "metrics", "message"}`` of one run (metrics None where not meaningful)."""
     ok = res.status == "ok"
     metrics = {k: (float(v) if ok and v is not None and math.isfinite(v) else None)
                for k, v in flat_metrics(res.metrics).items()}
@@ -247,8 +251,21 @@ def metric_names() -> tuple[str, ...]:
 
 def evaluate_batch(scenario: Scenario, controller: str, names: Sequence[str],
                    rows: Sequence[Sequence[float]]) -> list[dict[str, Any]]:
-    """One task: a batch of samples (rows of parameter values) under one controller, :func:`run_sample` each."""
-    return [run_sample(scenario, controller, names, row) for row in rows]
+    """One task: a batch of samples (rows of parameter values) under one controller, :func:`run_sample` each.
+
+    The samples advance together (:func:`mpcsmc_cli.simulation.simulate_batch`, one plant per run; the
+    same results as :func:`run_sample` one by one) unless the disturbance amplitude is sampled too
+    (the batch shares the disturbance): then one after the other.
+    """
+    if len(rows) < 2 or "disturbance_amplitude" in names:
+        return [run_sample(scenario, controller, names, row) for row in rows]
+    from mpcsmc_cli.simulation import simulate_batch
+
+    samples = [sample_scenario(scenario, names, row) for row in rows]
+    # every sample differs from the first in [plant] alone (the model is pinned at the nominal one)
+    runs = simulate_batch(samples[0], controller, [scenario.disturbance.seed] * len(samples),
+                          plants=[sc.plant for sc in samples], keep_trajectory=False)
+    return [_sample_result(res) for res in runs]
 
 
 #: Most samples in one task: locally small, so Ctrl-C (which waits for the running tasks) is quick;

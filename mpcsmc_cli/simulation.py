@@ -1,4 +1,4 @@
-"""The one closed-loop function: it alone advances time.
+"""The closed loop: the only code that advances time, for one run or a batch of runs.
 
 :func:`simulate` samples the reference (with Np samples of preview past the
 end) and the seeded disturbance, then for k = 0..N−1: measures x_k, asks the
@@ -19,6 +19,17 @@ metrics are NaN (null in JSON; the fallback count stays).
 e = r − θ, or r − ω when ``reference.quantity = "speed"``. A step
 experiment (:func:`step_instant`) adds a ``step`` block to the metrics
 (:func:`mpcsmc_cli.metrics.step_metrics`; all NaN for a diverged run).
+
+:func:`simulate_batch` runs B such loops together (many seeds of a
+``compare``, many plants of a ``robust`` study): the same sample loop over
+arrays of shape (B,), each run with its own controller state, stopping at its
+own sample, and every result equal to the bit to the one :func:`simulate`
+gives for that run alone. The two loops share their setup and the whole
+finishing of a run (:func:`_finish_run`: trajectory, diagnostics, metrics,
+status); :func:`simulate` keeps its loop on Python floats because one run
+through the array loop costs over ten times more per sample (numpy's
+per-call overhead on arrays of one element), and a single run is the common
+case of ``simulate`` and of the MPC benchmarks.
 """
 
 from __future__ import annotations

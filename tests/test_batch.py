@@ -240,3 +240,17 @@ def test_batch_helpers_are_the_scalar_ones_element_by_element():
         assert np.array_equal(got, want, equal_nan=True) and np.array_equal(np.signbit(got), np.signbit(want))
     x = np.random.default_rng(1).standard_normal(1000) * 3
     assert libm_tanh(x).tolist() == [math.tanh(v) for v in x.tolist()]
+
+
+def test_robust_batch_equals_its_samples_one_by_one():
+    """robust's task (evaluate_batch) advances its plant samples together: the same as run_sample each."""
+    from mpcsmc_cli.robust import evaluate_batch, run_sample
+
+    sc = load_scenario("servo-uncertain", ["simulation.T=0.5"])
+    names = ["K", "J", "R"]
+    rows = [(sc.plant.K * f, sc.plant.J * g, sc.plant.R * h) for f, g, h in [(1, 1, 1), (0.8, 1.2, 1.1), (1.3, 0.7, 0.9)]]
+    for controller in ("hybrid", "pid", "smc"):
+        batch = evaluate_batch(sc, controller, names, rows)
+        single = [run_sample(sc, controller, names, row) for row in rows]
+        assert batch == single
+        assert len({r["metrics"]["ISE"] for r in batch}) == 3  # three plants, three results
