@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from mpcsmc_cli.controllers.base import BatchOutput, StepOutput, saturate, saturate_batch
-from mpcsmc_cli.controllers.mpc import MPCCore
+from mpcsmc_cli.controllers.mpc import MPCCore, solve_cores
 from mpcsmc_cli.controllers.smc import AdaptiveSMC
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import PlantParams, Scenario
@@ -68,47 +68,19 @@ class Hybrid:
 
     def step_batch(self, k: int, t: float, X, active) -> BatchOutput:
         """:meth:`step` of every active run: the MPC solved per run, the SMC part for all at once."""
-        cores = self.cores
-        n = len(cores)
-        nan = float("nan")
-        u_mpc = [nan] * n
-        fallback = [False] * n
-        solve_s = [nan] * n
-        no_plan = []  # runs whose MPC has no plan left: u = sat(u_SMC)
-        th, om, cu = X[0].tolist(), X[1].tolist(), X[2].tolist()
-        runs = range(n) if active.all() else np.flatnonzero(active).tolist()
-        d_hat = None
-        if self._observed:
-            d_hat = [nan] * n
-            for b in runs:
-                core = cores[b]
-                x = (th[b], om[b], cu[b])
-                core.observe(t, x, self._u_prevs[b])
-                ub, fallback[b], solve_s[b] = core.step(k, x)
-                if ub is None:
-                    no_plan.append(b)
-                else:
-                    u_mpc[b] = ub
-                d_hat[b] = core.d_hat
-            d_hat = np.array(d_hat)
-        else:  # no observer: d_hat is NaN for every run
-            for b in runs:
-                ub, fallback[b], solve_s[b] = cores[b].step(k, (th[b], om[b], cu[b]))
-                if ub is None:
-                    no_plan.append(b)
-                else:
-                    u_mpc[b] = ub
+        u_mpc, fallback, solve_s, d_hat, no_plan = solve_cores(self.cores, k, t, X, active, self._observed,
+                                                                self._u_prevs)
         u_smc, s, gain = self.smc.control_batch(k, X)
-        u_mpc = np.array(u_mpc)
         u = self.alpha * u_mpc + (1.0 - self.alpha) * u_smc
-        if no_plan:
+        if no_plan:  # no plan left: u = sat(u_SMC)
             u[no_plan] = u_smc[no_plan]
         u = saturate_batch(u, self.u_max)
         if self._observed:
             self._u_prevs = u.tolist()
-        return BatchOutput(u=u, u_mpc=u_mpc, u_smc=u_smc, s=s, k=gain, fallback=np.array(fallback),
-                           solve_s=np.array(solve_s), d_hat=d_hat)
+        return BatchOutput(u=u, u_mpc=u_mpc, u_smc=u_smc, s=s, k=gain, fallback=fallback, solve_s=solve_s,
+                           d_hat=d_hat)
 
     def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
         """:meth:`diagnostics` of run b: its SMC part's V, V̇ and its MPC core's solver statistics."""
         return {**self.smc.diagnostics(trajectory, plant), "solver_statistics": self.cores[b].solver_statistics()}
+

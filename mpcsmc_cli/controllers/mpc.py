@@ -490,43 +490,60 @@ class MPCController:
 
     def step_batch(self, k: int, t: float, X, active):
         """:meth:`step` of every active run (the MPC is solved per run: ``MPCCore.step``)."""
-        from mpcsmc_cli.controllers.base import BatchOutput
+        from mpcsmc_cli.controllers.base import BatchOutput, saturate_batch
 
-        cores = self.cores
-        n = len(cores)
-        nan = float("nan")
-        u_mpc = [nan] * n
-        fallback = [False] * n
-        solve_s = [nan] * n
-        d_hat = [nan] * n
-        th, om, cu = X[0].tolist(), X[1].tolist(), X[2].tolist()
-        observed = self._observed
-        no_plan = []
-        for b in (range(n) if active.all() else np.flatnonzero(active).tolist()):
-            core = cores[b]
-            x = (th[b], om[b], cu[b])
-            if observed and core.observer is not None:
-                core.observe(t, x, self._u_prevs[b])
-            ub, fallback[b], solve_s[b] = core.step(k, x)
-            if ub is None:
-                no_plan.append(b)
-            else:
-                u_mpc[b] = ub
-            d_hat[b] = core.d_hat
-        u = [saturate(v, self.u_max) for v in u_mpc]
+        u_mpc, fallback, solve_s, d_hat, no_plan = solve_cores(self.cores, k, t, X, active, self._observed,
+                                                                self._u_prevs)
+        u = saturate_batch(u_mpc, self.u_max)
         u_smc = s = gain = None
         if no_plan:  # the SMC backup of those runs alone (it keeps its own gain per run)
-            u_smc, s, gain = [nan] * n, [nan] * n, [nan] * n
+            nan = float("nan")
+            n = len(self.cores)
+            u_smc, s, gain = np.full(n, nan), np.full(n, nan), np.full(n, nan)
+            th, om, cu = X[0].tolist(), X[1].tolist(), X[2].tolist()
             for b in no_plan:
                 u_smc[b], s[b], gain[b] = self.backups[b].control(k, (th[b], om[b], cu[b]))
-                u[b] = saturate(u_smc[b], self.u_max)
+                u[b] = saturate(float(u_smc[b]), self.u_max)
                 fallback[b] = True
-            u_smc, s, gain = np.array(u_smc), np.array(s), np.array(gain)
-        if observed:
-            self._u_prevs = u
-        return BatchOutput(u=np.array(u), u_mpc=np.array(u_mpc), u_smc=u_smc, s=s, k=gain,
-                           fallback=np.array(fallback), solve_s=np.array(solve_s), d_hat=np.array(d_hat))
+        if self._observed:
+            self._u_prevs = u.tolist()
+        return BatchOutput(u=u, u_mpc=u_mpc, u_smc=u_smc, s=s, k=gain, fallback=fallback, solve_s=solve_s,
+                           d_hat=d_hat)
 
     def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
         """:meth:`diagnostics` of run b: its solver statistics, and V, V̇ where its SMC backup ran."""
         return {**self.backups[b].diagnostics(trajectory, plant), "solver_statistics": self.cores[b].solver_statistics()}
+
+
+def solve_cores(cores: list[MPCCore], k: int, t: float, X, active, observed: bool, u_prevs: list):
+    """``MPCCore.step`` of every active run's core at its state (and its observer first, when on).
+
+    Returns (u_mpc, fallback, solve_s, d_hat, no_plan): arrays of shape (n,) (u_mpc NaN where a run
+    has no plan, d_hat None without observers) and the runs without a plan. Shared by the hybrid and
+    the MPC alone.
+    """
+    nan = float("nan")
+    th, om, cu = X[0].tolist(), X[1].tolist(), X[2].tolist()
+    if not observed and active.all():  # the common case: one pass, no bookkeeping per run
+        steps = [core.step(k, (a, b, c)) for core, a, b, c in zip(cores, th, om, cu)]
+        u_mpc, fallback, solve_s = (list(col) for col in zip(*steps))
+        no_plan = [b for b, v in enumerate(u_mpc) if v is None] if None in u_mpc else []
+        for b in no_plan:
+            u_mpc[b] = nan
+        return np.array(u_mpc), np.array(fallback), np.array(solve_s), None, no_plan
+    n = len(cores)
+    u_mpc, fallback, solve_s, d_hat = [nan] * n, [False] * n, [nan] * n, [nan] * n
+    no_plan = []
+    for b in np.flatnonzero(active).tolist():
+        core = cores[b]
+        x = (th[b], om[b], cu[b])
+        if observed and core.observer is not None:
+            core.observe(t, x, u_prevs[b])
+        ub, fallback[b], solve_s[b] = core.step(k, x)
+        if ub is None:
+            no_plan.append(b)
+        else:
+            u_mpc[b] = ub
+        d_hat[b] = core.d_hat
+    return (np.array(u_mpc), np.array(fallback), np.array(solve_s), np.array(d_hat) if observed else None,
+            no_plan)
