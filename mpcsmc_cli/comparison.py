@@ -396,9 +396,12 @@ def run_all(
     """Run every controller for every seed, serially (jobs = 1) or over processes.
 
     Returns ``({controller: [SimResult per seed, in seed order]}, bound, note)``.
-    The result does not depend on ``jobs``: each run is a pure function of
-    (scenario, controller, seed) and is put back in its place. ``progress(done,
-    total)`` is called after each finished task (the bound counts as one task).
+    The seeds of one controller advance together, in batches of at most
+    :data:`BATCH_SEEDS_MAX` (one task each; :func:`_run_batch`). The result does
+    not depend on ``jobs`` nor on the batches: each run is a pure function of
+    (scenario, controller, seed), equal to the bit to ``simulate(..., seed=s)``,
+    and is put back in its place. ``progress(done, total)`` counts runs and is
+    called after each finished batch (the bound counts as one).
     ``variants`` maps a label to (scenario, controller): that row runs the
     controller on its own (tuned) scenario.
     """

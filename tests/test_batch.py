@@ -248,7 +248,8 @@ def test_robust_batch_equals_its_samples_one_by_one():
 
     sc = load_scenario("servo-uncertain", ["simulation.T=0.5"])
     names = ["K", "J", "R"]
-    rows = [(sc.plant.K * f, sc.plant.J * g, sc.plant.R * h) for f, g, h in [(1, 1, 1), (0.8, 1.2, 1.1), (1.3, 0.7, 0.9)]]
+    factors = [(1, 1, 1), (0.8, 1.2, 1.1), (1.3, 0.7, 0.9)]
+    rows = [(sc.plant.K * f, sc.plant.J * g, sc.plant.R * h) for f, g, h in factors]
     for controller in ("hybrid", "pid", "smc"):
         batch = evaluate_batch(sc, controller, names, rows)
         single = [run_sample(sc, controller, names, row) for row in rows]

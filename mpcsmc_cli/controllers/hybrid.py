@@ -8,8 +8,6 @@ part is applied alone: u = sat(u_SMC).
 
 from __future__ import annotations
 
-import numpy as np
-
 from mpcsmc_cli.controllers.base import BatchOutput, StepOutput, saturate, saturate_batch
 from mpcsmc_cli.controllers.mpc import MPCCore, solve_cores
 from mpcsmc_cli.controllers.smc import AdaptiveSMC

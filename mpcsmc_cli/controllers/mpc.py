@@ -512,7 +512,8 @@ class MPCController:
 
     def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
         """:meth:`diagnostics` of run b: its solver statistics, and V, V̇ where its SMC backup ran."""
-        return {**self.backups[b].diagnostics(trajectory, plant), "solver_statistics": self.cores[b].solver_statistics()}
+        return {**self.backups[b].diagnostics(trajectory, plant),
+                "solver_statistics": self.cores[b].solver_statistics()}
 
 
 def solve_cores(cores: list[MPCCore], k: int, t: float, X, active, observed: bool, u_prevs: list):
