@@ -9,7 +9,7 @@ part is applied alone: u = sat(u_SMC).
 from __future__ import annotations
 
 from mpcsmc_cli.controllers.base import BatchOutput, StepOutput, saturate, saturate_batch
-from mpcsmc_cli.controllers.mpc import MPCCore, solve_cores
+from mpcsmc_cli.controllers.mpc import MPCCore, batch_cores, solve_cores
 from mpcsmc_cli.controllers.smc import AdaptiveSMC
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import PlantParams, Scenario
@@ -56,7 +56,7 @@ class Hybrid:
 
     def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
         """n runs: n MPC cores (each its own plan, warm start and observer) and one batched SMC."""
-        self.cores = [MPCCore(scenario, reference) for _ in range(n)]
+        self.cores = batch_cores(scenario, reference, n)
         self._observed = any(core.observer is not None for core in self.cores)
         self.smc = AdaptiveSMC()
         self.smc.reset_batch(scenario, reference, n)

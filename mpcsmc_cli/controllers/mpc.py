@@ -478,7 +478,7 @@ class MPCController:
         """n runs, each its own MPCCore (plan, warm start, observer) and SMC backup."""
         from mpcsmc_cli.controllers.smc import AdaptiveSMC
 
-        self.cores = [MPCCore(scenario, reference) for _ in range(n)]
+        self.cores = batch_cores(scenario, reference, n)
         self._observed = any(core.observer is not None for core in self.cores)
         self.u_max = scenario.actuator.u_max
         self.backups = []
@@ -548,3 +548,18 @@ def solve_cores(cores: list[MPCCore], k: int, t: float, X, active, observed: boo
         d_hat[b] = core.d_hat
     return (np.array(u_mpc), np.array(fallback), np.array(solve_s), np.array(d_hat) if observed else None,
             no_plan)
+
+
+def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list[MPCCore]:
+    """n independent :class:`MPCCore` objects, one per run of a batch (the hybrid's and the MPC's).
+
+    When MPCCore takes ``expected_samples`` (the compiled solve's choice in auto mode weighs how many
+    samples will be solved), each core is told the batch's total, n runs of N samples: a batch of
+    many short runs repays loading the compiled solve as one long run does.
+    """
+    import inspect
+
+    if "expected_samples" in inspect.signature(MPCCore).parameters:
+        total = n * scenario.n_steps
+        return [MPCCore(scenario, reference, expected_samples=total) for _ in range(n)]
+    return [MPCCore(scenario, reference) for _ in range(n)]
