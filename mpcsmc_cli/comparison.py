@@ -318,12 +318,12 @@ def _run_one(scenario: Scenario, controller: str, seed: int, overrides: list[str
 
 def _run_batch(scenario: Scenario, controller: str, seeds: Sequence[int], overrides: list[str],
                label: str | None = None, keep_trajectory: bool = True) -> list[SimResult]:
-    """The runs of one controller over ``seeds``, advanced together (:func:`mpcsmc_cli.simulation.simulate_batch`;
+    """The runs of one controller over ``seeds``, advanced together (:func:`mpcsmc_cli.simulation.simulate_many`;
     each result is the one ``simulate(..., seed=s)`` gives)."""
-    from mpcsmc_cli.simulation import simulate_batch
+    from mpcsmc_cli.simulation import simulate_many
 
     # metrics only (keep_trajectory False): a comparison of many long runs must not hold (or pickle) every trajectory
-    results = simulate_batch(scenario, controller, seeds, overrides=overrides, keep_trajectory=keep_trajectory)
+    results = simulate_many(scenario, controller, seeds, overrides=overrides, keep_trajectory=keep_trajectory)
     if label is not None:
         for result in results:
             result.controller = label  # a tuned variant's row: its label, not the controller's name

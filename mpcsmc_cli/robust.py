@@ -253,13 +253,15 @@ def evaluate_batch(scenario: Scenario, controller: str, names: Sequence[str],
                    rows: Sequence[Sequence[float]]) -> list[dict[str, Any]]:
     """One task: a batch of samples (rows of parameter values) under one controller, :func:`run_sample` each.
 
-    The samples advance together (:func:`mpcsmc_cli.simulation.simulate_batch`, one plant per run; the
-    same results as :func:`run_sample` one by one) unless the disturbance amplitude is sampled too
-    (the batch shares the disturbance): then one after the other.
+    From :data:`~mpcsmc_cli.simulation.BATCH_MIN_RUNS` samples on (a ``--batch-size`` that large, or
+    a cluster's batches) they advance together (:func:`mpcsmc_cli.simulation.simulate_batch`, one
+    plant per run; the same results as :func:`run_sample` one by one), unless the disturbance
+    amplitude is sampled too (the batch shares the disturbance): then one after the other.
     """
-    if len(rows) < 2 or "disturbance_amplitude" in names:
+    from mpcsmc_cli.simulation import BATCH_MIN_RUNS, simulate_batch
+
+    if len(rows) < BATCH_MIN_RUNS or "disturbance_amplitude" in names:  # one run after the other is cheaper
         return [run_sample(scenario, controller, names, row) for row in rows]
-    from mpcsmc_cli.simulation import simulate_batch
 
     samples = [sample_scenario(scenario, names, row) for row in rows]
     # every sample differs from the first in [plant] alone (the model is pinned at the nominal one)

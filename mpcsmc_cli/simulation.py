@@ -207,7 +207,8 @@ def simulate_batch(
     seeds : sequence of int, optional
         One disturbance seed per run; default ``scenario.disturbance.seed`` for every plant.
     plants : sequence of PlantParams, optional
-        One plant per run (the same length as ``seeds``); default ``scenario.plant``.
+        One plant per run (the same length as ``seeds``); default ``scenario.plant``. Run b is
+        the single run of :func:`plant_run_scenario` (``scenario``, ``plants[b]``).
     overrides : list of str, optional
         The ``--set`` strings that made the scenario (recorded only).
     keep_trajectory : bool
@@ -345,6 +346,47 @@ def simulate_batch(
     return results
 
 
+def plant_run_scenario(scenario: Scenario, plant: PlantParams) -> Scenario:
+    """The scenario of a run on another plant: ``[plant]`` replaced, ``[model]`` pinned at
+    ``scenario.model_plant``, so the controllers keep believing in the scenario's model (as a batch
+    over plants runs them, and as ``robust`` samples plants); its TOML reruns that very run."""
+    return scenario.with_updates(plant=dataclasses.asdict(plant), model=dataclasses.asdict(scenario.model_plant))
+
+
+#: Fewest runs :func:`simulate_many` advances as one batch: below it the float loop of :func:`simulate`
+#: run after run costs less (the batch's per-sample numpy calls are paid once per sample, whatever B;
+#: measured on the paper scenario, the two break even near 16 runs for pid, smc, open-loop and hybrid).
+BATCH_MIN_RUNS = 16
+
+
+def simulate_many(
+    scenario: Scenario,
+    controller: str | Controller,
+    seeds: Sequence[int],
+    plants: Sequence[PlantParams] | None = None,
+    overrides: list[str] | None = None,
+    keep_trajectory: bool = True,
+) -> list[SimResult]:
+    """Several runs, each equal to the bit to its own :func:`simulate`: :func:`simulate_batch` from
+    :data:`BATCH_MIN_RUNS` runs on, else one :func:`simulate` after the other (the cheaper way there).
+
+    ``plants`` gives each run its plant (:func:`plant_run_scenario`).
+    """
+    seeds = [int(s) for s in seeds]
+    if len(seeds) >= BATCH_MIN_RUNS:
+        return simulate_batch(scenario, controller, seeds, plants=plants, overrides=overrides,
+                              keep_trajectory=keep_trajectory)
+    results = []
+    for b, seed in enumerate(seeds):
+        sc = scenario if plants is None else plant_run_scenario(scenario, plants[b])
+        ctrl = controller if isinstance(controller, str) else copy.deepcopy(controller)
+        res = simulate(sc, ctrl, seed=seed, overrides=overrides)
+        if not keep_trajectory:
+            res.trajectory = {name: np.zeros(0) for name in res.trajectory}
+        results.append(res)
+    return results
+
+
 class _PerRun:
     """A controller without ``step_batch`` run as one copy per element of the batch."""
 
@@ -403,7 +445,7 @@ def _scenario_tomls(scenario: Scenario, seeds: Sequence[int], plants: Sequence[P
     every run is dumped in full).
     """
     if plants is not None:
-        return [dump_scenario(scenario.with_updates(plant=dataclasses.asdict(q), disturbance={"seed": s}))
+        return [dump_scenario(plant_run_scenario(scenario, q).with_updates(disturbance={"seed": s}))
                 for s, q in zip(seeds, plants)]
     first = dump_scenario(scenario.with_updates(disturbance={"seed": seeds[0]}))
     if len(seeds) == 1:

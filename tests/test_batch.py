@@ -20,7 +20,7 @@ from mpcsmc_cli.controllers.base import StepOutput, libm_tanh, sat, sat_batch, s
 from mpcsmc_cli.disturbance import deterministic_part, noise_samples
 from mpcsmc_cli.scenario import load_scenario
 from mpcsmc_cli import simulation
-from mpcsmc_cli.simulation import simulate, simulate_batch
+from mpcsmc_cli.simulation import plant_run_scenario, simulate, simulate_batch
 
 SHORT = ["simulation.T=1.5"]
 
@@ -115,11 +115,8 @@ def test_plants_per_element(controller):
     for plant, res, seed in zip(plants, batch, [0, 0, 4]):
         # the single run of that plant with the model pinned at the nominal one (as robust samples it)
         single_sc = sc.with_updates(plant=dataclasses.asdict(plant), model=dataclasses.asdict(sc.model_plant))
-        single = simulate(single_sc, controller, seed=seed)
-        assert res.status == single.status and res.message == single.message
-        assert repr(res.metrics) == repr(single.metrics)
-        for name in ("theta", "omega", "current", "u", "s", "k", "V", "V_dot"):
-            assert np.array_equal(res.trajectory[name], single.trajectory[name], equal_nan=True), name
+        assert single_sc == plant_run_scenario(sc, plant)
+        assert_same_run(simulate(single_sc, controller, seed=seed), res)
     assert batch[0].metrics["ISE"] != batch[1].metrics["ISE"]  # the same seed, another plant
 
 
@@ -137,7 +134,7 @@ def test_one_element_diverges_the_others_finish():
     assert all(len(r.trajectory["t"]) == sc.n_steps for r in (batch[0], batch[2]))
     assert all(math.isnan(v) for v in (batch[1].metrics["ISE"], batch[1].metrics["IAE"]))
     for plant, res, seed in zip(plants, batch, [0, 1, 2, 3]):
-        assert_same_run(simulate(sc.with_updates(plant=dataclasses.asdict(plant)), "open-loop", seed=seed), res)
+        assert_same_run(simulate(plant_run_scenario(sc, plant), "open-loop", seed=seed), res)
 
 
 @pytest.mark.parametrize("integrator", ["euler", "rk4"])
@@ -151,12 +148,7 @@ def test_runs_stop_at_their_own_samples_under_feedback(controller, integrator):
     statuses = [r.status for r in batch]
     assert "diverged" in statuses and "ok" in statuses, statuses
     for plant, res, seed in zip(plants, batch, [0, 1, 2, 3]):
-        single_sc = sc.with_updates(plant=dataclasses.asdict(plant), model=dataclasses.asdict(sc.model_plant))
-        single = simulate(single_sc, controller, seed=seed)
-        assert res.status == single.status and res.message == single.message
-        assert repr(res.metrics) == repr(single.metrics)
-        for name in ("theta", "omega", "current", "u", "s", "k", "V"):
-            assert np.array_equal(res.trajectory[name], single.trajectory[name], equal_nan=True), name
+        assert_same_run(simulate(plant_run_scenario(sc, plant), controller, seed=seed), res)
 
 
 class NaNWhenFast:
@@ -188,7 +180,7 @@ def test_a_controller_without_step_batch_runs_per_element_and_a_nan_u_stops_its_
     assert batch[0].status == "ok" and batch[1].status == "diverged"
     assert "returned u = nan" in batch[1].message
     for plant, res in zip(plants, batch):
-        assert_same_run(simulate(sc.with_updates(plant=dataclasses.asdict(plant)), NaNWhenFast(10.0), seed=0), res)
+        assert_same_run(simulate(plant_run_scenario(sc, plant), NaNWhenFast(10.0), seed=0), res)
     # each element kept its own state: the call counter of run 0 counts every one of its samples
     assert batch[0].trajectory["s"][-1] == sc.n_steps
 
@@ -221,8 +213,10 @@ def test_metrics_only_and_the_scenario_toml_of_each_seed():
         assert res.overrides == ["simulation.T=1.5"]
 
 
-def test_compare_runs_equal_the_single_runs():
+@pytest.mark.parametrize("min_runs", [1, 1000])  # batched, and one run after the other
+def test_compare_runs_equal_the_single_runs(monkeypatch, min_runs):
     """``compare`` (run_all, jobs = 1) hands every controller's seeds to one batch: same runs as simulate."""
+    monkeypatch.setattr(simulation, "BATCH_MIN_RUNS", min_runs)
     sc = load_scenario("paper", ["simulation.T=0.8"])
     seeds = [0, 1, 2]
     results, _, _ = run_all(sc, ["hybrid", "pid", "open-loop"], seeds, jobs=1)
@@ -242,9 +236,11 @@ def test_batch_helpers_are_the_scalar_ones_element_by_element():
     assert libm_tanh(x).tolist() == [math.tanh(v) for v in x.tolist()]
 
 
-def test_robust_batch_equals_its_samples_one_by_one():
+def test_robust_batch_equals_its_samples_one_by_one(monkeypatch):
     """robust's task (evaluate_batch) advances its plant samples together: the same as run_sample each."""
     from mpcsmc_cli.robust import evaluate_batch, run_sample
+
+    monkeypatch.setattr(simulation, "BATCH_MIN_RUNS", 2)  # three samples: a batch
 
     sc = load_scenario("servo-uncertain", ["simulation.T=0.5"])
     names = ["K", "J", "R"]
@@ -277,3 +273,17 @@ def test_batch_cores_tell_each_core_the_batch_total(monkeypatch):
     seen.clear()
     monkeypatch.setattr(mpc, "MPCCore", Plain)
     assert len(mpc.batch_cores(sc, None, 3)) == 3 and seen == ["plain"] * 3
+
+
+@pytest.mark.parametrize("controller", ["pid", "hybrid", NaNWhenFast(10.0)])
+def test_simulate_many_is_the_same_batched_or_run_by_run(monkeypatch, controller):
+    """simulate_many picks the batch from BATCH_MIN_RUNS runs on; either way the results are simulate's."""
+    sc = load_scenario("paper", SHORT)
+    plants = _plants(sc, K=[0.01, 0.5, 0.02])
+    monkeypatch.setattr(simulation, "BATCH_MIN_RUNS", 3)
+    batched = simulation.simulate_many(sc, controller, [0, 1, 2], plants=plants, keep_trajectory=False)
+    monkeypatch.setattr(simulation, "BATCH_MIN_RUNS", 4)
+    one_by_one = simulation.simulate_many(sc, controller, [0, 1, 2], plants=plants, keep_trajectory=False)
+    for a, b in zip(batched, one_by_one):
+        assert_same_run(b, a)
+    assert len({r.metrics["ISE"] for r in batched}) == 3
