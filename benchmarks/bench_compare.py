@@ -20,7 +20,9 @@ of ``--repeat`` rounds, so that a busy shared machine slows both alike:
 2. In this process, per controller: the seeds run one after the other
    (``simulate(sc, c, seed=s)`` for each s, the loop v0.1's compare ran) against
    one :func:`~mpcsmc_cli.simulation.simulate_batch` call, CPU time and ratio,
-   and a check that the batch's metrics equal the single runs' to the bit.
+   and a check that the batch's metrics equal the single runs' (bit-identical, or the worst
+   relative difference of ISE/IAE/ITAE, which must stay within 1e-9: with the compiled MPC solve a
+   batch of many runs may take it where one short run takes numpy; they agree to round-off).
 
 Exit status 1 when a check fails.
 """
@@ -115,7 +117,7 @@ def bench_in_process(args) -> bool:
     seeds = list(range(args.seeds))
     print(f"in process, {args.scenario}, {len(seeds)} seeds of {sc.n_steps} samples: CPU time, best of "
           f"{args.repeat}, interleaved")
-    print(f"  {'controller':10s} {'per seed':>9s} {'batched':>9s} {'ratio':>7s}  identical metrics")
+    print(f"  {'controller':10s} {'per seed':>9s} {'batched':>9s} {'ratio':>7s}  metrics vs the per-seed runs")
     ok = True
     simulate_batch(sc, "hybrid", seeds[:1])  # first-call costs (imports, compiled kernels) outside the timing
     tot_single = tot_batch = 0.0
@@ -128,11 +130,15 @@ def bench_in_process(args) -> bool:
             batch = simulate_batch(sc, c, seeds, keep_trajectory=False)
             t2 = time.process_time()
             t_single, t_batch = min(t_single, t1 - t0), min(t_batch, t2 - t1)
-        same = all(repr(a.metrics) == repr(b.metrics) and a.status == b.status for a, b in zip(single, batch))
+        bitwise = all(repr(a.metrics) == repr(b.metrics) and a.status == b.status for a, b in zip(single, batch))
+        worst = max((abs(a.metrics[m] - b.metrics[m]) / max(abs(a.metrics[m]), 1e-300)
+                     for a, b in zip(single, batch) for m in TRACKING if a.status == "ok"), default=0.0)
+        same = all(a.status == b.status for a, b in zip(single, batch)) and worst <= 1e-9
         ok &= same
         tot_single += t_single
         tot_batch += t_batch
-        print(f"  {c:10s} {t_single:8.2f}s {t_batch:8.2f}s {t_single / t_batch:6.2f}x  {same}")
+        print(f"  {c:10s} {t_single:8.2f}s {t_batch:8.2f}s {t_single / t_batch:6.2f}x  "
+              f"{'bit-identical' if bitwise else f'worst rel diff {worst:.2g}'}")
     print(f"  {'all':10s} {tot_single:8.2f}s {tot_batch:8.2f}s {tot_single / tot_batch:6.2f}x")
     return ok
 
