@@ -221,7 +221,11 @@ def run_sample(scenario: Scenario, controller: str, names: Sequence[str], values
     """One closed loop of one sample: ``{"status", "metrics"}`` (metrics None where not meaningful)."""
     from mpcsmc_cli.simulation import simulate
 
-    res = simulate(sample_scenario(scenario, names, values), controller)
+    return _sample_result(simulate(sample_scenario(scenario, names, values), controller))
+
+
+def _sample_result(res) -> dict[str, Any]:
+    """``{"status", "metrics", "message"}`` of one run (metrics None where not meaningful)."""
     ok = res.status == "ok"
     metrics = {k: (float(v) if ok and v is not None and math.isfinite(v) else None)
                for k, v in flat_metrics(res.metrics).items()}
@@ -248,8 +252,23 @@ def metric_names() -> tuple[str, ...]:
 
 def evaluate_batch(scenario: Scenario, controller: str, names: Sequence[str],
                    rows: Sequence[Sequence[float]]) -> list[dict[str, Any]]:
-    """One task: a batch of samples (rows of parameter values) under one controller, :func:`run_sample` each."""
-    return [run_sample(scenario, controller, names, row) for row in rows]
+    """One task: a batch of samples (rows of parameter values) under one controller, :func:`run_sample` each.
+
+    From :data:`~mpcsmc_cli.simulation.BATCH_MIN_RUNS` samples on (a ``--batch-size`` that large, or
+    a cluster's batches) they advance together (:func:`mpcsmc_cli.simulation.simulate_batch`, one
+    plant per run; the same results as :func:`run_sample` one by one), unless the disturbance
+    amplitude is sampled too (the batch shares the disturbance): then one after the other.
+    """
+    from mpcsmc_cli.simulation import BATCH_MIN_RUNS, simulate_batch
+
+    if len(rows) < BATCH_MIN_RUNS or "disturbance_amplitude" in names:  # one run after the other is cheaper
+        return [run_sample(scenario, controller, names, row) for row in rows]
+
+    samples = [sample_scenario(scenario, names, row) for row in rows]
+    # every sample differs from the first in [plant] alone (the model is pinned at the nominal one)
+    runs = simulate_batch(samples[0], controller, [scenario.disturbance.seed] * len(samples),
+                          plants=[sc.plant for sc in samples], keep_trajectory=False)
+    return [_sample_result(res) for res in runs]
 
 
 #: Most samples in one task: locally small, so Ctrl-C (which waits for the running tasks) is quick;

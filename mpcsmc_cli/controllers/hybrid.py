@@ -8,8 +8,8 @@ part is applied alone: u = sat(u_SMC).
 
 from __future__ import annotations
 
-from mpcsmc_cli.controllers.base import NAN, StepOutput
-from mpcsmc_cli.controllers.mpc import MPCCore
+from mpcsmc_cli.controllers.base import NAN, BatchOutput, StepOutput, saturate_batch
+from mpcsmc_cli.controllers.mpc import MPCCore, batch_cores, solve_cores
 from mpcsmc_cli.controllers.smc import AdaptiveSMC
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import PlantParams, Scenario
@@ -46,3 +46,34 @@ class Hybrid:
     def diagnostics(self, trajectory: dict, plant: PlantParams) -> dict:
         """V, V̇ of the SMC part and the MPC's solver statistics."""
         return {**self.smc.diagnostics(trajectory, plant), "solver_statistics": self.core.solver_statistics()}
+
+    # -- the batch of runs (mpcsmc_cli.controllers.base): one MPCCore per run, the SMC part vectorised --
+
+    def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
+        """n runs: n MPC cores (each its own plan, warm start and observer) and one batched SMC."""
+        self.cores = batch_cores(scenario, reference, n)
+        self._observed = any(core.observer is not None for core in self.cores)
+        self.smc = AdaptiveSMC()
+        self.smc.reset_batch(scenario, reference, n)
+        self.alpha = scenario.hybrid.alpha
+        self.u_max = scenario.actuator.u_max
+        self._u_prevs: list[float | None] = [None] * n
+
+    def step_batch(self, k: int, t: float, X, active) -> BatchOutput:
+        """:meth:`step` of every active run: the MPC solved per run, the SMC part for all at once."""
+        u_mpc, fallback, solve_s, d_hat, no_plan = solve_cores(self.cores, k, t, X, active, self._observed,
+                                                                self._u_prevs)
+        u_smc, s, gain = self.smc.control_batch(k, X)
+        u = self.alpha * u_mpc + (1.0 - self.alpha) * u_smc
+        if no_plan:  # no plan left: u = sat(u_SMC)
+            u[no_plan] = u_smc[no_plan]
+        u = saturate_batch(u, self.u_max)
+        if self._observed:
+            self._u_prevs = u.tolist()
+        return BatchOutput(u=u, u_mpc=u_mpc, u_smc=u_smc, s=s, k=gain, fallback=fallback, solve_s=solve_s,
+                           d_hat=d_hat)
+
+    def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
+        """:meth:`diagnostics` of run b: its SMC part's V, V̇ and its MPC core's solver statistics."""
+        return {**self.smc.diagnostics(trajectory, plant), "solver_statistics": self.cores[b].solver_statistics()}
+

@@ -510,3 +510,95 @@ class MPCController:
     def diagnostics(self, trajectory: dict, plant: PlantParams) -> dict:
         """The solver statistics, and V, V̇ where the SMC backup ran."""
         return {**self.backup.diagnostics(trajectory, plant), "solver_statistics": self.core.solver_statistics()}
+
+    # -- the batch of runs (mpcsmc_cli.controllers.base): one MPCCore and one SMC backup per run --
+
+    def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
+        """n runs, each its own MPCCore (plan, warm start, observer) and SMC backup."""
+        from mpcsmc_cli.controllers.smc import AdaptiveSMC
+
+        self.cores = batch_cores(scenario, reference, n)
+        self._observed = any(core.observer is not None for core in self.cores)
+        self.u_max = scenario.actuator.u_max
+        self.backups = []
+        for _ in range(n):
+            backup = AdaptiveSMC()
+            backup.reset(scenario, reference)
+            self.backups.append(backup)
+        self._u_prevs: list[float | None] = [None] * n
+
+    def step_batch(self, k: int, t: float, X, active):
+        """:meth:`step` of every active run (the MPC is solved per run: ``MPCCore.step``)."""
+        from mpcsmc_cli.controllers.base import BatchOutput, saturate_batch
+
+        u_mpc, fallback, solve_s, d_hat, no_plan = solve_cores(self.cores, k, t, X, active, self._observed,
+                                                                self._u_prevs)
+        u = saturate_batch(u_mpc, self.u_max)
+        u_smc = s = gain = None
+        if no_plan:  # the SMC backup of those runs alone (it keeps its own gain per run)
+            nan = float("nan")
+            n = len(self.cores)
+            u_smc, s, gain = np.full(n, nan), np.full(n, nan), np.full(n, nan)
+            th, om, cu = X[0].tolist(), X[1].tolist(), X[2].tolist()
+            for b in no_plan:
+                u_smc[b], s[b], gain[b] = self.backups[b].control(k, (th[b], om[b], cu[b]))
+                u[b] = saturate(float(u_smc[b]), self.u_max)
+                fallback[b] = True
+        if self._observed:
+            self._u_prevs = u.tolist()
+        return BatchOutput(u=u, u_mpc=u_mpc, u_smc=u_smc, s=s, k=gain, fallback=fallback, solve_s=solve_s,
+                           d_hat=d_hat)
+
+    def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
+        """:meth:`diagnostics` of run b: its solver statistics, and V, V̇ where its SMC backup ran."""
+        return {**self.backups[b].diagnostics(trajectory, plant),
+                "solver_statistics": self.cores[b].solver_statistics()}
+
+
+def solve_cores(cores: list[MPCCore], k: int, t: float, X, active, observed: bool, u_prevs: list):
+    """``MPCCore.step`` of every active run's core at its state (and its observer first, when on).
+
+    Returns (u_mpc, fallback, solve_s, d_hat, no_plan): arrays of shape (n,) (u_mpc NaN where a run
+    has no plan, d_hat None without observers) and the runs without a plan. Shared by the hybrid and
+    the MPC alone.
+    """
+    nan = float("nan")
+    th, om, cu = X[0].tolist(), X[1].tolist(), X[2].tolist()
+    if not observed and active.all():  # the common case: one pass, no bookkeeping per run
+        steps = [core.step(k, (a, b, c)) for core, a, b, c in zip(cores, th, om, cu)]
+        u_mpc, fallback, solve_s = (list(col) for col in zip(*steps))
+        no_plan = [b for b, v in enumerate(u_mpc) if v is None] if None in u_mpc else []
+        for b in no_plan:
+            u_mpc[b] = nan
+        return np.array(u_mpc), np.array(fallback), np.array(solve_s), None, no_plan
+    n = len(cores)
+    u_mpc, fallback, solve_s, d_hat = [nan] * n, [False] * n, [nan] * n, [nan] * n
+    no_plan = []
+    for b in np.flatnonzero(active).tolist():
+        core = cores[b]
+        x = (th[b], om[b], cu[b])
+        if observed and core.observer is not None:
+            core.observe(t, x, u_prevs[b])
+        ub, fallback[b], solve_s[b] = core.step(k, x)
+        if ub is None:
+            no_plan.append(b)
+        else:
+            u_mpc[b] = ub
+        d_hat[b] = core.d_hat
+    return (np.array(u_mpc), np.array(fallback), np.array(solve_s), np.array(d_hat) if observed else None,
+            no_plan)
+
+
+def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list[MPCCore]:
+    """n independent :class:`MPCCore` objects, one per run of a batch (the hybrid's and the MPC's).
+
+    When MPCCore takes ``expected_samples`` (the compiled solve's choice in auto mode weighs how many
+    samples will be solved), each core is told the batch's total, n runs of N samples: a batch of
+    many short runs repays loading the compiled solve as one long run does.
+    """
+    import inspect
+
+    if "expected_samples" in inspect.signature(MPCCore).parameters:
+        total = n * scenario.n_steps
+        return [MPCCore(scenario, reference, expected_samples=total) for _ in range(n)]
+    return [MPCCore(scenario, reference) for _ in range(n)]
