@@ -287,3 +287,29 @@ def test_simulate_many_is_the_same_batched_or_run_by_run(monkeypatch, controller
     for a, b in zip(batched, one_by_one):
         assert_same_run(b, a)
     assert len({r.metrics["ISE"] for r in batched}) == 3
+
+
+@pytest.mark.parametrize("controller", ["hybrid", "mpc"])
+def test_the_one_kernel_call_per_sample_gives_each_run_its_own_compiled_solve(monkeypatch, controller):
+    """With the compiled MPC forced on, a batch's cores share one solve_mpc_batch call a sample
+    (KernelBatch); each run must still equal, to the bit, its single run, which calls
+    solve_mpc_sample from Python for itself (the same compiled code)."""
+    pytest.importorskip("numba")
+    from mpcsmc_cli.controllers import mpc
+
+    monkeypatch.setenv("MPCSMC_COMPILED", "1")
+    linked = []
+    real_link = mpc.KernelBatch.link
+
+    def spy(cores):
+        real_link(cores)
+        linked.append(getattr(cores[0], "kernel_batch", None) is not None)
+
+    monkeypatch.setattr(mpc.KernelBatch, "link", staticmethod(spy))
+    # a fast sine saturates the paper's motor: active bounds, warm starts and plans all in play
+    sc = load_scenario("paper", SHORT + ["reference.frequencies=[3.0, 7.0]"])
+    seeds = [0, 5, 9]
+    batch = simulate_batch(sc, controller, seeds)
+    assert linked == [True]
+    for seed, run in zip(seeds, batch):
+        assert_same_run(simulate(sc, controller, seed=seed), run)

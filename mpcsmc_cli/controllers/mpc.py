@@ -466,7 +466,11 @@ class MPCCore:
                 U = self._cvxpy_fallback(k, x)
         else:
             U = self.solve_moves(k, x)
-        elapsed = time.perf_counter() - t0
+        return self.settle(U, time.perf_counter() - t0)
+
+    def settle(self, U: np.ndarray | None, elapsed: float) -> tuple[float | None, bool, float]:
+        """What :meth:`step` returns once the moves U of this sample are known (None: the solve failed):
+        the new plan, else the previous plan shifted by one sample, else None (no plan left)."""
         if U is not None:
             self.plan, self.plan_age = U, 0
             return float(U[0]), False, elapsed
@@ -563,6 +567,9 @@ def solve_cores(cores: list[MPCCore], k: int, t: float, X, active, observed: boo
     the MPC alone.
     """
     nan = float("nan")
+    batch = getattr(cores[0], "kernel_batch", None) if cores else None
+    if batch is not None and not observed and k <= batch.klast and active.all():
+        return batch.solve(cores, k, X)
     th, om, cu = X[0].tolist(), X[1].tolist(), X[2].tolist()
     if not observed and active.all():  # the common case: one pass, no bookkeeping per run
         steps = [core.step(k, (a, b, c)) for core, a, b, c in zip(cores, th, om, cu)]
@@ -600,5 +607,78 @@ def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list
 
     if "expected_samples" in inspect.signature(MPCCore).parameters:
         total = n * scenario.n_steps
-        return [MPCCore(scenario, reference, expected_samples=total) for _ in range(n)]
-    return [MPCCore(scenario, reference) for _ in range(n)]
+        cores = [MPCCore(scenario, reference, expected_samples=total) for _ in range(n)]
+    else:
+        cores = [MPCCore(scenario, reference) for _ in range(n)]
+    KernelBatch.link(cores)
+    return cores
+
+
+class KernelBatch:
+    """The compiled solves of a batch's MPC cores, one kernel call a sample (:func:`.mpc_kernel.solve_mpc_batch`).
+
+    Linked only when every core of the batch took the compiled solve and no fault is injected
+    (``mpc.fail_every`` counts per core); :func:`solve_cores` uses it at the samples where
+    every run is going and no observer is on (the other samples go core by core, with the same
+    warm starts: each core's buffer is a row of :attr:`warms`). Each core then settles its
+    own result (:meth:`MPCCore.settle`: plan, fallbacks) and falls back to CVXPY alone where its
+    box QP failed, exactly as :meth:`MPCCore.step` does; the wall time of the kernel call is
+    shared equally among the runs (their ``solve_s``).
+    """
+
+    def __init__(self, cores: list[MPCCore]):
+        c0 = cores[0]
+        n, nc = len(cores), c0.m.Nc
+        self.kernel_solve = c0.kernel.solve_mpc_batch
+        self.consts, self.index, self.targets, self.klast = c0._kconsts, c0._kindex, c0._ktargets, c0._klast
+        self.warms = np.zeros((n, nc + 1))
+        for b, core in enumerate(cores):
+            self.warms[b] = core._kwarm
+            core._kwarm = self.warms[b]  # the core's own warm start is this row (a view): one state either way
+        self.oks = np.zeros(n, dtype=np.int64)
+        self.Us = np.zeros((n, nc))
+
+    @staticmethod
+    def link(cores: list[MPCCore]) -> None:
+        """Give the cores a shared :class:`KernelBatch` when they qualify (see the class doc)."""
+        if len(cores) < 2:
+            return
+        c0 = cores[0]
+        if not all(hasattr(getattr(core, "kernel", None), "solve_mpc_batch") for core in cores):
+            return
+        if c0.m.fail_every > 0 or any(core.observer is not None for core in cores):
+            return
+        same = all(np.array_equal(core._kconsts, c0._kconsts) and np.array_equal(core._ktargets, c0._ktargets)
+                   for core in cores[1:])
+        if not same:  # different problem data per run: core by core
+            return
+        batch = KernelBatch(cores)
+        for core in cores:
+            core.kernel_batch = batch
+
+    def solve(self, cores: list[MPCCore], k: int, X):
+        """:func:`solve_cores`' answer at sample k for all runs of the batch (all going, no observer)."""
+        theta, omega, current = (np.ascontiguousarray(v, dtype=float) for v in X)
+        t0 = time.perf_counter()
+        self.kernel_solve(self.consts, self.index, self.targets, self.warms, theta, omega, current, k,
+                          self.oks, self.Us)
+        share = (time.perf_counter() - t0) / len(cores)
+        Us = self.Us.copy()  # each core's plan keeps its row
+        u_mpc, fallback, solve_s, no_plan = [], [], [], []
+        nan = float("nan")
+        for b, (core, ok) in enumerate(zip(cores, self.oks.tolist())):
+            core.solves += 1
+            if ok:
+                u, fb, el = core.settle(Us[b], share)
+            else:  # this run's box QP failed: CVXPY for it alone, as MPCCore.step does
+                x = (float(theta[b]), float(omega[b]), float(current[b]))
+                t1 = time.perf_counter()
+                U = core._cvxpy_fallback(k, x)
+                u, fb, el = core.settle(U, share + time.perf_counter() - t1)
+            if u is None:
+                no_plan.append(b)
+                u = nan
+            u_mpc.append(u)
+            fallback.append(fb)
+            solve_s.append(el)
+        return np.array(u_mpc), np.array(fallback), np.array(solve_s), None, no_plan

@@ -27,7 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-CACHED_ENTRY_POINTS = ("solve_mpc_sample",)
+CACHED_ENTRY_POINTS = ("solve_mpc_sample", "solve_mpc_batch")
 """The kernels compiled at import (one signature each); the others are compiled into them."""
 
 
@@ -359,3 +359,23 @@ def solve_mpc_sample(consts, index, targets, warm, theta0, omega0, i0, k, c1_ext
             warm[j] = state[j + 1]
         warm[Nc - 1] = state[Nc - 1]
     return 1, U
+
+
+@njit("int64(float64[::1], int64[::1], float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64[::1],"
+      " int64, int64[::1], float64[:, ::1])", cache=True, nogil=True)
+def solve_mpc_batch(consts, index, targets, warms, thetas, omegas, currents, k, oks, Us):
+    """:func:`solve_mpc_sample` for B runs of one scenario at sample k, in one call (no disturbance term).
+
+    The runs of a batch share the problem data (``consts``, ``index``, ``targets``: the
+    controller's model and the reference, which are the same in every run of a batch); each
+    has its own state (``thetas[b]``, ...) and warm start (row ``warms[b]``, updated in place).
+    ``oks[b]`` and row ``Us[b]`` receive what :func:`solve_mpc_sample` returns for run b: the
+    same compiled code, so the same numbers, without B calls from Python. Returns B.
+    """
+    B = thetas.shape[0]
+    for b in range(B):
+        ok, U = solve_mpc_sample(consts, index, targets, warms[b], thetas[b], omegas[b], currents[b], k, 0.0)
+        oks[b] = ok
+        for j in range(U.shape[0]):
+            Us[b, j] = U[j]
+    return B

@@ -9,7 +9,16 @@ fallback). Moved here from ``mpc.py`` unchanged so both MPCs share it.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg.lapack import dposv as _dposv
+
+
+def _dposv(H, b):
+    """LAPACK's Cholesky solve (``scipy.linalg.lapack.dposv``), imported on first use: scipy.linalg
+    costs about a quarter of a second to import, which a run on the compiled MPC solve never needs."""
+    global _dposv
+    from scipy.linalg.lapack import dposv
+
+    _dposv = dposv  # later calls go to LAPACK directly
+    return dposv(H, b)
 
 
 def solve_box_qp(H: np.ndarray, g: np.ndarray, bound: float, max_iter: int = 8,
