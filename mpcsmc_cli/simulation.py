@@ -275,6 +275,14 @@ def simulate_batch(
     t_list = t.tolist()
     add_reduce, max_reduce = np.add.reduce, np.maximum.reduce
 
+    def stop_runs(stop, kept: int, why) -> np.ndarray:
+        """Mark the runs in ``stop`` diverged (message ``why(b)``, ``kept`` samples kept); the runs still going."""
+        for b in np.flatnonzero(stop).tolist():
+            status[b] = "diverged"
+            message[b] = why(b)
+            n_kept[b] = kept
+        return active & ~stop
+
     t_start = time.perf_counter()
     with np.errstate(all="ignore"):  # a stopped run's row may overflow; it is never read
         for k in range(N):
@@ -286,15 +294,10 @@ def simulate_batch(
                 stop = active & bad
                 if stop.any():
                     # as simulate: u is not applied, samples 0..k-1 are kept
-                    for b in np.flatnonzero(stop).tolist():
-                        status[b] = "diverged"
-                        message[b] = (
-                            f"the {name} controller returned u = {float(u[b])!r} at t = {t[k]:.4g} s "
-                            f"(theta={theta[b]:.4g}, omega={omega[b]:.4g}, i={current[b]:.4g}); the run stops, "
-                            f"{k} of {N} samples kept"
-                        )
-                        n_kept[b] = k
-                    active = active & ~stop
+                    active = stop_runs(stop, k, lambda b: (
+                        f"the {name} controller returned u = {float(u[b])!r} at t = {t[k]:.4g} s "
+                        f"(theta={theta[b]:.4g}, omega={omega[b]:.4g}, i={current[b]:.4g}); the run stops, "
+                        f"{k} of {N} samples kept"))
                     if not active.any():
                         break
                 u = np.where(bad, 0.0, u)  # a stopped run's u is not applied: its motor rests (never read)
@@ -315,15 +318,10 @@ def simulate_batch(
                 inside = (np.abs(theta) <= bound) & (np.abs(omega) <= bound) & (np.abs(current) <= bound)
                 stop = active & ~inside
                 if stop.any():
-                    for b in np.flatnonzero(stop).tolist():
-                        status[b] = "diverged"
-                        message[b] = (
-                            f"state left the bound {bound:g} (or became NaN/inf) after t = {t[k]:.4g} s: "
-                            f"theta={theta[b]:.4g}, omega={omega[b]:.4g}, i={current[b]:.4g}; the run stops, "
-                            f"{k + 1} of {N} samples kept"
-                        )
-                        n_kept[b] = k + 1
-                    active = active & ~stop
+                    active = stop_runs(stop, k + 1, lambda b: (
+                        f"state left the bound {bound:g} (or became NaN/inf) after t = {t[k]:.4g} s: "
+                        f"theta={theta[b]:.4g}, omega={omega[b]:.4g}, i={current[b]:.4g}; the run stops, "
+                        f"{k + 1} of {N} samples kept"))
                     if not active.any():
                         break
                 theta[~active], omega[~active], current[~active] = 0.0, 0.0, 0.0  # stopped runs rest
