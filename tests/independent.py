@@ -28,6 +28,7 @@ Conventions (paper-notes):
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -307,3 +308,20 @@ def steady_speed_residual(w, u, P, d=0.0):
     """Torque balance at ω̇ = i̇ = 0: i = (u − K ω)/R and K i − b ω − f_nl(ω) + d = 0."""
     i = (u - P["K"] * w) / P["R"]
     return P["K"] * i - P["b"] * w - P["fc"] * math.tanh(P["fa"] * w) + d
+
+
+def box_qp_by_enumeration(H, g, bound):
+    """min ½ xᵀ H x + gᵀ x, |x_j| ≤ bound, exactly: try every active-set pattern (3^n) and keep the KKT point."""
+    n = len(g)
+    for pattern in itertools.product((-1.0, 0.0, 1.0), repeat=n):
+        s = np.array(pattern)
+        free = s == 0
+        x = s * bound
+        if free.any():
+            x[free] = np.linalg.solve(H[np.ix_(free, free)], -g[free] - H[np.ix_(free, ~free)] @ x[~free])
+        if np.any(np.abs(x[free]) > bound):
+            continue
+        lam = -(H @ x + g)
+        if np.all(lam[s > 0] >= -1e-12) and np.all(lam[s < 0] <= 1e-12):
+            return x
+    raise AssertionError("no KKT point")

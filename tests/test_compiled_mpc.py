@@ -14,7 +14,6 @@ Sources of the reference values:
 
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import subprocess
@@ -24,6 +23,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+import independent as ind  # noqa: E402
 
 pytest.importorskip("numba")
 
@@ -74,29 +76,13 @@ def _compiled_box_qp(H, g, bound, warm=None):
     return (out if ok else None), state
 
 
-def _enumerated(H, g, bound):
-    n = len(g)
-    for pattern in itertools.product((-1.0, 0.0, 1.0), repeat=n):
-        s = np.array(pattern)
-        free = s == 0
-        x = s * bound
-        if free.any():
-            x[free] = np.linalg.solve(H[np.ix_(free, free)], -g[free] - H[np.ix_(free, ~free)] @ x[~free])
-        if np.any(np.abs(x[free]) > bound):
-            continue
-        lam = -(H @ x + g)
-        if np.all(lam[s > 0] >= -1e-12) and np.all(lam[s < 0] <= 1e-12):
-            return x
-    raise AssertionError("no KKT point")
-
-
 def test_compiled_box_qp_matches_enumeration_and_numpy():
     rng = np.random.default_rng(11)
     for _ in range(200):
         A = rng.normal(size=(4, 4))
         H = A @ A.T + 0.05 * np.eye(4)
         g = rng.normal(size=4) * rng.choice([0.3, 3.0, 30.0])
-        expected = _enumerated(H, g, 1.0)
+        expected = ind.box_qp_by_enumeration(H, g, 1.0)
         x, _ = _compiled_box_qp(H, g, 1.0)
         np.testing.assert_allclose(x, expected, atol=1e-10)
         z, _ = _compiled_box_qp(H, g, 1.0, warm=[1.0, -1.0, 1.0, -1.0])  # a wrong warm start
@@ -140,7 +126,7 @@ def test_compiled_primal_active_set_from_a_feasible_point():
         ok, _ = kernel._primal_active_set(H, g, 1.0, 200, x0, state, out, np.empty((4, 4)),
                                           np.empty(4, dtype=np.int64), np.empty(4))
         assert ok == 1
-        np.testing.assert_allclose(out, _enumerated(H, g, 1.0), atol=1e-10)
+        np.testing.assert_allclose(out, ind.box_qp_by_enumeration(H, g, 1.0), atol=1e-10)
 
 
 def test_compiled_box_qp_rejects_an_indefinite_hessian():

@@ -12,10 +12,14 @@ Sources of the reference values:
 
 from __future__ import annotations
 
-import itertools
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+import independent as ind  # noqa: E402
 
 from mpcsmc_cli.controllers.mpc import (
     CondensedQP,
@@ -97,30 +101,13 @@ def test_fast_moves_equal_cvxpy_solve(name, overrides):
     assert n_constrained > 0  # the box is active in some cases
 
 
-def _enumerated_box_qp(H, g, bound):
-    """Exact solution by trying every active-set pattern and keeping the KKT point."""
-    n = len(g)
-    for pattern in itertools.product((-1.0, 0.0, 1.0), repeat=n):
-        s = np.array(pattern)
-        free = s == 0
-        x = s * bound
-        if free.any():
-            x[free] = np.linalg.solve(H[np.ix_(free, free)], -g[free] - H[np.ix_(free, ~free)] @ x[~free])
-        if np.any(np.abs(x[free]) > bound):
-            continue
-        lam = -(H @ x + g)
-        if np.all(lam[s > 0] >= -1e-12) and np.all(lam[s < 0] <= 1e-12):
-            return x
-    raise AssertionError("no KKT point")
-
-
 def test_box_qp_matches_enumeration():
     rng = np.random.default_rng(2)
     for _ in range(200):
         A = rng.normal(size=(4, 4))
         H = A @ A.T + 0.05 * np.eye(4)
         g = rng.normal(size=4) * rng.choice([0.3, 3.0, 30.0])
-        expected = _enumerated_box_qp(H, g, 1.0)
+        expected = ind.box_qp_by_enumeration(H, g, 1.0)
         x, _, _ = solve_box_qp(H, g, 1.0)
         np.testing.assert_allclose(x, expected, atol=1e-10)
         y, _, _ = _primal_active_set(H, g, 1.0, np.zeros(4))
