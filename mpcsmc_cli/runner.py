@@ -219,11 +219,6 @@ def _preload(controllers: Sequence[str]) -> None:
         make_controller(name)
 
 
-def _run_one(scenario: Scenario, controller: str, seed: int, overrides: list[str],
-             label: str | None = None, keep_trajectory: bool = True) -> SimResult:
-    return _run_batch(scenario, controller, [seed], overrides, label, keep_trajectory)[0]
-
-
 def _run_batch(scenario: Scenario, controller: str, seeds: Sequence[int], overrides: list[str],
                label: str | None = None, keep_trajectory: bool = True) -> list[SimResult]:
     """The runs of one controller over ``seeds``, advanced together (:func:`mpcsmc_cli.simulation.simulate_many`;
