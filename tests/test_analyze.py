@@ -628,6 +628,54 @@ def test_bound_reports_its_iterations():
     assert ("short simulation", 1, 1) in calls
 
 
+def test_the_bound_on_its_own_thread_is_the_bound_computed_alone(paper_analysis, paper):
+    """analyze computes the bound on a thread while the rest runs (BoundJob): the numbers are those of
+    preview_optimal_bound called directly in this thread (a deterministic function of the scenario)."""
+    alone = preview_optimal_bound(paper)
+    threaded = paper_analysis["bound"]
+    for key in ("ISE", "IAE", "ITAE", "ISE_qp", "iterations", "changes", "u", "theta"):
+        assert threaded[key] == alone[key], key
+
+
+def test_a_failing_analysis_stops_its_bound_thread(monkeypatch):
+    """When the rest of the analysis raises (or is interrupted), the error reaches the caller without
+    waiting for the bound, and the bound's thread stops after its current QP solve: it reports no
+    further iteration and never completes."""
+    import threading
+
+    from mpcsmc_cli.analysis import BOUND_MAX_ITER, linear
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("broken on purpose")
+
+    monkeypatch.setattr(linear, "loop_properties", broken)
+    calls = []
+    with pytest.raises(RuntimeError, match="broken on purpose"):
+        # T = 60 s: the bound takes several seconds, the linear part fails within a fraction of one
+        analyze(load_scenario("paper", ["simulation.T=60"]), bound=True, short_sim=False,
+                progress=lambda stage, done, total: calls.append((stage, done, total)))
+    seen = len(calls)
+    for th in threading.enumerate():
+        if th.name == "mpcsmc-bound":
+            th.join(timeout=60)
+            assert not th.is_alive(), "the bound thread kept solving after the analysis failed"
+    assert len(calls) <= seen + 1
+    assert ("bound", BOUND_MAX_ITER, BOUND_MAX_ITER) not in calls
+
+
+def test_an_import_error_in_the_bound_thread_reaches_the_caller(monkeypatch):
+    """compute_bound lets an ImportError through (a broken install is not a bound that failed); from the
+    bound's thread it is raised in the caller's, as before the thread."""
+    from mpcsmc_cli import analysis
+
+    def missing(*args, **kwargs):
+        raise ImportError("no module named clarabel (on purpose)")
+
+    monkeypatch.setattr(analysis, "preview_optimal_bound", missing)
+    with pytest.raises(ImportError, match="on purpose"):
+        analyze(load_scenario("paper", ["simulation.T=1"]), bound=True, short_sim=False)
+
+
 def test_a_long_bound_is_announced_with_its_size(capsys):
     from mpcsmc_cli.analysis import BOUND_SECONDS_PER_SAMPLE, bound_time_estimate
     from mpcsmc_cli.cli.analyze import note_long_bound

@@ -37,6 +37,7 @@ unless set); ``feasibility`` and ``bound`` are about the true ``[plant]``.
 from __future__ import annotations
 
 import math
+import threading
 from typing import Callable
 
 import numpy as np
@@ -121,6 +122,60 @@ BOUND_MAX_ITER = 50
 """Most QP solves of the bound (:func:`~mpcsmc_cli.analysis.bound.preview_optimal_bound`'s ``max_iter``)."""
 
 
+class _BoundCancelled(BaseException):
+    """Raised inside a :class:`BoundJob`'s thread, between two QP solves, once the job is cancelled."""
+
+
+class BoundJob:
+    """:func:`compute_bound` on a thread of its own, started now, its result asked for later.
+
+    The bound spends most of its time inside Clarabel, which releases the GIL,
+    so :func:`analyze` computes the linear analysis, the short simulation and
+    the spec runs while the bound's QPs are solved: on two cores the analysis
+    then takes about the time of the bound alone. The result is the same
+    numbers (the bound is a deterministic function of the scenario).
+
+    A cancelled job (:meth:`cancel`: the rest of the analysis failed, or
+    Ctrl-C) stops after its current QP solve; the thread is a daemon, so an
+    exit never waits for it.
+    """
+
+    def __init__(self, scenario: Scenario, progress: Callable[[str, int, int], None] | None = None):
+        self._scenario = scenario
+        self._progress = progress
+        self._stop = threading.Event()
+        self._outcome: tuple | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="mpcsmc-bound", daemon=True)
+        self._thread.start()
+
+    def _report(self, stage: str, done: int, total: int) -> None:
+        if self._stop.is_set():
+            raise _BoundCancelled
+        if self._progress is not None:
+            self._progress(stage, done, total)
+
+    def _run(self) -> None:
+        try:
+            self._outcome = compute_bound(self._scenario, self._report)
+        except _BoundCancelled:
+            pass
+        except BaseException as exc:  # noqa: BLE001 - handed to result(), raised in the caller's thread
+            self._error = exc
+
+    def result(self) -> tuple[dict | None, str]:
+        """Wait for the bound: :func:`compute_bound`'s ``(bound, note)``, or its exception raised here."""
+        while self._thread.is_alive():
+            self._thread.join(0.2)  # in short waits: a Ctrl-C in the main thread is not held up
+        if self._error is not None:
+            raise self._error
+        return self._outcome
+
+    def cancel(self) -> None:
+        """Stop the job after its current QP solve; its result is then never asked for."""
+        self._stop.set()
+
+
 def bound_time_estimate(scenario: Scenario) -> dict:
     """A rough duration of the preview-optimal bound before it starts: per iteration and at most.
 
@@ -155,10 +210,29 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
     Analysis
         The sections of the module docstring (:class:`mpcsmc_cli.results.Analysis`;
         ``to_json()`` is the ``analyze --json`` object).
+
+    Notes
+    -----
+    The bound is solved on a thread of its own (:class:`BoundJob`) from the
+    start, while the linear analysis, the short simulation and the spec runs
+    are computed; its ``progress`` calls then come from that thread.
     """
+    # the bound on its own thread, from the start: everything else below is computed while it solves
+    job = BoundJob(scenario, progress) if bound else None
+    try:
+        return _analyze(scenario, job, short_sim, progress)
+    finally:
+        if job is not None:
+            job.cancel()  # a no-op once its result was taken; otherwise the rest failed or was interrupted
+
+
+def _analyze(scenario: Scenario, job: BoundJob | None, short_sim: bool,
+             progress: Callable[[str, int, int], None] | None) -> Analysis:
+    """:func:`analyze`'s sections around the bound ``job`` (None: no bound)."""
     from mpcsmc_cli.analysis import checks as chk
     from mpcsmc_cli.analysis import linear as lin
 
+    bound = job is not None
     # the designed loop: the motor the controllers believe in ([model]); feasibility and the
     # bound are about the motor itself ([plant], the truth the simulation integrates)
     p = scenario.model_plant
@@ -301,10 +375,9 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
         },
         "short_sim": None,
     }
-    if bound:
-        result["bound"], result["bound_note"] = compute_bound(scenario, progress)
-    draft = Analysis(**result)  # the sections as computed; the checks read them
-    checks = chk.model_checks(draft)
+    # the short simulation and the spec runs while the bound may still be solving; the checks
+    # then in their order: the model's (on the sections as computed, bound included), the simulation's, the specs'
+    sim = spec_rows = statuses = None
     if short_sim:
         from mpcsmc_cli.simulation import simulate
 
@@ -314,13 +387,19 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
         sim = simulate(scenario.with_updates(simulation={"T": n * Ts}), "hybrid")
         if progress is not None:
             progress("short simulation", 1, 1)
-        checks += chk.simulation_checks(sim, scenario)
-        result["short_sim"] = {"controller": "hybrid", "T": n * Ts, "status": sim.status,
-                               "metrics": sim.metrics, "mpc_solve_us": sim.timing.get("mpc_solve_us")}
     from mpcsmc_cli.specs import active_specs
 
     if short_sim and active_specs(scenario.specs):
         spec_rows, statuses = spec_runs(scenario)
+    if bound:
+        result["bound"], result["bound_note"] = job.result()
+    draft = Analysis(**result)  # the sections as computed; the checks read them
+    checks = chk.model_checks(draft)
+    if sim is not None:
+        checks += chk.simulation_checks(sim, scenario)
+        result["short_sim"] = {"controller": "hybrid", "T": n * Ts, "status": sim.status,
+                               "metrics": sim.metrics, "mpc_solve_us": sim.timing.get("mpc_solve_us")}
+    if spec_rows is not None:
         checks += chk.spec_checks(spec_rows, statuses)
         result["specs"] = {"limits": active_specs(scenario.specs), "runs": spec_rows,
                            "note": "each closed-loop controller on the scenario's own T and default seed"}
@@ -390,6 +469,6 @@ ANALYSIS_ERROR_FILE = "analysis-error.txt"
 """Where a saved comparison records why its analysis is missing."""
 
 
-__all__ = ["ANALYSIS_ERROR_FILE", "BOUND_MAX_ITER", "BOUND_SECONDS_PER_SAMPLE", "SHORT_SIM_T", "analyze",
+__all__ = ["ANALYSIS_ERROR_FILE", "BOUND_MAX_ITER", "BoundJob", "BOUND_SECONDS_PER_SAMPLE", "SHORT_SIM_T", "analyze",
            "analyze_or_note", "bound_time_estimate", "compute_bound", "euler_rollout", "feasibility", "flatness_inputs", "json_safe",
            "pairs", "preview_optimal_bound"]
