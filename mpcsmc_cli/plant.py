@@ -175,34 +175,38 @@ def steady_speed(u: float, p: PlantParams, d: float = 0.0) -> float:
     """ω at which ω̇ = 0 and i̇ = 0 under constant u and d (the root of a monotone function).
 
     With i = (u − K ω)/R (i̇ = 0) the speed row of :func:`motor_rates` is
-    strictly decreasing in ω; :func:`scipy.optimize.brentq` finds its unique
-    root in a bracket that doubles until it changes sign. The last lines step
-    from Brent's root to the two adjacent floats between which the
-    floating-point ω̇ changes sign and return their midpoint rounded to even,
-    so the result is defined to the bit. It is the float v0.1's bisection
-    returned on the bundled scenarios; elsewhere the two can differ by the
-    rounding of ω̇ itself where ω̇ is flat at its root (v0.1 evaluated the
-    torque balance in another order): at most 9.5e-14 relative over 3000
-    random plants, this one the nearer to the exact root in the worst case.
+    strictly decreasing in ω. A bracket doubles until it changes sign, then
+    bisection on the floats narrows it to the two adjacent floats lo < hi
+    with ω̇(lo) > 0 ≥ ω̇(hi) (floating-point ω̇), and the result is their
+    midpoint rounded to even: defined to the bit, the float v0.1's bisection
+    returned on the bundled scenarios.
+
+    Not :func:`scipy.optimize.brentq` (which the tests use as the reference,
+    and which lands on the same pair once its root is stepped to the sign
+    change): importing ``scipy.optimize`` costs about 0.6 s of CPU, paid by
+    every ``compare`` and ``report`` for this one scalar, and at most a few
+    hundred evaluations of ω̇ (a few hundred µs) reach the adjacent floats.
     """
-    from scipy.optimize import brentq
 
     def g(w: float) -> float:
         return motor_rates(w, (u - p.K * w) / p.R, u, d, p, math.tanh)[0]
 
     lo, hi = -1.0, 1.0
-    while g(lo) < 0:
+    while g(lo) <= 0 and math.isfinite(lo):
         lo *= 2
-    while g(hi) > 0:
+    while g(hi) > 0 and math.isfinite(hi):
         hi *= 2
-    root = brentq(g, lo, hi, xtol=1e-300, rtol=4 * np.finfo(float).eps, maxiter=500)
-    # the adjacent pair lo < hi with g(lo) > 0 >= g(hi) next to the root
-    if g(root) > 0:
-        lo, hi = root, math.nextafter(root, math.inf)
-        while g(hi) > 0:
-            lo, hi = hi, math.nextafter(hi, math.inf)
-    else:
-        lo, hi = math.nextafter(root, -math.inf), root
-        while not g(lo) > 0:
-            lo, hi = math.nextafter(lo, -math.inf), lo
+    if not (g(lo) > 0 and g(hi) <= 0):  # no sign change among finite speeds (ω̇ not finite): no root
+        return math.nan
+    # invariant: g(lo) > 0 >= g(hi); the midpoint of two floats lies between them unless they are adjacent
+    while True:
+        mid = 0.5 * (lo + hi)
+        if not lo < mid < hi:
+            mid = lo + 0.5 * (hi - lo)  # lo + hi overflows or rounds onto an end
+            if not lo < mid < hi:
+                break
+        if g(mid) > 0:
+            lo = mid
+        else:
+            hi = mid
     return 0.5 * (lo + hi)

@@ -325,3 +325,32 @@ def box_qp_by_enumeration(H, g, bound):
         if np.all(lam[s > 0] >= -1e-12) and np.all(lam[s < 0] <= 1e-12):
             return x
     raise AssertionError("no KKT point")
+
+
+def steady_speed_by_brentq(u, p, d=0.0):
+    """The steady speed as scipy's brentq finds it, then stepped to the adjacent floats between which the
+    floating-point ω̇ changes sign (their midpoint): the library's root, pinned to the bit."""
+    import math
+
+    from scipy.optimize import brentq
+
+    from mpcsmc_cli.plant import motor_rates
+
+    def g(w):
+        return motor_rates(w, (u - p.K * w) / p.R, u, d, p, math.tanh)[0]
+
+    lo, hi = -1.0, 1.0
+    while g(lo) < 0:
+        lo *= 2
+    while g(hi) > 0:
+        hi *= 2
+    root = brentq(g, lo, hi, xtol=1e-300, rtol=4 * np.finfo(float).eps, maxiter=500)
+    if g(root) > 0:
+        lo, hi = root, math.nextafter(root, math.inf)
+        while g(hi) > 0:
+            lo, hi = hi, math.nextafter(hi, math.inf)
+    else:
+        lo, hi = math.nextafter(root, -math.inf), root
+        while not g(lo) > 0:
+            lo, hi = math.nextafter(lo, -math.inf), lo
+    return 0.5 * (lo + hi)

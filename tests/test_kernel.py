@@ -130,6 +130,20 @@ def test_steady_speed_is_the_root_of_the_torque_balance(u, K, d):
     assert steady_speed(u, p, d) == pytest.approx(root, rel=1e-12, abs=1e-14)
 
 
+def test_steady_speed_is_brentqs_root_to_the_bit_over_random_plants():
+    """The float bisection lands on the float scipy's brentq gives once its root is stepped to the sign
+    change of the floating-point ω̇ (tests/independent.steady_speed_by_brentq), over random motors."""
+    from tests.independent import steady_speed_by_brentq
+
+    rng = np.random.default_rng(11)
+    for k in range(400):
+        p = PlantParams(K=float(rng.uniform(0.001, 2)), R=float(rng.uniform(0.1, 10)), b=float(rng.uniform(0, 1)),
+                        friction_coulomb=float(rng.uniform(0, 1)), friction_slope=float(rng.uniform(0.1, 100)))
+        u = float(rng.uniform(-50, 50)) if k % 7 else 0.0
+        d = float(rng.uniform(-1, 1)) if k % 3 else 0.0
+        assert steady_speed(u, p, d) == steady_speed_by_brentq(u, p, d), (p, u, d)
+
+
 def test_steady_speed_of_the_bundled_scenarios_is_v01s_bisection_to_the_bit():
     # the values v0.1's 200-step bisection returned (compare's authority summary, max_speed)
     expected = {"paper": 0.44550127578856935, "authority": 33.71428571428571}
