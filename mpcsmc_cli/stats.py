@@ -15,7 +15,9 @@ paired_relative_ci95
     the same interval times 100 / mean(b) (the baseline mean taken as a fixed scale).
 
 numpy and scipy are imported inside the functions, so the CLI can read
-:data:`DEFAULT_SEEDS` without paying for them (``mpcsmc --help`` stays instant).
+:data:`DEFAULT_SEEDS` without paying for them (``mpcsmc --help`` stays instant);
+the t quantiles of up to 1000 degrees of freedom come from a verified cache of
+scipy's (:mod:`mpcsmc_cli.t975_table`), so a comparison needs no scipy at all.
 """
 
 from __future__ import annotations
@@ -28,7 +30,15 @@ DEFAULT_SEEDS = 10
 
 
 def t975(dof: int) -> float:
-    """The 97.5 % quantile of Student's t with ``dof`` degrees of freedom (two-sided 95 % intervals)."""
+    """The 97.5 % quantile of Student's t with ``dof`` degrees of freedom (two-sided 95 % intervals).
+
+    ``scipy.special.stdtrit``'s value: read from its cache :mod:`mpcsmc_cli.t975_table` for
+    1..1000 degrees of freedom (importing scipy.special costs about 0.4 s), computed beyond.
+    """
+    from mpcsmc_cli.t975_table import T975
+
+    if isinstance(dof, int) and 1 <= dof <= len(T975):
+        return T975[dof - 1]
     # scipy.special, not scipy.stats: the latter costs ~1.4 s to import.
     from scipy.special import stdtrit
 
