@@ -303,7 +303,7 @@ def test_the_one_kernel_call_per_sample_gives_each_run_its_own_compiled_solve(mo
 
     def spy(cores):
         real_link(cores)
-        linked.append(getattr(cores[0], "kernel_batch", None) is not None)
+        linked.append(getattr(cores[0], "batch_solve", None) is not None)
 
     monkeypatch.setattr(mpc.KernelBatch, "link", staticmethod(spy))
     # a fast sine saturates the paper's motor: active bounds, warm starts and plans all in play
@@ -313,3 +313,85 @@ def test_the_one_kernel_call_per_sample_gives_each_run_its_own_compiled_solve(mo
     assert linked == [True]
     for seed, run in zip(seeds, batch):
         assert_same_run(simulate(sc, controller, seed=seed), run)
+
+
+def assert_close_run(single, batch, rel=1e-9):
+    """Two SimResults equal in everything discrete (status, message, failures, fallbacks, scenario)
+    and in every number to ``rel``: the batched numpy MPC solve (NumpyBatch) agrees with each run's own
+    solve to round-off, which the closed loop carries on without amplifying it beyond this here."""
+    assert batch.status == single.status and batch.message == single.message
+    assert batch.solver_failures == single.solver_failures
+    assert batch.scenario_toml == single.scenario_toml and batch.seed == single.seed
+    assert batch.timing.get("active_set_fallbacks") == single.timing.get("active_set_fallbacks")
+    assert list(batch.trajectory) == list(single.trajectory)
+    for name, col in single.trajectory.items():
+        if name == "solve_s":
+            continue
+        other = batch.trajectory[name]
+        assert other.shape == col.shape, name
+        if col.dtype == bool:
+            assert np.array_equal(other, col), name
+            continue
+        scale = max(1.0, float(np.nanmax(np.abs(col))) if np.isfinite(col).any() else 1.0)
+        np.testing.assert_allclose(other, col, rtol=rel, atol=rel * scale, equal_nan=True, err_msg=name)
+    for key, value in single.metrics.items():
+        if isinstance(value, float) and math.isfinite(value):
+            assert batch.metrics[key] == pytest.approx(value, rel=rel, abs=1e-12), key
+
+
+def _spy_numpy_batch(monkeypatch):
+    """Record, for every batch of MPC cores, whether a NumpyBatch was linked to it."""
+    from mpcsmc_cli.controllers import mpc
+
+    linked = []
+    real_link = mpc.NumpyBatch.link
+
+    def spy(cores):
+        real_link(cores)
+        linked.append(isinstance(getattr(cores[0], "batch_solve", None), mpc.NumpyBatch))
+
+    monkeypatch.setattr(mpc.NumpyBatch, "link", staticmethod(spy))
+    return linked
+
+
+@pytest.mark.parametrize("controller", ["hybrid", "mpc"])
+def test_a_large_batch_on_the_numpy_solve_agrees_with_its_single_runs(monkeypatch, controller):
+    """From NUMPY_BATCH_MIN_RUNS runs on, the cores' numpy solves go in one vectorised call a sample
+    (NumpyBatch); each run then agrees with its single run to round-off (not to the bit), with the
+    same discrete outcome. A fast sine saturates the motor: active bounds and warm starts in play."""
+    from mpcsmc_cli.controllers.mpc import NUMPY_BATCH_MIN_RUNS
+
+    monkeypatch.setenv("MPCSMC_COMPILED", "0")
+    linked = _spy_numpy_batch(monkeypatch)
+    sc = load_scenario("paper", ["simulation.T=0.6", "reference.frequencies=[3.0, 7.0]"])
+    seeds = list(range(NUMPY_BATCH_MIN_RUNS))
+    batch = simulate_batch(sc, controller, seeds)
+    assert linked == [True]
+    saturated = 0
+    for seed, run in zip(seeds, batch):
+        single = simulate(sc, controller, seed=seed)
+        assert_close_run(single, run)
+        saturated += int(np.any(np.abs(single.trajectory["u_mpc"]) >= sc.actuator.u_max - 1e-9))
+    assert saturated > 0
+
+
+def test_a_large_batch_hands_its_runs_back_to_their_cores_when_one_stops(monkeypatch):
+    """A run that leaves the divergence bound ends the vectorised solve (NumpyBatch.release): the
+    others go on core by core from the plans and warm starts the batch held, and still agree with
+    their single runs; the stopped run stops at its own sample."""
+    from mpcsmc_cli.controllers.mpc import NUMPY_BATCH_MIN_RUNS
+
+    monkeypatch.setenv("MPCSMC_COMPILED", "0")
+    linked = _spy_numpy_batch(monkeypatch)
+    sc = load_scenario("paper", ["simulation.T=1.0", "simulation.divergence_bound=8"])
+    n = NUMPY_BATCH_MIN_RUNS
+    R = [60.0] * n
+    K = [0.4] * n
+    R[5], K[5] = 1.0, 0.01  # the paper's motor: its current leaves |x| <= 8 within the second
+    plants = _plants(sc, R=R, K=K)
+    batch = simulate_batch(sc, "hybrid", list(range(n)), plants=plants)
+    assert linked == [True]
+    statuses = [r.status for r in batch]
+    assert statuses[5] == "diverged" and statuses.count("ok") == n - 1, statuses
+    for seed, (plant, run) in enumerate(zip(plants, batch)):
+        assert_close_run(simulate(plant_run_scenario(sc, plant), "hybrid", seed=seed), run)

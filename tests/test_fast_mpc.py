@@ -117,6 +117,66 @@ def test_box_qp_matches_enumeration():
         np.testing.assert_allclose(z, expected, atol=1e-10)
 
 
+@pytest.mark.parametrize("name,overrides", CASES)
+def test_batched_build_equals_the_generic_qp_run_by_run(name, overrides):
+    """FastCondensedQP.build_batch at 40 random states at once: each run's (H, g) is the generic
+    CondensedQP's (hand-stacked prediction matrices) at that state, as build's is."""
+    sc = load_scenario(name, overrides)
+    ref = sample_reference(sc.reference, sc.simulation.Ts, sc.n_steps + sc.mpc.Np + 1)
+    targets = reference_targets(ref, sc.plant)
+    fast = FastCondensedQP(sc)
+    scaled = fast.scaled_targets(targets)
+    generic = CondensedQP(sc.mpc.Np, sc.mpc.Nc, state_weights(sc.mpc), sc.mpc.R)
+    xs, _ = _states(sc, 40, np.random.default_rng(4))
+    k = 17
+    H, g = fast.build_batch(xs[:, 0], xs[:, 1], xs[:, 2], scaled[:, k + 1 : k + 1 + sc.mpc.Np])
+    assert H.shape == (40, sc.mpc.Nc, sc.mpc.Nc) and g.shape == (40, sc.mpc.Nc)
+    for b, x0 in enumerate(xs):
+        Ad, Bd, c = prediction_model(x0, sc.plant, sc.mpc, sc.simulation.Ts)
+        H1, g1, _, _ = generic.build(Ad, Bd, c, x0, targets[k + 1 : k + 1 + sc.mpc.Np])
+        np.testing.assert_allclose(H[b], H1, rtol=1e-10, atol=1e-12 * np.abs(H1).max())
+        np.testing.assert_allclose(g[b], g1, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(g1).max()))
+
+
+def test_batched_box_qp_matches_enumeration_and_the_single_solver():
+    """solve_box_qp_batch on 300 random box QPs at once, cold and with warm starts (some of them
+    deliberately wrong): each minimiser is the enumerated KKT point, and solve_box_qp's with the
+    same warm start, and its state marks exactly the bounds that are active."""
+    from mpcsmc_cli.controllers.qp import solve_box_qp_batch
+
+    rng = np.random.default_rng(5)
+    n, m = 300, 4
+    A = rng.normal(size=(n, m, m))
+    H = np.matmul(A, A.transpose(0, 2, 1)) + 0.05 * np.eye(m)
+    g = rng.normal(size=(n, m)) * rng.choice([0.3, 3.0, 30.0], size=(n, 1))
+    warm = np.full((n, m), np.nan)
+    warm[::2] = rng.integers(-1, 2, size=(n // 2, m)).astype(float)
+    for w in (None, warm):
+        x, ok, state = solve_box_qp_batch(H, g, 1.0, w)
+        assert ok.all()
+        for b in range(n):
+            expected = ind.box_qp_by_enumeration(H[b], g[b], 1.0)
+            np.testing.assert_allclose(x[b], expected, atol=1e-10)
+            wb = None if w is None or np.isnan(w[b, 0]) else w[b]
+            single, _, _ = solve_box_qp(H[b], g[b], 1.0, warm=wb)
+            np.testing.assert_allclose(x[b], single, rtol=1e-12, atol=1e-12)
+            np.testing.assert_array_equal(state[b], (x[b] >= 1.0) * 1.0 - (x[b] <= -1.0))
+
+
+def test_batched_box_qp_reports_a_failed_problem_alone():
+    """A Hessian that is not positive definite (here −I) fails its own problem only: NaN moves and
+    ok False there, the other problems solved."""
+    from mpcsmc_cli.controllers.qp import solve_box_qp_batch
+
+    H = np.stack([np.eye(3), -np.eye(3), 2 * np.eye(3)])
+    g = np.array([[0.5, -3.0, 0.0], [1.0, 1.0, 1.0], [-1.0, 4.0, 0.2]])
+    x, ok, state = solve_box_qp_batch(H, g, 1.0)
+    assert ok.tolist() == [True, False, True]
+    assert np.isnan(x[1]).all() and not state[1].any()
+    np.testing.assert_allclose(x[0], [-0.5, 1.0, 0.0])  # −g/1 clipped to the box
+    np.testing.assert_allclose(x[2], [0.5, -1.0, -0.1])
+
+
 def test_closed_loop_fast_equals_cvxpy_backend():
     """Two seconds of the paper hybrid with both solvers give the same trajectory."""
     from mpcsmc_cli.simulation import simulate

@@ -267,6 +267,76 @@ class FastCondensedQP:
         H += self.R2
         return H, G.T @ err
 
+    def build_batch(self, theta0, omega0, i0, scaled_xref) -> tuple[np.ndarray, np.ndarray]:
+        """(H, g) of n runs at once, shapes (n, Nc, Nc) and (n, Nc): :meth:`build` along a leading axis.
+
+        theta0, omega0, i0 : arrays (n,)
+            The measured states of the runs.
+        scaled_xref : array (len(rows), Np)
+            The window of :meth:`scaled_targets` the runs share (sample k + 1 .. k + Np).
+
+        The quantities of :meth:`build` (the Cayley-Hamilton recursion and the
+        partial sums in the same order), with no held disturbance estimate
+        (c1_extra = 0: a batch without observers); numpy's tanh, and products
+        summed in another order, so H and g agree with :meth:`build`'s to
+        round-off, not to the bit.
+        """
+        p, Ts, Np = self.p, self.Ts, self.Np
+        n = len(omega0)
+        if self.online:
+            th = np.tanh(p.friction_slope * omega0)
+            fric = p.friction_coulomb * th
+            slope = p.friction_coulomb * p.friction_slope * (1.0 - th * th)
+            m00 = 1.0 - Ts * (p.b + slope) / p.J
+            c1 = Ts * (slope * omega0 - fric) / p.J
+        else:
+            m00 = np.full(n, 1.0 - Ts * p.b / p.J)
+            c1 = np.zeros(n)
+        m01, m10, m11 = self.m01, self.m10, self.m11
+        tr = m00 + m11
+        neg_det = -(m00 * m11 - m01 * m10)
+        Bt, coef = self._batch_buffers(n)
+        # the basis rows of build(), the runs along the last axis (contiguous rows for the recursion)
+        ab = Bt[1:3]  # (a_j, b_j) = (tr a_{j−1} + b_{j−1}, −det a_{j−1}): two operations a step
+        coef_ab = np.stack([tr, neg_det])
+        for j in range(1, Np + 2):
+            np.multiply(coef_ab, ab[0, j - 1], out=ab[:, j])
+            ab[0, j] += ab[1, j - 1]
+        np.add.accumulate(Bt[1:3, : Np + 1], axis=1, out=Bt[3:5, 1 : Np + 2])
+        np.add.accumulate(Bt[3:5, : Np + 1], axis=1, out=Bt[5:7, 1 : Np + 2])
+        mv0 = m00 * omega0 + m01 * i0
+        mv1 = m10 * omega0 + m11 * i0
+        mc0 = m00 * c1
+        st, so, si = self.scale
+        Bn = np.ascontiguousarray(Bt.transpose(2, 0, 1))  # (n, 7, ncol): run by run, for the products
+        # the free response: build()'s coefficients per run (rows 3-8 are constant, set once)
+        coef[:, 0, [0, 3, 4, 5, 6]] = np.stack([st * theta0, st * Ts * mv0, st * Ts * omega0, st * Ts * mc0,
+                                                st * Ts * c1], axis=1)
+        coef[:, 1, 1:5] = np.stack([so * mv0, so * omega0, so * mc0, so * c1], axis=1)
+        coef[:, 2, 1:4] = np.stack([si * mv1, si * i0, si * m10 * c1], axis=1)
+        Z = np.matmul(coef, Bn).reshape(n, -1)
+        # np.take, not Z[:, index]: the latter's result is not C-contiguous, which halves matmul's speed
+        G = np.take(Z, self.flat_G, axis=1).reshape(n, -1, self.Nc)
+        err = np.take(Z, self.flat_F, axis=1)
+        err -= scaled_xref.ravel()
+        GT = G.transpose(0, 2, 1)
+        H = np.matmul(GT, G)
+        H += self.R2
+        return H, np.matmul(GT, err[:, :, None])[:, :, 0]
+
+    def _batch_buffers(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The basis (7, ncol, n) and coefficient (n, 9, 7) arrays of :meth:`build_batch`, kept per batch
+        size with their constant entries set (rows and columns no call writes)."""
+        bufs = self.__dict__.setdefault("_batch_bufs", {})
+        if n not in bufs:
+            Bt = np.zeros((7, self.ncol, n))
+            Bt[0, : self.Np + 2] = 1.0
+            Bt[2, 0] = 1.0
+            coef = np.zeros((n, 9, 7))
+            coef[:, 3:9] = self._coef[3:9]  # the Markov parameters and their sums: the same for every run
+            bufs[n] = (Bt, coef)
+        return bufs[n]
+
 
 CLARABEL_TIGHT = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10}
 """Clarabel tolerances of the CVXPY solve. With Clarabel's defaults (1e-8) the
@@ -567,9 +637,11 @@ def solve_cores(cores: list[MPCCore], k: int, t: float, X, active, observed: boo
     the MPC alone.
     """
     nan = float("nan")
-    batch = getattr(cores[0], "kernel_batch", None) if cores else None
-    if batch is not None and not observed and k <= batch.klast and active.all():
-        return batch.solve(cores, k, X)
+    batch = getattr(cores[0], "batch_solve", None) if cores else None
+    if batch is not None:
+        if not observed and k <= batch.klast and active.all():
+            return batch.solve(cores, k, X)
+        batch.release(cores)  # from here on core by core
     th, om, cu = X[0].tolist(), X[1].tolist(), X[2].tolist()
     if not observed and active.all():  # the common case: one pass, no bookkeeping per run
         steps = [core.step(k, (a, b, c)) for core, a, b, c in zip(cores, th, om, cu)]
@@ -611,6 +683,7 @@ def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list
     else:
         cores = [MPCCore(scenario, reference) for _ in range(n)]
     KernelBatch.link(cores)
+    NumpyBatch.link(cores)
     return cores
 
 
@@ -654,7 +727,11 @@ class KernelBatch:
             return
         batch = KernelBatch(cores)
         for core in cores:
-            core.kernel_batch = batch
+            core.batch_solve = batch
+
+    def release(self, cores: list[MPCCore]) -> None:
+        """Nothing to hand back: the cores' state is theirs throughout (their warm starts are rows of
+        :attr:`warms`, their plans settled by themselves)."""
 
     def solve(self, cores: list[MPCCore], k: int, X):
         """:func:`solve_cores`' answer at sample k for all runs of the batch (all going, no observer)."""
@@ -682,3 +759,124 @@ class KernelBatch:
             fallback.append(fb)
             solve_s.append(el)
         return np.array(u_mpc), np.array(fallback), np.array(solve_s), None, no_plan
+
+
+NUMPY_BATCH_MIN_RUNS = 16
+"""Fewest runs a :class:`NumpyBatch` is linked for. Its vectorised solve costs about 1 ms a sample
+whatever the number of runs up to a hundred or so (numpy's per-call overhead), the cores' own
+solves about 0.1 ms a run: below about ten runs the batch would not pay, and a smaller batch keeps
+each run equal to its single run to the bit."""
+
+
+class NumpyBatch:
+    """The numpy solves of a batch's MPC cores, all runs at once (:meth:`FastCondensedQP.build_batch`,
+    :func:`~mpcsmc_cli.controllers.qp.solve_box_qp_batch`): what :class:`KernelBatch` is for the
+    compiled solve, for the cores that took the numpy one (``mpc.solver = "fast"`` without the compiled
+    kernel: a cold cache, ``MPCSMC_COMPILED=0``, or a batch too small to repay loading it).
+
+    Linked under the same conditions as :class:`KernelBatch` (no fault injection, no observer, the
+    same targets in every run), for batches of at least :data:`NUMPY_BATCH_MIN_RUNS` runs, and used
+    at the same samples (every run going). While it is used it
+    holds the runs' plans and warm starts as arrays (what :meth:`MPCCore.settle` and
+    :meth:`MPCCore.solve_moves` keep per core, updated by the same rules); at the first sample that
+    goes core by core (a run stopped, or the end of the targets) :meth:`release` hands them back to
+    the cores, for good. A run whose box QP failed falls back to CVXPY alone, through its own core.
+
+    The moves agree with each core's own solve to round-off (one batched LU solve against one
+    Cholesky solve per run; the QP's minimiser is unique), not to the bit: a run of a batch then
+    differs from its single run by a few ulps of its metrics.
+    """
+
+    def __init__(self, cores: list[MPCCore]):
+        c0 = cores[0]
+        n = len(cores)
+        self.qp, self.u_max, self.Np, self.Nc = c0.qp, c0.u_max, c0.m.Np, c0.m.Nc
+        self.targets = c0.scaled_targets
+        self.klast = self.targets.shape[1] - 1 - self.Np  # a full window of targets (the kernel's limit)
+        self.eig_floor = 2.0 * c0.m.R  # H = GᵀG + 2R I
+        self.plans = np.zeros((n, self.Nc))  # each run's plan (rows without one: has_plan False)
+        self.has_plan = np.zeros(n, dtype=bool)
+        self.ages = np.zeros(n, dtype=np.int64)
+        self.warm = np.full((n, self.Nc), np.nan)  # NaN rows: no warm start
+        self.steps = 0
+        self.released = False
+
+    @staticmethod
+    def link(cores: list[MPCCore]) -> None:
+        """Give the cores a shared :class:`NumpyBatch` when they qualify (see the class doc)."""
+        if len(cores) < NUMPY_BATCH_MIN_RUNS or getattr(cores[0], "batch_solve", None) is not None:
+            return
+        c0 = cores[0]
+        if any(core.kernel is not None or core.m.solver != "fast" for core in cores):
+            return
+        if c0.m.fail_every > 0 or any(core.observer is not None for core in cores):
+            return
+        if not all(np.array_equal(core.scaled_targets, c0.scaled_targets) for core in cores[1:]):
+            return
+        if any(core.plan is not None or core._warm is not None for core in cores):
+            return  # fresh cores only: the batch starts from their (empty) state
+        batch = NumpyBatch(cores)
+        for core in cores:
+            core.batch_solve = batch
+
+    def _to_core(self, b: int, core: MPCCore) -> None:
+        core.plan = self.plans[b].copy() if self.has_plan[b] else None
+        core.plan_age = int(self.ages[b])
+        core._warm = None if math.isnan(self.warm[b, 0]) else self.warm[b].copy()
+
+    def _from_core(self, b: int, core: MPCCore) -> None:
+        self.has_plan[b] = core.plan is not None
+        if core.plan is not None:
+            self.plans[b] = core.plan
+        self.ages[b] = core.plan_age
+        self.warm[b] = np.nan if core._warm is None else core._warm
+
+    def release(self, cores: list[MPCCore]) -> None:
+        """Hand the plans, warm starts and solve counts back to the cores, which go on alone."""
+        if self.released:
+            return
+        self.released = True
+        for b, core in enumerate(cores):
+            self._to_core(b, core)
+            core.solves += self.steps
+            core.batch_solve = None
+
+    def solve(self, cores: list[MPCCore], k: int, X):
+        """:func:`solve_cores`' answer at sample k for all runs of the batch (all going, no observer)."""
+        from mpcsmc_cli.controllers.qp import solve_box_qp_batch
+
+        theta, omega, current = (np.asarray(v, dtype=float) for v in X)
+        t0 = time.perf_counter()
+        H, g = self.qp.build_batch(theta, omega, current, self.targets[:, k + 1 : k + 1 + self.Np])
+        warm = self.warm
+        Us, oks, states = solve_box_qp_batch(H, g, self.u_max, None if np.isnan(warm[:, 0]).all() else warm,
+                                             eig_floor=self.eig_floor)
+        # the next warm starts: the active bounds shifted by one move, none where no bound is active
+        warm[:, :-1] = states[:, 1:]
+        warm[:, -1] = states[:, -1]
+        warm[~states.any(axis=1)] = np.nan
+        self.steps += 1
+        share = (time.perf_counter() - t0) / len(cores)
+        # MPCCore.settle of the solved runs: a new plan
+        self.plans[oks] = Us[oks]
+        self.has_plan[oks] = True
+        self.ages[oks] = 0
+        u_mpc = Us[:, 0].copy()
+        fallback = np.zeros(len(cores), dtype=bool)
+        solve_s = np.full(len(cores), share)
+        no_plan = []
+        if not oks.all():  # those runs' box QPs failed: CVXPY for each alone, through its core
+            for b in np.flatnonzero(~oks).tolist():
+                core = cores[b]
+                self._to_core(b, core)
+                core._warm = None
+                x = (float(theta[b]), float(omega[b]), float(current[b]))
+                t1 = time.perf_counter()
+                U = core._cvxpy_fallback(k, x)
+                u, fallback[b], solve_s[b] = core.settle(U, share + time.perf_counter() - t1)
+                self._from_core(b, core)
+                if u is None:
+                    no_plan.append(b)
+                    u = float("nan")
+                u_mpc[b] = u
+        return u_mpc, fallback, solve_s, None, no_plan
