@@ -22,7 +22,11 @@ of ``--repeat`` rounds, so that a busy shared machine slows both alike:
    one :func:`~mpcsmc_cli.simulation.simulate_batch` call, CPU time and ratio,
    and a check that the batch's metrics equal the single runs' (bit-identical, or the worst
    relative difference of ISE/IAE/ITAE, which must stay within 1e-9: with the compiled MPC solve a
-   batch of many runs may take it where one short run takes numpy; they agree to round-off).
+   batch of many runs may take it where one short run takes numpy, and on the numpy path a batch of
+   16 runs or more solves its QPs in one vectorised call a sample; either agrees to round-off).
+
+``MPCSMC_COMPILED=0 python3 benchmarks/bench_compare.py --v01 ...`` measures the numpy path, what a
+fresh install (a cold compiled cache) runs.
 
 Exit status 1 when a check fails.
 """
