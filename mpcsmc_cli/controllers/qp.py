@@ -159,17 +159,21 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, bound: float, warm: np.ndar
             break
         Ht, gt, st = H[todo], g[todo], state[todo]
         free = st == 0.0
-        xa = st * bound
-        both = free[:, :, None] & free[:, None, :]
-        M = np.where(both, Ht, eye)
-        rhs = np.where(free, -gt - np.matmul(Ht, xa[:, :, None])[:, :, 0], xa)
-        xt = _solve_batch(M, rhs)
-        if xt is None:  # singular: those problems one by one
-            for b in todo.tolist():
-                x[b], ok[b], state[b] = _one(H[b], g[b], bound, None, max_iter)
-            todo = todo[:0]
-            break
-        xt = np.where(free, xt, xa)
+        xt = st * bound
+        # only the problems with free variables need a solve; the others (every move at a bound,
+        # most samples of a saturated motor) only check their multipliers
+        some = np.flatnonzero(free.any(axis=1))
+        if len(some):
+            Hs, fs, xa = Ht[some], free[some], xt[some]
+            M = np.where(fs[:, :, None] & fs[:, None, :], Hs, eye)
+            rhs = np.where(fs, -gt[some] - np.matmul(Hs, xa[:, :, None])[:, :, 0], xa)
+            xs = _solve_batch(M, rhs)
+            if xs is None:  # singular: those problems one by one
+                for b in todo.tolist():
+                    x[b], ok[b], state[b] = _one(H[b], g[b], bound, None, max_iter)
+                todo = todo[:0]
+                break
+            xt[some] = np.where(fs, xs, xa)
         y = np.where(free, xt, xt - (np.matmul(Ht, xt[:, :, None])[:, :, 0] + gt))
         new = (y > bound) * 1.0 - (y < -bound)
         repeat = (new == st).all(axis=1)
