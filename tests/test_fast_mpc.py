@@ -52,14 +52,20 @@ def _states(sc, n, rng):
     return xs, ks
 
 
-@pytest.mark.parametrize("name,overrides", CASES)
-def test_fast_condensed_qp_equals_generic(name, overrides):
+def _both_qps(name, overrides):
+    """(scenario, targets, FastCondensedQP, its scaled targets, the generic CondensedQP) of a case."""
     sc = load_scenario(name, overrides)
     ref = sample_reference(sc.reference, sc.simulation.Ts, sc.n_steps + sc.mpc.Np + 1)
     targets = reference_targets(ref, sc.plant)
     fast = FastCondensedQP(sc)
     scaled = fast.scaled_targets(targets)
     generic = CondensedQP(sc.mpc.Np, sc.mpc.Nc, state_weights(sc.mpc), sc.mpc.R)
+    return sc, targets, fast, scaled, generic
+
+
+@pytest.mark.parametrize("name,overrides", CASES)
+def test_fast_condensed_qp_equals_generic(name, overrides):
+    sc, targets, fast, scaled, generic = _both_qps(name, overrides)
     rng = np.random.default_rng(0)
     for x0, k in zip(*_states(sc, 50, rng)):
         xref = targets[k + 1 : k + 1 + sc.mpc.Np]
@@ -121,12 +127,7 @@ def test_box_qp_matches_enumeration():
 def test_batched_build_equals_the_generic_qp_run_by_run(name, overrides):
     """FastCondensedQP.build_batch at 40 random states at once: each run's (H, g) is the generic
     CondensedQP's (hand-stacked prediction matrices) at that state, as build's is."""
-    sc = load_scenario(name, overrides)
-    ref = sample_reference(sc.reference, sc.simulation.Ts, sc.n_steps + sc.mpc.Np + 1)
-    targets = reference_targets(ref, sc.plant)
-    fast = FastCondensedQP(sc)
-    scaled = fast.scaled_targets(targets)
-    generic = CondensedQP(sc.mpc.Np, sc.mpc.Nc, state_weights(sc.mpc), sc.mpc.R)
+    sc, targets, fast, scaled, generic = _both_qps(name, overrides)
     xs, _ = _states(sc, 40, np.random.default_rng(4))
     k = 17
     H, g = fast.build_batch(xs[:, 0], xs[:, 1], xs[:, 2], scaled[:, k + 1 : k + 1 + sc.mpc.Np])
