@@ -36,7 +36,10 @@ Two solvers of the same problem (``mpc.solver``):
            solved exactly: the unconstrained minimiser when it lies in the box
            (it then satisfies the KKT conditions), else a primal-dual
            active-set method whose KKT conditions are verified; if they are
-           not met the CVXPY problem is solved instead.
+           not met the CVXPY problem is solved instead. A batch of runs solves
+           it compiled for all runs in one call a sample (:class:`KernelBatch`,
+           :mod:`.compiled`), or, on numpy, vectorised along the runs from
+           :data:`NUMPY_BATCH_MIN_RUNS` runs on (:class:`NumpyBatch`).
 
 A failed solve (status not optimal, or declared failed by the fault injection
 ``mpc.fail_every``) falls back to the previous plan shifted by one sample;
@@ -53,7 +56,7 @@ import numpy as np
 
 from mpcsmc_cli import tracking
 from mpcsmc_cli.controllers.base import StepOutput, saturate
-from mpcsmc_cli.controllers.qp import _primal_active_set, solve_box_qp  # noqa: F401 (its home is qp.py)
+from mpcsmc_cli.controllers.qp import _primal_active_set, solve_box_qp, solve_box_qp_batch  # noqa: F401 (home: qp.py)
 from mpcsmc_cli.plant import euler_discretize, friction_tangent, input_matrix, linearize
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import MPCParams, PlantParams, Scenario
@@ -843,8 +846,6 @@ class NumpyBatch:
 
     def solve(self, cores: list[MPCCore], k: int, X):
         """:func:`solve_cores`' answer at sample k for all runs of the batch (all going, no observer)."""
-        from mpcsmc_cli.controllers.qp import solve_box_qp_batch
-
         theta, omega, current = (np.asarray(v, dtype=float) for v in X)
         t0 = time.perf_counter()
         H, g = self.qp.build_batch(theta, omega, current, self.targets[:, k + 1 : k + 1 + self.Np])

@@ -4,6 +4,8 @@ minimise ½ xᵀ H x + gᵀ x subject to |x_j| ≤ bound, H positive definite:
 :func:`solve_box_qp` (unconstrained minimiser, primal-dual active set, then
 the primal active-set method of :func:`_primal_active_set` as the safe
 fallback). Moved here from ``mpc.py`` unchanged so both MPCs share it.
+:func:`solve_box_qp_batch` is the same method for n problems at once (the
+numpy MPC of a batch of runs, :class:`mpcsmc_cli.controllers.mpc.NumpyBatch`).
 """
 
 from __future__ import annotations
