@@ -220,6 +220,26 @@ class FastCondensedQP:
         """√(2w)-scaled targets of the weighted rows, shape (len(rows), n), for :meth:`build`."""
         return np.ascontiguousarray((targets * self.scale)[:, self.rows].T)
 
+    def _speed_row(self, omega0, tanh):
+        """(m00, c1) of the prediction model at speed ω0 (float, or an array of runs): 1 + Ts A(x0)[1, 1]
+        and the affine term Ts (f(x0, 0, 0) − A(x0) x0)[1] (online linearisation), or the constant model's."""
+        p, Ts = self.p, self.Ts
+        if self.online:
+            fric, slope = friction_tangent(omega0, p, tanh)
+            return 1.0 - Ts * (p.b + slope) / p.J, Ts * (slope * omega0 - fric) / p.J
+        return 1.0 - Ts * p.b / p.J, 0.0
+
+    def _partial_sums(self, B) -> None:
+        """Rows 3-6 of the basis B (shape (7, ncol) or (7, ncol, n)): the first and second partial sums
+        of a and b (rows 1-2), in place."""
+        Np = self.Np
+        np.add.accumulate(B[1:3, : Np + 1], axis=1, out=B[3:5, 1 : Np + 2])
+        np.add.accumulate(B[3:5, : Np + 1], axis=1, out=B[5:7, 1 : Np + 2])
+
+    def _free_terms(self, m00, c1, omega0, i0):
+        """(M x0)[0], (M x0)[1] and m00 c1 of the free response (floats, or arrays of runs)."""
+        return m00 * omega0 + self.m01 * i0, self.m10 * omega0 + self.m11 * i0, m00 * c1
+
     def build(self, x0, scaled_xref, c1_extra: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(H, g) at the measured state x0 = (θ, ω, i).
 
@@ -227,15 +247,9 @@ class FastCondensedQP:
         c1_extra : float
             Added to the affine term of the speed row (Ts d̂/J: a disturbance estimate held over Np).
         """
-        p, Ts, Np = self.p, self.Ts, self.Np
+        Ts, Np = self.Ts, self.Np
         theta0, omega0, i0 = x0
-        if self.online:
-            fric, slope = friction_tangent(omega0, p, math.tanh)
-            m00 = 1.0 - Ts * (p.b + slope) / p.J  # 1 + Ts A(x0)[1, 1]
-            c1 = Ts * (slope * omega0 - fric) / p.J  # Ts (f(x0, 0, 0) − A(x0) x0)[1]
-        else:
-            m00 = 1.0 - Ts * p.b / p.J
-            c1 = 0.0
+        m00, c1 = self._speed_row(omega0, math.tanh)
         if c1_extra:
             c1 = c1 + c1_extra
         m01, m10, m11 = self.m01, self.m10, self.m11
@@ -251,11 +265,8 @@ class FastCondensedQP:
             b[j] = bm
         B = self._basis
         B[1:3, : Np + 2] = (a, b)
-        np.add.accumulate(B[1:3, : Np + 1], axis=1, out=B[3:5, 1 : Np + 2])
-        np.add.accumulate(B[3:5, : Np + 1], axis=1, out=B[5:7, 1 : Np + 2])
-        mv0 = m00 * omega0 + m01 * i0
-        mv1 = m10 * omega0 + m11 * i0
-        mc0 = m00 * c1
+        self._partial_sums(B)
+        mv0, mv1, mc0 = self._free_terms(m00, c1, omega0, i0)
         st, so, si = self.scale
         # free response (the only coefficients that depend on the state)
         self._coef[0:3] = (
@@ -284,17 +295,9 @@ class FastCondensedQP:
         summed in another order, so H and g agree with :meth:`build`'s to
         round-off, not to the bit.
         """
-        p, Ts, Np = self.p, self.Ts, self.Np
+        Ts, Np = self.Ts, self.Np
         n = len(omega0)
-        if self.online:
-            th = np.tanh(p.friction_slope * omega0)
-            fric = p.friction_coulomb * th
-            slope = p.friction_coulomb * p.friction_slope * (1.0 - th * th)
-            m00 = 1.0 - Ts * (p.b + slope) / p.J
-            c1 = Ts * (slope * omega0 - fric) / p.J
-        else:
-            m00 = np.full(n, 1.0 - Ts * p.b / p.J)
-            c1 = np.zeros(n)
+        m00, c1 = (np.broadcast_to(v, (n,)) for v in self._speed_row(omega0, np.tanh))
         m01, m10, m11 = self.m01, self.m10, self.m11
         tr = m00 + m11
         neg_det = -(m00 * m11 - m01 * m10)
@@ -305,11 +308,8 @@ class FastCondensedQP:
         for j in range(1, Np + 2):
             np.multiply(coef_ab, ab[0, j - 1], out=ab[:, j])
             ab[0, j] += ab[1, j - 1]
-        np.add.accumulate(Bt[1:3, : Np + 1], axis=1, out=Bt[3:5, 1 : Np + 2])
-        np.add.accumulate(Bt[3:5, : Np + 1], axis=1, out=Bt[5:7, 1 : Np + 2])
-        mv0 = m00 * omega0 + m01 * i0
-        mv1 = m10 * omega0 + m11 * i0
-        mc0 = m00 * c1
+        self._partial_sums(Bt)
+        mv0, mv1, mc0 = self._free_terms(m00, c1, omega0, i0)
         st, so, si = self.scale
         Bn = np.ascontiguousarray(Bt.transpose(2, 0, 1))  # (n, 7, ncol): run by run, for the products
         # the free response: build()'s coefficients per run (rows 3-8 are constant, set once)
