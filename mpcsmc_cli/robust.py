@@ -325,7 +325,7 @@ def spearman(params: np.ndarray, y: np.ndarray) -> list[float | None]:
     return out
 
 
-def sobol_indices(unit: np.ndarray, y: np.ndarray, names: Sequence[str], seed: int) -> dict[str, dict[str, float]] | None:
+def sobol_indices(y: np.ndarray, names: Sequence[str], seed: int) -> dict[str, dict[str, float]] | None:
     """First-order and total Sobol indices (SALib) of y over the Saltelli sample; None if y is not finite."""
     if not np.all(np.isfinite(y)) or np.std(y) == 0:
         return None
@@ -643,7 +643,7 @@ def run_robust(
         rho = spearman(values, y)
         sensitivity[c] = dict(zip(names, rho))
         if method == "sobol":
-            sobol[c] = sobol_indices(unit, y, names, seed)
+            sobol[c] = sobol_indices(y, names, seed)
         out_rows.append({
             "controller": c,
             "metrics": metrics,

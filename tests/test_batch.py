@@ -254,7 +254,7 @@ def test_robust_batch_equals_its_samples_one_by_one(monkeypatch):
 
 
 def test_batch_cores_tell_each_core_the_batch_total(monkeypatch):
-    """A core of a batch of n runs of N samples is told n N expected samples (where MPCCore takes it)."""
+    """A core of a batch of n runs of N samples is told n N expected samples."""
     from mpcsmc_cli.controllers import mpc
 
     seen = []
@@ -263,16 +263,9 @@ def test_batch_cores_tell_each_core_the_batch_total(monkeypatch):
         def __init__(self, scenario, reference, expected_samples=None):
             seen.append(expected_samples)
 
-    class Plain:
-        def __init__(self, scenario, reference):
-            seen.append("plain")
-
     sc = load_scenario("paper", SHORT)
     monkeypatch.setattr(mpc, "MPCCore", Counting)
     assert len(mpc.batch_cores(sc, None, 7)) == 7 and seen == [7 * sc.n_steps] * 7
-    seen.clear()
-    monkeypatch.setattr(mpc, "MPCCore", Plain)
-    assert len(mpc.batch_cores(sc, None, 3)) == 3 and seen == ["plain"] * 3
 
 
 @pytest.mark.parametrize("controller", ["pid", "hybrid", NaNWhenFast(10.0)])

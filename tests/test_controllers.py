@@ -161,9 +161,9 @@ def test_sdot_is_the_time_derivative_of_s_and_its_u_slope(surface):
     fd = (s_at(x + h * xd, t0 + h) - s_at(x - h * xd, t0 - h)) / (2 * h)
     r, rd, rdd = ind.ref(t0, P)
     rddd = -10 * 0.5**3 * math.cos(0.5 * t0) - 5 * 1.2**3 * math.cos(1.2 * t0)
-    sd = sliding_derivative(x, u, d, r, rd, rdd, rddd, sc.smc, sc.plant)
+    sd = sliding_derivative(x, u, d, rd, rdd, rddd, sc.smc, sc.plant)
     assert sd == pytest.approx(fd, rel=1e-6)
-    sd_up = sliding_derivative(x, u + 1.0, d, r, rd, rdd, rddd, sc.smc, sc.plant)
+    sd_up = sliding_derivative(x, u + 1.0, d, rd, rdd, rddd, sc.smc, sc.plant)
     slope = sd_up - sd
     assert slope == pytest.approx(du_sensitivity(sc.smc, sc.plant), rel=1e-9)
     assert (slope < 0) if surface == "error-derivatives" else (slope > 0)
@@ -180,7 +180,7 @@ def test_smc_reaching_law_drives_s_toward_zero(surface, s_sign):
     x = (0.0, 0.0, 0.0) if s_sign > 0 else (10.0, 0.0, 0.0)
     out = c.step(0, 0.0, x)
     assert out.s == pytest.approx(33.0 if s_sign > 0 else -17.0, rel=1e-12)
-    args = (ref.r[0], ref.rd[0], ref.rdd[0], ref.rddd[0], sc.smc, sc.plant)
+    args = (ref.rd[0], ref.rdd[0], ref.rddd[0], sc.smc, sc.plant)
     sd_u = sliding_derivative(x, out.u_smc, 0.0, *args)
     sd_0 = sliding_derivative(x, 0.0, 0.0, *args)
     assert out.s * (sd_u - sd_0) < 0

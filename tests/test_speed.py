@@ -369,7 +369,7 @@ def test_speed_surface_and_its_derivative_along_the_run():
     assert np.allclose(tr["s"], l1 * (tr["r"] - tr["omega"]) + l2 * (0.0 - omega_dot_model), rtol=0, atol=1e-9)
     X = np.vstack([tr["theta"], tr["omega"], tr["current"]])
     z = np.zeros_like(tr["r"])
-    s_dot = sliding_derivative(X, tr["u"], tr["d"], tr["r"], z, z, z, sc.smc, sc.plant, "speed")
+    s_dot = sliding_derivative(X, tr["u"], tr["d"], z, z, z, sc.smc, sc.plant, "speed")
     fd = np.diff(tr["s"]) / sc.simulation.Ts
     k = np.arange(len(fd))
     away = (k < 99) | (k > 100)  # the reference jumps between samples 99 and 100

@@ -46,7 +46,7 @@ def analyze(
 
     if not no_bound:
         note_long_bound(bound_time_estimate(sc))
-    with progress_bar(f"analyze {sc.name}") as bar:
+    with progress_bar() as bar:
         result = run(sc, bound=not no_bound, short_sim=not no_sim, progress=stage_progress(bar))
     if as_json:
         sys.stdout.write(dumps_json(result.to_json() if traces else strip_traces(result.to_json())))

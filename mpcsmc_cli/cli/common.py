@@ -72,7 +72,7 @@ def load(scenario: str, overrides: list[str] | None):
     return sc
 
 
-def progress_bar(description: str, enabled: bool = True):
+def progress_bar(enabled: bool = True):
     """A rich progress bar on stderr (a no-op context when disabled or not a terminal)."""
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn

@@ -75,7 +75,7 @@ def compare(
 
     label = f"{sc.name}: {len(names)} controllers x {len(seed_values)} seeds"
     analysis, analysis_note = None, ""
-    with progress_bar(label) as bar:
+    with progress_bar() as bar:
         if out is not None:
             # a saved comparison carries its analysis, so `report --from` renders every figure
             # without re-simulating; its bound is the comparison's (computed once)

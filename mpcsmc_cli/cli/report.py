@@ -86,7 +86,7 @@ def report(
     dest = out if out is not None else default_report_dir(name)
     check_report_dest(dest, from_, force)
 
-    with progress_bar(f"report {name}") as bar:
+    with progress_bar() as bar:
         tasks: dict[str, int] = {}
 
         def progress(stage: str, done: int, total: int) -> None:

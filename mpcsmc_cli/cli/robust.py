@@ -55,7 +55,7 @@ def robust(
 
         check_output_destination(out, "robust", force)  # refuse a bad --out before the runs
     label = f"{sc.name}: {len(names)} controllers x {samples} samples" + (f" on {address}" if address else "")
-    with progress_bar(label) as bar:
+    with progress_bar() as bar:
         task = bar.add_task(label, total=None)
         payload = run_robust(sc, samples=samples, controllers=names, method=method, seed=seed, jobs=n_jobs,
                              address=address, specs=specs, worst_evals=worst_evals,

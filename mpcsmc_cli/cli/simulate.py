@@ -39,7 +39,7 @@ def simulate(
         check_output_destination(out, "simulate", force)  # refuse a bad --out before the run, not after it
     from mpcsmc_cli.simulation import simulate as run
 
-    with progress_bar(f"{sc.name} / {controller}", enabled=sc.n_steps >= 20000) as bar:
+    with progress_bar(enabled=sc.n_steps >= 20000) as bar:
         task = bar.add_task(f"{sc.name} / {controller}", total=sc.n_steps)
         result = run(sc, controller, seed=seed, overrides=list(set_ or []),
                      progress=lambda k, n: bar.update(task, completed=k))

@@ -60,7 +60,7 @@ def tune(
     if out is not None:
         check_output_file(out, "tune", force)
     budget = default_budget(controller) if budget is None else budget
-    with progress_bar(f"tune {controller}") as bar:
+    with progress_bar() as bar:
         task = bar.add_task(f"tune {sc.name} / {controller}", total=budget)
         result = run(sc, controller, params=names, objective=objective, seeds=seed_values, budget=budget,
                      seed=opt_seed, progress=lambda n, total, best: bar.update(

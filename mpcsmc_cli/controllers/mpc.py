@@ -674,17 +674,14 @@ def solve_cores(cores: list[MPCCore], k: int, t: float, X, active, observed: boo
 def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list[MPCCore]:
     """n independent :class:`MPCCore` objects, one per run of a batch (the hybrid's and the MPC's).
 
-    When MPCCore takes ``expected_samples`` (the compiled solve's choice in auto mode weighs how many
-    samples will be solved), each core is told the batch's total, n runs of N samples: a batch of
-    many short runs repays loading the compiled solve as one long run does.
+    Each core is told the batch's total of n runs of N samples as its ``expected_samples`` (the
+    compiled solve's choice in auto mode weighs how many samples will be solved): a batch of many
+    short runs repays loading the compiled solve as one long run does. Then the batch's shared solve
+    is linked: compiled (:class:`KernelBatch`) or vectorised numpy (:class:`NumpyBatch`), where the
+    cores qualify.
     """
-    import inspect
-
-    if "expected_samples" in inspect.signature(MPCCore).parameters:
-        total = n * scenario.n_steps
-        cores = [MPCCore(scenario, reference, expected_samples=total) for _ in range(n)]
-    else:
-        cores = [MPCCore(scenario, reference) for _ in range(n)]
+    total = n * scenario.n_steps
+    cores = [MPCCore(scenario, reference, expected_samples=total) for _ in range(n)]
     KernelBatch.link(cores)
     NumpyBatch.link(cores)
     return cores

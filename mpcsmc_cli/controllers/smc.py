@@ -76,7 +76,7 @@ def sliding_variable(x, r, rd, rdd, smc: SMCParams, p: PlantParams, quantity: st
     return l1 * e + l2 * ed + l3 * current
 
 
-def sliding_derivative(x, u, d, r, rd, rdd, rddd, smc: SMCParams, p: PlantParams, quantity: str = "position",
+def sliding_derivative(x, u, d, rd, rdd, rddd, smc: SMCParams, p: PlantParams, quantity: str = "position",
                        truth: PlantParams | None = None):
     """ṡ along the true dynamics: the time derivative of :func:`sliding_variable`.
 
@@ -140,7 +140,7 @@ def lyapunov_traces(trajectory: dict, scenario: Scenario, reference: ReferenceSa
         return {}
     n = len(s)
     x = (trajectory["theta"], trajectory["omega"], trajectory["current"])
-    s_dot = sliding_derivative(x, trajectory["u"], trajectory["d"], reference.r[:n], reference.rd[:n],
+    s_dot = sliding_derivative(x, trajectory["u"], trajectory["d"], reference.rd[:n],
                                reference.rdd[:n], reference.rddd[:n], scenario.smc, scenario.model_plant,
                                scenario.reference.quantity, truth=truth)
     V, V_dot = lyapunov(s, trajectory["k"], s_dot, scenario.smc)
