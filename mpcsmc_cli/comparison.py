@@ -497,12 +497,20 @@ def run_comparison(
     jobs = check_jobs(jobs)
     if keep_trajectories:
         check_kept_memory(scenario, len(controllers) * len(seeds))
-    results, computed, note = run_all(scenario, controllers, seeds, jobs=jobs, overrides=overrides,
-                                      progress=progress, with_bound=with_bound and bound is None,
-                                      address=address, variants=variants,
-                                      keep_trajectories=keep_trajectories)
+    side_task = None
+    if with_bound and bound is None:  # the bound as one more task beside the runs
+        from mpcsmc_cli.analysis import compute_bound
+
+        side_task = (compute_bound, (scenario,))
+    results, side = run_all(scenario, controllers, seeds, jobs=jobs, overrides=overrides, progress=progress,
+                            side_task=side_task, address=address, variants=variants,
+                            keep_trajectories=keep_trajectories)
     if bound is not None:
         computed, note = dict(bound), ""
+    elif side is not None:
+        computed, note = side
+    else:
+        computed, note = None, "preview-optimal bound skipped (--no-bound)"
     comparison = summarize(scenario, results, baseline, seeds, bound=computed, bound_note=note, overrides=overrides)
     return dataclasses.replace(comparison, runs=results)
 

@@ -27,8 +27,8 @@ The closed-loop runs of ``compare``
 -----------------------------------
 :func:`run_all` runs every (controller, seed) of a comparison: serially, over
 a local process pool (its own signal handling: Ctrl-C stops the workers at
-once) or on a Dask cluster through :func:`run_tasks`; the preview-optimal bound
-(:func:`mpcsmc_cli.analysis.compute_bound`) can ride along as one more task.
+once) or on a Dask cluster through :func:`run_tasks`; one more task of the
+caller's (``side_task``: ``compare``'s preview-optimal bound) can ride along.
 """
 
 from __future__ import annotations
@@ -251,26 +251,27 @@ def run_all(
     jobs: int | None = None,
     overrides: Sequence[str] = (),
     progress: ProgressFn | None = None,
-    with_bound: bool = False,
+    side_task: tuple[Callable[..., Any], tuple] | None = None,
     address: str | None = None,
     variants: Mapping[str, tuple[Scenario, str]] | None = None,
     keep_trajectories: bool = True,
-) -> tuple[dict[str, list[SimResult]], dict | None, str]:
+) -> tuple[dict[str, list[SimResult]], Any]:
     """Run every controller for every seed, serially (jobs = 1) or over processes.
 
-    Returns ``({controller: [SimResult per seed, in seed order]}, bound, note)``.
+    Returns ``({controller: [SimResult per seed, in seed order]}, side)``: ``side`` is
+    ``fn(*args)`` of ``side_task = (fn, args)`` (a picklable function, run as one more
+    task, first, beside the runs; ``compare`` gives its preview-optimal bound), None without one.
     The seeds of one controller advance together, in batches of at most
     :data:`BATCH_SEEDS_MAX` (one task each; :func:`_run_batch`). The result does
     not depend on ``jobs`` nor on the batches: each run is a pure function of
     (scenario, controller, seed), equal to the bit to ``simulate(..., seed=s)``,
     and is put back in its place. ``progress(done, total)`` counts runs and is
-    called after each finished batch (the bound counts as one).
+    called after each finished batch (the side task counts as one).
     ``variants`` maps a label to (scenario, controller): that row runs the
     controller on its own (tuned) scenario.
     """
-    if with_bound:  # the bound is the analysis' (imported only when it is asked for)
-        from mpcsmc_cli.analysis import compute_bound
     jobs = check_jobs(jobs)
+    with_side = side_task is not None
     overrides = list(overrides)
     variants = dict(variants or {})
 
@@ -282,10 +283,10 @@ def run_all(
 
     # one task per controller and batch of seeds: the seeds of a batch advance together
     tasks = [(c, chunk) for c in controllers for chunk in _seed_chunks(seeds, jobs if address is None else 8)]
-    total = len(controllers) * len(seeds) + (1 if with_bound else 0)
+    total = len(controllers) * len(seeds) + (1 if with_side else 0)
     done = 0
     out: dict[tuple[str, int], SimResult] = {}
-    bound, note = None, "preview-optimal bound skipped (--no-bound)"
+    side = None
 
     def put(c: str, chunk: list[int], runs: list[SimResult]) -> None:
         for s, run in zip(chunk, runs):
@@ -293,19 +294,18 @@ def run_all(
 
     if address is not None:  # an existing Dask cluster (run_tasks); same results as locally
         runs = [(_run_batch, job(c, chunk)) for c, chunk in tasks]
-        done_tasks = run_tasks(([(compute_bound, (scenario,))] if with_bound else []) + runs,
-                               address=address, progress=progress)
-        if with_bound:
-            (bound, note), done_tasks = done_tasks[0], done_tasks[1:]
+        done_tasks = run_tasks(([side_task] if with_side else []) + runs, address=address, progress=progress)
+        if with_side:
+            side, done_tasks = done_tasks[0], done_tasks[1:]
         for (c, chunk), batch in zip(tasks, done_tasks):
             put(c, chunk, batch)
-        return {c: [out[(c, s)] for s in seeds] for c in controllers}, bound, note
+        return {c: [out[(c, s)] for s in seeds] for c in controllers}, side
     if progress is not None:
         progress(0, total)
 
-    if jobs == 1 or len(tasks) + (1 if with_bound else 0) == 1:
-        if with_bound:
-            bound, note = compute_bound(scenario)
+    if jobs == 1 or len(tasks) + (1 if with_side else 0) == 1:
+        if with_side:
+            side = side_task[0](*side_task[1])
             done += 1
             if progress is not None:
                 progress(done, total)
@@ -318,12 +318,12 @@ def run_all(
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
         _preload([variants[c][1] if c in variants else c for c in controllers])
-        executor = ProcessPoolExecutor(max_workers=min(jobs, len(tasks) + (1 if with_bound else 0)),
+        executor = ProcessPoolExecutor(max_workers=min(jobs, len(tasks) + (1 if with_side else 0)),
                                        initializer=_worker_init)
         futures: dict = {}
         try:
-            if with_bound:  # possibly the longest task: start it first
-                futures[executor.submit(compute_bound, scenario)] = None
+            if with_side:  # possibly the longest task (the bound): start it first
+                futures[executor.submit(side_task[0], *side_task[1])] = None
             for c, chunk in tasks:
                 futures[executor.submit(_run_batch, *job(c, chunk))] = (c, chunk)
             pending = set(futures)
@@ -332,7 +332,7 @@ def run_all(
                 for fut in finished:
                     key = futures[fut]
                     if key is None:
-                        bound, note = fut.result()
+                        side = fut.result()
                         done += 1
                     else:
                         put(*key, fut.result())
@@ -354,7 +354,7 @@ def run_all(
         executor.shutdown(wait=True)
 
     results = {c: [out[(c, s)] for s in seeds] for c in controllers}
-    return results, bound, note
+    return results, side
 
 
 __all__ = ["ENV_SCHEDULER", "SCHEDULER_TIMEOUT_S", "check_jobs", "connect", "run_all", "run_tasks",

@@ -219,7 +219,7 @@ def test_compare_runs_equal_the_single_runs(monkeypatch, min_runs):
     monkeypatch.setattr(simulation, "BATCH_MIN_RUNS", min_runs)
     sc = load_scenario("paper", ["simulation.T=0.8"])
     seeds = [0, 1, 2]
-    results, _, _ = run_all(sc, ["hybrid", "pid", "open-loop"], seeds, jobs=1)
+    results, _ = run_all(sc, ["hybrid", "pid", "open-loop"], seeds, jobs=1)
     for c, runs in results.items():
         assert [r.seed for r in runs] == seeds
         for s, r in zip(seeds, runs):
