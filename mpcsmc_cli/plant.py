@@ -184,8 +184,9 @@ def steady_speed(u: float, p: PlantParams, d: float = 0.0) -> float:
     Not :func:`scipy.optimize.brentq` (which the tests use as the reference,
     and which lands on the same pair once its root is stepped to the sign
     change): importing ``scipy.optimize`` costs about 0.6 s of CPU, paid by
-    every ``compare`` and ``report`` for this one scalar, and at most a few
-    hundred evaluations of ω̇ (a few hundred µs) reach the adjacent floats.
+    every ``compare`` and ``report`` for this one scalar, while the bisection
+    reaches the adjacent floats in about 60 evaluations of ω̇ on the bundled
+    scenarios (0.1 ms), at most about 1100 (a root at 0: 1.4 ms).
     """
 
     def g(w: float) -> float:
