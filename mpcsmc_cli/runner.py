@@ -262,10 +262,12 @@ def run_all(
     ``fn(*args)`` of ``side_task = (fn, args)`` (a picklable function, run as one more
     task, first, beside the runs; ``compare`` gives its preview-optimal bound), None without one.
     The seeds of one controller advance together, in batches of at most
-    :data:`BATCH_SEEDS_MAX` (one task each; :func:`_run_batch`). The result does
-    not depend on ``jobs`` nor on the batches: each run is a pure function of
-    (scenario, controller, seed), equal to the bit to ``simulate(..., seed=s)``,
-    and is put back in its place. ``progress(done, total)`` counts runs and is
+    :data:`BATCH_SEEDS_MAX` (one task each; :func:`_run_batch`). Each run is a
+    pure function of (scenario, controller, seed), equal to ``simulate(..., seed=s)``
+    and put back in its place: to the bit, except that the MPC cores of a batch
+    of 16 runs or more (or of a long one, compiled) take a batch solve, which
+    agrees with the single run's to round-off; so ``jobs``, which sets the
+    batch sizes, can move such runs in their last digits, never more. ``progress(done, total)`` counts runs and is
     called after each finished batch (the side task counts as one).
     ``variants`` maps a label to (scenario, controller): that row runs the
     controller on its own (tuned) scenario.

@@ -24,7 +24,10 @@ experiment (:func:`step_instant`) adds a ``step`` block to the metrics
 ``compare``, many plants of a ``robust`` study): the same sample loop over
 arrays of shape (B,), each run with its own controller state, stopping at its
 own sample, and every result equal to the bit to the one :func:`simulate`
-gives for that run alone. The two loops share their setup and the whole
+gives for that run alone, except where the batch's MPC solves take another
+path than the single run's (the compiled solve of a long batch, or the
+vectorised numpy solve of 16 runs or more, :mod:`mpcsmc_cli.controllers.mpc`):
+those agree with it to round-off. The two loops share their setup and the whole
 finishing of a run (:func:`_finish_run`: trajectory, diagnostics, metrics,
 status); :func:`simulate` keeps its loop on Python floats because one run
 through the array loop costs over ten times more per sample (numpy's
@@ -184,7 +187,8 @@ def simulate_batch(
     keep_trajectory: bool = True,
     progress: Callable[[int, int], None] | None = None,
 ) -> list[SimResult]:
-    """Run B closed loops together along a batch axis; element b equals ``simulate`` of run b to the bit.
+    """Run B closed loops together along a batch axis; element b equals ``simulate`` of run b to the bit
+    (to round-off where the MPC cores take a batch solve: see the module docstring).
 
     The runs share the scenario (reference, controller settings, integrator) and
     differ in the disturbance seed and, optionally, in the plant the loop
@@ -365,7 +369,7 @@ def simulate_many(
     overrides: list[str] | None = None,
     keep_trajectory: bool = True,
 ) -> list[SimResult]:
-    """Several runs, each equal to the bit to its own :func:`simulate`: :func:`simulate_batch` from
+    """Several runs, each equal to its own :func:`simulate` (as :func:`simulate_batch` says): :func:`simulate_batch` from
     :data:`BATCH_MIN_RUNS` runs on, else one :func:`simulate` after the other (the cheaper way there).
 
     ``plants`` gives each run its plant (:func:`plant_run_scenario`).

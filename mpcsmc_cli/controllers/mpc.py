@@ -541,6 +541,13 @@ class MPCCore:
             U = self.solve_moves(k, x)
         return self.settle(U, time.perf_counter() - t0)
 
+    def settle_by_cvxpy(self, k: int, x, elapsed: float) -> tuple[float | None, bool, float]:
+        """:meth:`settle` after solving sample k by CVXPY (the exact box-QP solve of a batch failed for
+        this run, as :meth:`step` does for one run); ``elapsed`` is the batch's share before it."""
+        t0 = time.perf_counter()
+        U = self._cvxpy_fallback(k, x)
+        return self.settle(U, elapsed + time.perf_counter() - t0)
+
     def settle(self, U: np.ndarray | None, elapsed: float) -> tuple[float | None, bool, float]:
         """What :meth:`step` returns once the moves U of this sample are known (None: the solve failed):
         the new plan, else the previous plan shifted by one sample, else None (no plan left)."""
@@ -748,10 +755,7 @@ class KernelBatch:
             if ok:
                 u, fb, el = core.settle(Us[b], share)
             else:  # this run's box QP failed: CVXPY for it alone, as MPCCore.step does
-                x = (float(theta[b]), float(omega[b]), float(current[b]))
-                t1 = time.perf_counter()
-                U = core._cvxpy_fallback(k, x)
-                u, fb, el = core.settle(U, share + time.perf_counter() - t1)
+                u, fb, el = core.settle_by_cvxpy(k, (float(theta[b]), float(omega[b]), float(current[b])), share)
             if u is None:
                 no_plan.append(b)
                 u = nan
@@ -869,9 +873,7 @@ class NumpyBatch:
                 self._to_core(b, core)
                 core._warm = None
                 x = (float(theta[b]), float(omega[b]), float(current[b]))
-                t1 = time.perf_counter()
-                U = core._cvxpy_fallback(k, x)
-                u, fallback[b], solve_s[b] = core.settle(U, share + time.perf_counter() - t1)
+                u, fallback[b], solve_s[b] = core.settle_by_cvxpy(k, x, share)
                 self._from_core(b, core)
                 if u is None:
                     no_plan.append(b)
