@@ -267,7 +267,7 @@ def atomic_folder(dest: Path, kind: str | None = None, force: bool = False) -> I
     never a ``.DIR.tmp-*`` or ``.DIR.old-*`` sibling.
     """
     from mpcsmc_cli import __version__
-    from mpcsmc_cli.signals import deferred, raise_if_interrupted
+    from mpcsmc_cli.signals import deferred, raise_if_interrupted, temporary
 
     dest = Path(dest)
     kind = kind or "output"
@@ -287,25 +287,26 @@ def atomic_folder(dest: Path, kind: str | None = None, force: bool = False) -> I
             raise InputError(str(dest), None, None, f"cannot create the output folder: {exc}") from None
         raise
     try:
-        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it 0700
-        (tmp / MARKER_FILE).write_text(json.dumps({"kind": kind, "version": __version__}) + "\n", encoding="utf-8")
-        yield tmp
-        with deferred(), _locked(parent):
-            raise_if_interrupted()  # a signal whose KeyboardInterrupt was swallowed somewhere
-            check_output_destination(dest, kind, force)  # a concurrent writer may have put another kind there
-            if dest.exists():
-                old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old-", dir=parent))
-                try:
-                    os.replace(dest, old / dest.name)
+        with temporary(tmp, tuple(reversed(created))):  # removed even if the command must be ended (signals)
+            os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it 0700
+            (tmp / MARKER_FILE).write_text(json.dumps({"kind": kind, "version": __version__}) + "\n", encoding="utf-8")
+            yield tmp
+            with deferred(), _locked(parent):
+                raise_if_interrupted()  # a signal whose KeyboardInterrupt was swallowed somewhere
+                check_output_destination(dest, kind, force)  # a concurrent writer may have put another kind there
+                if dest.exists():
+                    old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old-", dir=parent))
                     try:
-                        os.replace(tmp, dest)
-                    except BaseException:
-                        os.replace(old / dest.name, dest)  # put the earlier output back
-                        raise
-                finally:
-                    shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(tmp, dest)
+                        os.replace(dest, old / dest.name)
+                        try:
+                            os.replace(tmp, dest)
+                        except BaseException:
+                            os.replace(old / dest.name, dest)  # put the earlier output back
+                            raise
+                    finally:
+                        shutil.rmtree(old, ignore_errors=True)
+                else:
+                    os.replace(tmp, dest)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         _remove_empty(created)
@@ -529,11 +530,14 @@ def write_file_atomic(dest: Path, text: str, kind: str | None = None, force: boo
     except OSError as exc:
         raise InputError(str(dest), None, None, f"cannot create the output file: {exc}") from None
     tmp = Path(tmp_name)
+    from mpcsmc_cli.signals import temporary
+
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600; a new file gets what the umask gives
-        os.replace(tmp, dest)
+        with temporary(tmp):
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(text)
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600; a new file gets what the umask gives
+            os.replace(tmp, dest)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -16,13 +16,22 @@ the entry point before it exits, so such an interrupt still ends as one.
 Sections that must not be cut in half (the renames that put a folder in
 place) run inside :func:`deferred`: a signal arriving there is remembered and
 raised when the section ends.
+
+A command that has not ended :data:`GRACE_S` seconds after the first signal
+is ended from a thread of its own (:func:`_end_after_grace`): its temporary
+outputs (:func:`temporary`) are removed, its child processes killed, and it
+exits with the same code and line. Whatever the main thread is stuck in (a
+lock that the interrupt left taken, a pool's shutdown), Ctrl-C ends the command.
 """
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import os
 import signal
+import sys
+import time
 from typing import Iterator
 
 HANDLED = ("SIGINT", "SIGTERM", "SIGHUP")
@@ -31,6 +40,10 @@ _main_pid: int | None = None
 _pending: int | None = None
 _defer_depth = 0
 _reported = False
+_temporaries: dict[int, tuple[str, tuple[str, ...]]] = {}
+
+GRACE_S = 10.0
+"""Seconds a command has, after its first signal, to clean up and exit by itself before it is ended."""
 
 
 def install() -> None:
@@ -74,6 +87,8 @@ def _handler(signum, frame) -> None:
     first = _pending is None
     if first:
         _pending = signum
+        # a C-level thread start: threading's own locks may be the ones the interrupted code holds
+        _thread.start_new_thread(_end_after_grace, ())
     if first and not _defer_depth:
         raise KeyboardInterrupt
 
@@ -121,6 +136,78 @@ def stop_child_processes(timeout: float = 3.0) -> None:
             if p.is_alive():
                 p.kill()
                 p.join(1.0)
+
+
+@contextlib.contextmanager
+def temporary(path: os.PathLike | str, created: tuple = ()) -> Iterator[None]:
+    """Within the block, ``path`` (a temporary output file or folder, and the empty parent folders
+    ``created`` for it) is removed if the command has to be ended after a signal (:data:`GRACE_S`)."""
+    key = id(object())
+    _temporaries[key] = (os.fspath(path), tuple(os.fspath(c) for c in created))
+    try:
+        yield
+    finally:
+        _temporaries.pop(key, None)
+
+
+def _child_pids() -> list[int]:
+    """This process's children in its own process group (pool workers; not the detached cache warmer)."""
+    me, group, pids = os.getpid(), os.getpgid(0), []
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        entries = []
+    for name in entries:
+        if not name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{name}/stat", "rb") as fh:
+                fields = fh.read().rsplit(b")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[1]) == me and int(fields[2]) == group:
+            pids.append(int(name))
+    mp = sys.modules.get("multiprocessing.process")
+    for proc in list(getattr(mp, "_children", ())):
+        pid = getattr(proc, "pid", None)
+        if pid and pid not in pids:
+            pids.append(pid)
+    return pids
+
+
+def _end_after_grace() -> None:
+    """Run on a thread of its own from the first signal: if the command is still running
+    :data:`GRACE_S` seconds later, remove its temporary outputs, kill its children and exit.
+
+    Imports nothing (the main thread may hold an import lock): ``shutil`` is taken from
+    ``sys.modules``, where the writer of any temporary output has put it.
+    """
+    time.sleep(GRACE_S)
+    deadline = time.monotonic() + GRACE_S
+    while _defer_depth and time.monotonic() < deadline:
+        time.sleep(0.05)  # a folder being renamed into place: let the rename finish
+    shutil = sys.modules.get("shutil")
+    for path, created in list(_temporaries.values()):
+        try:
+            if os.path.isdir(path) and not os.path.islink(path):
+                if shutil is not None:
+                    shutil.rmtree(path, ignore_errors=True)
+            else:
+                os.unlink(path)
+        except OSError:
+            pass
+        for folder in created:  # deepest first, and only while empty
+            try:
+                os.rmdir(folder)
+            except OSError:
+                break
+    for pid in _child_pids():
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+    if not _reported:
+        with contextlib.suppress(OSError):
+            os.write(2, b"mpcsmc: interrupted; no output written\n")
+    os._exit(exit_code())
 
 
 def report_interrupt() -> None:

@@ -338,6 +338,94 @@ def test_ctrl_c_while_report_renders_leaves_nothing(tmp_path):
     assert_interrupted_cleanly(rc, err, tmp_path)
 
 
+_STUCK_AFTER_CTRL_C = """
+import multiprocessing, os, sys, threading, time
+from pathlib import Path
+from mpcsmc_cli import signals
+from mpcsmc_cli.results import atomic_folder
+
+signals.install()
+signals.GRACE_S = 1.0
+child = multiprocessing.get_context("fork").Process(target=time.sleep, args=(600,))
+child.start()
+Path("child.pid").write_text(str(child.pid))
+stuck = threading.Lock()
+stuck.acquire()
+with atomic_folder(Path("out") / "DIR") as tmp:
+    (tmp / "half.csv").write_text("t,r")
+    Path("ready").write_text("")
+    try:
+        time.sleep(600)
+    except KeyboardInterrupt:
+        stuck.acquire()  # a cleanup that never ends (a lock the interrupt left taken)
+"""
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@needs_proc
+def test_a_command_stuck_after_ctrl_c_is_ended_after_the_grace_period(tmp_path):
+    """However the main thread is stuck after the first signal, the command ends GRACE_S later:
+    its temporary folder and the parent folders made for it are removed, its worker is killed, and it
+    exits 130 with the one line (signals._end_after_grace)."""
+    proc = subprocess.Popen([sys.executable, "-c", _STUCK_AFTER_CTRL_C], cwd=tmp_path, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while not (tmp_path / "ready").exists():
+            assert proc.poll() is None and time.monotonic() - t0 < 60, proc.stderr.read() if proc.poll() else ""
+            time.sleep(0.01)
+        child = int((tmp_path / "child.pid").read_text())
+        assert any(p.name.startswith(".DIR.tmp-") for p in (tmp_path / "out").iterdir())
+        t_signal = time.monotonic()
+        os.kill(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+        waited = time.monotonic() - t_signal
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert err.strip() == "mpcsmc: interrupted; no output written"
+    assert 1.0 <= waited < 20, waited  # not before the grace period
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["child.pid", "ready"]  # out/ and out/.DIR.tmp-* gone
+    deadline = time.monotonic() + 5
+    while _pid_alive(child):
+        assert time.monotonic() < deadline, "the worker outlived the command"
+        time.sleep(0.05)
+
+
+def test_the_bound_thread_imports_nothing():
+    """BoundJob imports the bound's solver modules before its thread starts, so the thread imports
+    nothing: a Ctrl-C that lands while the main thread imports cannot leave the two threads waiting on
+    each other's module locks (a hang seen in CI). Checked in a fresh interpreter, where every import is
+    new, with an import hook that records the imports made from the bound's thread."""
+    script = """
+import sys, threading
+seen = []
+class Spy:
+    def find_spec(self, name, path=None, target=None):
+        if threading.current_thread().name == "mpcsmc-bound":
+            seen.append(name)
+        return None
+sys.meta_path.insert(0, Spy())
+from mpcsmc_cli.analysis import BoundJob
+from mpcsmc_cli.scenario import load_scenario
+for name in ("paper", "ctms-speed"):
+    bound, note = BoundJob(load_scenario(name, ["simulation.T=1"])).result()
+    assert bound is not None, note
+print(seen)
+"""
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
+
+
 # ---------------------------------------------------------------------------
 # The report shows faults (rendered from saved results, nothing recomputed)
 # ---------------------------------------------------------------------------

@@ -42,7 +42,7 @@ from typing import Callable
 
 import numpy as np
 
-from mpcsmc_cli.analysis.bound import euler_rollout, preview_optimal_bound
+from mpcsmc_cli.analysis.bound import euler_rollout, import_solver_modules, preview_optimal_bound
 from mpcsmc_cli.analysis.feasibility import feasibility, flatness_inputs
 from mpcsmc_cli.results import Analysis, json_safe
 from mpcsmc_cli.scenario import Scenario
@@ -137,7 +137,10 @@ class BoundJob:
 
     A cancelled job (:meth:`cancel`: the rest of the analysis failed, or
     Ctrl-C) stops after its current QP solve; the thread is a daemon, so an
-    exit never waits for it.
+    exit never waits for it. The modules the bound needs are imported here,
+    in the caller's thread, before the job's starts: the job's thread imports
+    nothing (a test), so a Ctrl-C that lands in the main thread while it imports
+    cannot leave the two threads waiting on each other's module locks.
     """
 
     def __init__(self, scenario: Scenario, progress: Callable[[str, int, int], None] | None = None):
@@ -146,6 +149,7 @@ class BoundJob:
         self._stop = threading.Event()
         self._outcome: tuple | None = None
         self._error: BaseException | None = None
+        import_solver_modules()
         self._thread = threading.Thread(target=self._run, name="mpcsmc-bound", daemon=True)
         self._thread.start()
 

@@ -196,6 +196,18 @@ class BoundProblem:
                    speed=scenario.reference.quantity == "speed")
 
 
+def import_solver_modules() -> None:
+    """Import what :func:`preview_optimal_bound` imports on demand (scipy.sparse, Clarabel).
+
+    :class:`mpcsmc_cli.analysis.BoundJob` calls it in the caller's thread before
+    it starts the bound's: a thread that imports while the main thread does can
+    be left waiting forever on a module lock that a Ctrl-C interrupted the main
+    thread in the middle of taking.
+    """
+    import clarabel  # noqa: F401
+    import scipy.sparse  # noqa: F401
+
+
 class TangentQP:
     """The tangent QP of one iteration as sparse data with a fixed pattern (the multiple-shooting form).
 
