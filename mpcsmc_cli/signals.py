@@ -41,6 +41,7 @@ _pending: int | None = None
 _defer_depth = 0
 _reported = False
 _temporaries: dict[int, tuple[str, tuple[str, ...]]] = {}
+_generation = 0  # counts first signals: an ending thread acts only for its own (see _end_after_grace)
 
 GRACE_S = 10.0
 """Seconds a command has, after its first signal, to clean up and exit by itself before it is ended."""
@@ -81,14 +82,15 @@ def install() -> None:
 
 
 def _handler(signum, frame) -> None:
-    global _pending
+    global _pending, _generation
     if os.getpid() != _main_pid:
         return  # a forked worker: the parent decides, and stops the workers itself
     first = _pending is None
     if first:
         _pending = signum
+        _generation += 1
         # a C-level thread start: threading's own locks may be the ones the interrupted code holds
-        _thread.start_new_thread(_end_after_grace, ())
+        _thread.start_new_thread(_end_after_grace, (_generation,))
     if first and not _defer_depth:
         raise KeyboardInterrupt
 
@@ -175,14 +177,18 @@ def _child_pids() -> list[int]:
     return pids
 
 
-def _end_after_grace() -> None:
+def _end_after_grace(generation: int) -> None:
     """Run on a thread of its own from the first signal: if the command is still running
     :data:`GRACE_S` seconds later, remove its temporary outputs, kill its children and exit.
 
+    Stands down if the signal state was reset meanwhile (``_pending`` None, or a later
+    ``generation``: a test that raises a signal in its own process and resets it).
     Imports nothing (the main thread may hold an import lock): ``shutil`` is taken from
     ``sys.modules``, where the writer of any temporary output has put it.
     """
     time.sleep(GRACE_S)
+    if _pending is None or generation != _generation or os.getpid() != _main_pid:
+        return
     deadline = time.monotonic() + GRACE_S
     while _defer_depth and time.monotonic() < deadline:
         time.sleep(0.05)  # a folder being renamed into place: let the rename finish

@@ -400,6 +400,28 @@ def test_a_command_stuck_after_ctrl_c_is_ended_after_the_grace_period(tmp_path):
         time.sleep(0.05)
 
 
+def test_the_ending_thread_stands_down_when_the_signal_state_is_reset():
+    """A process that takes a signal and resets the state (as tests of the handler do, in pytest's own
+    process) is not ended GRACE_S later; a second signal after the reset is timed from itself."""
+    script = """
+import signal, time
+from mpcsmc_cli import signals
+signals.install()
+signals.GRACE_S = 0.3
+for _ in range(2):
+    try:
+        signal.raise_signal(signal.SIGINT)
+    except KeyboardInterrupt:
+        pass
+    time.sleep(0.2)
+    signals._pending = None
+time.sleep(1.0)
+print("alive")
+"""
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "alive", (proc.returncode, proc.stderr)
+
+
 def test_the_bound_thread_imports_nothing():
     """BoundJob imports the bound's solver modules before its thread starts, so the thread imports
     nothing: a Ctrl-C that lands while the main thread imports cannot leave the two threads waiting on
