@@ -279,6 +279,46 @@ def test_numba_is_not_imported_unless_the_mpc_runs_compiled(monkeypatch, tmp_pat
     assert "mpcsmc_cli.controllers.compiled" not in out.stderr
 
 
+def _warmer_pids(cache_home: Path) -> list[int]:
+    """The background compilations started for the cache under ``cache_home`` (their lock file is there)."""
+    pids = []
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            text = cmdline.read_bytes().decode("utf-8", "replace")
+        except OSError:
+            continue
+        if "compiled import main" in text and str(cache_home) in text:
+            pids.append(int(cmdline.parent.name))
+    return pids
+
+
+def _assert_the_warmer_runs_at_the_lowest_priority_then_hurry_it(cache_home: Path) -> None:
+    """The background compilation runs at nice 19 (read from /proc); then, where this test may (root,
+    as in CI), it is put back at this test's priority: on a machine kept busy by the suite's other
+    workers, nice 19 gets ~1.5 % of a core, and its ten seconds of compiling would take many minutes."""
+    if not Path("/proc/self/stat").exists():
+        return
+    deadline = time.monotonic() + 60
+    while True:
+        nices = {}
+        for pid in _warmer_pids(cache_home):
+            try:
+                nices[pid] = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[16])
+            except (OSError, IndexError, ValueError):
+                pass
+        if nices and all(n == 19 for n in nices.values()):
+            break
+        if not nices and time.monotonic() > deadline - 50:
+            return  # already finished (a fast machine), or not visible here: the marker check below decides
+        assert time.monotonic() < deadline, f"background compilation not at nice 19: {nices}"
+        time.sleep(0.05)
+    for pid in nices:
+        try:
+            os.setpriority(os.PRIO_PROCESS, pid, os.getpriority(os.PRIO_PROCESS, 0))
+        except OSError:
+            pass  # not permitted (not root): it keeps nice 19 and the test waits longer
+
+
 def test_a_cold_run_warms_the_cache_in_the_background_for_the_next_run(tmp_path):
     """End to end, in fresh processes with an empty numba cache: the first run takes the numpy
     path and leaves a background compilation behind; once it has written its marker, a run
@@ -296,6 +336,7 @@ def test_a_cold_run_warms_the_cache_in_the_background_for_the_next_run(tmp_path)
     assert first.stdout.split() == ["0", "0"]  # numpy: numba not even imported
     probe = [sys.executable, "-c", "from mpcsmc_cli.controllers import compiled; "
              "raise SystemExit(0 if compiled.cache_is_warm() else 1)"]
+    _assert_the_warmer_runs_at_the_lowest_priority_then_hurry_it(tmp_path / "xdg")
     deadline = time.monotonic() + 300
     while subprocess.run(probe, env=env, cwd=tmp_path).returncode != 0:
         assert time.monotonic() < deadline, "the background compilation wrote no marker"
