@@ -25,6 +25,7 @@ from mpcsmc_cli.analysis import analyze, preview_optimal_bound
 from mpcsmc_cli.results import Analysis
 from mpcsmc_cli.scenario import load_scenario
 from mpcsmc_cli.simulation import simulate
+from forked_cli import run_mpcsmc  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -473,8 +474,7 @@ def test_injected_fallbacks_warn():
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", "analyze", *args],
-                          capture_output=True, text=True, timeout=120)
+    return run_mpcsmc(["analyze", *args], timeout=120)
 
 
 def test_cli_json_one_object():

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from forked_cli import run_mpcsmc  # noqa: E402
 
 TIMEOUT_S = 120
 
@@ -288,8 +289,7 @@ def _save_a_run(root: Path) -> None:
 def run_cli(args, cwd: Path, timeout: float = TIMEOUT_S) -> subprocess.CompletedProcess:
     """``python -m mpcsmc_cli ARGS`` in ``cwd``; captured text output."""
     env = dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="200")
-    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+    return run_mpcsmc(args, cwd=cwd, env=env, timeout=timeout)
 
 
 def out_name(case: Case) -> str:

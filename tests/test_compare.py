@@ -29,6 +29,7 @@ from mpcsmc_cli.metrics import TRACKING_METRICS
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.scenario import load_scenario
 from mpcsmc_cli.simulation import simulate
+from forked_cli import run_mpcsmc  # noqa: E402
 
 SHORT = ["simulation.T=1"]
 
@@ -378,8 +379,7 @@ def test_load_comparison_errors(tmp_path):
 
 
 def run_cli(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], capture_output=True, text=True,
-                          timeout=timeout)
+    return run_mpcsmc(args, timeout=timeout)
 
 
 def test_cli_json_from_outside_identical_twice():

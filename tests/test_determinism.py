@@ -20,14 +20,14 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+from forked_cli import run_mpcsmc  # noqa: E402
 
 SHORT = ["--set", "simulation.T=0.5"]
 DETERMINISTIC_FILES = ("trajectory.csv", "metrics.json")
 
 
 def run_cli(args, cwd: Path) -> subprocess.CompletedProcess:
-    proc = subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=300)
+    proc = run_mpcsmc(args, cwd=cwd, timeout=300)
     assert proc.returncode == 0, proc.stderr
     return proc
 

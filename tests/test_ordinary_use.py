@@ -25,13 +25,13 @@ sys.path.insert(0, str(Path(__file__).parent))
 from test_faults import interrupt_while_running, needs_proc  # noqa: E402
 
 from mpcsmc_cli.results import MARKER_FILE, atomic_folder, read_marker  # noqa: E402
+from forked_cli import run_mpcsmc  # noqa: E402
 
 SHORT = ["--set", "simulation.T=0.05"]
 
 
 def run(args, cwd, timeout=180, **kw):
-    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout, **kw)
+    return run_mpcsmc(args, cwd=cwd, timeout=timeout, **kw)
 
 
 def one_error_line(proc, *fragments, code=2):

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from mpcsmc_cli.errors import InputError
+from forked_cli import run_mpcsmc  # noqa: E402
 
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if os.path.exists("/usr/bin/chromium") else None)
 SHORT = ["--set", "simulation.T=2", "--seeds", "2"]
@@ -32,8 +33,7 @@ N_SHORT = 200  # T / Ts = 2 / 0.01 samples per run
 def run_cli(args, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
     """``python -m mpcsmc_cli ARGS`` in ``cwd``."""
     env = dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="200")
-    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+    return run_mpcsmc(args, cwd=cwd, env=env, timeout=timeout)
 
 
 @pytest.fixture(scope="module")

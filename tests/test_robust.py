@@ -18,6 +18,7 @@ from mpcsmc_cli.reference import sample_reference
 from mpcsmc_cli.robust import linear_feedback, metric_summary, parse_spec, run_robust, spectral_radius
 from mpcsmc_cli.scenario import dump_scenario, load_scenario, scenario_from_dict
 from mpcsmc_cli.simulation import simulate
+from forked_cli import run_mpcsmc  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 # the outside check of issue 12: the authority motor with K ±20 % and J ±30 %, noise off (short T: fast)
@@ -26,8 +27,7 @@ K_NOM, J_NOM = 0.5, 0.01  # scenarios/authority.toml
 
 
 def cli(*args, timeout=600, env=None):
-    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], capture_output=True, text=True,
-                          timeout=timeout, env=env)
+    return run_mpcsmc(args, timeout=timeout, env=env)
 
 
 def set_args(overrides):

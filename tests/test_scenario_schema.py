@@ -21,12 +21,12 @@ from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.resources import bundled_scenario_path
 from mpcsmc_cli.scenario import SECTIONS, Scenario, _toml_value, load_scenario, scenario_from_dict
 from mpcsmc_cli.schema import scenario_schema, unit_of
+from forked_cli import run_mpcsmc  # noqa: E402
 
 
 def run_cli(*args, cwd=None):
     env = dict(os.environ, COLUMNS="200")
-    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", "scenario", *args], capture_output=True,
-                          text=True, timeout=120, cwd=cwd, env=env)
+    return run_mpcsmc(["scenario", *args], cwd=cwd, env=env, timeout=120)
 
 
 def test_schema_lists_every_field_of_every_section_with_its_default():

@@ -14,6 +14,7 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
+from forked_cli import run_mpcsmc  # noqa: E402
 
 TIMEOUT_S = 120
 HUGE_INT = "1" + "0" * 400
@@ -73,8 +74,7 @@ ACCEPTED = [
 
 def _run(args: tuple[str, ...], cwd) -> subprocess.CompletedProcess:
     env = dict(os.environ, COLUMNS="200")
-    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=TIMEOUT_S)
+    return run_mpcsmc(args, cwd=cwd, env=env, timeout=TIMEOUT_S)
 
 
 @pytest.fixture(scope="module")
