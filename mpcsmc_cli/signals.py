@@ -41,6 +41,7 @@ _pending: int | None = None
 _defer_depth = 0
 _reported = False
 _temporaries: dict[int, tuple[str, tuple[str, ...]]] = {}
+_next_temporary = 0
 _generation = 0  # counts first signals: an ending thread acts only for its own (see _end_after_grace)
 
 GRACE_S = 10.0
@@ -144,7 +145,9 @@ def stop_child_processes(timeout: float = 3.0) -> None:
 def temporary(path: os.PathLike | str, created: tuple = ()) -> Iterator[None]:
     """Within the block, ``path`` (a temporary output file or folder, and the empty parent folders
     ``created`` for it) is removed if the command has to be ended after a signal (:data:`GRACE_S`)."""
-    key = id(object())
+    global _next_temporary
+    _next_temporary += 1
+    key = _next_temporary  # nested blocks (a file written inside a folder being written) each keep their own
     _temporaries[key] = (os.fspath(path), tuple(os.fspath(c) for c in created))
     try:
         yield

@@ -400,6 +400,18 @@ def test_a_command_stuck_after_ctrl_c_is_ended_after_the_grace_period(tmp_path):
         time.sleep(0.05)
 
 
+def test_nested_temporaries_each_keep_their_entry():
+    """A temporary file written inside a temporary folder: leaving the inner block forgets the file
+    only, so an ending after a signal still removes the folder."""
+    from mpcsmc_cli import signals
+
+    with signals.temporary("/nowhere/folder", ("/nowhere",)):
+        with signals.temporary("/nowhere/folder/file"):
+            assert len(signals._temporaries) == 2
+        assert list(signals._temporaries.values()) == [("/nowhere/folder", ("/nowhere",))]
+    assert signals._temporaries == {}
+
+
 def test_the_ending_thread_stands_down_when_the_signal_state_is_reset():
     """A process that takes a signal and resets the state (as tests of the handler do, in pytest's own
     process) is not ended GRACE_S later; a second signal after the reset is timed from itself."""
