@@ -13,7 +13,9 @@ process, and compiling it (no cache yet) about ten. So, per run:
                           an error if numba is not installed).
 ``MPCSMC_COMPILED=auto``  (the default) compiled when the cache is warm and the run has at least
                           ``MPCSMC_COMPILED_MIN_SAMPLES`` samples (default 20000, about where the
-                          second of loading is paid back); otherwise numpy. When the cache is
+                          second of loading is paid back; a batch that numpy solves vectorised
+                          counts a twentieth of its samples: ``mpc.NUMPY_BATCH_SAVING_RATIO``);
+                          otherwise numpy. When the cache is
                           cold, a detached, low-priority background process compiles it
                           (``python -m mpcsmc_cli.controllers.compiled``) once the process that
                           started it has exited, so that a later run finds it warm; the run

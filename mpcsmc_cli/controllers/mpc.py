@@ -683,11 +683,17 @@ def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list
 
     Each core is told the batch's total of n runs of N samples as its ``expected_samples`` (the
     compiled solve's choice in auto mode weighs how many samples will be solved): a batch of many
-    short runs repays loading the compiled solve as one long run does. Then the batch's shared solve
+    short runs repays loading the compiled solve as one long run does. A batch the numpy path would
+    solve as a :class:`NumpyBatch` counts :data:`NUMPY_BATCH_SAVING_RATIO` times fewer: there the
+    compiled solve saves that much less a sample. Then the batch's shared solve
     is linked: compiled (:class:`KernelBatch`) or vectorised numpy (:class:`NumpyBatch`), where the
     cores qualify.
     """
     total = n * scenario.n_steps
+    m = scenario.mpc
+    if n >= NUMPY_BATCH_MIN_RUNS and m.solver == "fast" and m.fail_every == 0 and m.observer != "on":
+        # numpy would solve them as a NumpyBatch: the compiled solve saves ~20x less per sample
+        total //= NUMPY_BATCH_SAVING_RATIO
     cores = [MPCCore(scenario, reference, expected_samples=total) for _ in range(n)]
     KernelBatch.link(cores)
     NumpyBatch.link(cores)
@@ -770,6 +776,14 @@ NUMPY_BATCH_MIN_RUNS = 16
 whatever the number of runs up to a hundred or so (numpy's per-call overhead), the cores' own
 solves about 0.1 ms a run: below about ten runs the batch would not pay, and a smaller batch keeps
 each run equal to its single run to the bit."""
+
+
+NUMPY_BATCH_SAVING_RATIO = 20
+"""How many times less CPU a sample of the compiled solve saves against a :class:`NumpyBatch` than
+against a single numpy run. Measured on the paper scenario (2 shared cores): a single run costs
+105 µs a sample on numpy and 16 µs compiled (89 µs saved); a batch of 100 runs 10.5 µs a sample
+on numpy and 6.2 µs compiled (4.3 µs saved). With the compiled choice at 20 000 single-run samples
+(about the second it takes to import numba and load the kernel), a numpy batch needs about 400 000."""
 
 
 class NumpyBatch:
