@@ -1,10 +1,11 @@
 """``python -m mpcsmc_cli ARGS`` for the tests, each run a process of its own, forked from a warm one.
 
 Most of a short CLI run is the interpreter importing numpy, scipy, python-control,
-CVXPY, matplotlib and WeasyPrint: about half a second, paid by every one of the
-suite's several hundred runs. :func:`run_mpcsmc` runs the command instead in a
-process forked (twice) from a server that has imported those libraries once
-(not mpcsmc itself: each run imports it, as a fresh interpreter does). The run is still a process of its own: ``runpy`` runs the
+CVXPY, matplotlib, WeasyPrint, typer and rich: about half a second, paid by every
+one of the suite's several hundred runs. :func:`run_mpcsmc` runs the command
+instead in a process forked (twice) from a server that has imported those
+libraries once (:data:`PRELOAD`; not mpcsmc itself: each run imports it, as a
+fresh interpreter does). The run is still a process of its own: ``runpy`` runs the
 package's ``__main__`` as ``-m`` does (signal handlers, ``sys.argv``, exit
 code, interpreter exit with its thread joins and ``atexit`` handlers), in its
 own working folder and environment, with stdout and stderr captured from its
