@@ -268,6 +268,29 @@ def test_batch_cores_tell_each_core_the_batch_total(monkeypatch):
     assert len(mpc.batch_cores(sc, None, 7)) == 7 and seen == [7 * sc.n_steps] * 7
 
 
+@pytest.mark.parametrize("overrides, divided", [([], True), (["mpc.fail_every=5"], False),
+                                                 (["mpc.solver=cvxpy"], False)])
+def test_a_numpy_batch_counts_a_twentieth_of_its_samples(monkeypatch, overrides, divided):
+    """A batch of 16 runs that numpy would solve as a NumpyBatch tells each core n N / 20 expected
+    samples (the compiled solve saves ~20x less a sample there); one it would not, n N."""
+    from mpcsmc_cli.controllers import mpc
+
+    seen = []
+
+    class Counting:
+        def __init__(self, scenario, reference, expected_samples=None):
+            seen.append(expected_samples)
+
+    sc = load_scenario("paper", SHORT + overrides)
+    monkeypatch.setattr(mpc, "MPCCore", Counting)
+    monkeypatch.setattr(mpc.KernelBatch, "link", staticmethod(lambda cores: None))
+    monkeypatch.setattr(mpc.NumpyBatch, "link", staticmethod(lambda cores: None))
+    n = mpc.NUMPY_BATCH_MIN_RUNS
+    mpc.batch_cores(sc, None, n)
+    total = n * sc.n_steps
+    assert seen == [total // mpc.NUMPY_BATCH_SAVING_RATIO if divided else total] * n
+
+
 @pytest.mark.parametrize("controller", ["pid", "hybrid", NaNWhenFast(10.0)])
 def test_simulate_many_is_the_same_batched_or_run_by_run(monkeypatch, controller):
     """simulate_many picks the batch from BATCH_MIN_RUNS runs on; either way the results are simulate's."""

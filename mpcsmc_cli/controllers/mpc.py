@@ -690,9 +690,10 @@ def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list
     cores qualify.
     """
     total = n * scenario.n_steps
-    m = scenario.mpc
-    if n >= NUMPY_BATCH_MIN_RUNS and m.solver == "fast" and m.fail_every == 0 and m.observer != "on":
-        # numpy would solve them as a NumpyBatch: the compiled solve saves ~20x less per sample
+    from mpcsmc_cli.controllers.observer import observer_wanted
+
+    observed = observer_wanted(scenario, scenario.mpc.observer == "on")  # what each MPCCore will hold
+    if NumpyBatch.serves(scenario.mpc, observed, n):  # on numpy a NumpyBatch: compiled saves ~20x less a sample
         total //= NUMPY_BATCH_SAVING_RATIO
     cores = [MPCCore(scenario, reference, expected_samples=total) for _ in range(n)]
     KernelBatch.link(cores)
@@ -820,14 +821,21 @@ class NumpyBatch:
         self.released = False
 
     @staticmethod
+    def serves(m: MPCParams, observed: bool, n: int) -> bool:
+        """Whether n runs of an MPC with these settings (``observed``: the cores have a disturbance
+        observer) are a batch this class takes on the numpy path: enough runs, the fast solve, no
+        fault injection, no observer."""
+        return n >= NUMPY_BATCH_MIN_RUNS and m.solver == "fast" and m.fail_every == 0 and not observed
+
+    @staticmethod
     def link(cores: list[MPCCore]) -> None:
         """Give the cores a shared :class:`NumpyBatch` when they qualify (see the class doc)."""
         if len(cores) < NUMPY_BATCH_MIN_RUNS or getattr(cores[0], "batch_solve", None) is not None:
             return
         c0 = cores[0]
-        if any(core.kernel is not None or core.m.solver != "fast" for core in cores):
+        if not NumpyBatch.serves(c0.m, any(core.observer is not None for core in cores), len(cores)):
             return
-        if c0.m.fail_every > 0 or any(core.observer is not None for core in cores):
+        if any(core.kernel is not None for core in cores):
             return
         if not all(np.array_equal(core.scaled_targets, c0.scaled_targets) for core in cores[1:]):
             return

@@ -117,8 +117,13 @@ class DisturbanceObserver:
         return self.regressor(t) @ self.c
 
 
+def observer_wanted(scenario: Scenario, enabled: bool) -> bool:
+    """Whether :func:`make_observer` makes an observer: ``enabled`` and ``observer.kind`` not ``none``."""
+    return enabled and scenario.observer.kind != "none"
+
+
 def make_observer(scenario: Scenario, enabled: bool) -> DisturbanceObserver | None:
-    """The scenario's observer when ``enabled`` and ``observer.kind`` is not ``none``, else None."""
-    if not enabled or scenario.observer.kind == "none":
+    """The scenario's observer when :func:`observer_wanted`, else None."""
+    if not observer_wanted(scenario, enabled):
         return None
     return DisturbanceObserver(scenario)
