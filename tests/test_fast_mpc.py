@@ -123,7 +123,18 @@ def test_box_qp_matches_enumeration():
         np.testing.assert_allclose(z, expected, atol=1e-10)
 
 
-@pytest.mark.parametrize("name,overrides", CASES)
+# build_batch forms H and g from G's structure (lags of h, the last column's partial sums): the horizons
+# where that structure degenerates too (one move only; as many moves as samples; one weighted row; speed)
+BATCH_CASES = CASES + [
+    ("paper", ["mpc.Nc=1"]),
+    ("paper", ["mpc.Np=5", "mpc.Nc=5"]),
+    ("paper", ["mpc.Np=2", "mpc.Nc=2"]),
+    ("paper", ["mpc.Q=[0.0,10.0,0.0]"]),
+    ("ctms-speed", []),
+]
+
+
+@pytest.mark.parametrize("name,overrides", BATCH_CASES)
 def test_batched_build_equals_the_generic_qp_run_by_run(name, overrides):
     """FastCondensedQP.build_batch at 40 random states at once: each run's (H, g) is the generic
     CondensedQP's (hand-stacked prediction matrices) at that state, as build's is."""

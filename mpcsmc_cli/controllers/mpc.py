@@ -289,56 +289,159 @@ class FastCondensedQP:
         scaled_xref : array (len(rows), Np)
             The window of :meth:`scaled_targets` the runs share (sample k + 1 .. k + Np).
 
-        The quantities of :meth:`build` (the Cayley-Hamilton recursion and the
-        partial sums in the same order), with no held disturbance estimate
-        (c1_extra = 0: a batch without observers); numpy's tanh, and products
-        summed in another order, so H and g agree with :meth:`build`'s to
-        round-off, not to the bit.
+        The quantities of :meth:`build` (the Cayley-Hamilton recursion, the
+        partial sums, the coefficients of the basis rows), with no held
+        disturbance estimate (c1_extra = 0: a batch without observers), the
+        runs along the last axis. H = GᵀG + 2R I and g = Gᵀ err are formed
+        from G's structure instead of from G: column j < Nc − 1 of G is the
+        Markov sequence h delayed by j, the last column the partial sums S
+        delayed by Nc − 1, so
+
+        * H[j, k] (j ≤ k < Nc − 1) = Σ_{m < Np−k} h_m·h_{m+k−j}: the lag-(k − j)
+          products of h summed up to Np − k;
+        * H[j, Nc − 1] = Σ_q h_{q+Nc−1−j}·S_q and H[Nc−1, Nc−1] = Σ_q S_q²
+          (q < Np − Nc + 1);
+        * g[j] = Σ_{m < Np−j} h_m·err_{m+j}, g[Nc − 1] = Σ_q S_q·err_{q+Nc−1}
+
+        (· sums over the weighted rows): about 2/Nc of the products of GᵀG, in
+        a few array operations on all runs. numpy's tanh, and sums in another
+        order, so H and g agree with :meth:`build`'s to round-off, not to the
+        bit.
         """
-        Ts, Np = self.Ts, self.Np
+        Np, Nc = self.Np, self.Nc
         n = len(omega0)
-        m00, c1 = (np.broadcast_to(v, (n,)) for v in self._speed_row(omega0, np.tanh))
-        m01, m10, m11 = self.m01, self.m10, self.m11
-        tr = m00 + m11
-        neg_det = -(m00 * m11 - m01 * m10)
-        Bt, coef = self._batch_buffers(n)
-        # the basis rows of build(), the runs along the last axis (contiguous rows for the recursion)
-        ab = Bt[1:3]  # (a_j, b_j) = (tr a_{j−1} + b_{j−1}, −det a_{j−1}): two operations a step
-        coef_ab = np.stack([tr, neg_det])
-        for j in range(1, Np + 2):
-            np.multiply(coef_ab, ab[0, j - 1], out=ab[:, j])
-            ab[0, j] += ab[1, j - 1]
-        self._partial_sums(Bt)
+        if not len(self.rows):  # no weighted row (Q = 0): the cost is R Σ u² alone
+            return np.broadcast_to(self.R2, (n, Nc, Nc)).copy(), np.zeros((n, Nc))
+        m00, c1 = self._speed_row(omega0, np.tanh)
+        buf = self._batch_buffers(n)
+        Bt = buf.basis
+        multiply, add = np.multiply, np.add
+        # (a_j, b_j) = (tr a_{j−1} + b_{j−1}, −det a_{j−1}) and the partial sums of a, b and of those
+        # (rows 3-6: A1_j = A1_{j−1} + a_{j−1}, …): three operations a column, on views made once
+        coef_ab = buf.coef_ab
+        add(m00, self.m11, out=coef_ab[0])
+        multiply(m00, -self.m11, out=coef_ab[1])
+        coef_ab[1] += self.m01 * self.m10
+        for ab_j, a_prev, a_j, b_prev, sums_j, sums_prev, parts_prev in buf.recursion:
+            multiply(coef_ab, a_prev, out=ab_j)
+            add(a_j, b_prev, out=a_j)
+            add(sums_prev, parts_prev, out=sums_j)
+        # the Markov parameters h_m (column m) and their sums S_q (column q + 1) of the weighted rows,
+        # build()'s constant coefficients of the basis rows
+        for out, terms, tmp in buf.markov_jobs:
+            if not terms:  # (K = 0: no input reaches this row)
+                out[...] = 0.0
+                continue
+            (b0, c0), *rest = terms
+            multiply(b0, c0, out=out)
+            for b, c in rest:
+                multiply(b, c, out=tmp)
+                add(out, tmp, out=out)
+        # the free response minus the targets, from build()'s per-run coefficients of the basis rows
         mv0, mv1, mc0 = self._free_terms(m00, c1, omega0, i0)
         st, so, si = self.scale
-        Bn = np.ascontiguousarray(Bt.transpose(2, 0, 1))  # (n, 7, ncol): run by run, for the products
-        # the free response: build()'s coefficients per run (rows 3-8 are constant, set once)
-        coef[:, 0, [0, 3, 4, 5, 6]] = np.stack([st * theta0, st * Ts * mv0, st * Ts * omega0, st * Ts * mc0,
-                                                st * Ts * c1], axis=1)
-        coef[:, 1, 1:5] = np.stack([so * mv0, so * omega0, so * mc0, so * c1], axis=1)
-        coef[:, 2, 1:4] = np.stack([si * mv1, si * i0, si * m10 * c1], axis=1)
-        Z = np.matmul(coef, Bn).reshape(n, -1)
-        # np.take, not Z[:, index]: the latter's result is not C-contiguous, which halves matmul's speed
-        G = np.take(Z, self.flat_G, axis=1).reshape(n, -1, self.Nc)
-        err = np.take(Z, self.flat_F, axis=1)
-        err -= scaled_xref.ravel()
-        GT = G.transpose(0, 2, 1)
-        H = np.matmul(GT, G)
-        H += self.R2
-        return H, np.matmul(GT, err[:, :, None])[:, :, 0]
+        Ts = self.Ts
+        coefs = {  # channel: (constant, ((basis row, per-run coefficient), ...))
+            0: (st * theta0, ((3, (st * Ts) * mv0), (4, (st * Ts) * omega0), (5, (st * Ts) * mc0),
+                              (6, (st * Ts) * c1))),
+            1: (None, ((1, so * mv0), (2, so * omega0), (3, so * mc0), (4, so * c1))),
+            2: (None, ((1, si * mv1), (2, si * i0), (3, (si * self.m10) * c1))),
+        }
+        tmp, free_basis = buf.tmp, buf.free_basis
+        err = buf.err  # (nr, Np + Nc − 1, n): err_i, zeros past Np (the lags' tail)
+        for r, c in enumerate(self.rows):
+            const, terms = coefs[c]
+            e = err[r, :Np]
+            (k0, v0), *rest = terms
+            multiply(free_basis[k0], v0, out=e)
+            for k, v in rest:
+                multiply(free_basis[k], v, out=tmp)
+                add(e, tmp, out=e)
+            if const is not None:
+                add(e, const, out=e)
+            e -= scaled_xref[r][:, None]
+        h, S = buf.h[:, :Np], buf.S
+        # H's lag sums: cum[t, d] = Σ_{m < Lmin + t} h_m·h_{m+d}, Lmin = Np − Nc + 2 (the shortest needed)
+        prod, reduce = buf.prod, np.add.reduce  # (the products' array, made once: no page faults a call)
+        multiply(h[:, :, None], buf.h_lags, out=prod)  # [c, m, d] = h_m h_{m+d}
+        lmin, cum = Np - Nc + 2, buf.cum
+        if Nc > 1:
+            reduce(prod[:, :lmin], axis=(0, 1), out=cum[0])
+            tail = reduce(prod[:, lmin:], axis=0)
+            for t in range(1, Nc - 1):
+                add(cum[t - 1], tail[t - 1], out=cum[t])
+        Q = Np - Nc + 1
+        reduce(multiply(S[:, :, None], buf.h_tail, out=prod[:, :Q]), axis=(0, 1), out=buf.R)  # Σ_q h_{q+e}·S_q
+        reduce(S * S, axis=(0, 1), out=buf.SS)
+        reduce(multiply(h[:, :, None], buf.err_lags, out=prod), axis=(0, 1), out=buf.g_lead)  # Σ_m h_m·err_{m+j}
+        reduce(S * err[:, Nc - 1 : Np], axis=(0, 1), out=buf.g_last)
+        H = np.take(buf.src, buf.h_index, axis=0)  # (Nc², n)
+        H += buf.ridge
+        g = np.take(buf.src, buf.g_index, axis=0)
+        return np.ascontiguousarray(H.T).reshape(n, Nc, Nc), np.ascontiguousarray(g.T)
 
-    def _batch_buffers(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """The basis (7, ncol, n) and coefficient (n, 9, 7) arrays of :meth:`build_batch`, kept per batch
-        size with their constant entries set (rows and columns no call writes)."""
+    def _batch_buffers(self, n: int) -> "_BatchBuffers":
+        """The arrays and views :meth:`build_batch` writes into for a batch of n runs, made once per n."""
         bufs = self.__dict__.setdefault("_batch_bufs", {})
         if n not in bufs:
-            Bt = np.zeros((7, self.ncol, n))
-            Bt[0, : self.Np + 2] = 1.0
-            Bt[2, 0] = 1.0
-            coef = np.zeros((n, 9, 7))
-            coef[:, 3:9] = self._coef[3:9]  # the Markov parameters and their sums: the same for every run
-            bufs[n] = (Bt, coef)
+            bufs[n] = _BatchBuffers(self, n)
         return bufs[n]
+
+
+class _BatchBuffers:
+    """The work arrays of :meth:`FastCondensedQP.build_batch` for n runs (the runs along the last axis),
+    with their constant entries set, the views its loops use, and where H's and g's entries lie."""
+
+    def __init__(self, qp: FastCondensedQP, n: int):
+        from numpy.lib.stride_tricks import as_strided
+
+        Np, Nc, nr = qp.Np, qp.Nc, len(qp.rows)
+        Q = Np - Nc + 1  # the partial sums S_q the last move sees, q < Q
+        self.basis = Bt = np.zeros((7, qp.ncol, n))  # build()'s basis rows, runs last
+        Bt[0, : Np + 2] = 1.0
+        Bt[2, 0] = 1.0  # b_0 = 1 (a_0 = 0)
+        self.coef_ab = np.empty((2, n))  # (tr, −det) of each run
+        # column j: (a_j, b_j), a_{j−1}, a_j, b_{j−1}; rows 3-6 at j and at j − 1, rows 1-4 at j − 1
+        self.recursion = [(Bt[1:3, j], Bt[1, j - 1], Bt[1, j], Bt[2, j - 1], Bt[3:7, j], Bt[3:7, j - 1],
+                           Bt[1:5, j - 1]) for j in range(1, Np + 2)]
+        self.h = np.zeros((nr, Np + Nc - 1, n))  # h_m, zeros past Np (the lags' tail)
+        self.S = np.empty((nr, Q, n))
+        self.err = np.zeros((nr, Np + Nc - 1, n))  # err_i the same way
+        self.tmp = np.empty((Np, n))
+        self.free_basis = [Bt[k, 1 : Np + 1] for k in range(7)]  # the basis at the predicted samples
+        jobs = []
+        for r, c in enumerate(qp.rows):
+            for out, row, cols, tmp in ((self.h[r, :Np], 3 + c, slice(0, Np), self.tmp),
+                                        (self.S[r], 6 + c, slice(1, Q + 1), self.tmp[:Q])):
+                terms = [(Bt[k, cols], float(v)) for k, v in enumerate(qp._coef[row]) if v != 0.0]
+                jobs.append((out, terms, tmp))
+        self.markov_jobs = jobs
+
+        def lags(a, d0, m):  # [c, m', d] = a[c, m' + d0 + d], m' < m, d < Nc − 1
+            a = a[:, d0:]
+            return as_strided(a, (nr, m, Nc - 1, n), (a.strides[0], a.strides[1], a.strides[1], a.strides[2]),
+                              writeable=False)
+
+        self.h_lags, self.err_lags = lags(self.h, 0, Np), lags(self.err, 0, Np)
+        self.h_tail = lags(self.h, 1, Q)  # [c, q, e − 1] = h_{q+e}, e = 1..Nc−1
+        self.prod = np.empty((nr, Np, Nc - 1, n))
+        # src rows: cum[t, d] ((Nc−1)²), Σ_q h_{q+e}·S_q (e = 1..Nc−1), Σ S², g[j] (j < Nc−1), g[Nc−1]
+        c_rows = (Nc - 1) ** 2
+        r0, ss, g0 = c_rows, c_rows + Nc - 1, c_rows + Nc
+        self.src = np.empty((g0 + Nc, n))
+        self.cum = self.src[:c_rows].reshape(Nc - 1, Nc - 1, n)
+        self.R, self.SS = self.src[r0:ss], self.src[ss]
+        self.g_lead, self.g_last = self.src[g0 : g0 + Nc - 1], self.src[g0 + Nc - 1]
+
+        def entry(j, k):
+            j, k = min(j, k), max(j, k)
+            if k < Nc - 1:  # Σ_{m < Np−k} h_m·h_{m+k−j}: cum[t, k − j] with Lmin + t = Np − k
+                return (Nc - 2 - k) * (Nc - 1) + (k - j)
+            return ss if j == Nc - 1 else r0 + (Nc - 1 - j) - 1
+
+        self.h_index = np.array([entry(j, k) for j in range(Nc) for k in range(Nc)], dtype=np.intp)
+        self.g_index = np.arange(g0, g0 + Nc, dtype=np.intp)
+        self.ridge = qp.R2.reshape(-1, 1)
 
 
 CLARABEL_TIGHT = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10}
