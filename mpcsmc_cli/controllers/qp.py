@@ -130,16 +130,19 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, bound: float, warm: np.ndar
     instead of one Cholesky per problem).
     """
     n, m = g.shape
-    if not (eig_floor > 0.0 and (np.trace(H, axis1=1, axis2=2) * 1e-12 < eig_floor).all()):
+    diagonal = H.reshape(n, m * m)[:, :: m + 1]
+    if not (eig_floor > 0.0 and diagonal.sum(axis=1).max() * 1e-12 < eig_floor):
         try:
             np.linalg.cholesky(H)
         except np.linalg.LinAlgError:  # some H is not positive definite: every problem on its own
             return _one_by_one(H, g, bound, warm, max_iter)
     x = np.full((n, m), np.nan)
-    state = np.zeros((n, m))
-    done = np.zeros(n, dtype=bool)
     ok = np.zeros(n, dtype=bool)
-    cold = np.ones(n, dtype=bool) if warm is None else np.isnan(warm[:, 0])
+    if warm is None:
+        state, cold = np.zeros((n, m)), np.ones(n, dtype=bool)
+    else:
+        state, cold = np.nan_to_num(warm, nan=0.0), np.isnan(warm[:, 0])  # (a cold row's state is set below)
+    done = np.zeros(n, dtype=bool)
     if cold.any():
         c = np.flatnonzero(cold)
         xc = _solve_batch(H[c], -g[c])
@@ -152,21 +155,26 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, bound: float, warm: np.ndar
             done[c] = True
             for b in c.tolist():
                 x[b], ok[b], state[b] = _one(H[b], g[b], bound, None, max_iter)
-    if warm is not None and not cold.all():
-        state[~cold] = warm[~cold]
-    eye = np.eye(m)
+    eye = _identity(m)
     todo = np.flatnonzero(~done)
     for _ in range(max_iter):
         if not len(todo):
             break
-        Ht, gt, st = H[todo], g[todo], state[todo]
+        if len(todo) == n:  # every problem (the common first iteration): no copies (state is written
+            Ht, gt, st = H, g, state  # only after st's last read)
+        else:
+            Ht, gt, st = H[todo], g[todo], state[todo]
         free = st == 0.0
         xt = st * bound
         # only the problems with free variables need a solve; the others (every move at a bound,
         # most samples of a saturated motor) only check their multipliers
-        some = np.flatnonzero(free.any(axis=1))
+        has_free = free.any(axis=1)
+        some = np.flatnonzero(has_free)
         if len(some):
-            Hs, fs, xa = Ht[some], free[some], xt[some]
+            if len(some) == len(todo):
+                Hs, fs, xa = Ht, free, xt
+            else:
+                Hs, fs, xa = Ht[some], free[some], xt[some]
             M = np.where(fs[:, :, None] & fs[:, None, :], Hs, eye)
             rhs = np.where(fs, -gt[some] - np.matmul(Hs, xa[:, :, None])[:, :, 0], xa)
             xs = _solve_batch(M, rhs)
@@ -180,10 +188,10 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, bound: float, warm: np.ndar
         new = (y > bound) * 1.0 - (y < -bound)
         repeat = (new == st).all(axis=1)
         x[todo] = xt
-        fin = todo[repeat]
-        ok[fin] = True
-        todo = todo[~repeat]
-        state[todo] = new[~repeat]
+        ok[todo[repeat]] = True
+        going = ~repeat
+        todo = todo[going]
+        state[todo] = new[going]
     for b in todo.tolist():  # no repeat within max_iter: the primal active-set method, as solve_box_qp
         xb, _, sb = _primal_active_set(H[b], g[b], bound, np.clip(x[b], -bound, bound))
         if xb is None:
@@ -195,6 +203,18 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, bound: float, warm: np.ndar
         x[bad] = np.nan
         state[bad] = 0.0
     return x, ok, state
+
+
+_IDENTITIES: dict[int, np.ndarray] = {}
+
+
+def _identity(m: int) -> np.ndarray:
+    """The m × m identity, made once per m (read only)."""
+    eye = _IDENTITIES.get(m)
+    if eye is None:
+        eye = _IDENTITIES[m] = np.eye(m)
+        eye.flags.writeable = False
+    return eye
 
 
 def _solve_batch(A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
