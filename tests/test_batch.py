@@ -260,7 +260,7 @@ def test_batch_cores_tell_each_core_the_batch_total(monkeypatch):
     seen = []
 
     class Counting:
-        def __init__(self, scenario, reference, expected_samples=None):
+        def __init__(self, scenario, reference, expected_samples=None, like=None):
             seen.append(expected_samples)
 
     sc = load_scenario("paper", SHORT)
@@ -278,7 +278,7 @@ def test_a_numpy_batch_counts_a_twentieth_of_its_samples(monkeypatch, overrides,
     seen = []
 
     class Counting:
-        def __init__(self, scenario, reference, expected_samples=None):
+        def __init__(self, scenario, reference, expected_samples=None, like=None):
             seen.append(expected_samples)
 
     sc = load_scenario("paper", SHORT + overrides)
@@ -289,6 +289,25 @@ def test_a_numpy_batch_counts_a_twentieth_of_its_samples(monkeypatch, overrides,
     mpc.batch_cores(sc, None, n)
     total = n * sc.n_steps
     assert seen == [total // mpc.NUMPY_BATCH_SAVING_RATIO if divided else total] * n
+
+
+def test_a_batchs_cores_share_one_problem_but_keep_their_own_state():
+    """batch_cores makes the targets and the condensed QP once for the batch (read only); each core
+    still has its own plan, warm start and counts."""
+    from mpcsmc_cli.controllers import mpc
+    from mpcsmc_cli.reference import sample_reference
+
+    sc = load_scenario("paper", SHORT)
+    ref = sample_reference(sc.reference, sc.simulation.Ts, sc.n_steps + sc.mpc.Np + 1)
+    cores = mpc.batch_cores(sc, ref, 3)
+    alone = mpc.MPCCore(sc, ref)
+    for core in cores[1:]:
+        assert core.qp is cores[0].qp and core.scaled_targets is cores[0].scaled_targets
+    for core in cores:
+        np.testing.assert_array_equal(core.targets, alone.targets)
+        np.testing.assert_array_equal(core.scaled_targets, alone.scaled_targets)
+    cores[0].solves = 5
+    assert cores[1].solves == 0 and cores[1].plan is None
 
 
 @pytest.mark.parametrize("controller", ["pid", "hybrid", NaNWhenFast(10.0)])

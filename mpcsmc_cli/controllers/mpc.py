@@ -505,21 +505,28 @@ class MPCCore:
     ``expected_samples``: how many MPC samples the caller will solve with this scenario
     in this process (default: this run's T/Ts), which decides, in the default auto mode of
     :mod:`.compiled`, whether the compiled solve pays for its loading; a runner that
-    advances many runs together passes their total.
+    advances many runs together passes their total. ``like``: a core of the same scenario and
+    reference (a batch's first) whose problem data (targets, weights, the condensed QP) this one
+    shares, read only, instead of making its own.
     """
 
-    def __init__(self, scenario: Scenario, reference: ReferenceSamples, expected_samples: int | None = None):
+    def __init__(self, scenario: Scenario, reference: ReferenceSamples, expected_samples: int | None = None,
+                 like: MPCCore | None = None):
         m = scenario.mpc
         self.m = m
         self.p = scenario.model_plant
         self.Ts = scenario.simulation.Ts
         self.u_max = scenario.actuator.u_max
-        quantity = scenario.reference.quantity
-        self.targets = reference_targets(reference, self.p, quantity)
-        self.weights = state_weights(m, quantity)
-        self.Bd = input_matrix(self.p) * self.Ts
-        self.qp = FastCondensedQP(scenario)
-        self.scaled_targets = self.qp.scaled_targets(self.targets)
+        if like is not None:
+            self.targets, self.weights, self.Bd = like.targets, like.weights, like.Bd
+            self.qp, self.scaled_targets = like.qp, like.scaled_targets
+        else:
+            quantity = scenario.reference.quantity
+            self.targets = reference_targets(reference, self.p, quantity)
+            self.weights = state_weights(m, quantity)
+            self.Bd = input_matrix(self.p) * self.Ts
+            self.qp = FastCondensedQP(scenario)
+            self.scaled_targets = self.qp.scaled_targets(self.targets)
         self._warm: np.ndarray | None = None
         #: the compiled solve of :mod:`.mpc_kernel` when :mod:`.compiled` chooses it for this run, else None
         self.kernel = None
@@ -798,7 +805,8 @@ def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list
     observed = observer_wanted(scenario, scenario.mpc.observer == "on")  # what each MPCCore will hold
     if NumpyBatch.serves(scenario.mpc, observed, n):  # on numpy a NumpyBatch: compiled saves ~20x less a sample
         total //= NUMPY_BATCH_SAVING_RATIO
-    cores = [MPCCore(scenario, reference, expected_samples=total) for _ in range(n)]
+    first = MPCCore(scenario, reference, expected_samples=total)
+    cores = [first] + [MPCCore(scenario, reference, expected_samples=total, like=first) for _ in range(n - 1)]
     KernelBatch.link(cores)
     NumpyBatch.link(cores)
     return cores
