@@ -122,6 +122,15 @@ def parse_spec(text: str) -> MetricSpec:
     return MetricSpec(name, op, bound)
 
 
+def spec_applies(spec: MetricSpec, scenario: Scenario, controller: str) -> bool:
+    """Whether the controller's runs have the spec's metric: a step figure (``step.*``) only in a step
+    experiment (:func:`mpcsmc_cli.simulation.step_instant`; :mod:`mpcsmc_cli.specs`' rule: elsewhere it
+    does not apply, "n/a", rather than fail)."""
+    from mpcsmc_cli.simulation import step_instant
+
+    return not spec.metric.startswith("step.") or step_instant(scenario, controller) is not None
+
+
 def scenario_specs(scenario: Scenario) -> list[MetricSpec]:
     """The scenario's ``[specs]`` as strict upper bounds (``value < limit``, as :mod:`mpcsmc_cli.specs`).
 
@@ -557,6 +566,10 @@ def run_robust(
     address : str, optional
         A Dask scheduler; the result is identical to the local run.
     specs : sequence of MetricSpec
+        The ``--spec`` requirements (default: the scenario's ``[specs]``). A spec applies to the
+        controllers whose runs have its metric (:func:`spec_applies`); a row's ``spec_probability``
+        is the fraction of samples meeting every spec that applies to it, None when none does
+        (n/a). A ``--spec`` on a step figure that applies to no controller is an InputError.
     worst_evals : int
         Closed-loop runs the local worst-case search may spend per controller (0: none).
     batch_size : int, optional
@@ -576,6 +589,12 @@ def run_robust(
     if not 0 <= worst_evals <= MAX_WORST_EVALS:
         raise InputError("--worst-evals", "worst-evals", worst_evals, f"must be between 0 and {MAX_WORST_EVALS}")
     controllers = check_controllers(controllers)
+    for sp in specs:  # a step figure asked of runs none of which is a step experiment: nothing could meet it
+        if not any(spec_applies(sp, scenario, c) for c in controllers):
+            raise InputError("--spec", "spec", sp.text(),
+                             f"a step figure needs a step experiment (reference.kind = 'step', or open-loop "
+                             f"with open_loop.u != 0); {scenario.name}'s reference is {scenario.reference.kind!r}"
+                             f" and the controllers are {', '.join(controllers)}")
     if not specs:
         specs = scenario_specs(scenario)
     params = parameters(scenario)
@@ -623,10 +642,11 @@ def run_robust(
         wanted = {objective, *(sp.metric for sp in specs)}  # shown even where undefined (no step block)
         present = [m for m in metric_names() if m in wanted or any(m in r["metrics"] for r in res)]
         metrics = {m: metric_summary([r["metrics"].get(m) for r in res], diverged) for m in present}
-        spec_probability = None
-        if specs:
+        spec_probability = None  # no spec, or none applies to this controller (n/a)
+        applied = [sp for sp in specs if spec_applies(sp, scenario, c)]
+        if applied:
             spec_probability = float(np.mean([all(s.met(r["metrics"].get(s.metric)) if r["status"] == "ok" else False
-                                                  for s in specs) for r in res]))
+                                                  for s in applied) for r in res]))
         y = objectives[c]
         worst_i = int(np.argmax(y))  # the first maximum: the first diverged sample if any
         worst = {"sample": worst_i, "parameters": dict(zip(names, rows[worst_i])),
@@ -703,4 +723,4 @@ def save_robust(payload: dict[str, Any], scenario: Scenario, dest, argv: list[st
 
 __all__ = ["METHODS", "MetricSpec", "Parameter", "evaluate_batch", "linear_feedback", "metric_summary",
            "parameters", "parse_spec", "run_robust", "run_sample", "sample_scenario", "save_robust",
-           "spearman", "spectral_radius", "unit_samples", "worst_case_search"]
+           "spec_applies", "spearman", "spectral_radius", "unit_samples", "worst_case_search"]

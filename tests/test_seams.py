@@ -222,11 +222,34 @@ def test_robust_step_spec_with_a_controller_without_a_step_block(spec, tmp_path)
     assert p.returncode == 0, p.stderr
     rows = {r["controller"]: r for r in json.loads(p.stdout)["rows"]}
     ol = rows["open-loop"]
-    assert ol["metrics"]["step.settling_time"]["values"] == [None, None] and ol["spec_probability"] == 0.0
+    # open-loop's runs have no step figure: the spec does not apply to it (n/a, mpcsmc_cli.specs' rule),
+    # rather than fail on every sample
+    assert ol["metrics"]["step.settling_time"]["values"] == [None, None] and ol["spec_probability"] is None
     assert ol["diverged"] == 0 and ol["worst_search"]["diverged"] is False  # undefined, not diverged
     assert rows["pid"]["metrics"]["step.settling_time"]["p50"] > 0
+    assert rows["pid"]["spec_probability"] is not None
     table = _run(args, tmp_path)
     assert table.returncode == 0 and "internal error" not in table.stderr, table.stderr
+    ol_line = next(line for line in table.stdout.splitlines() if "open-loop" in line and "│" in line)
+    cells = [c.strip() for c in ol_line.split("│")]  # '', controller, div., p50, p95, max, spec, stable, ...
+    assert cells[1] == "open-loop" and cells[6] == "n/a"
+
+
+def test_robust_step_spec_without_any_step_experiment_is_one_line_exit_2(tmp_path):
+    """A --spec on a step figure where no controller's run is a step experiment (a sines reference, and
+    no open-loop voltage step) could never be met: one line naming the spec, exit 2, no output (it
+    reported 0 % of the samples meeting it)."""
+    out = tmp_path / "robust-out"
+    args = ("robust", "servo-uncertain", "-n", "2", "-j", "1", "--controllers", "pid,open-loop", "--worst-evals",
+            "0", "--set", "simulation.T=0.2", "--spec", "step.settling_time<=2", "--out", str(out))
+    p = _run(args, tmp_path)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "step.settling_time<=2" in lines[0] and "step experiment" in lines[0]
+    assert "Traceback" not in p.stderr and not out.exists()
+    # a figure every run has is fine on the same scenario
+    ok = _run(args[:-4] + ("--spec", "ISE<=100", "--json"), tmp_path)
+    assert ok.returncode == 0, ok.stderr
 
 
 def test_tune_start_figures_belong_to_the_evaluated_start(tmp_path):

@@ -88,7 +88,8 @@ def print_robust(payload: dict, out: Path | None) -> None:
                   highlight=False)
     obj = payload["objective"]
     table = Table(title=f"{obj} over the samples (div.: diverged samples; '-': not meaningful, a diverged sample "
-                        "reached it; spec: samples meeting it; stable: linear part stabilises the sampled plant; "
+                        "reached it, or not defined (a step figure without a step experiment); spec: samples "
+                        "meeting it (n/a: no spec applies); stable: linear part stabilises the sampled plant; "
                         "search: worst found by the local search from the worst samples)")
     for col in ("controller", "div.", "p50", "p95", "max", "spec", "stable", "search"):
         table.add_column(col, justify="left" if col == "controller" else "right", no_wrap=True)
@@ -97,7 +98,8 @@ def print_robust(payload: dict, out: Path | None) -> None:
         search = r["worst_search"]
         table.add_row(
             r["controller"], str(r["diverged"]), _num(m["p50"]), _num(m["p95"]), _num(m["max"]),
-            "-" if r["spec_probability"] is None else f"{100 * r['spec_probability']:.0f} %",
+            ("n/a" if payload["specs"] else "-") if r["spec_probability"] is None
+            else f"{100 * r['spec_probability']:.0f} %",
             "-" if r["stable_fraction"] is None else f"{100 * r['stable_fraction']:.0f} %",
             "diverged" if search["diverged"] else _num(search["value"]),
         )
