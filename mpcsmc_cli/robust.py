@@ -265,8 +265,10 @@ def evaluate_batch(scenario: Scenario, controller: str, names: Sequence[str],
 
     From :data:`~mpcsmc_cli.simulation.BATCH_MIN_RUNS` samples on (a ``--batch-size`` that large, or
     a cluster's batches) they advance together (:func:`mpcsmc_cli.simulation.simulate_batch`, one
-    plant per run; the same results as :func:`run_sample` one by one), unless the disturbance
-    amplitude is sampled too (the batch shares the disturbance): then one after the other.
+    plant per run; the same results as :func:`run_sample` one by one: to the bit, except that the
+    mpc and hybrid runs of a batch of 16 or more take the vectorised QP solve and agree to
+    round-off), unless the disturbance amplitude is sampled too (the batch shares the
+    disturbance): then one after the other.
     """
     from mpcsmc_cli.simulation import BATCH_MIN_RUNS, simulate_batch
 
@@ -564,7 +566,8 @@ def run_robust(
     jobs : int
         Local worker processes (1: in this process).
     address : str, optional
-        A Dask scheduler; the result is identical to the local run.
+        A Dask scheduler; the result is the local run's (its larger batches can move mpc and
+        hybrid metrics in their last digits: :func:`evaluate_batch`).
     specs : sequence of MetricSpec
         The ``--spec`` requirements (default: the scenario's ``[specs]``). A spec applies to the
         controllers whose runs have its metric (:func:`spec_applies`); a row's ``spec_probability``

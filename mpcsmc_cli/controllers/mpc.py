@@ -884,10 +884,11 @@ class KernelBatch:
 
 
 NUMPY_BATCH_MIN_RUNS = 16
-"""Fewest runs a :class:`NumpyBatch` is linked for. Its vectorised solve costs about 1 ms a sample
-whatever the number of runs up to a hundred or so (numpy's per-call overhead), the cores' own
-solves about 0.1 ms a run: below about ten runs the batch would not pay, and a smaller batch keeps
-each run equal to its single run to the bit."""
+"""Fewest runs a :class:`NumpyBatch` is linked for. Its vectorised solve costs about 0.65 ms a sample
+at 16 runs and 1.2 ms at 100 (numpy's per-call overhead, then the work), the cores' own solves
+about 0.085 ms a run (the paper's hybrid, measured): below about eight runs the batch would not pay,
+and a smaller batch keeps each run equal to its single run to the bit (``robust``'s tasks of at most
+ten plants rely on that)."""
 
 
 NUMPY_BATCH_SAVING_RATIO = 20
