@@ -131,7 +131,7 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, bound: float, warm: np.ndar
     """
     n, m = g.shape
     diagonal = H.reshape(n, m * m)[:, :: m + 1]
-    if not (eig_floor > 0.0 and diagonal.sum(axis=1).max() * 1e-12 < eig_floor):
+    if not (eig_floor > 0.0 and diagonal.sum(axis=1).max(initial=0.0) * 1e-12 < eig_floor):
         try:
             np.linalg.cholesky(H)
         except np.linalg.LinAlgError:  # some H is not positive definite: every problem on its own
@@ -168,8 +168,7 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, bound: float, warm: np.ndar
         xt = st * bound
         # only the problems with free variables need a solve; the others (every move at a bound,
         # most samples of a saturated motor) only check their multipliers
-        has_free = free.any(axis=1)
-        some = np.flatnonzero(has_free)
+        some = np.flatnonzero(free.any(axis=1))
         if len(some):
             if len(some) == len(todo):
                 Hs, fs, xa = Ht, free, xt
