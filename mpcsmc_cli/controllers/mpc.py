@@ -230,8 +230,8 @@ class FastCondensedQP:
         return 1.0 - Ts * p.b / p.J, 0.0
 
     def _partial_sums(self, B) -> None:
-        """Rows 3-6 of the basis B (shape (7, ncol) or (7, ncol, n)): the first and second partial sums
-        of a and b (rows 1-2), in place."""
+        """Rows 3-6 of the basis B (shape (7, ncol)): the first and second partial sums of a and b
+        (rows 1-2), in place."""
         Np = self.Np
         np.add.accumulate(B[1:3, : Np + 1], axis=1, out=B[3:5, 1 : Np + 2])
         np.add.accumulate(B[3:5, : Np + 1], axis=1, out=B[5:7, 1 : Np + 2])
@@ -314,7 +314,6 @@ class FastCondensedQP:
             return np.broadcast_to(self.R2, (n, Nc, Nc)).copy(), np.zeros((n, Nc))
         m00, c1 = self._speed_row(omega0, np.tanh)
         buf = self._batch_buffers(n)
-        Bt = buf.basis
         multiply, add = np.multiply, np.add
         # (a_j, b_j) = (tr a_{j−1} + b_{j−1}, −det a_{j−1}) and the partial sums of a, b and of those
         # (rows 3-6: A1_j = A1_{j−1} + a_{j−1}, …): three operations a column, on views made once
@@ -397,23 +396,24 @@ class _BatchBuffers:
 
         Np, Nc, nr = qp.Np, qp.Nc, len(qp.rows)
         Q = Np - Nc + 1  # the partial sums S_q the last move sees, q < Q
-        self.basis = Bt = np.zeros((7, qp.ncol, n))  # build()'s basis rows, runs last
-        Bt[0, : Np + 2] = 1.0
-        Bt[2, 0] = 1.0  # b_0 = 1 (a_0 = 0)
+        # build()'s basis, column by column (ncol, 7, n): a column's rows are contiguous for the recursion
+        self.basis = Bt = np.zeros((qp.ncol, 7, n))
+        Bt[: Np + 2, 0] = 1.0
+        Bt[0, 2] = 1.0  # b_0 = 1 (a_0 = 0)
         self.coef_ab = np.empty((2, n))  # (tr, −det) of each run
         # column j: (a_j, b_j), a_{j−1}, a_j, b_{j−1}; rows 3-6 at j and at j − 1, rows 1-4 at j − 1
-        self.recursion = [(Bt[1:3, j], Bt[1, j - 1], Bt[1, j], Bt[2, j - 1], Bt[3:7, j], Bt[3:7, j - 1],
-                           Bt[1:5, j - 1]) for j in range(1, Np + 2)]
+        self.recursion = [(Bt[j, 1:3], Bt[j - 1, 1], Bt[j, 1], Bt[j - 1, 2], Bt[j, 3:7], Bt[j - 1, 3:7],
+                           Bt[j - 1, 1:5]) for j in range(1, Np + 2)]
         self.h = np.zeros((nr, Np + Nc - 1, n))  # h_m, zeros past Np (the lags' tail)
         self.S = np.empty((nr, Q, n))
         self.err = np.zeros((nr, Np + Nc - 1, n))  # err_i the same way
         self.tmp = np.empty((Np, n))
-        self.free_basis = [Bt[k, 1 : Np + 1] for k in range(7)]  # the basis at the predicted samples
+        self.free_basis = [Bt[1 : Np + 1, k] for k in range(7)]  # the basis rows at the predicted samples
         jobs = []
         for r, c in enumerate(qp.rows):
             for out, row, cols, tmp in ((self.h[r, :Np], 3 + c, slice(0, Np), self.tmp),
                                         (self.S[r], 6 + c, slice(1, Q + 1), self.tmp[:Q])):
-                terms = [(Bt[k, cols], float(v)) for k, v in enumerate(qp._coef[row]) if v != 0.0]
+                terms = [(Bt[cols, k], float(v)) for k, v in enumerate(qp._coef[row]) if v != 0.0]
                 jobs.append((out, terms, tmp))
         self.markov_jobs = jobs
 
