@@ -141,7 +141,7 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, bound: float, warm: np.ndar
     if warm is None:
         state, cold = np.zeros((n, m)), np.ones(n, dtype=bool)
     else:
-        state, cold = np.nan_to_num(warm, nan=0.0), np.isnan(warm[:, 0])  # (a cold row's state is set below)
+        state, cold = np.where(np.isnan(warm), 0.0, warm), np.isnan(warm[:, 0])  # (a cold row's: set below)
     done = np.zeros(n, dtype=bool)
     if cold.any():
         c = np.flatnonzero(cold)
@@ -184,7 +184,8 @@ def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, bound: float, warm: np.ndar
                 break
             xt[some] = np.where(fs, xs, xa)
         y = np.where(free, xt, xt - (np.matmul(Ht, xt[:, :, None])[:, :, 0] + gt))
-        new = (y > bound) * 1.0 - (y < -bound)
+        new = (y > bound).astype(float)
+        new -= y < -bound
         repeat = (new == st).all(axis=1)
         x[todo] = xt
         ok[todo[repeat]] = True
