@@ -127,7 +127,8 @@ def solve_time_summary(solve_s: np.ndarray) -> dict[str, float] | None:
     if not len(s):
         return None
     us = s * 1e6
-    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "max": float(us.max())}
+    median, p99 = np.percentile(us, [50, 99])  # one partition for both (the median as numpy's 50th percentile)
+    return {"median": float(median), "p99": float(p99), "max": float(us.max())}
 
 
 STEP_METRIC_NAMES = ("rise_time", "settling_time", "overshoot", "peak", "peak_time", "steady_state_value",
