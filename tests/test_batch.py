@@ -291,6 +291,25 @@ def test_a_numpy_batch_counts_a_twentieth_of_its_samples(monkeypatch, overrides,
     assert seen == [total // mpc.NUMPY_BATCH_SAVING_RATIO if divided else total] * n
 
 
+def test_a_numpy_batch_of_a_long_horizon_stays_within_its_memory():
+    """NumpyBatch holds n runs' lag products (3 Np (Nc - 1) numbers each): a horizon whose batch would
+    exceed NUMPY_BATCH_BYTES (the scenario allows a single QP up to 2 GiB) is solved core by core."""
+    from mpcsmc_cli.controllers import mpc
+
+    paper = load_scenario("paper").mpc
+    assert mpc.NumpyBatch.serves(paper, False, 100)
+    assert mpc.numpy_batch_bytes(paper, 100) < 2 << 20  # the paper's 100 runs: about a megabyte
+    long = load_scenario("paper", ["mpc.Np=2000", "mpc.Nc=1000"]).mpc
+    assert mpc.numpy_batch_bytes(long, 16) > mpc.NUMPY_BATCH_BYTES
+    assert not mpc.NumpyBatch.serves(long, False, 16)
+    # the estimate covers what build_batch allocates for its batch (within a factor 2)
+    sc = load_scenario("paper", ["mpc.Np=60", "mpc.Nc=30"])
+    qp = mpc.FastCondensedQP(sc)
+    buf = qp._batch_buffers(20)
+    held = sum(v.nbytes for v in vars(buf).values() if isinstance(v, np.ndarray) and v.base is None)
+    assert held <= mpc.numpy_batch_bytes(sc.mpc, 20) <= 2 * held + 8 * 20 * 4 * 30 * 30
+
+
 def test_a_batchs_cores_share_one_problem_but_keep_their_own_state():
     """batch_cores makes the targets and the condensed QP once for the batch (read only); each core
     still has its own plan, warm start and counts."""

@@ -883,6 +883,19 @@ class KernelBatch:
         return np.array(u_mpc), np.array(fallback), np.array(solve_s), None, no_plan
 
 
+NUMPY_BATCH_BYTES = 256 << 20
+"""Most memory the work arrays of one :class:`NumpyBatch` may take (:func:`numpy_batch_bytes`): a
+long horizon's batch that would need more solves its runs core by core (a single QP may take up
+to the scenario's memory budget; a batch holds n of its lag products)."""
+
+
+def numpy_batch_bytes(m: MPCParams, n: int) -> int:
+    """About the bytes of :meth:`FastCondensedQP.build_batch`'s and the batched QP's arrays for n runs:
+    the lag products (3 Np (Nc − 1) a run), h, err, the basis, H with its LU copies and g."""
+    Np, Nc = m.Np, m.Nc
+    return 8 * n * (3 * Np * max(Nc - 1, 1) + 6 * (Np + Nc) + 7 * (Np + 3) + 4 * Nc * Nc + 4 * Nc)
+
+
 NUMPY_BATCH_MIN_RUNS = 16
 """Fewest runs a :class:`NumpyBatch` is linked for. Its vectorised solve costs about 0.65 ms a sample
 at 16 runs and 1.2 ms at 100 (numpy's per-call overhead, then the work), the cores' own solves
@@ -936,8 +949,9 @@ class NumpyBatch:
     def serves(m: MPCParams, observed: bool, n: int) -> bool:
         """Whether n runs of an MPC with these settings (``observed``: the cores have a disturbance
         observer) are a batch this class takes on the numpy path: enough runs, the fast solve, no
-        fault injection, no observer."""
-        return n >= NUMPY_BATCH_MIN_RUNS and m.solver == "fast" and m.fail_every == 0 and not observed
+        fault injection, no observer, and work arrays within :data:`NUMPY_BATCH_BYTES`."""
+        return (n >= NUMPY_BATCH_MIN_RUNS and m.solver == "fast" and m.fail_every == 0 and not observed
+                and numpy_batch_bytes(m, n) <= NUMPY_BATCH_BYTES)
 
     @staticmethod
     def link(cores: list[MPCCore]) -> None:
