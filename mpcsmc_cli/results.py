@@ -92,8 +92,12 @@ def json_safe(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {k: json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
+        if obj and all(type(v) is float for v in obj) and math.isfinite(sum(obj, 0.0)):
+            return list(obj)  # finite floats already (a finite sum has no NaN or inf term): the long traces
         return [json_safe(v) for v in obj]
     if isinstance(obj, np.ndarray):
+        if obj.dtype.kind in "biu" or (obj.dtype.kind == "f" and np.isfinite(obj).all()):
+            return obj.tolist()  # plain Python numbers, nothing to replace
         return json_safe(obj.tolist())
     if isinstance(obj, np.generic):
         obj = obj.item()

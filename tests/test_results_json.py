@@ -13,6 +13,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mpcsmc_cli.analysis import analyze
@@ -113,3 +114,36 @@ def test_comparison_key_order_is_the_files(saved):
     more = dataclasses.replace(comparison, aggregated_by_report=True)
     assert list(more.to_json())[-1] == "aggregated_by_report"
     assert Comparison.from_json(more.to_json()) == more
+
+
+def _json_safe_by_element(obj):
+    """The element-by-element definition json_safe's fast paths must agree with."""
+    import math
+
+    if isinstance(obj, dict):
+        return {k: _json_safe_by_element(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe_by_element(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _json_safe_by_element(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    return None if isinstance(obj, float) and not math.isfinite(obj) else obj
+
+
+@pytest.mark.parametrize("value", [
+    [1.0, 2.5], [1.0, float("nan")], [float("inf"), -float("inf")], [1e308, 1e308],  # a sum that overflows
+    [1, 2.0], (0.5, 1.5), [np.float64(1.0), 2.0], [], [[1.0], [float("nan")]],
+    np.array([1.0, np.nan]), np.array([[1.0, 2.0], [3.0, np.inf]]), np.array([1, 2]), np.array([True, False]),
+    np.zeros(0), np.array([1e308, 1e308]), {"a": np.arange(3.0), "b": [0.1, -0.0]},
+], ids=lambda v: repr(v)[:30])
+def test_json_safe_fast_paths_agree_with_the_element_by_element_definition(value):
+    """json_safe returns finite float lists and finite numeric arrays whole; what it returns must be
+    what converting element by element gives (NaN and inf to None), types included."""
+    import json
+
+    from mpcsmc_cli.results import json_safe
+
+    got, want = json_safe(value), _json_safe_by_element(value)
+    assert json.dumps(got, allow_nan=False) == json.dumps(want, allow_nan=False)
+    assert got == want
