@@ -455,9 +455,50 @@ for name in ("paper", "ctms-speed"):
     assert bound is not None, note
 print(seen)
 """
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    # the bound on its thread (MPCSMC_BOUND_THREAD=1; the default on Linux is a forked process: below)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "MPCSMC_BOUND_THREAD": "1"})
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "[]"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the bound's process is forked on Linux only")
+def test_the_bound_process_imports_nothing_and_leaves_nothing():
+    """On Linux BoundJob forks the bound's process from this one: it must import nothing (a module
+    lock another thread held at the fork would never be released in the copy), end by itself, and a
+    cancelled job's process is killed and reaped at once. Checked in a fresh interpreter, where every
+    import is new, by a compute_bound wrapper (inherited by the fork) that returns the modules the
+    bound imported instead of its note."""
+    script = """
+import os, sys, time
+from mpcsmc_cli import analysis
+from mpcsmc_cli.scenario import load_scenario
+real = analysis.compute_bound
+def spying(scenario, progress=None):
+    before = set(sys.modules)
+    bound, note = real(scenario, progress)
+    return bound, sorted(set(sys.modules) - before) + [os.getpid() != PARENT]
+PARENT = os.getpid()
+analysis.compute_bound = spying
+for name in ("paper", "ctms-speed"):
+    bound, new = analysis.BoundJob(load_scenario(name, ["simulation.T=1"])).result()
+    assert bound is not None
+    print(new)
+job = analysis.BoundJob(load_scenario("paper", ["simulation.T=60"]))
+pid = job._pid
+time.sleep(0.5)
+job.cancel()
+try:
+    os.kill(pid, 0)
+    print("alive")
+except ProcessLookupError:
+    print("gone")
+"""
+    env = {k: v for k, v in os.environ.items() if k != "MPCSMC_BOUND_THREAD"}
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr
+    # [True]: no module imported, and computed in another process than the caller's
+    assert proc.stdout.split("\n")[:3] == ["[True]", "[True]", "gone"], proc.stdout
 
 
 # ---------------------------------------------------------------------------

@@ -37,6 +37,9 @@ unless set); ``feasibility`` and ``bound`` are about the true ``[plant]``.
 from __future__ import annotations
 
 import math
+import os
+import signal
+import sys
 import threading
 from typing import Callable
 
@@ -126,31 +129,68 @@ class _BoundCancelled(BaseException):
     """Raised inside a :class:`BoundJob`'s thread, between two QP solves, once the job is cancelled."""
 
 
-class BoundJob:
-    """:func:`compute_bound` on a thread of its own, started now, its result asked for later.
+def _forking_ok() -> bool:
+    """Whether :class:`BoundJob` solves in a forked process: Linux (fork is safe there with numpy and
+    Clarabel), and not switched off by ``MPCSMC_BOUND_THREAD=1``."""
+    return sys.platform.startswith("linux") and hasattr(os, "fork") and os.environ.get("MPCSMC_BOUND_THREAD") != "1"
 
-    The bound spends most of its time inside Clarabel, which releases the GIL,
-    so :func:`analyze` computes the linear analysis, the short simulation and
-    the spec runs while the bound's QPs are solved: on two cores the analysis
-    then takes about the time of the bound alone. The result is the same
-    numbers (the bound is a deterministic function of the scenario).
+
+class BoundJob:
+    """:func:`compute_bound` beside the caller, started now, its result asked for later.
+
+    On Linux the bound is solved in a process forked from this one (a copy of
+    it, no new interpreter), which sends its progress and its result back
+    through a pipe to a thread of this process (named ``mpcsmc-bound``); that
+    thread calls ``progress``. Elsewhere (or with ``MPCSMC_BOUND_THREAD=1``)
+    the bound runs on that thread itself. A process does not share this one's
+    GIL: beside the analysis's Python (importing python-control, the loops'
+    frequency responses) a bound thread waited for it between its Clarabel
+    solves (``analyze paper --set simulation.T=100``, 2 cores: 8.1-8.5 s with
+    the thread, 7.5 s with the process, measured back to back); in a process
+    the two run side by side. The result is the
+    same numbers either way (the bound is a deterministic function of the
+    scenario).
 
     A cancelled job (:meth:`cancel`: the rest of the analysis failed, or
-    Ctrl-C) stops after its current QP solve; the thread is a daemon, so an
-    exit never waits for it. The modules the bound needs are imported here,
-    in the caller's thread, before the job's starts: the job's thread imports
-    nothing (a test), so a Ctrl-C that lands in the main thread while it imports
-    cannot leave the two threads waiting on each other's module locks.
+    Ctrl-C) ends at once: the process is killed (a thread stops after its
+    current QP solve; it is a daemon, so an exit never waits for it). The
+    forked process takes the default action for SIGINT, SIGTERM and SIGHUP
+    (a Ctrl-C at the terminal ends it too, silently), writes nothing but to
+    the pipe, and leaves by ``os._exit``. The modules the bound needs are
+    imported here, in the caller's thread, before the job starts: the job's
+    thread imports nothing (a test), so a Ctrl-C that lands in the main
+    thread while it imports cannot leave the two threads waiting on each
+    other's module locks.
     """
 
     def __init__(self, scenario: Scenario, progress: Callable[[str, int, int], None] | None = None):
+        import pickle  # noqa: F401 - for the pipe's messages, imported here (the job's thread imports nothing)
+
         self._scenario = scenario
         self._progress = progress
         self._stop = threading.Event()
         self._outcome: tuple | None = None
         self._error: BaseException | None = None
+        self._pid: int | None = None
         import_solver_modules()
         self._thread = threading.Thread(target=self._run, name="mpcsmc-bound", daemon=True)
+        if _forking_ok():
+            read_fd, write_fd = os.pipe()
+            # the kernel's parent-death signal follows the forking thread: asked for only from the main one
+            parent = os.getpid() if threading.current_thread() is threading.main_thread() else None
+            try:
+                pid = os.fork()
+            except OSError:  # no process to be had (memory, a process limit): the thread, as elsewhere
+                os.close(read_fd)
+                os.close(write_fd)
+            else:
+                if pid == 0:  # the forked process: solve, send, leave
+                    os.close(read_fd)
+                    _bound_process(scenario, write_fd, parent)
+                os.close(write_fd)
+                self._pid = pid
+                self._thread = threading.Thread(target=self._receive, args=(read_fd,), name="mpcsmc-bound",
+                                                daemon=True)
         self._thread.start()
 
     def _report(self, stage: str, done: int, total: int) -> None:
@@ -167,17 +207,142 @@ class BoundJob:
         except BaseException as exc:  # noqa: BLE001 - handed to result(), raised in the caller's thread
             self._error = exc
 
+    def _receive(self, fd: int) -> None:
+        """The forked process's messages until it closes the pipe: progress, then its outcome."""
+        import pickle
+
+        try:
+            while True:
+                message = _read_message(fd)
+                if message is None:
+                    break
+                kind = message[0]
+                if kind == "progress":
+                    if not self._stop.is_set() and self._progress is not None and self._error is None:
+                        try:
+                            self._progress(*message[1:])
+                        except BaseException as exc:  # noqa: BLE001 - raised in the caller's thread; the
+                            self._error = exc  # pipe is still read to its end, so the process never blocks
+                elif kind == "result":
+                    self._outcome = message[1]
+                elif self._error is None:
+                    self._error = message[1]
+        except (OSError, EOFError, pickle.UnpicklingError) as exc:
+            if not self._stop.is_set() and self._error is None:
+                self._error = RuntimeError(f"the bound's process broke off: {exc}")
+        finally:
+            os.close(fd)
+
+    def _reap(self) -> int | None:
+        """End the forked process (once: killed if it is still there, when its pipe is read to the end
+        it has sent everything) and wait for it; its wait status."""
+        pid, self._pid = self._pid, None
+        if pid is None:
+            return None
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        try:
+            return os.waitpid(pid, 0)[1]
+        except ChildProcessError:
+            return None
+
     def result(self) -> tuple[dict | None, str]:
         """Wait for the bound: :func:`compute_bound`'s ``(bound, note)``, or its exception raised here."""
         while self._thread.is_alive():
             self._thread.join(0.2)  # in short waits: a Ctrl-C in the main thread is not held up
+        status = self._reap()
         if self._error is not None:
             raise self._error
+        if self._outcome is None:
+            raise RuntimeError(f"the bound's process ended without a result (wait status {status})")
         return self._outcome
 
     def cancel(self) -> None:
-        """Stop the job after its current QP solve; its result is then never asked for."""
+        """Stop the job: kill its process (or stop its thread after its current QP solve); its result
+        is then never asked for."""
         self._stop.set()
+        self._reap()
+
+
+def _die_with_parent(parent: int) -> None:
+    """Have the kernel end this process when its parent ends (Linux ``PR_SET_PDEATHSIG``), and end it
+    now if the parent is already gone."""
+    try:
+        import ctypes  # (numpy imported it: nothing new is loaded)
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG = 1
+    except Exception:  # noqa: BLE001 - without it the process still ends when it next writes to the pipe
+        pass
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _bound_process(scenario: Scenario, fd: int, parent: int | None) -> None:
+    """The forked process of a :class:`BoundJob`: :func:`compute_bound`, its progress and its outcome
+    (or exception) sent through ``fd``; never returns."""
+    code = 0
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_DFL)
+        if parent is not None:
+            _die_with_parent(parent)
+        # never the parent's streams: not its file descriptors (a caller waiting for the end of its output
+        # must not wait for this process), nor its Python streams (another of its threads may have held
+        # their locks at the fork)
+        null = os.open(os.devnull, os.O_RDWR)
+        for std in (0, 1, 2):
+            os.dup2(null, std)
+        sys.stdout = sys.stderr = open(os.devnull, "w")
+
+        def report(stage: str, done: int, total: int) -> None:
+            _write_message(fd, ("progress", stage, done, total))
+
+        try:
+            _write_message(fd, ("result", compute_bound(scenario, report)))
+        except BaseException as exc:  # noqa: BLE001 - raised in the caller's process
+            try:
+                _write_message(fd, ("error", exc))
+            except Exception:  # noqa: BLE001 - an exception that does not pickle: its text
+                _write_message(fd, ("error", RuntimeError(f"{exc.__class__.__name__}: {exc}")))
+    except BaseException:  # noqa: BLE001 - the parent is gone (a broken pipe) or a signal: just leave
+        code = 1
+    finally:
+        os._exit(code)
+
+
+def _write_message(fd: int, message: tuple) -> None:
+    import pickle
+
+    data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+    view = memoryview(len(data).to_bytes(8, "little") + data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+def _read_exactly(fd: int, n: int) -> bytes | None:
+    chunks, got = [], 0
+    while got < n:
+        chunk = os.read(fd, n - got)
+        if not chunk:
+            return None
+        chunks.append(chunk)
+        got += len(chunk)
+    return b"".join(chunks)
+
+
+def _read_message(fd: int) -> tuple | None:
+    """The next message on the pipe, None when the writer closed it."""
+    import pickle
+
+    head = _read_exactly(fd, 8)
+    if head is None:
+        return None
+    body = _read_exactly(fd, int.from_bytes(head, "little"))
+    if body is None:
+        raise EOFError("the message was cut short")
+    return pickle.loads(body)
 
 
 def bound_time_estimate(scenario: Scenario) -> dict:
@@ -217,11 +382,12 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
 
     Notes
     -----
-    The bound is solved on a thread of its own (:class:`BoundJob`) from the
-    start, while the linear analysis, the short simulation and the spec runs
-    are computed; its ``progress`` calls then come from that thread.
+    The bound is solved beside the rest from the start (:class:`BoundJob`: a
+    forked process on Linux, else a thread), while the linear analysis, the
+    short simulation and the spec runs are computed; its ``progress`` calls
+    then come from the job's thread.
     """
-    # the bound on its own thread, from the start: everything else below is computed while it solves
+    # the bound beside the rest, from the start: everything else below is computed while it solves
     job = BoundJob(scenario, progress) if bound else None
     try:
         return _analyze(scenario, job, short_sim, progress)
