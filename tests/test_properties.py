@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from mpcsmc_cli.controllers import CONTROLLER_NAMES, USES_SMC
@@ -86,8 +86,24 @@ def sim_scenarios(draw):
     }
 
 
+# found by hypothesis: forward Euler unstable (1 - Ts b/J = -4), the state leaves the bound after the last sample
+_EULER_UNSTABLE = {
+    "name": "prop", "plant": {"J": 0.002, "b": 0.5, "K": 1.0, "R": 1.0, "L": 1.0, "friction_coulomb": 0.0,
+                              "friction_slope": 0.0},
+    "actuator": {"u_max": 1.0}, "reference": {"kind": "csv", "file": "reference_ok.csv"},
+    "disturbance": {"amplitude": 0.0, "frequency": 0.0, "noise_std": 0.0, "seed": 0},
+    "simulation": {"Ts": 0.02, "T": 0.2, "integrator": "euler", "substeps": 1, "x0": [0.0, 0.0, 1.0]},
+    "mpc": {"Np": 1, "Nc": 1, "Q": [1.0, 0.0, 0.0], "R": 1.0, "tracking": "output", "linearization": "online",
+            "solver": "fast", "fail_every": 0},
+    "smc": {"lambda": [0.0, 0.0, 0.0], "eta": 1.0, "gamma": 1.0, "k0": 0.0, "k_max": 1.0, "k_star": 0.0,
+            "surface": "error-derivatives", "adaptation": "integral", "sigma": 0.0},
+    "hybrid": {"alpha": 0.0}, "pid": {"kp": 0.0, "ki": 0.0, "kd": 0.0, "anti_windup": "none", "derivative_filter": 0.0},
+}
+
+
 @SETTINGS
 @given(raw=sim_scenarios())
+@example(raw=_EULER_UNSTABLE)
 def test_every_controller_respects_the_box_the_gain_limits_and_gives_sound_metrics(raw):
     sc = scenario_from_dict(raw, source="<hypothesis>", base_dir=str(DATA))
     u_max, smc = sc.actuator.u_max, sc.smc
@@ -97,7 +113,9 @@ def test_every_controller_respects_the_box_the_gain_limits_and_gives_sound_metri
         tr = res.trajectory
         n = len(tr["t"])
         assert res.status in ("ok", "diverged")
-        assert (n == sc.n_steps) == (res.status == "ok")
+        # a run that completes keeps every sample; one that diverges keeps those before it left the
+        # bound, all of them when it left after the last (the state after sample N-1 is checked too)
+        assert n == sc.n_steps if res.status == "ok" else n <= sc.n_steps
         u = tr["u"]
         assert np.all(np.isfinite(u)), controller
         assert np.all(np.abs(u) <= u_max), (controller, float(np.abs(u).max()), u_max)
@@ -110,6 +128,10 @@ def test_every_controller_respects_the_box_the_gain_limits_and_gives_sound_metri
             assert k[0] == smc.k0
         m = res.metrics
         assert set(METRIC_NAMES) <= set(m)
+        if res.status != "ok":  # not meaningful: NaN (never a small figure), but for the fallback count
+            assert all(math.isnan(m[name]) for name in METRIC_NAMES if name != "mpc_fallbacks"), controller
+            assert m["mpc_fallbacks"] == int(np.count_nonzero(tr["fallback"]))
+            continue
         for name in METRIC_NAMES:
             if name in ("k_final", "k_peak") and controller not in USES_SMC and not len(k):
                 assert math.isnan(m[name]), (controller, name)
