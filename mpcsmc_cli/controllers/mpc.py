@@ -236,9 +236,22 @@ class FastCondensedQP:
         np.add.accumulate(B[1:3, : Np + 1], axis=1, out=B[3:5, 1 : Np + 2])
         np.add.accumulate(B[3:5, : Np + 1], axis=1, out=B[5:7, 1 : Np + 2])
 
-    def _free_terms(self, m00, c1, omega0, i0):
-        """(M x0)[0], (M x0)[1] and m00 c1 of the free response (floats, or arrays of runs)."""
-        return m00 * omega0 + self.m01 * i0, self.m10 * omega0 + self.m11 * i0, m00 * c1
+    #: The basis rows each channel's free response is made of (θ: the constant row 0, A1, B1, A2, B2;
+    #: ω: a, b, A1, B1; i: a, b, A1): where :meth:`_free_coefficients` has no zero.
+    FREE_TERMS = ((0, 3, 4, 5, 6), (1, 2, 3, 4), (1, 2, 3))
+
+    def _free_coefficients(self, theta0, omega0, i0, m00, c1):
+        """The √(2w)-scaled coefficients of the 7 basis rows in the free response of θ, ω and i at the
+        measured state (three rows of 7; floats, or arrays of runs): the only ones that depend on it."""
+        mv0, mv1 = m00 * omega0 + self.m01 * i0, self.m10 * omega0 + self.m11 * i0  # (M x0)[0], (M x0)[1]
+        mc0 = m00 * c1
+        st, so, si = self.scale
+        Ts = self.Ts
+        return (
+            (st * theta0, 0.0, 0.0, st * Ts * mv0, st * Ts * omega0, st * Ts * mc0, st * Ts * c1),
+            (0.0, so * mv0, so * omega0, so * mc0, so * c1, 0.0, 0.0),
+            (0.0, si * mv1, si * i0, si * self.m10 * c1, 0.0, 0.0, 0.0),
+        )
 
     def build(self, x0, scaled_xref, c1_extra: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(H, g) at the measured state x0 = (θ, ω, i).
@@ -247,7 +260,7 @@ class FastCondensedQP:
         c1_extra : float
             Added to the affine term of the speed row (Ts d̂/J: a disturbance estimate held over Np).
         """
-        Ts, Np = self.Ts, self.Np
+        Np = self.Np
         theta0, omega0, i0 = x0
         m00, c1 = self._speed_row(omega0, math.tanh)
         if c1_extra:
@@ -266,14 +279,7 @@ class FastCondensedQP:
         B = self._basis
         B[1:3, : Np + 2] = (a, b)
         self._partial_sums(B)
-        mv0, mv1, mc0 = self._free_terms(m00, c1, omega0, i0)
-        st, so, si = self.scale
-        # free response (the only coefficients that depend on the state)
-        self._coef[0:3] = (
-            (st * theta0, 0.0, 0.0, st * Ts * mv0, st * Ts * omega0, st * Ts * mc0, st * Ts * c1),
-            (0.0, so * mv0, so * omega0, so * mc0, so * c1, 0.0, 0.0),
-            (0.0, si * mv1, si * i0, si * m10 * c1, 0.0, 0.0, 0.0),
-        )
+        self._coef[0:3] = self._free_coefficients(theta0, omega0, i0, m00, c1)
         Z = (self._coef @ B).ravel()
         G = Z[self.flat_G].reshape(-1, self.Nc)
         err = Z[self.flat_F] - scaled_xref.ravel()
@@ -337,27 +343,20 @@ class FastCondensedQP:
                 multiply(b, c, out=tmp)
                 add(out, tmp, out=out)
         # the free response minus the targets, from build()'s per-run coefficients of the basis rows
-        mv0, mv1, mc0 = self._free_terms(m00, c1, omega0, i0)
-        st, so, si = self.scale
-        Ts = self.Ts
-        coefs = {  # channel: (constant, ((basis row, per-run coefficient), ...))
-            0: (st * theta0, ((3, (st * Ts) * mv0), (4, (st * Ts) * omega0), (5, (st * Ts) * mc0),
-                              (6, (st * Ts) * c1))),
-            1: (None, ((1, so * mv0), (2, so * omega0), (3, so * mc0), (4, so * c1))),
-            2: (None, ((1, si * mv1), (2, si * i0), (3, (si * self.m10) * c1))),
-        }
+        # (θ's constant term added last)
+        free = self._free_coefficients(theta0, omega0, i0, m00, c1)
         tmp, free_basis = buf.tmp, buf.free_basis
         err = buf.err  # (nr, Np + Nc − 1, n): err_i, zeros past Np (the lags' tail)
         for r, c in enumerate(self.rows):
-            const, terms = coefs[c]
+            coef, used = free[c], self.FREE_TERMS[c]
             e = err[r, :Np]
-            (k0, v0), *rest = terms
-            multiply(free_basis[k0], v0, out=e)
-            for k, v in rest:
-                multiply(free_basis[k], v, out=tmp)
+            k0, *rest = (k for k in used if k)
+            multiply(free_basis[k0], coef[k0], out=e)
+            for k in rest:
+                multiply(free_basis[k], coef[k], out=tmp)
                 add(e, tmp, out=e)
-            if const is not None:
-                add(e, const, out=e)
+            if used[0] == 0:
+                add(e, coef[0], out=e)
             e -= scaled_xref[r][:, None]
         h, S = buf.h[:, :Np], buf.S
         # H's lag sums: cum[t, d] = Σ_{m < Lmin + t} h_m·h_{m+d}, Lmin = Np − Nc + 2 (the shortest needed)
