@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 import os
+import pickle
 import signal
 import sys
 import threading
@@ -164,8 +165,6 @@ class BoundJob:
     """
 
     def __init__(self, scenario: Scenario, progress: Callable[[str, int, int], None] | None = None):
-        import pickle  # noqa: F401 - for the pipe's messages, imported here (the job's thread imports nothing)
-
         self._scenario = scenario
         self._progress = progress
         self._stop = threading.Event()
@@ -175,21 +174,23 @@ class BoundJob:
         import_solver_modules()
         self._thread = threading.Thread(target=self._run, name="mpcsmc-bound", daemon=True)
         if _forking_ok():
-            read_fd, write_fd = os.pipe()
+            from multiprocessing.connection import Pipe  # the framing (here: the job's thread imports nothing)
+
+            reader, writer = Pipe(duplex=False)
             # the kernel's parent-death signal follows the forking thread: asked for only from the main one
             parent = os.getpid() if threading.current_thread() is threading.main_thread() else None
             try:
                 pid = os.fork()
             except OSError:  # no process to be had (memory, a process limit): the thread, as elsewhere
-                os.close(read_fd)
-                os.close(write_fd)
+                reader.close()
+                writer.close()
             else:
                 if pid == 0:  # the forked process: solve, send, leave
-                    os.close(read_fd)
-                    _bound_process(scenario, write_fd, parent)
-                os.close(write_fd)
+                    reader.close()
+                    _bound_process(scenario, writer, parent)
+                writer.close()
                 self._pid = pid
-                self._thread = threading.Thread(target=self._receive, args=(read_fd,), name="mpcsmc-bound",
+                self._thread = threading.Thread(target=self._receive, args=(reader,), name="mpcsmc-bound",
                                                 daemon=True)
         self._thread.start()
 
@@ -207,14 +208,13 @@ class BoundJob:
         except BaseException as exc:  # noqa: BLE001 - handed to result(), raised in the caller's thread
             self._error = exc
 
-    def _receive(self, fd: int) -> None:
+    def _receive(self, reader) -> None:
         """The forked process's messages until it closes the pipe: progress, then its outcome."""
-        import pickle
-
         try:
             while True:
-                message = _read_message(fd)
-                if message is None:
+                try:
+                    message = reader.recv()
+                except EOFError:  # the process closed its end: it has sent all it will
                     break
                 kind = message[0]
                 if kind == "progress":
@@ -227,11 +227,11 @@ class BoundJob:
                     self._outcome = message[1]
                 elif self._error is None:
                     self._error = message[1]
-        except (OSError, EOFError, pickle.UnpicklingError) as exc:
+        except (OSError, pickle.UnpicklingError) as exc:
             if not self._stop.is_set() and self._error is None:
                 self._error = RuntimeError(f"the bound's process broke off: {exc}")
         finally:
-            os.close(fd)
+            reader.close()
 
     def _reap(self) -> int | None:
         """End the forked process (once: killed if it is still there, when its pipe is read to the end
@@ -279,9 +279,9 @@ def _die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def _bound_process(scenario: Scenario, fd: int, parent: int | None) -> None:
+def _bound_process(scenario: Scenario, writer, parent: int | None) -> None:
     """The forked process of a :class:`BoundJob`: :func:`compute_bound`, its progress and its outcome
-    (or exception) sent through ``fd``; never returns."""
+    (or exception) sent through ``writer`` (a ``multiprocessing.connection`` end); never returns."""
     code = 0
     try:
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
@@ -297,52 +297,19 @@ def _bound_process(scenario: Scenario, fd: int, parent: int | None) -> None:
         sys.stdout = sys.stderr = open(os.devnull, "w")
 
         def report(stage: str, done: int, total: int) -> None:
-            _write_message(fd, ("progress", stage, done, total))
+            writer.send(("progress", stage, done, total))
 
         try:
-            _write_message(fd, ("result", compute_bound(scenario, report)))
+            writer.send(("result", compute_bound(scenario, report)))
         except BaseException as exc:  # noqa: BLE001 - raised in the caller's process
             try:
-                _write_message(fd, ("error", exc))
+                writer.send(("error", exc))
             except Exception:  # noqa: BLE001 - an exception that does not pickle: its text
-                _write_message(fd, ("error", RuntimeError(f"{exc.__class__.__name__}: {exc}")))
+                writer.send(("error", RuntimeError(f"{exc.__class__.__name__}: {exc}")))
     except BaseException:  # noqa: BLE001 - the parent is gone (a broken pipe) or a signal: just leave
         code = 1
     finally:
         os._exit(code)
-
-
-def _write_message(fd: int, message: tuple) -> None:
-    import pickle
-
-    data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
-    view = memoryview(len(data).to_bytes(8, "little") + data)
-    while view:
-        view = view[os.write(fd, view):]
-
-
-def _read_exactly(fd: int, n: int) -> bytes | None:
-    chunks, got = [], 0
-    while got < n:
-        chunk = os.read(fd, n - got)
-        if not chunk:
-            return None
-        chunks.append(chunk)
-        got += len(chunk)
-    return b"".join(chunks)
-
-
-def _read_message(fd: int) -> tuple | None:
-    """The next message on the pipe, None when the writer closed it."""
-    import pickle
-
-    head = _read_exactly(fd, 8)
-    if head is None:
-        return None
-    body = _read_exactly(fd, int.from_bytes(head, "little"))
-    if body is None:
-        raise EOFError("the message was cut short")
-    return pickle.loads(body)
 
 
 def bound_time_estimate(scenario: Scenario) -> dict:
