@@ -481,7 +481,8 @@ def run_comparison(
         Unknown controller or baseline, bad seeds or jobs.
     """
     controllers = resolve_controllers(controllers, baseline, variants)
-    from mpcsmc_cli.runner import check_jobs, run_all
+    from mpcsmc_cli.exec.tasks import check_jobs
+    from mpcsmc_cli.runner import run_all
 
     if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
         seeds = range(int(seeds))  # seeds 0..N-1

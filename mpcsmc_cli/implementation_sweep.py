@@ -146,7 +146,7 @@ def run_implementation_sweep(scenario: Scenario, controllers: Sequence[str], *,
 
     ``variants``: tuned rows, label → (scenario, controller), swept on their own scenario.
     """
-    from mpcsmc_cli.runner import run_tasks
+    from mpcsmc_cli.exec.tasks import run_tasks
     from mpcsmc_cli.specs import active_specs
 
     variants = dict(variants or {})

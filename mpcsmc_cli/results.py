@@ -303,7 +303,7 @@ def atomic_folder(dest: Path, kind: str | None = None, force: bool = False) -> I
     ``dest`` is replaced only if :func:`check_output_destination` allows it
     (checked before anything is written, and again when it is replaced).
 
-    On any exception, and on SIGINT, SIGTERM or SIGHUP (:mod:`mpcsmc_cli.signals`),
+    On any exception, and on SIGINT, SIGTERM or SIGHUP (:mod:`mpcsmc_cli.exec.signals`),
     the temporary folder and any parent folders created for it are removed and
     ``dest`` is left as it was. The replacement itself runs with the folder's
     parent locked and signals held back, so concurrent writers of the same
@@ -311,7 +311,7 @@ def atomic_folder(dest: Path, kind: str | None = None, force: bool = False) -> I
     never a ``.DIR.tmp-*`` or ``.DIR.old-*`` sibling.
     """
     from mpcsmc_cli import __version__
-    from mpcsmc_cli.signals import deferred, raise_if_interrupted, temporary
+    from mpcsmc_cli.exec.signals import interrupts
 
     dest = Path(dest)
     kind = kind or "output"
@@ -320,7 +320,7 @@ def atomic_folder(dest: Path, kind: str | None = None, force: bool = False) -> I
     created: list[Path] = []
     tmp: Path | None = None
     try:
-        with deferred():
+        with interrupts.deferred():
             created = _make_parents(parent)
             tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.tmp-", dir=parent))
     except BaseException as exc:
@@ -331,12 +331,12 @@ def atomic_folder(dest: Path, kind: str | None = None, force: bool = False) -> I
             raise InputError(str(dest), None, None, f"cannot create the output folder: {exc}") from None
         raise
     try:
-        with temporary(tmp, tuple(reversed(created))):  # removed even if the command must be ended (signals)
+        with interrupts.temporary(tmp, tuple(reversed(created))):  # removed even if the command must be ended (signals)
             os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it 0700
             (tmp / MARKER_FILE).write_text(json.dumps({"kind": kind, "version": __version__}) + "\n", encoding="utf-8")
             yield tmp
-            with deferred(), _locked(parent):
-                raise_if_interrupted()  # a signal whose KeyboardInterrupt was swallowed somewhere
+            with interrupts.deferred(), _locked(parent):
+                interrupts.raise_if_interrupted()  # a signal whose KeyboardInterrupt was swallowed somewhere
                 check_output_destination(dest, kind, force)  # a concurrent writer may have put another kind there
                 if dest.exists():
                     old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old-", dir=parent))
@@ -584,10 +584,10 @@ def write_file_atomic(dest: Path, text: str, kind: str | None = None, force: boo
     except OSError as exc:
         raise InputError(str(dest), None, None, f"cannot create the output file: {exc}") from None
     tmp = Path(tmp_name)
-    from mpcsmc_cli.signals import temporary
+    from mpcsmc_cli.exec.signals import interrupts
 
     try:
-        with temporary(tmp):
+        with interrupts.temporary(tmp):
             with os.fdopen(fd, "w", encoding="utf-8") as fh:
                 fh.write(text)
             os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600; a new file gets what the umask gives

@@ -647,7 +647,7 @@ def run_robust(
     progress : callable, optional
         ``progress(done, total)`` in tasks: the batches, then one worst-case search per controller.
     """
-    from mpcsmc_cli.runner import run_tasks
+    from mpcsmc_cli.exec.tasks import run_tasks
 
     if method not in METHODS:
         raise InputError("--method", "method", method, "must be one of " + ", ".join(METHODS))

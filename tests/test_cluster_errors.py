@@ -31,7 +31,7 @@ def run(args, env=None, timeout=60):
     ("tcp://127.0.0.1:9", "no Dask scheduler reachable"),  # port 9 (discard): nothing listens
 ])
 def test_a_bad_scheduler_address_is_one_line_at_once(address, fragment):
-    from mpcsmc_cli.runner import SCHEDULER_TIMEOUT_S
+    from mpcsmc_cli.exec.cluster import SCHEDULER_TIMEOUT_S
 
     proc, elapsed = run([*COMPARE, "--scheduler-address", address])
     lines = proc.stderr.strip().splitlines()
@@ -108,7 +108,7 @@ def test_a_server_that_is_not_a_scheduler_is_one_line_within_the_timeout():
     import socket
     import threading
 
-    from mpcsmc_cli.runner import SCHEDULER_TIMEOUT_S
+    from mpcsmc_cli.exec.cluster import SCHEDULER_TIMEOUT_S
 
     server = socket.create_server(("127.0.0.1", 0))
     port = server.getsockname()[1]

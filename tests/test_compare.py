@@ -24,7 +24,7 @@ from mpcsmc_cli import comparison as cmp
 from mpcsmc_cli import stats
 from mpcsmc_cli.cli.options import seeds_from_options
 from mpcsmc_cli.results import Analysis, load_comparison, save_comparison
-from mpcsmc_cli.runner import check_jobs
+from mpcsmc_cli.exec.tasks import check_jobs
 from mpcsmc_cli.metrics import TRACKING_METRICS
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.scenario import load_scenario

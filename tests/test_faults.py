@@ -341,11 +341,11 @@ def test_ctrl_c_while_report_renders_leaves_nothing(tmp_path):
 _STUCK_AFTER_CTRL_C = """
 import multiprocessing, os, sys, threading, time
 from pathlib import Path
-from mpcsmc_cli import signals
+from mpcsmc_cli.exec.signals import interrupts
 from mpcsmc_cli.results import atomic_folder
 
-signals.install()
-signals.GRACE_S = 1.0
+interrupts.install()
+interrupts.grace_s = 1.0
 child = multiprocessing.get_context("fork").Process(target=time.sleep, args=(600,))
 child.start()
 Path("child.pid").write_text(str(child.pid))
@@ -372,7 +372,7 @@ def _pid_alive(pid: int) -> bool:
 def test_a_command_stuck_after_ctrl_c_is_ended_after_the_grace_period(tmp_path):
     """However the main thread is stuck after the first signal, the command ends GRACE_S later:
     its temporary folder and the parent folders made for it are removed, its worker is killed, and it
-    exits 130 with the one line (signals._end_after_grace)."""
+    exits 130 with the one line (Interrupts._end_after_grace)."""
     proc = subprocess.Popen([sys.executable, "-c", _STUCK_AFTER_CTRL_C], cwd=tmp_path, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
@@ -403,13 +403,14 @@ def test_a_command_stuck_after_ctrl_c_is_ended_after_the_grace_period(tmp_path):
 def test_nested_temporaries_each_keep_their_entry():
     """A temporary file written inside a temporary folder: leaving the inner block forgets the file
     only, so an ending after a signal still removes the folder."""
-    from mpcsmc_cli import signals
+    from mpcsmc_cli.exec.signals import Interrupts
 
-    with signals.temporary("/nowhere/folder", ("/nowhere",)):
-        with signals.temporary("/nowhere/folder/file"):
-            assert len(signals._temporaries) == 2
-        assert list(signals._temporaries.values()) == [("/nowhere/folder", ("/nowhere",))]
-    assert signals._temporaries == {}
+    state = Interrupts()
+    with state.temporary("/nowhere/folder", ("/nowhere",)):
+        with state.temporary("/nowhere/folder/file"):
+            assert len(state.temporaries) == 2
+        assert list(state.temporaries.values()) == [("/nowhere/folder", ("/nowhere",))]
+    assert state.temporaries == {}
 
 
 def test_the_ending_thread_stands_down_when_the_signal_state_is_reset():
@@ -417,16 +418,16 @@ def test_the_ending_thread_stands_down_when_the_signal_state_is_reset():
     process) is not ended GRACE_S later; a second signal after the reset is timed from itself."""
     script = """
 import signal, time
-from mpcsmc_cli import signals
-signals.install()
-signals.GRACE_S = 0.3
+from mpcsmc_cli.exec.signals import interrupts
+interrupts.install()
+interrupts.grace_s = 0.3
 for _ in range(2):
     try:
         signal.raise_signal(signal.SIGINT)
     except KeyboardInterrupt:
         pass
     time.sleep(0.2)
-    signals._pending = None
+    interrupts.first = None
 time.sleep(1.0)
 print("alive")
 """

@@ -216,10 +216,10 @@ def test_a_swallowed_interrupt_still_ends_the_command():
     folder writer refuses to put the output in place."""
     import tempfile
 
-    from mpcsmc_cli import signals
+    from mpcsmc_cli.exec.signals import HANDLED, interrupts
 
     hook = sys.unraisablehook
-    signals.install()
+    interrupts.install()
     try:
         with tempfile.TemporaryDirectory() as d:
             try:
@@ -230,12 +230,11 @@ def test_a_swallowed_interrupt_still_ends_the_command():
                 with atomic_folder(Path(d) / "out", "simulate") as tmp:
                     (tmp / "a").write_text("x")
             assert list(Path(d).iterdir()) == []
-            assert signals.exit_code() == 130
+            assert interrupts.exit_code() == 130
     finally:
         sys.unraisablehook = hook
-        signals._pending = None
-        signals._main_pid = None
-        for name in signals.HANDLED:
+        interrupts.reset()
+        for name in HANDLED:
             signal.signal(getattr(signal, name), signal.default_int_handler if name == "SIGINT" else signal.SIG_DFL)
 
 
@@ -411,14 +410,14 @@ def test_an_interrupt_inside_a_finaliser_is_remembered_not_printed():
     # the 'report' case of issue 10: "Exception ignored in ... KeyboardInterrupt" on stderr, exit 0
     code = (
         "import gc, os, signal\n"
-        "from mpcsmc_cli import signals\n"
-        "signals.install()\n"
+        "from mpcsmc_cli.exec.signals import interrupts\n"
+        "interrupts.install()\n"
         "class X:\n"
         "    def __del__(self):\n"
         "        os.kill(os.getpid(), signal.SIGTERM)\n"
         "        for _ in range(10000): pass\n"
         "x = X(); del x; gc.collect()\n"
-        "print(signals.pending() == signal.SIGTERM)\n"
+        "print(interrupts.pending() == signal.SIGTERM)\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.stdout.strip() == "True" and proc.stderr == "", proc.stderr

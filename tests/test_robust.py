@@ -365,7 +365,7 @@ def test_unreachable_scheduler_is_one_line_exit_2():
 
 
 def test_input_error_type_for_bad_address():
-    from mpcsmc_cli.runner import connect
+    from mpcsmc_cli.exec.cluster import connect
 
     with pytest.raises(InputError):
         connect("not-an-address", timeout=2)

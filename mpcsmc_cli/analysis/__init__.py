@@ -39,11 +39,6 @@ unless set); ``feasibility`` and ``bound`` are about the true ``[plant]``.
 from __future__ import annotations
 
 import math
-import os
-import pickle
-import signal
-import sys
-import threading
 from typing import Callable
 
 import numpy as np
@@ -51,6 +46,7 @@ import numpy as np
 from mpcsmc_cli.analysis.bound import (euler_rollout, import_solver_modules, not_lower_bound_reason,
                                       preview_optimal_bound)
 from mpcsmc_cli.analysis.feasibility import feasibility, flatness_inputs
+from mpcsmc_cli.exec.background import BackgroundJob
 from mpcsmc_cli.results import Analysis, json_safe
 from mpcsmc_cli.scenario import Scenario
 
@@ -132,190 +128,15 @@ BOUND_MAX_ITER = 50
 """Most QP solves of the bound (:func:`~mpcsmc_cli.analysis.bound.preview_optimal_bound`'s ``max_iter``)."""
 
 
-class _BoundCancelled(BaseException):
-    """Raised inside a :class:`BoundJob`'s thread, between two QP solves, once the job is cancelled."""
-
-
-def _forking_ok() -> bool:
-    """Whether :class:`BoundJob` solves in a forked process: Linux (fork is safe there with numpy and
-    Clarabel), and not switched off by ``MPCSMC_BOUND_THREAD=1``."""
-    return sys.platform.startswith("linux") and hasattr(os, "fork") and os.environ.get("MPCSMC_BOUND_THREAD") != "1"
-
-
-class BoundJob:
-    """:func:`compute_bound` beside the caller, started now, its result asked for later.
-
-    On Linux the bound is solved in a process forked from this one (a copy of
-    it, no new interpreter), which sends its progress and its result back
-    through a pipe to a thread of this process (named ``mpcsmc-bound``); that
-    thread calls ``progress``. Elsewhere (or with ``MPCSMC_BOUND_THREAD=1``)
-    the bound runs on that thread itself. A process does not share this one's
-    GIL: beside the analysis's Python (importing python-control, the loops'
-    frequency responses) a bound thread waited for it between its Clarabel
-    solves (``analyze paper --set simulation.T=100``, 2 cores: 8.1-8.5 s with
-    the thread, 7.5 s with the process, measured back to back); in a process
-    the two run side by side. The result is the
-    same numbers either way (the bound is a deterministic function of the
-    scenario).
-
-    A cancelled job (:meth:`cancel`: the rest of the analysis failed, or
-    Ctrl-C) ends at once: the process is killed (a thread stops after its
-    current QP solve; it is a daemon, so an exit never waits for it). The
-    forked process takes the default action for SIGINT, SIGTERM and SIGHUP
-    (a Ctrl-C at the terminal ends it too, silently), writes nothing but to
-    the pipe, and leaves by ``os._exit``. The modules the bound needs are
-    imported here, in the caller's thread, before the job starts: the job's
-    thread imports nothing (a test), so a Ctrl-C that lands in the main
-    thread while it imports cannot leave the two threads waiting on each
-    other's module locks.
-    """
+class BoundJob(BackgroundJob):
+    """:func:`compute_bound` beside the caller, started now, its result (``(bound, note)``) asked for
+    later: a :class:`~mpcsmc_cli.exec.background.BackgroundJob` (a forked process on Linux, else a
+    thread named ``mpcsmc-bound``; the same numbers either way). The modules the bound needs are
+    imported here, in the caller's thread, before the job starts: the job imports nothing."""
 
     def __init__(self, scenario: Scenario, progress: Callable[[str, int, int], None] | None = None):
-        self._scenario = scenario
-        self._progress = progress
-        self._stop = threading.Event()
-        self._outcome: tuple | None = None
-        self._error: BaseException | None = None
-        self._pid: int | None = None
         import_solver_modules()
-        self._thread = threading.Thread(target=self._run, name="mpcsmc-bound", daemon=True)
-        if _forking_ok():
-            from multiprocessing.connection import Pipe  # the framing (here: the job's thread imports nothing)
-
-            reader, writer = Pipe(duplex=False)
-            # the kernel's parent-death signal follows the forking thread: asked for only from the main one
-            parent = os.getpid() if threading.current_thread() is threading.main_thread() else None
-            try:
-                pid = os.fork()
-            except OSError:  # no process to be had (memory, a process limit): the thread, as elsewhere
-                reader.close()
-                writer.close()
-            else:
-                if pid == 0:  # the forked process: solve, send, leave
-                    reader.close()
-                    _bound_process(scenario, writer, parent)
-                writer.close()
-                self._pid = pid
-                self._thread = threading.Thread(target=self._receive, args=(reader,), name="mpcsmc-bound",
-                                                daemon=True)
-        self._thread.start()
-
-    def _report(self, stage: str, done: int, total: int) -> None:
-        if self._stop.is_set():
-            raise _BoundCancelled
-        if self._progress is not None:
-            self._progress(stage, done, total)
-
-    def _run(self) -> None:
-        try:
-            self._outcome = compute_bound(self._scenario, self._report)
-        except _BoundCancelled:
-            pass
-        except BaseException as exc:  # noqa: BLE001 - handed to result(), raised in the caller's thread
-            self._error = exc
-
-    def _receive(self, reader) -> None:
-        """The forked process's messages until it closes the pipe: progress, then its outcome."""
-        try:
-            while True:
-                try:
-                    message = reader.recv()
-                except EOFError:  # the process closed its end: it has sent all it will
-                    break
-                kind = message[0]
-                if kind == "progress":
-                    if not self._stop.is_set() and self._progress is not None and self._error is None:
-                        try:
-                            self._progress(*message[1:])
-                        except BaseException as exc:  # noqa: BLE001 - raised in the caller's thread; the
-                            self._error = exc  # pipe is still read to its end, so the process never blocks
-                elif kind == "result":
-                    self._outcome = message[1]
-                elif self._error is None:
-                    self._error = message[1]
-        except (OSError, pickle.UnpicklingError) as exc:
-            if not self._stop.is_set() and self._error is None:
-                self._error = RuntimeError(f"the bound's process broke off: {exc}")
-        finally:
-            reader.close()
-
-    def _reap(self) -> int | None:
-        """End the forked process (once: killed if it is still there, when its pipe is read to the end
-        it has sent everything) and wait for it; its wait status."""
-        pid, self._pid = self._pid, None
-        if pid is None:
-            return None
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        try:
-            return os.waitpid(pid, 0)[1]
-        except ChildProcessError:
-            return None
-
-    def result(self) -> tuple[dict | None, str]:
-        """Wait for the bound: :func:`compute_bound`'s ``(bound, note)``, or its exception raised here."""
-        while self._thread.is_alive():
-            self._thread.join(0.2)  # in short waits: a Ctrl-C in the main thread is not held up
-        status = self._reap()
-        if self._error is not None:
-            raise self._error
-        if self._outcome is None:
-            raise RuntimeError(f"the bound's process ended without a result (wait status {status})")
-        return self._outcome
-
-    def cancel(self) -> None:
-        """Stop the job: kill its process (or stop its thread after its current QP solve); its result
-        is then never asked for."""
-        self._stop.set()
-        self._reap()
-
-
-def _die_with_parent(parent: int) -> None:
-    """Have the kernel end this process when its parent ends (Linux ``PR_SET_PDEATHSIG``), and end it
-    now if the parent is already gone."""
-    try:
-        import ctypes  # (numpy imported it: nothing new is loaded)
-
-        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG = 1
-    except Exception:  # noqa: BLE001 - without it the process still ends when it next writes to the pipe
-        pass
-    if os.getppid() != parent:
-        os._exit(1)
-
-
-def _bound_process(scenario: Scenario, writer, parent: int | None) -> None:
-    """The forked process of a :class:`BoundJob`: :func:`compute_bound`, its progress and its outcome
-    (or exception) sent through ``writer`` (a ``multiprocessing.connection`` end); never returns."""
-    code = 0
-    try:
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-            signal.signal(sig, signal.SIG_DFL)
-        if parent is not None:
-            _die_with_parent(parent)
-        # never the parent's streams: not its file descriptors (a caller waiting for the end of its output
-        # must not wait for this process), nor its Python streams (another of its threads may have held
-        # their locks at the fork)
-        null = os.open(os.devnull, os.O_RDWR)
-        for std in (0, 1, 2):
-            os.dup2(null, std)
-        sys.stdout = sys.stderr = open(os.devnull, "w")
-
-        def report(stage: str, done: int, total: int) -> None:
-            writer.send(("progress", stage, done, total))
-
-        try:
-            writer.send(("result", compute_bound(scenario, report)))
-        except BaseException as exc:  # noqa: BLE001 - raised in the caller's process
-            try:
-                writer.send(("error", exc))
-            except Exception:  # noqa: BLE001 - an exception that does not pickle: its text
-                writer.send(("error", RuntimeError(f"{exc.__class__.__name__}: {exc}")))
-    except BaseException:  # noqa: BLE001 - the parent is gone (a broken pipe) or a signal: just leave
-        code = 1
-    finally:
-        os._exit(code)
+        super().__init__(compute_bound, (scenario,), progress, name="mpcsmc-bound")
 
 
 def bound_time_estimate(scenario: Scenario) -> dict:

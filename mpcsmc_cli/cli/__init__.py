@@ -56,15 +56,15 @@ def _interrupted() -> NoReturn:
     """
     import os
 
-    from mpcsmc_cli import signals
+    from mpcsmc_cli.exec.signals import interrupts
 
-    signals.report_interrupt()
+    interrupts.report()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
         except (OSError, ValueError):
             pass
-    os._exit(signals.exit_code())
+    os._exit(interrupts.exit_code())
 
 
 def main() -> None:
@@ -72,10 +72,8 @@ def main() -> None:
 
     SIGTERM (``timeout``, a CI runner stopping a job) and SIGHUP (a closed terminal)
     are handled like Ctrl-C, so the temporary output folder is removed instead of
-    being left behind; see :mod:`mpcsmc_cli.signals`.
+    being left behind; see :mod:`mpcsmc_cli.exec.signals`.
     """
-    import os
-
     for stream in (sys.stdout, sys.stderr):
         # a scenario name the terminal's encoding cannot show ('motör' under LC_ALL=C) must
         # not turn a finished run into a UnicodeEncodeError traceback
@@ -83,10 +81,11 @@ def main() -> None:
             stream.reconfigure(errors="backslashreplace")
         except (AttributeError, ValueError):
             pass
-    from mpcsmc_cli import signals
+    from mpcsmc_cli.exec import environment
+    from mpcsmc_cli.exec.signals import interrupts
     from mpcsmc_cli.numerics import install_warning_policy
 
-    signals.install()
+    interrupts.install()
     install_warning_policy()  # no raw warning: a diverging run's overflow is silenced, any other is one line
     usage_errors, aborts = _click_exception_types()
     try:
@@ -96,14 +95,14 @@ def main() -> None:
     except (KeyboardInterrupt, *aborts):
         _interrupted()
     except Exception as exc:  # noqa: BLE001 - last resort: a bug must not print a traceback at a user
-        if signals.pending() is not None:
+        if interrupts.pending() is not None:
             _interrupted()  # e.g. the pool broke because the signal stopped its workers first
-        if os.environ.get("MPCSMC_DEBUG"):
+        if environment.DEBUG.is_set():
             raise
         detail = " ".join(str(exc).split())[:300]
         fail(f"internal error ({exc.__class__.__name__}: {detail}); this is a bug in mpcsmc, please report it "
              "with the command line (MPCSMC_DEBUG=1 shows the traceback)", code=EXIT_INTERNAL)
-    if signals.pending() is not None:
+    if interrupts.pending() is not None:
         _interrupted()  # a signal whose KeyboardInterrupt a library swallowed: still an interrupt
     sys.exit(code if isinstance(code, int) else 0)
 

@@ -59,11 +59,11 @@ def handle_errors(fn: Callable) -> Callable:
             print(f"mpcsmc: error: {exc.one_line()}", file=sys.stderr)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
-            # SIGINT, SIGTERM or SIGHUP (mpcsmc_cli.signals): the temporary output is gone already
-            from mpcsmc_cli import signals
+            # SIGINT, SIGTERM or SIGHUP (mpcsmc_cli.exec.signals): the temporary output is gone already
+            from mpcsmc_cli.exec.signals import interrupts
 
-            signals.report_interrupt()
-            raise typer.Exit(signals.exit_code()) from None
+            interrupts.report()
+            raise typer.Exit(interrupts.exit_code()) from None
         except EnvironmentFailure as exc:
             # a lost Dask scheduler: the environment, not the input (exit 4)
             print(f"mpcsmc: error: {exc.one_line()}", file=sys.stderr)

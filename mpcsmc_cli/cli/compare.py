@@ -51,12 +51,12 @@ def compare(
     from mpcsmc_cli.cli.options import parse_name_list, seeds_from_options
     from mpcsmc_cli.comparison import resolve_controllers, run_comparison
     from mpcsmc_cli.results import save_comparison
-    from mpcsmc_cli.runner import check_jobs
+    from mpcsmc_cli.exec.tasks import check_jobs
 
     names = resolve_controllers(parse_name_list(controllers), baseline)  # validate before any work
     seed_values = seeds_from_options(seeds, seed_list, default=DEFAULT_SEEDS)
     n_jobs = check_jobs(jobs)
-    from mpcsmc_cli.runner import scheduler_address as resolve_address
+    from mpcsmc_cli.exec.cluster import scheduler_address as resolve_address
 
     address = resolve_address(scheduler_address)
     sc = load(scenario, set_)

@@ -75,7 +75,7 @@ def report(
         baseline = baseline or "pid"
         from mpcsmc_cli.cli.options import parse_name_list, seeds_from_options
         from mpcsmc_cli.comparison import resolve_controllers
-        from mpcsmc_cli.runner import check_jobs
+        from mpcsmc_cli.exec.tasks import check_jobs
 
         names = resolve_controllers(parse_name_list(controllers or "hybrid,mpc,smc,pid,open-loop"), baseline)
         n_seeds = len(seeds_from_options(seeds, default=DEFAULT_SEEDS))  # >= 1 and within the budget

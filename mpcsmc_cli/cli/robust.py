@@ -41,9 +41,9 @@ def robust(
 ) -> None:
     """Robustness: metric distributions, spec probability, worst case, sensitivity, linear stability."""
     from mpcsmc_cli.cli.options import parse_name_list
-    from mpcsmc_cli.runner import check_jobs
+    from mpcsmc_cli.exec.tasks import check_jobs
     from mpcsmc_cli.robust import check_controllers, parse_spec, run_robust, save_robust
-    from mpcsmc_cli.runner import scheduler_address as resolve_address
+    from mpcsmc_cli.exec.cluster import scheduler_address as resolve_address
 
     names = check_controllers(parse_name_list(controllers))
     specs = [parse_spec(s) for s in (spec or [])]

@@ -7,6 +7,7 @@ import sys
 import typer
 
 from mpcsmc_cli.cli.common import SCENARIO_HELP, app, handle_errors
+from mpcsmc_cli.exec import environment
 
 scenario_app = typer.Typer(help="Bundled scenarios and the scenario file schema (sections, keys, units, ranges).",
                            add_completion=False, rich_markup_mode=None)
@@ -58,11 +59,10 @@ def schema(
 
 def _text_width() -> int:
     """The terminal's width for wrapped text (80 when piped or unknown; $COLUMNS wins), at least 40."""
-    import os
     import shutil
 
     try:
-        width = int(os.environ.get("COLUMNS", ""))
+        width = int(environment.COLUMNS.read())
     except ValueError:
         width = shutil.get_terminal_size((80, 24)).columns if sys.stdout.isatty() else 80
     return max(40, min(width, 200))

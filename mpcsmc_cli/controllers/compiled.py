@@ -47,8 +47,10 @@ import sys
 import time
 from pathlib import Path
 
-ENV_SWITCH = "MPCSMC_COMPILED"
-ENV_MIN_SAMPLES = "MPCSMC_COMPILED_MIN_SAMPLES"
+from mpcsmc_cli.exec import environment
+
+ENV_SWITCH = environment.COMPILED.name
+ENV_MIN_SAMPLES = environment.COMPILED_MIN_SAMPLES.name
 DEFAULT_MIN_SAMPLES = 20000
 _KERNEL_MODULE = "mpcsmc_cli.controllers.mpc_kernel"
 _KERNEL_FILE = Path(__file__).with_name("mpc_kernel.py")
@@ -59,7 +61,7 @@ COMPILE_MIN_SAMPLES = 500_000
 
 def mode() -> str:
     """``"0"``, ``"1"`` or ``"auto"`` from ``MPCSMC_COMPILED`` (anything else is an error)."""
-    raw = os.environ.get(ENV_SWITCH, "auto")
+    raw = environment.COMPILED.read("auto")
     value = raw.strip().lower() or "auto"
     if value not in ("0", "1", "auto"):
         from mpcsmc_cli.errors import InputError
@@ -91,12 +93,12 @@ _MARKERS: dict[tuple, Path] = {}
 
 def cache_base() -> Path:
     """``$XDG_CACHE_HOME/mpcsmc``, else ``~/.cache/mpcsmc``: the user's cache, never the package's folder."""
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "mpcsmc"
+    return Path(environment.XDG_CACHE_HOME.read() or Path.home() / ".cache") / "mpcsmc"
 
 
 def numba_cache_dir() -> Path:
     """Where numba caches the compiled kernel: ``$NUMBA_CACHE_DIR`` if set, else ``cache_base()/numba``."""
-    explicit = os.environ.get("NUMBA_CACHE_DIR", "").strip()
+    explicit = environment.NUMBA_CACHE_DIR.read().strip()
     return Path(explicit) if explicit else cache_base() / "numba"
 
 
@@ -141,7 +143,7 @@ def load_kernel():
 
 def min_samples() -> int:
     """``MPCSMC_COMPILED_MIN_SAMPLES`` (default :data:`DEFAULT_MIN_SAMPLES`)."""
-    raw = os.environ.get(ENV_MIN_SAMPLES, "")
+    raw = environment.COMPILED_MIN_SAMPLES.read()
     try:
         return int(raw) if raw.strip() else DEFAULT_MIN_SAMPLES
     except ValueError:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mpcsmc_cli.errors import InputError
+from mpcsmc_cli.exec import environment
 
 STRICT_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic")
 #: Symbols the controller's object must not reference: allocation and I/O.
@@ -26,7 +27,7 @@ FORBIDDEN_SYMBOLS = ("malloc", "calloc", "realloc", "free", "printf", "fprintf",
 
 def compiler() -> list[str]:
     """$CC (split like a shell word list), else ``cc``; an InputError when it cannot be found."""
-    cc = os.environ.get("CC", "").strip()
+    cc = environment.CC.read().strip()
     words = shlex.split(cc) if cc else ["cc"]
     if shutil.which(words[0]) is None:
         where = "$CC" if cc else "cc"

@@ -287,7 +287,7 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         copy_exports(exports, data_dir)
         if scenario.uncertainty.entries():  # the robustness section (mpcsmc_cli.report.robustness)
             from mpcsmc_cli.results import dumps_json
-            from mpcsmc_cli.runner import check_jobs
+            from mpcsmc_cli.exec.tasks import check_jobs
             from mpcsmc_cli.robust import run_robust
 
             def robust_progress(done, total):
@@ -300,7 +300,7 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         if not scenario.implementation.ideal_loop():  # the implementation sweep (mpcsmc_cli.implementation_sweep)
             from mpcsmc_cli.implementation_sweep import SWEEP_FILE, run_implementation_sweep
             from mpcsmc_cli.results import dumps_json
-            from mpcsmc_cli.runner import check_jobs
+            from mpcsmc_cli.exec.tasks import check_jobs
 
             def sweep_progress(done, total):
                 if progress is not None:
