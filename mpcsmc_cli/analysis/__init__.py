@@ -130,9 +130,9 @@ BOUND_MAX_ITER = 50
 
 class BoundJob(BackgroundJob):
     """:func:`compute_bound` beside the caller, started now, its result (``(bound, note)``) asked for
-    later: a :class:`~mpcsmc_cli.exec.background.BackgroundJob` (a forked process on Linux, else a
-    thread named ``mpcsmc-bound``; the same numbers either way). The modules the bound needs are
-    imported here, in the caller's thread, before the job starts: the job imports nothing."""
+    later: a :class:`~mpcsmc_cli.exec.background.BackgroundJob` (a forked process on Linux, heard by
+    a thread named ``mpcsmc-bound``, else that thread; the same numbers either way). The modules the
+    bound needs are imported here, in the caller's thread, before the job starts: the job imports nothing."""
 
     def __init__(self, scenario: Scenario, progress: Callable[[str, int, int], None] | None = None):
         import_solver_modules()
