@@ -61,7 +61,6 @@ The paper's table (scenario ``paper`` only) is described in :func:`mpcsmc_cli.pa
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
@@ -73,7 +72,7 @@ from mpcsmc_cli.analysis.feasibility import authority_summary  # noqa: F401 (hom
 from mpcsmc_cli.metrics import (
     BOUND_METRICS, LOWER_IS_BETTER, METRIC_NAMES, OPEN_LOOP, TRACKING_METRICS,
 )
-from mpcsmc_cli.results import Comparison, SimResult, json_safe
+from mpcsmc_cli.results import Comparison, ComparisonRow, Flag, MetricStats, SimResult, json_safe
 from mpcsmc_cli.scenario import Scenario, readings
 from mpcsmc_cli.stats import (
     DEFAULT_SEEDS, best_of, mean_ci95, paired_difference_ci95, paired_relative_ci95, relative_change,
@@ -219,23 +218,19 @@ def summarize(
     controllers = list(results)
     if baseline not in results:
         raise InputError("--baseline", "controller", baseline, "is not among the compared controllers")
-    rows = []
-    stats: dict[str, dict[str, dict[str, Any]]] = {}
-    for c in controllers:
-        runs = results[c]
-        metrics = {name: mean_ci95(_metric_values(runs, name)) for name in COMPARED_METRICS}
-        stats[c] = metrics
-        rows.append({
-            "controller": c,
-            "n_ok": sum(r.status == "ok" for r in runs),
-            "diverged_seeds": [r.seed for r in runs if r.status != "ok"],
-            # "ok" when every seed completed; else the first run's status that did not
-            "status": next((r.status for r in runs if r.status != "ok"), "ok"),
-            "metrics": metrics,
-        })
+    stats = {c: {name: metric_stats(_metric_values(results[c], name)) for name in COMPARED_METRICS}
+             for c in controllers}
+    rows = tuple(ComparisonRow(
+        controller=c,
+        n_ok=sum(r.status == "ok" for r in results[c]),
+        diverged_seeds=tuple(int(r.seed) for r in results[c] if r.status != "ok"),
+        # "ok" when every seed completed; else the first run's status that did not
+        status=next((r.status for r in results[c] if r.status != "ok"), "ok"),
+        metrics=stats[c],
+    ) for c in controllers)
 
     relative: dict[str, dict[str, float | None]] = {}
-    relative_ci: dict[str, dict[str, list[float] | None]] = {}
+    relative_ci: dict[str, dict[str, tuple[float, float] | None]] = {}
     base = stats[baseline]
     for c in controllers:
         relative[c] = {}
@@ -246,50 +241,47 @@ def summarize(
                 # saving; not meaningful (null)
                 relative[c][name] = relative_ci[c][name] = None
                 continue
-            relative[c][name] = relative_change(stats[c][name]["mean"], base[name]["mean"])
-            relative_ci[c][name] = paired_relative_ci95(stats[c][name]["values"], base[name]["values"])
+            relative[c][name] = _number(relative_change(stats[c][name].mean, base[name].mean))
+            relative_ci[c][name] = _interval(paired_relative_ci95(stats[c][name].values, base[name].values))
 
     # a winner only where the data show one: the lowest mean whose paired 95 % interval against every
     # other controller excludes 0 (a -0.1 % difference within the seed-to-seed noise, a tie, one seed: none)
-    winners: dict[str, list[str]] = {}
+    winners: dict[str, tuple[str, ...]] = {}
     for name in LOWER_IS_BETTER:
         pool = controllers if name in TRACKING_METRICS else [c for c in controllers if c != OPEN_LOOP]
-        win, _tied = best_of({c: stats[c][name]["values"] for c in pool if stats[c][name]["mean"] is not None})
-        winners[name] = [] if win is None else [win]
+        win, _tied = best_of({c: list(stats[c][name].values) for c in pool if stats[c][name].mean is not None})
+        winners[name] = () if win is None else (win,)
 
-    flags: list[dict[str, Any]] = []
+    flags: list[Flag] = []
     for c in controllers:
         for r in results[c]:
             if r.status != "ok":
-                flags.append({"kind": "diverged", "controller": c, "seed": r.seed, "detail": r.message})
+                flags.append(Flag(kind="diverged", controller=c, seed=int(r.seed), detail=r.message or ""))
     if OPEN_LOOP in stats:
         ol = stats[OPEN_LOOP]
         for c in controllers:
             if c == OPEN_LOOP:
                 continue
             for name in TRACKING_METRICS:
-                m, m_ol = stats[c][name]["mean"], ol[name]["mean"]
+                m, m_ol = stats[c][name].mean, ol[name].mean
                 if m is None or m_ol is None or not m > m_ol:
                     continue
-                diff_ci = paired_difference_ci95(stats[c][name]["values"], ol[name]["values"])
-                significant = diff_ci is not None and diff_ci[0] > 0
-                flags.append({
-                    "kind": "worse_than_open_loop",
-                    "controller": c,
-                    "metric": name,
-                    "mean": m,
-                    "open_loop_mean": m_ol,
-                    "significant": significant,
-                    "detail": f"{c} {name} {m:.4g} > open-loop (u = {scenario.open_loop.u:g}) {m_ol:.4g}"
-                              + (" (paired 95 % CI of the difference excludes 0)" if significant else
-                                 " (within the seed-to-seed noise)" if diff_ci is not None else ""),
-                })
+                diff_ci = paired_difference_ci95(list(stats[c][name].values), list(ol[name].values))
+                significant = bool(diff_ci is not None and diff_ci[0] > 0)
+                flags.append(Flag(
+                    kind="worse_than_open_loop", controller=c, metric=name, mean=m, open_loop_mean=m_ol,
+                    significant=significant,
+                    detail=f"{c} {name} {m:.4g} > open-loop (u = {scenario.open_loop.u:g}) {m_ol:.4g}"
+                           + (" (paired 95 % CI of the difference excludes 0)" if significant else
+                              " (within the seed-to-seed noise)" if diff_ci is not None else ""),
+                ))
 
     bound_summary = None
     bound_ratio = None
     if bound is not None:
         # the scalars (ISE, IAE, ITAE, iterations, final_change, ...); its trajectory stays in analysis.json
-        bound_summary = {k: v for k, v in bound.items() if not isinstance(v, (list, tuple, dict, np.ndarray))}
+        bound_summary = json_safe({k: v for k, v in bound.items()
+                                   if not isinstance(v, (list, tuple, dict, np.ndarray))})
         from mpcsmc_cli.analysis.bound import ratio_not_meaningful_reason
 
         why = ratio_not_meaningful_reason(bound)
@@ -301,68 +293,74 @@ def summarize(
             bound_ratio[c] = {}
             for name in BOUND_METRICS:
                 b = bound.get(name)
-                m = stats[c][name]["mean"]
+                m = stats[c][name].mean
                 ok = m is not None and isinstance(b, (int, float)) and math.isfinite(b) and b > 0
-                bound_ratio[c][name] = m / b if ok else None
+                bound_ratio[c][name] = _number(m / b) if ok else None
 
-    payload: dict[str, Any] = {
-        "scenario": scenario.name,
-        "source": scenario.source,
-        "overrides": list(overrides),
-        "readings": readings(scenario),
-        "baseline": baseline,
-        "controllers": controllers,
-        "seeds": [int(s) for s in seeds],
-        "metrics": list(COMPARED_METRICS),
-        "lower_is_better": list(LOWER_IS_BETTER),
-        "tracking_metrics": list(TRACKING_METRICS),
-        "rows": rows,
-        "relative": relative,
-        "relative_ci95": relative_ci,
-        "winners": winners,
-        "bound": bound_summary,
-        "bound_note": bound_note,
-        "bound_ratio": bound_ratio,
-        "flags": flags,
-        "paper": None,
-        "definitions": {
-            "ci95": "Student-t 95 % interval of the mean over seeds (ddof = 1); null with one seed",
-            "relative": "100 (mean_controller - mean_baseline) / mean_baseline, percent; null where not "
-                        "meaningful (the unpowered open loop's effort, u = 0 by construction)",
-            "relative_ci95": "paired: Student-t 95 % interval of the per-seed differences, "
-                             "times 100 / mean_baseline (baseline mean taken as fixed); null with one seed",
-            "winners": "the lowest mean when its paired 95 % interval of the difference to every other "
-                       "controller excludes 0 (else none: a tie within the seed-to-seed noise, or one seed); "
-                       "every ranked metric is lower-is-better; open-loop excluded from effort metrics and "
-                       "mpc_fallbacks",
-            "bound_ratio": "mean / preview-optimal bound (ISE, IAE, ITAE); the bound leaves the noise out",
-            "seeds": "seed s gives the same disturbance noise to every controller",
-        },
-    }
+    definitions = dict(DEFINITIONS)
     step = step_summary(results)
     if step is not None:  # only for step experiments, so other comparisons keep their content
-        payload["step"] = step
-        payload["definitions"]["step"] = ("step-response figures (python-control step_info definitions, times "
-                                          "from the step instant): mean and 95 % CI over seeds")
+        definitions["step"] = ("step-response figures (python-control step_info definitions, times "
+                               "from the step instant): mean and 95 % CI over seeds")
     specs = specs_summary(scenario, results)
     if specs is not None:
-        payload["specs"] = specs
-        payload["definitions"]["specs"] = ("a controller passes a spec when every seed's value is below the limit "
-                                           "(a missing value, e.g. a diverged run, fails; a step spec on a run that "
-                                           "is not a step experiment is null: n/a); worst = largest value")
+        definitions["specs"] = ("a controller passes a spec when every seed's value is below the limit "
+                                "(a missing value, e.g. a diverged run, fails; a step spec on a run that "
+                                "is not a step experiment is null: n/a); worst = largest value")
+    the_readings = readings(scenario)
+    paper = None
     if names_the_paper(scenario):
         from mpcsmc_cli.analysis.feasibility import authority
 
         one = authority(scenario)
-        payload["paper"] = paper_table(scenario, stats, payload["readings"], authority_summary(scenario, one), one)
-    # built as its JSON object, made JSON-normal (NaN -> None, numpy scalars -> floats) and typed
-    # from that, so a saved and re-read comparison equals this one
-    # (compact JSON: json's C encoder; the indented form of dumps_json takes its pure-Python one, and
-    # the object read back is the same)
-    return Comparison.from_json(json.loads(json.dumps(json_safe(payload), allow_nan=False)))
+        paper = paper_table(scenario, stats, the_readings, authority_summary(scenario, one), one)
+    # every number a plain JSON one (NaN and inf None, no numpy scalars), so that this record equals
+    # the one a saved comparison.json reads back
+    return Comparison(
+        scenario=scenario.name, source=scenario.source, overrides=tuple(overrides), readings=the_readings,
+        baseline=baseline, controllers=tuple(controllers), seeds=tuple(int(s) for s in seeds),
+        metrics=tuple(COMPARED_METRICS), lower_is_better=tuple(LOWER_IS_BETTER),
+        tracking_metrics=tuple(TRACKING_METRICS), rows=rows, relative=relative, relative_ci95=relative_ci,
+        winners=winners, bound=bound_summary, bound_note=bound_note, bound_ratio=bound_ratio, flags=tuple(flags),
+        paper=paper, definitions=definitions, step=step, specs=json_safe(specs),
+    )
 
 
-def step_summary(results: Mapping[str, Sequence[SimResult]]) -> dict[str, dict[str, Any]] | None:
+DEFINITIONS = {
+    "ci95": "Student-t 95 % interval of the mean over seeds (ddof = 1); null with one seed",
+    "relative": "100 (mean_controller - mean_baseline) / mean_baseline, percent; null where not "
+                "meaningful (the unpowered open loop's effort, u = 0 by construction)",
+    "relative_ci95": "paired: Student-t 95 % interval of the per-seed differences, "
+                     "times 100 / mean_baseline (baseline mean taken as fixed); null with one seed",
+    "winners": "the lowest mean when its paired 95 % interval of the difference to every other "
+               "controller excludes 0 (else none: a tie within the seed-to-seed noise, or one seed); "
+               "every ranked metric is lower-is-better; open-loop excluded from effort metrics and "
+               "mpc_fallbacks",
+    "bound_ratio": "mean / preview-optimal bound (ISE, IAE, ITAE); the bound leaves the noise out",
+    "seeds": "seed s gives the same disturbance noise to every controller",
+}
+"""What each figure of a comparison means (``comparison.json``'s ``definitions``; ``step`` and ``specs``
+are added when the comparison has them)."""
+
+
+def _number(v: Any) -> float | None:
+    """A plain finite float, else None (as JSON holds it)."""
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
+def _interval(ci: Sequence[float] | None) -> tuple[Any, Any] | None:
+    """An interval ``[lo, hi]`` as a tuple of plain numbers (an end that is not finite: None)."""
+    return None if ci is None else tuple(_number(v) for v in ci)
+
+
+def metric_stats(values: Sequence[float | None]) -> MetricStats:
+    """:func:`mpcsmc_cli.stats.mean_ci95` of one metric over the seeds, as the typed record."""
+    d = mean_ci95(values)
+    return MetricStats(mean=_number(d["mean"]), ci95=_interval(d["ci95"]),
+                       values=tuple(_number(v) for v in d["values"]))
+
+
+def step_summary(results: Mapping[str, Sequence[SimResult]]) -> dict[str, dict[str, MetricStats]] | None:
     """Mean and 95 % CI over seeds of each step figure, per controller with a ``step`` block (None if none has)."""
     from mpcsmc_cli.metrics import STEP_METRIC_NAMES
 
@@ -378,7 +376,7 @@ def step_summary(results: Mapping[str, Sequence[SimResult]]) -> dict[str, dict[s
                 v = b.get(name) if isinstance(b, Mapping) else None
                 ok = r.status == "ok" and isinstance(v, (int, float)) and math.isfinite(v)
                 vals.append(float(v) if ok else None)
-            out[c][name] = mean_ci95(vals)
+            out[c][name] = metric_stats(vals)
     return out or None
 
 

@@ -17,6 +17,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from mpcsmc_cli.metrics import BOUND_METRICS, OPEN_LOOP
+from mpcsmc_cli.results import MetricStats, PaperEntry, PaperTable, json_safe
 from mpcsmc_cli.stats import paired_relative_ci95, relative_change
 
 PAPER_SOURCE = (
@@ -148,8 +149,8 @@ def paper_marks(scenario: Any) -> dict[str, Any] | None:
             "k_peak": K_PEAK}
 
 
-def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, Mapping[str, Any]]], readings: Mapping[str, str],
-                auth: Mapping[str, Any], one: Any = None) -> dict[str, Any]:
+def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, MetricStats]], readings: Mapping[str, str],
+                auth: Mapping[str, Any], one: Any = None) -> PaperTable:
     """The paper's reported figures beside the reproduced ones.
 
     Entries (``kind`` "value"): hybrid and PID ISE, IAE, ITAE; the reproduced
@@ -170,7 +171,7 @@ def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, Mapping[str, Any
     ----------
     scenario : Scenario
     stats : mapping
-        ``{controller: {metric: {"mean", "ci95", "values"}}}``, the comparison's rows.
+        ``{controller: {metric: MetricStats}}``, the comparison's rows.
     readings : mapping
         The readings of the paper the runs used (:func:`mpcsmc_cli.scenario.readings`).
     auth : mapping
@@ -191,7 +192,7 @@ def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, Mapping[str, Any
     if OPEN_LOOP in stats:
         open_loop = {}
         for name in BOUND_METRICS:
-            m = stats[OPEN_LOOP][name]["mean"]
+            m = stats[OPEN_LOOP][name].mean
             paper_h = PAPER_VALUES["hybrid"][name]
             open_loop[name] = {
                 "mean": m,
@@ -242,36 +243,23 @@ def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, Mapping[str, Any
         f"pid.anti_windup = {rd['pid.anti_windup']}, pid.derivative_filter = {rd['pid.derivative_filter']}"
     )
 
-    def value_entry(controller: str, name: str) -> dict[str, Any]:
+    def value_entry(controller: str, name: str) -> PaperEntry:
         paper = PAPER_VALUES[controller][name]
-        entry: dict[str, Any] = {
-            "quantity": f"{controller} {name}",
-            "kind": "value",
-            "controller": controller,
-            "metric": name,
-            "paper": paper,
-            "paper_approximate": controller == "pid",
-            "ours": None,
-            "ci95": None,
-            "deviation_percent": None,
-            "reproduced": None,
-            "reason": "",
-        }
-        if controller not in stats or stats[controller][name]["mean"] is None:
-            entry["reason"] = f"{controller} was not compared (or diverged)"
-            return entry
+        head = dict(quantity=f"{controller} {name}", kind="value", controller=controller, metric=name, paper=paper,
+                    paper_approximate=controller == "pid")
+        if controller not in stats or stats[controller][name].mean is None:
+            return PaperEntry(**head, ours=None, ci95=None, reproduced=None,
+                              reason=f"{controller} was not compared (or diverged)")
         m = stats[controller][name]
-        entry["ours"] = m["mean"]
-        entry["ci95"] = m["ci95"]
-        entry["deviation_percent"] = 100.0 * (m["mean"] - paper) / paper
+        known = dict(ours=m.mean, ci95=m.ci95, deviation_percent=100.0 * (m.mean - paper) / paper)
         if not_comparable:
-            entry["reason"] = not_comparable
-            return entry
-        entry["reproduced"] = bool(abs(m["mean"] - paper) <= VALUE_TOLERANCE * abs(paper))
-        if not entry["reproduced"]:
+            return PaperEntry(**head, **known, reproduced=None, reason=not_comparable)
+        reproduced = bool(abs(m.mean - paper) <= VALUE_TOLERANCE * abs(paper))
+        reason = ""
+        if not reproduced:
             reasons = [r for r in (authority_reason, hybrid_reading if controller == "hybrid" else pid_reading) if r]
-            entry["reason"] = "; ".join(reasons)
-        return entry
+            reason = "; ".join(reasons)
+        return PaperEntry(**head, **known, reproduced=reproduced, reason=reason)
 
     entries = [value_entry(c, name) for c in ("hybrid", "pid") for name in BOUND_METRICS]
 
@@ -283,40 +271,27 @@ def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, Mapping[str, Any
             f"{name}: 1 - {PAPER_VALUES['hybrid'][name]:g}/{PAPER_VALUES['pid'][name]:g} = {implied:.2f} % "
             f"vs reported {PAPER_REDUCTIONS[name]:g} % ({'consistent' if consistent else 'INCONSISTENT'})"
         )
-        entry: dict[str, Any] = {
-            "quantity": f"{name} reduction hybrid vs PID [%]",
-            "kind": "reduction",
-            "controller": "hybrid",
-            "metric": name,
-            "paper": PAPER_REDUCTIONS[name],
-            "implied_by_paper": implied,
-            "paper_consistent": consistent,
-            "ours": None,
-            "ci95": None,
-            "deviation_pp": None,
-            "reproduced": None,
-            "reason": "",
-        }
-        if "hybrid" in stats and "pid" in stats and stats["pid"][name]["mean"] not in (None, 0.0) \
-                and stats["hybrid"][name]["mean"] is not None:
+        head = dict(quantity=f"{name} reduction hybrid vs PID [%]", kind="reduction", controller="hybrid",
+                    metric=name, paper=PAPER_REDUCTIONS[name], implied_by_paper=implied, paper_consistent=consistent)
+        if "hybrid" in stats and "pid" in stats and stats["pid"][name].mean not in (None, 0.0) \
+                and stats["hybrid"][name].mean is not None:
             h, p = stats["hybrid"][name], stats["pid"][name]
-            ours = -relative_change(h["mean"], p["mean"])
-            ci = paired_relative_ci95(h["values"], p["values"])
-            entry["ours"] = ours
-            entry["ci95"] = None if ci is None else [-ci[1], -ci[0]]
-            entry["deviation_pp"] = ours - PAPER_REDUCTIONS[name]
-            entry["reproduced"] = None if not_comparable else \
-                bool(abs(ours - PAPER_REDUCTIONS[name]) <= REDUCTION_TOLERANCE_PP)
+            ours = -relative_change(h.mean, p.mean)
+            ci = paired_relative_ci95(h.values, p.values)
+            reproduced = None if not_comparable else bool(abs(ours - PAPER_REDUCTIONS[name]) <= REDUCTION_TOLERANCE_PP)
             if not_comparable:
-                entry["reason"] = not_comparable
-            elif not entry["reproduced"]:
-                entry["reason"] = (
-                    f"follows from the reproduced values, hybrid {h['mean']:.4g} vs PID {p['mean']:.4g}"
-                    + (f"; {authority_reason}" if authority_reason else "")
-                )
+                reason = not_comparable
+            elif not reproduced:
+                reason = (f"follows from the reproduced values, hybrid {h.mean:.4g} vs PID {p.mean:.4g}"
+                          + (f"; {authority_reason}" if authority_reason else ""))
+            else:
+                reason = ""
+            entries.append(PaperEntry(**head, ours=ours, ci95=None if ci is None else (-float(ci[1]), -float(ci[0])),
+                                      deviation_pp=ours - PAPER_REDUCTIONS[name], reproduced=reproduced,
+                                      reason=reason))
         else:
-            entry["reason"] = "needs both hybrid and pid in the comparison"
-        entries.append(entry)
+            entries.append(PaperEntry(**head, ours=None, ci95=None, reproduced=None,
+                                      reason="needs both hybrid and pid in the comparison"))
 
     all_consistent = all("INCONSISTENT" not in c for c in consistency)
     notes = [
@@ -328,27 +303,25 @@ def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, Mapping[str, Any
         notes.insert(0, not_comparable[0].upper() + not_comparable[1:] + ": no figure is marked reproduced or not.")
     if authority_note:
         notes.append(authority_note)
-    n_rep = sum(1 for e in entries if e["reproduced"])
-    n_known = sum(1 for e in entries if e["reproduced"] is not None)
-    return {
-        "source": PAPER_SOURCE,
-        "tolerance": (
+    return PaperTable(
+        source=PAPER_SOURCE,
+        tolerance=(
             f"a value is reproduced within {VALUE_TOLERANCE * 100:g} % of the paper's figure (the mean over seeds); "
             f"a reduction within {REDUCTION_TOLERANCE_PP:g} percentage points"
         ),
-        "value_tolerance_rel": VALUE_TOLERANCE,
-        "reduction_tolerance_pp": REDUCTION_TOLERANCE_PP,
-        "entries": entries,
-        "reproduced_count": n_rep,
-        "checked_count": n_known,
-        "comparable": not differs,
-        "differences": differs,
-        "paper_consistent": all_consistent,
-        "consistency": consistency,
-        "open_loop": open_loop,
-        "authority": auth,
-        "notes": notes,
-    }
+        value_tolerance_rel=VALUE_TOLERANCE,
+        reduction_tolerance_pp=REDUCTION_TOLERANCE_PP,
+        entries=tuple(entries),
+        reproduced_count=sum(1 for e in entries if e.reproduced),
+        checked_count=sum(1 for e in entries if e.reproduced is not None),
+        comparable=not differs,
+        differences=tuple(differs),
+        paper_consistent=all_consistent,
+        consistency=tuple(consistency),
+        open_loop=json_safe(open_loop),  # (plain JSON numbers, as the file holds them)
+        authority=json_safe(dict(auth)),
+        notes=tuple(notes),
+    )
 
 
 def paper_table_of(comparison: Any, scenario: Any) -> Any:
@@ -374,12 +347,10 @@ def paper_table_of(comparison: Any, scenario: Any) -> Any:
     if scenario is None:
         return None
     from mpcsmc_cli.analysis.feasibility import authority, authority_summary
-    from mpcsmc_cli.results import PaperTable, json_safe
 
-    stats = {row.controller: {name: m.to_json() for name, m in row.metrics.items()} for row in comparison.rows}
+    stats = {row.controller: row.metrics for row in comparison.rows}
     one = authority(scenario)
-    return PaperTable.from_json(json_safe(paper_table(scenario, stats, comparison.readings,
-                                                      authority_summary(scenario, one), one)))
+    return paper_table(scenario, stats, comparison.readings, authority_summary(scenario, one), one)
 
 
 def judge_claims(runs: Mapping[str, Any], comparison: Any, scenario: Any, readings: Mapping[str, str],
