@@ -678,7 +678,7 @@ def test_an_import_error_in_the_bound_thread_reaches_the_caller(monkeypatch):
 
 def test_a_long_bound_is_announced_with_its_size(capsys):
     from mpcsmc_cli.analysis import BOUND_SECONDS_PER_SAMPLE, bound_time_estimate
-    from mpcsmc_cli.cli.analyze import note_long_bound
+    from mpcsmc_cli.cli.common import note_long_bound
 
     est = bound_time_estimate(load_scenario("paper", ["simulation.T=600"]))
     assert est["N"] == 60000 and est["per_iteration_s"] == pytest.approx(60000 * BOUND_SECONDS_PER_SAMPLE)

@@ -432,7 +432,9 @@ def test_report_without_the_analysis_and_from_runs_without_comparison(tmp_path, 
     from mpcsmc_cli.report import build
     from mpcsmc_cli.scenario import load_scenario
 
-    monkeypatch.setattr(build, "_analyze", lambda sc, **kw: (None, "the analysis failed: RuntimeError: test"))
+    from mpcsmc_cli.studies import compare as study
+
+    monkeypatch.setattr(study, "analyze_or_note", lambda sc, **kw: (None, "the analysis failed: RuntimeError: test"))
     sc = load_scenario("paper", ["simulation.T=0.5"])
     rendered = build.report_from_scenario(sc, controllers=["hybrid"], baseline="pid", seeds=2,
                                           overrides=["simulation.T=0.5"], dest=tmp_path / "rep", pdf=False)
@@ -458,7 +460,9 @@ def test_diverged_runs_are_reported_not_hidden(tmp_path, monkeypatch):
     from mpcsmc_cli.report import build
     from mpcsmc_cli.scenario import load_scenario
 
-    monkeypatch.setattr(build, "_analyze", lambda sc, **kw: (None, "skipped in this test"))
+    from mpcsmc_cli.studies import compare as study
+
+    monkeypatch.setattr(study, "analyze_or_note", lambda sc, **kw: (None, "skipped in this test"))
     # |i| exceeds 5 A within the first 0.2 s under every powered controller (the initial error asks for 24 V)
     sets = ["simulation.T=1", "simulation.divergence_bound=5"]
     sc = load_scenario("paper", sets)

@@ -7,7 +7,11 @@ from typing import Optional
 
 import typer
 
-from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
+from mpcsmc_cli.cli import deferred as lib
+from mpcsmc_cli.cli.common import (
+    SCENARIO_HELP, SET_HELP, app, handle_errors, load, note_long_bound, progress_bar, stage_progress,
+)
+from mpcsmc_cli.errors import EXIT_GATE, InputError
 from mpcsmc_cli.labels import LOOP_LABELS
 
 LOOP_TRACE_KEYS = ("omega", "S_db", "T_db", "L_db", "L_phase_deg")
@@ -35,25 +39,18 @@ def analyze(
 
     Exit code 0 when the checklist passes at the --fail-on level, 1 when it does not, 2 on bad input.
     """
-    from mpcsmc_cli.analysis.checks import FAIL_ON, gate_failed
-    from mpcsmc_cli.errors import EXIT_GATE, InputError
-
-    if fail_on not in FAIL_ON:
-        raise InputError("--fail-on", None, fail_on, f"must be one of {', '.join(FAIL_ON)}")
+    if fail_on not in lib.FAIL_ON:
+        raise InputError("--fail-on", None, fail_on, f"must be one of {', '.join(lib.FAIL_ON)}")
     sc = load(scenario, set_)
-    from mpcsmc_cli.analysis import analyze as run
-    from mpcsmc_cli.analysis import bound_time_estimate
-    from mpcsmc_cli.results import dumps_json
-
     if not no_bound:
-        note_long_bound(bound_time_estimate(sc))
+        note_long_bound(lib.bound_time_estimate(sc))
     with progress_bar() as bar:
-        result = run(sc, bound=not no_bound, short_sim=not no_sim, progress=stage_progress(bar))
+        result = lib.analyze(sc, bound=not no_bound, short_sim=not no_sim, progress=stage_progress(bar))
     if as_json:
-        sys.stdout.write(dumps_json(result.to_json() if traces else strip_traces(result.to_json())))
+        sys.stdout.write(lib.dumps_json(result.to_json() if traces else strip_traces(result.to_json())))
     else:
         print_analysis(result)
-    failed = gate_failed(result.checks, fail_on)
+    failed = lib.gate_failed(result.checks, fail_on)
     if failed:
         names = "; ".join(f"{c.name} ({c.status})" for c in failed)
         print(f"mpcsmc: analyze: {len(failed)} check(s) at or above --fail-on {fail_on}: {names}", file=sys.stderr)
@@ -71,33 +68,6 @@ def _gm_cells(mg: dict, stable: bool) -> tuple[str, str, str, str]:
         up = (_g(mg.get("gm_db"), "+.1f"), _g(mg.get("wcg")))
     down = ("none", "") if mg.get("gm_down") is None else (_g(mg.get("gm_down_db"), "+.1f"), _g(mg.get("wcg_down")))
     return up[0], up[1], down[0], down[1]
-
-
-LONG_BOUND_S = 30.0
-"""A bound estimated to take longer than this [s] is announced on stderr before it starts."""
-
-
-def note_long_bound(estimate: dict) -> None:
-    """One line on stderr before a bound estimated to run long (what it is, how long, how to skip it)."""
-    if estimate["worst_s"] <= LONG_BOUND_S:
-        return
-    per = estimate["per_iteration_s"]
-    print(f"mpcsmc: note: the preview-optimal bound solves up to {estimate['max_iterations']} QPs over "
-          f"N = {estimate['N']} samples, roughly {per:.2g} s each (up to about {estimate['worst_s'] / 60:.1f} min "
-          "on 2 shared cores; usually fewer iterations); --no-bound skips it", file=sys.stderr)
-
-
-def stage_progress(bar):
-    """A ``progress(stage, done, total)`` callback that shows each stage as its own task of ``bar``."""
-    tasks: dict[str, int] = {}
-
-    def progress(stage: str, done: int, total: int) -> None:
-        if stage not in tasks:
-            label = {"bound": "preview-optimal bound (QP iterations)"}.get(stage, stage)
-            tasks[stage] = bar.add_task(label, total=total or None)
-        bar.update(tasks[stage], completed=done, total=total or None)
-
-    return progress
 
 
 def strip_traces(result: dict) -> dict:
@@ -132,10 +102,7 @@ def _g(v, fmt=".4g") -> str:
 
 def print_analysis(a) -> None:
     """The analysis (:class:`~mpcsmc_cli.results.Analysis`) as rich tables."""
-    from rich.console import Console
-    from rich.text import Text
-    from mpcsmc_cli.cli.tables import Table
-
+    Console, Table, Text = lib.Console, lib.Table, lib.Text
     console = Console(markup=False)  # unit brackets such as [rad/s] are text, not markup
     m = a.model
     speed = a.quantity == "speed"
@@ -177,9 +144,7 @@ def print_analysis(a) -> None:
         console.print(f"preview-optimal bound: not available ({a.bound_note})", highlight=False)
     if b is not None:
         t = Table(title="preview-optimal bound (perfect preview, |u| ≤ u_max, nonlinear Euler model)")
-        from mpcsmc_cli.metrics import metric_labels
-
-        labels = metric_labels(unit)
+        labels = lib.metric_labels(unit)
         for name in ("ISE", "IAE", "ITAE"):
             t.add_column(labels[name], justify="right")
         t.add_column("iterations", justify="right")

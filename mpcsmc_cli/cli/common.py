@@ -110,6 +110,35 @@ def progress_bar(enabled: bool = True):
     )
 
 
+LONG_BOUND_S = 30.0
+"""A bound estimated to take longer than this [s] is announced on stderr before it starts."""
+
+
+def note_long_bound(estimate: dict) -> None:
+    """One line on stderr before a bound estimated to run long (what it is, how long, how to skip it)."""
+    if estimate["worst_s"] <= LONG_BOUND_S:
+        return
+    per = estimate["per_iteration_s"]
+    print(f"mpcsmc: note: the preview-optimal bound solves up to {estimate['max_iterations']} QPs over "
+          f"N = {estimate['N']} samples, roughly {per:.2g} s each (up to about {estimate['worst_s'] / 60:.1f} min "
+          "on 2 shared cores; usually fewer iterations); --no-bound skips it", file=sys.stderr)
+
+
+def stage_progress(bar, labels: dict[str, str] | None = None):
+    """A ``progress(stage, done, total)`` callback that shows each stage as its own task of ``bar``,
+    labelled by ``labels`` (beside the bound's; any other stage by its name)."""
+    tasks: dict[str, int] = {}
+    labels = {"bound": "preview-optimal bound (QP iterations)", **(labels or {})}
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if stage not in tasks:
+            label = labels.get(stage, stage)
+            tasks[stage] = bar.add_task(label, total=total or None)
+        bar.update(tasks[stage], completed=done, total=total or None)
+
+    return progress
+
+
 def package_version() -> str:
     """The installed distribution's version (package metadata), else ``mpcsmc_cli.__version__`` (a checkout)."""
     try:

@@ -12,8 +12,11 @@ from typing import Optional
 
 import typer
 
-from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
-
+from mpcsmc_cli.cli import deferred as lib
+from mpcsmc_cli.cli.common import (
+    SCENARIO_HELP, SET_HELP, app, handle_errors, load, note_long_bound, progress_bar, stage_progress,
+)
+from mpcsmc_cli.cli.options import parse_name_list, seeds_from_options, tuned_variants
 from mpcsmc_cli.stats import DEFAULT_SEEDS
 
 
@@ -48,58 +51,32 @@ def compare(
                                "not an earlier output of this command."),
 ) -> None:
     """Compare controllers over seeds: mean, 95 % CI, change vs baseline, winners, the paper's table."""
-    from mpcsmc_cli.cli.options import parse_name_list, seeds_from_options
-    from mpcsmc_cli.comparison import resolve_controllers, run_comparison
-    from mpcsmc_cli.results import save_comparison
-    from mpcsmc_cli.runner import check_jobs
-
-    names = resolve_controllers(parse_name_list(controllers), baseline)  # validate before any work
+    names = lib.resolve_controllers(parse_name_list(controllers), baseline)  # validate before any work
     seed_values = seeds_from_options(seeds, seed_list, default=DEFAULT_SEEDS)
-    n_jobs = check_jobs(jobs)
-    from mpcsmc_cli.runner import scheduler_address as resolve_address
-
-    address = resolve_address(scheduler_address)
+    n_jobs = lib.check_jobs(jobs)
+    address = lib.scheduler_address(scheduler_address)
     sc = load(scenario, set_)
     variants = tuned_variants(sc, tuned or [])
     for label in variants:
         if label not in names:
             names.insert(len(names) - 1 if names[-1] == "open-loop" else len(names), label)
-    if out is not None:
-        from mpcsmc_cli.results import check_output_destination
-
-        check_output_destination(out, "compare", force)  # refuse a bad --out before the runs, not after them
-        from mpcsmc_cli.comparison import check_kept_memory
-
-        # before the analysis (and its bound) too: a run that cannot be kept fails in a second, not after minutes
-        check_kept_memory(sc, len(resolve_controllers(names, baseline, variants)) * len(seed_values))
-
-    label = f"{sc.name}: {len(names)} controllers x {len(seed_values)} seeds"
-    analysis, analysis_note = None, ""
     with progress_bar() as bar:
-        if out is not None:
-            # a saved comparison carries its analysis, so `report --from` renders every figure
-            # without re-simulating; its bound is the comparison's (computed once)
-            from mpcsmc_cli.analysis import analyze_or_note, bound_time_estimate
-            from mpcsmc_cli.cli.analyze import note_long_bound, stage_progress
+        # a saved comparison carries its analysis, so `report --from` renders every figure
+        # without re-simulating; its bound is the comparison's (computed once)
+        show = stage_progress(bar, {"simulate": f"{sc.name}: {len(names)} controllers x {len(seed_values)} seeds"})
 
-            if not no_bound:
-                note_long_bound(bound_time_estimate(sc))
-            analysis, analysis_note = analyze_or_note(sc, bound=not no_bound, progress=stage_progress(bar))
-        task = bar.add_task(label, total=None)
-        payload = run_comparison(
-            sc, names, baseline, seed_values, jobs=n_jobs, overrides=list(set_ or []),
-            progress=lambda done, total: bar.update(task, completed=done, total=total),
-            with_bound=not no_bound and analysis is None, address=address, variants=variants,
-            bound=None if analysis is None else analysis.bound,
-            keep_trajectories=out is not None,
+        def progress(stage: str, done: int, total: int) -> None:
+            if stage != "analyze":  # the analysis shows its own stages (bound, short simulation)
+                show(stage, done, total)
+
+        study = lib.compare_study(
+            sc, names, baseline, seed_values, variants=variants, overrides=list(set_ or []), jobs=n_jobs,
+            address=address, bound=not no_bound, analyse=out is not None, dest=out, argv=sys.argv, force=force,
+            announce=note_long_bound, progress=progress,
         )
-    if out is not None:
-        save_comparison(payload, payload.runs, out, argv=sys.argv, force=force, analysis=analysis,
-                        analysis_note=analysis_note)
+    payload = study.comparison
     if as_json:
-        from mpcsmc_cli.results import dumps_json
-
-        sys.stdout.write(dumps_json(payload.to_json()))
+        sys.stdout.write(lib.dumps_json(payload.to_json()))
     else:
         print_comparison(payload, out)
     if payload.bound_note.startswith("preview-optimal bound failed"):
@@ -108,9 +85,7 @@ def compare(
         if flag.kind == "diverged":
             print(f"mpcsmc: warning: {flag.controller} seed {flag.seed} diverged: {flag.detail}",
                   file=sys.stderr)
-    from mpcsmc_cli.metrics import unsettled_step_warning
-
-    unsettled = unsettled_step_warning([r for runs in payload.runs.values() for r in runs])
+    unsettled = lib.unsettled_step_warning([r for runs in payload.runs.values() for r in runs])
     if unsettled:
         print(f"mpcsmc: warning: {unsettled}", file=sys.stderr)
     failures: dict[str, int] = {}
@@ -124,24 +99,6 @@ def compare(
         statuses = ", ".join(f"{status} x {n}" for status, n in sorted(failures.items()))
         print(f"mpcsmc: warning: {n_fallbacks} MPC solves failed over all runs ({statuses}); those samples used "
               "the previous plan or the SMC (see the fallbacks column)", file=sys.stderr)
-
-
-def tuned_variants(sc, specs: list[str]) -> dict:
-    """``--tuned CONTROLLER=FILE`` options → {label: (tuned scenario, controller)} (InputError when bad)."""
-    from mpcsmc_cli.comparison import tuned_variant
-    from mpcsmc_cli.controllers import make_controller
-    from mpcsmc_cli.errors import InputError
-
-    out: dict = {}
-    for spec in specs:
-        controller, sep, path = spec.partition("=")
-        if not sep or not controller.strip() or not path.strip():
-            raise InputError("--tuned", "tuned", spec, "expected CONTROLLER=FILE, e.g. pid=tuned.toml")
-        controller = controller.strip()
-        make_controller(controller)
-        label, variant = tuned_variant(sc, controller, load(path.strip(), []))
-        out[label] = variant
-    return out
 
 
 SHORT_LABELS = {
@@ -178,10 +135,7 @@ def _pct(v, ci=None) -> str:
 
 def print_comparison(payload, out: Path | None) -> None:
     """The comparison (:class:`~mpcsmc_cli.results.Comparison`) as rich tables on stdout."""
-    from rich.console import Console
-    from rich.markup import escape
-    from mpcsmc_cli.cli.tables import Table
-
+    Console, Table, escape = lib.Console, lib.Table, lib.escape
     console = Console()
     seeds = list(payload.seeds)
     if len(seeds) == 1:
@@ -196,10 +150,8 @@ def print_comparison(payload, out: Path | None) -> None:
                   f"(same disturbance per seed); mean ± 95 % CI half-width; * clear best (lower is better, its paired "
                   f"95 % CI against every other excludes 0; none in a tie)",
                   highlight=False)
-    from mpcsmc_cli.metrics import HEADLINE_EFFORT_METRICS, HEADLINE_TRACKING_METRICS
-
-    for title, names in (("tracking", HEADLINE_TRACKING_METRICS),
-                         ("control effort", HEADLINE_EFFORT_METRICS + ("mpc_fallbacks",))):
+    for title, names in (("tracking", lib.HEADLINE_TRACKING_METRICS),
+                         ("control effort", lib.HEADLINE_EFFORT_METRICS + ("mpc_fallbacks",))):
         table = Table(title=title)
         table.add_column("controller")
         for name in names:
@@ -281,15 +233,10 @@ def print_comparison(payload, out: Path | None) -> None:
 
     step = payload.step
     if step:
-        from mpcsmc_cli.metrics import step_metric_labels
-        from mpcsmc_cli.tracking import unit as quantity_unit
-
-        labels = step_metric_labels(quantity_unit(payload.readings.get("reference.quantity", "position")))
+        labels = lib.step_metric_labels(lib.quantity_unit(payload.readings.get("reference.quantity", "position")))
         st = Table(title="step response (python-control step_info definitions; times from the step instant)")
         st.add_column("controller")
         names = ("rise_time", "settling_time", "overshoot", "peak", "steady_state_error")
-        from rich.markup import escape
-
         for name in names:
             st.add_column(escape(labels[name]), justify="right")  # "[s]" would be markup
         for c, figs in step.items():

@@ -7,6 +7,8 @@ option otherwise). The library's own validation of seeds
 
 from __future__ import annotations
 
+from mpcsmc_cli.cli import deferred as lib
+from mpcsmc_cli.cli.common import load
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.stats import DEFAULT_SEEDS
 
@@ -29,9 +31,7 @@ def parse_seed_list(text: str) -> list[int]:
         except ValueError:
             raise InputError("--seed-list", "seed", part, "expected comma-separated integers, e.g. 1,2,3") from None
         seeds.append(seed)
-    from mpcsmc_cli.comparison import check_seeds
-
-    return check_seeds(seeds, "--seed-list")
+    return lib.check_seeds(seeds, "--seed-list")
 
 
 def seeds_from_options(n_seeds: int | None = None, seed_list: str | None = None, default: int = DEFAULT_SEEDS) -> list[int]:
@@ -40,14 +40,26 @@ def seeds_from_options(n_seeds: int | None = None, seed_list: str | None = None,
         raise InputError("--seeds", "seeds", n_seeds, "give either --seeds N or --seed-list, not both")
     if seed_list is not None:
         return parse_seed_list(seed_list)
-    from mpcsmc_cli.comparison import MAX_SEEDS
-
     n = default if n_seeds is None else n_seeds
     if n < 1:
         raise InputError("--seeds", "seeds", n, "must be >= 1")
-    if n > MAX_SEEDS:
-        raise InputError("--seeds", "seeds", n, f"at most {MAX_SEEDS} seeds per comparison")
+    if n > lib.MAX_SEEDS:
+        raise InputError("--seeds", "seeds", n, f"at most {lib.MAX_SEEDS} seeds per comparison")
     return list(range(n))
 
 
-__all__ = ["parse_name_list", "parse_seed_list", "seeds_from_options"]
+def tuned_variants(sc, specs: list[str]) -> dict:
+    """``--tuned CONTROLLER=FILE`` options → {label: (tuned scenario, controller)} (InputError when bad)."""
+    out: dict = {}
+    for spec in specs:
+        controller, sep, path = spec.partition("=")
+        if not sep or not controller.strip() or not path.strip():
+            raise InputError("--tuned", "tuned", spec, "expected CONTROLLER=FILE, e.g. pid=tuned.toml")
+        controller = controller.strip()
+        lib.make_controller(controller)
+        label, variant = lib.tuned_variant(sc, controller, load(path.strip(), []))
+        out[label] = variant
+    return out
+
+
+__all__ = ["parse_name_list", "parse_seed_list", "seeds_from_options", "tuned_variants"]

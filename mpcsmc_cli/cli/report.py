@@ -12,9 +12,14 @@ from typing import Optional
 
 import typer
 
-from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
-
+from mpcsmc_cli.cli import deferred as lib
+from mpcsmc_cli.cli.common import (
+    SCENARIO_HELP, SET_HELP, app, handle_errors, load, note_long_bound, progress_bar, stage_progress,
+)
+from mpcsmc_cli.cli.options import parse_name_list, seeds_from_options, tuned_variants
+from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.stats import DEFAULT_SEEDS
+
 STAGES = {
     "analyze": "analysis",
     "bound": "preview-optimal bound (QP iterations)",
@@ -58,9 +63,6 @@ def report(
                                   "no bound trace); with --from the saved results are shown as they are."),
 ) -> None:
     """Write the design-review report (report.html, report.pdf, figures/, data/) from a scenario or saved results."""
-    from mpcsmc_cli.errors import InputError
-    from mpcsmc_cli.report.build import check_report_dest, check_saved_baseline, default_report_dir, peek_scenario_name
-
     if from_ is not None:
         if scenario is not None:
             raise InputError("--from", "SCENARIO", scenario, "give either a scenario or --from DIR, not both")
@@ -68,56 +70,35 @@ def report(
                             ("--tuned", tuned), ("--no-bound", no_bound)):
             if value:
                 raise InputError(name, None, None, "only applies when simulating; --from renders saved results as they are")
-        name = peek_scenario_name(from_)
+        name = lib.peek_scenario_name(from_)
         if baseline is not None:
-            check_saved_baseline(from_, baseline)
+            lib.check_saved_baseline(from_, baseline)
     else:
         baseline = baseline or "pid"
-        from mpcsmc_cli.cli.options import parse_name_list, seeds_from_options
-        from mpcsmc_cli.comparison import resolve_controllers
-        from mpcsmc_cli.runner import check_jobs
-
-        names = resolve_controllers(parse_name_list(controllers or "hybrid,mpc,smc,pid,open-loop"), baseline)
+        names = lib.resolve_controllers(parse_name_list(controllers or "hybrid,mpc,smc,pid,open-loop"), baseline)
         n_seeds = len(seeds_from_options(seeds, default=DEFAULT_SEEDS))  # >= 1 and within the budget
-        n_jobs = check_jobs(jobs)
+        n_jobs = lib.check_jobs(jobs)
         sc = load(scenario or "paper", set_)
         name = sc.name
-        from mpcsmc_cli.cli.compare import tuned_variants
-
         variants = tuned_variants(sc, tuned or [])
         if not no_bound:
-            from mpcsmc_cli.analysis import bound_time_estimate
-            from mpcsmc_cli.cli.analyze import note_long_bound
-
-            note_long_bound(bound_time_estimate(sc))
-    dest = out if out is not None else default_report_dir(name)
-    check_report_dest(dest, from_, force)
+            note_long_bound(lib.bound_time_estimate(sc))
+    dest = out if out is not None else lib.default_report_dir(name)
+    lib.check_report_dest(dest, from_, force)
     if identification is not None:  # a bad one is refused before any run
-        from mpcsmc_cli.report.identification import read_identification
-
-        read_identification(identification)
+        lib.read_identification(identification)
 
     with progress_bar() as bar:
-        tasks: dict[str, int] = {}
-
-        def progress(stage: str, done: int, total: int) -> None:
-            if stage not in tasks:
-                tasks[stage] = bar.add_task(STAGES.get(stage, stage), total=total or None)
-            bar.update(tasks[stage], completed=done, total=total or None)
-
+        progress = stage_progress(bar, STAGES)
         if from_ is not None:
-            from mpcsmc_cli.report.build import report_from_folder
-
-            rendered = report_from_folder(from_, dest, pdf=pdf, progress=progress, command=sys.argv, force=force,
-                                          exports=export_dirs or [], identification=identification)
+            rendered = lib.report_from_folder(from_, dest, pdf=pdf, progress=progress, command=sys.argv, force=force,
+                                              exports=export_dirs or [], identification=identification)
         else:
-            from mpcsmc_cli.report.build import report_from_scenario
-
-            rendered = report_from_scenario(sc, controllers=names, baseline=baseline, seeds=n_seeds,
-                                            overrides=list(set_ or []), dest=dest, pdf=pdf, progress=progress,
-                                            command=sys.argv, jobs=n_jobs, variants=variants, force=force,
-                                            bound=not no_bound, exports=export_dirs or [],
-                                            identification=identification)
+            rendered = lib.report_from_scenario(sc, controllers=names, baseline=baseline, seeds=n_seeds,
+                                                overrides=list(set_ or []), dest=dest, pdf=pdf, progress=progress,
+                                                command=sys.argv, jobs=n_jobs, variants=variants, force=force,
+                                                bound=not no_bound, exports=export_dirs or [],
+                                                identification=identification)
     print(f"report: {rendered.html}")
     if rendered.pdf is not None:
         print(f"pdf:    {rendered.pdf}")

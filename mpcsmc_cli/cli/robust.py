@@ -12,7 +12,9 @@ from typing import Optional
 
 import typer
 
+from mpcsmc_cli.cli import deferred as lib
 from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
+from mpcsmc_cli.cli.options import parse_name_list
 
 
 @app.command()
@@ -40,32 +42,23 @@ def robust(
                                "not an earlier output of this command."),
 ) -> None:
     """Robustness: metric distributions, spec probability, worst case, sensitivity, linear stability."""
-    from mpcsmc_cli.cli.options import parse_name_list
-    from mpcsmc_cli.runner import check_jobs
-    from mpcsmc_cli.robust import check_controllers, parse_spec, run_robust, save_robust
-    from mpcsmc_cli.runner import scheduler_address as resolve_address
-
-    names = check_controllers(parse_name_list(controllers))
-    specs = [parse_spec(s) for s in (spec or [])]
-    n_jobs = check_jobs(jobs)
-    address = resolve_address(scheduler_address)
+    names = lib.check_controllers(parse_name_list(controllers))
+    specs = [lib.parse_spec(s) for s in (spec or [])]
+    n_jobs = lib.check_jobs(jobs)
+    address = lib.scheduler_address(scheduler_address)
     sc = load(scenario, set_)
     if out is not None:
-        from mpcsmc_cli.results import check_output_destination
-
-        check_output_destination(out, "robust", force)  # refuse a bad --out before the runs
+        lib.check_output_destination(out, "robust", force)  # refuse a bad --out before the runs
     label = f"{sc.name}: {len(names)} controllers x {samples} samples" + (f" on {address}" if address else "")
     with progress_bar() as bar:
         task = bar.add_task(label, total=None)
-        payload = run_robust(sc, samples=samples, controllers=names, method=method, seed=seed, jobs=n_jobs,
+        payload = lib.run_robust(sc, samples=samples, controllers=names, method=method, seed=seed, jobs=n_jobs,
                              address=address, specs=specs, worst_evals=worst_evals,
                              progress=lambda done, total: bar.update(task, completed=done, total=total))
     if out is not None:
-        save_robust(payload, sc, out, argv=sys.argv, force=force)
+        lib.save_robust(payload, sc, out, argv=sys.argv, force=force)
     if as_json:
-        from mpcsmc_cli.results import dumps_json
-
-        sys.stdout.write(dumps_json(payload))
+        sys.stdout.write(lib.dumps_json(payload))
     else:
         print_robust(payload, out)
 
@@ -76,9 +69,7 @@ def _num(v) -> str:
 
 def print_robust(payload: dict, out: Path | None) -> None:
     """The study as rich tables on stdout."""
-    from rich.console import Console
-    from rich.markup import escape
-    from mpcsmc_cli.cli.tables import Table
+    Console, Table, escape = lib.Console, lib.Table, lib.escape
 
     console = Console()
     params = payload["parameters"]

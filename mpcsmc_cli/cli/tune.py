@@ -8,7 +8,10 @@ from typing import Optional
 
 import typer
 
+from mpcsmc_cli.cli import deferred as lib
 from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
+from mpcsmc_cli.cli.options import parse_name_list
+from mpcsmc_cli.errors import EXIT_DIVERGED, InputError
 
 
 @app.command()
@@ -31,54 +34,41 @@ def tune(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Tune a controller for the objective over seeds (differential evolution, seeded)."""
-    from mpcsmc_cli.errors import InputError
-
     sc = load(scenario, set_)
-    from mpcsmc_cli.cli.options import parse_name_list
-    from mpcsmc_cli.comparison import check_seeds
-
     seed_values = [sc.disturbance.seed]
     if seeds is not None:
         try:
             seed_values = [int(s) for s in parse_name_list(seeds, "--seeds")]
         except ValueError:
             raise InputError("--seeds", "seeds", seeds, "expected comma-separated integers, e.g. 0,1,2") from None
-        seed_values = check_seeds(seed_values, "--seeds")
+        seed_values = lib.check_seeds(seed_values, "--seeds")
     if not 0 <= opt_seed < 2**32:  # checked again by tune(); here before the scenario's first run
         raise InputError("--optimizer-seed", "optimizer-seed", opt_seed, "must be an integer between 0 and 2^32 - 1")
     if budget is not None:
-        from mpcsmc_cli.tune import check_budget
-
-        check_budget(budget)
+        lib.check_budget(budget)
     if objective not in ("ISE", "IAE", "ITAE"):
         raise InputError("--objective", "objective", objective, "must be one of ISE, IAE, ITAE")
     names = parse_name_list(params, "--params") if params else None
-    from mpcsmc_cli.results import check_output_file, dumps_json, write_file_atomic
-    from mpcsmc_cli.tune import default_budget, resolve_parameters, tune as run
-
-    resolve_parameters(controller, names, sc.reference.quantity)  # validate before any work
+    lib.resolve_parameters(controller, names, sc.reference.quantity)  # validate before any work
     if out is not None:
-        check_output_file(out, "tune", force)
-    budget = default_budget(controller) if budget is None else budget
+        lib.check_output_file(out, "tune", force)
+    budget = lib.default_budget(controller) if budget is None else budget
     with progress_bar() as bar:
         task = bar.add_task(f"tune {sc.name} / {controller}", total=budget)
-        result = run(sc, controller, params=names, objective=objective, seeds=seed_values, budget=budget,
+        result = lib.tune(sc, controller, params=names, objective=objective, seeds=seed_values, budget=budget,
                      seed=opt_seed, progress=lambda n, total, best: bar.update(
                          task, completed=n, description=f"tune {controller}: best J {best:.6g}"))
     if out is not None:
-        write_file_atomic(out, result["scenario_toml"], "tune", force)
+        lib.write_file_atomic(out, result["scenario_toml"], "tune", force)
     payload = {k: v for k, v in result.items() if k not in ("scenario", "scenario_toml")}
     payload["scenario"] = sc.name
     payload["out"] = None if out is None else str(out)
     if as_json:
-        sys.stdout.write(dumps_json(payload))
+        sys.stdout.write(lib.dumps_json(payload))
         _warn_bound_hits(result)
         _exit_if_diverged(result)
         return
-    from rich.console import Console
-    from rich.markup import escape
-    from mpcsmc_cli.cli.tables import Table
-
+    Console, Table, escape = lib.Console, lib.Table, lib.escape
     table = Table(title=f"{escape(sc.name)}: {controller} tuned for mean {objective} over seeds "
                         f"{','.join(map(str, seed_values))} ({result['evaluations']} evaluations)")
     table.add_column("parameter")
@@ -118,8 +108,6 @@ def _value(v, status: str) -> str:
 def _exit_if_diverged(result: dict) -> None:
     """Every point tune evaluated diverged: say so and exit 3, as ``simulate`` does for a diverged run."""
     if result["status"] != "ok":
-        from mpcsmc_cli.cli.simulate import EXIT_DIVERGED
-
         print(f"mpcsmc: warning: diverged: every one of the {result['evaluations']} evaluated parameter sets "
               "diverged on some seed; the result is not a tuning", file=sys.stderr)
         raise typer.Exit(EXIT_DIVERGED)

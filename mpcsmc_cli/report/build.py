@@ -9,15 +9,25 @@ error or Ctrl-C leaves nothing behind.
 
 from __future__ import annotations
 
+import json
+import os
 import shutil
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Callable, Sequence
 
+from mpcsmc_cli.controllers import make_controller
 from mpcsmc_cli.errors import InputError
+from mpcsmc_cli.ident.scenario_out import load_sidecar, sidecar_path
+from mpcsmc_cli.implementation_sweep import SWEEP_FILE, run_implementation_sweep
 from mpcsmc_cli.report.data import load_report_data
+from mpcsmc_cli.report.identification import IDENT_FILE, read_identification
+from mpcsmc_cli.report.implementation import check_exports, copy_exports
 from mpcsmc_cli.report.render import RenderedReport, render_loaded, render_report
-from mpcsmc_cli.results import atomic_folder
+from mpcsmc_cli.results import atomic_folder, check_output_destination, dumps_json
+from mpcsmc_cli.robust import run_robust
+from mpcsmc_cli.runner import check_jobs
+from mpcsmc_cli.studies.compare import compare_study
 
 Progress = Callable[[str, int, int], None]
 
@@ -36,8 +46,6 @@ def default_report_dir(scenario_name: str, now: datetime | None = None, base: Pa
 
 def peek_scenario_name(folder: Path) -> str:
     """The scenario name of a saved folder (for the default report folder name), without loading the runs."""
-    import json
-
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise InputError("--from", "DIR", str(folder), "is a file, not a results folder")
@@ -63,8 +71,6 @@ def check_saved_baseline(folder: Path, baseline: str) -> None:
     intervals are against it); a single ``simulate`` run has none, so only its
     own controller is accepted.
     """
-    import json
-
     folder = Path(folder)
     saved = None
     where = "the saved comparison"
@@ -95,8 +101,6 @@ def check_report_dest(dest: Path, source: Path | None = None, force: bool = Fals
     ``mpcsmc report`` wrote (its marker, see
     :func:`mpcsmc_cli.results.check_output_destination`) is replaced, unless ``force``.
     """
-    from mpcsmc_cli.results import check_output_destination
-
     dest = Path(dest)
     if source is not None:
         s, d = Path(source).resolve(), dest.resolve()
@@ -119,8 +123,6 @@ def check_links(folder: Path) -> None:
     A link that loops (``a -> b -> a``, ``x -> x``), points nowhere, or points at a folder that contains
     it (``runs/up -> ..``: copying would recurse without end) is an :class:`InputError` naming the link.
     """
-    import os
-
     folder = Path(folder)
     for root, dirs, files in os.walk(folder, followlinks=False):
         for name in dirs + files:
@@ -158,8 +160,6 @@ def report_from_folder(source: Path, dest: Path, *, pdf: bool = True, progress: 
     check_links(source)  # before reading: a link loop was an OSError list from copytree after the render began
     # read (and check) the folder the user named, so an error names its files, not the copy's
     data = load_report_data(source)
-    from mpcsmc_cli.report.implementation import check_exports, copy_exports
-
     exports = check_exports(exports)  # (the implementation section: verified C exports, report --export)
     ident = _read_identification(identification)
     with atomic_folder(dest, "report", force) as tmp:
@@ -169,13 +169,6 @@ def report_from_folder(source: Path, dest: Path, *, pdf: bool = True, progress: 
         rendered = render_loaded(data, tmp, pdf=pdf, progress=progress, command=command,
                                  source_label=f"data/ (a copy of {source})")
     return _moved(rendered, tmp, dest)
-
-
-def _analyze(scenario, bound: bool = True, progress: Progress | None = None) -> tuple[Any, str]:
-    """:func:`mpcsmc_cli.analysis.analyze_or_note` (the analysis, or None and why it failed)."""
-    from mpcsmc_cli.analysis import analyze_or_note
-
-    return analyze_or_note(scenario, bound=bound, progress=progress)
 
 
 REPORT_ROBUST_SAMPLES = 32
@@ -188,27 +181,18 @@ def _read_identification(path: Path | None) -> dict | None:
     """``report --identification PATH`` read and checked before any work (None without it)."""
     if path is None:
         return None
-    from mpcsmc_cli.report.identification import read_identification
-
     return read_identification(path)
 
 
 def _write_identification(payload: dict | None, data_dir: Path) -> None:
     if payload is None:
         return
-    from mpcsmc_cli.report.identification import IDENT_FILE
-    from mpcsmc_cli.results import dumps_json
-
     (Path(data_dir) / IDENT_FILE).write_text(dumps_json(payload), encoding="utf-8")
 
 
 def _copy_identification(scenario, data_dir: Path) -> None:
     """The identification section's data: the ``<stem>.identification.json`` that ``mpcsmc identify --out``
     wrote beside the scenario file, copied to ``data/identification.json`` (nothing when there is none)."""
-    from mpcsmc_cli.ident.scenario_out import load_sidecar, sidecar_path
-    from mpcsmc_cli.report.identification import IDENT_FILE
-    from mpcsmc_cli.results import dumps_json
-
     src = str(scenario.source).removesuffix(" (with --set)")
     if not src or src.startswith("<"):
         return
@@ -250,45 +234,22 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         A saved ``identify --out`` (folder, sidecar or identified scenario) for the identification section,
         instead of the sidecar beside the scenario file.
     """
-    from mpcsmc_cli.analysis import ANALYSIS_ERROR_FILE
-    from mpcsmc_cli.controllers import make_controller
-
     variants = dict(variants or {})
     ctrls = list(dict.fromkeys([*controllers, *variants, baseline, "open-loop"]))
     for c in ctrls:
         make_controller(variants[c][1] if c in variants else c)
     if seeds < 1:
         raise InputError("--seeds", "seeds", seeds, "must be >= 1")
-    from mpcsmc_cli.comparison import run_comparison
-    from mpcsmc_cli.results import save_comparison
-
     check_report_dest(Path(dest), force=force)
-    from mpcsmc_cli.report.implementation import check_exports, copy_exports
-
     exports = check_exports(exports)  # (the implementation section: verified C exports, report --export)
     ident = _read_identification(identification)
     with atomic_folder(Path(dest), "report", force) as tmp:
         data_dir = tmp / "data"
-        if progress is not None:
-            progress("analyze", 0, 1)
-        analysis, analysis_note = _analyze(scenario, bound=bound, progress=progress)
-        if progress is not None:
-            progress("analyze", 1, 1)
-        def cmp_progress(done, total):
-            if progress is not None:
-                progress("simulate", int(done), int(total))
-
-        # the analysis' bound is used as is (not computed twice; None if the analysis could not make it)
-        saved_bound = None if analysis is None else analysis.bound
-        payload = run_comparison(scenario, ctrls, baseline, seeds, jobs=jobs, overrides=list(overrides),
-                                 progress=cmp_progress, with_bound=bound and analysis is None, bound=saved_bound,
-                                 variants=variants)
-        save_comparison(payload, payload.runs, data_dir, analysis=analysis, argv=command)
+        # the analysis and the runs, saved as a `compare --out` folder (the analysis' bound used as is)
+        compare_study(scenario, ctrls, baseline, seeds, variants=variants, overrides=overrides, jobs=jobs,
+                      bound=bound, analyse=True, dest=data_dir, argv=command, progress=progress)
         copy_exports(exports, data_dir)
         if scenario.uncertainty.entries():  # the robustness section (mpcsmc_cli.report.robustness)
-            from mpcsmc_cli.results import dumps_json
-            from mpcsmc_cli.runner import check_jobs
-            from mpcsmc_cli.robust import run_robust
 
             def robust_progress(done, total):
                 if progress is not None:
@@ -298,9 +259,6 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
                                 worst_evals=REPORT_ROBUST_WORST_EVALS, progress=robust_progress)
             (data_dir / "robust.json").write_text(dumps_json(robust), encoding="utf-8")
         if not scenario.implementation.ideal_loop():  # the implementation sweep (mpcsmc_cli.implementation_sweep)
-            from mpcsmc_cli.implementation_sweep import SWEEP_FILE, run_implementation_sweep
-            from mpcsmc_cli.results import dumps_json
-            from mpcsmc_cli.runner import check_jobs
 
             def sweep_progress(done, total):
                 if progress is not None:
@@ -313,8 +271,6 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
             _write_identification(ident, data_dir)
         else:
             _copy_identification(scenario, data_dir)
-        if analysis is None and analysis_note:
-            (data_dir / ANALYSIS_ERROR_FILE).write_text(analysis_note + "\n", encoding="utf-8")
         rendered = render_report(data_dir, tmp, pdf=pdf, progress=progress, command=command,
                                  source_label="data/ (simulated for this report)")
     return _moved(rendered, tmp, Path(dest))

@@ -1,0 +1,110 @@
+"""The comparison study: analyse, compare over seeds, save — the one pipeline behind ``compare`` and ``report``.
+
+``mpcsmc compare --out DIR`` and ``mpcsmc report`` both save a comparison folder
+(:func:`mpcsmc_cli.results.save_comparison`) that carries its analysis, so a
+report renders every figure from the folder without re-simulating. The
+analysis' preview-optimal bound is the comparison's (computed once); without an
+analysis the bound runs as one more task beside the runs
+(:func:`mpcsmc_cli.comparison.run_comparison`). A failing analysis does not cost
+the runs: the folder then holds why (``analysis-error.txt``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+from mpcsmc_cli.analysis import analyze_or_note, bound_time_estimate
+from mpcsmc_cli.comparison import check_kept_memory, resolve_controllers, run_comparison
+from mpcsmc_cli.results import Analysis, Comparison, check_output_destination, save_comparison
+from mpcsmc_cli.scenario import Scenario
+
+StageProgress = Callable[[str, int, int], None]
+"""``progress(stage, done, total)``: stage ``"analyze"`` (0/1, then 1/1), the analysis' own stages
+(``"bound"``, ``"short simulation"``), then ``"simulate"`` after every finished run."""
+
+
+@dataclass(frozen=True)
+class CompareStudy:
+    """What :func:`compare_study` gives: the comparison (with its runs), and its analysis or why there is none."""
+
+    comparison: Comparison
+    analysis: Analysis | None
+    analysis_note: str
+
+
+def compare_study(
+    scenario: Scenario,
+    controllers: Sequence[str],
+    baseline: str,
+    seeds: Sequence[int] | int,
+    *,
+    variants: Mapping[str, tuple[Scenario, str]] | None = None,
+    overrides: Sequence[str] = (),
+    jobs: int | None = None,
+    address: str | None = None,
+    bound: bool = True,
+    analyse: bool = True,
+    dest: Path | None = None,
+    argv: list[str] | None = None,
+    force: bool = False,
+    announce: Callable[[dict], None] | None = None,
+    progress: StageProgress | None = None,
+) -> CompareStudy:
+    """Analyse ``scenario`` (when ``analyse``), compare ``controllers`` over ``seeds``, save to ``dest``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controllers, baseline, seeds, variants, overrides, jobs, address
+        As :func:`mpcsmc_cli.comparison.run_comparison`.
+    bound : bool
+        Compute the preview-optimal bound (``--no-bound`` gives False): the analysis' when it is
+        computed, else a task beside the runs.
+    analyse : bool
+        Run :func:`mpcsmc_cli.analysis.analyze_or_note` first and save it with the comparison.
+    dest : Path, optional
+        The comparison folder (:func:`~mpcsmc_cli.results.save_comparison`, replaced only when an
+        earlier ``compare`` wrote it, or with ``force``); checked, and the memory its kept runs need,
+        before any work. None: nothing is saved and the runs keep their metrics only.
+    argv : list of str, optional
+        The command line, recorded in the folder's provenance.
+    announce : callable, optional
+        Given :func:`mpcsmc_cli.analysis.bound_time_estimate` before the analysis computes its bound
+        (the command line says when that will take long).
+    progress : callable, optional
+        ``progress(stage, done, total)`` (:data:`StageProgress`).
+    """
+    if dest is not None:
+        check_output_destination(dest, "compare", force)  # a bad destination fails before the runs, not after them
+        n_runs = len(resolve_controllers(controllers, baseline, variants)) * (
+            seeds if isinstance(seeds, int) else len(list(seeds)))
+        # before the analysis (and its bound) too: a run that cannot be kept fails in a second, not after minutes
+        check_kept_memory(scenario, n_runs)
+    analysis, note = None, ""
+    if analyse:
+        if bound and announce is not None:
+            announce(bound_time_estimate(scenario))
+        if progress is not None:
+            progress("analyze", 0, 1)
+        analysis, note = analyze_or_note(scenario, bound=bound, progress=progress)
+        if progress is not None:
+            progress("analyze", 1, 1)
+
+    def run_progress(done: int, total: int) -> None:
+        if progress is not None:
+            progress("simulate", int(done), int(total))
+
+    comparison = run_comparison(
+        scenario, controllers, baseline, seeds, jobs=jobs, overrides=list(overrides), progress=run_progress,
+        with_bound=bound and analysis is None, bound=None if analysis is None else analysis.bound,
+        address=address, variants=variants, keep_trajectories=dest is not None,
+    )
+    if dest is not None:
+        save_comparison(comparison, comparison.runs, dest, analysis=analysis, argv=argv, force=force,
+                        analysis_note=note)
+    return CompareStudy(comparison=comparison, analysis=analysis, analysis_note=note)
+
+
+__all__ = ["CompareStudy", "StageProgress", "compare_study"]
