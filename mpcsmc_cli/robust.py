@@ -59,7 +59,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import re
 import warnings
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -68,8 +67,9 @@ import numpy as np
 
 from mpcsmc_cli.controllers import USES_MPC
 from mpcsmc_cli.errors import InputError
-from mpcsmc_cli.metrics import METRIC_NAMES
 from mpcsmc_cli.scenario import PlantParams, Scenario, Uncertain, uncertainty_nominal
+# the one spec type and its rules (tests and older callers import them from here too)
+from mpcsmc_cli.specs import MetricSpec, parse_spec, scenario_specs, spec_applies, spec_metric_names  # noqa: F401
 from mpcsmc_cli.stats import quantile_with_inf
 
 METHODS = ("lhs", "sobol", "mc", "corners")
@@ -80,75 +80,6 @@ MAX_SAMPLES = 100_000
 """Most plants one study may sample (the payload keeps every per-sample value of every metric)."""
 MAX_WORST_EVALS = 10_000
 _PLANT_KEYS = tuple(f.name for f in dataclasses.fields(PlantParams))
-_OPS: dict[str, Callable[[float, float], bool]] = {
-    "<=": lambda a, b: a <= b, "<": lambda a, b: a < b, ">=": lambda a, b: a >= b, ">": lambda a, b: a > b,
-}
-
-
-# ---------------------------------------------------------------------------
-# Specs
-# ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class MetricSpec:
-    """A requirement ``metric op bound`` on one run's metric, e.g. ``ISE <= 1.2``."""
-
-    metric: str
-    op: str
-    bound: float
-
-    def met(self, value: float | None) -> bool:
-        """Whether a run's value meets it (a diverged run, ``None``, never does)."""
-        return value is not None and math.isfinite(value) and _OPS[self.op](value, self.bound)
-
-    def text(self) -> str:
-        return f"{self.metric}{self.op}{self.bound:g}"
-
-
-def parse_spec(text: str) -> MetricSpec:
-    """``ISE<=1.2`` into a :class:`MetricSpec` (InputError naming ``--spec`` otherwise)."""
-    m = re.fullmatch(r"\s*([A-Za-z_][A-Za-z0-9_.]*)\s*(<=|>=|<|>)\s*(\S+)\s*", text or "")
-    if not m:
-        raise InputError("--spec", "spec", text, "expected METRIC<=VALUE (operators <=, <, >=, >), e.g. ISE<=1.2")
-    name, op, raw = m.groups()
-    known = metric_names()
-    if name not in known:
-        from mpcsmc_cli.scenario import _suggest
-
-        raise InputError("--spec", "spec", text, f"unknown metric {name!r}" + _suggest(name, known)
-                         + " (metrics: " + ", ".join(known) + ")")
-    try:
-        bound = float(raw)
-    except ValueError:
-        raise InputError("--spec", "spec", text, f"bound {raw!r} is not a number") from None
-    if not math.isfinite(bound):
-        raise InputError("--spec", "spec", text, "bound must be a finite number")
-    return MetricSpec(name, op, bound)
-
-
-def spec_applies(spec: MetricSpec, scenario: Scenario, controller: str) -> bool:
-    """Whether the controller's runs have the spec's metric: :func:`mpcsmc_cli.specs.spec_applies_to`,
-    the one rule of every command (a step figure only in a step experiment; elsewhere "n/a", not a fail)."""
-    from mpcsmc_cli.specs import spec_applies_to
-
-    return spec_applies_to("step" if spec.metric.startswith("step.") else None, scenario, controller)
-
-
-def scenario_specs(scenario: Scenario) -> list[MetricSpec]:
-    """The scenario's ``[specs]``, every one set, as strict upper bounds (``value < limit``, as
-    :mod:`mpcsmc_cli.specs`). Which controllers a spec applies to is :func:`spec_applies`' rule, per
-    controller (compare's): a step figure applies to open-loop's voltage step on a reference that is
-    not a step, and to no closed loop there."""
-    from mpcsmc_cli.specs import SPEC_METRICS
-
-    out = []
-    for key, (block, metric) in SPEC_METRICS.items():
-        limit = getattr(scenario.specs, key, None)
-        if limit is None:
-            continue
-        out.append(MetricSpec(f"{block}.{metric}" if block else metric, "<", float(limit)))
-    return out
 
 
 # ---------------------------------------------------------------------------
@@ -267,11 +198,8 @@ def flat_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def metric_names() -> tuple[str, ...]:
-    """Every metric a robust study can summarise or a ``--spec`` can name."""
-    from mpcsmc_cli.metrics import STEP_METRIC_NAMES
-
-    return METRIC_NAMES + tuple(f"step.{n}" for n in STEP_METRIC_NAMES)
+metric_names = spec_metric_names
+"""Every metric a robust study can summarise or a ``--spec`` can name (:func:`mpcsmc_cli.specs.spec_metric_names`)."""
 
 
 def evaluate_batch(scenario: Scenario, controller: str, names: Sequence[str],

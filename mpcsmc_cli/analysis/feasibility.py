@@ -279,6 +279,82 @@ def authority(scenario: Scenario) -> AuthorityVerdict:
     return v
 
 
+SATURATION_SHARE_MAX = 0.5
+"""A powered controller at ±u_max for more than this share of the run makes "sufficient" read "limited"."""
+
+INDICATED_RATIO = 0.5
+"""Without the flatness figure: the best powered ISE above this share of the unpowered motor's indicates
+that no controller tracks (the controllers do about as well as doing nothing)."""
+
+SATURATED_RUNS = "limited (the runs saturate)"
+UNKNOWN = "unknown"
+_KINDS = {SUFFICIENT: SUFFICIENT, LIMITED: "limited", INSUFFICIENT: INSUFFICIENT}
+
+
+@dataclass(frozen=True)
+class RunsAuthority:
+    """The actuator-authority verdict of saved results: :class:`AuthorityVerdict`, qualified by the runs.
+
+    The report states it and judges nothing itself.
+
+    Attributes
+    ----------
+    verdict : str
+        :data:`SUFFICIENT`, :data:`LIMITED` (start-up and steps), :data:`INSUFFICIENT` (the analysis'
+        verdict, or the saved comparison's when only that is known), ``"sufficient (indicated)"`` /
+        ``"insufficient (indicated)"`` (only the unpowered run is there to go by),
+        :data:`SATURATED_RUNS` (a sufficient verdict whose runs spend more than
+        :data:`SATURATION_SHARE_MAX` at ±u_max) or :data:`UNKNOWN`.
+    kind : str
+        ``"sufficient"``, ``"limited"``, ``"insufficient"`` or ``"unknown"``: the verdict without its qualifier.
+    saturated : tuple of str
+        The powered controllers at ±u_max for more than :data:`SATURATION_SHARE_MAX` of the run.
+    """
+
+    verdict: str
+    kind: str
+    saturated: tuple[str, ...] = ()
+
+    @property
+    def by_transients(self) -> bool:
+        """Limited by the start-up transient and the reference's steps (not by the runs' saturation)."""
+        return self.verdict == LIMITED
+
+
+def judge_runs(one: AuthorityVerdict | None, stated_sufficient: bool | None = None,
+               open_loop_ratio: float | None = None,
+               saturation: Mapping[str, float] | None = None) -> RunsAuthority:
+    """The verdict of saved results, from the best evidence they hold.
+
+    Parameters
+    ----------
+    one : AuthorityVerdict or None
+        The analysis' verdict (:func:`verdict_from_feasibility` of the saved ``feasibility``).
+    stated_sufficient : bool, optional
+        The saved comparison's ``authority["sufficient"]`` (the same verdict, when no analysis was saved).
+    open_loop_ratio : float, optional
+        The best powered controller's mean ISE over the unpowered motor's; judged only when neither
+        verdict above is known (above :data:`INDICATED_RATIO`: insufficient, indicated).
+    saturation : mapping, optional
+        Each powered controller's share of the run at ±u_max (mean time in saturation / T).
+    """
+    if one is not None:
+        verdict, kind = one.verdict, _KINDS[one.verdict]
+    elif stated_sufficient is not None:
+        verdict = kind = SUFFICIENT if stated_sufficient else INSUFFICIENT
+    elif open_loop_ratio is not None:
+        kind = INSUFFICIENT if open_loop_ratio > INDICATED_RATIO else SUFFICIENT
+        verdict = f"{kind} (indicated)"
+    else:
+        verdict = kind = UNKNOWN
+    saturated = tuple(c for c, share in (saturation or {}).items() if share > SATURATION_SHARE_MAX)
+    if kind == SUFFICIENT and saturated:
+        # the runs show what the criterion does not: the loop lives at the limit (start-up, steps, a
+        # controller's gains), so the smooth-part verdict alone would mislead
+        verdict, kind = SATURATED_RUNS, "limited"
+    return RunsAuthority(verdict=verdict, kind=kind, saturated=saturated)
+
+
 def authority_summary(scenario: Scenario, verdict=None) -> dict[str, Any]:
     """How much the actuator can do against what the reference asks (paper-notes item 8).
 

@@ -13,11 +13,19 @@ from typing import Any
 import numpy as np
 
 from mpcsmc_cli import paper as P
+from mpcsmc_cli.analysis.feasibility import (
+    INSUFFICIENT, SATURATED_RUNS, SATURATION_SHARE_MAX, SUFFICIENT, judge_runs, verdict_from_feasibility,
+)
 from mpcsmc_cli.paper import REDUCTION_TOLERANCE_PP, VALUE_TOLERANCE
-from mpcsmc_cli.metrics import BOUND_METRICS, HEADLINE_TRACKING_METRICS, METRIC_NAMES, SUMMARY_METRICS
+from mpcsmc_cli.metrics import (
+    BOUND_METRICS, CHATTER_SPLIT_HZ, HEADLINE_TRACKING_METRICS, METRIC_NAMES, STEP_METRIC_NAMES, SUMMARY_METRICS,
+    chattering_metrics, metric_labels, step_metric_labels,
+)
 from mpcsmc_cli.report.data import ReportData
+from mpcsmc_cli.report.figures import reference_rate
 from mpcsmc_cli.stats import best_of, ci_halfwidth
 from mpcsmc_cli.labels import LOOP_LABELS
+from mpcsmc_cli.tracking import unit
 
 READING_NOTES = {
     "smc.surface": "paper-notes 1: sliding surface (the printed s with the current is positive feedback)",
@@ -33,17 +41,11 @@ READING_NOTES = {
 
 def _labels(data: ReportData) -> dict[str, str]:
     """Metric labels with the tracked quantity's unit (rad, or rad/s in speed mode)."""
-    from mpcsmc_cli.metrics import metric_labels
-    from mpcsmc_cli.tracking import unit
-
     return metric_labels(unit(data.readings.get("reference.quantity", "position")))
 
 
 def step_table(data: ReportData) -> dict[str, Any] | None:
     """The step figures of each controller (mean ± 95 % half-width over seeds); None outside a step experiment."""
-    from mpcsmc_cli.metrics import STEP_METRIC_NAMES, step_metric_labels
-    from mpcsmc_cli.tracking import unit
-
     step = data.comparison.step
     if not step:
         return None
@@ -315,30 +317,20 @@ def metric_table(data: ReportData) -> dict[str, Any]:
     return {"controllers": data.controllers, "rows": rows, "baseline": data.baseline}
 
 
-SATURATION_SHARE_MAX = 0.5
-"""A powered controller at ±u_max for more than this share of the run makes "sufficient" read "limited"."""
-
-
 def authority_verdict(data: ReportData) -> dict[str, Any]:
-    """Can the actuator do what the reference asks? From the analysis and from the runs.
+    """The actuator-authority verdict of the results, stated with the facts behind it.
 
-    The verdict is the analysis' one (:func:`mpcsmc_cli.analysis.feasibility.verdict_from_feasibility`
-    of the saved ``feasibility``: flatness, start-up and steps), else the
-    saved comparison's ``authority`` (the same verdict), else what the
-    unpowered run indicates. A ``sufficient`` verdict reads ``limited (the
-    runs saturate)`` when a powered controller spends more than
-    :data:`SATURATION_SHARE_MAX` of the run at ±u_max; ``unknown`` when
-    nothing was saved.
+    The verdict is :func:`mpcsmc_cli.analysis.feasibility.judge_runs`' (the saved analysis'
+    flatness verdict, else the saved comparison's, else what the unpowered run indicates, qualified
+    when the powered runs live at ±u_max); this function gathers the facts it is judged from and
+    formats the lines and the headline.
     """
-    from mpcsmc_cli.analysis.feasibility import verdict_from_feasibility
-
     feas = (data.analysis.feasibility if data.analysis is not None else None) or {}
     one = verdict_from_feasibility(feas)
     lines = []
-    verdict = "unknown"
+    stated = None
     if one is not None:
         peak, u_max = one.peak_voltage, one.u_max
-        verdict = one.verdict
         line = f"Following the reference exactly, from a state already on it, needs up to {fmt(peak)} V"
         if _finite(u_max):
             line += f" against the limit ±{fmt(u_max)} V ({fmt(peak / u_max, 3)}× the limit)"
@@ -352,22 +344,22 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
                      "the verdict below rests on the comparison and the runs.")
         auth = data.comparison.paper.authority if data.comparison.paper is not None else None
         if isinstance(auth, dict) and "sufficient" in auth:
-            verdict = "sufficient" if auth["sufficient"] else "insufficient"
+            stated = bool(auth["sufficient"])
             lines.append(f"Stall torque K·u_max/R = {fmt(auth.get('stall_torque'))} N·m against friction plus "
                          f"disturbance amplitude {fmt(auth.get('friction_plus_disturbance'))} N·m; top speed at "
                          f"u_max {fmt(auth.get('max_speed'))} rad/s against the reference's peak "
                          f"{fmt(auth.get('reference_peak_speed'))} rad/s.")
     T = data.T
+    open_loop_ratio = None
     if "open-loop" in data.runs:
         ol = _mean(data, "open-loop", "ISE")
         powered = [c for c in data.controllers if c != "open-loop" and _finite(_mean(data, c, "ISE"))]
         if powered and _finite(ol) and ol > 0:
             best = min(powered, key=lambda c: _mean(data, c, "ISE"))
-            ratio = _mean(data, best, "ISE") / ol
+            open_loop_ratio = _mean(data, best, "ISE") / ol
             lines.append(f"The unpowered motor (open-loop, u = 0) scores ISE {fmt(ol)}; the best controller, "
-                         f"{best}, scores {fmt(_mean(data, best, 'ISE'))}, {100 * ratio:.2g} % of the unpowered value.")
-            if verdict == "unknown":
-                verdict = "insufficient (indicated)" if ratio > 0.5 else "sufficient (indicated)"
+                         f"{best}, scores {fmt(_mean(data, best, 'ISE'))}, {100 * open_loop_ratio:.2g} % of the "
+                         "unpowered value.")
     tr = feas.get("transient") if isinstance(feas.get("transient"), dict) else None
     if tr is not None and tr.get("events"):
         first = tr["events"][0]
@@ -376,30 +368,27 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
                      f"{fmt(first.get('d_theta'))} rad, Δω = {fmt(first.get('d_omega'))} rad/s). Closing these "
                      f"gaps takes at least {fmt(tr.get('least_time_total'))} s, "
                      f"{100 * float(tr.get('share') or 0):.1f} % of the run (a lower bound).")
-    sat = []
-    saturated = []
+    shares = {}
     for c in data.controllers:
         v = _mean(data, c, "time_in_saturation")
         if c != "open-loop" and _finite(v) and T > 0:
-            sat.append(f"{c} {100 * v / T:.0f} %")
-            if v / T > SATURATION_SHARE_MAX:
-                saturated.append(c)
-    if sat:
-        lines.append("Share of the run spent at ±u_max: " + ", ".join(sat) + ".")
-    if verdict.startswith("sufficient") and saturated:
-        # the runs show what the criterion does not: the loop lives at the limit (start-up, steps, a
-        # controller's gains), so the smooth-part verdict alone would mislead
-        verdict = "limited (the runs saturate)"
+            shares[c] = v / T
+    if shares:
+        lines.append("Share of the run spent at ±u_max: "
+                     + ", ".join(f"{c} {100 * share:.0f} %" for c, share in shares.items()) + ".")
+    judged = judge_runs(one, stated, open_loop_ratio, shares)
+    saturated = judged.saturated
+    if judged.verdict == SATURATED_RUNS:
         lines.append(f"{', '.join(saturated)} spend{'s' if len(saturated) == 1 else ''} more than "
                      f"{100 * SATURATION_SHARE_MAX:.0f} % of the run at ±u_max: on these runs the voltage limit, "
                      "not only the controller, shapes the result.")
-    if verdict.startswith("insufficient"):
+    if judged.kind == INSUFFICIENT:
         headline = ("Actuator authority is insufficient: no controller can track this reference within the "
                     "voltage limit, so differences between controllers measure how they fail, not how well they track.")
-    elif verdict.startswith("sufficient"):
+    elif judged.kind == SUFFICIENT:
         headline = "Actuator authority is sufficient: the reference can be tracked within the voltage limit."
-    elif verdict.startswith("limited"):
-        if "start-up" in verdict:
+    elif judged.kind == "limited":
+        if judged.by_transients:
             why = ("the start-up transient and the reference's steps need a visible share of the run at the limit, "
                    "so the comparison partly measures saturation.")
         else:
@@ -409,7 +398,7 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
                     "voltage limit (flatness), but " + why)
     else:
         headline = "Actuator authority: not available."
-    return {"verdict": verdict, "headline": headline, "lines": lines}
+    return {"verdict": judged.verdict, "kind": judged.kind, "headline": headline, "lines": lines}
 
 
 def bound_ratios(data: ReportData) -> dict[str, Any]:
@@ -547,8 +536,6 @@ def claims(data: ReportData) -> list[dict[str, Any]]:
 
 
 def _reference_rate(data: ReportData):
-    from mpcsmc_cli.report.figures import reference_rate
-
     return reference_rate(data)
 
 
@@ -673,8 +660,6 @@ def loop_table(data: ReportData) -> dict[str, Any]:
 def chattering(data: ReportData) -> dict[str, Any]:
     """Chattering of u per controller (mean over the completed runs; :func:`mpcsmc_cli.metrics.chattering_metrics`)
     and the discrete quasi-sliding band of the saved analysis."""
-    from mpcsmc_cli.metrics import CHATTER_SPLIT_HZ, chattering_metrics
-
     Ts = data.scenario.simulation.Ts if data.scenario is not None else None
     u_max = data.scenario.actuator.u_max if data.scenario is not None else None
     rows = []

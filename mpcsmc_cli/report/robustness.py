@@ -29,7 +29,7 @@ def load_robust(data_dir: str | Path) -> dict[str, Any] | None:
 
 
 def _spec_bound(payload: dict[str, Any], metric: str) -> list[tuple[str, float]]:
-    from mpcsmc_cli.robust import parse_spec
+    from mpcsmc_cli.specs import parse_spec
 
     out = []
     for text in payload.get("specs") or []:
