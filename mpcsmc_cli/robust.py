@@ -68,7 +68,7 @@ import numpy as np
 from mpcsmc_cli.controllers import USES_MPC
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.scenario import PlantParams, Scenario, Uncertain, uncertainty_nominal
-# the one spec type and its rules (tests and older callers import them from here too)
+# the one spec type and its rules (home: specs.py; the study's callers import them from here too)
 from mpcsmc_cli.specs import MetricSpec, parse_spec, scenario_specs, spec_applies, spec_metric_names  # noqa: F401
 from mpcsmc_cli.stats import quantile_with_inf
 

@@ -1,8 +1,11 @@
 """The thin command line: parse, call the library, print.
 
-Each command lives in its own module of this package. Heavy libraries
-(numpy, cvxpy, matplotlib, weasyprint) are imported inside the commands, so
-``mpcsmc --help`` stays instant.
+Each command lives in its own module of this package; they share only
+:mod:`~mpcsmc_cli.cli.common`, :mod:`~mpcsmc_cli.cli.options` and
+:mod:`~mpcsmc_cli.cli.tables`. ``compare``, ``report``, ``analyze``, ``robust``
+and ``tune`` reach the library through :mod:`~mpcsmc_cli.cli.deferred`
+(imported on first use, so that ``mpcsmc --help`` answers within 0.3 s); the
+other commands still import it inside their functions.
 """
 
 from __future__ import annotations

@@ -17,6 +17,7 @@ from mpcsmc_cli.cli.common import (
     SCENARIO_HELP, SET_HELP, app, handle_errors, load, note_long_bound, progress_bar, stage_progress,
 )
 from mpcsmc_cli.cli.options import parse_name_list, seeds_from_options, tuned_variants
+from mpcsmc_cli.labels import SHORT_LABELS
 from mpcsmc_cli.stats import DEFAULT_SEEDS
 
 
@@ -99,12 +100,6 @@ def compare(
         statuses = ", ".join(f"{status} x {n}" for status, n in sorted(failures.items()))
         print(f"mpcsmc: warning: {n_fallbacks} MPC solves failed over all runs ({statuses}); those samples used "
               "the previous plan or the SMC (see the fallbacks column)", file=sys.stderr)
-
-
-SHORT_LABELS = {
-    "ISE": "ISE", "IAE": "IAE", "ITAE": "ITAE", "peak_abs_e": "peak |e|", "int_u2": "∫u² dt",
-    "TV_u": "TV(u)", "peak_abs_u": "peak |u|", "mpc_fallbacks": "fallbacks",
-}
 
 
 def _num(v) -> str:

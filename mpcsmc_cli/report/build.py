@@ -157,7 +157,7 @@ def report_from_folder(source: Path, dest: Path, *, pdf: bool = True, progress: 
         raise InputError("--from", "DIR", str(source), "no such results folder")
     dest = Path(dest)
     check_report_dest(dest, source, force)
-    check_links(source)  # before reading: a link loop was an OSError list from copytree after the render began
+    check_links(source)  # before reading: a looping link would fail copytree with a list of OSErrors, mid-render
     # read (and check) the folder the user named, so an error names its files, not the copy's
     data = load_report_data(source)
     exports = check_exports(exports)  # (the implementation section: verified C exports, report --export)
