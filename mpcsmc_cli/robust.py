@@ -61,7 +61,7 @@ import itertools
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -532,6 +532,69 @@ def check_controllers(names: Sequence[str]) -> list[str]:
     return out
 
 
+@dataclass(frozen=True)
+class RobustRow:
+    """One controller of a robustness study.
+
+    ``metrics``: per metric, :func:`metric_summary` over the samples (values, mean, p05, p50, p95,
+    max); ``worst``: the worst sample (index, parameters, metrics, diverged, objective);
+    ``worst_search``: the local worst-case search from it (:func:`worst_case_from_samples`);
+    ``stable_fraction`` / ``spectral_radius``: the linear robust stability (None for the open loop).
+    """
+
+    controller: str
+    metrics: Mapping[str, Mapping[str, Any]]
+    diverged: int
+    spec_probability: float | None
+    worst: Mapping[str, Any]
+    worst_search: Mapping[str, Any]
+    stable_fraction: float | None
+    spectral_radius: tuple[float, ...] | None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"controller": self.controller, "metrics": self.metrics, "diverged": self.diverged,
+                "spec_probability": self.spec_probability, "worst": self.worst, "worst_search": self.worst_search,
+                "stable_fraction": self.stable_fraction,
+                "spectral_radius": None if self.spectral_radius is None else list(self.spectral_radius)}
+
+
+@dataclass(frozen=True)
+class RobustStudy:
+    """A robustness study (:func:`run_robust`): the samples, one :class:`RobustRow` per controller,
+    the sensitivities; ``to_json()`` is ``robust.json`` / the ``--json`` object.
+
+    ``sobol_indices`` is there with ``method="sobol"`` only (None per controller where a sample
+    diverged); ``sobol_note`` says why no index is estimated (None when they are).
+    """
+
+    scenario: str
+    method: str
+    samples: int
+    seed: int
+    noise_seed: int
+    objective: str
+    specs: tuple[str, ...]
+    parameters: Mapping[str, Mapping[str, Any]]
+    rows: tuple[RobustRow, ...]
+    sensitivity: Mapping[str, Mapping[str, float | None]]
+    notes: tuple[str, ...]
+    sobol_indices: Mapping[str, Any] | None = None
+    sobol_note: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "scenario": self.scenario, "method": self.method, "samples": self.samples, "seed": self.seed,
+            "noise_seed": self.noise_seed, "objective": self.objective, "specs": list(self.specs),
+            "parameters": self.parameters, "rows": [r.to_json() for r in self.rows],
+            "sensitivity": self.sensitivity, "notes": list(self.notes),
+        }
+        if self.method == "sobol":
+            out["sobol_indices"] = self.sobol_indices
+            if self.sobol_note:
+                out["sobol_note"] = self.sobol_note
+        return out
+
+
 def run_robust(
     scenario: Scenario,
     samples: int = DEFAULT_SAMPLES,
@@ -544,8 +607,8 @@ def run_robust(
     worst_evals: int = DEFAULT_WORST_EVALS,
     batch_size: int | None = None,
     progress: Callable[[int, int], None] | None = None,
-) -> dict[str, Any]:
-    """Run the robustness study and return the ``--json`` payload (see the module docstring).
+) -> RobustStudy:
+    """Run the robustness study (see the module docstring); ``.to_json()`` is the ``--json`` payload.
 
     Parameters
     ----------
@@ -674,30 +737,12 @@ def run_robust(
         sensitivity[c] = dict(zip(names, rho))
         if method == "sobol":
             sobol[c] = sobol_indices(sense * y, names, seed)
-        out_rows.append({
-            "controller": c,
-            "metrics": metrics,
-            "diverged": int(sum(diverged)),
-            "spec_probability": spec_probability,
-            "worst": worst,
-            "worst_search": search,
-            "stable_fraction": stable_fraction,
-            "spectral_radius": radii,
-        })
-    payload = {
-        "scenario": scenario.name,
-        "method": method,
-        "samples": n,
-        "seed": seed,
-        "noise_seed": scenario.disturbance.seed,
-        "objective": objective,
-        "specs": [s.text() for s in specs],
-        "parameters": {p.name: {"nominal": p.nominal, "low": p.bounds[0], "high": p.bounds[1],
-                                "dist": p.uncertain.dist, "values": [float(v) for v in values[:, j]]}
-                       for j, p in enumerate(params)},
-        "rows": out_rows,
-        "sensitivity": sensitivity,
-        "notes": [
+        out_rows.append(RobustRow(
+            controller=c, metrics=metrics, diverged=int(sum(diverged)), spec_probability=spec_probability,
+            worst=worst, worst_search=search, stable_fraction=stable_fraction,
+            spectral_radius=None if radii is None else tuple(radii),
+        ))
+    notes = [
             "every controller runs on the same samples with the nominal [model] and the noise seed "
             f"{scenario.disturbance.seed}; values[i] of every metric belongs to sample i of parameters",
             "a diverged sample's metrics are null and it counts as +inf in the quantiles, the max and the mean "
@@ -708,18 +753,22 @@ def run_robust(
             "integrates it (forward Euler, or the RK4 sub-steps), is stable under the nominal controller's linear "
             "part (in speed mode the (ω, i) loop: θ is not fed back); null (n/a) for the open loop, which has "
             "no feedback",
-        ],
-    }
-    if method == "sobol":
-        payload["sobol_indices"] = sobol
-        note = sobol_note(n, len(names))
-        if note:
-            payload["notes"].append(note)
-            payload["sobol_note"] = note
-    return payload
+    ]
+    note = sobol_note(n, len(names)) if method == "sobol" else ""
+    if note:
+        notes.append(note)
+    return RobustStudy(
+        scenario=scenario.name, method=method, samples=n, seed=seed, noise_seed=scenario.disturbance.seed,
+        objective=objective, specs=tuple(s.text() for s in specs),
+        parameters={p.name: {"nominal": p.nominal, "low": p.bounds[0], "high": p.bounds[1],
+                             "dist": p.uncertain.dist, "values": [float(v) for v in values[:, j]]}
+                    for j, p in enumerate(params)},
+        rows=tuple(out_rows), sensitivity=sensitivity, notes=tuple(notes),
+        sobol_indices=sobol if method == "sobol" else None, sobol_note=note or None,
+    )
 
 
-def save_robust(payload: dict[str, Any], scenario: Scenario, dest, argv: list[str] | None = None,
+def save_robust(study: RobustStudy, scenario: Scenario, dest, argv: list[str] | None = None,
                 force: bool = False) -> None:
     """Write ``robust.json``, the resolved ``scenario.toml`` and ``provenance.json`` atomically to ``dest``.
 
@@ -732,11 +781,11 @@ def save_robust(payload: dict[str, Any], scenario: Scenario, dest, argv: list[st
     from mpcsmc_cli.scenario import dump_scenario
 
     with atomic_folder(Path(dest), "robust", force) as tmp:
-        (tmp / "robust.json").write_text(dumps_json(payload), encoding="utf-8")
+        (tmp / "robust.json").write_text(dumps_json(study.to_json()), encoding="utf-8")
         (tmp / "scenario.toml").write_text(dump_scenario(scenario), encoding="utf-8")
-        (tmp / "provenance.json").write_text(dumps_json(provenance(payload["seed"], argv)), encoding="utf-8")
+        (tmp / "provenance.json").write_text(dumps_json(provenance(study.seed, argv)), encoding="utf-8")
 
 
-__all__ = ["METHODS", "MetricSpec", "Parameter", "evaluate_batch", "linear_feedback", "metric_summary",
+__all__ = ["METHODS", "MetricSpec", "Parameter", "RobustRow", "RobustStudy", "evaluate_batch", "linear_feedback", "metric_summary",
            "parameters", "parse_spec", "run_robust", "run_sample", "sample_scenario", "save_robust",
            "spec_applies", "spearman", "spectral_radius", "unit_samples", "worst_case_search"]

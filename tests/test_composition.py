@@ -15,7 +15,7 @@ def robust_every_controller():
     from mpcsmc_cli.robust import run_robust
 
     sc = load_scenario("servo-uncertain", ["simulation.T=0.3"])
-    return run_robust(sc, samples=2, controllers=ALL_CONTROLLER_NAMES, worst_evals=0)
+    return run_robust(sc, samples=2, controllers=ALL_CONTROLLER_NAMES, worst_evals=0).to_json()
 
 
 def test_robust_takes_every_controller_the_package_has(robust_every_controller):
@@ -76,7 +76,7 @@ def test_robust_applies_a_scenarios_step_spec_where_compare_does():
 
     sc = load_scenario("servo-uncertain", MIXED)
     assert [s.text() for s in scenario_specs(sc)] == ["step.overshoot<5", "ISE<1e+09"]
-    payload = run_robust(sc, samples=2, controllers=["pid", "open-loop"], worst_evals=0)
+    payload = run_robust(sc, samples=2, controllers=["pid", "open-loop"], worst_evals=0).to_json()
     assert payload["specs"] == ["step.overshoot<5", "ISE<1e+09"] and payload["objective"] == "step.overshoot"
     rows = {r["controller"]: r for r in payload["rows"]}
     for c in ("pid", "open-loop"):

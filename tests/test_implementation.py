@@ -350,7 +350,7 @@ def test_uncertainty_over_delay_and_encoder(tmp_path):
     assert counts.from_unit(u).tolist() == [512, 512, 1024, 1024, 2048, 2048, 2048]
     one = sample_scenario(sc, ["implementation.delay_samples", "implementation.encoder_counts"], [2.0, 1024.0])
     assert (one.implementation.delay_samples, one.implementation.encoder_counts) == (2, 1024)
-    payload = run_robust(sc, samples=6, controllers=["pid"], worst_evals=0)
+    payload = run_robust(sc, samples=6, controllers=["pid"], worst_evals=0).to_json()
     ise = payload["rows"][0]["metrics"]["ISE"]["values"]
     for d, c, value in zip(payload["parameters"]["implementation.delay_samples"]["values"],
                            payload["parameters"]["implementation.encoder_counts"]["values"], ise):

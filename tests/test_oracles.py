@@ -115,7 +115,7 @@ ROBUST = ["uncertainty.K={rel=0.2}", "uncertainty.J={rel=0.3}", "disturbance.noi
 def robust_plain():
     from mpcsmc_cli.robust import run_robust
 
-    return run_robust(load_scenario("authority", ROBUST), samples=8, controllers=["pid"], worst_evals=0)
+    return run_robust(load_scenario("authority", ROBUST), samples=8, controllers=["pid"], worst_evals=0).to_json()
 
 
 def test_two_specs_combined_over_mixed_samples_by_hand(robust_plain):
@@ -129,7 +129,7 @@ def test_two_specs_combined_over_mixed_samples_by_hand(robust_plain):
     hand = float(np.mean((ise <= a) & (iae > b)))
     assert 0.0 < hand < 1.0  # a mix of passes and fails
     out = run_robust(load_scenario("authority", ROBUST), samples=8, controllers=["pid"],
-                     specs=[parse_spec(f"ISE<={a!r}"), parse_spec(f"IAE>{b!r}")], worst_evals=0)
+                     specs=[parse_spec(f"ISE<={a!r}"), parse_spec(f"IAE>{b!r}")], worst_evals=0).to_json()
     row = out["rows"][0]
     assert row["metrics"]["ISE"]["values"] == m["ISE"]["values"]  # same samples, specs change no run
     assert row["spec_probability"] == hand
@@ -137,11 +137,11 @@ def test_two_specs_combined_over_mixed_samples_by_hand(robust_plain):
     assert out["objective"] == "ISE" and row["worst"]["sample"] == int(np.argmax(ise))
     # a strict '<' at the same bound loses the boundary sample
     out = run_robust(load_scenario("authority", ROBUST), samples=8, controllers=["pid"],
-                     specs=[parse_spec(f"ISE<{a!r}"), parse_spec(f"IAE>{b!r}")], worst_evals=0)
+                     specs=[parse_spec(f"ISE<{a!r}"), parse_spec(f"IAE>{b!r}")], worst_evals=0).to_json()
     assert out["rows"][0]["spec_probability"] == float(np.mean((ise < a) & (iae > b)))
     # the second spec first: the objective follows it, '>' so the worst sample is the lowest IAE
     out = run_robust(load_scenario("authority", ROBUST), samples=8, controllers=["pid"],
-                     specs=[parse_spec(f"IAE>{b!r}"), parse_spec(f"ISE<={a!r}")], worst_evals=0)
+                     specs=[parse_spec(f"IAE>{b!r}"), parse_spec(f"ISE<={a!r}")], worst_evals=0).to_json()
     assert out["objective"] == "IAE" and out["rows"][0]["worst"]["sample"] == int(np.argmin(iae))
     assert out["rows"][0]["spec_probability"] == hand
 
@@ -165,7 +165,7 @@ def test_diverged_count_and_spec_probability_with_some_samples_diverged():
     sc = load_scenario("authority", ["uncertainty.K={low=0.4,high=0.6}", "disturbance.noise_std=0",
                                      "disturbance.amplitude=0", "simulation.T=0.5", "open_loop.kind=step",
                                      "open_loop.u=12"])
-    first = run_robust(sc, samples=10, controllers=["open-loop"], worst_evals=0)
+    first = run_robust(sc, samples=10, controllers=["open-loop"], worst_evals=0).to_json()
     K = np.array(first["parameters"]["K"]["values"])
     peak = []
     for k in K:
@@ -177,7 +177,7 @@ def test_diverged_count_and_spec_probability_with_some_samples_diverged():
                          "open-loop").status != "ok" for k in K]
     assert 0 < sum(expected) < len(K)
     out = run_robust(sc.with_updates(simulation={"divergence_bound": bound}), samples=10,
-                     controllers=["open-loop"], specs=[parse_spec("ISE<=1e9")], worst_evals=0)
+                     controllers=["open-loop"], specs=[parse_spec("ISE<=1e9")], worst_evals=0).to_json()
     row = out["rows"][0]
     assert out["parameters"]["K"]["values"] == first["parameters"]["K"]["values"]
     assert row["diverged"] == sum(expected)
@@ -750,7 +750,7 @@ def test_robust_spec_probability_counts_only_the_specs_that_apply():
     # a sine reference: step.overshoot applies to open-loop's voltage step only; the pid is judged on ISE alone
     sc = load_scenario("authority", ROBUST + ["open_loop.kind=step", "open_loop.u=2"])
     out = run_robust(sc, samples=4, controllers=["pid", "open-loop"], worst_evals=0,
-                     specs=[parse_spec("ISE<=1e6"), parse_spec("step.overshoot<1e6")])
+                     specs=[parse_spec("ISE<=1e6"), parse_spec("step.overshoot<1e6")]).to_json()
     pid, ol = out["rows"]
     assert pid["spec_probability"] == 1.0  # ISE met by every sample; the overshoot is n/a for it, not a fail
     ov = ol["metrics"]["step.overshoot"]["values"]

@@ -255,7 +255,8 @@ def test_robust_payload_contract(local_payload):
 def test_robust_spec_and_diverged_samples():
     # divergence_bound 12 rad: PID follows r (peaks near 15 rad) and is stopped as diverged in every sample
     payload = run_robust(load_scenario("authority", UNCERTAIN[:3] + ["simulation.T=6", "simulation.divergence_bound=12"]),
-                         samples=4, controllers=["pid", "open-loop"], specs=[parse_spec("ISE<=1e9")], worst_evals=0)
+                         samples=4, controllers=["pid", "open-loop"], specs=[parse_spec("ISE<=1e9")],
+                         worst_evals=0).to_json()
     pid, ol = payload["rows"]
     assert pid["diverged"] == 4 and pid["spec_probability"] == 0.0
     assert all(v is None for v in pid["metrics"]["ISE"]["values"]) and pid["metrics"]["ISE"]["p50"] is None
@@ -265,7 +266,7 @@ def test_robust_spec_and_diverged_samples():
 
 def test_robust_worst_case_search_and_corners_and_sobol():
     sc = load_scenario("authority", UNCERTAIN)
-    corners = run_robust(sc, controllers=["pid"], method="corners", worst_evals=6)
+    corners = run_robust(sc, controllers=["pid"], method="corners", worst_evals=6).to_json()
     assert corners["samples"] == 4
     assert sorted(zip(corners["parameters"]["K"]["values"], corners["parameters"]["J"]["values"])) == [
         pytest.approx((0.4, 0.007)), pytest.approx((0.4, 0.013)), pytest.approx((0.6, 0.007)), pytest.approx((0.6, 0.013))]
@@ -273,12 +274,12 @@ def test_robust_worst_case_search_and_corners_and_sobol():
     search = row["worst_search"]
     assert 1 <= search["evaluations"] <= 6
     assert search["value"] >= row["metrics"]["ISE"]["max"]  # never worse than where it started
-    sob = run_robust(sc, samples=16, controllers=["pid"], method="sobol", worst_evals=0)
+    sob = run_robust(sc, samples=16, controllers=["pid"], method="sobol", worst_evals=0).to_json()
     assert sob["samples"] == 16  # N (p + 2) with N = 16 // 4
     # N = 4 base samples: too few for any meaningful index (SALib gave -1.1 and 3.8 from N = 7): none, and why
     assert sob["sobol_indices"]["pid"] is None and "no Sobol indices" in sob["sobol_note"]
     sob = run_robust(sc.with_updates(simulation={"T": 0.5}), samples=128, controllers=["pid"], method="sobol",
-                     worst_evals=0)
+                     worst_evals=0).to_json()
     idx = sob["sobol_indices"]["pid"]
     assert set(idx) == {"K", "J"} and all(math.isfinite(v["ST"]) and v["ST_conf"] > 0 for v in idx.values())
     assert "sobol_note" not in sob
@@ -418,7 +419,7 @@ def test_report_has_robustness_section(tmp_path):
             "--no-bound", "--jobs", "1", "--out", str(data))
     assert r.returncode == 0, r.stderr
     payload = run_robust(load_scenario("authority", UNCERTAIN), samples=4, controllers=["pid", "mpc"],
-                         specs=[parse_spec("ISE<=0.5")], worst_evals=0)
+                         specs=[parse_spec("ISE<=0.5")], worst_evals=0).to_json()
     (data / "robust.json").write_text(dumps_json(payload), encoding="utf-8")
     out = tmp_path / "rep"
     r = cli("report", "--from", str(data), "--out", str(out), "--no-pdf")
@@ -466,7 +467,7 @@ def test_analyze_designs_on_the_model_and_checks_feasibility_on_the_plant():
 def test_robust_on_a_step_experiment_with_scenario_specs():
     """ctms-speed (a speed step): step figures are summarised, and [specs] are the default specs."""
     sc = load_scenario("ctms-speed", ["uncertainty.K={rel=0.1}", "specs.settling_time=1.0", "specs.ISE=0.05"])
-    payload = run_robust(sc, samples=3, controllers=["pid"], worst_evals=0)
+    payload = run_robust(sc, samples=3, controllers=["pid"], worst_evals=0).to_json()
     assert "step.settling_time<1" in payload["specs"] and "ISE<0.05" in payload["specs"]
     row = payload["rows"][0]
     settle = row["metrics"]["step.settling_time"]["values"]

@@ -411,7 +411,7 @@ def test_worst_sample_of_a_greater_or_equal_spec_is_the_lowest():
     from mpcsmc_cli.robust import parse_spec, run_robust
 
     sc = load_scenario("authority", ROBUST_SHORT)
-    out = run_robust(sc, samples=6, controllers=["pid"], specs=[parse_spec("ISE>=0.001")], worst_evals=4)
+    out = run_robust(sc, samples=6, controllers=["pid"], specs=[parse_spec("ISE>=0.001")], worst_evals=4).to_json()
     row = out["rows"][0]
     ise = row["metrics"]["ISE"]["values"]
     # for 'ISE >= 0.001' the sample closest to failing (or failing most) is the one of lowest ISE
@@ -420,7 +420,7 @@ def test_worst_sample_of_a_greater_or_equal_spec_is_the_lowest():
     assert "minimising ISE" in search["method"]
     assert search["value"] <= min(ise) and search["start_value"] == pytest.approx(min(ise))
     # a '<=' spec keeps the largest as the worst
-    out = run_robust(sc, samples=6, controllers=["pid"], specs=[parse_spec("ISE<=10")], worst_evals=0)
+    out = run_robust(sc, samples=6, controllers=["pid"], specs=[parse_spec("ISE<=10")], worst_evals=0).to_json()
     assert out["rows"][0]["worst"]["sample"] == int(np.argmax(out["rows"][0]["metrics"]["ISE"]["values"]))
 
 
@@ -554,7 +554,7 @@ def test_robust_payload_statistics_against_numpy_and_scipy():
 
     from mpcsmc_cli.robust import run_robust
 
-    out = run_robust(load_scenario("authority", ROBUST_SHORT), samples=7, controllers=["pid"], worst_evals=0)
+    out = run_robust(load_scenario("authority", ROBUST_SHORT), samples=7, controllers=["pid"], worst_evals=0).to_json()
     row = out["rows"][0]
     ise = np.array(row["metrics"]["ISE"]["values"], dtype=float)
     for key, q in (("p05", 0.05), ("p50", 0.5), ("p95", 0.95)):

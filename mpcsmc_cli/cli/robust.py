@@ -52,46 +52,46 @@ def robust(
     label = f"{sc.name}: {len(names)} controllers x {samples} samples" + (f" on {address}" if address else "")
     with progress_bar() as bar:
         task = bar.add_task(label, total=None)
-        payload = lib.run_robust(sc, samples=samples, controllers=names, method=method, seed=seed, jobs=n_jobs,
+        study = lib.run_robust(sc, samples=samples, controllers=names, method=method, seed=seed, jobs=n_jobs,
                              address=address, specs=specs, worst_evals=worst_evals,
                              progress=lambda done, total: bar.update(task, completed=done, total=total))
     if out is not None:
-        lib.save_robust(payload, sc, out, argv=sys.argv, force=force)
+        lib.save_robust(study, sc, out, argv=sys.argv, force=force)
     if as_json:
-        sys.stdout.write(lib.dumps_json(payload))
+        sys.stdout.write(lib.dumps_json(study.to_json()))
     else:
-        print_robust(payload, out)
+        print_robust(study, out)
 
 
 def _num(v) -> str:
     return "-" if v is None else f"{v:.4g}"
 
 
-def print_robust(payload: dict, out: Path | None) -> None:
-    """The study as rich tables on stdout."""
+def print_robust(payload, out: Path | None) -> None:
+    """The study (:class:`~mpcsmc_cli.robust.RobustStudy`) as rich tables on stdout."""
     Console, Table, escape = lib.Console, lib.Table, lib.escape
 
     console = Console()
-    params = payload["parameters"]
-    console.print(f"[bold]{escape(payload['scenario'])}[/bold]: {payload['samples']} plants ({payload['method']}, seed "
-                  f"{payload['seed']}), noise seed {payload['noise_seed']}; "
+    params = payload.parameters
+    console.print(f"[bold]{escape(payload.scenario)}[/bold]: {payload.samples} plants ({payload.method}, seed "
+                  f"{payload.seed}), noise seed {payload.noise_seed}; "
                   + ", ".join(f"{k} in [{v['low']:.4g}, {v['high']:.4g}]" for k, v in params.items()),
                   highlight=False)
-    obj = payload["objective"]
+    obj = payload.objective
     table = Table(title=f"{obj} over the samples (div.: diverged samples; '-': not meaningful, a diverged sample "
                         "reached it, or not defined (a step figure without a step experiment); spec: samples "
                         "meeting it (n/a: no spec applies); stable: linear part stabilises the sampled plant; "
                         "search: worst found by the local search from the worst samples)")
     for col in ("controller", "div.", "p50", "p95", "max", "spec", "stable", "search"):
         table.add_column(col, justify="left" if col == "controller" else "right", no_wrap=True)
-    for r in payload["rows"]:
-        m = r["metrics"][obj]
-        search = r["worst_search"]
+    for r in payload.rows:
+        m = r.metrics[obj]
+        search = r.worst_search
         table.add_row(
-            r["controller"], str(r["diverged"]), _num(m["p50"]), _num(m["p95"]), _num(m["max"]),
-            ("n/a" if payload["specs"] else "-") if r["spec_probability"] is None
-            else f"{100 * r['spec_probability']:.0f} %",
-            "n/a" if r["stable_fraction"] is None else f"{100 * r['stable_fraction']:.0f} %",
+            r.controller, str(r.diverged), _num(m["p50"]), _num(m["p95"]), _num(m["max"]),
+            ("n/a" if payload.specs else "-") if r.spec_probability is None
+            else f"{100 * r.spec_probability:.0f} %",
+            "n/a" if r.stable_fraction is None else f"{100 * r.stable_fraction:.0f} %",
             "diverged" if search["diverged"] else _num(search["value"]),
         )
     console.print(table)
@@ -99,31 +99,31 @@ def print_robust(payload: dict, out: Path | None) -> None:
     sens.add_column("controller")
     for k in params:
         sens.add_column(k, justify="right")
-    for c, rho in payload["sensitivity"].items():
+    for c, rho in payload.sensitivity.items():
         sens.add_row(c, *(_num(rho[k]) for k in params))
     console.print(sens)
-    if payload.get("sobol_note"):
-        console.print(payload["sobol_note"], highlight=False)
-    elif payload.get("sobol_indices"):
+    if payload.sobol_note:
+        console.print(payload.sobol_note, highlight=False)
+    elif payload.sobol_indices:
         sob = Table(title=f"Sobol indices of {obj} (SALib): first order S1 / total ST, ± 95 % confidence")
         sob.add_column("controller")
         for k in params:
             sob.add_column(k, justify="right")
-        for c, idx in payload["sobol_indices"].items():
+        for c, idx in payload.sobol_indices.items():
             if idx is None:
                 sob.add_row(c, *("-" for _ in params))  # a sample diverged: no finite estimator
             else:
                 sob.add_row(c, *(f"{idx[k]['S1']:.2f} ± {idx[k]['S1_conf']:.2f} / {idx[k]['ST']:.2f} ± "
                                  f"{idx[k]['ST_conf']:.2f}" for k in params))
         console.print(sob)
-    for r in payload["rows"]:
-        s = r["worst_search"]
+    for r in payload.rows:
+        s = r.worst_search
         where = ", ".join(f"{k}={v:.4g}" for k, v in s["parameters"].items())
-        console.print(f"- {r['controller']}: worst sample #{r['worst']['sample']}"
-                      f"{' (diverged)' if r['worst']['diverged'] else ''}; worst plant found {where} ({obj} "
+        console.print(f"- {r.controller}: worst sample #{r.worst['sample']}"
+                      f"{' (diverged)' if r.worst['diverged'] else ''}; worst plant found {where} ({obj} "
                       f"{'diverged' if s['diverged'] else _num(s['value'])}, {s['evaluations']} runs of search)",
                       highlight=False)
-    if payload["specs"]:
-        console.print("spec: " + " and ".join(payload["specs"]), highlight=False)
+    if payload.specs:
+        console.print("spec: " + " and ".join(payload.specs), highlight=False)
     if out is not None:
         console.print(f"saved to {escape(str(out))}", highlight=False)

@@ -257,7 +257,7 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
 
             robust = run_robust(scenario, samples=REPORT_ROBUST_SAMPLES, controllers=ctrls, jobs=check_jobs(jobs),
                                 worst_evals=REPORT_ROBUST_WORST_EVALS, progress=robust_progress)
-            (data_dir / "robust.json").write_text(dumps_json(robust), encoding="utf-8")
+            (data_dir / "robust.json").write_text(dumps_json(robust.to_json()), encoding="utf-8")
         if not scenario.implementation.ideal_loop():  # the implementation sweep (mpcsmc_cli.implementation_sweep)
 
             def sweep_progress(done, total):
