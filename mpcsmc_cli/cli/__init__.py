@@ -2,21 +2,23 @@
 
 Each command lives in its own module of this package; they share only
 :mod:`~mpcsmc_cli.cli.common`, :mod:`~mpcsmc_cli.cli.options` and
-:mod:`~mpcsmc_cli.cli.tables`. ``compare``, ``report``, ``analyze``, ``robust``
-and ``tune`` reach the library through :mod:`~mpcsmc_cli.cli.deferred`
-(imported on first use, so that ``mpcsmc --help`` answers within 0.3 s); the
-other commands still import it inside their functions.
+:mod:`~mpcsmc_cli.cli.tables`, and reach the library (and rich) through
+:mod:`~mpcsmc_cli.cli.deferred`, imported on first use so that ``mpcsmc --help``
+answers within 0.3 s.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 from typing import NoReturn
 
 import typer
 
 from mpcsmc_cli.cli.common import app, fail
+from mpcsmc_cli import signals
 from mpcsmc_cli.errors import EXIT_INTERNAL
+from mpcsmc_cli.numerics import install_warning_policy
 from mpcsmc_cli.cli import simulate as _simulate  # noqa: F401  (registers the command)
 from mpcsmc_cli.cli import analyze as _analyze  # noqa: F401
 from mpcsmc_cli.cli import compare as _compare  # noqa: F401
@@ -57,10 +59,6 @@ def _interrupted() -> NoReturn:
     pool threads there, and an interrupt that landed while one of them held a
     lock would hang the process at exit.
     """
-    import os
-
-    from mpcsmc_cli import signals
-
     signals.report_interrupt()
     for stream in (sys.stdout, sys.stderr):
         try:
@@ -77,8 +75,6 @@ def main() -> None:
     are handled like Ctrl-C, so the temporary output folder is removed instead of
     being left behind; see :mod:`mpcsmc_cli.signals`.
     """
-    import os
-
     for stream in (sys.stdout, sys.stderr):
         # a scenario name the terminal's encoding cannot show ('motör' under LC_ALL=C) must
         # not turn a finished run into a UnicodeEncodeError traceback
@@ -86,9 +82,6 @@ def main() -> None:
             stream.reconfigure(errors="backslashreplace")
         except (AttributeError, ValueError):
             pass
-    from mpcsmc_cli import signals
-    from mpcsmc_cli.numerics import install_warning_policy
-
     signals.install()
     install_warning_policy()  # no raw warning: a diverging run's overflow is silenced, any other is one line
     usage_errors, aborts = _click_exception_types()

@@ -8,6 +8,8 @@ from typing import Callable, NoReturn
 
 import typer
 
+from mpcsmc_cli import __version__, signals
+from mpcsmc_cli.cli import deferred as lib
 from mpcsmc_cli.errors import EXIT_CODES_HELP, EXIT_ENVIRONMENT, EnvironmentFailure, InputError
 from mpcsmc_cli.resources import bundled_scenario_names
 
@@ -60,8 +62,6 @@ def handle_errors(fn: Callable) -> Callable:
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
             # SIGINT, SIGTERM or SIGHUP (mpcsmc_cli.signals): the temporary output is gone already
-            from mpcsmc_cli import signals
-
             signals.report_interrupt()
             raise typer.Exit(signals.exit_code()) from None
         except EnvironmentFailure as exc:
@@ -85,25 +85,20 @@ def handle_errors(fn: Callable) -> Callable:
 
 def load(scenario: str, overrides: list[str] | None):
     """Load and validate a scenario with overrides (raises InputError)."""
-    from mpcsmc_cli.scenario import load_scenario, scenario_warnings
-
-    sc = load_scenario(scenario, overrides or [])
-    for text in scenario_warnings(sc):
+    sc = lib.load_scenario(scenario, overrides or [])
+    for text in lib.scenario_warnings(sc):
         print(f"mpcsmc: warning: {text}", file=sys.stderr)
     return sc
 
 
 def progress_bar(enabled: bool = True):
     """A rich progress bar on stderr (a no-op context when disabled or not a terminal)."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    console = Console(stderr=True)
-    return Progress(
-        TextColumn("{task.description}", markup=False),  # descriptions hold scenario names: user text
-        BarColumn(),
-        TextColumn("{task.percentage:>3.0f}%"),
-        TimeElapsedColumn(),
+    console = lib.Console(stderr=True)
+    return lib.Progress(
+        lib.TextColumn("{task.description}", markup=False),  # descriptions hold scenario names: user text
+        lib.BarColumn(),
+        lib.TextColumn("{task.percentage:>3.0f}%"),
+        lib.TimeElapsedColumn(),
         console=console,
         transient=True,
         disable=not enabled or not console.is_terminal,
@@ -142,17 +137,9 @@ def stage_progress(bar, labels: dict[str, str] | None = None):
 def package_version() -> str:
     """The installed distribution's version (package metadata), else ``mpcsmc_cli.__version__`` (a checkout)."""
     try:
-        from importlib.metadata import PackageNotFoundError, version
-
-        try:
-            return version("mpcsmc")
-        except PackageNotFoundError:
-            pass
-    except ImportError:  # pragma: no cover - the standard library has it from Python 3.8
-        pass
-    from mpcsmc_cli import __version__
-
-    return __version__
+        return lib.version("mpcsmc")
+    except lib.PackageNotFoundError:
+        return __version__
 
 
 def _print_version(value: bool) -> None:

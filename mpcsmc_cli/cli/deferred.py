@@ -5,9 +5,10 @@ processes; 0.28 s on the two shared cores). The command modules are all imported
 to build the help, and importing the library with them costs more than the whole
 budget (``python -X importtime``, after ``import mpcsmc_cli.cli``: the
 comparison 0.55 s, the results or metrics 0.2 s each, both through numpy; rich's
-console and tables 45-70 ms). So a command module imports at its top only typer,
-the shared helpers (``cli.common``, ``cli.options``) and the light modules that
-import no third-party package (errors, labels, stats, resources), and
+console and tables 45-70 ms; ``importlib.metadata`` is read for ``--version``
+only). So a command module imports at its top only typer, the shared helpers
+(``cli.common``, ``cli.options``) and the light modules that import no
+third-party package (errors, labels, stats, resources, signals, numerics), and
 reaches everything else through this module::
 
     from mpcsmc_cli.cli import deferred as lib
@@ -40,6 +41,37 @@ DEFERRED: dict[str, str] = {
     "check_budget": "mpcsmc_cli.tune",
     "default_budget": "mpcsmc_cli.tune",
     "resolve_parameters": "mpcsmc_cli.tune",
+    "simulate": "mpcsmc_cli.simulation",
+    "save_result": "mpcsmc_cli.results",
+    "evaluate_specs": "mpcsmc_cli.specs",
+    "format_spec_rows": "mpcsmc_cli.specs",
+    "load_scenario": "mpcsmc_cli.scenario",
+    "scenario_warnings": "mpcsmc_cli.scenario",
+    "dump_scenario": "mpcsmc_cli.scenario",
+    "read_scenario_file": "mpcsmc_cli.scenario",
+    "resolve_scenario_path": "mpcsmc_cli.scenario",
+    "scenario_schema": "mpcsmc_cli.schema",
+    "format_default": "mpcsmc_cli.schema",
+    "validate_log": "mpcsmc_cli.ident.fit",
+    "read_log": "mpcsmc_cli.ident.log",
+    "parse_columns": "mpcsmc_cli.ident.log",
+    "parse_scales": "mpcsmc_cli.ident.log",
+    "base_values": "mpcsmc_cli.ident.scenario_out",
+    "ExportSpec": "mpcsmc_cli.export",
+    "export_folder": "mpcsmc_cli.export",
+    "verify_folder": "mpcsmc_cli.export",
+    "EXPORTABLE": "mpcsmc_cli.export.render",
+    "PRECISIONS": "mpcsmc_cli.export.render",
+    "FIXABLE": "mpcsmc_cli.ident.fit",
+    "identify": "mpcsmc_cli.ident.fit",
+    "plan": "mpcsmc_cli.ident.fit",
+    "validation_fit": "mpcsmc_cli.ident.fit",
+    "with_validation": "mpcsmc_cli.ident.fit",
+    "identified_scenario": "mpcsmc_cli.ident.scenario_out",
+    "scenario_text": "mpcsmc_cli.ident.scenario_out",
+    "check_sidecar": "mpcsmc_cli.ident.scenario_out",
+    "sidecar_path": "mpcsmc_cli.ident.scenario_out",
+    "write_sidecar": "mpcsmc_cli.ident.scenario_out",
     "analyze": "mpcsmc_cli.analysis",
     "bound_time_estimate": "mpcsmc_cli.analysis",
     "FAIL_ON": "mpcsmc_cli.analysis.checks",
@@ -65,6 +97,13 @@ DEFERRED: dict[str, str] = {
     "Console": "rich.console",
     "escape": "rich.markup",
     "Text": "rich.text",
+    "Progress": "rich.progress",
+    "BarColumn": "rich.progress",
+    "TextColumn": "rich.progress",
+    "TimeElapsedColumn": "rich.progress",
+    # the package metadata, for --version only
+    "version": "importlib.metadata",
+    "PackageNotFoundError": "importlib.metadata",
     "Table": "mpcsmc_cli.cli.tables",
 }
 

@@ -9,7 +9,9 @@ from typing import Optional
 
 import typer
 
+from mpcsmc_cli.cli import deferred as lib
 from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load
+from mpcsmc_cli.errors import InputError
 
 
 def _fmt(v, spec: str = ".3g") -> str:
@@ -65,27 +67,22 @@ def export(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Write a controller of a scenario as embedded C99 (header, source, README), optionally verified."""
-    from mpcsmc_cli.errors import InputError
-    from mpcsmc_cli.export.render import EXPORTABLE, PRECISIONS
-
-    if controller not in EXPORTABLE:
-        raise InputError("--controller", "controller", controller, "not exportable; one of " + ", ".join(EXPORTABLE))
-    if precision not in PRECISIONS:
+    if controller not in lib.EXPORTABLE:
+        raise InputError("--controller", "controller", controller,
+                         "not exportable; one of " + ", ".join(lib.EXPORTABLE))
+    if precision not in lib.PRECISIONS:
         raise InputError("--precision", "precision", precision, "one of double, float")
     for name, v in (("--qp-max-iter", qp_max_iter), ("--qp-max-primal", qp_max_primal)):
         if not 1 <= v <= 100000:
             raise InputError(name, None, v, "must be between 1 and 100000")
     sc = load(scenario, set_)
-    from mpcsmc_cli.export import ExportSpec, export_folder
-    from mpcsmc_cli.results import dumps_json
-
-    spec = ExportSpec(controller, precision, qp_max_iter, qp_max_primal)
-    result = export_folder(sc, spec, out, force=force, verify=verify)
+    spec = lib.ExportSpec(controller, precision, qp_max_iter, qp_max_primal)
+    result = lib.export_folder(sc, spec, out, force=force, verify=verify)
     if as_json:
         payload = result.to_json() if result is not None else {
             "controller": controller, "precision": precision, "out": str(out),
             "files": ["mpcsmc_controller.h", "mpcsmc_controller.c", "README.md", "scenario.toml", "export.json"]}
-        sys.stdout.write(dumps_json(payload))
+        sys.stdout.write(lib.dumps_json(payload))
         return
     print(f"wrote {out}: mpcsmc_controller.h, mpcsmc_controller.c, README.md ({controller}, {precision})")
     if result is not None:
@@ -99,15 +96,10 @@ def verify(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Compile an export folder, run it in the closed loop against the Python controller, count its cost."""
-    from mpcsmc_cli.errors import InputError
-
     if not folder.is_dir():
         raise InputError(str(folder), None, None, "is not a folder")
-    from mpcsmc_cli.export import verify_folder
-    from mpcsmc_cli.results import dumps_json
-
-    result = verify_folder(folder)
+    result = lib.verify_folder(folder)
     if as_json:
-        sys.stdout.write(dumps_json(result.to_json()))
+        sys.stdout.write(lib.dumps_json(result.to_json()))
     else:
         print_verification(result)

@@ -12,13 +12,14 @@ from typing import Optional
 
 import typer
 
+from mpcsmc_cli.cli import deferred as lib
 from mpcsmc_cli.cli.common import app, handle_errors
+from mpcsmc_cli.cli.options import parse_name_list
+from mpcsmc_cli.errors import InputError
 
 
 def parse_fixes(items: list[str] | None) -> dict[str, float]:
-    from mpcsmc_cli.errors import InputError
-    from mpcsmc_cli.ident.fit import FIXABLE
-
+    FIXABLE = lib.FIXABLE
     out = {}
     for item in items or []:
         key, sep, value = item.partition("=")
@@ -60,50 +61,38 @@ def identify(
     force: bool = typer.Option(False, "--force", help="Replace --out even if it was not written by mpcsmc identify."),
 ) -> None:
     """Identify J, b, K, R, L, friction and a constant load from a log; intervals, fit %, residual tests."""
-    from mpcsmc_cli.cli.options import parse_name_list
-    from mpcsmc_cli.ident.fit import identify as run, plan, validation_fit, with_validation
-    from mpcsmc_cli.ident.log import parse_columns, parse_scales, read_log
-    from mpcsmc_cli.ident.scenario_out import base_values, identified_scenario, scenario_text
-    from mpcsmc_cli.results import check_output_file, dumps_json, write_file_atomic
-    from mpcsmc_cli.scenario import load_scenario
-
-    cols = parse_columns(columns)
-    scales = parse_scales(scale)
+    cols = lib.parse_columns(columns)
+    scales = lib.parse_scales(scale)
     fixes = parse_fixes(fix)
     free_list = parse_name_list(free, "--free") if free else None
-    base_sc = load_scenario(base or "paper")
+    base_sc = lib.load_scenario(base or "paper")
     if out is not None:
-        from mpcsmc_cli.ident.scenario_out import check_sidecar, sidecar_path
-
-        check_output_file(out, "identify", force)
-        check_sidecar(sidecar_path(out), force)
-    data = read_log(log, cols, scales)
-    result = run(data, free_list, fixes, base_values(base_sc) if base else None, refine=refine, cutoff=cutoff)
+        lib.check_output_file(out, "identify", force)
+        lib.check_sidecar(lib.sidecar_path(out), force)
+    data = lib.read_log(log, cols, scales)
+    result = lib.identify(data, free_list, fixes, lib.base_values(base_sc) if base else None, refine=refine,
+                          cutoff=cutoff)
     if validate is not None:
-        vlog = read_log(validate, dict(data.columns), scales)
-        result = with_validation(result, validation_fit(result, vlog, plan(vlog, list(result.parameters), {},
-                                                                           True)))
+        vlog = lib.read_log(validate, dict(data.columns), scales)
+        result = lib.with_validation(result, lib.validation_fit(result, vlog, lib.plan(vlog, list(result.parameters),
+                                                                                       {}, True)))
     if out is not None:
-        from mpcsmc_cli.ident.scenario_out import sidecar_path, write_sidecar
-
-        sc = identified_scenario(base_sc, result, scenario_name=out.stem)
-        text = scenario_text(sc, result, ["mpcsmc", *sys.argv[1:]])
-        write_sidecar(sidecar_path(out), result, force)  # the report's identification section reads it
-        write_file_atomic(out, text, "identify", force)
+        sc = lib.identified_scenario(base_sc, result, scenario_name=out.stem)
+        text = lib.scenario_text(sc, result, ["mpcsmc", *sys.argv[1:]])
+        lib.write_sidecar(lib.sidecar_path(out), result, force)  # the report's identification section reads it
+        lib.write_file_atomic(out, text, "identify", force)
     for w in result.warnings:
         print(f"mpcsmc: warning: {w}", file=sys.stderr)
     if as_json:
         payload = result.to_json()
         payload["out"] = None if out is None else str(out)
-        sys.stdout.write(dumps_json(payload))
+        sys.stdout.write(lib.dumps_json(payload))
         return
     _print(result, out)
 
 
 def _print(result, out) -> None:
-    from rich.console import Console
-    from mpcsmc_cli.cli.tables import Table
-
+    Console, Table = lib.Console, lib.Table
     console = Console()
     d = result.data
     console.print(f"{d['file']}: {d['samples']} samples, Ts = {d['Ts']:g} s, sha256 {d['sha256'][:16]}...; "

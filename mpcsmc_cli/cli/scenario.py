@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import os
+import re
+import shutil
 import sys
+import textwrap
 
 import typer
 
+from mpcsmc_cli.cli import deferred as lib
 from mpcsmc_cli.cli.common import SCENARIO_HELP, app, handle_errors
+from mpcsmc_cli.resources import bundled_scenario_names, bundled_scenario_path
 
 scenario_app = typer.Typer(help="Bundled scenarios and the scenario file schema (sections, keys, units, ranges).",
                            add_completion=False, rich_markup_mode=None)
@@ -29,13 +35,11 @@ def show(
                                   "it (what a run uses: inherited defaults filled in) instead of the file."),
 ) -> None:
     """Print a scenario file as it is (comments included), or with --resolved every key it resolves to."""
-    from mpcsmc_cli.scenario import dump_scenario, load_scenario, read_scenario_file, resolve_scenario_path
-
-    path = resolve_scenario_path(name)
+    path = lib.resolve_scenario_path(name)
     if resolved:
-        sys.stdout.write(dump_scenario(load_scenario(name)))
+        sys.stdout.write(lib.dump_scenario(lib.load_scenario(name)))
         return
-    read_scenario_file(path)  # the same one-line errors as every command (missing file, TOML syntax)
+    lib.read_scenario_file(path)  # the same one-line errors as every command (missing file, TOML syntax)
     sys.stdout.write(path.read_text(encoding="utf-8"))
 
 
@@ -45,22 +49,15 @@ def schema(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Every section and key: type, unit, range, default (the paper's value) and what it means."""
-    from mpcsmc_cli.schema import format_default, scenario_schema
-
-    sch = scenario_schema()
+    sch = lib.scenario_schema()
     if as_json:
-        from mpcsmc_cli.results import dumps_json
-
-        sys.stdout.write(dumps_json(sch))
+        sys.stdout.write(lib.dumps_json(sch))
         return
     sys.stdout.write(schema_text(sch, _text_width()))
 
 
 def _text_width() -> int:
     """The terminal's width for wrapped text (80 when piped or unknown; $COLUMNS wins), at least 40."""
-    import os
-    import shutil
-
     try:
         width = int(os.environ.get("COLUMNS", ""))
     except ValueError:
@@ -70,8 +67,6 @@ def _text_width() -> int:
 
 def plain(text: str) -> str:
     """Docstring text as plain text: RST literals (````x````), roles (``:func:`x```) and emphasis unmarked."""
-    import re
-
     text = re.sub(r":[a-z]+:`~?([^`]+)`", r"\1", str(text))
     text = text.replace("``", "")
     text = re.sub(r"\*\*([^*]+)\*\*", r"\1", text)
@@ -84,9 +79,7 @@ def schema_text(sch: dict, width: int = 80) -> str:
     A key name is never split (it starts its line), and no word is cut: a word longer than the
     line stays whole on its own line.
     """
-    import textwrap
-
-    from mpcsmc_cli.schema import format_default
+    format_default = lib.format_default
 
     def wrap(text: str, indent: str) -> list[str]:
         return textwrap.wrap(plain(text), width=width, initial_indent=indent, subsequent_indent=indent,
@@ -120,20 +113,13 @@ def list_scenarios(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """The bundled scenarios, each with its one-line description."""
-    from mpcsmc_cli.resources import bundled_scenario_names, bundled_scenario_path
-    from mpcsmc_cli.scenario import read_scenario_file
-
     rows = []
     for name in bundled_scenario_names():
-        data = read_scenario_file(bundled_scenario_path(name))
+        data = lib.read_scenario_file(bundled_scenario_path(name))
         rows.append((name, plain(data.get("description", "")) if isinstance(data, dict) else ""))
     if as_json:
-        from mpcsmc_cli.results import dumps_json
-
-        sys.stdout.write(dumps_json({"scenarios": [{"name": n, "description": d} for n, d in rows]}))
+        sys.stdout.write(lib.dumps_json({"scenarios": [{"name": n, "description": d} for n, d in rows]}))
         return
-    import textwrap
-
     width = _text_width()
     pad = max((len(n) for n, _ in rows), default=0) + 2
     for name, desc in rows:

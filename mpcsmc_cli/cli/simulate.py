@@ -9,7 +9,9 @@ from typing import Optional
 
 import typer
 
+from mpcsmc_cli.cli import deferred as lib
 from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
+from mpcsmc_cli.errors import EXIT_DIVERGED, InputError
 
 
 @app.command()
@@ -26,25 +28,17 @@ def simulate(
 ) -> None:
     """Run a scenario with one controller and print its metrics."""
     if seed is not None and not 0 <= seed <= 2**63 - 1:
-        from mpcsmc_cli.errors import InputError
-
         raise InputError("--seed", "seed", seed, "must be >= 0 and <= 2^63 - 1")
     sc = load(scenario, set_)  # pure Python: a bad scenario is reported before numpy/scipy load
-    from mpcsmc_cli.controllers import make_controller
-
-    make_controller(controller)  # validates the name before any work
-    from mpcsmc_cli.results import check_output_destination, dumps_json, save_result
-
+    lib.make_controller(controller)  # validates the name before any work
     if out is not None:
-        check_output_destination(out, "simulate", force)  # refuse a bad --out before the run, not after it
-    from mpcsmc_cli.simulation import simulate as run
-
+        lib.check_output_destination(out, "simulate", force)  # refuse a bad --out before the run, not after it
     with progress_bar(enabled=sc.n_steps >= 20000) as bar:
         task = bar.add_task(f"{sc.name} / {controller}", total=sc.n_steps)
-        result = run(sc, controller, seed=seed, overrides=list(set_ or []),
+        result = lib.simulate(sc, controller, seed=seed, overrides=list(set_ or []),
                      progress=lambda k, n: bar.update(task, completed=k))
     if out is not None:
-        save_result(result, out, argv=sys.argv, force=force)
+        lib.save_result(result, out, argv=sys.argv, force=force)
     if as_json:
         payload = {
             "scenario": result.scenario_name,
@@ -62,14 +56,10 @@ def simulate(
         }
         if "controller_info" in result.timing:
             payload["controller_info"] = result.timing["controller_info"]
-        sys.stdout.write(dumps_json(payload))
+        sys.stdout.write(lib.dumps_json(payload))
     else:
-        from mpcsmc_cli.specs import evaluate_specs
-
-        print_result_table(result, out, evaluate_specs(sc.specs, result.metrics, result.status))
-    from mpcsmc_cli.metrics import unsettled_step_warning
-
-    unsettled = unsettled_step_warning([result])
+        print_result_table(result, out, lib.evaluate_specs(sc.specs, result.metrics, result.status))
+    unsettled = lib.unsettled_step_warning([result])
     if unsettled:
         print(f"mpcsmc: warning: {unsettled}", file=sys.stderr)
     fallbacks = result.metrics.get("mpc_fallbacks") or 0
@@ -84,20 +74,11 @@ def simulate(
         raise typer.Exit(EXIT_DIVERGED)
 
 
-from mpcsmc_cli.errors import EXIT_DIVERGED  # noqa: E402  (3: the run diverged; its metrics are null)
-
-
 def print_result_table(result, out: Path | None, specs: list | None = None) -> None:
-    from rich.console import Console
-    from rich.markup import escape
-    from mpcsmc_cli.cli.tables import Table
-
-    from mpcsmc_cli.metrics import metric_labels, step_metric_labels
-    from mpcsmc_cli.tracking import unit as quantity_unit
-
+    Console, Table, escape = lib.Console, lib.Table, lib.escape
     console = Console()
-    unit = quantity_unit(result.readings.get("reference.quantity", "position"))
-    labels = metric_labels(unit)
+    unit = lib.quantity_unit(result.readings.get("reference.quantity", "position"))
+    labels = lib.metric_labels(unit)
     ok = result.status == "ok"
     title = f"{escape(result.scenario_name)}: {result.controller} (seed {result.seed})"
     if not ok:
@@ -117,14 +98,12 @@ def print_result_table(result, out: Path | None, specs: list | None = None) -> N
         table = Table(title="step response (python-control step_info definitions; times from the step instant)")
         table.add_column("figure")
         table.add_column("value", justify="right")
-        for name, label in step_metric_labels(unit).items():
+        for name, label in lib.step_metric_labels(unit).items():
             v = step.get(name)
             table.add_row(escape(label), "—" if v is None or v != v else f"{v:.6g}")
         console.print(table)
     if specs is not None and specs:
-        from mpcsmc_cli.specs import format_spec_rows
-
-        console.print(escape("specs: " + format_spec_rows(specs)))
+        console.print(escape("specs: " + lib.format_spec_rows(specs)))
     readings = Table(title="readings of the paper used")
     readings.add_column("option")
     readings.add_column("value")

@@ -8,6 +8,7 @@ from typing import Optional
 
 import typer
 
+from mpcsmc_cli.cli import deferred as lib
 from mpcsmc_cli.cli.common import SCENARIO_HELP, app, fail, handle_errors
 
 
@@ -22,22 +23,16 @@ def validate(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Fit %, RMSE and max error per logged signal, residual tests; --min-fit is a gate (exit 1)."""
-    from mpcsmc_cli.ident.fit import validate_log
-    from mpcsmc_cli.ident.log import parse_columns, parse_scales, read_log
-    from mpcsmc_cli.ident.scenario_out import base_values
-    from mpcsmc_cli.results import dumps_json
-    from mpcsmc_cli.scenario import load_scenario
-
-    sc = load_scenario(scenario)
-    data = read_log(log, parse_columns(columns), parse_scales(scale))
-    res = validate_log(base_values(sc), data)
+    sc = lib.load_scenario(scenario)
+    data = lib.read_log(log, lib.parse_columns(columns), lib.parse_scales(scale))
+    res = lib.validate_log(lib.base_values(sc), data)
     for w in res["warnings"]:
         print(f"mpcsmc: warning: {w}", file=sys.stderr)
     failed = [s for s, v in res["signals"].items() if min_fit is not None and (v["fit"] is None or v["fit"] < min_fit)]
     res["min_fit"] = min_fit
     res["passed"] = None if min_fit is None else not failed
     if as_json:
-        sys.stdout.write(dumps_json(res))
+        sys.stdout.write(lib.dumps_json(res))
     else:
         print(f"{sc.name} on {data.path} ({data.samples} samples; {res['scheme']})")
         for s, v in res["signals"].items():
