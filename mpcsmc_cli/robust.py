@@ -59,17 +59,17 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import re
 import warnings
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from mpcsmc_cli.controllers import USES_MPC
 from mpcsmc_cli.errors import InputError
-from mpcsmc_cli.metrics import METRIC_NAMES
 from mpcsmc_cli.scenario import PlantParams, Scenario, Uncertain, uncertainty_nominal
+# the one spec type and its rules (home: specs.py; the study's callers import them from here too)
+from mpcsmc_cli.specs import MetricSpec, parse_spec, scenario_specs, spec_applies, spec_metric_names  # noqa: F401
 from mpcsmc_cli.stats import quantile_with_inf
 
 METHODS = ("lhs", "sobol", "mc", "corners")
@@ -80,75 +80,6 @@ MAX_SAMPLES = 100_000
 """Most plants one study may sample (the payload keeps every per-sample value of every metric)."""
 MAX_WORST_EVALS = 10_000
 _PLANT_KEYS = tuple(f.name for f in dataclasses.fields(PlantParams))
-_OPS: dict[str, Callable[[float, float], bool]] = {
-    "<=": lambda a, b: a <= b, "<": lambda a, b: a < b, ">=": lambda a, b: a >= b, ">": lambda a, b: a > b,
-}
-
-
-# ---------------------------------------------------------------------------
-# Specs
-# ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class MetricSpec:
-    """A requirement ``metric op bound`` on one run's metric, e.g. ``ISE <= 1.2``."""
-
-    metric: str
-    op: str
-    bound: float
-
-    def met(self, value: float | None) -> bool:
-        """Whether a run's value meets it (a diverged run, ``None``, never does)."""
-        return value is not None and math.isfinite(value) and _OPS[self.op](value, self.bound)
-
-    def text(self) -> str:
-        return f"{self.metric}{self.op}{self.bound:g}"
-
-
-def parse_spec(text: str) -> MetricSpec:
-    """``ISE<=1.2`` into a :class:`MetricSpec` (InputError naming ``--spec`` otherwise)."""
-    m = re.fullmatch(r"\s*([A-Za-z_][A-Za-z0-9_.]*)\s*(<=|>=|<|>)\s*(\S+)\s*", text or "")
-    if not m:
-        raise InputError("--spec", "spec", text, "expected METRIC<=VALUE (operators <=, <, >=, >), e.g. ISE<=1.2")
-    name, op, raw = m.groups()
-    known = metric_names()
-    if name not in known:
-        from mpcsmc_cli.scenario import _suggest
-
-        raise InputError("--spec", "spec", text, f"unknown metric {name!r}" + _suggest(name, known)
-                         + " (metrics: " + ", ".join(known) + ")")
-    try:
-        bound = float(raw)
-    except ValueError:
-        raise InputError("--spec", "spec", text, f"bound {raw!r} is not a number") from None
-    if not math.isfinite(bound):
-        raise InputError("--spec", "spec", text, "bound must be a finite number")
-    return MetricSpec(name, op, bound)
-
-
-def spec_applies(spec: MetricSpec, scenario: Scenario, controller: str) -> bool:
-    """Whether the controller's runs have the spec's metric: :func:`mpcsmc_cli.specs.spec_applies_to`,
-    the one rule of every command (a step figure only in a step experiment; elsewhere "n/a", not a fail)."""
-    from mpcsmc_cli.specs import spec_applies_to
-
-    return spec_applies_to("step" if spec.metric.startswith("step.") else None, scenario, controller)
-
-
-def scenario_specs(scenario: Scenario) -> list[MetricSpec]:
-    """The scenario's ``[specs]``, every one set, as strict upper bounds (``value < limit``, as
-    :mod:`mpcsmc_cli.specs`). Which controllers a spec applies to is :func:`spec_applies`' rule, per
-    controller (compare's): a step figure applies to open-loop's voltage step on a reference that is
-    not a step, and to no closed loop there."""
-    from mpcsmc_cli.specs import SPEC_METRICS
-
-    out = []
-    for key, (block, metric) in SPEC_METRICS.items():
-        limit = getattr(scenario.specs, key, None)
-        if limit is None:
-            continue
-        out.append(MetricSpec(f"{block}.{metric}" if block else metric, "<", float(limit)))
-    return out
 
 
 # ---------------------------------------------------------------------------
@@ -267,11 +198,8 @@ def flat_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def metric_names() -> tuple[str, ...]:
-    """Every metric a robust study can summarise or a ``--spec`` can name."""
-    from mpcsmc_cli.metrics import STEP_METRIC_NAMES
-
-    return METRIC_NAMES + tuple(f"step.{n}" for n in STEP_METRIC_NAMES)
+metric_names = spec_metric_names
+"""Every metric a robust study can summarise or a ``--spec`` can name (:func:`mpcsmc_cli.specs.spec_metric_names`)."""
 
 
 def evaluate_batch(scenario: Scenario, controller: str, names: Sequence[str],
@@ -604,6 +532,69 @@ def check_controllers(names: Sequence[str]) -> list[str]:
     return out
 
 
+@dataclass(frozen=True)
+class RobustRow:
+    """One controller of a robustness study.
+
+    ``metrics``: per metric, :func:`metric_summary` over the samples (values, mean, p05, p50, p95,
+    max); ``worst``: the worst sample (index, parameters, metrics, diverged, objective);
+    ``worst_search``: the local worst-case search from it (:func:`worst_case_from_samples`);
+    ``stable_fraction`` / ``spectral_radius``: the linear robust stability (None for the open loop).
+    """
+
+    controller: str
+    metrics: Mapping[str, Mapping[str, Any]]
+    diverged: int
+    spec_probability: float | None
+    worst: Mapping[str, Any]
+    worst_search: Mapping[str, Any]
+    stable_fraction: float | None
+    spectral_radius: tuple[float, ...] | None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"controller": self.controller, "metrics": self.metrics, "diverged": self.diverged,
+                "spec_probability": self.spec_probability, "worst": self.worst, "worst_search": self.worst_search,
+                "stable_fraction": self.stable_fraction,
+                "spectral_radius": None if self.spectral_radius is None else list(self.spectral_radius)}
+
+
+@dataclass(frozen=True)
+class RobustStudy:
+    """A robustness study (:func:`run_robust`): the samples, one :class:`RobustRow` per controller,
+    the sensitivities; ``to_json()`` is ``robust.json`` / the ``--json`` object.
+
+    ``sobol_indices`` is there with ``method="sobol"`` only (None per controller where a sample
+    diverged); ``sobol_note`` says why no index is estimated (None when they are).
+    """
+
+    scenario: str
+    method: str
+    samples: int
+    seed: int
+    noise_seed: int
+    objective: str
+    specs: tuple[str, ...]
+    parameters: Mapping[str, Mapping[str, Any]]
+    rows: tuple[RobustRow, ...]
+    sensitivity: Mapping[str, Mapping[str, float | None]]
+    notes: tuple[str, ...]
+    sobol_indices: Mapping[str, Any] | None = None
+    sobol_note: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "scenario": self.scenario, "method": self.method, "samples": self.samples, "seed": self.seed,
+            "noise_seed": self.noise_seed, "objective": self.objective, "specs": list(self.specs),
+            "parameters": self.parameters, "rows": [r.to_json() for r in self.rows],
+            "sensitivity": self.sensitivity, "notes": list(self.notes),
+        }
+        if self.method == "sobol":
+            out["sobol_indices"] = self.sobol_indices
+            if self.sobol_note:
+                out["sobol_note"] = self.sobol_note
+        return out
+
+
 def run_robust(
     scenario: Scenario,
     samples: int = DEFAULT_SAMPLES,
@@ -616,8 +607,8 @@ def run_robust(
     worst_evals: int = DEFAULT_WORST_EVALS,
     batch_size: int | None = None,
     progress: Callable[[int, int], None] | None = None,
-) -> dict[str, Any]:
-    """Run the robustness study and return the ``--json`` payload (see the module docstring).
+) -> RobustStudy:
+    """Run the robustness study (see the module docstring); ``.to_json()`` is the ``--json`` payload.
 
     Parameters
     ----------
@@ -746,30 +737,12 @@ def run_robust(
         sensitivity[c] = dict(zip(names, rho))
         if method == "sobol":
             sobol[c] = sobol_indices(sense * y, names, seed)
-        out_rows.append({
-            "controller": c,
-            "metrics": metrics,
-            "diverged": int(sum(diverged)),
-            "spec_probability": spec_probability,
-            "worst": worst,
-            "worst_search": search,
-            "stable_fraction": stable_fraction,
-            "spectral_radius": radii,
-        })
-    payload = {
-        "scenario": scenario.name,
-        "method": method,
-        "samples": n,
-        "seed": seed,
-        "noise_seed": scenario.disturbance.seed,
-        "objective": objective,
-        "specs": [s.text() for s in specs],
-        "parameters": {p.name: {"nominal": p.nominal, "low": p.bounds[0], "high": p.bounds[1],
-                                "dist": p.uncertain.dist, "values": [float(v) for v in values[:, j]]}
-                       for j, p in enumerate(params)},
-        "rows": out_rows,
-        "sensitivity": sensitivity,
-        "notes": [
+        out_rows.append(RobustRow(
+            controller=c, metrics=metrics, diverged=int(sum(diverged)), spec_probability=spec_probability,
+            worst=worst, worst_search=search, stable_fraction=stable_fraction,
+            spectral_radius=None if radii is None else tuple(radii),
+        ))
+    notes = [
             "every controller runs on the same samples with the nominal [model] and the noise seed "
             f"{scenario.disturbance.seed}; values[i] of every metric belongs to sample i of parameters",
             "a diverged sample's metrics are null and it counts as +inf in the quantiles, the max and the mean "
@@ -780,18 +753,22 @@ def run_robust(
             "integrates it (forward Euler, or the RK4 sub-steps), is stable under the nominal controller's linear "
             "part (in speed mode the (ω, i) loop: θ is not fed back); null (n/a) for the open loop, which has "
             "no feedback",
-        ],
-    }
-    if method == "sobol":
-        payload["sobol_indices"] = sobol
-        note = sobol_note(n, len(names))
-        if note:
-            payload["notes"].append(note)
-            payload["sobol_note"] = note
-    return payload
+    ]
+    note = sobol_note(n, len(names)) if method == "sobol" else ""
+    if note:
+        notes.append(note)
+    return RobustStudy(
+        scenario=scenario.name, method=method, samples=n, seed=seed, noise_seed=scenario.disturbance.seed,
+        objective=objective, specs=tuple(s.text() for s in specs),
+        parameters={p.name: {"nominal": p.nominal, "low": p.bounds[0], "high": p.bounds[1],
+                             "dist": p.uncertain.dist, "values": [float(v) for v in values[:, j]]}
+                    for j, p in enumerate(params)},
+        rows=tuple(out_rows), sensitivity=sensitivity, notes=tuple(notes),
+        sobol_indices=sobol if method == "sobol" else None, sobol_note=note or None,
+    )
 
 
-def save_robust(payload: dict[str, Any], scenario: Scenario, dest, argv: list[str] | None = None,
+def save_robust(study: RobustStudy, scenario: Scenario, dest, argv: list[str] | None = None,
                 force: bool = False) -> None:
     """Write ``robust.json``, the resolved ``scenario.toml`` and ``provenance.json`` atomically to ``dest``.
 
@@ -804,11 +781,11 @@ def save_robust(payload: dict[str, Any], scenario: Scenario, dest, argv: list[st
     from mpcsmc_cli.scenario import dump_scenario
 
     with atomic_folder(Path(dest), "robust", force) as tmp:
-        (tmp / "robust.json").write_text(dumps_json(payload), encoding="utf-8")
+        (tmp / "robust.json").write_text(dumps_json(study.to_json()), encoding="utf-8")
         (tmp / "scenario.toml").write_text(dump_scenario(scenario), encoding="utf-8")
-        (tmp / "provenance.json").write_text(dumps_json(provenance(payload["seed"], argv)), encoding="utf-8")
+        (tmp / "provenance.json").write_text(dumps_json(provenance(study.seed, argv)), encoding="utf-8")
 
 
-__all__ = ["METHODS", "MetricSpec", "Parameter", "evaluate_batch", "linear_feedback", "metric_summary",
+__all__ = ["METHODS", "MetricSpec", "Parameter", "RobustRow", "RobustStudy", "evaluate_batch", "linear_feedback", "metric_summary",
            "parameters", "parse_spec", "run_robust", "run_sample", "sample_scenario", "save_robust",
            "spec_applies", "spearman", "spectral_radius", "unit_samples", "worst_case_search"]

@@ -1,19 +1,25 @@
 """The thin command line: parse, call the library, print.
 
-Each command lives in its own module of this package. Heavy libraries
-(numpy, cvxpy, matplotlib, weasyprint) are imported inside the commands, so
-``mpcsmc --help`` stays instant.
+Each command lives in its own module of this package; they share only
+:mod:`~mpcsmc_cli.cli.common`, :mod:`~mpcsmc_cli.cli.options` and
+:mod:`~mpcsmc_cli.cli.tables`, and reach the library (and rich) through
+:mod:`~mpcsmc_cli.cli.deferred`, imported on first use so that ``mpcsmc --help``
+answers within 0.3 s.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 from typing import NoReturn
 
 import typer
 
 from mpcsmc_cli.cli.common import app, fail
+from mpcsmc_cli.exec import environment
+from mpcsmc_cli.exec.signals import interrupts
 from mpcsmc_cli.errors import EXIT_INTERNAL
+from mpcsmc_cli.numerics import install_warning_policy
 from mpcsmc_cli.cli import simulate as _simulate  # noqa: F401  (registers the command)
 from mpcsmc_cli.cli import analyze as _analyze  # noqa: F401
 from mpcsmc_cli.cli import compare as _compare  # noqa: F401
@@ -54,10 +60,6 @@ def _interrupted() -> NoReturn:
     pool threads there, and an interrupt that landed while one of them held a
     lock would hang the process at exit.
     """
-    import os
-
-    from mpcsmc_cli.exec.signals import interrupts
-
     interrupts.report()
     for stream in (sys.stdout, sys.stderr):
         try:
@@ -81,10 +83,6 @@ def main() -> None:
             stream.reconfigure(errors="backslashreplace")
         except (AttributeError, ValueError):
             pass
-    from mpcsmc_cli.exec import environment
-    from mpcsmc_cli.exec.signals import interrupts
-    from mpcsmc_cli.numerics import install_warning_policy
-
     interrupts.install()
     install_warning_policy()  # no raw warning: a diverging run's overflow is silenced, any other is one line
     usage_errors, aborts = _click_exception_types()

@@ -8,6 +8,9 @@ from typing import Callable, NoReturn
 
 import typer
 
+from mpcsmc_cli import __version__
+from mpcsmc_cli.exec.signals import interrupts
+from mpcsmc_cli.cli import deferred as lib
 from mpcsmc_cli.errors import EXIT_CODES_HELP, EXIT_ENVIRONMENT, EnvironmentFailure, InputError
 from mpcsmc_cli.resources import bundled_scenario_names
 
@@ -59,9 +62,7 @@ def handle_errors(fn: Callable) -> Callable:
             print(f"mpcsmc: error: {exc.one_line()}", file=sys.stderr)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
-            # SIGINT, SIGTERM or SIGHUP (mpcsmc_cli.exec.signals): the temporary output is gone already
-            from mpcsmc_cli.exec.signals import interrupts
-
+            # SIGINT, SIGTERM or SIGHUP (mpcsmc_cli.signals): the temporary output is gone already
             interrupts.report()
             raise typer.Exit(interrupts.exit_code()) from None
         except EnvironmentFailure as exc:
@@ -85,45 +86,61 @@ def handle_errors(fn: Callable) -> Callable:
 
 def load(scenario: str, overrides: list[str] | None):
     """Load and validate a scenario with overrides (raises InputError)."""
-    from mpcsmc_cli.scenario import load_scenario, scenario_warnings
-
-    sc = load_scenario(scenario, overrides or [])
-    for text in scenario_warnings(sc):
+    sc = lib.load_scenario(scenario, overrides or [])
+    for text in lib.scenario_warnings(sc):
         print(f"mpcsmc: warning: {text}", file=sys.stderr)
     return sc
 
 
 def progress_bar(enabled: bool = True):
     """A rich progress bar on stderr (a no-op context when disabled or not a terminal)."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    console = Console(stderr=True)
-    return Progress(
-        TextColumn("{task.description}", markup=False),  # descriptions hold scenario names: user text
-        BarColumn(),
-        TextColumn("{task.percentage:>3.0f}%"),
-        TimeElapsedColumn(),
+    console = lib.Console(stderr=True)
+    return lib.Progress(
+        lib.TextColumn("{task.description}", markup=False),  # descriptions hold scenario names: user text
+        lib.BarColumn(),
+        lib.TextColumn("{task.percentage:>3.0f}%"),
+        lib.TimeElapsedColumn(),
         console=console,
         transient=True,
         disable=not enabled or not console.is_terminal,
     )
 
 
+LONG_BOUND_S = 30.0
+"""A bound estimated to take longer than this [s] is announced on stderr before it starts."""
+
+
+def note_long_bound(estimate: dict) -> None:
+    """One line on stderr before a bound estimated to run long (what it is, how long, how to skip it)."""
+    if estimate["worst_s"] <= LONG_BOUND_S:
+        return
+    per = estimate["per_iteration_s"]
+    print(f"mpcsmc: note: the preview-optimal bound solves up to {estimate['max_iterations']} QPs over "
+          f"N = {estimate['N']} samples, roughly {per:.2g} s each (up to about {estimate['worst_s'] / 60:.1f} min "
+          "on 2 shared cores; usually fewer iterations); --no-bound skips it", file=sys.stderr)
+
+
+def stage_progress(bar, labels: dict[str, str] | None = None):
+    """A ``progress(stage, done, total)`` callback that shows each stage as its own task of ``bar``,
+    labelled by ``labels`` (beside the bound's; any other stage by its name)."""
+    tasks: dict[str, int] = {}
+    labels = {"bound": "preview-optimal bound (QP iterations)", **(labels or {})}
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if stage not in tasks:
+            label = labels.get(stage, stage)
+            tasks[stage] = bar.add_task(label, total=total or None)
+        bar.update(tasks[stage], completed=done, total=total or None)
+
+    return progress
+
+
 def package_version() -> str:
     """The installed distribution's version (package metadata), else ``mpcsmc_cli.__version__`` (a checkout)."""
     try:
-        from importlib.metadata import PackageNotFoundError, version
-
-        try:
-            return version("mpcsmc")
-        except PackageNotFoundError:
-            pass
-    except ImportError:  # pragma: no cover - the standard library has it from Python 3.8
-        pass
-    from mpcsmc_cli import __version__
-
-    return __version__
+        return lib.version("mpcsmc")
+    except lib.PackageNotFoundError:
+        return __version__
 
 
 def _print_version(value: bool) -> None:
