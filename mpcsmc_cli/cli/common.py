@@ -62,7 +62,7 @@ def handle_errors(fn: Callable) -> Callable:
             print(f"mpcsmc: error: {exc.one_line()}", file=sys.stderr)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
-            # SIGINT, SIGTERM or SIGHUP (mpcsmc_cli.signals): the temporary output is gone already
+            # SIGINT, SIGTERM or SIGHUP (mpcsmc_cli.exec.signals): the temporary output is gone already
             interrupts.report()
             raise typer.Exit(interrupts.exit_code()) from None
         except EnvironmentFailure as exc:
