@@ -205,3 +205,35 @@ def test_speed_step_with_a_large_box_is_no_worse_than_cvxpy():
     X = plain_euler(sc.simulation.x0, np.array(direct["u"]), np.zeros(sc.n_steps), sc.plant, sc.simulation.Ts)
     e = np.array(direct["r"]) - X[:-1, 1]
     assert direct["ISE"] == pytest.approx(sc.simulation.Ts * float(e @ e), rel=1e-9)
+
+
+def test_warm_up_reaches_the_same_bound_in_fewer_solves(monkeypatch):
+    # The warm-up (continuation in the friction's slope) only changes where the iteration starts: the bound
+    # is the plain iteration's fixed point. Measured on paper, T = 10 s: 8 solves against 16, ISE equal to
+    # 2e-16, IAE and ITAE to 1e-12 (relative).
+    import mpcsmc_cli.analysis.bound as bound
+
+    sc = load_scenario("paper")
+    warm = preview_optimal_bound(sc)
+    monkeypatch.setattr(bound, "WARMUP_SLOPES", ())
+    plain = preview_optimal_bound(sc)
+    assert warm["converged"] and plain["converged"]
+    assert warm["iterations"] < plain["iterations"]
+    for m in METRICS:
+        assert warm[m] == pytest.approx(plain[m], rel=1e-9), m
+    assert len(warm["changes"]) == len(warm["ISE_history"]) == len(warm["solve_s"]) == warm["iterations"]
+    assert warm["best_iteration"] == warm["iterations"]  # the converged iterate, never a warm-up one
+
+
+def test_no_warm_up_without_friction(monkeypatch):
+    # friction_coulomb = 0: the problem is linear, the first tangent QP its answer; a warm-up would only add solves
+    calls = []
+    solve = ClarabelTangentQP.solve
+
+    def recording(self, slope, offset, mu, omega_bar, coarse=False):
+        calls.append(coarse)
+        return solve(self, slope, offset, mu, omega_bar, coarse=coarse)
+
+    monkeypatch.setattr(ClarabelTangentQP, "solve", recording)
+    b = preview_optimal_bound(load_scenario("paper", ["plant.friction_coulomb=0", "simulation.T=2"]))
+    assert b["converged"] and b["iterations"] == len(calls) == 2  # the answer, then its confirmation

@@ -30,6 +30,23 @@ The term vanishes at a fixed point (ω = ω̄), and convergence is only declared
 after an undamped solve (μ = 0) whose change is below ``tol``, so damping
 changes how the fixed point is reached, not which point counts as converged.
 
+The iteration starts from a warm-up (continuation in the friction's slope a):
+the same tangent QPs with c tanh(a ω) replaced by c tanh(s a ω), for s in
+``WARMUP_SLOPES`` in turn, each stage ended once its change is below
+``WARMUP_TOL`` or after ``WARMUP_ITER`` solves; the iteration proper on the
+motor itself then starts from the warm-up's last ω̄. Where the friction is as
+large as the torque the motor can give (``paper``: 0.2 N·m against
+K u_max/R = 0.24 N·m), the tangent of tanh(5 ω) about a speed of the wrong
+sign is flat, and the plain iteration spends most of its solves moving the
+zero crossings of ω a little per solve; a flatter tanh is tangent-linearised
+well over a wider band, so its stages place them in a few coarse solves
+(``paper`` at T = 100 s: 10 solves instead of 17, T = 10 s: 8 instead of 16).
+Only the starting point changes: the fixed point, the stopping rule and every
+switch of the iteration proper (coarse/precise, the proximal weight, its
+iteration count ``PLAIN_ITER``) are as without it, and warm-up iterates
+(which solve another problem) are never the result. Without friction
+(``friction_coulomb`` = 0, e.g. ``qube-servo``) there is no warm-up.
+
 Each QP is the sparse multiple-shooting problem in the states x_0..x_N and
 inputs u_0..u_{N−1} (4N + 3 variables, with θ_k written as the tracking error
 e_k = r_k − θ_k so that the objective is the ISE itself, in position mode;
@@ -82,7 +99,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -181,6 +198,17 @@ COARSE_ABOVE = 1e-2
 """Change [rad/s] above which the next QP may be solved coarsely (only undamped, only before the first below)."""
 COARSE_TOL = 1e-6
 """Clarabel's gap and feasibility tolerances for a coarse solve (its defaults, 1e-8, for a precise one)."""
+
+WARMUP_SLOPES = (0.2, 0.5)
+"""The warm-up's stages: the friction's slope a (friction_slope) scaled by these, in turn, before the motor itself.
+
+Chosen on the bundled scenarios (solves of ``paper`` T = 10/30/100 s, ``authority``, ``servo-uncertain``, the
+step and speed-mode cases of the tests): (0.2, 0.5) 8/9/10 against 16/17/17 without; one stage (0.2,) saved
+nothing, (0.15, 0.4) left a held step unconverged after 50 solves; every setting tried reached the same bound."""
+WARMUP_TOL = 1.0
+"""Change [rad/s] below which a warm-up stage ends (it only has to place the zero crossings of ω roughly)."""
+WARMUP_ITER = 2
+"""Most solves of one warm-up stage."""
 
 ACCEPTED = ("optimal", "optimal_inaccurate")
 """QP statuses (CVXPY's names) whose solution the iteration uses."""
@@ -498,7 +526,7 @@ def preview_optimal_bound(scenario: Scenario, tol: float = 1e-6, max_iter: int =
         Stop when max_k |ω_k − ω̄_k| (rad/s), the change of the linearisation
         trajectory between two iterations, is below ``tol``.
     max_iter : int
-        Most QP solves.
+        Most QP solves (the warm-up's included).
     progress : callable, optional
         ``progress(iteration, max_iter, change)`` after every successful QP
         solve (``change`` in rad/s, to be compared with ``tol``), e.g. for a
@@ -541,7 +569,8 @@ def sequential_convexification(prob: BoundProblem, qp_class, tol: float = 1e-6, 
     # first linearisation trajectory: the motor without input
     omega_bar = euler_rollout(x0, np.zeros(N), d, p, Ts)[:-1, 1]
     change = np.inf
-    changes: list[float] = []
+    changes: list[float] = []  # every solve's, warm-up included (the result's)
+    main: list[float] = []  # the iteration's on the motor itself (what its switches look at)
     ise_history: list[float] = []
     best: tuple | None = None  # (nonlinear ISE, u, QP tracking objective, iteration)
     solve_s: list[float] = []
@@ -550,11 +579,20 @@ def sequential_convexification(prob: BoundProblem, qp_class, tol: float = 1e-6, 
     converged = False
     coarse = True
     it = 0
+    # the warm-up: the friction's slope a scaled by WARMUP_SLOPES, each stage solved coarsely until its change
+    # is below WARMUP_TOL (at most WARMUP_ITER solves); then the iteration proper on the motor itself
+    stages = [replace(p, friction_slope=p.friction_slope * scale) for scale in WARMUP_SLOPES
+              if p.friction_coulomb != 0.0 and p.friction_slope != 0.0]  # without friction: a linear problem
+    stage_solves = 0
     for it in range(1, max_iter + 1):
-        s_k = friction_slope_at(omega_bar, p)
+        p_it = stages[0] if stages else p
+        s_k = friction_slope_at(omega_bar, p_it)
         t0 = time.perf_counter()
-        coarse = coarse and mu == 0.0 and (not changes or changes[-1] > COARSE_ABOVE)  # once precise, precise
-        status, new, u_qp, tracking = qp.solve(s_k, friction(omega_bar, p) - s_k * omega_bar, mu, omega_bar,
+        if stages:
+            coarse = True
+        else:
+            coarse = coarse and mu == 0.0 and (not main or main[-1] > COARSE_ABOVE)  # once precise, precise
+        status, new, u_qp, tracking = qp.solve(s_k, friction(omega_bar, p_it) - s_k * omega_bar, mu, omega_bar,
                                                coarse=coarse)
         solve_s.append(time.perf_counter() - t0)
         if new is None:
@@ -564,9 +602,18 @@ def sequential_convexification(prob: BoundProblem, qp_class, tol: float = 1e-6, 
         u_it = np.clip(u_qp, -u_max, u_max)
         e_it = r - euler_rollout(x0, u_it, d, p, Ts)[:-1, prob.tracked]
         ise_history.append(float(np.sum(e_it * e_it) * Ts))
+        omega_bar = new
+        if stages:  # a warm-up iterate solves another problem: never the result
+            if progress is not None:
+                progress(it, max_iter, change)
+            stage_solves += 1
+            if change < WARMUP_TOL or stage_solves >= WARMUP_ITER:
+                stages.pop(0)
+                stage_solves = 0
+            continue
+        main.append(change)
         if best is None or ise_history[-1] <= best[0] or (change < tol and mu == 0.0):
             best = (ise_history[-1], u_it, tracking, it)  # at convergence: the last iterate
-        omega_bar = new
         if progress is not None:
             progress(it, max_iter, change)
         if change < tol:
@@ -575,11 +622,11 @@ def sequential_convexification(prob: BoundProblem, qp_class, tol: float = 1e-6, 
                 break
             mu = 0.0  # confirm the fixed point with one undamped solve
             continue
-        if len(changes) >= 3 and change >= 0.9 * changes[-3] and it > PLAIN_ITER:
+        if len(main) >= 3 and change >= 0.9 * main[-3] and len(main) > PLAIN_ITER:
             # no progress over two iterations (the tangent of tanh flips back and forth):
             # damp the next steps with a proximal weight
             mu = min(PROX_MAX, PROX_START if mu == 0.0 else PROX_GROWTH * mu)
-        elif len(changes) >= 2 and change < 0.5 * changes[-2] and mu > 0.0:
+        elif len(main) >= 2 and change < 0.5 * main[-2] and mu > 0.0:
             mu = mu / PROX_GROWTH if mu > PROX_START else 0.0
 
     if best is None:
