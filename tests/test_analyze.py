@@ -728,3 +728,31 @@ def test_every_model_check_can_fail_or_warn():
     for name, edit in breaks.items():
         assert name in names, name
         assert broken(edit)[name] != "pass", name
+
+
+@pytest.mark.parametrize("name, overrides", [("paper", []), ("paper", ["implementation.delay_samples=2"]),
+                                             ("authority", ["reference.quantity=speed"]), ("qube-servo", [])])
+def test_batched_frequency_response_is_python_controls_bit_for_bit(name, overrides):
+    # linear.evaluate solves every point of a state-space loop in one batched numpy solve instead of
+    # python-control's per-point loop; analyze's figures stay the same only if the values are identical
+    import control
+
+    from mpcsmc_cli.analysis import linear as lin
+
+    sc = load_scenario(name, overrides)
+    Ts = sc.simulation.Ts
+    x_rest = lin.operating_point(0.0)
+    m = lin.model_at(x_rest, sc.model_plant, Ts, sc.simulation)
+    keep = slice(1, None) if sc.reference.quantity == "speed" else slice(None)
+    K = np.asarray(lin.mpc_gain(sc, x_rest)["K"], dtype=float)
+    L = lin.with_delay(lin.state_feedback_loop(m["Ad_run"][keep, keep], np.asarray(m["Bd_run"])[keep], K[keep], Ts),
+                       sc.implementation.delay_samples, Ts)
+    omega = np.logspace(-2, math.log10(0.999 * math.pi / Ts), 800)
+    for sys_ in (L, control.feedback(1, L), control.feedback(L, 1), m["sys"]):
+        ref = control.frequency_response(sys_, omega)
+        w, G = lin.frequency_response(sys_, omega)
+        assert np.array_equal(w, np.asarray(ref.omega).ravel())
+        assert np.array_equal(np.abs(G), np.asarray(ref.magnitude).ravel())
+        assert np.array_equal(np.angle(G), np.asarray(ref.phase).ravel())
+        z = np.exp(1j * omega[::97] * Ts) if sys_.isdtime(strict=True) else 1j * omega[::97]
+        assert all(complex(lin.evaluate(sys_, x)) == complex(np.asarray(sys_(x)).reshape(())) for x in z)

@@ -484,7 +484,7 @@ def delay_margin(L, Ts: float | None = None) -> dict:
 
     def resp(x):
         x = np.asarray(x, dtype=float)
-        return np.asarray(L(np.exp(1j * x * dt) if discrete else 1j * x)).reshape(np.shape(x))
+        return np.asarray(evaluate(L, np.exp(1j * x * dt) if discrete else 1j * x)).reshape(np.shape(x))
 
     with np.errstate(all="ignore"):
         mag = np.abs(resp(w)) - 1.0
@@ -542,14 +542,41 @@ def pid_analysis(scenario: Scenario, model_rest: dict) -> dict:
     return out
 
 
-def bode_data(sys, omega) -> dict:
-    """|G(jω)| in dB and the unwrapped phase in degrees (discrete systems on e^{jωTs})."""
+def evaluate(sys, x):
+    """``sys(x)`` of a SISO python-control system, a state-space one at every point in one batched solve.
+
+    ``control.StateSpace.__call__`` (without slycot, as here) solves (x I − A) v = B for one
+    point x at a time in a Python loop and returns C v + D; this does the same arithmetic
+    for all points at once (``numpy.linalg.solve`` over the stack runs the same LAPACK
+    routine on each matrix, and the products are formed the same way), so the values are
+    python-control's bit for bit (the tests compare them) at a small part of the cost:
+    the loops' frequency responses were most of ``analyze``'s computing. Transfer functions and
+    systems with fewer than two states are handed to python-control itself.
+    """
     import control
 
-    resp = control.frequency_response(sys, np.asarray(omega, dtype=float))
-    mag = np.asarray(resp.magnitude).ravel()
-    phase = np.unwrap(np.asarray(resp.phase).ravel())
-    return {"omega": np.asarray(resp.omega).ravel(), "mag_db": 20 * np.log10(mag), "phase_deg": np.degrees(phase)}
+    if not isinstance(sys, control.StateSpace) or sys.nstates < 2 or not sys.issiso():
+        return sys(x)
+    points = np.atleast_1d(x).astype(complex, copy=False)
+    A, B = np.asarray(sys.A), np.asarray(sys.B)
+    v = np.linalg.solve(points[:, None, None] * np.eye(sys.nstates) - A,
+                        np.broadcast_to(B, (len(points),) + B.shape))
+    out = (np.asarray(sys.C) @ v + np.asarray(sys.D))[:, 0, 0]
+    return out if np.ndim(x) >= 1 else out[0]
+
+
+def frequency_response(sys, omega) -> tuple[np.ndarray, np.ndarray]:
+    """``(omega, G)``: the sorted frequencies [rad/s] and the complex response of a SISO system there, as
+    ``control.frequency_response`` gives them (discrete systems on z = exp(jωTs)), through :func:`evaluate`."""
+    omega = np.sort(np.array(omega, dtype=float, ndmin=1))
+    discrete = sys.isdtime(strict=True)
+    return omega, np.asarray(evaluate(sys, np.exp(1j * omega * sys.dt) if discrete else 1j * omega)).ravel()
+
+
+def bode_data(sys, omega) -> dict:
+    """|G(jω)| in dB and the unwrapped phase in degrees (discrete systems on e^{jωTs})."""
+    omega, G = frequency_response(sys, omega)
+    return {"omega": omega, "mag_db": 20 * np.log10(np.abs(G)), "phase_deg": np.degrees(np.unwrap(np.angle(G)))}
 
 
 def state_feedback_loop(Ad: np.ndarray, Bd: np.ndarray, K: np.ndarray, Ts: float):
@@ -594,19 +621,17 @@ def loop_properties(L, omega) -> dict:
     T = control.feedback(L, 1)
     poles = sort_complex(S.poles())
     stable = bool(np.all(np.abs(poles) < 1)) if L.isdtime(strict=True) else bool(np.all(poles.real < 0))
-    s_resp = control.frequency_response(S, omega)
-    t_resp = control.frequency_response(T, omega)
-    l_resp = control.frequency_response(L, omega)
-    s_mag = np.asarray(s_resp.magnitude).ravel()
-    t_mag = np.asarray(t_resp.magnitude).ravel()
+    s_mag = np.abs(frequency_response(S, omega)[1])
+    t_mag = np.abs(frequency_response(T, omega)[1])
+    l_resp = frequency_response(L, omega)[1]
     out = {
         "stable": stable,
         "closed_loop_poles": poles,
         "omega": omega,
         "S_db": 20 * np.log10(s_mag),
         "T_db": 20 * np.log10(t_mag),
-        "L_db": 20 * np.log10(np.asarray(l_resp.magnitude).ravel()),
-        "L_phase_deg": np.degrees(np.unwrap(np.asarray(l_resp.phase).ravel())),
+        "L_db": 20 * np.log10(np.abs(l_resp)),
+        "L_phase_deg": np.degrees(np.unwrap(np.angle(l_resp))),
         "peak_S": float(np.max(s_mag)),
         "w_peak_S": float(omega[int(np.argmax(s_mag))]),
         "peak_T": float(np.max(t_mag)),
@@ -628,6 +653,8 @@ def loop_properties(L, omega) -> dict:
 
 __all__ = [
     "bode_data",
+    "evaluate",
+    "frequency_response",
     "delay_margin",
     "with_delay",
     "loop_properties",
