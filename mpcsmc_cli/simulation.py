@@ -583,6 +583,8 @@ def _finish_run(scenario: Scenario, controller: str, seed: int, plant, reference
         timing["controller_step_us"] = step_us
     if stats is not None:
         timing["active_set_fallbacks"] = stats.get("active_set_fallbacks", 0)
+        if "backend" in stats:  # which solve ran (the MPC's: c, numba, numpy or cvxpy)
+            timing["mpc_backend"] = stats["backend"]
     if "controller_info" in diag:  # a controller's design figures (the dsmc's quasi-sliding band)
         timing["controller_info"] = diag["controller_info"]
     if not keep_trajectory:

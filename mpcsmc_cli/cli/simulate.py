@@ -58,7 +58,8 @@ def simulate(
             "solver_failures": result.solver_failures,
             "timing": {"loop_s": result.timing["loop_s"], "mpc_solve_us": result.timing["mpc_solve_us"],
                        **({"controller_step_us": result.timing["controller_step_us"]}
-                          if "controller_step_us" in result.timing else {})},
+                          if "controller_step_us" in result.timing else {}),
+                       **({"mpc_backend": result.timing["mpc_backend"]} if "mpc_backend" in result.timing else {})},
         }
         if "controller_info" in result.timing:
             payload["controller_info"] = result.timing["controller_info"]
@@ -139,6 +140,8 @@ def print_result_table(result, out: Path | None, specs: list | None = None) -> N
         if s.get("steady_max") is not None:
             line += (f" (first, cold: {s['first']:.1f} µs; after it: median {s['steady_median']:.1f} µs, "
                      f"p99 {s['steady_p99']:.1f} µs, max {s['steady_max']:.1f} µs)")
+        if t.get("mpc_backend"):
+            line += f"; solved by {t['mpc_backend']}"
     elif t.get("controller_step_us"):
         s = t["controller_step_us"]
         line += f"; controller step median {s['median']:.1f} µs, max {s['max']:.1f} µs (first, cold: {s['first']:.1f} µs)"

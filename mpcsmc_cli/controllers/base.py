@@ -84,6 +84,8 @@ class SolverStatistics(TypedDict, total=False):
     """Samples where the fast active-set solve failed and the CVXPY problem was solved instead."""
     failures: dict[str, int]
     """Failed solves by solver status (``injected`` for ``mpc.fail_every``)."""
+    backend: str
+    """Which solve ran (the MPC's: ``c``, ``numba``, ``numpy`` or ``cvxpy``; reported as ``timing.mpc_backend``)."""
 
 
 class Diagnostics(TypedDict, total=False):

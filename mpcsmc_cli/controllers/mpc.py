@@ -526,6 +526,51 @@ class CvxpyMPC:
         return np.array(self.U.value), status
 
 
+class CSolve:
+    """One core's handle on the C solve of :mod:`.mpc_c` (:meth:`MPCCore.solve_moves`' first branch).
+
+    The problem data and work arrays (a :class:`.mpc_c.CProblem`) are shared by the cores of a batch
+    (they solve one after another); each core has its own warm start (``warm``: the active bounds, then a
+    flag, nonzero when they are used) and moves buffer.
+    """
+
+    def __init__(self, problem, Nc: int):
+        self.problem = problem
+        self.step, self.ptr = problem.be.step, problem.ptr
+        self.klast = problem.targets.shape[1] - 1 - problem.Np  # the last k whose window lies in the targets
+        self.warm = np.zeros(Nc + 1)
+        self.U = np.zeros(Nc)
+        self.warm_ptr, self.U_ptr = self.warm.ctypes.data, self.U.ctypes.data
+
+    @staticmethod
+    def make(core: MPCCore) -> CSolve | None:
+        """The C solve for this core's QP, or None (no compiler, another BLAS, or the self-check failed)."""
+        from mpcsmc_cli.controllers import mpc_c
+
+        be = mpc_c.backend()
+        if be is None:
+            return None
+        problem = mpc_c.CProblem(be, core.qp, core.u_max, core.scaled_targets, core.qp_max_iter)
+        if not mpc_c.self_check(problem, core.qp, core.u_max, core.scaled_targets, core.qp_max_iter,
+                                mpc_c.check_samples(core.qp, core.scaled_targets, core.u_max)):
+            return None
+        return CSolve(problem, core.m.Nc)
+
+    def primal(self, core: MPCCore) -> np.ndarray | None:
+        """The box QP's primal active-set fallback on numpy (:func:`solve_box_qp`'s last step), from the C
+        solve's H, g and last iterate; sets the warm start as :meth:`MPCCore.solve_moves` does."""
+        bound = core.u_max
+        U, _, state = _primal_active_set(self.problem.H, self.problem.g, bound, np.clip(self.U, -bound, bound),
+                                         core.qp_max_primal)
+        if U is None:
+            return None
+        if np.count_nonzero(state):
+            self.warm[:-2] = state[1:]
+            self.warm[-2] = state[-1]
+            self.warm[-1] = 1.0
+        return U
+
+
 class MPCCore:
     """Solves the MPC at each sample and handles failures; shared by ``mpc`` and ``hybrid``.
 
@@ -548,6 +593,7 @@ class MPCCore:
 
     def __init__(self, scenario: Scenario, reference: ReferenceSamples, expected_samples: int | None = None,
                  like: MPCCore | None = None, bind_lapack: bool = True):
+        self._c = None
         m = scenario.mpc
         self.m = m
         self.p = scenario.model_plant
@@ -571,15 +617,22 @@ class MPCCore:
             self._cqp = CondensedQP(m.Np, m.Nc, np.ones(3), m.R)  # its predictions give the current rows
         #: the compiled solve of :mod:`.mpc_kernel` when :mod:`.compiled` chooses it for this run, else None
         self.kernel = None
-        if m.solver == "fast" and self.i_limit == 0:  # the compiled solve has no current limit: numpy then
+        #: the C solve of :mod:`.mpc_c` (the numpy path's arithmetic to the bit) when available, else None
+        self._c: CSolve | None = None
+        if m.solver == "fast" and self.i_limit == 0:  # the compiled solves have no current limit: numpy then
             import mpcsmc_cli.controllers.compiled as compiled
 
-            n_samples = int(round(scenario.simulation.T / self.Ts)) if expected_samples is None else expected_samples
-            # a batch's cores share the first one's choice (the same scenario and count): one look at the cache
-            self.kernel = like.kernel if like is not None else compiled.kernel_for_run(n_samples)
+            if like is not None:  # a batch's cores share the first one's choice (the same scenario and count)
+                self.kernel = like.kernel
+                self._c = CSolve(like._c.problem, self.m.Nc) if like._c is not None else None
+            elif compiled.mode() == "auto":
+                self._c = CSolve.make(self)
+            if self._c is None and self.kernel is None and like is None:
+                n_samples = int(round(scenario.simulation.T / self.Ts)) if expected_samples is None else expected_samples
+                self.kernel = compiled.kernel_for_run(n_samples)
             if self.kernel is not None:
                 self._prepare_kernel()
-            elif bind_lapack:  # (a batch's vectorised solve needs no LAPACK binding: its cores skip it)
+            elif bind_lapack or self._c is not None:  # (a NumpyBatch needs no LAPACK binding: its cores skip it)
                 prepare_qp()  # LAPACK bound now, not by the first solve inside the timed loop
         self._cvx: CvxpyMPC | None = None
         if m.solver == "cvxpy":
@@ -635,8 +688,44 @@ class MPCCore:
         c[1] += self._c1_extra
         return c
 
+    @property
+    def _warm(self) -> np.ndarray | None:
+        """The next solve's warm start (the previous sample's active bounds, shifted), None for none."""
+        c = self._c
+        if c is None:
+            return self._warm_np
+        return c.warm[:-1].copy() if c.warm[-1] != 0.0 else None
+
+    @_warm.setter
+    def _warm(self, value: np.ndarray | None) -> None:
+        c = self._c
+        if c is None:
+            self._warm_np = value
+        elif value is None:
+            c.warm[-1] = 0.0
+        else:
+            c.warm[:-1] = value
+            c.warm[-1] = 1.0
+
+    def backend(self) -> str:
+        """Which solve this core runs: ``"c"`` (:mod:`.mpc_c`), ``"numba"`` (:mod:`.mpc_kernel`), ``"numpy"``
+        or ``"cvxpy"``."""
+        if self.m.solver == "cvxpy":
+            return "cvxpy"
+        return "c" if self._c is not None else "numba" if self.kernel is not None else "numpy"
+
     def solve_moves(self, k: int, x) -> np.ndarray | None:
         """The optimal moves U at sample k (None if the solve failed)."""
+        c = self._c
+        if c is not None and k <= c.klast:  # the C solve: the numpy path's arithmetic below, to the bit
+            theta, omega, current = x
+            status = c.step(c.ptr, theta, omega, current, k, self._c1_extra, c.warm_ptr, c.U_ptr)
+            if status == 1:
+                return c.U.copy()
+            U = c.primal(self) if status == 2 else None
+            if U is None:
+                return self._cvxpy_fallback(k, x) if self.qp_failure_to_cvxpy else None
+            return U
         if self.kernel is not None and k <= self._klast:  # the compiled solve of the same QP
             theta, omega, current = x
             ok, U = self._ksolve(self._kconsts, self._kindex, self._ktargets, self._kwarm, theta, omega, current,
@@ -698,7 +787,8 @@ class MPCCore:
 
     def solver_statistics(self) -> dict:
         """Active-set fallbacks and failed solves by status, for ``diagnostics``."""
-        return {"active_set_fallbacks": self.active_set_fallbacks, "failures": dict(self.failures)}
+        return {"active_set_fallbacks": self.active_set_fallbacks, "failures": dict(self.failures),
+                "backend": self.backend()}
 
     def step(self, k: int, x) -> tuple[float | None, bool, float]:
         """(u_mpc or None when no plan is left, fallback used, wall time in s)."""

@@ -1,0 +1,344 @@
+/* The fast MPC's per-sample build and box-QP solve in C, bit for bit the numpy path's arithmetic.
+ *
+ * FastCondensedQP.build and qp.solve_box_qp (mpcsmc_cli/controllers/mpc.py, qp.py) written out:
+ * the scalar recurrences in double arithmetic in the order Python evaluates them (compiled with
+ * -ffp-contract=off: no fused multiply-add), np.add.accumulate as sequential sums, the gathers,
+ * and every matrix product and Cholesky solve through the very routine numpy or scipy calls for
+ * that shape, with the same arguments: numpy's matmul calls its OpenBLAS (cblas dgemm, dsyrk for
+ * G.T @ G with the upper triangle copied down, dgemv for a matrix times a vector, ddot added to a
+ * zero for a 1 x n times n, a plain loop for the degenerate shapes), scipy.linalg.lapack.dposv
+ * calls scipy's OpenBLAS dposv on a column-major copy with uplo "U". The routines come in as
+ * function pointers (mpc_c.py finds them in the libraries numpy and scipy loaded), so this file
+ * links nothing but libm (tanh, as math.tanh calls it).
+ *
+ * The primal active-set fallback of solve_box_qp (rare: the primal-dual iteration did not settle)
+ * is left to numpy: the solve then returns MPC_C_PRIMAL with H, g and the last iterate, which the
+ * caller hands to qp._primal_active_set exactly as solve_box_qp does.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+typedef int64_t bint64;  /* numpy's OpenBLAS is ILP64 */
+
+typedef void (*dgemm_t)(int, int, int, bint64, bint64, bint64, double, const double *, bint64, const double *,
+                        bint64, double, double *, bint64);
+typedef void (*dgemv_t)(int, int, bint64, bint64, double, const double *, bint64, const double *, bint64, double,
+                        double *, bint64);
+typedef void (*dsyrk_t)(int, int, int, bint64, bint64, double, const double *, bint64, double, double *, bint64);
+typedef double (*ddot_t)(bint64, const double *, bint64, const double *, bint64);
+typedef void (*dposv_t)(const char *, const int *, const int *, double *, const int *, double *, const int *, int *);
+
+enum { ROW_MAJOR = 101, COL_MAJOR = 102, NO_TRANS = 111, TRANS = 112, UPPER = 121 };
+enum { MPC_C_FAILED = 0, MPC_C_SOLVED = 1, MPC_C_PRIMAL = 2 };
+
+typedef struct {
+    /* routines */
+    dgemm_t dgemm;
+    dgemv_t dgemv;
+    dsyrk_t dsyrk;
+    ddot_t ddot;
+    dposv_t dposv;
+    /* sizes */
+    int64_t Np, Nc, nr, ncol, nG, max_iter, online, ntargets;
+    /* scalars */
+    double Ts, m01, m10, m11, st, so, si, u_max;
+    double fc, fs, b, J;        /* friction_coulomb, friction_slope, b, J (online model) */
+    double m00_const, c1_const; /* the constant model's */
+    /* constant data (owned by the caller) */
+    double *coef;      /* (9, 7): rows 3-8 constant, rows 0-2 written every sample */
+    double *basis;     /* (7, ncol): row 0 constant, rows 1-6 written every sample */
+    const int64_t *flat_G, *flat_F;  /* (nG * Nc), (nr * Np) */
+    const double *R2;  /* (Nc, Nc) */
+    const double *targets;  /* (nr, ntargets): scaled targets of the weighted rows */
+    /* work (owned by the caller) */
+    double *Z, *G, *err, *H, *g, *x, *y, *rhs, *a, *hx, *sub, *state, *newstate;
+    int64_t *idx;
+} mpc_c_problem;
+
+/* numpy's A @ v for a C-contiguous A (m x n) and a contiguous v (n): the dispatch of matmul.c.src */
+static void matvec(const mpc_c_problem *P, const double *A, int64_t m, int64_t n, const double *v, double *out)
+{
+    int64_t i, j;
+    if (m == 0)
+        return;
+    if (n == 0) { /* any_zero_dim: the plain loop, zeros */
+        for (i = 0; i < m; i++)
+            out[i] = 0.0;
+        return;
+    }
+    if (m == 1) { /* scalar_out: DOUBLE_dot, a zero plus cblas_ddot */
+        double sum = 0.0;
+        sum += P->ddot(n, A, 1, v, 1);
+        out[0] = sum;
+        return;
+    }
+    if (n == 1) { /* scalar_vec: the plain loop */
+        for (i = 0; i < m; i++) {
+            out[i] = 0.0;
+            out[i] += A[i] * v[0];
+        }
+        return;
+    }
+    (void)j;
+    P->dgemv(COL_MAJOR, TRANS, n, m, 1.0, A, n, v, 1, 0.0, out, 1);
+}
+
+/* numpy's G.T @ G (G C-contiguous, nG x Nc) into H (Nc x Nc) */
+static void gram(const mpc_c_problem *P, const double *G, int64_t nG, int64_t Nc, double *H)
+{
+    int64_t i, j;
+    if (nG == 0) {
+        for (i = 0; i < Nc * Nc; i++)
+            H[i] = 0.0;
+        return;
+    }
+    if (Nc == 1) { /* scalar_out */
+        double sum = 0.0;
+        sum += P->ddot(nG, G, 1, G, 1);
+        H[0] = sum;
+        return;
+    }
+    if (nG == 1) { /* column @ row: the plain loop */
+        for (i = 0; i < Nc; i++)
+            for (j = 0; j < Nc; j++) {
+                H[i * Nc + j] = 0.0;
+                H[i * Nc + j] += G[i] * G[j];
+            }
+        return;
+    }
+    P->dsyrk(ROW_MAJOR, UPPER, TRANS, Nc, nG, 1.0, G, Nc, 0.0, H, Nc);
+    for (i = 0; i < Nc; i++)
+        for (j = i + 1; j < Nc; j++)
+            H[j * Nc + i] = H[i * Nc + j];
+}
+
+/* numpy's G.T @ e (G C-contiguous, nG x Nc) into g (Nc) */
+static void gram_vec(const mpc_c_problem *P, const double *G, int64_t nG, int64_t Nc, const double *e, double *g)
+{
+    int64_t i;
+    if (nG == 0) {
+        for (i = 0; i < Nc; i++)
+            g[i] = 0.0;
+        return;
+    }
+    if (Nc == 1) { /* scalar_out */
+        double sum = 0.0;
+        sum += P->ddot(nG, G, 1, e, 1);
+        g[0] = sum;
+        return;
+    }
+    if (nG == 1) { /* scalar_vec */
+        for (i = 0; i < Nc; i++) {
+            g[i] = 0.0;
+            g[i] += G[i] * e[0];
+        }
+        return;
+    }
+    P->dgemv(ROW_MAJOR, TRANS, nG, Nc, 1.0, G, Nc, e, 1, 0.0, g, 1);
+}
+
+/* FastCondensedQP.build: H (Nc x Nc) and g (Nc) into P->H, P->g */
+void mpc_c_build(mpc_c_problem *P, double theta0, double omega0, double i0, int64_t k, double c1_extra)
+{
+    const int64_t Np = P->Np, Nc = P->Nc, ncol = P->ncol, nr = P->nr, nG = P->nG;
+    double m00, c1, tr, det, am, bm, anew, bnew;
+    double *B = P->basis, *C = P->coef, *Z = P->Z;
+    int64_t j, r;
+    if (P->online) { /* _speed_row with friction_tangent(omega0, p, math.tanh) */
+        double th = tanh(P->fs * omega0);
+        double fric = P->fc * th;
+        double slope = P->fc * P->fs * (1.0 - th * th);
+        m00 = 1.0 - P->Ts * (P->b + slope) / P->J;
+        c1 = P->Ts * (slope * omega0 - fric) / P->J;
+    } else {
+        m00 = P->m00_const;
+        c1 = P->c1_const;
+    }
+    if (c1_extra != 0.0)
+        c1 = c1 + c1_extra;
+    tr = m00 + P->m11;
+    det = m00 * P->m11 - P->m01 * P->m10;
+    /* rows 1, 2: a, b (Cayley-Hamilton) */
+    B[ncol + 0] = 0.0;
+    B[2 * ncol + 0] = 1.0;
+    am = 0.0;
+    bm = 1.0;
+    for (j = 1; j < Np + 2; j++) {
+        anew = tr * am + bm;
+        bnew = -det * am;
+        am = anew;
+        bm = bnew;
+        B[ncol + j] = am;
+        B[2 * ncol + j] = bm;
+    }
+    /* rows 3-6: np.add.accumulate of rows 1-2 and then of rows 3-4 (columns 0..Np into 1..Np+1) */
+    for (r = 0; r < 2; r++) {
+        const double *in = B + (1 + r) * ncol;
+        double *out = B + (3 + r) * ncol + 1;
+        out[0] = in[0];
+        for (j = 1; j < Np + 1; j++)
+            out[j] = out[j - 1] + in[j];
+    }
+    for (r = 0; r < 2; r++) {
+        const double *in = B + (3 + r) * ncol;
+        double *out = B + (5 + r) * ncol + 1;
+        out[0] = in[0];
+        for (j = 1; j < Np + 1; j++)
+            out[j] = out[j - 1] + in[j];
+    }
+    /* coefficient rows 0-2: _free_coefficients */
+    {
+        double mv0 = m00 * omega0 + P->m01 * i0, mv1 = P->m10 * omega0 + P->m11 * i0;
+        double mc0 = m00 * c1;
+        double st = P->st, so = P->so, si = P->si, Ts = P->Ts;
+        double *c0 = C, *c1r = C + 7, *c2 = C + 14;
+        c0[0] = st * theta0; c0[1] = 0.0; c0[2] = 0.0;
+        c0[3] = st * Ts * mv0; c0[4] = st * Ts * omega0; c0[5] = st * Ts * mc0; c0[6] = st * Ts * c1;
+        c1r[0] = 0.0; c1r[1] = so * mv0; c1r[2] = so * omega0; c1r[3] = so * mc0; c1r[4] = so * c1;
+        c1r[5] = 0.0; c1r[6] = 0.0;
+        c2[0] = 0.0; c2[1] = si * mv1; c2[2] = si * i0; c2[3] = si * P->m10 * c1; c2[4] = 0.0;
+        c2[5] = 0.0; c2[6] = 0.0;
+    }
+    /* Z = coef @ basis: (9, 7) @ (7, ncol), both C-contiguous */
+    P->dgemm(ROW_MAJOR, NO_TRANS, NO_TRANS, 9, ncol, 7, 1.0, C, 7, B, ncol, 0.0, Z, ncol);
+    for (j = 0; j < nG * Nc; j++)
+        P->G[j] = Z[P->flat_G[j]];
+    for (r = 0; r < nr; r++) {
+        const double *t = P->targets + r * P->ntargets + k + 1;
+        for (j = 0; j < Np; j++)
+            P->err[r * Np + j] = Z[P->flat_F[r * Np + j]] - t[j];
+    }
+    gram(P, P->G, nG, Nc, P->H);
+    for (j = 0; j < Nc * Nc; j++)
+        P->H[j] += P->R2[j];
+    gram_vec(P, P->G, nG, Nc, P->err, P->g);
+}
+
+/* scipy.linalg.lapack.dposv(M, rhs) on the principal submatrix of H at idx[:m]: f2py's column-major copy,
+ * uplo "U", lda = ldb = m; the solution overwrites rhs. Returns LAPACK's info. */
+static int posv(mpc_c_problem *P, const double *H, int64_t n, const int64_t *idx, int64_t m, double *rhs)
+{
+    int nn = (int)m, nrhs = 1, info = 0;
+    int64_t i, j;
+    double *a = P->a;
+    for (j = 0; j < m; j++)
+        for (i = 0; i < m; i++)
+            a[j * m + i] = H[idx[i] * n + idx[j]];
+    P->dposv("U", &nn, &nrhs, a, &nn, rhs, &nn, &info);
+    return info;
+}
+
+static int same_state(const double *s, const double *t, int64_t n)
+{
+    int64_t i;
+    for (i = 0; i < n; i++)
+        if (s[i] != t[i])
+            return 0;
+    return 1;
+}
+
+/* qp.solve_box_qp(H, g, u_max, max_iter, warm) on P->H, P->g (warm: NULL for none).
+ * MPC_C_SOLVED: the minimiser in x, the active bounds in state; MPC_C_FAILED: a singular solve (None);
+ * MPC_C_PRIMAL: no repeat within max_iter, x the last iterate (unclipped) for qp._primal_active_set. */
+int mpc_c_solve(mpc_c_problem *P, const double *warm, double *x, double *state)
+{
+    const int64_t n = P->Nc;
+    const double bound = P->u_max;
+    const double *H = P->H, *g = P->g;
+    double *y = P->y, *rhs = P->rhs, *hx = P->hx, *ns = P->newstate;
+    int64_t *idx = P->idx;
+    int64_t i, j, it, nfree;
+    if (warm == NULL) {
+        int any = 0;
+        for (i = 0; i < n; i++)
+            x[i] = -g[i];
+        for (i = 0; i < n; i++)
+            idx[i] = i;
+        if (posv(P, H, n, idx, n, x) != 0)
+            return MPC_C_FAILED;
+        for (i = 0; i < n; i++) {
+            state[i] = (double)(x[i] > bound) - (double)(x[i] < -bound);
+            any |= state[i] != 0.0;
+        }
+        if (!any)
+            return MPC_C_SOLVED;
+    } else {
+        for (i = 0; i < n; i++)
+            state[i] = warm[i];
+    }
+    for (it = 1; it <= P->max_iter; it++) {
+        nfree = 0;
+        for (i = 0; i < n; i++)
+            if (state[i] == 0.0)
+                idx[nfree++] = i;
+        for (i = 0; i < n; i++)
+            x[i] = state[i] * bound;
+        if (nfree == n) {
+            for (i = 0; i < n; i++)
+                x[i] = -g[i];
+            if (posv(P, H, n, idx, n, x) != 0)
+                return MPC_C_FAILED;
+        } else if (nfree) {
+            double *Hf = P->sub;  /* H[free]: (nfree, n) */
+            for (i = 0; i < nfree; i++)
+                memcpy(Hf + i * n, H + idx[i] * n, (size_t)n * sizeof(double));
+            matvec(P, Hf, nfree, n, x, hx);
+            for (i = 0; i < nfree; i++)
+                rhs[i] = -g[idx[i]] - hx[i];
+            if (posv(P, H, n, idx, nfree, rhs) != 0)
+                return MPC_C_FAILED;
+            for (i = 0; i < nfree; i++)
+                x[idx[i]] = rhs[i];
+        }
+        matvec(P, H, n, n, x, hx);
+        for (i = 0; i < n; i++)
+            y[i] = x[i] - (hx[i] + g[i]);
+        for (j = 0; j < nfree; j++)
+            y[idx[j]] = x[idx[j]];
+        for (i = 0; i < n; i++)
+            ns[i] = (double)(y[i] > bound) * 1.0 - (double)(y[i] < -bound);
+        if (same_state(ns, state, n))
+            return MPC_C_SOLVED;
+        memcpy(state, ns, (size_t)n * sizeof(double));
+    }
+    return MPC_C_PRIMAL;
+}
+
+/* MPCCore.solve_moves' fast branch for one run: build, solve from the warm start, shift the warm start.
+ * warm: Nc active bounds and a flag warm[Nc] (nonzero: use them). The moves into U. */
+int mpc_c_step(mpc_c_problem *P, double theta0, double omega0, double i0, int64_t k, double c1_extra,
+               double *warm, double *U)
+{
+    const int64_t n = P->Nc;
+    int64_t i;
+    int status, any = 0;
+    mpc_c_build(P, theta0, omega0, i0, k, c1_extra);
+    status = mpc_c_solve(P, warm[n] != 0.0 ? warm : NULL, U, P->state);
+    if (status != MPC_C_SOLVED) {
+        warm[n] = 0.0;  /* (the caller sets it after a primal active-set solve) */
+        return status;
+    }
+    for (i = 0; i < n; i++)
+        any |= P->state[i] != 0.0;
+    if (any) {
+        for (i = 0; i + 1 < n; i++)
+            warm[i] = P->state[i + 1];
+        warm[n - 1] = P->state[n - 1];
+        warm[n] = 1.0;
+    } else {
+        warm[n] = 0.0;
+    }
+    return status;
+}
+
+/* mpc_c_step for n runs at the same sample k (the same targets): row b's warm start warms[b], moves U[b],
+ * status status[b]. Each row is exactly its single run's arithmetic. */
+void mpc_c_batch(mpc_c_problem *P, int64_t nruns, const double *theta, const double *omega, const double *current,
+                 int64_t k, double *warms, double *U, int64_t *status)
+{
+    const int64_t n = P->Nc;
+    int64_t b;
+    for (b = 0; b < nruns; b++)
+        status[b] = mpc_c_step(P, theta[b], omega[b], current[b], k, 0.0, warms + b * (n + 1), U + b * n);
+}

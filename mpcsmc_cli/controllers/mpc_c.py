@@ -1,0 +1,267 @@
+"""The fast MPC's per-sample solve in C (``mpc_c.c``), bit-identical to the numpy path.
+
+``mpc_c.c`` is :meth:`FastCondensedQP.build <mpcsmc_cli.controllers.mpc.FastCondensedQP.build>` and
+:func:`~mpcsmc_cli.controllers.qp.solve_box_qp` written in C with the same arithmetic: the scalar
+recurrences in the order Python evaluates them (no fused multiply-add), the accumulations as
+sequential sums, and every matrix product and Cholesky solve through the very BLAS/LAPACK routine,
+with the same arguments, that numpy's ``@`` and ``scipy.linalg.lapack.dposv`` call (numpy's and
+scipy's OpenBLAS, found in the libraries they loaded and passed in as function pointers). The moves,
+and so every run, are the numpy path's to the bit; what changes is the per-sample cost (one C call
+instead of some forty numpy calls). The rare primal active-set fallback of the box QP stays numpy's.
+
+The library is compiled with the system C compiler (``$CC``, else ``cc``) on first use, before any
+closed loop starts, and cached in the user's cache (:func:`mpcsmc_cli.controllers.compiled.cache_base`,
+``~/.cache/mpcsmc/cmpc``, never beside the sources), keyed by the C source, the flags, the compiler
+and the two libraries' paths. Without a compiler, without numpy's and scipy's OpenBLAS (another
+BLAS build), or if a self-check of the loaded library against the numpy path fails, :func:`backend`
+returns None and the MPC solves with numpy: the same results either way.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+SOURCE = Path(__file__).with_name("mpc_c.c")
+FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fPIC", "-shared")
+STATUS_FAILED, STATUS_SOLVED, STATUS_PRIMAL = 0, 1, 2
+#: The OpenBLAS symbols numpy's matmul and scipy's f2py dposv call (numpy >= 2 wheels: ILP64 with the
+#: ``64_`` suffix; scipy's wheels: LP64).
+NUMPY_SYMBOLS = ("scipy_cblas_dgemm64_", "scipy_cblas_dgemv64_", "scipy_cblas_dsyrk64_", "scipy_cblas_ddot64_")
+SCIPY_SYMBOL = "scipy_dposv_"
+
+_P = ctypes.POINTER
+_d, _i64 = ctypes.c_double, ctypes.c_int64
+
+
+class Problem(ctypes.Structure):
+    """``mpc_c_problem`` of ``mpc_c.c`` (the same fields in the same order)."""
+
+    _fields_ = ([(name, ctypes.c_void_p) for name in ("dgemm", "dgemv", "dsyrk", "ddot", "dposv")]
+                + [(name, _i64) for name in ("Np", "Nc", "nr", "ncol", "nG", "max_iter", "online", "ntargets")]
+                + [(name, _d) for name in ("Ts", "m01", "m10", "m11", "st", "so", "si", "u_max", "fc", "fs", "b", "J",
+                                           "m00_const", "c1_const")]
+                + [(name, _P(_d)) for name in ("coef", "basis")]
+                + [(name, _P(_i64)) for name in ("flat_G", "flat_F")]
+                + [(name, _P(_d)) for name in ("R2", "targets", "Z", "G", "err", "H", "g", "x", "y", "rhs", "a", "hx",
+                                               "sub", "state", "newstate")]
+                + [("idx", _P(_i64))])
+
+
+def _loaded_library_with(symbol: str) -> str | None:
+    """The path of the shared library loaded in this process that exports ``symbol`` (Linux), or None."""
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return None
+    seen = []
+    for line in maps.splitlines():
+        path = line.split(None, 5)[-1] if line.count(" ") >= 5 else ""
+        if "openblas" in path and path.endswith(".so") or ".so." in path and "openblas" in path:
+            if path not in seen:
+                seen.append(path)
+    for path in seen:
+        try:
+            if hasattr(ctypes.CDLL(path), symbol):
+                return path
+        except OSError:
+            continue
+    return None
+
+
+def routines() -> tuple[dict[str, int], str, str] | None:
+    """The addresses of the routines numpy and scipy call, and the two libraries' paths (None: not found)."""
+    import scipy.linalg.lapack  # noqa: F401 (loads scipy's OpenBLAS, as qp.prepare does)
+
+    np_lib, sp_lib = _loaded_library_with(NUMPY_SYMBOLS[0]), _loaded_library_with(SCIPY_SYMBOL)
+    if np_lib is None or sp_lib is None:
+        return None
+    npl, spl = ctypes.CDLL(np_lib), ctypes.CDLL(sp_lib)
+    names = ("dgemm", "dgemv", "dsyrk", "ddot")
+    try:
+        addr = {n: ctypes.cast(getattr(npl, s), ctypes.c_void_p).value for n, s in zip(names, NUMPY_SYMBOLS)}
+        addr["dposv"] = ctypes.cast(getattr(spl, SCIPY_SYMBOL), ctypes.c_void_p).value
+    except AttributeError:
+        return None
+    return addr, np_lib, sp_lib
+
+
+def _compiler() -> list[str] | None:
+    from mpcsmc_cli.errors import InputError
+    from mpcsmc_cli.export.compile import compiler
+
+    try:
+        return compiler()
+    except InputError:
+        return None
+
+
+def library_path(cc: list[str], np_lib: str, sp_lib: str) -> Path:
+    """Where the compiled library is cached for this source, these flags, this compiler and these libraries."""
+    from mpcsmc_cli.controllers.compiled import cache_base
+
+    key = hashlib.sha256()
+    exe = shutil.which(cc[0]) or cc[0]
+    try:
+        st = os.stat(exe)
+        stamp = f"{st.st_size}:{st.st_mtime_ns}"
+    except OSError:
+        stamp = ""
+    for part in (SOURCE.read_bytes(), " ".join(FLAGS).encode(), " ".join(cc).encode(), exe.encode(), stamp.encode(),
+                 np_lib.encode(), sp_lib.encode(), sys.platform.encode()):
+        key.update(part)
+        key.update(b"\0")
+    return cache_base() / "cmpc" / f"mpc-c-{key.hexdigest()[:24]}.so"
+
+
+def compile_library(cc: list[str], out: Path) -> Path | None:
+    """Compile ``mpc_c.c`` into ``out`` (written to a temporary name, then moved); None when it fails."""
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f"{out.stem}.{os.getpid()}.tmp.so")
+        proc = subprocess.run([*cc, *FLAGS, "-o", str(tmp), str(SOURCE), "-lm"], capture_output=True, text=True,
+                              timeout=120)
+        if proc.returncode != 0 or not tmp.exists():
+            tmp.unlink(missing_ok=True)
+            return None
+        os.replace(tmp, out)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out
+
+
+class Backend:
+    """The loaded library and the routines' addresses (one per process)."""
+
+    def __init__(self, lib: ctypes.CDLL, addr: dict[str, int], path: Path):
+        self.lib, self.addr, self.path = lib, addr, path
+        self.step = lib.mpc_c_step
+        self.step.argtypes = [ctypes.c_void_p, _d, _d, _d, _i64, _d, ctypes.c_void_p, ctypes.c_void_p]
+        self.step.restype = ctypes.c_int
+        self.build = lib.mpc_c_build
+        self.build.argtypes = [ctypes.c_void_p, _d, _d, _d, _i64, _d]
+        self.build.restype = None
+        self.solve = lib.mpc_c_solve
+        self.solve.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+        self.solve.restype = ctypes.c_int
+        self.batch = lib.mpc_c_batch
+        self.batch.argtypes = [ctypes.c_void_p, _i64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, _i64,
+                               ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+        self.batch.restype = None
+
+
+_BACKEND: list = []  # [Backend or None] once looked up
+
+
+def backend() -> Backend | None:
+    """The C backend of this process (compiled or loaded from the cache on first call), or None for numpy."""
+    if _BACKEND:
+        return _BACKEND[0]
+    _BACKEND.append(_make_backend())
+    return _BACKEND[0]
+
+
+def _make_backend() -> Backend | None:
+    if not sys.platform.startswith("linux"):
+        return None
+    cc = _compiler()
+    if cc is None:
+        return None
+    found = routines()
+    if found is None:
+        return None
+    addr, np_lib, sp_lib = found
+    path = library_path(cc, np_lib, sp_lib)
+    if not path.exists() and compile_library(cc, path) is None:
+        return None
+    try:
+        lib = ctypes.CDLL(str(path))
+    except OSError:
+        return None
+    return Backend(lib, addr, path)
+
+
+class CProblem:
+    """One fast MPC's QP data in the C struct, with its work arrays (kept alive here)."""
+
+    def __init__(self, be: Backend, qp, u_max: float, scaled_targets: np.ndarray, max_iter: int):
+        self.be = be
+        Np, Nc = qp.Np, qp.Nc
+        nr = len(qp.rows)
+        self.Np, self.Nc = Np, Nc
+        arrays = self._arrays = {}
+
+        def arr(name, shape, dtype=float, value=None):
+            a = np.zeros(shape, dtype=dtype) if value is None else np.ascontiguousarray(value, dtype=dtype).copy()
+            arrays[name] = a
+            return a
+
+        self.coef = arr("coef", (9, 7), value=qp._coef)
+        self.basis = arr("basis", (7, qp.ncol), value=qp._basis)
+        arr("flat_G", None, np.int64, np.ravel(qp.flat_G))
+        arr("flat_F", None, np.int64, np.ravel(qp.flat_F))
+        arr("R2", None, float, qp.R2)
+        self.targets = arr("targets", None, float, scaled_targets)
+        nG = qp.flat_G.size // Nc if Nc else 0
+        for name, size in (("Z", 9 * qp.ncol), ("G", max(nG * Nc, 1)), ("err", max(nr * Np, 1)), ("H", Nc * Nc),
+                           ("g", Nc), ("x", Nc), ("y", Nc), ("rhs", Nc), ("a", Nc * Nc), ("hx", Nc),
+                           ("sub", Nc * Nc), ("state", Nc), ("newstate", Nc)):
+            arr(name, size)
+        arr("idx", Nc, np.int64)
+        p = qp.p
+        online = qp.online
+        m00c, c1c = (0.0, 0.0) if online else qp._speed_row(0.0, None)
+        st, so, si = (float(v) for v in qp.scale)
+        fields = dict(be.addr, Np=Np, Nc=Nc, nr=nr, ncol=qp.ncol, nG=nG, max_iter=max_iter, online=int(online),
+                      ntargets=self.targets.shape[1] if self.targets.ndim == 2 else 0, Ts=qp.Ts, m01=qp.m01,
+                      m10=qp.m10, m11=qp.m11, st=st, so=so, si=si, u_max=float(u_max),
+                      fc=float(p.friction_coulomb), fs=float(p.friction_slope), b=float(p.b), J=float(p.J),
+                      m00_const=float(m00c), c1_const=float(c1c))
+        s = self.struct = Problem(**fields)
+        for name, a in arrays.items():
+            setattr(s, name, a.ctypes.data_as(_P(_i64) if a.dtype == np.int64 else _P(_d)))
+        self.ptr = ctypes.addressof(s)
+        self.H = arrays["H"].reshape(Nc, Nc)
+        self.g = arrays["g"]
+
+
+def self_check(cp: CProblem, qp, u_max: float, scaled_targets: np.ndarray, max_iter: int, states) -> bool:
+    """True when the C build and solve equal numpy's to the bit at the given (θ, ω, i, k) samples."""
+    from mpcsmc_cli.controllers.qp import solve_box_qp
+
+    be, Nc = cp.be, cp.Nc
+    Np = qp.Np
+    U = np.zeros(Nc)
+    state = np.zeros(Nc)
+    for theta, omega, current, k in states:
+        H, g = qp.build((theta, omega, current), scaled_targets[:, k + 1 : k + 1 + Np], 0.0)
+        be.build(cp.ptr, theta, omega, current, k, 0.0)
+        if H.tobytes() != cp.H.tobytes() or g.tobytes() != cp.g.tobytes():
+            return False
+        x, _, st = solve_box_qp(H, g, u_max, max_iter=max_iter, warm=None)
+        status = be.solve(cp.ptr, None, U.ctypes.data, state.ctypes.data)
+        if status == STATUS_SOLVED:
+            if x is None or x.tobytes() != U.tobytes() or st.tobytes() != state.tobytes():
+                return False
+        elif status == STATUS_FAILED and x is not None:
+            return False
+    return True
+
+
+def check_samples(qp, scaled_targets: np.ndarray, u_max: float, n: int = 4) -> list[tuple[float, float, float, int]]:
+    """A few (θ, ω, i, k) samples for :func:`self_check`: fixed pseudo-random states over the range a run
+    visits, some far enough out that bounds are active."""
+    rng = np.random.default_rng(2026)
+    klast = max(scaled_targets.shape[1] - 1 - qp.Np, 0)
+    out = []
+    for j in range(n):
+        theta, omega, current = rng.uniform(-1.0, 1.0, 3) * [15.0, 15.0, 30.0] * (0.1 if j % 2 else 1.0)
+        out.append((float(theta), float(omega), float(current), int(rng.integers(0, klast + 1))))
+    return out
