@@ -220,6 +220,11 @@ def test_a_failed_compiled_solve_falls_back_to_cvxpy(monkeypatch):
 
 
 def test_switch_selects_the_path(monkeypatch, tmp_path):
+    """Where the C solve is not available (no compiler: :mod:`.mpc_c`), the auto mode chooses numba or numpy
+    by the cache and the run's length; with it, auto is the C solve (test_c_mpc.py)."""
+    from mpcsmc_cli.controllers import mpc_c
+
+    monkeypatch.setattr(mpc_c, "_BACKEND", [None])
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))  # no marker: the cache counts as cold
     assert _core(monkeypatch, "0")[1].kernel is None
     assert _core(monkeypatch, "1")[1].kernel is not None

@@ -49,6 +49,7 @@ and the hybrid applies its SMC part alone. Every fallback is counted.
 
 from __future__ import annotations
 
+import ctypes
 import math
 import time
 
@@ -535,12 +536,17 @@ class CSolve:
     """
 
     def __init__(self, problem, Nc: int):
+        from mpcsmc_cli.controllers.mpc_c import ARGS, SAMPLE
+
         self.problem = problem
-        self.step, self.ptr = problem.be.step, problem.ptr
         self.klast = problem.targets.shape[1] - 1 - problem.Np  # the last k whose window lies in the targets
         self.warm = np.zeros(Nc + 1)
         self.U = np.zeros(Nc)
-        self.warm_ptr, self.U_ptr = self.warm.ctypes.data, self.U.ctypes.data
+        # the call's argument block: the sample's (θ, ω, i, c1, k) packed into it, one pointer passed
+        self.args = bytearray(ARGS.size)
+        ARGS.pack_into(self.args, 0, 0.0, 0.0, 0.0, 0.0, 0, problem.ptr, self.warm.ctypes.data, self.U.ctypes.data)
+        self.args_ptr = ctypes.addressof((ctypes.c_char * ARGS.size).from_buffer(self.args))
+        self.pack, self.call = SAMPLE.pack_into, problem.be.step_args
 
     @staticmethod
     def make(core: MPCCore) -> CSolve | None:
@@ -555,6 +561,14 @@ class CSolve:
                                 mpc_c.check_samples(core.qp, core.scaled_targets, core.u_max)):
             return None
         return CSolve(problem, core.m.Nc)
+
+    def use_warm(self, warm: np.ndarray) -> None:
+        """Keep the warm start in ``warm`` (Nc + 1 floats, e.g. a row of a :class:`CBatch`'s array) from now on."""
+        from mpcsmc_cli.controllers.mpc_c import ARGS
+
+        warm[:] = self.warm
+        self.warm = warm
+        ARGS.pack_into(self.args, 0, 0.0, 0.0, 0.0, 0.0, 0, self.problem.ptr, warm.ctypes.data, self.U.ctypes.data)
 
     def primal(self, core: MPCCore) -> np.ndarray | None:
         """The box QP's primal active-set fallback on numpy (:func:`solve_box_qp`'s last step), from the C
@@ -719,13 +733,11 @@ class MPCCore:
         c = self._c
         if c is not None and k <= c.klast:  # the C solve: the numpy path's arithmetic below, to the bit
             theta, omega, current = x
-            status = c.step(c.ptr, theta, omega, current, k, self._c1_extra, c.warm_ptr, c.U_ptr)
+            c.pack(c.args, 0, theta, omega, current, self._c1_extra, k)
+            status = c.call(c.args_ptr)
             if status == 1:
                 return c.U.copy()
-            U = c.primal(self) if status == 2 else None
-            if U is None:
-                return self._cvxpy_fallback(k, x) if self.qp_failure_to_cvxpy else None
-            return U
+            return self._c_unsolved(k, x, status)
         if self.kernel is not None and k <= self._klast:  # the compiled solve of the same QP
             theta, omega, current = x
             ok, U = self._ksolve(self._kconsts, self._kindex, self._ktargets, self._kwarm, theta, omega, current,
@@ -756,6 +768,14 @@ class MPCCore:
             self._warm = warm
         else:
             self._warm = None
+        return U
+
+    def _c_unsolved(self, k: int, x, status: int) -> np.ndarray | None:
+        """:meth:`solve_moves` after a C solve that did not end in the box QP's minimiser: the primal
+        active-set fallback on numpy (status 2), else (a singular solve) what the numpy path does."""
+        U = self._c.primal(self) if status == 2 else None
+        if U is None:
+            return self._cvxpy_fallback(k, x) if self.qp_failure_to_cvxpy else None
         return U
 
     def current_rows(self, x) -> tuple[np.ndarray, np.ndarray]:
@@ -798,6 +818,11 @@ class MPCCore:
         if fail_every > 0 and self.solves % fail_every == 0:
             self.failures["injected"] = self.failures.get("injected", 0) + 1
             U = None
+        elif self._c is not None and k <= self._c.klast:  # solve_moves' C branch, inlined
+            c = self._c
+            c.pack(c.args, 0, x[0], x[1], x[2], self._c1_extra, k)
+            status = c.call(c.args_ptr)
+            U = c.U.copy() if status == 1 else self._c_unsolved(k, x, status)
         elif self.kernel is not None and k <= self._klast:  # solve_moves' compiled branch, inlined
             theta, omega, current = x
             ok, U = self._ksolve(self._kconsts, self._kindex, self._ktargets, self._kwarm, theta, omega, current,
@@ -971,6 +996,7 @@ def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list
     cores = [first] + [MPCCore(scenario, reference, expected_samples=total, like=first, **lazy)
                        for _ in range(n - 1)]
     KernelBatch.link(cores)
+    CBatch.link(cores)
     NumpyBatch.link(cores)
     return cores
 
@@ -1044,6 +1070,81 @@ class KernelBatch:
             fallback.append(fb)
             solve_s.append(el)
         return np.array(u_mpc), np.array(fallback), np.array(solve_s), None, no_plan
+
+
+class CBatch:
+    """The C solves of a batch's MPC cores, one C call a sample (``mpc_c_batch`` of :mod:`.mpc_c`).
+
+    The call loops over the runs in C, each row exactly the arithmetic of :meth:`MPCCore.solve_moves`' C
+    branch (the same function, the row's own warm start), so a batched run equals its single run to the
+    bit. Linked as :class:`KernelBatch` is (every core on the C solve, sharing one problem, no fault
+    injection, no observer) and used at the same samples; each core keeps its warm start in a row of
+    :attr:`warms` (a view), so the samples that go core by core carry on from the same state. A row whose
+    primal-dual iteration did not settle, or whose solve failed, is finished through its own core (the
+    primal active-set method on numpy from that row's H and g, else CVXPY), as :meth:`MPCCore.step` does.
+    """
+
+    def __init__(self, cores: list[MPCCore]):
+        c0 = cores[0]._c
+        n, nc = len(cores), cores[0].m.Nc
+        self.problem, self.klast = c0.problem, c0.klast
+        self.warms = np.zeros((n, nc + 1))
+        for b, core in enumerate(cores):
+            core._c.use_warm(self.warms[b])
+        self.status = np.zeros(n, dtype=np.int64)
+        self.Us = np.zeros((n, nc))
+
+    @staticmethod
+    def link(cores: list[MPCCore]) -> None:
+        """Give the cores a shared :class:`CBatch` when they qualify (see the class doc)."""
+        if len(cores) < 2 or getattr(cores[0], "batch_solve", None) is not None:
+            return
+        c0 = cores[0]
+        if c0._c is None or not all(core._c is not None and core._c.problem is c0._c.problem for core in cores):
+            return
+        if c0.m.fail_every > 0 or any(core.observer is not None for core in cores):
+            return
+        batch = CBatch(cores)
+        for core in cores:
+            core.batch_solve = batch
+
+    def release(self, cores: list[MPCCore]) -> None:
+        """Nothing to hand back: the cores' state is theirs throughout (as :meth:`KernelBatch.release`)."""
+
+    def solve(self, cores: list[MPCCore], k: int, X):
+        """:func:`solve_cores`' answer at sample k for all runs of the batch (all going, no observer)."""
+        theta, omega, current = (np.ascontiguousarray(v, dtype=float) for v in X)
+        problem, status, Us = self.problem, self.status, self.Us
+        t0 = time.perf_counter()
+        problem.be.batch(problem.ptr, len(cores), theta.ctypes.data, omega.ctypes.data, current.ctypes.data, k,
+                         self.warms.ctypes.data, Us.ctypes.data, status.ctypes.data)
+        share = (time.perf_counter() - t0) / len(cores)
+        u_mpc = Us[:, 0].copy()
+        fallback = np.zeros(len(cores), dtype=bool)
+        solve_s = np.full(len(cores), share)
+        no_plan = []
+        solved = status == 1
+        self.Us = np.empty_like(Us)  # the plans keep their rows of this one
+        for core, row, ok in zip(cores, Us, solved.tolist()):  # MPCCore.settle of the solved runs: a new plan
+            core.solves += 1
+            if ok:
+                core.plan, core.plan_age = row, 0
+        if solved.all():
+            return u_mpc, fallback, solve_s, None, no_plan
+        for b in np.flatnonzero(~solved).tolist():  # finished through the run's own core, as MPCCore.step
+            core = cores[b]
+            t1 = time.perf_counter()
+            x = (float(theta[b]), float(omega[b]), float(current[b]))
+            if status[b] == 2:  # the primal active-set method from this row's H, g and last iterate
+                problem.be.build(problem.ptr, x[0], x[1], x[2], k, 0.0)
+                core._c.U[:] = Us[b]
+            U = core._c_unsolved(k, x, int(status[b]))
+            u, fallback[b], solve_s[b] = core.settle(U, share + time.perf_counter() - t1)
+            if u is None:
+                no_plan.append(b)
+                u = float("nan")
+            u_mpc[b] = u
+        return u_mpc, fallback, solve_s, None, no_plan
 
 
 NUMPY_BATCH_BYTES = 256 << 20
@@ -1133,7 +1234,8 @@ class NumpyBatch:
         c0 = cores[0]
         if not NumpyBatch.serves(c0.m, any(core.observer is not None for core in cores), len(cores)):
             return
-        if any(core.kernel is not None or core.i_limit > 0 for core in cores):  # (the batch has no current limit)
+        if any(core.kernel is not None or core._c is not None or core.i_limit > 0 for core in cores):
+            # (the compiled solves have their batch; this one has no current limit)
             return
         if not all(np.array_equal(core.scaled_targets, c0.scaled_targets) for core in cores[1:]):
             return

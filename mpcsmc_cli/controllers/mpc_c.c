@@ -332,6 +332,19 @@ int mpc_c_step(mpc_c_problem *P, double theta0, double omega0, double i0, int64_
     return status;
 }
 
+/* mpc_c_step with its arguments in one block (one pointer to pass: a call from Python costs far less) */
+typedef struct {
+    double theta, omega, current, c1_extra;
+    int64_t k;
+    mpc_c_problem *P;
+    double *warm, *U;
+} mpc_c_args;
+
+int mpc_c_step_args(mpc_c_args *a)
+{
+    return mpc_c_step(a->P, a->theta, a->omega, a->current, a->k, a->c1_extra, a->warm, a->U);
+}
+
 /* mpc_c_step for n runs at the same sample k (the same targets): row b's warm start warms[b], moves U[b],
  * status status[b]. Each row is exactly its single run's arithmetic. */
 void mpc_c_batch(mpc_c_problem *P, int64_t nruns, const double *theta, const double *omega, const double *current,

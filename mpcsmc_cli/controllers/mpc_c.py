@@ -23,6 +23,7 @@ import ctypes
 import hashlib
 import os
 import shutil
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -37,6 +38,10 @@ STATUS_FAILED, STATUS_SOLVED, STATUS_PRIMAL = 0, 1, 2
 NUMPY_SYMBOLS = ("scipy_cblas_dgemm64_", "scipy_cblas_dgemv64_", "scipy_cblas_dsyrk64_", "scipy_cblas_ddot64_")
 SCIPY_SYMBOL = "scipy_dposv_"
 
+#: ``mpc_c_args`` of ``mpc_c.c``: θ, ω, i, the held c1 term, k (written every sample), then the problem,
+#: the warm start and the moves (written once)
+ARGS = struct.Struct("@4dq3P")
+SAMPLE = struct.Struct("@4dq")
 _P = ctypes.POINTER
 _d, _i64 = ctypes.c_double, ctypes.c_int64
 
@@ -145,6 +150,9 @@ class Backend:
         self.step = lib.mpc_c_step
         self.step.argtypes = [ctypes.c_void_p, _d, _d, _d, _i64, _d, ctypes.c_void_p, ctypes.c_void_p]
         self.step.restype = ctypes.c_int
+        self.step_args = lib.mpc_c_step_args
+        self.step_args.argtypes = [ctypes.c_void_p]
+        self.step_args.restype = ctypes.c_int
         self.build = lib.mpc_c_build
         self.build.argtypes = [ctypes.c_void_p, _d, _d, _d, _i64, _d]
         self.build.restype = None
