@@ -289,9 +289,10 @@ def evaluate_batch(scenario: Scenario, controller: str, names: Sequence[str],
     from mpcsmc_cli.simulation import BATCH_MIN_RUNS, simulate_batch
 
     # one run after the other: cheaper below BATCH_MIN_RUNS; and a batch shares the disturbance and the
-    # implementation, so samples of those run alone
+    # implementation, so samples of those run alone; and the MPC laws where a batch would not equal the
+    # single runs to the bit (no C solve here: mpc.batch_equals_single_runs)
     if len(rows) < BATCH_MIN_RUNS or any(n in ("disturbance_amplitude", "disturbance_offset")
-                                         or n.startswith("implementation.") for n in names):
+                                         or n.startswith("implementation.") for n in names) or not _exact_batch(controller):
         return [run_sample(scenario, controller, names, row) for row in rows]
 
     samples = [sample_scenario(scenario, names, row) for row in rows]
@@ -315,6 +316,16 @@ CLUSTER_BATCH_MAX = 50
 #: Tasks per worker and controller the samples are cut into (below the caps): enough to balance the
 #: workers, few enough that each task is a large batch.
 TASKS_PER_WORKER = 2
+
+
+def _exact_batch(controller: str) -> bool:
+    """Whether a batch of this controller's runs equals its single runs to the bit here (every law but the
+    MPCs always; the MPCs on the C solve: :func:`mpcsmc_cli.controllers.mpc.batch_equals_single_runs`)."""
+    if controller not in USES_MPC:
+        return True
+    from mpcsmc_cli.controllers.mpc import batch_equals_single_runs
+
+    return batch_equals_single_runs()
 
 
 def _batches(n: int, workers: int, batch_size: int | None, cap: int) -> list[slice]:
@@ -679,11 +690,11 @@ def run_robust(
     def slices_of(c: str) -> list[slice]:
         if address:
             return _batches(n, 1, batch_size, CLUSTER_BATCH_MAX)
-        # locally the MPC laws run their samples one by one (tasks below BATCH_MIN_RUNS): a batch's
+        # every law batches where its batch equals its single runs to the bit (the MPC laws on the C solve);
+        # without it the MPC laws run their samples one by one (tasks below BATCH_MIN_RUNS): a numpy batch's
         # vectorised QP agrees with the single run only to round-off, which the hybrid's switching loop
-        # amplifies (2.8e-7 relative on servo-uncertain), and a local sample is reproduced to the bit by
-        # simulate; the other laws batch, bit-identical to their single runs
-        return _batches(n, jobs, batch_size, LOCAL_EXACT_BATCH_MAX if c in USES_MPC else LOCAL_BATCH_MAX)
+        # amplifies (2.8e-7 relative on servo-uncertain), and a local sample is reproduced to the bit by simulate
+        return _batches(n, jobs, batch_size, LOCAL_BATCH_MAX if _exact_batch(c) else LOCAL_EXACT_BATCH_MAX)
 
     tasks = [(evaluate_batch, (scenario, c, names, rows[s])) for c in controllers for s in slices_of(c)]
     n_search = len(controllers) if worst_evals > 0 else 0

@@ -970,6 +970,19 @@ def solve_cores(cores: list[MPCCore], k: int, t: float, X, active, observed: boo
             no_plan)
 
 
+def batch_equals_single_runs() -> bool:
+    """Whether a batch of fast-MPC runs (:func:`batch_cores`) equals each run's single run to the bit in
+    this process: on the C solve (the auto mode where :mod:`.mpc_c` loads; :class:`CBatch`) or the numba
+    one forced on (``MPCSMC_COMPILED=1``: :class:`KernelBatch`, single runs compiled too). Otherwise a
+    large batch takes :class:`NumpyBatch` (round-off of its single runs), or the numba batch while the
+    single runs stay on numpy."""
+    import mpcsmc_cli.controllers.compiled as compiled
+    from mpcsmc_cli.controllers import mpc_c
+
+    m = compiled.mode()
+    return m == "1" or (m == "auto" and mpc_c.backend() is not None)
+
+
 def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list[MPCCore]:
     """n independent :class:`MPCCore` objects, one per run of a batch (the hybrid's and the MPC's).
 
