@@ -1,4 +1,4 @@
-"""Speed and memory of the closed loop (issues 3 and 11), measured side by side in one run.
+"""Speed and memory of the closed loop (issues 3, 11 and 26), measured side by side in one run.
 
 Run from the repository root::
 
@@ -12,22 +12,22 @@ What it prints:
        ``problem.solve(solver=CLARABEL)`` every sample at Clarabel's default
        tolerances (what issue 3 calls the plain approach),
    (b) the same CVXPY loop at the tolerances the project uses for it (1e-12),
-   (c) the project's fast path in numpy (``mpc.solver = "fast"``, ``MPCSMC_COMPILED=0``),
-   (d) the same fast path compiled by numba (``MPCSMC_COMPILED=1``, the kernel loaded
-       before the timing),
-   each the best of several repeats ((c) and (d) interleaved); wall time of the closed
-   loop alone, the ratios (a)/(c) and (a)/(d), the MPC solve time median/p99, and the
-   largest relative difference of u between (c) and (d).
-   Targets: (a)/(c) >= 50, (a)/(d) >= 150 (issue 11).
-2. ``mpcsmc --help`` start-up time (best of 5 subprocesses). Target <= 0.3 s.
-3. Cold start (issue 11: a cold first run must not become slower): wall time of a whole
-   fresh process running the paper hybrid, (i) on the numpy path (``MPCSMC_COMPILED=0``,
-   today's path), (ii) in the default auto mode with an empty ``NUMBA_CACHE_DIR`` and
-   marker directory (a first run on a new machine: numpy for this run, the cache
-   compiled by a detached background process, whose duration is printed), (iii) the
-   compiled path loading that now-warm cache (``MPCSMC_COMPILED=1``): what a process pays
-   to import numba and load the kernel.
-4. The hybrid for 360 s and 3600 s in fresh subprocesses: wall time, peak
+   (c) the project's fast path in numpy (the C solve taken away: what runs without a compiler),
+   (d) the same fast path in C (``controllers/mpc_c.c``, the default: the numpy path's arithmetic
+       to the bit, so (c) and (d) must give the same u, byte for byte),
+   (e) the fast path compiled by numba (``MPCSMC_COMPILED=1``, the kernel loaded before the
+       timing; round-off of (c)),
+   each the best of several repeats ((c), (d) and (e) interleaved); wall time of the closed
+   loop alone, the ratios (a)/(c), (a)/(d) and (a)/(e), the MPC solve time median/p99.
+2. The issue's measure (issue 26 item 2): ``mpcsmc simulate paper -c hybrid --json``'s own
+   ``timing.loop_s`` in fresh processes, the median of several, (i) with the C library cached,
+   (ii) with an empty cache (``XDG_CACHE_HOME``: the first run on a machine compiles the C
+   library, before the loop's clock starts), (iii) without a compiler (``CC`` pointing nowhere:
+   the numpy path); the ratio of (a) to each. Target: (a)/(i) and (a)/(ii) >= 150.
+3. ``mpcsmc --help`` start-up time (best of 5 subprocesses). Target <= 0.3 s.
+4. Cold start: the whole command's wall and CPU time in fresh processes, (i) C cached, (ii) empty
+   cache (compiling the C library: its cost), (iii) no compiler (numpy), pairs interleaved, medians.
+5. The hybrid for 360 s and 3600 s in fresh subprocesses: wall time, peak
    resident memory and the count of live Python objects after the run, with
    the ratios 3600/360 (linear cost: time ratio about 10; no per-step object
    growth: the object counts equal).
@@ -51,20 +51,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-_COLD_CHILD = r"""
-from mpcsmc_cli.scenario import load_scenario
-from mpcsmc_cli.simulation import simulate
-simulate(load_scenario("paper"), "hybrid")
-"""
-
-_WARM_CHILD = _COLD_CHILD + r"""
-import sys
-k = sys.modules.get("mpcsmc_cli.controllers.mpc_kernel")
-hits = dict(k.solve_mpc_sample.stats.cache_hits) if k else {}
-misses = dict(k.solve_mpc_sample.stats.cache_misses) if k else {}
-print(sum(hits.values()), sum(misses.values()))
-"""
-
 _CHILD = r"""
 import gc, json, resource, sys, time
 from mpcsmc_cli.scenario import load_scenario
@@ -76,9 +62,10 @@ gc.collect(); before = len(gc.get_objects())
 t0 = time.perf_counter()
 r = simulate(sc, "hybrid")
 wall = time.perf_counter() - t0
+backend = r.timing.get("mpc_backend")
 del r
 gc.collect(); after = len(gc.get_objects())
-print(json.dumps({"T": T, "wall_s": wall, "compiled": "mpcsmc_cli.controllers.mpc_kernel" in sys.modules, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+print(json.dumps({"T": T, "wall_s": wall, "backend": backend, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                   "objects_before": before, "objects_after": after}))
 """
 
@@ -95,61 +82,56 @@ def best_loop(scenario, controller, repeats):
 
 
 def fast_paths(scenario, repeats):
-    """(numpy, compiled): the best of ``repeats`` runs of each, interleaved."""
+    """(numpy, C, numba): the best of ``repeats`` runs of each, interleaved."""
+    from mpcsmc_cli.controllers import mpc_c
     from mpcsmc_cli.simulation import simulate
 
+    c_backend = mpc_c.backend()
     best = {}
     for _ in range(repeats):
-        for mode in ("0", "1"):
+        for label, mode, backend in (("numpy", "auto", None), ("c", "auto", c_backend), ("numba", "1", None)):
             os.environ["MPCSMC_COMPILED"] = mode
+            mpc_c._BACKEND[:] = [backend]
             r = simulate(scenario, "hybrid")
-            if mode not in best or r.timing["loop_s"] < best[mode].timing["loop_s"]:
-                best[mode] = r
+            if label not in best or r.timing["loop_s"] < best[label].timing["loop_s"]:
+                best[label] = r
     os.environ.pop("MPCSMC_COMPILED")
-    return best["0"], best["1"]
+    mpc_c._BACKEND[:] = [c_backend]
+    return best["numpy"], best["c"], best["numba"]
 
 
-def process_wall(env, script=_COLD_CHILD):
-    """((wall, CPU) time of a fresh process running ``script``, its stdout). The CPU time
-    (user + system) is the steadier number on a shared machine."""
+def fresh_command(env, args=("simulate", "paper", "-c", "hybrid", "--json")):
+    """(wall s, CPU s, the command's JSON) of one fresh ``mpcsmc`` process."""
     import resource
 
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-c", script], check=True, capture_output=True, cwd=ROOT, env=env, text=True)
+    out = subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], check=True, capture_output=True, cwd=ROOT,
+                         env=env, text=True)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return (wall, cpu), out.stdout
+    return wall, cpu, json.loads(out.stdout)
 
 
-def cold_start(repeats=2, timeout=300.0):
-    """Section 3: rows of (numpy, cold auto, warm compiled) as (wall, CPU) s, and the warmer's wall s."""
-    rows = []
-    for _ in range(repeats):
-        tmp = Path(tempfile.mkdtemp(prefix="mpcsmc-bench-"))
-        env = {**os.environ, "PYTHONPATH": str(ROOT), "NUMBA_CACHE_DIR": str(tmp / "numba"),
-               "XDG_CACHE_HOME": str(tmp / "xdg")}
-        env.pop("MPCSMC_COMPILED", None)
-        try:
-            numpy_s, _ = process_wall({**env, "MPCSMC_COMPILED": "0"})
-            t0 = time.perf_counter()
-            cold_s, _ = process_wall(env)
-            # the background warmer started by the cold run: wait for its marker
-            probe = [sys.executable, "-c", "from mpcsmc_cli.controllers import compiled; "
-                     "raise SystemExit(0 if compiled.cache_is_warm() else 1)"]
-            while subprocess.run(probe, cwd=ROOT, env=env).returncode != 0:
-                if time.perf_counter() - t0 > timeout:
-                    raise RuntimeError("the background compilation did not finish")
-                time.sleep(0.5)
-            warmer_s = time.perf_counter() - t0
-            warm_s, out = process_wall({**env, "MPCSMC_COMPILED": "1"}, _WARM_CHILD)
-            hits, misses = (int(v) for v in out.split()[-2:])
-            if hits != 1 or misses != 0:
-                raise RuntimeError(f"the warm run did not load the kernel from the cache: {hits} hits, {misses} misses")
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-        rows.append((numpy_s, cold_s, warm_s, warmer_s))
+def fresh_runs(repeats=5):
+    """Sections 2 and 4: per case (C cached, empty cache, no compiler), lists of (wall, CPU, loop_s, backend),
+    the cases interleaved; each empty-cache run gets a new cache folder."""
+    base = {**os.environ, "PYTHONPATH": str(ROOT)}
+    base.pop("MPCSMC_COMPILED", None)
+    rows = {"cached": [], "empty": [], "nocc": []}
+    tmp = Path(tempfile.mkdtemp(prefix="mpcsmc-bench-"))
+    try:
+        warm = {**base, "XDG_CACHE_HOME": str(tmp / "warm")}
+        fresh_command(warm)  # compiles the library into the warm cache
+        for i in range(repeats):
+            cases = (("cached", warm), ("empty", {**base, "XDG_CACHE_HOME": str(tmp / f"empty-{i}")}),
+                     ("nocc", {**base, "XDG_CACHE_HOME": str(tmp / f"nocc-{i}"), "CC": "/nonexistent/cc"}))
+            for label, env in cases:
+                wall, cpu, out = fresh_command(env)
+                rows[label].append((wall, cpu, out["timing"]["loop_s"], out["timing"].get("mpc_backend")))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     return rows
 
 
@@ -173,49 +155,54 @@ def main() -> None:
         mpc_module.CLARABEL_TIGHT.update(tight)
     plain_tight = best_loop(plain_sc, "hybrid", 2)
     os.environ["MPCSMC_COMPILED"] = "1"
-    best_loop(load_scenario("paper", ["simulation.T=0.2"]), "hybrid", 1)  # load (or compile) the kernel
-    fast, comp = fast_paths(paper, 5)
+    best_loop(load_scenario("paper", ["simulation.T=0.2"]), "hybrid", 1)  # load (or compile) the numba kernel
+    os.environ.pop("MPCSMC_COMPILED")
+    fast, cfast, comp = fast_paths(paper, 5)
 
     import numpy as np
+    from statistics import median
 
-    u_c, u_d = np.asarray(fast.trajectory["u"]), np.asarray(comp.trajectory["u"])
-    u_rel = float(np.max(np.abs(u_d - u_c) / np.maximum(np.abs(u_c), 1e-300)))
-    print("1. paper hybrid, 10 s (1000 samples), closed loop wall time")
+    u_np, u_c, u_nb = (np.asarray(r.trajectory["u"]) for r in (fast, cfast, comp))
+    u_rel = float(np.max(np.abs(u_nb - u_np) / np.maximum(np.abs(u_np), 1e-300)))
+    print("1. paper hybrid, 10 s (1000 samples), closed loop wall time (in this process, best of 5)")
     print(f"   (a) plain CVXPY + Clarabel (default tol) : {plain.timing['loop_s'] * 1e3:9.1f} ms"
           f"   MPC median {plain.timing['mpc_solve_us']['median']:8.1f} us")
     print(f"   (b) CVXPY + Clarabel at 1e-12            : {plain_tight.timing['loop_s'] * 1e3:9.1f} ms"
           f"   MPC median {plain_tight.timing['mpc_solve_us']['median']:8.1f} us")
-    for label, r in (("(c) mpcsmc fast path, numpy   ", fast), ("(d) mpcsmc fast path, compiled", comp)):
-        s = r.timing["mpc_solve_us"]
-        print(f"   {label}           : {r.timing['loop_s'] * 1e3:9.1f} ms"
-              f"   MPC median {s['median']:8.1f} us, p99 {s['p99']:8.1f} us, max {s['max']:8.1f} us")
-    print(f"   ratio (a)/(c) = {plain.timing['loop_s'] / fast.timing['loop_s']:.1f}x   (target >= 50)")
-    print(f"   ratio (a)/(d) = {plain.timing['loop_s'] / comp.timing['loop_s']:.1f}x   (target >= 150)")
-    print(f"   ratio (b)/(c) = {plain_tight.timing['loop_s'] / fast.timing['loop_s']:.1f}x, "
-          f"(b)/(d) = {plain_tight.timing['loop_s'] / comp.timing['loop_s']:.1f}x, "
-          f"(c)/(d) = {fast.timing['loop_s'] / comp.timing['loop_s']:.1f}x")
-    print(f"   ISE (a) {plain.metrics['ISE']:.9g}  (b) {plain_tight.metrics['ISE']:.9g}  (c) {fast.metrics['ISE']:.9g}"
-          f"  (d) {comp.metrics['ISE']:.9g};  max |u_d - u_c| / |u_c| = {u_rel:.2e}")
+    for label, r in (("(c) fast path, numpy", fast), ("(d) fast path, C    ", cfast), ("(e) fast path, numba", comp)):
+        t = r.timing["mpc_solve_us"]
+        print(f"   {label} [{r.timing.get('mpc_backend')}]{' ' * (14 - len(str(r.timing.get('mpc_backend'))))}: "
+              f"{r.timing['loop_s'] * 1e3:9.1f} ms   MPC median {t['median']:8.1f} us, p99 {t['p99']:8.1f} us")
+    for label, r in (("(c)", fast), ("(d)", cfast), ("(e)", comp)):
+        print(f"   ratio (a)/{label} = {plain.timing['loop_s'] / r.timing['loop_s']:6.1f}x", end="")
+    print()
+    print(f"   u of (d) == u of (c), byte for byte: {u_c.tobytes() == u_np.tobytes()};  "
+          f"max |u_e - u_c| / |u_c| = {u_rel:.2e};  ISE (a) {plain.metrics['ISE']:.9g}  (c) {fast.metrics['ISE']:.9g}"
+          f"  (d) {cfast.metrics['ISE']:.9g}  (e) {comp.metrics['ISE']:.9g}")
+
+    rows = fresh_runs(5)
+    print("2. issue 26 item 2: `mpcsmc simulate paper -c hybrid --json` timing.loop_s, fresh processes, median of",
+          len(rows["cached"]))
+    for label, key in (("(i)   C library cached      ", "cached"), ("(ii)  empty cache (compiles)", "empty"),
+                       ("(iii) no compiler (numpy)   ", "nocc")):
+        loop = median(r[2] for r in rows[key])
+        backends = sorted({str(r[3]) for r in rows[key]})
+        print(f"   {label}: loop_s {loop * 1e3:7.2f} ms  [{', '.join(backends)}]   ratio (a)/loop_s = "
+              f"{plain.timing['loop_s'] / loop:6.1f}x   (target >= 150)")
 
     times = []
     for _ in range(5):
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "mpcsmc_cli", "--help"], check=True, capture_output=True, cwd=ROOT)
         times.append(time.perf_counter() - t0)
-    print(f"2. mpcsmc --help start-up: best {min(times):.3f} s, median {sorted(times)[2]:.3f} s   (target <= 0.3 s)")
+    print(f"3. mpcsmc --help start-up: best {min(times):.3f} s, median {sorted(times)[2]:.3f} s   (target <= 0.3 s)")
 
-    rows = cold_start(3)
-    print("3. cold start: a whole fresh process running the paper hybrid (10 s); best of", len(rows),
-          "(wall / CPU = user + system)")
-    best = [min(r[i][0] for r in rows) for i in range(3)], [min(r[i][1] for r in rows) for i in range(3)]
-    (numpy_w, cold_w, warm_w), (numpy_c, cold_c, warm_c) = best
-    warmer_s = min(r[3] for r in rows)
-    print(f"   (i)   numpy path (MPCSMC_COMPILED=0)                  : {numpy_w:6.2f} s / {numpy_c:6.2f} s CPU")
-    print(f"   (ii)  auto, empty NUMBA_CACHE_DIR (first run)          : {cold_w:6.2f} s / {cold_c:6.2f} s CPU"
-          f"   ratio (ii)/(i) = {cold_w / numpy_w:.2f} / {cold_c / numpy_c:.2f} CPU   (target <= 1: not slower)")
-    print(f"         after it, the background compilation until warm  : {warmer_s:6.2f} s")
-    print(f"   (iii) compiled, warm cache (MPCSMC_COMPILED=1)          : {warm_w:6.2f} s / {warm_c:6.2f} s CPU"
-          f"   (+{warm_c - numpy_c:.2f} s CPU: importing numba and loading the kernel)")
+    print("4. cold start: the whole command (simulate paper -c hybrid --json) in fresh processes, median wall / CPU")
+    nocc_w, nocc_c = median(r[0] for r in rows["nocc"]), median(r[1] for r in rows["nocc"])
+    for label, key in (("(i)   C library cached      ", "cached"), ("(ii)  empty cache (compiles)", "empty"),
+                       ("(iii) no compiler (numpy)   ", "nocc")):
+        w, c = median(r[0] for r in rows[key]), median(r[1] for r in rows[key])
+        print(f"   {label}: {w:6.2f} s / {c:6.2f} s CPU   ratio to (iii) {w / nocc_w:.2f} / {c / nocc_c:.2f} CPU")
 
     if args.quick:
         return
@@ -223,9 +210,9 @@ def main() -> None:
     for T in (360.0, 3600.0):
         out = subprocess.run([sys.executable, "-c", _CHILD, str(T)], check=True, capture_output=True, text=True, cwd=ROOT)
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
-    print("4. long runs of the paper hybrid (fresh subprocess each)")
+    print("5. long runs of the paper hybrid (fresh subprocess each)")
     for r in rows:
-        path = "compiled" if r["compiled"] else "numpy"
+        path = r["backend"]
         print(f"   T = {r['T']:6.0f} s ({path:8s}): {r['wall_s']:7.2f} s wall, peak RSS {r['peak_rss_mb']:7.1f} MB, "
               f"live objects {r['objects_before']} -> {r['objects_after']}")
     a, b = rows

@@ -316,8 +316,9 @@ def test_a_large_numpy_batch_stays_on_numpy(monkeypatch):
 
 
 def test_a_batch_looks_at_the_compiled_cache_once(monkeypatch):
-    """The cores of a batch share the first core's choice of solve: kernel_for_run is asked once a batch."""
-    from mpcsmc_cli.controllers import compiled, mpc
+    """The cores of a batch share the first core's choice of solve: the C solve's one problem, or (the C
+    solve taken away) kernel_for_run asked once a batch."""
+    from mpcsmc_cli.controllers import compiled, mpc, mpc_c
 
     asked = []
     real = compiled.kernel_for_run
@@ -326,6 +327,10 @@ def test_a_batch_looks_at_the_compiled_cache_once(monkeypatch):
     from mpcsmc_cli.reference import sample_reference
 
     ref = sample_reference(sc.reference, sc.simulation.Ts, sc.n_steps + sc.mpc.Np + 1)
+    if mpc_c.backend() is not None:
+        cores = mpc.batch_cores(sc, ref, 5)
+        assert asked == [] and all(core._c.problem is cores[0]._c.problem for core in cores)
+    monkeypatch.setattr(mpc_c, "_BACKEND", [None])
     cores = mpc.batch_cores(sc, ref, 5)
     assert len(asked) == 1 and all(core.kernel is cores[0].kernel for core in cores)
 

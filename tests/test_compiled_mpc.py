@@ -293,9 +293,10 @@ def _processes_naming(text: str) -> list[int]:
 
 
 def test_a_cold_run_starts_no_process_and_writes_nothing_beside_the_sources(tmp_path):
-    """An ordinary run on a cold cache (issue 24, class 9): the numpy path, no background compiler (the
+    """An ordinary run on a cold cache (issue 24, class 9): no numba, no background compiler (the
     old auto mode detached one that imported the clone's sources), no file in the package's folder,
-    nothing in the user's cache either (a run this short does not repay compiling)."""
+    nothing in the user's cache but the C solve's library (mpc_c; a run this short does not repay
+    compiling the numba kernel)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "XDG_CACHE_HOME": str(tmp_path / "xdg"),
            "MPCSMC_COMPILED_MIN_SAMPLES": "0"}
     env.pop("MPCSMC_COMPILED", None)
@@ -307,7 +308,8 @@ def test_a_cold_run_starts_no_process_and_writes_nothing_beside_the_sources(tmp_
     assert out.returncode == 0, out.stderr
     time.sleep(0.5)
     assert _processes_naming(str(tmp_path)) == []
-    assert not (tmp_path / "xdg").exists()
+    written = [p.relative_to(tmp_path / "xdg") for p in (tmp_path / "xdg").rglob("*") if p.is_file()]
+    assert all(p.parts[:2] == ("mpcsmc", "cmpc") and p.suffix == ".so" for p in written), written
     after = {p for p in package.rglob("*") if "__pycache__" not in p.parts or p.suffix in (".nbi", ".nbc")}
     assert after - before == set()
 

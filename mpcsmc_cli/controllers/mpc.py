@@ -1113,7 +1113,9 @@ class CBatch:
         if len(cores) < 2 or getattr(cores[0], "batch_solve", None) is not None:
             return
         c0 = cores[0]
-        if c0._c is None or not all(core._c is not None and core._c.problem is c0._c.problem for core in cores):
+        first = getattr(c0, "_c", None)
+        if first is None or not all(getattr(core, "_c", None) is not None and core._c.problem is first.problem
+                                    for core in cores):
             return
         if c0.m.fail_every > 0 or any(core.observer is not None for core in cores):
             return
