@@ -20,7 +20,7 @@ import pytest
 
 from mpcsmc_cli.controllers import mpc, mpc_c
 from mpcsmc_cli.controllers.mpc import FastCondensedQP, MPCCore, reference_targets
-from mpcsmc_cli.controllers.qp import _primal_active_set, solve_box_qp
+from mpcsmc_cli.controllers.qp import solve_box_qp
 from mpcsmc_cli.reference import sample_reference
 from mpcsmc_cli.scenario import load_scenario
 from mpcsmc_cli.simulation import simulate, simulate_batch
@@ -60,36 +60,61 @@ def test_h_g_moves_and_warm_starts_equal_numpys_to_the_bit(name, overrides):
     sc, qp, scaled = _problem(name, overrides)
     be = mpc_c.backend()
     u_max = sc.actuator.u_max
-    cp = mpc_c.CProblem(be, qp, u_max, scaled, 8)
+    cp = mpc_c.CProblem(be, qp, u_max, scaled, 8, 200)
     rng = np.random.default_rng(7)
     klast = scaled.shape[1] - 1 - qp.Np
     warm_np, warm_c, U = None, np.zeros(qp.Nc + 1), np.zeros(qp.Nc)
-    statuses = set()
+    solved = 0
     for _ in range(400):
         x = tuple(float(v) for v in rng.uniform(-1, 1, 3) * [15.0, 15.0, 30.0] * rng.choice([0.1, 1.0, 30.0]))
         k = int(rng.integers(0, klast + 1))
         c1 = float(rng.normal() * 1e-3) if rng.random() < 0.3 else 0.0
         H, g = qp.build(x, scaled[:, k + 1 : k + 1 + qp.Np], c1)
         status = be.step(cp.ptr, *x, k, c1, warm_c.ctypes.data, U.ctypes.data)
-        statuses.add(status)
         assert H.tobytes() == cp.H.tobytes() and g.tobytes() == cp.g.tobytes()
         Un, _, state = solve_box_qp(H, g, u_max, max_iter=8, warm=warm_np)
-        if status == mpc_c.STATUS_PRIMAL:  # numpy's own primal method from the C solve's H, g and iterate
-            Uc, _, state_c = _primal_active_set(cp.H, cp.g, u_max, np.clip(U, -u_max, u_max))
-            assert state_c.tobytes() == state.tobytes()
-            if np.count_nonzero(state_c):
-                warm_c[:-2], warm_c[-2], warm_c[-1] = state_c[1:], state_c[-1], 1.0
-        else:
-            assert status == mpc_c.STATUS_SOLVED
-            Uc = U
-        assert Un.tobytes() == Uc.tobytes()
+        assert (status == mpc_c.STATUS_SOLVED) == (Un is not None)
         warm_np = None
-        if np.count_nonzero(state):
-            warm_np = np.concatenate([state[1:], state[-1:]])
+        if Un is not None:
+            solved += 1
+            assert Un.tobytes() == U.tobytes()
+            if np.count_nonzero(state):
+                warm_np = np.concatenate([state[1:], state[-1:]])
         assert (warm_c[-1] != 0) == (warm_np is not None)
         if warm_np is not None:
             assert warm_c[:-1].tobytes() == warm_np.tobytes()
-    assert mpc_c.STATUS_SOLVED in statuses
+    assert solved > 300
+
+
+@pytest.mark.parametrize("max_iter", [1, 2])
+def test_the_primal_active_set_fallback_equals_numpys(monkeypatch, max_iter):
+    """With one or two primal-dual iterations allowed, most constrained samples end in the primal active-set
+    method: called by numpy's solve_box_qp with the same H, g and iterate, it returns the same moves and
+    active bounds as the C solve's own."""
+    calls = []
+    from mpcsmc_cli.controllers import qp as qp_module
+
+    real = qp_module._primal_active_set
+    monkeypatch.setattr(qp_module, "_primal_active_set", lambda *a, **k: calls.append(1) or real(*a, **k))
+    for name in ("authority", "servo-uncertain", "qube-servo"):
+        sc, qp, scaled = _problem(name, [])
+        be = mpc_c.backend()
+        u_max = sc.actuator.u_max
+        cp = mpc_c.CProblem(be, qp, u_max, scaled, max_iter, 200)
+        rng = np.random.default_rng(11)
+        klast = scaled.shape[1] - 1 - qp.Np
+        U, state = np.zeros(qp.Nc), np.zeros(qp.Nc)
+        for _ in range(300):
+            x = tuple(float(v) for v in rng.uniform(-1, 1, 3) * [15.0, 15.0, 30.0] * rng.choice([1.0, 30.0]))
+            k = int(rng.integers(0, klast + 1))
+            H, g = qp.build(x, scaled[:, k + 1 : k + 1 + qp.Np])
+            be.build(cp.ptr, *x, k, 0.0)
+            status = be.solve(cp.ptr, None, U.ctypes.data, state.ctypes.data)
+            Un, _, st = solve_box_qp(H, g, u_max, max_iter=max_iter, warm=None)
+            assert (status == mpc_c.STATUS_SOLVED) == (Un is not None)
+            if Un is not None:
+                assert Un.tobytes() == U.tobytes() and st.tobytes() == state.tobytes()
+    assert len(calls) > 100
 
 
 def _numpy_only(monkeypatch):
@@ -122,21 +147,13 @@ def test_a_whole_run_on_the_c_solve_equals_the_numpy_run(monkeypatch, name, over
     _same_trajectory(c_run, np_run)
 
 
-def test_the_primal_fallback_and_its_warm_start_equal_numpys(monkeypatch):
-    """With one primal-dual iteration allowed, most constrained samples end in the primal active-set method
-    (numpy's, from the C solve's H, g and iterate): the whole run still equals the numpy run, single and batched."""
+def test_with_the_primal_fallback_a_run_and_its_batch_equal_numpys(monkeypatch):
+    """With one primal-dual iteration allowed, most constrained samples end in the primal active-set method:
+    the whole run still equals the numpy run, single and batched."""
     monkeypatch.setattr(MPCCore, "qp_max_iter", 1)
     sc = load_scenario("paper", ["reference.frequencies=[3.0, 7.0]", "simulation.T=2"])
-    seen = []
-    real = mpc.CSolve.primal
-
-    def spy(self, core):
-        seen.append(1)
-        return real(self, core)
-
-    monkeypatch.setattr(mpc.CSolve, "primal", spy)
     c_run = simulate(sc, "hybrid")
-    assert c_run.timing["mpc_backend"] == "c" and len(seen) > 10
+    assert c_run.timing["mpc_backend"] == "c"
     batch = simulate_batch(sc, "hybrid", [0, 1, 2])
     _numpy_only(monkeypatch)
     np_run = simulate(sc, "hybrid")

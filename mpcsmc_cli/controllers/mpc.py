@@ -556,9 +556,9 @@ class CSolve:
         be = mpc_c.backend()
         if be is None:
             return None
-        problem = mpc_c.CProblem(be, core.qp, core.u_max, core.scaled_targets, core.qp_max_iter)
+        problem = mpc_c.CProblem(be, core.qp, core.u_max, core.scaled_targets, core.qp_max_iter, core.qp_max_primal)
         if not mpc_c.self_check(problem, core.qp, core.u_max, core.scaled_targets, core.qp_max_iter,
-                                mpc_c.check_samples(core.qp, core.scaled_targets, core.u_max)):
+                                core.qp_max_primal, mpc_c.check_samples(core.qp, core.scaled_targets, core.u_max)):
             return None
         return CSolve(problem, core.m.Nc)
 
@@ -569,20 +569,6 @@ class CSolve:
         warm[:] = self.warm
         self.warm = warm
         ARGS.pack_into(self.args, 0, 0.0, 0.0, 0.0, 0.0, 0, self.problem.ptr, warm.ctypes.data, self.U.ctypes.data)
-
-    def primal(self, core: MPCCore) -> np.ndarray | None:
-        """The box QP's primal active-set fallback on numpy (:func:`solve_box_qp`'s last step), from the C
-        solve's H, g and last iterate; sets the warm start as :meth:`MPCCore.solve_moves` does."""
-        bound = core.u_max
-        U, _, state = _primal_active_set(self.problem.H, self.problem.g, bound, np.clip(self.U, -bound, bound),
-                                         core.qp_max_primal)
-        if U is None:
-            return None
-        if np.count_nonzero(state):
-            self.warm[:-2] = state[1:]
-            self.warm[-2] = state[-1]
-            self.warm[-1] = 1.0
-        return U
 
 
 class MPCCore:
@@ -737,7 +723,7 @@ class MPCCore:
             status = c.call(c.args_ptr)
             if status == 1:
                 return c.U.copy()
-            return self._c_unsolved(k, x, status)
+            return self._c_unsolved(k, x)
         if self.kernel is not None and k <= self._klast:  # the compiled solve of the same QP
             theta, omega, current = x
             ok, U = self._ksolve(self._kconsts, self._kindex, self._ktargets, self._kwarm, theta, omega, current,
@@ -770,13 +756,10 @@ class MPCCore:
             self._warm = None
         return U
 
-    def _c_unsolved(self, k: int, x, status: int) -> np.ndarray | None:
-        """:meth:`solve_moves` after a C solve that did not end in the box QP's minimiser: the primal
-        active-set fallback on numpy (status 2), else (a singular solve) what the numpy path does."""
-        U = self._c.primal(self) if status == 2 else None
-        if U is None:
-            return self._cvxpy_fallback(k, x) if self.qp_failure_to_cvxpy else None
-        return U
+    def _c_unsolved(self, k: int, x) -> np.ndarray | None:
+        """:meth:`solve_moves` after a C solve that failed (a singular solve, or no end of the primal
+        active-set method): what the numpy path does then."""
+        return self._cvxpy_fallback(k, x) if self.qp_failure_to_cvxpy else None
 
     def current_rows(self, x) -> tuple[np.ndarray, np.ndarray]:
         """(G_i, F_i): the predicted currents î_{k+1..k+Np} = F_i + G_i U of the prediction model at x
@@ -822,7 +805,7 @@ class MPCCore:
             c = self._c
             c.pack(c.args, 0, x[0], x[1], x[2], self._c1_extra, k)
             status = c.call(c.args_ptr)
-            U = c.U.copy() if status == 1 else self._c_unsolved(k, x, status)
+            U = c.U.copy() if status == 1 else self._c_unsolved(k, x)
         elif self.kernel is not None and k <= self._klast:  # solve_moves' compiled branch, inlined
             theta, omega, current = x
             ok, U = self._ksolve(self._kconsts, self._kindex, self._ktargets, self._kwarm, theta, omega, current,
@@ -1093,8 +1076,7 @@ class CBatch:
     bit. Linked as :class:`KernelBatch` is (every core on the C solve, sharing one problem, no fault
     injection, no observer) and used at the same samples; each core keeps its warm start in a row of
     :attr:`warms` (a view), so the samples that go core by core carry on from the same state. A row whose
-    primal-dual iteration did not settle, or whose solve failed, is finished through its own core (the
-    primal active-set method on numpy from that row's H and g, else CVXPY), as :meth:`MPCCore.step` does.
+    solve failed is finished through its own core (CVXPY), as :meth:`MPCCore.step` does.
     """
 
     def __init__(self, cores: list[MPCCore]):
@@ -1150,10 +1132,7 @@ class CBatch:
             core = cores[b]
             t1 = time.perf_counter()
             x = (float(theta[b]), float(omega[b]), float(current[b]))
-            if status[b] == 2:  # the primal active-set method from this row's H, g and last iterate
-                problem.be.build(problem.ptr, x[0], x[1], x[2], k, 0.0)
-                core._c.U[:] = Us[b]
-            U = core._c_unsolved(k, x, int(status[b]))
+            U = core._c_unsolved(k, x)
             u, fallback[b], solve_s[b] = core.settle(U, share + time.perf_counter() - t1)
             if u is None:
                 no_plan.append(b)

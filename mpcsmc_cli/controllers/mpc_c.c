@@ -11,9 +11,9 @@
  * function pointers (mpc_c.py finds them in the libraries numpy and scipy loaded), so this file
  * links nothing but libm (tanh, as math.tanh calls it).
  *
- * The primal active-set fallback of solve_box_qp (rare: the primal-dual iteration did not settle)
- * is left to numpy: the solve then returns MPC_C_PRIMAL with H, g and the last iterate, which the
- * caller hands to qp._primal_active_set exactly as solve_box_qp does.
+ * The primal active-set fallback of solve_box_qp (qp._primal_active_set, where the primal-dual
+ * iteration did not settle) is here too, with numpy's semantics for what it uses: np.clip, the
+ * NaN-propagating max of |p| and |g|, argmin's first minimum (or first NaN), Python's max(1.0, v).
  */
 #include <math.h>
 #include <stdint.h>
@@ -30,7 +30,7 @@ typedef double (*ddot_t)(bint64, const double *, bint64, const double *, bint64)
 typedef void (*dposv_t)(const char *, const int *, const int *, double *, const int *, double *, const int *, int *);
 
 enum { ROW_MAJOR = 101, COL_MAJOR = 102, NO_TRANS = 111, TRANS = 112, UPPER = 121 };
-enum { MPC_C_FAILED = 0, MPC_C_SOLVED = 1, MPC_C_PRIMAL = 2 };
+enum { MPC_C_FAILED = 0, MPC_C_SOLVED = 1 };
 
 typedef struct {
     /* routines */
@@ -40,7 +40,7 @@ typedef struct {
     ddot_t ddot;
     dposv_t dposv;
     /* sizes */
-    int64_t Np, Nc, nr, ncol, nG, max_iter, online, ntargets;
+    int64_t Np, Nc, nr, ncol, nG, max_iter, max_primal, online, ntargets;
     /* scalars */
     double Ts, m01, m10, m11, st, so, si, u_max;
     double fc, fs, b, J;        /* friction_coulomb, friction_slope, b, J (online model) */
@@ -52,8 +52,8 @@ typedef struct {
     const double *R2;  /* (Nc, Nc) */
     const double *targets;  /* (nr, ntargets): scaled targets of the weighted rows */
     /* work (owned by the caller) */
-    double *Z, *G, *err, *H, *g, *x, *y, *rhs, *a, *hx, *sub, *state, *newstate;
-    int64_t *idx;
+    double *Z, *G, *err, *H, *g, *x, *y, *rhs, *a, *hx, *sub, *state, *newstate, *target, *step, *xfix;
+    int64_t *idx, *fixed;
 } mpc_c_problem;
 
 /* numpy's A @ v for a C-contiguous A (m x n) and a contiguous v (n): the dispatch of matmul.c.src */
@@ -82,6 +82,34 @@ static void matvec(const mpc_c_problem *P, const double *A, int64_t m, int64_t n
     }
     (void)j;
     P->dgemv(COL_MAJOR, TRANS, n, m, 1.0, A, n, v, 1, 0.0, out, 1);
+}
+
+/* numpy's A @ v for an A (m x n) in Fortran order, given as AT (n x m, C-contiguous): what H[free][:, fixed]
+ * is (numpy's advanced index on the second axis returns it so); the dispatch of matmul.c.src for it */
+static void matvec_f(const mpc_c_problem *P, const double *AT, int64_t m, int64_t n, const double *v, double *out)
+{
+    int64_t i;
+    if (m == 0)
+        return;
+    if (n == 0) {
+        for (i = 0; i < m; i++)
+            out[i] = 0.0;
+        return;
+    }
+    if (m == 1) { /* scalar_out */
+        double sum = 0.0;
+        sum += P->ddot(n, AT, 1, v, 1);
+        out[0] = sum;
+        return;
+    }
+    if (n == 1) { /* scalar_vec */
+        for (i = 0; i < m; i++) {
+            out[i] = 0.0;
+            out[i] += AT[i] * v[0];
+        }
+        return;
+    }
+    P->dgemv(ROW_MAJOR, TRANS, n, m, 1.0, AT, m, v, 1, 0.0, out, 1);
 }
 
 /* numpy's G.T @ G (G C-contiguous, nG x Nc) into H (Nc x Nc) */
@@ -238,9 +266,116 @@ static int same_state(const double *s, const double *t, int64_t n)
     return 1;
 }
 
+static double fmax_np(const double *v, int64_t n, int absolute)
+{
+    /* np.abs(v).max() (absolute) or v.max(): NaN when any entry is NaN (n > 0) */
+    double m = absolute ? fabs(v[0]) : v[0];
+    int64_t i;
+    for (i = 0; i < n; i++) {
+        double t = absolute ? fabs(v[i]) : v[i];
+        if (t != t)
+            return t;
+        if (t > m)
+            m = t;
+    }
+    return m;
+}
+
+static double py_max1(double v)
+{
+    /* Python's max(1.0, v): 1.0 unless v > 1.0 */
+    return v > 1.0 ? v : 1.0;
+}
+
+/* qp._primal_active_set(H, g, bound, np.clip(x, -bound, bound), max_primal) on P->H, P->g, from x
+ * (overwritten: the minimiser); state: its active bounds. MPC_C_SOLVED or MPC_C_FAILED. */
+static int primal_active_set(mpc_c_problem *P, double *x, double *state)
+{
+    const int64_t n = P->Nc;
+    const double bound = P->u_max, *H = P->H, *g = P->g;
+    double *target = P->target, *p = P->step, *lam = P->y, *hx = P->hx, *rhs = P->rhs, *xfix = P->xfix;
+    double *Hfix = P->sub;
+    int64_t *free_ = P->idx, *fixed = P->fixed;
+    int64_t i, j, it, nfree, nfix;
+    for (i = 0; i < n; i++) { /* np.clip: NaN stays, else the minimum of the maximum */
+        double v = x[i];
+        if (v == v) {
+            v = v > -bound ? v : -bound;
+            v = v < bound ? v : bound;
+        }
+        x[i] = v;
+    }
+    for (i = 0; i < n; i++)
+        state[i] = x[i] >= bound ? 1.0 : (x[i] <= -bound ? -1.0 : 0.0);
+    for (it = 1; it <= P->max_primal; it++) {
+        nfree = nfix = 0;
+        for (i = 0; i < n; i++) {
+            if (state[i] == 0.0)
+                free_[nfree++] = i;
+            else
+                fixed[nfix++] = i;
+        }
+        memcpy(target, x, (size_t)n * sizeof(double));
+        if (nfree) { /* Hf[:, fixed] @ x[fixed] (Hf[:, fixed] in Fortran order), then dposv(Hf[:, free], -g[free] - that) */
+            for (j = 0; j < nfix; j++)
+                for (i = 0; i < nfree; i++)
+                    Hfix[j * nfree + i] = H[free_[i] * n + fixed[j]];
+            for (j = 0; j < nfix; j++)
+                xfix[j] = x[fixed[j]];
+            matvec_f(P, Hfix, nfree, nfix, xfix, hx);
+            for (i = 0; i < nfree; i++)
+                rhs[i] = -g[free_[i]] - hx[i];
+            if (posv(P, H, n, free_, nfree, rhs) != 0)
+                return MPC_C_FAILED;
+            for (i = 0; i < nfree; i++)
+                target[free_[i]] = rhs[i];
+        }
+        for (i = 0; i < n; i++)
+            p[i] = target[i] - x[i];
+        if (fmax_np(p, n, 1) <= 1e-13 * py_max1(bound)) {
+            int64_t jmin = 0;
+            matvec(P, H, n, n, x, hx);
+            for (i = 0; i < n; i++)
+                lam[i] = -(hx[i] + g[i]) * state[i];
+            for (i = 0; i < nfree; i++)
+                lam[free_[i]] = INFINITY;
+            /* np.argmin: the first minimum, or the first NaN */
+            for (i = 1; i < n && lam[jmin] == lam[jmin]; i++)
+                if (!(lam[i] >= lam[jmin]))
+                    jmin = i;
+            if (lam[jmin] >= -1e-12 * py_max1(fmax_np(g, n, 1)))
+                return MPC_C_SOLVED;
+            state[jmin] = 0.0;
+            continue;
+        }
+        {
+            double alpha = 1.0;
+            int64_t block = -1;
+            for (j = 0; j < nfree; j++) {
+                double lim;
+                i = free_[j];
+                if (!(p[i] != 0.0))
+                    continue;
+                lim = p[i] > 0.0 ? (bound - x[i]) / p[i] : (-bound - x[i]) / p[i];
+                if (lim < alpha) {
+                    alpha = lim;
+                    block = i;
+                }
+            }
+            for (i = 0; i < n; i++)
+                x[i] = x[i] + alpha * p[i];
+            if (block >= 0) {
+                x[block] = p[block] > 0.0 ? bound : -bound;
+                state[block] = p[block] > 0.0 ? 1.0 : -1.0;
+            }
+        }
+    }
+    return MPC_C_FAILED;
+}
+
 /* qp.solve_box_qp(H, g, u_max, max_iter, warm) on P->H, P->g (warm: NULL for none).
- * MPC_C_SOLVED: the minimiser in x, the active bounds in state; MPC_C_FAILED: a singular solve (None);
- * MPC_C_PRIMAL: no repeat within max_iter, x the last iterate (unclipped) for qp._primal_active_set. */
+ * MPC_C_SOLVED: the minimiser in x, the active bounds in state; MPC_C_FAILED: a singular solve, or the
+ * primal active-set method did not finish within max_primal iterations (None). */
 int mpc_c_solve(mpc_c_problem *P, const double *warm, double *x, double *state)
 {
     const int64_t n = P->Nc;
@@ -302,7 +437,7 @@ int mpc_c_solve(mpc_c_problem *P, const double *warm, double *x, double *state)
             return MPC_C_SOLVED;
         memcpy(state, ns, (size_t)n * sizeof(double));
     }
-    return MPC_C_PRIMAL;
+    return primal_active_set(P, x, state);
 }
 
 /* MPCCore.solve_moves' fast branch for one run: build, solve from the warm start, shift the warm start.
@@ -316,7 +451,7 @@ int mpc_c_step(mpc_c_problem *P, double theta0, double omega0, double i0, int64_
     mpc_c_build(P, theta0, omega0, i0, k, c1_extra);
     status = mpc_c_solve(P, warm[n] != 0.0 ? warm : NULL, U, P->state);
     if (status != MPC_C_SOLVED) {
-        warm[n] = 0.0;  /* (the caller sets it after a primal active-set solve) */
+        warm[n] = 0.0;
         return status;
     }
     for (i = 0; i < n; i++)

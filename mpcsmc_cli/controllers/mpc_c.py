@@ -7,7 +7,7 @@ sequential sums, and every matrix product and Cholesky solve through the very BL
 with the same arguments, that numpy's ``@`` and ``scipy.linalg.lapack.dposv`` call (numpy's and
 scipy's OpenBLAS, found in the libraries they loaded and passed in as function pointers). The moves,
 and so every run, are the numpy path's to the bit; what changes is the per-sample cost (one C call
-instead of some forty numpy calls). The rare primal active-set fallback of the box QP stays numpy's.
+instead of some forty numpy calls), the primal active-set fallback of the box QP included.
 
 The library is compiled with the system C compiler (``$CC``, else ``cc``) on first use, before any
 closed loop starts, and cached in the user's cache (:func:`mpcsmc_cli.controllers.compiled.cache_base`,
@@ -32,7 +32,7 @@ import numpy as np
 
 SOURCE = Path(__file__).with_name("mpc_c.c")
 FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fPIC", "-shared")
-STATUS_FAILED, STATUS_SOLVED, STATUS_PRIMAL = 0, 1, 2
+STATUS_FAILED, STATUS_SOLVED = 0, 1
 #: The OpenBLAS symbols numpy's matmul and scipy's f2py dposv call (numpy >= 2 wheels: ILP64 with the
 #: ``64_`` suffix; scipy's wheels: LP64).
 NUMPY_SYMBOLS = ("scipy_cblas_dgemm64_", "scipy_cblas_dgemv64_", "scipy_cblas_dsyrk64_", "scipy_cblas_ddot64_")
@@ -50,14 +50,15 @@ class Problem(ctypes.Structure):
     """``mpc_c_problem`` of ``mpc_c.c`` (the same fields in the same order)."""
 
     _fields_ = ([(name, ctypes.c_void_p) for name in ("dgemm", "dgemv", "dsyrk", "ddot", "dposv")]
-                + [(name, _i64) for name in ("Np", "Nc", "nr", "ncol", "nG", "max_iter", "online", "ntargets")]
+                + [(name, _i64) for name in ("Np", "Nc", "nr", "ncol", "nG", "max_iter", "max_primal", "online",
+                                                 "ntargets")]
                 + [(name, _d) for name in ("Ts", "m01", "m10", "m11", "st", "so", "si", "u_max", "fc", "fs", "b", "J",
                                            "m00_const", "c1_const")]
                 + [(name, _P(_d)) for name in ("coef", "basis")]
                 + [(name, _P(_i64)) for name in ("flat_G", "flat_F")]
                 + [(name, _P(_d)) for name in ("R2", "targets", "Z", "G", "err", "H", "g", "x", "y", "rhs", "a", "hx",
-                                               "sub", "state", "newstate")]
-                + [("idx", _P(_i64))])
+                                               "sub", "state", "newstate", "target", "step", "xfix")]
+                + [(name, _P(_i64)) for name in ("idx", "fixed")])
 
 
 def _loaded_library_with(symbol: str) -> str | None:
@@ -199,7 +200,7 @@ def _make_backend() -> Backend | None:
 class CProblem:
     """One fast MPC's QP data in the C struct, with its work arrays (kept alive here)."""
 
-    def __init__(self, be: Backend, qp, u_max: float, scaled_targets: np.ndarray, max_iter: int):
+    def __init__(self, be: Backend, qp, u_max: float, scaled_targets: np.ndarray, max_iter: int, max_primal: int):
         self.be = be
         Np, Nc = qp.Np, qp.Nc
         nr = len(qp.rows)
@@ -220,14 +221,17 @@ class CProblem:
         nG = qp.flat_G.size // Nc if Nc else 0
         for name, size in (("Z", 9 * qp.ncol), ("G", max(nG * Nc, 1)), ("err", max(nr * Np, 1)), ("H", Nc * Nc),
                            ("g", Nc), ("x", Nc), ("y", Nc), ("rhs", Nc), ("a", Nc * Nc), ("hx", Nc),
-                           ("sub", Nc * Nc), ("state", Nc), ("newstate", Nc)):
+                           ("sub", Nc * Nc), ("state", Nc), ("newstate", Nc), ("target", Nc), ("step", Nc),
+                           ("xfix", Nc)):
             arr(name, size)
         arr("idx", Nc, np.int64)
+        arr("fixed", Nc, np.int64)
         p = qp.p
         online = qp.online
         m00c, c1c = (0.0, 0.0) if online else qp._speed_row(0.0, None)
         st, so, si = (float(v) for v in qp.scale)
-        fields = dict(be.addr, Np=Np, Nc=Nc, nr=nr, ncol=qp.ncol, nG=nG, max_iter=max_iter, online=int(online),
+        fields = dict(be.addr, Np=Np, Nc=Nc, nr=nr, ncol=qp.ncol, nG=nG, max_iter=max_iter, max_primal=max_primal,
+                      online=int(online),
                       ntargets=self.targets.shape[1] if self.targets.ndim == 2 else 0, Ts=qp.Ts, m01=qp.m01,
                       m10=qp.m10, m11=qp.m11, st=st, so=so, si=si, u_max=float(u_max),
                       fc=float(p.friction_coulomb), fs=float(p.friction_slope), b=float(p.b), J=float(p.J),
@@ -240,7 +244,8 @@ class CProblem:
         self.g = arrays["g"]
 
 
-def self_check(cp: CProblem, qp, u_max: float, scaled_targets: np.ndarray, max_iter: int, states) -> bool:
+def self_check(cp: CProblem, qp, u_max: float, scaled_targets: np.ndarray, max_iter: int, max_primal: int,
+               states) -> bool:
     """True when the C build and solve equal numpy's to the bit at the given (θ, ω, i, k) samples."""
     from mpcsmc_cli.controllers.qp import solve_box_qp
 
@@ -253,12 +258,11 @@ def self_check(cp: CProblem, qp, u_max: float, scaled_targets: np.ndarray, max_i
         be.build(cp.ptr, theta, omega, current, k, 0.0)
         if H.tobytes() != cp.H.tobytes() or g.tobytes() != cp.g.tobytes():
             return False
-        x, _, st = solve_box_qp(H, g, u_max, max_iter=max_iter, warm=None)
+        x, _, st = solve_box_qp(H, g, u_max, max_iter=max_iter, warm=None, primal_max_iter=max_primal)
         status = be.solve(cp.ptr, None, U.ctypes.data, state.ctypes.data)
-        if status == STATUS_SOLVED:
-            if x is None or x.tobytes() != U.tobytes() or st.tobytes() != state.tobytes():
-                return False
-        elif status == STATUS_FAILED and x is not None:
+        if (status == STATUS_SOLVED) != (x is not None):
+            return False
+        if x is not None and (x.tobytes() != U.tobytes() or st.tobytes() != state.tobytes()):
             return False
     return True
 
