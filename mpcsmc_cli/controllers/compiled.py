@@ -8,10 +8,13 @@ process, and compiling it (no cache yet) about ten. So, per run:
 
 (any other value is bad input: a one-line error, exit 2)
 
-``MPCSMC_COMPILED=0``     numpy, always.
-``MPCSMC_COMPILED=1``     compiled, always (compiled now, in this process, if the cache is cold;
+``MPCSMC_COMPILED=0``     numpy, always (neither the C solve of :mod:`.mpc_c` nor numba: a diagnosis switch).
+``MPCSMC_COMPILED=1``     compiled by numba, always (compiled now, in this process, if the cache is cold;
                           an error if numba is not installed).
-``MPCSMC_COMPILED=auto``  (the default) compiled when the cache is warm and the run has at least
+``MPCSMC_COMPILED=auto``  (the default) the C solve of :mod:`.mpc_c` (the numpy path's arithmetic to the
+                          bit: the same results, a fifth of the cost a sample) wherever it loads; where it
+                          does not (no C compiler, another BLAS), the rule below:
+                          compiled when the cache is warm and the run has at least
                           ``MPCSMC_COMPILED_MIN_SAMPLES`` samples (default 20000, about where the
                           second of loading is paid back; a batch that numpy solves vectorised
                           counts a twentieth of its samples: ``mpc.NUMPY_BATCH_SAVING_RATIO``);

@@ -36,7 +36,10 @@ Two solvers of the same problem (``mpc.solver``):
            solved exactly: the unconstrained minimiser when it lies in the box
            (it then satisfies the KKT conditions), else a primal-dual
            active-set method whose KKT conditions are verified; if they are
-           not met the CVXPY problem is solved instead. A batch of runs solves
+           not met the CVXPY problem is solved instead. By default the very
+           same arithmetic runs in C (:mod:`.mpc_c`, :class:`CSolve`; a batch
+           of runs in one C call a sample, :class:`CBatch`), bit-identical to
+           numpy, which is the fallback without a C compiler. A batch of runs solves
            it compiled for all runs in one call a sample (:class:`KernelBatch`,
            :mod:`.compiled`), or, on numpy, vectorised along the runs from
            :data:`NUMPY_BATCH_MIN_RUNS` runs on (:class:`NumpyBatch`).
