@@ -56,10 +56,14 @@ typedef struct {
     int64_t *idx, *fixed;
 } mpc_c_problem;
 
-/* numpy's A @ v for a C-contiguous A (m x n) and a contiguous v (n): the dispatch of matmul.c.src */
-static void matvec(const mpc_c_problem *P, const double *A, int64_t m, int64_t n, const double *v, double *out)
+/* numpy's A @ v for an A (m x n) and a contiguous v (n): the dispatch of matmul.c.src. A is C-contiguous
+ * (fortran 0), or in Fortran order (fortran 1: given as its transpose, n x m C-contiguous), which is what
+ * H[free][:, fixed] is (numpy's advanced index on the second axis returns it so). Either way A's m = 1 and
+ * n = 1 cases read the same memory. */
+static void matvec(const mpc_c_problem *P, const double *A, int64_t m, int64_t n, const double *v, double *out,
+                   int fortran)
 {
-    int64_t i, j;
+    int64_t i;
     if (m == 0)
         return;
     if (n == 0) { /* any_zero_dim: the plain loop, zeros */
@@ -80,36 +84,10 @@ static void matvec(const mpc_c_problem *P, const double *A, int64_t m, int64_t n
         }
         return;
     }
-    (void)j;
-    P->dgemv(COL_MAJOR, TRANS, n, m, 1.0, A, n, v, 1, 0.0, out, 1);
-}
-
-/* numpy's A @ v for an A (m x n) in Fortran order, given as AT (n x m, C-contiguous): what H[free][:, fixed]
- * is (numpy's advanced index on the second axis returns it so); the dispatch of matmul.c.src for it */
-static void matvec_f(const mpc_c_problem *P, const double *AT, int64_t m, int64_t n, const double *v, double *out)
-{
-    int64_t i;
-    if (m == 0)
-        return;
-    if (n == 0) {
-        for (i = 0; i < m; i++)
-            out[i] = 0.0;
-        return;
-    }
-    if (m == 1) { /* scalar_out */
-        double sum = 0.0;
-        sum += P->ddot(n, AT, 1, v, 1);
-        out[0] = sum;
-        return;
-    }
-    if (n == 1) { /* scalar_vec */
-        for (i = 0; i < m; i++) {
-            out[i] = 0.0;
-            out[i] += AT[i] * v[0];
-        }
-        return;
-    }
-    P->dgemv(ROW_MAJOR, TRANS, n, m, 1.0, AT, m, v, 1, 0.0, out, 1);
+    if (fortran)
+        P->dgemv(ROW_MAJOR, TRANS, n, m, 1.0, A, m, v, 1, 0.0, out, 1);
+    else
+        P->dgemv(COL_MAJOR, TRANS, n, m, 1.0, A, n, v, 1, 0.0, out, 1);
 }
 
 /* numpy's G.T @ G (G C-contiguous, nG x Nc) into H (Nc x Nc) */
@@ -139,31 +117,6 @@ static void gram(const mpc_c_problem *P, const double *G, int64_t nG, int64_t Nc
     for (i = 0; i < Nc; i++)
         for (j = i + 1; j < Nc; j++)
             H[j * Nc + i] = H[i * Nc + j];
-}
-
-/* numpy's G.T @ e (G C-contiguous, nG x Nc) into g (Nc) */
-static void gram_vec(const mpc_c_problem *P, const double *G, int64_t nG, int64_t Nc, const double *e, double *g)
-{
-    int64_t i;
-    if (nG == 0) {
-        for (i = 0; i < Nc; i++)
-            g[i] = 0.0;
-        return;
-    }
-    if (Nc == 1) { /* scalar_out */
-        double sum = 0.0;
-        sum += P->ddot(nG, G, 1, e, 1);
-        g[0] = sum;
-        return;
-    }
-    if (nG == 1) { /* scalar_vec */
-        for (i = 0; i < Nc; i++) {
-            g[i] = 0.0;
-            g[i] += G[i] * e[0];
-        }
-        return;
-    }
-    P->dgemv(ROW_MAJOR, TRANS, nG, Nc, 1.0, G, Nc, e, 1, 0.0, g, 1);
 }
 
 /* FastCondensedQP.build: H (Nc x Nc) and g (Nc) into P->H, P->g */
@@ -201,16 +154,9 @@ void mpc_c_build(mpc_c_problem *P, double theta0, double omega0, double i0, int6
         B[2 * ncol + j] = bm;
     }
     /* rows 3-6: np.add.accumulate of rows 1-2 and then of rows 3-4 (columns 0..Np into 1..Np+1) */
-    for (r = 0; r < 2; r++) {
+    for (r = 0; r < 4; r++) {  /* rows 1, 2 into 3, 4; then rows 3, 4 (just written) into 5, 6 */
         const double *in = B + (1 + r) * ncol;
         double *out = B + (3 + r) * ncol + 1;
-        out[0] = in[0];
-        for (j = 1; j < Np + 1; j++)
-            out[j] = out[j - 1] + in[j];
-    }
-    for (r = 0; r < 2; r++) {
-        const double *in = B + (3 + r) * ncol;
-        double *out = B + (5 + r) * ncol + 1;
         out[0] = in[0];
         for (j = 1; j < Np + 1; j++)
             out[j] = out[j - 1] + in[j];
@@ -240,7 +186,7 @@ void mpc_c_build(mpc_c_problem *P, double theta0, double omega0, double i0, int6
     gram(P, P->G, nG, Nc, P->H);
     for (j = 0; j < Nc * Nc; j++)
         P->H[j] += P->R2[j];
-    gram_vec(P, P->G, nG, Nc, P->err, P->g);
+    matvec(P, P->G, Nc, nG, P->err, P->g, 1);  /* G.T @ err: G.T is G in Fortran order */
 }
 
 /* scipy.linalg.lapack.dposv(M, rhs) on the principal submatrix of H at idx[:m]: f2py's column-major copy,
@@ -255,6 +201,24 @@ static int posv(mpc_c_problem *P, const double *H, int64_t n, const int64_t *idx
             a[j * m + i] = H[idx[i] * n + idx[j]];
     P->dposv("U", &nn, &nrhs, a, &nn, rhs, &nn, &info);
     return info;
+}
+
+/* The free variables' solve of both active-set methods: out[free] = dposv(H[free][:, free], -g[free] - A @ v),
+ * A (nfree x ncols, in the layout matvec's fortran says) the coupling to the variables held at a bound.
+ * 0 when LAPACK reports the block not positive definite. */
+static int reduced_solve(mpc_c_problem *P, const double *A, int64_t ncols, const double *v, int fortran,
+                         const int64_t *free_, int64_t nfree, double *out)
+{
+    double *hx = P->hx, *rhs = P->rhs;
+    int64_t i;
+    matvec(P, A, nfree, ncols, v, hx, fortran);
+    for (i = 0; i < nfree; i++)
+        rhs[i] = -P->g[free_[i]] - hx[i];
+    if (posv(P, P->H, P->Nc, free_, nfree, rhs) != 0)
+        return 0;
+    for (i = 0; i < nfree; i++)
+        out[free_[i]] = rhs[i];
+    return 1;
 }
 
 static int same_state(const double *s, const double *t, int64_t n)
@@ -293,7 +257,7 @@ static int primal_active_set(mpc_c_problem *P, double *x, double *state)
 {
     const int64_t n = P->Nc;
     const double bound = P->u_max, *H = P->H, *g = P->g;
-    double *target = P->target, *p = P->step, *lam = P->y, *hx = P->hx, *rhs = P->rhs, *xfix = P->xfix;
+    double *target = P->target, *p = P->step, *lam = P->y, *hx = P->hx, *xfix = P->xfix;
     double *Hfix = P->sub;
     int64_t *free_ = P->idx, *fixed = P->fixed;
     int64_t i, j, it, nfree, nfix;
@@ -322,19 +286,14 @@ static int primal_active_set(mpc_c_problem *P, double *x, double *state)
                     Hfix[j * nfree + i] = H[free_[i] * n + fixed[j]];
             for (j = 0; j < nfix; j++)
                 xfix[j] = x[fixed[j]];
-            matvec_f(P, Hfix, nfree, nfix, xfix, hx);
-            for (i = 0; i < nfree; i++)
-                rhs[i] = -g[free_[i]] - hx[i];
-            if (posv(P, H, n, free_, nfree, rhs) != 0)
+            if (!reduced_solve(P, Hfix, nfix, xfix, 1, free_, nfree, target))
                 return MPC_C_FAILED;
-            for (i = 0; i < nfree; i++)
-                target[free_[i]] = rhs[i];
         }
         for (i = 0; i < n; i++)
             p[i] = target[i] - x[i];
         if (fmax_np(p, n, 1) <= 1e-13 * py_max1(bound)) {
             int64_t jmin = 0;
-            matvec(P, H, n, n, x, hx);
+            matvec(P, H, n, n, x, hx, 0);
             for (i = 0; i < n; i++)
                 lam[i] = -(hx[i] + g[i]) * state[i];
             for (i = 0; i < nfree; i++)
@@ -381,7 +340,7 @@ int mpc_c_solve(mpc_c_problem *P, const double *warm, double *x, double *state)
     const int64_t n = P->Nc;
     const double bound = P->u_max;
     const double *H = P->H, *g = P->g;
-    double *y = P->y, *rhs = P->rhs, *hx = P->hx, *ns = P->newstate;
+    double *y = P->y, *hx = P->hx, *ns = P->newstate;
     int64_t *idx = P->idx;
     int64_t i, j, it, nfree;
     if (warm == NULL) {
@@ -418,15 +377,10 @@ int mpc_c_solve(mpc_c_problem *P, const double *warm, double *x, double *state)
             double *Hf = P->sub;  /* H[free]: (nfree, n) */
             for (i = 0; i < nfree; i++)
                 memcpy(Hf + i * n, H + idx[i] * n, (size_t)n * sizeof(double));
-            matvec(P, Hf, nfree, n, x, hx);
-            for (i = 0; i < nfree; i++)
-                rhs[i] = -g[idx[i]] - hx[i];
-            if (posv(P, H, n, idx, nfree, rhs) != 0)
+            if (!reduced_solve(P, Hf, n, x, 0, idx, nfree, x))
                 return MPC_C_FAILED;
-            for (i = 0; i < nfree; i++)
-                x[idx[i]] = rhs[i];
         }
-        matvec(P, H, n, n, x, hx);
+        matvec(P, H, n, n, x, hx, 0);
         for (i = 0; i < n; i++)
             y[i] = x[i] - (hx[i] + g[i]);
         for (j = 0; j < nfree; j++)
