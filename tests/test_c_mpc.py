@@ -240,3 +240,14 @@ def test_the_library_path_depends_on_the_source_and_compiler(tmp_path, monkeypat
     assert a.parent == tmp_path / "mpcsmc" / "cmpc"
     assert a != mpc_c.library_path(["cc", "-m64"], "/x/libnp.so", "/x/libsp.so")
     assert a != mpc_c.library_path(["cc"], "/y/libnp.so", "/x/libsp.so")
+
+
+def test_a_failed_self_check_leaves_the_core_on_numpy(monkeypatch):
+    """The loaded library is checked against numpy on the run's own QP before it is used; a mismatch (say a
+    BLAS other than the one numpy calls) leaves the core on the numpy path, with no other effect."""
+    sc = load_scenario("paper", ["simulation.T=0.5"])
+    ref = sample_reference(sc.reference, sc.simulation.Ts, sc.n_steps + sc.mpc.Np + 1)
+    assert MPCCore(sc, ref).backend() == "c"
+    monkeypatch.setattr(mpc_c, "self_check", lambda *args: False)
+    assert MPCCore(sc, ref).backend() == "numpy"
+    assert simulate(sc, "hybrid").timing["mpc_backend"] == "numpy"
