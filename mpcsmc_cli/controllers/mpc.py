@@ -1161,9 +1161,9 @@ NUMPY_BATCH_MIN_RUNS = 16
 """Fewest runs a :class:`NumpyBatch` is linked for. Its vectorised solve costs about 0.65 ms a sample
 at 16 runs and 1.2 ms at 100 (numpy's per-call overhead, then the work), the cores' own solves
 about 0.085 ms a run (the paper's hybrid, measured): below about eight runs the batch would not pay,
-and a smaller batch keeps each run equal to its single run to the bit. (``robust``'s local tasks are
-batches of up to 250 plants since issue 26: its mpc and hybrid samples take this solve, to round-off
-of their single runs, which a sliding loop can amplify: ~3e-7 relative on servo-uncertain's hybrid.)"""
+and a smaller batch keeps each run equal to its single run to the bit. (Its answers are round-off of the
+single runs', which a sliding loop can amplify: ~3e-7 relative on servo-uncertain's hybrid; so ``robust``
+batches mpc and hybrid samples only where :class:`CBatch` serves them, and runs them one by one here.)"""
 
 
 NUMPY_BATCH_OVER_COMPILED_RUNS = 250
