@@ -36,7 +36,10 @@ Two solvers of the same problem (``mpc.solver``):
            solved exactly: the unconstrained minimiser when it lies in the box
            (it then satisfies the KKT conditions), else a primal-dual
            active-set method whose KKT conditions are verified; if they are
-           not met the CVXPY problem is solved instead. A batch of runs solves
+           not met the CVXPY problem is solved instead. By default the very
+           same arithmetic runs in C (:mod:`.mpc_c`, :class:`CSolve`; a batch
+           of runs in one C call a sample, :class:`CBatch`), bit-identical to
+           numpy, which is the fallback without a C compiler. A batch of runs solves
            it compiled for all runs in one call a sample (:class:`KernelBatch`,
            :mod:`.compiled`), or, on numpy, vectorised along the runs from
            :data:`NUMPY_BATCH_MIN_RUNS` runs on (:class:`NumpyBatch`).
@@ -49,6 +52,7 @@ and the hybrid applies its SMC part alone. Every fallback is counted.
 
 from __future__ import annotations
 
+import ctypes
 import math
 import time
 
@@ -526,6 +530,50 @@ class CvxpyMPC:
         return np.array(self.U.value), status
 
 
+class CSolve:
+    """One core's handle on the C solve of :mod:`.mpc_c` (:meth:`MPCCore.solve_moves`' first branch).
+
+    The problem data and work arrays (a :class:`.mpc_c.CProblem`) are shared by the cores of a batch
+    (they solve one after another); each core has its own warm start (``warm``: the active bounds, then a
+    flag, nonzero when they are used) and moves buffer.
+    """
+
+    def __init__(self, problem, Nc: int):
+        from mpcsmc_cli.controllers.mpc_c import ARGS, SAMPLE
+
+        self.problem = problem
+        self.klast = problem.targets.shape[1] - 1 - problem.Np  # the last k whose window lies in the targets
+        self.warm = np.zeros(Nc + 1)
+        self.U = np.zeros(Nc)
+        # the call's argument block: the sample's (θ, ω, i, c1, k) packed into it, one pointer passed
+        self.args = bytearray(ARGS.size)
+        ARGS.pack_into(self.args, 0, 0.0, 0.0, 0.0, 0.0, 0, problem.ptr, self.warm.ctypes.data, self.U.ctypes.data)
+        self.args_ptr = ctypes.addressof((ctypes.c_char * ARGS.size).from_buffer(self.args))
+        self.pack, self.call = SAMPLE.pack_into, problem.be.step_args
+
+    @staticmethod
+    def make(core: MPCCore) -> CSolve | None:
+        """The C solve for this core's QP, or None (no compiler, another BLAS, or the self-check failed)."""
+        from mpcsmc_cli.controllers import mpc_c
+
+        be = mpc_c.backend()
+        if be is None:
+            return None
+        problem = mpc_c.CProblem(be, core.qp, core.u_max, core.scaled_targets, core.qp_max_iter, core.qp_max_primal)
+        if not mpc_c.self_check(problem, core.qp, core.u_max, core.scaled_targets, core.qp_max_iter,
+                                core.qp_max_primal, mpc_c.check_samples(core.qp, core.scaled_targets, core.u_max)):
+            return None
+        return CSolve(problem, core.m.Nc)
+
+    def use_warm(self, warm: np.ndarray) -> None:
+        """Keep the warm start in ``warm`` (Nc + 1 floats, e.g. a row of a :class:`CBatch`'s array) from now on."""
+        from mpcsmc_cli.controllers.mpc_c import ARGS
+
+        warm[:] = self.warm
+        self.warm = warm
+        ARGS.pack_into(self.args, 0, 0.0, 0.0, 0.0, 0.0, 0, self.problem.ptr, warm.ctypes.data, self.U.ctypes.data)
+
+
 class MPCCore:
     """Solves the MPC at each sample and handles failures; shared by ``mpc`` and ``hybrid``.
 
@@ -548,6 +596,7 @@ class MPCCore:
 
     def __init__(self, scenario: Scenario, reference: ReferenceSamples, expected_samples: int | None = None,
                  like: MPCCore | None = None, bind_lapack: bool = True):
+        self._c = None
         m = scenario.mpc
         self.m = m
         self.p = scenario.model_plant
@@ -571,15 +620,22 @@ class MPCCore:
             self._cqp = CondensedQP(m.Np, m.Nc, np.ones(3), m.R)  # its predictions give the current rows
         #: the compiled solve of :mod:`.mpc_kernel` when :mod:`.compiled` chooses it for this run, else None
         self.kernel = None
-        if m.solver == "fast" and self.i_limit == 0:  # the compiled solve has no current limit: numpy then
+        #: the C solve of :mod:`.mpc_c` (the numpy path's arithmetic to the bit) when available, else None
+        self._c: CSolve | None = None
+        if m.solver == "fast" and self.i_limit == 0:  # the compiled solves have no current limit: numpy then
             import mpcsmc_cli.controllers.compiled as compiled
 
-            n_samples = int(round(scenario.simulation.T / self.Ts)) if expected_samples is None else expected_samples
-            # a batch's cores share the first one's choice (the same scenario and count): one look at the cache
-            self.kernel = like.kernel if like is not None else compiled.kernel_for_run(n_samples)
+            if like is not None:  # a batch's cores share the first one's choice (the same scenario and count)
+                self.kernel = like.kernel
+                self._c = CSolve(like._c.problem, self.m.Nc) if like._c is not None else None
+            elif compiled.mode() == "auto":
+                self._c = CSolve.make(self)
+            if self._c is None and self.kernel is None and like is None:
+                n_samples = int(round(scenario.simulation.T / self.Ts)) if expected_samples is None else expected_samples
+                self.kernel = compiled.kernel_for_run(n_samples)
             if self.kernel is not None:
                 self._prepare_kernel()
-            elif bind_lapack:  # (a batch's vectorised solve needs no LAPACK binding: its cores skip it)
+            elif bind_lapack or self._c is not None:  # (a NumpyBatch needs no LAPACK binding: its cores skip it)
                 prepare_qp()  # LAPACK bound now, not by the first solve inside the timed loop
         self._cvx: CvxpyMPC | None = None
         if m.solver == "cvxpy":
@@ -635,8 +691,42 @@ class MPCCore:
         c[1] += self._c1_extra
         return c
 
+    @property
+    def _warm(self) -> np.ndarray | None:
+        """The next solve's warm start (the previous sample's active bounds, shifted), None for none."""
+        c = self._c
+        if c is None:
+            return self._warm_np
+        return c.warm[:-1].copy() if c.warm[-1] != 0.0 else None
+
+    @_warm.setter
+    def _warm(self, value: np.ndarray | None) -> None:
+        c = self._c
+        if c is None:
+            self._warm_np = value
+        elif value is None:
+            c.warm[-1] = 0.0
+        else:
+            c.warm[:-1] = value
+            c.warm[-1] = 1.0
+
+    def backend(self) -> str:
+        """Which solve this core runs: ``"c"`` (:mod:`.mpc_c`), ``"numba"`` (:mod:`.mpc_kernel`), ``"numpy"``
+        or ``"cvxpy"``."""
+        if self.m.solver == "cvxpy":
+            return "cvxpy"
+        return "c" if self._c is not None else "numba" if self.kernel is not None else "numpy"
+
     def solve_moves(self, k: int, x) -> np.ndarray | None:
         """The optimal moves U at sample k (None if the solve failed)."""
+        c = self._c
+        if c is not None and k <= c.klast:  # the C solve: the numpy path's arithmetic below, to the bit
+            theta, omega, current = x
+            c.pack(c.args, 0, theta, omega, current, self._c1_extra, k)
+            status = c.call(c.args_ptr)
+            if status == 1:
+                return c.U.copy()
+            return self._c_unsolved(k, x)
         if self.kernel is not None and k <= self._klast:  # the compiled solve of the same QP
             theta, omega, current = x
             ok, U = self._ksolve(self._kconsts, self._kindex, self._ktargets, self._kwarm, theta, omega, current,
@@ -669,6 +759,11 @@ class MPCCore:
             self._warm = None
         return U
 
+    def _c_unsolved(self, k: int, x) -> np.ndarray | None:
+        """:meth:`solve_moves` after a C solve that failed (a singular solve, or no end of the primal
+        active-set method): what the numpy path does then."""
+        return self._cvxpy_fallback(k, x) if self.qp_failure_to_cvxpy else None
+
     def current_rows(self, x) -> tuple[np.ndarray, np.ndarray]:
         """(G_i, F_i): the predicted currents î_{k+1..k+Np} = F_i + G_i U of the prediction model at x
         (with the held disturbance estimate), shapes (Np, Nc) and (Np,)."""
@@ -698,7 +793,8 @@ class MPCCore:
 
     def solver_statistics(self) -> dict:
         """Active-set fallbacks and failed solves by status, for ``diagnostics``."""
-        return {"active_set_fallbacks": self.active_set_fallbacks, "failures": dict(self.failures)}
+        return {"active_set_fallbacks": self.active_set_fallbacks, "failures": dict(self.failures),
+                "backend": self.backend()}
 
     def step(self, k: int, x) -> tuple[float | None, bool, float]:
         """(u_mpc or None when no plan is left, fallback used, wall time in s)."""
@@ -708,6 +804,11 @@ class MPCCore:
         if fail_every > 0 and self.solves % fail_every == 0:
             self.failures["injected"] = self.failures.get("injected", 0) + 1
             U = None
+        elif self._c is not None and k <= self._c.klast:  # solve_moves' C branch, inlined
+            c = self._c
+            c.pack(c.args, 0, x[0], x[1], x[2], self._c1_extra, k)
+            status = c.call(c.args_ptr)
+            U = c.U.copy() if status == 1 else self._c_unsolved(k, x)
         elif self.kernel is not None and k <= self._klast:  # solve_moves' compiled branch, inlined
             theta, omega, current = x
             ok, U = self._ksolve(self._kconsts, self._kindex, self._ktargets, self._kwarm, theta, omega, current,
@@ -855,6 +956,19 @@ def solve_cores(cores: list[MPCCore], k: int, t: float, X, active, observed: boo
             no_plan)
 
 
+def batch_equals_single_runs() -> bool:
+    """Whether a batch of fast-MPC runs (:func:`batch_cores`) equals each run's single run to the bit in
+    this process: on the C solve (the auto mode where :mod:`.mpc_c` loads; :class:`CBatch`) or the numba
+    one forced on (``MPCSMC_COMPILED=1``: :class:`KernelBatch`, single runs compiled too). Otherwise a
+    large batch takes :class:`NumpyBatch` (round-off of its single runs), or the numba batch while the
+    single runs stay on numpy."""
+    import mpcsmc_cli.controllers.compiled as compiled
+    from mpcsmc_cli.controllers import mpc_c
+
+    m = compiled.mode()
+    return m == "1" or (m == "auto" and mpc_c.backend() is not None)
+
+
 def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list[MPCCore]:
     """n independent :class:`MPCCore` objects, one per run of a batch (the hybrid's and the MPC's).
 
@@ -881,6 +995,7 @@ def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list
     cores = [first] + [MPCCore(scenario, reference, expected_samples=total, like=first, **lazy)
                        for _ in range(n - 1)]
     KernelBatch.link(cores)
+    CBatch.link(cores)
     NumpyBatch.link(cores)
     return cores
 
@@ -956,6 +1071,79 @@ class KernelBatch:
         return np.array(u_mpc), np.array(fallback), np.array(solve_s), None, no_plan
 
 
+class CBatch:
+    """The C solves of a batch's MPC cores, one C call a sample (``mpc_c_batch`` of :mod:`.mpc_c`).
+
+    The call loops over the runs in C, each row exactly the arithmetic of :meth:`MPCCore.solve_moves`' C
+    branch (the same function, the row's own warm start), so a batched run equals its single run to the
+    bit. Linked as :class:`KernelBatch` is (every core on the C solve, sharing one problem, no fault
+    injection, no observer) and used at the same samples; each core keeps its warm start in a row of
+    :attr:`warms` (a view), so the samples that go core by core carry on from the same state. A row whose
+    solve failed is finished through its own core (CVXPY), as :meth:`MPCCore.step` does.
+    """
+
+    def __init__(self, cores: list[MPCCore]):
+        c0 = cores[0]._c
+        n, nc = len(cores), cores[0].m.Nc
+        self.problem, self.klast = c0.problem, c0.klast
+        self.warms = np.zeros((n, nc + 1))
+        for b, core in enumerate(cores):
+            core._c.use_warm(self.warms[b])
+        self.status = np.zeros(n, dtype=np.int64)
+        self.Us = np.zeros((n, nc))
+
+    @staticmethod
+    def link(cores: list[MPCCore]) -> None:
+        """Give the cores a shared :class:`CBatch` when they qualify (see the class doc)."""
+        if len(cores) < 2 or getattr(cores[0], "batch_solve", None) is not None:
+            return
+        c0 = cores[0]
+        first = getattr(c0, "_c", None)
+        if first is None or not all(getattr(core, "_c", None) is not None and core._c.problem is first.problem
+                                    for core in cores):
+            return
+        if c0.m.fail_every > 0 or any(core.observer is not None for core in cores):
+            return
+        batch = CBatch(cores)
+        for core in cores:
+            core.batch_solve = batch
+
+    def release(self, cores: list[MPCCore]) -> None:
+        """Nothing to hand back: the cores' state is theirs throughout (as :meth:`KernelBatch.release`)."""
+
+    def solve(self, cores: list[MPCCore], k: int, X):
+        """:func:`solve_cores`' answer at sample k for all runs of the batch (all going, no observer)."""
+        theta, omega, current = (np.ascontiguousarray(v, dtype=float) for v in X)
+        problem, status, Us = self.problem, self.status, self.Us
+        t0 = time.perf_counter()
+        problem.be.batch(problem.ptr, len(cores), theta.ctypes.data, omega.ctypes.data, current.ctypes.data, k,
+                         self.warms.ctypes.data, Us.ctypes.data, status.ctypes.data)
+        share = (time.perf_counter() - t0) / len(cores)
+        u_mpc = Us[:, 0].copy()
+        fallback = np.zeros(len(cores), dtype=bool)
+        solve_s = np.full(len(cores), share)
+        no_plan = []
+        solved = status == 1
+        self.Us = np.empty_like(Us)  # the plans keep their rows of this one
+        for core, row, ok in zip(cores, Us, solved.tolist()):  # MPCCore.settle of the solved runs: a new plan
+            core.solves += 1
+            if ok:
+                core.plan, core.plan_age = row, 0
+        if solved.all():
+            return u_mpc, fallback, solve_s, None, no_plan
+        for b in np.flatnonzero(~solved).tolist():  # finished through the run's own core, as MPCCore.step
+            core = cores[b]
+            t1 = time.perf_counter()
+            x = (float(theta[b]), float(omega[b]), float(current[b]))
+            U = core._c_unsolved(k, x)
+            u, fallback[b], solve_s[b] = core.settle(U, share + time.perf_counter() - t1)
+            if u is None:
+                no_plan.append(b)
+                u = float("nan")
+            u_mpc[b] = u
+        return u_mpc, fallback, solve_s, None, no_plan
+
+
 NUMPY_BATCH_BYTES = 256 << 20
 """Most memory the work arrays of one :class:`NumpyBatch` may take (:func:`numpy_batch_bytes`): a
 long horizon's batch that would need more solves its runs core by core (a single QP may take up
@@ -973,9 +1161,9 @@ NUMPY_BATCH_MIN_RUNS = 16
 """Fewest runs a :class:`NumpyBatch` is linked for. Its vectorised solve costs about 0.65 ms a sample
 at 16 runs and 1.2 ms at 100 (numpy's per-call overhead, then the work), the cores' own solves
 about 0.085 ms a run (the paper's hybrid, measured): below about eight runs the batch would not pay,
-and a smaller batch keeps each run equal to its single run to the bit. (``robust``'s local tasks are
-batches of up to 250 plants since issue 26: its mpc and hybrid samples take this solve, to round-off
-of their single runs, which a sliding loop can amplify: ~3e-7 relative on servo-uncertain's hybrid.)"""
+and a smaller batch keeps each run equal to its single run to the bit. (Its answers are round-off of the
+single runs', which a sliding loop can amplify: ~3e-7 relative on servo-uncertain's hybrid; so ``robust``
+batches mpc and hybrid samples only where :class:`CBatch` serves them, and runs them one by one here.)"""
 
 
 NUMPY_BATCH_OVER_COMPILED_RUNS = 250
@@ -1043,7 +1231,8 @@ class NumpyBatch:
         c0 = cores[0]
         if not NumpyBatch.serves(c0.m, any(core.observer is not None for core in cores), len(cores)):
             return
-        if any(core.kernel is not None or core.i_limit > 0 for core in cores):  # (the batch has no current limit)
+        if any(core.kernel is not None or core._c is not None or core.i_limit > 0 for core in cores):
+            # (the compiled solves have their batch; this one has no current limit)
             return
         if not all(np.array_equal(core.scaled_targets, c0.scaled_targets) for core in cores[1:]):
             return
