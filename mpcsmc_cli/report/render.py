@@ -126,9 +126,39 @@ def render_html(context: dict[str, Any]) -> str:
     return _environment().get_template("report.html.j2").render(**context)
 
 
+_INLINE_FIGURE = re.compile(r'<svg\b[^>]*\bclass="figure-svg"[^>]*>.*?</svg>', re.S)
+_ARIA = re.compile(r'\baria-labelledby="([^"]*)"')
+#: The print rules of report.css for ``svg.figure-svg``, given to the ``<img>`` that replaces it in the PDF.
+_PDF_FIGURE_CSS = ("<style>img.figure-svg { display: block; width: 100%; height: auto; }\n"
+                   "@media print { img.figure-svg { max-height: 100mm; } }</style>")
+
+
+def html_for_pdf(html: str) -> str:
+    """The report page as WeasyPrint prints it: each inline figure an ``<img>`` of the same SVG (a data URI).
+
+    The page is the HTML's, figure for figure; only the way the figures reach WeasyPrint differs. An inline
+    ``<svg>`` is part of the document, so WeasyPrint computes the CSS cascade for each of its thousands of
+    nodes (the figures are most of the page's elements) before it lays out a line; an ``<img>`` of the
+    same SVG is parsed and drawn by its SVG renderer as the same vectors and text, without that. This
+    roughly halved the PDF's time (NOTES-reportspeed.md).
+    """
+    import base64
+
+    def image(m: re.Match) -> str:
+        svg = m.group(0)
+        label = _ARIA.search(svg[:svg.index(">")])
+        alt = f' aria-labelledby="{label.group(1)}"' if label else ""
+        data = base64.b64encode(standalone_svg(svg).encode("utf-8")).decode("ascii")
+        return f'<img class="figure-svg"{alt} alt="" src="data:image/svg+xml;base64,{data}">'
+
+    html = _INLINE_FIGURE.sub(image, html)
+    return html.replace("</head>", _PDF_FIGURE_CSS + "</head>", 1)
+
+
 def html_to_pdf(html: str, dest: Path, progress: Progress | None = None) -> Path:
     """Print the report page to PDF with WeasyPrint (A4, the print rules of report.css).
 
+    The figures reach WeasyPrint as images of their SVG (:func:`html_for_pdf`), still vectors and text.
     ``progress("pdf", done, 2)``: 1 once the pages are laid out, 2 once the file is written.
     """
     import logging
@@ -137,7 +167,7 @@ def html_to_pdf(html: str, dest: Path, progress: Progress | None = None) -> Path
 
     logging.getLogger("weasyprint").setLevel(logging.ERROR)
     logging.getLogger("fontTools").setLevel(logging.ERROR)
-    document = weasyprint.HTML(string=html, base_url=None).render()
+    document = weasyprint.HTML(string=html_for_pdf(html), base_url=None).render()
     if progress is not None:
         progress("pdf", 1, 2)
     document.write_pdf(str(dest))
