@@ -666,12 +666,33 @@ def save_comparison(
         prov = provenance(seeds[0], argv)
         prov["seeds"] = seeds
         (tmp / "provenance.json").write_text(dumps_json(prov), encoding="utf-8")
-        for c in controllers:
-            for r in results[c]:
-                folder = tmp / "runs" / c / run_folder_name(r.seed)
-                folder.mkdir(parents=True)
-                write_result_files(r, folder, argv)
+        write_run_folders([(c, r) for c in controllers for r in results[c]], tmp / "runs", argv)
     return dest
+
+
+def write_run_folders(runs: Sequence[tuple[str, SimResult]], runs_dir: Path, argv: list[str] | None = None) -> None:
+    """``runs_dir/<controller>/seed-<s>/`` of every ``(controller, run)``, half of them written by a forked
+    copy of this process beside this one (:func:`mpcsmc_cli.report.beside.beside`): a run's files are
+    mostly its trajectory formatted as ``%.17g`` text, single-threaded numpy (a report's 50 runs: about
+    1 s of CPU). The files are the same whichever process writes them."""
+    from mpcsmc_cli.report.beside import beside
+
+    folders = []
+    for c, r in runs:
+        folder = Path(runs_dir) / c / run_folder_name(r.seed)
+        folder.mkdir(parents=True)
+        folders.append((r, folder))
+
+    def write(share: Sequence[tuple[SimResult, Path]]) -> None:
+        for r, folder in share:
+            write_result_files(r, folder, argv)
+
+    if len(folders) < 4:  # not worth a process
+        write(folders)
+        return
+    with beside(write, folders[1::2]) as theirs:
+        write(folders[0::2])
+        theirs()
 
 
 def load_comparison(folder: Path) -> tuple["Comparison", dict[str, list[SimResult]], "Analysis | None"]:

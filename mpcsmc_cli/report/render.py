@@ -9,6 +9,7 @@ text, so the page reads offline and the PDF is searchable.
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -48,34 +49,62 @@ def _environment():
 
 
 def make_figures(data: ReportData, progress: Progress | None = None) -> list[dict[str, Any]]:
-    """Every figure in report order: ``{"id","title","caption","svg"}``, ``svg`` None when not available."""
+    """Every figure in report order: ``{"id","title","caption","svg"}``, ``svg`` None when not available.
+
+    The figures are drawn by this process and a forked copy of it (:func:`mpcsmc_cli.report.beside.beside`)
+    side by side, each taking the next figure not yet taken until none is left; each figure is the same
+    function of the same data wherever it is drawn (the SVG text is the same). They are taken from the end
+    of the report's order: the analysis figures there (Bode, poles, sensitivity, the metric bars) cost
+    2-5 times a time plot (NOTES-reportspeed.md), so the cheap ones even out the two processes' shares.
+    ``progress("figures", k, total)`` for k = 0..total, once each, as figures are done.
+    """
     import mpcsmc_cli.report.figures as F
-
     from mpcsmc_cli.paper import paper_marks
+    from mpcsmc_cli.report.beside import beside
 
+    F._plt()  # matplotlib imported before the fork: the copy imports nothing
     marks = paper_marks(data.scenario)  # the paper's figures only on the paper's setup
     paper = marks["values"] if marks else None
     # the figures read the analysis as its JSON object (report/figures.py is not typed yet)
     analysis = None if data.analysis is None else data.analysis.to_json()
-    out = []
     total = len(F.FIGURES)
     if progress is not None:
         progress("figures", 0, total)
-    for i, (fig_id, fn) in enumerate(F.FIGURES):
-        if fig_id == "metric-bars":
-            fig = fn(data, analysis, paper=paper)
-        else:
-            fig = fn(data, analysis)
+
+    def draw(i: int) -> dict[str, Any] | None:
+        fig_id, fn = F.FIGURES[i]
+        fig = fn(data, analysis, paper=paper) if fig_id == "metric-bars" else fn(data, analysis)
         if fig is None and fig_id in F.OPTIONAL_FIGURES:
-            pass
-        elif fig is None:
-            out.append({"id": fig_id, "title": F.FIGURE_TITLES[fig_id], "caption": "",
-                        "svg": None, "missing": F.MISSING_REASON.get(fig_id, "data not saved")})
-        else:
-            out.append({"id": fig.id, "title": fig.title, "caption": fig.caption, "svg": fig.svg, "missing": None})
+            return None
+        if fig is None:
+            return {"id": fig_id, "title": F.FIGURE_TITLES[fig_id], "caption": "",
+                    "svg": None, "missing": F.MISSING_REASON.get(fig_id, "data not saved")}
+        return {"id": fig.id, "title": fig.title, "caption": fig.caption, "svg": fig.svg, "missing": None}
+
+    # the figures still to draw: one byte each in a pipe both processes read, a byte at a time
+    todo_r, todo_w = os.pipe()
+    try:
+        os.write(todo_w, bytes(reversed(range(total))))
+        os.close(todo_w)
+
+        def draw_taken(done: dict[int, Any]) -> dict[int, Any]:
+            while (b := os.read(todo_r, 1)):
+                done[b[0]] = draw(b[0])
+                if progress is not None and done is mine:
+                    progress("figures", len(done), total)
+            return done
+
+        mine: dict[int, Any] = {}
+        with beside(draw_taken, {}) as theirs:
+            draw_taken(mine)
+            drawn = theirs()
+    finally:
+        os.close(todo_r)
+    for k, i in enumerate(sorted(drawn), start=len(mine) + 1):
+        mine[i] = drawn[i]
         if progress is not None:
-            progress("figures", i + 1, total)
-    return out
+            progress("figures", k, total)
+    return [mine[i] for i in range(total) if mine[i] is not None]
 
 
 def standalone_svg(inline_svg: str) -> str:
