@@ -15,41 +15,52 @@ import os
 import pickle
 import signal
 import sys
+import threading
 from typing import Any, Callable, Iterator
 
 
 @contextlib.contextmanager
-def beside(fn: Callable[..., Any], *args: Any) -> Iterator[Callable[[], Any]]:
+def beside(fn: Callable[..., Any], *args: Any,
+           progress: Callable[..., None] | None = None) -> Iterator[Callable[[], Any]]:
     """Run ``fn(*args)`` in a forked process while the ``with`` block runs; yield a function that waits
     for its value (or raises its exception here).
+
+    With ``progress``, ``fn`` is called as ``fn(*args, progress=report)``: each ``report(*a)`` in the
+    forked process reaches ``progress(*a)`` here, called from a thread of this process (named
+    ``mpcsmc-beside``) as it arrives.
 
     The forked process takes the default action for SIGINT, SIGTERM and SIGHUP, ends with its parent
     (Linux ``PR_SET_PDEATHSIG``), writes only to its pipe (its standard streams are ``/dev/null``: the
     parent's may be a terminal with a progress bar, whose locks another thread held at the fork) and
     leaves by ``os._exit``. Leaving the block kills it if it is still there (an error or Ctrl-C in the
     parent) and always waits for it. Where there is no ``fork`` (or no process to be had),
-    ``fn(*args)`` runs here when its value is first asked for: the same work, one core.
+    ``fn`` runs here when its value is first asked for: the same work, one core.
 
     ``fn``'s value and exception must pickle (they come back through a pipe).
     """
-    try:
-        if not hasattr(os, "fork") or not sys.platform.startswith("linux"):
-            raise OSError("no fork")
+    kwargs = {} if progress is None else {"progress": progress}
+    done: list = []
+
+    def here() -> Any:  # no process: the work in this one, once
+        if not done:
+            done.append(fn(*args, **kwargs))
+        return done[0]
+
+    reader = writer = None
+    if hasattr(os, "fork") and sys.platform.startswith("linux"):
         from multiprocessing.connection import Pipe
 
         reader, writer = Pipe(duplex=False)
-    except OSError:
-        done: list = []
-        yield lambda: done[0] if done else done.append(fn(*args)) or done[0]
-        return
     parent = os.getpid()
     try:
-        pid = os.fork()
+        pid = os.fork() if reader is not None else None
     except OSError:
-        reader.close()
-        writer.close()
-        done = []
-        yield lambda: done[0] if done else done.append(fn(*args)) or done[0]
+        pid = None
+    if pid is None:
+        for end in (reader, writer):
+            if end is not None:
+                end.close()
+        yield here
         return
     if pid == 0:  # the forked process: compute, send, leave
         code = 0
@@ -69,8 +80,10 @@ def beside(fn: Callable[..., Any], *args: Any) -> Iterator[Callable[[], Any]]:
             for std in (0, 1, 2):
                 os.dup2(null, std)
             sys.stdout = sys.stderr = open(os.devnull, "w")
+            if progress is not None:
+                kwargs["progress"] = lambda *a: writer.send(("progress", a))
             try:
-                message = ("result", fn(*args))
+                message = ("result", fn(*args, **kwargs))
             except BaseException as exc:  # noqa: BLE001 - raised in the parent
                 message = ("error", exc)
             try:
@@ -84,12 +97,33 @@ def beside(fn: Callable[..., Any], *args: Any) -> Iterator[Callable[[], Any]]:
     writer.close()
     got: list = []
 
+    def receive() -> None:  # the messages until the value (or the end of the pipe)
+        try:
+            while not got:
+                kind, payload = reader.recv()
+                if kind != "progress":
+                    got.append((kind, payload))
+                elif progress is not None and not got:
+                    try:
+                        progress(*payload)
+                    except BaseException as exc:  # noqa: BLE001 - raised by value(); the pipe is still read
+                        got.append(("error", exc))
+                        while reader.recv()[0] == "progress":
+                            pass
+        except (EOFError, OSError, pickle.UnpicklingError) as exc:
+            if not got:
+                got.append(("error", RuntimeError(f"the forked process ended without a result ({exc!r})")))
+
+    thread = None
+    if progress is not None:
+        thread = threading.Thread(target=receive, name="mpcsmc-beside", daemon=True)
+        thread.start()
+
     def value() -> Any:
-        if not got:
-            try:
-                got.append(reader.recv())
-            except EOFError:
-                got.append(("error", RuntimeError("the forked process ended without a result")))
+        if thread is None:
+            receive()
+        while thread is not None and thread.is_alive():
+            thread.join(0.2)  # in short waits: a Ctrl-C in the main thread is not held up
         kind, payload = got[0]
         if kind == "error":
             raise payload
@@ -98,9 +132,11 @@ def beside(fn: Callable[..., Any], *args: Any) -> Iterator[Callable[[], Any]]:
     try:
         yield value
     finally:
-        reader.close()
         if not got:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
         with contextlib.suppress(ChildProcessError):
             os.waitpid(pid, 0)
+        if thread is not None:
+            thread.join(1.0)  # the pipe's far end is gone: its read ends
+        reader.close()

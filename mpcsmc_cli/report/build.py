@@ -271,18 +271,35 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         data_dir = tmp / "data"
         if progress is not None:
             progress("analyze", 0, 1)
-        analysis, analysis_note = _analyze(scenario, bound=bound, progress=progress)
-        if progress is not None:
-            progress("analyze", 1, 1)
+
         def cmp_progress(done, total):
             if progress is not None:
                 progress("simulate", int(done), int(total))
 
-        # the analysis' bound is used as is (not computed twice; None if the analysis could not make it)
-        saved_bound = None if analysis is None else analysis.bound
-        payload = run_comparison(scenario, ctrls, baseline, seeds, jobs=jobs, overrides=list(overrides),
-                                 progress=cmp_progress, with_bound=bound and analysis is None, bound=saved_bound,
-                                 variants=variants)
+        from mpcsmc_cli.report.beside import beside
+
+        analyzed: list = []
+
+        def analysis_bound():
+            """After the runs: the analysis (from the forked process), and its bound for the ratios."""
+            analyzed.extend(analysis_later())
+            if progress is not None:
+                progress("analyze", 1, 1)
+            analysis = analyzed[0]
+            if analysis is not None and analysis.bound is not None:
+                return dict(analysis.bound), ""  # the analysis' bound is used as is (not computed twice)
+            if bound and analysis is None:  # the analysis failed: the bound alone, as the comparison makes it
+                from mpcsmc_cli.analysis import compute_bound
+
+                return compute_bound(scenario)
+            return None, "preview-optimal bound skipped (--no-bound)"
+
+        # the analysis (python-control's imports, the loops; the bound in a process of its own) in a forked
+        # process beside the closed-loop runs, which do not need it: both cores stay busy
+        with beside(_analyze, scenario, bound, progress=progress) as analysis_later:
+            payload = run_comparison(scenario, ctrls, baseline, seeds, jobs=jobs, overrides=list(overrides),
+                                     progress=cmp_progress, bound_later=analysis_bound, variants=variants)
+        analysis, analysis_note = analyzed
         save_comparison(payload, payload.runs, data_dir, analysis=analysis, argv=command)
         copy_exports(exports, data_dir)
         if scenario.uncertainty.entries():  # the robustness section (mpcsmc_cli.report.robustness)
