@@ -36,7 +36,8 @@ def beside(fn: Callable[..., Any], *args: Any,
     parent) and always waits for it. Where there is no ``fork`` (or no process to be had),
     ``fn`` runs here when its value is first asked for: the same work, one core.
 
-    ``fn``'s value and exception must pickle (they come back through a pipe).
+    ``fn``'s value and exception must pickle (they come back through a pipe). The yielded function's
+    ``forked`` attribute says whether ``fn`` runs in a process of its own.
     """
     kwargs = {} if progress is None else {"progress": progress}
     done: list = []
@@ -60,6 +61,7 @@ def beside(fn: Callable[..., Any], *args: Any,
         for end in (reader, writer):
             if end is not None:
                 end.close()
+        here.forked = False
         yield here
         return
     if pid == 0:  # the forked process: compute, send, leave
@@ -129,6 +131,7 @@ def beside(fn: Callable[..., Any], *args: Any,
             raise payload
         return payload
 
+    value.forked = True
     try:
         yield value
     finally:

@@ -229,10 +229,53 @@ def render_report(data_dir: Path, out_dir: Path, *, pdf: bool = True, progress: 
                          source_label=source_label)
 
 
+def _pdf_process(page_r, page_w, dest: Path, progress: Progress | None = None) -> str | None:
+    """The PDF's forked process (:func:`render_loaded`): WeasyPrint imported while the figures are drawn, then
+    the page from ``page_r`` printed to ``dest`` (nothing when the page is None or never comes)."""
+    page_w.close()
+    import weasyprint  # noqa: F401 - about 0.8 s of CPU, beside the figures instead of after them
+
+    try:
+        html = page_r.recv()
+    except EOFError:
+        return None
+    if html is None:
+        return None
+    return str(html_to_pdf(html, dest, progress=progress))
+
+
 def render_loaded(data: ReportData, out_dir: Path, *, pdf: bool = True, progress: Progress | None = None,
                   command: list[str] | None = None, source_label: str | None = None) -> RenderedReport:
-    """:func:`render_report` for data already loaded with :func:`load_report_data`."""
+    """:func:`render_report` for data already loaded with :func:`load_report_data`.
+
+    With ``pdf``, the PDF is printed by a forked process (:func:`mpcsmc_cli.report.beside.beside`) started
+    before the figures: it imports WeasyPrint while they are drawn, then prints the finished page.
+    """
     out_dir = Path(out_dir)
+    if not pdf:
+        return _render(data, out_dir, None, progress, command, source_label)
+    from multiprocessing.connection import Pipe
+
+    from mpcsmc_cli.report.beside import beside
+
+    page_r, page_w = Pipe(duplex=False)
+    try:
+        with beside(_pdf_process, page_r, page_w, out_dir / "report.pdf", progress=progress) as printed:
+            page_r.close()
+
+            def print_pdf(html: str) -> Path:
+                if not printed.forked:
+                    return html_to_pdf(html, out_dir / "report.pdf", progress=progress)
+                page_w.send(html)
+                return Path(printed())
+
+            return _render(data, out_dir, print_pdf, progress, command, source_label)
+    finally:
+        page_w.close()
+
+
+def _render(data: ReportData, out_dir: Path, print_pdf: Callable[[str], Path] | None, progress: Progress | None,
+            command: list[str] | None, source_label: str | None) -> RenderedReport:
     figs = make_figures(data, progress)
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -269,10 +312,10 @@ def render_loaded(data: ReportData, out_dir: Path, *, pdf: bool = True, progress
     if progress is not None:
         progress("html", 1, 1)
     pdf_path = None
-    if pdf:
+    if print_pdf is not None:
         if progress is not None:
             progress("pdf", 0, 2)
-        pdf_path = html_to_pdf(html, out_dir / "report.pdf", progress=progress)
+        pdf_path = print_pdf(html)
     return RenderedReport(html=html_path, pdf=pdf_path, figures=written,
                           missing={f["id"]: f["missing"] for f in figs if f["svg"] is None})
 
