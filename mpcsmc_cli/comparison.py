@@ -434,7 +434,7 @@ def run_comparison(
     address: str | None = None,
     variants: Mapping[str, tuple[Scenario, str]] | None = None,
     keep_trajectories: bool = True,
-    bound_later: Callable[[], tuple[Mapping[str, Any] | None, str]] | None = None,
+    results: Mapping[str, Sequence[SimResult]] | None = None,
 ) -> Comparison:
     """Run and summarise a comparison of controllers over seeds.
 
@@ -460,9 +460,9 @@ def run_comparison(
         bound ratios; ``bound_ratio`` is null when the package is missing.
     bound : dict, optional
         A bound already computed (``analyze(...)["bound"]``); used as is.
-    bound_later : callable, optional
-        Called once the runs are done, instead of ``with_bound``/``bound``: ``(bound or None, note)``
-        for the bound ratios (``report`` computes the analysis, and its bound, beside the runs).
+    results : mapping controller -> list of SimResult, optional
+        The runs, already made (the ``.runs`` of a comparison of the same arguments): only summarised
+        (``report`` makes them in a process beside the analysis); the bound, if wanted, is computed here.
     address : str, optional
         A Dask scheduler address: the runs go to that cluster
         (:mod:`mpcsmc_cli.runner`) instead of local processes; same payload.
@@ -494,16 +494,18 @@ def run_comparison(
     if keep_trajectories:
         check_kept_memory(scenario, len(controllers) * len(seeds))
     side_task = None
-    if with_bound and bound is None and bound_later is None:  # the bound as one more task beside the runs
+    if with_bound and bound is None:  # the bound as one more task beside the runs
         from mpcsmc_cli.analysis import compute_bound
 
         side_task = (compute_bound, (scenario,))
-    results, side = run_all(scenario, controllers, seeds, jobs=jobs, overrides=overrides, progress=progress,
-                            side_task=side_task, address=address, variants=variants,
-                            keep_trajectories=keep_trajectories)
-    if bound_later is not None:
-        computed, note = bound_later()
-    elif bound is not None:
+    if results is None:
+        results, side = run_all(scenario, controllers, seeds, jobs=jobs, overrides=overrides, progress=progress,
+                                side_task=side_task, address=address, variants=variants,
+                                keep_trajectories=keep_trajectories)
+    else:
+        results = {c: list(rs) for c, rs in results.items()}
+        side = None if side_task is None else side_task[0](*side_task[1])
+    if bound is not None:
         computed, note = dict(bound), ""
     elif side is not None:
         computed, note = side

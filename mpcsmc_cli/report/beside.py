@@ -16,7 +16,12 @@ import pickle
 import signal
 import sys
 import threading
+import time
 from typing import Any, Callable, Iterator
+
+
+def _interrupt(signum, frame):  # in the forked process: SIGINT, SIGTERM, SIGHUP end its work by its clean-up
+    raise KeyboardInterrupt
 
 
 @contextlib.contextmanager
@@ -29,11 +34,12 @@ def beside(fn: Callable[..., Any], *args: Any,
     forked process reaches ``progress(*a)`` here, called from a thread of this process (named
     ``mpcsmc-beside``) as it arrives.
 
-    The forked process takes the default action for SIGINT, SIGTERM and SIGHUP, ends with its parent
-    (Linux ``PR_SET_PDEATHSIG``), writes only to its pipe (its standard streams are ``/dev/null``: the
+    In the forked process SIGINT, SIGTERM and SIGHUP raise KeyboardInterrupt (so its own clean-up runs:
+    a process pool it made stops its workers), it is sent SIGTERM when its parent ends (Linux
+    ``PR_SET_PDEATHSIG``), writes only to its pipe (its standard streams are ``/dev/null``: the
     parent's may be a terminal with a progress bar, whose locks another thread held at the fork) and
-    leaves by ``os._exit``. Leaving the block kills it if it is still there (an error or Ctrl-C in the
-    parent) and always waits for it. Where there is no ``fork`` (or no process to be had),
+    leaves by ``os._exit``. Leaving the block while it still works (an error or Ctrl-C in the parent)
+    sends it SIGTERM, then SIGKILL after 5 s; the block always waits for it. Where there is no ``fork`` (or no process to be had),
     ``fn`` runs here when its value is first asked for: the same work, one core.
 
     ``fn``'s value and exception must pickle (they come back through a pipe). The yielded function's
@@ -69,11 +75,11 @@ def beside(fn: Callable[..., Any], *args: Any,
         try:
             reader.close()
             for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-                signal.signal(sig, signal.SIG_DFL)
+                signal.signal(sig, _interrupt)
             try:
                 import ctypes
 
-                ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG = 1
+                ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
             except Exception:  # noqa: BLE001 - without it the process still ends at its next write
                 pass
             if os.getppid() != parent:
@@ -135,9 +141,18 @@ def beside(fn: Callable[..., Any], *args: Any,
     try:
         yield value
     finally:
-        if not got:
+        if not got:  # still working: interrupted (its own clean-up runs: a pool's workers end), then killed
             with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
+                os.kill(pid, signal.SIGTERM)
+            for _ in range(100):
+                with contextlib.suppress(ChildProcessError):
+                    if os.waitpid(pid, os.WNOHANG)[0] == 0:
+                        time.sleep(0.05)
+                        continue
+                break
+            else:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
         with contextlib.suppress(ChildProcessError):
             os.waitpid(pid, 0)
         if thread is not None:

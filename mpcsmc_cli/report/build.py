@@ -178,6 +178,18 @@ def _analyze(scenario, bound: bool = True, progress: Progress | None = None) -> 
     return analyze_or_note(scenario, bound=bound, progress=progress)
 
 
+def _runs(scenario, controllers, baseline, seeds, jobs, overrides, variants, progress: Progress | None = None):
+    """The comparison's runs (:func:`mpcsmc_cli.comparison.run_comparison`'s ``.runs``), progress as ``simulate``."""
+    from mpcsmc_cli.comparison import run_comparison
+
+    def cmp_progress(done, total):
+        if progress is not None:
+            progress("simulate", int(done), int(total))
+
+    return run_comparison(scenario, controllers, baseline, seeds, jobs=jobs, overrides=overrides,
+                          progress=cmp_progress, with_bound=False, variants=variants).runs
+
+
 REPORT_ROBUST_SAMPLES = 32
 """Plants the report samples for its robustness section (``mpcsmc robust`` for a larger study)."""
 REPORT_ROBUST_WORST_EVALS = 10
@@ -272,34 +284,22 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         if progress is not None:
             progress("analyze", 0, 1)
 
-        def cmp_progress(done, total):
-            if progress is not None:
-                progress("simulate", int(done), int(total))
-
         from mpcsmc_cli.report.beside import beside
 
-        analyzed: list = []
-
-        def analysis_bound():
-            """After the runs: the analysis (from the forked process), and its bound for the ratios."""
-            analyzed.extend(analysis_later())
+        # the closed-loop runs in a forked process beside the analysis (python-control's imports, the loops;
+        # the bound in a process of its own), which they do not need: both cores stay busy, and the libraries
+        # the analysis imports are this process's for the figures
+        with beside(_runs, scenario, ctrls, baseline, seeds, jobs, list(overrides), variants,
+                    progress=progress) as runs_later:
+            analysis, analysis_note = _analyze(scenario, bound=bound, progress=progress)
             if progress is not None:
                 progress("analyze", 1, 1)
-            analysis = analyzed[0]
-            if analysis is not None and analysis.bound is not None:
-                return dict(analysis.bound), ""  # the analysis' bound is used as is (not computed twice)
-            if bound and analysis is None:  # the analysis failed: the bound alone, as the comparison makes it
-                from mpcsmc_cli.analysis import compute_bound
-
-                return compute_bound(scenario)
-            return None, "preview-optimal bound skipped (--no-bound)"
-
-        # the analysis (python-control's imports, the loops; the bound in a process of its own) in a forked
-        # process beside the closed-loop runs, which do not need it: both cores stay busy
-        with beside(_analyze, scenario, bound, progress=progress) as analysis_later:
-            payload = run_comparison(scenario, ctrls, baseline, seeds, jobs=jobs, overrides=list(overrides),
-                                     progress=cmp_progress, bound_later=analysis_bound, variants=variants)
-        analysis, analysis_note = analyzed
+            runs = runs_later()
+        # the analysis' bound is used as is (not computed twice; None if the analysis could not make it)
+        saved_bound = None if analysis is None else analysis.bound
+        payload = run_comparison(scenario, ctrls, baseline, seeds, jobs=jobs, overrides=list(overrides),
+                                 with_bound=bound and analysis is None, bound=saved_bound, variants=variants,
+                                 results=runs)
         save_comparison(payload, payload.runs, data_dir, analysis=analysis, argv=command)
         copy_exports(exports, data_dir)
         if scenario.uncertainty.entries():  # the robustness section (mpcsmc_cli.report.robustness)
