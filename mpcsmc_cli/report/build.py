@@ -180,6 +180,7 @@ def _analyze(scenario, bound: bool = True, progress: Progress | None = None) -> 
 
 def _runs(scenario, controllers, baseline, seeds, jobs, overrides, variants, progress: Progress | None = None):
     """The comparison's runs (:func:`mpcsmc_cli.comparison.run_comparison`'s ``.runs``), progress as ``simulate``."""
+    import scipy.linalg.lapack  # noqa: F401 - the QP's LAPACK binding: imported once here, not in each worker
     from mpcsmc_cli.comparison import run_comparison
 
     def cmp_progress(done, total):
