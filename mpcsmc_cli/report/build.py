@@ -247,7 +247,8 @@ def report_from_scenario(scenario, *, controllers: Sequence[str], baseline: str,
         data_dir = tmp / "data"
         # the analysis and the runs, saved as a `compare --out` folder (the analysis' bound used as is)
         compare_study(scenario, ctrls, baseline, seeds, variants=variants, overrides=overrides, jobs=jobs,
-                      bound=bound, analyse=True, dest=data_dir, argv=command, progress=progress)
+                      bound=bound, analyse=True, dest=data_dir, argv=command, progress=progress,
+                      runs_beside=True)
         copy_exports(exports, data_dir)
         if scenario.uncertainty.entries():  # the robustness section (mpcsmc_cli.report.robustness)
 

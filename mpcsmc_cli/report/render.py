@@ -9,6 +9,7 @@ text, so the page reads offline and the PDF is searchable.
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -48,34 +49,63 @@ def _environment():
 
 
 def make_figures(data: ReportData, progress: Progress | None = None) -> list[dict[str, Any]]:
-    """Every figure in report order: ``{"id","title","caption","svg"}``, ``svg`` None when not available."""
+    """Every figure in report order: ``{"id","title","caption","svg"}``, ``svg`` None when not available.
+
+    The figures are drawn by this process and a forked copy of it (:func:`mpcsmc_cli.exec.beside.beside`)
+    side by side, each taking the next figure not yet taken until none is left; each figure is the same
+    function of the same data wherever it is drawn (the SVG text is the same). They are taken from the end
+    of the report's order: the analysis figures there (Bode, poles, sensitivity, the metric bars) cost
+    2-5 times a time plot (NOTES-reportspeed.md), so the cheap ones even out the two processes' shares.
+    ``progress("figures", k, total)`` for k = 0..total, once each, as figures are done.
+    """
     import mpcsmc_cli.report.figures as F
-
     from mpcsmc_cli.paper import paper_marks
+    from mpcsmc_cli.exec.beside import beside
 
+    F._plt()  # matplotlib imported before the fork: the copy imports nothing
+    import scipy.signal  # noqa: F401 - the spectrum figure's welch (and the chattering table's, after): once
     marks = paper_marks(data.scenario)  # the paper's figures only on the paper's setup
     paper = marks["values"] if marks else None
     # the figures read the analysis as its JSON object (report/figures.py is not typed yet)
     analysis = None if data.analysis is None else data.analysis.to_json()
-    out = []
     total = len(F.FIGURES)
     if progress is not None:
         progress("figures", 0, total)
-    for i, (fig_id, fn) in enumerate(F.FIGURES):
-        if fig_id == "metric-bars":
-            fig = fn(data, analysis, paper=paper)
-        else:
-            fig = fn(data, analysis)
+
+    def draw(i: int) -> dict[str, Any] | None:
+        fig_id, fn = F.FIGURES[i]
+        fig = fn(data, analysis, paper=paper) if fig_id == "metric-bars" else fn(data, analysis)
         if fig is None and fig_id in F.OPTIONAL_FIGURES:
-            pass
-        elif fig is None:
-            out.append({"id": fig_id, "title": F.FIGURE_TITLES[fig_id], "caption": "",
-                        "svg": None, "missing": F.MISSING_REASON.get(fig_id, "data not saved")})
-        else:
-            out.append({"id": fig.id, "title": fig.title, "caption": fig.caption, "svg": fig.svg, "missing": None})
+            return None
+        if fig is None:
+            return {"id": fig_id, "title": F.FIGURE_TITLES[fig_id], "caption": "",
+                    "svg": None, "missing": F.MISSING_REASON.get(fig_id, "data not saved")}
+        return {"id": fig.id, "title": fig.title, "caption": fig.caption, "svg": fig.svg, "missing": None}
+
+    # the figures still to draw: one byte each in a pipe both processes read, a byte at a time
+    todo_r, todo_w = os.pipe()
+    try:
+        os.write(todo_w, bytes(reversed(range(total))))
+        os.close(todo_w)
+
+        def draw_taken(done: dict[int, Any]) -> dict[int, Any]:
+            while (b := os.read(todo_r, 1)):
+                done[b[0]] = draw(b[0])
+                if progress is not None and done is mine:
+                    progress("figures", len(done), total)
+            return done
+
+        mine: dict[int, Any] = {}
+        with beside(draw_taken, {}) as theirs:
+            draw_taken(mine)
+            drawn = theirs()
+    finally:
+        os.close(todo_r)
+    for k, i in enumerate(sorted(drawn), start=len(mine) + 1):
+        mine[i] = drawn[i]
         if progress is not None:
-            progress("figures", i + 1, total)
-    return out
+            progress("figures", k, total)
+    return [mine[i] for i in range(total) if mine[i] is not None]
 
 
 def standalone_svg(inline_svg: str) -> str:
@@ -126,9 +156,39 @@ def render_html(context: dict[str, Any]) -> str:
     return _environment().get_template("report.html.j2").render(**context)
 
 
+_INLINE_FIGURE = re.compile(r'<svg\b[^>]*\bclass="figure-svg"[^>]*>.*?</svg>', re.S)
+_ARIA = re.compile(r'\baria-labelledby="([^"]*)"')
+#: The print rules of report.css for ``svg.figure-svg``, given to the ``<img>`` that replaces it in the PDF.
+_PDF_FIGURE_CSS = ("<style>img.figure-svg { display: block; width: 100%; height: auto; }\n"
+                   "@media print { img.figure-svg { max-height: 100mm; } }</style>")
+
+
+def html_for_pdf(html: str) -> str:
+    """The report page as WeasyPrint prints it: each inline figure an ``<img>`` of the same SVG (a data URI).
+
+    The page is the HTML's, figure for figure; only the way the figures reach WeasyPrint differs. An inline
+    ``<svg>`` is part of the document, so WeasyPrint computes the CSS cascade for each of its thousands of
+    nodes (the figures are most of the page's elements) before it lays out a line; an ``<img>`` of the
+    same SVG is parsed and drawn by its SVG renderer as the same vectors and text, without that. This
+    roughly halved the PDF's time (NOTES-reportspeed.md).
+    """
+    import base64
+
+    def image(m: re.Match) -> str:
+        svg = m.group(0)
+        label = _ARIA.search(svg[:svg.index(">")])
+        alt = f' aria-labelledby="{label.group(1)}"' if label else ""
+        data = base64.b64encode(standalone_svg(svg).encode("utf-8")).decode("ascii")
+        return f'<img class="figure-svg"{alt} alt="" src="data:image/svg+xml;base64,{data}">'
+
+    html = _INLINE_FIGURE.sub(image, html)
+    return html.replace("</head>", _PDF_FIGURE_CSS + "</head>", 1)
+
+
 def html_to_pdf(html: str, dest: Path, progress: Progress | None = None) -> Path:
     """Print the report page to PDF with WeasyPrint (A4, the print rules of report.css).
 
+    The figures reach WeasyPrint as images of their SVG (:func:`html_for_pdf`), still vectors and text.
     ``progress("pdf", done, 2)``: 1 once the pages are laid out, 2 once the file is written.
     """
     import logging
@@ -137,7 +197,7 @@ def html_to_pdf(html: str, dest: Path, progress: Progress | None = None) -> Path
 
     logging.getLogger("weasyprint").setLevel(logging.ERROR)
     logging.getLogger("fontTools").setLevel(logging.ERROR)
-    document = weasyprint.HTML(string=html, base_url=None).render()
+    document = weasyprint.HTML(string=html_for_pdf(html), base_url=None).render()
     if progress is not None:
         progress("pdf", 1, 2)
     document.write_pdf(str(dest))
@@ -170,10 +230,53 @@ def render_report(data_dir: Path, out_dir: Path, *, pdf: bool = True, progress: 
                          source_label=source_label)
 
 
+def _pdf_process(page_r, page_w, dest: Path, progress: Progress | None = None) -> str | None:
+    """The PDF's forked process (:func:`render_loaded`): WeasyPrint imported while the figures are drawn, then
+    the page from ``page_r`` printed to ``dest`` (nothing when the page is None or never comes)."""
+    page_w.close()
+    import weasyprint  # noqa: F401 - about 0.8 s of CPU, beside the figures instead of after them
+
+    try:
+        html = page_r.recv()
+    except EOFError:
+        return None
+    if html is None:
+        return None
+    return str(html_to_pdf(html, dest, progress=progress))
+
+
 def render_loaded(data: ReportData, out_dir: Path, *, pdf: bool = True, progress: Progress | None = None,
                   command: list[str] | None = None, source_label: str | None = None) -> RenderedReport:
-    """:func:`render_report` for data already loaded with :func:`load_report_data`."""
+    """:func:`render_report` for data already loaded with :func:`load_report_data`.
+
+    With ``pdf``, the PDF is printed by a forked process (:func:`mpcsmc_cli.exec.beside.beside`) started
+    before the figures: it imports WeasyPrint while they are drawn, then prints the finished page.
+    """
     out_dir = Path(out_dir)
+    if not pdf:
+        return _render(data, out_dir, None, progress, command, source_label)
+    from multiprocessing.connection import Pipe
+
+    from mpcsmc_cli.exec.beside import beside
+
+    page_r, page_w = Pipe(duplex=False)
+    try:
+        with beside(_pdf_process, page_r, page_w, out_dir / "report.pdf", progress=progress) as printed:
+            page_r.close()
+
+            def print_pdf(html: str) -> Path:
+                if not printed.forked:
+                    return html_to_pdf(html, out_dir / "report.pdf", progress=progress)
+                page_w.send(html)
+                return Path(printed())
+
+            return _render(data, out_dir, print_pdf, progress, command, source_label)
+    finally:
+        page_w.close()
+
+
+def _render(data: ReportData, out_dir: Path, print_pdf: Callable[[str], Path] | None, progress: Progress | None,
+            command: list[str] | None, source_label: str | None) -> RenderedReport:
     figs = make_figures(data, progress)
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -210,10 +313,10 @@ def render_loaded(data: ReportData, out_dir: Path, *, pdf: bool = True, progress
     if progress is not None:
         progress("html", 1, 1)
     pdf_path = None
-    if pdf:
+    if print_pdf is not None:
         if progress is not None:
             progress("pdf", 0, 2)
-        pdf_path = html_to_pdf(html, out_dir / "report.pdf", progress=progress)
+        pdf_path = print_pdf(html)
     return RenderedReport(html=html_path, pdf=pdf_path, figures=written,
                           missing={f["id"]: f["missing"] for f in figs if f["svg"] is None})
 

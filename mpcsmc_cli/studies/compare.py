@@ -11,11 +11,13 @@ the runs: the folder then holds why (``analysis-error.txt``).
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 from mpcsmc_cli.analysis import analyze_or_note, bound_time_estimate
+from mpcsmc_cli.exec.beside import beside
 from mpcsmc_cli.comparison import check_kept_memory, resolve_controllers, run_comparison
 from mpcsmc_cli.results import Analysis, Comparison, check_output_destination, save_comparison
 from mpcsmc_cli.scenario import Scenario
@@ -51,6 +53,7 @@ def compare_study(
     force: bool = False,
     announce: Callable[[dict], None] | None = None,
     progress: StageProgress | None = None,
+    runs_beside: bool = False,
 ) -> CompareStudy:
     """Analyse ``scenario`` (when ``analyse``), compare ``controllers`` over ``seeds``, save to ``dest``.
 
@@ -75,6 +78,12 @@ def compare_study(
         (the command line says when that will take long).
     progress : callable, optional
         ``progress(stage, done, total)`` (:data:`StageProgress`).
+    runs_beside : bool
+        With ``analyse`` and no cluster: make the runs in a forked copy of this process
+        (:func:`mpcsmc_cli.exec.beside.beside`) while the analysis runs here, so both cores work and the
+        libraries the analysis imports (python-control, scipy.signal, matplotlib) stay this process's for
+        what follows (the report's figures). The runs come back through a pipe, trajectories included,
+        so it suits a report's few seeds, not a large ``compare --out``. Same runs, same payload.
     """
     if dest is not None:
         check_output_destination(dest, "compare", force)  # a bad destination fails before the runs, not after them
@@ -82,29 +91,49 @@ def compare_study(
             seeds if isinstance(seeds, int) else len(list(seeds)))
         # before the analysis (and its bound) too: a run that cannot be kept fails in a second, not after minutes
         check_kept_memory(scenario, n_runs)
-    analysis, note = None, ""
-    if analyse:
-        if bound and announce is not None:
-            announce(bound_time_estimate(scenario))
-        if progress is not None:
-            progress("analyze", 0, 1)
-        analysis, note = analyze_or_note(scenario, bound=bound, progress=progress)
-        if progress is not None:
-            progress("analyze", 1, 1)
+    analysis, note, runs = None, "", None
 
     def run_progress(done: int, total: int) -> None:
         if progress is not None:
             progress("simulate", int(done), int(total))
 
+    if analyse:
+        if bound and announce is not None:
+            announce(bound_time_estimate(scenario))
+        if progress is not None:
+            progress("analyze", 0, 1)
+        beside_runs = runs_beside and address is None
+        with (beside(_runs, scenario, controllers, baseline, seeds, jobs, list(overrides), variants,
+                     dest is not None, progress=progress) if beside_runs else contextlib.nullcontext()) as later:
+            analysis, note = analyze_or_note(scenario, bound=bound, progress=progress)
+            if progress is not None:
+                progress("analyze", 1, 1)
+            if later is not None:
+                runs = later()
+
     comparison = run_comparison(
         scenario, controllers, baseline, seeds, jobs=jobs, overrides=list(overrides), progress=run_progress,
         with_bound=bound and analysis is None, bound=None if analysis is None else analysis.bound,
-        address=address, variants=variants, keep_trajectories=dest is not None,
+        address=address, variants=variants, keep_trajectories=dest is not None, results=runs,
     )
     if dest is not None:
         save_comparison(comparison, comparison.runs, dest, analysis=analysis, argv=argv, force=force,
                         analysis_note=note)
     return CompareStudy(comparison=comparison, analysis=analysis, analysis_note=note)
+
+
+def _runs(scenario, controllers, baseline, seeds, jobs, overrides, variants, keep_trajectories,
+          progress: StageProgress | None = None):
+    """The comparison's runs alone (``run_comparison(...).runs``), in the forked copy of ``runs_beside``."""
+    import scipy.linalg.lapack  # noqa: F401 - the QP's LAPACK binding, imported once here, not in each worker
+
+    def run_progress(done: int, total: int) -> None:
+        if progress is not None:
+            progress("simulate", int(done), int(total))
+
+    return run_comparison(scenario, controllers, baseline, seeds, jobs=jobs, overrides=overrides,
+                          progress=run_progress, with_bound=False, variants=variants,
+                          keep_trajectories=keep_trajectories).runs
 
 
 __all__ = ["CompareStudy", "StageProgress", "compare_study"]
