@@ -78,7 +78,7 @@ def test_only_the_room_forks_pools_installs_handlers_or_reads_the_environment():
                 if any(name == m or name.startswith(m + ".") for m in _OS_MODULES):
                     offenders.append(f"{path.relative_to(PACKAGE)}: import {name}")
             if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "os" \
-                    and node.attr in ("fork", "environ", "getenv", "kill", "waitpid"):
+                    and node.attr in ("fork", "environ", "getenv", "kill", "waitpid", "pipe"):
                 offenders.append(f"{path.relative_to(PACKAGE)}:{node.lineno}: os.{node.attr}")
     assert offenders == []
 

@@ -20,7 +20,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterator, Sequence
 
 
 def _interrupt(signum, frame):  # in the forked process: SIGINT, SIGTERM, SIGHUP end its work by its clean-up
@@ -161,3 +161,33 @@ def beside(fn: Callable[..., Any], *args: Any,
         if thread is not None:
             thread.join(1.0)  # the pipe's far end is gone: its read ends
         reader.close()
+
+
+def message_pipe():
+    """A one-way pipe of picklable messages, ``(reader, writer)``, between this process and a forked copy."""
+    from multiprocessing.connection import Pipe
+
+    return Pipe(duplex=False)
+
+
+@contextlib.contextmanager
+def shared_indices(order: "Sequence[int]") -> Iterator[Callable[[], int | None]]:
+    """Hand out the indices of ``order`` (each below 256) one at a time to whichever process asks next.
+
+    Yields ``take()``: the next index, or None when none is left. A copy forked inside the block
+    (:func:`beside`) shares the queue, so this process and the copy each take the next piece of work
+    not yet taken (a byte each in a pipe both read, a byte at a time).
+    """
+    data = bytes(order)  # ValueError for an index of 256 or more
+    r, w = os.pipe()
+    try:
+        os.write(w, data)
+        os.close(w)
+
+        def take() -> int | None:
+            b = os.read(r, 1)
+            return b[0] if b else None
+
+        yield take
+    finally:
+        os.close(r)

@@ -9,7 +9,6 @@ text, so the page reads offline and the PDF is searchable.
 
 from __future__ import annotations
 
-import os
 import re
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -60,7 +59,7 @@ def make_figures(data: ReportData, progress: Progress | None = None) -> list[dic
     """
     import mpcsmc_cli.report.figures as F
     from mpcsmc_cli.paper import paper_marks
-    from mpcsmc_cli.exec.beside import beside
+    from mpcsmc_cli.exec.beside import beside, shared_indices
 
     F._plt()  # matplotlib imported before the fork: the copy imports nothing
     import scipy.signal  # noqa: F401 - the spectrum figure's welch (and the chattering table's, after): once
@@ -82,15 +81,12 @@ def make_figures(data: ReportData, progress: Progress | None = None) -> list[dic
                     "svg": None, "missing": F.MISSING_REASON.get(fig_id, "data not saved")}
         return {"id": fig.id, "title": fig.title, "caption": fig.caption, "svg": fig.svg, "missing": None}
 
-    # the figures still to draw: one byte each in a pipe both processes read, a byte at a time
-    todo_r, todo_w = os.pipe()
-    try:
-        os.write(todo_w, bytes(reversed(range(total))))
-        os.close(todo_w)
+    # the figures still to draw, taken one at a time by this process and the copy
+    with shared_indices(reversed(range(total))) as take:
 
         def draw_taken(done: dict[int, Any]) -> dict[int, Any]:
-            while (b := os.read(todo_r, 1)):
-                done[b[0]] = draw(b[0])
+            while (i := take()) is not None:
+                done[i] = draw(i)
                 if progress is not None and done is mine:
                     progress("figures", len(done), total)
             return done
@@ -99,8 +95,6 @@ def make_figures(data: ReportData, progress: Progress | None = None) -> list[dic
         with beside(draw_taken, {}) as theirs:
             draw_taken(mine)
             drawn = theirs()
-    finally:
-        os.close(todo_r)
     for k, i in enumerate(sorted(drawn), start=len(mine) + 1):
         mine[i] = drawn[i]
         if progress is not None:
@@ -255,11 +249,9 @@ def render_loaded(data: ReportData, out_dir: Path, *, pdf: bool = True, progress
     out_dir = Path(out_dir)
     if not pdf:
         return _render(data, out_dir, None, progress, command, source_label)
-    from multiprocessing.connection import Pipe
+    from mpcsmc_cli.exec.beside import beside, message_pipe
 
-    from mpcsmc_cli.exec.beside import beside
-
-    page_r, page_w = Pipe(duplex=False)
+    page_r, page_w = message_pipe()
     try:
         with beside(_pdf_process, page_r, page_w, out_dir / "report.pdf", progress=progress) as printed:
             page_r.close()
