@@ -193,7 +193,7 @@ def test_robust_batches_the_mpc_laws_and_each_sample_equals_simulate():
 
     assert robust._exact_batch("hybrid")
     sc = load_scenario("servo-uncertain", ["simulation.T=2", "uncertainty.R={rel=0.2}", "uncertainty.J={rel=0.2}"])
-    payload = robust.run_robust(sc, samples=BATCH_MIN_RUNS, controllers=["hybrid"], worst_evals=0)
+    payload = robust.run_robust(sc, samples=BATCH_MIN_RUNS, controllers=["hybrid"], worst_evals=0).to_json()
     names = list(payload["parameters"])
     row = payload["rows"][0]
     for i in range(BATCH_MIN_RUNS):
