@@ -21,12 +21,18 @@ bit), ``numpy.tanh`` (the default) for arrays. The two may differ in the
 last ulp (numpy's vectorised tanh is not libm's), which is why the choice is
 the caller's and not silently made here.
 
+The sampled motor has one home too: :class:`EulerModel` (:func:`discrete_model`)
+holds the forward-Euler coefficients the MPC, the NMPC and the bound predict
+with, next to :func:`sampled_model`, the Euler or RK4 discretisation that
+``analyze`` and ``robust`` close their loops on.
+
 All functions are pure.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -204,6 +210,98 @@ def sampled_model(A: np.ndarray, B: np.ndarray, simulation) -> tuple[np.ndarray,
         return Ad, Bd, f"RK4 ({simulation.substeps} sub-steps a sample, u held: the run's integrator)"
     Ad, Bd = euler_discretize(A, B, Ts)
     return Ad, Bd, "forward-Euler"
+
+
+@dataclass(frozen=True)
+class EulerModel:
+    """The motor's forward-Euler step over Ts, x⁺ = x + Ts f(x, u, d), as the predicting controllers use it.
+
+    THE discrete model of the motor: the MPC (:mod:`mpcsmc_cli.controllers.mpc`,
+    its C solve and compiled kernel through the condensed QP's constants), the
+    NMPC (:mod:`mpcsmc_cli.controllers.nmpc`) and the bound's tangent QP
+    (:mod:`mpcsmc_cli.analysis.bound`) read their coefficients here. With the
+    friction replaced by its tangent (slope s, speed row's affine term c)::
+
+        θ⁺ = θ + Ts ω
+        ω⁺ = m ω + a01 i + c,       m = 1 − Ts (b + s)/J
+        i⁺ = a10 ω + a11 i + beta u
+
+    Each coefficient is one expression, evaluated once in :meth:`__post_init__`
+    in the order written there (the results depend on it to the bit):
+    ``a01`` = (Ts K)/J, ``a10`` = ((−Ts) K)/L, ``a11`` = 1 − (Ts R)/L,
+    ``beta`` = Ts/L and ``ts_over_j`` = Ts/J (the torque's gain in the speed
+    row). The speed row (m, c) depends on the linearisation; its three forms
+    (:meth:`speed_row`, :meth:`speed_rows_along`, :meth:`speed_rows_tangent`)
+    are the same quantities rounded in different orders, each the one its
+    caller's results were computed with; :meth:`prediction` is the matrix form
+    A_d = I + A Ts, B_d = B Ts, c = Ts c0 (:func:`euler_discretize` of
+    :func:`linearize`, entries rounded as (K/J) Ts, so not equal to ``a01`` to
+    the bit). The discretisation ``analyze`` and ``robust`` close their loops
+    on, Euler or the run's RK4 sub-steps, is :func:`sampled_model`.
+
+    ``p`` holds floats (a :class:`~mpcsmc_cli.scenario.PlantParams`); the
+    speed-row methods take ω as a float or an array (a horizon, a batch of runs).
+    """
+
+    p: PlantParams
+    Ts: float
+    a01: float = field(init=False)
+    a10: float = field(init=False)
+    a11: float = field(init=False)
+    beta: float = field(init=False)
+    ts_over_j: float = field(init=False)
+
+    def __post_init__(self):
+        p, Ts = self.p, self.Ts
+        set_ = object.__setattr__
+        set_(self, "a01", Ts * p.K / p.J)
+        set_(self, "a10", -Ts * p.K / p.L)
+        set_(self, "a11", 1.0 - Ts * p.R / p.L)
+        set_(self, "beta", Ts / p.L)
+        set_(self, "ts_over_j", Ts / p.J)
+
+    def speed_row(self, omega0, tanh=np.tanh, online: bool = True):
+        """(m, c) of the speed row linearised at ω0 (the MPC's): 1 + Ts A(x0)[1, 1] = 1 − Ts (b + f_nl'(ω0))/J
+        and the affine term Ts (f(x0, 0, 0) − A(x0) x0)[1] = Ts (f_nl'(ω0) ω0 − f_nl(ω0))/J; with
+        ``online`` False the model without friction, (1 − Ts b/J, 0)."""
+        p, Ts = self.p, self.Ts
+        if online:
+            fric, slope = friction_tangent(omega0, p, tanh)
+            return 1.0 - Ts * (p.b + slope) / p.J, Ts * (slope * omega0 - fric) / p.J
+        return 1.0 - Ts * p.b / p.J, 0.0
+
+    def speed_rows_along(self, omega_bar, d, tanh=np.tanh):
+        """(m_j, c_j) of the speed rows linearised along ω̄_j with the torque d_j (the NMPC's):
+        m_j as :meth:`speed_row`'s, c_j = (Ts/J) (f_nl'(ω̄_j) ω̄_j − f_nl(ω̄_j) + d_j)."""
+        p, Ts = self.p, self.Ts
+        fric, slope = friction_tangent(omega_bar, p, tanh)
+        return 1.0 - Ts * (p.b + slope) / p.J, self.ts_over_j * (slope * omega_bar - fric + d)
+
+    def speed_rows_tangent(self, slope, offset, d):
+        """(m_k, c_k) of the speed rows for the friction's tangent f_nl(ω) ≈ slope ω + offset and the torque d
+        (the bound's): m_k = 1 − (Ts/J)(b + slope), c_k = (Ts/J)(d − offset)."""
+        return 1.0 - self.ts_over_j * (self.p.b + slope), self.ts_over_j * (d - offset)
+
+    def disturbance_term(self, d):
+        """Ts d/J: what a torque d held over the sample adds to the speed row's affine term."""
+        return self.Ts * d / self.p.J
+
+    def input_column(self) -> np.ndarray:
+        """B_d = B Ts (3×1), as :func:`euler_discretize` forms it."""
+        return input_matrix(self.p) * self.Ts
+
+    def prediction(self, x, online: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A_d, B_d, c) at the state x in matrix form: the Euler step of :func:`linearize` at x (``online``),
+        or of the paper's printed A without friction with c = 0."""
+        A, B, _, c0 = linearize(np.asarray(x, dtype=float), self.p, with_friction=online)
+        Ad, Bd = euler_discretize(A, B, self.Ts)
+        c = self.Ts * c0 if online else np.zeros(3)
+        return Ad, Bd, c
+
+
+def discrete_model(p: PlantParams, Ts: float) -> EulerModel:
+    """The motor's forward-Euler model over Ts (:class:`EulerModel`)."""
+    return EulerModel(p, Ts)
 
 
 def state_space(x0, p: PlantParams, with_friction: bool = True):

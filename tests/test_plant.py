@@ -20,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import independent as ind  # noqa: E402
 
 from mpcsmc_cli.plant import (  # noqa: E402
+    discrete_model,
     dynamics,
     euler_discretize,
     friction,
@@ -27,6 +28,7 @@ from mpcsmc_cli.plant import (  # noqa: E402
     input_matrix,
     jacobian,
     linearize,
+    motor_rates,
     output_matrix,
     state_space,
     steady_speed,
@@ -168,6 +170,53 @@ def test_euler_discretisation():
     Ad, Bd = euler_discretize(A, B, 0.01)
     np.testing.assert_allclose(Ad, np.eye(3) + 0.01 * A, rtol=1e-15)
     np.testing.assert_allclose(Bd, 0.01 * B, rtol=1e-15)
+
+
+def test_euler_model_rows_are_one_euler_step_of_the_motor():
+    # The rows of EulerModel, with the friction's tangent at ω̄ = ω (where the tangent is exact), are
+    # x + Ts f(x, u, d) of motor_rates, to round-off; the matrix form (prediction) is the same step.
+    Ts, u, d = 0.01, 3.0, 0.05
+    for p in (PAPER, AUTH):
+        e = discrete_model(p, Ts)
+        for theta, w, i in STATES:
+            dw, di = motor_rates(w, i, u, d, p)
+            m, c = e.speed_row(w)
+            scale = 1.0 + abs(w) + abs(i)
+            assert m * w + e.a01 * i + c + e.disturbance_term(d) == pytest.approx(w + Ts * dw, abs=1e-14 * scale)
+            assert e.a10 * w + e.a11 * i + e.beta * u == pytest.approx(i + Ts * di, abs=1e-14 * scale)
+            m_a, c_a = e.speed_rows_along(np.array([w]), np.array([d]))
+            assert m_a[0] * w + e.a01 * i + c_a[0] == pytest.approx(w + Ts * dw, abs=1e-14 * scale)
+            slope = float(friction_slope_at(w, p))
+            m_t, c_t = e.speed_rows_tangent(np.array([slope]), np.array([float(friction(w, p)) - slope * w]),
+                                            np.array([d]))
+            assert m_t[0] * w + e.a01 * i + c_t[0] == pytest.approx(w + Ts * dw, abs=1e-14 * scale)
+            Ad, Bd, cv = e.prediction(np.array([theta, w, i]))
+            step = Ad @ np.array([theta, w, i]) + Bd[:, 0] * u + cv
+            exact = np.array([theta + Ts * w, w + Ts * (dw - d / p.J), i + Ts * di])
+            np.testing.assert_allclose(step, exact, rtol=1e-13, atol=1e-14 * scale)
+            np.testing.assert_allclose(Ad[1:, 1:], [[m, e.a01], [e.a10, e.a11]], rtol=1e-14)
+            np.testing.assert_array_equal(e.input_column(), Bd)
+        # the printed model without friction: (1 − Ts b/J, 0), A_d[1, 1] of the constant prediction
+        assert e.speed_row(1.0, online=False) == (pytest.approx(e.prediction(np.zeros(3), online=False)[0][1, 1],
+                                                                rel=1e-15), 0.0)
+
+
+def test_the_predicting_controllers_and_the_bound_read_the_one_euler_model():
+    # mpc's condensed QP, the nmpc's banded model and the bound's tangent QP take their coefficients from
+    # discrete_model, so they equal its fields to the bit (and the C solve and the kernel get them from the QP)
+    from mpcsmc_cli.analysis.bound import BoundProblem, TangentQP
+    from mpcsmc_cli.controllers.mpc import FastCondensedQP
+    from mpcsmc_cli.controllers.nmpc import NMPCProblem
+    from mpcsmc_cli.scenario import load_scenario
+
+    sc = load_scenario("paper", ["simulation.T=0.1"])
+    e = discrete_model(sc.model_plant, sc.simulation.Ts)
+    qp = FastCondensedQP(sc)
+    assert (qp.m01, qp.m10, qp.m11) == (e.a01, e.a10, e.a11)
+    nm = NMPCProblem(sc)
+    assert (nm.a01, nm.a10, nm.a11, nm.beta) == (e.a01, e.a10, e.a11, e.beta)
+    tq = TangentQP(BoundProblem.of(sc))
+    assert set(np.unique(tq.A.data)) >= {-e.a01, -e.a11, -e.a10, -e.beta}
 
 
 def test_state_space_model_is_the_linearisation():

@@ -105,7 +105,7 @@ import numpy as np
 
 from mpcsmc_cli.disturbance import deterministic_part
 from mpcsmc_cli.metrics import tracking_metrics
-from mpcsmc_cli.plant import friction, friction_slope_at, motor_rates
+from mpcsmc_cli.plant import EulerModel, discrete_model, friction, friction_slope_at, motor_rates
 from mpcsmc_cli.reference import sample_reference
 from mpcsmc_cli.scenario import PlantParams, Scenario
 
@@ -253,6 +253,11 @@ class BoundProblem:
         """Index of the tracked state in x = (θ, ω, i)."""
         return 1 if self.speed else 0
 
+    @property
+    def model(self) -> EulerModel:
+        """The forward-Euler coefficients of ``p`` over ``Ts`` (the tangent QP's dynamics rows)."""
+        return discrete_model(self.p, self.Ts)
+
     @classmethod
     def of(cls, scenario: Scenario) -> "BoundProblem":
         """Sample the reference and the deterministic disturbance of ``scenario``."""
@@ -309,7 +314,7 @@ class TangentQP:
     def __init__(self, prob: BoundProblem):
         import scipy.sparse as sp
 
-        p, Ts, N, r = prob.p, prob.Ts, prob.N, prob.r
+        Ts, N, r, model = prob.Ts, prob.N, prob.r, prob.model
         self.prob = prob
         k = np.arange(N)
         self.error, self.omega, self.current, self.u = 4 * k, 4 * k + 1, 4 * k + 2, 4 * k + 3
@@ -325,9 +330,9 @@ class TangentQP:
             (row_theta, self.error + 4, ones if speed else np.where(k < N - 1, -1.0, 1.0)),
             (row_theta, self.omega, -Ts * ones),
             (row_omega, self.omega + 4, ones), (row_omega, self.omega, -ones),  # entry 5: the tangent's slope
-            (row_omega, self.current, -(Ts * p.K / p.J) * ones),
-            (row_current, self.current + 4, ones), (row_current, self.current, -(1.0 - Ts * p.R / p.L) * ones),
-            (row_current, self.omega, (Ts * p.K / p.L) * ones), (row_current, self.u, -(Ts / p.L) * ones),
+            (row_omega, self.current, -model.a01 * ones),
+            (row_current, self.current + 4, ones), (row_current, self.current, -model.a11 * ones),
+            (row_current, self.omega, -model.a10 * ones), (row_current, self.u, -model.beta * ones),
             (m_eq + k, self.u, ones), (m_eq + N + k, self.u, -ones),
         ]
         rows = np.concatenate([e[0] for e in entries])
@@ -362,9 +367,10 @@ class TangentQP:
     def set_tangent(self, slope: np.ndarray, offset: np.ndarray, mu: float, omega_bar: np.ndarray) -> None:
         """Write the tangent f_nl(ω) ≈ slope ω + offset about ω̄ and the proximal weight μ."""
         prob = self.prob
-        p, Ts = prob.p, prob.Ts
-        self.A.data[self._a_slope] = -(1.0 - (Ts / p.J) * (p.b + slope))
-        self.b[self._row_omega] = (Ts / p.J) * (prob.d - offset)
+        Ts = prob.Ts
+        m, c = prob.model.speed_rows_tangent(slope, offset, prob.d)
+        self.A.data[self._a_slope] = -m
+        self.b[self._row_omega] = c
         if mu != 0.0 or self.mu != 0.0:
             w_bar = np.asarray(omega_bar, dtype=float)
             if self.speed:
@@ -493,7 +499,7 @@ class CvxpyTangentQP:
         self.fixed = [
             th[0] == x0[0], om[0] == x0[1], cu[0] == x0[2],
             th[1:] == th[:-1] + Ts * om[:-1],
-            cu[1:] == cu[:-1] + (Ts / p.L) * (u - p.R * cu[:-1] - p.K * om[:-1]),
+            cu[1:] == cu[:-1] + prob.model.beta * (u - p.R * cu[:-1] - p.K * om[:-1]),
             cp.abs(u) <= prob.u_max,
         ]
 
@@ -502,8 +508,8 @@ class CvxpyTangentQP:
         """As :meth:`ClarabelTangentQP.solve`; ``coarse`` is ignored (every solve with CVXPY's Clarabel defaults)."""
         cp, prob = self.cp, self.prob
         p, Ts, om = prob.p, prob.Ts, self.om
-        speed = om[1:] == om[:-1] + (Ts / p.J) * (p.K * self.cu[:-1] - p.b * om[:-1]
-                                                   - cp.multiply(slope, om[:-1]) - offset + prob.d)
+        speed = om[1:] == om[:-1] + prob.model.ts_over_j * (p.K * self.cu[:-1] - p.b * om[:-1]
+                                                            - cp.multiply(slope, om[:-1]) - offset + prob.d)
         cost = self.tracking if mu == 0.0 else self.tracking + mu * Ts * cp.sum_squares(om[:-1] - omega_bar)
         problem = cp.Problem(cp.Minimize(cost), [*self.fixed, speed])
         with warnings.catch_warnings():

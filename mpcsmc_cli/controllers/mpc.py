@@ -63,7 +63,7 @@ from mpcsmc_cli.controllers.base import StepOutput, saturate
 from mpcsmc_cli.controllers.qp import _primal_active_set, solve_box_qp, solve_box_qp_batch  # noqa: F401 (home: qp.py)
 from mpcsmc_cli.controllers.qp import solve_box_qp_soft
 from mpcsmc_cli.controllers.qp import prepare as prepare_qp
-from mpcsmc_cli.plant import euler_discretize, friction_tangent, input_matrix, linearize
+from mpcsmc_cli.plant import discrete_model
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import MPCParams, PlantParams, Scenario
 
@@ -78,12 +78,9 @@ def reference_current(rd, rdd, p: PlantParams):
 
 
 def prediction_model(x, p: PlantParams, mpc: MPCParams, Ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(A_d, B_d, c) of the prediction model at the measured state x."""
-    online = mpc.linearization == "online"
-    A, B, _, c0 = linearize(np.asarray(x, dtype=float), p, with_friction=online)
-    Ad, Bd = euler_discretize(A, B, Ts)
-    c = Ts * c0 if online else np.zeros(3)
-    return Ad, Bd, c
+    """(A_d, B_d, c) of the prediction model at the measured state x
+    (:meth:`mpcsmc_cli.plant.EulerModel.prediction`)."""
+    return discrete_model(p, Ts).prediction(x, mpc.linearization == "online")
 
 
 def state_weights(mpc: MPCParams, quantity: str = "position") -> np.ndarray:
@@ -188,10 +185,9 @@ class FastCondensedQP:
         self.Np, self.Nc, self.Ts = Np, Nc, Ts
         self.p = p
         self.online = m.linearization == "online"
-        self.m01 = Ts * p.K / p.J
-        self.m10 = -Ts * p.K / p.L
-        self.m11 = 1.0 - Ts * p.R / p.L
-        beta = Ts / p.L
+        self.model = model = discrete_model(p, Ts)  # the (ω, i) block M of A_d and B_d's Ts/L
+        self.m01, self.m10, self.m11 = model.a01, model.a10, model.a11
+        beta = model.beta
         w = state_weights(m, scenario.reference.quantity)
         rows = np.flatnonzero(w > 0)
         self.rows = rows
@@ -233,12 +229,9 @@ class FastCondensedQP:
 
     def _speed_row(self, omega0, tanh):
         """(m00, c1) of the prediction model at speed ω0 (float, or an array of runs): 1 + Ts A(x0)[1, 1]
-        and the affine term Ts (f(x0, 0, 0) − A(x0) x0)[1] (online linearisation), or the constant model's."""
-        p, Ts = self.p, self.Ts
-        if self.online:
-            fric, slope = friction_tangent(omega0, p, tanh)
-            return 1.0 - Ts * (p.b + slope) / p.J, Ts * (slope * omega0 - fric) / p.J
-        return 1.0 - Ts * p.b / p.J, 0.0
+        and the affine term Ts (f(x0, 0, 0) − A(x0) x0)[1] (online linearisation), or the constant model's
+        (:meth:`~mpcsmc_cli.plant.EulerModel.speed_row`)."""
+        return self.model.speed_row(omega0, tanh, self.online)
 
     def _partial_sums(self, B) -> None:
         """Rows 3-6 of the basis B (shape (7, ncol)): the first and second partial sums of a and b
@@ -609,8 +602,8 @@ class MPCCore:
             quantity = scenario.reference.quantity
             self.targets = reference_targets(reference, self.p, quantity)
             self.weights = state_weights(m, quantity)
-            self.Bd = input_matrix(self.p) * self.Ts
             self.qp = FastCondensedQP(scenario)
+            self.Bd = self.qp.model.input_column()
             self.scaled_targets = self.qp.scaled_targets(self.targets)
         self._warm: np.ndarray | None = None
         #: the soft current limit of ``implementation.current_limit`` (0: none) and its penalty
@@ -670,7 +663,7 @@ class MPCCore:
             return
         self.observer.update(t, x, u_prev)
         self.d_hat = self.observer.estimate(t)
-        self._c1_extra = self.Ts * self.d_hat / self.p.J
+        self._c1_extra = self.qp.model.disturbance_term(self.d_hat)
 
     def cvxpy_problem(self) -> CvxpyMPC:
         if self._cvx is None:

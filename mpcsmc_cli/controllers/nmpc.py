@@ -64,7 +64,7 @@ from mpcsmc_cli.controllers.mpc import CLARABEL_TIGHT, CURRENT_LIMIT_PASSES, CUR
 from mpcsmc_cli.controllers.qp import solve_box_qp, solve_box_qp_soft
 from mpcsmc_cli.controllers.observer import make_observer
 from mpcsmc_cli import tracking
-from mpcsmc_cli.plant import friction_tangent
+from mpcsmc_cli.plant import discrete_model
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import Scenario, nmpc_block_samples
 
@@ -129,10 +129,8 @@ class NMPCProblem:
         self.block_of = np.repeat(np.arange(self.n_moves), self.lengths)  # (H,) block of sample j
         self.Q, self.R = nm.Q, nm.R
         self.C = tracking.output_row(scenario.reference.quantity)[0]  # y = C x: θ or ω
-        self.a01 = Ts * p.K / p.J
-        self.a10 = -Ts * p.K / p.L
-        self.a11 = 1.0 - Ts * p.R / p.L
-        self.beta = Ts / p.L
+        self.model = model = discrete_model(p, Ts)  # the coefficients of the rows above
+        self.a01, self.a10, self.a11, self.beta = model.a01, model.a10, model.a11, model.beta
         if self.C[2] != 0.0:
             raise ValueError("the nmpc tracks a combination of theta and omega only")
         # Eliminating i (its row is linear time-invariant: a01 i_j = ω_{j+1} − m_j ω_j − c_j) gives
@@ -159,11 +157,9 @@ class NMPCProblem:
 
     # -- the linearisation ---------------------------------------------------------------
     def linearise(self, omega_bar: np.ndarray, d_hat: np.ndarray, x0, y_ref: np.ndarray) -> Linearisation:
-        """Tangent model along ω̄ (length H) with the disturbance forecast d̂ (length H)."""
-        p, Ts = self.p, self.Ts
-        fric, slope = friction_tangent(omega_bar, p)
-        m = 1.0 - Ts * (p.b + slope) / p.J
-        c = (Ts / p.J) * (slope * omega_bar - fric + d_hat)
+        """Tangent model along ω̄ (length H) with the disturbance forecast d̂ (length H)
+        (:meth:`~mpcsmc_cli.plant.EulerModel.speed_rows_along`)."""
+        m, c = self.model.speed_rows_along(omega_bar, d_hat)
         return Linearisation(m, c, x0, y_ref)
 
     # -- the fast path ---------------------------------------------------------------------

@@ -2,7 +2,7 @@
 arguments besides tests/test_oracles.py). Applied one at a time by run_mutants.py; not a test module."""
 R = "mpcsmc_cli/robust.py"; T = "mpcsmc_cli/tune.py"; N = "mpcsmc_cli/controllers/nmpc.py"
 D = "mpcsmc_cli/controllers/dsmc.py"; O = "mpcsmc_cli/controllers/observer.py"; S = "mpcsmc_cli/specs.py"
-K = "mpcsmc_cli/tracking.py"
+K = "mpcsmc_cli/tracking.py"; P = "mpcsmc_cli/plant.py"
 ROB = ["tests/test_verdicts.py", "-k", "robust or greater_or_equal", "tests/test_robust.py::test_metric_summary_counts_diverged_as_worst_never_small", "tests/test_robust.py::test_robust_spec_and_diverged_samples", "tests/test_robust.py::test_quantile_with_inf_matches_numpy_on_finite_values"]
 NM = ["tests/test_nmpc.py"]
 OD = ["tests/test_observer_dsmc.py"]
@@ -26,7 +26,7 @@ MUTANTS = [
  ("N2", N, "y_ref = self.y_ref[k + 1 : k + 1 + self.H]", "y_ref = self.y_ref[k : k + self.H]", "reference preview one sample early", NM),
  ("N3", N, "        if total + n >= H:\n            break", "        if total + n > H:\n            break", "block that ends exactly at H: an empty block after it", NM),
  ("N4", N, "y_ref = np.full(self.H, self.y_ref[k])", "y_ref = np.full(self.H, self.y_ref[k + 1])", "preview off holds r_{k+1} (sees the next sample)", NM),
- ("N5", N, "c = (Ts / p.J) * (slope * omega_bar - fric + d_hat)", "c = (Ts / p.J) * (slope * omega_bar - fric - d_hat)", "disturbance forecast enters with the wrong sign", NM),
+ ("N5", P, "self.ts_over_j * (slope * omega_bar - fric + d)", "self.ts_over_j * (slope * omega_bar - fric - d)", "disturbance forecast enters with the wrong sign", NM),
  ("N6", N, "out[-1] += H - total  # every block fits", "out.append(H - total)  # every block fits", "all blocks fit: an extra block instead of holding the last", NM),
  ("D1", D, "return (pole - p.b / p.J) * p.J / p.K, 0.0", "return (pole + p.b / p.J) * p.J / p.K, 0.0", "speed-mode surface: +b/J", OD),
  ("D2", D, "s_target = self.decay * s - self.eps_Ts * switch", "s_target = self.decay * s + self.eps_Ts * switch", "reaching law: switching term sign flip", OD),
