@@ -216,7 +216,7 @@ def sampled_model(A: np.ndarray, B: np.ndarray, simulation) -> tuple[np.ndarray,
 class EulerModel:
     """The motor's forward-Euler step over Ts, x⁺ = x + Ts f(x, u, d), as the predicting controllers use it.
 
-    THE discrete model of the motor: the MPC (:mod:`mpcsmc_cli.controllers.mpc`,
+    The one discrete model of the motor: the MPC (:mod:`mpcsmc_cli.controllers.mpc`,
     its C solve and compiled kernel through the condensed QP's constants), the
     NMPC (:mod:`mpcsmc_cli.controllers.nmpc`) and the bound's tangent QP
     (:mod:`mpcsmc_cli.analysis.bound`) read their coefficients here. With the
@@ -230,10 +230,17 @@ class EulerModel:
     in the order written there (the results depend on it to the bit):
     ``a01`` = (Ts K)/J, ``a10`` = ((−Ts) K)/L, ``a11`` = 1 − (Ts R)/L,
     ``beta`` = Ts/L and ``ts_over_j`` = Ts/J (the torque's gain in the speed
-    row). The speed row (m, c) depends on the linearisation; its three forms
-    (:meth:`speed_row`, :meth:`speed_rows_along`, :meth:`speed_rows_tangent`)
+    row). The speed row (m, c) depends on the linearisation. Its three forms
     are the same quantities rounded in different orders, each the one its
-    caller's results were computed with; :meth:`prediction` is the matrix form
+    caller's results were computed with: :meth:`speed_row` (the MPC's, at one
+    point) m = 1 − (Ts (b + s))/J, c = (Ts (s ω0 − f))/J; :meth:`speed_rows_along`
+    (the NMPC's, along a trajectory) the same m, c = (Ts/J)(s ω̄ − f + d);
+    :meth:`speed_rows_tangent` (the bound's, from a given tangent s ω + o)
+    m = 1 − (Ts/J)(b + s), c = (Ts/J)(d − o). The MPC's C solve
+    (``mpc_c.c``, checked against numpy to the bit when it loads) and numba
+    kernel (``mpc_kernel.py``, to round-off in the tests) repeat
+    :meth:`speed_row`'s two expressions per sample in their own language; their
+    other coefficients come from here. :meth:`prediction` is the matrix form
     A_d = I + A Ts, B_d = B Ts, c = Ts c0 (:func:`euler_discretize` of
     :func:`linearize`, entries rounded as (K/J) Ts, so not equal to ``a01`` to
     the bit). The discretisation ``analyze`` and ``robust`` close their loops
@@ -267,15 +274,18 @@ class EulerModel:
         p, Ts = self.p, self.Ts
         if online:
             fric, slope = friction_tangent(omega0, p, tanh)
-            return 1.0 - Ts * (p.b + slope) / p.J, Ts * (slope * omega0 - fric) / p.J
+            return self._damped(slope), Ts * (slope * omega0 - fric) / p.J
         return 1.0 - Ts * p.b / p.J, 0.0
+
+    def _damped(self, slope):
+        """1 − Ts (b + slope)/J: the speed row's ω coefficient with the friction's tangent slope."""
+        return 1.0 - self.Ts * (self.p.b + slope) / self.p.J
 
     def speed_rows_along(self, omega_bar, d, tanh=np.tanh):
         """(m_j, c_j) of the speed rows linearised along ω̄_j with the torque d_j (the NMPC's):
         m_j as :meth:`speed_row`'s, c_j = (Ts/J) (f_nl'(ω̄_j) ω̄_j − f_nl(ω̄_j) + d_j)."""
-        p, Ts = self.p, self.Ts
-        fric, slope = friction_tangent(omega_bar, p, tanh)
-        return 1.0 - Ts * (p.b + slope) / p.J, self.ts_over_j * (slope * omega_bar - fric + d)
+        fric, slope = friction_tangent(omega_bar, self.p, tanh)
+        return self._damped(slope), self.ts_over_j * (slope * omega_bar - fric + d)
 
     def speed_rows_tangent(self, slope, offset, d):
         """(m_k, c_k) of the speed rows for the friction's tangent f_nl(ω) ≈ slope ω + offset and the torque d
