@@ -12,7 +12,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -22,15 +21,16 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).parent))
 import emps_like  # noqa: E402
+from forked_cli import run_mpcsmc  # noqa: E402
 
 TRUTH = {"plant.J": 0.01, "plant.b": 0.1, "plant.K": 0.5, "plant.R": 1.0, "plant.L": 0.5,
          "plant.friction_coulomb": 0.2, "disturbance.offset": 0.0}
 
 
 def cli(*args, cwd=None):
+    """``python -m mpcsmc_cli ARGS`` of this tree, a process of its own forked from a warm one (forked_cli)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", *map(str, args)], capture_output=True, text=True,
-                          env=env, cwd=cwd, timeout=300)
+    return run_mpcsmc(args, cwd=cwd, env=env, timeout=300)
 
 
 def one_error_line(res, *words):
