@@ -32,6 +32,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 import independent as ind  # noqa: E402
+from forked_cli import run_mpcsmc  # noqa: E402
 
 from mpcsmc_cli.results import atomic_folder, load_result, save_result  # noqa: E402
 from mpcsmc_cli.scenario import load_scenario  # noqa: E402
@@ -512,8 +513,7 @@ def _report_text(tmp_path: Path, compare_args: list[str]) -> str:
     for args in (["compare", "paper", "--seeds", "1", "--no-bound", "--controllers", "hybrid,mpc",
                   "--set", "simulation.T=0.5", *compare_args, "--out", "cmp"],
                  ["report", "--from", "cmp", "--out", "rep", "--no-pdf"]):
-        proc = subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], cwd=tmp_path,
-                              capture_output=True, text=True, timeout=300)
+        proc = run_mpcsmc(args, cwd=tmp_path, timeout=300)  # forked from a warm process (forked_cli)
         assert proc.returncode == 0, proc.stderr
         assert "Traceback" not in proc.stderr
     html = (tmp_path / "rep" / "report.html").read_text(encoding="utf-8")

@@ -8,22 +8,20 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.report.data import load_report_data
+from forked_cli import run_mpcsmc  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def saved(tmp_path_factory) -> Path:
     base = tmp_path_factory.mktemp("saved")
-    proc = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "compare", "paper", "--seeds", "2", "--no-bound",
-                           "--controllers", "hybrid,pid", "--set", "simulation.T=0.3", "--out", "cmp"],
-                          cwd=base, capture_output=True, text=True, timeout=300)
+    proc = run_mpcsmc(["compare", "paper", "--seeds", "2", "--no-bound", "--controllers", "hybrid,pid", "--set",
+                       "simulation.T=0.3", "--out", "cmp"], cwd=base, timeout=300)
     assert proc.returncode == 0, proc.stderr
     return base / "cmp"
 
@@ -118,8 +116,7 @@ def test_report_from_a_broken_folder_exits_2_with_one_line(case, saved, tmp_path
     folder = tmp_path / "cmp"
     shutil.copytree(saved, folder)
     edit(folder)
-    proc = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "report", "--from", "cmp", "--out", "rep", "--no-pdf"],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    proc = run_mpcsmc(["report", "--from", "cmp", "--out", "rep", "--no-pdf"], cwd=tmp_path, timeout=120)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("mpcsmc: error: ") and fragment in lines[0], lines

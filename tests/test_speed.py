@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 
 import control as ct
 import numpy as np
@@ -26,6 +24,7 @@ import pytest
 from mpcsmc_cli.metrics import STEP_FINAL_WINDOW, STEP_METRIC_NAMES, step_metrics
 from mpcsmc_cli.scenario import load_scenario
 from mpcsmc_cli.simulation import simulate
+from forked_cli import run_mpcsmc  # noqa: E402
 
 # CTMS DC Motor Speed: System Modeling, "Physical setup"
 J, B, K, R, L = 0.01, 0.1, 0.01, 1.0, 0.5
@@ -41,8 +40,7 @@ def plant_tf():
 
 
 def cli_json(*args: str) -> dict:
-    out = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "simulate", *args, "--json"],
-                         capture_output=True, text=True, timeout=600)
+    out = run_mpcsmc(["simulate", *args, "--json"], timeout=600)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout)
 
@@ -71,7 +69,9 @@ def test_pid_speed_step_matches_the_continuous_ctms_closed_loop():
     step = d["metrics"]["step"]
     s = ct.tf("s")
     closed = ct.feedback((KP + KI / s + KD * s) * plant_tf(), 1)
-    info = ct.step_info(closed, T=np.linspace(0, 5, 500001))
+    # a 0.1 ms grid (ten points per simulation sample): the same overshoot to 1e-7 and settling time to 0.03 ms
+    # as a 10 us grid, at a tenth of the cost
+    info = ct.step_info(closed, T=np.linspace(0, 5, 50001))
     assert abs(step["overshoot"] - info["Overshoot"]) < 1.0
     assert step["settling_time"] == pytest.approx(info["SettlingTime"], rel=0.05)
     assert abs(step["steady_state_value"] - info["SteadyStateValue"]) < 1e-3
@@ -350,8 +350,7 @@ def test_compare_reports_step_figures_and_specs_only_when_asked():
     ("mpc.Q=[1,0,0]", "mpc.Q"),
 ])
 def test_bad_speed_settings_are_one_line_errors(setting, key):
-    out = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "simulate", "ctms-speed", "--set", setting],
-                         capture_output=True, text=True, timeout=120)
+    out = run_mpcsmc(["simulate", "ctms-speed", "--set", setting], timeout=120)
     assert out.returncode == 2
     assert out.stdout == "" and len(out.stderr.strip().splitlines()) == 1 and key in out.stderr
     assert "Traceback" not in out.stderr
@@ -404,15 +403,13 @@ def test_report_of_the_speed_step_shows_step_figures_specs_and_speed_units(tmp_p
 
 
 def test_simulate_and_compare_print_step_figures_and_specs():
-    sim = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "simulate", "ctms-speed", "-c", "pid"],
-                         capture_output=True, text=True, timeout=300)
+    sim = run_mpcsmc(["simulate", "ctms-speed", "-c", "pid"], timeout=300)
     assert sim.returncode == 0, sim.stderr
     assert "settling time 2 % [s]" in sim.stdout and "ISE [(rad/s)² s]" in sim.stdout
     assert "specs: settling_time 0.256 < 2 ✓" in " ".join(sim.stdout.split())
-    cmp = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "compare", "ctms-speed", "--controllers", "pid",
-                          "--seeds", "1", "--jobs", "1", "--set", "simulation.T=1", "--set", "specs.peak_u=5000"],
-                         capture_output=True, text=True, timeout=600, env={**__import__("os").environ,
-                                                                          "COLUMNS": "200"})
+    cmp = run_mpcsmc(["compare", "ctms-speed", "--controllers", "pid", "--seeds", "1", "--jobs", "1", "--set",
+                      "simulation.T=1", "--set", "specs.peak_u=5000"], timeout=600,
+                     env={**__import__("os").environ, "COLUMNS": "200"})
     assert cmp.returncode == 0, cmp.stderr
     lines = {ln.split("│")[1].strip(): ln for ln in cmp.stdout.splitlines() if ln.count("│") > 3}
     spec_rows = [ln for ln in cmp.stdout.splitlines() if "✗" in ln or "n/a" in ln]

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -12,6 +10,7 @@ import pytest
 from mpcsmc_cli.scenario import load_scenario
 from mpcsmc_cli.simulation import simulate
 from mpcsmc_cli.tune import PARAMETERS, tune
+from forked_cli import run_mpcsmc  # noqa: E402
 
 
 def test_same_seed_same_result_and_never_worse_than_the_start():
@@ -29,9 +28,8 @@ def test_same_seed_same_result_and_never_worse_than_the_start():
 
 def test_written_scenario_reproduces_the_objective_exactly(tmp_path):
     out = tmp_path / "tuned.toml"
-    cmd = [sys.executable, "-m", "mpcsmc_cli", "tune", "authority", "-c", "pid", "--seeds", "0,2",
-           "--budget", "30", "--out", str(out), "--json"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    proc = run_mpcsmc(["tune", "authority", "-c", "pid", "--seeds", "0,2", "--budget", "30", "--out", str(out),
+                       "--json"], timeout=300)
     assert proc.returncode == 0, proc.stderr
     payload = json.loads(proc.stdout)
     assert set(payload) >= {"controller", "params", "objective", "evaluations", "history"}
@@ -45,8 +43,7 @@ def test_written_scenario_reproduces_the_objective_exactly(tmp_path):
 def test_bad_tune_input_is_one_line_exit_2(tmp_path):
     for args in (["--params", "pid.nosuch"], ["--budget", "3"], ["--objective", "MSE"], ["--seeds", "a,b"],
                  ["-c", "open-loop"], ["--out", str(tmp_path)]):
-        proc = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "tune", "authority", *args],
-                              capture_output=True, text=True, timeout=60)
+        proc = run_mpcsmc(["tune", "authority", *args], timeout=60)
         assert proc.returncode == 2, (args, proc.stderr)
         assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
 
@@ -106,7 +103,6 @@ def test_report_names_the_design_closest_to_the_bound(tmp_path):
                                      "dsmc.reaching_rate_Ts=1", "observer.kind=foo", "mpc.observer=yes",
                                      "observer.process_std=nan"])
 def test_bad_new_keys_are_one_line_exit_2(setting):
-    proc = subprocess.run([sys.executable, "-m", "mpcsmc_cli", "simulate", "authority", "-c", "nmpc",
-                           "--set", setting], capture_output=True, text=True, timeout=60)
+    proc = run_mpcsmc(["simulate", "authority", "-c", "nmpc", "--set", setting], timeout=60)
     assert proc.returncode == 2, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and setting.split("=")[0] in proc.stderr
