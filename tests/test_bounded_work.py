@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+
+from forked_cli import run_mpcsmc  # noqa: E402  (a run forked from a warm process: the libraries imported once)
 
 ROOT = Path(__file__).resolve().parents[1]
 # work that takes minutes if it runs (10^5 samples of the hybrid, or of every tune evaluation):
@@ -25,8 +25,7 @@ COMMANDS = {
 
 
 def run(args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], capture_output=True, text=True, timeout=timeout,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=ROOT / "tests")
+    return run_mpcsmc(args, timeout=timeout, env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=ROOT / "tests")
 
 
 def test_every_command_with_out_is_listed():

@@ -13,14 +13,15 @@ from pathlib import Path
 
 import pytest
 
+from forked_cli import run_mpcsmc  # noqa: E402  (a run forked from a warm process: the libraries imported once)
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted(p.stem for p in (ROOT / "scenarios").glob("*.toml"))
 
 
 def run(*args, env=None, timeout=120):
     full = {**os.environ, "PYTHONPATH": str(ROOT), **(env or {})}
-    return subprocess.run([sys.executable, "-m", "mpcsmc_cli", *args], capture_output=True, text=True,
-                          env=full, timeout=timeout, cwd=ROOT / "tests")
+    return run_mpcsmc(args, env=full, timeout=timeout, cwd=ROOT / "tests")
 
 
 def test_version_is_the_package_metadata_or_the_module_version():
