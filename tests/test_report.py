@@ -47,11 +47,16 @@ def made(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def pdf_text(made):
+def pdf_pages(made):
+    """The text of each page of the report's PDF (pypdf), extracted once for the tests that read it."""
     from pypdf import PdfReader
 
-    reader = PdfReader(str(made["out"] / "report.pdf"))
-    return len(reader.pages), "\n".join(page.extract_text() for page in reader.pages)
+    return [page.extract_text() for page in PdfReader(str(made["out"] / "report.pdf")).pages]
+
+
+@pytest.fixture(scope="module")
+def pdf_text(pdf_pages):
+    return len(pdf_pages), "\n".join(pdf_pages)
 
 
 # ---------------------------------------------------------------------------
@@ -314,30 +319,40 @@ def test_screenshot_checks_can_fail(tmp_path):
 # ---------------------------------------------------------------------------
 
 
-def test_render_never_simulates(made, tmp_path, monkeypatch):
+@pytest.fixture(scope="module")
+def rendered_again(made, tmp_path_factory):
+    """``report_from_folder`` of the saved data once more in this process, PDF included, recording its progress,
+    while simulating or analysing anything raises: one render that test_render_never_simulates and
+    test_every_stage_reports_progress both read."""
+    import importlib
+
+    import mpcsmc_cli.analysis as analysis
     import mpcsmc_cli.simulation as simulation
     from mpcsmc_cli.report import report_from_folder
 
     def forbidden(*a, **k):
         raise AssertionError("the report re-simulated")
 
-    monkeypatch.setattr(simulation, "simulate", forbidden)
-    import importlib
-
-    import mpcsmc_cli.analysis as analysis
-
     feasibility = importlib.import_module("mpcsmc_cli.analysis.feasibility")  # the package's name is the function
+    dest = tmp_path_factory.mktemp("again") / "again"
+    calls = []
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(simulation, "simulate", forbidden)
+        # nor may it re-analyse (it reads the one authority verdict of the saved feasibility, computing nothing)
+        for module, name in ((analysis, "analyze"), (analysis, "analyze_or_note"), (analysis, "preview_optimal_bound"),
+                             (feasibility, "feasibility"), (feasibility, "authority"), (feasibility, "flatness_inputs")):
+            mp.setattr(module, name, forbidden)
+        rendered = report_from_folder(made["out"] / "data", dest, pdf=True,
+                                      progress=lambda stage, done, total: calls.append((stage, done, total)))
+    return {"rendered": rendered, "dest": dest, "calls": calls}
 
-    # nor may it re-analyse (it reads the one authority verdict of the saved feasibility, computing nothing)
-    for module, name in ((analysis, "analyze"), (analysis, "analyze_or_note"), (analysis, "preview_optimal_bound"),
-                         (feasibility, "feasibility"), (feasibility, "authority"), (feasibility, "flatness_inputs")):
-        monkeypatch.setattr(module, name, forbidden)
-    rendered = report_from_folder(made["out"] / "data", tmp_path / "again", pdf=False)
-    html = rendered.html.read_text(encoding="utf-8")
+
+def test_render_never_simulates(made, rendered_again):
+    html = rendered_again["rendered"].html.read_text(encoding="utf-8")
     # same numbers as the original report (same saved data)
     table = lambda h: h[h.index('id="metric-table"'):h.index("The paper's figures and claims")]  # noqa: E731
     assert table(html) == table(made["html"])
-    assert (tmp_path / "again" / "data" / "comparison.json").read_bytes() == \
+    assert (rendered_again["dest"] / "data" / "comparison.json").read_bytes() == \
         (made["out"] / "data" / "comparison.json").read_bytes()
 
 
@@ -564,7 +579,9 @@ def test_report_from_a_compare_folder_has_every_figure(made, tmp_path):
     html = (tmp_path / "rep" / "report.html").read_text(encoding="utf-8")
     assert "not saved" not in html
 
-    proc = run_cli(["compare", "paper", *SHORT, "--no-bound", "--out", "cmp-nb"], tmp_path)
+    # the bound is the scenario's, whatever the controllers and seeds: one PID run suffices to see it left out
+    proc = run_cli(["compare", "paper", "--set", "simulation.T=2", "--seeds", "1", "--controllers", "pid", "--no-bound",
+                    "--out", "cmp-nb"], tmp_path)
     assert proc.returncode == 0, proc.stderr
     analysis = json.loads((tmp_path / "cmp-nb" / "analysis.json").read_text(encoding="utf-8"))
     assert analysis["bound"] is None and analysis["checks"]
@@ -699,14 +716,12 @@ def test_summary_lists_every_failed_check(made):
             assert f"Failed check: {name}" in summary.replace("&#39;", "'"), name
 
 
-def test_every_stage_reports_progress(made, tmp_path):
+def test_every_stage_reports_progress(rendered_again):
     """Rendering reports the figures one by one, the HTML, and the PDF in two steps (layout, then file)."""
-    from mpcsmc_cli.report import report_from_folder
     from mpcsmc_cli.report.figures import FIGURES
 
-    calls = []
-    report_from_folder(made["out"] / "data", tmp_path / "rep", pdf=True,
-                       progress=lambda stage, done, total: calls.append((stage, done, total)))
+    calls = rendered_again["calls"]
+    assert (rendered_again["dest"] / "report.pdf").is_file()
     figs = [c for c in calls if c[0] == "figures"]
     assert figs == [("figures", i, len(FIGURES)) for i in range(len(FIGURES) + 1)]
     assert ("html", 1, 1) in calls
@@ -780,14 +795,11 @@ def test_bad_identification_is_one_line_exit_2(made, identified_dir, tmp_path):
 # ---------------------------------------------------------------------------
 
 
-def test_no_pdf_page_holds_only_a_heading(made):
+def test_no_pdf_page_holds_only_a_heading(pdf_pages):
     """A heading alone at the foot of a page (its table pushed whole to the next) was page 15 of paper's PDF."""
-    from pypdf import PdfReader
-
-    reader = PdfReader(str(made["out"] / "report.pdf"))
     footer = re.compile(r"^(mpcsmc design review|page \d+ of \d+)$")
-    for n, page in enumerate(reader.pages, start=1):
-        lines = [ln.strip() for ln in page.extract_text().splitlines() if ln.strip()]
+    for n, page in enumerate(pdf_pages, start=1):
+        lines = [ln.strip() for ln in page.splitlines() if ln.strip()]
         body = [ln for ln in lines if not footer.match(ln)]
         assert len(body) > 1, (n, body)
 
