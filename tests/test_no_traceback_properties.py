@@ -51,10 +51,14 @@ KEYS = [f"{s}.{k}" for s in SECTIONS for k in section_keys(s)]
 
 
 def _field(key: str):
-    section, name = key.split(".")
+    """The dataclass field behind ``section.key``; None for a nested key with no field of its own
+    (``uncertainty.implementation.delay_samples``: the uncertain implementation keys)."""
+    section, name = key.split(".", 1)
     for f in dataclasses.fields(SECTIONS[section]):
         if f.metadata.get("toml", f.name) == name:
             return f
+    if "." in name:
+        return None
     raise KeyError(key)
 
 
@@ -62,6 +66,8 @@ def _field(key: str):
 def plausible(draw, key: str) -> str:
     """A valid-looking value: the paper's default scaled by a power of ten, or another choice."""
     f = _field(key)
+    if f is None:  # a nested key: any of the generic values
+        return draw(values)
     spec = f.metadata["spec"]
     if spec.kind == "str":
         return '"' + draw(st.sampled_from(list(spec.choices or [f.default]))) + '"'

@@ -63,7 +63,9 @@ def test_first_solve_imports_nothing(paper_short):
 
 def test_solve_time_verdict_is_independent_of_the_clock(paper_short):
     sc, res = paper_short
-    slow = _scaled(res, 1000.0)
+    # slow enough that the p99 is ten sample periods (at least 1000x): the C solve's p99 is a few µs
+    factor = max(1000.0, 10 * 1e6 * sc.simulation.Ts / res.timing["mpc_solve_us"]["p99"])
+    slow = _scaled(res, factor)
     fast = _scaled(res, 1e-3)
     rows = [simulation_checks(r, sc) for r in (res, slow, fast)]
     assert [[(c.name, c.status) for c in rs] for rs in rows[1:]] == [[(c.name, c.status) for c in rows[0]]] * 2
@@ -71,7 +73,7 @@ def test_solve_time_verdict_is_independent_of_the_clock(paper_short):
     assert len(row) == 1 and row[0].status == "info"
     for fail_on in ("fail", "warn"):
         assert [c.name for c in gate_failed(rows[1], fail_on)] == [c.name for c in gate_failed(rows[0], fail_on)]
-    # 1000x the measured times: p99 far beyond Ts, still informational
+    # the measured times scaled until the p99 is far beyond Ts: still informational
     assert slow.timing["mpc_solve_us"]["p99"] > 1e6 * sc.simulation.Ts
     assert solve_time_row(slow.timing["mpc_solve_us"], sc.simulation.Ts).status == "info"
     assert solve_time_row(None, sc.simulation.Ts) is None
