@@ -65,7 +65,6 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from mpcsmc_cli.controllers import USES_MPC
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.scenario import PlantParams, Scenario, Uncertain, uncertainty_nominal
 # the one spec type and its rules (home: specs.py; the study's callers import them from here too)
@@ -208,19 +207,16 @@ def evaluate_batch(scenario: Scenario, controller: str, names: Sequence[str],
 
     From :data:`~mpcsmc_cli.simulation.BATCH_MIN_RUNS` samples on (a ``--batch-size`` that large, or
     a cluster's batches) they advance together (:func:`mpcsmc_cli.simulation.simulate_batch`, one
-    plant per run; the same results as :func:`run_sample` one by one: to the bit, except that the
-    mpc and hybrid runs of a batch of 16 or more take the vectorised QP solve and agree to
-    round-off, which the hybrid's switching loop can amplify: up to ~3e-7 relative in the metrics of
-    servo-uncertain's hybrid samples), unless the disturbance amplitude is sampled too (the batch shares the
-    disturbance): then one after the other.
+    plant per run; the same results as :func:`run_sample` one by one, to the bit, the MPC laws' too:
+    with or without the C solve, :mod:`mpcsmc_cli.controllers.mpc`), unless the disturbance amplitude
+    is sampled too (the batch shares the disturbance): then one after the other.
     """
     from mpcsmc_cli.simulation import BATCH_MIN_RUNS, simulate_batch
 
     # one run after the other: cheaper below BATCH_MIN_RUNS; and a batch shares the disturbance and the
-    # implementation, so samples of those run alone; and the MPC laws where a batch would not equal the
-    # single runs to the bit (no C solve here: mpc.batch_equals_single_runs)
+    # implementation, so samples of those run alone
     if len(rows) < BATCH_MIN_RUNS or any(n in ("disturbance_amplitude", "disturbance_offset")
-                                         or n.startswith("implementation.") for n in names) or not _exact_batch(controller):
+                                         or n.startswith("implementation.") for n in names):
         return [run_sample(scenario, controller, names, row) for row in rows]
 
     samples = [sample_scenario(scenario, names, row) for row in rows]
@@ -233,27 +229,12 @@ def evaluate_batch(scenario: Scenario, controller: str, names: Sequence[str],
 #: Most samples in one task. A task of BATCH_MIN_RUNS samples or more advances them as one batch
 #: (:func:`evaluate_batch`), whose per-sample numpy calls are paid once a task: locally up to 250 (the
 #: paper-like 10 s runs of a hybrid batch of 250 take about a second, so Ctrl-C, which waits for the
-#: running tasks, stays quick; 250 is where a numpy MPC batch stays on numpy,
-#: :data:`mpcsmc_cli.controllers.mpc.NUMPY_BATCH_OVER_COMPILED_RUNS`); on a cluster 50, so the
-#: scheduler spreads the work.
+#: running tasks, stays quick); on a cluster 50, so the scheduler spreads the work.
 LOCAL_BATCH_MAX = 250
-#: Most samples in one local task of mpc or hybrid: below BATCH_MIN_RUNS, so they run one by one and
-#: every sample equals its ``simulate`` to the bit (see :func:`run_robust`).
-LOCAL_EXACT_BATCH_MAX = 10
 CLUSTER_BATCH_MAX = 50
 #: Tasks per worker and controller the samples are cut into (below the caps): enough to balance the
 #: workers, few enough that each task is a large batch.
 TASKS_PER_WORKER = 2
-
-
-def _exact_batch(controller: str) -> bool:
-    """Whether a batch of this controller's runs equals its single runs to the bit here (every law but the
-    MPCs always; the MPCs on the C solve: :func:`mpcsmc_cli.controllers.mpc.batch_equals_single_runs`)."""
-    if controller not in USES_MPC:
-        return True
-    from mpcsmc_cli.controllers.mpc import batch_equals_single_runs
-
-    return batch_equals_single_runs()
 
 
 def _batches(n: int, workers: int, batch_size: int | None, cap: int) -> list[slice]:
@@ -678,16 +659,10 @@ def run_robust(
     n = values.shape[0]
     rows = [tuple(float(v) for v in values[i]) for i in range(n)]
 
-    def slices_of(c: str) -> list[slice]:
-        if address:
-            return _batches(n, 1, batch_size, CLUSTER_BATCH_MAX)
-        # every law batches where its batch equals its single runs to the bit (the MPC laws on the C solve);
-        # without it the MPC laws run their samples one by one (tasks below BATCH_MIN_RUNS): a numpy batch's
-        # vectorised QP agrees with the single run only to round-off, which the hybrid's switching loop
-        # amplifies (2.8e-7 relative on servo-uncertain), and a local sample is reproduced to the bit by simulate
-        return _batches(n, jobs, batch_size, LOCAL_BATCH_MAX if _exact_batch(c) else LOCAL_EXACT_BATCH_MAX)
-
-    tasks = [(evaluate_batch, (scenario, c, names, rows[s])) for c in controllers for s in slices_of(c)]
+    # every law batches: a batch equals its single runs to the bit (the MPC laws' too, with or without C)
+    slices = _batches(n, 1, batch_size, CLUSTER_BATCH_MAX) if address else _batches(n, jobs, batch_size,
+                                                                                     LOCAL_BATCH_MAX)
+    tasks = [(evaluate_batch, (scenario, c, names, rows[s])) for c in controllers for s in slices]
     n_search = len(controllers) if worst_evals > 0 else 0
     total = len(tasks) + n_search
 

@@ -46,8 +46,7 @@ def _run_batch(scenario: Scenario, controller: str, seeds: Sequence[int], overri
 #: Most seeds of one controller advanced together in one task. The batch's per-sample numpy calls are
 #: paid once per batch, so larger batches cost less a run (the paper's hybrid, 1000 seeds: 7.0 s CPU in
 #: batches of 125, 4.1 s in one batch); the memory of a batch is bounded by
-#: :data:`mpcsmc_cli.simulation.BATCH_BYTES` (a longer run is cut into smaller batches there) and the
-#: numpy MPC batch's by :data:`mpcsmc_cli.controllers.mpc.NUMPY_BATCH_BYTES`.
+#: :data:`mpcsmc_cli.simulation.BATCH_BYTES` (a longer run is cut into smaller batches there).
 BATCH_SEEDS_MAX = 1024
 
 
@@ -78,10 +77,9 @@ def run_all(
     The seeds of one controller advance together, in batches of at most
     :data:`BATCH_SEEDS_MAX` (one task each; :func:`_run_batch`). Each run is a
     pure function of (scenario, controller, seed), equal to ``simulate(..., seed=s)``
-    and put back in its place: to the bit, except that the MPC cores of a batch
-    of 16 runs or more (or of a long one, compiled) take a batch solve, which
-    agrees with the single run's to round-off; so ``jobs``, which sets the
-    batch sizes, can move such runs in their last digits, never more. ``progress(done, total)`` counts runs and is
+    and put back in its place, to the bit (the MPC cores of a batch too, with or
+    without the C solve), so ``jobs``, which sets the batch sizes, moves no
+    result. ``progress(done, total)`` counts runs and is
     called after each finished batch (the side task counts as one).
     ``variants`` maps a label to (scenario, controller): that row runs the
     controller on its own (tuned) scenario.

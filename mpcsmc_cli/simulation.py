@@ -30,10 +30,9 @@ experiment (:func:`step_instant`) adds a ``step`` block to the metrics
 ``compare``, many plants of a ``robust`` study): the same sample loop over
 arrays of shape (B,), each run with its own controller state, stopping at its
 own sample, and every result equal to the bit to the one :func:`simulate`
-gives for that run alone, except where the batch's MPC solves take another
-path than the single run's (the compiled solve of a long batch, or the
-vectorised numpy solve of 16 runs or more, :mod:`mpcsmc_cli.controllers.mpc`):
-those agree with it to round-off. The two loops share their setup and the whole
+gives for that run alone (the MPC's too: a batch's cores solve in one C call
+a sample or one by one with numpy, the single run's arithmetic either way,
+:mod:`mpcsmc_cli.controllers.mpc`). The two loops share their setup and the whole
 finishing of a run (:func:`_finish_run`: trajectory, diagnostics, metrics,
 status); :func:`simulate` keeps its loop on Python floats because one run
 through the array loop costs over ten times more per sample (numpy's
@@ -583,7 +582,7 @@ def _finish_run(scenario: Scenario, controller: str, seed: int, plant, reference
         timing["controller_step_us"] = step_us
     if stats is not None:
         timing["active_set_fallbacks"] = stats.get("active_set_fallbacks", 0)
-        if "backend" in stats:  # which solve ran (the MPC's: c, numba, numpy or cvxpy)
+        if "backend" in stats:  # which solve ran (the MPC's: c, numpy or cvxpy)
             timing["mpc_backend"] = stats["backend"]
     if "controller_info" in diag:  # a controller's design figures (the dsmc's quasi-sliding band)
         timing["controller_info"] = diag["controller_info"]

@@ -39,7 +39,7 @@ from pathlib import Path
 
 #: Environment keys a forked run may set differently from the suite (read when the command runs, not at import).
 SAFE_ENV_KEYS = frozenset({"COLUMNS", "LINES", "PYTHONUNBUFFERED", "MPCSMC_DEBUG", "MPCSMC_COMPILED",
-                           "MPCSMC_COMPILED_MIN_SAMPLES", "DASK_SCHEDULER_ADDRESS", "NO_COLOR", "FORCE_COLOR"})
+                           "DASK_SCHEDULER_ADDRESS", "NO_COLOR", "FORCE_COLOR"})
 
 PRELOAD = ("numpy", "scipy.sparse", "scipy.linalg", "scipy.signal", "scipy.special", "scipy.stats", "control",
            "cvxpy", "clarabel", "matplotlib", "jinja2", "weasyprint", "pypdf", "typer", "rich.console", "rich.table",

@@ -253,105 +253,28 @@ def test_robust_batch_equals_its_samples_one_by_one(monkeypatch):
         assert len({r["metrics"]["ISE"] for r in batch}) == 3  # three plants, three results
 
 
-def test_batch_cores_tell_each_core_the_batch_total(monkeypatch):
-    """A core of a batch of n runs of N samples is told n N expected samples."""
-    from mpcsmc_cli.controllers import mpc
-
-    seen = []
-
-    class Counting:
-        def __init__(self, scenario, reference, expected_samples=None, like=None, **_):
-            seen.append(expected_samples)
-
-    sc = load_scenario("paper", SHORT)
-    monkeypatch.setattr(mpc, "MPCCore", Counting)
-    assert len(mpc.batch_cores(sc, None, 7)) == 7 and seen == [7 * sc.n_steps] * 7
-
-
-@pytest.mark.parametrize("overrides, divided", [([], True), (["mpc.fail_every=5"], False),
-                                                 (["mpc.solver=cvxpy"], False)])
-def test_a_numpy_batch_counts_a_twentieth_of_its_samples(monkeypatch, overrides, divided):
-    """A batch of 16 runs that numpy would solve as a NumpyBatch tells each core n N / 20 expected
-    samples (the compiled solve saves ~20x less a sample there); one it would not, n N."""
-    from mpcsmc_cli.controllers import mpc
-
-    seen = []
-
-    class Counting:
-        def __init__(self, scenario, reference, expected_samples=None, like=None, **_):
-            seen.append(expected_samples)
-
-    sc = load_scenario("paper", SHORT + overrides)
-    monkeypatch.setattr(mpc, "MPCCore", Counting)
-    monkeypatch.setattr(mpc.KernelBatch, "link", staticmethod(lambda cores: None))
-    monkeypatch.setattr(mpc.NumpyBatch, "link", staticmethod(lambda cores: None))
-    n = mpc.NUMPY_BATCH_MIN_RUNS
-    mpc.batch_cores(sc, None, n)
-    total = n * sc.n_steps
-    assert seen == [total // mpc.NUMPY_BATCH_SAVING_RATIO if divided else total] * n
-
-
-def test_a_large_numpy_batch_stays_on_numpy(monkeypatch):
-    """From NUMPY_BATCH_OVER_COMPILED_RUNS runs on, a batch a NumpyBatch serves tells its cores 0 expected
-    samples (the vectorised solve is cheaper than the compiled one there: measured, see the constant),
-    one run fewer still the n N / 20 of a numpy batch."""
-    from mpcsmc_cli.controllers import mpc
-
-    seen = []
-
-    class Counting:
-        def __init__(self, scenario, reference, expected_samples=None, like=None, **_):
-            seen.append(expected_samples)
-
-    sc = load_scenario("paper", SHORT)
-    monkeypatch.setattr(mpc, "MPCCore", Counting)
-    monkeypatch.setattr(mpc.KernelBatch, "link", staticmethod(lambda cores: None))
-    monkeypatch.setattr(mpc.NumpyBatch, "link", staticmethod(lambda cores: None))
-    n = mpc.NUMPY_BATCH_OVER_COMPILED_RUNS
-    mpc.batch_cores(sc, None, n)
-    assert seen == [0] * n
-    seen.clear()
-    mpc.batch_cores(sc, None, n - 1)
-    assert seen == [(n - 1) * sc.n_steps // mpc.NUMPY_BATCH_SAVING_RATIO] * (n - 1)
-
-
-def test_a_batch_looks_at_the_compiled_cache_once(monkeypatch):
-    """The cores of a batch share the first core's choice of solve: the C solve's one problem, or (the C
-    solve taken away) kernel_for_run asked once a batch."""
-    from mpcsmc_cli.controllers import compiled, mpc, mpc_c
-
-    asked = []
-    real = compiled.kernel_for_run
-    monkeypatch.setattr(compiled, "kernel_for_run", lambda n: asked.append(n) or real(n))
-    sc = load_scenario("paper", SHORT)
+def test_a_batch_shares_its_first_cores_choice_of_solve(monkeypatch):
+    """The cores of a batch share the first core's problem: on the C solve one C problem and one CBatch;
+    without it (no compiler: mpc_c's backend None, or MPCSMC_COMPILED=0) every core on numpy and no batch
+    solve linked: the cores solve one after another, each its single run's arithmetic."""
+    from mpcsmc_cli.controllers import mpc, mpc_c
     from mpcsmc_cli.reference import sample_reference
 
+    sc = load_scenario("paper", SHORT)
     ref = sample_reference(sc.reference, sc.simulation.Ts, sc.n_steps + sc.mpc.Np + 1)
     if mpc_c.backend() is not None:
         cores = mpc.batch_cores(sc, ref, 5)
-        assert asked == [] and all(core._c.problem is cores[0]._c.problem for core in cores)
-    monkeypatch.setattr(mpc_c, "_BACKEND", [None])
-    cores = mpc.batch_cores(sc, ref, 5)
-    assert len(asked) == 1 and all(core.kernel is cores[0].kernel for core in cores)
-
-
-def test_a_numpy_batch_of_a_long_horizon_stays_within_its_memory():
-    """NumpyBatch holds n runs' lag products (3 Np (Nc - 1) numbers each): a horizon whose batch would
-    exceed NUMPY_BATCH_BYTES (the scenario allows a single QP up to 2 GiB) is solved core by core."""
-    from mpcsmc_cli.controllers import mpc
-
-    paper = load_scenario("paper").mpc
-    assert mpc.NumpyBatch.serves(paper, False, 100)
-    assert mpc.numpy_batch_bytes(paper, 100) < 2 << 20  # the paper's 100 runs: about a megabyte
-    long = load_scenario("paper", ["mpc.Np=2000", "mpc.Nc=1000"]).mpc
-    assert mpc.numpy_batch_bytes(long, 16) > mpc.NUMPY_BATCH_BYTES
-    assert not mpc.NumpyBatch.serves(long, False, 16)
-    # the estimate covers what build_batch allocates for its batch (within a factor 2)
-    sc = load_scenario("paper", ["mpc.Np=60", "mpc.Nc=30"])
-    qp = mpc.FastCondensedQP(sc)
-    buf = qp._batch_buffers(20)
-    held = sum(v.nbytes for v in vars(buf).values() if isinstance(v, np.ndarray) and v.base is None)
-    assert held <= mpc.numpy_batch_bytes(sc.mpc, 20) <= 2 * held + 8 * 20 * 4 * 30 * 30
+        assert all(core._c.problem is cores[0]._c.problem for core in cores)
+        assert all(isinstance(core.batch_solve, mpc.CBatch) for core in cores)
+    for no_c in ("backend", "switch"):
+        with monkeypatch.context() as m:
+            if no_c == "backend":
+                m.setattr(mpc_c, "_BACKEND", [None])
+            else:
+                m.setenv("MPCSMC_COMPILED", "0")
+            cores = mpc.batch_cores(sc, ref, 20)
+            assert [core.backend() for core in cores] == ["numpy"] * 20
+            assert all(getattr(core, "batch_solve", None) is None for core in cores)
 
 
 def test_a_batchs_cores_share_one_problem_but_keep_their_own_state():
@@ -387,109 +310,56 @@ def test_simulate_many_is_the_same_batched_or_run_by_run(monkeypatch, controller
     assert len({r.metrics["ISE"] for r in batched}) == 3
 
 
+def _without_c(monkeypatch, how: str) -> None:
+    """Take the C solve away as a machine without a compiler does (``backend``: mpc_c finds none), or by the
+    diagnosis switch (``switch``: MPCSMC_COMPILED=0); ``c``: leave it (skipped where it does not load)."""
+    from mpcsmc_cli.controllers import mpc_c
+
+    if how == "backend":
+        monkeypatch.setattr(mpc_c, "_BACKEND", [None])
+    elif how == "switch":
+        monkeypatch.setenv("MPCSMC_COMPILED", "0")
+    elif mpc_c.backend() is None:
+        pytest.skip("no C compiler or no numpy/scipy OpenBLAS here")
+
+
+#: Runs of the large batches below: main before issue 25 solved a batch of 16 or more runs without the C solve
+#: by a vectorised numpy QP (NumpyBatch) that agreed with the single runs only to round-off.
+LARGE_BATCH = 20
+
+
+@pytest.mark.parametrize("how", ["backend", "switch", "c"])
 @pytest.mark.parametrize("controller", ["hybrid", "mpc"])
-def test_the_one_kernel_call_per_sample_gives_each_run_its_own_compiled_solve(monkeypatch, controller):
-    """With the compiled MPC forced on, a batch's cores share one solve_mpc_batch call a sample
-    (KernelBatch); each run must still equal, to the bit, its single run, which calls
-    solve_mpc_sample from Python for itself (the same compiled code)."""
-    pytest.importorskip("numba")
-    from mpcsmc_cli.controllers import mpc
-
-    monkeypatch.setenv("MPCSMC_COMPILED", "1")
-    linked = []
-    real_link = mpc.KernelBatch.link
-
-    def spy(cores):
-        real_link(cores)
-        linked.append(getattr(cores[0], "batch_solve", None) is not None)
-
-    monkeypatch.setattr(mpc.KernelBatch, "link", staticmethod(spy))
-    # a fast sine saturates the paper's motor: active bounds, warm starts and plans all in play
-    sc = load_scenario("paper", SHORT + ["reference.frequencies=[3.0, 7.0]"])
-    seeds = [0, 5, 9]
-    batch = simulate_batch(sc, controller, seeds)
-    assert linked == [True]
-    for seed, run in zip(seeds, batch):
-        assert_same_run(simulate(sc, controller, seed=seed), run)
-
-
-def assert_close_run(single, batch, rel=1e-9):
-    """Two SimResults equal in everything discrete (status, message, failures, fallbacks, scenario)
-    and in every number to ``rel``: the batched numpy MPC solve (NumpyBatch) agrees with each run's own
-    solve to round-off, which the closed loop carries on without amplifying it beyond this here."""
-    assert batch.status == single.status and batch.message == single.message
-    assert batch.solver_failures == single.solver_failures
-    assert batch.scenario_toml == single.scenario_toml and batch.seed == single.seed
-    assert batch.timing.get("active_set_fallbacks") == single.timing.get("active_set_fallbacks")
-    assert list(batch.trajectory) == list(single.trajectory)
-    for name, col in single.trajectory.items():
-        if name == "solve_s":
-            continue
-        other = batch.trajectory[name]
-        assert other.shape == col.shape, name
-        if col.dtype == bool:
-            assert np.array_equal(other, col), name
-            continue
-        scale = max(1.0, float(np.nanmax(np.abs(col))) if np.isfinite(col).any() else 1.0)
-        np.testing.assert_allclose(other, col, rtol=rel, atol=rel * scale, equal_nan=True, err_msg=name)
-    for key, value in single.metrics.items():
-        if isinstance(value, float) and math.isfinite(value):
-            assert batch.metrics[key] == pytest.approx(value, rel=rel, abs=1e-12), key
-
-
-def _spy_numpy_batch(monkeypatch):
-    """Record, for every batch of MPC cores, whether a NumpyBatch was linked to it."""
-    from mpcsmc_cli.controllers import mpc
-
-    linked = []
-    real_link = mpc.NumpyBatch.link
-
-    def spy(cores):
-        real_link(cores)
-        linked.append(isinstance(getattr(cores[0], "batch_solve", None), mpc.NumpyBatch))
-
-    monkeypatch.setattr(mpc.NumpyBatch, "link", staticmethod(spy))
-    return linked
-
-
-@pytest.mark.parametrize("controller", ["hybrid", "mpc"])
-def test_a_large_batch_on_the_numpy_solve_agrees_with_its_single_runs(monkeypatch, controller):
-    """From NUMPY_BATCH_MIN_RUNS runs on, the cores' numpy solves go in one vectorised call a sample
-    (NumpyBatch); each run then agrees with its single run to round-off (not to the bit), with the
-    same discrete outcome. A fast sine saturates the motor: active bounds and warm starts in play."""
-    from mpcsmc_cli.controllers.mpc import NUMPY_BATCH_MIN_RUNS
-
-    monkeypatch.setenv("MPCSMC_COMPILED", "0")
-    linked = _spy_numpy_batch(monkeypatch)
+def test_a_large_batch_equals_its_single_runs_with_or_without_the_c_solve(monkeypatch, controller, how):
+    """A batch of LARGE_BATCH runs equals each single run to the bit, whether the MPC solves in C or with
+    numpy (the cores one after another). A fast sine saturates the motor: active bounds and warm starts
+    in play."""
+    _without_c(monkeypatch, how)
     sc = load_scenario("paper", ["simulation.T=0.6", "reference.frequencies=[3.0, 7.0]"])
-    seeds = list(range(NUMPY_BATCH_MIN_RUNS))
+    seeds = list(range(LARGE_BATCH))
     batch = simulate_batch(sc, controller, seeds)
-    assert linked == [True]
     saturated = 0
     for seed, run in zip(seeds, batch):
         single = simulate(sc, controller, seed=seed)
-        assert_close_run(single, run)
+        assert single.timing["mpc_backend"] == run.timing["mpc_backend"] == ("c" if how == "c" else "numpy")
+        assert_same_run(single, run)
         saturated += int(np.any(np.abs(single.trajectory["u_mpc"]) >= sc.actuator.u_max - 1e-9))
     assert saturated > 0
 
 
-def test_a_large_batch_hands_its_runs_back_to_their_cores_when_one_stops(monkeypatch):
-    """A run that leaves the divergence bound ends the vectorised solve (NumpyBatch.release): the
-    others go on core by core from the plans and warm starts the batch held, and still agree with
-    their single runs; the stopped run stops at its own sample."""
-    from mpcsmc_cli.controllers.mpc import NUMPY_BATCH_MIN_RUNS
-
-    monkeypatch.setenv("MPCSMC_COMPILED", "0")
-    linked = _spy_numpy_batch(monkeypatch)
+@pytest.mark.parametrize("how", ["backend", "c"])
+def test_a_large_batch_whose_run_stops_equals_its_single_runs(monkeypatch, how):
+    """A run that leaves the divergence bound stops at its own sample; the others go on (core by core from
+    then on, on the C solve) and every run still equals its single run to the bit."""
+    _without_c(monkeypatch, how)
     sc = load_scenario("paper", ["simulation.T=1.0", "simulation.divergence_bound=8"])
-    n = NUMPY_BATCH_MIN_RUNS
+    n = LARGE_BATCH
     R = [60.0] * n
     K = [0.4] * n
     R[5], K[5] = 1.0, 0.01  # the paper's motor: its current leaves |x| <= 8 within the second
     plants = _plants(sc, R=R, K=K)
     batch = simulate_batch(sc, "hybrid", list(range(n)), plants=plants)
-    assert linked == [True]
     statuses = [r.status for r in batch]
     assert statuses[5] == "diverged" and statuses.count("ok") == n - 1, statuses
     for seed, (plant, run) in enumerate(zip(plants, batch)):
-        assert_close_run(simulate(plant_run_scenario(sc, plant), "hybrid", seed=seed), run)
+        assert_same_run(simulate(plant_run_scenario(sc, plant), "hybrid", seed=seed), run)

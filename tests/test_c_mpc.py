@@ -163,8 +163,9 @@ def test_with_the_primal_fallback_a_run_and_its_batch_equal_numpys(monkeypatch):
 
 @pytest.mark.parametrize("controller", ["hybrid", "mpc"])
 def test_a_batch_on_the_c_solve_equals_its_single_runs_to_the_bit(monkeypatch, controller):
-    """CBatch: one C call a sample for all runs; above NUMPY_BATCH_MIN_RUNS too (where the numpy batch agrees
-    to round-off only), with plants that differ per run, each run equals its single run bit for bit."""
+    """CBatch: one C call a sample for all runs; with 18 runs (main before issue 25 solved 16 or more without
+    the C solve by a vectorised numpy QP, round-off of the single runs) and plants that differ per run, each
+    run equals its single run bit for bit."""
     from mpcsmc_cli.robust import sample_scenario
 
     linked = []
@@ -176,7 +177,7 @@ def test_a_batch_on_the_c_solve_equals_its_single_runs_to_the_bit(monkeypatch, c
 
     monkeypatch.setattr(mpc.CBatch, "link", staticmethod(spy))
     sc = load_scenario("servo-uncertain", ["simulation.T=2"])
-    n = mpc.NUMPY_BATCH_MIN_RUNS + 2
+    n = 18
     samples = [sample_scenario(sc, ["R"], [sc.plant.R * (1.0 + 0.05 * j)]) for j in range(n)]
     assert len({s.plant.R for s in samples}) == n
     batch = simulate_batch(sc, controller, [sc.disturbance.seed] * n, plants=[s.plant for s in samples])
@@ -185,15 +186,20 @@ def test_a_batch_on_the_c_solve_equals_its_single_runs_to_the_bit(monkeypatch, c
         _same_trajectory(simulate(s, controller), run)
 
 
-def test_robust_batches_the_mpc_laws_and_each_sample_equals_simulate():
-    """With the C solve, robust runs mpc and hybrid samples as batches (tasks of BATCH_MIN_RUNS or more),
-    and each sample's metrics still equal its simulate to the bit."""
-    from mpcsmc_cli import robust
+def test_robust_batches_the_mpc_laws_and_each_sample_equals_simulate(monkeypatch):
+    """robust runs mpc and hybrid samples as batches (a task of BATCH_MIN_RUNS: one simulate_batch), and each
+    sample's metrics still equal its simulate to the bit."""
+    from mpcsmc_cli import robust, simulation
     from mpcsmc_cli.simulation import BATCH_MIN_RUNS
 
-    assert robust._exact_batch("hybrid")
+    batches = []
+    real = simulation.simulate_batch
+    monkeypatch.setattr(simulation, "simulate_batch", lambda sc, c, seeds, **kw: batches.append(len(seeds))
+                        or real(sc, c, seeds, **kw))
     sc = load_scenario("servo-uncertain", ["simulation.T=2", "uncertainty.R={rel=0.2}", "uncertainty.J={rel=0.2}"])
-    payload = robust.run_robust(sc, samples=BATCH_MIN_RUNS, controllers=["hybrid"], worst_evals=0)
+    payload = robust.run_robust(sc, samples=BATCH_MIN_RUNS, controllers=["hybrid"], worst_evals=0,
+                                batch_size=BATCH_MIN_RUNS).to_json()
+    assert batches == [BATCH_MIN_RUNS]
     names = list(payload["parameters"])
     row = payload["rows"][0]
     for i in range(BATCH_MIN_RUNS):

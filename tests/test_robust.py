@@ -485,15 +485,35 @@ def sample_scenario_for_test(sc, payload, i):
     return sample_scenario(sc, names, [payload["parameters"][n]["values"][i] for n in names])
 
 
-def test_local_mpc_samples_run_one_by_one_and_the_others_batch():
-    """Locally mpc and hybrid samples run in tasks below BATCH_MIN_RUNS (one by one, each equal to its
-    simulate to the bit: a batch's vectorised QP agrees only to round-off, which the hybrid's switching
-    amplifies to 2.8e-7 relative on servo-uncertain), while pid, smc and open-loop batch (bit-identical)."""
-    from mpcsmc_cli import robust
+@pytest.mark.parametrize("how", ["backend", "switch"])
+def test_without_the_c_solve_mpc_samples_batch_and_equal_simulate(monkeypatch, how):
+    """Every law's local samples batch (tasks of BATCH_MIN_RUNS or more), the MPC laws' too where the C solve is
+    unavailable (no compiler: mpc_c's backend None; or MPCSMC_COMPILED=0): the batch's cores then solve one by
+    one with numpy, and each sample's metrics equal its simulate to the bit (before issue 25 such a batch took a
+    vectorised QP, round-off that the hybrid's switching amplified to 2.8e-7 relative on servo-uncertain, so
+    these samples ran one by one instead)."""
+    from mpcsmc_cli import robust, simulation
+    from mpcsmc_cli.controllers import mpc_c
     from mpcsmc_cli.simulation import BATCH_MIN_RUNS
 
-    assert robust.LOCAL_EXACT_BATCH_MAX < BATCH_MIN_RUNS <= robust.LOCAL_BATCH_MAX
-    exact = robust._batches(1000, 2, None, robust.LOCAL_EXACT_BATCH_MAX)
-    assert max(s.stop - s.start for s in exact) < BATCH_MIN_RUNS
+    batches = []
+    real = simulation.simulate_batch
+    monkeypatch.setattr(simulation, "simulate_batch", lambda sc, c, seeds, **kw: batches.append(len(seeds))
+                        or real(sc, c, seeds, **kw))
+    if how == "backend":
+        monkeypatch.setattr(mpc_c, "_BACKEND", [None])
+    else:
+        monkeypatch.setenv("MPCSMC_COMPILED", "0")
     batched = robust._batches(1000, 2, None, robust.LOCAL_BATCH_MAX)
     assert min(s.stop - s.start for s in batched) >= BATCH_MIN_RUNS
+    sc = load_scenario("servo-uncertain", ["simulation.T=2", "uncertainty.R={rel=0.2}", "uncertainty.J={rel=0.2}"])
+    n = BATCH_MIN_RUNS + 2
+    payload = run_robust(sc, samples=n, controllers=["hybrid"], worst_evals=0, jobs=1, batch_size=n).to_json()
+    assert batches == [n]
+    names = list(payload["parameters"])
+    ises = payload["rows"][0]["metrics"]["ISE"]["values"]
+    for i in range(n):
+        one = sample_scenario_for_test(sc, payload, i)
+        run = simulate(one, "hybrid")
+        assert run.timing["mpc_backend"] == "numpy"
+        assert ises[i] == run.metrics["ISE"], (i, names)

@@ -85,7 +85,7 @@ class SolverStatistics(TypedDict, total=False):
     failures: dict[str, int]
     """Failed solves by solver status (``injected`` for ``mpc.fail_every``)."""
     backend: str
-    """Which solve ran (the MPC's: ``c``, ``numba``, ``numpy`` or ``cvxpy``; reported as ``timing.mpc_backend``)."""
+    """Which solve ran (the MPC's: ``c``, ``numpy`` or ``cvxpy``; reported as ``timing.mpc_backend``)."""
 
 
 class Diagnostics(TypedDict, total=False):

@@ -39,10 +39,10 @@ Two solvers of the same problem (``mpc.solver``):
            not met the CVXPY problem is solved instead. By default the very
            same arithmetic runs in C (:mod:`.mpc_c`, :class:`CSolve`; a batch
            of runs in one C call a sample, :class:`CBatch`), bit-identical to
-           numpy, which is the fallback without a C compiler. A batch of runs solves
-           it compiled for all runs in one call a sample (:class:`KernelBatch`,
-           :mod:`.compiled`), or, on numpy, vectorised along the runs from
-           :data:`NUMPY_BATCH_MIN_RUNS` runs on (:class:`NumpyBatch`).
+           numpy, which is the fallback without a C compiler (a batch's cores
+           then solve one after another, each exactly as its single run).
+           Every run is thus the numpy single run's to the bit, with or
+           without a compiler, alone or in a batch of any size.
 
 A failed solve (status not optimal, or declared failed by the fault injection
 ``mpc.fail_every``) falls back to the previous plan shifted by one sample;
@@ -60,7 +60,7 @@ import numpy as np
 
 from mpcsmc_cli import tracking
 from mpcsmc_cli.controllers.base import StepOutput, saturate
-from mpcsmc_cli.controllers.qp import _primal_active_set, solve_box_qp, solve_box_qp_batch  # noqa: F401 (home: qp.py)
+from mpcsmc_cli.controllers.qp import _primal_active_set, solve_box_qp  # noqa: F401 (home: qp.py)
 from mpcsmc_cli.controllers.qp import solve_box_qp_soft
 from mpcsmc_cli.controllers.qp import prepare as prepare_qp
 from mpcsmc_cli.plant import euler_discretize, friction_tangent, input_matrix, linearize
@@ -298,163 +298,6 @@ class FastCondensedQP:
         H += self.R2
         return H, G.T @ err
 
-    def build_batch(self, theta0, omega0, i0, scaled_xref) -> tuple[np.ndarray, np.ndarray]:
-        """(H, g) of n runs at once, shapes (n, Nc, Nc) and (n, Nc): :meth:`build` along a leading axis.
-
-        theta0, omega0, i0 : arrays (n,)
-            The measured states of the runs.
-        scaled_xref : array (len(rows), Np)
-            The window of :meth:`scaled_targets` the runs share (sample k + 1 .. k + Np).
-
-        The quantities of :meth:`build` (the Cayley-Hamilton recursion, the
-        partial sums, the coefficients of the basis rows), with no held
-        disturbance estimate (c1_extra = 0: a batch without observers), the
-        runs along the last axis. H = GᵀG + 2R I and g = Gᵀ err are formed
-        from G's structure instead of from G: column j < Nc − 1 of G is the
-        Markov sequence h delayed by j, the last column the partial sums S
-        delayed by Nc − 1, so
-
-        * H[j, k] (j ≤ k < Nc − 1) = Σ_{m < Np−k} h_m·h_{m+k−j}: the lag-(k − j)
-          products of h summed up to Np − k;
-        * H[j, Nc − 1] = Σ_q h_{q+Nc−1−j}·S_q and H[Nc−1, Nc−1] = Σ_q S_q²
-          (q < Np − Nc + 1);
-        * g[j] = Σ_{m < Np−j} h_m·err_{m+j}, g[Nc − 1] = Σ_q S_q·err_{q+Nc−1}
-
-        (· sums over the weighted rows): about 2/Nc of the products of GᵀG, in
-        a few array operations on all runs. numpy's tanh, and sums in another
-        order, so H and g agree with :meth:`build`'s to round-off, not to the
-        bit.
-        """
-        Np, Nc = self.Np, self.Nc
-        n = len(omega0)
-        if not len(self.rows):  # no weighted row (Q = 0): the cost is R Σ u² alone
-            return np.broadcast_to(self.R2, (n, Nc, Nc)).copy(), np.zeros((n, Nc))
-        m00, c1 = self._speed_row(omega0, np.tanh)
-        buf = self._batch_buffers(n)
-        multiply, add = np.multiply, np.add
-        # (a_j, b_j) = (tr a_{j−1} + b_{j−1}, −det a_{j−1}) and the partial sums of a, b and of those
-        # (rows 3-6: A1_j = A1_{j−1} + a_{j−1}, …): three operations a column, on views made once
-        coef_ab = buf.coef_ab
-        add(m00, self.m11, out=coef_ab[0])
-        multiply(m00, -self.m11, out=coef_ab[1])
-        coef_ab[1] += self.m01 * self.m10
-        for ab_j, a_prev, a_j, b_prev, sums_j, sums_prev, parts_prev in buf.recursion:
-            multiply(coef_ab, a_prev, out=ab_j)
-            add(a_j, b_prev, out=a_j)
-            add(sums_prev, parts_prev, out=sums_j)
-        # the Markov parameters h_m (column m) and their sums S_q (column q + 1) of the weighted rows,
-        # build()'s constant coefficients of the basis rows
-        for out, terms, tmp in buf.markov_jobs:
-            if not terms:  # (K = 0: no input reaches this row)
-                out[...] = 0.0
-                continue
-            (b0, c0), *rest = terms
-            multiply(b0, c0, out=out)
-            for b, c in rest:
-                multiply(b, c, out=tmp)
-                add(out, tmp, out=out)
-        # the free response minus the targets, from build()'s per-run coefficients of the basis rows
-        # (θ's constant term added last)
-        free = self._free_coefficients(theta0, omega0, i0, m00, c1)
-        tmp, free_basis = buf.tmp, buf.free_basis
-        err = buf.err  # (nr, Np + Nc − 1, n): err_i, zeros past Np (the lags' tail)
-        for r, c in enumerate(self.rows):
-            coef, used = free[c], self.FREE_TERMS[c]
-            e = err[r, :Np]
-            k0, *rest = (k for k in used if k)
-            multiply(free_basis[k0], coef[k0], out=e)
-            for k in rest:
-                multiply(free_basis[k], coef[k], out=tmp)
-                add(e, tmp, out=e)
-            if used[0] == 0:
-                add(e, coef[0], out=e)
-            e -= scaled_xref[r][:, None]
-        h, S = buf.h[:, :Np], buf.S
-        # H's lag sums: cum[t, d] = Σ_{m < Lmin + t} h_m·h_{m+d}, Lmin = Np − Nc + 2 (the shortest needed)
-        # (einsum sums the products as it forms them: no (rows, Np, Nc − 1, n) array of products written
-        # and read back, the bulk of this function's memory traffic for a large batch)
-        reduce, einsum = np.add.reduce, np.einsum
-        lmin, cum = Np - Nc + 2, buf.cum
-        h_lags = buf.h_lags
-        if Nc > 1:
-            einsum("cmn,cmdn->dn", h[:, :lmin], h_lags[:, :lmin], out=cum[0])
-            tail = einsum("cmn,cmdn->mdn", h[:, lmin:], h_lags[:, lmin:])
-            for t in range(1, Nc - 1):
-                add(cum[t - 1], tail[t - 1], out=cum[t])
-        Q = Np - Nc + 1
-        einsum("cqn,cqen->en", S, buf.h_tail, out=buf.R)  # Σ_q h_{q+e}·S_q
-        reduce(S * S, axis=(0, 1), out=buf.SS)
-        einsum("cmn,cmdn->dn", h, buf.err_lags, out=buf.g_lead)  # Σ_m h_m·err_{m+j}
-        reduce(S * err[:, Nc - 1 : Np], axis=(0, 1), out=buf.g_last)
-        H = np.take(buf.src, buf.h_index, axis=0)  # (Nc², n)
-        H += buf.ridge
-        g = np.take(buf.src, buf.g_index, axis=0)
-        return np.ascontiguousarray(H.T).reshape(n, Nc, Nc), np.ascontiguousarray(g.T)
-
-    def _batch_buffers(self, n: int) -> "_BatchBuffers":
-        """The arrays and views :meth:`build_batch` writes into for a batch of n runs, made once per n."""
-        bufs = self.__dict__.setdefault("_batch_bufs", {})
-        if n not in bufs:
-            bufs[n] = _BatchBuffers(self, n)
-        return bufs[n]
-
-
-class _BatchBuffers:
-    """The work arrays of :meth:`FastCondensedQP.build_batch` for n runs (the runs along the last axis),
-    with their constant entries set, the views its loops use, and where H's and g's entries lie."""
-
-    def __init__(self, qp: FastCondensedQP, n: int):
-        from numpy.lib.stride_tricks import as_strided
-
-        Np, Nc, nr = qp.Np, qp.Nc, len(qp.rows)
-        Q = Np - Nc + 1  # the partial sums S_q the last move sees, q < Q
-        # build()'s basis, column by column (ncol, 7, n): a column's rows are contiguous for the recursion
-        self.basis = Bt = np.zeros((qp.ncol, 7, n))
-        Bt[: Np + 2, 0] = 1.0
-        Bt[0, 2] = 1.0  # b_0 = 1 (a_0 = 0)
-        self.coef_ab = np.empty((2, n))  # (tr, −det) of each run
-        # column j: (a_j, b_j), a_{j−1}, a_j, b_{j−1}; rows 3-6 at j and at j − 1, rows 1-4 at j − 1
-        self.recursion = [(Bt[j, 1:3], Bt[j - 1, 1], Bt[j, 1], Bt[j - 1, 2], Bt[j, 3:7], Bt[j - 1, 3:7],
-                           Bt[j - 1, 1:5]) for j in range(1, Np + 2)]
-        self.h = np.zeros((nr, Np + Nc - 1, n))  # h_m, zeros past Np (the lags' tail)
-        self.S = np.empty((nr, Q, n))
-        self.err = np.zeros((nr, Np + Nc - 1, n))  # err_i the same way
-        self.tmp = np.empty((Np, n))
-        self.free_basis = [Bt[1 : Np + 1, k] for k in range(7)]  # the basis rows at the predicted samples
-        jobs = []
-        for r, c in enumerate(qp.rows):
-            for out, row, cols, tmp in ((self.h[r, :Np], 3 + c, slice(0, Np), self.tmp),
-                                        (self.S[r], 6 + c, slice(1, Q + 1), self.tmp[:Q])):
-                terms = [(Bt[cols, k], float(v)) for k, v in enumerate(qp._coef[row]) if v != 0.0]
-                jobs.append((out, terms, tmp))
-        self.markov_jobs = jobs
-
-        def lags(a, d0, m):  # [c, m', d] = a[c, m' + d0 + d], m' < m, d < Nc − 1
-            a = a[:, d0:]
-            return as_strided(a, (nr, m, Nc - 1, n), (a.strides[0], a.strides[1], a.strides[1], a.strides[2]),
-                              writeable=False)
-
-        self.h_lags, self.err_lags = lags(self.h, 0, Np), lags(self.err, 0, Np)
-        self.h_tail = lags(self.h, 1, Q)  # [c, q, e − 1] = h_{q+e}, e = 1..Nc−1
-        self.prod = np.empty((nr, Np, Nc - 1, n))
-        # src rows: cum[t, d] ((Nc−1)²), Σ_q h_{q+e}·S_q (e = 1..Nc−1), Σ S², g[j] (j < Nc−1), g[Nc−1]
-        c_rows = (Nc - 1) ** 2
-        r0, ss, g0 = c_rows, c_rows + Nc - 1, c_rows + Nc
-        self.src = np.empty((g0 + Nc, n))
-        self.cum = self.src[:c_rows].reshape(Nc - 1, Nc - 1, n)
-        self.R, self.SS = self.src[r0:ss], self.src[ss]
-        self.g_lead, self.g_last = self.src[g0 : g0 + Nc - 1], self.src[g0 + Nc - 1]
-
-        def entry(j, k):
-            j, k = min(j, k), max(j, k)
-            if k < Nc - 1:  # Σ_{m < Np−k} h_m·h_{m+k−j}: cum[t, k − j] with Lmin + t = Np − k
-                return (Nc - 2 - k) * (Nc - 1) + (k - j)
-            return ss if j == Nc - 1 else r0 + (Nc - 1 - j) - 1
-
-        self.h_index = np.array([entry(j, k) for j in range(Nc) for k in range(Nc)], dtype=np.intp)
-        self.g_index = np.arange(g0, g0 + Nc, dtype=np.intp)
-        self.ridge = qp.R2.reshape(-1, 1)
-
 
 CLARABEL_TIGHT = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10}
 """Clarabel tolerances of the CVXPY solve. With Clarabel's defaults (1e-8) the
@@ -577,14 +420,9 @@ class CSolve:
 class MPCCore:
     """Solves the MPC at each sample and handles failures; shared by ``mpc`` and ``hybrid``.
 
-    ``expected_samples``: how many MPC samples the caller will solve with this scenario
-    in this process (default: this run's T/Ts), which decides, in the default auto mode of
-    :mod:`.compiled`, whether the compiled solve pays for its loading; a runner that
-    advances many runs together passes their total. ``like``: a core of the same scenario and
-    reference (a batch's first) whose problem data (targets, weights, the condensed QP) this one
-    shares, read only, instead of making its own. ``bind_lapack`` False: LAPACK's Cholesky solve
-    is not bound ahead (:func:`.qp.prepare`, importing scipy.linalg, ~0.3 s); the cores of a batch
-    that :class:`NumpyBatch` solves pass it, and a core that then solves alone binds it on first use.
+    ``like``: a core of the same scenario and reference (a batch's first) whose problem data
+    (targets, weights, the condensed QP, the C problem) this one shares, read only, instead of
+    making its own.
     """
 
     #: The box-QP solve's iteration bounds on the numpy path (:func:`~.qp.solve_box_qp`'s ``max_iter`` and
@@ -594,8 +432,7 @@ class MPCCore:
     qp_max_primal = 200
     qp_failure_to_cvxpy = True
 
-    def __init__(self, scenario: Scenario, reference: ReferenceSamples, expected_samples: int | None = None,
-                 like: MPCCore | None = None, bind_lapack: bool = True):
+    def __init__(self, scenario: Scenario, reference: ReferenceSamples, like: MPCCore | None = None):
         self._c = None
         m = scenario.mpc
         self.m = m
@@ -618,25 +455,16 @@ class MPCCore:
         self.i_penalty = current_penalty(m, self.weights) if self.i_limit > 0 else 0.0
         if self.i_limit > 0:
             self._cqp = CondensedQP(m.Np, m.Nc, np.ones(3), m.R)  # its predictions give the current rows
-        #: the compiled solve of :mod:`.mpc_kernel` when :mod:`.compiled` chooses it for this run, else None
-        self.kernel = None
         #: the C solve of :mod:`.mpc_c` (the numpy path's arithmetic to the bit) when available, else None
         self._c: CSolve | None = None
-        if m.solver == "fast" and self.i_limit == 0:  # the compiled solves have no current limit: numpy then
+        if m.solver == "fast" and self.i_limit == 0:  # the C solve has no current limit: numpy then
             import mpcsmc_cli.controllers.compiled as compiled
 
-            if like is not None:  # a batch's cores share the first one's choice (the same scenario and count)
-                self.kernel = like.kernel
+            if like is not None:  # a batch's cores share the first one's problem
                 self._c = CSolve(like._c.problem, self.m.Nc) if like._c is not None else None
-            elif compiled.mode() == "auto":
+            elif compiled.use_c():
                 self._c = CSolve.make(self)
-            if self._c is None and self.kernel is None and like is None:
-                n_samples = int(round(scenario.simulation.T / self.Ts)) if expected_samples is None else expected_samples
-                self.kernel = compiled.kernel_for_run(n_samples)
-            if self.kernel is not None:
-                self._prepare_kernel()
-            elif bind_lapack or self._c is not None:  # (a NumpyBatch needs no LAPACK binding: its cores skip it)
-                prepare_qp()  # LAPACK bound now, not by the first solve inside the timed loop
+            prepare_qp()  # LAPACK bound now, not by the first solve inside the timed loop
         self._cvx: CvxpyMPC | None = None
         if m.solver == "cvxpy":
             self._cvx = self.cvxpy_problem()
@@ -655,14 +483,6 @@ class MPCCore:
         self._c1_extra = 0.0
         #: failed solves by solver status (``injected`` for mpc.fail_every)
         self.failures: dict[str, int] = {}
-
-    def _prepare_kernel(self) -> None:
-        """The constants and the warm-start buffer of :func:`.mpc_kernel.solve_mpc_sample`, once per run."""
-        self._kconsts, self._kindex = self.kernel.pack_constants(self.qp, self.u_max)
-        self._ktargets = np.ascontiguousarray(self.scaled_targets, dtype=float)
-        self._klast = self._ktargets.shape[1] - 1 - self.m.Np  # the last k whose window lies in the targets
-        self._kwarm = np.zeros(self.m.Nc + 1)  # active bounds in [:Nc], [Nc] != 0: use them
-        self._ksolve = self.kernel.solve_mpc_sample
 
     def observe(self, t: float, x, u_prev: float | None) -> None:
         """Update the disturbance observer (when on) with the measured x and the last applied u."""
@@ -711,11 +531,11 @@ class MPCCore:
             c.warm[-1] = 1.0
 
     def backend(self) -> str:
-        """Which solve this core runs: ``"c"`` (:mod:`.mpc_c`), ``"numba"`` (:mod:`.mpc_kernel`), ``"numpy"``
+        """Which solve this core runs: ``"c"`` (:mod:`.mpc_c`), ``"numpy"`` (the same moves to the bit)
         or ``"cvxpy"``."""
         if self.m.solver == "cvxpy":
             return "cvxpy"
-        return "c" if self._c is not None else "numba" if self.kernel is not None else "numpy"
+        return "c" if self._c is not None else "numpy"
 
     def solve_moves(self, k: int, x) -> np.ndarray | None:
         """The optimal moves U at sample k (None if the solve failed)."""
@@ -727,11 +547,6 @@ class MPCCore:
             if status == 1:
                 return c.U.copy()
             return self._c_unsolved(k, x)
-        if self.kernel is not None and k <= self._klast:  # the compiled solve of the same QP
-            theta, omega, current = x
-            ok, U = self._ksolve(self._kconsts, self._kindex, self._ktargets, self._kwarm, theta, omega, current,
-                                 k, self._c1_extra)
-            return U if ok else self._cvxpy_fallback(k, x)
         if self.m.solver == "cvxpy":
             x0 = np.array(x, dtype=float)
             Ad, Bd, c = self.model(x0)
@@ -809,12 +624,6 @@ class MPCCore:
             c.pack(c.args, 0, x[0], x[1], x[2], self._c1_extra, k)
             status = c.call(c.args_ptr)
             U = c.U.copy() if status == 1 else self._c_unsolved(k, x)
-        elif self.kernel is not None and k <= self._klast:  # solve_moves' compiled branch, inlined
-            theta, omega, current = x
-            ok, U = self._ksolve(self._kconsts, self._kindex, self._ktargets, self._kwarm, theta, omega, current,
-                                 k, self._c1_extra)
-            if not ok:
-                U = self._cvxpy_fallback(k, x)
         else:
             U = self.solve_moves(k, x)
         return self.settle(U, time.perf_counter() - t0)
@@ -956,119 +765,15 @@ def solve_cores(cores: list[MPCCore], k: int, t: float, X, active, observed: boo
             no_plan)
 
 
-def batch_equals_single_runs() -> bool:
-    """Whether a batch of fast-MPC runs (:func:`batch_cores`) equals each run's single run to the bit in
-    this process: on the C solve (the auto mode where :mod:`.mpc_c` loads; :class:`CBatch`) or the numba
-    one forced on (``MPCSMC_COMPILED=1``: :class:`KernelBatch`, single runs compiled too). Otherwise a
-    large batch takes :class:`NumpyBatch` (round-off of its single runs), or the numba batch while the
-    single runs stay on numpy."""
-    import mpcsmc_cli.controllers.compiled as compiled
-    from mpcsmc_cli.controllers import mpc_c
-
-    m = compiled.mode()
-    return m == "1" or (m == "auto" and mpc_c.backend() is not None)
-
-
 def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list[MPCCore]:
-    """n independent :class:`MPCCore` objects, one per run of a batch (the hybrid's and the MPC's).
-
-    Each core is told the batch's total of n runs of N samples as its ``expected_samples`` (the
-    compiled solve's choice in auto mode weighs how many samples will be solved): a batch of many
-    short runs repays loading the compiled solve as one long run does. A batch the numpy path would
-    solve as a :class:`NumpyBatch` counts :data:`NUMPY_BATCH_SAVING_RATIO` times fewer: there the
-    compiled solve saves that much less a sample; from :data:`NUMPY_BATCH_OVER_COMPILED_RUNS` runs on
-    such a batch stays on numpy (the vectorised solve is then the cheaper one). Then the batch's shared solve
-    is linked: compiled (:class:`KernelBatch`) or vectorised numpy (:class:`NumpyBatch`), where the
-    cores qualify.
-    """
-    total = n * scenario.n_steps
-    from mpcsmc_cli.controllers.observer import observer_wanted
-
-    observed = observer_wanted(scenario, scenario.mpc.observer == "on")  # what each MPCCore will hold
-    served = NumpyBatch.serves(scenario.mpc, observed, n)
-    if served:  # on numpy a NumpyBatch: compiled saves ~20x less a sample
-        total //= NUMPY_BATCH_SAVING_RATIO
-        if n >= NUMPY_BATCH_OVER_COMPILED_RUNS:  # and from there on it saves nothing: numpy
-            total = 0
-    lazy = {"bind_lapack": False} if served else {}  # the vectorised solve needs no LAPACK binding
-    first = MPCCore(scenario, reference, expected_samples=total, **lazy)
-    cores = [first] + [MPCCore(scenario, reference, expected_samples=total, like=first, **lazy)
-                       for _ in range(n - 1)]
-    KernelBatch.link(cores)
+    """n independent :class:`MPCCore` objects, one per run of a batch (the hybrid's and the MPC's),
+    sharing the first one's problem data; on the C solve they are linked to one :class:`CBatch`, else
+    each solves its own QP by numpy, one after another (:func:`solve_cores`): either way each run
+    equals its single run to the bit."""
+    first = MPCCore(scenario, reference)
+    cores = [first] + [MPCCore(scenario, reference, like=first) for _ in range(n - 1)]
     CBatch.link(cores)
-    NumpyBatch.link(cores)
     return cores
-
-
-class KernelBatch:
-    """The compiled solves of a batch's MPC cores, one kernel call a sample (:func:`.mpc_kernel.solve_mpc_batch`).
-
-    Linked only when every core of the batch took the compiled solve and no fault is injected
-    (``mpc.fail_every`` counts per core); :func:`solve_cores` uses it at the samples where
-    every run is going and no observer is on (the other samples go core by core, with the same
-    warm starts: each core's buffer is a row of :attr:`warms`). Each core then settles its
-    own result (:meth:`MPCCore.settle`: plan, fallbacks) and falls back to CVXPY alone where its
-    box QP failed, exactly as :meth:`MPCCore.step` does; the wall time of the kernel call is
-    shared equally among the runs (their ``solve_s``).
-    """
-
-    def __init__(self, cores: list[MPCCore]):
-        c0 = cores[0]
-        n, nc = len(cores), c0.m.Nc
-        self.kernel_solve = c0.kernel.solve_mpc_batch
-        self.consts, self.index, self.targets, self.klast = c0._kconsts, c0._kindex, c0._ktargets, c0._klast
-        self.warms = np.zeros((n, nc + 1))
-        for b, core in enumerate(cores):
-            self.warms[b] = core._kwarm
-            core._kwarm = self.warms[b]  # the core's own warm start is this row (a view): one state either way
-        self.oks = np.zeros(n, dtype=np.int64)
-        self.Us = np.zeros((n, nc))
-
-    @staticmethod
-    def link(cores: list[MPCCore]) -> None:
-        """Give the cores a shared :class:`KernelBatch` when they qualify (see the class doc)."""
-        if len(cores) < 2:
-            return
-        c0 = cores[0]
-        if not all(hasattr(getattr(core, "kernel", None), "solve_mpc_batch") for core in cores):
-            return
-        if c0.m.fail_every > 0 or any(core.observer is not None for core in cores):
-            return
-        same = all(np.array_equal(core._kconsts, c0._kconsts) and np.array_equal(core._ktargets, c0._ktargets)
-                   for core in cores[1:])
-        if not same:  # different problem data per run: core by core
-            return
-        batch = KernelBatch(cores)
-        for core in cores:
-            core.batch_solve = batch
-
-    def release(self, cores: list[MPCCore]) -> None:
-        """Nothing to hand back: the cores' state is theirs throughout (their warm starts are rows of
-        :attr:`warms`, their plans settled by themselves)."""
-
-    def solve(self, cores: list[MPCCore], k: int, X):
-        """:func:`solve_cores`' answer at sample k for all runs of the batch (all going, no observer)."""
-        theta, omega, current = (np.ascontiguousarray(v, dtype=float) for v in X)
-        t0 = time.perf_counter()
-        self.kernel_solve(self.consts, self.index, self.targets, self.warms, theta, omega, current, k,
-                          self.oks, self.Us)
-        share = (time.perf_counter() - t0) / len(cores)
-        Us = self.Us.copy()  # each core's plan keeps its row
-        u_mpc, fallback, solve_s, no_plan = [], [], [], []
-        nan = float("nan")
-        for b, (core, ok) in enumerate(zip(cores, self.oks.tolist())):
-            core.solves += 1
-            if ok:
-                u, fb, el = core.settle(Us[b], share)
-            else:  # this run's box QP failed: CVXPY for it alone, as MPCCore.step does
-                u, fb, el = core.settle_by_cvxpy(k, (float(theta[b]), float(omega[b]), float(current[b])), share)
-            if u is None:
-                no_plan.append(b)
-                u = nan
-            u_mpc.append(u)
-            fallback.append(fb)
-            solve_s.append(el)
-        return np.array(u_mpc), np.array(fallback), np.array(solve_s), None, no_plan
 
 
 class CBatch:
@@ -1076,8 +781,9 @@ class CBatch:
 
     The call loops over the runs in C, each row exactly the arithmetic of :meth:`MPCCore.solve_moves`' C
     branch (the same function, the row's own warm start), so a batched run equals its single run to the
-    bit. Linked as :class:`KernelBatch` is (every core on the C solve, sharing one problem, no fault
-    injection, no observer) and used at the same samples; each core keeps its warm start in a row of
+    bit. Linked when every core is on the C solve, sharing one problem, with no fault injection
+    (``mpc.fail_every`` counts per core) and no observer; :func:`solve_cores` uses it at the samples where
+    every run is going (the other samples go core by core); each core keeps its warm start in a row of
     :attr:`warms` (a view), so the samples that go core by core carry on from the same state. A row whose
     solve failed is finished through its own core (CVXPY), as :meth:`MPCCore.step` does.
     """
@@ -1109,7 +815,8 @@ class CBatch:
             core.batch_solve = batch
 
     def release(self, cores: list[MPCCore]) -> None:
-        """Nothing to hand back: the cores' state is theirs throughout (as :meth:`KernelBatch.release`)."""
+        """Nothing to hand back: the cores' state is theirs throughout (their warm starts are rows of
+        :attr:`warms`, their plans set by :meth:`solve`)."""
 
     def solve(self, cores: list[MPCCore], k: int, X):
         """:func:`solve_cores`' answer at sample k for all runs of the batch (all going, no observer)."""
@@ -1141,161 +848,4 @@ class CBatch:
                 no_plan.append(b)
                 u = float("nan")
             u_mpc[b] = u
-        return u_mpc, fallback, solve_s, None, no_plan
-
-
-NUMPY_BATCH_BYTES = 256 << 20
-"""Most memory the work arrays of one :class:`NumpyBatch` may take (:func:`numpy_batch_bytes`): a
-long horizon's batch that would need more solves its runs core by core (a single QP may take up
-to the scenario's memory budget; a batch holds n of its lag products)."""
-
-
-def numpy_batch_bytes(m: MPCParams, n: int) -> int:
-    """About the bytes of :meth:`FastCondensedQP.build_batch`'s and the batched QP's arrays for n runs:
-    the lag products (3 Np (Nc − 1) a run), h, err, the basis, H with its LU copies and g."""
-    Np, Nc = m.Np, m.Nc
-    return 8 * n * (3 * Np * max(Nc - 1, 1) + 6 * (Np + Nc) + 7 * (Np + 3) + 4 * Nc * Nc + 4 * Nc)
-
-
-NUMPY_BATCH_MIN_RUNS = 16
-"""Fewest runs a :class:`NumpyBatch` is linked for. Its vectorised solve costs about 0.65 ms a sample
-at 16 runs and 1.2 ms at 100 (numpy's per-call overhead, then the work), the cores' own solves
-about 0.085 ms a run (the paper's hybrid, measured): below about eight runs the batch would not pay,
-and a smaller batch keeps each run equal to its single run to the bit. (Its answers are round-off of the
-single runs', which a sliding loop can amplify: ~3e-7 relative on servo-uncertain's hybrid; so ``robust``
-batches mpc and hybrid samples only where :class:`CBatch` serves them, and runs them one by one here.)"""
-
-
-NUMPY_BATCH_OVER_COMPILED_RUNS = 250
-"""Runs from which a batch that a :class:`NumpyBatch` serves stays on numpy whatever its samples: the
-vectorised solve's cost a run falls with the batch, the compiled solve's does not. Measured on the
-paper's hybrid (1000 seeds of 1000 samples, CPU, warm numba cache, 2 shared cores): batches of 125
-runs 6.9 s on numpy against 5.7 s compiled, of 250 5.3 s on numpy (about even), one batch of 1000
-4.1 s on numpy against 5.4 s compiled."""
-
-
-NUMPY_BATCH_SAVING_RATIO = 20
-"""How many times less CPU a sample of the compiled solve saves against a :class:`NumpyBatch` than
-against a single numpy run. Measured on the paper scenario (2 shared cores): a single run costs
-105 µs a sample on numpy and 16 µs compiled (89 µs saved); a batch of 100 runs 10.5 µs a sample
-on numpy and 6.2 µs compiled (4.3 µs saved). With the compiled choice at 20 000 single-run samples
-(about the second it takes to import numba and load the kernel), a numpy batch needs about 400 000."""
-
-
-class NumpyBatch:
-    """The numpy solves of a batch's MPC cores, all runs at once (:meth:`FastCondensedQP.build_batch`,
-    :func:`~mpcsmc_cli.controllers.qp.solve_box_qp_batch`): what :class:`KernelBatch` is for the
-    compiled solve, for the cores that took the numpy one (``mpc.solver = "fast"`` without the compiled
-    kernel: a cold cache, ``MPCSMC_COMPILED=0``, or a batch too small to repay loading it).
-
-    Linked under the same conditions as :class:`KernelBatch` (no fault injection, no observer, the
-    same targets in every run), for batches of at least :data:`NUMPY_BATCH_MIN_RUNS` runs, and used
-    at the same samples (every run going). While it is used it
-    holds the runs' plans and warm starts as arrays (what :meth:`MPCCore.settle` and
-    :meth:`MPCCore.solve_moves` keep per core, updated by the same rules); at the first sample that
-    goes core by core (a run stopped, or the end of the targets) :meth:`release` hands them back to
-    the cores, for good. A run whose box QP failed falls back to CVXPY alone, through its own core.
-
-    The moves agree with each core's own solve to round-off (one batched LU solve against one
-    Cholesky solve per run; the QP's minimiser is unique), not to the bit: a run of a batch then
-    differs from its single run by a few ulps of its metrics.
-    """
-
-    def __init__(self, cores: list[MPCCore]):
-        c0 = cores[0]
-        n = len(cores)
-        self.qp, self.u_max, self.Np, self.Nc = c0.qp, c0.u_max, c0.m.Np, c0.m.Nc
-        self.targets = c0.scaled_targets
-        self.klast = self.targets.shape[1] - 1 - self.Np  # a full window of targets (the kernel's limit)
-        self.eig_floor = 2.0 * c0.m.R  # H = GᵀG + 2R I
-        self.plans = np.zeros((n, self.Nc))  # each run's plan (rows without one: has_plan False)
-        self.has_plan = np.zeros(n, dtype=bool)
-        self.ages = np.zeros(n, dtype=np.int64)
-        self.warm = np.full((n, self.Nc), np.nan)  # NaN rows: no warm start
-        self.steps = 0
-        self.released = False
-
-    @staticmethod
-    def serves(m: MPCParams, observed: bool, n: int) -> bool:
-        """Whether n runs of an MPC with these settings (``observed``: the cores have a disturbance
-        observer) are a batch this class takes on the numpy path: enough runs, the fast solve, no
-        fault injection, no observer, and work arrays within :data:`NUMPY_BATCH_BYTES`."""
-        return (n >= NUMPY_BATCH_MIN_RUNS and m.solver == "fast" and m.fail_every == 0 and not observed
-                and numpy_batch_bytes(m, n) <= NUMPY_BATCH_BYTES)
-
-    @staticmethod
-    def link(cores: list[MPCCore]) -> None:
-        """Give the cores a shared :class:`NumpyBatch` when they qualify (see the class doc)."""
-        if len(cores) < NUMPY_BATCH_MIN_RUNS or getattr(cores[0], "batch_solve", None) is not None:
-            return
-        c0 = cores[0]
-        if not NumpyBatch.serves(c0.m, any(core.observer is not None for core in cores), len(cores)):
-            return
-        if any(core.kernel is not None or core._c is not None or core.i_limit > 0 for core in cores):
-            # (the compiled solves have their batch; this one has no current limit)
-            return
-        if not all(np.array_equal(core.scaled_targets, c0.scaled_targets) for core in cores[1:]):
-            return
-        if any(core.plan is not None or core._warm is not None for core in cores):
-            return  # fresh cores only: the batch starts from their (empty) state
-        batch = NumpyBatch(cores)
-        for core in cores:
-            core.batch_solve = batch
-
-    def _to_core(self, b: int, core: MPCCore) -> None:
-        core.plan = self.plans[b].copy() if self.has_plan[b] else None
-        core.plan_age = int(self.ages[b])
-        core._warm = None if math.isnan(self.warm[b, 0]) else self.warm[b].copy()
-
-    def _from_core(self, b: int, core: MPCCore) -> None:
-        self.has_plan[b] = core.plan is not None
-        if core.plan is not None:
-            self.plans[b] = core.plan
-        self.ages[b] = core.plan_age
-        self.warm[b] = np.nan if core._warm is None else core._warm
-
-    def release(self, cores: list[MPCCore]) -> None:
-        """Hand the plans, warm starts and solve counts back to the cores, which go on alone."""
-        if self.released:
-            return
-        self.released = True
-        for b, core in enumerate(cores):
-            self._to_core(b, core)
-            core.solves += self.steps
-            core.batch_solve = None
-
-    def solve(self, cores: list[MPCCore], k: int, X):
-        """:func:`solve_cores`' answer at sample k for all runs of the batch (all going, no observer)."""
-        theta, omega, current = (np.asarray(v, dtype=float) for v in X)
-        t0 = time.perf_counter()
-        H, g = self.qp.build_batch(theta, omega, current, self.targets[:, k + 1 : k + 1 + self.Np])
-        warm = self.warm
-        Us, oks, states = solve_box_qp_batch(H, g, self.u_max, None if np.isnan(warm[:, 0]).all() else warm,
-                                             eig_floor=self.eig_floor)
-        # the next warm starts: the active bounds shifted by one move, none where no bound is active
-        warm[:, :-1] = states[:, 1:]
-        warm[:, -1] = states[:, -1]
-        warm[~states.any(axis=1)] = np.nan
-        self.steps += 1
-        share = (time.perf_counter() - t0) / len(cores)
-        # MPCCore.settle of the solved runs: a new plan
-        self.plans[oks] = Us[oks]
-        self.has_plan[oks] = True
-        self.ages[oks] = 0
-        u_mpc = Us[:, 0].copy()
-        fallback = np.zeros(len(cores), dtype=bool)
-        solve_s = np.full(len(cores), share)
-        no_plan = []
-        if not oks.all():  # those runs' box QPs failed: CVXPY for each alone, through its core
-            for b in np.flatnonzero(~oks).tolist():
-                core = cores[b]
-                self._to_core(b, core)
-                core._warm = None
-                x = (float(theta[b]), float(omega[b]), float(current[b]))
-                u, fallback[b], solve_s[b] = core.settle_by_cvxpy(k, x, share)
-                self._from_core(b, core)
-                if u is None:
-                    no_plan.append(b)
-                    u = float("nan")
-                u_mpc[b] = u
         return u_mpc, fallback, solve_s, None, no_plan

@@ -4,8 +4,6 @@ minimise ½ xᵀ H x + gᵀ x subject to |x_j| ≤ bound, H positive definite:
 :func:`solve_box_qp` (unconstrained minimiser, primal-dual active set, then
 the primal active-set method of :func:`_primal_active_set` as the safe
 fallback). Moved here from ``mpc.py`` unchanged so both MPCs share it.
-:func:`solve_box_qp_batch` is the same method for n problems at once (the
-numpy MPC of a batch of runs, :class:`mpcsmc_cli.controllers.mpc.NumpyBatch`).
 """
 
 from __future__ import annotations
@@ -15,7 +13,7 @@ import numpy as np
 
 def _dposv(H, b):
     """LAPACK's Cholesky solve (``scipy.linalg.lapack.dposv``), bound by :func:`prepare`: scipy.linalg
-    costs about a quarter of a second to import, which a run on the compiled MPC solve never needs.
+    costs about a quarter of a second to import, which a run on the C MPC solve never needs.
     Called unprepared (a direct use of the solver), it binds itself here, on first use."""
     prepare()
     return _dposv(H, b)
@@ -100,167 +98,6 @@ def solve_box_qp(H: np.ndarray, g: np.ndarray, bound: float, max_iter: int = 8,
             return x, it, state
         state = new_state
     return _primal_active_set(H, g, bound, np.clip(x, -bound, bound), primal_max_iter)
-
-
-def solve_box_qp_batch(H: np.ndarray, g: np.ndarray, bound: float, warm: np.ndarray | None = None,
-                       max_iter: int = 8, eig_floor: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`solve_box_qp` of n problems at once, the same method along a leading axis.
-
-    Parameters
-    ----------
-    H : ndarray, shape (n, m, m)
-        Positive definite Hessians.
-    g : ndarray, shape (n, m)
-    bound : float
-    warm : ndarray, shape (n, m), optional
-        Per problem, a warm start as :func:`solve_box_qp`'s (+1 / −1 / 0) or a
-        row of NaN for none (then the unconstrained minimiser comes first).
-        None: no problem has one.
-    max_iter : int
-        Primal-dual active-set iterations before a problem goes to the primal
-        active-set method (:func:`_primal_active_set`), alone.
-    eig_floor : float
-        A lower bound the caller knows for the eigenvalues of every H (the
-        MPC's H = GᵀG + 2R I has 2R). When it certifies every H as positive
-        definite to working precision (``eig_floor`` > 1e-12 trace(H)), the
-        batch is solved as such; otherwise a Cholesky factorisation of the
-        batch checks it first, and if one H is not positive definite every
-        problem goes to :func:`solve_box_qp` alone (which reports that one as
-        failed, exactly as a single solve does).
-
-    Returns
-    -------
-    x : ndarray, shape (n, m)
-        The minimisers; rows of NaN where every method failed.
-    ok : ndarray of bool, shape (n,)
-    state : ndarray, shape (n, m)
-        +1 / −1 at the active bounds, 0 where free (zeros where not ok).
-
-    Notes
-    -----
-    Each iteration solves every unfinished problem's reduced system
-    H_FF x_F = −g_F − H_FA x_A as one batched solve of the full matrices with
-    the active rows and columns replaced by the identity (which decouples the
-    active variables, set to their bounds), and stops a problem exactly where
-    :func:`solve_box_qp` stops it: when its predicted active set repeats (the
-    KKT conditions). The minimiser is unique (H positive definite), so the
-    answers agree with :func:`solve_box_qp`'s to round-off (LU of the batch
-    instead of one Cholesky per problem).
-    """
-    n, m = g.shape
-    diagonal = H.reshape(n, m * m)[:, :: m + 1]
-    if not (eig_floor > 0.0 and diagonal.sum(axis=1).max(initial=0.0) * 1e-12 < eig_floor):
-        try:
-            np.linalg.cholesky(H)
-        except np.linalg.LinAlgError:  # some H is not positive definite: every problem on its own
-            return _one_by_one(H, g, bound, warm, max_iter)
-    x = np.full((n, m), np.nan)
-    ok = np.zeros(n, dtype=bool)
-    if warm is None:
-        state, cold = np.zeros((n, m)), np.ones(n, dtype=bool)
-    else:
-        state, cold = np.where(np.isnan(warm), 0.0, warm), np.isnan(warm[:, 0])  # (a cold row's: set below)
-    done = np.zeros(n, dtype=bool)
-    if cold.any():
-        c = np.flatnonzero(cold)
-        xc = _solve_batch(H[c], -g[c])
-        if xc is not None:
-            sc = (xc > bound) * 1.0 - (xc < -bound)
-            x[c], state[c] = xc, sc
-            inside = ~sc.any(axis=1)
-            done[c[inside]] = ok[c[inside]] = True
-        else:  # a singular Hessian somewhere: those problems one by one
-            done[c] = True
-            for b in c.tolist():
-                x[b], ok[b], state[b] = _one(H[b], g[b], bound, None, max_iter)
-    eye = _identity(m)
-    todo = np.flatnonzero(~done)
-    for _ in range(max_iter):
-        if not len(todo):
-            break
-        if len(todo) == n:  # every problem (the common first iteration): no copies (state is written
-            Ht, gt, st = H, g, state  # only after st's last read)
-        else:
-            Ht, gt, st = H[todo], g[todo], state[todo]
-        free = st == 0.0
-        xt = st * bound
-        # only the problems with free variables need a solve; the others (every move at a bound,
-        # most samples of a saturated motor) only check their multipliers
-        some = np.flatnonzero(free.any(axis=1))
-        if len(some):
-            if len(some) == len(todo):
-                Hs, fs, xa = Ht, free, xt
-            else:
-                Hs, fs, xa = Ht[some], free[some], xt[some]
-            M = np.where(fs[:, :, None] & fs[:, None, :], Hs, eye)
-            rhs = np.where(fs, -gt[some] - np.matmul(Hs, xa[:, :, None])[:, :, 0], xa)
-            xs = _solve_batch(M, rhs)
-            if xs is None:  # singular: those problems one by one
-                for b in todo.tolist():
-                    x[b], ok[b], state[b] = _one(H[b], g[b], bound, None, max_iter)
-                todo = todo[:0]
-                break
-            xt[some] = np.where(fs, xs, xa)
-        y = np.where(free, xt, xt - (np.matmul(Ht, xt[:, :, None])[:, :, 0] + gt))
-        new = (y > bound).astype(float)
-        new -= y < -bound
-        repeat = (new == st).all(axis=1)
-        x[todo] = xt
-        ok[todo[repeat]] = True
-        going = ~repeat
-        todo = todo[going]
-        state[todo] = new[going]
-    for b in todo.tolist():  # no repeat within max_iter: the primal active-set method, as solve_box_qp
-        xb, _, sb = _primal_active_set(H[b], g[b], bound, np.clip(x[b], -bound, bound))
-        if xb is None:
-            x[b], ok[b], state[b] = np.nan, False, 0.0
-        else:
-            x[b], ok[b], state[b] = xb, True, sb
-    bad = ~ok
-    if bad.any():
-        x[bad] = np.nan
-        state[bad] = 0.0
-    return x, ok, state
-
-
-_IDENTITIES: dict[int, np.ndarray] = {}
-
-
-def _identity(m: int) -> np.ndarray:
-    """The m × m identity, made once per m (read only)."""
-    eye = _IDENTITIES.get(m)
-    if eye is None:
-        eye = _IDENTITIES[m] = np.eye(m)
-        eye.flags.writeable = False
-    return eye
-
-
-def _solve_batch(A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
-    """x with A[j] x[j] = b[j] for every j (one batched LU solve), or None if some A[j] is singular
-    or the answer is not finite."""
-    try:
-        x = np.linalg.solve(A, b[:, :, None])[:, :, 0]
-    except np.linalg.LinAlgError:
-        return None
-    return x if np.isfinite(x).all() else None
-
-
-def _one_by_one(H, g, bound, warm, max_iter):
-    """:func:`solve_box_qp_batch`'s answer computed problem by problem with :func:`solve_box_qp`."""
-    n, m = g.shape
-    x, ok, state = np.full((n, m), np.nan), np.zeros(n, dtype=bool), np.zeros((n, m))
-    for b in range(n):
-        wb = None if warm is None or np.isnan(warm[b, 0]) else warm[b]
-        x[b], ok[b], state[b] = _one(H[b], g[b], bound, wb, max_iter)
-    return x, ok, state
-
-
-def _one(H, g, bound, warm, max_iter):
-    """One problem by :func:`solve_box_qp`, as (x or NaN, ok, state or zeros)."""
-    xb, _, sb = solve_box_qp(H, g, bound, max_iter=max_iter, warm=warm)
-    if xb is None:
-        return np.nan, False, 0.0
-    return xb, True, sb
 
 
 def _primal_active_set(H: np.ndarray, g: np.ndarray, bound: float, x: np.ndarray, max_iter: int = 200):

@@ -1,12 +1,11 @@
 """Every environment variable mpcsmc reads, each with its meaning: the one place they are read.
 
-None of them changes a result beyond round-off. They choose where and how the
-work runs (a cluster, a thread, the compiled or the numpy MPC solver), where a
-cache lives, or how much an internal error shows; the numbers are those of the
-default either way, except the compiled MPC solver's, which agree with numpy's
-to round-off (the last digits of the MPC and hybrid metrics; the compiled
-kernel's own module, :mod:`mpcsmc_cli.controllers.compiled`, says when it is
-taken).
+None of them changes a result, to the bit. They choose where and how the work
+runs (a cluster, a thread, the MPC's solve in C or with numpy), where a cache
+lives, or how much an internal error shows; the numbers are those of the
+default either way (the C solve is the numpy path's arithmetic to the bit, and
+a batch of MPC runs, local or on a cluster, equals its single runs:
+:mod:`mpcsmc_cli.controllers.mpc`).
 
 ======================================  ==========================================================
 variable                                meaning
@@ -17,19 +16,19 @@ variable                                meaning
                                         on a thread of the command instead of a forked process
                                         (:mod:`mpcsmc_cli.exec.background`). Same numbers;
                                         diagnosis, and the way to time the two.
-``MPCSMC_COMPILED``                     ``0`` numpy, ``1`` the numba-compiled MPC solver,
-                                        ``auto`` (default) compiled on a warm cache for long runs.
-                                        Compiled and numpy agree to round-off, not to the bit.
-``MPCSMC_COMPILED_MIN_SAMPLES``         samples from which ``auto`` takes the compiled solver
-                                        (default 20000). Same round-off caveat.
+``MPCSMC_COMPILED``                     ``auto`` (default): the fast MPC solves in C
+                                        (:mod:`mpcsmc_cli.controllers.mpc_c`) where it loads, else
+                                        numpy; ``0``: numpy always. The same results to the bit;
+                                        diagnosis, and the way to time the two.
 ``DASK_SCHEDULER_ADDRESS``              the Dask scheduler ``compare`` and ``robust`` send their
                                         runs to when ``--scheduler-address`` is not given (Dask's
-                                        own variable; :mod:`mpcsmc_cli.exec.cluster`). A cluster's
-                                        larger batches can move MPC metrics at round-off.
-``NUMBA_CACHE_DIR``, ``XDG_CACHE_HOME``  where the compiled kernel's cache lives (numba's own
-                                        variable; else ``$XDG_CACHE_HOME/mpcsmc``, else
-                                        ``~/.cache/mpcsmc``). Never the source tree.
-``CC``                                  the C compiler of ``export`` (default ``cc``).
+                                        own variable; :mod:`mpcsmc_cli.exec.cluster`). Same
+                                        numbers as local runs.
+``XDG_CACHE_HOME``                      where the MPC's compiled C library is cached
+                                        (``$XDG_CACHE_HOME/mpcsmc``, else ``~/.cache/mpcsmc``).
+                                        Never the source tree.
+``CC``                                  the C compiler of ``export`` and of the MPC's C solve
+                                        (default ``cc``; none found: the numpy path, same results).
 ``COLUMNS``                             the terminal width ``scenario`` lays its text out for.
 ======================================  ==========================================================
 
@@ -62,20 +61,14 @@ class Switch:
 
 DEBUG = Switch("MPCSMC_DEBUG", "an internal error raises its traceback instead of the one line")
 BOUND_THREAD = Switch("MPCSMC_BOUND_THREAD", "1: analyze's bound on a thread of the command, not a forked process")
-COMPILED = Switch("MPCSMC_COMPILED", "0 numpy, 1 compiled, auto (default): the MPC solver's backend",
-                  moves_results="round-off (compiled against numpy)")
-COMPILED_MIN_SAMPLES = Switch("MPCSMC_COMPILED_MIN_SAMPLES", "samples from which auto takes the compiled solver",
-                              moves_results="round-off (compiled against numpy)")
-SCHEDULER = Switch("DASK_SCHEDULER_ADDRESS", "the Dask scheduler for compare and robust without --scheduler-address",
-                   moves_results="round-off (a cluster's larger MPC batches)")
-NUMBA_CACHE_DIR = Switch("NUMBA_CACHE_DIR", "where numba caches the compiled kernel")
+COMPILED = Switch("MPCSMC_COMPILED", "auto (default): the MPC's solve in C where it loads, else numpy; 0: numpy")
+SCHEDULER = Switch("DASK_SCHEDULER_ADDRESS", "the Dask scheduler for compare and robust without --scheduler-address")
 XDG_CACHE_HOME = Switch("XDG_CACHE_HOME", "the user's cache folder (mpcsmc/ in it)")
-CC = Switch("CC", "the C compiler of export (default cc)")
+CC = Switch("CC", "the C compiler of export and of the MPC's C solve (default cc)")
 COLUMNS = Switch("COLUMNS", "the terminal width scenario lays its text out for")
 
-SWITCHES = (DEBUG, BOUND_THREAD, COMPILED, COMPILED_MIN_SAMPLES, SCHEDULER, NUMBA_CACHE_DIR, XDG_CACHE_HOME, CC,
-            COLUMNS)
+SWITCHES = (DEBUG, BOUND_THREAD, COMPILED, SCHEDULER, XDG_CACHE_HOME, CC, COLUMNS)
 """Every environment variable the package reads (a test checks the package reads no other)."""
 
-__all__ = ["BOUND_THREAD", "CC", "COLUMNS", "COMPILED", "COMPILED_MIN_SAMPLES", "DEBUG", "NUMBA_CACHE_DIR",
-           "SCHEDULER", "SWITCHES", "Switch", "XDG_CACHE_HOME"]
+__all__ = ["BOUND_THREAD", "CC", "COLUMNS", "COMPILED", "DEBUG", "SCHEDULER", "SWITCHES", "Switch",
+           "XDG_CACHE_HOME"]

@@ -4,8 +4,8 @@
 text. The MPC's constants (the coefficient rows 3-8 of the prediction basis, the gathers of G and of the
 free response, the √(2w) scales, the (ω, i) block of A_d) are read from
 :class:`~mpcsmc_cli.controllers.mpc.FastCondensedQP` of the scenario, the same object the product's fast
-path builds each sample from; the C's per-sample build mirrors :meth:`FastCondensedQP.build` and the
-compiled kernel's loops (:mod:`mpcsmc_cli.controllers.mpc_kernel`), its box-QP solve
+path builds each sample from; the C's per-sample build mirrors :meth:`FastCondensedQP.build` (as
+:mod:`mpcsmc_cli.controllers.mpc_c`'s does), its box-QP solve
 :func:`mpcsmc_cli.controllers.qp.solve_box_qp`.
 
 A configuration the C does not implement is refused with an :class:`~mpcsmc_cli.errors.InputError`

@@ -86,7 +86,7 @@ def read_spec(folder: Path) -> ExportSpec:
 
 class _BoundedReference:
     """The Python controller with the export's QP bounds and its failure rule (no CVXPY: the previous plan,
-    then the SMC), on the numpy path of :class:`~mpcsmc_cli.controllers.mpc.MPCCore` (the compiled solves have
+    then the SMC), on the numpy path of :class:`~mpcsmc_cli.controllers.mpc.MPCCore` (the C solve has
     the product's bounds built in)."""
 
     def __init__(self, inner, spec: ExportSpec):
@@ -96,8 +96,7 @@ class _BoundedReference:
     def reset(self, scenario, reference) -> None:
         self._inner.reset(scenario, reference)
         core = self._inner.core
-        core.kernel = None
-        core._c = None  # (the C solve of mpc_c, like the numba kernel, was set up with the product's bounds)
+        core._c = None  # (the C solve of mpc_c was set up with the product's bounds)
         core.qp_max_iter = self._spec.qp_max_iter
         core.qp_max_primal = self._spec.qp_max_primal
         core.qp_failure_to_cvxpy = False
