@@ -21,13 +21,11 @@ of ``--repeat`` rounds, so that a busy shared machine slows both alike:
 2. In this process, per controller: the seeds run one after the other
    (``simulate(sc, c, seed=s)`` for each s, the loop v0.1's compare ran) against
    one :func:`~mpcsmc_cli.simulation.simulate_batch` call, CPU time and ratio,
-   and a check that the batch's metrics equal the single runs' (bit-identical, or the worst
-   relative difference of ISE/IAE/ITAE, which must stay within 1e-9: with the compiled MPC solve a
-   batch of many runs may take it where one short run takes numpy, and on the numpy path a batch of
-   16 runs or more solves its QPs in one vectorised call a sample; either agrees to round-off).
+   and a check that the batch's metrics equal the single runs' to the bit (every law, the MPCs
+   too: on the C solve and on numpy alike, issue 25).
 
-``MPCSMC_COMPILED=0 python3 benchmarks/bench_compare.py --v01 ...`` measures the numpy path, what a
-fresh install (a cold compiled cache) runs.
+``MPCSMC_COMPILED=0 python3 benchmarks/bench_compare.py --v01 ...`` (or ``CC=/nonexistent``) measures
+the numpy path, what a machine without a C compiler runs: the same results, more CPU.
 
 Exit status 1 when a check fails.
 """
@@ -120,13 +118,12 @@ def bench_cli(args) -> bool:
         for c in CONTROLLERS:
             rows_a = {"rows": [r for r in a["rows"] if r["controller"] == c]}
             rows_b = {"rows": [r for r in b["rows"] if r["controller"] == c]}
-            # mpc/hybrid: a batch solve may move the last digits (round-off); the others to the bit
-            within, worst, bitwise = check_same(rows_a, rows_b, 1e-12)
-            need_bits = c not in ("mpc", "hybrid")
+            # every law to the bit (issue 25; a checkout from before it batched mpc/hybrid at round-off
+            # without a C compiler, which this check then reports)
+            _, worst, bitwise = check_same(rows_a, rows_b, 1e-12)
             print(f"  {c:10s} per-seed ISE/IAE/ITAE vs {args.against}: worst relative difference {worst:.3g} "
-                  f"({'bit-identical' if bitwise else 'not bit-identical'}; needs "
-                  f"{'bit-identity' if need_bits else '<= 1e-12'})")
-            ok &= bitwise if need_bits else within
+                  f"({'bit-identical' if bitwise else 'not bit-identical'}; needs bit-identity)")
+            ok &= bitwise
     return ok
 
 
@@ -140,7 +137,7 @@ def bench_in_process(args) -> bool:
           f"{args.repeat}, interleaved")
     print(f"  {'controller':10s} {'per seed':>9s} {'batched':>9s} {'ratio':>7s}  metrics vs the per-seed runs")
     ok = True
-    simulate_batch(sc, "hybrid", seeds[:1])  # first-call costs (imports, compiled kernels) outside the timing
+    simulate_batch(sc, "hybrid", seeds[:1])  # first-call costs (imports, the C library) outside the timing
     tot_single = tot_batch = 0.0
     for c in CONTROLLERS:
         t_single = t_batch = math.inf
@@ -154,8 +151,7 @@ def bench_in_process(args) -> bool:
         bitwise = all(repr(a.metrics) == repr(b.metrics) and a.status == b.status for a, b in zip(single, batch))
         worst = max((abs(a.metrics[m] - b.metrics[m]) / max(abs(a.metrics[m]), 1e-300)
                      for a, b in zip(single, batch) for m in TRACKING if a.status == "ok"), default=0.0)
-        same = all(a.status == b.status for a, b in zip(single, batch)) and worst <= 1e-9
-        ok &= same
+        ok &= bitwise
         tot_single += t_single
         tot_batch += t_batch
         print(f"  {c:10s} {t_single:8.2f}s {t_batch:8.2f}s {t_single / t_batch:6.2f}x  "

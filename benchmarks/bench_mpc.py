@@ -15,10 +15,8 @@ What it prints:
    (c) the project's fast path in numpy (the C solve taken away: what runs without a compiler),
    (d) the same fast path in C (``controllers/mpc_c.c``, the default: the numpy path's arithmetic
        to the bit, so (c) and (d) must give the same u, byte for byte),
-   (e) the fast path compiled by numba (``MPCSMC_COMPILED=1``, the kernel loaded before the
-       timing; round-off of (c)),
-   each the best of several repeats ((c), (d) and (e) interleaved); wall time of the closed
-   loop alone, the ratios (a)/(c), (a)/(d) and (a)/(e), the MPC solve time median/p99.
+   each the best of several repeats ((c) and (d) interleaved); wall time of the closed
+   loop alone, the ratios (a)/(c) and (a)/(d), the MPC solve time median/p99.
 2. The issue's measure (issue 26 item 2): ``mpcsmc simulate paper -c hybrid --json``'s own
    ``timing.loop_s`` in fresh processes, the median of several, (i) with the C library cached,
    (ii) with an empty cache (``XDG_CACHE_HOME``: the first run on a machine compiles the C
@@ -82,22 +80,20 @@ def best_loop(scenario, controller, repeats):
 
 
 def fast_paths(scenario, repeats):
-    """(numpy, C, numba): the best of ``repeats`` runs of each, interleaved."""
+    """(numpy, C): the best of ``repeats`` runs of each, interleaved."""
     from mpcsmc_cli.controllers import mpc_c
     from mpcsmc_cli.simulation import simulate
 
     c_backend = mpc_c.backend()
     best = {}
     for _ in range(repeats):
-        for label, mode, backend in (("numpy", "auto", None), ("c", "auto", c_backend), ("numba", "1", None)):
-            os.environ["MPCSMC_COMPILED"] = mode
+        for label, backend in (("numpy", None), ("c", c_backend)):
             mpc_c._BACKEND[:] = [backend]
             r = simulate(scenario, "hybrid")
             if label not in best or r.timing["loop_s"] < best[label].timing["loop_s"]:
                 best[label] = r
-    os.environ.pop("MPCSMC_COMPILED")
     mpc_c._BACKEND[:] = [c_backend]
-    return best["numpy"], best["c"], best["numba"]
+    return best["numpy"], best["c"]
 
 
 def fresh_command(env, args=("simulate", "paper", "-c", "hybrid", "--json")):
@@ -154,31 +150,26 @@ def main() -> None:
     finally:
         mpc_module.CLARABEL_TIGHT.update(tight)
     plain_tight = best_loop(plain_sc, "hybrid", 2)
-    os.environ["MPCSMC_COMPILED"] = "1"
-    best_loop(load_scenario("paper", ["simulation.T=0.2"]), "hybrid", 1)  # load (or compile) the numba kernel
-    os.environ.pop("MPCSMC_COMPILED")
-    fast, cfast, comp = fast_paths(paper, 5)
+    fast, cfast = fast_paths(paper, 5)
 
     import numpy as np
     from statistics import median
 
-    u_np, u_c, u_nb = (np.asarray(r.trajectory["u"]) for r in (fast, cfast, comp))
-    u_rel = float(np.max(np.abs(u_nb - u_np) / np.maximum(np.abs(u_np), 1e-300)))
+    u_np, u_c = (np.asarray(r.trajectory["u"]) for r in (fast, cfast))
     print("1. paper hybrid, 10 s (1000 samples), closed loop wall time (in this process, best of 5)")
     print(f"   (a) plain CVXPY + Clarabel (default tol) : {plain.timing['loop_s'] * 1e3:9.1f} ms"
           f"   MPC median {plain.timing['mpc_solve_us']['median']:8.1f} us")
     print(f"   (b) CVXPY + Clarabel at 1e-12            : {plain_tight.timing['loop_s'] * 1e3:9.1f} ms"
           f"   MPC median {plain_tight.timing['mpc_solve_us']['median']:8.1f} us")
-    for label, r in (("(c) fast path, numpy", fast), ("(d) fast path, C    ", cfast), ("(e) fast path, numba", comp)):
+    for label, r in (("(c) fast path, numpy", fast), ("(d) fast path, C    ", cfast)):
         t = r.timing["mpc_solve_us"]
         print(f"   {label} [{r.timing.get('mpc_backend')}]{' ' * (14 - len(str(r.timing.get('mpc_backend'))))}: "
               f"{r.timing['loop_s'] * 1e3:9.1f} ms   MPC median {t['median']:8.1f} us, p99 {t['p99']:8.1f} us")
-    for label, r in (("(c)", fast), ("(d)", cfast), ("(e)", comp)):
+    for label, r in (("(c)", fast), ("(d)", cfast)):
         print(f"   ratio (a)/{label} = {plain.timing['loop_s'] / r.timing['loop_s']:6.1f}x", end="")
     print()
     print(f"   u of (d) == u of (c), byte for byte: {u_c.tobytes() == u_np.tobytes()};  "
-          f"max |u_e - u_c| / |u_c| = {u_rel:.2e};  ISE (a) {plain.metrics['ISE']:.9g}  (c) {fast.metrics['ISE']:.9g}"
-          f"  (d) {cfast.metrics['ISE']:.9g}  (e) {comp.metrics['ISE']:.9g}")
+          f"ISE (a) {plain.metrics['ISE']:.9g}  (c) {fast.metrics['ISE']:.9g}  (d) {cfast.metrics['ISE']:.9g}")
 
     rows = fresh_runs(5)
     print("2. issue 26 item 2: `mpcsmc simulate paper -c hybrid --json` timing.loop_s, fresh processes, median of",

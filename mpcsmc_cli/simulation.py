@@ -205,7 +205,7 @@ def simulate_batch(
     progress: Callable[[int, int], None] | None = None,
 ) -> list[SimResult]:
     """Run B closed loops together along a batch axis; element b equals ``simulate`` of run b to the bit
-    (to round-off where the MPC cores take a batch solve: see the module docstring).
+    (the MPC's too, on the C solve or numpy: see the module docstring).
 
     The runs share the scenario (reference, controller settings, integrator) and
     differ in the disturbance seed and, optionally, in the plant the loop
