@@ -101,7 +101,7 @@ def routines() -> tuple[dict[str, int], str, str] | None:
 
 def _compiler() -> list[str] | None:
     from mpcsmc_cli.errors import InputError
-    from mpcsmc_cli.export.compile import compiler
+    from mpcsmc_cli.exec.toolchain import compiler
 
     try:
         return compiler()

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import re
-import shlex
 import shutil
 import statistics
 import subprocess
@@ -17,30 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mpcsmc_cli.errors import InputError
-from mpcsmc_cli.exec import environment
+from mpcsmc_cli.exec.toolchain import compiler, compiler_version  # noqa: F401 (the export's API)
 
 STRICT_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic")
 #: Symbols the controller's object must not reference: allocation and I/O.
 FORBIDDEN_SYMBOLS = ("malloc", "calloc", "realloc", "free", "printf", "fprintf", "sprintf", "snprintf", "puts",
                      "fopen", "fwrite", "fread", "exit", "abort")
-
-
-def compiler() -> list[str]:
-    """$CC (split like a shell word list), else ``cc``; an InputError when it cannot be found."""
-    cc = environment.CC.read().strip()
-    words = shlex.split(cc) if cc else ["cc"]
-    if shutil.which(words[0]) is None:
-        where = "$CC" if cc else "cc"
-        raise InputError(where, None, words[0], "no C compiler found (set CC to a C99 compiler)")
-    return words
-
-
-def compiler_version(cc: list[str]) -> str:
-    try:
-        out = subprocess.run([*cc, "--version"], capture_output=True, text=True, timeout=30).stdout
-    except (OSError, subprocess.SubprocessError):
-        return cc[0]
-    return out.splitlines()[0].strip() if out.strip() else cc[0]
 
 
 def _run(cmd: list[str], cwd: Path, what: str) -> subprocess.CompletedProcess:
