@@ -11,8 +11,7 @@ result is the same numbers either way (the function must be deterministic).
 The separate process is worth it only where a core is free: it does not share the caller's GIL,
 so the bound's Clarabel solves can run beside the analysis's Python, while on 2 cores that are
 already busy it gains nothing (``analyze paper``, 7 interleaved pairs forked against
-``MPCSMC_BOUND_THREAD=1`` at a load of 5 to 15: median wall ratio 1.00 to 1.02, and 1.02 at T = 100 s;
-NOTES-execroom.md).
+``MPCSMC_BOUND_THREAD=1`` at a load of 5 to 15: median wall ratio 1.00 to 1.02, and 1.02 at T = 100 s).
 
 A cancelled job (:meth:`BackgroundJob.cancel`: the rest of the caller's work
 failed, or Ctrl-C) ends at once: the process is killed (a thread stops at the

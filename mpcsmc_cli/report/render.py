@@ -54,7 +54,7 @@ def make_figures(data: ReportData, progress: Progress | None = None) -> list[dic
     side by side, each taking the next figure not yet taken until none is left; each figure is the same
     function of the same data wherever it is drawn (the SVG text is the same). They are taken from the end
     of the report's order: the analysis figures there (Bode, poles, sensitivity, the metric bars) cost
-    2-5 times a time plot (NOTES-reportspeed.md), so the cheap ones even out the two processes' shares.
+    2-5 times a time plot (measured when this landed), so the cheap ones even out the two processes' shares.
     ``progress("figures", k, total)`` for k = 0..total, once each, as figures are done.
     """
     import mpcsmc_cli.report.figures as F
@@ -164,7 +164,7 @@ def html_for_pdf(html: str) -> str:
     ``<svg>`` is part of the document, so WeasyPrint computes the CSS cascade for each of its thousands of
     nodes (the figures are most of the page's elements) before it lays out a line; an ``<img>`` of the
     same SVG is parsed and drawn by its SVG renderer as the same vectors and text, without that. This
-    roughly halved the PDF's time (NOTES-reportspeed.md).
+    roughly halved the PDF's CPU (5.0-6.5 s to 3.0-3.2 s for the paper's report).
     """
     import base64
 
