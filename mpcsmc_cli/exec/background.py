@@ -157,17 +157,27 @@ class BackgroundJob:
         self._reap()
 
 
-def _die_with_parent(parent: int) -> None:
-    """Have the kernel end this process when its parent ends (Linux ``PR_SET_PDEATHSIG``), and end it
-    now if the parent is already gone."""
+def die_with_parent(parent: int, sig: int = signal.SIGKILL) -> None:
+    """Have the kernel send this forked process ``sig`` when its parent ends (Linux ``PR_SET_PDEATHSIG``),
+    and end it now if the parent is already gone."""
     try:
         import ctypes  # (numpy imported it: nothing new is loaded)
 
-        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(sig))  # PR_SET_PDEATHSIG = 1
     except Exception:  # noqa: BLE001 - without it the process still ends when it next writes to the pipe
         pass
     if os.getppid() != parent:
         os._exit(1)
+
+
+def quiet_streams() -> None:
+    """Point a forked process's standard streams at ``/dev/null``: never the parent's, not its file
+    descriptors (a caller waiting for the end of its output must not wait for this process), nor its
+    Python streams (another of its threads may have held their locks at the fork)."""
+    null = os.open(os.devnull, os.O_RDWR)
+    for std in (0, 1, 2):
+        os.dup2(null, std)
+    sys.stdout = sys.stderr = open(os.devnull, "w")
 
 
 def _forked_process(fn: Callable[..., Any], args: tuple, writer, parent: int | None) -> None:
@@ -178,14 +188,8 @@ def _forked_process(fn: Callable[..., Any], args: tuple, writer, parent: int | N
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, signal.SIG_DFL)
         if parent is not None:
-            _die_with_parent(parent)
-        # never the parent's streams: not its file descriptors (a caller waiting for the end of its output
-        # must not wait for this process), nor its Python streams (another of its threads may have held
-        # their locks at the fork)
-        null = os.open(os.devnull, os.O_RDWR)
-        for std in (0, 1, 2):
-            os.dup2(null, std)
-        sys.stdout = sys.stderr = open(os.devnull, "w")
+            die_with_parent(parent)
+        quiet_streams()
 
         def report(*progress: Any) -> None:
             writer.send(("progress", *progress))

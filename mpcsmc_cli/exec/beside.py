@@ -22,6 +22,8 @@ import threading
 import time
 from typing import Any, Callable, Iterator, Sequence
 
+from mpcsmc_cli.exec.background import die_with_parent, quiet_streams
+
 
 def _interrupt(signum, frame):  # in the forked process: SIGINT, SIGTERM, SIGHUP end its work by its clean-up
     raise KeyboardInterrupt
@@ -79,18 +81,8 @@ def beside(fn: Callable[..., Any], *args: Any,
             reader.close()
             for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
                 signal.signal(sig, _interrupt)
-            try:
-                import ctypes
-
-                ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
-            except Exception:  # noqa: BLE001 - without it the process still ends at its next write
-                pass
-            if os.getppid() != parent:
-                os._exit(1)
-            null = os.open(os.devnull, os.O_RDWR)
-            for std in (0, 1, 2):
-                os.dup2(null, std)
-            sys.stdout = sys.stderr = open(os.devnull, "w")
+            die_with_parent(parent, signal.SIGTERM)  # SIGTERM: its own clean-up runs (a pool's workers end)
+            quiet_streams()
             if progress is not None:
                 kwargs["progress"] = lambda *a: writer.send(("progress", a))
             try:

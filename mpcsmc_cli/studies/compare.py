@@ -93,10 +93,7 @@ def compare_study(
         check_kept_memory(scenario, n_runs)
     analysis, note, runs = None, "", None
 
-    def run_progress(done: int, total: int) -> None:
-        if progress is not None:
-            progress("simulate", int(done), int(total))
-
+    run_progress = _simulate_progress(progress)
     if analyse:
         if bound and announce is not None:
             announce(bound_time_estimate(scenario))
@@ -127,13 +124,19 @@ def _runs(scenario, controllers, baseline, seeds, jobs, overrides, variants, kee
     """The comparison's runs alone (``run_comparison(...).runs``), in the forked copy of ``runs_beside``."""
     import scipy.linalg.lapack  # noqa: F401 - the QP's LAPACK binding, imported once here, not in each worker
 
+    return run_comparison(scenario, controllers, baseline, seeds, jobs=jobs, overrides=overrides,
+                          progress=_simulate_progress(progress), with_bound=False, variants=variants,
+                          keep_trajectories=keep_trajectories).runs
+
+
+def _simulate_progress(progress: StageProgress | None) -> Callable[[int, int], None]:
+    """``run_comparison``'s ``progress(done, total)`` as the ``"simulate"`` stage of ``progress``."""
+
     def run_progress(done: int, total: int) -> None:
         if progress is not None:
             progress("simulate", int(done), int(total))
 
-    return run_comparison(scenario, controllers, baseline, seeds, jobs=jobs, overrides=overrides,
-                          progress=run_progress, with_bound=False, variants=variants,
-                          keep_trajectories=keep_trajectories).runs
+    return run_progress
 
 
 __all__ = ["CompareStudy", "StageProgress", "compare_study"]
