@@ -55,9 +55,9 @@ def test_double_reproduces_the_python_controller(exported, scenario, controller)
     assert v.max_abs_du is not None and v.max_abs_du <= 1e-9
     assert v.max_rel_metric_diff is not None and v.max_rel_metric_diff <= 1e-9
     assert v.within_tolerance is True
-    assert set(v.metrics["python"]) == set(v.metrics["c"])
+    assert set(v.metrics.python) == set(v.metrics.c)
     assert v.u_within_u_max
-    assert v.forbidden_symbols == []
+    assert v.forbidden_symbols == ()
     assert v.state_bytes > 0 and v.text_bytes > 0 and v.stack_bytes is not None
     saved = json.loads((folder / "verification.json").read_text())
     assert saved["max_abs_du"] == v.max_abs_du and saved["controller"] == controller
@@ -127,7 +127,7 @@ def test_readings_reproduce_the_python_controller(tmp_path, case):
     v = export_folder(load_scenario(s, ["simulation.T=0.3", *sets]), ExportSpec(c), tmp_path / "x", verify=True,
                       measure_cost=False)
     assert v.max_abs_du <= 1e-9 and v.max_rel_metric_diff <= 1e-9
-    assert v.fallbacks["c"] == v.fallbacks["python"]
+    assert v.fallbacks.c == v.fallbacks.python
 
 
 @pytest.mark.parametrize("case", [("authority", c) for c in CONTROLLERS] + [("paper", "hybrid")], ids=str)
@@ -139,7 +139,7 @@ def test_float_runs_and_is_reported(tmp_path, case):
     assert v.steps == 20 and v.max_abs_du is not None and math.isfinite(v.max_abs_du)
     assert v.ise_change is not None and abs(v.ise_change) < 1e-2
     assert v.u_within_u_max
-    assert v.forbidden_symbols == []
+    assert v.forbidden_symbols == ()
     if (s, c) in (("authority", "smc"), ("authority", "hybrid")):
         # single precision is visibly not double there (so the C, not a copy of the Python law, ran), yet close
         assert 1e-9 < v.max_abs_du < 0.5
@@ -152,8 +152,8 @@ def test_iteration_bound_reached_falls_back_like_python(tmp_path):
     controller (given the same bound and fallback) fail on the same samples and apply the same voltages."""
     sc = load_scenario("authority", ["simulation.T=3"])
     tiny = export_folder(sc, ExportSpec("mpc", "double", 1, 1), tmp_path / "tiny", verify=True, measure_cost=False)
-    assert tiny.fallbacks["c"] >= 1
-    assert tiny.fallbacks["c"] == tiny.fallbacks["python"] == tiny.fallbacks["c_counter"]
+    assert tiny.fallbacks.c >= 1
+    assert tiny.fallbacks.c == tiny.fallbacks.python == tiny.fallbacks.c_counter
     assert tiny.max_abs_du <= 1e-9 and tiny.max_rel_metric_diff <= 1e-9
     assert "bounds (1, 1)" in tiny.python_reference
     assert 1 <= tiny.qp_iterations_max <= 2  # never beyond the bound: 1 primal-dual + 1 primal iteration
@@ -161,7 +161,7 @@ def test_iteration_bound_reached_falls_back_like_python(tmp_path):
     assert "at most **1** iterations" in readme and "When the bound is reached" in readme
     # the product's bounds on the same run: no failed solve (so the tiny bound is what made them)
     full = export_folder(sc, ExportSpec("mpc"), tmp_path / "full", verify=True, measure_cost=False)
-    assert full.fallbacks["c"] == 0 == full.fallbacks["python"]
+    assert full.fallbacks.c == 0 == full.fallbacks.python
 
 
 def test_compiled_pid_first_samples_by_hand(exported, tmp_path):

@@ -81,7 +81,7 @@ def export_folder(scenario, spec: ExportSpec, out: Path, force: bool = False, ve
                                    f"text {result.text_bytes} B, data {result.data_bytes} B, bss {result.bss_bytes} B")}
             ips = result.instructions_per_step
             if ips is not None:
-                facts["cost_line"] = f"median {ips['median']:.0f}, max {ips['max']} over {ips['steps']} samples"
+                facts["cost_line"] = f"median {ips.median:.0f}, max {ips.max} over {ips.steps} samples"
         else:
             facts = _facts(tmp)
         (tmp / "README.md").write_text(render_readme(scenario, spec, facts), encoding="utf-8")
@@ -99,9 +99,11 @@ def verify_folder(folder: Path, measure_cost: bool = True) -> Verification:
     return result
 
 
-def load_verification(folder: Path) -> dict | None:
-    """The saved ``verification.json`` of an export folder, or None."""
+def load_verification(folder: Path) -> Verification | None:
+    """The saved ``verification.json`` of an export folder, or None (no file, not JSON, not a verification)."""
+    from pydantic import ValidationError
+
     try:
-        return json.loads((Path(folder) / VERIFICATION_FILE).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        return Verification.from_json(json.loads((Path(folder) / VERIFICATION_FILE).read_text(encoding="utf-8")))
+    except (OSError, ValueError, TypeError, ValidationError):
         return None

@@ -13,13 +13,15 @@ from __future__ import annotations
 import json
 import math
 import tempfile
-from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from pydantic import Field
 
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.export.render import ExportSpec
+from mpcsmc_cli.record import Record
 
 EXPORT_FILE = "export.json"
 SCENARIO_FILE = "scenario.toml"
@@ -30,42 +32,62 @@ DOUBLE_TOLERANCE = 1e-9
 MAX_COUNTED_STEPS = 20000
 
 
-@dataclass(frozen=True)
-class Verification:
+class InstructionCount(Record):
+    """The instructions of ``mpcsmc_step`` per sample, counted by callgrind on a replay of the run's inputs."""
+
+    median: float = Field(description="median instructions of one step")
+    max: int = Field(description="most instructions of one step")
+    steps: int = Field(description="samples counted (at most MAX_COUNTED_STEPS)")
+
+
+class Fallbacks(Record):
+    """The QP fallbacks of the two runs."""
+
+    python: float | None = Field(description="the Python controller's mpc_fallbacks metric (None: not finite)")
+    c: float | None = Field(description="the C controller's mpc_fallbacks metric (None: not finite)")
+    c_counter: int = Field(description="the C controller's own fallback counter at the end of the run")
+    python_cvxpy_solves: int | None = Field(description="the Python run's CVXPY solves (active-set fallbacks)")
+
+
+class RunMetrics(Record):
+    """Every metric of the two runs, as :func:`mpcsmc_cli.simulation.simulate` gives them."""
+
+    python: dict[str, Any] = Field(description="the Python controller's run")
+    c: dict[str, Any] = Field(description="the exported C controller's run")
+
+
+class Verification(Record):
     """The verification of one export (the ``--json`` shape and ``verification.json``)."""
 
-    controller: str
-    precision: str
-    scenario: str
-    seed: int
-    steps: int
-    max_abs_du: float | None
-    metrics: dict
-    max_rel_metric_diff: float | None
-    ise_change: float | None
-    u_within_u_max: bool
-    fallbacks: dict
-    qp_iterations_max: int | None
-    instructions_per_step: dict | None
-    text_bytes: int | None
-    data_bytes: int | None
-    bss_bytes: int | None
-    stack_bytes: int | None
-    stack_note: str
-    state_bytes: int
-    forbidden_symbols: list | None
-    compiler: str
-    target_mhz: float | None
-    ipc: float | None
-    worst_step_s: float | None
-    Ts: float
-    fits_Ts: bool | None
-    within_tolerance: bool | None
-    python_reference: str
-    notes: list
-
-    def to_json(self) -> dict:
-        return asdict(self)
+    controller: str = Field(description="the exported controller")
+    precision: str = Field(description="the C real type: double or float")
+    scenario: str = Field(description="the scenario's name")
+    seed: int = Field(description="the seed of both runs")
+    steps: int = Field(description="samples compared (the shorter run's)")
+    max_abs_du: float | None = Field(description="max |u_C - u_Python| over the compared samples [V]")
+    metrics: RunMetrics = Field(description="the metrics of the two runs")
+    max_rel_metric_diff: float | None = Field(description="the largest relative difference of a metric")
+    ise_change: float | None = Field(description="(ISE_C - ISE_Python) / ISE_Python (None: not measurable)")
+    u_within_u_max: bool = Field(description="whether |u_C| <= u_max held at every sample")
+    fallbacks: Fallbacks = Field(description="the QP fallbacks of the two runs")
+    qp_iterations_max: int | None = Field(description="the most active-set iterations of one sample's QP (MPC)")
+    instructions_per_step: InstructionCount | None = Field(description="the cost (None: not measured)")
+    text_bytes: int | None = Field(description="the object's text bytes (None: no size tool)")
+    data_bytes: int | None = Field(description="the object's data bytes")
+    bss_bytes: int | None = Field(description="the object's bss bytes")
+    stack_bytes: int | None = Field(description="an upper bound of the stack [bytes] (-fstack-usage)")
+    stack_note: str = Field(description="how the stack bound was found")
+    state_bytes: int = Field(description="the controller state's size [bytes]")
+    forbidden_symbols: tuple[str, ...] | None = Field(description="symbols outside the allowed set (None: not checked)")
+    compiler: str = Field(description="the compiler's version line")
+    target_mhz: float | None = Field(description="[implementation] target_mhz (None: not given)")
+    ipc: float | None = Field(description="instructions per cycle of the target")
+    worst_step_s: float | None = Field(description="the worst step's time at the target clock [s]")
+    Ts: float = Field(description="the sample period [s]")
+    fits_Ts: bool | None = Field(description="whether the worst step fits Ts (None: no target_mhz)")
+    within_tolerance: bool | None = Field(description="double precision: the match within DOUBLE_TOLERANCE")
+    python_reference: str = Field(description="what the C is compared with")
+    notes: tuple[str, ...] = Field(description="what the verification could not do as usual")
 
 
 def read_spec(folder: Path) -> ExportSpec:
@@ -156,8 +178,9 @@ def verify(folder: Path, measure_cost: bool = True) -> Verification:
         work = Path(tmp)
         lib = cbuild.shared_library(folder, work, cc)
         obj = cbuild.strict_object(folder, work, cc)
-        compiled = CompiledController(lib, spec.controller, spec.precision, ctx["preview"])
-        if ctx["preview"] > sc.mpc.Np:
+        preview = ctx["preview"]  # (the template's context: the C's preview length and real type)
+        compiled = CompiledController(lib, spec.controller, spec.precision, preview)
+        if preview > sc.mpc.Np:
             raise InputError(str(folder), "mpc.Np", sc.mpc.Np, "shorter than the export's preview")
         c_run = simulate(sc, compiled)
         c_counter = compiled.last_diag()["fallbacks"] if len(c_run.trajectory["u"]) else 0
@@ -172,8 +195,9 @@ def verify(folder: Path, measure_cost: bool = True) -> Verification:
         if measure_cost and len(inputs) > MAX_COUNTED_STEPS:
             notes.append(f"instructions per step counted over the first {MAX_COUNTED_STEPS} of {len(inputs)} samples")
             inputs = inputs[:MAX_COUNTED_STEPS]
-        cost = (cbuild.instructions_per_step(folder, work, cc, inputs, ctx["preview"], ctx["ctype"])
-                if measure_cost and len(inputs) else None)
+        counted = (cbuild.instructions_per_step(folder, work, cc, inputs, preview, ctx["ctype"])
+                   if measure_cost and len(inputs) else None)
+        cost = None if counted is None else InstructionCount(**counted)
         if measure_cost and cost is None:
             notes.append("instructions per step: not measured (valgrind not found)")
         version = cbuild.compiler_version(cc)
@@ -197,21 +221,21 @@ def verify(folder: Path, measure_cost: bool = True) -> Verification:
     ipc = 1.0 if mhz and not ipc else ipc
     worst = fits = None
     if mhz and cost is not None:
-        worst, fits = fits_sample_period(cost["max"], float(mhz), float(ipc), sc.simulation.Ts)
+        worst, fits = fits_sample_period(cost.max, float(mhz), float(ipc), sc.simulation.Ts)
     tol = None
     if spec.precision == "double" and max_du is not None and max_rel is not None:
         tol = bool(max_du <= DOUBLE_TOLERANCE and max_rel <= DOUBLE_TOLERANCE and len(u_py) == len(u_c))
     fb_py = py_run.metrics.get("mpc_fallbacks")
     fb_c = c_run.metrics.get("mpc_fallbacks")
-    fallbacks = {"python": _finite_or_none(fb_py), "c": _finite_or_none(fb_c), "c_counter": int(c_counter),
-                 "python_cvxpy_solves": py_run.timing.get("active_set_fallbacks")}
+    fallbacks = Fallbacks(python=_finite_or_none(fb_py), c=_finite_or_none(fb_c), c_counter=int(c_counter),
+                          python_cvxpy_solves=py_run.timing.get("active_set_fallbacks"))
     return Verification(
         controller=spec.controller, precision=spec.precision, scenario=sc.name, seed=py_run.seed, steps=n,
-        max_abs_du=max_du, metrics={"python": py_run.metrics, "c": c_run.metrics},
+        max_abs_du=max_du, metrics=RunMetrics(python=py_run.metrics, c=c_run.metrics),
         max_rel_metric_diff=max_rel, ise_change=ise_change, u_within_u_max=within_umax, fallbacks=fallbacks,
         qp_iterations_max=compiled.qp_iterations_max if spec.controller in ("mpc", "hybrid") else None,
         instructions_per_step=cost, text_bytes=obj.text_bytes, data_bytes=obj.data_bytes, bss_bytes=obj.bss_bytes,
         stack_bytes=obj.stack_bytes, stack_note=obj.stack_note, state_bytes=compiled.state_bytes,
-        forbidden_symbols=None if obj.forbidden is None else list(obj.forbidden), compiler=version,
+        forbidden_symbols=None if obj.forbidden is None else tuple(obj.forbidden), compiler=version,
         target_mhz=float(mhz) if mhz else None, ipc=float(ipc) if ipc else None, worst_step_s=worst,
-        Ts=sc.simulation.Ts, fits_Ts=fits, within_tolerance=tol, python_reference=reference_kind, notes=notes)
+        Ts=sc.simulation.Ts, fits_Ts=fits, within_tolerance=tol, python_reference=reference_kind, notes=tuple(notes))
