@@ -172,7 +172,7 @@ def test_interval_coverage_and_shrinking_spread():
             log = LogData(path="sim", t=tr["t"], Ts=1e-3, rows=len(tr["t"]), columns={}, sha256="",
                           signals={"u": tr["u"], "i": tr["current"], "omega": tr["omega"]})
             r = identify(log, None, {}, truth, refine="iv")
-            assert r.method["estimates_from"] == "IDIM-IV"
+            assert r.method.estimates_from == "IDIM-IV"
             for k, e in r.parameters.items():
                 errors.setdefault((T, k), []).append(e.value - truth[k])
                 if T == 2.0:

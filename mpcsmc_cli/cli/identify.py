@@ -95,8 +95,8 @@ def _print(result, out) -> None:
     Console, Table = lib.Console, lib.Table
     console = Console()
     d = result.data
-    console.print(f"{d['file']}: {d['samples']} samples, Ts = {d['Ts']:g} s, sha256 {d['sha256'][:16]}...; "
-                  f"estimates from {result.method['estimates_from']}", highlight=False)
+    console.print(f"{d.file}: {d.samples} samples, Ts = {d.Ts:g} s, sha256 {d.sha256[:16]}...; "
+                  f"estimates from {result.method.estimates_from}", highlight=False)
     table = Table(title="estimates (95 % interval)")
     for c in ("parameter", "value", "std", "ci95 low", "ci95 high"):
         table.add_column(c, justify="left" if c == "parameter" else "right")
@@ -106,18 +106,18 @@ def _print(result, out) -> None:
     if "disturbance.offset" in result.parameters:
         console.print("disturbance.offset is added to the motor torque (d): a load opposing +omega is negative; "
                       "the robotics model tau = ... + OF has OF = -offset", highlight=False)
-    for a, b, r in result.correlated_pairs:
-        console.print(f"correlated: {a} / {b} rho = {r:.3f}", highlight=False)
-    fits = ", ".join(f"{s} {('n/a' if v is None else f'{v:.1f} %')}" for s, v in result.fit["estimation"].items())
+    for pair in result.correlation.flagged:
+        console.print(f"correlated: {pair.a} / {pair.b} rho = {pair.rho:.3f}", highlight=False)
+    fits = ", ".join(f"{s} {('n/a' if v is None else f'{v:.1f} %')}" for s, v in result.fit.estimation.items())
     console.print(f"fit (estimation): {fits}", highlight=False)
-    if result.fit["validation"] is not None:
-        fits = ", ".join(f"{s} {('n/a' if v is None else f'{v:.1f} %')}" for s, v in result.fit["validation"].items())
+    if result.fit.validation is not None:
+        fits = ", ".join(f"{s} {('n/a' if v is None else f'{v:.1f} %')}" for s, v in result.fit.validation.items())
         console.print(f"fit (validation): {fits}", highlight=False)
     rt = result.residual_tests
-    console.print(f"residual tests ({rt['equation']} equation, N = {rt['N']}, band ±{rt['band']:.3g}): "
-                  f"autocorrelation {rt['autocorrelation_outside']}/{rt['lags']} lags outside"
-                  f" ({'white' if rt['white'] else 'not white'}), input cross-correlation "
-                  f"{rt['cross_correlation_outside']}/{2 * rt['lags'] + 1} outside", highlight=False)
+    console.print(f"residual tests ({rt.equation} equation, N = {rt.N}, band ±{rt.band:.3g}): "
+                  f"autocorrelation {rt.autocorrelation_outside}/{rt.lags} lags outside"
+                  f" ({'white' if rt.white else 'not white'}), input cross-correlation "
+                  f"{rt.cross_correlation_outside}/{2 * rt.lags + 1} outside", highlight=False)
     console.print("residual std: " + ", ".join(f"{k} {v:.4g}" for k, v in result.residual_std.items()),
                   highlight=False)
     if out is not None:

@@ -25,22 +25,20 @@ def validate(
     """Fit %, RMSE and max error per logged signal, residual tests; --min-fit is a gate (exit 1)."""
     sc = lib.load_scenario(scenario)
     data = lib.read_log(log, lib.parse_columns(columns), lib.parse_scales(scale))
-    res = lib.validate_log(lib.base_values(sc), data)
-    for w in res["warnings"]:
+    res = lib.validate_log(lib.base_values(sc), data).gated(min_fit)
+    for w in res.warnings:
         print(f"mpcsmc: warning: {w}", file=sys.stderr)
-    failed = [s for s, v in res["signals"].items() if min_fit is not None and (v["fit"] is None or v["fit"] < min_fit)]
-    res["min_fit"] = min_fit
-    res["passed"] = None if min_fit is None else not failed
+    failed = res.below(min_fit)
     if as_json:
-        sys.stdout.write(lib.dumps_json(res))
+        sys.stdout.write(lib.dumps_json(res.to_json()))
     else:
-        print(f"{sc.name} on {data.path} ({data.samples} samples; {res['scheme']})")
-        for s, v in res["signals"].items():
-            fit = "n/a" if v["fit"] is None else f"{v['fit']:.2f} %"
-            print(f"  {s}: fit {fit}, RMSE {v['rmse']:.4g}, max error {v['max_error']:.4g}")
-        rt = res["residual_tests"]
-        print(f"  residuals ({rt['signal']}): autocorrelation {rt['autocorrelation_outside']}/{rt['lags']} lags "
-              f"outside ±{rt['band']:.3g}, input cross-correlation {rt['cross_correlation_outside']}/"
-              f"{2 * rt['lags'] + 1}")
+        print(f"{sc.name} on {data.path} ({data.samples} samples; {res.scheme})")
+        for s, v in res.signals.items():
+            fit = "n/a" if v.fit is None else f"{v.fit:.2f} %"
+            print(f"  {s}: fit {fit}, RMSE {v.rmse:.4g}, max error {v.max_error:.4g}")
+        rt = res.residual_tests
+        print(f"  residuals ({rt.signal}): autocorrelation {rt.autocorrelation_outside}/{rt.lags} lags "
+              f"outside ±{rt.band:.3g}, input cross-correlation {rt.cross_correlation_outside}/"
+              f"{2 * rt.lags + 1}")
     if failed:
         fail(f"fit below --min-fit {min_fit:g} %: " + ", ".join(failed), code=1)

@@ -38,13 +38,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.ident.log import LogData
+from mpcsmc_cli.ident.records import (CorrelatedPair, Correlation, EquationResidualTests, Estimate, Fits,
+                                      FrictionChoice, IdentData, IdentResult, IdentSeries, IdimMethod, IvMethod,
+                                      LogInfo, Method, Refinement, ResidualSeries, ResidualTests, SignalFit,
+                                      SignalResidualTests, SignalSeries, ValidationResult)
 
 PARAMS = ("plant.J", "plant.b", "plant.K", "plant.R", "plant.L", "plant.friction_coulomb", "disturbance.offset")
 FIXABLE = PARAMS + ("plant.friction_slope",)
@@ -113,42 +116,39 @@ def plan(log: LogData, free: list[str] | None, fixed: dict[str, float], base_giv
 
 
 @dataclass(frozen=True)
-class Estimate:
-    value: float
-    std: float
-    ci95: tuple[float, float]
+class _Idim:
+    """The IDIM-LS fit (internal): estimates, covariance and what the later steps reuse."""
+
+    beta: np.ndarray
+    cov: np.ndarray
+    dof: int
+    residuals: dict[str, np.ndarray]  # equation -> residual
+    sigma: dict[str, float]  # equation -> residual std
+    fitted: dict[str, np.ndarray]
+    measured: dict[str, np.ndarray]
+    slope: float  # the friction column's tanh slope
+    decimation: int
+    cond: float  # the normalised regressor's condition number
+    filtered: "_Filtered"
+    X: list[np.ndarray]
+    weights: list[float]
+    sign_like: bool
+    cutoff: float
 
 
 @dataclass(frozen=True)
-class IdentResult:
-    parameters: dict[str, Estimate]
-    fixed: dict[str, float]
-    correlation: list[list[float]]
-    correlated_pairs: list[tuple[str, str, float]]
-    residual_std: dict[str, float]
-    fit: dict[str, dict[str, float | None]]
-    residual_tests: dict[str, Any]
-    data: dict[str, Any]
-    method: dict[str, Any]
-    warnings: tuple[str, ...]
-    idim: dict[str, Estimate] = field(default_factory=dict)
-    series: dict[str, Any] = field(default_factory=dict)
+class _Fit:
+    """An IDIM-IV or output-error fit (internal)."""
 
-    def to_json(self, series: bool = False) -> dict[str, Any]:
-        est = {k: {"value": e.value, "std": e.std, "ci95": list(e.ci95)} for k, e in self.parameters.items()}
-        return {
-            "parameters": est,
-            "fixed": self.fixed,
-            "correlation": {"names": list(self.parameters), "matrix": self.correlation,
-                            "flagged": [{"a": a, "b": b, "rho": r} for a, b, r in self.correlated_pairs]},
-            "residual_std": self.residual_std,
-            "fit": self.fit,
-            "residual_tests": self.residual_tests,
-            "data": self.data,
-            "method": self.method,
-            "idim_ls": {k: {"value": e.value, "std": e.std, "ci95": list(e.ci95)} for k, e in self.idim.items()},
-            "warnings": list(self.warnings),
-        } | ({"series": self.series} if series else {})
+    beta: np.ndarray
+    cov: np.ndarray
+    dof: int
+
+
+@dataclass(frozen=True)
+class _OutputError(_Fit):
+    kind: str
+    outputs: list[str]
 
 
 # ---------------------------------------------------------------------------
@@ -187,27 +187,38 @@ def _mid(x: np.ndarray) -> np.ndarray:
     return np.concatenate([x[:1], 0.5 * (x[:-1] + x[1:])])
 
 
-def _filtered(log: LogData, speed_from: str, ob: float) -> dict[str, np.ndarray]:
+@dataclass(frozen=True)
+class _Filtered:
+    """The zero-phase filtered signals and their central differences (internal; None: not logged)."""
+
+    omega: np.ndarray
+    domega: np.ndarray
+    theta: np.ndarray | None = None
+    u: np.ndarray | None = None  # the voltage equation's measured side: the same filter as L di/dt
+    i: np.ndarray | None = None
+    di: np.ndarray | None = None
+
+
+def _filtered(log: LogData, speed_from: str, ob: float) -> _Filtered:
     """ω_f, ω̇_f (and θ_f, i_f, di_f) from the zero-phase filtered signals by central differences."""
     Ts, s = log.Ts, log.signals
-    out = {}
+    theta = None
     if speed_from == "theta":
-        th = _butter(s["theta"], ob)
-        out["theta"] = th
-        out["omega"] = np.gradient(th, Ts)
+        theta = _butter(s["theta"], ob)
+        omega = np.gradient(theta, Ts)
     else:
-        out["omega"] = _butter(s["omega"], ob)
+        omega = _butter(s["omega"], ob)
         if "theta" in s:
-            out["theta"] = _butter(s["theta"], ob)
-    out["domega"] = np.gradient(out["omega"], Ts)
+            theta = _butter(s["theta"], ob)
+    u = i = di = None
     if "u" in s:
         # the voltage is a held (ZOH) command: the central difference (i_{k+1} − i_{k−1})/(2 Ts) is the mean of
         # di/dt over [t_{k−1}, t_{k+1}], over which the held input's mean is (u_{k−1} + u_k)/2
-        out["u"] = _butter(_mid(s["u"]), ob)  # the voltage equation's measured side: the same filter as L di/dt
+        u = _butter(_mid(s["u"]), ob)
     if "i" in s:
-        out["i"] = _butter(s["i"], ob)
-        out["di"] = np.gradient(out["i"], Ts)
-    return out
+        i = _butter(s["i"], ob)
+        di = np.gradient(i, Ts)
+    return _Filtered(omega=omega, domega=np.gradient(omega, Ts), theta=theta, u=u, i=i, di=di)
 
 
 def _friction_column(a: float, w: np.ndarray, sign_like: bool) -> np.ndarray:
@@ -222,21 +233,21 @@ def _slope(fixed: dict[str, float], omega: np.ndarray) -> float:
     return SIGN_LIMIT / peak if peak > 0 else SIGN_LIMIT
 
 
-def _equations(log: LogData, f: dict[str, np.ndarray], pl: Plan, a: float, sign_like: bool = False):
+def _equations(log: LogData, f: _Filtered, pl: Plan, a: float, sign_like: bool = False):
     """[(name, {param: column}, known column)] with Σ θ_p column_p = known (raw measured sides unfiltered)."""
     s = log.signals
     eqs = []
     if pl.mechanical:
-        w = f["omega"]
+        w = f.omega
         # ω logged: ω̇ by one central difference, the right-hand side's mean over its window (_mid); ω from θ
         # (a position log): q̇, q̈ and the torque at the same sample, as the robotics IDIM-LS script
         mid = _mid if pl.speed_from == "omega" else (lambda x: x)
-        eqs.append(("torque", {"plant.J": f["domega"], "plant.b": mid(w),
+        eqs.append(("torque", {"plant.J": f.domega, "plant.b": mid(w),
                                "plant.friction_coulomb": mid(_friction_column(a, w, sign_like)),
                                "disturbance.offset": -np.ones_like(w), "plant.K": -mid(s["i"])},
                     mid(s["d"]) if "d" in s else np.zeros_like(w)))  # a logged load torque is known
     if pl.electrical:
-        eqs.append(("voltage", {"plant.L": f["di"], "plant.R": _mid(f["i"]), "plant.K": _mid(f["omega"])}, f["u"]))
+        eqs.append(("voltage", {"plant.L": f.di, "plant.R": _mid(f.i), "plant.K": _mid(f.omega)}, f.u))
     return eqs
 
 
@@ -246,7 +257,7 @@ def _tstat975(dof: int) -> float:
     return float(t.ppf(0.975, max(dof, 1)))
 
 
-def _rows(log: LogData, f: dict[str, np.ndarray], pl: Plan, fixed: dict[str, float], a: float, sign_like: bool,
+def _rows(log: LogData, f: _Filtered, pl: Plan, fixed: dict[str, float], a: float, sign_like: bool,
           q: int):
     """The decimated regressor block and measured side of each equation: [(name, X (n, p), y (n,))]."""
     out = []
@@ -268,11 +279,11 @@ def _rows(log: LogData, f: dict[str, np.ndarray], pl: Plan, fixed: dict[str, flo
     return out
 
 
-def idim_ls(log: LogData, pl: Plan, fixed: dict[str, float], cutoff: float = 0.2, q: int | None = None):
+def idim_ls(log: LogData, pl: Plan, fixed: dict[str, float], cutoff: float = 0.2, q: int | None = None) -> _Idim:
     """The IDIM-LS estimates, covariance, residuals per equation and the decimated regressors
     (decimation by ``q``, default round(2 / cutoff))."""
     f = _filtered(log, pl.speed_from, cutoff)
-    a = _slope(fixed, f["omega"])
+    a = _slope(fixed, f.omega)
     sign_like = "plant.friction_slope" not in fixed
     q = max(1, int(round(2.0 / cutoff))) if q is None else q
     rows = _rows(log, f, pl, fixed, a, sign_like, q)
@@ -294,10 +305,10 @@ def idim_ls(log: LogData, pl: Plan, fixed: dict[str, float], cutoff: float = 0.2
     XtX = X.T @ X
     cond = float(np.linalg.cond(X / np.maximum(np.linalg.norm(X, axis=0), 1e-300)))
     cov = np.linalg.pinv(XtX) * rss / max(n - p, 1)
-    return {"beta": beta, "cov": cov, "dof": n - p, "residuals": dict(zip(names_eq, res)),
-            "sigma": dict(zip(names_eq, sig)), "fitted": {nm: Xi @ beta for nm, Xi in zip(names_eq, rows_X)},
-            "measured": dict(zip(names_eq, rows_y)), "slope": a, "decimation": q, "cond": cond, "filtered": f,
-            "X": rows_X, "weights": w, "sign_like": sign_like, "cutoff": cutoff}
+    return _Idim(beta=beta, cov=cov, dof=n - p, residuals=dict(zip(names_eq, res)), sigma=dict(zip(names_eq, sig)),
+                 fitted={nm: Xi @ beta for nm, Xi in zip(names_eq, rows_X)}, measured=dict(zip(names_eq, rows_y)),
+                 slope=a, decimation=q, cond=cond, filtered=f, X=rows_X, weights=w, sign_like=sign_like,
+                 cutoff=cutoff)
 
 
 #: tanh slopes [s/rad] tried against the sign-like limit when neither --base nor --fix gives plant.friction_slope.
@@ -313,22 +324,21 @@ def choose_friction_model(log: LogData, pl: Plan, fixed: dict[str, float], cutof
     each shape); tanh only when it beats sign by :data:`FRICTION_SMOOTH_GAIN`. Returns the fixed values (with
     ``plant.friction_slope`` set for a tanh shape) and a record of the choice for the method section."""
     def rss(fx):
-        r = idim_ls(log, pl, fx, cutoff, q)["residuals"]["torque"]
+        r = idim_ls(log, pl, fx, cutoff, q).residuals["torque"]
         return float(np.sum(r * r)) if np.all(np.isfinite(r)) else math.inf
 
     sign_rss = rss(fixed)
     tried = {float(a): rss(fixed | {"plant.friction_slope": float(a)}) for a in FRICTION_SLOPES}
     best = min(tried, key=tried.get)
-    record = {"candidates": {"sign": sign_rss, **{f"tanh({a:g} w)": v for a, v in tried.items()}},
-              "rule": f"the smallest torque-equation residual; tanh only when {100 * FRICTION_SMOOTH_GAIN:g} % below sign"}
-    if tried[best] < (1.0 - FRICTION_SMOOTH_GAIN) * sign_rss:
-        record["chosen"] = f"tanh({best:g} w)"
-        return fixed | {"plant.friction_slope": best}, record
-    record["chosen"] = "sign"
-    return fixed, record
+    smooth = tried[best] < (1.0 - FRICTION_SMOOTH_GAIN) * sign_rss
+    record = FrictionChoice(
+        candidates={"sign": sign_rss, **{f"tanh({a:g} w)": v for a, v in tried.items()}},
+        rule=f"the smallest torque-equation residual; tanh only when {100 * FRICTION_SMOOTH_GAIN:g} % below sign",
+        chosen=f"tanh({best:g} w)" if smooth else "sign")
+    return (fixed | {"plant.friction_slope": best}) if smooth else fixed, record
 
 
-def idim_iv(log: LogData, pl: Plan, fixed: dict[str, float], idim: dict, iterations: int = 3):
+def idim_iv(log: LogData, pl: Plan, fixed: dict[str, float], idim: _Idim, iterations: int = 3) -> _Fit | None:
     """IDIM-IV (Janot, Vandanjon, Gautier): the instruments are the regressors rebuilt from the model's own
     simulation driven by the logged input (the product's Euler kernel, whole log), so they are free of the
     equation error (an unmodelled load, process noise) that biases IDIM-LS through ω̇ and ω. Open-loop
@@ -338,12 +348,12 @@ def idim_iv(log: LogData, pl: Plan, fixed: dict[str, float], idim: dict, iterati
     N = min(log.samples, MAX_SIM_SAMPLES)
     sub = log if N == log.samples else dataclasses.replace(
         log, t=log.t[:N], signals={k: v[:N] for k, v in log.signals.items()})
-    f = idim["filtered"] if N == log.samples else _filtered(sub, pl.speed_from, idim["cutoff"])
-    a, q, w = idim["slope"], idim["decimation"], idim["weights"]
-    rows = _rows(sub, f, pl, fixed, a, idim["sign_like"], q)
+    f = idim.filtered if N == log.samples else _filtered(sub, pl.speed_from, idim.cutoff)
+    a, q, w = idim.slope, idim.decimation, idim.weights
+    rows = _rows(sub, f, pl, fixed, a, idim.sign_like, q)
     X = np.vstack([r[1] * wi for r, wi in zip(rows, w)])
     y = np.concatenate([r[2] * wi for r, wi in zip(rows, w)])
-    beta = idim["beta"]
+    beta = idim.beta
     names = pl.free
     for _ in range(iterations):
         sim = simulate_log(beta[None, :], names, fixed, sub, f, np.array([N_BORDER]), N - N_BORDER,
@@ -355,8 +365,8 @@ def idim_iv(log: LogData, pl: Plan, fixed: dict[str, float], idim: dict, iterati
             if k in sim and k in sig and (k != "i" or pl.electrical):
                 sig[k] = np.concatenate([sig[k][:N_BORDER], sim[k][0, 0]])
         slog = dataclasses.replace(sub, signals=sig)
-        fz = _filtered(slog, pl.speed_from, idim["cutoff"])
-        zrows = _rows(slog, fz, pl, fixed, a, idim["sign_like"], q)
+        fz = _filtered(slog, pl.speed_from, idim.cutoff)
+        zrows = _rows(slog, fz, pl, fixed, a, idim.sign_like, q)
         Z = np.vstack([r[1] * wi for r, wi in zip(zrows, w)])
         try:
             beta = np.linalg.solve(Z.T @ X, Z.T @ y)
@@ -369,9 +379,7 @@ def idim_iv(log: LogData, pl: Plan, fixed: dict[str, float], idim: dict, iterati
     s2 = float(e @ e) / max(n - p, 1)
     ZX = np.linalg.pinv(Z.T @ X)
     cov = s2 * ZX @ (Z.T @ Z) @ ZX.T
-    res = [r[2] - r[1] @ beta for r in rows]
-    return {"beta": beta, "cov": cov, "dof": n - p, "residuals": dict(zip([r[0] for r in rows], res)),
-            "sigma": {r[0]: float(np.std(e_)) for r, e_ in zip(rows, res)}}
+    return _Fit(beta=beta, cov=cov, dof=n - p)
 
 
 # ---------------------------------------------------------------------------
@@ -388,7 +396,7 @@ class _Plants:
 
 
 def simulate_log(values: np.ndarray, names: tuple[str, ...], fixed: dict[str, float], log: LogData,
-                 f: dict[str, np.ndarray], starts: np.ndarray, length: int, voltage: bool, slope: float):
+                 f: _Filtered, starts: np.ndarray, length: int, voltage: bool, slope: float):
     """Euler simulations of B parameter sets over S segments of ``length`` samples from the filtered state.
 
     Returns {signal: (B, S, length)} for omega, theta (and i when voltage-driven).
@@ -406,9 +414,9 @@ def simulate_log(values: np.ndarray, names: tuple[str, ...], fixed: dict[str, fl
     p = _Plants(par)
     Ts = log.Ts
     S = len(starts)
-    w = np.broadcast_to(f["omega"][starts], (B, S)).copy()
-    th = np.broadcast_to(f.get("theta", np.zeros_like(f["omega"]))[starts], (B, S)).copy()
-    cur = np.broadcast_to(f["i"][starts] if voltage else log.signals["i"][starts], (B, S)).copy()
+    w = np.broadcast_to(f.omega[starts], (B, S)).copy()
+    th = np.broadcast_to((np.zeros_like(f.omega) if f.theta is None else f.theta)[starts], (B, S)).copy()
+    cur = np.broadcast_to(f.i[starts] if voltage else log.signals["i"][starts], (B, S)).copy()
     out = {"omega": np.empty((B, S, length)), "theta": np.empty((B, S, length))}
     if voltage:
         out["i"] = np.empty((B, S, length))
@@ -440,8 +448,9 @@ def _segments(log: LogData, N: int, segment: float | None):
 
 
 def output_error(log: LogData, pl: Plan, fixed: dict[str, float], beta0: np.ndarray, scale0: np.ndarray,
-                 f: dict[str, np.ndarray], slope: float, segment: float | None):
-    """scipy.optimize.least_squares on the simulated outputs; returns (beta, cov, kind, outputs, segments)."""
+                 f: _Filtered, slope: float, segment: float | None) -> _OutputError | None:
+    """scipy.optimize.least_squares on the simulated outputs: the refined estimates, their covariance, the scheme
+    and the outputs fitted (None when the start's simulation diverges or the solver fails)."""
     from scipy.optimize import least_squares
 
     N = min(log.samples, MAX_SIM_SAMPLES)
@@ -496,9 +505,7 @@ def output_error(log: LogData, pl: Plan, fixed: dict[str, float], beta0: np.ndar
     s2 = float(np.sum(sol.fun ** 2)) / max(n - p, 1)
     cov_z = np.linalg.pinv(J.T @ J) * s2
     cov = cov_z * np.outer(sc, sc)
-    sim = sims(sol.x[None, :])
-    return {"beta": beta, "cov": cov, "kind": kind, "outputs": outs, "starts": starts, "length": length,
-            "sim": {s: sim[s][0] for s in outs}, "meas": meas, "dof": n - p}
+    return _OutputError(beta=beta, cov=cov, dof=n - p, kind=kind, outputs=outs)
 
 
 # ---------------------------------------------------------------------------
@@ -568,7 +575,7 @@ def feedback_share(u: np.ndarray, y: np.ndarray, order_u: int = 40, order_y: int
     return share, (share / k) / max((1 - share) / dof, 1e-300), dof
 
 
-def residual_tests(e: np.ndarray, u: np.ndarray, max_lag: int = 25) -> dict[str, Any]:
+def residual_tests(e: np.ndarray, u: np.ndarray, max_lag: int = 25) -> ResidualTests:
     """Whiteness (autocorrelation lags 1..max_lag) and input cross-correlation (lags −max_lag..max_lag,
     positive: the residual after the input) against the band ±1.96/√N; the feedback indicator is the largest
     positive-lag cross-correlation after prewhitening the input."""
@@ -579,16 +586,16 @@ def residual_tests(e: np.ndarray, u: np.ndarray, max_lag: int = 25) -> dict[str,
     xc = _xcorr(u, e, range(-max_lag, max_lag + 1))
     uw, ew = _prewhiten(u, e)
     fb = _xcorr(ew, uw, range(2, max_lag + 1))  # the input 2.. samples after the residual (1: the filters' overlap)
-    return {
-        "N": N, "band": band, "lags": max_lag,
-        "autocorrelation": ac, "cross_correlation": xc,
-        "autocorrelation_outside": sum(abs(r) > band for r in ac),
-        "cross_correlation_outside": sum(abs(r) > band for r in xc),
-        "white": sum(abs(r) > band for r in ac) <= max(1, round(0.05 * max_lag)),
-        "independent_of_input": sum(abs(r) > band for r in xc) <= max(1, round(0.05 * (2 * max_lag + 1))),
+    ac_out = sum(abs(r) > band for r in ac)
+    xc_out = sum(abs(r) > band for r in xc)
+    return ResidualTests(
+        N=N, band=band, lags=max_lag, autocorrelation=ac, cross_correlation=xc,
+        autocorrelation_outside=ac_out, cross_correlation_outside=xc_out,
+        white=ac_out <= max(1, round(0.05 * max_lag)),
+        independent_of_input=xc_out <= max(1, round(0.05 * (2 * max_lag + 1))),
         # feedback: the input reacts to past residuals (u at t + k, k > 0, correlated with e at t)
-        "feedback_max": max(abs(r) for r in fb),
-    }
+        feedback_max=max(abs(r) for r in fb),
+    )
 
 
 def _estimates(names, beta, cov, dof) -> dict[str, Estimate]:
@@ -596,7 +603,7 @@ def _estimates(names, beta, cov, dof) -> dict[str, Estimate]:
     out = {}
     for j, nm in enumerate(names):
         s = math.sqrt(max(float(cov[j, j]), 0.0))
-        out[nm] = Estimate(float(beta[j]), s, (float(beta[j] - t * s), float(beta[j] + t * s)))
+        out[nm] = Estimate(value=float(beta[j]), std=s, ci95=(float(beta[j] - t * s), float(beta[j] + t * s)))
     return out
 
 
@@ -649,53 +656,51 @@ def identify(log: LogData, free: list[str] | None = None, fixes: dict[str, float
         fixed, friction_choice = choose_friction_model(log, pl, fixed, cutoff, q)
     idim = idim_ls(log, pl, fixed, cutoff, q)
     names = pl.free
-    beta, cov, dof = idim["beta"], idim["cov"], idim["dof"]
+    beta, cov, dof = idim.beta, idim.cov, idim.dof
     if not (np.all(np.isfinite(beta)) and np.all(np.isfinite(cov))):
         raise InputError(log.path, None, None, "the log does not determine " + ", ".join(names) + " (non-finite "
                          "least-squares estimates): the signals carry too little of the motor's dynamics")
     idim_est = _estimates(names, beta, cov, dof)
-    if idim["cond"] > 1e4:
-        warnings.append(f"poorly excited: the normalised regressor's condition number is {idim['cond']:.3g}; "
+    if idim.cond > 1e4:
+        warnings.append(f"poorly excited: the normalised regressor's condition number is {idim.cond:.3g}; "
                         "the estimates are nearly collinear (see the correlation matrix)")
-    method = {"idim_ls": {"filter": f"Butterworth order 4, zero phase, cut-off {cutoff:g} x Nyquist "
-                          f"({cutoff / (2 * log.Ts):g} Hz)", "derivative": "central differences",
-                          "decimation": idim["decimation"], "border_dropped": N_BORDER,
-                          "friction_slope": idim["slope"],
-                          "equations": list(idim["residuals"])}}
-    if friction_choice is not None:
-        method["friction_model"] = friction_choice
+    idim_method = IdimMethod(filter=f"Butterworth order 4, zero phase, cut-off {cutoff:g} x Nyquist "
+                             f"({cutoff / (2 * log.Ts):g} Hz)", derivative="central differences",
+                             decimation=idim.decimation, border_dropped=N_BORDER, friction_slope=idim.slope,
+                             equations=tuple(idim.residuals))
     used = "IDIM-LS"
     oe = None
+    iv_method = refinement = None
     if refine != "off":
         iv = idim_iv(log, pl, fixed, idim)
         if iv is not None:
-            beta, cov, dof = iv["beta"], iv["cov"], iv["dof"]
+            beta, cov, dof = iv.beta, iv.cov, iv.dof
             used = "IDIM-IV"
-            method["idim_iv"] = {"instruments": "regressors of the model's simulation from the logged input "
-                                 "(3 iterations from IDIM-LS)", "values": dict(zip(names, map(float, beta)))}
+            iv_method = IvMethod(instruments="regressors of the model's simulation from the logged input "
+                                 "(3 iterations from IDIM-LS)", values=dict(zip(names, map(float, beta))))
     if refine != "off" and refine != "iv":
         scale0 = np.array([max(abs(b), math.sqrt(max(cov[j, j], 0.0)), 1e-12) for j, b in enumerate(beta)])
-        oe = output_error(log, pl, fixed, beta, scale0, idim["filtered"], idim["slope"], segment)
+        oe = output_error(log, pl, fixed, beta, scale0, idim.filtered, idim.slope, segment)
     if oe is not None:
-        method["refinement"] = {"kind": oe["kind"], "outputs": oe["outputs"],
-                                "values": dict(zip(names, map(float, oe["beta"])))}
         def sim_cost(b):
-            out = _simulate_outputs(log, pl, names, b, fixed, idim["filtered"], idim["slope"], segment)
+            out = _simulate_outputs(log, pl, names, b, fixed, idim.filtered, idim.slope, segment)
             return math.inf if out is None else sum(
                 float(np.sum((m - y) ** 2)) / max(float(np.var(m)) * m.size, 1e-300) for m, y in out.values())
 
         # accepted when it explains the log's outputs clearly better (10 % less squared simulation error)
-        better = sim_cost(oe["beta"]) < 0.9 * sim_cost(beta)
-        method["refinement"]["improves_simulation"] = better
-        take = refine == "on" or (better and not oe["kind"].startswith("multiple"))
-        if take and np.all(np.isfinite(oe["beta"])):
-            beta, cov, dof = oe["beta"], oe["cov"], oe["dof"]
-            used = oe["kind"]
-        elif oe["kind"].startswith("multiple"):
-            method["refinement"]["note"] = ("closed-loop position log: the IDIM-LS estimates stand; the "
-                                            "multiple-shooting output error is a check")
-    method["estimates_from"] = used
-    method["simulated_samples"] = min(log.samples, MAX_SIM_SAMPLES)
+        better = sim_cost(oe.beta) < 0.9 * sim_cost(beta)
+        shooting = oe.kind.startswith("multiple")
+        take = refine == "on" or (better and not shooting)
+        note = None
+        if take and np.all(np.isfinite(oe.beta)):
+            beta, cov, dof = oe.beta, oe.cov, oe.dof
+            used = oe.kind
+        elif shooting:
+            note = "closed-loop position log: the IDIM-LS estimates stand; the multiple-shooting output error is a check"
+        refinement = Refinement(kind=oe.kind, outputs=tuple(oe.outputs), values=dict(zip(names, map(float, oe.beta))),
+                                improves_simulation=better, note=note)
+    method = Method(idim_ls=idim_method, friction_model=friction_choice, idim_iv=iv_method, refinement=refinement,
+                    estimates_from=used, simulated_samples=min(log.samples, MAX_SIM_SAMPLES))
     est = _estimates(names, beta, cov, dof)
     for k, e in est.items():
         if k in ("plant.J", "plant.K", "plant.R", "plant.L") and not e.value > 0 or \
@@ -704,40 +709,40 @@ def identify(log: LogData, free: list[str] | None = None, fixes: dict[str, float
                             "this log (check the columns, their units and signs)")
     sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
     corr = cov / np.outer(sd, sd)
-    pairs = [(names[a], names[b], float(corr[a, b])) for a in range(len(names)) for b in range(a + 1, len(names))
-             if abs(corr[a, b]) > 0.95]
-    for a, b, r in pairs:
-        warnings.append(f"{a} and {b} are correlated (rho = {r:.3f}): the log hardly separates them")
+    pairs = [CorrelatedPair(a=names[a], b=names[b], rho=float(corr[a, b]))
+             for a in range(len(names)) for b in range(a + 1, len(names)) if abs(corr[a, b]) > 0.95]
+    for pair in pairs:
+        warnings.append(f"{pair.a} and {pair.b} are correlated (rho = {pair.rho:.3f}): the log hardly separates them")
     # residual tests on the IDIM equation error of the first equation, against its input
-    eq = next(iter(idim["residuals"]))
-    e = idim["residuals"][eq]
-    q = idim["decimation"]
+    eq = next(iter(idim.residuals))
+    e = idim.residuals[eq]
+    q = idim.decimation
     inp = _decimate(log.signals["u" if pl.electrical else "i"][N_BORDER:], q)  # the experiment's input
-    tests = residual_tests(e, inp)
-    tests["equation"] = eq
+    base_tests = residual_tests(e, inp)
     out_sig = "theta" if "theta" in log.signals else "omega"
     share, F, n_fb = feedback_share(inp, _decimate(log.signals[out_sig][N_BORDER:], q))
     from scipy.stats import f as f_dist
 
-    tests["feedback_share"] = share
-    tests["feedback_F"] = F  # F test of the 6 added output regressors at the 0.1 % level
-    tests["feedback_F_critical"] = float(f_dist.ppf(0.999, 6, n_fb))
-    if F > tests["feedback_F_critical"] or tests["feedback_max"] > 3 * tests["band"]:
+    # F test of the 6 added output regressors at the 0.1 % level
+    tests = EquationResidualTests(**dict(base_tests), equation=eq, feedback_share=share, feedback_F=F,
+                                  feedback_F_critical=float(f_dist.ppf(0.999, 6, n_fb)))
+    if F > tests.feedback_F_critical or tests.feedback_max > 3 * tests.band:
         warnings.append(f"the log looks closed-loop: {out_sig} explains {100 * share:.1f} % of the input's "
-                        f"innovation (F = {F:.3g} > {tests['feedback_F_critical']:.3g}; prewhitened input after the residual: |rho| up to {tests['feedback_max']:.2f},"
-                        f" band {tests['band']:.3f}); a simulation from the logged input does not reproduce it, "
+                        f"innovation (F = {F:.3g} > {tests.feedback_F_critical:.3g}; prewhitened input after the residual: |rho| up to {tests.feedback_max:.2f},"
+                        f" band {tests.band:.3f}); a simulation from the logged input does not reproduce it, "
                         "and equation-error estimates may be biased by the feedback")
     est_fit = _fit_block(log, names, beta, fixed, pl, idim, segment)
-    sim = _simulate_outputs(log, pl, names, beta, fixed, idim["filtered"], idim["slope"], segment)
-    series = {} if sim is None else _series(log, sim)
-    series["residual"] = {"equation": eq, "autocorrelation": tests["autocorrelation"], "band": tests["band"],
-                          "values": _thin(e, MAX_POINTS).tolist()}
-    data = {"file": log.path, "sha256": log.sha256, "samples": log.samples, "rows": log.rows, "Ts": log.Ts,
-            "columns": log.columns}
-    return IdentResult(parameters=est, fixed=fixed, correlation=corr.tolist(), correlated_pairs=pairs,
-                       residual_std={k: float(v) for k, v in idim["sigma"].items()},
-                       fit={"estimation": est_fit, "validation": None}, residual_tests=tests, data=data,
-                       method=method, warnings=tuple(warnings), idim=idim_est, series=series)
+    sim = _simulate_outputs(log, pl, names, beta, fixed, idim.filtered, idim.slope, segment)
+    series = IdentSeries(**({} if sim is None else _series(log, sim)),
+                         residual=ResidualSeries(equation=eq, autocorrelation=tests.autocorrelation, band=tests.band,
+                                                 values=_thin(e, MAX_POINTS).tolist()))
+    data = IdentData(file=log.path, sha256=log.sha256, samples=log.samples, rows=log.rows, Ts=log.Ts,
+                     columns=log.columns)
+    return IdentResult(parameters=est, fixed=fixed,
+                       correlation=Correlation(names=names, matrix=corr.tolist(), flagged=pairs),
+                       residual_std={k: float(v) for k, v in idim.sigma.items()},
+                       fit=Fits(estimation=est_fit, validation=None), residual_tests=tests, data=data,
+                       method=method, idim_ls=idim_est, warnings=tuple(warnings), series=series)
 
 
 MAX_POINTS = 2000
@@ -748,22 +753,22 @@ def _thin(x: np.ndarray, n: int) -> np.ndarray:
     return x[:: max(1, -(-len(x) // n))]
 
 
-def _series(log: LogData, sim: dict) -> dict[str, Any]:
+def _series(log: LogData, sim: dict) -> dict[str, SignalSeries]:
     """Measured against simulated signals (the refinement's scheme), thinned to MAX_POINTS for the report."""
     out = {}
     for s_, (meas, yhat) in sim.items():
         m, y = meas.ravel(), yhat.ravel()
         t = log.t[N_BORDER:N_BORDER + len(m)]
-        out[s_] = {"t": _thin(t, MAX_POINTS).tolist(), "measured": _thin(m, MAX_POINTS).tolist(),
-                   "simulated": _thin(y, MAX_POINTS).tolist(), "segments": int(meas.shape[0])}
+        out[s_] = SignalSeries(t=_thin(t, MAX_POINTS).tolist(), measured=_thin(m, MAX_POINTS).tolist(),
+                               simulated=_thin(y, MAX_POINTS).tolist(), segments=int(meas.shape[0]))
     return out
 
 
 def _fit_block(log, names, beta, fixed, pl, idim_or_none, segment) -> dict[str, float | None]:
     """Fit % per logged signal of the model's simulation (the refinement's scheme) and of the inverse model."""
     out: dict[str, float | None] = {}
-    f = _filtered(log, pl.speed_from, 0.2) if idim_or_none is None else idim_or_none["filtered"]
-    slope = _slope(fixed, f["omega"]) if idim_or_none is None else idim_or_none["slope"]
+    f = _filtered(log, pl.speed_from, 0.2) if idim_or_none is None else idim_or_none.filtered
+    slope = _slope(fixed, f.omega) if idim_or_none is None else idim_or_none.slope
     fx = dict(fixed)
     oe = _simulate_outputs(log, pl, names, beta, fx, f, slope, segment)
     if oe is not None:
@@ -792,16 +797,17 @@ def validation_fit(result: IdentResult, log: LogData, free_plan: Plan, segment=N
     """Fit % of the identified model on a held-out log (same columns)."""
     names = tuple(result.parameters)
     beta = np.array([result.parameters[n].value for n in names])
-    return _fit_block(log, names, beta, result.fixed | {"plant.friction_slope": result.method["idim_ls"]
-                                                          ["friction_slope"]}, free_plan, None, segment)
+    return _fit_block(log, names, beta, result.fixed | {"plant.friction_slope": result.method.idim_ls.friction_slope},
+                      free_plan, None, segment)
 
 
-def with_validation(result: IdentResult, fit: dict) -> IdentResult:
-    return dataclasses.replace(result, fit={"estimation": result.fit["estimation"], "validation": fit})
+def with_validation(result: IdentResult, fit: dict[str, float | None]) -> IdentResult:
+    """``result`` with the fit % on a held-out log."""
+    return result.model_copy(update={"fit": Fits(estimation=result.fit.estimation, validation=fit)})
 
 
 @_quiet
-def validate_log(values: dict[str, float], log: LogData, segment: float | None = None) -> dict[str, Any]:
+def validate_log(values: dict[str, float], log: LogData, segment: float | None = None) -> ValidationResult:
     """A scenario's motor (``values``: :data:`FIXABLE` keys) driven by the logged input, against the logged
     outputs: fit %, RMSE, max error per signal and the residual tests of the first output."""
     have = set(log.signals)
@@ -812,7 +818,7 @@ def validate_log(values: dict[str, float], log: LogData, segment: float | None =
     pl = Plan(mechanical=True, electrical="u" in have, free=(), speed_from=speed)
     f = _filtered(log, speed, 0.2)
     fixed = dict(values)
-    slope = fixed.get("plant.friction_slope", _slope({}, f["omega"]))
+    slope = fixed.get("plant.friction_slope", _slope({}, f.omega))
     out = _simulate_outputs(log, pl, (), np.zeros(0), fixed, f, slope, segment)
     if out is None:
         raise InputError(log.path, None, None, "is too short to validate")
@@ -820,15 +826,14 @@ def validate_log(values: dict[str, float], log: LogData, segment: float | None =
     tests = None
     for s, (y, yhat) in out.items():
         e = (y - yhat).ravel()
-        signals[s] = {"fit": fit_percent(y.ravel(), yhat.ravel()), "rmse": float(np.sqrt(np.mean(e ** 2))),
-                      "max_error": float(np.max(np.abs(e)))}
+        signals[s] = SignalFit(fit=fit_percent(y.ravel(), yhat.ravel()), rmse=float(np.sqrt(np.mean(e ** 2))),
+                               max_error=float(np.max(np.abs(e))))
         if tests is None:
             inp = np.stack([log.signals["u" if pl.electrical else "i"][st:st + y.shape[1]]
                             for st in range(N_BORDER, N_BORDER + y.shape[0] * y.shape[1], y.shape[1])]).ravel()
-            tests = residual_tests(e, inp)
-            tests["signal"] = s
+            tests = SignalResidualTests(**dict(residual_tests(e, inp)), signal=s)
     scheme = ("simulation over the whole log" if "omega" in have
               else "multiple shooting on theta (segments of 0.2 s from the filtered state)")
-    return {"signals": signals, "residual_tests": tests, "scheme": scheme,
-            "data": {"file": log.path, "sha256": log.sha256, "samples": log.samples, "Ts": log.Ts},
-            "warnings": list(log.warnings)}
+    return ValidationResult(signals=signals, residual_tests=tests, scheme=scheme,
+                            data=LogInfo(file=log.path, sha256=log.sha256, samples=log.samples, Ts=log.Ts),
+                            warnings=log.warnings)

@@ -7,7 +7,7 @@ import dataclasses
 import shlex
 
 from mpcsmc_cli.errors import InputError
-from mpcsmc_cli.ident.fit import IdentResult
+from mpcsmc_cli.ident.records import IdentResult
 from mpcsmc_cli.scenario import PlantParams, Scenario, Uncertain, dump_scenario, scenario_from_dict
 
 
@@ -26,7 +26,7 @@ def identified_scenario(base: Scenario, result: IdentResult, scenario_name: str 
     unc = {}
     values = {k: e.value for k, e in result.parameters.items()} | result.fixed
     if "plant.friction_slope" not in result.fixed:
-        values["plant.friction_slope"] = result.method["idim_ls"]["friction_slope"]
+        values["plant.friction_slope"] = result.method.idim_ls.friction_slope
     for key, v in values.items():
         sec, name = key.split(".")
         (plant if sec == "plant" else dist)[name] = float(v)
@@ -55,7 +55,7 @@ def identified_scenario(base: Scenario, result: IdentResult, scenario_name: str 
         f.name: None for f in dataclasses.fields(type(base.uncertainty))} | unc))
     if scenario_name:
         sc = dataclasses.replace(sc, name=scenario_name, description=f"{base.name} with [plant]/[disturbance] identified from "
-                                 f"{result.data['file']} ({result.method['estimates_from']})")
+                                 f"{result.data.file} ({result.method.estimates_from})")
     return sc
 
 
@@ -63,10 +63,10 @@ def scenario_text(sc: Scenario, result: IdentResult, argv: list[str]) -> str:
     """The TOML of ``sc`` after a comment block naming the log, its hash and the command."""
     d = result.data
     head = [
-        f"# identified from {d['file']} ({d['samples']} samples, Ts = {d['Ts']:g} s)",
-        f"# sha256 {d['sha256']}",
+        f"# identified from {d.file} ({d.samples} samples, Ts = {d.Ts:g} s)",
+        f"# sha256 {d.sha256}",
         f"# command: {shlex.join(argv)}",
-        f"# estimates from {result.method['estimates_from']}; [uncertainty] holds each estimate's 95 % interval",
+        f"# estimates from {result.method.estimates_from}; [uncertainty] holds each estimate's 95 % interval",
         "# disturbance.offset is added to the torque (a load opposing +omega is negative)",
     ]
     text = dump_scenario(sc)
@@ -119,3 +119,8 @@ def load_sidecar(path) -> dict | None:
 
     payload = read_json_object(path)
     return payload if payload is not None and payload.get(SIDECAR_MARK) is True else None
+
+
+def result_of_sidecar(payload: dict) -> IdentResult:
+    """The :class:`IdentResult` of a loaded sidecar (ValueError, a pydantic ValidationError, when incomplete)."""
+    return IdentResult.from_json({k: v for k, v in payload.items() if k != SIDECAR_MARK})

@@ -12,9 +12,12 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from mpcsmc_cli.ident.records import IdentResult, IdentSeries, ResidualSeries
 
 IDENT_FILE = "identification.json"
 #: The keys the section reads from a sidecar (a file missing one is refused before any work).
@@ -27,7 +30,7 @@ def read_identification(path: str | Path) -> dict[str, Any]:
     ``mpcsmc identify --out X.toml`` wrote, given as the file, as the identified scenario ``X.toml`` beside
     it, or as the folder holding it (exactly one sidecar there). :class:`InputError` otherwise."""
     from mpcsmc_cli.errors import InputError
-    from mpcsmc_cli.ident.scenario_out import SIDECAR_MARK, sidecar_path
+    from mpcsmc_cli.ident.scenario_out import SIDECAR_MARK, result_of_sidecar, sidecar_path
 
     given = Path(path)
     p = given
@@ -59,9 +62,11 @@ def read_identification(path: str | Path) -> dict[str, Any]:
         if not isinstance(payload.get(key), dict):
             raise InputError(str(p), key, payload.get(key), "missing or not an object (an incomplete sidecar)")
     try:
-        identification_section_of(payload, figures=False)
+        identification_section_of(result_of_sidecar(payload), figures=False)
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
-        raise InputError(str(p), None, None, f"an incomplete identification: {exc.__class__.__name__}: {exc}") from None
+        # (a pydantic ValidationError is a ValueError: its first line names the count, the next the key)
+        what = " ".join(str(exc).split("\n")[1:2]).strip() or str(exc)
+        raise InputError(str(p), None, None, f"an incomplete identification: {exc.__class__.__name__}: {what}") from None
     return payload
 UNITS = {"theta": "rad", "omega": "rad/s", "i": "A"}
 
@@ -72,19 +77,21 @@ def _fmt(v, digits: int = 5) -> str:
     return f"{v:.{digits}g}"
 
 
-def signals_figure(series: dict[str, Any]):
+def signals_figure(series: "IdentSeries"):
     import mpcsmc_cli.report.figures as F
 
-    names = [s for s in ("theta", "omega", "i") if s in series]
+    signals = series.signals()
+    names = list(signals)
 
     @F._styled
     def draw():
         plt = F._plt()
         fig, axes = plt.subplots(len(names), 1, figsize=(7.0, 1.0 + 1.6 * len(names)), sharex=True, squeeze=False)
         for ax, s in zip(axes[:, 0], names):
-            d = series[s]
-            ax.plot(d["t"], d["measured"], color="k", lw=0.9, label="measured")
-            ax.plot(d["t"], d["simulated"], color="#d62728", lw=0.9, ls="--", label="simulated")
+            d = signals[s]
+            ax.plot(d.t, d.measured, color="k", lw=0.9, label="measured")
+            ax.plot(d.t, [np.nan if v is None else v for v in d.simulated], color="#d62728", lw=0.9, ls="--",
+                    label="simulated")
             ax.set_ylabel(f"{s} [{UNITS[s]}]")
             ax.grid(True, alpha=0.3)
         axes[0, 0].legend(fontsize=7, ncol=2)
@@ -95,14 +102,14 @@ def signals_figure(series: dict[str, Any]):
     return draw()
 
 
-def acf_figure(residual: dict[str, Any]):
+def acf_figure(residual: "ResidualSeries"):
     import mpcsmc_cli.report.figures as F
 
     @F._styled
     def draw():
         plt = F._plt()
-        ac = residual["autocorrelation"]
-        band = residual["band"]
+        ac = residual.autocorrelation
+        band = residual.band
         fig, ax = plt.subplots(figsize=(7.0, 2.6))
         lags = np.arange(1, len(ac) + 1)
         ax.bar(lags, ac, color=["#d62728" if abs(r) > band else "#1f77b4" for r in ac], width=0.7)
@@ -121,53 +128,54 @@ def acf_figure(residual: dict[str, Any]):
 
 def identification_section(data_dir: str | Path) -> dict[str, Any] | None:
     """The template context of the section (None without ``identification.json``)."""
-    from mpcsmc_cli.ident.scenario_out import load_sidecar
+    from mpcsmc_cli.ident.scenario_out import load_sidecar, result_of_sidecar
 
     payload = load_sidecar(Path(data_dir) / IDENT_FILE)
     if payload is None:
         return None
-    return identification_section_of(payload)
+    return identification_section_of(result_of_sidecar(payload))
 
 
-def identification_section_of(payload: dict[str, Any], figures: bool = True) -> dict[str, Any]:
-    """:func:`identification_section` of a loaded payload (``figures=False``: the tables only, a check)."""
+def identification_section_of(result: "IdentResult", figures: bool = True) -> dict[str, Any]:
+    """:func:`identification_section` of a saved identification (``figures=False``: the tables only, a check)."""
     figures_wanted = figures
-    params = [{"name": k, "value": _fmt(v["value"]), "std": _fmt(v["std"], 3), "low": _fmt(v["ci95"][0]),
-               "high": _fmt(v["ci95"][1])} for k, v in payload["parameters"].items()]
-    corr = payload["correlation"]
+    params = [{"name": k, "value": _fmt(v.value), "std": _fmt(v.std, 3), "low": _fmt(v.ci95[0]),
+               "high": _fmt(v.ci95[1])} for k, v in result.parameters.items()]
+    corr = result.correlation
     matrix = [{"name": n, "cells": [{"v": f"{r:+.2f}", "flag": i != j and abs(r) > 0.95}
                                     for j, r in enumerate(row)]}
-              for i, (n, row) in enumerate(zip(corr["names"], corr["matrix"]))]
+              for i, (n, row) in enumerate(zip(corr.names, corr.matrix))]
     fits = []
-    for which in ("estimation", "validation"):
-        for s, v in (payload["fit"].get(which) or {}).items():
+    for which, block in (("estimation", result.fit.estimation), ("validation", result.fit.validation)):
+        for s, v in (block or {}).items():
             fits.append({"log": which, "signal": s, "fit": "n/a" if v is None else f"{v:.2f} %"})
-    rt = payload["residual_tests"]
-    series = payload.get("series") or {}
+    rt = result.residual_tests
+    series = result.series
     figures = []
-    if not figures_wanted:
+    if not figures_wanted or series is None:
         pass
-    elif any(s in series for s in ("theta", "omega", "i")):
-        figures.append({"id": "ident-signals", "title": "Measured against simulated signals",
-                        "caption": f"the identified model driven by the logged input ({payload['method'].get('refinement', {}).get('kind', 'simulation')})",
-                        "svg": signals_figure(series)})
-    if "residual" in series:
+    else:
+        if series.signals():
+            kind = "simulation" if result.method.refinement is None else result.method.refinement.kind
+            figures.append({"id": "ident-signals", "title": "Measured against simulated signals",
+                            "caption": f"the identified model driven by the logged input ({kind})",
+                            "svg": signals_figure(series)})
         figures.append({"id": "ident-acf", "title": "Residual autocorrelation",
-                        "caption": f"{series['residual']['equation']} equation error of the inverse model, lags 1.."
-                                   f"{len(series['residual']['autocorrelation'])}; red: outside the band",
-                        "svg": acf_figure(series["residual"])})
+                        "caption": f"{series.residual.equation} equation error of the inverse model, lags 1.."
+                                   f"{len(series.residual.autocorrelation)}; red: outside the band",
+                        "svg": acf_figure(series.residual)})
     return {
-        "data": payload["data"],
-        "estimates_from": payload["method"].get("estimates_from", ""),
+        "data": result.data.to_json(),
+        "estimates_from": result.method.estimates_from,
         "parameters": params,
-        "fixed": [{"name": k, "value": _fmt(v)} for k, v in payload.get("fixed", {}).items()],
-        "names": corr["names"],
+        "fixed": [{"name": k, "value": _fmt(v)} for k, v in result.fixed.items()],
+        "names": list(corr.names),
         "matrix": matrix,
         "fits": fits,
-        "tests": {"N": rt["N"], "band": _fmt(rt["band"], 3), "ac_out": rt["autocorrelation_outside"],
-                  "lags": rt["lags"], "xc_out": rt["cross_correlation_outside"], "white": rt["white"],
-                  "independent": rt["independent_of_input"], "equation": rt.get("equation", "")},
-        "residual_std": {k: _fmt(v, 4) for k, v in payload.get("residual_std", {}).items()},
-        "warnings": payload.get("warnings", []),
+        "tests": {"N": rt.N, "band": _fmt(rt.band, 3), "ac_out": rt.autocorrelation_outside,
+                  "lags": rt.lags, "xc_out": rt.cross_correlation_outside, "white": rt.white,
+                  "independent": rt.independent_of_input, "equation": rt.equation},
+        "residual_std": {k: _fmt(v, 4) for k, v in result.residual_std.items()},
+        "warnings": list(result.warnings),
         "figures": figures,
     }
