@@ -16,16 +16,18 @@ limit) and of the scenario as it is: the scenario's own T, a single seed (the sc
 applicable spec). A single seed is a sweep, not a comparison: the report's comparison is the statistics
 over seeds. ``open-loop`` is left out: its voltage does not depend on a measurement or a delay line.
 
-The record is typed (:class:`ImplementationSweep`, :class:`SweepCell`), built here where it is computed;
-``report`` saves it as ``data/implementation_sweep.json`` and renders the section from that file.
+The record is typed (:class:`ImplementationSweep`, :class:`SweepCell`: pydantic records), built here where it is
+computed; ``report`` saves it as ``data/implementation_sweep.json`` and renders the section from that file.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
 from typing import Any, Callable, Mapping, Sequence
 
+from pydantic import Field, field_validator
+
+from mpcsmc_cli.record import Record
 from mpcsmc_cli.scenario import Scenario
 
 SWEEP_FILE = "implementation_sweep.json"
@@ -33,49 +35,51 @@ SWEEP_FILE = "implementation_sweep.json"
 SWEEP_DELAYS = (0, 1, 2, 3)
 
 
-@dataclass(frozen=True)
-class SweepCell:
+class SweepCell(Record):
     """One controller's single run at one (delay, encoder) point of the grid."""
 
-    controller: str
-    delay_samples: int
-    encoder_counts: int  # 0: the ideal encoder
-    status: str  # "ok" or "diverged"
-    ISE: float | None  # None: not measurable (a diverged run)
-    chattering_index: float | None
-    passed: bool | None  # the [specs] verdict of the run; None without specs (or none applies)
-    failed_specs: tuple[str, ...] = ()
+    controller: str = Field(description="the controller's label (a --tuned row's own)")
+    delay_samples: int = Field(description="the computation delay [samples]", ge=0)
+    encoder_counts: int = Field(description="the encoder's resolution [counts/rev]; 0: the ideal encoder", ge=0)
+    status: str = Field(description='"ok" or "diverged"')
+    ISE: float | None = Field(description="the run's ISE (None: not measurable, a diverged run)")
+    chattering_index: float | None = Field(description="mean |Δu| / (2 u_max) (None: a diverged run)")
+    passed: bool | None = Field(description="the [specs] verdict of the run; None without specs (or none applies)")
+    failed_specs: tuple[str, ...] = Field(default=(), description="the specs the run fails")
 
-    def to_json(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["failed_specs"] = list(self.failed_specs)
-        return d
-
+    @field_validator("ISE", "chattering_index", mode="before")
     @classmethod
-    def from_json(cls, obj: Mapping[str, Any]) -> "SweepCell":
-        return cls(controller=str(obj["controller"]), delay_samples=int(obj["delay_samples"]),
-                   encoder_counts=int(obj["encoder_counts"]), status=str(obj["status"]),
-                   ISE=_num(obj.get("ISE")), chattering_index=_num(obj.get("chattering_index")),
-                   passed=obj.get("passed") if isinstance(obj.get("passed"), bool) else None,
-                   failed_specs=tuple(str(s) for s in obj.get("failed_specs") or ()))
+    def _measurable(cls, v: Any) -> float | None:
+        return _num(v)
+
+    @field_validator("passed", mode="before")
+    @classmethod
+    def _verdict(cls, v: Any) -> bool | None:
+        return v if isinstance(v, bool) else None
 
 
-@dataclass(frozen=True)
-class ImplementationSweep:
+class ImplementationSweep(Record):
     """The grid, the scenario's own point on it, and one :class:`SweepCell` per controller and point."""
 
-    scenario: str
-    T: float
-    Ts: float
-    seed: int
-    delays: tuple[int, ...]
-    encoders: tuple[int, ...]  # descending resolution, the ideal (0) first
-    scenario_delay: int
-    scenario_encoder: int
-    controllers: tuple[str, ...]
-    specs: Mapping[str, float]  # {spec: limit}; empty without [specs]
-    cells: tuple[SweepCell, ...]
-    quantity: str = "position"  # the tracked quantity (the ISE's unit: rad² s or (rad/s)² s)
+    scenario: str = Field(description="the scenario's name")
+    T: float = Field(description="the runs' duration [s]")
+    Ts: float = Field(description="the sample period [s]")
+    seed: int = Field(description="the single seed of every run (the scenario's disturbance.seed)")
+    delays: tuple[int, ...] = Field(description="the delays swept [samples]")
+    encoders: tuple[int, ...] = Field(description="the encoder resolutions swept, the ideal (0) first, then "
+                                      "descending resolution")
+    scenario_delay: int = Field(description="the scenario's own delay [samples]")
+    scenario_encoder: int = Field(description="the scenario's own encoder resolution (0: ideal)")
+    controllers: tuple[str, ...] = Field(description="the swept controllers' labels")
+    specs: dict[str, float] = Field(default_factory=dict, description="{spec: limit}; empty without [specs]")
+    quantity: str = Field(default="position", description="the tracked quantity (the ISE's unit: rad² s or "
+                          "(rad/s)² s)")
+    cells: tuple[SweepCell, ...] = Field(description="one per controller and grid point")
+
+    @field_validator("specs", mode="before")
+    @classmethod
+    def _no_specs(cls, v: Any) -> Any:
+        return {} if v is None else v
 
     def cell(self, controller: str, delay: int, encoder: int) -> SweepCell | None:
         for c in self.cells:
@@ -83,26 +87,9 @@ class ImplementationSweep:
                 return c
         return None
 
-    def to_json(self) -> dict[str, Any]:
-        return {"scenario": self.scenario, "T": self.T, "Ts": self.Ts, "seed": self.seed,
-                "delays": list(self.delays), "encoders": list(self.encoders),
-                "scenario_delay": self.scenario_delay, "scenario_encoder": self.scenario_encoder,
-                "controllers": list(self.controllers), "specs": dict(self.specs),
-                "quantity": self.quantity, "cells": [c.to_json() for c in self.cells]}
-
-    @classmethod
-    def from_json(cls, obj: Mapping[str, Any]) -> "ImplementationSweep":
-        """The sweep of a saved ``implementation_sweep.json`` (KeyError/TypeError/ValueError when malformed)."""
-        return cls(scenario=str(obj["scenario"]), T=float(obj["T"]), Ts=float(obj["Ts"]), seed=int(obj["seed"]),
-                   delays=tuple(int(d) for d in obj["delays"]), encoders=tuple(int(e) for e in obj["encoders"]),
-                   scenario_delay=int(obj["scenario_delay"]), scenario_encoder=int(obj["scenario_encoder"]),
-                   controllers=tuple(str(c) for c in obj["controllers"]),
-                   specs={str(k): float(v) for k, v in (obj.get("specs") or {}).items()},
-                   cells=tuple(SweepCell.from_json(c) for c in obj["cells"]),
-                   quantity=str(obj.get("quantity", "position")))
-
 
 def _num(v: Any) -> float | None:
+    """A finite number, or None (a diverged run's NaN, a missing value; a saved null)."""
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         return None
     return float(v)

@@ -101,8 +101,10 @@ def test_section_shows_a_diverged_point_and_no_specs_as_such(tmp_path):
     from mpcsmc_cli.implementation_sweep import SWEEP_FILE, SweepCell
     from mpcsmc_cli.report.sweep import sweep_section
 
-    cells = tuple(SweepCell("smc", d, e, "diverged" if d == 3 else "ok", None if d == 3 else 0.1 * (d + 1),
-                            None if d == 3 else 0.01, None) for e in (0, 8) for d in (0, 1, 2, 3))
+    cells = tuple(SweepCell(controller="smc", delay_samples=d, encoder_counts=e,
+                            status="diverged" if d == 3 else "ok", ISE=None if d == 3 else 0.1 * (d + 1),
+                            chattering_index=None if d == 3 else 0.01, passed=None)
+                  for e in (0, 8) for d in (0, 1, 2, 3))
     sw = ImplementationSweep(scenario="x", T=1.0, Ts=0.01, seed=0, delays=(0, 1, 2, 3), encoders=(0, 8),
                              scenario_delay=1, scenario_encoder=8, controllers=("smc",), specs={}, cells=cells)
     (tmp_path / SWEEP_FILE).write_text(json.dumps(sw.to_json()))
