@@ -283,3 +283,33 @@ def test_friction_shape_chosen_by_the_residual(tmp_path):
     assert d["method"]["friction_model"]["chosen"] == "tanh(5 w)"
     for k in ("plant.J", "plant.b", "plant.K", "plant.R", "plant.L", "plant.friction_coulomb"):
         assert d["parameters"][k]["value"] == pytest.approx(TRUTH[k], rel=0.02), k
+
+
+def test_the_sidecar_reads_back_into_the_record_the_report_formats(identified):
+    """identify --out writes IdentResult.to_json(series=True); the report reads it back into IdentResult:
+    the round trip keeps every key and value (a field the record lost, or one it renamed, fails here)."""
+    from mpcsmc_cli.ident.records import IdentResult
+    from mpcsmc_cli.ident.scenario_out import SIDECAR_MARK, result_of_sidecar, sidecar_path
+
+    _, _, out, d = identified
+    payload = json.loads(sidecar_path(out).read_text())
+    rec = result_of_sidecar(payload)
+    assert isinstance(rec, IdentResult)
+    assert rec.to_json(series=True) == {k: v for k, v in payload.items() if k != SIDECAR_MARK}
+    assert rec.to_json() == {k: v for k, v in d.items() if k != "out"}  # the --json without the series
+    assert rec.series is not None and set(rec.series.signals()) == {"omega", "theta", "i"}
+    assert rec.method.refinement is not None and rec.fit.validation is not None  # (this log: OE and --validate)
+
+
+def test_every_identification_field_is_described():
+    """The records' JSON schema is their documentation: no field without a description (the identification's,
+    and the implementation sweep's and the C export's verification, typed in the same change)."""
+    import mpcsmc_cli.ident.records as R
+    from mpcsmc_cli.export.verify import Verification
+    from mpcsmc_cli.implementation_sweep import ImplementationSweep
+
+    for cls in (R.IdentResult, R.ValidationResult, Verification, ImplementationSweep):
+        schema = cls.model_json_schema()
+        for name, sub in [(cls.__name__, schema), *schema.get("$defs", {}).items()]:
+            for field, spec in sub.get("properties", {}).items():
+                assert spec.get("description"), (name, field)
