@@ -9,7 +9,7 @@ refinements, a signal the log does not have) are ``None`` here and absent from t
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
 from pydantic import Field, model_serializer
 
@@ -95,24 +95,31 @@ class SignalResidualTests(ResidualTests):
     signal: str = Field(description="the output whose error is tested")
 
 
+#: The fields the identification's and the validation's log records share (declared once).
+LogFile = Annotated[str, Field(description="the log's path as given")]
+LogSha256 = Annotated[str, Field(description="the log file's sha256")]
+LogSamples = Annotated[int, Field(description="samples on the uniform grid")]
+LogTs = Annotated[float, Field(description="the sample period [s]")]
+
+
 class IdentData(Record):
     """The identification's log."""
 
-    file: str = Field(description="the log's path as given")
-    sha256: str = Field(description="the log file's sha256")
-    samples: int = Field(description="samples on the uniform grid")
+    file: LogFile
+    sha256: LogSha256
+    samples: LogSamples
     rows: int = Field(description="data rows read")
-    Ts: float = Field(description="the sample period [s]")
+    Ts: LogTs
     columns: dict[str, str] = Field(description="role -> column name")
 
 
 class LogInfo(Record):
     """The validation's log."""
 
-    file: str = Field(description="the log's path as given")
-    sha256: str = Field(description="the log file's sha256")
-    samples: int = Field(description="samples on the uniform grid")
-    Ts: float = Field(description="the sample period [s]")
+    file: LogFile
+    sha256: LogSha256
+    samples: LogSamples
+    Ts: LogTs
 
 
 class IdimMethod(Record):
