@@ -12,6 +12,8 @@ import ast
 import multiprocessing
 import os
 import re
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -212,3 +214,28 @@ def test_a_background_job_raises_its_error_in_the_caller(monkeypatch, thread):
     monkeypatch.setenv(environment.BOUND_THREAD.name, thread)
     with pytest.raises(ValueError, match="raised on purpose"):
         BackgroundJob(_raises, ("raised on purpose",)).result()
+
+
+_FROZEN_IMPORT = """
+import gc, sys
+from mpcsmc_cli.exec.background import import_frozen
+assert "xml.dom.minidom" not in sys.modules
+gc.unfreeze()
+{disable}
+enabled = gc.isenabled()
+(mod,) = import_frozen("xml.dom.minidom")
+assert mod is sys.modules["xml.dom.minidom"] and hasattr(mod, "parseString")
+assert gc.isenabled() == enabled, "the collector's state is restored"
+frozen = gc.get_freeze_count()
+assert frozen > 1000, frozen
+keep = [[i] for i in range(5000)]  # made after: not frozen by a second call that imports nothing
+assert import_frozen("xml.dom.minidom")[0] is mod and gc.get_freeze_count() == frozen
+print("ok")
+"""
+
+
+@pytest.mark.parametrize("disable", ["", "gc.disable()"])
+def test_import_frozen_imports_once_freezes_once_and_restores_the_collector(disable):
+    out = subprocess.run([sys.executable, "-c", _FROZEN_IMPORT.format(disable=disable)], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr

@@ -278,8 +278,9 @@ def import_solver_modules() -> None:
     be left waiting forever on a module lock that a Ctrl-C interrupted the main
     thread in the middle of taking.
     """
-    import clarabel  # noqa: F401
-    import scipy.sparse  # noqa: F401
+    from mpcsmc_cli.exec.background import import_frozen
+
+    import_frozen("clarabel", "scipy.sparse")
 
 
 class TangentQP:

@@ -28,12 +28,24 @@ import numpy as np
 
 from mpcsmc_cli.controllers.mpc import CondensedQP, prediction_model, state_weights
 from mpcsmc_cli.controllers.smc import du_sensitivity
+from mpcsmc_cli.exec.background import import_frozen
 from mpcsmc_cli.plant import euler_discretize, friction_slope_at, input_matrix, linearize, sampled_model
 from mpcsmc_cli.scenario import PlantParams, Scenario, SMCParams
 
 # ---------------------------------------------------------------------------
 # Model
 # ---------------------------------------------------------------------------
+
+
+def import_control():
+    """python-control, imported (on first use) by :func:`mpcsmc_cli.exec.background.import_frozen`.
+
+    Importing it loads scipy.signal, scipy.stats and matplotlib: some 300 000 objects that live as
+    long as the process, which the cyclic collector's passes during and after the import would walk
+    again and again (``analyze paper``: 0.3-0.9 s of the main thread's time, beside 1.2-1.4 s for the
+    import itself).
+    """
+    return import_frozen("control")[0]
 
 
 def operating_point(omega: float) -> np.ndarray:
@@ -60,7 +72,7 @@ def model_at(x0, p: PlantParams, Ts: float, simulation=None) -> dict:
         ``simulation``, the scenario's ``[simulation]``; forward Euler when it is None), on which
         the discrete loops are closed.
     """
-    import control
+    control = import_control()
 
     A, B, C, _ = linearize(np.asarray(x0, dtype=float), p, with_friction=True)
     D = np.zeros((1, 1))

@@ -28,6 +28,8 @@ inherited locked.
 
 from __future__ import annotations
 
+import gc
+import importlib
 import os
 import pickle
 import signal
@@ -157,6 +159,30 @@ class BackgroundJob:
         self._reap()
 
 
+def import_frozen(*names: str) -> list:
+    """Import the modules ``names`` (each once, as ``import`` does) with the cyclic garbage collector paused,
+    then move every object alive to its permanent generation (``gc.freeze``), and return the modules.
+
+    For large modules that live as long as the process (scipy's, python-control): the collector's passes
+    during such an import, and its full passes after it, would walk their objects again and again without
+    finding anything to free. Frozen, they are never walked again, and a process forked after shares
+    their pages with its parent (the pattern the ``gc`` documentation gives for fork). Whatever else was
+    alive at that moment is frozen with them (once: an import that finds its modules loaded freezes nothing).
+    """
+    missing = [name for name in names if name not in sys.modules]
+    if missing:
+        enabled = gc.isenabled()
+        gc.disable()
+        try:
+            for name in missing:
+                importlib.import_module(name)
+        finally:
+            gc.freeze()
+            if enabled:
+                gc.enable()
+    return [sys.modules[name] for name in names]
+
+
 def die_with_parent(parent: int, sig: int = signal.SIGKILL) -> None:
     """Have the kernel send this forked process ``sig`` when its parent ends (Linux ``PR_SET_PDEATHSIG``),
     and end it now if the parent is already gone."""
@@ -207,4 +233,4 @@ def _forked_process(fn: Callable[..., Any], args: tuple, writer, parent: int | N
         os._exit(code)
 
 
-__all__ = ["BackgroundJob", "JobCancelled", "forking_ok"]
+__all__ = ["BackgroundJob", "JobCancelled", "forking_ok", "import_frozen"]
