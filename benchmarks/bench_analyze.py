@@ -3,20 +3,26 @@
 Run from the repository root::
 
     python3 benchmarks/bench_analyze.py --v01 git                              # paper, T = 100 s, 3 pairs
+    python3 benchmarks/bench_analyze.py --v01 V01/bin/mpcsmc --mpcsmc VENV/bin/mpcsmc --pairs 5
     MPCSMC_V01=/path/to/v01/bin/mpcsmc python3 benchmarks/bench_analyze.py --pairs 5
     python3 benchmarks/bench_analyze.py --T 10                                  # this tree alone, quick
 
-The command ``analyze SCENARIO --set simulation.T=T --json`` runs as a
+The command a user types, ``mpcsmc analyze SCENARIO --set simulation.T=T``
+(its tables on stdout; ``--json`` times the JSON output instead), runs as a
 separate process, v0.1 (``--v01`` or ``MPCSMC_V01``: its ``mpcsmc``
-executable) and this tree (``python -m mpcsmc_cli`` with this tree on
-``PYTHONPATH``) in turn, pair after pair, so a busy shared machine slows both
-alike. Printed per pair: wall and CPU seconds (user + sys of the process and
-its threads, from ``os.wait4``) of each and the ratios; then the medians of
-the pair ratios, and the bound of both (ISE, IAE, ITAE, relative difference,
-which must stay within ``--rel``, default 1e-6: the exit status says whether
-it did). The analysis computes the bound on a thread of its own while the
-linear analysis and the short simulation run (Clarabel releases the GIL), so
-with two cores the wall time falls more than the CPU time. Not a test.
+executable) and this tree in turn, pair after pair, so a busy shared machine
+slows both alike. This tree is ``--mpcsmc`` (the ``mpcsmc`` of an install of
+it, e.g. ``pip install --no-deps .`` into a venv: compiled once, as a user
+runs it) or else ``python -m mpcsmc_cli`` with this tree on ``PYTHONPATH``
+(which recompiles its sources at every run where ``PYTHONDONTWRITEBYTECODE``
+is set). Printed per pair: wall and CPU seconds (user + sys of the process and
+its children, from ``os.wait4``) of each and the ratios; then the medians of
+the pair ratios, the load average before and after, and the bound of both
+(ISE, IAE, ITAE from one more ``--json`` run of each, untimed; relative
+difference, which must stay within ``--rel``, default 1e-6: the exit status
+says whether it did). The analysis computes the bound in a forked process
+while the linear analysis and the short simulation run, so with a free core
+the wall time falls more than the CPU time. Not a test.
 """
 
 from __future__ import annotations
@@ -36,8 +42,8 @@ ROOT = Path(__file__).resolve().parent.parent
 BOUND_METRICS = ("ISE", "IAE", "ITAE")
 
 
-def run(cmd: list[str], env: dict[str, str]) -> tuple[float, float, dict]:
-    """(wall s, CPU s, the JSON stdout) of one command; analyze exits 1 on a failed check, which is not an error."""
+def run(cmd: list[str], env: dict[str, str]) -> tuple[float, float, bytes]:
+    """(wall s, CPU s, stdout) of one command; analyze exits 1 on a failed check, which is not an error."""
     with tempfile.TemporaryFile() as out:
         w0 = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.PIPE, env=env, cwd=tempfile.gettempdir())
@@ -49,7 +55,7 @@ def run(cmd: list[str], env: dict[str, str]) -> tuple[float, float, dict]:
         if code not in (0, 1):
             raise SystemExit(f"{' '.join(cmd)} failed ({code}): {err.strip()[-400:]}")
         out.seek(0)
-        return wall, usage.ru_utime + usage.ru_stime, json.loads(out.read())
+        return wall, usage.ru_utime + usage.ru_stime, out.read()
 
 
 def v01(spec: str) -> tuple[list[str], dict[str, str]]:
@@ -70,23 +76,30 @@ def main(argv: list[str] | None = None) -> int:
                     help="v0.1: 'git' builds it from this repository's history (tests/history.py, commit "
                          "f6293c7, into a temporary folder), or the path of its mpcsmc executable (default: "
                          "$MPCSMC_V01; without either only this tree is timed)")
+    ap.add_argument("--mpcsmc", default=None,
+                    help="this tree as installed: the path of its mpcsmc executable (default: python -m "
+                         "mpcsmc_cli with this tree on PYTHONPATH)")
+    ap.add_argument("--json", action="store_true", help="time analyze --json (default: the tables)")
     args = ap.parse_args(argv)
 
-    common = ["analyze", args.scenario, "--set", f"simulation.T={args.T:g}", "--json"]
-    env_tree = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    commands = {"this tree": ([sys.executable, "-m", "mpcsmc_cli", *common], env_tree)}
+    common = ["analyze", args.scenario, "--set", f"simulation.T={args.T:g}"] + (["--json"] if args.json else [])
+    if args.mpcsmc:
+        commands = {"this tree": ([args.mpcsmc, *common],
+                                  {k: v for k, v in os.environ.items() if k != "PYTHONPATH"})}
+    else:
+        env_tree = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        commands = {"this tree": ([sys.executable, "-m", "mpcsmc_cli", *common], env_tree)}
     if args.v01:
         cmd01, env01 = v01(args.v01)
         commands = {"v0.1": ([*cmd01, *common], env01), **commands}
-    print(f"`mpcsmc {' '.join(common)}`; cores: {os.cpu_count()}; load average before: "
-          f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"`mpcsmc {' '.join(common)}`; this tree: {' '.join(commands['this tree'][0][:-len(common)])}; cores: "
+          f"{os.cpu_count()}; load average before: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     walls = {name: [] for name in commands}
     cpus = {name: [] for name in commands}
-    payloads = {}
     for k in range(args.pairs):
         row = []
         for name, (cmd, env) in commands.items():
-            wall, cpu, payloads[name] = run(cmd, env)
+            wall, cpu, _ = run(cmd, env)
             walls[name].append(wall)
             cpus[name].append(cpu)
             row.append(f"{name} {wall:6.2f} s wall {cpu:6.2f} s CPU")
@@ -94,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
             row.append(f"ratio wall {walls['v0.1'][-1] / walls['this tree'][-1]:.2f}x, "
                        f"CPU {cpus['v0.1'][-1] / cpus['this tree'][-1]:.2f}x")
         print(f"  pair {k + 1}: " + "; ".join(row))
+    print(f"  load average after: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     for name in commands:
         print(f"  {name:10s} median {statistics.median(walls[name]):6.2f} s wall, "
               f"{statistics.median(cpus[name]):6.2f} s CPU")
@@ -103,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         cpu_ratios = [a / b for a, b in zip(cpus["v0.1"], cpus["this tree"])]
         print(f"  v0.1 / this tree, median of the pairs: wall {statistics.median(wall_ratios):.2f}x (issue 26: >= 5), "
               f"CPU {statistics.median(cpu_ratios):.2f}x")
+        payloads = {name: json.loads(run(cmd if "--json" in cmd else [*cmd, "--json"], env)[2])
+                    for name, (cmd, env) in commands.items()}  # the bound of each, untimed
         a, b = payloads["v0.1"].get("bound") or {}, payloads["this tree"].get("bound") or {}
         worst = 0.0
         for m in BOUND_METRICS:
