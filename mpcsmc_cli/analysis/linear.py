@@ -40,7 +40,7 @@ from mpcsmc_cli.scenario import PlantParams, Scenario, SMCParams
 def import_control():
     """python-control, imported (on first use) by :func:`mpcsmc_cli.exec.background.import_frozen`.
 
-    Importing it loads scipy.signal, scipy.stats and matplotlib: some 300 000 objects that live as
+    Importing it loads scipy.signal, scipy.stats and matplotlib: some 140 000 objects that live as
     long as the process, which the cyclic collector's passes during and after the import would walk
     again and again (``analyze paper``: 0.3-0.9 s of the main thread's time, beside 1.2-1.4 s for the
     import itself).
