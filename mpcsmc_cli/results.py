@@ -732,7 +732,9 @@ def load_comparison(folder: Path) -> tuple["Comparison", dict[str, list[SimResul
     analysis = None
     a_path = folder / "analysis.json"
     if a_path.is_file():
-        try:
+        from mpcsmc_cli.analysis.records import Analysis
+
+        try:  # a pydantic ValidationError is a ValueError
             analysis = Analysis.from_json(json.loads(a_path.read_text(encoding="utf-8")))
         except (OSError, ValueError) as exc:
             raise InputError(str(a_path), None, None, f"cannot read analysis: {exc}") from None
@@ -1062,53 +1064,14 @@ class Check:
         return cls(name=obj["name"], status=obj["status"], detail=obj.get("detail") or "")
 
 
-#: The sections of an analysis, in the order of its JSON object (``specs``, ``quantity`` and ``load_step`` only
-#: when set).
-ANALYSIS_SECTIONS = ("scenario", "model", "sliding_surface", "feasibility", "bound", "bound_note", "margins", "mpc",
-                     "bode", "loops", "poles", "short_sim", "specs", "quantity", "load_step", "checks")
+def __getattr__(name: str) -> Any:
+    """``Analysis`` and ``ANALYSIS_SECTIONS`` live in :mod:`mpcsmc_cli.analysis.records` (typed pydantic records):
+    imported when first asked for, so the commands that never read an analysis do not import pydantic."""
+    if name in ("Analysis", "ANALYSIS_SECTIONS"):
+        from mpcsmc_cli.analysis import records
 
-
-@dataclass(frozen=True)
-class Analysis:
-    """The design review of a scenario (:func:`mpcsmc_cli.analysis.analyze`; each section there).
-
-    The sections are the JSON objects the analysis modules compute (matrices as
-    lists, complex numbers as ``[re, im]``, non-finite numbers as None); the
-    checklist is typed. A section absent from a saved file is None.
-    """
-
-    scenario: str = ""
-    model: Mapping[str, Any] | None = None
-    sliding_surface: Mapping[str, Any] | None = None
-    feasibility: Mapping[str, Any] | None = None
-    bound: Mapping[str, Any] | None = None
-    bound_note: str = ""
-    margins: Mapping[str, Any] | None = None
-    mpc: Mapping[str, Any] | None = None
-    bode: Mapping[str, Any] | None = None
-    loops: Mapping[str, Any] | None = None
-    poles: Mapping[str, Any] | None = None
-    short_sim: Mapping[str, Any] | None = None
-    checks: tuple[Check, ...] = ()
-    specs: Mapping[str, Any] | None = None
-    quantity: str | None = None
-    load_step: Mapping[str, Any] | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for name in ANALYSIS_SECTIONS:
-            value = getattr(self, name)
-            if name in ("specs", "quantity", "load_step") and value is None:
-                continue
-            out[name] = [c.to_json() for c in value] if name == "checks" else value
-        return out
-
-    @classmethod
-    def from_json(cls, obj: Mapping[str, Any]) -> "Analysis":
-        """The analysis of a JSON object (``analysis.json``; unknown keys are ignored)."""
-        kw = {name: obj[name] for name in ANALYSIS_SECTIONS if name in obj and obj[name] is not None}
-        kw["checks"] = tuple(Check.from_json(c) for c in obj.get("checks") or ())
-        return cls(**kw)
+        return getattr(records, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # ---------------------------------------------------------------------------
@@ -1213,6 +1176,17 @@ def read_comparison_file(path: Path) -> Comparison:
     return Comparison.from_json(check_comparison(_read_json_file(path), Path(path)))
 
 
-def read_analysis_file(path: Path) -> Analysis:
-    """A saved ``analysis.json`` as an :class:`Analysis` (InputError naming the file and key when malformed)."""
-    return Analysis.from_json(check_analysis(_read_json_file(path), Path(path)))
+def read_analysis_file(path: Path) -> "Analysis":
+    """A saved ``analysis.json`` as an :class:`~mpcsmc_cli.analysis.records.Analysis` (InputError naming the file
+    and key when malformed: first the structure the report reads, then every typed section)."""
+    from pydantic import ValidationError
+
+    from mpcsmc_cli.analysis.records import Analysis
+
+    obj = check_analysis(_read_json_file(path), Path(path))
+    try:
+        return Analysis.from_json(obj)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = ".".join(str(part) for part in err["loc"]) or "analysis"
+        raise _bad_json(Path(path), key, err["msg"]) from None

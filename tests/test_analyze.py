@@ -181,12 +181,12 @@ def test_peak_voltage_matches_independent_flatness(overrides):
 
     f = feasibility(sc)
     t, u, i = independent_required_voltage(sc)
-    assert f["peak_voltage"] == pytest.approx(np.abs(u).max(), rel=0.01)
-    assert f["peak_current"] == pytest.approx(np.abs(i).max(), rel=0.01)
+    assert f.peak_voltage == pytest.approx(np.abs(u).max(), rel=0.01)
+    assert f.peak_current == pytest.approx(np.abs(i).max(), rel=0.01)
     # fraction of the samples t_k over u_max, from the dense grid decimated to Ts
     step = int(round(sc.simulation.Ts / 1e-4))
-    assert f["fraction_over"] == pytest.approx(np.mean(np.abs(u[::step]) > sc.actuator.u_max), abs=0.01)
-    assert f["feasible"] is bool(np.abs(u).max() <= sc.actuator.u_max)
+    assert f.fraction_over == pytest.approx(np.mean(np.abs(u[::step]) > sc.actuator.u_max), abs=0.01)
+    assert f.feasible is bool(np.abs(u).max() <= sc.actuator.u_max)
 
 
 def test_feasibility_verdicts(paper_analysis, authority_analysis):

@@ -266,11 +266,11 @@ def test_analyze_puts_the_delay_in_its_loops_and_checks_the_margin():
     for a, d in ((ideal, 0), (with_delay, 2)):
         row = [c for c in a.checks if c.name == "delay margin positive"]
         assert len(row) == 1 and row[0].status == "pass" and f"with {d} sample(s)" in row[0].detail
-        assert a.margins["pid"]["delay_samples"] == d
+        assert a.margins.pid.delay_samples == d
     # two samples of delay take two samples off the PID's margin
-    lost = ideal.margins["pid"]["delay_margin_samples"] - with_delay.margins["pid"]["delay_margin_samples"]
+    lost = ideal.margins.pid.delay_margin_samples - with_delay.margins.pid.delay_margin_samples
     assert lost == pytest.approx(2.0, abs=1e-6)  # a delay does not move the gain crossover: exactly d samples
-    assert with_delay.loops["mpc"]["margins"]["delay_margin_s"] < ideal.loops["mpc"]["margins"]["delay_margin_s"]
+    assert with_delay.loops.mpc.margins.delay_margin_s < ideal.loops.mpc.margins.delay_margin_s
 
 
 # --- the bundled real servo -----------------------------------------------------------------------------------

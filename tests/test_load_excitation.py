@@ -90,10 +90,10 @@ def test_analyze_reports_the_error_a_load_step_leaves():
     assert analyze(load_scenario("authority", base), bound=False).to_json().get("load_step") is None
     sc = load_scenario("authority", [*base, "disturbance.step_amplitude=-0.5", "disturbance.step_time=2"])
     ls = analyze(sc, bound=False).load_step
-    assert ls["window"] == pytest.approx([5.4, 6.0])
+    assert ls.window == pytest.approx([5.4, 6.0])
     # the pid's shift is the difference of the two runs (an independent pair of simulate calls)
     no = sc.with_updates(disturbance={"step_amplitude": 0.0})
     e1, e0 = simulate(sc, "pid").trajectory["e"], simulate(no, "pid").trajectory["e"]
-    assert ls["runs"]["pid"]["final_error_shift"] == pytest.approx(e1[-1] - e0[-1], abs=1e-12)
+    assert ls.runs["pid"].final_error_shift == pytest.approx(e1[-1] - e0[-1], abs=1e-12)
     # integral action (pid, Ki = 20) removes most of it; the unpowered motor keeps drifting
-    assert abs(ls["runs"]["pid"]["mean_error_shift"]) < 0.1 * abs(ls["runs"]["open-loop"]["mean_error_shift"])
+    assert abs(ls.runs["pid"].mean_error_shift) < 0.1 * abs(ls.runs["open-loop"].mean_error_shift)

@@ -60,12 +60,12 @@ def test_step_transient_is_the_least_move_time():
     a = (p.K * 24.0 / p.R + 0.5) / p.J
     w = brentq(lambda v: p.K * (24.0 - p.K * v) / p.R - p.b * v - 0.2 * math.tanh(5 * v) + 0.5, 0, 100)
     tr = transient_authority(sc)
-    assert len(tr["events"]) == 1
-    e = tr["events"][0]
-    assert e["t"] == pytest.approx(3.0) and e["d_theta"] == pytest.approx(10.0) and e["d_omega"] == 0
+    assert len(tr.events) == 1
+    e = tr.events[0]
+    assert e.t == pytest.approx(3.0) and e.d_theta == pytest.approx(10.0) and e.d_omega == 0
     assert 10 > w * w / a  # the move reaches the top speed: a trapezoid
-    assert e["least_time"] == pytest.approx(10 / w + w / a, rel=1e-9)
-    assert tr["share"] == pytest.approx(e["least_time"] / 10.0, rel=1e-9)
+    assert e.least_time == pytest.approx(10 / w + w / a, rel=1e-9)
+    assert tr.share == pytest.approx(e.least_time / 10.0, rel=1e-9)
 
 
 def test_paper_start_is_a_speed_gap():
@@ -73,8 +73,8 @@ def test_paper_start_is_a_speed_gap():
     from mpcsmc_cli.analysis.feasibility import transient_authority
 
     tr = transient_authority(load_scenario("paper"))
-    assert [(e["t"], e["d_theta"]) for e in tr["events"]] == [(0.0, 0.0)]
-    assert tr["events"][0]["d_omega"] == pytest.approx(11.0, rel=1e-12)
+    assert [(e.t, e.d_theta) for e in tr.events] == [(0.0, 0.0)]
+    assert tr.events[0].d_omega == pytest.approx(11.0, rel=1e-12)
 
 
 @pytest.mark.parametrize("name", ["paper", "authority"])

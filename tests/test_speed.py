@@ -137,9 +137,9 @@ def test_dc_gain_and_required_voltage_in_speed_terms():
     assert m["dc_gain_speed"] == pytest.approx(0.0999, abs=1e-4)
     # flat output θ: holding ω = 1 rad/s needs i = b ω/K and u = R i + K ω = (bR + K²)/K ω
     f = feasibility(sc)
-    assert f["peak_voltage"] == pytest.approx((B * R + K**2) / K, rel=1e-12)
-    assert f["peak_current"] == pytest.approx(B / K, rel=1e-12)
-    assert f["peak_speed"] == pytest.approx(1.0)
+    assert f.peak_voltage == pytest.approx((B * R + K**2) / K, rel=1e-12)
+    assert f.peak_current == pytest.approx(B / K, rel=1e-12)
+    assert f.peak_speed == pytest.approx(1.0)
 
 
 def test_speed_pid_margins_are_python_controls_margins_of_the_ctms_loop():

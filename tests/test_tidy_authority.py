@@ -24,6 +24,7 @@ from mpcsmc_cli.analysis.feasibility import (INSUFFICIENT, LIMITED, SUFFICIENT, 
                                              feasibility, verdict_from_feasibility)
 from mpcsmc_cli.report import content
 from mpcsmc_cli.report.data import ReportData
+from mpcsmc_cli.analysis.records import Feasibility
 from mpcsmc_cli.results import Analysis
 from mpcsmc_cli.scenario import load_scenario
 
@@ -76,11 +77,11 @@ def test_a_fast_sine_is_judged_by_its_voltage_not_by_torque_and_top_speed(factor
 def test_a_large_step_is_limited_by_its_transient_everywhere():
     sc = load_scenario("authority", ['reference.kind="step"', "reference.step_value=100.0"])
     one = authority(sc)
-    tr = feasibility(sc)["transient"]
+    tr = feasibility(sc).transient
     # the move's least time: 100/w_max + w_max/a_max, with a_max = (K u_max/R + |a_d|)/J
     a_max = (0.5 * 24.0 / 1.0 + 0.5) / 0.01
-    assert tr["a_max"] == pytest.approx(a_max)
-    assert one.transient_share == pytest.approx((100.0 / tr["w_max"] + tr["w_max"] / a_max) / 10.0, rel=1e-12)
+    assert tr.a_max == pytest.approx(a_max)
+    assert one.transient_share == pytest.approx((100.0 / tr.w_max + tr.w_max / a_max) / 10.0, rel=1e-12)
     assert one.verdict == LIMITED and not one.sufficient and not one.insufficient
     assert cmp.authority_summary(sc)["sufficient"] is False
     assert report_verdict(sc) == LIMITED
@@ -115,15 +116,20 @@ def test_the_paper_table_says_limited_not_untrackable_for_a_limited_plant():
 
 
 def test_the_verdict_of_a_saved_feasibility():
-    assert verdict_from_feasibility({}) is None
-    assert verdict_from_feasibility({"peak_voltage": math.nan, "u_max": 24.0}) is None
+    def saved(obj):  # the verdict of a feasibility section as read back from a saved analysis.json
+        return verdict_from_feasibility(Feasibility.from_json(obj))
+
+    assert verdict_from_feasibility(None) is None
+    assert saved({}) is None
+    assert saved({"peak_voltage": math.nan, "u_max": 24.0}) is None
+    assert saved({"peak_voltage": None, "u_max": 24.0}) is None  # a non-finite peak as the JSON writes it
     # an older analysis without "feasible" and "transient": judged by peak <= u_max
-    assert verdict_from_feasibility({"peak_voltage": 24.0, "u_max": 24.0}) == AuthorityVerdict(SUFFICIENT, 24.0, 24.0, None)
-    assert verdict_from_feasibility({"peak_voltage": 24.5, "u_max": 24.0}).verdict == INSUFFICIENT
-    assert verdict_from_feasibility({"peak_voltage": 1.0}).verdict == INSUFFICIENT  # u_max unknown: not shown to fit
+    assert saved({"peak_voltage": 24.0, "u_max": 24.0}) == AuthorityVerdict(SUFFICIENT, 24.0, 24.0, None)
+    assert saved({"peak_voltage": 24.5, "u_max": 24.0}).verdict == INSUFFICIENT
+    assert saved({"peak_voltage": 1.0}).verdict == INSUFFICIENT  # u_max unknown: not shown to fit
     limited = {"peak_voltage": 1.0, "u_max": 24.0, "feasible": True, "transient": {"share": 0.2, "limited": True}}
-    assert verdict_from_feasibility(limited) == AuthorityVerdict(LIMITED, 1.0, 24.0, 0.2)
+    assert saved(limited) == AuthorityVerdict(LIMITED, 1.0, 24.0, 0.2)
     # the flatness verdict comes first: an infeasible reference is insufficient whatever its transients
-    assert verdict_from_feasibility({**limited, "feasible": False}).verdict == INSUFFICIENT
+    assert saved({**limited, "feasible": False}).verdict == INSUFFICIENT
     with pytest.raises(AttributeError):
         authority(load_scenario("paper")).verdict = SUFFICIENT  # frozen

@@ -154,9 +154,8 @@ def test_ctms_position_pid_loop_is_stable_as_simulated(ctms_position):
     """Forward Euler puts the electrical pole at 1 − Ts R/L = −13.5, so the Euler loop is unstable; the run
     (RK4, 10 sub-steps) is stable, and so must be the verdict: the loop on the run's discretisation."""
     sc, a = ctms_position
-    pid = a.margins["pid"]
-    assert pid["closed_loop_stable"] is True
-    radius = max(abs(complex(*z)) for z in a.poles["pid_closed_loop"])
+    assert a.margins.pid.closed_loop_stable is True
+    radius = max(abs(complex(*z)) for z in a.poles.pid_closed_loop)
     assert radius < 1
     assert radius == pytest.approx(_zoh_pid_radius(sc), abs=1e-6)  # RK4 at h = 1 µs ≈ exact ZOH
     status = {c.name: c.status for c in a.checks}
@@ -265,7 +264,7 @@ def test_robust_speed_loop_leaves_out_the_theta_integrator():
     for c, key in (("pid", "pid_closed_loop"), ("mpc", "mpc_closed_loop")):
         rho = spectral_radius(sc.plant, sc.simulation, linear_feedback(sc, c), "speed")
         assert rho < 1
-        assert rho == pytest.approx(max(abs(complex(*z)) for z in a.poles[key]), rel=1e-9)
+        assert rho == pytest.approx(max(abs(complex(*z)) for z in getattr(a.poles, key)), rel=1e-9)
     assert linear_feedback(sc, "open-loop") is None
 
 

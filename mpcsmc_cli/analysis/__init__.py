@@ -3,8 +3,10 @@
 :func:`analyze` answers, before any long simulation, the questions of a design
 review: is the design stable, can the actuator do what the reference asks, and
 how good could any controller possibly be? It returns one
-:class:`~mpcsmc_cli.results.Analysis` whose sections are JSON objects
-(non-finite floats become ``None``; complex numbers ``[re, im]`` pairs):
+:class:`~mpcsmc_cli.analysis.records.Analysis` whose sections are typed records
+built here (:mod:`.records`; non-finite numbers are ``None``, as the JSON writes
+them; complex numbers ``(re, im)`` pairs); ``bound`` stays the JSON object the
+comparison shares:
 
 Linear parts (``model``, ``sliding_surface``, ``mpc``, ``margins``, ``bode``) analyse
 the designed loop, on ``scenario.model_plant`` (the ``[model]``, equal to the plant
@@ -47,41 +49,28 @@ from mpcsmc_cli.analysis.bound import (euler_rollout, import_solver_modules, not
                                       preview_optimal_bound)
 from mpcsmc_cli.analysis.feasibility import feasibility, flatness_inputs
 from mpcsmc_cli.exec.background import BackgroundJob
-from mpcsmc_cli.results import Analysis, json_safe
+from mpcsmc_cli.analysis.records import Analysis, LoadStep, pairs
+from mpcsmc_cli.results import json_safe
 from mpcsmc_cli.scenario import Scenario
 
 SHORT_SIM_T = 2.0
 """Duration [s] of the short hybrid simulation behind the simulation checks."""
 
 
-def pairs(z) -> list[list[float]]:
-    """Complex values as ``[[re, im], ...]``."""
-    return [[float(np.real(v)), float(np.imag(v))] for v in np.asarray(z, dtype=complex).ravel()]
+def _model_point(m: dict, omega: float):
+    from mpcsmc_cli.analysis.records import ModelPoint
 
-
-
-
-def _model_summary(m: dict, omega: float) -> dict:
-    return {
-        "operating_point": [0.0, omega, 0.0],
-        "A": m["A"].tolist(),
-        "B": m["B"].tolist(),
-        "C": m["C"].tolist(),
-        "Ad_euler": m["Ad_euler"].tolist(),
-        "Ad_zoh": m["Ad_zoh"].tolist(),
-        "Bd_zoh": m["Bd_zoh"].tolist(),
-        "poles": pairs(m["poles"]),
-        "poles_euler": pairs(m["poles_euler"]),
-        "poles_zoh": pairs(m["poles_zoh"]),
-        "dc_gain_theta": m["dc_gain_theta"],
-        "dc_gain_speed": m["dc_gain_speed"],
-        "dc_gain_speed_analytic": m["dc_gain_speed_analytic"],
-    }
+    return ModelPoint(operating_point=(0.0, omega, 0.0), A=m["A"], B=m["B"], C=m["C"], Ad_euler=m["Ad_euler"],
+                      Ad_zoh=m["Ad_zoh"], Bd_zoh=m["Bd_zoh"], poles=pairs(m["poles"]),
+                      poles_euler=pairs(m["poles_euler"]), poles_zoh=pairs(m["poles_zoh"]),
+                      dc_gain_theta=m["dc_gain_theta"], dc_gain_speed=m["dc_gain_speed"],
+                      dc_gain_speed_analytic=m["dc_gain_speed_analytic"])
 
 
 def _feedback_summary(Ad, Bd, K, speed: bool = False) -> dict:
     """u = −K x on (A_d, B_d); in speed mode on the (ω, i) subsystem (θ is not regulated:
-    its integrator would add the eigenvalue 1 whatever the controller does)."""
+    its integrator would add the eigenvalue 1 whatever the controller does). The fields
+    ``K``, ``closed_loop_eigenvalues``, ``spectral_radius``, ``stable`` of a law's record."""
     from mpcsmc_cli.analysis.linear import closed_loop_eigenvalues
 
     if speed:
@@ -90,8 +79,8 @@ def _feedback_summary(Ad, Bd, K, speed: bool = False) -> dict:
     else:
         ev = closed_loop_eigenvalues(Ad, Bd, K)
     rho = float(np.max(np.abs(ev)))
-    return {"K": np.asarray(K, dtype=float).ravel().tolist(), "closed_loop_eigenvalues": pairs(ev),
-            "spectral_radius": rho, "stable": bool(rho < 1)}
+    return dict(K=np.asarray(K, dtype=float).ravel(), closed_loop_eigenvalues=pairs(ev), spectral_radius=rho,
+                stable=bool(rho < 1))
 
 
 def compute_bound(scenario: Scenario, progress=None) -> tuple[dict | None, str]:
@@ -171,7 +160,7 @@ def analyze(scenario: Scenario, bound: bool = True, short_sim: bool = True,
     Returns
     -------
     Analysis
-        The sections of the module docstring (:class:`mpcsmc_cli.results.Analysis`;
+        The sections of the module docstring (:class:`mpcsmc_cli.analysis.records.Analysis`;
         ``to_json()`` is the ``analyze --json`` object).
 
     Notes
@@ -196,13 +185,15 @@ def _analyze(scenario: Scenario, job: BoundJob | None, short_sim: bool,
     from mpcsmc_cli.analysis import checks as chk
     from mpcsmc_cli.analysis import linear as lin
 
+    from mpcsmc_cli.analysis import records as rec
+
     bound = job is not None
     # the designed loop: the motor the controllers believe in ([model]); feasibility and the
     # bound are about the motor itself ([plant], the truth the simulation integrates)
     p = scenario.model_plant
     Ts = scenario.simulation.Ts
     feas = feasibility(scenario)
-    omega_peak = feas["peak_speed"]
+    omega_peak = feas.peak_speed
     x_rest = lin.operating_point(0.0)
     x_peak = lin.operating_point(omega_peak)
     m_rest = lin.model_at(x_rest, p, Ts, scenario.simulation)
@@ -211,77 +202,79 @@ def _analyze(scenario: Scenario, job: BoundJob | None, short_sim: bool,
 
     quantity = scenario.reference.quantity
     speed = quantity == "speed"
-    ss = lin.sliding_dynamics(scenario.smc, p, x_rest, quantity)
-    sliding = {
-        "surface": ss["surface"],
-        "eigenvalues": pairs(ss["eigenvalues"]),
-        "stable": ss["stable"],
-        "dynamics": ss["dynamics"],
-        "polynomial": ss["polynomial"].tolist(),
-        "eigenvalues_equivalent_control": pairs(ss["eigenvalues_equivalent_control"]),
-        "ds_du": ss["ds_du"],
-        "surface_row_rest": ss["surface_row"].tolist(),
-    }
+    smc = scenario.smc
+    ss = lin.sliding_dynamics(smc, p, x_rest, quantity)
+    ds_du = ss["ds_du"]
+
+    # --- the discrete quasi-sliding band: how far one sample of the switching term moves s
+    eta = smc.eta
+
+    def band(k):
+        b = k * abs(ds_du) * Ts
+        return rec.QuasiBand(k=k, band=b, band_over_eta=b / eta)
+
+    quasi = rec.QuasiSliding(
+        note=("one sample of u_SMC = k sat(s/η) moves s by up to k |∂ṡ/∂u| Ts (the band the discrete "
+              "loop keeps s in once it switches); inside the boundary layer the loop gain per sample is "
+              "k |∂ṡ/∂u| Ts / η, and s = 0 is reached without chattering only when it is below 2 (below 1: "
+              "without overshoot)"),
+        eta=eta, Ts=Ts, ds_du=ds_du, k0=band(smc.k0), k_max=band(smc.k_max))
+    sliding = rec.SlidingSurface(
+        surface=ss["surface"], eigenvalues=pairs(ss["eigenvalues"]), stable=ss["stable"], dynamics=ss["dynamics"],
+        polynomial=ss["polynomial"], eigenvalues_equivalent_control=pairs(ss["eigenvalues_equivalent_control"]),
+        ds_du=ds_du, surface_row_rest=ss["surface_row"], quasi_sliding=quasi)
 
     # --- MPC as a linear state feedback (its gain from its own Euler prediction model), closed on the
     # model's linearisation in the discretisation the run integrates
-    mpc = {"note": ("unconstrained MPC (box inactive) at the linearisation point: u0 = −K x + K_ff x_ref; "
-                    f"closed loop A_d − B_d K with the {plant_name} discretisation of the linearisation (with "
-                    "friction) of the model the controllers believe in ([model]; the plant unless set)")}
+    mpc_at = {}
     for where, x_lin, m in (("rest", x_rest, m_rest), ("peak", x_peak, m_peak)):
         g = lin.mpc_gain(scenario, x_lin)
-        entry = _feedback_summary(m["Ad_run"], m["Bd_run"], g["K"], speed)
-        entry.update(
-            operating_point=x_lin.tolist(),
-            feedforward_gain=g["K_ff"].tolist(),
+        mpc_at[where] = rec.MpcPoint(
+            **_feedback_summary(m["Ad_run"], m["Bd_run"], g["K"], speed),
+            operating_point=x_lin,
+            feedforward_gain=g["K_ff"],
             hessian_pd=g["hessian_pd"],
             hessian_condition=g["hessian_condition"],
-            hessian_eigenvalue_range=[float(g["hessian_eigenvalues"].min()), float(g["hessian_eigenvalues"].max())],
+            hessian_eigenvalue_range=(float(g["hessian_eigenvalues"].min()), float(g["hessian_eigenvalues"].max())),
         )
-        mpc[where] = entry
-    mpc["constraints"] = "input box |u| ≤ u_max only (no state constraints): never infeasible"
-    mpc["discretization"] = plant_name
-    K_mpc = np.array(mpc["rest"]["K"])
-    smc = scenario.smc
+    K_mpc = np.array(mpc_at["rest"].K)
     alpha = scenario.hybrid.alpha
     hybrid, smc_lin = {}, {}
     for label, k in (("k0", smc.k0), ("k_max", smc.k_max)):
         K_smc = lin.smc_linear_gain(scenario, x_rest, k)
-        smc_lin[label] = {"k": k, **_feedback_summary(m_rest["Ad_run"], m_rest["Bd_run"], K_smc, speed)}
-        hybrid[label] = {"k": k, **_feedback_summary(m_rest["Ad_run"], m_rest["Bd_run"],
-                                                       alpha * K_mpc + (1 - alpha) * K_smc, speed)}
+        smc_lin[label] = rec.LinearLaw(k=k, **_feedback_summary(m_rest["Ad_run"], m_rest["Bd_run"], K_smc, speed))
+        hybrid[label] = rec.LinearLaw(k=k, **_feedback_summary(m_rest["Ad_run"], m_rest["Bd_run"],
+                                                               alpha * K_mpc + (1 - alpha) * K_smc, speed))
     note = ("inside the boundary layer |s| < η: u_SMC = sign·k·s/η with s = c x + reference terms linear in the "
             "state at rest; hybrid u = α(−K_mpc x) + (1 − α) u_SMC, before saturation, at k = k0 and k = k_max")
-    mpc["hybrid_linear"] = {"alpha": alpha, "note": note, **hybrid}
-    mpc["smc_linear"] = {"note": note.split("; hybrid")[0], **smc_lin}
-
-    # --- the discrete quasi-sliding band: how far one sample of the switching term moves s
-    eta = smc.eta
-    quasi = {"note": ("one sample of u_SMC = k sat(s/η) moves s by up to k |∂ṡ/∂u| Ts (the band the discrete "
-                      "loop keeps s in once it switches); inside the boundary layer the loop gain per sample is "
-                      "k |∂ṡ/∂u| Ts / η, and s = 0 is reached without chattering only when it is below 2 (below 1: "
-                      "without overshoot)"),
-             "eta": eta, "Ts": Ts, "ds_du": ss["ds_du"]}
-    for label, k in (("k0", smc.k0), ("k_max", smc.k_max)):
-        band = k * abs(ss["ds_du"]) * Ts
-        quasi[label] = {"k": k, "band": band, "band_over_eta": band / eta}
-    sliding["quasi_sliding"] = quasi
+    mpc = rec.MpcSection(
+        note=("unconstrained MPC (box inactive) at the linearisation point: u0 = −K x + K_ff x_ref; "
+              f"closed loop A_d − B_d K with the {plant_name} discretisation of the linearisation (with "
+              "friction) of the model the controllers believe in ([model]; the plant unless set)"),
+        rest=mpc_at["rest"], peak=mpc_at["peak"],
+        constraints="input box |u| ≤ u_max only (no state constraints): never infeasible",
+        discretization=plant_name,
+        hybrid_linear=rec.HybridLinear(alpha=alpha, note=note, **hybrid),
+        smc_linear=rec.SmcLinear(note=note.split("; hybrid")[0], **smc_lin))
 
     # --- PID
     pid = lin.pid_analysis(scenario, m_rest)
-    margins = {
-        "pid": {**pid["discrete"]["margins"], "closed_loop_stable": pid["discrete"]["stable"],
-                **(lin.delay_margin(pid["discrete"]["loop"]) if pid["discrete"]["stable"] else
-                   {"delay_margin_s": None, "delay_margin_samples": None, "delay_margin_infinite": False,
-                    "delay_margin_w": None}),
-                "delay_samples": scenario.implementation.delay_samples,
-                "loop": f"discrete: C(z) of the simulated PID times the {plant_name} plant at rest"
-                        + (f" times the delay z^-{scenario.implementation.delay_samples}"
-                           if scenario.implementation.delay_samples else "") + ", "
-                        "frequencies in rad/s on z = exp(jωTs); wcg = phase crossover (GM), wcp = gain crossover (PM)"},
-        "pid_continuous": {**pid["continuous"]["margins"], "closed_loop_stable": pid["continuous"]["stable"],
-                           "loop": "continuous equivalent: (Kp + Ki/s + Kd s/(Tf s + 1)) times the plant at rest"},
-    }
+    pid_d, pid_c = pid["discrete"], pid["continuous"]
+    delay = scenario.implementation.delay_samples
+    margins = rec.MarginsSection(
+        pid=rec.PidMargins(
+            **pid_d["margins"], closed_loop_stable=pid_d["stable"],
+            **(lin.delay_margin(pid_d["loop"]) if pid_d["stable"] else
+               dict(delay_margin_s=None, delay_margin_samples=None, delay_margin_infinite=False,
+                    delay_margin_w=None)),
+            delay_samples=delay,
+            loop=(f"discrete: C(z) of the simulated PID times the {plant_name} plant at rest"
+                  + (f" times the delay z^-{delay}" if delay else "") + ", "
+                  "frequencies in rad/s on z = exp(jωTs); wcg = phase crossover (GM), wcp = gain crossover (PM)")),
+        pid_continuous=rec.PidContinuousMargins(
+            **pid_c["margins"], closed_loop_stable=pid_c["stable"],
+            loop="continuous equivalent: (Kp + Ki/s + Kd s/(Tf s + 1)) times the plant at rest"),
+    )
 
     # --- Bode
     w_nyq = math.pi / Ts
@@ -295,64 +288,57 @@ def _analyze(scenario: Scenario, job: BoundJob | None, short_sim: bool,
     def state_loop(K):  # with the computation delay z^-d of [implementation] (none by default)
         return lin.with_delay(lin.state_feedback_loop(Ad[keep, keep], np.asarray(Bd)[keep],
                                                       np.asarray(K, dtype=float)[keep], Ts),
-                              scenario.implementation.delay_samples, Ts)
+                              delay, Ts)
 
-    loop_laws = {"pid": pid["discrete"]["loop"], "mpc": state_loop(K_mpc)}
+    loop_laws = {"pid": pid_d["loop"], "mpc": state_loop(K_mpc)}
     for label in ("k0", "k_max"):
-        loop_laws[f"hybrid_{label}"] = state_loop(hybrid[label]["K"])
-        loop_laws[f"smc_{label}"] = state_loop(smc_lin[label]["K"])
-    delay = scenario.implementation.delay_samples
-    loops = {"note": (f"discrete loops at rest on the {plant_name} plant"
-                      + (f", with {delay} sample(s) of computation delay z^-{delay}" if delay else "")
-                      + ", broken at the plant input: PID "
-                      "C(z)P(z); a state feedback u = −K x (the unconstrained MPC, the hybrid's and the SMC's "
-                      "linear parts inside the boundary layer) L(z) = K (zI − A_d)⁻¹ B_d. S = 1/(1 + L), "
-                      "T = L/(1 + L); disk margin balanced (skew 0): α = 1/max|S − T|/2; margins of an unstable "
-                      "closed loop are null")}
-    for name, L in loop_laws.items():
-        props = lin.loop_properties(L, omega_loops)
-        props["closed_loop_poles"] = pairs(props["closed_loop_poles"])
-        loops[name] = props
-    bode = {
-        "plant": lin.bode_data(m_rest["sys_speed" if speed else "sys"], omega),
-        "pid_loop": lin.bode_data(pid["discrete"]["loop"], omega),
-        "note": f"plant: continuous {'ω' if speed else 'θ'}/u at rest; pid_loop: the discrete loop C(z)P(z) at rest",
-    }
+        loop_laws[f"hybrid_{label}"] = state_loop(hybrid[label].K)
+        loop_laws[f"smc_{label}"] = state_loop(smc_lin[label].K)
+    loops = rec.LoopsSection(
+        note=(f"discrete loops at rest on the {plant_name} plant"
+              + (f", with {delay} sample(s) of computation delay z^-{delay}" if delay else "")
+              + ", broken at the plant input: PID "
+              "C(z)P(z); a state feedback u = −K x (the unconstrained MPC, the hybrid's and the SMC's "
+              "linear parts inside the boundary layer) L(z) = K (zI − A_d)⁻¹ B_d. S = 1/(1 + L), "
+              "T = L/(1 + L); disk margin balanced (skew 0): α = 1/max|S − T|/2; margins of an unstable "
+              "closed loop are null"),
+        **{name: lin.loop_properties(L, omega_loops) for name, L in loop_laws.items()})
+    bode = rec.BodeSection(
+        plant=lin.bode_data(m_rest["sys_speed" if speed else "sys"], omega),
+        pid_loop=lin.bode_data(pid_d["loop"], omega),
+        note=f"plant: continuous {'ω' if speed else 'θ'}/u at rest; pid_loop: the discrete loop C(z)P(z) at rest",
+    )
 
-    result = {
-        "scenario": scenario.name,
-        "model": {
-            "Ts": Ts,
-            "rest": _model_summary(m_rest, 0.0),
-            "peak": _model_summary(m_peak, omega_peak),
-            "note": "x = [θ, ω, i], input u, output θ; linearised with the friction tangent; "
-                    "θ/u has an integrator (infinite DC gain), dc_gain_speed is ω/u"
-                    + ("; speed mode: the loops are closed on ω (plant ω/u, the (ω, i) subsystem)" if speed else ""),
-        },
-        "sliding_surface": sliding,
-        "feasibility": feas,
-        "bound": None,
-        "bound_note": "" if bound else "skipped",
-        "margins": margins,
-        "mpc": mpc,
-        "bode": bode,
-        "loops": loops,
-        "poles": {
-            "plant_rest": pairs(m_rest["poles"]),
-            "plant_peak": pairs(m_peak["poles"]),
-            "plant_rest_euler": pairs(m_rest["poles_euler"]),
-            "plant_rest_zoh": pairs(m_rest["poles_zoh"]),
-            "mpc_closed_loop": mpc["rest"]["closed_loop_eigenvalues"],
-            "mpc_closed_loop_peak": mpc["peak"]["closed_loop_eigenvalues"],
-            "hybrid_linear_k0": hybrid["k0"]["closed_loop_eigenvalues"],
-            "hybrid_linear_k_max": hybrid["k_max"]["closed_loop_eigenvalues"],
-            "smc_linear_k0": smc_lin["k0"]["closed_loop_eigenvalues"],
-            "smc_linear_k_max": smc_lin["k_max"]["closed_loop_eigenvalues"],
-            "pid_closed_loop": pairs(pid["discrete"]["closed_loop_poles"]),
-            "sliding_surface": sliding["eigenvalues"],
-        },
-        "short_sim": None,
-    }
+    sections = dict(
+        scenario=scenario.name,
+        model=rec.ModelSection(
+            Ts=Ts, rest=_model_point(m_rest, 0.0), peak=_model_point(m_peak, omega_peak),
+            note="x = [θ, ω, i], input u, output θ; linearised with the friction tangent; "
+                 "θ/u has an integrator (infinite DC gain), dc_gain_speed is ω/u"
+                 + ("; speed mode: the loops are closed on ω (plant ω/u, the (ω, i) subsystem)" if speed else "")),
+        sliding_surface=sliding,
+        feasibility=feas,
+        bound=None,
+        bound_note="" if bound else "skipped",
+        margins=margins,
+        mpc=mpc,
+        bode=bode,
+        loops=loops,
+        poles=rec.PolesSection(
+            plant_rest=pairs(m_rest["poles"]),
+            plant_peak=pairs(m_peak["poles"]),
+            plant_rest_euler=pairs(m_rest["poles_euler"]),
+            plant_rest_zoh=pairs(m_rest["poles_zoh"]),
+            mpc_closed_loop=mpc.rest.closed_loop_eigenvalues,
+            mpc_closed_loop_peak=mpc.peak.closed_loop_eigenvalues,
+            hybrid_linear_k0=hybrid["k0"].closed_loop_eigenvalues,
+            hybrid_linear_k_max=hybrid["k_max"].closed_loop_eigenvalues,
+            smc_linear_k0=smc_lin["k0"].closed_loop_eigenvalues,
+            smc_linear_k_max=smc_lin["k_max"].closed_loop_eigenvalues,
+            pid_closed_loop=pairs(pid_d["closed_loop_poles"]),
+            sliding_surface=sliding.eigenvalues,
+        ),
+    )
     # the short simulation and the spec runs while the bound may still be solving; the checks
     # then in their order: the model's (on the sections as computed, bound included), the simulation's, the specs'
     sim = spec_rows = statuses = None
@@ -370,27 +356,26 @@ def _analyze(scenario: Scenario, job: BoundJob | None, short_sim: bool,
     if short_sim and active_specs(scenario.specs):
         spec_rows, statuses = spec_runs(scenario)
     if bound:
-        result["bound"], result["bound_note"] = job.result()
-    draft = Analysis(**result)  # the sections as computed; the checks read them
+        sections["bound"], sections["bound_note"] = job.result()
+    draft = Analysis(**sections)  # the sections as computed; the checks read them
     checks = chk.model_checks(draft)
     if sim is not None:
         checks += chk.simulation_checks(sim, scenario)
-        result["short_sim"] = {"controller": "hybrid", "T": n * Ts, "status": sim.status,
-                               "metrics": sim.metrics, "mpc_solve_us": sim.timing.get("mpc_solve_us")}
+        sections["short_sim"] = rec.ShortSim(controller="hybrid", T=n * Ts, status=sim.status, metrics=sim.metrics,
+                                             mpc_solve_us=sim.timing.get("mpc_solve_us"))
     if scenario.implementation.current_limit > 0:
-        checks += chk.reference_current_check(result["feasibility"], scenario.implementation.current_limit)
+        checks += chk.reference_current_check(feas, scenario.implementation.current_limit)
         if short_sim:
             checks += chk.current_limit_checks(current_runs(scenario), scenario.implementation.current_limit)
     if spec_rows is not None:
         checks += chk.spec_checks(spec_rows, statuses)
-        result["specs"] = {"limits": active_specs(scenario.specs), "runs": spec_rows,
-                           "note": "each closed-loop controller on the scenario's own T and default seed"}
+        sections["specs"] = rec.SpecsSection(limits=active_specs(scenario.specs), runs=spec_rows,
+                                             note="each closed-loop controller on the scenario's own T and default seed")
     if speed:
-        result["quantity"] = quantity
+        sections["quantity"] = quantity
     if short_sim and scenario.disturbance.step_amplitude != 0:
-        result["load_step"] = load_step_errors(scenario)
-    # JSON-normal (arrays to lists, NaN to None), so a saved and re-read analysis equals this one
-    return Analysis.from_json(json_safe({**Analysis(**result).to_json(), "checks": [c.to_json() for c in checks]}))
+        sections["load_step"] = load_step_errors(scenario)
+    return Analysis(**sections, checks=tuple(checks))
 
 
 def spec_runs(scenario: Scenario) -> tuple[dict[str, list[dict]], dict[str, str]]:
@@ -430,7 +415,7 @@ def current_runs(scenario: Scenario) -> dict[str, tuple[str, float, float]]:
 LOAD_STEP_WINDOW = 0.1
 
 
-def load_step_errors(scenario: Scenario) -> dict:
+def load_step_errors(scenario: Scenario) -> "LoadStep":
     """The error each controller is left with after the ``[disturbance]`` load step (the integral-action question).
 
     Every controller runs twice on the scenario's own T and seed, with and without the step (the same noise:
@@ -439,6 +424,7 @@ def load_step_errors(scenario: Scenario) -> dict:
     the controller has had the time it has. A controller with integral action drives it towards 0; a
     proportional-only law keeps a shift of about step / (its static gain). None where a run diverged.
     """
+    from mpcsmc_cli.analysis.records import LoadStep, LoadStepRun
     from mpcsmc_cli.controllers import CONTROLLER_NAMES
     from mpcsmc_cli.simulation import simulate
 
@@ -450,17 +436,17 @@ def load_step_errors(scenario: Scenario) -> dict:
     for c in CONTROLLER_NAMES:
         a, b = simulate(scenario, c), simulate(without, c)
         if a.status != "ok" or b.status != "ok":
-            runs[c] = {"mean_error_shift": None, "final_error_shift": None, "status": a.status if a.status != "ok"
-                       else b.status}
+            runs[c] = LoadStepRun(mean_error_shift=None, final_error_shift=None,
+                                  status=a.status if a.status != "ok" else b.status)
             continue
         t = a.trajectory["t"]
         shift = a.trajectory["e"] - b.trajectory["e"]
         window = t >= t0 - 1e-12
-        runs[c] = {"mean_error_shift": float(np.mean(shift[window])) if window.any() else None,
-                   "final_error_shift": float(shift[-1]), "status": "ok"}
-    return {"step_amplitude": dist.step_amplitude, "step_time": dist.step_time, "window": [t0, T], "runs": runs,
-            "unit": "rad/s" if scenario.reference.quantity == "speed" else "rad",
-            "note": "e with the load step minus e without it (same noise), mean over the window and at the end"}
+        runs[c] = LoadStepRun(mean_error_shift=float(np.mean(shift[window])) if window.any() else None,
+                              final_error_shift=float(shift[-1]), status="ok")
+    return LoadStep(step_amplitude=dist.step_amplitude, step_time=dist.step_time, window=(t0, T), runs=runs,
+                    unit="rad/s" if scenario.reference.quantity == "speed" else "rad",
+                    note="e with the load step minus e without it (same noise), mean over the window and at the end")
 
 
 def _bound(scenario: Scenario, progress) -> dict:

@@ -11,7 +11,8 @@ from typing import Sequence
 
 import numpy as np
 
-from mpcsmc_cli.results import CHECK_STATUSES, Analysis, Check
+from mpcsmc_cli.analysis.records import Analysis
+from mpcsmc_cli.results import CHECK_STATUSES, Check
 
 HESSIAN_COND_WARN = 1e8
 """A condition number above this loses more than half of double precision in the QP solve."""
@@ -25,32 +26,39 @@ def check(name: str, status: str, detail: str) -> Check:
     """One checklist row; ``status`` one of pass, warn, fail."""
     if status not in CHECK_STATUSES:
         raise ValueError(f"a check's status is one of {CHECK_STATUSES}, not {status!r}")
-    return Check(name, status, detail)
+    return Check(name=name, status=status, detail=detail)
 
 
 def _fmt_eig(z) -> str:
-    z = [complex(v[0], v[1]) if isinstance(v, (list, tuple)) else complex(v) for v in z]
+    z = [complex(math.nan if v[0] is None else v[0], math.nan if v[1] is None else v[1])
+         if isinstance(v, (list, tuple)) else complex(v) for v in z]
     return ", ".join(f"{v.real:.4g}{v.imag:+.4g}j" if abs(v.imag) > 1e-12 else f"{v.real:.4g}" for v in z)
+
+
+def _n(v) -> float:
+    """A record's number for a comparison or a format: None (not finite, null in JSON) as NaN."""
+    return math.nan if v is None else v
 
 
 def model_checks(analysis: Analysis) -> list[Check]:
     """Checks that need no simulation: surface, MPC and hybrid loops, QP, feasibility, PID, bound."""
     out = []
     ss = analysis.sliding_surface
-    if ss["stable"]:
+    if ss.stable:
         out.append(check("sliding surface stable", "pass",
-                         f"{ss['surface']}: eigenvalues {_fmt_eig(ss['eigenvalues'])} in the left half plane"))
+                         f"{ss.surface}: eigenvalues {_fmt_eig(ss.eigenvalues)} in the left half plane"))
     else:
         out.append(check("sliding surface stable", "fail",
-                         f"{ss['surface']}: eigenvalues {_fmt_eig(ss['eigenvalues'])}; s = 0 does not make e → 0"))
+                         f"{ss.surface}: eigenvalues {_fmt_eig(ss.eigenvalues)}; s = 0 does not make e → 0"))
 
-    q = ss.get("quasi_sliding")
+    q = ss.quasi_sliding
     if q is not None:
-        worst = max(q["k0"]["band_over_eta"], q["k_max"]["band_over_eta"])
+        k0, k1 = _n(q.k0.band_over_eta), _n(q.k_max.band_over_eta)
+        worst = max(k0, k1)
         name = "sliding layer η against the discrete switching step"
-        detail = (f"one sample of the switching term moves s by k |∂ṡ/∂u| Ts = {q['k0']['band']:.3g} (k0) to "
-                  f"{q['k_max']['band']:.3g} (k_max) against η = {q['eta']:g}: per-sample gain "
-                  f"{q['k0']['band_over_eta']:.3g} to {q['k_max']['band_over_eta']:.3g} inside the layer")
+        detail = (f"one sample of the switching term moves s by k |∂ṡ/∂u| Ts = {_n(q.k0.band):.3g} (k0) to "
+                  f"{_n(q.k_max.band):.3g} (k_max) against η = {q.eta:g}: per-sample gain "
+                  f"{k0:.3g} to {k1:.3g} inside the layer")
         if worst < 1:
             out.append(check(name, "pass", detail + " (< 1: s settles into the layer without overshoot)"))
         elif worst < 2:
@@ -61,17 +69,17 @@ def model_checks(analysis: Analysis) -> list[Check]:
                                                     "the sample rate; a wider η or a smaller Ts or k would)"))
 
     mpc = analysis.mpc
-    for where in ("rest", "peak"):
-        rho = mpc[where]["spectral_radius"]
+    for where, point in (("rest", mpc.rest), ("peak", mpc.peak)):
+        rho = _n(point.spectral_radius)
         name = f"MPC nominal closed loop stable ({where})"
         detail = f"unconstrained MPC u = −K x: spectral radius of A_d − B_d K = {rho:.6f}"
         out.append(check(name, "pass", detail + " < 1") if rho < 1 else check(name, "fail", detail + " ≥ 1"))
 
-    disc = mpc.get("discretization", "forward-Euler")
+    disc = mpc.discretization
     plant = "the Euler plant" if disc == "forward-Euler" else f"the {disc} plant"
-    hyb = mpc.get("hybrid_linear")
+    hyb = mpc.hybrid_linear
     if hyb is not None:
-        r0, r1 = hyb["k0"]["spectral_radius"], hyb["k_max"]["spectral_radius"]
+        r0, r1 = _n(hyb.k0.spectral_radius), _n(hyb.k_max.spectral_radius)
         name = "hybrid linear part stable"
         detail = (f"inside the boundary layer, u = α(−K_mpc x) + (1−α) u_SMC on {plant} at rest: "
                   f"spectral radius {r0:.6g} at k = k0, {r1:.6g} at k = k_max"
@@ -79,20 +87,19 @@ def model_checks(analysis: Analysis) -> list[Check]:
         status = "pass" if r0 < 1 and r1 < 1 else ("warn" if r0 < 1 or r1 < 1 else "fail")
         out.append(check(name, status, detail))
 
-    smc_lin = mpc.get("smc_linear")
+    smc_lin = mpc.smc_linear
     if smc_lin is not None:
         # one row per analysed gain, as the table of linear laws shows them (SMC alone is a compared
         # controller, so an unstable linear part of it is a failed check like any other law's)
-        for label in ("k0", "k_max"):
-            e = smc_lin[label]
-            name = f"SMC alone linear part stable (k = {e['k']:g})"
+        for label, e in (("k0", smc_lin.k0), ("k_max", smc_lin.k_max)):
+            name = f"SMC alone linear part stable (k = {e.k:g})"
             detail = (f"inside the boundary layer, u = u_SMC on {plant} at rest, k = {label}: "
-                      f"spectral radius {e['spectral_radius']:.6g}")
-            out.append(check(name, "pass", detail + " < 1") if e["stable"] else
+                      f"spectral radius {_n(e.spectral_radius):.6g}")
+            out.append(check(name, "pass", detail + " < 1") if e.stable else
                        check(name, "fail", detail + " ≥ 1 (the loop chatters inside the boundary layer at this Ts)"))
 
-    hpd, cond = mpc["rest"]["hessian_pd"], max(mpc["rest"]["hessian_condition"], mpc["peak"]["hessian_condition"])
-    if not hpd or not mpc["peak"]["hessian_pd"]:
+    cond = max(_n(mpc.rest.hessian_condition), _n(mpc.peak.hessian_condition))
+    if not mpc.rest.hessian_pd or not mpc.peak.hessian_pd:
         # H = GᵀWG + R I with R > 0 is positive definite by construction; it fails only when the
         # prediction overflows over the horizon (a forward-Euler model far beyond its stability limit)
         out.append(check("MPC Hessian positive definite, well conditioned", "fail",
@@ -104,62 +111,64 @@ def model_checks(analysis: Analysis) -> list[Check]:
         out.append(check("MPC Hessian positive definite, well conditioned", "pass",
                          f"H positive definite, condition number {cond:.3g} (≤ {HESSIAN_COND_WARN:.0e})"))
     # No row for the MPC's constraints: the QP has only the input box |u| ≤ u_max, and the loader
-    # refuses u_max <= 0, so it is feasible by construction (said in analysis["mpc"]["constraints"]);
+    # refuses u_max <= 0, so it is feasible by construction (said in analysis.mpc.constraints);
     # a row that cannot fail is not a check.
 
     f = analysis.feasibility
-    if f["feasible"]:
+    if f.feasible:
         out.append(check("reference feasible within actuator limits", "pass",
-                         f"the reference needs at most {f['peak_voltage']:.4g} V ({100 * f['ratio']:.0f} % of "
-                         f"u_max = {f['u_max']:g} V) and {f['peak_current']:.4g} A"))
+                         f"the reference needs at most {_n(f.peak_voltage):.4g} V ({100 * _n(f.ratio):.0f} % of "
+                         f"u_max = {_n(f.u_max):g} V) and {_n(f.peak_current):.4g} A"))
     else:
         out.append(check("reference feasible within actuator limits", "fail",
-                         f"the reference needs up to {f['peak_voltage']:.4g} V ({f['ratio']:.3g}× u_max = "
-                         f"{f['u_max']:g} V), more than u_max {100 * f['fraction_over']:.1f} % of the time: "
+                         f"the reference needs up to {_n(f.peak_voltage):.4g} V ({_n(f.ratio):.3g}× u_max = "
+                         f"{_n(f.u_max):g} V), more than u_max {100 * _n(f.fraction_over):.1f} % of the time: "
                          "no controller can track it"))
 
-    tr = f.get("transient")
+    tr = f.transient
     if tr is not None:
         name = "start-up and step transients within authority"
-        events = "; ".join(f"t = {e['t']:.3g} s: Δθ = {e['d_theta']:.3g} rad, Δω = {e['d_omega']:.3g} rad/s, "
-                           f"at least {e['least_time']:.3g} s" for e in tr["events"][:3])
-        more = f" (+{len(tr['events']) - 3} more)" if len(tr["events"]) > 3 else ""
-        if not tr["events"]:
+        # a least time that is not finite (None) is infinite: the motor cannot close that gap
+        events = "; ".join(f"t = {_n(e.t):.3g} s: Δθ = {_n(e.d_theta):.3g} rad, Δω = {_n(e.d_omega):.3g} rad/s, "
+                           f"at least {math.inf if e.least_time is None else e.least_time:.3g} s"
+                           for e in tr.events[:3])
+        more = f" (+{len(tr.events) - 3} more)" if len(tr.events) > 3 else ""
+        if not tr.events:
             out.append(check(name, "pass", "x(0) is on the reference and the reference has no jumps"))
-        elif not math.isfinite(tr["least_time_total"]):
+        elif tr.least_time_total is None:
             out.append(check(name, "fail", f"{events}{more}: the motor cannot close the gap at all within u_max"))
         else:
-            detail = (f"{events}{more}; together at least {tr['least_time_total']:.3g} s = "
-                      f"{100 * tr['share']:.1f} % of the run ({tr['note']})")
-            out.append(check(name, "warn" if tr["limited"] else "pass", detail + (
-                "; the flatness verdict above leaves this out" if tr["limited"] else "")))
+            detail = (f"{events}{more}; together at least {tr.least_time_total:.3g} s = "
+                      f"{100 * _n(tr.share):.1f} % of the run ({tr.note})")
+            out.append(check(name, "warn" if tr.limited else "pass", detail + (
+                "; the flatness verdict above leaves this out" if tr.limited else "")))
 
-    m = analysis.margins["pid"]
+    m = analysis.margins.pid
     name = "PID margins"
     from mpcsmc_cli.analysis.linear import gain_margin_text
 
-    if not m["closed_loop_stable"]:
+    if not m.closed_loop_stable:
         detail = "discrete loop C(z)P(z) at rest: no margins"
         out.append(check(name, "fail", detail + "; the linear closed loop is unstable"))
-        m = None
     else:
-        detail = f"discrete loop C(z)P(z) at rest: {gain_margin_text(m)}, PM {m['pm']:.1f}° at {m['wcp']:.3g} rad/s"
-    down = None if m is None else m.get("gm_down")
-    if m is None:
-        pass
-    elif m["gm"] < PID_GM_MIN or m["pm"] < PID_PM_MIN or (down is not None and down > 1 / PID_GM_MIN):
-        out.append(check(name, "warn", detail + f" (below GM {PID_GM_MIN:g} up or 1/{PID_GM_MIN:g} down / PM "
-                                                f"{PID_PM_MIN:g}°)"))
-    else:
-        out.append(check(name, "pass", detail))
+        detail = (f"discrete loop C(z)P(z) at rest: {gain_margin_text(m)}, PM {_n(m.pm):.1f}° at "
+                  f"{_n(m.wcp):.3g} rad/s")
+        # an upward margin that is not finite is infinite (gm_infinite) or unknown: neither is below the minimum
+        low_up = m.gm is not None and m.gm < PID_GM_MIN
+        if low_up or _n(m.pm) < PID_PM_MIN or (m.gm_down is not None and m.gm_down > 1 / PID_GM_MIN):
+            out.append(check(name, "warn", detail + f" (below GM {PID_GM_MIN:g} up or 1/{PID_GM_MIN:g} down / PM "
+                                                    f"{PID_PM_MIN:g}°)"))
+        else:
+            out.append(check(name, "pass", detail))
 
     out += delay_margin_checks(analysis)
 
     b = analysis.bound
     if b is not None:
+        # the bound stays the JSON object the comparison shares (not a typed section)
         if b["converged"]:
             out.append(check("preview-optimal bound converged", "pass",
-                             f"{b['iterations']} convex solves, final change {b['final_change']:.2g} rad/s"))
+                             f"{b['iterations']} convex solves, final change {_n(b['final_change']):.2g} rad/s"))
         else:
             hist = [v for v in b.get("ISE_history") or [] if v is not None]
             settled = ""
@@ -167,7 +176,7 @@ def model_checks(analysis: Analysis) -> list[Check]:
                 rel = abs(hist[-1] - hist[-2]) / abs(hist[-1])
                 settled = f"; the ISE changed by {rel:.1e} (relative) in the last step"
             out.append(check("preview-optimal bound converged", "warn",
-                             f"stopped after {b['iterations']} solves with change {b['final_change']:.2g} rad/s "
+                             f"stopped after {b['iterations']} solves with change {_n(b['final_change']):.2g} rad/s "
                              f"(status {b['status']}){settled}: the bound is achievable but may not be optimal"))
     return out
 
@@ -181,24 +190,25 @@ def delay_margin_checks(analysis: Analysis) -> list[Check]:
     (with the scenario's computation delay, :func:`mpcsmc_cli.analysis.linear.delay_margin`) are stable and
     tolerate more delay: pass at DELAY_MARGIN_WARN_SAMPLES samples or more, warn below, fail when a loop is
     unstable with the delay (no margin). An analysis saved before the delay margins has no row."""
-    m_pid = analysis.margins.get("pid") or {}
-    loops = analysis.loops or {}
-    rows = {"PID": (m_pid.get("closed_loop_stable"), m_pid)}
-    if isinstance(loops.get("mpc"), dict):
-        rows["MPC"] = (loops["mpc"].get("stable"), loops["mpc"].get("margins") or {})
-    if not all("delay_margin_s" in m or not stable for stable, m in rows.values()):
+    m_pid = analysis.margins.pid
+    rows = {"PID": (m_pid.closed_loop_stable, m_pid)}
+    mpc = analysis.loops.mpc if analysis.loops is not None else None
+    if mpc is not None:
+        rows["MPC"] = (mpc.stable, mpc.margins)
+    # delay_margin_infinite is None where the delay margin was not computed (an older analysis)
+    if not all(not stable or (m is not None and m.delay_margin_infinite is not None) for stable, m in rows.values()):
         return []
-    d = m_pid.get("delay_samples", 0)
+    d = m_pid.delay_samples
     parts, status = [], "pass"
     for name, (stable, m) in rows.items():
         if not stable:
             parts.append(f"{name}: unstable with the delay")
             status = "fail"
-        elif m.get("delay_margin_infinite"):
+        elif m.delay_margin_infinite:
             parts.append(f"{name}: infinite (no gain crossover)")
         else:
-            tau, n = m["delay_margin_s"], m["delay_margin_samples"]
-            parts.append(f"{name}: {1e3 * tau:.4g} ms = {n:.3g} samples (crossover {m['delay_margin_w']:.4g} rad/s)")
+            tau, n = _n(m.delay_margin_s), _n(m.delay_margin_samples)
+            parts.append(f"{name}: {1e3 * tau:.4g} ms = {n:.3g} samples (crossover {_n(m.delay_margin_w):.4g} rad/s)")
             if not tau > 0:
                 status = "fail"
             elif n < DELAY_MARGIN_WARN_SAMPLES and status == "pass":
@@ -285,12 +295,12 @@ CURRENT_LIMIT_RTOL = 0.01
 """A run's peak |i| within current_limit (1 + CURRENT_LIMIT_RTOL) keeps the limit (the MPC's is a soft one)."""
 
 
-def reference_current_check(feasibility: dict, limit: float) -> list[Check]:
+def reference_current_check(feasibility, limit: float) -> list[Check]:
     """"reference current within the limit": the flat reference's peak current (the current the model needs
-    to follow r exactly, :mod:`mpcsmc_cli.analysis.feasibility`) against ``implementation.current_limit``."""
-    peak = feasibility.get("peak_current")
+    to follow r exactly, :mod:`mpcsmc_cli.analysis.feasibility`'s record) against ``implementation.current_limit``."""
+    peak = feasibility.peak_current
     name = "reference current within the limit"
-    if peak is None or not math.isfinite(peak):
+    if peak is None:
         return [check(name, "warn", "the reference's current is not known (no flatness result)")]
     detail = f"the reference needs at most {peak:.4g} A against current_limit = {limit:g} A"
     return [check(name, "pass" if peak <= limit else "fail",

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
@@ -34,6 +34,9 @@ from mpcsmc_cli.disturbance import deterministic_part, peak_deterministic
 from mpcsmc_cli.plant import required_current, required_current_rate, required_voltage, steady_speed
 from mpcsmc_cli.reference import sample_reference
 from mpcsmc_cli.scenario import Scenario
+
+if TYPE_CHECKING:
+    from mpcsmc_cli.analysis.records import Feasibility, Transient
 
 
 def flatness_inputs(scenario: Scenario, refine: int = 1) -> dict:
@@ -64,12 +67,12 @@ PEAK_REFINE = 10
 where ṙ crosses zero, and the sampled peak can miss a fraction of a percent of it)."""
 
 
-def feasibility(scenario: Scenario) -> dict:
+def feasibility(scenario: Scenario) -> "Feasibility":
     """Peak voltage and current the reference needs, against u_max, and a verdict.
 
     Returns
     -------
-    dict
+    Feasibility
         ``peak_voltage`` [V], ``peak_current`` [A], ``peak_speed`` [rad/s]
         (maxima over [0, T) on a grid ``PEAK_REFINE`` times finer than Ts;
         ``peak_voltage_sampled`` is the maximum over the samples t_k alone),
@@ -77,10 +80,12 @@ def feasibility(scenario: Scenario) -> dict:
         (peak_voltage ≤ u_max), ``fraction_over`` (fraction of the samples
         t_k, k = 0..N−1, where |u(t_k)| > u_max), ``t_peak_voltage`` and the
         traces ``t``, ``u_required``, ``i_required`` on the samples t_k
-        (lists, for the report); ``transient``: the start-up and the
+        (for the report); ``transient``: the start-up and the
         reference's jumps, which the flatness verdict leaves out
         (:func:`transient_authority`).
     """
+    from mpcsmc_cli.analysis.records import Feasibility
+
     f = flatness_inputs(scenario)
     fine = flatness_inputs(scenario, refine=PEAK_REFINE)
     u_max = scenario.actuator.u_max
@@ -88,21 +93,21 @@ def feasibility(scenario: Scenario) -> dict:
     au_fine = np.abs(fine["u_required"])
     k = int(np.argmax(au_fine))
     peak_v = float(au_fine[k])
-    return {
-        "peak_voltage": peak_v,
-        "peak_voltage_sampled": float(au.max()),
-        "peak_current": float(np.max(np.abs(fine["i_required"]))),
-        "peak_speed": float(np.max(np.abs(fine["speed"]))),
-        "u_max": u_max,
-        "ratio": peak_v / u_max,
-        "feasible": bool(peak_v <= u_max),
-        "fraction_over": float(np.mean(au > u_max)),
-        "t_peak_voltage": float(fine["t"][k]),
-        "t": f["t"].tolist(),
-        "u_required": f["u_required"].tolist(),
-        "i_required": f["i_required"].tolist(),
-        "transient": transient_authority(scenario),
-    }
+    return Feasibility(
+        peak_voltage=peak_v,
+        peak_voltage_sampled=float(au.max()),
+        peak_current=float(np.max(np.abs(fine["i_required"]))),
+        peak_speed=float(np.max(np.abs(fine["speed"]))),
+        u_max=u_max,
+        ratio=peak_v / u_max,
+        feasible=bool(peak_v <= u_max),
+        fraction_over=float(np.mean(au > u_max)),
+        t_peak_voltage=float(fine["t"][k]),
+        t=f["t"],
+        u_required=f["u_required"],
+        i_required=f["i_required"],
+        transient=transient_authority(scenario),
+    )
 
 
 TRANSIENT_SHARE_MAX = 0.05
@@ -143,13 +148,13 @@ def transient_authority(scenario: Scenario) -> dict:
 
     Returns
     -------
-    dict
+    Transient
         ``events`` (``t`` [s], ``d_theta`` [rad], ``d_omega`` [rad/s],
         ``least_time`` [s], ``what``), ``least_time_total`` [s], ``share``
         (of T), ``a_max`` [rad/s²], ``w_max`` [rad/s], ``limited``
         (share > :data:`TRANSIENT_SHARE_MAX`), ``note``.
     """
-    from mpcsmc_cli.plant import steady_speed
+    from mpcsmc_cli.analysis.records import Transient, TransientEvent
 
     p, u_max = scenario.plant, scenario.actuator.u_max
     Ts, N = scenario.simulation.Ts, scenario.n_steps
@@ -159,13 +164,13 @@ def transient_authority(scenario: Scenario) -> dict:
     w_max = abs(steady_speed(u_max, p, a_d))
     x0 = scenario.simulation.x0
     speed = scenario.reference.quantity == "speed"
-    events = []
-    if speed:  # r is the speed: only speed gaps (θ is free)
+    gaps = []  # (t, d_theta, d_omega, what)
+    if speed:
         d_th0, d_w0 = 0.0, float(ref.r[0] - x0[1])
     else:
         d_th0, d_w0 = float(ref.r[0] - x0[0]), float(ref.rd[0] - x0[1])
     if abs(d_th0) > 0 or abs(d_w0) > 0:
-        events.append({"t": 0.0, "d_theta": d_th0, "d_omega": d_w0, "what": "start: x(0) is not on the reference"})
+        gaps.append((0.0, d_th0, d_w0, "start: x(0) is not on the reference"))
     if N > 1:
         # a jump: a change per sample far larger than the derivative the reference itself reports
         pos, vel, acc = (None, ref.r, ref.rd) if speed else (ref.r, ref.rd, ref.rdd)
@@ -179,23 +184,23 @@ def transient_authority(scenario: Scenario) -> dict:
         curv = Ts * np.maximum(np.abs(acc[:-1]), np.abs(acc[1:]))
         jump_w = np.abs(drd) > 10.0 * curv + 1e-9 * (1.0 + np.abs(vel[1:]))
         for k in np.flatnonzero(jump_r | jump_w)[:100]:
-            events.append({"t": float(ref.t[k + 1]), "d_theta": float(dr[k]) if jump_r[k] else 0.0,
-                           "d_omega": float(drd[k]) if jump_w[k] else 0.0, "what": "the reference jumps"})
-    for e in events:
-        e["least_time"] = _least_move_time(e["d_theta"], e["d_omega"], a_max, w_max)
-    total = float(sum(e["least_time"] for e in events))
+            gaps.append((float(ref.t[k + 1]), float(dr[k]) if jump_r[k] else 0.0,
+                         float(drd[k]) if jump_w[k] else 0.0, "the reference jumps"))
+    least = [_least_move_time(d_th, d_w, a_max, w_max) for _, d_th, d_w, _ in gaps]
+    total = float(sum(least))
     T = N * Ts
     share = total / T if T > 0 else 0.0
-    return {
-        "events": events,
-        "least_time_total": total,
-        "share": share,
-        "a_max": a_max,
-        "w_max": w_max,
-        "limited": bool(share > TRANSIENT_SHARE_MAX),
-        "note": ("lower bound: acceleration ≤ (K u_max/R + |a_d|)/J, speed ≤ the steady speed at u_max; "
-                 "friction, back-EMF and the electrical lag L/R ignored, so the true transient is longer"),
-    }
+    return Transient(
+        events=tuple(TransientEvent(t=t, d_theta=d_th, d_omega=d_w, what=what, least_time=lt)
+                     for (t, d_th, d_w, what), lt in zip(gaps, least)),
+        least_time_total=total,
+        share=share,
+        a_max=a_max,
+        w_max=w_max,
+        limited=bool(share > TRANSIENT_SHARE_MAX),
+        note=("lower bound: acceleration ≤ (K u_max/R + |a_d|)/J, speed ≤ the steady speed at u_max; "
+              "friction, back-EMF and the electrical lag L/R ignored, so the true transient is longer"),
+    )
 
 
 SUFFICIENT = "sufficient"
@@ -240,27 +245,25 @@ class AuthorityVerdict:
         return self.verdict == INSUFFICIENT
 
 
-def verdict_from_feasibility(feas: Mapping[str, Any]) -> AuthorityVerdict | None:
+def verdict_from_feasibility(feas: "Feasibility | None") -> AuthorityVerdict | None:
     """The verdict from a :func:`feasibility` result, computed now or loaded from a saved ``analysis.json``.
 
-    None when the result has no finite peak voltage (an analysis without the
+    None when there is no result or it has no finite peak voltage (an analysis without the
     flatness part). A saved result without ``feasible`` is judged by
     ``peak_voltage <= u_max``; one without ``transient`` has no transient share.
     """
-    peak = feas.get("peak_voltage")
-    if isinstance(peak, bool) or not isinstance(peak, (int, float)) or not math.isfinite(peak):
+    if feas is None or feas.peak_voltage is None:
         return None
-    u_max = feas.get("u_max")
-    u_max = float(u_max) if isinstance(u_max, (int, float)) and not isinstance(u_max, bool) else math.nan
-    feasible = feas.get("feasible")
+    peak = feas.peak_voltage
+    u_max = math.nan if feas.u_max is None else feas.u_max
+    feasible = feas.feasible
     if feasible is None:
         feasible = peak <= u_max  # False when u_max is unknown (NaN)
-    tr = feas.get("transient") if isinstance(feas.get("transient"), Mapping) else {}
-    share = tr.get("share")
-    share = float(share) if isinstance(share, (int, float)) and not isinstance(share, bool) else None
+    tr = feas.transient
+    share = None if tr is None else tr.share
     if not feasible:
         verdict = INSUFFICIENT
-    elif tr.get("limited"):
+    elif tr is not None and tr.limited:
         verdict = LIMITED
     else:
         verdict = SUFFICIENT

@@ -503,15 +503,21 @@ def delay_margin(L, Ts: float | None = None) -> dict:
     }
 
 
-def gain_margin_text(m: dict) -> str:
-    """``GM +x dB (at w rad/s) / −y dB (at w) `` as a textbook states it: ``none`` where there is no crossover."""
-    if m.get("gm_infinite") or m.get("gm") is None or not math.isfinite(m["gm"]):
+def gain_margin_text(m) -> str:
+    """``GM +x dB (at w rad/s) / −y dB (at w) `` as a textbook states it: ``none`` where there is no crossover.
+
+    ``m``: a :class:`~mpcsmc_cli.analysis.records.GainPhaseMargins` (its numbers None where not finite)."""
+    if m.gm_infinite or m.gm is None:
         up = "none"
     else:
-        up = f"{m['gm']:.3g} ({m['gm_db']:+.1f} dB) at {m['wcg']:.3g} rad/s"
-    down = "none" if m.get("gm_down") is None else (
-        f"{m['gm_down']:.3g} ({m['gm_down_db']:+.1f} dB) at {m['wcg_down']:.3g} rad/s")
+        up = f"{m.gm:.3g} ({_nan(m.gm_db):+.1f} dB) at {_nan(m.wcg):.3g} rad/s"
+    down = "none" if m.gm_down is None else (
+        f"{m.gm_down:.3g} ({_nan(m.gm_down_db):+.1f} dB) at {_nan(m.wcg_down):.3g} rad/s")
     return f"upward GM {up}, downward GM {down}"
+
+
+def _nan(v) -> float:
+    return math.nan if v is None else v
 
 
 def pid_analysis(scenario: Scenario, model_rest: dict) -> dict:
@@ -575,8 +581,10 @@ def frequency_response(sys, omega) -> tuple[np.ndarray, np.ndarray]:
 
 def bode_data(sys, omega) -> dict:
     """|G(jω)| in dB and the unwrapped phase in degrees (discrete systems on e^{jωTs})."""
+    from mpcsmc_cli.analysis.records import BodeCurve
+
     omega, G = frequency_response(sys, omega)
-    return {"omega": omega, "mag_db": 20 * np.log10(np.abs(G)), "phase_deg": np.degrees(np.unwrap(np.angle(G)))}
+    return BodeCurve(omega=omega, mag_db=20 * np.log10(np.abs(G)), phase_deg=np.degrees(np.unwrap(np.angle(G))))
 
 
 def state_feedback_loop(Ad: np.ndarray, Bd: np.ndarray, K: np.ndarray, Ts: float):
@@ -605,7 +613,7 @@ def loop_properties(L, omega) -> dict:
 
     Returns
     -------
-    dict
+    LoopProperties
         ``stable`` (closed loop 1/(1 + L)), ``closed_loop_poles``; ``margins``
         (:func:`loop_margins`); ``disk_margin`` α, ``disk_gain_margin_db``,
         ``disk_phase_margin_deg`` (balanced, skew σ = 0:
@@ -616,6 +624,8 @@ def loop_properties(L, omega) -> dict:
     """
     import control
 
+    from mpcsmc_cli.analysis.records import LoopMargins, LoopProperties, pairs
+
     omega = np.asarray(omega, dtype=float)
     S = control.feedback(1, L)
     T = control.feedback(L, 1)
@@ -624,31 +634,19 @@ def loop_properties(L, omega) -> dict:
     s_mag = np.abs(frequency_response(S, omega)[1])
     t_mag = np.abs(frequency_response(T, omega)[1])
     l_resp = frequency_response(L, omega)[1]
-    out = {
-        "stable": stable,
-        "closed_loop_poles": poles,
-        "omega": omega,
-        "S_db": 20 * np.log10(s_mag),
-        "T_db": 20 * np.log10(t_mag),
-        "L_db": 20 * np.log10(np.abs(l_resp)),
-        "L_phase_deg": np.degrees(np.unwrap(np.angle(l_resp))),
-        "peak_S": float(np.max(s_mag)),
-        "w_peak_S": float(omega[int(np.argmax(s_mag))]),
-        "peak_T": float(np.max(t_mag)),
-        "w_peak_T": float(omega[int(np.argmax(t_mag))]),
-        "margins": None,
-        "disk_margin": None,
-        "disk_gain_margin_db": None,
-        "disk_phase_margin_deg": None,
-    }
+    traces = dict(stable=stable, closed_loop_poles=pairs(poles), omega=omega, S_db=20 * np.log10(s_mag),
+                  T_db=20 * np.log10(t_mag), L_db=20 * np.log10(np.abs(l_resp)),
+                  L_phase_deg=np.degrees(np.unwrap(np.angle(l_resp))))
     if not stable:
         # the frequency response of an unstable closed loop is no steady-state gain: no ‖S‖∞, no margins
-        out.update(peak_S=None, w_peak_S=None, peak_T=None, w_peak_T=None)
-    else:
-        out["margins"] = {**loop_margins(L), **delay_margin(L)}
-        dm, dgm, dpm = control.disk_margins(L, omega, skew=0.0)
-        out.update(disk_margin=float(dm), disk_gain_margin_db=float(dgm), disk_phase_margin_deg=float(dpm))
-    return out
+        return LoopProperties(**traces)
+    dm, dgm, dpm = control.disk_margins(L, omega, skew=0.0)
+    return LoopProperties(
+        **traces,
+        peak_S=float(np.max(s_mag)), w_peak_S=float(omega[int(np.argmax(s_mag))]),
+        peak_T=float(np.max(t_mag)), w_peak_T=float(omega[int(np.argmax(t_mag))]),
+        margins=LoopMargins(**loop_margins(L), **delay_margin(L)),
+        disk_margin=float(dm), disk_gain_margin_db=float(dgm), disk_phase_margin_deg=float(dpm))
 
 
 __all__ = [

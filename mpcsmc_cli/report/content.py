@@ -325,7 +325,7 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
     when the powered runs live at ±u_max); this function gathers the facts it is judged from and
     formats the lines and the headline.
     """
-    feas = (data.analysis.feasibility if data.analysis is not None else None) or {}
+    feas = data.analysis.feasibility if data.analysis is not None else None
     one = verdict_from_feasibility(feas)
     lines = []
     stated = None
@@ -334,10 +334,10 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
         line = f"Following the reference exactly, from a state already on it, needs up to {fmt(peak)} V"
         if _finite(u_max):
             line += f" against the limit ±{fmt(u_max)} V ({fmt(peak / u_max, 3)}× the limit)"
-        if _finite(feas.get("peak_current")):
-            line += f" and up to {fmt(feas['peak_current'])} A"
-        if _finite(feas.get("fraction_over")):
-            line += f"; the reference asks for more than the limit {100 * float(feas['fraction_over']):.0f} % of the time"
+        if _finite(feas.peak_current):
+            line += f" and up to {fmt(feas.peak_current)} A"
+        if _finite(feas.fraction_over):
+            line += f"; the reference asks for more than the limit {100 * float(feas.fraction_over):.0f} % of the time"
         lines.append(line + ".")
     else:
         lines.append("The flatness analysis of the required voltage is not available for these results; "
@@ -360,14 +360,14 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
             lines.append(f"The unpowered motor (open-loop, u = 0) scores ISE {fmt(ol)}; the best controller, "
                          f"{best}, scores {fmt(_mean(data, best, 'ISE'))}, {100 * open_loop_ratio:.2g} % of the "
                          "unpowered value.")
-    tr = feas.get("transient") if isinstance(feas.get("transient"), dict) else None
-    if tr is not None and tr.get("events"):
-        first = tr["events"][0]
+    tr = feas.transient if feas is not None else None
+    if tr is not None and tr.events:
+        first = tr.events[0]
         lines.append(f"The flatness figure assumes the motor is on the reference from t = 0; it is not at "
-                     f"{len(tr['events'])} instant(s) (first t = {fmt(first.get('t'))} s: Δθ = "
-                     f"{fmt(first.get('d_theta'))} rad, Δω = {fmt(first.get('d_omega'))} rad/s). Closing these "
-                     f"gaps takes at least {fmt(tr.get('least_time_total'))} s, "
-                     f"{100 * float(tr.get('share') or 0):.1f} % of the run (a lower bound).")
+                     f"{len(tr.events)} instant(s) (first t = {fmt(first.t)} s: Δθ = "
+                     f"{fmt(first.d_theta)} rad, Δω = {fmt(first.d_omega)} rad/s). Closing these "
+                     f"gaps takes at least {fmt(tr.least_time_total)} s, "
+                     f"{100 * float(tr.share or 0):.1f} % of the run (a lower bound).")
     shares = {}
     for c in data.controllers:
         v = _mean(data, c, "time_in_saturation")
@@ -631,30 +631,26 @@ def alarms(data: ReportData, checklist_rows: list[dict[str, str]] | None = None)
 def loop_table(data: ReportData) -> dict[str, Any]:
     """The saved analysis' loops at the plant input: margins, disk margins, peak |S| (unavailable: why)."""
     loops = data.analysis.loops if data.analysis is not None else None
-    if not isinstance(loops, dict):
+    if loops is None:
         return {"available": False, "reason": data.analysis_note or "the analysis (loops) was not saved with these "
                                                                     "results", "rows": [], "note": ""}
     rows = []
-    for name, lp in loops.items():
-        if not isinstance(lp, dict):
-            continue
-        mg = lp.get("margins") if isinstance(lp.get("margins"), dict) else {}
-        stable = bool(lp.get("stable"))
+    for name, lp in loops.laws():
+        mg = lp.margins
         rows.append({
             "loop": LOOP_LABELS.get(name, name),
-            "stable": "stable" if stable else "UNSTABLE",
+            "stable": "stable" if lp.stable else "UNSTABLE",
             # gain margins as a textbook states them: the dB the loop gain may rise / fall by, "none" where
             # the loop has no phase crossover in that direction
-            "gm": ("none" if mg.get("gm_infinite") else fmt(mg.get("gm_db"), 3)) if mg else "–",
-            "gm_down": ("none" if mg.get("gm_down") is None else fmt(mg.get("gm_down_db"), 3)) if mg else "–",
-            "pm": fmt(mg.get("pm"), 3) if mg else "–",
-            "dm": fmt(lp.get("disk_margin"), 3),
-            "dgm": fmt(lp.get("disk_gain_margin_db"), 3),
-            "dpm": fmt(lp.get("disk_phase_margin_deg"), 3),
-            "peak_s": (f"{fmt(lp.get('peak_S'), 3)} at {fmt(lp.get('w_peak_S'), 3)} rad/s"
-                       if _finite(lp.get("peak_S")) else "–"),
+            "gm": ("none" if mg.gm_infinite else fmt(mg.gm_db, 3)) if mg else "–",
+            "gm_down": ("none" if mg.gm_down is None else fmt(mg.gm_down_db, 3)) if mg else "–",
+            "pm": fmt(mg.pm, 3) if mg else "–",
+            "dm": fmt(lp.disk_margin, 3),
+            "dgm": fmt(lp.disk_gain_margin_db, 3),
+            "dpm": fmt(lp.disk_phase_margin_deg, 3),
+            "peak_s": f"{fmt(lp.peak_S, 3)} at {fmt(lp.w_peak_S, 3)} rad/s" if _finite(lp.peak_S) else "–",
         })
-    return {"available": True, "rows": rows, "reason": "", "note": str(loops.get("note", ""))}
+    return {"available": True, "rows": rows, "reason": "", "note": loops.note}
 
 
 def chattering(data: ReportData) -> dict[str, Any]:
@@ -679,11 +675,12 @@ def chattering(data: ReportData) -> dict[str, Any]:
             rows.append({"controller": c, "cells": [fmt(mean("dominant_hz"), 3), f"{100 * mean('high_share'):.1f} %"
                          if _finite(mean("high_share")) else "–", fmt(mean("chattering_index"), 3),
                          fmt(mean("TV_u")), fmt(mean("reversals_per_s"), 3)]})
-    q = ((data.analysis.sliding_surface if data.analysis is not None else None) or {}).get("quasi_sliding")
+    ss = data.analysis.sliding_surface if data.analysis is not None else None
+    q = ss.quasi_sliding if ss is not None else None
     quasi = None
-    if isinstance(q, dict) and isinstance(q.get("k0"), dict) and isinstance(q.get("k_max"), dict):
-        quasi = {"eta": fmt(q.get("eta")), "Ts": fmt(q.get("Ts")),
-                 "rows": [{"k": fmt(q[lab].get("k")), "band": fmt(q[lab].get("band"), 3),
-                           "ratio": fmt(q[lab].get("band_over_eta"), 3)} for lab in ("k0", "k_max")],
-                 "note": str(q.get("note", ""))}
+    if q is not None:
+        quasi = {"eta": fmt(q.eta), "Ts": fmt(q.Ts),
+                 "rows": [{"k": fmt(b.k), "band": fmt(b.band, 3), "ratio": fmt(b.band_over_eta, 3)}
+                          for b in (q.k0, q.k_max)],
+                 "note": q.note}
     return {"split_hz": f"{CHATTER_SPLIT_HZ:g}", "rows": rows, "quasi": quasi}
