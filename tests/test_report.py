@@ -503,6 +503,9 @@ def test_diverged_runs_are_reported_not_hidden(tmp_path, monkeypatch):
     ("analysis.json", lambda a: a["checks"].insert(0, {"name": 1}), "analysis.json: checks[0]"),
     ("analysis.json", lambda a: a["checks"].insert(1, {"name": "x", "status": "ok", "detail": ""}), "checks[1]"),
     ("analysis.json", lambda a: a["checks"].append({"name": "x", "status": "pass", "detail": 3}), "checks["),
+    # a typed section missing a key every analysis writes (records.PidMargins): the key path is named
+    ("analysis.json", lambda a: a["margins"]["pid"].pop("closed_loop_stable"),
+     "analysis.json: margins.pid.closed_loop_stable"),
 ])
 def test_malformed_saved_json_is_one_input_error_naming_the_key(made, tmp_path, file, change, expect):
     from mpcsmc_cli.report import report_from_folder

@@ -1,7 +1,7 @@
 """The report's figures: matplotlib, one style, returned as inline SVG text.
 
 Every function takes loaded data (:class:`~mpcsmc_cli.report.data.ReportData`
-or the saved ``analysis`` dict) and returns a :class:`Figure` (an id, a
+and the saved analysis, :class:`~mpcsmc_cli.analysis.records.Analysis`) and returns a :class:`Figure` (an id, a
 title, a caption and the SVG markup), or ``None`` when the data it needs was
 not saved. Text stays text in the SVG (``svg.fonttype = 'none'``) so the
 HTML and the PDF made from it are searchable. Time plots all span the run's
@@ -294,11 +294,16 @@ def _speed(data) -> bool:
     return data.readings.get("reference.quantity") == "speed"
 
 
+def _bound(analysis) -> dict:
+    """The saved analysis' preview-optimal bound (its JSON object, shared with the comparison), or {}."""
+    return (analysis.bound if analysis is not None else None) or {}
+
+
 @_styled
 def tracking_figure(data, analysis=None) -> Figure:
     fig, axes, wins = _panels(data, ["all"], height_per=2.4)
     first = next(iter(data.runs.values()))[0].trajectory
-    bound = (analysis or {}).get("bound") or {}
+    bound = _bound(analysis)
     speed = _speed(data)
     col, sym = ("omega", "ω") if speed else ("theta", "θ")
     for j, (_, t0, t1) in enumerate(wins):
@@ -754,7 +759,7 @@ def metric_bars_figure(data, analysis=None, paper: dict | None = None) -> Figure
     fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 4.4), layout="constrained")
     ctrls = data.controllers
     x = np.arange(len(ctrls))
-    bound = (analysis or {}).get("bound") or {}
+    bound = _bound(analysis)
     for ax, name in zip(axes.ravel(), BAR_METRICS):
         means, errs = [], []
         for ctrl in ctrls:
@@ -805,22 +810,22 @@ def metric_bars_figure(data, analysis=None, paper: dict | None = None) -> Figure
 
 @_styled
 def bode_figure(data, analysis=None) -> Figure | None:
-    bode = (analysis or {}).get("bode") or {}
-    curves = {k: v for k, v in bode.items() if isinstance(v, dict) and v.get("omega")}
+    bode = analysis.bode if analysis is not None else None
+    curves = {} if bode is None else {k: c for k, c in (("plant", bode.plant), ("pid_loop", bode.pid_loop)) if c.omega}
     if not curves:
         return None
     fig, axes = _new(2, 4.4)
     styles = {"plant": ("#333333", "plant θ/u"), "pid_loop": (color("pid"), "PID loop gain C·P")}
     for key, c in curves.items():
         col, label = styles.get(key, (None, key))
-        w = np.asarray(c["omega"], dtype=float)
-        axes[0].semilogx(w, np.asarray(c["mag_db"], dtype=float), color=col, label=label)
-        axes[1].semilogx(w, np.asarray(c["phase_deg"], dtype=float), color=col, label=label)
+        w = np.asarray(c.omega, dtype=float)
+        axes[0].semilogx(w, np.asarray(c.mag_db, dtype=float), color=col, label=label)
+        axes[1].semilogx(w, np.asarray(c.phase_deg, dtype=float), color=col, label=label)
     axes[0].axhline(0.0, color="#000000", lw=0.8)
     axes[1].axhline(-180.0, color="#000000", lw=0.8)
-    m = ((analysis or {}).get("margins") or {}).get("pid") or {}
+    m = analysis.margins.pid if analysis.margins is not None else None
     notes = []
-    gm, pm, wcg, wcp = (m.get(k) for k in ("gm", "pm", "wcg", "wcp"))
+    gm, pm, wcg, wcp = (None, None, None, None) if m is None else (m.gm, m.pm, m.wcg, m.wcp)
     if pm is not None and wcp is not None and math.isfinite(wcp) and wcp > 0:
         axes[1].plot([wcp, wcp], [-180.0, -180.0 + pm], color=LIMIT_COLOR, lw=2.0)
         axes[0].axvline(wcp, color=LIMIT_COLOR, ls=":", lw=1.0)
@@ -838,7 +843,7 @@ def bode_figure(data, analysis=None) -> Figure | None:
     axes[0].legend(loc="lower left")
     if notes:
         axes[0].set_title("PID loop: " + "; ".join(notes))
-    note = str(bode.get("note") or "").strip()
+    note = bode.note.strip()
     return Figure("bode", "Bode plots with the PID loop's margins",
                   "Frequency response of the linearised plant θ/u at rest and of the PID loop gain C·P, "
                   "with the gain and phase margins marked (bars) at their crossover frequencies."
@@ -868,16 +873,20 @@ def _is_discrete(name: str) -> bool:
     return not (name in CONTINUOUS_POLES or "continuous" in name)
 
 
-def _analysed_poles(analysis: dict) -> dict[str, list]:
-    """Every eigenvalue set of the analysis; the linear laws of ``mpc`` fill in sets an older ``poles`` lacks."""
-    poles = dict((analysis or {}).get("poles") or {})
-    mpc = (analysis or {}).get("mpc") or {}
+def _analysed_poles(analysis) -> dict[str, tuple]:
+    """Every eigenvalue set of the analysis (:class:`~mpcsmc_cli.analysis.records.Analysis`); the linear laws of
+    ``mpc`` fill in sets an older ``poles`` lacks."""
+    if analysis is None:
+        return {}
+    poles = analysis.poles.sets() if analysis.poles is not None else {}
+    mpc = analysis.mpc
     for law in ("hybrid_linear", "smc_linear"):
+        part = getattr(mpc, law) if mpc is not None else None
         for k in ("k0", "k_max"):
-            ev = ((mpc.get(law) or {}).get(k) or {}).get("closed_loop_eigenvalues")
+            ev = getattr(part, k).closed_loop_eigenvalues if part is not None else None
             if ev and f"{law}_{k}" not in poles:
                 poles[f"{law}_{k}"] = ev
-    return {k: v for k, v in poles.items() if isinstance(v, list) and v and isinstance(v[0], (list, tuple))}
+    return {k: v for k, v in poles.items() if v}
 
 
 def _pole_label(k: str, z: np.ndarray, discrete: bool) -> str:
@@ -952,12 +961,12 @@ def pole_figure(data, analysis=None) -> Figure | None:
 
 @_styled
 def feasibility_figure(data, analysis=None) -> Figure | None:
-    feas = (analysis or {}).get("feasibility") or {}
-    if not (feas.get("t") and feas.get("u_required")):
+    feas = analysis.feasibility if analysis is not None else None
+    if feas is None or not (feas.t and feas.u_required):
         return None
-    t = np.asarray(feas["t"], dtype=float)
-    u = np.asarray(feas["u_required"], dtype=float)
-    u_max = float(feas.get("u_max") or (_u_max(data) or math.nan))
+    t = np.asarray(feas.t, dtype=float)
+    u = np.asarray(feas.u_required, dtype=float)
+    u_max = float(feas.u_max or (_u_max(data) or math.nan))
     fig, (ax,) = _new(1, 2.8)
     _series(ax, t, u, color="#000000", label="voltage the reference needs (flatness)")
     if math.isfinite(u_max):
@@ -971,8 +980,8 @@ def feasibility_figure(data, analysis=None) -> Figure | None:
     ax.set_ylabel("voltage [V]")
     _legend(ax, 2)
     _time_axes([ax], max(_T(data), float(t[-1])))
-    peak = feas.get("peak_voltage")
-    frac = feas.get("fraction_over")
+    peak = feas.peak_voltage
+    frac = feas.fraction_over
     extra = ""
     if peak is not None:
         extra += f" Peak {peak:.4g} V against ±{u_max:g} V"
@@ -992,23 +1001,23 @@ _LOOP_STYLE = {"pid": (color("pid"), "-", "PID"), "mpc": (color("mpc"), "-", "MP
 
 @_styled
 def sensitivity_figure(data, analysis=None) -> Figure | None:
-    loops = (analysis or {}).get("loops")
-    if not isinstance(loops, dict):
+    loops = analysis.loops if analysis is not None else None
+    if loops is None:
         return None
-    curves = {k: v for k, v in loops.items() if isinstance(v, dict) and v.get("omega") and v.get("S_db")}
+    curves = {name: lp for name, lp in loops.laws() if lp.omega and lp.S_db}
     if not curves:
         return None
     fig, axes = _new(2, 4.4)
     unstable = []
     for name, lp in curves.items():
         c, ls, label = _LOOP_STYLE.get(name, ("#9467bd", "-", name))
-        if not lp.get("stable"):
+        if not lp.stable:
             unstable.append(label)
             continue
-        w = np.asarray(lp["omega"], dtype=float)
-        axes[0].semilogx(w, np.asarray(lp["S_db"], dtype=float), color=c, ls=ls,
-                         label=f"{label} (peak |S| {lp['peak_S']:.3g})" if _num(lp.get("peak_S")) else label)
-        axes[1].semilogx(w, np.asarray(lp["T_db"], dtype=float), color=c, ls=ls)
+        w = np.asarray(lp.omega, dtype=float)
+        axes[0].semilogx(w, np.asarray(lp.S_db, dtype=float), color=c, ls=ls,
+                         label=f"{label} (peak |S| {lp.peak_S:.3g})" if _num(lp.peak_S) else label)
+        axes[1].semilogx(w, np.asarray(lp.T_db, dtype=float), color=c, ls=ls)
     for ax in axes:
         ax.axhline(0.0, color="#000000", lw=0.6)
     axes[0].axhline(20 * math.log10(2.0), color="#555555", ls=":", lw=0.9, label="|S| = 2 (6 dB)")
