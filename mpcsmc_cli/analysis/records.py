@@ -184,23 +184,30 @@ class GainPhaseMargins(Record):
     wcp: Num = Field(None, description="gain-crossover frequency [rad/s]")
 
 
+#: The delay margin's fields (:func:`mpcsmc_cli.analysis.linear.delay_margin`; LoopMargins, PidMargins).
+DelayS = Annotated[Num, Field(description="least extra delay that destabilises [s] (null: infinite)")]
+DelaySamples = Annotated[Num, Field(description="the same in samples")]
+DelayInfinite = Annotated[bool | None, Field(description="no gain crossover (null: not computed)")]
+DelayW = Annotated[Num, Field(description="the crossover where it is read [rad/s]")]
+
+
 class LoopMargins(GainPhaseMargins):
     """Margins of a loop with its delay margin (:func:`mpcsmc_cli.analysis.linear.delay_margin`)."""
 
-    delay_margin_s: Num = Field(None, description="least extra delay that destabilises [s] (null: infinite)")
-    delay_margin_samples: Num = Field(None, description="the same in samples")
-    delay_margin_infinite: bool | None = Field(None, description="no gain crossover (null: not computed)")
-    delay_margin_w: Num = Field(None, description="the crossover where it is read [rad/s]")
+    delay_margin_s: DelayS = None
+    delay_margin_samples: DelaySamples = None
+    delay_margin_infinite: DelayInfinite = None
+    delay_margin_w: DelayW = None
 
 
 class PidMargins(GainPhaseMargins):
     """``margins.pid``: the discrete loop C(z)P(z) as simulated."""
 
     closed_loop_stable: bool = Field(description="1/(1 + L) stable")
-    delay_margin_s: Num = Field(None, description="least extra delay that destabilises [s] (null: infinite)")
-    delay_margin_samples: Num = Field(None, description="the same in samples")
-    delay_margin_infinite: bool | None = Field(None, description="no gain crossover (null: not computed)")
-    delay_margin_w: Num = Field(None, description="the crossover where it is read [rad/s]")
+    delay_margin_s: DelayS = None
+    delay_margin_samples: DelaySamples = None
+    delay_margin_infinite: DelayInfinite = None
+    delay_margin_w: DelayW = None
     delay_samples: int = Field(0, description="the computation delay in the loop [samples]")
     loop: str = Field("", description="which loop")
 
@@ -222,13 +229,20 @@ class MarginsSection(Record):
 # --- MPC and the linear laws -------------------------------------------------------------------------------
 
 
+#: The fields of a state feedback u = −K x closed on the plant at rest (MpcPoint, LinearLaw).
+Gain = Annotated[Series, Field(description="u = −K x (+ feedforward for the MPC)")]
+Eigenvalues = Annotated[Pairs, Field(description="eigenvalues of A_d − B_d K (z)")]
+Radius = Annotated[Num, Field(description="their largest modulus (null: not finite)")]
+Stable = Annotated[bool, Field(description="spectral radius < 1")]
+
+
 class MpcPoint(Record):
     """The unconstrained MPC at one linearisation point."""
 
-    K: Series = Field(description="u = −K x + feedforward")
-    closed_loop_eigenvalues: Pairs = Field(description="eigenvalues of A_d − B_d K (z)")
-    spectral_radius: Num = Field(description="their largest modulus (null: not finite)")
-    stable: bool = Field(description="spectral radius < 1")
+    K: Gain
+    closed_loop_eigenvalues: Eigenvalues
+    spectral_radius: Radius
+    stable: Stable
     operating_point: Series = Field(description="x of the linearisation")
     feedforward_gain: Matrix = Field(description="K_ff: the gain of each target x_ref,k+i (Np × 3)")
     hessian_pd: bool = Field(description="H positive definite")
@@ -240,10 +254,14 @@ class LinearLaw(Record):
     """A linear part (hybrid or SMC inside the boundary layer) at one gain k."""
 
     k: float = Field(description="the switching gain")
-    K: Series = Field(description="u = −K x")
-    closed_loop_eigenvalues: Pairs = Field(description="eigenvalues of A_d − B_d K (z)")
-    spectral_radius: Num = Field(description="their largest modulus")
-    stable: bool = Field(description="spectral radius < 1")
+    K: Gain
+    closed_loop_eigenvalues: Eigenvalues
+    spectral_radius: Radius
+    stable: Stable
+
+
+AtK0 = Annotated[LinearLaw, Field(description="at k = k0")]
+AtKmax = Annotated[LinearLaw, Field(description="at k = k_max")]
 
 
 class HybridLinear(Record):
@@ -251,16 +269,16 @@ class HybridLinear(Record):
 
     alpha: float = Field(description="the blend α")
     note: str = Field(description="what is linear")
-    k0: LinearLaw = Field(description="at k = k0")
-    k_max: LinearLaw = Field(description="at k = k_max")
+    k0: AtK0
+    k_max: AtKmax
 
 
 class SmcLinear(Record):
     """The SMC's linear part inside the boundary layer."""
 
     note: str = Field(description="what is linear")
-    k0: LinearLaw = Field(description="at k = k0")
-    k_max: LinearLaw = Field(description="at k = k_max")
+    k0: AtK0
+    k_max: AtKmax
 
 
 class MpcSection(Record):
