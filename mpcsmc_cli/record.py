@@ -20,7 +20,8 @@ from pydantic import BaseModel, ConfigDict
 
 
 class Record(BaseModel):
-    """A frozen record; unknown keys are refused when built in code, ignored when read from an older file."""
+    """A frozen record: unknown keys are refused (in code and when read from a file: a reader of older files
+    says so in its own defaults and validators)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True, protected_namespaces=())
 
