@@ -143,5 +143,15 @@ def sat_batch(z: np.ndarray) -> np.ndarray:
 
 
 def libm_tanh(a: np.ndarray) -> np.ndarray:
-    """``math.tanh`` of every element of a 1-D array (numpy's vectorised tanh may differ in the last ulp)."""
-    return np.fromiter(map(math.tanh, a.tolist()), dtype=float, count=a.shape[0])
+    """``math.tanh`` of every element of a 1-D array (numpy's vectorised tanh may differ in the last ulp): libm's
+    tanh over the array in C (:func:`.mpc_c.tanh_kernel`, the same function math.tanh calls) where the C
+    library loads, else math.tanh element by element."""
+    from mpcsmc_cli.controllers.mpc_c import tanh_kernel
+
+    kernel = tanh_kernel()
+    if kernel is None:
+        return np.fromiter(map(math.tanh, a.tolist()), dtype=float, count=a.shape[0])
+    a = np.ascontiguousarray(a, dtype=float)
+    out = np.empty(a.shape[0])
+    kernel(a.shape[0], a.ctypes.data, out.ctypes.data)
+    return out

@@ -54,7 +54,134 @@ typedef struct {
     /* work (owned by the caller) */
     double *Z, *G, *err, *H, *g, *x, *y, *rhs, *a, *hx, *sub, *state, *newstate, *target, *step, *xfix;
     int64_t *idx, *fixed;
+    /* 1: G.T @ G and coef @ basis by gram_fma and gemm_fma below (OpenBLAS's Haswell kernel's bits, checked
+     * against it when the problem is made), 0: through the OpenBLAS calls */
+    int64_t own_kernels;
+    double *Hwork;       /* mpc_c_gram_fma's tiles (Nc rounded up to a multiple of 8, squared) */
 } mpc_c_problem;
+
+/* The products of OpenBLAS's Haswell dgemm kernel (dgemm_kernel_4x8_haswell.S, which its dsyrk drives
+ * too), without the library call's fixed cost (the argument checks, the buffer, the packing copies):
+ * for a K below OpenBLAS's GEMM_Q (256), one pass of the kernel, which keeps one accumulator per
+ * element of C, starts it at zero and adds a[k] * b[k] for k = 0, 1, ... with a fused multiply-add
+ * (vfmadd231pd), then stores alpha * acc + C, here 1 * acc + 0 (beta = 0 zeroed C first). So each
+ * element is the sequential fused sum below, the same bits whatever the blocking. Whether this
+ * machine's OpenBLAS does that is not assumed: mpc_c.py turns these on (own_kernels) only where
+ * its check against numpy's matmul on random matrices of the problem's shapes agrees to the bit. */
+#if defined(__x86_64__) && defined(__GNUC__)
+#include <immintrin.h>
+#define HAVE_FMA_KERNELS 1
+#define FMA_TARGET __attribute__((target("avx2,fma")))
+/* how far the buffers of basis, Z and G extend past their data (mpc_c.py's SLACK) */
+#define SLACK 8
+
+/* C (m x n, C-contiguous) = A (m x kk, C-contiguous) @ B (kk x n, C-contiguous): four columns at a time in
+ * one vector accumulator, lane by lane the sequential fused sum. The last vector of a row runs past n: B's
+ * and C's buffers extend SLACK doubles past their ends (B's extra lanes are read, never used; C's row i
+ * spills into row i + 1, which is written after it, and the last into the slack). */
+FMA_TARGET void mpc_c_gemm_fma(int64_t m, int64_t n, int64_t kk, const double *A, const double *B, double *C)
+{
+    int64_t i, j, k;
+    for (i = 0; i < m; i++) {
+        const double *a = A + i * kk;
+        double *c = C + i * n;
+        for (j = 0; j + 4 < n; j += 8) {
+            __m256d acc0 = _mm256_setzero_pd(), acc1 = acc0;
+            for (k = 0; k < kk; k++) {
+                const __m256d ak = _mm256_broadcast_sd(a + k);
+                acc0 = _mm256_fmadd_pd(ak, _mm256_loadu_pd(B + k * n + j), acc0);
+                acc1 = _mm256_fmadd_pd(ak, _mm256_loadu_pd(B + k * n + j + 4), acc1);
+            }
+            _mm256_storeu_pd(c + j, acc0);
+            _mm256_storeu_pd(c + j + 4, acc1);
+        }
+        if (j < n) {
+            __m256d acc = _mm256_setzero_pd();
+            for (k = 0; k < kk; k++)
+                acc = _mm256_fmadd_pd(_mm256_broadcast_sd(a + k), _mm256_loadu_pd(B + k * n + j), acc);
+            _mm256_storeu_pd(c + j, acc);
+        }
+    }
+}
+
+/* H (nc x nc) = G.T @ G for G (ng x nc, C-contiguous, its buffer SLACK doubles longer): tiles of 4 rows by
+ * 8 columns of H on or above the diagonal, eight vector accumulators each, lane by lane the sequential
+ * fused sum; lanes past nc read the next row of G (or the slack) and are never used. The lower triangle
+ * copied from the upper (as numpy's dsyrk call and its copy). work: ldp * ldp doubles, ldp nc rounded up
+ * to a multiple of 8. */
+FMA_TARGET void mpc_c_gram_fma(int64_t ng, int64_t nc, const double *G, double *H, double *work)
+{
+    const int64_t ldp = (nc + 7) / 8 * 8;
+    int64_t i0, j0, i, j, k;
+    for (i0 = 0; i0 < nc; i0 += 4)
+        for (j0 = (i0 / 8) * 8; j0 < nc; j0 += 8) {
+            __m256d c00 = _mm256_setzero_pd(), c01 = c00, c10 = c00, c11 = c00, c20 = c00, c21 = c00, c30 = c00,
+                    c31 = c00;
+            for (k = 0; k < ng; k++) {
+                const double *g = G + k * nc;
+                const __m256d b0 = _mm256_loadu_pd(g + j0), b1 = _mm256_loadu_pd(g + j0 + 4);
+                __m256d a = _mm256_broadcast_sd(g + i0);
+                c00 = _mm256_fmadd_pd(a, b0, c00);
+                c01 = _mm256_fmadd_pd(a, b1, c01);
+                a = _mm256_broadcast_sd(g + i0 + 1);
+                c10 = _mm256_fmadd_pd(a, b0, c10);
+                c11 = _mm256_fmadd_pd(a, b1, c11);
+                a = _mm256_broadcast_sd(g + i0 + 2);
+                c20 = _mm256_fmadd_pd(a, b0, c20);
+                c21 = _mm256_fmadd_pd(a, b1, c21);
+                a = _mm256_broadcast_sd(g + i0 + 3);
+                c30 = _mm256_fmadd_pd(a, b0, c30);
+                c31 = _mm256_fmadd_pd(a, b1, c31);
+            }
+            {
+                double *w = work + i0 * ldp + j0;
+                _mm256_storeu_pd(w, c00);
+                _mm256_storeu_pd(w + 4, c01);
+                _mm256_storeu_pd(w + ldp, c10);
+                _mm256_storeu_pd(w + ldp + 4, c11);
+                _mm256_storeu_pd(w + 2 * ldp, c20);
+                _mm256_storeu_pd(w + 2 * ldp + 4, c21);
+                _mm256_storeu_pd(w + 3 * ldp, c30);
+                _mm256_storeu_pd(w + 3 * ldp + 4, c31);
+            }
+        }
+    for (i = 0; i < nc; i++) {
+        for (j = 0; j < i; j++)
+            H[i * nc + j] = work[j * ldp + i];
+        for (j = i; j < nc; j++)
+            H[i * nc + j] = work[i * ldp + j];
+    }
+}
+#else
+#define HAVE_FMA_KERNELS 0
+void mpc_c_gemm_fma(int64_t m, int64_t n, int64_t kk, const double *A, const double *B, double *C)
+{
+    (void)m, (void)n, (void)kk, (void)A, (void)B, (void)C;
+}
+void mpc_c_gram_fma(int64_t ng, int64_t nc, const double *G, double *H, double *work)
+{
+    (void)ng, (void)nc, (void)G, (void)H, (void)work;
+}
+#endif
+
+/* Whether this CPU has the AVX2 and fused multiply-add the two functions above need (else they are never used) */
+int mpc_c_has_fma(void)
+{
+#if HAVE_FMA_KERNELS
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("fma") && __builtin_cpu_supports("avx2");
+#else
+    return 0;
+#endif
+}
+
+/* math.tanh (libm's tanh) of n doubles: what controllers.base.libm_tanh computes element by element */
+void mpc_c_tanh(int64_t n, const double *x, double *out)
+{
+    int64_t i;
+    for (i = 0; i < n; i++)
+        out[i] = tanh(x[i]);
+}
 
 /* numpy's A @ v for an A (m x n) and a contiguous v (n): the dispatch of matmul.c.src. A is C-contiguous
  * (fortran 0), or in Fortran order (fortran 1: given as its transpose, n x m C-contiguous), which is what
@@ -111,6 +238,10 @@ static void gram(const mpc_c_problem *P, const double *G, int64_t nG, int64_t Nc
                 H[i * Nc + j] = 0.0;
                 H[i * Nc + j] += G[i] * G[j];
             }
+        return;
+    }
+    if (P->own_kernels) {
+        mpc_c_gram_fma(nG, Nc, G, H, P->Hwork);
         return;
     }
     P->dsyrk(ROW_MAJOR, UPPER, TRANS, Nc, nG, 1.0, G, Nc, 0.0, H, Nc);
@@ -175,7 +306,10 @@ void mpc_c_build(mpc_c_problem *P, double theta0, double omega0, double i0, int6
         c2[5] = 0.0; c2[6] = 0.0;
     }
     /* Z = coef @ basis: (9, 7) @ (7, ncol), both C-contiguous */
-    P->dgemm(ROW_MAJOR, NO_TRANS, NO_TRANS, 9, ncol, 7, 1.0, C, 7, B, ncol, 0.0, Z, ncol);
+    if (P->own_kernels)
+        mpc_c_gemm_fma(9, ncol, 7, C, B, Z);
+    else
+        P->dgemm(ROW_MAJOR, NO_TRANS, NO_TRANS, 9, ncol, 7, 1.0, C, 7, B, ncol, 0.0, Z, ncol);
     for (j = 0; j < nG * Nc; j++)
         P->G[j] = Z[P->flat_G[j]];
     for (r = 0; r < nr; r++) {

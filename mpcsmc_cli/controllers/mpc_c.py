@@ -58,7 +58,8 @@ class Problem(ctypes.Structure):
                 + [(name, _P(_i64)) for name in ("flat_G", "flat_F")]
                 + [(name, _P(_d)) for name in ("R2", "targets", "Z", "G", "err", "H", "g", "x", "y", "rhs", "a", "hx",
                                                "sub", "state", "newstate", "target", "step", "xfix")]
-                + [(name, _P(_i64)) for name in ("idx", "fixed")])
+                + [(name, _P(_i64)) for name in ("idx", "fixed")]
+                + [("own_kernels", _i64), ("Hwork", _P(_d))])
 
 
 def _loaded_library_with(symbol: str) -> str | None:
@@ -164,6 +165,80 @@ class Backend:
         self.batch.argtypes = [ctypes.c_void_p, _i64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, _i64,
                                ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
         self.batch.restype = None
+        self.gemm_fma = lib.mpc_c_gemm_fma
+        self.gemm_fma.argtypes = [_i64, _i64, _i64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+        self.gemm_fma.restype = None
+        self.gram_fma = lib.mpc_c_gram_fma
+        self.gram_fma.argtypes = [_i64, _i64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+        self.gram_fma.restype = None
+        self.tanh = lib.mpc_c_tanh
+        self.tanh.argtypes = [_i64, ctypes.c_void_p, ctypes.c_void_p]
+        self.tanh.restype = None
+        #: whether the CPU has the AVX2 and fused multiply-add of gemm_fma and gram_fma (else they are never used)
+        self.has_fma = bool(lib.mpc_c_has_fma())
+        self._kernels_ok: dict[tuple[int, int, int], bool] = {}
+
+    def kernels_agree(self, nG: int, Nc: int, ncol: int) -> bool:
+        """Whether ``mpc_c_gram_fma`` and ``mpc_c_gemm_fma`` give numpy's ``G.T @ G`` (G: nG x Nc) and
+        ``coef @ basis`` ((9, 7) @ (7, ncol)) to the bit here, on random matrices of those shapes (entries
+        of both signs over twelve decades: a summation order other than OpenBLAS's shows at once).
+
+        False without FMA, and for nG above 256 (OpenBLAS's Haswell GEMM_Q: its dsyrk then sums G in
+        blocks of rows, which a sequential sum does not give); one check per shape and process.
+        """
+        key = (nG, Nc, ncol)
+        if key not in self._kernels_ok:
+            self._kernels_ok[key] = self.has_fma and 2 <= nG <= GEMM_Q and Nc >= 2 and \
+                _kernels_agree(self, nG, Nc, ncol)
+        return self._kernels_ok[key]
+
+
+#: OpenBLAS's DGEMM_DEFAULT_Q for Haswell (param.h): the longest inner dimension its dgemm kernel sums in one pass
+GEMM_Q = 256
+KERNEL_CHECKS = 64
+#: how far the kernels' buffers (basis, Z, G) extend past their data (``SLACK`` of mpc_c.c)
+SLACK = 8
+
+
+def padded_row(Nc: int) -> int:
+    """The row length of ``mpc_c_gram_fma``'s tiles: Nc rounded up to a multiple of 8."""
+    return -(-Nc // 8) * 8
+
+
+def _kernels_agree(be: Backend, nG: int, Nc: int, ncol: int) -> bool:
+    rng = np.random.default_rng(20261225)
+
+    def rand(*shape):
+        return rng.standard_normal(shape) * 10.0 ** rng.uniform(-6.0, 6.0, shape)
+
+    for _ in range(KERNEL_CHECKS):
+        G, coef, basis = rand(nG, Nc), rand(9, 7), rand(7, ncol)
+        if gram(be, G).tobytes() != (G.T @ G).tobytes() or gemm(be, coef, basis).tobytes() != (coef @ basis).tobytes():
+            return False
+    return True
+
+
+def slack(a: np.ndarray) -> np.ndarray:
+    """A C-contiguous copy of ``a`` in a buffer :data:`SLACK` doubles longer (what the kernels read past an end)."""
+    buf = np.zeros(a.size + SLACK)
+    buf[: a.size] = a.ravel()
+    return buf
+
+
+def gram(be: Backend, G: np.ndarray) -> np.ndarray:
+    """``mpc_c_gram_fma``'s G.T @ G (for the checks)."""
+    nG, Nc = G.shape
+    H, work, Gs = np.empty((Nc, Nc)), np.empty(padded_row(Nc) ** 2), slack(G)
+    be.gram_fma(nG, Nc, Gs.ctypes.data, H.ctypes.data, work.ctypes.data)
+    return H
+
+
+def gemm(be: Backend, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``mpc_c_gemm_fma``'s A @ B (for the checks)."""
+    (m, kk), n = A.shape, B.shape[1]
+    C, As, Bs = np.empty(m * n + SLACK), np.ascontiguousarray(A, dtype=float), slack(B)
+    be.gemm_fma(m, n, kk, As.ctypes.data, Bs.ctypes.data, C.ctypes.data)
+    return C[: m * n].reshape(m, n)
 
 
 _BACKEND: list = []  # [Backend or None] once looked up
@@ -213,17 +288,20 @@ class CProblem:
             return a
 
         self.coef = arr("coef", (9, 7), value=qp._coef)
-        self.basis = arr("basis", (7, qp.ncol), value=qp._basis)
+        # basis, Z and G in buffers SLACK doubles longer: the kernels' last vectors run past their ends
+        basis = arrays["basis"] = slack(np.asarray(qp._basis, dtype=float))
+        self.basis = basis[: basis.size - SLACK].reshape(7, qp.ncol)
         arr("flat_G", None, np.int64, np.ravel(qp.flat_G))
         arr("flat_F", None, np.int64, np.ravel(qp.flat_F))
         arr("R2", None, float, qp.R2)
         self.targets = arr("targets", None, float, scaled_targets)
         nG = qp.flat_G.size // Nc if Nc else 0
-        for name, size in (("Z", 9 * qp.ncol), ("G", max(nG * Nc, 1)), ("err", max(nr * Np, 1)), ("H", Nc * Nc),
+        for name, size in (("Z", 9 * qp.ncol + SLACK), ("G", max(nG * Nc, 1) + SLACK), ("err", max(nr * Np, 1)), ("H", Nc * Nc),
                            ("g", Nc), ("x", Nc), ("y", Nc), ("rhs", Nc), ("a", Nc * Nc), ("hx", Nc),
                            ("sub", Nc * Nc), ("state", Nc), ("newstate", Nc), ("target", Nc), ("step", Nc),
                            ("xfix", Nc)):
             arr(name, size)
+        arr("Hwork", max(padded_row(Nc) ** 2, 1))
         arr("idx", Nc, np.int64)
         arr("fixed", Nc, np.int64)
         p = qp.p
@@ -236,12 +314,26 @@ class CProblem:
                       m10=qp.m10, m11=qp.m11, st=st, so=so, si=si, u_max=float(u_max),
                       fc=float(p.friction_coulomb), fs=float(p.friction_slope), b=float(p.b), J=float(p.J),
                       m00_const=float(m00c), c1_const=float(c1c))
+        # G.T @ G and coef @ basis without the OpenBLAS calls where their bits are OpenBLAS's here
+        fields.update(own_kernels=int(be.kernels_agree(nG, Nc, qp.ncol)))
         s = self.struct = Problem(**fields)
         for name, a in arrays.items():
             setattr(s, name, a.ctypes.data_as(_P(_i64) if a.dtype == np.int64 else _P(_d)))
         self.ptr = ctypes.addressof(s)
         self.H = arrays["H"].reshape(Nc, Nc)
         self.g = arrays["g"]
+
+
+def tanh_kernel():
+    """``mpc_c_tanh`` (libm's tanh over an array, :func:`math.tanh`'s bits) of this process's backend, or None
+    (no backend, or ``MPCSMC_COMPILED=0`` before it was made)."""
+    if not _BACKEND:
+        import mpcsmc_cli.controllers.compiled as compiled
+
+        if not compiled.use_c():
+            return None
+    be = backend()
+    return be.tanh if be is not None else None
 
 
 def self_check(cp: CProblem, qp, u_max: float, scaled_targets: np.ndarray, max_iter: int, max_primal: int,
