@@ -6,6 +6,7 @@ Run from the repository root::
     MPCSMC_V01=/path/to/v01/bin/mpcsmc python3 benchmarks/bench_compare.py --seeds 20 --repeat 3
     python3 benchmarks/bench_compare.py --no-cli                           # the in-process part only
     python3 benchmarks/bench_compare.py --seeds 1000 --v01 PATH --against OTHER_CHECKOUT --no-in-process  # issue 26
+    python3 benchmarks/bench_compare.py --seeds 1000 --v01 PATH --tree-repeat 3 --no-in-process  # v0.1 once, this tree 3x
 
 Two measurements, each interleaved (A, B, A, B, ...) and reported as the best
 of ``--repeat`` rounds, so that a busy shared machine slows both alike:
@@ -96,14 +97,21 @@ def bench_cli(args) -> bool:
         env_other = {**os.environ, "PYTHONPATH": str(Path(args.against).resolve())}
         commands["against"] = ([sys.executable, "-m", "mpcsmc_cli", *common], env_other)
     best = {name: math.inf for name in commands}
+    times: dict[str, list[float]] = {name: [] for name in commands}
     payloads = {}
     for _ in range(args.repeat):
         for name, (cmd, env) in commands.items():
-            cpu, payloads[name] = run_cpu(cmd, env)
-            best[name] = min(best[name], cpu)
-    print(f"`mpcsmc {' '.join(common)}`: CPU time (user + sys), best of {args.repeat}, interleaved")
+            # v0.1 once a round (it takes some 95 s); this tree and --against tree_repeat times, in turn
+            for _ in range(1 if name == "v0.1" else args.tree_repeat):
+                cpu, payloads[name] = run_cpu(cmd, env)
+                best[name] = min(best[name], cpu)
+                times[name].append(cpu)
+    print(f"`mpcsmc {' '.join(common)}`: CPU time (user + sys), best of {args.repeat} round(s) "
+          f"(this tree and --against {args.tree_repeat} run(s) a round), interleaved")
     for name, cpu in best.items():
-        print(f"  {name:10s} {cpu:7.2f} s")
+        runs = sorted(times[name])
+        print(f"  {name:10s} {cpu:7.2f} s   (median {runs[len(runs) // 2]:.2f} s of {len(runs)}: "
+              f"{', '.join(f'{t:.2f}' for t in times[name])})")
     ok = True
     if "v0.1" in best:
         print(f"  ratio v0.1 / this tree: {best['v0.1'] / best['this tree']:.2f}x (issue 26: >= 15 at 1000 seeds)")
@@ -180,6 +188,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--against", metavar="TREE",
                     help="also time another checkout (say a worktree of the previous commit) and check this tree's per-seed metrics "
                          "against its: bit-identical for pid/smc/open-loop, relative 1e-12 for mpc/hybrid")
+    ap.add_argument("--tree-repeat", type=int, default=1,
+                    help="runs of this tree (and of --against) in each round of the command-line timing, v0.1 "
+                         "running once a round (default 1)")
     ap.add_argument("--no-cli", action="store_true", help="skip the command-line timing")
     ap.add_argument("--no-in-process", action="store_true", help="skip the in-process per-seed/batched timing")
     args = ap.parse_args(argv)

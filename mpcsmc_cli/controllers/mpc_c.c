@@ -9,7 +9,10 @@
  * zero for a 1 x n times n, a plain loop for the degenerate shapes), scipy.linalg.lapack.dposv
  * calls scipy's OpenBLAS dposv on a column-major copy with uplo "U". The routines come in as
  * function pointers (mpc_c.py finds them in the libraries numpy and scipy loaded), so this file
- * links nothing but libm (tanh, as math.tanh calls it).
+ * links nothing but libm (tanh, as math.tanh calls it). Two of the products, G.T @ G and
+ * coef @ basis, have their own vector loops below with OpenBLAS's Haswell kernel's bits (used where
+ * mpc_c.py's check against numpy's matmul agrees, own_kernels): the library calls' fixed cost was
+ * most of a sample's solve in a batch.
  *
  * The primal active-set fallback of solve_box_qp (qp._primal_active_set, where the primal-dual
  * iteration did not settle) is here too, with numpy's semantics for what it uses: np.clip, the

@@ -15,6 +15,14 @@ closed loop starts, and cached in the user's cache (:func:`mpcsmc_cli.controller
 and the two libraries' paths. Without a compiler, without numpy's and scipy's OpenBLAS (another
 BLAS build), or if a self-check of the loaded library against the numpy path fails, :func:`backend`
 returns None and the MPC solves with numpy: the same results either way.
+
+Two products, ``G.T @ G`` (numpy: OpenBLAS dsyrk) and ``coef @ basis`` (dgemm), run in the library's own
+AVX2/FMA loops (``mpc_c_gram_fma``, ``mpc_c_gemm_fma``): OpenBLAS's Haswell dgemm kernel sums each
+element sequentially with fused multiply-adds from zero when the inner dimension is at most its
+GEMM_Q (256), and so do they, without the library call's fixed cost. They are used for a problem only
+where :meth:`Backend.kernels_agree` finds them equal to numpy's ``@`` to the bit on random matrices of
+its shapes (another CPU, another OpenBLAS kernel: the OpenBLAS calls stay). The library also has
+libm's tanh over an array (:func:`tanh_kernel`, for :func:`mpcsmc_cli.controllers.base.libm_tanh`).
 """
 
 from __future__ import annotations
