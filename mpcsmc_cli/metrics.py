@@ -88,26 +88,39 @@ METRIC_LABELS = {
 
 def tracking_metrics(t: np.ndarray, e: np.ndarray, u: np.ndarray, Ts: float, u_max: float,
                      k: np.ndarray | None = None, fallback: np.ndarray | None = None) -> dict[str, float]:
-    """All metrics of one run as plain floats (see the module docstring)."""
+    """All metrics of one run as plain floats (see the module docstring).
+
+    The sums are ``np.add.reduce`` and the peaks ``np.maximum.reduce``, the very reductions ``np.sum``,
+    ``np.mean`` and ``ndarray.max`` make (the same bits) without their wrappers' Python cost, which a
+    comparison of thousands of runs pays per run.
+    """
     t = np.asarray(t, dtype=float)
     e = np.asarray(e, dtype=float)
     u = np.asarray(u, dtype=float)
+    n = len(e)
+    add, peak = np.add.reduce, np.maximum.reduce
     ae = np.abs(e)
+    e2 = e * e
+    au = np.abs(u)
     out = {
-        "ISE": float(np.sum(e * e) * Ts),
-        "IAE": float(np.sum(ae) * Ts),
-        "ITAE": float(np.sum(t * ae) * Ts),
-        "ITSE": float(np.sum(t * e * e) * Ts),
-        "RMS_e": float(math.sqrt(np.mean(e * e))) if len(e) else math.nan,
-        "peak_abs_e": float(ae.max()) if len(e) else math.nan,
-        "int_u2": float(np.sum(u * u) * Ts),
-        "peak_abs_u": float(np.abs(u).max()) if len(u) else math.nan,
-        "time_in_saturation": float(np.count_nonzero(np.abs(u) >= u_max * (1 - SATURATION_RTOL)) * Ts),
+        "ISE": float(add(e2) * Ts),
+        "IAE": float(add(ae) * Ts),
+        "ITAE": float(add(t * ae) * Ts),
+        "ITSE": float(add(t * e * e) * Ts),
+        "RMS_e": math.sqrt(float(add(e2)) / n) if n else math.nan,  # np.mean: the sum over the count
+        "peak_abs_e": float(peak(ae)) if n else math.nan,
+        "int_u2": float(add(u * u) * Ts),
+        "peak_abs_u": float(peak(au)) if len(u) else math.nan,
+        "time_in_saturation": float(np.count_nonzero(au >= u_max * (1 - SATURATION_RTOL)) * Ts),
         "TV_u": total_variation(u),
     }
-    if k is not None and len(k) and np.isfinite(k).any():
-        out["k_final"] = float(k[np.isfinite(k)][-1])
-        out["k_peak"] = float(np.nanmax(k))
+    if k is not None and len(k):
+        kf = k[np.isfinite(k)]
+        if len(kf):
+            out["k_final"] = float(kf[-1])
+            out["k_peak"] = float(np.fmax.reduce(k))  # np.nanmax of a float array
+        else:
+            out["k_final"] = out["k_peak"] = math.nan
     else:
         out["k_final"] = out["k_peak"] = math.nan
     out["mpc_fallbacks"] = float(np.count_nonzero(fallback)) if fallback is not None else 0.0
@@ -153,14 +166,44 @@ def solve_time_summary(solve_s: np.ndarray) -> dict[str, float] | None:
     if not len(s):
         return None
     us = s * 1e6
-    median, p99 = np.percentile(us, [50, 99])  # one partition for both (the median as numpy's 50th percentile)
-    out = {"median": float(median), "p99": float(p99), "max": float(us.max()), "first": float(us[0])}
+    median, p99 = _linear_percentiles(us, (0.5, 0.99))  # the median as numpy's 50th percentile
+    out = {"median": median, "p99": p99, "max": float(np.maximum.reduce(us)), "first": float(us[0])}
     rest = us[1:]
     if len(rest):
-        m, q = np.percentile(rest, [50, 99])
-        out.update(steady_median=float(m), steady_p99=float(q), steady_max=float(rest.max()))
+        m, q = _linear_percentiles(rest, (0.5, 0.99))
+        out.update(steady_median=m, steady_p99=q, steady_max=float(np.maximum.reduce(rest)))
     else:
         out.update(steady_median=None, steady_p99=None, steady_max=None)
+    return out
+
+
+def _linear_percentiles(x: np.ndarray, quantiles: tuple[float, ...]) -> list[float]:
+    """``np.percentile(x, 100 * quantiles)`` (method "linear") of a finite 1-D ``x``, to the bit, at a fraction
+    of its Python cost (it is paid twice per run).
+
+    numpy's arithmetic, done in floats: the virtual index (n − 1) q, its floor i and fraction g; the i-th
+    and (i+1)-th smallest values a and b (one ``np.partition`` for all quantiles; an order statistic is
+    one value whatever the partition); a + (b − a) g, or b − (b − a)(1 − g) when g ≥ 0.5 (numpy's ``_lerp``);
+    the largest value where (n − 1) q reaches n − 1. The quantiles are numpy's ``q / 100``.
+    """
+    n = len(x)
+    picks = []
+    for q in quantiles:
+        vi = (n - 1) * q
+        if vi >= n - 1:
+            picks.append((n - 1, n - 1, 0.0))
+        else:
+            i = math.floor(vi)
+            picks.append((i, i + 1, vi - i))
+    part = np.partition(x, sorted({j for i, k, _ in picks for j in (i, k)}))
+    out = []
+    for i, k, g in picks:
+        a, b = float(part[i]), float(part[k])
+        if i == k:
+            out.append(a)
+            continue
+        diff = b - a
+        out.append(b - diff * (1 - g) if g >= 0.5 else a + diff * g)
     return out
 
 
@@ -331,7 +374,7 @@ def u_spectrum(u: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
 
 def total_variation(u: np.ndarray) -> float:
     """TV(u) = Σ |u_k − u_{k−1}| [V]: the one definition behind ``TV_u`` (0 for fewer than two samples)."""
-    return float(np.sum(np.abs(np.diff(u))))
+    return float(np.add.reduce(np.abs(np.diff(u))))  # np.sum's reduction, without its wrapper
 
 
 def chattering_metrics(u: np.ndarray, Ts: float, u_max: float, split_hz: float = CHATTER_SPLIT_HZ) -> dict[str, float]:
