@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from mpcsmc_cli.controllers.base import NAN, BatchOutput, StepOutput, saturate, saturate_batch
-from mpcsmc_cli.controllers.mpc import MPCCore, batch_cores, solve_cores
+from mpcsmc_cli.controllers.mpc import MPCCore, batch_cores, release_batch, solve_cores
 from mpcsmc_cli.controllers.smc import AdaptiveSMC
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import PlantParams, Scenario
@@ -114,5 +114,6 @@ class Hybrid:
 
     def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
         """:meth:`diagnostics` of run b: its SMC part's V, V̇ and its MPC core's solver statistics."""
+        release_batch(self.cores)
         return {**self.smc.diagnostics(trajectory, plant), "solver_statistics": self.cores[b].solver_statistics()}
 

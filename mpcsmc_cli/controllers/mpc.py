@@ -52,6 +52,7 @@ and the hybrid applies its SMC part alone. Every fallback is counted.
 
 from __future__ import annotations
 
+import copy
 import ctypes
 import math
 import time
@@ -684,12 +685,20 @@ class MPCController:
         self.cores = batch_cores(scenario, reference, n)
         self._observed = any(core.observer is not None for core in self.cores)
         self.u_max = scenario.actuator.u_max
-        self.backups = []
-        for _ in range(n):
-            backup = AdaptiveSMC()
-            backup.reset(scenario, reference)
-            self.backups.append(backup)
+        # each run's backup made when the run first needs it: a copy of this freshly reset one (whose
+        # reference lists, read only, it shares); most runs never do (AdaptiveSMC.reset of 1000 runs costs
+        # more than their MPC cores)
+        self._backup0 = AdaptiveSMC()
+        self._backup0.reset(scenario, reference)
+        self.backups: list[AdaptiveSMC | None] = [None] * n
         self._u_prevs: list[float | None] = [None] * n
+
+    def _backup(self, b: int):
+        """Run b's SMC backup (made on first use: :meth:`reset_batch`)."""
+        backup = self.backups[b]
+        if backup is None:
+            backup = self.backups[b] = copy.copy(self._backup0)
+        return backup
 
     def step_batch(self, k: int, t: float, X, active):
         """:meth:`step` of every active run (the MPC is solved per run: ``MPCCore.step``)."""
@@ -705,7 +714,7 @@ class MPCController:
             u_smc, s, gain = np.full(n, nan), np.full(n, nan), np.full(n, nan)
             th, om, cu = X[0].tolist(), X[1].tolist(), X[2].tolist()
             for b in no_plan:
-                u_smc[b], s[b], gain[b] = self.backups[b].control(k, (th[b], om[b], cu[b]))
+                u_smc[b], s[b], gain[b] = self._backup(b).control(k, (th[b], om[b], cu[b]))
                 u[b] = saturate(float(u_smc[b]), self.u_max)
                 fallback[b] = True
         if self._observed:
@@ -715,7 +724,8 @@ class MPCController:
 
     def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
         """:meth:`diagnostics` of run b: its solver statistics, and V, V̇ where its SMC backup ran."""
-        return {**self.backups[b].diagnostics(trajectory, plant),
+        release_batch(self.cores)
+        return {**(self.backups[b] or self._backup0).diagnostics(trajectory, plant),  # V, V̇: the run's trajectory alone
                 "solver_statistics": self.cores[b].solver_statistics()}
 
 
@@ -758,6 +768,13 @@ def solve_cores(cores: list[MPCCore], k: int, t: float, X, active, observed: boo
             no_plan)
 
 
+def release_batch(cores: list[MPCCore]) -> None:
+    """The cores' own state handed back by their :class:`CBatch` (if any), before it is read after the loop."""
+    batch = getattr(cores[0], "batch_solve", None) if cores else None
+    if batch is not None:
+        batch.release(cores)
+
+
 def batch_cores(scenario: Scenario, reference: ReferenceSamples, n: int) -> list[MPCCore]:
     """n independent :class:`MPCCore` objects, one per run of a batch (the hybrid's and the MPC's),
     sharing the first one's problem data; on the C solve they are linked to one :class:`CBatch`, else
@@ -790,6 +807,10 @@ class CBatch:
             core._c.use_warm(self.warms[b])
         self.status = np.zeros(n, dtype=np.int64)
         self.Us = np.zeros((n, nc))
+        #: the moves of the last sample every run solved, not yet handed to the cores, and how many such
+        #: samples since the last hand-over (:meth:`flush`)
+        self._pending: np.ndarray | None = None
+        self._pending_solves = 0
 
     @staticmethod
     def link(cores: list[MPCCore]) -> None:
@@ -808,8 +829,22 @@ class CBatch:
             core.batch_solve = batch
 
     def release(self, cores: list[MPCCore]) -> None:
-        """Nothing to hand back: the cores' state is theirs throughout (their warm starts are rows of
-        :attr:`warms`, their plans set by :meth:`solve`)."""
+        """Hand the cores their state (:meth:`flush`); their warm starts are rows of :attr:`warms` throughout."""
+        self.flush(cores)
+
+    def flush(self, cores: list[MPCCore]) -> None:
+        """``MPCCore.settle`` of the samples every run solved since the last flush: each core's solve count
+        and its plan (the last such sample's moves). :meth:`solve` defers this while every run solves (a
+        Python pass over the cores per sample otherwise); it flushes before a sample where some run
+        failed, and :meth:`release` and the controllers' ``diagnostics_batch`` flush, so a core's state
+        is exact wherever it is read."""
+        n, rows = self._pending_solves, self._pending
+        if not n:
+            return
+        self._pending, self._pending_solves = None, 0
+        for core, row in zip(cores, rows):
+            core.solves += n
+            core.plan, core.plan_age = row, 0
 
     def solve(self, cores: list[MPCCore], k: int, X):
         """:func:`solve_cores`' answer at sample k for all runs of the batch (all going, no observer)."""
@@ -825,12 +860,14 @@ class CBatch:
         no_plan = []
         solved = status == 1
         self.Us = np.empty_like(Us)  # the plans keep their rows of this one
+        if solved.all():  # every run a new plan: handed to the cores later (flush)
+            self._pending, self._pending_solves = Us, self._pending_solves + 1
+            return u_mpc, fallback, solve_s, None, no_plan
+        self.flush(cores)
         for core, row, ok in zip(cores, Us, solved.tolist()):  # MPCCore.settle of the solved runs: a new plan
             core.solves += 1
             if ok:
                 core.plan, core.plan_age = row, 0
-        if solved.all():
-            return u_mpc, fallback, solve_s, None, no_plan
         for b in np.flatnonzero(~solved).tolist():  # finished through the run's own core, as MPCCore.step
             core = cores[b]
             t1 = time.perf_counter()
