@@ -13,6 +13,8 @@ realisation.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from mpcsmc_cli.scenario import DisturbanceParams
@@ -20,9 +22,39 @@ from mpcsmc_cli.scenario import DisturbanceParams
 
 def noise_samples(params: DisturbanceParams, n: int, seed: int | None = None) -> np.ndarray:
     """The held noise part, n samples (zeros when noise_std = 0; the generator is still seeded)."""
-    rng = np.random.default_rng(params.seed if seed is None else seed)
-    z = rng.standard_normal(n)
-    return params.noise_std * z
+    return params.noise_std * standard_normal(params.seed if seed is None else seed, n)
+
+
+#: Most values :func:`standard_normal` keeps (8 bytes each: 32 MB), the oldest draws dropped first.
+NORMAL_CACHE_VALUES = 4_000_000
+_normal_cache: dict[tuple, np.ndarray] = {}
+_normal_held = [0]  # the values in _normal_cache
+_normal_lock = threading.Lock()  # runs on threads share the cache
+
+
+def standard_normal(seed, n: int) -> np.ndarray:
+    """``np.random.default_rng(seed).standard_normal(n)``, read only, kept for the next call with the same
+    seed and n: a comparison draws every seed's noise once per controller, and making a generator costs
+    more than the draw (tens of µs a seed, thousands of seeds)."""
+    key = (seed, n)
+    z = _normal_cache.get(key)
+    if z is None:
+        z = np.random.default_rng(seed).standard_normal(n)
+        z.flags.writeable = False
+        if n <= NORMAL_CACHE_VALUES:
+            with _normal_lock:
+                _normal_keep(key, z)
+    return z
+
+
+def _normal_keep(key: tuple, z: np.ndarray) -> None:
+    """Keep ``z`` in the cache of :func:`standard_normal` (the caller holds the lock)."""
+    n = len(z)
+    if key not in _normal_cache:
+        while _normal_cache and _normal_held[0] + n > NORMAL_CACHE_VALUES:
+            _normal_held[0] -= len(_normal_cache.pop(next(iter(_normal_cache))))
+        _normal_cache[key] = z
+        _normal_held[0] += n
 
 
 def has_load(params: DisturbanceParams) -> bool:
