@@ -283,7 +283,7 @@ def simulate_batch(
     ctrl.reset_batch(scenario, reference, B)
 
     col_names = ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat")
-    cols = {c: np.full((N, B), np.nan) for c in col_names}
+    cols = {"u": np.full((N, B), np.nan)}  # the others made when the controller first gives them (else NaN)
     fallback = np.zeros((N, B), dtype=bool)
     TH, OM, CU = np.full((N, B), np.nan), np.full((N, B), np.nan), np.full((N, B), np.nan)
     theta, omega, current = (np.full(B, float(v)) for v in sim.x0)
@@ -330,7 +330,10 @@ def simulate_batch(
                 u = np.where(bad, 0.0, u)  # a stopped run's u is not applied: its motor rests (never read)
             for c, values in zip(col_names, (u, out.u_mpc, out.u_smc, out.s, out.k, out.solve_s, out.d_hat)):
                 if values is not None:
-                    cols[c][k] = values
+                    col = cols.get(c)
+                    if col is None:
+                        col = cols[c] = np.full((N, B), np.nan)
+                    col[k] = values
             if out.fallback is not None:
                 fallback[k] = out.fallback
             if effects is not None:  # the voltages the motors get: D(Q(c_{k-d}))
@@ -369,15 +372,18 @@ def simulate_batch(
     rows = np.ascontiguousarray
     bcols = effects.bcols if effects is not None else None
     results = []
+    never = np.full(N, np.nan)  # a column the controller never gave
+    never.flags.writeable = False
     for b0 in range(0, B, FINISH_BLOCK):
         blk = slice(b0, min(B, b0 + FINISH_BLOCK))
         Db, THb, OMb, CUb, FBb = (rows(a[:, blk].T) for a in (D, TH, OM, CU, fallback))
-        colsb = {c: rows(v[:, blk].T) for c, v in cols.items()}
+        colsb = {c: rows(cols[c][:, blk].T) if c in cols else None for c in col_names}
         measb = {c: rows(np.asarray(v)[:, blk].T) for c, v in bcols.items()} if bcols is not None else None
         for j, b in enumerate(range(blk.start, blk.stop)):
             results.append(_finish_run(
                 scenario, name, seeds[b], truth[b], reference, Db[j], n_kept[b], status[b], message[b], loop_s,
-                states=(THb[j], OMb[j], CUb[j]), cols={c: v[j] for c, v in colsb.items()},
+                states=(THb[j], OMb[j], CUb[j]),
+                cols={c: v[j] if v is not None else never for c, v in colsb.items()},
                 fallback=FBb[j],
                 diagnostics=(lambda traj, plant, b=b: diagnostics(b, traj, plant)) if diagnostics is not None else None,
                 scenario_toml=tomls[b], overrides=overrides, keep_trajectory=keep_trajectory,
