@@ -56,7 +56,6 @@ Linear robust stability
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 import warnings
@@ -78,7 +77,7 @@ OBJECTIVE_DEFAULT = "ISE"
 MAX_SAMPLES = 100_000
 """Most plants one study may sample (the payload keeps every per-sample value of every metric)."""
 MAX_WORST_EVALS = 10_000
-_PLANT_KEYS = tuple(f.name for f in dataclasses.fields(PlantParams))
+_PLANT_KEYS = tuple(PlantParams.model_fields)
 
 
 # ---------------------------------------------------------------------------
@@ -152,7 +151,7 @@ def sample_scenario(scenario: Scenario, names: Sequence[str], values: Sequence[f
     """The scenario of one sample: the plant (and disturbance amplitude) set to ``values``,
     the ``[model]`` pinned at the nominal model so the controllers keep believing in it."""
     plant = {n: float(v) for n, v in zip(names, values) if n in _PLANT_KEYS}
-    model = dataclasses.asdict(scenario.model_plant)
+    model = scenario.model_plant.model_dump()
     updates: dict[str, dict[str, Any]] = {"plant": plant, "model": model}
     dist = {key: float(values[list(names).index(name)])
             for name, key in (("disturbance_amplitude", "amplitude"), ("disturbance_offset", "offset"))

@@ -43,7 +43,6 @@ case of ``simulate`` and of the MPC benchmarks.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 import time
 from typing import Callable, Sequence
@@ -393,7 +392,7 @@ def plant_run_scenario(scenario: Scenario, plant: PlantParams) -> Scenario:
     """The scenario of a run on another plant: ``[plant]`` replaced, ``[model]`` pinned at
     ``scenario.model_plant``, so the controllers keep believing in the scenario's model (as a batch
     over plants runs them, and as ``robust`` samples plants); its TOML reruns that very run."""
-    return scenario.with_updates(plant=dataclasses.asdict(plant), model=dataclasses.asdict(scenario.model_plant))
+    return scenario.with_updates(plant=plant.model_dump(), model=scenario.model_plant.model_dump())
 
 
 #: Fewest runs :func:`simulate_many` advances as one batch: below it the float loop of :func:`simulate`
@@ -465,11 +464,11 @@ class _PlantArrays:
     run has the same value, else an array of shape (B,) (:func:`motor_rates` broadcasts either)."""
 
     def __init__(self, plants: Sequence[PlantParams]):
-        for f in dataclasses.fields(plants[0]):
-            values = [getattr(q, f.name) for q in plants]
+        for name in PlantParams.model_fields:
+            values = [getattr(q, name) for q in plants]
             first = values[0]
             same = all(v == first for v in values)
-            setattr(self, f.name, first if same else np.array(values, dtype=float))
+            setattr(self, name, first if same else np.array(values, dtype=float))
 
 
 def _plant_batch(plants: Sequence[PlantParams]):

@@ -27,7 +27,6 @@ every controller, a controller passing a spec when every seed passes it.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import re
 from dataclasses import dataclass
@@ -126,10 +125,10 @@ def spec_applies(spec: MetricSpec, scenario, controller: str) -> bool:
 def active_specs(specs: SpecsParams) -> dict[str, float]:
     """The set specs, {key: limit}, in :data:`SPEC_METRICS` order (empty when none is set)."""
     out = {}
-    for f in dataclasses.fields(specs):
-        v = getattr(specs, f.name)
+    for name in type(specs).model_fields:
+        v = getattr(specs, name)
         if v is not None:
-            out[f.name] = float(v)
+            out[name] = float(v)
     return {k: out[k] for k in SPEC_METRICS if k in out}
 
 

@@ -48,7 +48,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from mpcsmc_cli.errors import InputError
-from mpcsmc_cli.scenario import Scenario, _toml_key, dump_scenario
+from mpcsmc_cli.scenario import Scenario, dump_scenario, field_name
 
 OBJECTIVES = ("ISE", "IAE", "ITAE")
 TV_WEIGHT = 1.0
@@ -198,7 +198,7 @@ def unread_reason(controller: str, p: Parameter, sc: Scenario) -> str:
     if p.section == "mpc" and p.key == "Q":
         from mpcsmc_cli import tracking
 
-        weights = tracking.state_weights(dataclasses.replace(sc.mpc, Q=(1.0, 1.0, 1.0)), sc.reference.quantity)
+        weights = tracking.state_weights(sc.mpc.model_copy(update={"Q": (1.0, 1.0, 1.0)}), sc.reference.quantity)
         if p.index is not None and weights[p.index] == 0.0:
             return (f"mpc.Q[{p.index}] weights no error of mpc.tracking = {sc.mpc.tracking!r} in "
                     f"{sc.reference.quantity} mode")
@@ -230,10 +230,7 @@ def current_value(sc: Scenario, p: Parameter) -> float:
 
 
 def _field_name(sec: Any, toml_key: str) -> str:
-    for f in dataclasses.fields(sec):
-        if _toml_key(f) == toml_key:
-            return f.name
-    raise KeyError(toml_key)
+    return field_name(type(sec), toml_key)
 
 
 def with_values(sc: Scenario, params: Sequence[Parameter], values: Sequence[float], controller: str) -> Scenario:
@@ -382,13 +379,12 @@ def tune(
         pass
     values = best["values"]
     tuned = with_values(sc, plist, values, controller)
-    tuned = dataclasses.replace(
-        tuned, name=f"{sc.name}-tuned-{controller}",
+    tuned = tuned.with_updates(disturbance={"seed": int(seeds[0])}).model_copy(update=dict(
+        name=f"{sc.name}-tuned-{controller}",
         description=(f"{sc.name} with {controller} tuned by mpcsmc tune: {objective} averaged over seeds "
                      f"{','.join(map(str, seeds))} = "
                      + ("diverged" if best["res"]["diverged"] else repr(best["res"]["objective"]))),
-        disturbance=dataclasses.replace(tuned.disturbance, seed=int(seeds[0])),
-    )
+    ))
     return {
         "controller": controller,
         "params": dict(zip((p.name for p in plist), values)),

@@ -9,7 +9,6 @@ the saved scenario TOML (the wall times ``solve_s`` and ``timing`` excepted).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -103,7 +102,7 @@ def test_disturbance_stream_is_the_single_runs_whatever_the_batch():
 
 def _plants(sc, **changes_per_run):
     n = len(next(iter(changes_per_run.values())))
-    return [dataclasses.replace(sc.plant, **{k: v[i] for k, v in changes_per_run.items()}) for i in range(n)]
+    return [sc.plant.model_copy(update={k: v[i] for k, v in changes_per_run.items()}) for i in range(n)]
 
 
 @pytest.mark.parametrize("controller", ["pid", "hybrid", "smc", "dsmc"])
@@ -114,7 +113,7 @@ def test_plants_per_element(controller):
     batch = simulate_batch(sc, controller, [0, 0, 4], plants=plants)
     for plant, res, seed in zip(plants, batch, [0, 0, 4]):
         # the single run of that plant with the model pinned at the nominal one (as robust samples it)
-        single_sc = sc.with_updates(plant=dataclasses.asdict(plant), model=dataclasses.asdict(sc.model_plant))
+        single_sc = sc.with_updates(plant=plant.model_dump(), model=sc.model_plant.model_dump())
         assert single_sc == plant_run_scenario(sc, plant)
         assert_same_run(simulate(single_sc, controller, seed=seed), res)
     assert batch[0].metrics["ISE"] != batch[1].metrics["ISE"]  # the same seed, another plant

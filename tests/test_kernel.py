@@ -8,7 +8,6 @@ comments; the closed loop's own open-loop runs for the protocol test.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -60,7 +59,7 @@ def test_batch_of_shape_leading_axes_matches_the_transcription():
 def test_broadcast_parameters_give_one_row_per_plant():
     # three plants (K = 0.01, 0.1, 0.5) against five states: parameters of shape (3, 1), states (5, 3)
     Ks = np.array([0.01, 0.1, 0.5])
-    batch = dataclasses.replace(PAPER, K=Ks[:, None])
+    batch = PAPER.model_copy(update={"K": Ks[:, None]})
     F = dynamics(0.0, STATES, 6.0, 0.2, batch)
     assert F.shape == (3, 5, 3)
     for a, K in enumerate(Ks):
@@ -68,7 +67,7 @@ def test_broadcast_parameters_give_one_row_per_plant():
             np.testing.assert_allclose(F[a, j], paper_notes_rates(x, 6.0, 0.2, 0.01, 0.1, K, 1.0, 0.5, 0.2, 5.0),
                                        rtol=1e-14, atol=1e-12)
     # one state against the three plants
-    G = dynamics(0.0, (0.0, 1.0, 2.0), 6.0, 0.2, dataclasses.replace(PAPER, K=Ks))
+    G = dynamics(0.0, (0.0, 1.0, 2.0), 6.0, 0.2, PAPER.model_copy(update={"K": Ks}))
     assert G.shape == (3, 3)
     np.testing.assert_allclose(G[2], paper_notes_rates((0, 1, 2), 6.0, 0.2, 0.01, 0.1, 0.5, 1.0, 0.5, 0.2, 5.0),
                                rtol=1e-14)

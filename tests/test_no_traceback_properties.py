@@ -8,7 +8,6 @@ so this stays cheap; MPCSMC_HYPOTHESIS_EXAMPLES scales them.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import tempfile
 
@@ -18,6 +17,7 @@ from typer.testing import CliRunner
 
 from mpcsmc_cli.cli import app
 from mpcsmc_cli.scenario import SECTIONS, section_keys
+from mpcsmc_cli.schema import key_specs
 
 N = int(os.environ.get("MPCSMC_HYPOTHESIS_EXAMPLES", 25))
 FAST = settings(max_examples=max(3, N // 2), deadline=None, suppress_health_check=list(HealthCheck))
@@ -51,24 +51,18 @@ KEYS = [f"{s}.{k}" for s in SECTIONS for k in section_keys(s)]
 
 
 def _field(key: str):
-    """The dataclass field behind ``section.key``; None for a nested key with no field of its own
-    (``uncertainty.implementation.delay_samples``: the uncertain implementation keys)."""
+    """The :class:`~mpcsmc_cli.schema.KeySpec` behind ``section.key`` (read from its pydantic field)."""
     section, name = key.split(".", 1)
-    for f in dataclasses.fields(SECTIONS[section]):
-        if f.metadata.get("toml", f.name) == name:
-            return f
-    if "." in name:
-        return None
+    for spec in key_specs(SECTIONS[section]):
+        if spec.toml == name:
+            return spec
     raise KeyError(key)
 
 
 @st.composite
 def plausible(draw, key: str) -> str:
     """A valid-looking value: the paper's default scaled by a power of ten, or another choice."""
-    f = _field(key)
-    if f is None:  # a nested key: any of the generic values
-        return draw(values)
-    spec = f.metadata["spec"]
+    f = spec = _field(key)
     if spec.kind == "str":
         return '"' + draw(st.sampled_from(list(spec.choices or [f.default]))) + '"'
     scale = 10.0 ** draw(st.integers(-4, 4))

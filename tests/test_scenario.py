@@ -9,7 +9,6 @@ error lines at large, here only the library behaviour is checked.
 
 from __future__ import annotations
 
-import dataclasses
 import tomllib
 
 import pytest
@@ -87,7 +86,7 @@ def test_paper_scenario_holds_the_paper():
 def test_authority_differs_from_paper_only_in_K():
     a, p = load_scenario("authority"), load_scenario("paper")
     assert a.plant.K == 0.5
-    assert dataclasses.replace(a, name="paper", description=p.description, plant=p.plant) == p
+    assert a.model_copy(update=dict(name="paper", description=p.description, plant=p.plant)) == p
 
 
 def test_load_by_path_and_defaults(tmp_path):

@@ -8,7 +8,6 @@ differs from the paper.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import subprocess
@@ -20,7 +19,7 @@ import pytest
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.resources import bundled_scenario_path
 from mpcsmc_cli.scenario import SECTIONS, Scenario, _toml_value, load_scenario, scenario_from_dict
-from mpcsmc_cli.schema import scenario_schema, unit_of
+from mpcsmc_cli.schema import key_specs, scenario_schema, unit_of
 from forked_cli import run_mpcsmc  # noqa: E402
 
 
@@ -34,13 +33,13 @@ def test_schema_lists_every_field_of_every_section_with_its_default():
     assert list(sch) == list(SECTIONS)
     defaults = Scenario()
     for name, cls in SECTIONS.items():
-        fields = dataclasses.fields(cls)
-        assert list(sch[name]["keys"]) == [f.metadata.get("toml", f.name) for f in fields]
-        for f in fields:
-            entry = sch[name]["keys"][f.metadata.get("toml", f.name)]
-            value = getattr(getattr(defaults, name), f.name)
+        fields = cls.model_fields
+        assert list(sch[name]["keys"]) == [f.alias or field for field, f in fields.items()]
+        for field, f in fields.items():
+            entry = sch[name]["keys"][f.alias or field]
+            value = getattr(getattr(defaults, name), field)
             assert entry["default"] == (list(value) if isinstance(value, tuple) else value)
-            assert entry["doc"], f"{name}.{f.name} has no doc"
+            assert entry["doc"], f"{name}.{field} has no doc"
 
 
 def _past(bound: float, kind: str, strict: bool):
@@ -55,8 +54,7 @@ def _past(bound: float, kind: str, strict: bool):
 def test_every_listed_range_is_what_the_loader_enforces(section):
     """A value on the wrong side of each listed bound, or not among the choices, is refused naming the key."""
     for key, e in scenario_schema()["sections"][section]["keys"].items():
-        spec = dataclasses.fields(SECTIONS[section])[list(scenario_schema()["sections"][section]["keys"]).index(key)]
-        spec = spec.metadata["spec"]
+        spec = key_specs(SECTIONS[section])[list(scenario_schema()["sections"][section]["keys"]).index(key)]
         bad = []
         if spec.gt is not None:
             bad.append(_past(spec.gt, spec.kind, strict=True))

@@ -251,14 +251,12 @@ def test_reference_kinds_and_their_derivatives_on_the_grid():
     from mpcsmc_cli.reference import sample_reference
 
     base = load_scenario("ctms-speed").reference
-    import dataclasses
-
-    ramp = sample_reference(dataclasses.replace(base, kind="ramp", ramp_slope=2.0, ramp_time=0.1), 0.01, 100)
+    ramp = sample_reference(base.model_copy(update=dict(kind="ramp", ramp_slope=2.0, ramp_time=0.1)), 0.01, 100)
     assert ramp.r[10] == 0.0 and ramp.r[50] == pytest.approx(0.8) and ramp.rd[9] == 0.0 and ramp.rd[10] == 2.0
-    speed_move = sample_reference(dataclasses.replace(base, kind="trapezoid", move_distance=1.0, move_speed=1.0,
-                                                      move_accel=4.0), 0.001, 2000)
-    pos_move = sample_reference(dataclasses.replace(base, kind="trapezoid", quantity="position", move_distance=1.0,
-                                                    move_speed=1.0, move_accel=4.0), 0.001, 2000)
+    speed_move = sample_reference(base.model_copy(update=dict(kind="trapezoid", move_distance=1.0, move_speed=1.0,
+                                                              move_accel=4.0)), 0.001, 2000)
+    pos_move = sample_reference(base.model_copy(update=dict(kind="trapezoid", quantity="position", move_distance=1.0,
+                                                            move_speed=1.0, move_accel=4.0)), 0.001, 2000)
     assert np.array_equal(speed_move.r, pos_move.rd) and np.array_equal(speed_move.rd, pos_move.rdd)
     assert pos_move.r[-1] == pytest.approx(1.0)
     step = sample_reference(base, 0.001, 200)

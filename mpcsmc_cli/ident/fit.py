@@ -633,7 +633,7 @@ def identify(log: LogData, free: list[str] | None = None, fixes: dict[str, float
     pl = plan(log, free, fixes, base is not None)
     from mpcsmc_cli.scenario import PlantParams
 
-    defaults = {"plant." + f.name: f.default for f in dataclasses.fields(PlantParams)} | {"disturbance.offset": 0.0}
+    defaults = {"plant." + name: f.default for name, f in PlantParams.model_fields.items()} | {"disturbance.offset": 0.0}
     fixed = {k: v for k, v in ((base or defaults) | fixes).items() if k in FIXABLE and k not in pl.free}
     if base is None and "plant.friction_slope" not in fixes:
         fixed.pop("plant.friction_slope", None)  # the sign-like limit, from the log's speeds

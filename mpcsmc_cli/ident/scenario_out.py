@@ -3,17 +3,17 @@
 
 from __future__ import annotations
 
-import dataclasses
 import shlex
 
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.ident.fit import IdentResult
 from mpcsmc_cli.scenario import PlantParams, Scenario, Uncertain, dump_scenario, scenario_from_dict
+from mpcsmc_cli.schema import key_spec
 
 
 def base_values(sc: Scenario) -> dict[str, float]:
     """The base scenario's values of the identifiable and fixable keys."""
-    out = {"plant." + f.name: float(getattr(sc.plant, f.name)) for f in dataclasses.fields(PlantParams)}
+    out = {"plant." + name: float(getattr(sc.plant, name)) for name in PlantParams.model_fields}
     out["disturbance.offset"] = float(sc.disturbance.offset)
     return out
 
@@ -30,7 +30,7 @@ def identified_scenario(base: Scenario, result: IdentResult, scenario_name: str 
     for key, v in values.items():
         sec, name = key.split(".")
         (plant if sec == "plant" else dist)[name] = float(v)
-    specs = {f.name: f.metadata["spec"] for f in dataclasses.fields(PlantParams)}
+    specs = {name: key_spec(PlantParams, name) for name in PlantParams.model_fields}
     for key, e in result.parameters.items():
         sec, name = key.split(".")
         lo, hi = e.ci95
@@ -49,13 +49,11 @@ def identified_scenario(base: Scenario, result: IdentResult, scenario_name: str 
                 unc[name] = Uncertain(low=float(lo), high=float(hi))
         elif hi > lo:
             unc["disturbance_offset"] = Uncertain(low=float(lo), high=float(hi))
-    sc = base.with_updates(plant=plant, disturbance=dist, model={f.name: None for f in dataclasses.fields(
-        type(base.model))})
-    sc = dataclasses.replace(sc, uncertainty=dataclasses.replace(base.uncertainty, **{
-        f.name: None for f in dataclasses.fields(type(base.uncertainty))} | unc))
+    sc = base.with_updates(plant=plant, disturbance=dist, model=dict.fromkeys(type(base.model).model_fields),
+                           uncertainty=dict.fromkeys(type(base.uncertainty).model_fields) | unc)
     if scenario_name:
-        sc = dataclasses.replace(sc, name=scenario_name, description=f"{base.name} with [plant]/[disturbance] identified from "
-                                 f"{result.data['file']} ({result.method['estimates_from']})")
+        sc = sc.model_copy(update=dict(name=scenario_name, description=f"{base.name} with [plant]/[disturbance] "
+                                       f"identified from {result.data['file']} ({result.method['estimates_from']})"))
     return sc
 
 
