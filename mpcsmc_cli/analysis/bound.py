@@ -99,7 +99,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -587,7 +587,7 @@ def sequential_convexification(prob: BoundProblem, qp_class, tol: float = 1e-6, 
     it = 0
     # the warm-up: the friction's slope a scaled by WARMUP_SLOPES, each stage solved coarsely until its change
     # is below WARMUP_TOL (at most WARMUP_ITER solves); then the iteration proper on the motor itself
-    stages = [replace(p, friction_slope=p.friction_slope * scale) for scale in WARMUP_SLOPES
+    stages = [p.model_copy(update={"friction_slope": p.friction_slope * scale}) for scale in WARMUP_SLOPES
               if p.friction_coulomb != 0.0 and p.friction_slope != 0.0]  # without friction: a linear problem
     stage_solves = 0
     for it in range(1, max_iter + 1):
