@@ -167,7 +167,7 @@ def tuned_variant(scenario: Scenario, controller: str, tuned: Scenario) -> tuple
     for section in ("plant", "actuator", "reference", "disturbance", "simulation", "model"):
         a, b = getattr(scenario, section, None), getattr(tuned, section, None)
         if section == "disturbance" and a is not None and b is not None:
-            a, b = dataclasses.replace(a, seed=0), dataclasses.replace(b, seed=0)
+            a, b = a.model_copy(update={"seed": 0}), b.model_copy(update={"seed": 0})
         if a != b:
             raise InputError("--tuned", "tuned", tuned.source,
                              f"[{section}] differs from the compared scenario {scenario.name!r}; "
