@@ -23,10 +23,12 @@ as a string (``mpc.tracking=output``).
 # no ``from __future__ import annotations``: the field types below are built by calls (Choice(...),
 # Floats(...)) that pydantic must see as objects
 
+import dataclasses
 import difflib
 import math
 import re
 import tomllib
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Annotated, Any, Iterable, Literal, Mapping, Optional
@@ -34,7 +36,6 @@ from typing import Annotated, Any, Iterable, Literal, Mapping, Optional
 import annotated_types
 import tomli_w
 from pydantic import BeforeValidator, ConfigDict, Field, ValidationError, create_model, model_validator
-from pydantic_core import PydanticCustomError
 
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.record import Record
@@ -53,13 +54,16 @@ MAX_SCENARIO_BYTES = 1 << 20
 # ---------------------------------------------------------------------------
 
 
-def invalid(key: str | None, reason: str, *value) -> PydanticCustomError:
-    """The error a validator raises for a rule: ``key`` relative to where it is raised (``"T"`` in
-    [simulation], ``"simulation.T"`` in the scenario), and the value to show (default: the value as written)."""
-    ctx = {"reason": reason, "key": key}
-    if value:
-        ctx["value"] = value[0]
-    return PydanticCustomError("scenario", "{reason}", ctx)
+class Invalid(ValueError):
+    """The error a validator raises for a rule (pydantic keeps it in the ``ValidationError``): ``key`` relative
+    to where it is raised (``"T"`` in [simulation], ``"simulation.T"`` in the scenario; None: the key being
+    validated), the reason, and the value to show (``value`` left out: the value as written)."""
+
+    def __init__(self, key: str | None, reason: str, *value):
+        super().__init__(reason)
+        self.key, self.reason, self.value, self.has_value = key, reason, value[0] if value else None, bool(value)
+
+
 
 
 def _suggest(word: str, options: Iterable[str]) -> str:
@@ -75,12 +79,12 @@ def _as_float(x: Any, key: str | None = None, *value) -> float:
     try:
         return float(x)
     except OverflowError:  # an integer of hundreds of digits
-        raise invalid(key, "is too large: beyond the range of a float (about 1.8e308)", *value) from None
+        raise Invalid(key, "is too large: beyond the range of a float (about 1.8e308)", *value) from None
 
 
 def _to_float(v: Any) -> Any:
     if not _is_number(v):
-        raise invalid(None, "must be a number")
+        raise Invalid(None, "must be a number")
     _as_float(v)
     return v  # as written: pydantic makes it a float, and a range error shows what was written
 
@@ -89,17 +93,17 @@ def _to_int(v: Any) -> Any:
     if isinstance(v, float) and v.is_integer() and abs(v) <= 2**53:
         v = int(v)  # 20.0 -> 20; 1e300 stays a float (and is refused, shown as written)
     if not isinstance(v, int) or isinstance(v, bool):
-        raise invalid(None, "must be an integer")
+        raise Invalid(None, "must be an integer")
     if abs(v) > MAX_INT:
-        raise invalid(None, f"is too large: integers are at most {MAX_INT} (2^63 - 1)")
+        raise Invalid(None, f"is too large: integers are at most {MAX_INT} (2^63 - 1)")
     return v
 
 
 def _to_choice(choices: tuple[str, ...], v: Any) -> Any:
     if not isinstance(v, str):
-        raise invalid(None, "must be a string")
+        raise Invalid(None, "must be a string")
     if choices and v not in choices:
-        raise invalid(None, "must be one of " + ", ".join(repr(c) for c in choices) + _suggest(v, choices))
+        raise Invalid(None, "must be one of " + ", ".join(repr(c) for c in choices) + _suggest(v, choices))
     return v
 
 
@@ -107,11 +111,11 @@ def _to_floats(length: int | None, v: Any) -> Any:
     if _is_number(v):
         v = [v]
     if not isinstance(v, (list, tuple)) or not all(_is_number(x) for x in v):
-        raise invalid(None, "must be a list of numbers", v)
+        raise Invalid(None, "must be a list of numbers", v)
     if length is not None and len(v) != length:
-        raise invalid(None, f"must have {length} elements", v)
+        raise Invalid(None, f"must have {length} elements", v)
     if len(v) > MAX_LIST:
-        raise invalid(None, f"has {len(v)} elements; at most {MAX_LIST}", v)
+        raise Invalid(None, f"has {len(v)} elements; at most {MAX_LIST}", v)
     for x in v:
         _as_float(x, None, v)
     return v
@@ -206,9 +210,9 @@ class ReferenceParams(Section):
     @model_validator(mode="after")
     def _signal(self):
         if "\x00" in self.file:  # no OS path can hold it; resolving it raised ValueError (a traceback)
-            raise invalid("file", "must not contain a NUL character")
+            raise Invalid("file", "must not contain a NUL character")
         if self.kind == "sines" and len(self.amplitudes) != len(self.frequencies):
-            raise invalid("frequencies", f"needs as many entries as reference.amplitudes ({len(self.amplitudes)})",
+            raise Invalid("frequencies", f"needs as many entries as reference.amplitudes ({len(self.amplitudes)})",
                           list(self.frequencies))
         if self.kind == "sines":
             for a, w in zip(self.amplitudes, self.frequencies):
@@ -217,13 +221,13 @@ class ReferenceParams(Section):
                 except OverflowError:
                     ok = False
                 if not ok:  # the SMC uses the reference up to its third derivative, a w^3
-                    raise invalid("frequencies", f"amplitude {a:g} at {w:g} rad/s: the reference's third derivative "
+                    raise Invalid("frequencies", f"amplitude {a:g} at {w:g} rad/s: the reference's third derivative "
                                   "a w^3 overflows a float", list(self.frequencies))
         if self.fade_in != 0 and not 1e-100 <= self.fade_in <= 1e100:  # the fade's r''' ~ 1/fade_in^3
-            raise invalid("fade_in", "must be 0 (no fade) or between 1e-100 and 1e100 s: the fade's third derivative "
+            raise Invalid("fade_in", "must be 0 (no fade) or between 1e-100 and 1e100 s: the fade's third derivative "
                           "scales as 1/fade_in^3, which a float cannot hold beyond these", self.fade_in)
         if self.kind == "csv" and not self.file:
-            raise invalid("file", "kind = 'csv' needs a file of t, r", self.file)
+            raise Invalid("file", "kind = 'csv' needs a file of t, r", self.file)
         return self
 
 
@@ -247,9 +251,9 @@ class OpenLoopParams(Section):
     @model_validator(mode="after")
     def _file(self):
         if "\x00" in self.file:
-            raise invalid("file", "must not contain a NUL character")
+            raise Invalid("file", "must not contain a NUL character")
         if self.kind == "csv" and not self.file:
-            raise invalid("file", "kind = 'csv' needs a file of t, u", self.file)
+            raise Invalid("file", "kind = 'csv' needs a file of t, u", self.file)
         return self
 
 
@@ -306,16 +310,16 @@ class SimulationParams(Section):
     @model_validator(mode="after")
     def _samples(self):
         if self.T < self.Ts:
-            raise invalid("T", f"must be >= simulation.Ts = {self.Ts:g}", self.T)
+            raise Invalid("T", f"must be >= simulation.Ts = {self.Ts:g}", self.T)
         n = self.T / self.Ts
         if abs(n - round(n)) > 1e-9 * max(1.0, n):
-            raise invalid("T", f"T/Ts = {n:.6g} must be an integer (Ts = {self.Ts:g})", self.T)
+            raise Invalid("T", f"T/Ts = {n:.6g} must be an integer (Ts = {self.Ts:g})", self.T)
         if n > MAX_SAMPLES:  # checked before anything is allocated
-            raise invalid("T", f"T/Ts = {n:.6g} samples (Ts = {self.Ts:g}) need about "
+            raise Invalid("T", f"T/Ts = {n:.6g} samples (Ts = {self.Ts:g}) need about "
                           f"{n * BYTES_PER_SAMPLE / 2**30:.3g} GiB; at most {MAX_SAMPLES} samples per run "
                           f"({MEMORY_BUDGET_BYTES / 2**30:g} GiB at {BYTES_PER_SAMPLE} bytes per sample)", self.T)
         if any(abs(v) > self.divergence_bound for v in self.x0):
-            raise invalid("x0", f"must lie within simulation.divergence_bound = {self.divergence_bound:g}",
+            raise Invalid("x0", f"must lie within simulation.divergence_bound = {self.divergence_bound:g}",
                           list(self.x0))
         return self
 
@@ -335,10 +339,10 @@ class MPCParams(Section):
     @model_validator(mode="after")
     def _horizons(self):
         if self.Nc > self.Np:
-            raise invalid("Nc", f"must be <= mpc.Np = {self.Np}", self.Nc)
+            raise Invalid("Nc", f"must be <= mpc.Np = {self.Np}", self.Nc)
         qp_bytes = 8 * (2 * 3 * self.Np * self.Nc + 2 * self.Nc * self.Nc)  # G and its indices, H and its copy
         if qp_bytes > MEMORY_BUDGET_BYTES:
-            raise invalid("Nc", f"with mpc.Np = {self.Np} the condensed QP needs about {qp_bytes / 2**30:.3g} GiB; "
+            raise Invalid("Nc", f"with mpc.Np = {self.Np} the condensed QP needs about {qp_bytes / 2**30:.3g} GiB; "
                           f"at most {MEMORY_BUDGET_BYTES / 2**30:g} GiB (reduce mpc.Np or mpc.Nc)", self.Nc)
         return self
 
@@ -359,7 +363,7 @@ class SMCParams(Section):
     @model_validator(mode="after")
     def _gains(self):
         if self.k0 > self.k_max:
-            raise invalid("k0", f"must be <= smc.k_max = {self.k_max:g}", self.k0)
+            raise Invalid("k0", f"must be <= smc.k_max = {self.k_max:g}", self.k0)
         return self
 
 
@@ -375,14 +379,27 @@ class PIDParams(Section):
     derivative_filter: Float = key(0.0, "derivative filter time constant [s] (0: none)", ge=0)
 
 
-def bounds_of(metadata: Iterable[Any]) -> dict[str, float]:
+@dataclass(frozen=True)
+class Bounds:
+    """The range of a number: ``gt``/``ge``/``le`` (None: no such bound)."""
+
+    gt: float | None = None
+    ge: float | None = None
+    le: float | None = None
+
+    def given(self) -> dict[str, float]:
+        """The bounds that are set, as ``Field`` keywords."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+
+def bounds_of(metadata: Iterable[Any]) -> Bounds:
     """The ``gt``/``ge``/``le`` of a field's (or a list item's) pydantic metadata."""
-    out = {}
+    found = {}
     for m in metadata:
         for name, cls in (("gt", annotated_types.Gt), ("ge", annotated_types.Ge), ("le", annotated_types.Le)):
             if isinstance(m, cls):
-                out[name] = getattr(m, name)
-    return out
+                found[name] = getattr(m, name)
+    return Bounds(**found)
 
 
 ModelParams = create_model(
@@ -397,7 +414,7 @@ and linearisation, the SMC's model of ṡ and the linear analysis of the designe
 loop read the model; the simulation integrates ``[plant]``.
 """,
     **{name: (Optional[Float], key(None, f.description + "; unset: the plant's value", optional=True,
-                                   **bounds_of(f.metadata)))
+                                   **bounds_of(f.metadata).given()))
        for name, f in PlantParams.model_fields.items()},
 )
 
@@ -456,47 +473,47 @@ def _range_table(value: Any) -> Any:
     if value is None or isinstance(value, Uncertain):
         return value
     if not isinstance(value, Mapping):
-        raise invalid(None, "must be an inline table such as { rel = 0.2 }")
+        raise Invalid(None, "must be an inline table such as { rel = 0.2 }")
     for k, v in value.items():
         if k not in _RANGE_KEYS:
-            raise invalid(k, "unknown key" + _suggest(k, _RANGE_KEYS), v)
+            raise Invalid(k, "unknown key" + _suggest(k, _RANGE_KEYS), v)
     nums: dict[str, float] = {}
     for k in ("rel", "low", "high", "rel_std", "trunc"):
         if k in value:
             v = value[k]
             if not _is_number(v):
-                raise invalid(k, "must be a finite number", v)
+                raise Invalid(k, "must be a finite number", v)
             nums[k] = _as_float(v, k, v)
             if not math.isfinite(nums[k]):
-                raise invalid(k, "must be a finite number", v)
+                raise Invalid(k, "must be a finite number", v)
     dist = value.get("dist", "normal" if "rel_std" in value else "uniform")
     if dist not in ("uniform", "normal"):
-        raise invalid("dist", "must be 'uniform' or 'normal'" + _suggest(str(dist), ("uniform", "normal")), dist)
+        raise Invalid("dist", "must be 'uniform' or 'normal'" + _suggest(str(dist), ("uniform", "normal")), dist)
     if dist == "normal":
         extra = [k for k in ("rel", "low", "high") if k in nums]
         if "rel_std" not in nums:
-            raise invalid(None, "dist = 'normal' needs rel_std (relative standard deviation)", dict(value))
+            raise Invalid(None, "dist = 'normal' needs rel_std (relative standard deviation)", dict(value))
         if extra:
-            raise invalid(extra[0], "not allowed with dist = 'normal' (use rel_std, trunc)", nums[extra[0]])
+            raise Invalid(extra[0], "not allowed with dist = 'normal' (use rel_std, trunc)", nums[extra[0]])
         if not nums["rel_std"] > 0:
-            raise invalid("rel_std", "must be > 0", nums["rel_std"])
+            raise Invalid("rel_std", "must be > 0", nums["rel_std"])
         trunc = nums.get("trunc", 3.0)
         if not trunc > 0:
-            raise invalid("trunc", "must be > 0 (standard deviations)", trunc)
+            raise Invalid("trunc", "must be > 0 (standard deviations)", trunc)
         return Uncertain(dist="normal", rel_std=nums["rel_std"], trunc=trunc)
     for k in ("rel_std", "trunc"):
         if k in nums:
-            raise invalid(k, "only with dist = 'normal'", nums[k])
+            raise Invalid(k, "only with dist = 'normal'", nums[k])
     if "rel" in nums:
         if "low" in nums or "high" in nums:
-            raise invalid(None, "give either rel or low and high, not both", dict(value))
+            raise Invalid(None, "give either rel or low and high, not both", dict(value))
         if not nums["rel"] > 0:
-            raise invalid("rel", "must be > 0", nums["rel"])
+            raise Invalid("rel", "must be > 0", nums["rel"])
         return Uncertain(dist="uniform", rel=nums["rel"])
     if "low" not in nums or "high" not in nums:
-        raise invalid(None, "needs rel, or both low and high, or rel_std with dist = 'normal'", dict(value))
+        raise Invalid(None, "needs rel, or both low and high, or rel_std with dist = 'normal'", dict(value))
     if not nums["low"] < nums["high"]:
-        raise invalid("high", f"must be > low = {nums['low']:g}", nums["high"])
+        raise Invalid("high", f"must be > low = {nums['low']:g}", nums["high"])
     return Uncertain(dist="uniform", low=nums["low"], high=nums["high"])
 
 
@@ -508,34 +525,34 @@ def _integer_table(kind: str, value: Any) -> Any:
     allowed = ("low", "high") if kind == "irange" else ("values",)
     example = "{ low = 0, high = 2 }" if kind == "irange" else "{ values = [512, 1024, 2048] }"
     if not isinstance(value, Mapping):
-        raise invalid(None, f"must be an inline table such as {example}")
+        raise Invalid(None, f"must be an inline table such as {example}")
     for k, v in value.items():
         if k not in allowed:
-            raise invalid(k, "unknown key" + _suggest(k, allowed) + f" (write {example})", v)
+            raise Invalid(k, "unknown key" + _suggest(k, allowed) + f" (write {example})", v)
     for k in allowed:
         if k not in value:
-            raise invalid(None, f"needs {k} (write {example})", dict(value))
+            raise Invalid(None, f"needs {k} (write {example})", dict(value))
 
     def integer(k, v):
         if isinstance(v, float) and v.is_integer() and abs(v) <= 2**53:
             v = int(v)
         if not isinstance(v, int) or isinstance(v, bool) or not 0 <= v <= 2**40:
-            raise invalid(k, "must be an integer between 0 and 2^40", v)
+            raise Invalid(k, "must be an integer between 0 and 2^40", v)
         return v
 
     if kind == "irange":
         lo, hi = integer("low", value["low"]), integer("high", value["high"])
         if not lo < hi:
-            raise invalid("high", f"must be > low = {lo}", hi)
+            raise Invalid("high", f"must be > low = {lo}", hi)
         if hi > 1_000_000:
-            raise invalid("high", "must be <= 1000000 (implementation.delay_samples' range)", hi)
+            raise Invalid("high", "must be <= 1000000 (implementation.delay_samples' range)", hi)
         return Uncertain(dist="integer", low=float(lo), high=float(hi))
     vals = value["values"]
     if not isinstance(vals, (list, tuple)) or not 2 <= len(vals) <= MAX_LIST:
-        raise invalid("values", f"must be a list of 2 to {MAX_LIST} integers", vals)
+        raise Invalid("values", f"must be a list of 2 to {MAX_LIST} integers", vals)
     ints = [integer("values", v) for v in vals]
     if len(set(ints)) < 2:
-        raise invalid("values", "must hold at least two different values", vals)
+        raise Invalid("values", "must hold at least two different values", vals)
     return Uncertain(dist="choice", values=tuple(float(v) for v in ints))
 
 
@@ -625,12 +642,12 @@ class NMPCParams(Section):
     @model_validator(mode="after")
     def _blocks(self):
         if not self.blocks:
-            raise invalid("blocks", "needs at least one block length", list(self.blocks))
+            raise Invalid("blocks", "needs at least one block length", list(self.blocks))
         if self.block_unit == "samples" and any(not float(v).is_integer() for v in self.blocks):
-            raise invalid("blocks", "block lengths must be whole numbers of samples "
+            raise Invalid("blocks", "block lengths must be whole numbers of samples "
                           "(or set nmpc.block_unit = \"seconds\")", list(self.blocks))
         if self.block_unit == "samples" and min(self.blocks) < 1:
-            raise invalid("blocks", "block lengths must be at least 1 sample", list(self.blocks))
+            raise Invalid("blocks", "block lengths must be at least 1 sample", list(self.blocks))
         return self
 
 
@@ -679,7 +696,7 @@ class ImplementationParams(Section):
     @model_validator(mode="after")
     def _resolution(self):
         if self.current_lsb != 0 and not self.current_lsb >= 1e-12:
-            raise invalid("current_lsb", "must be 0 (ideal) or at least 1e-12 A (i/current_lsb must stay a finite "
+            raise Invalid("current_lsb", "must be 0 (ideal) or at least 1e-12 A (i/current_lsb must stay a finite "
                           "float)", self.current_lsb)
         return self
 
@@ -774,7 +791,7 @@ def _nmpc_size_checks(nm, H: int, Ts: float) -> None:
     """Refuse, before anything is allocated, an nmpc plan beyond the work budget (and so the memory's)."""
     moves = nmpc_moves(nmpc_block_samples(nm, Ts), H)
     if moves > MAX_NMPC_MOVES:
-        raise invalid("nmpc.blocks", f"give {moves} moves over the horizon of {H} samples; at most {MAX_NMPC_MOVES} (the dense "
+        raise Invalid("nmpc.blocks", f"give {moves} moves over the horizon of {H} samples; at most {MAX_NMPC_MOVES} (the dense "
                       "condensed QP of every sample grows as moves^2; use longer blocks, e.g. the default "
                       "1, 1, 2, 2, 4, 4, ...)", f"{len(nm.blocks)} blocks")
 
@@ -887,40 +904,40 @@ def _cross_checks(sc: Scenario) -> None:
     if not any(q > 0 for q in tracked):
         used = {("output", False): "Q[0] only", ("output", True): "Q[1] only (speed mode)",
                 ("state", True): "Q[1] and Q[2] (speed mode)"}.get((mpc.tracking, speed))
-        raise invalid("mpc.Q", f"weights nothing that mpc.tracking = {mpc.tracking!r} tracks"
+        raise Invalid("mpc.Q", f"weights nothing that mpc.tracking = {mpc.tracking!r} tracks"
                       + (f" ({mpc.tracking} tracking uses {used})" if used else ""), list(mpc.Q))
     if speed and smc.surface == "paper-literal":
-        raise invalid("smc.surface", "the paper's literal surface (with the current) is defined for position "
+        raise Invalid("smc.surface", "the paper's literal surface (with the current) is defined for position "
                       "tracking only; speed mode uses 'error-derivatives' (s = lambda1 e + lambda2 e')", smc.surface)
     imp = sc.implementation
     if imp.voltage_lsb != 0 and not 1e-12 * sc.actuator.u_max <= imp.voltage_lsb <= sc.actuator.u_max:
-        raise invalid("implementation.voltage_lsb",
+        raise Invalid("implementation.voltage_lsb",
                       f"must be 0 (ideal) or between 1e-12 u_max and u_max = {sc.actuator.u_max:g} V", imp.voltage_lsb)
     _uncertainty_checks(sc)
     nm = sc.nmpc
     if nm.block_unit == "seconds" and any(not v / sim.Ts >= 0.5 for v in nm.blocks):
-        raise invalid("nmpc.blocks", f"with nmpc.block_unit = \"seconds\" every block must be at least "
+        raise Invalid("nmpc.blocks", f"with nmpc.block_unit = \"seconds\" every block must be at least "
                       f"{sim.Ts / 2:g} s (half a sample of simulation.Ts = {sim.Ts:g}; max(1, round(b / Ts)) "
                       "samples; a block past the horizon is cut at it)", list(nm.blocks))
     horizon = nm.horizon / sim.Ts
     if not horizon <= 100_000 or round(horizon) < 1:  # (> 1e5 first: round(inf) raised OverflowError)
-        raise invalid("nmpc.horizon", f"must span 1 to 100000 samples of simulation.Ts = {sim.Ts:g}", nm.horizon)
+        raise Invalid("nmpc.horizon", f"must span 1 to 100000 samples of simulation.Ts = {sim.Ts:g}", nm.horizon)
     _nmpc_size_checks(nm, round(horizon), sim.Ts)
     rate = plant_rate_bound(sc.plant)
     if not math.isfinite(rate) or rate * sim.Ts > MAX_RATE_PER_SAMPLE:
-        raise invalid("plant", f"the motor's fastest rate (about {rate:.3g} 1/s from J, b, K, R, L and the "
+        raise Invalid("plant", f"the motor's fastest rate (about {rate:.3g} 1/s from J, b, K, R, L and the "
                       f"friction) times Ts = {sim.Ts:g} is {rate * sim.Ts:.3g} per sample; at most "
                       f"{MAX_RATE_PER_SAMPLE:.0e}: the models' arithmetic would overflow", None)
     set_keys = model_keys(sc.model)
     if set_keys:  # the controllers' and the analysis' motor: the same guard as the plant's
         rate = plant_rate_bound(sc.model_plant)
         if not math.isfinite(rate) or rate * sim.Ts > MAX_RATE_PER_SAMPLE:
-            raise invalid("model", f"the believed motor's fastest rate (about {rate:.3g} 1/s from J, b, K, R, L "
+            raise Invalid("model", f"the believed motor's fastest rate (about {rate:.3g} 1/s from J, b, K, R, L "
                           f"and the friction, unset keys taken from [plant]) times Ts = {sim.Ts:g} is "
                           f"{rate * sim.Ts:.3g} per sample; at most {MAX_RATE_PER_SAMPLE:.0e}: the controllers' "
                           "arithmetic would overflow", set_keys)
     if sim.integrator == "rk4" and sim.substeps * (sim.T / sim.Ts) > MAX_RK4_STEPS:
-        raise invalid("simulation.substeps", f"{sim.substeps} RK4 sub-steps x {sim.T / sim.Ts:.6g} samples exceeds "
+        raise Invalid("simulation.substeps", f"{sim.substeps} RK4 sub-steps x {sim.T / sim.Ts:.6g} samples exceeds "
                       f"the work budget of {MAX_RK4_STEPS:.0e} sub-steps per run", sim.substeps)
     # the files last (a file's own problems are InputErrors of their own, naming the file)
     ol, ref = sc.open_loop, sc.reference
@@ -947,17 +964,17 @@ def _uncertainty_checks(sc: Scenario) -> None:
     for name, unc in sc.uncertainty.entries().items():
         lo, hi = unc.bounds(uncertainty_nominal(sc, name))
         if hi <= lo:
-            raise invalid(f"uncertainty.{name}",
+            raise Invalid(f"uncertainty.{name}",
                           f"gives an empty range around the nominal value {uncertainty_nominal(sc, name):g}",
                           unc.to_toml())
         bound = plant_bounds.get(name)
         if bound is None:
             continue
-        if "gt" in bound and not lo > bound["gt"]:
-            raise invalid(f"uncertainty.{name}", f"reaches {lo:g}; plant.{name} must stay > {bound['gt']:g}",
+        if bound.gt is not None and not lo > bound.gt:
+            raise Invalid(f"uncertainty.{name}", f"reaches {lo:g}; plant.{name} must stay > {bound.gt:g}",
                           unc.to_toml())
-        if "ge" in bound and not lo >= bound["ge"]:
-            raise invalid(f"uncertainty.{name}", f"reaches {lo:g}; plant.{name} must stay >= {bound['ge']:g}",
+        if bound.ge is not None and not lo >= bound.ge:
+            raise Invalid(f"uncertainty.{name}", f"reaches {lo:g}; plant.{name} must stay >= {bound.ge:g}",
                           unc.to_toml())
     # the plant's overflow guard (plant_rate_bound, as for [plant]) at the fastest corner of the box: the rate
     # grows with b, K, R and the friction, and falls with J and L; each entry alone, then all together
@@ -968,7 +985,7 @@ def _uncertainty_checks(sc: Scenario) -> None:
         if not math.isfinite(rate) or rate * sc.simulation.Ts > MAX_RATE_PER_SAMPLE:
             key = f"uncertainty.{names[0]}" if len(names) == 1 else "uncertainty"
             value = entries[names[0]].to_toml() if len(names) == 1 else None
-            raise invalid(key, f"reaches a motor whose fastest rate (about {rate:.3g} 1/s at "
+            raise Invalid(key, f"reaches a motor whose fastest rate (about {rate:.3g} 1/s at "
                           + ", ".join(f"{n} = {fastest[n]:g}" for n in names)
                           + f") times Ts = {sc.simulation.Ts:g} exceeds {MAX_RATE_PER_SAMPLE:.0e} per sample: "
                           "the models' arithmetic would overflow", value)
@@ -1011,8 +1028,9 @@ def _input_error(exc: ValidationError, data: Mapping[str, Any], source: str) -> 
 
     err = min(errors, key=rank)
     loc, ctx, kind = err["loc"], err.get("ctx") or {}, err["type"]
-    if kind == "scenario" and ctx["key"]:  # a rule's key, relative to where it was raised
-        loc = (*loc, *ctx["key"].split("."))
+    rule = ctx.get("error") if kind == "value_error" else None
+    if isinstance(rule, Invalid) and rule.key:  # a rule's key, relative to where it was raised
+        loc = (*loc, *rule.key.split("."))
     parts = [p for p in loc if isinstance(p, str)]
     written: Any = data  # the value as written, found along the location (a list's item: the whole list)
     for p in loc:
@@ -1020,8 +1038,8 @@ def _input_error(exc: ValidationError, data: Mapping[str, Any], source: str) -> 
             written = written if isinstance(written, (list, tuple)) else [written]
             break
         written = written.get(p) if isinstance(written, Mapping) else None
-    if kind == "scenario":
-        return InputError(source, ".".join(parts), ctx["value"] if "value" in ctx else written, ctx["reason"])
+    if isinstance(rule, Invalid):
+        return InputError(source, ".".join(parts), rule.value if rule.has_value else written, rule.reason)
     if kind == "extra_forbidden" and len(parts) == 1:
         table = isinstance(written, Mapping)
         return InputError(source, parts[0], None if table else written,

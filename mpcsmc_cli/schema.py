@@ -86,7 +86,7 @@ def key_spec(cls: type, name: str) -> KeySpec:
     extra = f.json_schema_extra or {}
     return KeySpec(name=name, toml=f.alias or name, kind=kind, default=f.default, doc=f.description or "",
                    unit=extra.get("unit", unit_of(f.description or "")), choices=choices, length=length,
-                   optional=bool(extra.get("optional", False)), **bounds_of(meta))
+                   optional=bool(extra.get("optional", False)), **bounds_of(meta).given())
 
 
 def key_specs(cls: type) -> list[KeySpec]:

@@ -211,3 +211,41 @@ def test_round_trip_of_a_csv_reference_scenario_from_another_folder(tmp_path):
     a = sample_reference(sc.reference, 0.01, 100, base_dir=sc.base_dir)
     b = sample_reference(back.reference, 0.01, 100, base_dir=back.base_dir)
     assert list(a.r) == list(b.r)
+
+
+def test_a_horizon_of_1e308_is_a_one_line_error_not_an_overflow():
+    """nmpc.horizon / Ts = inf: round() of it raised OverflowError (a traceback) before the range was checked."""
+    with pytest.raises(InputError) as err:
+        load_scenario("paper", ["nmpc.horizon=1e308"])
+    assert err.value.key == "nmpc.horizon" and "must span 1 to 100000 samples" in err.value.reason
+
+
+@pytest.mark.parametrize("override, key, value, reason", [
+    # an element out of range: pydantic's location is the element, the message names the key and the list as written
+    ("mpc.Q=[1,-2,3]", "mpc.Q", [1, -2, 3], "must be >= 0"),
+    ("reference.frequencies=[1,nan]", "reference.frequencies", None, "must be a finite number"),
+    # an integer key given 0.0 shows the integer it was read as (as the hand-written checks did)
+    ("mpc.Np=0.0", "mpc.Np", 0, "must be >= 1"),
+    # a rule of one section (a model_validator) names its key inside the section
+    ("smc.k0=60", "smc.k0", 60.0, "must be <= smc.k_max = 50"),
+    ("uncertainty.K={rel=0.2,low=1}", "uncertainty.K", {"rel": 0.2, "low": 1}, "give either rel or low and high"),
+])
+def test_validation_errors_map_to_the_key_and_the_value_as_written(override, key, value, reason):
+    with pytest.raises(InputError) as err:
+        load_scenario("paper", [override])
+    assert err.value.key == key and err.value.reason.startswith(reason)
+    if value is not None:
+        assert err.value.value == value
+
+
+def test_sections_are_frozen_records_that_refuse_unknown_keys():
+    from pydantic import ValidationError
+
+    from mpcsmc_cli.scenario import PlantParams
+
+    p = PlantParams()
+    with pytest.raises(ValidationError):
+        p.J = 2.0
+    with pytest.raises(ValidationError):
+        PlantParams(j=0.02)
+    assert p.model_copy(update={"J": 0.02}).J == 0.02 and p.J == 0.01
