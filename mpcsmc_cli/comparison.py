@@ -72,7 +72,10 @@ from mpcsmc_cli.analysis.feasibility import authority_summary  # noqa: F401 (hom
 from mpcsmc_cli.metrics import (
     BOUND_METRICS, LOWER_IS_BETTER, METRIC_NAMES, OPEN_LOOP, TRACKING_METRICS,
 )
-from mpcsmc_cli.results import Comparison, ComparisonRow, Flag, MetricStats, SimResult, json_safe
+from mpcsmc_cli.results import (
+    BoundSummary, Comparison, ComparisonRow, ControllerSpecs, Flag, MetricStats, SimResult, SpecsSummary, SpecVerdict,
+    json_safe, solver_fallbacks,
+)
 from mpcsmc_cli.scenario import Scenario, readings
 from mpcsmc_cli.stats import (
     DEFAULT_SEEDS, best_of, mean_ci95, paired_difference_ci95, paired_relative_ci95, relative_change,
@@ -280,8 +283,8 @@ def summarize(
     bound_ratio = None
     if bound is not None:
         # the scalars (ISE, IAE, ITAE, iterations, final_change, ...); its trajectory stays in analysis.json
-        bound_summary = json_safe({k: v for k, v in bound.items()
-                                   if not isinstance(v, (list, tuple, dict, np.ndarray))})
+        bound_summary = BoundSummary(**json_safe({k: v for k, v in bound.items()
+                                                  if not isinstance(v, (list, tuple, dict, np.ndarray))}))
         from mpcsmc_cli.analysis.bound import ratio_not_meaningful_reason
 
         why = ratio_not_meaningful_reason(bound)
@@ -316,13 +319,15 @@ def summarize(
         paper = paper_table(scenario, stats, the_readings, authority_summary(scenario, one), one)
     # every number a plain JSON one (NaN and inf None, no numpy scalars), so that this record equals
     # the one a saved comparison.json reads back
+    n_fallbacks, failures = solver_fallbacks(results)
     return Comparison(
         scenario=scenario.name, source=scenario.source, overrides=tuple(overrides), readings=the_readings,
         baseline=baseline, controllers=tuple(controllers), seeds=tuple(int(s) for s in seeds),
         metrics=tuple(COMPARED_METRICS), lower_is_better=tuple(LOWER_IS_BETTER),
         tracking_metrics=tuple(TRACKING_METRICS), rows=rows, relative=relative, relative_ci95=relative_ci,
         winners=winners, bound=bound_summary, bound_note=bound_note, bound_ratio=bound_ratio, flags=tuple(flags),
-        paper=paper, definitions=definitions, step=step, specs=json_safe(specs),
+        paper=paper, definitions=definitions, step=step, specs=specs,
+        mpc_fallbacks=n_fallbacks, solver_failures=failures,
     )
 
 
@@ -380,7 +385,7 @@ def step_summary(results: Mapping[str, Sequence[SimResult]]) -> dict[str, dict[s
     return out or None
 
 
-def specs_summary(scenario: Scenario, results: Mapping[str, Sequence[SimResult]]) -> dict[str, Any] | None:
+def specs_summary(scenario: Scenario, results: Mapping[str, Sequence[SimResult]]) -> SpecsSummary | None:
     """Pass/fail of the ``[specs]`` per controller over every seed (None without specs).
 
     A controller passes a spec when it passes on every seed (:func:`mpcsmc_cli.specs.evaluate_specs`);
@@ -400,13 +405,14 @@ def specs_summary(scenario: Scenario, results: Mapping[str, Sequence[SimResult]]
         for j, key in enumerate(limits):
             vals = [rows[j]["value"] for rows in per_seed]
             passed = [rows[j]["passed"] for rows in per_seed]
-            specs[key] = {
-                "passed": None if all(p is None for p in passed) else all(p is True for p in passed),
-                "worst": None if any(v is None for v in vals) or not vals else max(vals),
-                "seeds_passed": sum(p is True for p in passed),
-            }
-        verdicts[c] = {"passed": verdict([v["passed"] for v in specs.values()]), "specs": specs}
-    return {"limits": limits, "controllers": verdicts}
+            specs[key] = SpecVerdict(
+                passed=None if all(p is None for p in passed) else all(p is True for p in passed),
+                # a plain JSON number (NaN and inf None), as the file holds it
+                worst=None if any(v is None for v in vals) or not vals else json_safe(max(vals)),
+                seeds_passed=sum(p is True for p in passed),
+            )
+        verdicts[c] = ControllerSpecs(passed=verdict([v.passed for v in specs.values()]), specs=specs)
+    return SpecsSummary(limits=json_safe(dict(limits)), controllers=verdicts)
 
 
 # ---------------------------------------------------------------------------
@@ -511,7 +517,7 @@ def run_comparison(
     else:
         computed, note = None, "preview-optimal bound skipped (--no-bound)"
     comparison = summarize(scenario, results, baseline, seeds, bound=computed, bound_note=note, overrides=overrides)
-    return dataclasses.replace(comparison, runs=results)
+    return comparison.with_runs(results)
 
 
 #: Memory per sample of a run whose trajectory is kept for saving [bytes]: its 16 columns and overhead.

@@ -17,7 +17,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from mpcsmc_cli.metrics import BOUND_METRICS, OPEN_LOOP
-from mpcsmc_cli.results import MetricStats, PaperEntry, PaperTable, json_safe
+from mpcsmc_cli.results import Authority, MetricStats, OpenLoopFigure, PaperEntry, PaperTable, json_safe
 from mpcsmc_cli.stats import paired_relative_ci95, relative_change
 
 PAPER_SOURCE = (
@@ -187,28 +187,28 @@ def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, MetricStats]], r
     judged = verdict(scenario)
     differs, not_comparable = judged.differences, judged.reason
     rd = readings
+    hybrid_paper = PAPER_VALUES["hybrid"]
+    auth = Authority(**json_safe(dict(auth)))  # (plain JSON numbers, as the file holds them)
 
     open_loop = None
     if OPEN_LOOP in stats:
         open_loop = {}
         for name in BOUND_METRICS:
             m = stats[OPEN_LOOP][name].mean
-            paper_h = PAPER_VALUES["hybrid"][name]
-            open_loop[name] = {
-                "mean": m,
-                "vs_paper_hybrid_percent": None if m is None else 100.0 * (m - paper_h) / paper_h,
-            }
+            paper_h = hybrid_paper[name]
+            open_loop[name] = OpenLoopFigure(
+                mean=json_safe(m), vs_paper_hybrid_percent=None if m is None else json_safe(100.0 * (m - paper_h) / paper_h))
 
     authority_note = None
     authority_reason = None
     if one.insufficient:
         why = []  # the facts behind the flatness verdict that hold on this plant
-        if auth["stall_torque"] < auth["friction_plus_disturbance"]:
-            why.append(f"the stall torque K u_max/R = {auth['stall_torque']:.3g} N m is below friction plus "
-                       f"disturbance amplitude {auth['friction_plus_disturbance']:.3g} N m")
-        if auth["max_speed"] < auth["reference_peak_speed"]:
-            why.append(f"the motor reaches at most {auth['max_speed']:.3g} rad/s, while the reference needs "
-                       f"{auth['reference_peak_speed']:.3g} rad/s")
+        if auth.stall_torque < auth.friction_plus_disturbance:
+            why.append(f"the stall torque K u_max/R = {auth.stall_torque:.3g} N m is below friction plus "
+                       f"disturbance amplitude {auth.friction_plus_disturbance:.3g} N m")
+        if auth.max_speed < auth.reference_peak_speed:
+            why.append(f"the motor reaches at most {auth.max_speed:.3g} rad/s, while the reference needs "
+                       f"{auth.reference_peak_speed:.3g} rad/s")
         if not why:
             why.append(f"following r(t) needs up to {one.peak_voltage:.3g} V (flatness)")
         authority_note = (
@@ -217,14 +217,16 @@ def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, MetricStats]], r
             + ": no controller can track r(t), so the metrics measure how the controllers fail, not how they track."
         )
         authority_reason = "actuator authority (paper-notes item 8): no controller can track r(t) on this plant"
-        if open_loop is not None and open_loop["ISE"]["mean"] is not None:
+        ol_means = None if open_loop is None else {name: f.mean for name, f in open_loop.items()}
+        if ol_means is not None and ol_means[BOUND_METRICS[0]] is not None:
             authority_note += (
-                f" The unpowered motor (u = 0) scores ISE {open_loop['ISE']['mean']:.4g}, "
-                f"IAE {open_loop['IAE']['mean']:.4g}, ITAE {open_loop['ITAE']['mean']:.4g} against the paper's "
-                "hybrid " + ", ".join(f"{PAPER_VALUES['hybrid'][m]:.2f}" for m in BOUND_METRICS) + "."
+                " The unpowered motor (u = 0) scores "
+                + ", ".join(f"{name} {ol_means[name]:.4g}" for name in BOUND_METRICS) + " against the paper's "
+                "hybrid " + ", ".join(f"{hybrid_paper[m]:.2f}" for m in BOUND_METRICS) + "."
             )
-            authority_reason += (f"; open-loop (u = 0) scores ISE {open_loop['ISE']['mean']:.4g} vs the paper's "
-                                 f"hybrid {PAPER_VALUES['hybrid']['ISE']:.2f}")
+            first = BOUND_METRICS[0]
+            authority_reason += (f"; open-loop (u = 0) scores {first} {ol_means[first]:.4g} vs the paper's "
+                                 f"hybrid {hybrid_paper[first]:.2f}")
     elif not one.sufficient:
         authority_note = (
             f"Actuator authority is limited: following r(t) from a state on it needs up to {one.peak_voltage:.3g} V "
@@ -318,8 +320,8 @@ def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, MetricStats]], r
         differences=tuple(differs),
         paper_consistent=all_consistent,
         consistency=tuple(consistency),
-        open_loop=json_safe(open_loop),  # (plain JSON numbers, as the file holds them)
-        authority=json_safe(dict(auth)),
+        open_loop=open_loop,
+        authority=auth,
         notes=tuple(notes),
     )
 

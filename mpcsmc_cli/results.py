@@ -44,8 +44,10 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
+from pydantic import ConfigDict, Field, ValidationError, model_serializer, model_validator
 
 from mpcsmc_cli.errors import InputError
+from mpcsmc_cli.record import Record
 
 TRAJECTORY_COLUMNS = ("t", "r", "theta", "omega", "current", "e", "u", "u_mpc", "u_smc", "s", "k", "V", "V_dot", "d",
                       "d_hat")
@@ -736,238 +738,298 @@ def load_comparison(folder: Path) -> tuple["Comparison", dict[str, list[SimResul
             analysis = Analysis.from_json(json.loads(a_path.read_text(encoding="utf-8")))
         except (OSError, ValueError) as exc:
             raise InputError(str(a_path), None, None, f"cannot read analysis: {exc}") from None
-    return Comparison.from_json(payload, runs=results), results, analysis
+    return _comparison_of(payload, path, runs=results), results, analysis
 
 
 # ---------------------------------------------------------------------------
 # Typed results <-> JSON: the comparison (``comparison.json``, ``compare --json``)
 # ---------------------------------------------------------------------------
 #
-# Every class below is frozen and has ``to_json()`` (the JSON object, keys in the
-# order the files have always had) and ``from_json(obj)``; ``from_json(x.to_json())
-# == x``. Sequences are tuples in memory and lists in JSON. Sections whose content
-# is a free-form table of numbers (the bound's scalars, the readings, the specs'
-# verdicts) stay plain mappings.
+# Every class below is a frozen :class:`mpcsmc_cli.record.Record`: built by the
+# code that computes it (:func:`mpcsmc_cli.comparison.summarize`,
+# :func:`mpcsmc_cli.paper.paper_table`), read by attribute, ``to_json()`` the JSON
+# object (keys in the order the files have always had; a few keys appear only
+# where they apply, as before the typing) and ``from_json(obj)`` its inverse:
+# ``from_json(x.to_json()) == x``. Sequences are tuples in memory and lists in
+# JSON. Where the keys of a table are data (metric or controller names) the
+# field is a ``dict`` keyed by them.
 
 
-def _tuple_or_none(v: Any) -> tuple | None:
-    return None if v is None else tuple(v)
+class _Read(Record):
+    """A record read leniently from a saved file: a key written as null takes the field's default
+    (``"diverged_seeds": null`` reads as ``()``), as the hand-written readers before the typing did."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _nulls_take_defaults(cls, obj: Any) -> Any:
+        if isinstance(obj, Mapping):
+            fields = cls.model_fields
+            return {k: v for k, v in obj.items()
+                    if v is not None or k not in fields or fields[k].is_required() or fields[k].default is None}
+        return obj
 
 
-def _list_or_none(v: Any) -> list | None:
-    return None if v is None else list(v)
+Interval = tuple[float | None, float | None]
+"""A 95 % interval ``[lo, hi]`` (an end that is not finite: None)."""
 
 
-def _ci_in(v: Any) -> Any:
-    """An interval as read: ``[lo, hi]`` as a tuple; a half-width (older files) as it is."""
-    return tuple(v) if isinstance(v, (list, tuple)) else v
-
-
-def _ci_out(v: Any) -> Any:
-    return list(v) if isinstance(v, tuple) else v
-
-
-@dataclass(frozen=True)
-class MetricStats:
+class MetricStats(_Read):
     """One metric of one controller over the seeds: mean, 95 % Student-t interval, per-seed values.
 
     ``mean`` and ``ci95`` are None where undefined (a diverged seed; ``ci95`` with one seed)
     (:func:`mpcsmc_cli.stats.mean_ci95`).
     """
 
-    mean: float | None
-    ci95: tuple[float, float] | None
-    values: tuple[float | None, ...]
-
-    def to_json(self) -> dict[str, Any]:
-        return {"mean": self.mean, "ci95": _ci_out(self.ci95), "values": list(self.values)}
-
-    @classmethod
-    def from_json(cls, obj: Mapping[str, Any]) -> "MetricStats":
-        return cls(mean=obj.get("mean"), ci95=_ci_in(obj.get("ci95")), values=tuple(obj.get("values") or ()))
+    mean: float | None = Field(None, description="mean over the seeds; None where a seed has no value")
+    ci95: Interval | float | None = Field(
+        None, description="Student-t 95 % interval of the mean [lo, hi] (a half-width in older files); None with one seed")
+    values: tuple[float | None, ...] = Field((), description="the value of each seed, in the seeds' order")
 
 
-def _stats_table(obj: Mapping[str, Any]) -> dict[str, MetricStats]:
-    return {name: MetricStats.from_json(m) for name, m in obj.items()}
-
-
-@dataclass(frozen=True)
-class ComparisonRow:
+class ComparisonRow(_Read):
     """One controller of a comparison: how many seeds completed, and every metric's statistics."""
 
-    controller: str
-    n_ok: int
-    diverged_seeds: tuple[int, ...]
-    status: str
-    metrics: Mapping[str, MetricStats]
-
-    def to_json(self) -> dict[str, Any]:
-        return {"controller": self.controller, "n_ok": self.n_ok, "diverged_seeds": list(self.diverged_seeds),
-                "status": self.status, "metrics": {k: m.to_json() for k, m in self.metrics.items()}}
-
-    @classmethod
-    def from_json(cls, obj: Mapping[str, Any]) -> "ComparisonRow":
-        return cls(controller=obj["controller"], n_ok=obj.get("n_ok", 0),
-                   diverged_seeds=tuple(obj.get("diverged_seeds") or ()), status=obj.get("status", "ok"),
-                   metrics=_stats_table(obj.get("metrics") or {}))
+    controller: str = Field(description="the controller (or a tuned variant's label)")
+    n_ok: int = Field(0, ge=0, description="seeds whose run completed")
+    diverged_seeds: tuple[int, ...] = Field((), description="seeds whose run left the divergence bound")
+    status: str = Field("ok", description='"ok" when every seed completed, else the first failed run\'s status')
+    metrics: dict[str, MetricStats] = Field(default_factory=dict, description="metric name -> statistics")
 
 
-@dataclass(frozen=True)
-class Flag:
+class Flag(_Read):
     """A warning of a comparison: ``kind`` ``"diverged"`` (a run, by seed) or ``"worse_than_open_loop"``
     (a controller's mean on a tracking metric above the unpowered motor's; ``significant``: the paired
-    95 % interval of the difference excludes 0)."""
+    95 % interval of the difference excludes 0). A diverged flag's JSON has no metric keys, the other
+    no seed."""
 
-    kind: str
-    controller: str
-    detail: str
-    seed: int | None = None
-    metric: str | None = None
-    mean: float | None = None
-    open_loop_mean: float | None = None
-    significant: bool | None = None
+    kind: str = Field("", description='"diverged" or "worse_than_open_loop" ("" for a hand-written flag)')
+    controller: str = Field("", description="the controller flagged")
+    seed: int | None = Field(None, description="the diverged run's seed")
+    metric: str | None = Field(None, description="the tracking metric worse than open-loop")
+    mean: float | None = Field(None, description="the controller's mean of that metric")
+    open_loop_mean: float | None = Field(None, description="the open-loop mean of that metric")
+    significant: bool | None = Field(None, description="the paired 95 % interval of the difference excludes 0")
+    detail: str = Field("", description="the flag as a sentence")
 
-    def to_json(self) -> dict[str, Any]:
-        if self.kind == "diverged":
-            return {"kind": self.kind, "controller": self.controller, "seed": self.seed, "detail": self.detail}
-        return {"kind": self.kind, "controller": self.controller, "metric": self.metric, "mean": self.mean,
-                "open_loop_mean": self.open_loop_mean, "significant": self.significant, "detail": self.detail}
-
+    @model_validator(mode="before")
     @classmethod
-    def from_json(cls, obj: Any) -> "Flag":
-        if not isinstance(obj, Mapping):  # a hand-written flag: its text
-            return cls(kind="", controller="", detail=str(obj))
-        return cls(kind=obj.get("kind", ""), controller=obj.get("controller", ""), detail=obj.get("detail") or "",
-                   seed=obj.get("seed"), metric=obj.get("metric"), mean=obj.get("mean"),
-                   open_loop_mean=obj.get("open_loop_mean"), significant=obj.get("significant"))
+    def _text_flag(cls, obj: Any) -> Any:
+        return obj if isinstance(obj, Mapping) else {"detail": str(obj)}  # a hand-written flag: its text
+
+    @model_serializer(mode="wrap")
+    def _shape(self, handler):
+        out = handler(self)
+        drop = ("metric", "mean", "open_loop_mean", "significant") if self.kind == "diverged" else ("seed",)
+        return {k: v for k, v in out.items() if k not in drop}
 
 
-@dataclass(frozen=True)
-class PaperEntry:
+class PaperEntry(_Read):
     """One figure of the paper's table beside ours (:func:`mpcsmc_cli.paper.paper_table`).
 
     ``kind`` ``"value"`` (a metric of hybrid or PID; ``deviation_percent``, ``paper_approximate``)
     or ``"reduction"`` (the hybrid's reduction against PID, percent; ``implied_by_paper``,
-    ``paper_consistent``, ``deviation_pp``). ``reproduced`` is None where not judged.
+    ``paper_consistent``, ``deviation_pp``); the JSON of each kind has only its own keys.
+    ``reproduced`` is None where not judged.
     """
 
-    quantity: str
-    kind: str
-    controller: str
-    metric: str
-    paper: float
-    ours: float | None
-    ci95: tuple[float, float] | None
-    reproduced: bool | None
-    reason: str
-    paper_approximate: bool | None = None
-    deviation_percent: float | None = None
-    implied_by_paper: float | None = None
-    paper_consistent: bool | None = None
-    deviation_pp: float | None = None
+    quantity: str = Field("", description='the figure, e.g. "hybrid ISE"')
+    kind: str = Field("", description='"value" or "reduction"')
+    controller: str = Field("", description="the controller the figure is of")
+    metric: str = Field("", description="the metric (ISE, IAE, ITAE)")
+    paper: float | None = Field(None, description="the paper's figure")
+    paper_approximate: bool | None = Field(None, description='value: the paper gives it as "approximately"')
+    implied_by_paper: float | None = Field(None, description="reduction: 100 (1 - hybrid/PID) of the paper's values")
+    paper_consistent: bool | None = Field(None, description="reduction: the paper's reduction agrees with its values")
+    ours: float | None = Field(None, description="the reproduced figure (mean over seeds)")
+    ci95: Interval | None = Field(None, description="its 95 % interval (paired for a reduction)")
+    deviation_percent: float | None = Field(None, description="value: 100 (ours - paper) / paper")
+    deviation_pp: float | None = Field(None, description="reduction: ours - paper, percentage points")
+    reproduced: bool | None = Field(None, description="within the tolerance; None where not judged")
+    reason: str = Field("", description="why it is not reproduced, where that can be named")
 
-    def to_json(self) -> dict[str, Any]:
-        head = {"quantity": self.quantity, "kind": self.kind, "controller": self.controller, "metric": self.metric,
-                "paper": self.paper}
-        if self.kind == "value":
-            return {**head, "paper_approximate": self.paper_approximate, "ours": self.ours,
-                    "ci95": _list_or_none(self.ci95), "deviation_percent": self.deviation_percent,
-                    "reproduced": self.reproduced, "reason": self.reason}
-        return {**head, "implied_by_paper": self.implied_by_paper, "paper_consistent": self.paper_consistent,
-                "ours": self.ours, "ci95": _list_or_none(self.ci95), "deviation_pp": self.deviation_pp,
-                "reproduced": self.reproduced, "reason": self.reason}
-
-    @classmethod
-    def from_json(cls, obj: Mapping[str, Any]) -> "PaperEntry":
-        return cls(quantity=obj.get("quantity", ""), kind=obj.get("kind", ""), controller=obj.get("controller", ""),
-                   metric=obj.get("metric", ""), paper=obj.get("paper"), ours=obj.get("ours"),
-                   ci95=_tuple_or_none(obj.get("ci95")), reproduced=obj.get("reproduced"),
-                   reason=obj.get("reason") or "", paper_approximate=obj.get("paper_approximate"),
-                   deviation_percent=obj.get("deviation_percent"), implied_by_paper=obj.get("implied_by_paper"),
-                   paper_consistent=obj.get("paper_consistent"), deviation_pp=obj.get("deviation_pp"))
+    @model_serializer(mode="wrap")
+    def _shape(self, handler):
+        out = handler(self)
+        drop = (("implied_by_paper", "paper_consistent", "deviation_pp") if self.kind == "value"
+                else ("paper_approximate", "deviation_percent"))
+        return {k: v for k, v in out.items() if k not in drop}
 
 
-@dataclass(frozen=True)
-class PaperTable:
+class OpenLoopFigure(_Read):
+    """The unpowered motor's mean of one metric against the paper's hybrid."""
+
+    mean: float | None = Field(None, description="open-loop mean over the seeds")
+    vs_paper_hybrid_percent: float | None = Field(None, description="100 (mean - paper hybrid) / paper hybrid")
+
+
+class Authority(_Read):
+    """What the actuator can do against what the reference asks (paper-notes item 8;
+    :func:`mpcsmc_cli.analysis.feasibility.authority_summary`)."""
+
+    stall_torque: float | None = Field(None, description="K u_max / R [N m]")
+    friction_plus_disturbance: float | None = Field(None, description="friction plus disturbance amplitude [N m]")
+    max_speed: float | None = Field(None, description="the most speed the motor reaches at u_max [rad/s]")
+    reference_peak_speed: float | None = Field(None, description="the reference's peak speed [rad/s]")
+    sufficient: bool | None = Field(None, description="the flatness verdict: the actuator can follow r(t)")
+
+
+class PaperTable(_Read):
     """The paper's reported figures beside the reproduced ones (:func:`mpcsmc_cli.paper.paper_table`)."""
 
-    source: str
-    tolerance: str
-    value_tolerance_rel: float
-    reduction_tolerance_pp: float
-    entries: tuple[PaperEntry, ...]
-    reproduced_count: int
-    checked_count: int
-    comparable: bool
-    differences: tuple[str, ...]
-    paper_consistent: bool
-    consistency: tuple[str, ...]
-    open_loop: Mapping[str, Any] | None
-    authority: Mapping[str, Any]
-    notes: tuple[str, ...]
+    source: str = Field("", description="where the paper gives its figures")
+    tolerance: str = Field("", description="the tolerances, as a sentence")
+    value_tolerance_rel: float | None = Field(None, description="a value is reproduced within this share")
+    reduction_tolerance_pp: float | None = Field(None, description="a reduction within these percentage points")
+    entries: tuple[PaperEntry, ...] = Field((), description="every figure")
+    reproduced_count: int = Field(0, description="entries reproduced")
+    checked_count: int = Field(0, description="entries judged")
+    comparable: bool = Field(True, description="the scenario is the paper's setup")
+    differences: tuple[str, ...] = Field((), description="section.key = value where it is not")
+    paper_consistent: bool | None = Field(None, description="the paper's reductions agree with its values")
+    consistency: tuple[str, ...] = Field((), description="that check per metric, as sentences")
+    open_loop: dict[str, OpenLoopFigure] | None = Field(None, description="metric -> the unpowered motor's figure")
+    authority: Authority | None = Field(None, description="the actuator authority of the scenario")
+    notes: tuple[str, ...] = Field((), description="notes shown under the table")
 
     def entry(self, kind: str, controller: str, metric: str) -> PaperEntry | None:
         """The entry of one figure (None when the table has none)."""
         return next((e for e in self.entries if (e.kind, e.controller, e.metric) == (kind, controller, metric)), None)
 
-    def to_json(self) -> dict[str, Any]:
-        return {"source": self.source, "tolerance": self.tolerance, "value_tolerance_rel": self.value_tolerance_rel,
-                "reduction_tolerance_pp": self.reduction_tolerance_pp,
-                "entries": [e.to_json() for e in self.entries], "reproduced_count": self.reproduced_count,
-                "checked_count": self.checked_count, "comparable": self.comparable,
-                "differences": list(self.differences), "paper_consistent": self.paper_consistent,
-                "consistency": list(self.consistency), "open_loop": self.open_loop, "authority": self.authority,
-                "notes": list(self.notes)}
 
-    @classmethod
-    def from_json(cls, obj: Mapping[str, Any]) -> "PaperTable":
-        return cls(source=obj.get("source", ""), tolerance=obj.get("tolerance", ""),
-                   value_tolerance_rel=obj.get("value_tolerance_rel"),
-                   reduction_tolerance_pp=obj.get("reduction_tolerance_pp"),
-                   entries=tuple(PaperEntry.from_json(e) for e in obj.get("entries") or () if isinstance(e, Mapping)),
-                   reproduced_count=obj.get("reproduced_count", 0), checked_count=obj.get("checked_count", 0),
-                   comparable=bool(obj.get("comparable", True)), differences=tuple(obj.get("differences") or ()),
-                   paper_consistent=obj.get("paper_consistent"), consistency=tuple(obj.get("consistency") or ()),
-                   open_loop=obj.get("open_loop"), authority=obj.get("authority") or {},
-                   notes=tuple(obj.get("notes") or ()))
+class BoundSummary(_Read):
+    """The scalars of the preview-optimal bound (:func:`mpcsmc_cli.analysis.bound.preview_optimal_bound`):
+    ISE, IAE, ITAE, then the solver's own figures (iterations, status, ...) as it gives them; its
+    trajectory stays in ``analysis.json``."""
+
+    model_config = ConfigDict(extra="allow")
+
+    ISE: float | None = Field(None, description="the bound's ISE (None when the bound failed)")
+    IAE: float | None = Field(None, description="the bound's IAE")
+    ITAE: float | None = Field(None, description="the bound's ITAE")
+
+    def scalars(self) -> dict[str, Any]:
+        """Every scalar, by name, in the bound's order."""
+        return self.to_json()
 
 
-@dataclass(frozen=True)
-class Comparison:
+class SpecVerdict(_Read):
+    """One ``[specs]`` limit of one controller over every seed (:func:`mpcsmc_cli.comparison.specs_summary`)."""
+
+    passed: bool | None = Field(None, description="below the limit on every seed; None where it does not apply")
+    worst: float | int | None = Field(None, description="the largest value over the seeds (None if a seed has none)")
+    seeds_passed: int = Field(0, ge=0, description="seeds below the limit")
+
+
+class ControllerSpecs(_Read):
+    """Every ``[specs]`` limit of one controller, and its verdict."""
+
+    passed: bool | None = Field(None, description="every applicable spec passed; None when none applies")
+    specs: dict[str, SpecVerdict] = Field(default_factory=dict, description="spec key -> verdict")
+
+
+class SpecsSummary(_Read):
+    """Pass/fail of the scenario's ``[specs]`` per controller (:func:`mpcsmc_cli.comparison.specs_summary`)."""
+
+    limits: dict[str, float | int] = Field(default_factory=dict, description="spec key -> limit")
+    controllers: dict[str, ControllerSpecs] = Field(default_factory=dict, description="controller -> verdicts")
+
+
+def solver_fallbacks(runs: Mapping[str, Sequence[SimResult]]) -> tuple[int, dict[str, int]]:
+    """(MPC solves that failed over every run, {solver status: count}) of a comparison's runs."""
+    n = 0
+    failures: dict[str, int] = {}
+    for rs in runs.values():
+        for r in rs:
+            n += int(r.metrics.get("mpc_fallbacks") or 0)
+            for status, k in r.solver_failures.items():
+                failures[status] = failures.get(status, 0) + k
+    return n, failures
+
+
+#: Fields of a :class:`Comparison` that come from its runs, neither in its JSON nor in its equality.
+_OF_THE_RUNS = ("runs", "mpc_fallbacks", "solver_failures")
+
+
+class Comparison(_Read):
     """Controllers side by side over seeds (:func:`mpcsmc_cli.comparison.summarize`; the statistics in
     :mod:`mpcsmc_cli.comparison`'s docstring).
 
-    ``runs`` (``{controller: [SimResult per seed]}``) is not part of the JSON nor of
-    equality: it is there when the comparison was run or loaded with its runs.
+    ``runs`` (``{controller: [SimResult per seed]}``) and the fallback counts taken from them
+    (``mpc_fallbacks``, ``solver_failures``) are not part of the JSON nor of equality: they are
+    there when the comparison was run or loaded with its runs (:meth:`with_runs`).
     ``step`` and ``specs`` are None outside a step experiment / without ``[specs]``
     (and then absent from the JSON); ``aggregated_by_report`` is True when the
-    report summarised saved runs that had no ``comparison.json``.
+    report summarised saved runs that had no ``comparison.json`` (absent from the JSON when False).
     """
 
-    scenario: str
-    source: str
-    overrides: tuple[str, ...]
-    readings: Mapping[str, str]
-    baseline: str
-    controllers: tuple[str, ...]
-    seeds: tuple[int, ...]
-    metrics: tuple[str, ...]
-    lower_is_better: tuple[str, ...]
-    tracking_metrics: tuple[str, ...]
-    rows: tuple[ComparisonRow, ...]
-    relative: Mapping[str, Mapping[str, float | None]]
-    relative_ci95: Mapping[str, Mapping[str, tuple[float, float] | None]]
-    winners: Mapping[str, tuple[str, ...]]
-    bound: Mapping[str, Any] | None
-    bound_note: str
-    bound_ratio: Mapping[str, Mapping[str, float | None]] | None
-    flags: tuple[Flag, ...]
-    paper: PaperTable | None
-    definitions: Mapping[str, str]
-    step: Mapping[str, Mapping[str, MetricStats]] | None = None
-    specs: Mapping[str, Any] | None = None
-    aggregated_by_report: bool = False
-    runs: Mapping[str, Sequence[SimResult]] | None = field(default=None, compare=False, repr=False)
+    scenario: str = Field("", description="the scenario's name")
+    source: str = Field("", description="the scenario file")
+    overrides: tuple[str, ...] = Field((), description="the --set strings that made the scenario")
+    readings: dict[str, str] = Field(default_factory=dict, description="the readings of the paper the runs used")
+    baseline: str | None = Field(None, description="the controller the relative changes are against")
+    controllers: tuple[str, ...] = Field((), description="the compared controllers, in order")
+    seeds: tuple[int, ...] = Field((), description="the disturbance seeds")
+    metrics: tuple[str, ...] = Field((), description="the summarised metrics")
+    lower_is_better: tuple[str, ...] = Field((), description="the ranked metrics (all lower is better)")
+    tracking_metrics: tuple[str, ...] = Field((), description="the tracking metrics (open-loop competes)")
+    rows: tuple[ComparisonRow, ...] = Field((), description="one row per controller")
+    relative: dict[str, dict[str, float | None]] = Field(
+        default_factory=dict, description="controller -> metric -> change against the baseline [%]")
+    relative_ci95: dict[str, dict[str, Interval | float | None]] = Field(
+        default_factory=dict, description="controller -> metric -> its paired 95 % interval [%]")
+    winners: dict[str, tuple[str, ...]] = Field(default_factory=dict, description="metric -> the clear best (or none)")
+    bound: BoundSummary | None = Field(None, description="the preview-optimal bound's scalars")
+    bound_note: str = Field("", description="why there is no bound (ratio), or empty")
+    bound_ratio: dict[str, dict[str, float | None]] | None = Field(
+        None, description="controller -> metric -> mean / bound (ISE, IAE, ITAE)")
+    flags: tuple[Flag, ...] = Field((), description="warnings: diverged runs, worse than open-loop")
+    paper: PaperTable | None = Field(None, description="the paper's table (scenario paper only)")
+    definitions: dict[str, str] = Field(default_factory=dict, description="what each figure means")
+    step: dict[str, dict[str, MetricStats]] | None = Field(
+        None, description="controller -> step figure -> statistics (step experiments only)")
+    specs: SpecsSummary | None = Field(None, description="the [specs] verdicts (with [specs] only)")
+    aggregated_by_report: bool = Field(False, description="summarised by the report from saved runs")
+    runs: Any = Field(None, exclude=True, repr=False,
+                      description="{controller: [SimResult per seed]} when run or loaded with its runs")
+    mpc_fallbacks: int = Field(0, ge=0, exclude=True, description="MPC solves that failed over every run")
+    solver_failures: dict[str, int] = Field(
+        default_factory=dict, exclude=True, description="solver status -> failed solves over every run")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_empty_paper(cls, obj: Any) -> Any:
+        if isinstance(obj, Mapping) and obj.get("paper") == {}:  # an empty table read as none, as before
+            obj = {**obj, "paper": None}
+        return obj
+
+    @model_serializer(mode="wrap")
+    def _shape(self, handler):
+        out = handler(self)
+        for key in ("step", "specs"):
+            if out.get(key) is None:
+                out.pop(key, None)
+        if not self.aggregated_by_report:
+            out.pop("aggregated_by_report", None)
+        return out
+
+    def __eq__(self, other: Any) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        mine = {k: v for k, v in self.__dict__.items() if k not in _OF_THE_RUNS}
+        return mine == {k: v for k, v in other.__dict__.items() if k not in _OF_THE_RUNS}
+
+    __hash__ = None  # type: ignore[assignment]
+
+    # --- the runs
+    def with_runs(self, runs: Mapping[str, Sequence[SimResult]] | None) -> "Comparison":
+        """This comparison with its runs attached, and the fallback counts taken from them."""
+        n, failures = solver_fallbacks(runs or {})
+        return self.model_copy(update={"runs": runs, "mpc_fallbacks": n, "solver_failures": failures})
+
+    def replace(self, **changes: Any) -> "Comparison":
+        """A copy with ``changes`` (``runs`` through :meth:`with_runs`, so the fallback counts follow)."""
+        out = self.model_copy(update={k: v for k, v in changes.items() if k != "runs"})
+        return out.with_runs(changes["runs"]) if "runs" in changes else out
 
     # --- reading
     def row(self, controller: str) -> ComparisonRow | None:
@@ -985,55 +1047,11 @@ class Comparison:
         return math.nan if m is None or m.mean is None else float(m.mean)
 
     # --- JSON
-    def to_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            "scenario": self.scenario, "source": self.source, "overrides": list(self.overrides),
-            "readings": dict(self.readings), "baseline": self.baseline, "controllers": list(self.controllers),
-            "seeds": list(self.seeds), "metrics": list(self.metrics), "lower_is_better": list(self.lower_is_better),
-            "tracking_metrics": list(self.tracking_metrics), "rows": [r.to_json() for r in self.rows],
-            "relative": {c: dict(v) for c, v in self.relative.items()},
-            "relative_ci95": {c: {k: _ci_out(ci) for k, ci in v.items()} for c, v in self.relative_ci95.items()},
-            "winners": {k: list(v) for k, v in self.winners.items()},
-            "bound": None if self.bound is None else dict(self.bound), "bound_note": self.bound_note,
-            "bound_ratio": None if self.bound_ratio is None else {c: dict(v) for c, v in self.bound_ratio.items()},
-            "flags": [f.to_json() for f in self.flags],
-            "paper": None if self.paper is None else self.paper.to_json(),
-            "definitions": dict(self.definitions),
-        }
-        if self.step is not None:
-            out["step"] = {c: {k: m.to_json() for k, m in v.items()} for c, v in self.step.items()}
-        if self.specs is not None:
-            out["specs"] = self.specs
-        if self.aggregated_by_report:
-            out["aggregated_by_report"] = True
-        return out
-
     @classmethod
     def from_json(cls, obj: Mapping[str, Any], runs: Mapping[str, Sequence[SimResult]] | None = None) -> "Comparison":
         """The comparison of a JSON object (``comparison.json``); ``runs`` attached when given."""
-        step = obj.get("step")
-        return cls(
-            scenario=obj.get("scenario", ""), source=obj.get("source", ""),
-            overrides=tuple(obj.get("overrides") or ()), readings=dict(obj.get("readings") or {}),
-            baseline=obj.get("baseline"), controllers=tuple(obj.get("controllers") or ()),
-            seeds=tuple(obj.get("seeds") or ()), metrics=tuple(obj.get("metrics") or ()),
-            lower_is_better=tuple(obj.get("lower_is_better") or ()),
-            tracking_metrics=tuple(obj.get("tracking_metrics") or ()),
-            rows=tuple(ComparisonRow.from_json(r) for r in obj.get("rows") or ()),
-            relative={c: dict(v or {}) for c, v in (obj.get("relative") or {}).items()},
-            relative_ci95={c: {k: _ci_in(ci) for k, ci in (v or {}).items()}
-                           for c, v in (obj.get("relative_ci95") or {}).items()},
-            winners={k: tuple(v) for k, v in (obj.get("winners") or {}).items()},
-            bound=obj.get("bound"), bound_note=obj.get("bound_note") or "",
-            bound_ratio=None if obj.get("bound_ratio") is None else
-            {c: dict(v or {}) for c, v in obj["bound_ratio"].items()},
-            flags=tuple(Flag.from_json(f) for f in obj.get("flags") or ()),
-            paper=None if not obj.get("paper") else PaperTable.from_json(obj["paper"]),
-            definitions=dict(obj.get("definitions") or {}),
-            step=None if step is None else {c: _stats_table(v) for c, v in step.items()},
-            specs=obj.get("specs"), aggregated_by_report=bool(obj.get("aggregated_by_report", False)),
-            runs=runs,
-        )
+        out = cls.model_validate(obj)
+        return out if runs is None else out.with_runs(runs)
 
 
 # ---------------------------------------------------------------------------
@@ -1210,7 +1228,17 @@ def _read_json_file(path: Path) -> Any:
 
 def read_comparison_file(path: Path) -> Comparison:
     """A saved ``comparison.json`` as a :class:`Comparison` (InputError naming the file and key when malformed)."""
-    return Comparison.from_json(check_comparison(_read_json_file(path), Path(path)))
+    return _comparison_of(check_comparison(_read_json_file(path), Path(path)), Path(path))
+
+
+def _comparison_of(payload: Mapping[str, Any], path: Path, runs: Any = None) -> Comparison:
+    """:meth:`Comparison.from_json`, a value that does not fit its field an InputError naming the file and key."""
+    try:
+        return Comparison.from_json(payload, runs=runs)
+    except ValidationError as exc:  # a value check_comparison does not look at: the first bad key, in one line
+        err = exc.errors()[0]
+        key = ".".join(str(p) for p in err["loc"]) or "comparison"
+        raise _bad_json(Path(path), key, err["msg"]) from None
 
 
 def read_analysis_file(path: Path) -> Analysis:

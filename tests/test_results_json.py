@@ -78,11 +78,11 @@ def test_parts_round_trip():
     assert MetricStats.from_json(m.to_json()) == m
     assert MetricStats.from_json({"mean": None, "ci95": None, "values": [None]}).to_json() == \
         {"mean": None, "ci95": None, "values": [None]}
-    for f in (Flag("diverged", "pid", "left the bound", seed=3),
-              Flag("worse_than_open_loop", "smc", "smc ISE 2 > 1", metric="ISE", mean=2.0, open_loop_mean=1.0,
+    for f in (Flag(kind="diverged", controller="pid", detail="left the bound", seed=3),
+              Flag(kind="worse_than_open_loop", controller="smc", detail="smc ISE 2 > 1", metric="ISE", mean=2.0, open_loop_mean=1.0,
                    significant=True)):
         assert Flag.from_json(f.to_json()) == f
-    assert list(Flag("diverged", "pid", "x", seed=1).to_json()) == ["kind", "controller", "seed", "detail"]
+    assert list(Flag(kind="diverged", controller="pid", detail="x", seed=1).to_json()) == ["kind", "controller", "seed", "detail"]
     assert Analysis.from_json(Analysis().to_json()) == Analysis()
 
 
@@ -111,7 +111,7 @@ def test_comparison_key_order_is_the_files(saved):
         "bound_note", "bound_ratio", "flags", "paper", "definitions"]
     assert isinstance(comparison.paper, PaperTable)
     # step / specs / aggregated_by_report appear only when set
-    more = dataclasses.replace(comparison, aggregated_by_report=True)
+    more = comparison.replace(aggregated_by_report=True)
     assert list(more.to_json())[-1] == "aggregated_by_report"
     assert Comparison.from_json(more.to_json()) == more
 

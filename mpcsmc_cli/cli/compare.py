@@ -89,16 +89,9 @@ def compare(
     unsettled = lib.unsettled_step_warning([r for runs in payload.runs.values() for r in runs])
     if unsettled:
         print(f"mpcsmc: warning: {unsettled}", file=sys.stderr)
-    failures: dict[str, int] = {}
-    n_fallbacks = 0
-    for runs in payload.runs.values():
-        for r in runs:
-            n_fallbacks += int(r.metrics.get("mpc_fallbacks") or 0)
-            for status, n in r.solver_failures.items():
-                failures[status] = failures.get(status, 0) + n
-    if n_fallbacks:
-        statuses = ", ".join(f"{status} x {n}" for status, n in sorted(failures.items()))
-        print(f"mpcsmc: warning: {n_fallbacks} MPC solves failed over all runs ({statuses}); those samples used "
+    if payload.mpc_fallbacks:
+        statuses = ", ".join(f"{status} x {n}" for status, n in sorted(payload.solver_failures.items()))
+        print(f"mpcsmc: warning: {payload.mpc_fallbacks} MPC solves failed over all runs ({statuses}); those samples used "
               "the previous plan or the SMC (see the fallbacks column)", file=sys.stderr)
 
 
@@ -182,8 +175,8 @@ def print_comparison(payload, out: Path | None) -> None:
 
     if payload.bound_ratio is not None:
         b = payload.bound
-        bt = Table(title=f"ratio to the preview-optimal bound (ISE {_num(b.get('ISE'))}, IAE {_num(b.get('IAE'))}, "
-                         f"ITAE {_num(b.get('ITAE'))})")
+        bt = Table(title=f"ratio to the preview-optimal bound (ISE {_num(b.ISE)}, IAE {_num(b.IAE)}, "
+                         f"ITAE {_num(b.ITAE)})")
         bt.add_column("controller")
         for name in ("ISE", "IAE", "ITAE"):
             bt.add_column(name, justify="right")
@@ -241,19 +234,19 @@ def print_comparison(payload, out: Path | None) -> None:
     if specs:
         sp = Table(title="specs (pass = below the limit on every seed; worst value over the seeds)")
         sp.add_column("controller")
-        for key, limit in specs["limits"].items():
+        for key, limit in specs.limits.items():
             sp.add_column(f"{key} < {limit:g}", justify="right")
         sp.add_column("verdict")
-        for c, v in specs["controllers"].items():
+        for c, v in specs.controllers.items():
             cells = []
-            for key in specs["limits"]:
-                e = v["specs"][key]
-                if e["passed"] is None:
+            for key in specs.limits:
+                e = v.specs[key]
+                if e.passed is None:
                     cells.append("n/a")
                     continue
-                worst = "—" if e["worst"] is None else f"{e['worst']:.4g}"
-                cells.append(f"{worst} " + ("[green]✓[/green]" if e["passed"] else "[red]✗[/red]"))
-            sp.add_row(c, *cells, {True: "[green]pass[/green]", False: "[red]fail[/red]", None: "n/a"}[v["passed"]])
+                worst = "—" if e.worst is None else f"{e.worst:.4g}"
+                cells.append(f"{worst} " + ("[green]✓[/green]" if e.passed else "[red]✗[/red]"))
+            sp.add_row(c, *cells, {True: "[green]pass[/green]", False: "[red]fail[/red]", None: "n/a"}[v.passed])
         console.print(sp)
 
     worse = [f for f in payload.flags if f.kind == "worse_than_open_loop"]

@@ -65,13 +65,13 @@ def specs_table(data: ReportData) -> dict[str, Any] | None:
     if not specs:
         return None
     rows = []
-    for c, v in specs.get("controllers", {}).items():
+    for c, v in specs.controllers.items():
         cells = []
-        for key in specs["limits"]:
-            e = v["specs"][key]
-            cells.append({"value": "n/a" if e["passed"] is None else fmt(e["worst"]), "passed": e["passed"]})
-        rows.append({"controller": c, "cells": cells, "passed": v["passed"]})
-    return {"limits": [{"spec": k, "limit": fmt(lim)} for k, lim in specs["limits"].items()], "rows": rows}
+        for key in specs.limits:
+            e = v.specs[key]
+            cells.append({"value": "n/a" if e.passed is None else fmt(e.worst), "passed": e.passed})
+        rows.append({"controller": c, "cells": cells, "passed": v.passed})
+    return {"limits": [{"spec": k, "limit": fmt(lim)} for k, lim in specs.limits.items()], "rows": rows}
 
 
 def _finite(x: Any) -> bool:
@@ -343,12 +343,12 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
         lines.append("The flatness analysis of the required voltage is not available for these results; "
                      "the verdict below rests on the comparison and the runs.")
         auth = data.comparison.paper.authority if data.comparison.paper is not None else None
-        if isinstance(auth, dict) and "sufficient" in auth:
-            stated = bool(auth["sufficient"])
-            lines.append(f"Stall torque K·u_max/R = {fmt(auth.get('stall_torque'))} N·m against friction plus "
-                         f"disturbance amplitude {fmt(auth.get('friction_plus_disturbance'))} N·m; top speed at "
-                         f"u_max {fmt(auth.get('max_speed'))} rad/s against the reference's peak "
-                         f"{fmt(auth.get('reference_peak_speed'))} rad/s.")
+        if auth is not None and auth.sufficient is not None:
+            stated = bool(auth.sufficient)
+            lines.append(f"Stall torque K·u_max/R = {fmt(auth.stall_torque)} N·m against friction plus "
+                         f"disturbance amplitude {fmt(auth.friction_plus_disturbance)} N·m; top speed at "
+                         f"u_max {fmt(auth.max_speed)} rad/s against the reference's peak "
+                         f"{fmt(auth.reference_peak_speed)} rad/s.")
     T = data.T
     open_loop_ratio = None
     if "open-loop" in data.runs:
@@ -403,7 +403,8 @@ def authority_verdict(data: ReportData) -> dict[str, Any]:
 
 def bound_ratios(data: ReportData) -> dict[str, Any]:
     """Each controller's metric divided by the preview-optimal bound's (≥ 1 by construction), as the comparison gives it."""
-    bound = (data.analysis.bound if data.analysis is not None else None) or data.comparison.bound or {}
+    saved = data.comparison.bound  # the comparison's scalars, where no analysis was saved
+    bound = (data.analysis.bound if data.analysis is not None else None) or (saved.scalars() if saved else {})
     given = data.comparison.bound_ratio
     if not given:
         note = data.comparison.bound_note

@@ -16,7 +16,6 @@ metrics; no closed loop is run.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import tomllib
@@ -269,7 +268,7 @@ def load_report_data(folder: Path) -> ReportData:
     scenario = _parse_scenario(scenario_toml, str(folder / "scenario.toml"))
     if comparison is not None:
         check_consistency(comparison, runs, folder)
-        comparison = dataclasses.replace(comparison, runs=runs)
+        comparison = comparison.with_runs(runs)
     if comparison is None:
         comparison = summarize_saved_runs(runs, scenario, src)
     note = ""
@@ -299,16 +298,4 @@ def summarize_saved_runs(runs: dict[str, list[SimResult]], scenario, source: str
     seeds = [r.seed for r in next(iter(runs.values()))]
     if any([r.seed for r in results] != seeds for results in runs.values()):
         raise InputError(source, None, None, "the controllers' runs/ folders hold different seeds")
-    return dataclasses.replace(summarize(scenario, runs, baseline, seeds), aggregated_by_report=True, runs=runs)
-
-
-def row_metrics(comparison: Comparison, controller: str) -> dict[str, dict[str, Any]]:
-    """``{metric: {"mean", "ci95", "values"}}`` of one controller ({} when absent), as JSON objects.
-
-    For ``report/figures.py``, which reads the metrics as JSON objects; the report's
-    text reads :meth:`Comparison.stats` instead.
-    """
-    row = comparison.row(controller)
-    return {} if row is None else {name: m.to_json() for name, m in row.metrics.items()}
-
-
+    return summarize(scenario, runs, baseline, seeds).replace(aggregated_by_report=True, runs=runs)

@@ -747,7 +747,6 @@ def metric_bars_figure(data, analysis=None, paper: dict | None = None) -> Figure
     from mpcsmc_cli.metrics import metric_labels
 
     METRIC_LABELS = metric_labels("rad/s" if _speed(data) else "rad")
-    from mpcsmc_cli.report.data import row_metrics
     from mpcsmc_cli.stats import ci_halfwidth
 
     plt = _plt()
@@ -758,10 +757,10 @@ def metric_bars_figure(data, analysis=None, paper: dict | None = None) -> Figure
     for ax, name in zip(axes.ravel(), BAR_METRICS):
         means, errs = [], []
         for ctrl in ctrls:
-            m = row_metrics(data.comparison, ctrl).get(name, {})
-            mean = m.get("mean")
+            m = data.comparison.stats(ctrl, name)
+            mean = None if m is None else m.mean
             means.append(math.nan if mean is None else float(mean))
-            e = ci_halfwidth(m.get("ci95"))
+            e = ci_halfwidth(None if m is None else m.ci95)
             errs.append(0.0 if not math.isfinite(e) else e)
         ax.bar(x, means, color=[color(c) for c in ctrls], alpha=0.85, width=0.65)
         ax.errorbar(x, means, yerr=errs, fmt="none", ecolor="#000000", capsize=3, lw=1.0)
