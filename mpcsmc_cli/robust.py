@@ -61,11 +61,14 @@ import itertools
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from pydantic import Field, model_serializer
+
 from mpcsmc_cli.errors import InputError
+from mpcsmc_cli.record import Record
 from mpcsmc_cli.scenario import PlantParams, Scenario, Uncertain, uncertainty_nominal
 # the one spec type and its rules (home: specs.py; the study's callers import them from here too)
 from mpcsmc_cli.specs import MetricSpec, parse_spec, scenario_specs, spec_applies, spec_metric_names  # noqa: F401
@@ -167,23 +170,157 @@ def sample_scenario(scenario: Scenario, names: Sequence[str], values: Sequence[f
 
 
 # ---------------------------------------------------------------------------
+# The records of a study (``robust.json``, ``robust --json``)
+# ---------------------------------------------------------------------------
+
+
+class SampleRun(Record):
+    """One closed loop of one sample (:func:`run_sample`): its status and metrics (None where not meaningful)."""
+
+    status: str = Field(description='"ok", or how the run ended (e.g. "diverged")')
+    metrics: dict[str, float | None] = Field(description="metric name (step figures as step.<name>) -> value")
+    message: str | None = Field(None, description="why the run did not complete")
+
+
+class MetricDistribution(Record):
+    """One metric over the samples (:func:`metric_summary`); a diverged sample counts as +∞."""
+
+    mean: float | None = Field(None, description="mean over the samples (None when a diverged sample reaches it)")
+    p05: float | None = Field(None, description="5 % quantile (numpy linear)")
+    p50: float | None = Field(None, description="median")
+    p95: float | None = Field(None, description="95 % quantile")
+    max: float | None = Field(None, description="largest value")
+    values: tuple[float | None, ...] = Field((), description="per sample (None: diverged or undefined)")
+
+
+class UncertainParameter(Record):
+    """One sampled parameter: its range, distribution and the value of every sample."""
+
+    nominal: float | int = Field(description="the scenario's value")
+    low: float | int | None = Field(None, description="lower end of its range")
+    high: float | int | None = Field(None, description="upper end of its range")
+    dist: str = Field("", description="uniform, normal, integer or choice")
+    values: tuple[float, ...] = Field((), description="the value of each sample")
+
+
+class WorstSample(Record):
+    """The worst sample of one controller by the objective (the first diverged one if any)."""
+
+    sample: int = Field(ge=0, description="its index")
+    parameters: dict[str, float] = Field(description="its parameter values")
+    metrics: dict[str, float | None] = Field(description="its metrics")
+    diverged: bool = Field(description="its run diverged")
+    objective: str = Field(description="the metric it is worst by")
+
+
+class WorstSearch(Record):
+    """The local worst-case search (:func:`worst_case_search`, :func:`worst_case_from_samples`)."""
+
+    method: str = Field(description="the search, as a sentence")
+    evaluations: int = Field(ge=0, description="closed-loop runs spent")
+    max_evaluations: int = Field(ge=0, description="the budget")
+    objective: str = Field(description="the metric made worse")
+    start_value: float | None = Field(None, description="the objective at the (first) start")
+    value: float | None = Field(None, description="the objective at the worst plant found (None: diverged)")
+    diverged: bool = Field(False, description="the worst plant found diverges")
+    improved: bool = Field(False, description="worse than the worst sample")
+    parameters: dict[str, float] = Field(default_factory=dict, description="the worst plant found")
+    metrics: dict[str, float | None] | None = Field(None, description="its metrics (None: none better than the start)")
+    starts: tuple[int, ...] | None = Field(None, description="the samples searched from (absent for one search)")
+
+    @model_serializer(mode="wrap")
+    def _shape(self, handler):
+        out = handler(self)
+        if self.starts is None:
+            out.pop("starts", None)
+        return out
+
+
+class SobolIndex(Record):
+    """SALib's first-order and total Sobol indices of one parameter, with their 95 % confidence."""
+
+    S1: float = Field(description="first-order index")
+    ST: float = Field(description="total index")
+    S1_conf: float = Field(description="95 % confidence of S1")
+    ST_conf: float = Field(description="95 % confidence of ST")
+
+
+class RobustRow(Record):
+    """One controller of a robustness study.
+
+    ``metrics``: per metric, :func:`metric_summary` over the samples; ``worst``: the worst sample;
+    ``worst_search``: the local worst-case search from it (:func:`worst_case_from_samples`; None in
+    files written before it); ``stable_fraction`` / ``spectral_radius``: the linear robust stability
+    (None for the open loop).
+    """
+
+    controller: str = Field(description="the controller")
+    metrics: dict[str, MetricDistribution] = Field(description="metric name -> distribution over the samples")
+    diverged: int = Field(ge=0, description="samples whose run diverged")
+    spec_probability: float | None = Field(None, description="share of samples meeting every spec (None: n/a)")
+    worst: WorstSample = Field(description="the worst sample")
+    worst_search: WorstSearch | None = Field(None, description="the worst plant the local search found")
+    stable_fraction: float | None = Field(None, description="share of sampled plants the linear part stabilises")
+    spectral_radius: tuple[float, ...] | None = Field(None, description="per sample, of the linear closed loop")
+
+
+class RobustStudy(Record):
+    """A robustness study (:func:`run_robust`): the samples, one :class:`RobustRow` per controller,
+    the sensitivities; ``to_json()`` is ``robust.json`` / the ``--json`` object.
+
+    ``sobol_indices`` is there with ``method="sobol"`` only (None per controller where a sample
+    diverged); ``sobol_note`` says why no index is estimated (None when they are); neither is in the
+    JSON of another method, nor an empty note.
+    """
+
+    scenario: str = Field(description="the scenario's name")
+    method: str = Field(description="lhs, sobol, mc or corners")
+    samples: int = Field(ge=1, description="plants sampled")
+    seed: int = Field(ge=0, description="seed of the sampling")
+    noise_seed: int = Field(description="the disturbance noise seed every run uses")
+    objective: str = Field("ISE", description="the metric the worst case and the sensitivity are of")
+    specs: tuple[str, ...] = Field((), description="the specs, as written")
+    parameters: dict[str, UncertainParameter] = Field(description="parameter name -> its samples")
+    rows: tuple[RobustRow, ...] = Field(description="one row per controller")
+    sensitivity: dict[str, dict[str, float | None]] = Field(
+        default_factory=dict, description="controller -> parameter -> Spearman rank correlation with the objective")
+    notes: tuple[str, ...] = Field((), description="how to read the study")
+    sobol_indices: dict[str, dict[str, SobolIndex] | None] | None = Field(
+        None, description="controller -> parameter -> Sobol indices (method sobol)")
+    sobol_note: str | None = Field(None, description="why no Sobol index is estimated")
+
+    @model_serializer(mode="wrap")
+    def _shape(self, handler):
+        out = handler(self)
+        if self.method != "sobol":
+            out.pop("sobol_indices", None)
+        if self.method != "sobol" or not self.sobol_note:
+            out.pop("sobol_note", None)
+        return out
+
+    def row(self, controller: str) -> RobustRow | None:
+        """The row of ``controller`` (None when it was not studied)."""
+        return next((r for r in self.rows if r.controller == controller), None)
+
+
+# ---------------------------------------------------------------------------
 # Running
 # ---------------------------------------------------------------------------
 
 
-def run_sample(scenario: Scenario, controller: str, names: Sequence[str], values: Sequence[float]) -> dict[str, Any]:
-    """One closed loop of one sample: ``{"status", "metrics"}`` (metrics None where not meaningful)."""
+def run_sample(scenario: Scenario, controller: str, names: Sequence[str], values: Sequence[float]) -> SampleRun:
+    """One closed loop of one sample: its status and metrics (None where not meaningful)."""
     from mpcsmc_cli.simulation import simulate
 
     return _sample_result(simulate(sample_scenario(scenario, names, values), controller))
 
 
-def _sample_result(res) -> dict[str, Any]:
-    """``{"status", "metrics", "message"}`` of one run (metrics None where not meaningful)."""
+def _sample_result(res) -> SampleRun:
+    """The :class:`SampleRun` of one run (metrics None where not meaningful)."""
     ok = res.status == "ok"
     metrics = {k: (float(v) if ok and v is not None and math.isfinite(v) else None)
                for k, v in flat_metrics(res.metrics).items()}
-    return {"status": res.status, "metrics": metrics, "message": res.message}
+    return SampleRun(status=res.status, metrics=metrics, message=res.message)
 
 
 def flat_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
@@ -202,7 +339,7 @@ metric_names = spec_metric_names
 
 
 def evaluate_batch(scenario: Scenario, controller: str, names: Sequence[str],
-                   rows: Sequence[Sequence[float]]) -> list[dict[str, Any]]:
+                   rows: Sequence[Sequence[float]]) -> list[SampleRun]:
     """One task: a batch of samples (rows of parameter values) under one controller, :func:`run_sample` each.
 
     From :data:`~mpcsmc_cli.simulation.BATCH_MIN_RUNS` samples on (a ``--batch-size`` that large, or
@@ -247,26 +384,25 @@ def _batches(n: int, workers: int, batch_size: int | None, cap: int) -> list[sli
 # ---------------------------------------------------------------------------
 
 
-def metric_summary(values: Sequence[float | None], diverged: Sequence[bool]) -> dict[str, Any]:
+def metric_summary(values: Sequence[float | None], diverged: Sequence[bool]) -> MetricDistribution:
     """mean, p05, p50, p95, max and the values; diverged samples count as +∞ (see the module docstring)."""
     vals = [None if d else v for v, d in zip(values, diverged)]
-    out: dict[str, Any] = {"mean": None, "p05": None, "p50": None, "p95": None, "max": None, "values": vals}
     defined = [v for v, d in zip(vals, diverged) if not d and v is not None]
     if not defined:
-        return out
+        return MetricDistribution(values=vals)
     arr = np.array([math.inf if v is None else v for v in vals], dtype=float)
+    quantiles = {}
     for key, q in (("p05", 0.05), ("p50", 0.5), ("p95", 0.95)):
         x = quantile_with_inf(arr, q)
-        out[key] = x if math.isfinite(x) else None
-    if np.all(np.isfinite(arr)):
-        out["mean"] = float(np.mean(arr))
-        out["max"] = float(np.max(arr))
-    return out
+        quantiles[key] = x if math.isfinite(x) else None
+    finite = bool(np.all(np.isfinite(arr)))
+    return MetricDistribution(mean=float(np.mean(arr)) if finite else None, **quantiles,
+                              max=float(np.max(arr)) if finite else None, values=vals)
 
 
-def _objective_values(results: Sequence[dict[str, Any]], metric: str, sense: int = 1) -> np.ndarray:
+def _objective_values(results: Sequence[SampleRun], metric: str, sense: int = 1) -> np.ndarray:
     """The badness per sample, ``sense`` × the objective (larger is worse), +∞ for diverged or undefined."""
-    return np.array([sense * r["metrics"].get(metric) if r["status"] == "ok" and r["metrics"].get(metric) is not None
+    return np.array([sense * r.metrics.get(metric) if r.status == "ok" and r.metrics.get(metric) is not None
                      else math.inf for r in results], dtype=float)
 
 
@@ -301,7 +437,7 @@ def sobol_note(n_samples: int, d: int) -> str:
             "or more)")
 
 
-def sobol_indices(y: np.ndarray, names: Sequence[str], seed: int) -> dict[str, dict[str, float]] | None:
+def sobol_indices(y: np.ndarray, names: Sequence[str], seed: int) -> dict[str, SobolIndex] | None:
     """First-order and total Sobol indices (SALib) of y over the Saltelli sample, each with its 95 %
     bootstrap confidence half-width (``S1_conf``, ``ST_conf``); None if y is not finite, or when the
     sample has fewer than :data:`SOBOL_MIN_BASE` base samples (:func:`sobol_note`)."""
@@ -317,8 +453,7 @@ def sobol_indices(y: np.ndarray, names: Sequence[str], seed: int) -> dict[str, d
         warnings.simplefilter("ignore")
         si = salib_sobol.analyze(problem, y, calc_second_order=False, num_resamples=100, seed=seed,
                                  print_to_console=False)
-    return {n: {"S1": float(si["S1"][j]), "ST": float(si["ST"][j]),
-                "S1_conf": float(si["S1_conf"][j]), "ST_conf": float(si["ST_conf"][j])} for j, n in enumerate(names)}
+    return {n: SobolIndex(**{k: float(si[k][j]) for k in SobolIndex.model_fields}) for j, n in enumerate(names)}
 
 
 # ---------------------------------------------------------------------------
@@ -392,7 +527,7 @@ def spectral_radius(plant: PlantParams, simulation, feedback, quantity: str = "p
 
 def worst_case_search(scenario: Scenario, controller: str, params: Sequence[Parameter], start_unit: np.ndarray,
                       start_value: float, objective: str, max_evals: int,
-                      start_diverged: bool = False, sense: int = 1) -> dict[str, Any]:
+                      start_diverged: bool = False, sense: int = 1) -> WorstSearch:
     """Make the objective worse from the worst sample by a bounded Nelder-Mead on the unit box.
 
     ``sense`` says which way is worse: +1 a larger value (an ISE, a ``<=`` spec), −1 a smaller
@@ -407,23 +542,24 @@ def worst_case_search(scenario: Scenario, controller: str, params: Sequence[Para
     d = len(params)
     # a diverged start is itself the worst case found: marked diverged, not an unknown '-' (an infinite
     # start value can also be an undefined metric, e.g. a settling time never reached: not a divergence)
-    best = {"value": start_value, "unit": np.asarray(start_unit, dtype=float), "metrics": None,
-            "status": "diverged" if start_diverged else "ok"}
+    best_value, best_unit = start_value, np.asarray(start_unit, dtype=float)
+    best_metrics: dict[str, float | None] | None = None
+    best_status = "diverged" if start_diverged else "ok"
     evals = 0
 
     class _Diverged(Exception):
         pass
 
     def run(u: np.ndarray) -> float:
-        nonlocal evals
+        nonlocal evals, best_value, best_unit, best_metrics, best_status
         evals += 1
         u = np.clip(u, 0.0, 1.0)
         values = [float(p.from_unit(u[j])) for j, p in enumerate(params)]
         r = run_sample(scenario, controller, names, values)
-        v = r["metrics"].get(objective) if r["status"] == "ok" else None
+        v = r.metrics.get(objective) if r.status == "ok" else None
         v = math.inf if v is None else sense * float(v)  # badness: larger is worse
-        if v > best["value"] or best["metrics"] is None and v >= best["value"]:
-            best.update(value=v, unit=u.copy(), metrics=r["metrics"], status=r["status"])
+        if v > best_value or best_metrics is None and v >= best_value:
+            best_value, best_unit, best_metrics, best_status = v, u.copy(), r.metrics, r.status
         if not math.isfinite(v):
             raise _Diverged
         return -v
@@ -443,21 +579,21 @@ def worst_case_search(scenario: Scenario, controller: str, params: Sequence[Para
                                   "xatol": 1e-3, "fatol": 1e-9})
         except _Diverged:
             pass
-    u = best["unit"]
-    improved = best["metrics"] is not None and best["value"] > start_value
-    return {
-        "method": ("Nelder-Mead on the unit box (scipy.optimize.minimize), "
-                   + ("maximising " if sense > 0 else "minimising ") + objective),
-        "evaluations": evals,
-        "max_evaluations": max_evals,
-        "objective": objective,
-        "start_value": sense * start_value if math.isfinite(start_value) else None,
-        "value": sense * best["value"] if math.isfinite(best["value"]) else None,
-        "diverged": best["status"] != "ok",
-        "improved": bool(improved or best["status"] != "ok"),
-        "parameters": {p.name: float(p.from_unit(u[j])) for j, p in enumerate(params)},
-        "metrics": best["metrics"],
-    }
+    u = best_unit
+    improved = best_metrics is not None and best_value > start_value
+    return WorstSearch(
+        method=("Nelder-Mead on the unit box (scipy.optimize.minimize), "
+                + ("maximising " if sense > 0 else "minimising ") + objective),
+        evaluations=evals,
+        max_evaluations=max_evals,
+        objective=objective,
+        start_value=sense * start_value if math.isfinite(start_value) else None,
+        value=sense * best_value if math.isfinite(best_value) else None,
+        diverged=best_status != "ok",
+        improved=bool(improved or best_status != "ok"),
+        parameters={p.name: float(p.from_unit(u[j])) for j, p in enumerate(params)},
+        metrics=best_metrics,
+    )
 
 
 SEARCH_STARTS = 2
@@ -466,7 +602,7 @@ SEARCH_STARTS = 2
 
 def worst_case_from_samples(scenario: Scenario, controller: str, params: Sequence[Parameter], unit: np.ndarray,
                             y: np.ndarray, objective: str, max_evals: int,
-                            diverged: Sequence[bool] | None = None, sense: int = 1) -> dict[str, Any]:
+                            diverged: Sequence[bool] | None = None, sense: int = 1) -> WorstSearch:
     """:func:`worst_case_search` from the :data:`SEARCH_STARTS` worst samples (budget split evenly).
 
     ``y`` is each sample's badness, ``sense`` × its value (+∞ where diverged or undefined).
@@ -486,19 +622,16 @@ def worst_case_from_samples(scenario: Scenario, controller: str, params: Sequenc
         results.append(worst_case_search(scenario, controller, params, unit[i], float(y[i]), objective, budget,
                                          start_diverged=bool(diverged[i]) if diverged is not None else False,
                                          sense=sense))
-    best = max(results, key=lambda r: math.inf if r["diverged"] else
-               (sense * r["value"] if r["value"] is not None else -math.inf))
-    best = dict(best)
-    best["starts"] = starts
-    best["evaluations"] = sum(r["evaluations"] for r in results)
-    best["max_evaluations"] = max_evals
-    best["start_value"] = results[0]["start_value"]
+    best = max(results, key=lambda r: math.inf if r.diverged else
+               (sense * r.value if r.value is not None else -math.inf))
     worst_sampled = float(y[starts[0]])
-    if best["diverged"]:
-        best["improved"] = math.isfinite(worst_sampled)  # found a diverging plant where no sample diverged
+    if best.diverged:
+        improved = math.isfinite(worst_sampled)  # found a diverging plant where no sample diverged
     else:
-        best["improved"] = best["value"] is not None and sense * best["value"] > worst_sampled
-    return best
+        improved = best.value is not None and sense * best.value > worst_sampled
+    return best.model_copy(update=dict(
+        starts=tuple(starts), evaluations=sum(r.evaluations for r in results), max_evaluations=max_evals,
+        start_value=results[0].start_value, improved=bool(improved)))
 
 
 # ---------------------------------------------------------------------------
@@ -522,69 +655,6 @@ def check_controllers(names: Sequence[str]) -> list[str]:
     if not out:
         raise InputError("--controllers", "controllers", "", "needs at least one controller")
     return out
-
-
-@dataclass(frozen=True)
-class RobustRow:
-    """One controller of a robustness study.
-
-    ``metrics``: per metric, :func:`metric_summary` over the samples (values, mean, p05, p50, p95,
-    max); ``worst``: the worst sample (index, parameters, metrics, diverged, objective);
-    ``worst_search``: the local worst-case search from it (:func:`worst_case_from_samples`);
-    ``stable_fraction`` / ``spectral_radius``: the linear robust stability (None for the open loop).
-    """
-
-    controller: str
-    metrics: Mapping[str, Mapping[str, Any]]
-    diverged: int
-    spec_probability: float | None
-    worst: Mapping[str, Any]
-    worst_search: Mapping[str, Any]
-    stable_fraction: float | None
-    spectral_radius: tuple[float, ...] | None
-
-    def to_json(self) -> dict[str, Any]:
-        return {"controller": self.controller, "metrics": self.metrics, "diverged": self.diverged,
-                "spec_probability": self.spec_probability, "worst": self.worst, "worst_search": self.worst_search,
-                "stable_fraction": self.stable_fraction,
-                "spectral_radius": None if self.spectral_radius is None else list(self.spectral_radius)}
-
-
-@dataclass(frozen=True)
-class RobustStudy:
-    """A robustness study (:func:`run_robust`): the samples, one :class:`RobustRow` per controller,
-    the sensitivities; ``to_json()`` is ``robust.json`` / the ``--json`` object.
-
-    ``sobol_indices`` is there with ``method="sobol"`` only (None per controller where a sample
-    diverged); ``sobol_note`` says why no index is estimated (None when they are).
-    """
-
-    scenario: str
-    method: str
-    samples: int
-    seed: int
-    noise_seed: int
-    objective: str
-    specs: tuple[str, ...]
-    parameters: Mapping[str, Mapping[str, Any]]
-    rows: tuple[RobustRow, ...]
-    sensitivity: Mapping[str, Mapping[str, float | None]]
-    notes: tuple[str, ...]
-    sobol_indices: Mapping[str, Any] | None = None
-    sobol_note: str | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            "scenario": self.scenario, "method": self.method, "samples": self.samples, "seed": self.seed,
-            "noise_seed": self.noise_seed, "objective": self.objective, "specs": list(self.specs),
-            "parameters": self.parameters, "rows": [r.to_json() for r in self.rows],
-            "sensitivity": self.sensitivity, "notes": list(self.notes),
-        }
-        if self.method == "sobol":
-            out["sobol_indices"] = self.sobol_indices
-            if self.sobol_note:
-                out["sobol_note"] = self.sobol_note
-        return out
 
 
 def run_robust(
@@ -673,7 +743,7 @@ def run_robust(
 
     batched = run_tasks(tasks, jobs=jobs, address=address, progress=phase(0))
     # back in sample order: {controller: [result of sample 0, 1, ...]} (tasks: controller-major, then slices)
-    by_controller: dict[str, list[dict[str, Any]]] = {c: [] for c in controllers}
+    by_controller: dict[str, list[SampleRun]] = {c: [] for c in controllers}
     for (_fn, (_sc, c, _names, _rows)), results in zip(tasks, batched):
         by_controller[c].extend(results)
 
@@ -687,7 +757,7 @@ def run_robust(
     objectives = {c: _objective_values(by_controller[c], objective, sense) for c in controllers}
     # the local worst-case searches: one task per controller, on the same engine (a search is serial inside)
     search_tasks = [(worst_case_from_samples, (scenario, c, params, unit, objectives[c], objective, worst_evals,
-                                               [r["status"] != "ok" for r in by_controller[c]], sense))
+                                               [r.status != "ok" for r in by_controller[c]], sense))
                     for c in controllers]
     if n_search:
         searches = dict(zip(controllers, run_tasks(search_tasks, jobs=jobs, address=address,
@@ -697,20 +767,19 @@ def run_robust(
     out_rows, sensitivity, sobol = [], {}, {}
     for c in controllers:
         res = by_controller[c]
-        diverged = [r["status"] != "ok" for r in res]
+        diverged = [r.status != "ok" for r in res]
         wanted = {objective, *(sp.metric for sp in specs)}  # shown even where undefined (no step block)
-        present = [m for m in metric_names() if m in wanted or any(m in r["metrics"] for r in res)]
-        metrics = {m: metric_summary([r["metrics"].get(m) for r in res], diverged) for m in present}
+        present = [m for m in metric_names() if m in wanted or any(m in r.metrics for r in res)]
+        metrics = {m: metric_summary([r.metrics.get(m) for r in res], diverged) for m in present}
         spec_probability = None  # no spec, or none applies to this controller (n/a)
         applied = [sp for sp in specs if spec_applies(sp, scenario, c)]
         if applied:
-            spec_probability = float(np.mean([all(s.met(r["metrics"].get(s.metric)) if r["status"] == "ok" else False
+            spec_probability = float(np.mean([all(s.met(r.metrics.get(s.metric)) if r.status == "ok" else False
                                                   for s in applied) for r in res]))
         y = objectives[c]
         worst_i = int(np.argmax(y))  # the first maximum: the first diverged sample if any
-        worst = {"sample": worst_i, "parameters": dict(zip(names, rows[worst_i])),
-                 "metrics": res[worst_i]["metrics"], "diverged": diverged[worst_i],
-                 "objective": objective}
+        worst = WorstSample(sample=worst_i, parameters=dict(zip(names, rows[worst_i])),
+                            metrics=res[worst_i].metrics, diverged=diverged[worst_i], objective=objective)
         search = searches[c]
         feedback = linear_feedback(scenario, c)
         if feedback is None:
@@ -746,8 +815,8 @@ def run_robust(
     return RobustStudy(
         scenario=scenario.name, method=method, samples=n, seed=seed, noise_seed=scenario.disturbance.seed,
         objective=objective, specs=tuple(s.text() for s in specs),
-        parameters={p.name: {"nominal": p.nominal, "low": p.bounds[0], "high": p.bounds[1],
-                             "dist": p.uncertain.dist, "values": [float(v) for v in values[:, j]]}
+        parameters={p.name: UncertainParameter(nominal=p.nominal, low=p.bounds[0], high=p.bounds[1],
+                                               dist=p.uncertain.dist, values=[float(v) for v in values[:, j]])
                     for j, p in enumerate(params)},
         rows=tuple(out_rows), sensitivity=sensitivity, notes=tuple(notes),
         sobol_indices=sobol if method == "sobol" else None, sobol_note=note or None,
@@ -772,6 +841,6 @@ def save_robust(study: RobustStudy, scenario: Scenario, dest, argv: list[str] | 
         (tmp / "provenance.json").write_text(dumps_json(provenance(study.seed, argv)), encoding="utf-8")
 
 
-__all__ = ["METHODS", "MetricSpec", "Parameter", "RobustRow", "RobustStudy", "evaluate_batch", "linear_feedback", "metric_summary",
+__all__ = ["METHODS", "MetricDistribution", "MetricSpec", "Parameter", "RobustRow", "RobustStudy", "SampleRun", "WorstSearch", "evaluate_batch", "linear_feedback", "metric_summary",
            "parameters", "parse_spec", "run_robust", "run_sample", "sample_scenario", "save_robust",
            "spec_applies", "spearman", "spectral_radius", "unit_samples", "worst_case_search"]

@@ -250,7 +250,7 @@ def test_robust_batch_equals_its_samples_one_by_one(monkeypatch):
         batch = evaluate_batch(sc, controller, names, rows)
         single = [run_sample(sc, controller, names, row) for row in rows]
         assert batch == single
-        assert len({r["metrics"]["ISE"] for r in batch}) == 3  # three plants, three results
+        assert len({r.metrics["ISE"] for r in batch}) == 3  # three plants, three results
 
 
 def test_a_batch_shares_its_first_cores_choice_of_solve(monkeypatch):

@@ -206,21 +206,21 @@ def test_worst_case_search_walks_towards_the_known_worst_plant(monotone_case):
     from mpcsmc_cli.robust import run_sample, worst_case_search
 
     sc, params = monotone_case
-    ise_at = lambda u: run_sample(sc, "pid", ["K"], [float(params[0].from_unit(u))])["metrics"]["ISE"]  # noqa: E731
+    ise_at = lambda u: run_sample(sc, "pid", ["K"], [float(params[0].from_unit(u))]).metrics["ISE"]  # noqa: E731
     grid = [ise_at(u) for u in (0.0, 0.25, 0.5, 0.75, 1.0)]
     assert all(a > b for a, b in zip(grid, grid[1:]))  # ISE strictly falls with K: the worst plant is K = low
     start = ise_at(0.5)
     res = worst_case_search(sc, "pid", params, np.array([0.5]), start, "ISE", 12)
-    assert res["evaluations"] <= 12
-    assert res["improved"] and res["value"] > start
-    assert res["parameters"]["K"] < 0.3  # walked down from the middle (0.325), towards K = 0.2
+    assert res.evaluations <= 12
+    assert res.improved and res.value > start
+    assert res.parameters["K"] < 0.3  # walked down from the middle (0.325), towards K = 0.2
     # its reported value is the ISE of the plant it reports (recomputed)
-    assert res["value"] == run_sample(sc, "pid", ["K"], [res["parameters"]["K"]])["metrics"]["ISE"]
-    assert res["value"] <= grid[0]  # never past the true worst case
+    assert res.value == run_sample(sc, "pid", ["K"], [res.parameters["K"]]).metrics["ISE"]
+    assert res.value <= grid[0]  # never past the true worst case
     # minimising (a '>=' spec): it walks the other way, towards K = high
     res = worst_case_search(sc, "pid", params, np.array([0.5]), -start, "ISE", 12, sense=-1)
-    assert res["parameters"]["K"] > 0.35 and res["value"] < start
-    assert res["value"] >= grid[-1]
+    assert res.parameters["K"] > 0.35 and res.value < start
+    assert res.value >= grid[-1]
 
 
 def test_worst_case_from_samples_starts_at_the_worst_samples(monotone_case):
@@ -230,9 +230,9 @@ def test_worst_case_from_samples_starts_at_the_worst_samples(monotone_case):
     unit = np.array([[0.9], [0.3], [0.6], [0.5]])
     y = np.array([1.0, 4.0, 2.0, 3.0])  # the badness the samples would have had: worst 1, then 3
     res = worst_case_from_samples(sc, "pid", params, unit, y, "ISE", 0)
-    assert res["starts"] == [1, 3] and res["evaluations"] == 0
-    assert res["start_value"] == 4.0
-    assert res["improved"] is False  # no run spent: nothing worse than the worst sample was found
+    assert res.starts == (1, 3) and res.evaluations == 0
+    assert res.start_value == 4.0
+    assert res.improved is False  # no run spent: nothing worse than the worst sample was found
 
 
 # ---------------------------------------------------------------------------

@@ -171,13 +171,13 @@ def test_fade_in_starts_at_rest_with_consistent_derivatives():
 
 def test_metric_summary_counts_diverged_as_worst_never_small():
     s = metric_summary([1.0, 2.0, 0.001], [False, False, True])
-    assert s["values"] == [1.0, 2.0, None]
+    assert s.values == (1.0, 2.0, None)
     # numpy 'linear' quantiles of [1, 2, +inf]: p05 = 1 + 0.1·(2 − 1), p50 = 2, p95 between 2 and +inf
-    assert s["p05"] == pytest.approx(1.1, rel=1e-12) and s["p50"] == 2.0
-    assert s["p95"] is None and s["max"] is None and s["mean"] is None
+    assert s.p05 == pytest.approx(1.1, rel=1e-12) and s.p50 == 2.0
+    assert s.p95 is None and s.max is None and s.mean is None
     ok = metric_summary([3.0, 1.0, 2.0], [False] * 3)
-    assert ok["mean"] == 2.0 and ok["max"] == 3.0 and ok["p50"] == 2.0
-    assert metric_summary([None, None], [False, False])["p50"] is None  # undefined metric (k for PID)
+    assert ok.mean == 2.0 and ok.max == 3.0 and ok.p50 == 2.0
+    assert metric_summary([None, None], [False, False]).p50 is None  # undefined metric (k for PID)
 
 
 def test_linear_stability_matches_python_control_at_nominal():

@@ -75,7 +75,7 @@ def print_robust(payload, out: Path | None) -> None:
     params = payload.parameters
     console.print(f"[bold]{escape(payload.scenario)}[/bold]: {payload.samples} plants ({payload.method}, seed "
                   f"{payload.seed}), noise seed {payload.noise_seed}; "
-                  + ", ".join(f"{k} in [{v['low']:.4g}, {v['high']:.4g}]" for k, v in params.items()),
+                  + ", ".join(f"{k} in [{v.low:.4g}, {v.high:.4g}]" for k, v in params.items()),
                   highlight=False)
     obj = payload.objective
     table = Table(title=f"{obj} over the samples (div.: diverged samples; '-': not meaningful, a diverged sample "
@@ -88,11 +88,11 @@ def print_robust(payload, out: Path | None) -> None:
         m = r.metrics[obj]
         search = r.worst_search
         table.add_row(
-            r.controller, str(r.diverged), _num(m["p50"]), _num(m["p95"]), _num(m["max"]),
+            r.controller, str(r.diverged), _num(m.p50), _num(m.p95), _num(m.max),
             ("n/a" if payload.specs else "-") if r.spec_probability is None
             else f"{100 * r.spec_probability:.0f} %",
             "n/a" if r.stable_fraction is None else f"{100 * r.stable_fraction:.0f} %",
-            "diverged" if search["diverged"] else _num(search["value"]),
+            "diverged" if search.diverged else _num(search.value),
         )
     console.print(table)
     sens = Table(title=f"sensitivity: Spearman rank correlation with {obj}")
@@ -113,15 +113,15 @@ def print_robust(payload, out: Path | None) -> None:
             if idx is None:
                 sob.add_row(c, *("-" for _ in params))  # a sample diverged: no finite estimator
             else:
-                sob.add_row(c, *(f"{idx[k]['S1']:.2f} ± {idx[k]['S1_conf']:.2f} / {idx[k]['ST']:.2f} ± "
-                                 f"{idx[k]['ST_conf']:.2f}" for k in params))
+                sob.add_row(c, *(f"{idx[k].S1:.2f} ± {idx[k].S1_conf:.2f} / {idx[k].ST:.2f} ± "
+                                 f"{idx[k].ST_conf:.2f}" for k in params))
         console.print(sob)
     for r in payload.rows:
         s = r.worst_search
-        where = ", ".join(f"{k}={v:.4g}" for k, v in s["parameters"].items())
-        console.print(f"- {r.controller}: worst sample #{r.worst['sample']}"
-                      f"{' (diverged)' if r.worst['diverged'] else ''}; worst plant found {where} ({obj} "
-                      f"{'diverged' if s['diverged'] else _num(s['value'])}, {s['evaluations']} runs of search)",
+        where = ", ".join(f"{k}={v:.4g}" for k, v in s.parameters.items())
+        console.print(f"- {r.controller}: worst sample #{r.worst.sample}"
+                      f"{' (diverged)' if r.worst.diverged else ''}; worst plant found {where} ({obj} "
+                      f"{'diverged' if s.diverged else _num(s.value)}, {s.evaluations} runs of search)",
                       highlight=False)
     if payload.specs:
         console.print("spec: " + " and ".join(payload.specs), highlight=False)

@@ -16,45 +16,54 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
+
+from mpcsmc_cli.robust import RobustStudy
 
 ROBUST_FILE = "robust.json"
 
 
-def load_robust(data_dir: str | Path) -> dict[str, Any] | None:
-    """The saved robustness payload of a data folder, or None when there is none (or it is unreadable)."""
+def load_robust(data_dir: str | Path) -> RobustStudy | None:
+    """The saved robustness study of a data folder, or None when there is none (or it is unreadable, or not
+    a study: the section is optional, a file that cannot be read leaves it out)."""
     from mpcsmc_cli.textfiles import read_json_object
 
     payload = read_json_object(Path(data_dir) / ROBUST_FILE)
-    return payload if payload is not None and "rows" in payload else None
+    if payload is None:
+        return None
+    try:
+        return RobustStudy.from_json(payload)
+    except ValidationError:
+        return None
 
 
-def _spec_bound(payload: dict[str, Any], metric: str) -> list[tuple[str, float]]:
+def _spec_bound(payload: RobustStudy, metric: str) -> list[tuple[str, float]]:
     from mpcsmc_cli.specs import parse_spec
 
     out = []
-    for text in payload.get("specs") or []:
+    for text in payload.specs:
         s = parse_spec(text)
         if s.metric == metric:
             out.append((s.op, s.bound))
     return out
 
 
-def ecdf_figure(payload: dict[str, Any]):
+def ecdf_figure(payload: RobustStudy):
     """Empirical CDF of the objective per controller over the samples; diverged samples never reach 1."""
     import mpcsmc_cli.report.figures as F
 
     @F._styled
     def draw():
         plt = F._plt()
-        obj = payload.get("objective", "ISE")
+        obj = payload.objective
         fig, ax = plt.subplots(figsize=(7.0, 3.2))
-        n = payload["samples"]
-        for row in payload["rows"]:
-            vals = np.sort([v for v in row["metrics"][obj]["values"] if v is not None])
+        n = payload.samples
+        for row in payload.rows:
+            vals = np.sort([v for v in row.metrics[obj].values if v is not None])
             if not len(vals):
                 continue
             y = np.arange(1, len(vals) + 1) / n  # fraction of ALL samples: a diverged one never counts as met
-            ax.step(vals, y, where="post", color=F.color(row["controller"]), label=row["controller"])
+            ax.step(vals, y, where="post", color=F.color(row.controller), label=row.controller)
         for op, bound in _spec_bound(payload, obj):
             ax.axvline(bound, color="k", ls="--", lw=1, label=f"spec {obj} {op} {bound:g}")
         ax.set_xscale("log")
@@ -71,15 +80,15 @@ def ecdf_figure(payload: dict[str, Any]):
     return draw()
 
 
-def tornado_figure(payload: dict[str, Any]):
+def tornado_figure(payload: RobustStudy):
     """Spearman rank correlation of each parameter with the objective, one bar group per controller."""
     import mpcsmc_cli.report.figures as F
 
     @F._styled
     def draw():
         plt = F._plt()
-        sens = payload.get("sensitivity") or {}
-        params = list(payload["parameters"])
+        sens = payload.sensitivity
+        params = list(payload.parameters)
         # the unpowered motor's sensitivity is the plant's, not a design's: left out
         ctrls = [c for c in sens if c != "open-loop" and any(v is not None for v in sens[c].values())]
         fig, ax = plt.subplots(figsize=(7.0, 1.0 + 0.25 * len(params) * max(1, len(ctrls)) ** 0.5))
@@ -92,7 +101,7 @@ def tornado_figure(payload: dict[str, Any]):
         ax.set_yticklabels(params)
         ax.axvline(0, color="k", lw=0.8)
         ax.set_xlim(-1, 1)
-        ax.set_xlabel(f"Spearman rank correlation with {payload.get('objective', 'ISE')}")
+        ax.set_xlabel(f"Spearman rank correlation with {payload.objective}")
         ax.grid(True, axis="x", alpha=0.3)
         ax.legend(fontsize=7, ncol=3)
         fig.tight_layout()
@@ -112,27 +121,30 @@ def robust_section(data_dir: str | Path) -> dict[str, Any] | None:
     payload = load_robust(data_dir)
     if payload is None:
         return None
-    obj = payload.get("objective", "ISE")
+    obj = payload.objective
     rows = []
-    for r in payload["rows"]:
-        m = r["metrics"][obj]
-        search = r.get("worst_search") or {}
-        worst_params = search.get("parameters") or r["worst"]["parameters"]
+    for r in payload.rows:
+        m = r.metrics[obj]
+        search, worst = r.worst_search, r.worst
+        worst_params = (search.parameters if search is not None else None) or worst.parameters
+        if search is not None:
+            worst_value = "diverged" if search.diverged else _fmt(search.value)
+        else:  # a file written before the search: the worst sample
+            worst_value = "diverged" if worst.diverged else _fmt(worst.metrics.get(obj))
         rows.append({
-            "controller": r["controller"],
-            "diverged": r["diverged"],
-            "p50": _fmt(m["p50"]), "p95": _fmt(m["p95"]), "max": _fmt(m["max"]),
-            "spec": (("n/a" if payload.get("specs") else "–") if r["spec_probability"] is None
-                     else f"{100 * r['spec_probability']:.0f} %"),
-            "stable": "n/a" if r["stable_fraction"] is None else f"{100 * r['stable_fraction']:.0f} %",
-            "worst": ("diverged" if search.get("diverged") or (not search and r["worst"].get("diverged"))
-                      else _fmt(search.get("value", r["worst"]["metrics"].get(obj) if r["worst"]["metrics"] else None))),
+            "controller": r.controller,
+            "diverged": r.diverged,
+            "p50": _fmt(m.p50), "p95": _fmt(m.p95), "max": _fmt(m.max),
+            "spec": (("n/a" if payload.specs else "–") if r.spec_probability is None
+                     else f"{100 * r.spec_probability:.0f} %"),
+            "stable": "n/a" if r.stable_fraction is None else f"{100 * r.stable_fraction:.0f} %",
+            "worst": worst_value,
             "worst_plant": ", ".join(f"{k} = {v:.4g}" for k, v in worst_params.items()),
         })
     figures = [
         {"id": "robust-ecdf", "title": f"Distribution of {obj} over the sampled plants (ECDF)",
-         "caption": (f"{payload['samples']} plants ({payload['method']}); the curve of a controller stops below 1 "
-                     "by the fraction of diverged samples" + ("; dashed: the spec" if payload.get("specs") else "")),
+         "caption": (f"{payload.samples} plants ({payload.method}); the curve of a controller stops below 1 "
+                     "by the fraction of diverged samples" + ("; dashed: the spec" if payload.specs else "")),
          "svg": ecdf_figure(payload)},
         {"id": "robust-tornado", "title": "Which parameters matter",
          "caption": f"Spearman rank correlation of each parameter with {obj} (diverged samples ranked worst; "
@@ -141,12 +153,12 @@ def robust_section(data_dir: str | Path) -> dict[str, Any] | None:
     ]
     return {
         "objective": obj,
-        "samples": payload["samples"],
-        "method": payload["method"],
-        "seed": payload["seed"],
-        "specs": payload.get("specs") or [],
-        "parameters": [{"name": k, "nominal": _fmt(v["nominal"]), "low": _fmt(v.get("low")), "high": _fmt(v.get("high")),
-                        "dist": v.get("dist", "")} for k, v in payload["parameters"].items()],
+        "samples": payload.samples,
+        "method": payload.method,
+        "seed": payload.seed,
+        "specs": list(payload.specs),
+        "parameters": [{"name": k, "nominal": _fmt(v.nominal), "low": _fmt(v.low), "high": _fmt(v.high),
+                        "dist": v.dist} for k, v in payload.parameters.items()],
         "rows": rows,
         "figures": figures,
     }
