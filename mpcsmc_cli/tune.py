@@ -47,7 +47,10 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from pydantic import Field
+
 from mpcsmc_cli.errors import InputError
+from mpcsmc_cli.record import Record
 from mpcsmc_cli.scenario import Scenario, _toml_key, dump_scenario
 
 OBJECTIVES = ("ISE", "IAE", "ITAE")
@@ -78,6 +81,89 @@ def check_budget(budget: int) -> int:
 def default_budget(controller: str) -> int:
     """Evaluations ``tune`` spends by default on a controller (:data:`BUDGETS`)."""
     return BUDGETS.get(controller, DEFAULT_BUDGET)
+
+
+# ---------------------------------------------------------------------------
+# The records of a tuning (``tune --json``)
+# ---------------------------------------------------------------------------
+
+
+class SeedsEvaluation(Record):
+    """One parameter vector run on every seed (:func:`evaluate`): the mean objective, the penalties and J."""
+
+    objective: float = Field(description="mean of the objective over the seeds (NaN when a run diverged)")
+    per_seed: tuple[float | None, ...] = Field(description="the objective of each seed")
+    chattering: float = Field(description="C̄, the chattering fraction (module docstring)")
+    effort: float = Field(description="Ē, the effort fraction")
+    penalised: float = Field(description="J (DIVERGED when a run diverged)")
+    diverged: bool = Field(description="a run diverged, or the objective is not finite")
+
+
+class TuneEvaluation(Record):
+    """One point of the search, in the order evaluated."""
+
+    params: dict[str, float] = Field(description="parameter name -> value")
+    objective: float = Field(description="its mean objective (NaN: diverged)")
+    diverged: bool = Field(description="a run diverged")
+    penalised: float | None = Field(None, description="its J (None: diverged)")
+
+
+class TunedObjective(Record):
+    """The objective of the tuned point."""
+
+    name: str = Field(description="ISE, IAE or ITAE")
+    value: float = Field(description="its mean over the seeds (NaN: diverged)")
+
+
+class Optimizer(Record):
+    """How the search ran."""
+
+    method: str = Field(description="the optimiser")
+    seed: int = Field(ge=0, description="its seed")
+    popsize: int = Field(ge=1, description="population size multiplier (scipy's popsize)")
+    budget: int = Field(ge=1, description="evaluations allowed")
+    tv_weight: float = Field(description="TV_WEIGHT of J")
+    effort_weight: float = Field(description="EFFORT_WEIGHT of J")
+
+
+class TuneStart(Record):
+    """The start of the search: the scenario's values clipped into the bounds, and their figures."""
+
+    params: dict[str, float] = Field(description="the point evaluated")
+    scenario_params: dict[str, float] = Field(description="the scenario's own values (before clipping)")
+    objective: float = Field(description="its mean objective (NaN: diverged)")
+    status: str = Field(description='"ok" or "diverged"')
+    penalised: float | None = Field(None, description="its J (None: diverged)")
+
+
+class TuneResult(Record):
+    """A tuning (:func:`tune`): the tuned values, their figures, the search; ``to_json()`` is ``tune --json``.
+
+    ``tuned_scenario`` (the tuned :class:`~mpcsmc_cli.scenario.Scenario`) and ``scenario_toml`` (it, dumped)
+    are not in the JSON; ``out`` is the file ``tune --out`` wrote it to.
+    """
+
+    controller: str = Field(description="the controller tuned")
+    params: dict[str, float] = Field(description="parameter name -> tuned value")
+    objective: TunedObjective = Field(description="the objective of the tuned point")
+    status: str = Field(description='"ok", or "diverged" when every evaluated point diverged')
+    penalised: float | None = Field(None, description="J of the tuned point (None: diverged, not the internal 1e30)")
+    chattering: float = Field(description="C̄ of the tuned point")
+    effort: float = Field(description="Ē of the tuned point")
+    per_seed: tuple[float | None, ...] = Field(description="the objective of each seed at the tuned point")
+    evaluations: int = Field(ge=0, description="points evaluated")
+    seeds: tuple[int, ...] = Field(description="the disturbance seeds")
+    optimizer: Optimizer = Field(description="how the search ran")
+    bounds: dict[str, tuple[float, float]] = Field(description="parameter name -> [low, high] searched")
+    at_bound: dict[str, str] = Field(description="parameters ending at a bound: name -> 'low' / 'high'")
+    fixed: dict[str, dict[str, str | bool | int | float]] = Field(
+        description="section -> settings the tuned controller always uses")
+    start: TuneStart = Field(description="the start of the search")
+    history: tuple[TuneEvaluation, ...] = Field(description="every point evaluated")
+    scenario: str = Field(description="the scenario tuned")
+    out: str | None = Field(None, description="the file the tuned scenario was written to")
+    tuned_scenario: Any = Field(None, exclude=True, repr=False, description="the tuned Scenario")
+    scenario_toml: str = Field("", exclude=True, repr=False, description="the tuned scenario, as TOML")
 
 
 @dataclass(frozen=True)
@@ -251,7 +337,7 @@ def with_values(sc: Scenario, params: Sequence[Parameter], values: Sequence[floa
     return sc.with_updates(**changes)
 
 
-def evaluate(sc: Scenario, controller: str, seeds: Sequence[int], objective: str) -> dict[str, Any]:
+def evaluate(sc: Scenario, controller: str, seeds: Sequence[int], objective: str) -> SeedsEvaluation:
     """Run the controller on every seed: the mean objective, the penalties and J."""
     from mpcsmc_cli.simulation import simulate
 
@@ -268,8 +354,8 @@ def evaluate(sc: Scenario, controller: str, seeds: Sequence[int], objective: str
     mean = float(np.mean(values))
     c, e = float(np.mean(chatter)), float(np.mean(effort))
     J = DIVERGED if diverged or not math.isfinite(mean) else mean * (1.0 + TV_WEIGHT * c + EFFORT_WEIGHT * e)
-    return {"objective": mean if not diverged else math.nan, "per_seed": values, "chattering": c, "effort": e,
-            "penalised": J, "diverged": diverged}
+    return SeedsEvaluation(objective=mean if not diverged else math.nan, per_seed=values, chattering=c, effort=e,
+                           penalised=J, diverged=diverged)
 
 
 def tune(
@@ -281,7 +367,7 @@ def tune(
     budget: int | None = None,
     seed: int = 0,
     progress: Callable[[int, int, float], None] | None = None,
-) -> dict[str, Any]:
+) -> TuneResult:
     """Tune ``controller`` on ``sc`` (see the module docstring).
 
     Parameters
@@ -303,13 +389,12 @@ def tune(
 
     Returns
     -------
-    dict
-        ``controller``, ``params`` (tuned values), ``objective`` ({name, value}:
-        the mean over the seeds), ``penalised`` (J), ``evaluations``,
-        ``history`` (every evaluation: params, objective, penalised),
-        ``start`` (the scenario's own values and their objective), ``seeds``,
-        ``bounds``, ``fixed``, ``scenario`` (the tuned :class:`Scenario`),
-        ``scenario_toml`` (it, dumped).
+    TuneResult
+        ``params`` (tuned values), ``objective`` (name, value: the mean over the
+        seeds), ``penalised`` (J), ``evaluations``, ``history`` (every
+        evaluation), ``start`` (the scenario's own values and their objective),
+        ``seeds``, ``bounds``, ``fixed``, ``tuned_scenario`` (the tuned
+        :class:`Scenario`), ``scenario_toml`` (it, dumped).
     """
     from scipy.optimize import differential_evolution
 
@@ -341,21 +426,23 @@ def tune(
                                  f"1 to 100000 samples of simulation.Ts = {Ts:g}")
             plist[i] = dataclasses.replace(p, low=low, high=high)
     n = len(plist)
-    history: list[dict[str, Any]] = []
-    cache: dict[tuple[float, ...], dict[str, Any]] = {}
-    best: dict[str, Any] = {}
+    history: list[TuneEvaluation] = []
+    cache: dict[tuple[float, ...], SeedsEvaluation] = {}
+    best_values: tuple[float, ...] = ()
+    best: SeedsEvaluation | None = None
 
-    def run(values: tuple[float, ...]) -> dict[str, Any]:
+    def run(values: tuple[float, ...]) -> SeedsEvaluation:
+        nonlocal best, best_values
         if values not in cache:
             res = evaluate(with_values(sc, plist, values, controller), controller, seeds, objective)
             cache[values] = res
-            history.append({"params": dict(zip((p.name for p in plist), values)),
-                            "objective": res["objective"], "diverged": res["diverged"],
-                            "penalised": None if res["diverged"] else res["penalised"]})
-            if not best or res["penalised"] < best["res"]["penalised"]:
-                best.update(values=values, res=res)
+            history.append(TuneEvaluation(params=dict(zip((p.name for p in plist), values)),
+                                          objective=res.objective, diverged=res.diverged,
+                                          penalised=None if res.diverged else res.penalised))
+            if best is None or res.penalised < best.penalised:
+                best_values, best = values, res
             if progress is not None:
-                progress(len(history), budget, best["res"]["penalised"])
+                progress(len(history), budget, best.penalised)
         return cache[values]
 
     start_values = tuple(current_value(sc, p) for p in plist)
@@ -368,7 +455,7 @@ def tune(
     def fun(z: np.ndarray) -> float:
         if len(history) >= budget:
             raise _Budget
-        return run(tuple(p.from_unit(zi) for p, zi in zip(plist, z)))["penalised"]
+        return run(tuple(p.from_unit(zi) for p, zi in zip(plist, z))).penalised
 
     members = max(5, min(15 * n, budget // 5))
     popsize = max(1, math.ceil(members / n))
@@ -380,40 +467,41 @@ def tune(
         )
     except _Budget:
         pass
-    values = best["values"]
+    values = best_values
     tuned = with_values(sc, plist, values, controller)
     tuned = dataclasses.replace(
         tuned, name=f"{sc.name}-tuned-{controller}",
         description=(f"{sc.name} with {controller} tuned by mpcsmc tune: {objective} averaged over seeds "
                      f"{','.join(map(str, seeds))} = "
-                     + ("diverged" if best["res"]["diverged"] else repr(best["res"]["objective"]))),
+                     + ("diverged" if best.diverged else repr(best.objective))),
         disturbance=dataclasses.replace(tuned.disturbance, seed=int(seeds[0])),
     )
-    return {
-        "controller": controller,
-        "params": dict(zip((p.name for p in plist), values)),
-        "objective": {"name": objective, "value": best["res"]["objective"]},
+    return TuneResult(
+        controller=controller,
+        params=dict(zip((p.name for p in plist), values)),
+        objective=TunedObjective(name=objective, value=best.objective),
         # every evaluated point diverged: the result is marked, and J is null rather than the internal 1e30
-        "status": "diverged" if best["res"]["diverged"] else "ok",
-        "penalised": None if best["res"]["diverged"] else best["res"]["penalised"],
-        "chattering": best["res"]["chattering"],
-        "effort": best["res"]["effort"],
-        "per_seed": best["res"]["per_seed"],
-        "evaluations": len(history),
-        "seeds": list(seeds),
-        "optimizer": {"method": "scipy.optimize.differential_evolution", "seed": seed, "popsize": popsize,
-                      "budget": budget, "tv_weight": TV_WEIGHT, "effort_weight": EFFORT_WEIGHT},
-        "bounds": {p.name: [p.low, p.high] for p in plist},
+        status="diverged" if best.diverged else "ok",
+        penalised=None if best.diverged else best.penalised,
+        chattering=best.chattering,
+        effort=best.effort,
+        per_seed=best.per_seed,
+        evaluations=len(history),
+        seeds=tuple(seeds),
+        optimizer=Optimizer(method="scipy.optimize.differential_evolution", seed=seed, popsize=popsize,
+                            budget=budget, tv_weight=TV_WEIGHT, effort_weight=EFFORT_WEIGHT),
+        bounds={p.name: (p.low, p.high) for p in plist},
         # parameters ending at a bound of their range: the optimum may lie beyond it (said, not hidden)
-        "at_bound": bound_hits(plist, values),
-        "fixed": FIXED.get(controller, {}),
+        at_bound=bound_hits(plist, values),
+        fixed=FIXED.get(controller, {}),
         # the start's figures belong to the point evaluated: the scenario's values clipped into the bounds
-        "start": {"params": dict(zip((p.name for p in plist), start_in)),
-                  "scenario_params": dict(zip((p.name for p in plist), start_values)),
-                  "objective": start["objective"],
-                  "status": "diverged" if start["diverged"] else "ok",
-                  "penalised": None if start["diverged"] else start["penalised"]},
-        "history": history,
-        "scenario": tuned,
-        "scenario_toml": dump_scenario(tuned),
-    }
+        start=TuneStart(params=dict(zip((p.name for p in plist), start_in)),
+                        scenario_params=dict(zip((p.name for p in plist), start_values)),
+                        objective=start.objective,
+                        status="diverged" if start.diverged else "ok",
+                        penalised=None if start.diverged else start.penalised),
+        history=tuple(history),
+        scenario=sc.name,
+        tuned_scenario=tuned,
+        scenario_toml=dump_scenario(tuned),
+    )

@@ -253,7 +253,7 @@ def test_tune_penalty_is_its_documented_formula(tuned):
 
     assert (TV_WEIGHT, EFFORT_WEIGHT) == (1.0, 0.1)  # the docstring's weights
     sc, res = tuned
-    runs = [simulate(res["scenario"], "pid", seed=s) for s in (2, 0)]
+    runs = [simulate(res.tuned_scenario, "pid", seed=s) for s in (2, 0)]
     u_max, T = sc.actuator.u_max, sc.simulation.T
     N = len(runs[0].trajectory["u"])
     assert N == sc.n_steps
@@ -263,38 +263,38 @@ def test_tune_penalty_is_its_documented_formula(tuned):
     e2 = [float(np.sum(np.asarray(r.trajectory["u"]) ** 2) * sc.simulation.Ts) for r in runs]
     C = np.mean([v / (2 * u_max * (N - 1)) for v in tv])
     E = np.mean([v / (u_max ** 2 * T) for v in e2])
-    assert res["chattering"] == pytest.approx(C, rel=1e-9)
-    assert res["effort"] == pytest.approx(E, rel=1e-9)
-    assert res["objective"]["value"] == float(np.mean(ise))
-    assert res["per_seed"] == ise
-    assert res["penalised"] == pytest.approx(np.mean(ise) * (1 + 1.0 * C + 0.1 * E), rel=1e-9)
+    assert res.chattering == pytest.approx(C, rel=1e-9)
+    assert res.effort == pytest.approx(E, rel=1e-9)
+    assert res.objective.value == float(np.mean(ise))
+    assert res.per_seed == tuple(ise)
+    assert res.penalised == pytest.approx(np.mean(ise) * (1 + 1.0 * C + 0.1 * E), rel=1e-9)
 
 
 def test_tune_best_so_far_is_monotone_and_is_the_returned_point(tuned):
     _sc, res = tuned
-    pen = [h["penalised"] for h in res["history"]]
+    pen = [h.penalised for h in res.history]
     best = np.minimum.accumulate(pen)
     assert np.all(np.diff(best) <= 0)
-    assert res["penalised"] == best[-1] == min(pen)
+    assert res.penalised == best[-1] == min(pen)
     i = pen.index(min(pen))
-    assert res["history"][i]["params"] == res["params"]
-    assert res["history"][i]["objective"] == res["objective"]["value"]
-    assert res["history"][0]["params"] == res["start"]["params"]  # the start is evaluated first
-    assert res["start"]["penalised"] == pen[0]
+    assert res.history[i].params == res.params
+    assert res.history[i].objective == res.objective.value
+    assert res.history[0].params == res.start.params  # the start is evaluated first
+    assert res.start.penalised == pen[0]
 
 
 def test_tune_writes_the_first_seed_and_the_written_scenario_reproduces_it(tuned, tmp_path):
     _sc, res = tuned
     path = tmp_path / "t.toml"
-    path.write_text(res["scenario_toml"])
+    path.write_text(res.scenario_toml)
     back = load_scenario(str(path))
     assert back.disturbance.seed == 2  # seeds[0]
-    assert back.pid.kp == res["params"]["pid.kp"] and back.pid.ki == res["params"]["pid.ki"]
+    assert back.pid.kp == res.params["pid.kp"] and back.pid.ki == res.params["pid.ki"]
     assert back.simulation.T == 0.5
     # simulate of the written scenario on its own seed is the first seed's objective, bit for bit
-    assert simulate(back, "pid").metrics["ISE"] == res["per_seed"][0]
+    assert simulate(back, "pid").metrics["ISE"] == res.per_seed[0]
     assert float(np.mean([simulate(back, "pid", seed=s).metrics["ISE"] for s in (2, 0)])) == \
-        res["objective"]["value"]
+        res.objective.value
 
 
 def test_tune_unit_scaling_is_linear_or_log_uniform_and_round_trips():

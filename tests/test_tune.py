@@ -17,13 +17,13 @@ def test_same_seed_same_result_and_never_worse_than_the_start():
     sc = load_scenario("authority")
     a = tune(sc, "pid", seeds=[0, 1], budget=40, seed=3)
     b = tune(sc, "pid", seeds=[0, 1], budget=40, seed=3)
-    assert a["params"] == b["params"] and a["objective"] == b["objective"]
-    assert [h["penalised"] for h in a["history"]] == [h["penalised"] for h in b["history"]]
-    assert a["evaluations"] == 40 == len(a["history"])
-    assert a["penalised"] <= a["start"]["penalised"]  # the start is a member of the search
-    for name, v in a["params"].items():
+    assert a.params == b.params and a.objective == b.objective
+    assert [h.penalised for h in a.history] == [h.penalised for h in b.history]
+    assert a.evaluations == 40 == len(a.history)
+    assert a.penalised <= a.start.penalised  # the start is a member of the search
+    for name, v in a.params.items():
         assert PARAMETERS[name].low <= v <= PARAMETERS[name].high
-    assert a["scenario"].pid.anti_windup == "clamp"
+    assert a.tuned_scenario.pid.anti_windup == "clamp"
 
 
 def test_written_scenario_reproduces_the_objective_exactly(tmp_path):
@@ -54,14 +54,14 @@ def test_compare_shows_a_tuned_row_and_the_new_controllers(tmp_path):
     sc = load_scenario("authority")
     res = tune(sc, "pid", seeds=[0, 1], budget=20)
     f = tmp_path / "t.toml"
-    f.write_text(res["scenario_toml"])
+    f.write_text(res.scenario_toml)
     label, variant = tuned_variant(sc, "pid", load_scenario(str(f)))
     assert label == "pid-tuned"
     payload = run_comparison(sc, ["pid", "dsmc", label], "pid", [0, 1], jobs=1, with_bound=False,
                              variants={label: variant}).to_json()
     assert payload["controllers"] == ["pid", "dsmc", "pid-tuned", "open-loop"]
     rows = {r["controller"]: r for r in payload["rows"]}
-    assert rows["pid-tuned"]["metrics"]["ISE"]["mean"] == res["objective"]["value"]
+    assert rows["pid-tuned"]["metrics"]["ISE"]["mean"] == res.objective.value
     # a tuned scenario of another experiment is refused
     other = load_scenario(str(f), ["plant.K=0.4"])
     with pytest.raises(Exception, match="plant"):

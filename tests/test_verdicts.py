@@ -465,16 +465,16 @@ def test_tune_flags_a_parameter_ending_at_its_bound():
     from mpcsmc_cli.tune import BOUND_NEAR, tune
 
     r = tune(load_scenario("authority", ["simulation.T=1"]), "hybrid", params=["hybrid.alpha"], budget=12)
-    alpha = r["params"]["hybrid.alpha"]
-    lo, hi = r["bounds"]["hybrid.alpha"]
+    alpha = r.params["hybrid.alpha"]
+    lo, hi = r.bounds["hybrid.alpha"]
     assert (hi - alpha) / (hi - lo) <= BOUND_NEAR  # recomputed from the range: it ended at the upper bound
-    assert r["at_bound"] == {"hybrid.alpha": "high"}
+    assert r.at_bound == {"hybrid.alpha": "high"}
     # and a value well inside is not flagged
     r = tune(load_scenario("authority", ["simulation.T=1"]), "pid", params=["pid.kp", "pid.kd"], budget=12)
-    for name, v in r["params"].items():
-        lo, hi = r["bounds"][name]
+    for name, v in r.params.items():
+        lo, hi = r.bounds[name]
         inside = BOUND_NEAR < (v - lo) / (hi - lo) < 1 - BOUND_NEAR
-        assert (name not in r["at_bound"]) == inside
+        assert (name not in r.at_bound) == inside
 
 
 @pytest.mark.parametrize("scenario, controller, param, words", [

@@ -59,32 +59,30 @@ def tune(
                      seed=opt_seed, progress=lambda n, total, best: bar.update(
                          task, completed=n, description=f"tune {controller}: best J {best:.6g}"))
     if out is not None:
-        lib.write_file_atomic(out, result["scenario_toml"], "tune", force)
-    payload = {k: v for k, v in result.items() if k not in ("scenario", "scenario_toml")}
-    payload["scenario"] = sc.name
-    payload["out"] = None if out is None else str(out)
+        lib.write_file_atomic(out, result.scenario_toml, "tune", force)
+        result = result.model_copy(update={"out": str(out)})
     if as_json:
-        sys.stdout.write(lib.dumps_json(payload))
+        sys.stdout.write(lib.dumps_json(result.to_json()))
         _warn_bound_hits(result)
         _exit_if_diverged(result)
         return
     Console, Table, escape = lib.Console, lib.Table, lib.escape
     table = Table(title=f"{escape(sc.name)}: {controller} tuned for mean {objective} over seeds "
-                        f"{','.join(map(str, seed_values))} ({result['evaluations']} evaluations)")
+                        f"{','.join(map(str, seed_values))} ({result.evaluations} evaluations)")
     table.add_column("parameter")
     table.add_column("start", justify="right")
     table.add_column("tuned", justify="right")
     table.add_column("bounds", justify="right")
-    for name, value in result["params"].items():
-        lo, hi = result["bounds"][name]
-        start_v, given = result["start"]["params"][name], result["start"]["scenario_params"][name]
+    start = result.start
+    for name, value in result.params.items():
+        lo, hi = result.bounds[name]
+        start_v, given = start.params[name], start.scenario_params[name]
         shown = f"{start_v:.6g}" if start_v == given else f"{start_v:.6g} (clipped from {given:.6g})"
         table.add_row(name, shown, f"{value:.6g}", f"[{lo:g}, {hi:g}]")
-    start = result["start"]
-    table.add_row(objective, _value(start["objective"], start["status"]),
-                  _value(result["objective"]["value"], result["status"]), "")
-    table.add_row("J (penalised)", _value(start["penalised"], start["status"]),
-                  _value(result["penalised"], result["status"]), "")
+    table.add_row(objective, _value(start.objective, start.status),
+                  _value(result.objective.value, result.status), "")
+    table.add_row("J (penalised)", _value(start.penalised, start.status),
+                  _value(result.penalised, result.status), "")
     Console().print(table)
     _warn_bound_hits(result)
     if out is not None:
@@ -92,11 +90,12 @@ def tune(
     _exit_if_diverged(result)
 
 
-def _warn_bound_hits(result: dict) -> None:
-    """One warning line per tuned parameter that ended at a bound of its search range."""
-    for name, side in (result.get("at_bound") or {}).items():
-        lo, hi = result["bounds"][name]
-        print(f"mpcsmc: warning: {name} = {result['params'][name]:.6g} ended at the {side} bound of its range "
+def _warn_bound_hits(result) -> None:
+    """One warning line per tuned parameter that ended at a bound of its search range
+    (``result``: a :class:`~mpcsmc_cli.tune.TuneResult`)."""
+    for name, side in result.at_bound.items():
+        lo, hi = result.bounds[name]
+        print(f"mpcsmc: warning: {name} = {result.params[name]:.6g} ended at the {side} bound of its range "
               f"[{lo:g}, {hi:g}]: the optimum may lie beyond it", file=sys.stderr)
 
 
@@ -105,9 +104,9 @@ def _value(v, status: str) -> str:
     return "diverged" if status != "ok" or v is None else f"{v:.6g}"
 
 
-def _exit_if_diverged(result: dict) -> None:
+def _exit_if_diverged(result) -> None:
     """Every point tune evaluated diverged: say so and exit 3, as ``simulate`` does for a diverged run."""
-    if result["status"] != "ok":
-        print(f"mpcsmc: warning: diverged: every one of the {result['evaluations']} evaluated parameter sets "
+    if result.status != "ok":
+        print(f"mpcsmc: warning: diverged: every one of the {result.evaluations} evaluated parameter sets "
               "diverged on some seed; the result is not a tuning", file=sys.stderr)
         raise typer.Exit(EXIT_DIVERGED)
