@@ -16,7 +16,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from pydantic import Field
+
 from mpcsmc_cli.metrics import BOUND_METRICS, OPEN_LOOP
+from mpcsmc_cli.record import Record
 from mpcsmc_cli.results import Authority, MetricStats, OpenLoopFigure, PaperEntry, PaperTable, json_safe
 from mpcsmc_cli.stats import paired_relative_ci95, relative_change
 
@@ -141,12 +144,30 @@ def names_the_paper(scenario: Any) -> bool:
     return scenario is not None and getattr(scenario, "name", None) == "paper"
 
 
-def paper_marks(scenario: Any) -> dict[str, Any] | None:
+class PaperMarks(Record):
+    """The paper's figures drawn on the report's plots (:func:`paper_marks`)."""
+
+    values: dict[str, dict[str, float]] = Field(description="controller -> metric -> the paper's value")
+    u_typical: float = Field(description='|u| stays "mostly within" this [V]')
+    steady_state_error: float = Field(description="the claimed steady-state error bound [rad]")
+    k_peak: float = Field(description="the adaptive gain's peak")
+
+
+class Claim(Record):
+    """One of the paper's qualitative claims judged on saved runs (:func:`judge_claims`)."""
+
+    claim: str = Field(description="what is claimed about")
+    paper: str = Field(description="what the paper says")
+    ours: str = Field(description="what the runs give")
+    status: str = Field(description='pass, warn, fail, info, or "not comparable" off the paper\'s setup')
+
+
+def paper_marks(scenario: Any) -> PaperMarks | None:
     """The paper's values to draw on the figures (None: not the paper's setup, draw none)."""
     if not verdict(scenario).comparable:
         return None
-    return {"values": PAPER_VALUES, "u_typical": U_TYPICAL, "steady_state_error": STEADY_STATE_ERROR,
-            "k_peak": K_PEAK}
+    return PaperMarks(values=PAPER_VALUES, u_typical=U_TYPICAL, steady_state_error=STEADY_STATE_ERROR,
+                      k_peak=K_PEAK)
 
 
 def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, MetricStats]], readings: Mapping[str, str],
@@ -356,8 +377,8 @@ def paper_table_of(comparison: Any, scenario: Any) -> Any:
 
 
 def judge_claims(runs: Mapping[str, Any], comparison: Any, scenario: Any, readings: Mapping[str, str],
-                 reference: tuple | None, T: float, fmt) -> list[dict[str, Any]]:
-    """The paper's qualitative claims (its figures) judged on saved runs: ``{claim, paper, ours, status}`` each.
+                 reference: tuple | None, T: float, fmt) -> list[Claim]:
+    """The paper's qualitative claims (its figures) judged on saved runs: a :class:`Claim` each.
 
     Judged (pass / warn / fail) against the thresholds above only on the paper's
     setup (:func:`verdict`); on any other scenario each is shown with what the
@@ -393,8 +414,7 @@ def judge_claims(runs: Mapping[str, Any], comparison: Any, scenario: Any, readin
         return [np.asarray(r.trajectory[col], dtype=float) for r in runs.get(ctrl, []) if r.status == "ok"]
 
     def add(claim, paper, ours, status):
-        out.append({"claim": claim, "paper": paper, "ours": ours,
-                    "status": status if comparable else "not comparable"})
+        out.append(Claim(claim=claim, paper=paper, ours=ours, status=status if comparable else "not comparable"))
 
     if readings.get("reference.quantity") == "speed":
         add("The paper's claims", "about position tracking (errors in rad)",

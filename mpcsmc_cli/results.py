@@ -41,10 +41,10 @@ import threading
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, ClassVar, Iterator, Mapping, Sequence
 
 import numpy as np
-from pydantic import ConfigDict, Field, ValidationError, model_serializer, model_validator
+from pydantic import ConfigDict, Field, ValidationError, model_validator
 
 from mpcsmc_cli.errors import InputError
 from mpcsmc_cli.record import Record
@@ -755,7 +755,52 @@ def load_comparison(folder: Path) -> tuple["Comparison", dict[str, list[SimResul
 # field is a ``dict`` keyed by them.
 
 
-class _Read(Record):
+class OmitNone(Record):
+    """A record whose JSON leaves out some keys where they do not apply (as the files always have):
+    the fields named in ``omit_when_none`` while they are None, and whatever :meth:`omitted` adds.
+
+    :meth:`to_json` prunes the records inside it too. (Not a pydantic ``model_serializer``: a wrapping
+    serializer makes pydantic serialise everything below it some 30 times slower, 35 ms instead of 1 for a
+    comparison of 1000 seeds.)
+    """
+
+    omit_when_none: ClassVar[tuple[str, ...]] = ()
+
+    def omitted(self) -> tuple[str, ...]:
+        """The keys this record's JSON leaves out."""
+        return tuple(k for k in self.omit_when_none if getattr(self, k) is None)
+
+    def to_json(self) -> dict[str, Any]:
+        out = super().to_json()
+        _prune(self, out)
+        return out
+
+
+def _prune(record: Record, out: dict[str, Any]) -> None:
+    """Drop from ``out`` (``record``'s JSON) the keys :meth:`OmitNone.omitted` names, in ``record`` and below."""
+    if isinstance(record, OmitNone):
+        for key in record.omitted():
+            out.pop(key, None)
+    for name in type(record).model_fields:
+        if name not in out:
+            continue
+        v = getattr(record, name)
+        if isinstance(v, Record):
+            _prune(v, out[name])
+        elif isinstance(v, tuple) and v and isinstance(v[0], Record):
+            for r, o in zip(v, out[name]):
+                _prune(r, o)
+        elif isinstance(v, dict) and v and isinstance(next(iter(v.values())), (Record, dict)):
+            for k, r in v.items():
+                if isinstance(r, Record):
+                    _prune(r, out[name][k])
+                elif isinstance(r, dict):
+                    for kk, rr in r.items():
+                        if isinstance(rr, Record):
+                            _prune(rr, out[name][k][kk])
+
+
+class _Read(OmitNone):
     """A record read leniently from a saved file: a key written as null takes the field's default
     (``"diverged_seeds": null`` reads as ``()``), as the hand-written readers before the typing did."""
 
@@ -816,11 +861,8 @@ class Flag(_Read):
     def _text_flag(cls, obj: Any) -> Any:
         return obj if isinstance(obj, Mapping) else {"detail": str(obj)}  # a hand-written flag: its text
 
-    @model_serializer(mode="wrap")
-    def _shape(self, handler):
-        out = handler(self)
-        drop = ("metric", "mean", "open_loop_mean", "significant") if self.kind == "diverged" else ("seed",)
-        return {k: v for k, v in out.items() if k not in drop}
+    def omitted(self) -> tuple[str, ...]:
+        return ("metric", "mean", "open_loop_mean", "significant") if self.kind == "diverged" else ("seed",)
 
 
 class PaperEntry(_Read):
@@ -847,12 +889,9 @@ class PaperEntry(_Read):
     reproduced: bool | None = Field(None, description="within the tolerance; None where not judged")
     reason: str = Field("", description="why it is not reproduced, where that can be named")
 
-    @model_serializer(mode="wrap")
-    def _shape(self, handler):
-        out = handler(self)
-        drop = (("implied_by_paper", "paper_consistent", "deviation_pp") if self.kind == "value"
+    def omitted(self) -> tuple[str, ...]:
+        return (("implied_by_paper", "paper_consistent", "deviation_pp") if self.kind == "value"
                 else ("paper_approximate", "deviation_percent"))
-        return {k: v for k, v in out.items() if k not in drop}
 
 
 class OpenLoopFigure(_Read):
@@ -1002,15 +1041,10 @@ class Comparison(_Read):
             obj = {**obj, "paper": None}
         return obj
 
-    @model_serializer(mode="wrap")
-    def _shape(self, handler):
-        out = handler(self)
-        for key in ("step", "specs"):
-            if out.get(key) is None:
-                out.pop(key, None)
-        if not self.aggregated_by_report:
-            out.pop("aggregated_by_report", None)
-        return out
+    omit_when_none: ClassVar[tuple[str, ...]] = ("step", "specs")
+
+    def omitted(self) -> tuple[str, ...]:
+        return super().omitted() + (() if self.aggregated_by_report else ("aggregated_by_report",))
 
     def __eq__(self, other: Any) -> bool:
         if type(other) is not type(self):
@@ -1237,7 +1271,8 @@ def _comparison_of(payload: Mapping[str, Any], path: Path, runs: Any = None) -> 
         return Comparison.from_json(payload, runs=runs)
     except ValidationError as exc:  # a value check_comparison does not look at: the first bad key, in one line
         err = exc.errors()[0]
-        key = ".".join(str(p) for p in err["loc"]) or "comparison"
+        # the key as check_comparison names it: rows[0].metrics.ISE
+        key = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in err["loc"]).lstrip(".") or "comparison"
         raise _bad_json(Path(path), key, err["msg"]) from None
 
 

@@ -61,14 +61,14 @@ import itertools
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, ClassVar, Sequence
 
 import numpy as np
 
-from pydantic import Field, model_serializer
+from pydantic import Field
 
 from mpcsmc_cli.errors import InputError
-from mpcsmc_cli.record import Record
+from mpcsmc_cli.results import OmitNone
 from mpcsmc_cli.scenario import PlantParams, Scenario, Uncertain, uncertainty_nominal
 # the one spec type and its rules (home: specs.py; the study's callers import them from here too)
 from mpcsmc_cli.specs import MetricSpec, parse_spec, scenario_specs, spec_applies, spec_metric_names  # noqa: F401
@@ -174,7 +174,7 @@ def sample_scenario(scenario: Scenario, names: Sequence[str], values: Sequence[f
 # ---------------------------------------------------------------------------
 
 
-class SampleRun(Record):
+class SampleRun(OmitNone):
     """One closed loop of one sample (:func:`run_sample`): its status and metrics (None where not meaningful)."""
 
     status: str = Field(description='"ok", or how the run ended (e.g. "diverged")')
@@ -182,7 +182,7 @@ class SampleRun(Record):
     message: str | None = Field(None, description="why the run did not complete")
 
 
-class MetricDistribution(Record):
+class MetricDistribution(OmitNone):
     """One metric over the samples (:func:`metric_summary`); a diverged sample counts as +∞."""
 
     mean: float | None = Field(None, description="mean over the samples (None when a diverged sample reaches it)")
@@ -193,7 +193,7 @@ class MetricDistribution(Record):
     values: tuple[float | None, ...] = Field((), description="per sample (None: diverged or undefined)")
 
 
-class UncertainParameter(Record):
+class UncertainParameter(OmitNone):
     """One sampled parameter: its range, distribution and the value of every sample."""
 
     nominal: float | int = Field(description="the scenario's value")
@@ -203,7 +203,7 @@ class UncertainParameter(Record):
     values: tuple[float, ...] = Field((), description="the value of each sample")
 
 
-class WorstSample(Record):
+class WorstSample(OmitNone):
     """The worst sample of one controller by the objective (the first diverged one if any)."""
 
     sample: int = Field(ge=0, description="its index")
@@ -213,7 +213,7 @@ class WorstSample(Record):
     objective: str = Field(description="the metric it is worst by")
 
 
-class WorstSearch(Record):
+class WorstSearch(OmitNone):
     """The local worst-case search (:func:`worst_case_search`, :func:`worst_case_from_samples`)."""
 
     method: str = Field(description="the search, as a sentence")
@@ -228,15 +228,10 @@ class WorstSearch(Record):
     metrics: dict[str, float | None] | None = Field(None, description="its metrics (None: none better than the start)")
     starts: tuple[int, ...] | None = Field(None, description="the samples searched from (absent for one search)")
 
-    @model_serializer(mode="wrap")
-    def _shape(self, handler):
-        out = handler(self)
-        if self.starts is None:
-            out.pop("starts", None)
-        return out
+    omit_when_none: ClassVar[tuple[str, ...]] = ("starts",)
 
 
-class SobolIndex(Record):
+class SobolIndex(OmitNone):
     """SALib's first-order and total Sobol indices of one parameter, with their 95 % confidence."""
 
     S1: float = Field(description="first-order index")
@@ -245,7 +240,7 @@ class SobolIndex(Record):
     ST_conf: float = Field(description="95 % confidence of ST")
 
 
-class RobustRow(Record):
+class RobustRow(OmitNone):
     """One controller of a robustness study.
 
     ``metrics``: per metric, :func:`metric_summary` over the samples; ``worst``: the worst sample;
@@ -264,7 +259,7 @@ class RobustRow(Record):
     spectral_radius: tuple[float, ...] | None = Field(None, description="per sample, of the linear closed loop")
 
 
-class RobustStudy(Record):
+class RobustStudy(OmitNone):
     """A robustness study (:func:`run_robust`): the samples, one :class:`RobustRow` per controller,
     the sensitivities; ``to_json()`` is ``robust.json`` / the ``--json`` object.
 
@@ -289,14 +284,10 @@ class RobustStudy(Record):
         None, description="controller -> parameter -> Sobol indices (method sobol)")
     sobol_note: str | None = Field(None, description="why no Sobol index is estimated")
 
-    @model_serializer(mode="wrap")
-    def _shape(self, handler):
-        out = handler(self)
+    def omitted(self) -> tuple[str, ...]:
         if self.method != "sobol":
-            out.pop("sobol_indices", None)
-        if self.method != "sobol" or not self.sobol_note:
-            out.pop("sobol_note", None)
-        return out
+            return ("sobol_indices", "sobol_note")
+        return () if self.sobol_note else ("sobol_note",)
 
     def row(self, controller: str) -> RobustRow | None:
         """The row of ``controller`` (None when it was not studied)."""

@@ -103,6 +103,22 @@ def test_saved_folder_reads_back_as_the_same_typed_results(saved):
     assert read_analysis_file(dest / "analysis.json") == analysis
 
 
+def test_a_value_that_does_not_fit_its_field_is_one_input_error_naming_the_key(saved, tmp_path):
+    """check_comparison looks at the structure the report reads; the typed record refuses the rest
+    (here a count that is not a number) with the same one-line InputError naming file and key."""
+    from mpcsmc_cli.errors import InputError
+
+    _, _, dest = saved
+    payload = json.loads((dest / "comparison.json").read_text())
+    payload["rows"][1]["n_ok"] = "many"
+    path = tmp_path / "comparison.json"
+    path.write_text(json.dumps(payload))
+    with pytest.raises(InputError) as err:
+        read_comparison_file(path)
+    text = str(err.value)
+    assert str(path) in text and "rows[1].n_ok" in text and "\n" not in text
+
+
 def test_comparison_key_order_is_the_files(saved):
     comparison, _, _ = saved
     assert list(comparison.to_json()) == [

@@ -95,7 +95,7 @@ def test_the_paper_verdict_is_one_decision():
     from mpcsmc_cli.paper import paper_marks, verdict
 
     assert verdict(load_scenario("paper")).comparable
-    assert paper_marks(load_scenario("paper"))["u_typical"] == 15.0  # the paper's "mostly within ±15 V"
+    assert paper_marks(load_scenario("paper")).u_typical == 15.0  # the paper's "mostly within ±15 V"
     v = verdict(load_scenario("authority"))
     assert not v.comparable and v.differences == ["plant.K = 0.5"] and "plant.K" in v.reason
     assert not verdict(load_scenario("paper", ["simulation.T=2"])).comparable

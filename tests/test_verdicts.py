@@ -85,7 +85,7 @@ def test_paper_solve_claim_is_informational(paper_short):
     for r in (res, _scaled(res, 1000.0)):
         runs = {"hybrid": [r]}
         comp = summarize(sc, runs, "hybrid", [1])
-        claims.append({c["claim"]: c["status"] for c in judge_claims(runs, comp, sc, r.readings, None, 10.0, str)})
+        claims.append({c.claim: c.status for c in judge_claims(runs, comp, sc, r.readings, None, 10.0, str)})
     assert claims[0] == claims[1]
     assert claims[0]["MPC solve time"] == "info"
     assert "fail" in claims[0].values()  # the paper's setup is judged: other claims keep their verdicts
@@ -517,8 +517,8 @@ def test_robust_summary_quantiles_are_numpys():
         v = rng.lognormal(size=n)
         s = metric_summary(v.tolist(), [False] * n)
         for key, q in (("p05", 0.05), ("p50", 0.5), ("p95", 0.95)):
-            assert s[key] == pytest.approx(float(np.quantile(v, q, method="linear")), rel=1e-12), (n, key)
-        assert s["mean"] == pytest.approx(float(np.mean(v)), rel=1e-12) and s["max"] == float(np.max(v))
+            assert getattr(s, key) == pytest.approx(float(np.quantile(v, q, method="linear")), rel=1e-12), (n, key)
+        assert s.mean == pytest.approx(float(np.mean(v)), rel=1e-12) and s.max == float(np.max(v))
     # 3 of 20 diverged (+inf): quantiles below the diverged tail are numpy's of the data with the three
     # replaced by any larger value; where the interpolation reaches them, null; mean and max null
     v = rng.lognormal(size=20)
@@ -528,10 +528,10 @@ def test_robust_summary_quantiles_are_numpys():
     for key, q in (("p05", 0.05), ("p50", 0.5), ("p95", 0.95)):
         h = (20 - 1) * q  # numpy's linear position: it touches the 3 largest (the +inf) from index 16 on
         if math.ceil(h) < 17:
-            assert s[key] == pytest.approx(float(np.quantile(big, q)), rel=1e-12), key
+            assert getattr(s, key) == pytest.approx(float(np.quantile(big, q)), rel=1e-12), key
         else:
-            assert s[key] is None, key
-    assert s["mean"] is None and s["max"] is None
+            assert getattr(s, key) is None, key
+    assert s.mean is None and s.max is None
 
 
 def test_robust_spearman_is_scipys():

@@ -8,81 +8,10 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from pydantic import Field, model_serializer
 
 from mpcsmc_cli.cli import deferred as lib
 from mpcsmc_cli.cli.common import SCENARIO_HELP, SET_HELP, app, handle_errors, load, progress_bar
 from mpcsmc_cli.errors import EXIT_DIVERGED, InputError
-from mpcsmc_cli.record import Record
-
-Number = float | int | bool | None
-
-
-class SolveTimes(Record):
-    """Wall time of a run's per-sample solve [µs] (:func:`mpcsmc_cli.metrics.solve_time_summary`): machine-dependent."""
-
-    median: float = Field(description="median over every sample")
-    p99: float = Field(description="99th percentile")
-    max: float = Field(description="largest")
-    first: float = Field(description="the first, cold, sample's")
-    steady_median: float | None = Field(None, description="median after the first (None with one sample)")
-    steady_p99: float | None = Field(None, description="99th percentile after the first")
-    steady_max: float | None = Field(None, description="largest after the first")
-
-
-class RunTiming(Record):
-    """The timing of a run as ``simulate --json`` prints it (``controller_step_us`` and ``mpc_backend``
-    only where the run has them)."""
-
-    loop_s: float = Field(description="wall time of the closed loop [s]")
-    mpc_solve_us: SolveTimes | None = Field(None, description="the MPC's solve times (None without MPC)")
-    controller_step_us: SolveTimes | None = Field(None, description="a timed controller's step times (dsmc)")
-    mpc_backend: str | None = Field(None, description="which solve ran: c, numpy or cvxpy")
-
-    @model_serializer(mode="wrap")
-    def _shape(self, handler):
-        out = handler(self)
-        for key in ("controller_step_us", "mpc_backend"):
-            if out.get(key) is None:
-                out.pop(key, None)
-        return out
-
-    @classmethod
-    def of(cls, timing: dict) -> "RunTiming":
-        """The figures of a run's ``timing`` this record holds (the others stay in ``timing.json``)."""
-        return cls(**{k: timing[k] for k in cls.model_fields if k in timing})
-
-
-class SimulateReport(Record):
-    """What ``simulate --json`` prints: the run's deterministic part, its timing and design figures
-    (``controller_info`` only where the controller reports some)."""
-
-    scenario: str = Field(description="the scenario's name")
-    controller: str = Field(description="the controller")
-    seed: int = Field(description="the disturbance noise seed")
-    options: dict[str, str] = Field(description="the readings of the paper the run used")
-    overrides: tuple[str, ...] = Field(description="the --set strings")
-    status: str = Field(description='"ok", or how the run ended')
-    message: str = Field(description="why it did not complete")
-    metrics: dict[str, Number | dict[str, Number]] = Field(description="metric name -> value (step: its block)")
-    solver_failures: dict[str, int] = Field(description="failed MPC solves by solver status")
-    timing: RunTiming = Field(description="wall times (machine-dependent)")
-    controller_info: dict | None = Field(None, description="the controller's design figures (dsmc)")
-
-    @model_serializer(mode="wrap")
-    def _shape(self, handler):
-        out = handler(self)
-        if out.get("controller_info") is None:
-            out.pop("controller_info", None)
-        return out
-
-    @classmethod
-    def of(cls, result) -> "SimulateReport":
-        """The report of a :class:`~mpcsmc_cli.results.SimResult`."""
-        return cls(scenario=result.scenario_name, controller=result.controller, seed=result.seed,
-                   options=result.readings, overrides=result.overrides, status=result.status,
-                   message=result.message, metrics=result.metrics, solver_failures=result.solver_failures,
-                   timing=RunTiming.of(result.timing), controller_info=result.timing.get("controller_info"))
 
 
 @app.command()
@@ -111,6 +40,8 @@ def simulate(
     if out is not None:
         lib.save_result(result, out, argv=sys.argv, force=force)
     if as_json:
+        from mpcsmc_cli.run_report import SimulateReport  # (pydantic: loaded only when a run is printed)
+
         sys.stdout.write(lib.dumps_json(SimulateReport.of(result).to_json()))
     else:
         print_result_table(result, out, lib.evaluate_specs(sc.specs, result.metrics, result.status))
@@ -165,6 +96,8 @@ def print_result_table(result, out: Path | None, specs: list | None = None) -> N
     for k, v in result.readings.items():
         readings.add_row(escape(k), escape(str(v)))
     console.print(readings)
+    from mpcsmc_cli.run_report import RunTiming
+
     t = RunTiming.of(result.timing)
     line = f"closed loop: {t.loop_s * 1e3:.1f} ms"
     if t.mpc_solve_us:

@@ -525,7 +525,7 @@ def paper_table(data: ReportData) -> dict[str, Any]:
             "source": table.source}
 
 
-def claims(data: ReportData) -> list[dict[str, Any]]:
+def claims(data: ReportData) -> list[P.Claim]:
     """The paper's qualitative claims (its figures) beside what the saved runs show.
 
     Judged by :func:`mpcsmc_cli.paper.judge_claims` (pass / warn / fail on the
@@ -590,10 +590,10 @@ def checklist(data: ReportData) -> list[dict[str, str]]:
                         "detail": ("not reproduced: " + ", ".join(bad)) if bad else
                         f"every figure within tolerance ({pt['tolerance']}; reductions {pt['reduction_tolerance']})"})
     for c in claims(data):
-        if c["status"] == "not comparable":
+        if c.status == "not comparable":
             continue  # shown in the claims table; not a check of a scenario that is not the paper's
-        out.append({"name": "paper's claim: " + c["claim"], "status": c["status"], "source": "report",
-                    "detail": c["ours"]})
+        out.append({"name": "paper's claim: " + c.claim, "status": c.status, "source": "report",
+                    "detail": c.ours})
     return out
 
 

@@ -333,14 +333,14 @@ def error_figure(data, analysis=None) -> Figure:
             tr = data.first_run(ctrl).trajectory
             _series(ax, *_window(tr["t"], tr["e"], t0, t1), color=color(ctrl), label=ctrl if j == 0 else None)
         if marks:
-            band = marks["steady_state_error"]
+            band = marks.steady_state_error
             ax.axhspan(-band, band, color="#999999", alpha=0.15, lw=0,
                        label=f"paper's |e| < {band:g} rad" if j == 0 else None)
     axes[0][0].set_ylabel("error e = r − ω [rad/s]" if speed else "error e = r − θ [rad]")
     _fig_legend(fig, axes[0][0], 3)
     return Figure("error", "Tracking error e(t)",
                   ("Speed tracking error e = r − ω" if speed else "Tracking error e = r − θ") + " of each controller"
-                  + (f"; the grey band is the paper's claimed steady-state error below {marks['steady_state_error']:g} rad"
+                  + (f"; the grey band is the paper's claimed steady-state error below {marks.steady_state_error:g} rad"
                      if marks else "")
                   + ("; beside the whole run, zooms on the first seconds and mid-run" if len(wins) > 1 else "")
                   + "." + _seed_note(data), figure_svg(fig, "error"))
@@ -407,8 +407,8 @@ def control_figure(data, analysis=None) -> Figure:
                 ax.axhspan(-1.3 * u_max, -u_max, color=LIMIT_COLOR, alpha=0.12, lw=0)
                 if marks:
                     for sgn in (1, -1):
-                        ax.axhline(sgn * marks["u_typical"], color="#555555", ls=":", lw=0.9,
-                                   label=f"paper's ±{marks['u_typical']:g} V" if i == 0 and j == 0 and sgn > 0 else None)
+                        ax.axhline(sgn * marks.u_typical, color="#555555", ls=":", lw=0.9,
+                                   label=f"paper's ±{marks.u_typical:g} V" if i == 0 and j == 0 and sgn > 0 else None)
             tw, uw = _window(tr["t"], u, t0, t1)
             _series(ax, tw, uw, color=color(ctrl), lw=0.9)
         if u_max is not None:
@@ -423,7 +423,7 @@ def control_figure(data, analysis=None) -> Figure:
     return Figure("control", "Control voltage u(t) with the actuator limit",
                   f"Applied voltage, one panel per controller on shared axes (open-loop, u = 0, left out); "
                   f"shaded: the saturation band beyond{lim}"
-                  + (f"; dotted: the paper's claim that |u| stays mostly within ±{marks['u_typical']:g} V" if marks else "")
+                  + (f"; dotted: the paper's claim that |u| stays mostly within ±{marks.u_typical:g} V" if marks else "")
                   + (". Long runs: the whole run as a min/max envelope, and zooms on the first seconds and "
                      "mid-run" if len(wins) > 1 else "") + "." + _seed_note(data), figure_svg(fig, "control"))
 
@@ -480,8 +480,8 @@ def gain_figure(data, analysis=None) -> Figure | None:
                 ax.axhline(smc.k0, color="#555555", ls="-.", lw=1.0,
                            label=f"k(0) = {smc.k0:g}" if i == 0 and j == 0 else None)
             if marks:
-                ax.axhline(marks["k_peak"], color="#555555", ls=":", lw=1.0,
-                           label=f"paper: peak ≈ {marks['k_peak']:g}, then falls" if i == 0 and j == 0 else None)
+                ax.axhline(marks.k_peak, color="#555555", ls=":", lw=1.0,
+                           label=f"paper: peak ≈ {marks.k_peak:g}, then falls" if i == 0 and j == 0 else None)
             tw, kw = _window(tr["t"], tr["k"], t0, t1)
             _series(ax, tw, kw, color=color(ctrl))
         _row_label(axes[i][0], ctrl, color(ctrl))

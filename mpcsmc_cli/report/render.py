@@ -64,7 +64,7 @@ def make_figures(data: ReportData, progress: Progress | None = None) -> list[dic
     F._plt()  # matplotlib imported before the fork: the copy imports nothing
     import scipy.signal  # noqa: F401 - the spectrum figure's welch (and the chattering table's, after): once
     marks = paper_marks(data.scenario)  # the paper's figures only on the paper's setup
-    paper = marks["values"] if marks else None
+    paper = marks.values if marks else None
     # the figures read the analysis as its JSON object (report/figures.py is not typed yet)
     analysis = None if data.analysis is None else data.analysis.to_json()
     total = len(F.FIGURES)
