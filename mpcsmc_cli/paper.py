@@ -459,14 +459,16 @@ def judge_claims(runs: Mapping[str, Any], comparison: Any, scenario: Any, readin
             frac = float(np.mean(np.nan_to_num(v, nan=-1.0) > 0))
             add("Lyapunov stability", "V is non-increasing (dV/dt ≤ 0), so s and k − k* stay bounded",
                 f"dV/dt > 0 at {100 * frac:.1f} % of the samples", "pass" if frac == 0 else "fail")
-        solve = [r.timing.get("mpc_solve_us") for r in runs["hybrid"]
-                 if r.status == "ok" and r.timing.get("mpc_solve_us")]
+        from mpcsmc_cli.run_report import RunTiming
+
+        timings = [RunTiming.of(r.timing) for r in runs["hybrid"] if r.status == "ok"]
+        solve = [t.mpc_solve_us for t in timings if t.mpc_solve_us]
         if solve:
-            worst = max(s["max"] for s in solve)
-            p99 = max(s.get("p99", s["max"]) for s in solve)
-            med = float(np.median([s["median"] for s in solve]))
-            steady = [s["steady_max"] for s in solve if s.get("steady_max") is not None]
-            first = [s["first"] for s in solve if s.get("first") is not None]
+            worst = max(s.max for s in solve)
+            p99 = max(s.max if s.p99 is None else s.p99 for s in solve)
+            med = float(np.median([s.median for s in solve]))
+            steady = [s.steady_max for s in solve if s.steady_max is not None]
+            first = [s.first for s in solve if s.first is not None]
             cold = (f"; first (cold) solve up to {fmt(max(first))} µs, after it up to {fmt(max(steady))} µs"
                     if steady and first else "")
             # measured wall-clock times on this machine, not the paper's PLC: shown, never judged (a verdict

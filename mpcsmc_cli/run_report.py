@@ -19,9 +19,9 @@ class SolveTimes(OmitNone):
     """Wall time of a run's per-sample solve [µs] (:func:`mpcsmc_cli.metrics.solve_time_summary`): machine-dependent."""
 
     median: float = Field(description="median over every sample")
-    p99: float = Field(description="99th percentile")
+    p99: float | None = Field(None, description="99th percentile (None in runs saved before it was kept)")
     max: float = Field(description="largest")
-    first: float = Field(description="the first, cold, sample's")
+    first: float | None = Field(None, description="the first, cold, sample's (None in runs saved before it)")
     steady_median: float | None = Field(None, description="median after the first (None with one sample)")
     steady_p99: float | None = Field(None, description="99th percentile after the first")
     steady_max: float | None = Field(None, description="largest after the first")
@@ -40,8 +40,13 @@ class RunTiming(OmitNone):
 
     @classmethod
     def of(cls, timing: dict) -> "RunTiming":
-        """The figures of a run's ``timing`` this record holds (the others stay in ``timing.json``)."""
-        return cls(**{k: timing[k] for k in cls.model_fields if k in timing})
+        """The figures of a run's ``timing`` (``timing.json``) this record holds, the others left there
+        (a saved run's solve times may lack the figures kept since: they are None)."""
+        picked = {k: timing[k] for k in cls.model_fields if k in timing}
+        for key in ("mpc_solve_us", "controller_step_us"):
+            if isinstance(picked.get(key), dict):
+                picked[key] = SolveTimes(**{k: v for k, v in picked[key].items() if k in SolveTimes.model_fields})
+        return cls(**picked)
 
 
 class SimulateReport(OmitNone):
