@@ -16,8 +16,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from pydantic import Field
+
 from mpcsmc_cli.metrics import BOUND_METRICS, OPEN_LOOP
-from mpcsmc_cli.results import MetricStats, PaperEntry, PaperTable, json_safe
+from mpcsmc_cli.record import Record
+from mpcsmc_cli.results import Authority, MetricStats, OpenLoopFigure, PaperEntry, PaperTable, json_safe
 from mpcsmc_cli.stats import paired_relative_ci95, relative_change
 
 PAPER_SOURCE = (
@@ -141,12 +144,30 @@ def names_the_paper(scenario: Any) -> bool:
     return scenario is not None and getattr(scenario, "name", None) == "paper"
 
 
-def paper_marks(scenario: Any) -> dict[str, Any] | None:
+class PaperMarks(Record):
+    """The paper's figures drawn on the report's plots (:func:`paper_marks`)."""
+
+    values: dict[str, dict[str, float]] = Field(description="controller -> metric -> the paper's value")
+    u_typical: float = Field(description='|u| stays "mostly within" this [V]')
+    steady_state_error: float = Field(description="the claimed steady-state error bound [rad]")
+    k_peak: float = Field(description="the adaptive gain's peak")
+
+
+class Claim(Record):
+    """One of the paper's qualitative claims judged on saved runs (:func:`judge_claims`)."""
+
+    claim: str = Field(description="what is claimed about")
+    paper: str = Field(description="what the paper says")
+    ours: str = Field(description="what the runs give")
+    status: str = Field(description='pass, warn, fail, info, or "not comparable" off the paper\'s setup')
+
+
+def paper_marks(scenario: Any) -> PaperMarks | None:
     """The paper's values to draw on the figures (None: not the paper's setup, draw none)."""
     if not verdict(scenario).comparable:
         return None
-    return {"values": PAPER_VALUES, "u_typical": U_TYPICAL, "steady_state_error": STEADY_STATE_ERROR,
-            "k_peak": K_PEAK}
+    return PaperMarks(values=PAPER_VALUES, u_typical=U_TYPICAL, steady_state_error=STEADY_STATE_ERROR,
+                      k_peak=K_PEAK)
 
 
 def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, MetricStats]], readings: Mapping[str, str],
@@ -187,28 +208,28 @@ def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, MetricStats]], r
     judged = verdict(scenario)
     differs, not_comparable = judged.differences, judged.reason
     rd = readings
+    hybrid_paper = PAPER_VALUES["hybrid"]
+    auth = Authority(**json_safe(dict(auth)))  # (plain JSON numbers, as the file holds them)
 
     open_loop = None
     if OPEN_LOOP in stats:
         open_loop = {}
         for name in BOUND_METRICS:
             m = stats[OPEN_LOOP][name].mean
-            paper_h = PAPER_VALUES["hybrid"][name]
-            open_loop[name] = {
-                "mean": m,
-                "vs_paper_hybrid_percent": None if m is None else 100.0 * (m - paper_h) / paper_h,
-            }
+            paper_h = hybrid_paper[name]
+            open_loop[name] = OpenLoopFigure(
+                mean=json_safe(m), vs_paper_hybrid_percent=None if m is None else json_safe(100.0 * (m - paper_h) / paper_h))
 
     authority_note = None
     authority_reason = None
     if one.insufficient:
         why = []  # the facts behind the flatness verdict that hold on this plant
-        if auth["stall_torque"] < auth["friction_plus_disturbance"]:
-            why.append(f"the stall torque K u_max/R = {auth['stall_torque']:.3g} N m is below friction plus "
-                       f"disturbance amplitude {auth['friction_plus_disturbance']:.3g} N m")
-        if auth["max_speed"] < auth["reference_peak_speed"]:
-            why.append(f"the motor reaches at most {auth['max_speed']:.3g} rad/s, while the reference needs "
-                       f"{auth['reference_peak_speed']:.3g} rad/s")
+        if auth.stall_torque < auth.friction_plus_disturbance:
+            why.append(f"the stall torque K u_max/R = {auth.stall_torque:.3g} N m is below friction plus "
+                       f"disturbance amplitude {auth.friction_plus_disturbance:.3g} N m")
+        if auth.max_speed < auth.reference_peak_speed:
+            why.append(f"the motor reaches at most {auth.max_speed:.3g} rad/s, while the reference needs "
+                       f"{auth.reference_peak_speed:.3g} rad/s")
         if not why:
             why.append(f"following r(t) needs up to {one.peak_voltage:.3g} V (flatness)")
         authority_note = (
@@ -217,14 +238,16 @@ def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, MetricStats]], r
             + ": no controller can track r(t), so the metrics measure how the controllers fail, not how they track."
         )
         authority_reason = "actuator authority (paper-notes item 8): no controller can track r(t) on this plant"
-        if open_loop is not None and open_loop["ISE"]["mean"] is not None:
+        ol_means = None if open_loop is None else {name: f.mean for name, f in open_loop.items()}
+        if ol_means is not None and ol_means[BOUND_METRICS[0]] is not None:
             authority_note += (
-                f" The unpowered motor (u = 0) scores ISE {open_loop['ISE']['mean']:.4g}, "
-                f"IAE {open_loop['IAE']['mean']:.4g}, ITAE {open_loop['ITAE']['mean']:.4g} against the paper's "
-                "hybrid " + ", ".join(f"{PAPER_VALUES['hybrid'][m]:.2f}" for m in BOUND_METRICS) + "."
+                " The unpowered motor (u = 0) scores "
+                + ", ".join(f"{name} {ol_means[name]:.4g}" for name in BOUND_METRICS) + " against the paper's "
+                "hybrid " + ", ".join(f"{hybrid_paper[m]:.2f}" for m in BOUND_METRICS) + "."
             )
-            authority_reason += (f"; open-loop (u = 0) scores ISE {open_loop['ISE']['mean']:.4g} vs the paper's "
-                                 f"hybrid {PAPER_VALUES['hybrid']['ISE']:.2f}")
+            first = BOUND_METRICS[0]
+            authority_reason += (f"; open-loop (u = 0) scores {first} {ol_means[first]:.4g} vs the paper's "
+                                 f"hybrid {hybrid_paper[first]:.2f}")
     elif not one.sufficient:
         authority_note = (
             f"Actuator authority is limited: following r(t) from a state on it needs up to {one.peak_voltage:.3g} V "
@@ -318,8 +341,8 @@ def paper_table(scenario: Any, stats: Mapping[str, Mapping[str, MetricStats]], r
         differences=tuple(differs),
         paper_consistent=all_consistent,
         consistency=tuple(consistency),
-        open_loop=json_safe(open_loop),  # (plain JSON numbers, as the file holds them)
-        authority=json_safe(dict(auth)),
+        open_loop=open_loop,
+        authority=auth,
         notes=tuple(notes),
     )
 
@@ -354,8 +377,8 @@ def paper_table_of(comparison: Any, scenario: Any) -> Any:
 
 
 def judge_claims(runs: Mapping[str, Any], comparison: Any, scenario: Any, readings: Mapping[str, str],
-                 reference: tuple | None, T: float, fmt) -> list[dict[str, Any]]:
-    """The paper's qualitative claims (its figures) judged on saved runs: ``{claim, paper, ours, status}`` each.
+                 reference: tuple | None, T: float, fmt) -> list[Claim]:
+    """The paper's qualitative claims (its figures) judged on saved runs: a :class:`Claim` each.
 
     Judged (pass / warn / fail) against the thresholds above only on the paper's
     setup (:func:`verdict`); on any other scenario each is shown with what the
@@ -391,8 +414,7 @@ def judge_claims(runs: Mapping[str, Any], comparison: Any, scenario: Any, readin
         return [np.asarray(r.trajectory[col], dtype=float) for r in runs.get(ctrl, []) if r.status == "ok"]
 
     def add(claim, paper, ours, status):
-        out.append({"claim": claim, "paper": paper, "ours": ours,
-                    "status": status if comparable else "not comparable"})
+        out.append(Claim(claim=claim, paper=paper, ours=ours, status=status if comparable else "not comparable"))
 
     if readings.get("reference.quantity") == "speed":
         add("The paper's claims", "about position tracking (errors in rad)",
@@ -437,14 +459,16 @@ def judge_claims(runs: Mapping[str, Any], comparison: Any, scenario: Any, readin
             frac = float(np.mean(np.nan_to_num(v, nan=-1.0) > 0))
             add("Lyapunov stability", "V is non-increasing (dV/dt ≤ 0), so s and k − k* stay bounded",
                 f"dV/dt > 0 at {100 * frac:.1f} % of the samples", "pass" if frac == 0 else "fail")
-        solve = [r.timing.get("mpc_solve_us") for r in runs["hybrid"]
-                 if r.status == "ok" and r.timing.get("mpc_solve_us")]
+        from mpcsmc_cli.run_report import RunTiming
+
+        timings = [RunTiming.of(r.timing) for r in runs["hybrid"] if r.status == "ok"]
+        solve = [t.mpc_solve_us for t in timings if t.mpc_solve_us]
         if solve:
-            worst = max(s["max"] for s in solve)
-            p99 = max(s.get("p99", s["max"]) for s in solve)
-            med = float(np.median([s["median"] for s in solve]))
-            steady = [s["steady_max"] for s in solve if s.get("steady_max") is not None]
-            first = [s["first"] for s in solve if s.get("first") is not None]
+            worst = max(s.max for s in solve)
+            p99 = max(s.max if s.p99 is None else s.p99 for s in solve)
+            med = float(np.median([s.median for s in solve]))
+            steady = [s.steady_max for s in solve if s.steady_max is not None]
+            first = [s.first for s in solve if s.first is not None]
             cold = (f"; first (cold) solve up to {fmt(max(first))} µs, after it up to {fmt(max(steady))} µs"
                     if steady and first else "")
             # measured wall-clock times on this machine, not the paper's PLC: shown, never judged (a verdict

@@ -40,24 +40,9 @@ def simulate(
     if out is not None:
         lib.save_result(result, out, argv=sys.argv, force=force)
     if as_json:
-        payload = {
-            "scenario": result.scenario_name,
-            "controller": result.controller,
-            "seed": result.seed,
-            "options": result.readings,
-            "overrides": result.overrides,
-            "status": result.status,
-            "message": result.message,
-            "metrics": result.metrics,
-            "solver_failures": result.solver_failures,
-            "timing": {"loop_s": result.timing["loop_s"], "mpc_solve_us": result.timing["mpc_solve_us"],
-                       **({"controller_step_us": result.timing["controller_step_us"]}
-                          if "controller_step_us" in result.timing else {}),
-                       **({"mpc_backend": result.timing["mpc_backend"]} if "mpc_backend" in result.timing else {})},
-        }
-        if "controller_info" in result.timing:
-            payload["controller_info"] = result.timing["controller_info"]
-        sys.stdout.write(lib.dumps_json(payload))
+        from mpcsmc_cli.run_report import SimulateReport  # (pydantic: loaded only when a run is printed)
+
+        sys.stdout.write(lib.dumps_json(SimulateReport.of(result).to_json()))
     else:
         print_result_table(result, out, lib.evaluate_specs(sc.specs, result.metrics, result.status))
     unsettled = lib.unsettled_step_warning([result])
@@ -111,19 +96,21 @@ def print_result_table(result, out: Path | None, specs: list | None = None) -> N
     for k, v in result.readings.items():
         readings.add_row(escape(k), escape(str(v)))
     console.print(readings)
-    t = result.timing
-    line = f"closed loop: {t['loop_s'] * 1e3:.1f} ms"
-    if t.get("mpc_solve_us"):
-        s = t["mpc_solve_us"]
-        line += f"; MPC solve median {s['median']:.1f} µs, p99 {s['p99']:.1f} µs, max {s['max']:.1f} µs"
-        if s.get("steady_max") is not None:
-            line += (f" (first, cold: {s['first']:.1f} µs; after it: median {s['steady_median']:.1f} µs, "
-                     f"p99 {s['steady_p99']:.1f} µs, max {s['steady_max']:.1f} µs)")
-        if t.get("mpc_backend"):
-            line += f"; solved by {t['mpc_backend']}"
-    elif t.get("controller_step_us"):
-        s = t["controller_step_us"]
-        line += f"; controller step median {s['median']:.1f} µs, max {s['max']:.1f} µs (first, cold: {s['first']:.1f} µs)"
+    from mpcsmc_cli.run_report import RunTiming
+
+    t = RunTiming.of(result.timing)
+    line = f"closed loop: {t.loop_s * 1e3:.1f} ms"
+    if t.mpc_solve_us:
+        s = t.mpc_solve_us
+        line += f"; MPC solve median {s.median:.1f} µs, p99 {s.p99:.1f} µs, max {s.max:.1f} µs"
+        if s.steady_max is not None:
+            line += (f" (first, cold: {s.first:.1f} µs; after it: median {s.steady_median:.1f} µs, "
+                     f"p99 {s.steady_p99:.1f} µs, max {s.steady_max:.1f} µs)")
+        if t.mpc_backend:
+            line += f"; solved by {t.mpc_backend}"
+    elif t.controller_step_us:
+        s = t.controller_step_us
+        line += f"; controller step median {s.median:.1f} µs, max {s.max:.1f} µs (first, cold: {s.first:.1f} µs)"
     console.print(line)
     if out is not None:
         console.print(f"saved to {escape(str(out))}", highlight=False)
