@@ -206,21 +206,21 @@ def test_worst_case_search_walks_towards_the_known_worst_plant(monotone_case):
     from mpcsmc_cli.robust import run_sample, worst_case_search
 
     sc, params = monotone_case
-    ise_at = lambda u: run_sample(sc, "pid", ["K"], [float(params[0].from_unit(u))])["metrics"]["ISE"]  # noqa: E731
+    ise_at = lambda u: run_sample(sc, "pid", ["K"], [float(params[0].from_unit(u))]).metrics["ISE"]  # noqa: E731
     grid = [ise_at(u) for u in (0.0, 0.25, 0.5, 0.75, 1.0)]
     assert all(a > b for a, b in zip(grid, grid[1:]))  # ISE strictly falls with K: the worst plant is K = low
     start = ise_at(0.5)
     res = worst_case_search(sc, "pid", params, np.array([0.5]), start, "ISE", 12)
-    assert res["evaluations"] <= 12
-    assert res["improved"] and res["value"] > start
-    assert res["parameters"]["K"] < 0.3  # walked down from the middle (0.325), towards K = 0.2
+    assert res.evaluations <= 12
+    assert res.improved and res.value > start
+    assert res.parameters["K"] < 0.3  # walked down from the middle (0.325), towards K = 0.2
     # its reported value is the ISE of the plant it reports (recomputed)
-    assert res["value"] == run_sample(sc, "pid", ["K"], [res["parameters"]["K"]])["metrics"]["ISE"]
-    assert res["value"] <= grid[0]  # never past the true worst case
+    assert res.value == run_sample(sc, "pid", ["K"], [res.parameters["K"]]).metrics["ISE"]
+    assert res.value <= grid[0]  # never past the true worst case
     # minimising (a '>=' spec): it walks the other way, towards K = high
     res = worst_case_search(sc, "pid", params, np.array([0.5]), -start, "ISE", 12, sense=-1)
-    assert res["parameters"]["K"] > 0.35 and res["value"] < start
-    assert res["value"] >= grid[-1]
+    assert res.parameters["K"] > 0.35 and res.value < start
+    assert res.value >= grid[-1]
 
 
 def test_worst_case_from_samples_starts_at_the_worst_samples(monotone_case):
@@ -230,9 +230,9 @@ def test_worst_case_from_samples_starts_at_the_worst_samples(monotone_case):
     unit = np.array([[0.9], [0.3], [0.6], [0.5]])
     y = np.array([1.0, 4.0, 2.0, 3.0])  # the badness the samples would have had: worst 1, then 3
     res = worst_case_from_samples(sc, "pid", params, unit, y, "ISE", 0)
-    assert res["starts"] == [1, 3] and res["evaluations"] == 0
-    assert res["start_value"] == 4.0
-    assert res["improved"] is False  # no run spent: nothing worse than the worst sample was found
+    assert res.starts == (1, 3) and res.evaluations == 0
+    assert res.start_value == 4.0
+    assert res.improved is False  # no run spent: nothing worse than the worst sample was found
 
 
 # ---------------------------------------------------------------------------
@@ -253,7 +253,7 @@ def test_tune_penalty_is_its_documented_formula(tuned):
 
     assert (TV_WEIGHT, EFFORT_WEIGHT) == (1.0, 0.1)  # the docstring's weights
     sc, res = tuned
-    runs = [simulate(res["scenario"], "pid", seed=s) for s in (2, 0)]
+    runs = [simulate(res.tuned_scenario, "pid", seed=s) for s in (2, 0)]
     u_max, T = sc.actuator.u_max, sc.simulation.T
     N = len(runs[0].trajectory["u"])
     assert N == sc.n_steps
@@ -263,38 +263,38 @@ def test_tune_penalty_is_its_documented_formula(tuned):
     e2 = [float(np.sum(np.asarray(r.trajectory["u"]) ** 2) * sc.simulation.Ts) for r in runs]
     C = np.mean([v / (2 * u_max * (N - 1)) for v in tv])
     E = np.mean([v / (u_max ** 2 * T) for v in e2])
-    assert res["chattering"] == pytest.approx(C, rel=1e-9)
-    assert res["effort"] == pytest.approx(E, rel=1e-9)
-    assert res["objective"]["value"] == float(np.mean(ise))
-    assert res["per_seed"] == ise
-    assert res["penalised"] == pytest.approx(np.mean(ise) * (1 + 1.0 * C + 0.1 * E), rel=1e-9)
+    assert res.chattering == pytest.approx(C, rel=1e-9)
+    assert res.effort == pytest.approx(E, rel=1e-9)
+    assert res.objective.value == float(np.mean(ise))
+    assert res.per_seed == tuple(ise)
+    assert res.penalised == pytest.approx(np.mean(ise) * (1 + 1.0 * C + 0.1 * E), rel=1e-9)
 
 
 def test_tune_best_so_far_is_monotone_and_is_the_returned_point(tuned):
     _sc, res = tuned
-    pen = [h["penalised"] for h in res["history"]]
+    pen = [h.penalised for h in res.history]
     best = np.minimum.accumulate(pen)
     assert np.all(np.diff(best) <= 0)
-    assert res["penalised"] == best[-1] == min(pen)
+    assert res.penalised == best[-1] == min(pen)
     i = pen.index(min(pen))
-    assert res["history"][i]["params"] == res["params"]
-    assert res["history"][i]["objective"] == res["objective"]["value"]
-    assert res["history"][0]["params"] == res["start"]["params"]  # the start is evaluated first
-    assert res["start"]["penalised"] == pen[0]
+    assert res.history[i].params == res.params
+    assert res.history[i].objective == res.objective.value
+    assert res.history[0].params == res.start.params  # the start is evaluated first
+    assert res.start.penalised == pen[0]
 
 
 def test_tune_writes_the_first_seed_and_the_written_scenario_reproduces_it(tuned, tmp_path):
     _sc, res = tuned
     path = tmp_path / "t.toml"
-    path.write_text(res["scenario_toml"])
+    path.write_text(res.scenario_toml)
     back = load_scenario(str(path))
     assert back.disturbance.seed == 2  # seeds[0]
-    assert back.pid.kp == res["params"]["pid.kp"] and back.pid.ki == res["params"]["pid.ki"]
+    assert back.pid.kp == res.params["pid.kp"] and back.pid.ki == res.params["pid.ki"]
     assert back.simulation.T == 0.5
     # simulate of the written scenario on its own seed is the first seed's objective, bit for bit
-    assert simulate(back, "pid").metrics["ISE"] == res["per_seed"][0]
+    assert simulate(back, "pid").metrics["ISE"] == res.per_seed[0]
     assert float(np.mean([simulate(back, "pid", seed=s).metrics["ISE"] for s in (2, 0)])) == \
-        res["objective"]["value"]
+        res.objective.value
 
 
 def test_tune_unit_scaling_is_linear_or_log_uniform_and_round_trips():

@@ -78,11 +78,11 @@ def test_parts_round_trip():
     assert MetricStats.from_json(m.to_json()) == m
     assert MetricStats.from_json({"mean": None, "ci95": None, "values": [None]}).to_json() == \
         {"mean": None, "ci95": None, "values": [None]}
-    for f in (Flag("diverged", "pid", "left the bound", seed=3),
-              Flag("worse_than_open_loop", "smc", "smc ISE 2 > 1", metric="ISE", mean=2.0, open_loop_mean=1.0,
+    for f in (Flag(kind="diverged", controller="pid", detail="left the bound", seed=3),
+              Flag(kind="worse_than_open_loop", controller="smc", detail="smc ISE 2 > 1", metric="ISE", mean=2.0, open_loop_mean=1.0,
                    significant=True)):
         assert Flag.from_json(f.to_json()) == f
-    assert list(Flag("diverged", "pid", "x", seed=1).to_json()) == ["kind", "controller", "seed", "detail"]
+    assert list(Flag(kind="diverged", controller="pid", detail="x", seed=1).to_json()) == ["kind", "controller", "seed", "detail"]
     assert Analysis.from_json(Analysis().to_json()) == Analysis()
 
 
@@ -103,6 +103,22 @@ def test_saved_folder_reads_back_as_the_same_typed_results(saved):
     assert read_analysis_file(dest / "analysis.json") == analysis
 
 
+def test_a_value_that_does_not_fit_its_field_is_one_input_error_naming_the_key(saved, tmp_path):
+    """check_comparison looks at the structure the report reads; the typed record refuses the rest
+    (here a count that is not a number) with the same one-line InputError naming file and key."""
+    from mpcsmc_cli.errors import InputError
+
+    _, _, dest = saved
+    payload = json.loads((dest / "comparison.json").read_text())
+    payload["rows"][1]["n_ok"] = "many"
+    path = tmp_path / "comparison.json"
+    path.write_text(json.dumps(payload))
+    with pytest.raises(InputError) as err:
+        read_comparison_file(path)
+    text = str(err.value)
+    assert str(path) in text and "rows[1].n_ok" in text and "\n" not in text
+
+
 def test_comparison_key_order_is_the_files(saved):
     comparison, _, _ = saved
     assert list(comparison.to_json()) == [
@@ -111,7 +127,7 @@ def test_comparison_key_order_is_the_files(saved):
         "bound_note", "bound_ratio", "flags", "paper", "definitions"]
     assert isinstance(comparison.paper, PaperTable)
     # step / specs / aggregated_by_report appear only when set
-    more = dataclasses.replace(comparison, aggregated_by_report=True)
+    more = comparison.replace(aggregated_by_report=True)
     assert list(more.to_json())[-1] == "aggregated_by_report"
     assert Comparison.from_json(more.to_json()) == more
 

@@ -64,7 +64,7 @@ def make_figures(data: ReportData, progress: Progress | None = None) -> list[dic
     F._plt()  # matplotlib imported before the fork: the copy imports nothing
     import scipy.signal  # noqa: F401 - the spectrum figure's welch (and the chattering table's, after): once
     marks = paper_marks(data.scenario)  # the paper's figures only on the paper's setup
-    paper = marks["values"] if marks else None
+    paper = marks.values if marks else None
     analysis = data.analysis  # the typed record (mpcsmc_cli.analysis.records.Analysis), or None
     total = len(F.FIGURES)
     if progress is not None:
