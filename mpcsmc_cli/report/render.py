@@ -47,7 +47,8 @@ def _environment():
     return env
 
 
-def make_figures(data: ReportData, progress: Progress | None = None) -> list[dict[str, Any]]:
+def make_figures(data: ReportData, progress: Progress | None = None, *, earlier: Path | None = None,
+                 index: dict[str, dict] | None = None) -> list[dict[str, Any]]:
     """Every figure in report order: ``{"id","title","caption","svg"}``, ``svg`` None when not available.
 
     The figures are drawn by this process and a forked copy of it (:func:`mpcsmc_cli.exec.beside.beside`)
@@ -56,56 +57,100 @@ def make_figures(data: ReportData, progress: Progress | None = None) -> list[dic
     of the report's order: the analysis figures there (Bode, poles, sensitivity, the metric bars) cost
     2-5 times a time plot (measured when this landed), so the cheap ones even out the two processes' shares.
     ``progress("figures", k, total)`` for k = 0..total, once each, as figures are done.
+
+    ``earlier``: a report folder these data were rendered into before (:func:`mpcsmc_cli.report.reuse.earlier_render`);
+    a figure whose key there is the one these data give is taken from its ``figures/`` as it is, not drawn
+    (:mod:`mpcsmc_cli.report.reuse`). ``index``, when given, is filled with every figure's index entry.
     """
     import mpcsmc_cli.report.figures as F
     from mpcsmc_cli.paper import paper_marks
     from mpcsmc_cli.exec.beside import beside, shared_indices
+    from mpcsmc_cli.report import reuse
 
-    F._plt()  # matplotlib imported before the fork: the copy imports nothing
-    import scipy.signal  # noqa: F401 - the spectrum figure's welch (and the chattering table's, after): once
     marks = paper_marks(data.scenario)  # the paper's figures only on the paper's setup
     paper = marks["values"] if marks else None
     # the figures read the analysis as its JSON object (report/figures.py is not typed yet)
     analysis = None if data.analysis is None else data.analysis.to_json()
     total = len(F.FIGURES)
+    digests = reuse.Digests(data, analysis, paper)
+    prior = reuse.read_index(earlier)
+    reused: dict[int, Any] = {}
+    for i, (fig_id, _) in enumerate(F.FIGURES):
+        if fig_id in prior and (got := reuse.reused_figure(earlier, prior[fig_id], fig_id, digests)) is not None:
+            reused[i] = None if got.get("absent") else got
+            if index is not None:
+                index[fig_id] = prior[fig_id]
+    todo = [i for i in reversed(range(total)) if i not in reused]
     if progress is not None:
         progress("figures", 0, total)
+    if todo:
+        F._plt()  # matplotlib imported before the fork: the copy imports nothing
+        import scipy.signal  # noqa: F401 - the spectrum figure's welch (and the chattering table's, after): once
 
     def draw(i: int) -> dict[str, Any] | None:
         fig_id, fn = F.FIGURES[i]
-        fig = fn(data, analysis, paper=paper) if fig_id == "metric-bars" else fn(data, analysis)
+        units: set[str] = set()
+        view = reuse.RecordingData(data, units)
+        seen = None if analysis is None else reuse.RecordingAnalysis(analysis, units)
+        if fig_id == "metric-bars":
+            units.add("paper")
+            fig = fn(view, seen, paper=paper)
+        else:
+            fig = fn(view, seen)
         if fig is None and fig_id in F.OPTIONAL_FIGURES:
-            return None
+            return {"absent": True, "units": sorted(units)}
         if fig is None:
             return {"id": fig_id, "title": F.FIGURE_TITLES[fig_id], "caption": "",
-                    "svg": None, "missing": F.MISSING_REASON.get(fig_id, "data not saved")}
-        return {"id": fig.id, "title": fig.title, "caption": fig.caption, "svg": fig.svg, "missing": None}
+                    "svg": None, "missing": F.MISSING_REASON.get(fig_id, "data not saved"), "units": sorted(units)}
+        return {"id": fig.id, "title": fig.title, "caption": fig.caption, "svg": fig.svg, "missing": None,
+                "units": sorted(units)}
 
-    # the figures still to draw, taken one at a time by this process and the copy
-    with shared_indices(reversed(range(total))) as take:
+    mine: dict[int, Any] = {}
+    if len(todo) > 1:  # the figures still to draw, taken one at a time by this process and the copy
+        with shared_indices(todo) as take:
 
-        def draw_taken(done: dict[int, Any]) -> dict[int, Any]:
-            while (i := take()) is not None:
-                done[i] = draw(i)
-                if progress is not None and done is mine:
-                    progress("figures", len(done), total)
-            return done
+            def draw_taken(done: dict[int, Any]) -> dict[int, Any]:
+                while (i := take()) is not None:
+                    done[i] = draw(i)
+                    if progress is not None and done is mine:
+                        progress("figures", len(reused) + len(done), total)
+                return done
 
-        mine: dict[int, Any] = {}
-        with beside(draw_taken, {}) as theirs:
-            draw_taken(mine)
-            drawn = theirs()
-    for k, i in enumerate(sorted(drawn), start=len(mine) + 1):
+            with beside(draw_taken, {}) as theirs:
+                draw_taken(mine)
+                drawn = theirs()
+    else:
+        drawn = {i: draw(i) for i in todo}
+    for k, i in enumerate(sorted(drawn), start=len(reused) + len(mine) + 1):
         mine[i] = drawn[i]
         if progress is not None:
             progress("figures", k, total)
+    for i, fig in mine.items():
+        units = fig.pop("units")
+        if fig.get("absent"):
+            mine[i] = fig = None
+        if index is not None:
+            index[F.FIGURES[i][0]] = reuse.index_entry(F.FIGURES[i][0], fig, units, digests)
+    if progress is not None and not todo:
+        progress("figures", total, total)
+    mine.update(reused)
     return [mine[i] for i in range(total) if mine[i] is not None]
+
+
+_SVG_PROLOG = '<?xml version="1.0" encoding="utf-8" standalone="no"?>\n'
+_SVG_HEAD = '<svg xmlns="http://www.w3.org/2000/svg" xmlns:xlink="http://www.w3.org/1999/xlink"'
+
+
+def inline_svg(standalone: str) -> str:
+    """The inline ``<svg>`` element of a standalone SVG file written by :func:`standalone_svg` (its inverse)."""
+    if not standalone.startswith(_SVG_PROLOG + _SVG_HEAD):
+        raise ValueError("not a standalone figure of this report")
+    return standalone[len(_SVG_PROLOG):].replace(_SVG_HEAD, "<svg", 1)
 
 
 def standalone_svg(inline_svg: str) -> str:
     """An inline ``<svg>`` element as a standalone SVG file."""
-    head = '<svg xmlns="http://www.w3.org/2000/svg" xmlns:xlink="http://www.w3.org/1999/xlink"'
-    return '<?xml version="1.0" encoding="utf-8" standalone="no"?>\n' + inline_svg.replace("<svg", head, 1)
+    return _SVG_PROLOG + inline_svg.replace("<svg", _SVG_HEAD, 1)
 
 
 def report_context(data: ReportData, figures: list[dict[str, Any]], command: list[str] | None = None,
@@ -269,7 +314,10 @@ def render_loaded(data: ReportData, out_dir: Path, *, pdf: bool = True, progress
 
 def _render(data: ReportData, out_dir: Path, print_pdf: Callable[[str], Path] | None, progress: Progress | None,
             command: list[str] | None, source_label: str | None) -> RenderedReport:
-    figs = make_figures(data, progress)
+    from mpcsmc_cli.report import reuse
+
+    index: dict[str, dict] = {}
+    figs = make_figures(data, progress, earlier=reuse.earlier_render(data.source), index=index)
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     written = []
@@ -278,6 +326,7 @@ def _render(data: ReportData, out_dir: Path, print_pdf: Callable[[str], Path] | 
             p = fig_dir / f"{f['id']}.svg"
             p.write_text(standalone_svg(f["svg"]), encoding="utf-8")
             written.append(p)
+    reuse.write_index(out_dir, index)
     if progress is not None:
         progress("html", 0, 1)
     from mpcsmc_cli.report.robustness import robust_section
