@@ -37,15 +37,17 @@ def code_version() -> str:
     """SHA-256 of every ``.py`` file of the package (path and bytes) and of the plotting libraries' versions."""
     global _code_version
     if _code_version is None:
-        import matplotlib
-        import numpy
-        import scipy
+        from importlib.metadata import PackageNotFoundError, version
 
         root = Path(__file__).resolve().parents[1]
         h = hashlib.sha256()
         for p in sorted(root.rglob("*.py")):
             h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
-        h.update(f"matplotlib {matplotlib.__version__} numpy {numpy.__version__} scipy {scipy.__version__}".encode())
+        for lib in ("matplotlib", "numpy", "scipy"):  # their versions without importing them (--from may not)
+            try:
+                h.update(f"{lib} {version(lib)}\0".encode())
+            except PackageNotFoundError:
+                h.update(f"{lib} ?\0".encode())
         _code_version = h.hexdigest()
     return _code_version
 
