@@ -401,7 +401,7 @@ def test_report_from_a_single_simulate_folder_into_the_default_folder(tmp_path):
 def test_interrupt_leaves_nothing(made, tmp_path, monkeypatch):
     from mpcsmc_cli.report import build, render
 
-    def interrupted(data, progress=None):
+    def interrupted(data, progress=None, **kwargs):
         # by now the data are half copied into the temporary report folder
         assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".rep.tmp-")]
         raise KeyboardInterrupt

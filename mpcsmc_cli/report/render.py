@@ -82,7 +82,8 @@ def make_figures(data: ReportData, progress: Progress | None = None, *, earlier:
                 index[fig_id] = prior[fig_id]
     todo = [i for i in reversed(range(total)) if i not in reused]
     if progress is not None:
-        progress("figures", 0, total)
+        for k in range(len(reused) + 1):  # the figures taken as they are count as done first
+            progress("figures", k, total)
     if todo:
         F._plt()  # matplotlib imported before the fork: the copy imports nothing
         import scipy.signal  # noqa: F401 - the spectrum figure's welch (and the chattering table's, after): once
@@ -131,8 +132,6 @@ def make_figures(data: ReportData, progress: Progress | None = None, *, earlier:
             mine[i] = fig = None
         if index is not None:
             index[F.FIGURES[i][0]] = reuse.index_entry(F.FIGURES[i][0], fig, units, digests)
-    if progress is not None and not todo:
-        progress("figures", total, total)
     mine.update(reused)
     return [mine[i] for i in range(total) if mine[i] is not None]
 
