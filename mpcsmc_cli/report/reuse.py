@@ -250,6 +250,8 @@ class Digests:
         kind, _, rest = unit.partition(":")
         if kind == "run":
             c, _, seed = rest.rpartition("/")
+            if int(seed) not in [r.seed for r in data.runs.get(c, [])]:  # (an index names only runs of these data)
+                return "-"
             return self._run(c, int(seed))
         if unit == "index":
             return _sha(json.dumps({c: [r.seed for r in rs] for c, rs in data.runs.items()}))
