@@ -141,6 +141,16 @@ class RecordingAnalysis(Mapping):
         return len(self._a)
 
 
+def _noted(unit: str, name: str) -> property:
+    """An attribute of the data read as it is, noting ``unit``."""
+
+    def get(self):
+        self._units.add(unit)
+        return getattr(self._data, name)
+
+    return property(get)
+
+
 class RecordingData:
     """A :class:`~mpcsmc_cli.report.data.ReportData` for a figure function, noting what it reads."""
 
@@ -156,29 +166,16 @@ class RecordingData:
     def runs(self):
         return _Runs(self._data.runs, self._units)
 
-    @property
-    def controllers(self):
-        self._units.add("index")
-        return self._data.controllers
-
-    @property
-    def seeds(self):
-        self._units.add("index")
-        return self._data.seeds
+    controllers = _noted("index", "controllers")
+    seeds = _noted("index", "seeds")
+    scenario = _noted("scenario", "scenario")
+    scenario_toml = _noted("scenario", "scenario_toml")
+    comparison = _noted("comparison", "comparison")
+    baseline = _noted("comparison", "baseline")
 
     def first_run(self, controller):
         runs = self.runs.get(controller)
         return runs[0] if runs else None
-
-    @property
-    def scenario(self):
-        self._units.add("scenario")
-        return self._data.scenario
-
-    @property
-    def scenario_toml(self):
-        self._units.add("scenario")
-        return self._data.scenario_toml
 
     @property
     def Ts(self):
@@ -202,16 +199,6 @@ class RecordingData:
     def scenario_name(self):
         self.first_run(next(iter(self.runs)))
         return self._data.scenario_name
-
-    @property
-    def comparison(self):
-        self._units.add("comparison")
-        return self._data.comparison
-
-    @property
-    def baseline(self):
-        self._units.add("comparison")
-        return self._data.baseline
 
     def __getattr__(self, name):  # anything else: read, but not keyed, so the figure is never reused
         self._units.add(UNKEYED + name)
