@@ -107,38 +107,16 @@ class _RunList(Sequence):
         return len(self._runs)
 
 
-class RecordingAnalysis(Mapping):
-    """The analysis' JSON object noting each top-level entry read (``analysis:<key>``); iterating it
-    or taking its length reads every entry."""
+class RecordingAnalysis:
+    """The typed analysis (:class:`mpcsmc_cli.analysis.records.Analysis`) noting each section read
+    (``analysis:<section>``)."""
 
-    def __init__(self, analysis: dict, units: set):
+    def __init__(self, analysis, units: set):
         self._a, self._units = analysis, units
 
-    def __getitem__(self, key):
-        self._units.add(f"analysis:{key}")
-        return self._a[key]
-
-    def get(self, key, default=None):
-        self._units.add(f"analysis:{key}")
-        return self._a.get(key, default)
-
-    def __contains__(self, key):
-        self._units.add(f"analysis:{key}")
-        return key in self._a
-
-    def __bool__(self):
-        self._units.add("analysis:")
-        return bool(self._a)
-
-    def __iter__(self):
-        self._units.update(f"analysis:{k}" for k in self._a)
-        self._units.add("analysis:")
-        return iter(self._a)
-
-    def __len__(self):
-        self._units.update(f"analysis:{k}" for k in self._a)
-        self._units.add("analysis:")
-        return len(self._a)
+    def __getattr__(self, name):
+        self._units.add(f"analysis:{name}")
+        return getattr(self._a, name)
 
 
 def _noted(unit: str, name: str) -> property:
@@ -208,8 +186,8 @@ class RecordingData:
 class Digests:
     """The digest of each unit of one loaded data folder (each computed once)."""
 
-    def __init__(self, data, analysis_json: dict | None, paper: Any):
-        self._data, self._analysis, self._paper = data, analysis_json, paper
+    def __init__(self, data, analysis: Any, paper: Any):
+        self._data, self._analysis, self._paper = data, analysis, paper
         self._done: dict[str, str] = {}
         self._files: dict[Path, str] = {}
 
@@ -251,15 +229,20 @@ class Digests:
             a = self._analysis
             if not rest:
                 return _sha(repr(bool(a)))
-            return _sha(json.dumps(None if a is None else a.get(rest, "<absent>"), sort_keys=True))
+            return _sha(json.dumps(None if a is None else getattr(a, rest, "<absent>"), sort_keys=True, default=_plain))
         if kind.startswith(UNKEYED):
             return UNKEYED
         if unit == "paper":
-            return _sha(json.dumps(self._paper, sort_keys=True, default=repr))
+            return _sha(json.dumps(self._paper, sort_keys=True, default=_plain))
         raise ValueError(f"unknown unit {unit!r}")
 
     def key(self, fig_id: str, units) -> str:
         return _sha(code_version(), fig_id, *(f"{u}={self(u)}" for u in sorted(units)))
+
+
+def _plain(obj: Any) -> Any:
+    """A record (or a tuple of them) as its JSON object, for a digest; anything else by its repr."""
+    return obj.model_dump(mode="json") if hasattr(obj, "model_dump") else repr(obj)
 
 
 def _sha(*parts: str) -> str:
