@@ -17,9 +17,9 @@ At every sample k, in this fixed order:
    Q(u) = voltage_lsb round(u/voltage_lsb) (PWM resolution; u when voltage_lsb = 0) and D(u) = 0 for
    |u| <= deadband, u otherwise (no deadband when deadband = 0).
 
-round is numpy's (half to even), floor numpy's. The float loop of one run and the array loop of a batch
+round is numpy's (half to even), floor numpy's. A batch of one run on floats and a batch of many on arrays
 perform the same IEEE operations (``math.floor``/``round`` on a float give what ``numpy.floor``/``numpy.rint``
-give on it), so a batch's run equals its single run here too.
+give on it: :func:`~mpcsmc_cli.controllers.base.batch_ops`), so a batch's run equals its single run here too.
 
 The recorded trajectory keeps the true state (the metrics are computed on it) and gains the measured
 signals as its last columns: :data:`MEASURED_COLUMNS`. The controllers' observers (``mpc.observer``) are fed
@@ -33,8 +33,6 @@ With every key at its default the loop does not build an :class:`Effects` at all
 from __future__ import annotations
 
 import math
-
-import numpy as np
 
 from mpcsmc_cli.scenario import Scenario
 
@@ -56,18 +54,25 @@ class Effects:
         self.u_lsb = imp.voltage_lsb
         self.deadband = imp.deadband
 
-    # -- one run, floats --
+    def start(self, N: int, B: int = 1) -> None:
+        """Fresh records for B runs of N samples (a run's values as
+        :func:`~mpcsmc_cli.controllers.base.batch_ops` has them: floats for one run, arrays of B for more)."""
+        from mpcsmc_cli.controllers.base import batch_ops
 
-    def start(self, N: int) -> None:
-        """Fresh record lists for a run of N samples."""
-        nan = math.nan
-        self.cols = {c: [nan] * N for c in MEASURED_COLUMNS}
+        ops = batch_ops(B)
+        self._floor, self._rint, self._saturate, self._where = ops.floor, ops.rint, ops.saturate, ops.where
+        self._abs = ops.abs
+        self._zero = ops.full(B, 0.0)
+        #: per sample: (θ_m, ω_m, i_m) and the voltage applied (None until the loop reaches it)
+        self.measured: list = [None] * N
+        self.applied_u: list = [None] * N
+        self._commanded: list = []  # the delay line: c_0, c_1, ... as the loop gave them
         self._theta_prev = None
 
-    def measure(self, k: int, theta: float, omega: float, current: float) -> tuple[float, float, float]:
+    def measure(self, k: int, theta, omega, current):
         """What the controllers see at sample k (recorded)."""
         q = self.q
-        th = q * math.floor(theta / q) if q else theta
+        th = q * self._floor(theta / q) if q else theta
         if self.difference:
             prev = th if self._theta_prev is None else self._theta_prev
             om = (th - prev) / self.Ts
@@ -75,63 +80,33 @@ class Effects:
             om = omega
         self._theta_prev = th
         lsb = self.i_lsb
-        cu = lsb * round(current / lsb) if lsb else current
-        cols = self.cols
-        cols["theta_meas"][k], cols["omega_meas"][k], cols["current_meas"][k] = th, om, cu
-        return th, om, cu
+        cu = lsb * self._rint(current / lsb) if lsb else current
+        x = (th, om, cu)
+        self.measured[k] = x
+        return x
 
-    def applied(self, k: int, commanded: list) -> float:
-        """The voltage over sample k: D(Q(c_{k−d})) from the recorded outputs c (0 V while k < d)."""
+    def applied(self, k: int, commanded):
+        """The voltage over sample k: D(Q(c_{k−d})), c_k = ``commanded`` entering the delay line (0 V while k < d)."""
+        line = self._commanded
+        line.append(commanded)
         j = k - self.d
         if j < 0:
-            v = 0.0
+            v = self._zero
         else:
-            c = commanded[j]
-            u_max = self.u_max
-            v = u_max if c > u_max else (-u_max if c < -u_max else c)
+            v = self._saturate(line[j], self.u_max)
             lsb = self.u_lsb
             if lsb:
-                v = lsb * round(v / lsb)
-            if self.deadband and abs(v) <= self.deadband:
-                v = 0.0
-        self.cols["u_applied"][k] = v
-        return v
-
-    # -- a batch of runs, arrays of shape (B,) --
-
-    def start_batch(self, N: int, B: int) -> None:
-        self.bcols = {c: np.full((N, B), np.nan) for c in MEASURED_COLUMNS}
-        self._btheta_prev = None
-
-    def measure_batch(self, k: int, theta, omega, current):
-        q = self.q
-        th = q * (np.floor(theta / q) + 0.0) if q else theta  # + 0.0: -0.0 as math.floor gives it, 0.0
-        if self.difference:
-            prev = th if self._btheta_prev is None else self._btheta_prev
-            om = (th - prev) / self.Ts
-        else:
-            om = omega
-        self._btheta_prev = th
-        lsb = self.i_lsb
-        cu = lsb * (np.rint(current / lsb) + 0.0) if lsb else current
-        cols = self.bcols
-        cols["theta_meas"][k], cols["omega_meas"][k], cols["current_meas"][k] = th, om, cu
-        return th, om, cu
-
-    def applied_batch(self, k: int, commanded: np.ndarray, B: int) -> np.ndarray:
-        """The voltages over sample k of the runs: commanded is the (N, B) record of their outputs."""
-        j = k - self.d
-        if j < 0:
-            v = np.zeros(B)
-        else:
-            v = np.clip(commanded[j], -self.u_max, self.u_max)
-            lsb = self.u_lsb
-            if lsb:
-                v = lsb * (np.rint(v / lsb) + 0.0)
+                v = lsb * self._rint(v / lsb)
             if self.deadband:
-                v = np.where(np.abs(v) <= self.deadband, 0.0, v)
-        self.bcols["u_applied"][k] = v
+                v = self._where(self._abs(v) <= self.deadband, 0.0, v)
+        self.applied_u[k] = v
         return v
+
+    def columns(self) -> dict[str, list]:
+        """The recorded :data:`MEASURED_COLUMNS`, one value (a batch value) per sample reached."""
+        th, om, cu = list(zip(*[x for x in self.measured if x is not None])) or ([], [], [])
+        return {"theta_meas": th, "omega_meas": om, "current_meas": cu,
+                "u_applied": [v for v in self.applied_u if v is not None]}
 
 
 def loop_effects(scenario: Scenario) -> Effects | None:

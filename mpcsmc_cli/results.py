@@ -55,9 +55,9 @@ OPTIONAL_COLUMNS = ("d_hat",)
 MEASURED_COLUMNS = ("theta_meas", "omega_meas", "current_meas", "u_applied")
 
 
-@dataclass
+@dataclass(frozen=True)
 class SimResult:
-    """One closed-loop run.
+    """One closed-loop run (frozen: a changed copy is ``dataclasses.replace(result, ...)``).
 
     ``trajectory`` maps each of :data:`TRAJECTORY_COLUMNS` (plus ``fallback``
     and ``solve_s``) to an array of length n (n = N unless the run diverged).

@@ -10,6 +10,7 @@ back in its (controller, seed) place.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
@@ -37,9 +38,8 @@ def _run_batch(scenario: Scenario, controller: str, seeds: Sequence[int], overri
 
     # metrics only (keep_trajectory False): a comparison of many long runs must not hold (or pickle) every trajectory
     results = simulate_many(scenario, controller, seeds, overrides=overrides, keep_trajectory=keep_trajectory)
-    if label is not None:
-        for result in results:
-            result.controller = label  # a tuned variant's row: its label, not the controller's name
+    if label is not None:  # a tuned variant's row: its label, not the controller's name
+        results = [dataclasses.replace(result, controller=label) for result in results]
     return results
 
 

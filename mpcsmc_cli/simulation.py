@@ -1,20 +1,34 @@
-"""The closed loop: the only code that advances time, for one run or a batch of runs.
+"""The closed loop: the only code that advances time, for a batch of runs (one run is a batch of one).
 
-:func:`simulate` samples the reference (with Np samples of preview past the
-end) and the seeded disturbance, then for k = 0..N−1: measures x_k, asks the
-controller for u_k (``step(k, t_k, x_k)``), records both, and advances the
-plant over [t_k, t_k + Ts) with u_k and d_k held:
+:func:`simulate_batch` samples the reference (with Np samples of preview past
+the end) and each run's seeded disturbance, then for k = 0..N−1: measures x_k,
+asks the controller for u_k (``step(k, t_k, x_k, active)``), records both,
+and advances the plant over [t_k, t_k + Ts) with u_k and d_k held:
 
 ``euler``  x_{k+1} = x_k + Ts f(x_k, u_k, d_k)   (the paper)
 ``rk4``    ``substeps`` classical Runge-Kutta steps of Ts/substeps; the
            sinusoidal part of d is evaluated continuously, its noise held.
 
-If the state becomes NaN/inf or leaves ``simulation.divergence_bound``, or a
-controller returns a non-finite u, the run stops there: what was computed is
-kept (the samples whose u was applied) and the result is flagged
-``status = "diverged"`` with a diagnostic. A run whose samples are finite but
-whose metric sums overflow is flagged ``status = "overflow"``. Either way its
-metrics are NaN (null in JSON; the fallback count stays).
+The B runs (many seeds of a ``compare``, many plants of a ``robust`` study)
+advance together along a batch axis, each with its own controller state,
+stopping at its own sample, and every result equal to the bit to the one
+the same run gives alone (the MPC's too: a batch's cores solve in one C call
+a sample or one by one with numpy, the single run's arithmetic either way,
+:mod:`mpcsmc_cli.controllers.mpc`). :func:`simulate` is the batch of one. A
+batch's values (the states, the controller's outputs) are floats when B = 1
+and arrays of shape (B,) otherwise, through the same code
+(:func:`mpcsmc_cli.controllers.base.batch_ops` gives the few operations that
+are not arithmetic): one run through arrays of one element would cost over
+ten times more per sample (numpy's per-call overhead), and a single run is
+the common case of ``simulate`` and of the MPC benchmarks.
+
+If a run's state becomes NaN/inf or leaves ``simulation.divergence_bound``,
+or its controller returns a non-finite u, that run stops there (the others
+go on): what was computed is kept (the samples whose u was applied) and the
+result is flagged ``status = "diverged"`` with a diagnostic. A run whose
+samples are finite but whose metric sums overflow is flagged ``status =
+"overflow"``. Either way its metrics are NaN (null in JSON; the fallback
+count stays).
 
 With ``[implementation]`` effects (:mod:`mpcsmc_cli.implementation`) the
 controller is given the measured state (encoder, speed by difference, current
@@ -25,19 +39,8 @@ With every key at its default none of that code runs.
 e = r − θ, or r − ω when ``reference.quantity = "speed"``. A step
 experiment (:func:`step_instant`) adds a ``step`` block to the metrics
 (:func:`mpcsmc_cli.metrics.step_metrics`; all NaN for a diverged run).
-
-:func:`simulate_batch` runs B such loops together (many seeds of a
-``compare``, many plants of a ``robust`` study): the same sample loop over
-arrays of shape (B,), each run with its own controller state, stopping at its
-own sample, and every result equal to the bit to the one :func:`simulate`
-gives for that run alone (the MPC's too: a batch's cores solve in one C call
-a sample or one by one with numpy, the single run's arithmetic either way,
-:mod:`mpcsmc_cli.controllers.mpc`). The two loops share their setup and the whole
-finishing of a run (:func:`_finish_run`: trajectory, diagnostics, metrics,
-status); :func:`simulate` keeps its loop on Python floats because one run
-through the array loop costs over ten times more per sample (numpy's
-per-call overhead on arrays of one element), and a single run is the common
-case of ``simulate`` and of the MPC benchmarks.
+Every run is finished by the same code (:func:`_finish_run`: trajectory,
+diagnostics, metrics, status).
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from mpcsmc_cli.controllers import Controller, make_controller
-from mpcsmc_cli.controllers.base import BatchOutput, libm_tanh
+from mpcsmc_cli.controllers.base import StepOutput, batch_ops
 from mpcsmc_cli.disturbance import deterministic_part, has_load, load_part, noise_samples
 from mpcsmc_cli.implementation import MEASURED_COLUMNS, loop_effects
 from mpcsmc_cli.metrics import (STEP_METRIC_NAMES, current_limit_metrics, solve_time_summary, step_metrics,
@@ -64,7 +67,6 @@ from mpcsmc_cli.scenario import PlantParams, Scenario, dump_scenario, readings
 from mpcsmc_cli.tracking import TRAJECTORY_COLUMN
 
 
-@expected_overflow  # a diverging loop overflows; the loop below reports it as diverged
 def simulate(
     scenario: Scenario,
     controller: str | Controller = "hybrid",
@@ -72,7 +74,7 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
     overrides: list[str] | None = None,
 ) -> SimResult:
-    """Run one closed loop and return its :class:`SimResult`.
+    """Run one closed loop (a batch of one, :func:`simulate_batch`) and return its :class:`SimResult`.
 
     Parameters
     ----------
@@ -82,7 +84,7 @@ def simulate(
         ``dsmc``, or a controller object (:mod:`mpcsmc_cli.controllers.base`:
         ``name``, ``reset``, ``step`` and the optional ``preview_samples`` and
         ``diagnostics``, which give its post-processing: Lyapunov traces,
-        solver statistics, design figures). The result records its ``name``.
+        solver statistics, design figures), used itself (not a copy). The result records its ``name``.
     seed : int, optional
         Seed of the disturbance noise; default ``scenario.disturbance.seed``.
     progress : callable, optional
@@ -90,111 +92,18 @@ def simulate(
     overrides : list of str, optional
         The ``--set`` strings that made the scenario (recorded only).
     """
-    if isinstance(controller, str):
-        ctrl = make_controller(controller)
-    else:
-        ctrl, controller = controller, controller.name
-    sim = scenario.simulation
-    Ts, N = sim.Ts, scenario.n_steps
     seed = scenario.disturbance.seed if seed is None else int(seed)
-    p = scenario.plant  # the truth the loop integrates; the controllers read scenario.model_plant
-
-    reference = sample_reference(scenario.reference, Ts, N + _preview(ctrl, scenario) + 1,
-                                 base_dir=scenario.base_dir, source=scenario.source)
-    t = reference.t[:N]
-    noise = noise_samples(scenario.disturbance, N, seed)
-    d = deterministic_part(scenario.disturbance, t) + noise
-
-    # the recorded columns as lists (cheaper per sample than numpy item stores), arrays after the loop
-    cols = {name: [math.nan] * N for name in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat")}
-    fallback = [False] * N
-    ctrl.reset(scenario, reference)
-
-    theta, omega, current = (float(v) for v in sim.x0)
-    bound = sim.divergence_bound
-    tanh = math.tanh  # the plant's friction on floats (:func:`mpcsmc_cli.plant.motor_rates`)
-    use_rk4 = sim.integrator == "rk4"
-    dist = scenario.disturbance
-    every = max(1, N // 100)
-    status, message, n = "ok", "", N
-    u_col, um_col, us_col, s_col, k_col, st_col, dh_col = (
-        cols[c] for c in ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat"))
-
-    t_list, d_list = t.tolist(), d.tolist()  # floats, cheaper than numpy scalars per sample
-    # the measured states, as floats in lists (cheaper per sample than stores into X)
-    thetas, omegas, currents = [math.nan] * N, [math.nan] * N, [math.nan] * N
-    effects = loop_effects(scenario)  # None: the ideal loop, its former operations alone
-    if effects is not None:
-        effects.start(N)
-    t_start = time.perf_counter()
-    for k in range(N):
-        thetas[k] = theta
-        omegas[k] = omega
-        currents[k] = current
-        if effects is None:
-            out = ctrl.step(k, t_list[k], (theta, omega, current))
-        else:  # the controller sees the measured state
-            out = ctrl.step(k, t_list[k], effects.measure(k, theta, omega, current))
-        u = out.u
-        if not math.isfinite(u):
-            # a state within the bound can still overflow a controller's arithmetic (NaN u);
-            # applying it would poison the plant and the metrics: stop, keep samples 0..k-1
-            status = "diverged"
-            message = (
-                f"the {controller} controller returned u = {float(u)!r} at t = {t[k]:.4g} s "
-                f"(theta={theta:.4g}, omega={omega:.4g}, i={current:.4g}); the run stops, "
-                f"{k} of {N} samples kept"
-            )
-            n = k
-            break
-        u_col[k] = u
-        um_col[k] = out.u_mpc
-        us_col[k] = out.u_smc
-        s_col[k] = out.s
-        k_col[k] = out.k
-        st_col[k] = out.solve_s
-        dh_col[k] = out.d_hat
-        fallback[k] = out.fallback
-        if effects is not None:  # the voltage the motor gets: D(Q(c_{k-d}))
-            u = effects.applied(k, u_col)
-        dk = d_list[k]
-        if use_rk4:
-            theta, omega, current = _rk4(theta, omega, current, u, t[k], noise[k], dist, p, Ts, sim.substeps)
-        else:
-            domega, dcurrent = motor_rates(omega, current, u, dk, p, tanh)
-            theta, omega, current = theta + Ts * omega, omega + Ts * domega, current + Ts * dcurrent
-        if not (abs(theta) <= bound and abs(omega) <= bound and abs(current) <= bound):
-            # not (… <= bound) is also true for NaN
-            status = "diverged"
-            message = (
-                f"state left the bound {bound:g} (or became NaN/inf) after t = {t[k]:.4g} s: "
-                f"theta={theta:.4g}, omega={omega:.4g}, i={current:.4g}; the run stops, "
-                f"{k + 1} of {N} samples kept"
-            )
-            n = k + 1
-            break
-        if progress is not None and k % every == 0:
-            progress(k, N)
-    loop_s = time.perf_counter() - t_start
-    if progress is not None:
-        progress(N if status == "ok" else n, N)
-
-    diagnostics = getattr(ctrl, "diagnostics", None)
-    return _finish_run(
-        scenario, controller, seed, p, reference, d, n, status, message, loop_s,
-        states=(thetas, omegas, currents), cols=cols, fallback=fallback,
-        diagnostics=(lambda traj, plant: diagnostics(traj, plant)) if diagnostics is not None else None,
-        scenario_toml=dump_scenario(scenario.with_updates(disturbance={"seed": seed})),
-        overrides=overrides, measured=effects.cols if effects is not None else None)
+    return simulate_batch(scenario, controller, [seed], overrides=overrides, progress=progress)[0]
 
 
 #: Most memory the recorded samples of one batch may take [bytes]; a larger batch is run in parts.
 BATCH_BYTES = 256 << 20
-#: Bytes recorded per sample and run: 13 float columns (states, controller outputs, d, noise) and a flag.
-BATCH_BYTES_PER_SAMPLE = 13 * 8 + 1
+#: Bytes recorded per sample and run: 10 float columns (states, controller outputs) and a flag, each held
+#: twice while the per-sample record becomes the columns, and d and the noise.
+BATCH_BYTES_PER_SAMPLE = 2 * (10 * 8 + 1) + 2 * 8
 
 
-@expected_overflow
+@expected_overflow  # a diverging loop overflows; the loop reports it as diverged
 def simulate_batch(
     scenario: Scenario,
     controller: str | Controller = "hybrid",
@@ -204,27 +113,26 @@ def simulate_batch(
     keep_trajectory: bool = True,
     progress: Callable[[int, int], None] | None = None,
 ) -> list[SimResult]:
-    """Run B closed loops together along a batch axis; element b equals ``simulate`` of run b to the bit
+    """Run B closed loops together along a batch axis; element b equals the batch of one of run b to the bit
     (the MPC's too, on the C solve or numpy: see the module docstring).
 
     The runs share the scenario (reference, controller settings, integrator) and
     differ in the disturbance seed and, optionally, in the plant the loop
     integrates (``plants``: the truth of each run; the controllers still read
-    ``scenario.model_plant``). The states are three arrays of shape (B,),
-    advanced by :func:`mpcsmc_cli.plant.motor_rates` (Euler or RK4) with the
-    friction's tanh taken element by element by ``math.tanh``, as the single
-    run does (:func:`mpcsmc_cli.controllers.base.libm_tanh`). Seed s draws the
+    ``scenario.model_plant``). The states are three batch values (floats for
+    one run, arrays of shape (B,)), advanced by :func:`mpcsmc_cli.plant.motor_rates`
+    (Euler or RK4) with the friction's tanh ``math.tanh`` of each element
+    (:func:`mpcsmc_cli.controllers.base.libm_tanh`). Seed s draws the
     noise a single run with seed s draws. Each run stops at its own sample
     when its state leaves the divergence bound or its u is not finite; the
-    others go on. A controller with ``reset_batch``/``step_batch`` (pid,
-    open-loop, smc, hybrid, mpc) advances all runs at once; any other is run
-    as one copy per element.
+    others go on. A controller of this package (``batch_axis``) advances all
+    runs at once; any other is run as one copy per element (for one run: itself).
 
     Parameters
     ----------
     scenario : Scenario
     controller : str or Controller
-        As for :func:`simulate`; an object without ``step_batch`` is deep-copied per run.
+        As for :func:`simulate`; an object without ``batch_axis`` is deep-copied per run (when B > 1).
     seeds : sequence of int, optional
         One disturbance seed per run; default ``scenario.disturbance.seed`` for every plant.
     plants : sequence of PlantParams, optional
@@ -264,11 +172,14 @@ def simulate_batch(
         proto = make_controller(controller)
     else:
         name, proto = controller.name, controller
-    if getattr(proto, "step_batch", None) is not None:
+    if getattr(proto, "batch_axis", False):
         ctrl = proto
+    elif B == 1:
+        ctrl = _PerRun([proto])
     else:
         ctrl = _PerRun([make_controller(name) if isinstance(controller, str) else copy.deepcopy(proto)
                         for _ in range(B)])
+    ops = batch_ops(B)
     dist = scenario.disturbance
     truth = [scenario.plant] * B if plants is None else list(plants)
     p = _plant_batch(truth)
@@ -280,21 +191,23 @@ def simulate_batch(
     for b, seed in enumerate(seeds):
         noise[:, b] = noise_samples(dist, N, seed)
     D = deterministic_part(dist, t)[:, None] + noise
-    ctrl.reset_batch(scenario, reference, B)
+    # the disturbance at each sample as a batch value: floats for one run (cheaper than numpy scalars)
+    d_at, noise_at = (D[:, 0].tolist(), noise[:, 0]) if B == 1 else (D, noise)
+    ctrl.reset(scenario, reference, B)
 
-    col_names = ("u", "u_mpc", "u_smc", "s", "k", "solve_s", "d_hat")
-    cols = {c: np.full((N, B), np.nan) for c in col_names}
-    fallback = np.zeros((N, B), dtype=bool)
-    TH, OM, CU = np.full((N, B), np.nan), np.full((N, B), np.nan), np.full((N, B), np.nan)
-    theta, omega, current = (np.full(B, float(v)) for v in sim.x0)
+    # the record, one entry per sample: the state and the controller's StepOutput (columns after the loop)
+    states: list = [None] * N
+    outs: list = [None] * N
+    theta, omega, current = (ops.full(B, float(v)) for v in sim.x0)
     bound = sim.divergence_bound
     use_rk4 = sim.integrator == "rk4"
+    tanh, peak, finite = ops.tanh, ops.peak, ops.finite
     every = max(1, N // 100)
     active = np.ones(B, dtype=bool)
     n_kept = [N] * B
     status, message = ["ok"] * B, [""] * B
     t_list = t.tolist()
-    add_reduce, max_reduce = np.add.reduce, np.maximum.reduce
+    step = ctrl.step
 
     def stop_runs(stop, kept: int, why) -> np.ndarray:
         """Mark the runs in ``stop`` diverged (message ``why(b)``, ``kept`` samples kept); the runs still going."""
@@ -306,50 +219,49 @@ def simulate_batch(
 
     effects = loop_effects(scenario)  # None: the ideal loop, its former operations alone
     if effects is not None:
-        effects.start_batch(N, B)
+        effects.start(N, B)
     t_start = time.perf_counter()
     with np.errstate(all="ignore"):  # a stopped run's row may overflow; it is never read
         for k in range(N):
-            TH[k], OM[k], CU[k] = theta, omega, current
+            x = (theta, omega, current)
+            states[k] = x
             if effects is None:
-                out = ctrl.step_batch(k, t_list[k], (theta, omega, current), active)
+                out = step(k, t_list[k], x, active)
             else:  # the controllers see the measured states
-                out = ctrl.step_batch(k, t_list[k], effects.measure_batch(k, theta, omega, current), active)
+                out = step(k, t_list[k], effects.measure(k, theta, omega, current), active)
             u = out.u
-            if not math.isfinite(add_reduce(u)):  # a sum of finite values can overflow: then look closer
-                bad = ~np.isfinite(u)
+            if not finite(u):  # (a batch: a sum of finite values can overflow, then look closer)
+                uu, th, om, cu = (np.atleast_1d(v) for v in (u, theta, omega, current))
+                bad = ~np.isfinite(uu)
                 stop = active & bad
                 if stop.any():
-                    # as simulate: u is not applied, samples 0..k-1 are kept
+                    # a state within the bound can still overflow a controller's arithmetic (NaN u);
+                    # applying it would poison the plant and the metrics: stop, keep samples 0..k-1
                     active = stop_runs(stop, k, lambda b: (
-                        f"the {name} controller returned u = {float(u[b])!r} at t = {t[k]:.4g} s "
-                        f"(theta={theta[b]:.4g}, omega={omega[b]:.4g}, i={current[b]:.4g}); the run stops, "
+                        f"the {name} controller returned u = {float(uu[b])!r} at t = {t[k]:.4g} s "
+                        f"(theta={th[b]:.4g}, omega={om[b]:.4g}, i={cu[b]:.4g}); the run stops, "
                         f"{k} of {N} samples kept"))
                     if not active.any():
                         break
                 u = np.where(bad, 0.0, u)  # a stopped run's u is not applied: its motor rests (never read)
-            for c, values in zip(col_names, (u, out.u_mpc, out.u_smc, out.s, out.k, out.solve_s, out.d_hat)):
-                if values is not None:
-                    cols[c][k] = values
-            if out.fallback is not None:
-                fallback[k] = out.fallback
+            outs[k] = out
             if effects is not None:  # the voltages the motors get: D(Q(c_{k-d}))
-                u = effects.applied_batch(k, cols["u"], B)
+                u = effects.applied(k, u)
             if use_rk4:
-                theta, omega, current = _rk4(theta, omega, current, u, t[k], noise[k], dist, p, Ts, sim.substeps,
-                                             libm_tanh)
+                theta, omega, current = _rk4(theta, omega, current, u, t[k], noise_at[k], dist, p, Ts, sim.substeps,
+                                             tanh)
             else:
-                domega, dcurrent = motor_rates(omega, current, u, D[k], p, libm_tanh)
+                domega, dcurrent = motor_rates(omega, current, u, d_at[k], p, tanh)
                 theta, omega, current = theta + Ts * omega, omega + Ts * domega, current + Ts * dcurrent
-            # not (… <= bound) is also true for NaN (max_reduce propagates it)
-            if not (max_reduce(np.abs(theta)) <= bound and max_reduce(np.abs(omega)) <= bound
-                    and max_reduce(np.abs(current)) <= bound):
-                inside = (np.abs(theta) <= bound) & (np.abs(omega) <= bound) & (np.abs(current) <= bound)
+            # not (… <= bound) is also true for NaN (a batch's peak propagates it)
+            if not (peak(theta) <= bound and peak(omega) <= bound and peak(current) <= bound):
+                th, om, cu = (np.atleast_1d(v) for v in (theta, omega, current))
+                inside = (np.abs(th) <= bound) & (np.abs(om) <= bound) & (np.abs(cu) <= bound)
                 stop = active & ~inside
                 if stop.any():
                     active = stop_runs(stop, k + 1, lambda b: (
                         f"state left the bound {bound:g} (or became NaN/inf) after t = {t[k]:.4g} s: "
-                        f"theta={theta[b]:.4g}, omega={omega[b]:.4g}, i={current[b]:.4g}; the run stops, "
+                        f"theta={th[b]:.4g}, omega={om[b]:.4g}, i={cu[b]:.4g}; the run stops, "
                         f"{k + 1} of {N} samples kept"))
                     if not active.any():
                         break
@@ -360,29 +272,63 @@ def simulate_batch(
     if progress is not None:
         progress(N if all(st == "ok" for st in status) else max(n_kept), N)
 
-    diagnostics = getattr(ctrl, "diagnostics_batch", None)
+    K = max(n_kept)  # samples recorded for every run that needs them
+    X = _columns(states[:K], (float,) * 3, B)
+    cols = _columns(outs[:K], _OUT_DTYPES, B)
+    del states, outs
+    measured = None
+    if effects is not None:
+        measured = {c: _record(v[:K], B) for c, v in effects.columns().items()}
+    diagnostics = getattr(ctrl, "diagnostics", None)
     tomls = _scenario_tomls(scenario, seeds, plants)
-    # the recorded (N, B) arrays transposed a block of runs at a time, so that each run's column is
+    if B == 1:
+        return [_finish_run(
+            scenario, name, seeds[0], truth[0], reference, D[:, 0], n_kept[0], status[0], message[0], loop_s,
+            states=X, cols=dict(zip(StepOutput._fields, cols)), fallback=cols[StepOutput._fields.index("fallback")],
+            diagnostics=(lambda traj, plant: diagnostics(traj, plant, 0)) if diagnostics is not None else None,
+            scenario_toml=tomls[0], overrides=overrides, keep_trajectory=keep_trajectory, measured=measured)]
+    # the recorded (K, B) arrays transposed a block of runs at a time, so that each run's column is
     # contiguous (a strided column of a large batch touches a cache line per sample, for every copy
     # _finish_run makes); blocks, not whole arrays, so the copies reuse memory instead of faulting in
     # fresh pages
     rows = np.ascontiguousarray
-    bcols = effects.bcols if effects is not None else None
+    fields = StepOutput._fields
     results = []
     for b0 in range(0, B, FINISH_BLOCK):
         blk = slice(b0, min(B, b0 + FINISH_BLOCK))
-        Db, THb, OMb, CUb, FBb = (rows(a[:, blk].T) for a in (D, TH, OM, CU, fallback))
-        colsb = {c: rows(v[:, blk].T) for c, v in cols.items()}
-        measb = {c: rows(np.asarray(v)[:, blk].T) for c, v in bcols.items()} if bcols is not None else None
+        Db = rows(D[:, blk].T)
+        Xb = [rows(a[:, blk].T) for a in X]
+        colsb = {c: rows(v[:, blk].T) for c, v in zip(fields, cols)}
+        measb = {c: rows(v[:, blk].T) for c, v in measured.items()} if measured is not None else None
         for j, b in enumerate(range(blk.start, blk.stop)):
             results.append(_finish_run(
                 scenario, name, seeds[b], truth[b], reference, Db[j], n_kept[b], status[b], message[b], loop_s,
-                states=(THb[j], OMb[j], CUb[j]), cols={c: v[j] for c, v in colsb.items()},
-                fallback=FBb[j],
-                diagnostics=(lambda traj, plant, b=b: diagnostics(b, traj, plant)) if diagnostics is not None else None,
+                states=[v[j] for v in Xb], cols={c: v[j] for c, v in colsb.items()}, fallback=colsb["fallback"][j],
+                diagnostics=(lambda traj, plant, b=b: diagnostics(traj, plant, b)) if diagnostics is not None else None,
                 scenario_toml=tomls[b], overrides=overrides, keep_trajectory=keep_trajectory,
                 measured={c: v[j] for c, v in measb.items()} if measb is not None else None))
     return results
+
+
+def _record(values: list, B: int, dtype=float):
+    """A per-sample record of batch values as one column: the list of floats itself for one run, else a
+    (len(values), B) array (a field left at its float default, NaN or False, fills its row)."""
+    if B == 1:
+        return values
+    a = np.empty((len(values), B), dtype=dtype)
+    for k, v in enumerate(values):
+        a[k] = v
+    return a
+
+
+def _columns(record: list, dtypes: Sequence, B: int) -> list:
+    """The columns (:func:`_record`, of ``dtypes``) of a per-sample record of tuples (states, StepOutputs)."""
+    fields = list(zip(*record)) if record else [()] * len(dtypes)
+    return [_record(list(f), B, dtype) for f, dtype in zip(fields, dtypes)]
+
+
+#: The dtype of each :class:`StepOutput` field's column
+_OUT_DTYPES = tuple(bool if f == "fallback" else float for f in StepOutput._fields)
 
 
 #: Runs of a batch whose recorded columns :func:`simulate_batch` transposes together before finishing them.
@@ -423,24 +369,23 @@ def simulate_many(
     for b, seed in enumerate(seeds):
         sc = scenario if plants is None else plant_run_scenario(scenario, plants[b])
         ctrl = controller if isinstance(controller, str) else copy.deepcopy(controller)
-        res = simulate(sc, ctrl, seed=seed, overrides=overrides)
-        if not keep_trajectory:
-            res.trajectory = {name: np.zeros(0) for name in res.trajectory}
-        results.append(res)
+        results += simulate_batch(sc, ctrl, [seed], overrides=overrides, keep_trajectory=keep_trajectory)
     return results
 
 
 class _PerRun:
-    """A controller without ``step_batch`` run as one copy per element of the batch."""
+    """A controller without ``batch_axis`` run as one copy per element of the batch (for one run: itself)."""
 
     def __init__(self, controllers: list):
         self.controllers = controllers
 
-    def reset_batch(self, scenario: Scenario, reference, n: int) -> None:
+    def reset(self, scenario: Scenario, reference, n: int) -> None:
         for c in self.controllers:
             c.reset(scenario, reference)
 
-    def step_batch(self, k: int, t: float, X, active) -> BatchOutput:
+    def step(self, k: int, t: float, X, active) -> StepOutput:
+        if len(self.controllers) == 1:
+            return self.controllers[0].step(k, t, X)
         n = len(self.controllers)
         nan = math.nan
         u, u_mpc, u_smc, s, gain, solve_s, d_hat = ([nan] * n for _ in range(7))
@@ -450,12 +395,12 @@ class _PerRun:
             out = self.controllers[b].step(k, t, (th[b], om[b], cu[b]))
             u[b], u_mpc[b], u_smc[b], s[b], gain[b] = out.u, out.u_mpc, out.u_smc, out.s, out.k
             fallback[b], solve_s[b], d_hat[b] = out.fallback, out.solve_s, out.d_hat
-        return BatchOutput(u=np.array(u, dtype=float), u_mpc=np.array(u_mpc, dtype=float),
-                           u_smc=np.array(u_smc, dtype=float), s=np.array(s, dtype=float),
-                           k=np.array(gain, dtype=float), fallback=np.array(fallback, dtype=bool),
-                           solve_s=np.array(solve_s, dtype=float), d_hat=np.array(d_hat, dtype=float))
+        return StepOutput(u=np.array(u, dtype=float), u_mpc=np.array(u_mpc, dtype=float),
+                          u_smc=np.array(u_smc, dtype=float), s=np.array(s, dtype=float),
+                          k=np.array(gain, dtype=float), fallback=np.array(fallback, dtype=bool),
+                          solve_s=np.array(solve_s, dtype=float), d_hat=np.array(d_hat, dtype=float))
 
-    def diagnostics_batch(self, b: int, trajectory: dict, plant) -> dict:
+    def diagnostics(self, trajectory: dict, plant, b: int = 0) -> dict:
         diagnostics = getattr(self.controllers[b], "diagnostics", None)
         return diagnostics(trajectory, plant) if diagnostics is not None else {}
 

@@ -26,24 +26,28 @@ complete controller):
     solver status, become ``solver_failures``), ``controller_info`` (a dict
     of design figures, reported as ``timing.controller_info``).
 
-The batched closed loop (:func:`~mpcsmc_cli.simulation.simulate_batch`)
-advances B independent runs (seeds, plant samples) together. A controller
-that can do so vectorised has three more optional methods; one without them
-is run as B copies of itself, element by element, so every controller works:
+The loop advances B runs together (B seeds, B plant samples; one run is a batch of one), and a
+controller of this package steps all of them at once: it has ``batch_axis = True`` and
 
-``reset_batch(scenario, reference, n)``
+``reset(scenario, reference, n=1)``
     Prepare n independent runs (each its own state: gain, integrator, plan).
-``step_batch(k, t, X, active) -> BatchOutput``
-    Control of every run at sample k from X = (θ, ω, i), three arrays of
-    shape (n,); ``active`` (bool, shape (n,)) marks the runs still going (the
-    others stopped: their rows hold anything, NaN included, and their outputs
-    are ignored). Element b must equal, to the bit, what ``step`` of a single
-    run gives at the same state: so the friction's tanh is
-    :func:`libm_tanh` (``math.tanh`` per element; ``numpy.tanh`` differs in
-    the last ulp), and ``min``/``max``/saturation keep the scalar comparison
-    order (:func:`saturate_batch`, :func:`sat_batch`).
-``diagnostics_batch(b, trajectory, plant) -> dict``
-    What ``diagnostics`` gives for run b alone.
+``step(k, t, x, active=None) -> StepOutput``
+    Control of every run at sample k from x = (θ, ω, i). The values of a batch are floats when
+    n = 1 and arrays of shape (n,) otherwise (numpy's per-call cost on arrays of one element is
+    over ten times the float arithmetic's, and one run is the common case); the arithmetic is
+    the same code for both, and the few operations that are not arithmetic (tanh, saturation,
+    min/max, where) come from :func:`batch_ops`, chosen once in ``reset``. ``active`` (bool,
+    shape (n,)) marks the runs still going (the others stopped: their rows hold anything, NaN
+    included, and their outputs are ignored). Element b equals, to the bit, what a batch of one
+    gives at the same state: so the friction's tanh is :func:`libm_tanh` (``math.tanh`` per
+    element; ``numpy.tanh`` differs in the last ulp), and ``min``/``max``/saturation keep the
+    scalar comparison order (:class:`ArrayOps`). The fields of its :class:`StepOutput` are then
+    arrays of shape (n,) (``u`` always; a field that does not apply may stay the float NaN).
+``diagnostics(trajectory, plant, b=0) -> dict``
+    What the post-processing above gives for run b.
+
+Any other object with ``name``, ``reset(scenario, reference)`` and ``step(k, t, x)`` (a user's
+controller) is run as one copy per run of the batch, element by element, so every controller works.
 """
 
 from __future__ import annotations
@@ -60,7 +64,8 @@ NAN = math.nan
 
 
 class StepOutput(NamedTuple):
-    """What a controller computed at one sample (NaN where a field does not apply)."""
+    """What a controller computed at one sample (NaN where a field does not apply): floats for a batch of
+    one run, arrays of shape (n,) for a batch of n (a field that applies to no run may stay NaN)."""
 
     u: float
     """Applied voltage, already within ±u_max."""
@@ -95,19 +100,6 @@ class Diagnostics(TypedDict, total=False):
     V_dot: np.ndarray
     solver_statistics: SolverStatistics
     controller_info: dict
-
-
-class BatchOutput(NamedTuple):
-    """:class:`StepOutput` of a batch of runs: arrays of shape (n,); None where a field is NaN for every run."""
-
-    u: np.ndarray
-    u_mpc: np.ndarray | None = None
-    u_smc: np.ndarray | None = None
-    s: np.ndarray | None = None
-    k: np.ndarray | None = None
-    fallback: np.ndarray | None = None
-    solve_s: np.ndarray | None = None
-    d_hat: np.ndarray | None = None
 
 
 @runtime_checkable
@@ -145,3 +137,109 @@ def sat_batch(z: np.ndarray) -> np.ndarray:
 def libm_tanh(a: np.ndarray) -> np.ndarray:
     """``math.tanh`` of every element of a 1-D array (numpy's vectorised tanh may differ in the last ulp)."""
     return np.fromiter(map(math.tanh, a.tolist()), dtype=float, count=a.shape[0])
+
+
+class FloatOps:
+    """The operations of :func:`batch_ops` on a batch of one run: its values are Python floats."""
+
+    tanh = staticmethod(math.tanh)
+    saturate = staticmethod(saturate)
+    sat = staticmethod(sat)
+    abs = staticmethod(abs)
+    #: min(a, b) is b where b < a, else a; max(a, b) is b where b > a, else a (:class:`ArrayOps` the same)
+    minimum = staticmethod(min)
+    maximum = staticmethod(max)
+    floor = staticmethod(math.floor)
+    #: round half to even, as numpy's rint
+    rint = staticmethod(round)
+    any = staticmethod(bool)
+
+    @staticmethod
+    def where(cond, a, b):
+        return a if cond else b
+
+    @staticmethod
+    def full(n: int, value: float) -> float:
+        return value
+
+    @staticmethod
+    def put(a, runs, b):
+        """a with the elements of ``runs`` taken from b (a batch of one: ``runs`` is [0], so b)."""
+        return b
+
+    @staticmethod
+    def scatter(n: int, runs, values):
+        """The batch value that is ``values`` at ``runs`` and NaN elsewhere (a batch of one: values[0])."""
+        return values[0]
+
+    @staticmethod
+    def item(x, b: int):
+        """Run b's values of a batch value (or of a tuple of them) as floats."""
+        return x
+
+    @staticmethod
+    def peak(v) -> float:
+        """The largest |v| over the runs (NaN when any is NaN)."""
+        return abs(v)
+
+    finite = staticmethod(math.isfinite)
+    """Whether every run's value is finite (on a batch: a finite sum; a sum can overflow, so look closer)."""
+
+
+class ArrayOps:
+    """The operations of :func:`batch_ops` on a batch of n > 1 runs: arrays of shape (n,), element by element
+    the value :class:`FloatOps` gives (the same IEEE operations; NaN and −0.0 alike)."""
+
+    tanh = staticmethod(libm_tanh)
+    saturate = staticmethod(saturate_batch)
+    sat = staticmethod(sat_batch)
+    abs = staticmethod(np.abs)
+    any = staticmethod(np.any)
+    where = staticmethod(np.where)
+    full = staticmethod(np.full)
+
+    @staticmethod
+    def minimum(a, b):
+        return np.where(b < a, b, a)
+
+    @staticmethod
+    def maximum(a, b):
+        return np.where(b > a, b, a)
+
+    @staticmethod
+    def floor(a):
+        return np.floor(a) + 0.0  # + 0.0: -0.0 as math.floor gives it, 0.0
+
+    @staticmethod
+    def rint(a):
+        return np.rint(a) + 0.0
+
+    @staticmethod
+    def put(a, runs, b):
+        a[runs] = b[runs]
+        return a
+
+    @staticmethod
+    def scatter(n: int, runs, values):
+        a = np.full(n, NAN)
+        a[runs] = values
+        return a
+
+    @staticmethod
+    def item(x, b: int):
+        if isinstance(x, tuple):
+            return tuple(float(v[b]) for v in x)
+        return float(x[b])
+
+    @staticmethod
+    def peak(v) -> float:
+        return np.maximum.reduce(np.abs(v))
+
+    @staticmethod
+    def finite(u) -> bool:
+        return math.isfinite(np.add.reduce(u))
+
+
+def batch_ops(n: int) -> type[FloatOps] | type[ArrayOps]:
+    """The operations on a batch of n runs' values: :class:`FloatOps` for one run, :class:`ArrayOps` for more."""
+    return FloatOps if n == 1 else ArrayOps

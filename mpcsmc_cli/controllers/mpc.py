@@ -59,7 +59,7 @@ import time
 import numpy as np
 
 from mpcsmc_cli import tracking
-from mpcsmc_cli.controllers.base import StepOutput, saturate
+from mpcsmc_cli.controllers.base import NAN, StepOutput, batch_ops
 from mpcsmc_cli.controllers.qp import _primal_active_set, solve_box_qp  # noqa: F401 (home: qp.py)
 from mpcsmc_cli.controllers.qp import solve_box_qp_soft
 from mpcsmc_cli.controllers.qp import prepare as prepare_qp
@@ -646,77 +646,82 @@ class MPCController:
     """MPC alone: u = u_MPC (within the box by construction)."""
 
     name = "mpc"
+    batch_axis = True
 
-    def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
+    def reset(self, scenario: Scenario, reference: ReferenceSamples, n: int = 1) -> None:
+        """n runs, each its own MPCCore (plan, warm start, observer: :class:`MPCRuns`) and SMC backup."""
         from mpcsmc_cli.controllers.smc import AdaptiveSMC
 
-        self.core = MPCCore(scenario, reference)
+        self.mpc = MPCRuns(scenario, reference, n)
+        self._mpc_step = self.mpc.step
         self.u_max = scenario.actuator.u_max
-        self.backup = AdaptiveSMC()  # applied only when the MPC has no plan left
-        self.backup.reset(scenario, reference)
-        self._u_prev: float | None = None
-
-    def step(self, k: int, t: float, x) -> StepOutput:
-        core = self.core
-        if core.observer is not None:
-            core.observe(t, x, self._u_prev)
-        u_mpc, fallback, elapsed = core.step(k, x)
-        if u_mpc is None:
-            u_smc, s, gain = self.backup.control(k, x)
-            out = StepOutput(u=saturate(u_smc, self.u_max), u_smc=u_smc, s=s, k=gain, fallback=True,
-                             solve_s=elapsed, d_hat=core.d_hat)
-        else:
-            out = StepOutput(u=saturate(u_mpc, self.u_max), u_mpc=u_mpc, fallback=fallback, solve_s=elapsed,
-                             d_hat=core.d_hat)
-        self._u_prev = out.u
-        return out
-
-    def diagnostics(self, trajectory: dict, plant: PlantParams) -> dict:
-        """The solver statistics, and V, V̇ where the SMC backup ran."""
-        return {**self.backup.diagnostics(trajectory, plant), "solver_statistics": self.core.solver_statistics()}
-
-    # -- the batch of runs (mpcsmc_cli.controllers.base): one MPCCore and one SMC backup per run --
-
-    def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
-        """n runs, each its own MPCCore (plan, warm start, observer) and SMC backup."""
-        from mpcsmc_cli.controllers.smc import AdaptiveSMC
-
-        self.cores = batch_cores(scenario, reference, n)
-        self._observed = any(core.observer is not None for core in self.cores)
-        self.u_max = scenario.actuator.u_max
-        self.backups = []
+        self.backups = []  # applied only to a run whose MPC has no plan left (each its own gain)
         for _ in range(n):
             backup = AdaptiveSMC()
             backup.reset(scenario, reference)
             self.backups.append(backup)
-        self._u_prevs: list[float | None] = [None] * n
+        self._u_prev = None
+        self._n = n
+        self._ops = ops = batch_ops(n)
+        self._saturate = ops.saturate
 
-    def step_batch(self, k: int, t: float, X, active):
-        """:meth:`step` of every active run (the MPC is solved per run: ``MPCCore.step``)."""
-        from mpcsmc_cli.controllers.base import BatchOutput, saturate_batch
+    @property
+    def core(self) -> MPCCore:
+        """The MPC core of the first run (of the only one, for a single run)."""
+        return self.mpc.cores[0]
 
-        u_mpc, fallback, solve_s, d_hat, no_plan = solve_cores(self.cores, k, t, X, active, self._observed,
-                                                                self._u_prevs)
-        u = saturate_batch(u_mpc, self.u_max)
-        u_smc = s = gain = None
-        if no_plan:  # the SMC backup of those runs alone (it keeps its own gain per run)
-            nan = float("nan")
-            n = len(self.cores)
-            u_smc, s, gain = np.full(n, nan), np.full(n, nan), np.full(n, nan)
-            th, om, cu = X[0].tolist(), X[1].tolist(), X[2].tolist()
-            for b in no_plan:
-                u_smc[b], s[b], gain[b] = self.backups[b].control(k, (th[b], om[b], cu[b]))
-                u[b] = saturate(float(u_smc[b]), self.u_max)
-                fallback[b] = True
-        if self._observed:
-            self._u_prevs = u.tolist()
-        return BatchOutput(u=u, u_mpc=u_mpc, u_smc=u_smc, s=s, k=gain, fallback=fallback, solve_s=solve_s,
-                           d_hat=d_hat)
+    def step(self, k: int, t: float, x, active=None) -> StepOutput:
+        u_mpc, fallback, elapsed, d_hat, no_plan = self._mpc_step(k, t, x, active, self._u_prev)
+        u = self._saturate(u_mpc, self.u_max)
+        u_smc = s = gain = NAN
+        if no_plan:  # the SMC backup of those runs alone (their fallback is already True)
+            ops = self._ops
+            rows = [self.backups[b].control(k, ops.item(x, b)) for b in no_plan]
+            u_smc, s, gain = (ops.scatter(self._n, no_plan, col) for col in zip(*rows))
+            u = ops.put(u, no_plan, self._saturate(u_smc, self.u_max))
+        self._u_prev = u
+        return StepOutput(u, u_mpc, u_smc, s, gain, fallback, elapsed, d_hat)
 
-    def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
-        """:meth:`diagnostics` of run b: its solver statistics, and V, V̇ where its SMC backup ran."""
+    def diagnostics(self, trajectory: dict, plant: PlantParams, b: int = 0) -> dict:
+        """Run b's solver statistics, and V, V̇ where its SMC backup ran."""
         return {**self.backups[b].diagnostics(trajectory, plant),
-                "solver_statistics": self.cores[b].solver_statistics()}
+                "solver_statistics": self.mpc.cores[b].solver_statistics()}
+
+
+#: ``no_plan`` of a batch of one whose run has no plan left
+_THE_RUN = (0,)
+
+
+class MPCRuns:
+    """The MPC of a batch's n runs: one :class:`MPCCore` per run (:func:`batch_cores`), each its own plan,
+    warm start and observer; shared by the hybrid and the MPC alone.
+
+    :meth:`step` gives (u_mpc, fallback, solve_s, d_hat, no_plan) of every run: floats for a batch of one
+    (its core's own step), arrays of shape (n,) otherwise (:func:`solve_cores`); u_mpc is NaN where a run
+    has no plan left, d_hat NaN without observers, ``no_plan`` the runs without a plan.
+    """
+
+    def __init__(self, scenario: Scenario, reference: ReferenceSamples, n: int = 1):
+        self.cores = batch_cores(scenario, reference, n)
+        self.observed = any(core.observer is not None for core in self.cores)
+        self._one = self.cores[0] if n == 1 else None
+
+    def step(self, k: int, t: float, x, active, u_prev):
+        """The MPC of sample k at the measured states x; ``u_prev`` the voltages the runs applied at k − 1
+        (None at k = 0), for the observers."""
+        core = self._one
+        if core is not None:  # a batch of one: its core on floats
+            if core.observer is not None:  # mpc.observer = "on"
+                core.observe(t, x, u_prev)
+            u, fallback, elapsed = core.step(k, x)
+            if u is None:
+                return NAN, fallback, elapsed, core.d_hat, _THE_RUN
+            return u, fallback, elapsed, core.d_hat, ()
+        n = len(self.cores)
+        u_prevs = ([None] * n if u_prev is None else u_prev.tolist()) if self.observed else None
+        u_mpc, fallback, solve_s, d_hat, no_plan = solve_cores(self.cores, k, t, x, active, self.observed,
+                                                                u_prevs)
+        return u_mpc, fallback, solve_s, NAN if d_hat is None else d_hat, no_plan
 
 
 def solve_cores(cores: list[MPCCore], k: int, t: float, X, active, observed: bool, u_prevs: list):

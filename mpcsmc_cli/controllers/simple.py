@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mpcsmc_cli.controllers.base import BatchOutput, StepOutput, saturate, saturate_batch
+from mpcsmc_cli.controllers.base import StepOutput, batch_ops, saturate
 from mpcsmc_cli.reference import ReferenceSamples, first_sample_at
 from mpcsmc_cli.scenario import Scenario
 
@@ -18,29 +18,23 @@ class OpenLoop:
     """
 
     name = "open-loop"
+    batch_axis = True
 
-    def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
-        self.u = saturate(scenario.open_loop.u, scenario.actuator.u_max)
+    def reset(self, scenario: Scenario, reference: ReferenceSamples, n: int = 1) -> None:
+        """n runs (the open loop has no state: they all apply the same u)."""
+        u = saturate(scenario.open_loop.u, scenario.actuator.u_max)
+        self.u = u
         # the first sample at or after step_time, by the reference's own rule
         self.k_step = first_sample_at(scenario.open_loop.step_time, scenario.simulation.Ts)
         # kind != step: the whole excitation, precomputed on the reference's samples (u = 0 before k_step)
         self.seq = None if scenario.open_loop.kind == "step" else excitation(scenario, len(reference.t))
+        self._full, self._n = batch_ops(n).full, n
+        self._on, self._off = self._full(n, u), self._full(n, 0.0)
 
-    def step(self, k: int, t: float, x) -> StepOutput:
+    def step(self, k: int, t: float, x, active=None) -> StepOutput:
         if self.seq is not None:
-            return StepOutput(u=self.seq[k])
-        return StepOutput(u=self.u if k >= self.k_step else 0.0)
-
-    def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
-        """n runs (the open loop has no state: they all apply the same u)."""
-        self.reset(scenario, reference)
-        self._on, self._off = np.full(n, self.u), np.zeros(n)
-        self._n = n
-
-    def step_batch(self, k: int, t: float, X, active) -> BatchOutput:
-        if self.seq is not None:
-            return BatchOutput(u=np.full(self._n, self.seq[k]))
-        return BatchOutput(u=self._on if k >= self.k_step else self._off)
+            return StepOutput(u=self._full(self._n, self.seq[k]))
+        return StepOutput(u=self._on if k >= self.k_step else self._off)
 
 
 def excitation(scenario: Scenario, n: int) -> list[float]:
@@ -93,8 +87,10 @@ class PID:
     """
 
     name = "pid"
+    batch_axis = True
 
-    def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
+    def reset(self, scenario: Scenario, reference: ReferenceSamples, n: int = 1) -> None:
+        """n runs, each its own integral, previous error and derivative term."""
         p = scenario.pid
         self.kp, self.ki, self.kd = p.kp, p.ki, p.kd
         self.tf = p.derivative_filter
@@ -103,43 +99,25 @@ class PID:
         self.u_max = scenario.actuator.u_max
         self.r = reference.r.tolist()  # floats: cheaper per sample than numpy scalars
         self.j = 1 if scenario.reference.quantity == "speed" else 0  # x[j]: θ or ω
-        self.integral = 0.0
-        self.e_prev: float | None = None
-        self.d_prev = 0.0
+        self._ops = ops = batch_ops(n)
+        self._saturate = ops.saturate
+        self.integral = ops.full(n, 0.0)
+        self.e_prev = None
+        self.d_prev = ops.full(n, 0.0)
 
-    def step(self, k: int, t: float, x) -> StepOutput:
+    def step(self, k: int, t: float, x, active=None) -> StepOutput:
         e = self.r[k] - x[self.j]
         e_prev = e if self.e_prev is None else self.e_prev
         d_term = (self.tf * self.d_prev + self.kd * (e - e_prev)) / (self.tf + self.Ts)
         integral = self.integral + e * self.Ts
         u_raw = self.kp * e + self.ki * integral + d_term
-        if self.clamp and abs(u_raw) > self.u_max and e * u_raw > 0:
-            integral = self.integral
-            u_raw = self.kp * e + self.ki * integral + d_term
-        self.integral = integral
-        self.e_prev = e
-        self.d_prev = d_term
-        return StepOutput(u=saturate(u_raw, self.u_max))
-
-    def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
-        """n runs, each its own integral, previous error and derivative term (arrays of shape (n,))."""
-        self.reset(scenario, reference)
-        self.integral = np.zeros(n)
-        self.d_prev = np.zeros(n)
-
-    def step_batch(self, k: int, t: float, X, active) -> BatchOutput:
-        """:meth:`step` of every run at once (the same operations in the same order, element by element)."""
-        e = self.r[k] - X[self.j]
-        e_prev = e if self.e_prev is None else self.e_prev
-        d_term = (self.tf * self.d_prev + self.kd * (e - e_prev)) / (self.tf + self.Ts)
-        integral = self.integral + e * self.Ts
-        u_raw = self.kp * e + self.ki * integral + d_term
         if self.clamp:
-            hold = (np.abs(u_raw) > self.u_max) & (e * u_raw > 0)
-            if hold.any():
-                integral = np.where(hold, self.integral, integral)
-                u_raw = np.where(hold, self.kp * e + self.ki * integral + d_term, u_raw)
+            ops = self._ops
+            hold = (ops.abs(u_raw) > self.u_max) & (e * u_raw > 0)
+            if ops.any(hold):
+                integral = ops.where(hold, self.integral, integral)
+                u_raw = ops.where(hold, self.kp * e + self.ki * integral + d_term, u_raw)
         self.integral = integral
         self.e_prev = e
         self.d_prev = d_term
-        return BatchOutput(u=saturate_batch(u_raw, self.u_max))
+        return StepOutput(u=self._saturate(u_raw, self.u_max))

@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from mpcsmc_cli.controllers.base import BatchOutput, StepOutput, libm_tanh, sat, sat_batch, saturate, saturate_batch
+from mpcsmc_cli.controllers.base import StepOutput, batch_ops
 from mpcsmc_cli.plant import friction_slope_at, motor_rates
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import PlantParams, Scenario, SMCParams
@@ -151,8 +151,10 @@ class AdaptiveSMC:
     """Adaptive SMC alone: u = sat(u_SMC)."""
 
     name = "smc"
+    batch_axis = True
 
-    def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
+    def reset(self, scenario: Scenario, reference: ReferenceSamples, n: int = 1) -> None:
+        """n runs, each its own adaptive gain (``self.k``: a float for one run, an array of shape (n,))."""
         self._scenario, self._reference = scenario, reference
         self.smc = scenario.smc
         self.p = scenario.model_plant
@@ -162,94 +164,51 @@ class AdaptiveSMC:
         self._r, self._rd, self._rdd = reference.r.tolist(), reference.rd.tolist(), reference.rdd.tolist()
         self._speed = scenario.reference.quantity == "speed"
         self.sign = -math.copysign(1.0, du_sensitivity(self.smc, self.p, scenario.reference.quantity))
-        self.k = self.smc.k0
+        ops = batch_ops(n)
+        self.k = ops.full(n, self.smc.k0)
         l1, l2, l3 = self.smc.lam
         self._lam = (l1, l2, l3)
         self._literal = self.smc.surface == "paper-literal"
         self._sigma = self.smc.adaptation == "sigma"
+        self._tanh, self._sat, self._saturate = ops.tanh, ops.sat, ops.saturate
+        self._abs, self._min, self._max = ops.abs, ops.minimum, ops.maximum
 
-    def surface(self, k: int, x) -> float:
-        """s at sample k (scalar fast path of :func:`sliding_variable`)."""
+    def surface(self, k: int, x):
+        """s at sample k (:func:`sliding_variable` of every run, with the loop's tanh)."""
         p = self.p
         theta, omega, current = x
         l1, l2, l3 = self._lam
         if self._speed:
-            g = motor_rates(omega, current, 0.0, -0.0, p, math.tanh)[0]  # model_acceleration, one call less
+            g = motor_rates(omega, current, 0.0, -0.0, p, self._tanh)[0]  # model_acceleration, one call less
             return l1 * (self._r[k] - omega) + l2 * (self._rd[k] - g)
         e = self._r[k] - theta
         ed = self._rd[k] - omega
         if self._literal:
             return l1 * e + l2 * ed + l3 * current
-        g = motor_rates(omega, current, 0.0, -0.0, p, math.tanh)[0]  # model_acceleration, one call less
+        g = motor_rates(omega, current, 0.0, -0.0, p, self._tanh)[0]  # model_acceleration, one call less
         return l1 * e + l2 * ed + l3 * (self._rdd[k] - g)
 
-    def control(self, k: int, x) -> tuple[float, float, float]:
-        """(u_SMC, s, k_n) at sample k; advances the gain to k_{n+1}."""
+    def control(self, k: int, x):
+        """(u_SMC, s, k_n) at sample k; advances the gain to k_{n+1}.
+
+        ``min``/``max`` of the law are :class:`~mpcsmc_cli.controllers.base.FloatOps`' (the builtins) or
+        :class:`~mpcsmc_cli.controllers.base.ArrayOps`' (the same comparisons), so a NaN s gives the same.
+        """
         s = self.surface(k, x)
         gain = self.k
-        u = self.sign * gain * sat(s / self.smc.eta)
+        u = self.sign * gain * self._sat(s / self.smc.eta)
         c = self.smc
         if self._sigma:
-            nxt = gain + self.Ts * (c.gamma * abs(s) - c.sigma * (gain - c.k0))
-            self.k = min(c.k_max, max(c.k0, nxt))
+            nxt = gain + self.Ts * (c.gamma * self._abs(s) - c.sigma * (gain - c.k0))
+            self.k = self._min(c.k_max, self._max(c.k0, nxt))
         else:
-            self.k = min(c.k_max, gain + c.gamma * abs(s) * self.Ts)
+            self.k = self._min(c.k_max, gain + c.gamma * self._abs(s) * self.Ts)
         return u, s, gain
 
-    def step(self, k: int, t: float, x) -> StepOutput:
+    def step(self, k: int, t: float, x, active=None) -> StepOutput:
         u, s, gain = self.control(k, x)
-        return StepOutput(u=saturate(u, self.u_max), u_smc=u, s=s, k=gain)
+        return StepOutput(u=self._saturate(u, self.u_max), u_smc=u, s=s, k=gain)
 
-    def diagnostics(self, trajectory: dict, plant: PlantParams) -> dict:
-        """The Lyapunov traces V, V̇ of the run (:func:`lyapunov_traces`)."""
+    def diagnostics(self, trajectory: dict, plant: PlantParams, b: int = 0) -> dict:
+        """The Lyapunov traces V, V̇ of run b (:func:`lyapunov_traces`: they depend on its trajectory alone)."""
         return lyapunov_traces(trajectory, self._scenario, self._reference, plant)
-
-    # -- the batch of runs (mpcsmc_cli.controllers.base: reset_batch, step_batch, diagnostics_batch) --
-
-    def reset_batch(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
-        """n runs, each its own adaptive gain (``self.k`` becomes an array of shape (n,))."""
-        self.reset(scenario, reference)
-        self.k = np.full(n, self.smc.k0)
-
-    def surface_batch(self, k: int, X) -> np.ndarray:
-        """:meth:`surface` of every run (X = (θ, ω, i) arrays; the same operations, element by element)."""
-        p = self.p
-        theta, omega, current = X
-        l1, l2, l3 = self._lam
-        if self._speed:
-            g = motor_rates(omega, current, 0.0, -0.0, p, libm_tanh)[0]
-            return l1 * (self._r[k] - omega) + l2 * (self._rd[k] - g)
-        e = self._r[k] - theta
-        ed = self._rd[k] - omega
-        if self._literal:
-            return l1 * e + l2 * ed + l3 * current
-        g = motor_rates(omega, current, 0.0, -0.0, p, libm_tanh)[0]
-        return l1 * e + l2 * ed + l3 * (self._rdd[k] - g)
-
-    def control_batch(self, k: int, X) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`control` of every run: (u_SMC, s, k_n) arrays; advances every gain.
-
-        ``min``/``max`` of the scalar law are written as the comparisons they
-        make (``min(a, b)`` is b only where b < a), so a NaN s gives what the
-        scalar gives.
-        """
-        s = self.surface_batch(k, X)
-        gain = self.k
-        u = self.sign * gain * sat_batch(s / self.smc.eta)
-        c = self.smc
-        if self._sigma:
-            nxt = gain + self.Ts * (c.gamma * np.abs(s) - c.sigma * (gain - c.k0))
-            low = np.where(nxt > c.k0, nxt, c.k0)  # max(k0, nxt)
-            self.k = np.where(low < c.k_max, low, c.k_max)  # min(k_max, .)
-        else:
-            nxt = gain + c.gamma * np.abs(s) * self.Ts
-            self.k = np.where(nxt < c.k_max, nxt, c.k_max)
-        return u, s, gain
-
-    def step_batch(self, k: int, t: float, X, active) -> BatchOutput:
-        u, s, gain = self.control_batch(k, X)
-        return BatchOutput(u=saturate_batch(u, self.u_max), u_smc=u, s=s, k=gain)
-
-    def diagnostics_batch(self, b: int, trajectory: dict, plant: PlantParams) -> dict:
-        """The Lyapunov traces of run b (they depend on its trajectory alone)."""
-        return self.diagnostics(trajectory, plant)
