@@ -43,7 +43,7 @@ def assert_same_run(single, batch):
         assert other.dtype == col.dtype and other.shape == col.shape, name
         assert np.array_equal(other, col, equal_nan=True), name
         assert np.array_equal(np.signbit(other), np.signbit(col)), name
-    for key in ("active_set_fallbacks",):
+    for key in ("active_set_fallbacks", "controller_info"):
         assert batch.timing.get(key) == single.timing.get(key)
 
 
@@ -62,6 +62,9 @@ def assert_same_run(single, batch):
     ("paper", "hybrid", ["mpc.fail_every=1"]),
     ("paper", "nmpc", ["simulation.T=0.3"]),
     ("paper", "dsmc", []),
+    ("paper", "dsmc", ["dsmc.reaching=gao", "dsmc.observer=off"]),
+    ("paper", "dsmc", ["implementation.delay_samples=1", "implementation.encoder_counts=4096"]),
+    ("ctms-speed", "dsmc", ["simulation.T=0.1"]),
     ("ctms-speed", "pid", ["simulation.T=0.2"]),
     ("ctms-speed", "smc", ["simulation.T=0.2"]),
     ("ctms-speed", "hybrid", ["simulation.T=0.1"]),
@@ -137,6 +140,18 @@ def test_one_element_diverges_the_others_finish():
         assert_same_run(simulate(plant_run_scenario(sc, plant), "open-loop", seed=seed), res)
 
 
+def test_a_dsmc_run_that_stops_keeps_its_own_band():
+    """The dsmc's measured band (timing.controller_info) is over the samples of its own run: a run of the
+    batch that stops early reports the band of its samples, as its single run does."""
+    # bound 18 found by trying: the K = 0.5 plant leaves it at sample 18 of 50, the others stay inside
+    sc = load_scenario("paper", ["simulation.T=0.5", "simulation.divergence_bound=18"])
+    plants = _plants(sc, K=[0.01, 0.5, 0.05])
+    batch = simulate_batch(sc, "dsmc", [0, 1, 2], plants=plants)
+    assert [r.status for r in batch] == ["ok", "diverged", "ok"]
+    for plant, res, seed in zip(plants, batch, [0, 1, 2]):
+        assert_same_run(simulate(plant_run_scenario(sc, plant), "dsmc", seed=seed), res)
+
+
 @pytest.mark.parametrize("integrator", ["euler", "rk4"])
 @pytest.mark.parametrize("controller", ["pid", "hybrid"])
 def test_runs_stop_at_their_own_samples_under_feedback(controller, integrator):
@@ -152,7 +167,7 @@ def test_runs_stop_at_their_own_samples_under_feedback(controller, integrator):
 
 
 class NaNWhenFast:
-    """A user controller (no step_batch): PID-like u = 50 e, NaN once |ω| exceeds a limit."""
+    """A user controller (no batch_axis): PID-like u = 50 e, NaN once |ω| exceeds a limit."""
 
     name = "nan-when-fast"
 
@@ -171,7 +186,7 @@ class NaNWhenFast:
         return StepOutput(u=saturate(50.0 * (self.r[k] - x[0]), 24.0), s=float(self.calls))
 
 
-def test_a_controller_without_step_batch_runs_per_element_and_a_nan_u_stops_its_run():
+def test_a_controller_without_batch_axis_runs_per_element_and_a_nan_u_stops_its_run():
     sc = load_scenario("paper", SHORT)
     plants = _plants(sc, K=[0.01, 0.5])  # the strong motor turns fast enough to hit the limit
     ctrl = NaNWhenFast(limit=10.0)

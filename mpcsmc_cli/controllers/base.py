@@ -182,6 +182,8 @@ class FloatOps:
         """The largest |v| over the runs (NaN when any is NaN)."""
         return abs(v)
 
+    copysign = staticmethod(math.copysign)
+
     finite = staticmethod(math.isfinite)
     """Whether every run's value is finite (on a batch: a finite sum; a sum can overflow, so look closer)."""
 
@@ -197,6 +199,7 @@ class ArrayOps:
     any = staticmethod(np.any)
     where = staticmethod(np.where)
     full = staticmethod(np.full)
+    copysign = staticmethod(np.copysign)
 
     @staticmethod
     def minimum(a, b):

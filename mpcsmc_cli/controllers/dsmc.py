@@ -44,9 +44,9 @@ import time
 import numpy as np
 
 from mpcsmc_cli import tracking
-from mpcsmc_cli.controllers.base import StepOutput, sat, saturate
+from mpcsmc_cli.controllers.base import StepOutput, batch_ops
 from mpcsmc_cli.controllers.observer import make_observer
-from mpcsmc_cli.plant import dynamics
+from mpcsmc_cli.plant import motor_rates
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import DSMCParams, PlantParams, Scenario
 
@@ -78,8 +78,10 @@ class DSMC:
     """The ``dsmc`` controller (see the module docstring)."""
 
     name = "dsmc"
+    batch_axis = True
 
-    def reset(self, scenario: Scenario, reference: ReferenceSamples) -> None:
+    def reset(self, scenario: Scenario, reference: ReferenceSamples, n: int = 1) -> None:
+        """n runs, each its own observer (when on), previous voltage and record of s."""
         prm = scenario.dsmc
         self.p = p = scenario.model_plant
         self.Ts = Ts = scenario.simulation.Ts
@@ -95,13 +97,20 @@ class DSMC:
         # the tracked output's reference and its derivatives, one sample of preview past the end
         self.r, self.rd, self.rdd = reference.r, reference.rd, reference.rdd
         self.i_ff = tracking.reference_current(reference.r, reference.rd, reference.rdd, p, quantity)
-        self.observer = make_observer(scenario, scenario.dsmc.observer == "on")
-        self.u_prev: float | None = None
-        self._s: list[float] = []
+        self.observers = [make_observer(scenario, scenario.dsmc.observer == "on") for _ in range(n)]
+        self.observer = self.observers[0]
+        self.u_prev = None
+        self._s: list = []
+        self._n = n
+        self._ops = ops = batch_ops(n)
+        #: samples each run was stepped (a batch's runs stop at their own sample), None for one run
+        self._steps = np.zeros(n, dtype=np.intp) if n > 1 else None
 
-    def info(self) -> dict:
-        """The design and the band: theory 2εTs/(2 − qTs), and 2 max |s| over the second half of the run."""
-        half = self._s[len(self._s) // 2:]
+    def info(self, b: int = 0) -> dict:
+        """Run b's design and band: theory 2εTs/(2 − qTs), and 2 max |s| over the second half of its run."""
+        m = len(self._s) if self._steps is None else int(self._steps[b])
+        s = [self._ops.item(v, b) for v in self._s[:m]]
+        half = s[m // 2:]
         return {
             "lambda": [self.lam1, self.lam2, 1.0],
             "reaching": "gao" if self.gao else "saturated",
@@ -110,36 +119,55 @@ class DSMC:
             "band_measured_second_half": 2.0 * max(map(abs, half)) if half else math.nan,
         }
 
-    def diagnostics(self, trajectory: dict, plant) -> dict:
-        """Its design figures (:meth:`info`). No solver statistics: it solves no MPC, so its runs carry
+    def diagnostics(self, trajectory: dict, plant, b: int = 0) -> dict:
+        """Run b's design figures (:meth:`info`). No solver statistics: it solves no MPC, so its runs carry
         no ``mpc_solve_us``; its per-sample wall time is ``timing.controller_step_us``."""
-        return {"controller_info": self.info()}
+        return {"controller_info": self.info(b)}
 
-    def sliding_variable(self, k: int, x, d_hat: float) -> float:
+    def sliding_variable(self, k: int, x, d_hat):
         """s_k = λ1 (r − θ) + λ2 (ṙ − ω) + (i_ref − i) at sample k (speed: λ1 (r − ω) + (i_ref − i))."""
         i_ref = self.i_ff[k] - d_hat / self.p.K
         s = self.lam1 * (self.r[k] - x[self.idx]) + (i_ref - x[2])
         return s + self.lam2 * (self.rd[k] - x[1]) if self.idx == 0 else s
 
-    def step(self, k: int, t: float, x) -> StepOutput:
+    def _observe(self, t: float, x, active):
+        """(d̂(t), d̂(t + Ts)) after every active run's observer took in x (the voltages u_prev since k − 1)."""
+        ops, n = self._ops, self._n
+        if n == 1:
+            ob = self.observer
+            ob.update(t, x, self.u_prev)
+            return ob.estimate(t), ob.estimate(t + self.Ts)
+        now, nxt = np.full(n, math.nan), np.full(n, math.nan)
+        u_prev = None if self.u_prev is None else self.u_prev.tolist()
+        for b in np.flatnonzero(active).tolist():
+            ob = self.observers[b]
+            ob.update(t, ops.item(x, b), None if u_prev is None else u_prev[b])
+            now[b], nxt[b] = ob.estimate(t), ob.estimate(t + self.Ts)
+        return now, nxt
+
+    def step(self, k: int, t: float, x, active=None) -> StepOutput:
         t0 = time.perf_counter()
-        d_now = d_next = 0.0
-        if self.observer is not None:
-            self.observer.update(t, x, self.u_prev)
-            d_now = self.observer.estimate(t)
-            d_next = self.observer.estimate(t + self.Ts)
+        ops = self._ops
+        observed = self.observer is not None
+        d_now, d_next = self._observe(t, x, active) if observed else (0.0, 0.0)
         s = self.sliding_variable(k, x, d_now)
         self._s.append(s)
+        if self._steps is not None:
+            self._steps += active
         if self.gao:
-            switch = 0.0 if s == 0.0 else math.copysign(1.0, s)
+            switch = ops.where(s == 0.0, 0.0, ops.copysign(1.0, s))
         else:
-            switch = sat(s / self.phi) if self.phi > 0 else 0.0
+            switch = ops.sat(s / self.phi) if self.phi > 0 else 0.0
         s_target = self.decay * s - self.eps_Ts * switch
-        # s_{k+1} = σᵀ x_ref,k+1 − σᵀ (x_k + Ts f(x_k, 0, d̂)) − (Ts/L) u
-        x_free = np.asarray(x, dtype=float) + self.Ts * dynamics(t, x, 0.0, d_now, self.p)
+        # s_{k+1} = σᵀ x_ref,k+1 − σᵀ (x_k + Ts f(x_k, 0, d̂)) − (Ts/L) u: the free Euler step of the model
+        theta, omega, current = x
+        domega, dcurrent = motor_rates(omega, current, 0.0, d_now, self.p, ops.tanh)
+        Ts = self.Ts
+        x_free = (theta + Ts * omega, omega + Ts * domega, current + Ts * dcurrent)
         s_free = self.sliding_variable(k + 1, x_free, d_next)
         u_raw = (s_free - s_target) * self.p.L / self.Ts
-        u = saturate(u_raw, self.u_max)
+        u = ops.saturate(u_raw, self.u_max)
         self.u_prev = u
-        d_hat = d_now if self.observer is not None else math.nan
-        return StepOutput(u=u, u_smc=u_raw, s=s, solve_s=time.perf_counter() - t0, d_hat=d_hat)
+        d_hat = d_now if observed else math.nan
+        # the wall time of this sample, a batch's shared by its runs
+        return StepOutput(u=u, u_smc=u_raw, s=s, solve_s=(time.perf_counter() - t0) / self._n, d_hat=d_hat)
