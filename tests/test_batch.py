@@ -251,6 +251,40 @@ def test_batch_helpers_are_the_scalar_ones_element_by_element():
     assert libm_tanh(x).tolist() == [math.tanh(v) for v in x.tolist()]
 
 
+def test_the_batch_operations_of_many_runs_are_those_of_one_run_element_by_element():
+    """batch_ops: ArrayOps gives, element by element, what FloatOps gives on each float (the one code path of
+    a controller's step, on floats for one run and on arrays for many), NaN, inf and -0.0 included."""
+    from mpcsmc_cli.controllers.base import ArrayOps, FloatOps, batch_ops
+
+    assert batch_ops(1) is FloatOps and batch_ops(2) is ArrayOps
+    special = [0.0, -0.0, 1.0, -1.0, 0.5, -2.5, 2.5, 1e300, -1e300, math.inf, -math.inf, math.nan, 3e-320, 7.0, 24.0]
+    a = np.array(special)
+    b = np.array(special[::-1])
+
+    def same(got, want):
+        want = np.array(want, dtype=float)
+        assert np.array_equal(np.asarray(got, dtype=float), want, equal_nan=True)
+        assert np.array_equal(np.signbit(got), np.signbit(want))
+
+    for op in ("abs", "tanh", "sat"):
+        same(getattr(ArrayOps, op)(a), [getattr(FloatOps, op)(v) for v in special])
+    same(ArrayOps.saturate(a, 24.0), [FloatOps.saturate(v, 24.0) for v in special])
+    for op in ("minimum", "maximum", "copysign"):
+        same(getattr(ArrayOps, op)(a, b), [getattr(FloatOps, op)(v, w) for v, w in zip(special, special[::-1])])
+        same(getattr(ArrayOps, op)(7.0, a), [getattr(FloatOps, op)(7.0, v) for v in special])
+    finite = [v for v in special if math.isfinite(v) and abs(v) < 1e300]
+    for op in ("floor", "rint"):
+        same(getattr(ArrayOps, op)(np.array(finite) / 0.5), [float(getattr(FloatOps, op)(v / 0.5)) for v in finite])
+    same(ArrayOps.where(a > b, a, b), [FloatOps.where(v > w, v, w) for v, w in zip(special, special[::-1])])
+    assert ArrayOps.peak(a[:3]) == max(FloatOps.peak(v) for v in special[:3])
+    with np.errstate(all="ignore"):  # as in the loop: inf + -inf is NaN
+        assert math.isnan(ArrayOps.peak(a)) and not ArrayOps.finite(a) and ArrayOps.finite(a[:9])
+    same(ArrayOps.scatter(4, [1, 3], (5.0, -0.0)), [math.nan, 5.0, math.nan, -0.0])
+    assert FloatOps.scatter(1, [0], (5.0,)) == 5.0 and FloatOps.put(1.0, [0], 2.0) == 2.0
+    same(ArrayOps.put(np.array([1.0, 2.0, 3.0]), [0, 2], np.array([-0.0, 9.0, 8.0])), [-0.0, 2.0, 8.0])
+    assert ArrayOps.item((a, b), 2) == (1.0, special[-3]) and FloatOps.item((1.0, 2.0), 0) == (1.0, 2.0)
+
+
 def test_robust_batch_equals_its_samples_one_by_one(monkeypatch):
     """robust's task (evaluate_batch) advances its plant samples together: the same as run_sample each."""
     from mpcsmc_cli.robust import evaluate_batch, run_sample
