@@ -54,7 +54,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from mpcsmc_cli.controllers import Controller, make_controller
-from mpcsmc_cli.controllers.base import StepOutput, batch_ops
+from mpcsmc_cli.controllers.base import StepOutput, batch_ops, batch_record, record_columns
 from mpcsmc_cli.disturbance import deterministic_part, has_load, load_part, noise_samples
 from mpcsmc_cli.implementation import MEASURED_COLUMNS, loop_effects
 from mpcsmc_cli.metrics import (STEP_METRIC_NAMES, current_limit_metrics, solve_time_summary, step_metrics,
@@ -98,9 +98,8 @@ def simulate(
 
 #: Most memory the recorded samples of one batch may take [bytes]; a larger batch is run in parts.
 BATCH_BYTES = 256 << 20
-#: Bytes recorded per sample and run: 10 float columns (states, controller outputs) and a flag, each held
-#: twice while the per-sample record becomes the columns, and d and the noise.
-BATCH_BYTES_PER_SAMPLE = 2 * (10 * 8 + 1) + 2 * 8
+#: Bytes recorded per sample and run: 13 float columns (states, controller outputs, d, noise) and a flag.
+BATCH_BYTES_PER_SAMPLE = 13 * 8 + 1
 
 
 @expected_overflow  # a diverging loop overflows; the loop reports it as diverged
@@ -196,8 +195,7 @@ def simulate_batch(
     ctrl.reset(scenario, reference, B)
 
     # the record, one entry per sample: the state and the controller's StepOutput (columns after the loop)
-    states: list = [None] * N
-    outs: list = [None] * N
+    states, outs = batch_record(N, B, _STATE_DTYPES), batch_record(N, B, _OUT_DTYPES)
     theta, omega, current = (ops.full(B, float(v)) for v in sim.x0)
     bound = sim.divergence_bound
     use_rk4 = sim.integrator == "rk4"
@@ -273,12 +271,9 @@ def simulate_batch(
         progress(N if all(st == "ok" for st in status) else max(n_kept), N)
 
     K = max(n_kept)  # samples recorded for every run that needs them
-    X = _columns(states[:K], (float,) * 3, B)
-    cols = _columns(outs[:K], _OUT_DTYPES, B)
-    del states, outs
-    measured = None
-    if effects is not None:
-        measured = {c: _record(v[:K], B) for c, v in effects.columns().items()}
+    X = record_columns(states, K, _STATE_DTYPES)
+    cols = record_columns(outs, K, _OUT_DTYPES)
+    measured = effects.columns(K) if effects is not None else None
     diagnostics = getattr(ctrl, "diagnostics", None)
     tomls = _scenario_tomls(scenario, seeds, plants)
     if B == 1:
@@ -310,24 +305,8 @@ def simulate_batch(
     return results
 
 
-def _record(values: list, B: int, dtype=float):
-    """A per-sample record of batch values as one column: the list of floats itself for one run, else a
-    (len(values), B) array (a field left at its float default, NaN or False, fills its row)."""
-    if B == 1:
-        return values
-    a = np.empty((len(values), B), dtype=dtype)
-    for k, v in enumerate(values):
-        a[k] = v
-    return a
-
-
-def _columns(record: list, dtypes: Sequence, B: int) -> list:
-    """The columns (:func:`_record`, of ``dtypes``) of a per-sample record of tuples (states, StepOutputs)."""
-    fields = list(zip(*record)) if record else [()] * len(dtypes)
-    return [_record(list(f), B, dtype) for f, dtype in zip(fields, dtypes)]
-
-
-#: The dtype of each :class:`StepOutput` field's column
+#: The dtypes of a sample's record: the state, and each :class:`StepOutput` field
+_STATE_DTYPES = (float,) * 3
 _OUT_DTYPES = tuple(bool if f == "fallback" else float for f in StepOutput._fields)
 
 

@@ -52,8 +52,9 @@ controller) is run as one copy per run of the batch, element by element, so ever
 
 from __future__ import annotations
 
+import functools
 import math
-from typing import NamedTuple, Protocol, TypedDict, runtime_checkable
+from typing import NamedTuple, Protocol, Sequence, TypedDict, runtime_checkable
 
 import numpy as np
 
@@ -80,6 +81,11 @@ class StepOutput(NamedTuple):
     """Wall time of the MPC (build + solve) at this sample, seconds."""
     d_hat: float = NAN
     """The disturbance observer's estimate of d at this sample [N·m] (NaN without an observer)."""
+
+
+#: ``StepOutput`` from the tuple of all its fields, in their order, without the Python-level ``__new__`` of a
+#: NamedTuple (what its ``_make`` does): for the controllers that fill every field at every sample.
+step_output = functools.partial(tuple.__new__, StepOutput)
 
 
 class SolverStatistics(TypedDict, total=False):
@@ -177,10 +183,8 @@ class FloatOps:
         """Run b's values of a batch value (or of a tuple of them) as floats."""
         return x
 
-    @staticmethod
-    def peak(v) -> float:
-        """The largest |v| over the runs (NaN when any is NaN)."""
-        return abs(v)
+    peak = staticmethod(abs)
+    """The largest |v| over the runs (NaN when any is NaN)."""
 
     copysign = staticmethod(math.copysign)
 
@@ -246,3 +250,29 @@ class ArrayOps:
 def batch_ops(n: int) -> type[FloatOps] | type[ArrayOps]:
     """The operations on a batch of n runs' values: :class:`FloatOps` for one run, :class:`ArrayOps` for more."""
     return FloatOps if n == 1 else ArrayOps
+
+
+class _Rows:
+    """The record of a batch of B > 1 runs: (N, B) arrays, one per field of the tuples stored at each sample
+    (``rows[k] = x`` writes sample k's row of every field; a field left at its default, the float NaN or
+    False, is what the arrays hold already). One run's record is a plain list (of float tuples)."""
+
+    def __init__(self, N: int, B: int, dtypes: Sequence):
+        self.cols = [np.full((N, B), np.nan) if dtype is float else np.zeros((N, B), dtype=dtype) for dtype in dtypes]
+
+    def __setitem__(self, k: int, values) -> None:
+        for col, v in zip(self.cols, values):
+            if v is not NAN and v is not False:
+                col[k] = v
+
+
+def batch_record(N: int, B: int, dtypes: Sequence):
+    """An empty per-sample record of tuples of ``dtypes``: a list for one run, else :class:`_Rows`."""
+    return [None] * N if B == 1 else _Rows(N, B, dtypes)
+
+
+def record_columns(record, n: int, dtypes: Sequence) -> list:
+    """The columns of a record (:func:`batch_record`) over its first n samples: lists for one run, else (N, B) arrays."""
+    if isinstance(record, _Rows):
+        return record.cols
+    return list(zip(*record[:n])) if n else [()] * len(dtypes)

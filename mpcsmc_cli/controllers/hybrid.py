@@ -9,8 +9,8 @@ result is clipped by :class:`CurrentGovernor`.
 
 from __future__ import annotations
 
-from mpcsmc_cli.controllers.base import StepOutput, batch_ops
-from mpcsmc_cli.controllers.mpc import MPCCore, MPCRuns
+from mpcsmc_cli.controllers.base import StepOutput, batch_ops, step_output
+from mpcsmc_cli.controllers.mpc import MPCBased
 from mpcsmc_cli.controllers.smc import AdaptiveSMC
 from mpcsmc_cli.reference import ReferenceSamples
 from mpcsmc_cli.scenario import PlantParams, Scenario
@@ -43,28 +43,17 @@ class CurrentGovernor:
         return self._ops.saturate(where(u < lo, lo, where(u > hi, hi, u)), self.u_max)
 
 
-class Hybrid:
+class Hybrid(MPCBased):
     name = "hybrid"
-    batch_axis = True
 
     def reset(self, scenario: Scenario, reference: ReferenceSamples, n: int = 1) -> None:
-        """n runs: n MPC cores (each its own plan, warm start and observer, :class:`MPCRuns`) and the SMC
+        """n runs: n MPC cores (each its own plan, warm start and observer, :class:`~mpcsmc_cli.controllers.mpc.MPCRuns`) and the SMC
         part of all of them."""
-        self.mpc = MPCRuns(scenario, reference, n)
-        self._mpc_step = self.mpc.step
+        self._reset_mpc(scenario, reference, n)
         self.smc = AdaptiveSMC()
         self.smc.reset(scenario, reference, n)
         self.alpha = scenario.hybrid.alpha
-        self.u_max = scenario.actuator.u_max
-        self._u_prev = None
         self._governor = CurrentGovernor.of(scenario, n)
-        self._ops = ops = batch_ops(n)
-        self._saturate = ops.saturate
-
-    @property
-    def core(self) -> MPCCore:
-        """The MPC core of the first run (of the only one, for a single run)."""
-        return self.mpc.cores[0]
 
     def step(self, k: int, t: float, x, active=None) -> StepOutput:
         u_mpc, fallback, elapsed, d_hat, no_plan = self._mpc_step(k, t, x, active, self._u_prev)
@@ -76,8 +65,8 @@ class Hybrid:
         if self._governor is not None:  # implementation.current_limit: the SMC part is not told of it
             u = self._governor.limit(u, x)
         self._u_prev = u
-        # positional, in StepOutput's field order: u, u_mpc, u_smc, s, k, fallback, solve_s, d_hat
-        return StepOutput(u, u_mpc, u_smc, s, gain, fallback, elapsed, d_hat)
+        # in StepOutput's field order: u, u_mpc, u_smc, s, k, fallback, solve_s, d_hat
+        return step_output((u, u_mpc, u_smc, s, gain, fallback, elapsed, d_hat))
 
     def diagnostics(self, trajectory: dict, plant: PlantParams, b: int = 0) -> dict:
         """V, V̇ of the SMC part and run b's MPC solver statistics."""

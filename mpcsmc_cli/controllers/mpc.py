@@ -59,7 +59,7 @@ import time
 import numpy as np
 
 from mpcsmc_cli import tracking
-from mpcsmc_cli.controllers.base import NAN, StepOutput, batch_ops
+from mpcsmc_cli.controllers.base import NAN, StepOutput, batch_ops, step_output
 from mpcsmc_cli.controllers.qp import _primal_active_set, solve_box_qp  # noqa: F401 (home: qp.py)
 from mpcsmc_cli.controllers.qp import solve_box_qp_soft
 from mpcsmc_cli.controllers.qp import prepare as prepare_qp
@@ -642,24 +642,17 @@ class MPCCore:
         return None, True, elapsed
 
 
-class MPCController:
-    """MPC alone: u = u_MPC (within the box by construction)."""
+class MPCBased:
+    """What the controllers that solve the MPC (``mpc``, ``hybrid``) share: the MPC of their n runs
+    (:class:`MPCRuns`), the voltages they applied at the previous sample (for the observers) and the batch
+    operations (:func:`~mpcsmc_cli.controllers.base.batch_ops`)."""
 
-    name = "mpc"
     batch_axis = True
 
-    def reset(self, scenario: Scenario, reference: ReferenceSamples, n: int = 1) -> None:
-        """n runs, each its own MPCCore (plan, warm start, observer: :class:`MPCRuns`) and SMC backup."""
-        from mpcsmc_cli.controllers.smc import AdaptiveSMC
-
+    def _reset_mpc(self, scenario: Scenario, reference: ReferenceSamples, n: int) -> None:
         self.mpc = MPCRuns(scenario, reference, n)
         self._mpc_step = self.mpc.step
         self.u_max = scenario.actuator.u_max
-        self.backups = []  # applied only to a run whose MPC has no plan left (each its own gain)
-        for _ in range(n):
-            backup = AdaptiveSMC()
-            backup.reset(scenario, reference)
-            self.backups.append(backup)
         self._u_prev = None
         self._n = n
         self._ops = ops = batch_ops(n)
@@ -669,6 +662,23 @@ class MPCController:
     def core(self) -> MPCCore:
         """The MPC core of the first run (of the only one, for a single run)."""
         return self.mpc.cores[0]
+
+
+class MPCController(MPCBased):
+    """MPC alone: u = u_MPC (within the box by construction)."""
+
+    name = "mpc"
+
+    def reset(self, scenario: Scenario, reference: ReferenceSamples, n: int = 1) -> None:
+        """n runs, each its own MPCCore (plan, warm start, observer: :class:`MPCRuns`) and SMC backup."""
+        from mpcsmc_cli.controllers.smc import AdaptiveSMC
+
+        self._reset_mpc(scenario, reference, n)
+        self.backups = []  # applied only to a run whose MPC has no plan left (each its own gain)
+        for _ in range(n):
+            backup = AdaptiveSMC()
+            backup.reset(scenario, reference)
+            self.backups.append(backup)
 
     def step(self, k: int, t: float, x, active=None) -> StepOutput:
         u_mpc, fallback, elapsed, d_hat, no_plan = self._mpc_step(k, t, x, active, self._u_prev)
@@ -680,7 +690,7 @@ class MPCController:
             u_smc, s, gain = (ops.scatter(self._n, no_plan, col) for col in zip(*rows))
             u = ops.put(u, no_plan, self._saturate(u_smc, self.u_max))
         self._u_prev = u
-        return StepOutput(u, u_mpc, u_smc, s, gain, fallback, elapsed, d_hat)
+        return step_output((u, u_mpc, u_smc, s, gain, fallback, elapsed, d_hat))  # StepOutput's field order
 
     def diagnostics(self, trajectory: dict, plant: PlantParams, b: int = 0) -> dict:
         """Run b's solver statistics, and V, V̇ where its SMC backup ran."""
