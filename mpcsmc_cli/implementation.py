@@ -57,15 +57,14 @@ class Effects:
     def start(self, N: int, B: int = 1) -> None:
         """Fresh records for B runs of N samples (a run's values as
         :func:`~mpcsmc_cli.controllers.base.batch_ops` has them: floats for one run, arrays of B for more)."""
-        from mpcsmc_cli.controllers.base import batch_ops, batch_record
+        from mpcsmc_cli.controllers.base import batch_column, batch_ops
 
         ops = batch_ops(B)
         self._floor, self._rint, self._saturate, self._where = ops.floor, ops.rint, ops.saturate, ops.where
         self._abs = ops.abs
         self._zero = ops.full(B, 0.0)
-        #: per sample: (θ_m, ω_m, i_m) and (the voltage applied,)
-        self.measured = batch_record(N, B, (float,) * 3)
-        self.applied_u = batch_record(N, B, (float,))
+        #: the record of :data:`MEASURED_COLUMNS` (:func:`~mpcsmc_cli.controllers.base.batch_column`)
+        self.cols = {c: batch_column(N, B) for c in MEASURED_COLUMNS}
         self._commanded: list = []  # the delay line: c_0, c_1, ... as the loop gave them
         self._theta_prev = None
 
@@ -81,9 +80,9 @@ class Effects:
         self._theta_prev = th
         lsb = self.i_lsb
         cu = lsb * self._rint(current / lsb) if lsb else current
-        x = (th, om, cu)
-        self.measured[k] = x
-        return x
+        cols = self.cols
+        cols["theta_meas"][k], cols["omega_meas"][k], cols["current_meas"][k] = th, om, cu
+        return th, om, cu
 
     def applied(self, k: int, commanded):
         """The voltage over sample k: D(Q(c_{k−d})), c_k = ``commanded`` entering the delay line (0 V while k < d)."""
@@ -99,17 +98,8 @@ class Effects:
                 v = lsb * self._rint(v / lsb)
             if self.deadband:
                 v = self._where(self._abs(v) <= self.deadband, 0.0, v)
-        self.applied_u[k] = (v,)
+        self.cols["u_applied"][k] = v
         return v
-
-    def columns(self, n: int) -> dict:
-        """The recorded :data:`MEASURED_COLUMNS` over the first n samples (for one run, sequences of floats;
-        for a batch, (N, B) arrays: :func:`~mpcsmc_cli.controllers.base.record_columns`)."""
-        from mpcsmc_cli.controllers.base import record_columns
-
-        th, om, cu = record_columns(self.measured, n, (float,) * 3)
-        (ua,) = record_columns(self.applied_u, n, (float,))
-        return {"theta_meas": th, "omega_meas": om, "current_meas": cu, "u_applied": ua}
 
 
 def loop_effects(scenario: Scenario) -> Effects | None:

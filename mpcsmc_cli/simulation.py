@@ -54,7 +54,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from mpcsmc_cli.controllers import Controller, make_controller
-from mpcsmc_cli.controllers.base import StepOutput, batch_ops, batch_record, record_columns
+from mpcsmc_cli.controllers.base import StepOutput, batch_column, batch_ops
 from mpcsmc_cli.disturbance import deterministic_part, has_load, load_part, noise_samples
 from mpcsmc_cli.implementation import MEASURED_COLUMNS, loop_effects
 from mpcsmc_cli.metrics import (STEP_METRIC_NAMES, current_limit_metrics, solve_time_summary, step_metrics,
@@ -195,7 +195,12 @@ def simulate_batch(
     ctrl.reset(scenario, reference, B)
 
     # the record, one entry per sample: the state and the controller's StepOutput (columns after the loop)
-    states, outs = batch_record(N, B, _STATE_DTYPES), batch_record(N, B, _OUT_DTYPES)
+    # the record, a column per quantity: lists of floats for one run (no object a sample for the garbage
+    # collector to traverse), (N, B) arrays for a batch (a sample's row at a time)
+    X = [batch_column(N, B) for _ in range(3)]
+    cols = [batch_column(N, B, bool if f == "fallback" else float) for f in StepOutput._fields]
+    th_col, om_col, cu_col = X
+    u_col, um_col, us_col, s_col, k_col, fb_col, st_col, dh_col = cols
     theta, omega, current = (ops.full(B, float(v)) for v in sim.x0)
     bound = sim.divergence_bound
     use_rk4 = sim.integrator == "rk4"
@@ -221,10 +226,11 @@ def simulate_batch(
     t_start = time.perf_counter()
     with np.errstate(all="ignore"):  # a stopped run's row may overflow; it is never read
         for k in range(N):
-            x = (theta, omega, current)
-            states[k] = x
+            th_col[k] = theta
+            om_col[k] = omega
+            cu_col[k] = current
             if effects is None:
-                out = step(k, t_list[k], x, active)
+                out = step(k, t_list[k], (theta, omega, current), active)
             else:  # the controllers see the measured states
                 out = step(k, t_list[k], effects.measure(k, theta, omega, current), active)
             u = out.u
@@ -242,7 +248,14 @@ def simulate_batch(
                     if not active.any():
                         break
                 u = np.where(bad, 0.0, u)  # a stopped run's u is not applied: its motor rests (never read)
-            outs[k] = out
+            u_col[k] = u
+            um_col[k] = out.u_mpc
+            us_col[k] = out.u_smc
+            s_col[k] = out.s
+            k_col[k] = out.k
+            fb_col[k] = out.fallback
+            st_col[k] = out.solve_s
+            dh_col[k] = out.d_hat
             if effects is not None:  # the voltages the motors get: D(Q(c_{k-d}))
                 u = effects.applied(k, u)
             if use_rk4:
@@ -270,10 +283,7 @@ def simulate_batch(
     if progress is not None:
         progress(N if all(st == "ok" for st in status) else max(n_kept), N)
 
-    K = max(n_kept)  # samples recorded for every run that needs them
-    X = record_columns(states, K, _STATE_DTYPES)
-    cols = record_columns(outs, K, _OUT_DTYPES)
-    measured = effects.columns(K) if effects is not None else None
+    measured = effects.cols if effects is not None else None
     diagnostics = getattr(ctrl, "diagnostics", None)
     tomls = _scenario_tomls(scenario, seeds, plants)
     if B == 1:
@@ -303,11 +313,6 @@ def simulate_batch(
                 scenario_toml=tomls[b], overrides=overrides, keep_trajectory=keep_trajectory,
                 measured={c: v[j] for c, v in measb.items()} if measb is not None else None))
     return results
-
-
-#: The dtypes of a sample's record: the state, and each :class:`StepOutput` field
-_STATE_DTYPES = (float,) * 3
-_OUT_DTYPES = tuple(bool if f == "fallback" else float for f in StepOutput._fields)
 
 
 #: Runs of a batch whose recorded columns :func:`simulate_batch` transposes together before finishing them.

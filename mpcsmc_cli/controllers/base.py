@@ -1,6 +1,6 @@
 """The controller protocol shared by every controller.
 
-The closed loop (:func:`mpcsmc_cli.simulation.simulate`) alone owns time: it
+The closed loop (:func:`mpcsmc_cli.simulation.simulate_batch`) alone owns time: it
 calls ``reset`` once with the scenario and the sampled reference (which extends
 ``Np`` samples past the end, for the MPC's preview), then ``step(k, t, x)``
 once per sample with the sample index, its time and the measured state.
@@ -47,14 +47,17 @@ controller of this package steps all of them at once: it has ``batch_axis = True
     What the post-processing above gives for run b.
 
 Any other object with ``name``, ``reset(scenario, reference)`` and ``step(k, t, x)`` (a user's
-controller) is run as one copy per run of the batch, element by element, so every controller works.
+controller, and the ``nmpc``: its sample is a real-time-iteration solve of each run's own linearisation,
+plan, warm start and observer, so a batch axis would be a loop over its runs, which is what this is) is
+run as one copy per run of the batch, element by element (a batch of one: the object itself), so every
+controller works.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple, Protocol, Sequence, TypedDict, runtime_checkable
+from typing import NamedTuple, Protocol, TypedDict, runtime_checkable
 
 import numpy as np
 
@@ -252,27 +255,9 @@ def batch_ops(n: int) -> type[FloatOps] | type[ArrayOps]:
     return FloatOps if n == 1 else ArrayOps
 
 
-class _Rows:
-    """The record of a batch of B > 1 runs: (N, B) arrays, one per field of the tuples stored at each sample
-    (``rows[k] = x`` writes sample k's row of every field; a field left at its default, the float NaN or
-    False, is what the arrays hold already). One run's record is a plain list (of float tuples)."""
-
-    def __init__(self, N: int, B: int, dtypes: Sequence):
-        self.cols = [np.full((N, B), np.nan) if dtype is float else np.zeros((N, B), dtype=dtype) for dtype in dtypes]
-
-    def __setitem__(self, k: int, values) -> None:
-        for col, v in zip(self.cols, values):
-            if v is not NAN and v is not False:
-                col[k] = v
-
-
-def batch_record(N: int, B: int, dtypes: Sequence):
-    """An empty per-sample record of tuples of ``dtypes``: a list for one run, else :class:`_Rows`."""
-    return [None] * N if B == 1 else _Rows(N, B, dtypes)
-
-
-def record_columns(record, n: int, dtypes: Sequence) -> list:
-    """The columns of a record (:func:`batch_record`) over its first n samples: lists for one run, else (N, B) arrays."""
-    if isinstance(record, _Rows):
-        return record.cols
-    return list(zip(*record[:n])) if n else [()] * len(dtypes)
+def batch_column(N: int, B: int, dtype=float):
+    """An empty record of N samples of a batch value: a list (of NaN, or False) for one run, whose stores of
+    floats cost less than numpy's and leave nothing for the garbage collector; else an (N, B) array, written
+    a sample's row at a time."""
+    fill = False if dtype is bool else NAN
+    return [fill] * N if B == 1 else np.full((N, B), fill, dtype=dtype)

@@ -102,7 +102,7 @@ class DSMC:
         self.u_prev = None
         self._s: list = []
         self._n = n
-        self._ops = ops = batch_ops(n)
+        self._ops = batch_ops(n)
         #: samples each run was stepped (a batch's runs stop at their own sample), None for one run
         self._steps = np.zeros(n, dtype=np.intp) if n > 1 else None
 
