@@ -42,7 +42,7 @@ def assert_same_run(single, batch):
         assert other.dtype == col.dtype and other.shape == col.shape, name
         assert np.array_equal(other, col, equal_nan=True), name
         assert np.array_equal(np.signbit(other), np.signbit(col)), name
-    for key in ("active_set_fallbacks",):
+    for key in ("active_set_fallbacks", "controller_info"):
         assert batch.timing.get(key) == single.timing.get(key)
 
 
@@ -61,6 +61,9 @@ def assert_same_run(single, batch):
     ("paper", "hybrid", ["mpc.fail_every=1"]),
     ("paper", "nmpc", ["simulation.T=0.3"]),
     ("paper", "dsmc", []),
+    ("paper", "dsmc", ["dsmc.reaching=gao", "dsmc.observer=off"]),
+    ("paper", "dsmc", ["implementation.delay_samples=1", "implementation.encoder_counts=4096"]),
+    ("ctms-speed", "dsmc", ["simulation.T=0.1"]),
     ("ctms-speed", "pid", ["simulation.T=0.2"]),
     ("ctms-speed", "smc", ["simulation.T=0.2"]),
     ("ctms-speed", "hybrid", ["simulation.T=0.1"]),
@@ -136,6 +139,18 @@ def test_one_element_diverges_the_others_finish():
         assert_same_run(simulate(plant_run_scenario(sc, plant), "open-loop", seed=seed), res)
 
 
+def test_a_dsmc_run_that_stops_keeps_its_own_band():
+    """The dsmc's measured band (timing.controller_info) is over the samples of its own run: a run of the
+    batch that stops early reports the band of its samples, as its single run does."""
+    # bound 18 found by trying: the K = 0.5 plant leaves it at sample 18 of 50, the others stay inside
+    sc = load_scenario("paper", ["simulation.T=0.5", "simulation.divergence_bound=18"])
+    plants = _plants(sc, K=[0.01, 0.5, 0.05])
+    batch = simulate_batch(sc, "dsmc", [0, 1, 2], plants=plants)
+    assert [r.status for r in batch] == ["ok", "diverged", "ok"]
+    for plant, res, seed in zip(plants, batch, [0, 1, 2]):
+        assert_same_run(simulate(plant_run_scenario(sc, plant), "dsmc", seed=seed), res)
+
+
 @pytest.mark.parametrize("integrator", ["euler", "rk4"])
 @pytest.mark.parametrize("controller", ["pid", "hybrid"])
 def test_runs_stop_at_their_own_samples_under_feedback(controller, integrator):
@@ -151,7 +166,7 @@ def test_runs_stop_at_their_own_samples_under_feedback(controller, integrator):
 
 
 class NaNWhenFast:
-    """A user controller (no step_batch): PID-like u = 50 e, NaN once |ω| exceeds a limit."""
+    """A user controller (no batch_axis): PID-like u = 50 e, NaN once |ω| exceeds a limit."""
 
     name = "nan-when-fast"
 
@@ -170,7 +185,7 @@ class NaNWhenFast:
         return StepOutput(u=saturate(50.0 * (self.r[k] - x[0]), 24.0), s=float(self.calls))
 
 
-def test_a_controller_without_step_batch_runs_per_element_and_a_nan_u_stops_its_run():
+def test_a_controller_without_batch_axis_runs_per_element_and_a_nan_u_stops_its_run():
     sc = load_scenario("paper", SHORT)
     plants = _plants(sc, K=[0.01, 0.5])  # the strong motor turns fast enough to hit the limit
     ctrl = NaNWhenFast(limit=10.0)
@@ -233,6 +248,40 @@ def test_batch_helpers_are_the_scalar_ones_element_by_element():
         assert np.array_equal(got, want, equal_nan=True) and np.array_equal(np.signbit(got), np.signbit(want))
     x = np.random.default_rng(1).standard_normal(1000) * 3
     assert libm_tanh(x).tolist() == [math.tanh(v) for v in x.tolist()]
+
+
+def test_the_batch_operations_of_many_runs_are_those_of_one_run_element_by_element():
+    """batch_ops: ArrayOps gives, element by element, what FloatOps gives on each float (the one code path of
+    a controller's step, on floats for one run and on arrays for many), NaN, inf and -0.0 included."""
+    from mpcsmc_cli.controllers.base import ArrayOps, FloatOps, batch_ops
+
+    assert batch_ops(1) is FloatOps and batch_ops(2) is ArrayOps
+    special = [0.0, -0.0, 1.0, -1.0, 0.5, -2.5, 2.5, 1e300, -1e300, math.inf, -math.inf, math.nan, 3e-320, 7.0, 24.0]
+    a = np.array(special)
+    b = np.array(special[::-1])
+
+    def same(got, want):
+        want = np.array(want, dtype=float)
+        assert np.array_equal(np.asarray(got, dtype=float), want, equal_nan=True)
+        assert np.array_equal(np.signbit(got), np.signbit(want))
+
+    for op in ("abs", "tanh", "sat"):
+        same(getattr(ArrayOps, op)(a), [getattr(FloatOps, op)(v) for v in special])
+    same(ArrayOps.saturate(a, 24.0), [FloatOps.saturate(v, 24.0) for v in special])
+    for op in ("minimum", "maximum", "copysign"):
+        same(getattr(ArrayOps, op)(a, b), [getattr(FloatOps, op)(v, w) for v, w in zip(special, special[::-1])])
+        same(getattr(ArrayOps, op)(7.0, a), [getattr(FloatOps, op)(7.0, v) for v in special])
+    finite = [v for v in special if math.isfinite(v) and abs(v) < 1e300]
+    for op in ("floor", "rint"):
+        same(getattr(ArrayOps, op)(np.array(finite) / 0.5), [float(getattr(FloatOps, op)(v / 0.5)) for v in finite])
+    same(ArrayOps.where(a > b, a, b), [FloatOps.where(v > w, v, w) for v, w in zip(special, special[::-1])])
+    assert ArrayOps.peak(a[:3]) == max(FloatOps.peak(v) for v in special[:3])
+    with np.errstate(all="ignore"):  # as in the loop: inf + -inf is NaN
+        assert math.isnan(ArrayOps.peak(a)) and not ArrayOps.finite(a) and ArrayOps.finite(a[:9])
+    same(ArrayOps.scatter(4, [1, 3], (5.0, -0.0)), [math.nan, 5.0, math.nan, -0.0])
+    assert FloatOps.scatter(1, [0], (5.0,)) == 5.0 and FloatOps.put(1.0, [0], 2.0) == 2.0
+    same(ArrayOps.put(np.array([1.0, 2.0, 3.0]), [0, 2], np.array([-0.0, 9.0, 8.0])), [-0.0, 2.0, 8.0])
+    assert ArrayOps.item((a, b), 2) == (1.0, special[-3]) and FloatOps.item((1.0, 2.0), 0) == (1.0, 2.0)
 
 
 def test_robust_batch_equals_its_samples_one_by_one(monkeypatch):
