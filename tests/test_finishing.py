@@ -80,7 +80,7 @@ def test_batch_cores_end_in_the_single_runs_state(name):
     for b, seed in enumerate(seeds):
         one = make_controller(name)
         simulate(sc, one, seed=seed)
-        core = ctrl.cores[b]
+        core = ctrl.mpc.cores[b]
         assert core.solves == one.core.solves
         assert core.plan_age == one.core.plan_age
         assert np.array_equal(core.plan, one.core.plan)
