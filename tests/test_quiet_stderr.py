@@ -38,10 +38,12 @@ def test_a_diverging_run_raises_no_floating_point_warning(diverging, controller)
         one = simulate(diverging, controller)
         batch = simulate_batch(diverging, controller, seeds=[0, 1]) if controller != "nmpc" else [one]
     assert one.status != "ok" and all(r.status != "ok" for r in batch)
-    # the same run without the guard warns: the test can fail
+    if controller == "nmpc":  # its runs step one by one in Python floats: nothing numpy could warn about
+        return
+    # the same batch without the guard warns: the test can fail (simulate is simulate_batch's batch of one)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        simulate.__wrapped__(diverging, controller)
+        simulate_batch.__wrapped__(diverging, controller, seeds=[0, 1])
     assert any(issubclass(w.category, RuntimeWarning) for w in caught)
 
 
