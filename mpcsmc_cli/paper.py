@@ -18,6 +18,7 @@ import numpy as np
 
 from pydantic import Field
 
+from mpcsmc_cli.labels import fmt
 from mpcsmc_cli.metrics import BOUND_METRICS, OPEN_LOOP
 from mpcsmc_cli.record import Record
 from mpcsmc_cli.results import Authority, MetricStats, OpenLoopFigure, PaperEntry, PaperTable, json_safe
@@ -377,7 +378,7 @@ def paper_table_of(comparison: Any, scenario: Any) -> Any:
 
 
 def judge_claims(runs: Mapping[str, Any], comparison: Any, scenario: Any, readings: Mapping[str, str],
-                 reference: tuple | None, T: float, fmt) -> list[Claim]:
+                 reference: tuple | None, T: float) -> list[Claim]:
     """The paper's qualitative claims (its figures) judged on saved runs: a :class:`Claim` each.
 
     Judged (pass / warn / fail) against the thresholds above only on the paper's
@@ -397,8 +398,8 @@ def judge_claims(runs: Mapping[str, Any], comparison: Any, scenario: Any, readin
         The reference of the runs (the phase-portrait claim).
     T : float
         The duration of the runs [s].
-    fmt : callable
-        The number format of the text (the report's).
+
+    The numbers of the text are written by :func:`mpcsmc_cli.labels.fmt`, as the report writes them.
     """
     out = []
     comparable = verdict(scenario).comparable

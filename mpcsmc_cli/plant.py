@@ -56,6 +56,12 @@ def friction_tangent(v, p: PlantParams, tanh=np.tanh):
     return p.friction_coulomb * th, p.friction_coulomb * p.friction_slope * (1.0 - th * th)
 
 
+def numpy_tanh(v: float) -> float:
+    """numpy's tanh of a float, as a float: the friction's tanh of the bound's scalar rollout
+    (:func:`mpcsmc_cli.analysis.bound.euler_rollout`), cheaper than numpy scalars there."""
+    return float(np.tanh(v))
+
+
 def motor_rates(omega, current, u, d, p: PlantParams, tanh=np.tanh):
     """(ω̇, i̇) of the motor: THE equations of the plant (θ̇ = ω needs no code).
 

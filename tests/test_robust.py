@@ -441,9 +441,11 @@ def test_ctrl_c_local_leaves_nothing_behind(tmp_path):
     out = tmp_path / "robust-out"
     proc = subprocess.Popen(
         [sys.executable, "-m", "mpcsmc_cli", "robust", "authority", *set_args(UNCERTAIN[:3]), "--controllers", "mpc",
-         "--samples", "1000", "--worst-evals", "0", "--jobs", "2", "--out", str(out)],
+         "--samples", "20000", "--worst-evals", "0", "--jobs", "2", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(4.0)  # imports done, the pool busy (1000 MPC runs of 10 s take minutes)
+    # imports done, the pool busy: 20 000 batched MPC runs of 10 s take about a minute on two cores (1000
+    # took 3.5 s in all on a quiet machine, so 1000 could end before the signal)
+    time.sleep(4.0)
     assert proc.poll() is None
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)

@@ -105,7 +105,7 @@ import numpy as np
 
 from mpcsmc_cli.disturbance import deterministic_part
 from mpcsmc_cli.metrics import tracking_metrics
-from mpcsmc_cli.plant import EulerModel, discrete_model, friction, friction_slope_at, motor_rates
+from mpcsmc_cli.plant import EulerModel, discrete_model, friction, friction_slope_at, motor_rates, numpy_tanh
 from mpcsmc_cli.reference import sample_reference
 from mpcsmc_cli.scenario import PlantParams, Scenario
 
@@ -168,7 +168,7 @@ def euler_rollout(x0, u, d, p, Ts) -> np.ndarray:
     inputs = np.asarray(u, dtype=float).tolist()
     torques = np.asarray(d, dtype=float).tolist()
     for k in range(n):
-        domega, dcurrent = motor_rates(omega, current, inputs[k], torques[k], p, _numpy_tanh_float)
+        domega, dcurrent = motor_rates(omega, current, inputs[k], torques[k], p, numpy_tanh)
         omega, current = omega + Ts * domega, current + Ts * dcurrent
         speeds[k + 1] = omega
         currents[k + 1] = current
@@ -179,11 +179,6 @@ def euler_rollout(x0, u, d, p, Ts) -> np.ndarray:
     X[1:, 0] = Ts * X[:-1, 1]
     np.cumsum(X[:, 0], out=X[:, 0])
     return X
-
-
-def _numpy_tanh_float(v: float) -> float:
-    """numpy's tanh of a float, as a float (cheaper than numpy scalars in the scalar rollout)."""
-    return float(np.tanh(v))
 
 
 PROX_START = 1e-2

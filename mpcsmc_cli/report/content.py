@@ -24,7 +24,7 @@ from mpcsmc_cli.metrics import (
 from mpcsmc_cli.report.data import ReportData
 from mpcsmc_cli.report.figures import reference_rate
 from mpcsmc_cli.stats import best_of, ci_halfwidth
-from mpcsmc_cli.labels import LOOP_LABELS
+from mpcsmc_cli.labels import LOOP_LABELS, fmt
 from mpcsmc_cli.tracking import unit
 
 READING_NOTES = {
@@ -76,25 +76,6 @@ def specs_table(data: ReportData) -> dict[str, Any] | None:
 
 def _finite(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def fmt(x: Any, digits: int = 4) -> str:
-    """A number with ``digits`` significant digits; '–' for missing or NaN."""
-    if x is None:
-        return "–"
-    if isinstance(x, str):
-        return x
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        return str(x)
-    if not math.isfinite(x):
-        return "–" if math.isnan(x) else ("∞" if x > 0 else "−∞")
-    if x == 0:
-        return "0"
-    if abs(x) >= 1e7 or abs(x) < 1e-3:
-        return f"{x:.{digits - 1}e}"
-    return f"{x:.{digits}g}" if abs(x) < 10 ** (digits - 1) else f"{x:.0f}"
 
 
 def fmt_mean_ci(mean: Any, ci: Any) -> str:
@@ -529,11 +510,10 @@ def claims(data: ReportData) -> list[P.Claim]:
     """The paper's qualitative claims (its figures) beside what the saved runs show.
 
     Judged by :func:`mpcsmc_cli.paper.judge_claims` (pass / warn / fail on the
-    paper's setup, "not comparable" elsewhere); this supplies the runs and the
-    report's number format.
+    paper's setup, "not comparable" elsewhere); this supplies the runs.
     """
     return P.judge_claims(data.runs, data.comparison, data.scenario, data.readings,
-                          _reference_rate(data) if data.runs else None, data.T, fmt)
+                          _reference_rate(data) if data.runs else None, data.T)
 
 
 def _reference_rate(data: ReportData):
