@@ -85,7 +85,7 @@ def test_paper_solve_claim_is_informational(paper_short):
     for r in (res, _scaled(res, 1000.0)):
         runs = {"hybrid": [r]}
         comp = summarize(sc, runs, "hybrid", [1])
-        claims.append({c.claim: c.status for c in judge_claims(runs, comp, sc, r.readings, None, 10.0, str)})
+        claims.append({c.claim: c.status for c in judge_claims(runs, comp, sc, r.readings, None, 10.0)})
     assert claims[0] == claims[1]
     assert claims[0]["MPC solve time"] == "info"
     assert "fail" in claims[0].values()  # the paper's setup is judged: other claims keep their verdicts
