@@ -16,7 +16,7 @@ import xml.etree.ElementTree as ET
 import pytest
 
 from mpcsmc_cli.report import figures as F
-from mpcsmc_cli.report.render import standalone_svg
+from mpcsmc_cli.report.svgfile import standalone_svg
 
 SVG = "{http://www.w3.org/2000/svg}"
 XLINK_HREF = "{http://www.w3.org/1999/xlink}href"

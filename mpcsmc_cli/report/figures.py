@@ -89,7 +89,7 @@ def figure_svg(fig, fig_id: str) -> str:
     equal geometry never share a clip path), and so is every reference to one
     (``url(#..)`` in attributes and the ``<style>``, ``xlink:href`` and
     ``href``). It is written without namespace declarations, which an
-    ``<svg>`` inside HTML implies (:func:`mpcsmc_cli.report.render.standalone_svg`
+    ``<svg>`` inside HTML implies (:func:`mpcsmc_cli.report.svgfile.standalone_svg`
     adds them back for a standalone file).
     """
     import xml.etree.ElementTree as ET

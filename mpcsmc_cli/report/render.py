@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import mpcsmc_cli.report.content as content
+from mpcsmc_cli.report.svgfile import standalone_svg
 from mpcsmc_cli.report.data import ReportData, load_report_data
 
 Progress = Callable[[str, int, int], None]
@@ -133,22 +134,6 @@ def make_figures(data: ReportData, progress: Progress | None = None, *, earlier:
             index[F.FIGURES[i][0]] = reuse.index_entry(F.FIGURES[i][0], fig, units, digests)
     mine.update(reused)
     return [mine[i] for i in range(total) if mine[i] is not None]
-
-
-_SVG_PROLOG = '<?xml version="1.0" encoding="utf-8" standalone="no"?>\n'
-_SVG_HEAD = '<svg xmlns="http://www.w3.org/2000/svg" xmlns:xlink="http://www.w3.org/1999/xlink"'
-
-
-def inline_svg(standalone: str) -> str:
-    """The inline ``<svg>`` element of a standalone SVG file written by :func:`standalone_svg` (its inverse)."""
-    if not standalone.startswith(_SVG_PROLOG + _SVG_HEAD):
-        raise ValueError("not a standalone figure of this report")
-    return standalone[len(_SVG_PROLOG):].replace(_SVG_HEAD, "<svg", 1)
-
-
-def standalone_svg(inline_svg: str) -> str:
-    """An inline ``<svg>`` element as a standalone SVG file."""
-    return _SVG_PROLOG + inline_svg.replace("<svg", _SVG_HEAD, 1)
 
 
 def report_context(data: ReportData, figures: list[dict[str, Any]], command: list[str] | None = None,

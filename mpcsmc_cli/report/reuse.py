@@ -26,6 +26,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from mpcsmc_cli.report.svgfile import inline_svg, standalone_svg
+
 INDEX_FILE = ".mpcsmc-figures.json"
 """The figures' index in a report folder (hidden, like the folder's marker ``.mpcsmc.json``)."""
 INDEX_VERSION = 1
@@ -284,7 +286,6 @@ def read_index(report_dir: Path | None) -> dict[str, dict]:
 
 def reused_figure(report_dir: Path, entry: dict, fig_id: str, digests: Digests) -> dict[str, Any] | None:
     """The figure ``fig_id`` as the earlier render drew it, when its key is the one these data give."""
-    from mpcsmc_cli.report.render import inline_svg, standalone_svg
 
     try:
         units = entry["units"]
@@ -310,7 +311,6 @@ def reused_figure(report_dir: Path, entry: dict, fig_id: str, digests: Digests) 
 
 def index_entry(fig_id: str, fig: dict[str, Any] | None, units, digests: Digests) -> dict[str, Any]:
     """The index entry of a figure just drawn (or reused): its units, key and what it gave."""
-    from mpcsmc_cli.report.render import standalone_svg
 
     entry: dict[str, Any] = {"key": digests.key(fig_id, units), "units": sorted(units)}
     if fig is None:
