@@ -6,7 +6,7 @@ each seed giving the *same* disturbance realisation to every controller
 parallel over processes), and :func:`summarize` turns the runs into the
 comparison (the ``mpcsmc compare --json`` output). The statistics are
 :mod:`mpcsmc_cli.stats`', the paper's table :func:`mpcsmc_cli.paper.paper_table`;
-:func:`mpcsmc_cli.results.save_comparison` / :func:`~mpcsmc_cli.results.load_comparison`
+:func:`mpcsmc_cli.results.save_comparison` / :func:`~mpcsmc_cli.studies.compare.load_comparison`
 write and read a comparison folder::
 
     DIR/comparison.json               the payload

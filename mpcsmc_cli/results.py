@@ -1,11 +1,11 @@
 """Results as data, and their files: the one place of every result's JSON.
 
-:class:`SimResult` (one run), :class:`Comparison` (``compare``: controllers over
-seeds) and :class:`Analysis` (``analyze``), each frozen, with ``to_json()`` /
+:class:`SimResult` (one run) and :class:`Comparison` (``compare``: controllers over
+seeds; ``analyze``'s :class:`~mpcsmc_cli.analysis.records.Analysis` is in its own module), each frozen, with ``to_json()`` /
 ``from_json()`` (the shape of ``comparison.json`` / ``analysis.json`` and of the
-``--json`` outputs, which other tools read); :func:`save_comparison` /
-:func:`load_comparison` for a comparison folder, :func:`read_comparison_file` /
-:func:`read_analysis_file` for the saved JSON with its structure checked.
+``--json`` outputs, which other tools read); :func:`save_comparison` for a comparison folder
+(:func:`mpcsmc_cli.studies.compare.load_comparison` reads one back), :func:`read_comparison_file` for the
+saved JSON with its structure checked (:func:`mpcsmc_cli.analysis.records.read_analysis_file` the analysis's).
 
 A saved run is a folder holding
 
@@ -697,52 +697,6 @@ def write_run_folders(runs: Sequence[tuple[str, SimResult]], runs_dir: Path, arg
         theirs()
 
 
-def load_comparison(folder: Path) -> tuple["Comparison", dict[str, list[SimResult]], "Analysis | None"]:
-    """Read a folder written by :func:`save_comparison` (no re-simulation).
-
-    Returns
-    -------
-    (Comparison with its runs, {controller: [SimResult per seed]}, Analysis or None)
-
-    Raises
-    ------
-    InputError
-        Not a comparison folder, unreadable JSON, a missing run.
-    """
-    folder = Path(folder)
-    src = str(folder)
-    if not folder.is_dir():
-        raise InputError(src, None, None, "comparison folder not found")
-    path = folder / "comparison.json"
-    if not path.is_file():
-        raise InputError(src, None, None, "not a comparison folder: comparison.json missing")
-    try:
-        payload = json.loads(path.read_text(encoding="utf-8"))
-        controllers = [row["controller"] for row in payload["rows"]]
-        seeds = [int(s) for s in payload["seeds"]]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise InputError(str(path), None, None, f"cannot read comparison: {exc.__class__.__name__}: {exc}") from None
-    results = {}
-    for c in controllers:
-        runs = []
-        for s in seeds:
-            run_dir = folder / "runs" / c / run_folder_name(s)
-            if not run_dir.is_dir():
-                raise InputError(src, None, None, f"run missing: runs/{c}/{run_folder_name(s)}")
-            runs.append(load_result(run_dir))
-        results[c] = runs
-    analysis = None
-    a_path = folder / "analysis.json"
-    if a_path.is_file():
-        from mpcsmc_cli.analysis.records import Analysis
-
-        try:  # a pydantic ValidationError is a ValueError
-            analysis = Analysis.from_json(json.loads(a_path.read_text(encoding="utf-8")))
-        except (OSError, ValueError) as exc:
-            raise InputError(str(a_path), None, None, f"cannot read analysis: {exc}") from None
-    return _comparison_of(payload, path, runs=results), results, analysis
-
-
 # ---------------------------------------------------------------------------
 # Typed results <-> JSON: the comparison (``comparison.json``, ``compare --json``)
 # ---------------------------------------------------------------------------
@@ -1116,107 +1070,53 @@ class Check:
         return cls(name=obj["name"], status=obj["status"], detail=obj.get("detail") or "")
 
 
-def __getattr__(name: str) -> Any:
-    """``Analysis`` and ``ANALYSIS_SECTIONS`` live in :mod:`mpcsmc_cli.analysis.records` (typed pydantic records):
-    imported when first asked for, so the commands that never read an analysis do not import pydantic."""
-    if name in ("Analysis", "ANALYSIS_SECTIONS"):
-        from mpcsmc_cli.analysis import records
-
-        return getattr(records, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 # ---------------------------------------------------------------------------
 # Reading saved comparison.json / analysis.json: the structure the typed results need
 # ---------------------------------------------------------------------------
 
 
-_JSON_NUMBER = (int, float)
+JSON_NUMBER = (int, float)
 
 #: The parts of ``comparison.json`` the report reads, and the JSON type each must have (None allowed).
 COMPARISON_TYPES = {"rows": list, "baseline": str, "seeds": list, "relative": dict, "relative_ci95": dict,
                     "winners": dict, "flags": list, "bound": dict, "bound_ratio": dict, "paper": dict}
-#: The parts of ``analysis.json`` the report reads, and their JSON types (None allowed).
-ANALYSIS_TYPES = {"sliding_surface": dict, "feasibility": dict, "bound": dict, "margins": dict, "bode": dict,
-                  "poles": dict, "checks": list, "loops": dict}
-#: Series inside the analysis that are plotted: (section, key) -> every entry a number or null.
-ANALYSIS_SERIES = (("feasibility", "t"), ("feasibility", "u_required"), ("bound", "t"), ("bound", "theta"))
-
-
-def _bad_json(path: Path, key: str, reason: str) -> InputError:
+def bad_json(path: Path, key: str, reason: str) -> InputError:
     return InputError(str(path), key, None, reason)
 
 
-def _json_numbers(values: Any) -> bool:
-    return isinstance(values, list) and all(v is None or (isinstance(v, _JSON_NUMBER) and not isinstance(v, bool))
+def json_numbers(values: Any) -> bool:
+    return isinstance(values, list) and all(v is None or (isinstance(v, JSON_NUMBER) and not isinstance(v, bool))
                                             for v in values)
 
 
 def check_comparison(payload: Any, path: Path) -> dict[str, Any]:
     """The saved comparison, checked for the structure the report reads (InputError naming the key)."""
     if not isinstance(payload, dict):
-        raise _bad_json(path, "comparison", f"must be a JSON object, not {type(payload).__name__}")
+        raise bad_json(path, "comparison", f"must be a JSON object, not {type(payload).__name__}")
     for key, kind in COMPARISON_TYPES.items():
         if payload.get(key) is not None and not isinstance(payload[key], kind):
-            raise _bad_json(path, key, f"must be a JSON {kind.__name__}, not {type(payload[key]).__name__}")
+            raise bad_json(path, key, f"must be a JSON {kind.__name__}, not {type(payload[key]).__name__}")
     for i, row in enumerate(payload.get("rows") or []):
         if not isinstance(row, dict) or not isinstance(row.get("controller"), str) \
                 or not isinstance(row.get("metrics"), dict):
-            raise _bad_json(path, f"rows[{i}]", "each row must be {\"controller\": name, \"metrics\": {...}}")
+            raise bad_json(path, f"rows[{i}]", "each row must be {\"controller\": name, \"metrics\": {...}}")
         for name, m in row["metrics"].items():
-            if not isinstance(m, dict) or not (m.get("mean") is None or isinstance(m.get("mean"), _JSON_NUMBER)):
-                raise _bad_json(path, f"rows[{i}].metrics.{name}", "must be {\"mean\": number|null, \"ci95\": ..., \"values\": [...]}")
+            if not isinstance(m, dict) or not (m.get("mean") is None or isinstance(m.get("mean"), JSON_NUMBER)):
+                raise bad_json(path, f"rows[{i}].metrics.{name}", "must be {\"mean\": number|null, \"ci95\": ..., \"values\": [...]}")
             ci = m.get("ci95")
-            if not (ci is None or isinstance(ci, _JSON_NUMBER) or _json_numbers(ci)):
-                raise _bad_json(path, f"rows[{i}].metrics.{name}.ci95", "must be null, a number or [lo, hi]")
+            if not (ci is None or isinstance(ci, JSON_NUMBER) or json_numbers(ci)):
+                raise bad_json(path, f"rows[{i}].metrics.{name}.ci95", "must be null, a number or [lo, hi]")
     for key in ("relative", "relative_ci95", "winners", "bound_ratio"):
         for ctrl, v in (payload.get(key) or {}).items():
             if key == "winners":
                 if not (isinstance(v, list) and all(isinstance(c, str) for c in v)):
-                    raise _bad_json(path, f"winners.{ctrl}", "must be a list of controller names")
+                    raise bad_json(path, f"winners.{ctrl}", "must be a list of controller names")
             elif not (v is None or isinstance(v, dict)):
-                raise _bad_json(path, f"{key}.{ctrl}", "must be an object of metric values")
+                raise bad_json(path, f"{key}.{ctrl}", "must be an object of metric values")
     return payload
 
 
-def check_analysis(analysis: Any, path: Path) -> dict[str, Any]:
-    """The saved analysis, checked for the structure the report reads (InputError naming the key)."""
-    if not isinstance(analysis, dict):
-        raise _bad_json(path, "analysis", f"must be a JSON object, not {type(analysis).__name__}")
-    for key, kind in ANALYSIS_TYPES.items():
-        if analysis.get(key) is not None and not isinstance(analysis[key], kind):
-            raise _bad_json(path, key, f"must be a JSON {kind.__name__}, not {type(analysis[key]).__name__}")
-    for section, key in ANALYSIS_SERIES:
-        v = (analysis.get(section) or {}).get(key)
-        if v is not None and not _json_numbers(v):
-            raise _bad_json(path, f"{section}.{key}", "must be a list of numbers")
-    for name, curve in (analysis.get("bode") or {}).items():
-        if isinstance(curve, dict) and not all(_json_numbers(curve.get(k, [])) for k in ("omega", "mag_db", "phase_deg")):
-            raise _bad_json(path, f"bode.{name}", "omega, mag_db and phase_deg must be lists of numbers")
-    for name, lp in (analysis.get("loops") or {}).items():
-        if isinstance(lp, dict) and not all(_json_numbers(lp.get(k, [])) for k in ("omega", "S_db", "T_db")):
-            raise _bad_json(path, f"loops.{name}", "omega, S_db and T_db must be lists of numbers")
-        if isinstance(lp, dict) and not all(lp.get(k) is None or isinstance(lp.get(k), _JSON_NUMBER)
-                                            for k in ("peak_S", "disk_margin", "w_peak_S")):
-            raise _bad_json(path, f"loops.{name}", "peak_S, w_peak_S and disk_margin must be numbers or null")
-    for name, z in (analysis.get("poles") or {}).items():
-        if isinstance(z, list) and not all(_json_numbers(p) and len(p) == 2 for p in z):
-            raise _bad_json(path, f"poles.{name}", "must be a list of [re, im] pairs")
-    for name, m in (analysis.get("margins") or {}).items():
-        if isinstance(m, dict) and not all(m.get(k) is None or isinstance(m.get(k), _JSON_NUMBER)
-                                           for k in ("gm", "pm", "wcg", "wcp")):
-            raise _bad_json(path, f"margins.{name}", "gm, pm, wcg and wcp must be numbers or null")
-    for i, c in enumerate(analysis.get("checks") or []):
-        # the statuses analysis.checks.check writes; a checklist row the report cannot classify
-        # would be drawn (or counted in the summary) as something it is not
-        if not (isinstance(c, dict) and isinstance(c.get("name"), str) and c.get("status") in CHECK_STATUSES
-                and (c.get("detail") is None or isinstance(c.get("detail"), str))):
-            raise _bad_json(path, f"checks[{i}]", "must be {\"name\": text, \"status\": "
-                       + "|".join(CHECK_STATUSES) + ", \"detail\": text}")
-    return analysis
-
-
-def _read_json_file(path: Path) -> Any:
+def read_json_file(path: Path) -> Any:
     try:
         return json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
@@ -1225,10 +1125,10 @@ def _read_json_file(path: Path) -> Any:
 
 def read_comparison_file(path: Path) -> Comparison:
     """A saved ``comparison.json`` as a :class:`Comparison` (InputError naming the file and key when malformed)."""
-    return _comparison_of(check_comparison(_read_json_file(path), Path(path)), Path(path))
+    return comparison_from_payload(check_comparison(read_json_file(path), Path(path)), Path(path))
 
 
-def _comparison_of(payload: Mapping[str, Any], path: Path, runs: Any = None) -> Comparison:
+def comparison_from_payload(payload: Mapping[str, Any], path: Path, runs: Any = None) -> Comparison:
     """:meth:`Comparison.from_json`, a value that does not fit its field an InputError naming the file and key."""
     try:
         return Comparison.from_json(payload, runs=runs)
@@ -1236,20 +1136,6 @@ def _comparison_of(payload: Mapping[str, Any], path: Path, runs: Any = None) -> 
         err = exc.errors()[0]
         # the key as check_comparison names it: rows[0].metrics.ISE
         key = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in err["loc"]).lstrip(".") or "comparison"
-        raise _bad_json(Path(path), key, err["msg"]) from None
+        raise bad_json(Path(path), key, err["msg"]) from None
 
 
-def read_analysis_file(path: Path) -> "Analysis":
-    """A saved ``analysis.json`` as an :class:`~mpcsmc_cli.analysis.records.Analysis` (InputError naming the file
-    and key when malformed: first the structure the report reads, then every typed section)."""
-    from pydantic import ValidationError
-
-    from mpcsmc_cli.analysis.records import Analysis
-
-    obj = check_analysis(_read_json_file(path), Path(path))
-    try:
-        return Analysis.from_json(obj)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        key = ".".join(str(part) for part in err["loc"]) or "analysis"
-        raise _bad_json(Path(path), key, err["msg"]) from None

@@ -22,7 +22,7 @@ from scipy.optimize import brentq, minimize
 from scipy.signal import ss2tf
 
 from mpcsmc_cli.analysis import analyze, preview_optimal_bound
-from mpcsmc_cli.results import Analysis
+from mpcsmc_cli.analysis.records import Analysis
 from mpcsmc_cli.scenario import load_scenario
 from mpcsmc_cli.simulation import simulate
 from forked_cli import run_mpcsmc  # noqa: E402

@@ -23,7 +23,9 @@ import pytest
 from mpcsmc_cli import comparison as cmp
 from mpcsmc_cli import stats
 from mpcsmc_cli.cli.options import seeds_from_options
-from mpcsmc_cli.results import Analysis, load_comparison, save_comparison
+from mpcsmc_cli.analysis.records import Analysis
+from mpcsmc_cli.results import save_comparison
+from mpcsmc_cli.studies.compare import load_comparison
 from mpcsmc_cli.exec.tasks import check_jobs
 from mpcsmc_cli.metrics import TRACKING_METRICS
 from mpcsmc_cli.errors import InputError

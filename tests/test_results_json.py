@@ -18,10 +18,11 @@ import pytest
 
 from mpcsmc_cli.analysis import analyze
 from mpcsmc_cli.comparison import run_comparison
+from mpcsmc_cli.analysis.records import Analysis, read_analysis_file
 from mpcsmc_cli.results import (
-    Analysis, Check, Comparison, Flag, MetricStats, PaperTable, dumps_json, load_comparison, read_analysis_file,
-    read_comparison_file, save_comparison,
+    Check, Comparison, Flag, MetricStats, PaperTable, dumps_json, read_comparison_file, save_comparison,
 )
+from mpcsmc_cli.studies.compare import load_comparison
 from mpcsmc_cli.scenario import load_scenario
 
 DATA = Path(__file__).parent / "data"

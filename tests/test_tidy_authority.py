@@ -25,7 +25,7 @@ from mpcsmc_cli.analysis.feasibility import (INSUFFICIENT, LIMITED, SUFFICIENT, 
 from mpcsmc_cli.report import content
 from mpcsmc_cli.report.data import ReportData
 from mpcsmc_cli.analysis.records import Feasibility
-from mpcsmc_cli.results import Analysis
+from mpcsmc_cli.analysis.records import Analysis
 from mpcsmc_cli.scenario import load_scenario
 
 FRICTIONLESS = ["plant.friction_coulomb=0.0", "disturbance.amplitude=0.0", "disturbance.noise_std=0.0"]

@@ -12,19 +12,21 @@ equal. Arrays become tuples, complex values ``(re, im)`` pairs.
 
 A field a saved file of an older version may lack has a default (mostly
 ``None``); a field every analysis has is required, so a malformed file is an
-error naming the key (:func:`mpcsmc_cli.results.read_analysis_file`).
+error naming the key (:func:`read_analysis_file`).
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Annotated, Any, Iterator
 
 import numpy as np
-from pydantic import BeforeValidator, Field
+from pydantic import BeforeValidator, Field, ValidationError
 
 from mpcsmc_cli.record import Record
-from mpcsmc_cli.results import Check, json_safe
+from mpcsmc_cli.results import (CHECK_STATUSES, JSON_NUMBER, Check, bad_json, json_numbers, json_safe,
+                                read_json_file)
 
 
 def _finite_or_none(v: Any) -> Any:
@@ -463,3 +465,64 @@ class Analysis(Record):
         """The analysis of a JSON object (``analysis.json``; unknown keys are ignored)."""
         return cls.model_validate({name: obj[name] for name in ANALYSIS_SECTIONS
                                    if name in obj and obj[name] is not None})
+
+
+# ---------------------------------------------------------------------------
+# Reading a saved analysis.json (``report --from``): the structure the report reads, then the records
+# ---------------------------------------------------------------------------
+
+
+#: The parts of ``analysis.json`` the report reads, and their JSON types (None allowed).
+ANALYSIS_TYPES = {"sliding_surface": dict, "feasibility": dict, "bound": dict, "margins": dict, "bode": dict,
+                  "poles": dict, "checks": list, "loops": dict}
+#: Series inside the analysis that are plotted: (section, key) -> every entry a number or null.
+ANALYSIS_SERIES = (("feasibility", "t"), ("feasibility", "u_required"), ("bound", "t"), ("bound", "theta"))
+
+
+def check_analysis(analysis: Any, path: Path) -> dict[str, Any]:
+    """The saved analysis, checked for the structure the report reads (InputError naming the key)."""
+    if not isinstance(analysis, dict):
+        raise bad_json(path, "analysis", f"must be a JSON object, not {type(analysis).__name__}")
+    for key, kind in ANALYSIS_TYPES.items():
+        if analysis.get(key) is not None and not isinstance(analysis[key], kind):
+            raise bad_json(path, key, f"must be a JSON {kind.__name__}, not {type(analysis[key]).__name__}")
+    for section, key in ANALYSIS_SERIES:
+        v = (analysis.get(section) or {}).get(key)
+        if v is not None and not json_numbers(v):
+            raise bad_json(path, f"{section}.{key}", "must be a list of numbers")
+    for name, curve in (analysis.get("bode") or {}).items():
+        if isinstance(curve, dict) and not all(json_numbers(curve.get(k, [])) for k in ("omega", "mag_db", "phase_deg")):
+            raise bad_json(path, f"bode.{name}", "omega, mag_db and phase_deg must be lists of numbers")
+    for name, lp in (analysis.get("loops") or {}).items():
+        if isinstance(lp, dict) and not all(json_numbers(lp.get(k, [])) for k in ("omega", "S_db", "T_db")):
+            raise bad_json(path, f"loops.{name}", "omega, S_db and T_db must be lists of numbers")
+        if isinstance(lp, dict) and not all(lp.get(k) is None or isinstance(lp.get(k), JSON_NUMBER)
+                                            for k in ("peak_S", "disk_margin", "w_peak_S")):
+            raise bad_json(path, f"loops.{name}", "peak_S, w_peak_S and disk_margin must be numbers or null")
+    for name, z in (analysis.get("poles") or {}).items():
+        if isinstance(z, list) and not all(json_numbers(p) and len(p) == 2 for p in z):
+            raise bad_json(path, f"poles.{name}", "must be a list of [re, im] pairs")
+    for name, m in (analysis.get("margins") or {}).items():
+        if isinstance(m, dict) and not all(m.get(k) is None or isinstance(m.get(k), JSON_NUMBER)
+                                           for k in ("gm", "pm", "wcg", "wcp")):
+            raise bad_json(path, f"margins.{name}", "gm, pm, wcg and wcp must be numbers or null")
+    for i, c in enumerate(analysis.get("checks") or []):
+        # the statuses analysis.checks.check writes; a checklist row the report cannot classify
+        # would be drawn (or counted in the summary) as something it is not
+        if not (isinstance(c, dict) and isinstance(c.get("name"), str) and c.get("status") in CHECK_STATUSES
+                and (c.get("detail") is None or isinstance(c.get("detail"), str))):
+            raise bad_json(path, f"checks[{i}]", "must be {\"name\": text, \"status\": "
+                       + "|".join(CHECK_STATUSES) + ", \"detail\": text}")
+    return analysis
+
+
+def read_analysis_file(path: Path) -> "Analysis":
+    """A saved ``analysis.json`` as an :class:`~mpcsmc_cli.analysis.records.Analysis` (InputError naming the file
+    and key when malformed: first the structure the report reads, then every typed section)."""
+    obj = check_analysis(read_json_file(path), Path(path))
+    try:
+        return Analysis.from_json(obj)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = ".".join(str(part) for part in err["loc"]) or "analysis"
+        raise bad_json(Path(path), key, err["msg"]) from None

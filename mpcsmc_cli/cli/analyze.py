@@ -100,7 +100,7 @@ def _g(v, fmt=".4g") -> str:
 
 
 def print_analysis(a) -> None:
-    """The analysis (:class:`~mpcsmc_cli.results.Analysis`) as rich tables."""
+    """The analysis (:class:`~mpcsmc_cli.analysis.records.Analysis`) as rich tables."""
     Console, Table, Text = lib.Console, lib.Table, lib.Text
     console = Console(markup=False)  # unit brackets such as [rad/s] are text, not markup
     m = a.model

@@ -24,7 +24,8 @@ from pathlib import Path
 from typing import Any
 
 from mpcsmc_cli.errors import InputError
-from mpcsmc_cli.results import Analysis, Comparison, SimResult, load_result, read_analysis_file, read_comparison_file
+from mpcsmc_cli.analysis.records import Analysis, read_analysis_file
+from mpcsmc_cli.results import Comparison, SimResult, load_result, read_comparison_file
 
 #: Controllers in the order the report shows them.
 CONTROLLER_ORDER = ("hybrid", "mpc", "smc", "pid", "open-loop")

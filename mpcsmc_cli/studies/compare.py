@@ -13,13 +13,17 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
+import json
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 from mpcsmc_cli.analysis import analyze_or_note, bound_time_estimate
 from mpcsmc_cli.exec.beside import beside
 from mpcsmc_cli.comparison import check_kept_memory, resolve_controllers, run_comparison
-from mpcsmc_cli.results import Analysis, Comparison, check_output_destination, save_comparison
+from mpcsmc_cli.analysis.records import Analysis
+from mpcsmc_cli.errors import InputError
+from mpcsmc_cli.results import (Comparison, SimResult, check_output_destination, comparison_from_payload, load_result,
+                                run_folder_name, save_comparison)
 from mpcsmc_cli.scenario import Scenario
 
 StageProgress = Callable[[str, int, int], None]
@@ -140,3 +144,47 @@ def _simulate_progress(progress: StageProgress | None) -> Callable[[int, int], N
 
 
 __all__ = ["CompareStudy", "StageProgress", "compare_study"]
+
+
+def load_comparison(folder: Path) -> tuple["Comparison", dict[str, list[SimResult]], "Analysis | None"]:
+    """Read a folder written by :func:`mpcsmc_cli.results.save_comparison` (no re-simulation).
+
+    Returns
+    -------
+    (Comparison with its runs, {controller: [SimResult per seed]}, Analysis or None)
+
+    Raises
+    ------
+    InputError
+        Not a comparison folder, unreadable JSON, a missing run.
+    """
+    folder = Path(folder)
+    src = str(folder)
+    if not folder.is_dir():
+        raise InputError(src, None, None, "comparison folder not found")
+    path = folder / "comparison.json"
+    if not path.is_file():
+        raise InputError(src, None, None, "not a comparison folder: comparison.json missing")
+    try:
+        payload = json.loads(path.read_text(encoding="utf-8"))
+        controllers = [row["controller"] for row in payload["rows"]]
+        seeds = [int(s) for s in payload["seeds"]]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(str(path), None, None, f"cannot read comparison: {exc.__class__.__name__}: {exc}") from None
+    results = {}
+    for c in controllers:
+        runs = []
+        for s in seeds:
+            run_dir = folder / "runs" / c / run_folder_name(s)
+            if not run_dir.is_dir():
+                raise InputError(src, None, None, f"run missing: runs/{c}/{run_folder_name(s)}")
+            runs.append(load_result(run_dir))
+        results[c] = runs
+    analysis = None
+    a_path = folder / "analysis.json"
+    if a_path.is_file():
+        try:  # a pydantic ValidationError is a ValueError
+            analysis = Analysis.from_json(json.loads(a_path.read_text(encoding="utf-8")))
+        except (OSError, ValueError) as exc:
+            raise InputError(str(a_path), None, None, f"cannot read analysis: {exc}") from None
+    return comparison_from_payload(payload, path, runs=results), results, analysis
