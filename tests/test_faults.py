@@ -436,6 +436,33 @@ print("alive")
     assert proc.returncode == 0 and proc.stdout.strip() == "alive", (proc.returncode, proc.stderr)
 
 
+def test_a_signal_after_the_work_is_done_changes_nothing():
+    """Once the command's work is done (``Interrupts.finish``, called by the CLI when the command returned),
+    a Ctrl-C during the exit is recorded but raises nothing: the process leaves with the command's own code,
+    without a traceback (before, a signal landing in the interpreter's teardown escaped as a
+    KeyboardInterrupt: exit -2). A signal before it still interrupts, and ``finish`` reports it."""
+    script = """
+import signal, sys
+from mpcsmc_cli.exec.signals import interrupts
+interrupts.install()
+try:
+    signal.raise_signal(signal.SIGINT)
+    print("not interrupted")
+except KeyboardInterrupt:
+    print("interrupted before")
+assert interrupts.finish() == signal.SIGINT
+interrupts.first = None
+assert interrupts.finish() is None
+signal.raise_signal(signal.SIGINT)  # during the exit: recorded only
+print("pending", int(interrupts.pending()))
+sys.exit(0)
+"""
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, (proc.returncode, proc.stderr)
+    assert proc.stdout.split("\n")[:2] == ["interrupted before", f"pending {int(signal.SIGINT)}"]
+    assert "Traceback" not in proc.stderr
+
+
 def test_the_bound_thread_imports_nothing():
     """BoundJob imports the bound's solver modules before its thread starts, so the thread imports
     nothing: a Ctrl-C that lands while the main thread imports cannot leave the two threads waiting on

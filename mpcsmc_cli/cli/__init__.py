@@ -88,6 +88,7 @@ def main() -> None:
     usage_errors, aborts = _click_exception_types()
     try:
         code = app(standalone_mode=False)
+        swallowed = interrupts.finish()  # inside the try: a signal before this line is an interrupt below
     except usage_errors as exc:
         fail(exc.format_message() if hasattr(exc, "format_message") else str(exc))
     except (KeyboardInterrupt, *aborts):
@@ -100,8 +101,9 @@ def main() -> None:
         detail = " ".join(str(exc).split())[:300]
         fail(f"internal error ({exc.__class__.__name__}: {detail}); this is a bug in mpcsmc, please report it "
              "with the command line (MPCSMC_DEBUG=1 shows the traceback)", code=EXIT_INTERNAL)
-    if interrupts.pending() is not None:
+    if swallowed is not None:
         _interrupted()  # a signal whose KeyboardInterrupt a library swallowed: still an interrupt
+    # a signal from here on (the output is complete) changes nothing: the command's own exit code
     sys.exit(code if isinstance(code, int) else 0)
 
 

@@ -63,14 +63,17 @@ class Interrupts:
         self._reported = False
         self._next_temporary = 0
         self._generation = 0  # counts first signals: an ending thread acts only for its own
+        self._finished = False  # the command's work is done (its output complete): a signal no longer interrupts it
 
     # -- installing ---------------------------------------------------------
 
     def install(self) -> None:
         """Install the handler for SIGINT, SIGTERM and SIGHUP in this (the main) process.
 
-        A SIGHUP the process was started with ignored (``nohup``) stays ignored.
+        A SIGHUP the process was started with ignored (``nohup``) stays ignored. A command starts
+        unfinished (:meth:`finish`).
         """
+        self._finished = False
         if self.main_pid == os.getpid():
             return  # installed already (``python -m mpcsmc_cli`` installs before loading the CLI): keep what arrived
         self.main_pid = os.getpid()
@@ -101,6 +104,7 @@ class Interrupts:
         raises a signal in its own process; a pending ending thread then stands down."""
         self.first = None
         self.main_pid = None
+        self._finished = False
 
     def _handler(self, signum, frame) -> None:
         if os.getpid() != self.main_pid:
@@ -111,8 +115,16 @@ class Interrupts:
             self._generation += 1
             # a C-level thread start: threading's own locks may be the ones the interrupted code holds
             _thread.start_new_thread(self._end_after_grace, (self._generation,))
-        if first and not self._defer_depth:
+        if first and not self._defer_depth and not self._finished:
             raise KeyboardInterrupt
+
+    def finish(self) -> int | None:
+        """The command's work is done: from now on a signal is recorded but raises nothing (the exit that
+        follows, the interpreter's own teardown, is not interrupted into a traceback; a teardown that hangs
+        is still ended after :attr:`grace_s`). Returns the signal received before, if any (one whose
+        KeyboardInterrupt a library swallowed)."""
+        self._finished = True
+        return self.first
 
     # -- asking -------------------------------------------------------------
 
