@@ -143,9 +143,6 @@ def _simulate_progress(progress: StageProgress | None) -> Callable[[int, int], N
     return run_progress
 
 
-__all__ = ["CompareStudy", "StageProgress", "compare_study"]
-
-
 def load_comparison(folder: Path) -> tuple["Comparison", dict[str, list[SimResult]], "Analysis | None"]:
     """Read a folder written by :func:`mpcsmc_cli.results.save_comparison` (no re-simulation).
 
@@ -188,3 +185,6 @@ def load_comparison(folder: Path) -> tuple["Comparison", dict[str, list[SimResul
         except (OSError, ValueError) as exc:
             raise InputError(str(a_path), None, None, f"cannot read analysis: {exc}") from None
     return comparison_from_payload(payload, path, runs=results), results, analysis
+
+
+__all__ = ["CompareStudy", "StageProgress", "compare_study", "load_comparison"]
