@@ -47,7 +47,7 @@ import numpy as np
 from pydantic import ConfigDict, Field, ValidationError, model_validator
 
 from mpcsmc_cli.errors import InputError
-from mpcsmc_cli.record import Record
+from mpcsmc_cli.record import OmitNone
 
 TRAJECTORY_COLUMNS = ("t", "r", "theta", "omega", "current", "e", "u", "u_mpc", "u_smc", "s", "k", "V", "V_dot", "d",
                       "d_hat")
@@ -709,51 +709,6 @@ def write_run_folders(runs: Sequence[tuple[str, SimResult]], runs_dir: Path, arg
 # ``from_json(x.to_json()) == x``. Sequences are tuples in memory and lists in
 # JSON. Where the keys of a table are data (metric or controller names) the
 # field is a ``dict`` keyed by them.
-
-
-class OmitNone(Record):
-    """A record whose JSON leaves out some keys where they do not apply (as the files always have):
-    the fields named in ``omit_when_none`` while they are None, and whatever :meth:`omitted` adds.
-
-    :meth:`to_json` prunes the records inside it too. (Not a pydantic ``model_serializer``: a wrapping
-    serializer makes pydantic serialise everything below it some 30 times slower, 35 ms instead of 1 for a
-    comparison of 1000 seeds.)
-    """
-
-    omit_when_none: ClassVar[tuple[str, ...]] = ()
-
-    def omitted(self) -> tuple[str, ...]:
-        """The keys this record's JSON leaves out."""
-        return tuple(k for k in self.omit_when_none if getattr(self, k) is None)
-
-    def to_json(self) -> dict[str, Any]:
-        out = super().to_json()
-        _prune(self, out)
-        return out
-
-
-def _prune(record: Record, out: dict[str, Any]) -> None:
-    """Drop from ``out`` (``record``'s JSON) the keys :meth:`OmitNone.omitted` names, in ``record`` and below."""
-    if isinstance(record, OmitNone):
-        for key in record.omitted():
-            out.pop(key, None)
-    for name in type(record).model_fields:
-        if name not in out:
-            continue
-        v = getattr(record, name)
-        if isinstance(v, Record):
-            _prune(v, out[name])
-        elif isinstance(v, tuple) and v and isinstance(v[0], Record):
-            for r, o in zip(v, out[name]):
-                _prune(r, o)
-        elif isinstance(v, dict) and v and isinstance(next(iter(v.values())), (Record, dict)):
-            for k, r in v.items():
-                if isinstance(r, Record):
-                    _prune(r, out[name][k])
-                elif isinstance(r, dict):
-                    for kk, rr in r.items():
-                        if isinstance(rr, Record):
-                            _prune(rr, out[name][k][kk])
 
 
 class _Read(OmitNone):

@@ -67,7 +67,7 @@ import numpy as np
 from pydantic import Field
 
 from mpcsmc_cli.errors import InputError
-from mpcsmc_cli.results import OmitNone
+from mpcsmc_cli.record import OmitNone
 from mpcsmc_cli.scenario import PlantParams, Scenario, Uncertain, uncertainty_nominal
 # the one spec type and its rules (home: specs.py; the study's callers import them from here too)
 from mpcsmc_cli.specs import MetricSpec, parse_spec, scenario_specs, spec_applies, spec_metric_names  # noqa: F401

@@ -10,7 +10,7 @@ from typing import ClassVar
 
 from pydantic import Field
 
-from mpcsmc_cli.results import OmitNone
+from mpcsmc_cli.record import OmitNone
 
 Number = float | int | bool | None
 

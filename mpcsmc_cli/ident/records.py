@@ -4,33 +4,16 @@ Each is a :class:`~mpcsmc_cli.record.Record` whose JSON is the ``--json`` output
 ``identify --out`` sidecar that the report reads back): field order is key order. The parts that the
 JSON leaves out when they do not apply (the friction choice, the IDIM-IV and output-error
 refinements, a signal the log does not have) are ``None`` here and absent from the JSON
-(:class:`Sparse`).
+(:class:`~mpcsmc_cli.record.OmitNone`).
 """
 
 from __future__ import annotations
 
 from typing import Annotated, Any, ClassVar
 
-from pydantic import Field, model_serializer
+from pydantic import Field
 
-from mpcsmc_cli.record import Record
-
-
-class Sparse(Record):
-    """A record whose fields named in ``OMIT_NONE`` are left out of the JSON when they are None (absent).
-
-    (Defined here, not in :mod:`mpcsmc_cli.record`: the identification's JSON has optional keys.)
-    """
-
-    OMIT_NONE: ClassVar[tuple[str, ...]] = ()
-
-    @model_serializer(mode="wrap")
-    def _leave_out_absent(self, handler) -> dict[str, Any]:
-        out = handler(self)
-        for name in self.OMIT_NONE:
-            if name in out and out[name] is None:
-                del out[name]
-        return out
+from mpcsmc_cli.record import OmitNone, Record, prune_omitted
 
 
 class Estimate(Record):
@@ -148,10 +131,10 @@ class IvMethod(Record):
     values: dict[str, float] = Field(description="parameter -> IDIM-IV estimate")
 
 
-class Refinement(Sparse):
+class Refinement(OmitNone):
     """The output-error refinement."""
 
-    OMIT_NONE: ClassVar[tuple[str, ...]] = ("note",)
+    omit_when_none: ClassVar[tuple[str, ...]] = ("note",)
 
     kind: str = Field(description="speed/current output error or multiple shooting")
     outputs: tuple[str, ...] = Field(description="the simulated outputs fitted")
@@ -160,10 +143,10 @@ class Refinement(Sparse):
     note: str | None = Field(default=None, description="why the refinement is only a check (multiple shooting)")
 
 
-class Method(Sparse):
+class Method(OmitNone):
     """How the estimates were obtained."""
 
-    OMIT_NONE: ClassVar[tuple[str, ...]] = ("friction_model", "idim_iv", "refinement")
+    omit_when_none: ClassVar[tuple[str, ...]] = ("friction_model", "idim_iv", "refinement")
 
     idim_ls: IdimMethod = Field(description="the inverse model least squares")
     friction_model: FrictionChoice | None = Field(default=None, description="the friction's shape, when chosen")
@@ -191,10 +174,10 @@ class ResidualSeries(Record):
     values: tuple[float | None, ...] = Field(description="the residual")
 
 
-class IdentSeries(Sparse):
+class IdentSeries(OmitNone):
     """The report's plotted data (the sidecar's ``series``)."""
 
-    OMIT_NONE: ClassVar[tuple[str, ...]] = ("theta", "omega", "i")
+    omit_when_none: ClassVar[tuple[str, ...]] = ("theta", "omega", "i")
 
     theta: SignalSeries | None = Field(default=None, description="position [rad], when logged")
     omega: SignalSeries | None = Field(default=None, description="speed [rad/s], when logged")
@@ -207,10 +190,10 @@ class IdentSeries(Sparse):
                 if s is not None}
 
 
-class IdentResult(Sparse):
+class IdentResult(OmitNone):
     """The result of :func:`mpcsmc_cli.ident.fit.identify` (``identify --json``; with ``series`` the sidecar)."""
 
-    OMIT_NONE: ClassVar[tuple[str, ...]] = ("series",)
+    omit_when_none: ClassVar[tuple[str, ...]] = ("series",)
 
     parameters: dict[str, Estimate] = Field(description="free parameter -> its estimate")
     fixed: dict[str, float] = Field(description="the parameters held fixed and their values")
@@ -226,7 +209,9 @@ class IdentResult(Sparse):
 
     def to_json(self, series: bool = False) -> dict[str, Any]:
         """The ``--json`` object; with ``series`` the sidecar's (the report's plots)."""
-        return self.model_dump(mode="json", exclude=None if series else {"series"})
+        out = self.model_dump(mode="json", exclude=None if series else {"series"})
+        prune_omitted(self, out)
+        return out
 
 
 class SignalFit(Record):
